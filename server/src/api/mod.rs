@@ -1,0 +1,87 @@
+//! The HTTP API under `/api/v1`, the operations endpoints and the pages.
+
+mod assets;
+mod extract;
+mod jobs;
+mod openapi;
+mod operations;
+mod pages;
+mod problem;
+mod projects;
+mod sessions;
+mod state;
+mod subjects;
+
+use axum::extract::DefaultBodyLimit;
+use axum::routing::{get, post};
+use axum::Router;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::trace::TraceLayer;
+
+pub use openapi::ApiDoc;
+pub use problem::{ApiError, Problem};
+pub use state::AppState;
+
+/// JSON bodies are small; files go through the streaming upload, which has its own limit.
+const JSON_BODY_LIMIT: usize = 1024 * 1024;
+
+pub fn router(state: AppState) -> Router {
+    let api = Router::new()
+        .route("/projects", get(projects::list).post(projects::create))
+        .route(
+            "/projects/{id}",
+            get(projects::get).patch(projects::update).delete(projects::delete),
+        )
+        .route("/projects/{id}/subjects", get(subjects::list).post(subjects::create))
+        .route(
+            "/subjects/{id}",
+            get(subjects::get).patch(subjects::update).delete(subjects::delete),
+        )
+        .route("/subjects/{id}/sessions", get(sessions::list).post(sessions::create))
+        .route(
+            "/sessions/{id}",
+            get(sessions::get).patch(sessions::update).delete(sessions::delete),
+        )
+        .route("/sessions/{id}/assets", get(assets::list).post(assets::upload))
+        .route(
+            "/assets/{id}",
+            get(assets::get).patch(assets::update).delete(assets::delete),
+        )
+        .route("/assets/{id}/content", get(assets::content))
+        .route("/job-kinds", get(jobs::kinds))
+        .route("/jobs", get(jobs::list).post(jobs::submit))
+        .route("/jobs/{id}", get(jobs::get))
+        .route("/jobs/{id}/cancel", post(jobs::cancel))
+        .route("/jobs/{id}/log", get(jobs::log))
+        .route("/jobs/{id}/events", get(jobs::job_events))
+        .route("/events/jobs", get(jobs::all_job_events))
+        .route("/openapi.json", get(openapi::document))
+        .fallback(|uri: axum::http::Uri| async move {
+            ApiError::new(
+                axum::http::StatusCode::NOT_FOUND,
+                "route_not_found",
+                format!("no API route at {}", uri.path()),
+            )
+        })
+        .method_not_allowed_fallback(|| async {
+            ApiError::new(
+                axum::http::StatusCode::METHOD_NOT_ALLOWED,
+                "method_not_allowed",
+                "this route does not take that method",
+            )
+        })
+        .layer(DefaultBodyLimit::max(JSON_BODY_LIMIT));
+
+    Router::new()
+        .nest("/api/v1", api)
+        .route("/healthz", get(operations::healthz))
+        .route("/readyz", get(operations::readyz))
+        .route("/metrics", get(operations::metrics))
+        .route_layer(axum::middleware::from_fn(operations::record_request))
+        .fallback(pages::serve)
+        .layer(TraceLayer::new_for_http())
+        .layer(CatchPanicLayer::custom(|_| {
+            axum::response::IntoResponse::into_response(ApiError::internal("a request handler panicked"))
+        }))
+        .with_state(state)
+}

@@ -1,0 +1,39 @@
+use axum::Json;
+use utoipa::OpenApi;
+
+use super::{assets, extract, jobs, problem, projects, sessions, subjects};
+use crate::store;
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "carina",
+        description = "Review and annotation server for respiratory-motion-aware bronchoscope tracking. \
+                       Errors are RFC 9457 problem documents (application/problem+json) with a stable `code`."
+    ),
+    paths(
+        projects::create, projects::list, projects::get, projects::update, projects::delete,
+        subjects::create, subjects::list, subjects::get, subjects::update, subjects::delete,
+        sessions::create, sessions::list, sessions::get, sessions::update, sessions::delete,
+        assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content,
+        jobs::kinds, jobs::submit, jobs::list, jobs::get, jobs::cancel, jobs::log, jobs::job_events,
+        jobs::all_job_events,
+    ),
+    components(schemas(
+        problem::Problem, store::Project, store::Subject, store::Session, store::Asset, store::Job,
+        store::JobLogEntry, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
+        subjects::UpdateSubject, sessions::CreateSession, sessions::UpdateSession, assets::UpdateAsset,
+        jobs::SubmitJob, jobs::JobKindInfo, extract::Listing<store::Project>,
+    )),
+    tags(
+        (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),
+        (name = "assets", description = "Files of a session: CT volumes, videos, EM logs, calibrations, results."),
+        (name = "jobs", description = "Work done by the workers: submit, follow, cancel, read the log."),
+    )
+)]
+pub struct ApiDoc;
+
+/// The OpenAPI 3.1 document of this API, generated from the handlers.
+pub async fn document() -> Json<utoipa::openapi::OpenApi> {
+    Json(ApiDoc::openapi())
+}

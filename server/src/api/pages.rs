@@ -1,0 +1,44 @@
+//! The browser pages in `static/`, built into the binary so that `carina` runs from anywhere; with
+//! `static_dir` set they are read from disk instead, for development.
+
+use axum::extract::{Request, State};
+use axum::http::{header, StatusCode, Uri};
+use axum::response::{IntoResponse, Response};
+
+use super::problem::ApiError;
+use super::AppState;
+
+#[derive(rust_embed::RustEmbed)]
+#[folder = "../static"]
+struct Pages;
+
+pub async fn serve(State(state): State<AppState>, uri: Uri, _request: Request) -> Response {
+    let path = uri.path().trim_start_matches('/');
+    let path = if path.is_empty() || path.ends_with('/') {
+        format!("{path}index.html")
+    } else {
+        path.to_owned()
+    };
+    if path.split('/').any(|part| part == ".." || part.starts_with('.')) {
+        return ApiError::not_found(format!("no page at {}", uri.path())).into_response();
+    }
+    let content = match &state.config.static_dir {
+        Some(dir) => tokio::fs::read(dir.join(&path)).await.ok(),
+        None => Pages::get(&path).map(|f| f.data.into_owned()),
+    };
+    match content {
+        Some(bytes) => {
+            let mime = mime_guess::from_path(&path).first_or_octet_stream();
+            (
+                StatusCode::OK,
+                [
+                    (header::CONTENT_TYPE, mime.essence_str().to_owned()),
+                    (header::CACHE_CONTROL, "no-cache".to_owned()),
+                ],
+                bytes,
+            )
+                .into_response()
+        }
+        None => ApiError::not_found(format!("no page at {}", uri.path())).into_response(),
+    }
+}

@@ -1,0 +1,90 @@
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::Json;
+use serde::Deserialize;
+use utoipa::ToSchema;
+
+use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::problem::{ApiResult, Problem};
+use super::AppState;
+use crate::domain::{Description, Name, ProjectId};
+use crate::store::{NewProject, Project, ProjectPatch};
+
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateProject {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+}
+
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UpdateProject {
+    pub name: Option<String>,
+    pub description: Option<String>,
+}
+
+pub fn project_id(raw: &str) -> ApiResult<ProjectId> {
+    Ok(ProjectId::parse(raw)?)
+}
+
+/// Create a project.
+#[utoipa::path(post, path = "/api/v1/projects", tag = "lab", request_body = CreateProject,
+    responses((status = 201, body = Project), (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn create(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<CreateProject>,
+) -> ApiResult<(StatusCode, Json<Project>)> {
+    let new = NewProject {
+        name: Name::parse(&body.name)?,
+        description: Description::parse(&body.description)?,
+    };
+    Ok((StatusCode::CREATED, Json(state.meta.create_project(new).await?)))
+}
+
+/// List projects.
+#[utoipa::path(get, path = "/api/v1/projects", tag = "lab", params(ListQuery),
+    responses((status = 200, body = Listing<Project>)))]
+pub async fn list(
+    State(state): State<AppState>,
+    ApiQuery(query): ApiQuery<ListQuery>,
+) -> ApiResult<Json<Listing<Project>>> {
+    let page = query.page()?;
+    let items = state.meta.list_projects(&page).await?;
+    Ok(Json(Listing::from_page(items, &page, |p| p.id.clone())))
+}
+
+/// Get a project.
+#[utoipa::path(get, path = "/api/v1/projects/{id}", tag = "lab",
+    responses((status = 200, body = Project), (status = 404, body = Problem)))]
+pub async fn get(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<Json<Project>> {
+    Ok(Json(state.meta.get_project(project_id(&id)?).await?))
+}
+
+/// Rename or re-describe a project.
+#[utoipa::path(patch, path = "/api/v1/projects/{id}", tag = "lab", request_body = UpdateProject,
+    responses((status = 200, body = Project), (status = 404, body = Problem), (status = 409, body = Problem)))]
+pub async fn update(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    ApiJson(body): ApiJson<UpdateProject>,
+) -> ApiResult<Json<Project>> {
+    let patch = ProjectPatch {
+        name: body.name.as_deref().map(Name::parse).transpose()?,
+        description: body.description.as_deref().map(Description::parse).transpose()?,
+    };
+    Ok(Json(state.meta.update_project(project_id(&id)?, patch).await?))
+}
+
+/// Delete a project; with `cascade=true` also its subjects, sessions, assets and jobs.
+#[utoipa::path(delete, path = "/api/v1/projects/{id}", tag = "lab", params(DeleteQuery),
+    responses((status = 204), (status = 404, body = Problem), (status = 409, body = Problem)))]
+pub async fn delete(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    ApiQuery(query): ApiQuery<DeleteQuery>,
+) -> ApiResult<StatusCode> {
+    state.meta.delete_project(project_id(&id)?, query.cascade).await?;
+    Ok(StatusCode::NO_CONTENT)
+}

@@ -1,0 +1,21 @@
+use std::sync::Arc;
+
+use metrics_exporter_prometheus::PrometheusHandle;
+use tokio::sync::Notify;
+
+use crate::config::Config;
+use crate::jobs::JobRegistry;
+use crate::store::{BlobStore, JobQueue, MetadataStore};
+
+/// What every handler can reach.
+#[derive(Clone)]
+pub struct AppState {
+    pub meta: Arc<dyn MetadataStore>,
+    pub queue: Arc<dyn JobQueue>,
+    pub blobs: BlobStore,
+    pub registry: Arc<JobRegistry>,
+    pub config: Arc<Config>,
+    /// Wakes this process's idle workers when a job is submitted.
+    pub wake: Arc<Notify>,
+    pub metrics: PrometheusHandle,
+}

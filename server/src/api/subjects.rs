@@ -1,0 +1,95 @@
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::Json;
+use serde::Deserialize;
+use utoipa::ToSchema;
+
+use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::problem::{ApiResult, Problem};
+use super::projects::project_id;
+use super::AppState;
+use crate::domain::{Description, Label, SubjectId};
+use crate::store::{NewSubject, Subject, SubjectPatch};
+
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateSubject {
+    /// Pseudonymous code, unique within the project.
+    pub label: String,
+    #[serde(default)]
+    pub description: String,
+}
+
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UpdateSubject {
+    pub label: Option<String>,
+    pub description: Option<String>,
+}
+
+pub fn subject_id(raw: &str) -> ApiResult<SubjectId> {
+    Ok(SubjectId::parse(raw)?)
+}
+
+/// Add a subject to a project.
+#[utoipa::path(post, path = "/api/v1/projects/{id}/subjects", tag = "lab", request_body = CreateSubject,
+    responses((status = 201, body = Subject), (status = 404, body = Problem), (status = 409, body = Problem)))]
+pub async fn create(
+    State(state): State<AppState>,
+    ApiPath(project): ApiPath<String>,
+    ApiJson(body): ApiJson<CreateSubject>,
+) -> ApiResult<(StatusCode, Json<Subject>)> {
+    let new = NewSubject {
+        project_id: project_id(&project)?,
+        label: Label::parse(&body.label)?,
+        description: Description::parse(&body.description)?,
+    };
+    Ok((StatusCode::CREATED, Json(state.meta.create_subject(new).await?)))
+}
+
+/// List a project's subjects.
+#[utoipa::path(get, path = "/api/v1/projects/{id}/subjects", tag = "lab", params(ListQuery),
+    responses((status = 200, body = Listing<Subject>), (status = 404, body = Problem)))]
+pub async fn list(
+    State(state): State<AppState>,
+    ApiPath(project): ApiPath<String>,
+    ApiQuery(query): ApiQuery<ListQuery>,
+) -> ApiResult<Json<Listing<Subject>>> {
+    let page = query.page()?;
+    let items = state.meta.list_subjects(project_id(&project)?, &page).await?;
+    Ok(Json(Listing::from_page(items, &page, |s| s.id.clone())))
+}
+
+/// Get a subject.
+#[utoipa::path(get, path = "/api/v1/subjects/{id}", tag = "lab",
+    responses((status = 200, body = Subject), (status = 404, body = Problem)))]
+pub async fn get(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<Json<Subject>> {
+    Ok(Json(state.meta.get_subject(subject_id(&id)?).await?))
+}
+
+/// Relabel or re-describe a subject.
+#[utoipa::path(patch, path = "/api/v1/subjects/{id}", tag = "lab", request_body = UpdateSubject,
+    responses((status = 200, body = Subject), (status = 404, body = Problem), (status = 409, body = Problem)))]
+pub async fn update(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    ApiJson(body): ApiJson<UpdateSubject>,
+) -> ApiResult<Json<Subject>> {
+    let patch = SubjectPatch {
+        label: body.label.as_deref().map(Label::parse).transpose()?,
+        description: body.description.as_deref().map(Description::parse).transpose()?,
+    };
+    Ok(Json(state.meta.update_subject(subject_id(&id)?, patch).await?))
+}
+
+/// Delete a subject; with `cascade=true` also its sessions.
+#[utoipa::path(delete, path = "/api/v1/subjects/{id}", tag = "lab", params(DeleteQuery),
+    responses((status = 204), (status = 404, body = Problem), (status = 409, body = Problem)))]
+pub async fn delete(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    ApiQuery(query): ApiQuery<DeleteQuery>,
+) -> ApiResult<StatusCode> {
+    state.meta.delete_subject(subject_id(&id)?, query.cascade).await?;
+    Ok(StatusCode::NO_CONTENT)
+}

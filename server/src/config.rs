@@ -1,0 +1,266 @@
+//! Configuration: built-in defaults, then a TOML file, then `CARINA_*` environment variables, then the
+//! command line. The defaults need nothing: a data directory `./carina-data` holding an SQLite database and
+//! the blob store, bound to 127.0.0.1:8080.
+
+use std::fmt;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use figment::providers::{Env, Format, Serialized, Toml};
+use figment::Figment;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Where the embedded database and the local blob store live.
+    pub data_dir: PathBuf,
+    /// `sqlite://…` or `postgres://…`; empty means `sqlite://<data_dir>/carina.db`.
+    pub database_url: String,
+    /// Where file content goes: empty means `<data_dir>/blobs` on the local disk.
+    pub blob_dir: String,
+    pub bind: SocketAddr,
+    /// Worker threads for CPU-bound jobs; 0 means one per core.
+    pub workers: usize,
+    /// Largest accepted upload, in bytes.
+    pub max_upload_bytes: u64,
+    /// How long a claimed job stays a worker's without a heartbeat.
+    pub lease_seconds: f64,
+    /// How often a running job renews its lease and persists its progress.
+    pub heartbeat_seconds: f64,
+    /// How often an idle worker looks for queued jobs submitted by other processes.
+    pub poll_seconds: f64,
+    /// How many times a job is started before a lost lease fails it for good.
+    pub max_attempts: u32,
+    /// `human` or `json`.
+    pub log_format: LogFormat,
+    /// A `tracing` filter such as `info` or `carina=debug,tower_http=info`.
+    pub log_filter: String,
+    /// Serve the browser pages from this folder instead of the copy built into the binary (development).
+    pub static_dir: Option<PathBuf>,
+    /// Call `fsync` on blobs before an upload is acknowledged, so that a power cut loses nothing acknowledged.
+    pub fsync: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    Human,
+    Json,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            data_dir: PathBuf::from("./carina-data"),
+            database_url: String::new(),
+            blob_dir: String::new(),
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            workers: 0,
+            max_upload_bytes: 64 * 1024 * 1024 * 1024,
+            lease_seconds: 30.0,
+            heartbeat_seconds: 2.0,
+            poll_seconds: 1.0,
+            max_attempts: 3,
+            log_format: LogFormat::Human,
+            log_filter: "info".into(),
+            static_dir: None,
+            fsync: true,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("configuration: {0}")]
+    Figment(Box<figment::Error>),
+    #[error("configuration: {field}: {reason}")]
+    Invalid { field: &'static str, reason: String },
+}
+
+/// Values given on the command line; each overrides the file and the environment.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Overrides {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub data_dir: Option<PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub database_url: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bind: Option<SocketAddr>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub workers: Option<usize>,
+}
+
+impl Config {
+    /// Loads the layers in order. `file` is the `--config` path; without it `./carina.toml` is read if present.
+    pub fn load(file: Option<&Path>, overrides: &Overrides) -> Result<Self, ConfigError> {
+        let mut figment = Figment::from(Serialized::defaults(Config::default()));
+        match file {
+            Some(path) => {
+                if !path.exists() {
+                    return Err(ConfigError::Invalid {
+                        field: "--config",
+                        reason: format!("{} does not exist", path.display()),
+                    });
+                }
+                figment = figment.merge(Toml::file_exact(path));
+            }
+            None => figment = figment.merge(Toml::file("carina.toml")),
+        }
+        let config: Config = figment
+            .merge(Env::prefixed("CARINA_").ignore(&["CONFIG", "TEST_DATABASE_URL"]))
+            .merge(Serialized::defaults(overrides))
+            .extract()
+            .map_err(|e| ConfigError::Figment(Box::new(e)))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let invalid = |field, reason: &str| {
+            Err(ConfigError::Invalid {
+                field,
+                reason: reason.into(),
+            })
+        };
+        if !(self.lease_seconds > 0.0 && self.lease_seconds.is_finite()) {
+            return invalid("lease_seconds", "must be a positive number");
+        }
+        if !(self.heartbeat_seconds > 0.0 && self.heartbeat_seconds < self.lease_seconds) {
+            return invalid("heartbeat_seconds", "must be positive and shorter than lease_seconds");
+        }
+        if !(self.poll_seconds > 0.0 && self.poll_seconds.is_finite()) {
+            return invalid("poll_seconds", "must be a positive number");
+        }
+        if self.max_attempts == 0 {
+            return invalid("max_attempts", "must be at least 1");
+        }
+        let url = self.database_url();
+        if !(url.starts_with("sqlite:") || url.starts_with("postgres:") || url.starts_with("postgresql:")) {
+            return invalid("database_url", "must start with sqlite: or postgres:");
+        }
+        Ok(())
+    }
+
+    pub fn database_url(&self) -> String {
+        if self.database_url.is_empty() {
+            format!("sqlite://{}?mode=rwc", self.data_dir.join("carina.db").display())
+        } else {
+            self.database_url.clone()
+        }
+    }
+
+    pub fn blob_dir(&self) -> PathBuf {
+        if self.blob_dir.is_empty() {
+            self.data_dir.join("blobs")
+        } else {
+            PathBuf::from(&self.blob_dir)
+        }
+    }
+
+    pub fn worker_threads(&self) -> usize {
+        if self.workers == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            self.workers
+        }
+    }
+
+    pub fn lease(&self) -> Duration {
+        Duration::from_secs_f64(self.lease_seconds)
+    }
+    pub fn heartbeat(&self) -> Duration {
+        Duration::from_secs_f64(self.heartbeat_seconds)
+    }
+    pub fn poll(&self) -> Duration {
+        Duration::from_secs_f64(self.poll_seconds)
+    }
+}
+
+/// A database URL with its password replaced, fit for logs.
+pub fn redact_url(raw: &str) -> String {
+    match url::Url::parse(raw) {
+        Ok(mut url) if url.password().is_some() => {
+            let _ = url.set_password(Some("***"));
+            url.to_string()
+        }
+        Ok(url) => url.to_string(),
+        Err(_) => "<unparseable url>".into(),
+    }
+}
+
+impl fmt::Debug for Config {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Config")
+            .field("data_dir", &self.data_dir)
+            .field("database_url", &redact_url(&self.database_url()))
+            .field("blob_dir", &self.blob_dir())
+            .field("bind", &self.bind)
+            .field("workers", &self.worker_threads())
+            .field("max_upload_bytes", &self.max_upload_bytes)
+            .field("lease_seconds", &self.lease_seconds)
+            .field("heartbeat_seconds", &self.heartbeat_seconds)
+            .field("log_format", &self.log_format)
+            .finish_non_exhaustive()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn passwords_never_reach_the_logs() {
+        let shown = redact_url("postgres://carina:s3cret@db.lab:5432/carina");
+        assert!(!shown.contains("s3cret"), "{shown}");
+        assert!(shown.contains("carina:***@db.lab"));
+        let config = Config {
+            database_url: "postgres://u:hunter2@h/db".into(),
+            ..Config::default()
+        };
+        assert!(!format!("{config:?}").contains("hunter2"));
+    }
+
+    #[test]
+    fn defaults_need_nothing() {
+        let config = Config::default();
+        assert!(config.validate().is_ok());
+        assert!(config.database_url().starts_with("sqlite://./carina-data/carina.db"));
+        assert_eq!(config.blob_dir(), PathBuf::from("./carina-data/blobs"));
+        assert_eq!(config.bind.to_string(), "127.0.0.1:8080");
+        assert!(config.worker_threads() >= 1);
+    }
+
+    #[test]
+    fn file_then_environment_then_flags() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file("lab.toml", "bind = \"127.0.0.1:9000\"\nworkers = 3\nlease_seconds = 10\n")?;
+            jail.set_env("CARINA_WORKERS", "5");
+            let config = Config::load(Some(Path::new("lab.toml")), &Overrides::default()).unwrap();
+            assert_eq!(config.bind.port(), 9000);
+            assert_eq!(config.workers, 5);
+            assert_eq!(config.lease_seconds, 10.0);
+            let flags = Overrides {
+                workers: Some(7),
+                ..Overrides::default()
+            };
+            let config = Config::load(Some(Path::new("lab.toml")), &flags).unwrap();
+            assert_eq!(config.workers, 7);
+            Ok(())
+        });
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        figment::Jail::expect_with(|jail| {
+            jail.create_file("bad.toml", "heartbeat_seconds = 60\n")?;
+            let err = Config::load(Some(Path::new("bad.toml")), &Overrides::default()).unwrap_err();
+            assert!(err.to_string().contains("heartbeat_seconds"), "{err}");
+            jail.create_file("typo.toml", "wrokers = 2\n")?;
+            let err = Config::load(Some(Path::new("typo.toml")), &Overrides::default()).unwrap_err();
+            assert!(err.to_string().contains("wrokers"), "{err}");
+            Ok(())
+        });
+    }
+}

@@ -1,0 +1,41 @@
+//! The words of a lab's data: projects, subjects, sessions, assets and jobs, as validated types.
+//! Anything that reaches the store has passed through one of these constructors.
+
+mod asset;
+mod ids;
+mod job;
+mod text;
+
+pub use asset::{AssetKind, FileName, MediaType, Sha256};
+pub use ids::{AssetId, JobId, ProjectId, SessionId, SubjectId};
+pub use job::{JobKind, JobState};
+pub use text::{Description, Label, Name, UserName};
+
+/// Why a value was refused; `field` names what the client sent.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct Invalid {
+    pub field: &'static str,
+    pub reason: String,
+}
+
+impl Invalid {
+    pub fn new(field: &'static str, reason: impl Into<String>) -> Self {
+        Self {
+            field,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// Milliseconds since the Unix epoch, UTC: the one time representation both databases share.
+pub fn now_ms() -> i64 {
+    chrono::Utc::now().timestamp_millis()
+}
+
+/// RFC 3339 with millisecond precision, as the API shows times.
+pub fn rfc3339(ms: i64) -> String {
+    chrono::DateTime::from_timestamp_millis(ms)
+        .unwrap_or_default()
+        .to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+}

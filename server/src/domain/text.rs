@@ -1,0 +1,113 @@
+use serde::{Deserialize, Serialize};
+
+use super::Invalid;
+
+fn checked(field: &'static str, raw: &str, max_chars: usize) -> Result<String, Invalid> {
+    let value = raw.trim();
+    if value.is_empty() {
+        return Err(Invalid::new(field, "must not be empty"));
+    }
+    if value.chars().count() > max_chars {
+        return Err(Invalid::new(field, format!("must be at most {max_chars} characters")));
+    }
+    if value.chars().any(char::is_control) {
+        return Err(Invalid::new(field, "must not contain control characters"));
+    }
+    Ok(value.to_owned())
+}
+
+/// A project's display name, unique on the server.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Name(String);
+
+impl Name {
+    pub fn parse(raw: &str) -> Result<Self, Invalid> {
+        checked("name", raw, 200).map(Self)
+    }
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+/// A subject's or session's label: short, pseudonymous, and safe to put in a path or a file name.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Label(String);
+
+impl Label {
+    pub fn parse(raw: &str) -> Result<Self, Invalid> {
+        let value = checked("label", raw, 120)?;
+        if value.contains(['/', '\\']) || value == "." || value == ".." {
+            return Err(Invalid::new("label", "must not contain '/' or '\\' nor be '.' or '..'"));
+        }
+        Ok(Self(value))
+    }
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+/// Free text describing a record; may be empty.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Description(String);
+
+impl Description {
+    pub fn parse(raw: &str) -> Result<Self, Invalid> {
+        if raw.chars().count() > 10_000 {
+            return Err(Invalid::new("description", "must be at most 10000 characters"));
+        }
+        if raw.chars().any(|c| c.is_control() && c != '\n' && c != '\t' && c != '\r') {
+            return Err(Invalid::new("description", "must not contain control characters"));
+        }
+        Ok(Self(raw.to_owned()))
+    }
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+/// Who did something, as recorded beside uploads and jobs.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct UserName(String);
+
+impl UserName {
+    pub fn anonymous() -> Self {
+        Self("anonymous".into())
+    }
+    pub fn parse(raw: &str) -> Result<Self, Invalid> {
+        checked("user", raw, 120).map(Self)
+    }
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_trimmed_and_bounded() {
+        assert_eq!(Name::parse("  Phantom study ").unwrap().as_str(), "Phantom study");
+        assert_eq!(Name::parse("   ").unwrap_err().field, "name");
+        assert!(Name::parse(&"x".repeat(201)).is_err());
+        assert!(Name::parse("a\u{0}b").is_err());
+    }
+
+    #[test]
+    fn labels_cannot_escape_a_path() {
+        assert!(Label::parse("S-001").is_ok());
+        assert!(Label::parse("../S1").is_err());
+        assert!(Label::parse("..").is_err());
+        assert!(Label::parse("a\\b").is_err());
+    }
+
+    #[test]
+    fn descriptions_keep_newlines() {
+        assert!(Description::parse("line one\nline two").is_ok());
+        assert!(Description::parse("bell\u{7}").is_err());
+    }
+}

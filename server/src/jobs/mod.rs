@@ -1,0 +1,53 @@
+//! Jobs: the registry of kinds the server can run, the context a running job sees, and the pool of worker
+//! OS threads that claim jobs from the queue. CPU-bound work runs on those threads, never on the async runtime.
+
+mod context;
+mod runner;
+mod verify_assets;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+pub use context::{BlobReader, JobContext, JobError};
+pub use runner::{WorkerPool, WorkerSettings};
+
+use crate::domain::Invalid;
+use crate::store::Asset;
+
+/// One kind of job. `run` is called on a worker thread and may block; it must call
+/// [`JobContext::checkpoint`] often enough (well under a second apart) that cancellation is prompt.
+pub trait JobHandler: Send + Sync {
+    fn kind(&self) -> &'static str;
+    /// One sentence for the API's list of kinds.
+    fn description(&self) -> &'static str;
+    /// Checks parameters and inputs when the job is submitted, so a bad request never reaches a worker.
+    fn validate(&self, parameters: &serde_json::Value, inputs: &[Asset]) -> Result<(), Invalid>;
+    /// Does the work; the value returned becomes the job's `result`.
+    fn run(&self, ctx: &mut JobContext) -> Result<serde_json::Value, JobError>;
+}
+
+#[derive(Clone, Default)]
+pub struct JobRegistry {
+    handlers: BTreeMap<&'static str, Arc<dyn JobHandler>>,
+}
+
+impl JobRegistry {
+    /// Every kind this build of carina can run.
+    pub fn builtin() -> Self {
+        let mut registry = Self::default();
+        registry.register(Arc::new(verify_assets::VerifyAssets));
+        registry
+    }
+
+    pub fn register(&mut self, handler: Arc<dyn JobHandler>) {
+        self.handlers.insert(handler.kind(), handler);
+    }
+
+    pub fn get(&self, kind: &str) -> Option<Arc<dyn JobHandler>> {
+        self.handlers.get(kind).cloned()
+    }
+
+    pub fn kinds(&self) -> impl Iterator<Item = &Arc<dyn JobHandler>> {
+        self.handlers.values()
+    }
+}

@@ -1,0 +1,250 @@
+use std::panic::AssertUnwindSafe;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use tokio::runtime::Handle;
+use tokio::sync::Notify;
+
+use super::context::Signals;
+use super::{JobContext, JobError, JobRegistry};
+use crate::store::{BlobStore, Finish, Heartbeat, Job, JobQueue, Lease};
+
+#[derive(Debug, Clone)]
+pub struct WorkerSettings {
+    pub threads: usize,
+    pub lease: Duration,
+    pub heartbeat: Duration,
+    pub poll: Duration,
+}
+
+/// Worker OS threads that claim jobs, run them, and end each attempt through the fenced `finish`.
+pub struct WorkerPool {
+    threads: Vec<JoinHandle<()>>,
+    shutdown: Arc<AtomicBool>,
+    wake: Arc<Notify>,
+}
+
+struct Worker {
+    owner: String,
+    runtime: Handle,
+    queue: Arc<dyn JobQueue>,
+    blobs: BlobStore,
+    registry: Arc<JobRegistry>,
+    settings: WorkerSettings,
+    shutdown: Arc<AtomicBool>,
+    wake: Arc<Notify>,
+}
+
+impl WorkerPool {
+    pub fn start(
+        runtime: Handle,
+        queue: Arc<dyn JobQueue>,
+        blobs: BlobStore,
+        registry: Arc<JobRegistry>,
+        settings: WorkerSettings,
+        wake: Arc<Notify>,
+    ) -> std::io::Result<Self> {
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let process = format!("{}-{}", std::process::id(), &uuid::Uuid::now_v7().simple().to_string()[20..]);
+        let mut threads = Vec::with_capacity(settings.threads);
+        for index in 0..settings.threads {
+            let worker = Worker {
+                owner: format!("worker-{process}-{index}"),
+                runtime: runtime.clone(),
+                queue: queue.clone(),
+                blobs: blobs.clone(),
+                registry: registry.clone(),
+                settings: settings.clone(),
+                shutdown: shutdown.clone(),
+                wake: wake.clone(),
+            };
+            threads.push(
+                std::thread::Builder::new()
+                    .name(format!("carina-worker-{index}"))
+                    .spawn(move || worker.run())?,
+            );
+        }
+        tracing::info!(threads = settings.threads, "job workers started");
+        Ok(Self {
+            threads,
+            shutdown,
+            wake,
+        })
+    }
+
+    /// Stops claiming; running jobs stop at their next checkpoint and go back to the queue.
+    pub fn stop(&self) {
+        self.shutdown.store(true, Ordering::SeqCst);
+        self.wake.notify_waiters();
+    }
+
+    /// Stops and waits for every thread to end.
+    pub fn join(mut self) {
+        self.stop();
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for WorkerPool {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+impl Worker {
+    fn run(self) {
+        let lease_ms = self.settings.lease.as_millis() as i64;
+        while !self.shutdown.load(Ordering::SeqCst) {
+            let notified = self.wake.notified();
+            match self.runtime.block_on(self.queue.claim(&self.owner, lease_ms)) {
+                Ok(Some((lease, job))) => self.run_attempt(lease, job),
+                Ok(None) => {
+                    let _ = self
+                        .runtime
+                        .block_on(async { tokio::time::timeout(self.settings.poll, notified).await });
+                }
+                Err(e) => {
+                    tracing::warn!(worker = %self.owner, "could not claim a job: {e}");
+                    std::thread::sleep(self.settings.poll);
+                }
+            }
+        }
+    }
+
+    fn run_attempt(&self, lease: Lease, job: Job) {
+        let signals = Arc::new(Signals::default());
+        let heartbeat = self.runtime.spawn(heartbeat(
+            self.queue.clone(),
+            lease.clone(),
+            signals.clone(),
+            self.settings.clone(),
+        ));
+        let finish = self.execute(&lease, job, &signals);
+        heartbeat.abort();
+        let lost = signals.lease_lost.load(Ordering::SeqCst);
+        let finish = match finish {
+            Some(f) if !lost => f,
+            _ => {
+                tracing::warn!(job = %lease.job_id, attempt = lease.attempt, "lease lost: result discarded");
+                return;
+            }
+        };
+        let outcome = match &finish {
+            Finish::Succeeded { .. } => "succeeded",
+            Finish::Failed { .. } => "failed",
+            Finish::Cancelled => "cancelled",
+            Finish::Released => "released",
+        };
+        match self.runtime.block_on(self.queue.finish(&lease, finish)) {
+            Ok(true) => {
+                metrics::counter!("carina_jobs_finished_total", "outcome" => outcome).increment(1);
+                tracing::info!(job = %lease.job_id, attempt = lease.attempt, outcome, "job attempt ended");
+            }
+            Ok(false) => {
+                tracing::warn!(job = %lease.job_id, attempt = lease.attempt, "a newer attempt owns the job: result discarded")
+            }
+            Err(e) => tracing::error!(job = %lease.job_id, "could not record the end of the job: {e}"),
+        }
+    }
+
+    /// Runs the handler; `None` means the attempt was interrupted with nothing to record.
+    fn execute(&self, lease: &Lease, job: Job, signals: &Arc<Signals>) -> Option<Finish> {
+        let Some(handler) = self.registry.get(&job.kind) else {
+            return Some(Finish::Failed {
+                error: format!("this server cannot run jobs of kind {:?}", job.kind),
+            });
+        };
+        let inputs = match self.runtime.block_on(self.queue.job_inputs(lease.job_id)) {
+            Ok(inputs) => inputs,
+            Err(e) => {
+                return Some(Finish::Failed {
+                    error: format!("could not read the job's inputs: {e}"),
+                })
+            }
+        };
+        let mut ctx = JobContext {
+            runtime: self.runtime.clone(),
+            queue: self.queue.clone(),
+            blobs: self.blobs.clone(),
+            lease: lease.clone(),
+            signals: signals.clone(),
+            shutdown: self.shutdown.clone(),
+            outputs: Vec::new(),
+            job,
+            inputs,
+        };
+        ctx.log("info", format!("attempt {} started on {}", lease.attempt, self.owner));
+        let ran = std::panic::catch_unwind(AssertUnwindSafe(|| handler.run(&mut ctx)));
+        Some(match ran {
+            Ok(Ok(result)) => {
+                ctx.log("info", "finished");
+                Finish::Succeeded {
+                    result,
+                    outputs: std::mem::take(&mut ctx.outputs),
+                }
+            }
+            Ok(Err(JobError::Cancelled)) => {
+                ctx.log("info", "cancelled on request");
+                Finish::Cancelled
+            }
+            Ok(Err(JobError::Interrupted)) => {
+                if signals.lease_lost.load(Ordering::SeqCst) {
+                    return None;
+                }
+                ctx.log("warn", "interrupted by shutdown; the job goes back to the queue");
+                Finish::Released
+            }
+            Ok(Err(JobError::Failed(error))) => {
+                ctx.log("error", &error);
+                Finish::Failed { error }
+            }
+            Err(panic) => {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "unknown panic".into());
+                let error = format!("internal error in the {} job: {what}", handler.kind());
+                ctx.log("error", &error);
+                Finish::Failed { error }
+            }
+        })
+    }
+}
+
+/// Renews the lease and persists progress until aborted; marks the lease lost if another worker took the job
+/// or the store stayed unreachable for longer than the lease.
+async fn heartbeat(queue: Arc<dyn JobQueue>, lease: Lease, signals: Arc<Signals>, settings: WorkerSettings) {
+    let lease_ms = settings.lease.as_millis() as i64;
+    let mut last_renewal = tokio::time::Instant::now();
+    let mut ticker = tokio::time::interval(settings.heartbeat);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    ticker.tick().await;
+    loop {
+        ticker.tick().await;
+        match queue
+            .heartbeat(&lease, lease_ms, signals.progress(), &signals.stage())
+            .await
+        {
+            Ok(Heartbeat::Held { cancel_requested }) => {
+                last_renewal = tokio::time::Instant::now();
+                signals.cancel_requested.store(cancel_requested, Ordering::SeqCst);
+            }
+            Ok(Heartbeat::Lost) => {
+                signals.lease_lost.store(true, Ordering::SeqCst);
+                return;
+            }
+            Err(e) => {
+                tracing::warn!(job = %lease.job_id, "heartbeat failed: {e}");
+                if last_renewal.elapsed() >= settings.lease {
+                    signals.lease_lost.store(true, Ordering::SeqCst);
+                    return;
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,211 @@
+//! The store: metadata in SQL (SQLite embedded, or PostgreSQL), file content in a content-addressed blob store.
+//! Handlers and workers see the metadata only through the [`MetadataStore`] and [`JobQueue`] traits.
+
+mod blob;
+mod records;
+mod sql;
+
+use async_trait::async_trait;
+
+pub use blob::{BlobError, BlobStore, StoredBlob};
+pub use records::{Asset, Job, JobLogEntry, Project, Session, Subject};
+pub use sql::{Backend, SqlStore};
+
+use crate::domain::{
+    AssetId, AssetKind, Description, FileName, JobId, JobKind, JobState, Label, MediaType, Name,
+    ProjectId, SessionId, Sha256, SubjectId, UserName,
+};
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{entity} {id} does not exist")]
+    NotFound { entity: &'static str, id: String },
+    #[error("{0}")]
+    Conflict(String),
+    #[error("database: {0}")]
+    Database(#[from] sqlx::Error),
+    #[error("migration: {0}")]
+    Migration(#[from] sqlx::migrate::MigrateError),
+    #[error("stored row is corrupt: {0}")]
+    Corrupt(String),
+}
+
+pub type StoreResult<T> = Result<T, StoreError>;
+
+/// Keyset pagination: items come in id order (ids are time-ordered), `after` is the last id of the previous page.
+#[derive(Debug, Clone)]
+pub struct Page {
+    pub limit: u32,
+    pub after: Option<String>,
+}
+
+impl Page {
+    pub const MAX_LIMIT: u32 = 500;
+    pub fn first(limit: u32) -> Self {
+        Self { limit, after: None }
+    }
+}
+
+pub struct NewProject {
+    pub name: Name,
+    pub description: Description,
+}
+
+#[derive(Default)]
+pub struct ProjectPatch {
+    pub name: Option<Name>,
+    pub description: Option<Description>,
+}
+
+pub struct NewSubject {
+    pub project_id: ProjectId,
+    pub label: Label,
+    pub description: Description,
+}
+
+#[derive(Default)]
+pub struct SubjectPatch {
+    pub label: Option<Label>,
+    pub description: Option<Description>,
+}
+
+pub struct NewSession {
+    pub subject_id: SubjectId,
+    pub label: Label,
+    pub acquired_on: Option<chrono::NaiveDate>,
+    pub description: Description,
+}
+
+#[derive(Default)]
+pub struct SessionPatch {
+    pub label: Option<Label>,
+    pub acquired_on: Option<Option<chrono::NaiveDate>>,
+    pub description: Option<Description>,
+}
+
+#[derive(Debug, Clone)]
+pub struct NewAsset {
+    pub id: AssetId,
+    pub session_id: SessionId,
+    pub kind: AssetKind,
+    pub file_name: FileName,
+    pub media_type: MediaType,
+    pub blob: StoredBlob,
+    pub created_by: UserName,
+    pub metadata: serde_json::Value,
+}
+
+pub struct NewJob {
+    pub session_id: SessionId,
+    pub kind: JobKind,
+    pub parameters: serde_json::Value,
+    pub inputs: Vec<AssetId>,
+    pub created_by: UserName,
+    pub max_attempts: u32,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct JobFilter {
+    pub session_id: Option<SessionId>,
+    pub state: Option<JobState>,
+}
+
+/// A job a worker holds: the fence (`id`, `attempt`, `owner`) guards every write it makes.
+#[derive(Debug, Clone)]
+pub struct Lease {
+    pub job_id: JobId,
+    pub attempt: i64,
+    pub owner: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Heartbeat {
+    Held { cancel_requested: bool },
+    Lost,
+}
+
+/// How a worker ends an attempt; each is refused if the lease is no longer this worker's.
+pub enum Finish {
+    Succeeded {
+        result: serde_json::Value,
+        outputs: Vec<NewAsset>,
+    },
+    Failed {
+        error: String,
+    },
+    Cancelled,
+    /// Put back in the queue (the worker is shutting down); the next claim starts a new attempt.
+    Released,
+}
+
+#[async_trait]
+pub trait MetadataStore: Send + Sync {
+    async fn ping(&self) -> StoreResult<()>;
+
+    async fn create_project(&self, new: NewProject) -> StoreResult<Project>;
+    async fn list_projects(&self, page: &Page) -> StoreResult<Vec<Project>>;
+    async fn get_project(&self, id: ProjectId) -> StoreResult<Project>;
+    async fn update_project(&self, id: ProjectId, patch: ProjectPatch) -> StoreResult<Project>;
+    /// Without `cascade`, refuses a project that still has subjects.
+    async fn delete_project(&self, id: ProjectId, cascade: bool) -> StoreResult<()>;
+
+    async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject>;
+    async fn list_subjects(&self, project: ProjectId, page: &Page) -> StoreResult<Vec<Subject>>;
+    async fn get_subject(&self, id: SubjectId) -> StoreResult<Subject>;
+    async fn update_subject(&self, id: SubjectId, patch: SubjectPatch) -> StoreResult<Subject>;
+    async fn delete_subject(&self, id: SubjectId, cascade: bool) -> StoreResult<()>;
+
+    async fn create_session(&self, new: NewSession) -> StoreResult<Session>;
+    async fn list_sessions(&self, subject: SubjectId, page: &Page) -> StoreResult<Vec<Session>>;
+    async fn get_session(&self, id: SessionId) -> StoreResult<Session>;
+    async fn update_session(&self, id: SessionId, patch: SessionPatch) -> StoreResult<Session>;
+    async fn delete_session(&self, id: SessionId, cascade: bool) -> StoreResult<()>;
+
+    async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset>;
+    async fn list_assets(
+        &self,
+        session: SessionId,
+        kind: Option<AssetKind>,
+        page: &Page,
+    ) -> StoreResult<Vec<Asset>>;
+    async fn get_asset(&self, id: AssetId) -> StoreResult<Asset>;
+    async fn update_asset_metadata(
+        &self,
+        id: AssetId,
+        metadata: serde_json::Value,
+    ) -> StoreResult<Asset>;
+    async fn delete_asset(&self, id: AssetId) -> StoreResult<()>;
+    /// Whether any asset still points at this blob; unreferenced blobs are collected.
+    async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool>;
+}
+
+#[async_trait]
+pub trait JobQueue: Send + Sync {
+    async fn submit(&self, new: NewJob) -> StoreResult<Job>;
+    async fn get_job(&self, id: JobId) -> StoreResult<Job>;
+    async fn list_jobs(&self, filter: &JobFilter, page: &Page) -> StoreResult<Vec<Job>>;
+    /// Jobs changed after `since` (ms), oldest change first: what progress streams send.
+    async fn jobs_changed_since(&self, since: i64, limit: u32) -> StoreResult<Vec<Job>>;
+    /// A queued job is cancelled at once; a running one is asked to stop at its next checkpoint.
+    async fn request_cancel(&self, id: JobId) -> StoreResult<Job>;
+
+    /// Takes the oldest runnable job: queued, or running under a lease that expired (its worker died),
+    /// which starts a new attempt. Jobs whose lease expired on their last allowed attempt are failed first.
+    async fn claim(&self, owner: &str, lease_ms: i64) -> StoreResult<Option<(Lease, Job)>>;
+    /// Renews the lease and persists progress; tells the worker if cancellation was asked or the lease lost.
+    async fn heartbeat(
+        &self,
+        lease: &Lease,
+        lease_ms: i64,
+        progress: f64,
+        stage: &str,
+    ) -> StoreResult<Heartbeat>;
+    /// Ends the attempt. Returns false, and changes nothing, if the lease is no longer this worker's.
+    async fn finish(&self, lease: &Lease, finish: Finish) -> StoreResult<bool>;
+
+    async fn append_log(&self, job: JobId, attempt: i64, level: &str, message: &str) -> StoreResult<()>;
+    async fn read_log(&self, job: JobId, after: i64, limit: u32) -> StoreResult<Vec<JobLogEntry>>;
+    async fn job_inputs(&self, job: JobId) -> StoreResult<Vec<Asset>>;
+    /// Number of jobs in each state, for metrics.
+    async fn count_by_state(&self) -> StoreResult<Vec<(JobState, i64)>>;
+}
