@@ -36,7 +36,12 @@ pub async fn open_stores(config: &Config) -> anyhow::Result<(Arc<SqlStore>, Blob
     if url.starts_with("sqlite:") {
         tokio::fs::create_dir_all(&config.data_dir)
             .await
-            .with_context(|| format!("cannot create the data directory {}", config.data_dir.display()))?;
+            .with_context(|| {
+                format!(
+                    "cannot create the data directory {}",
+                    config.data_dir.display()
+                )
+            })?;
     }
     let connections = (config.worker_threads() as u32 + 8).max(10);
     let store = SqlStore::connect(&url, connections)
@@ -55,7 +60,10 @@ impl Application {
         let (store, blobs) = open_stores(&config).await?;
         if role == Role::Server {
             // Only the API accepts uploads, so it sweeps what crashed uploads left before taking new ones.
-            let swept = blobs.sweep_staging().await.context("cannot clear unfinished uploads")?;
+            let swept = blobs
+                .sweep_staging()
+                .await
+                .context("cannot clear unfinished uploads")?;
             if swept > 0 {
                 tracing::info!(swept, "removed unfinished uploads left by an earlier crash");
             }
@@ -116,7 +124,10 @@ impl Application {
 
     /// Serves until `shutdown` resolves, then stops the workers (their jobs go back to the queue) and closes
     /// the database.
-    pub async fn run_until(self, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    pub async fn run_until(
+        self,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<()> {
         let Self {
             state,
             store,
@@ -171,7 +182,8 @@ pub async fn collect_garbage(
     blobs: &BlobStore,
     grace: std::time::Duration,
 ) -> anyhow::Result<usize> {
-    let cutoff = chrono::Utc::now() - chrono::Duration::from_std(grace).unwrap_or(chrono::Duration::zero());
+    let cutoff =
+        chrono::Utc::now() - chrono::Duration::from_std(grace).unwrap_or(chrono::Duration::zero());
     let mut removed = 0;
     for (sha256, modified) in blobs.list_blobs().await? {
         if modified < cutoff && !meta.blob_is_referenced(&sha256).await? {

@@ -9,7 +9,11 @@ use crate::app::{open_stores, shutdown_signal, Application, Role};
 use crate::config::{Config, Overrides};
 
 #[derive(Debug, Parser)]
-#[command(name = "carina", version, about = "Respiratory-motion-aware bronchoscope tracking and its expert review")]
+#[command(
+    name = "carina",
+    version,
+    about = "Respiratory-motion-aware bronchoscope tracking and its expert review"
+)]
 pub struct Cli {
     /// TOML configuration file (default: ./carina.toml if present). CARINA_* variables override it.
     #[arg(long, global = true, env = "CARINA_CONFIG")]
@@ -74,7 +78,10 @@ pub fn run() -> anyhow::Result<()> {
             }
             Command::Migrate => {
                 let (store, _) = open_stores(&config).await?;
-                println!("database is at the latest schema ({})", store.backend().name());
+                println!(
+                    "database is at the latest schema ({})",
+                    store.backend().name()
+                );
                 store.close().await;
                 Ok(())
             }

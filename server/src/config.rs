@@ -128,7 +128,10 @@ impl Config {
             return invalid("lease_seconds", "must be a positive number");
         }
         if !(self.heartbeat_seconds > 0.0 && self.heartbeat_seconds < self.lease_seconds) {
-            return invalid("heartbeat_seconds", "must be positive and shorter than lease_seconds");
+            return invalid(
+                "heartbeat_seconds",
+                "must be positive and shorter than lease_seconds",
+            );
         }
         if !(self.poll_seconds > 0.0 && self.poll_seconds.is_finite()) {
             return invalid("poll_seconds", "must be a positive number");
@@ -137,7 +140,10 @@ impl Config {
             return invalid("max_attempts", "must be at least 1");
         }
         let url = self.database_url();
-        if !(url.starts_with("sqlite:") || url.starts_with("postgres:") || url.starts_with("postgresql:")) {
+        if !(url.starts_with("sqlite:")
+            || url.starts_with("postgres:")
+            || url.starts_with("postgresql:"))
+        {
             return invalid("database_url", "must start with sqlite: or postgres:");
         }
         Ok(())
@@ -145,7 +151,10 @@ impl Config {
 
     pub fn database_url(&self) -> String {
         if self.database_url.is_empty() {
-            format!("sqlite://{}?mode=rwc", self.data_dir.join("carina.db").display())
+            format!(
+                "sqlite://{}?mode=rwc",
+                self.data_dir.join("carina.db").display()
+            )
         } else {
             self.database_url.clone()
         }
@@ -207,6 +216,8 @@ impl fmt::Debug for Config {
 }
 
 #[cfg(test)]
+// figment's Jail API returns its own (large) error type; that is its signature, not ours.
+#[allow(clippy::result_large_err)]
 mod tests {
     use super::*;
 
@@ -226,7 +237,9 @@ mod tests {
     fn defaults_need_nothing() {
         let config = Config::default();
         assert!(config.validate().is_ok());
-        assert!(config.database_url().starts_with("sqlite://./carina-data/carina.db"));
+        assert!(config
+            .database_url()
+            .starts_with("sqlite://./carina-data/carina.db"));
         assert_eq!(config.blob_dir(), PathBuf::from("./carina-data/blobs"));
         assert_eq!(config.bind.to_string(), "127.0.0.1:8080");
         assert!(config.worker_threads() >= 1);
@@ -235,7 +248,10 @@ mod tests {
     #[test]
     fn file_then_environment_then_flags() {
         figment::Jail::expect_with(|jail| {
-            jail.create_file("lab.toml", "bind = \"127.0.0.1:9000\"\nworkers = 3\nlease_seconds = 10\n")?;
+            jail.create_file(
+                "lab.toml",
+                "bind = \"127.0.0.1:9000\"\nworkers = 3\nlease_seconds = 10\n",
+            )?;
             jail.set_env("CARINA_WORKERS", "5");
             let config = Config::load(Some(Path::new("lab.toml")), &Overrides::default()).unwrap();
             assert_eq!(config.bind.port(), 9000);
@@ -258,7 +274,8 @@ mod tests {
             let err = Config::load(Some(Path::new("bad.toml")), &Overrides::default()).unwrap_err();
             assert!(err.to_string().contains("heartbeat_seconds"), "{err}");
             jail.create_file("typo.toml", "wrokers = 2\n")?;
-            let err = Config::load(Some(Path::new("typo.toml")), &Overrides::default()).unwrap_err();
+            let err =
+                Config::load(Some(Path::new("typo.toml")), &Overrides::default()).unwrap_err();
             assert!(err.to_string().contains("wrokers"), "{err}");
             Ok(())
         });

@@ -88,12 +88,19 @@ pub async fn upload(
     let raw_name = query
         .file_name
         .or_else(|| disposition_file_name(&headers))
-        .ok_or_else(|| Invalid::new("file_name", "give the file name as ?file_name= or in Content-Disposition"))?;
+        .ok_or_else(|| {
+            Invalid::new(
+                "file_name",
+                "give the file name as ?file_name= or in Content-Disposition",
+            )
+        })?;
     let file_name = FileName::parse(&raw_name)?;
     let media_type = match headers.get(header::CONTENT_TYPE) {
         None => MediaType::octet_stream(),
         Some(v) => {
-            let text = v.to_str().map_err(|_| Invalid::new("content-type", "must be ASCII"))?;
+            let text = v
+                .to_str()
+                .map_err(|_| Invalid::new("content-type", "must be ASCII"))?;
             if text.starts_with("multipart/form-data") {
                 return Err(ApiError::new(
                     StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -149,7 +156,11 @@ pub async fn list(
         cursor: query.cursor,
     }
     .page()?;
-    let kind = query.kind.as_deref().map(str::parse::<AssetKind>).transpose()?;
+    let kind = query
+        .kind
+        .as_deref()
+        .map(str::parse::<AssetKind>)
+        .transpose()?;
     let items = state
         .meta
         .list_assets(session_id(&session)?, kind, &page)
@@ -160,7 +171,10 @@ pub async fn list(
 /// Get an asset's record.
 #[utoipa::path(get, path = "/api/v1/assets/{id}", tag = "assets",
     responses((status = 200, body = Asset), (status = 404, body = Problem)))]
-pub async fn get(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<Json<Asset>> {
+pub async fn get(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Asset>> {
     Ok(Json(state.meta.get_asset(asset_id(&id)?).await?))
 }
 
@@ -186,7 +200,10 @@ pub async fn update(
 /// Delete an asset. Its content is removed by garbage collection once no asset refers to it.
 #[utoipa::path(delete, path = "/api/v1/assets/{id}", tag = "assets",
     responses((status = 204), (status = 404, body = Problem)))]
-pub async fn delete(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<StatusCode> {
+pub async fn delete(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<StatusCode> {
     state.meta.delete_asset(asset_id(&id)?).await?;
     Ok(StatusCode::NO_CONTENT)
 }
@@ -233,11 +250,19 @@ fn parse_range(header: Option<&str>, size: u64) -> RangeRequest {
 fn content_disposition(file_name: &str) -> HeaderValue {
     let ascii: String = file_name
         .chars()
-        .map(|c| if c.is_ascii_graphic() && c != '"' && c != '\\' || c == ' ' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_graphic() && c != '"' && c != '\\' || c == ' ' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     let encoded = utf8_percent_encode(file_name, NON_ALPHANUMERIC);
-    HeaderValue::from_str(&format!("attachment; filename=\"{ascii}\"; filename*=UTF-8''{encoded}"))
-        .unwrap_or_else(|_| HeaderValue::from_static("attachment"))
+    HeaderValue::from_str(&format!(
+        "attachment; filename=\"{ascii}\"; filename*=UTF-8''{encoded}"
+    ))
+    .unwrap_or_else(|_| HeaderValue::from_static("attachment"))
 }
 
 /// Download an asset's content. Supports `Range` (one range), `If-None-Match` and `If-Range`; the ETag is
@@ -254,7 +279,11 @@ pub async fn content(
     let sha256 = crate::domain::Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
     let size = asset.size_bytes as u64;
     let etag = format!("\"{}\"", asset.sha256);
-    let etag_matches = |value: &str| value.split(',').any(|t| t.trim() == etag || t.trim() == "*");
+    let etag_matches = |value: &str| {
+        value
+            .split(',')
+            .any(|t| t.trim() == etag || t.trim() == "*")
+    };
 
     let mut response_headers = HeaderMap::new();
     let etag_value = HeaderValue::from_str(&etag).map_err(ApiError::internal)?;
@@ -265,7 +294,10 @@ pub async fn content(
         HeaderValue::from_static("private, max-age=31536000, immutable"),
     );
 
-    if let Some(inm) = headers.get(header::IF_NONE_MATCH).and_then(|v| v.to_str().ok()) {
+    if let Some(inm) = headers
+        .get(header::IF_NONE_MATCH)
+        .and_then(|v| v.to_str().ok())
+    {
         if etag_matches(inm) {
             return Ok((StatusCode::NOT_MODIFIED, response_headers).into_response());
         }
@@ -284,14 +316,20 @@ pub async fn content(
     let media_type = HeaderValue::from_str(&asset.media_type)
         .unwrap_or_else(|_| HeaderValue::from_static("application/octet-stream"));
     response_headers.insert(header::CONTENT_TYPE, media_type);
-    response_headers.insert(header::CONTENT_DISPOSITION, content_disposition(&asset.file_name));
+    response_headers.insert(
+        header::CONTENT_DISPOSITION,
+        content_disposition(&asset.file_name),
+    );
 
     let (status, range) = match range {
         RangeRequest::Unsatisfiable => {
             return Err(ApiError::new(
                 StatusCode::RANGE_NOT_SATISFIABLE,
                 "range_not_satisfiable",
-                format!("the range {:?} lies outside the {size} bytes of the asset", range_header.unwrap_or("")),
+                format!(
+                    "the range {:?} lies outside the {size} bytes of the asset",
+                    range_header.unwrap_or("")
+                ),
             )
             .with_header(
                 header::CONTENT_RANGE,
@@ -308,7 +346,10 @@ pub async fn content(
             (StatusCode::PARTIAL_CONTENT, r)
         }
     };
-    response_headers.insert(header::CONTENT_LENGTH, HeaderValue::from(range.end - range.start));
+    response_headers.insert(
+        header::CONTENT_LENGTH,
+        HeaderValue::from(range.end - range.start),
+    );
     let stream = if range.is_empty() {
         None
     } else {
@@ -346,14 +387,23 @@ mod tests {
     fn content_disposition_is_safe_and_keeps_unicode() {
         let v = content_disposition("Thorax \"CT\" ü.nii.gz");
         let s = v.to_str().unwrap();
-        assert!(s.starts_with("attachment; filename=\"Thorax _CT_ _.nii.gz\""), "{s}");
-        assert!(s.contains("filename*=UTF-8''Thorax%20%22CT%22%20%C3%BC%2Enii%2Egz"), "{s}");
+        assert!(
+            s.starts_with("attachment; filename=\"Thorax _CT_ _.nii.gz\""),
+            "{s}"
+        );
+        assert!(
+            s.contains("filename*=UTF-8''Thorax%20%22CT%22%20%C3%BC%2Enii%2Egz"),
+            "{s}"
+        );
     }
 
     #[test]
     fn disposition_names_are_read() {
         let mut h = HeaderMap::new();
-        h.insert(header::CONTENT_DISPOSITION, HeaderValue::from_static("attachment; filename=\"a b.dcm\""));
+        h.insert(
+            header::CONTENT_DISPOSITION,
+            HeaderValue::from_static("attachment; filename=\"a b.dcm\""),
+        );
         assert_eq!(disposition_file_name(&h).as_deref(), Some("a b.dcm"));
         h.insert(
             header::CONTENT_DISPOSITION,

@@ -79,7 +79,10 @@ impl<S: Send + Sync> FromRequestParts<S> for Actor {
             None => Ok(Self(UserName::anonymous())),
             Some(value) => {
                 let text = value.to_str().map_err(|_| {
-                    ApiError::from(crate::domain::Invalid::new("x-carina-user", "must be visible ASCII"))
+                    ApiError::from(crate::domain::Invalid::new(
+                        "x-carina-user",
+                        "must be visible ASCII",
+                    ))
                 })?;
                 Ok(Self(UserName::parse(text).map_err(|mut e| {
                     e.field = "x-carina-user";

@@ -105,7 +105,11 @@ pub async fn submit(
         let known: Vec<_> = state.registry.kinds().map(|h| h.kind()).collect();
         ApiError::from(Invalid::new(
             "kind",
-            format!("this server cannot run {:?}; it runs {}", kind.as_str(), known.join(", ")),
+            format!(
+                "this server cannot run {:?}; it runs {}",
+                kind.as_str(),
+                known.join(", ")
+            ),
         ))
     })?;
     let mut inputs = Vec::with_capacity(body.inputs.len());
@@ -145,7 +149,11 @@ pub async fn list(
     .page()?;
     let filter = JobFilter {
         session_id: query.session_id.as_deref().map(session_id).transpose()?,
-        state: query.state.as_deref().map(str::parse::<JobState>).transpose()?,
+        state: query
+            .state
+            .as_deref()
+            .map(str::parse::<JobState>)
+            .transpose()?,
     };
     let items = state.queue.list_jobs(&filter, &page).await?;
     Ok(Json(Listing::from_page(items, &page, |j| j.id.clone())))
@@ -154,7 +162,10 @@ pub async fn list(
 /// Get a job: state, progress, stage, attempt, timings, inputs and result assets.
 #[utoipa::path(get, path = "/api/v1/jobs/{id}", tag = "jobs",
     responses((status = 200, body = Job), (status = 404, body = Problem)))]
-pub async fn get(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<Json<Job>> {
+pub async fn get(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Job>> {
     Ok(Json(state.queue.get_job(job_id(&id)?).await?))
 }
 
@@ -170,7 +181,10 @@ pub async fn cancel(
     if job.state.is_terminal() {
         return Ok((StatusCode::OK, Json(job)));
     }
-    Ok((StatusCode::ACCEPTED, Json(state.queue.request_cancel(id).await?)))
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(state.queue.request_cancel(id).await?),
+    ))
 }
 
 /// Read a job's log, every attempt's lines in order.
@@ -241,7 +255,12 @@ pub async fn all_job_events(
     State(state): State<AppState>,
     ApiQuery(query): ApiQuery<EventsQuery>,
 ) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
-    let session = query.session_id.as_deref().map(session_id).transpose()?.map(|s| s.to_string());
+    let session = query
+        .session_id
+        .as_deref()
+        .map(session_id)
+        .transpose()?
+        .map(|s| s.to_string());
     let cursor = Cursor {
         at: crate::domain::now_ms(),
         seen_at: Vec::new(),
@@ -256,7 +275,8 @@ pub async fn all_job_events(
                         return Some((Ok(job_event(&job)), (state, cursor, ready)));
                     }
                     tokio::time::sleep(STREAM_POLL).await;
-                    let Ok(changed) = state.queue.jobs_changed_since(cursor.at - 1, 500).await else {
+                    let Ok(changed) = state.queue.jobs_changed_since(cursor.at - 1, 500).await
+                    else {
                         return None;
                     };
                     for job in changed {
@@ -284,7 +304,8 @@ struct Cursor {
 impl Cursor {
     /// Whether `job`'s change is new, moving the cursor past it.
     fn advance(&mut self, job: &Job) -> bool {
-        if job.updated_at < self.at || (job.updated_at == self.at && self.seen_at.contains(&job.id)) {
+        if job.updated_at < self.at || (job.updated_at == self.at && self.seen_at.contains(&job.id))
+        {
             return false;
         }
         if job.updated_at > self.at {

@@ -30,22 +30,39 @@ pub fn router(state: AppState) -> Router {
         .route("/projects", get(projects::list).post(projects::create))
         .route(
             "/projects/{id}",
-            get(projects::get).patch(projects::update).delete(projects::delete),
+            get(projects::get)
+                .patch(projects::update)
+                .delete(projects::delete),
         )
-        .route("/projects/{id}/subjects", get(subjects::list).post(subjects::create))
+        .route(
+            "/projects/{id}/subjects",
+            get(subjects::list).post(subjects::create),
+        )
         .route(
             "/subjects/{id}",
-            get(subjects::get).patch(subjects::update).delete(subjects::delete),
+            get(subjects::get)
+                .patch(subjects::update)
+                .delete(subjects::delete),
         )
-        .route("/subjects/{id}/sessions", get(sessions::list).post(sessions::create))
+        .route(
+            "/subjects/{id}/sessions",
+            get(sessions::list).post(sessions::create),
+        )
         .route(
             "/sessions/{id}",
-            get(sessions::get).patch(sessions::update).delete(sessions::delete),
+            get(sessions::get)
+                .patch(sessions::update)
+                .delete(sessions::delete),
         )
-        .route("/sessions/{id}/assets", get(assets::list).post(assets::upload))
+        .route(
+            "/sessions/{id}/assets",
+            get(assets::list).post(assets::upload),
+        )
         .route(
             "/assets/{id}",
-            get(assets::get).patch(assets::update).delete(assets::delete),
+            get(assets::get)
+                .patch(assets::update)
+                .delete(assets::delete),
         )
         .route("/assets/{id}/content", get(assets::content))
         .route("/job-kinds", get(jobs::kinds))
@@ -81,7 +98,9 @@ pub fn router(state: AppState) -> Router {
         .fallback(pages::serve)
         .layer(TraceLayer::new_for_http())
         .layer(CatchPanicLayer::custom(|_| {
-            axum::response::IntoResponse::into_response(ApiError::internal("a request handler panicked"))
+            axum::response::IntoResponse::into_response(ApiError::internal(
+                "a request handler panicked",
+            ))
         }))
         .with_state(state)
 }

@@ -28,7 +28,11 @@ pub async fn readyz(State(state): State<AppState>) -> Response {
         "database": describe(database.map_err(|e| e.to_string())),
         "blob_store": describe(blobs.map_err(|e| e.to_string())),
     });
-    let status = if ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let status = if ready {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
     (status, Json(body)).into_response()
 }
 

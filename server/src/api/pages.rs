@@ -19,7 +19,10 @@ pub async fn serve(State(state): State<AppState>, uri: Uri, _request: Request) -
     } else {
         path.to_owned()
     };
-    if path.split('/').any(|part| part == ".." || part.starts_with('.')) {
+    if path
+        .split('/')
+        .any(|part| part == ".." || part.starts_with('.'))
+    {
         return ApiError::not_found(format!("no page at {}", uri.path())).into_response();
     }
     let content = match &state.config.static_dir {

@@ -72,11 +72,7 @@ impl ApiError {
     pub fn problem(&self) -> Problem {
         Problem {
             problem_type: format!("/problems/{}", self.code),
-            title: self
-                .status
-                .canonical_reason()
-                .unwrap_or("Error")
-                .to_owned(),
+            title: self.status.canonical_reason().unwrap_or("Error").to_owned(),
             status: self.status.as_u16(),
             detail: self.detail.clone(),
             code: self.code.to_owned(),
@@ -90,7 +86,10 @@ impl IntoResponse for ApiError {
         let body = serde_json::to_vec(&self.problem()).unwrap_or_default();
         let mut response = (
             self.status,
-            [(header::CONTENT_TYPE, HeaderValue::from_static("application/problem+json"))],
+            [(
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/problem+json"),
+            )],
             body,
         )
             .into_response();
@@ -103,7 +102,12 @@ impl IntoResponse for ApiError {
 
 impl From<Invalid> for ApiError {
     fn from(e: Invalid) -> Self {
-        Self::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_field", e.to_string()).with_field(e.field)
+        Self::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_field",
+            e.to_string(),
+        )
+        .with_field(e.field)
     }
 }
 
@@ -125,10 +129,14 @@ impl From<StoreError> for ApiError {
 impl From<BlobError> for ApiError {
     fn from(e: BlobError) -> Self {
         match e {
-            BlobError::TooLarge { .. } => {
-                Self::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", e.to_string())
+            BlobError::TooLarge { .. } => Self::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "payload_too_large",
+                e.to_string(),
+            ),
+            BlobError::Interrupted(_) => {
+                Self::new(StatusCode::BAD_REQUEST, "upload_interrupted", e.to_string())
             }
-            BlobError::Interrupted(_) => Self::new(StatusCode::BAD_REQUEST, "upload_interrupted", e.to_string()),
             BlobError::Missing(_) => Self::internal(e),
             other => Self::internal(other),
         }
@@ -146,10 +154,14 @@ impl From<JsonRejection> for ApiError {
             JsonRejection::JsonSyntaxError(e) => {
                 Self::new(StatusCode::BAD_REQUEST, "malformed_json", e.body_text())
             }
-            JsonRejection::JsonDataError(e) => {
-                Self::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_field", e.body_text())
+            JsonRejection::JsonDataError(e) => Self::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_field",
+                e.body_text(),
+            ),
+            JsonRejection::BytesRejection(e) => {
+                Self::new(e.status(), "unreadable_body", e.body_text())
             }
-            JsonRejection::BytesRejection(e) => Self::new(e.status(), "unreadable_body", e.body_text()),
             other => Self::new(other.status(), "bad_request", other.body_text()),
         }
     }

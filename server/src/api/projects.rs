@@ -40,7 +40,10 @@ pub async fn create(
         name: Name::parse(&body.name)?,
         description: Description::parse(&body.description)?,
     };
-    Ok((StatusCode::CREATED, Json(state.meta.create_project(new).await?)))
+    Ok((
+        StatusCode::CREATED,
+        Json(state.meta.create_project(new).await?),
+    ))
 }
 
 /// List projects.
@@ -58,7 +61,10 @@ pub async fn list(
 /// Get a project.
 #[utoipa::path(get, path = "/api/v1/projects/{id}", tag = "lab",
     responses((status = 200, body = Project), (status = 404, body = Problem)))]
-pub async fn get(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<Json<Project>> {
+pub async fn get(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Project>> {
     Ok(Json(state.meta.get_project(project_id(&id)?).await?))
 }
 
@@ -72,9 +78,15 @@ pub async fn update(
 ) -> ApiResult<Json<Project>> {
     let patch = ProjectPatch {
         name: body.name.as_deref().map(Name::parse).transpose()?,
-        description: body.description.as_deref().map(Description::parse).transpose()?,
+        description: body
+            .description
+            .as_deref()
+            .map(Description::parse)
+            .transpose()?,
     };
-    Ok(Json(state.meta.update_project(project_id(&id)?, patch).await?))
+    Ok(Json(
+        state.meta.update_project(project_id(&id)?, patch).await?,
+    ))
 }
 
 /// Delete a project; with `cascade=true` also its subjects, sessions, assets and jobs.
@@ -85,6 +97,9 @@ pub async fn delete(
     ApiPath(id): ApiPath<String>,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
-    state.meta.delete_project(project_id(&id)?, query.cascade).await?;
+    state
+        .meta
+        .delete_project(project_id(&id)?, query.cascade)
+        .await?;
     Ok(StatusCode::NO_CONTENT)
 }

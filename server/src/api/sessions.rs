@@ -61,7 +61,10 @@ pub async fn create(
         acquired_on: body.acquired_on.as_deref().map(date).transpose()?,
         description: Description::parse(&body.description)?,
     };
-    Ok((StatusCode::CREATED, Json(state.meta.create_session(new).await?)))
+    Ok((
+        StatusCode::CREATED,
+        Json(state.meta.create_session(new).await?),
+    ))
 }
 
 /// List a subject's sessions.
@@ -73,14 +76,20 @@ pub async fn list(
     ApiQuery(query): ApiQuery<ListQuery>,
 ) -> ApiResult<Json<Listing<Session>>> {
     let page = query.page()?;
-    let items = state.meta.list_sessions(subject_id(&subject)?, &page).await?;
+    let items = state
+        .meta
+        .list_sessions(subject_id(&subject)?, &page)
+        .await?;
     Ok(Json(Listing::from_page(items, &page, |s| s.id.clone())))
 }
 
 /// Get a session.
 #[utoipa::path(get, path = "/api/v1/sessions/{id}", tag = "lab",
     responses((status = 200, body = Session), (status = 404, body = Problem)))]
-pub async fn get(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<Json<Session>> {
+pub async fn get(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Session>> {
     Ok(Json(state.meta.get_session(session_id(&id)?).await?))
 }
 
@@ -98,9 +107,15 @@ pub async fn update(
             .acquired_on
             .map(|d| d.as_deref().map(date).transpose())
             .transpose()?,
-        description: body.description.as_deref().map(Description::parse).transpose()?,
+        description: body
+            .description
+            .as_deref()
+            .map(Description::parse)
+            .transpose()?,
     };
-    Ok(Json(state.meta.update_session(session_id(&id)?, patch).await?))
+    Ok(Json(
+        state.meta.update_session(session_id(&id)?, patch).await?,
+    ))
 }
 
 /// Delete a session; with `cascade=true` also its assets and jobs.
@@ -111,6 +126,9 @@ pub async fn delete(
     ApiPath(id): ApiPath<String>,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
-    state.meta.delete_session(session_id(&id)?, query.cascade).await?;
+    state
+        .meta
+        .delete_session(session_id(&id)?, query.cascade)
+        .await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -44,7 +44,10 @@ pub async fn create(
         label: Label::parse(&body.label)?,
         description: Description::parse(&body.description)?,
     };
-    Ok((StatusCode::CREATED, Json(state.meta.create_subject(new).await?)))
+    Ok((
+        StatusCode::CREATED,
+        Json(state.meta.create_subject(new).await?),
+    ))
 }
 
 /// List a project's subjects.
@@ -56,14 +59,20 @@ pub async fn list(
     ApiQuery(query): ApiQuery<ListQuery>,
 ) -> ApiResult<Json<Listing<Subject>>> {
     let page = query.page()?;
-    let items = state.meta.list_subjects(project_id(&project)?, &page).await?;
+    let items = state
+        .meta
+        .list_subjects(project_id(&project)?, &page)
+        .await?;
     Ok(Json(Listing::from_page(items, &page, |s| s.id.clone())))
 }
 
 /// Get a subject.
 #[utoipa::path(get, path = "/api/v1/subjects/{id}", tag = "lab",
     responses((status = 200, body = Subject), (status = 404, body = Problem)))]
-pub async fn get(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> ApiResult<Json<Subject>> {
+pub async fn get(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Subject>> {
     Ok(Json(state.meta.get_subject(subject_id(&id)?).await?))
 }
 
@@ -77,9 +86,15 @@ pub async fn update(
 ) -> ApiResult<Json<Subject>> {
     let patch = SubjectPatch {
         label: body.label.as_deref().map(Label::parse).transpose()?,
-        description: body.description.as_deref().map(Description::parse).transpose()?,
+        description: body
+            .description
+            .as_deref()
+            .map(Description::parse)
+            .transpose()?,
     };
-    Ok(Json(state.meta.update_subject(subject_id(&id)?, patch).await?))
+    Ok(Json(
+        state.meta.update_subject(subject_id(&id)?, patch).await?,
+    ))
 }
 
 /// Delete a subject; with `cascade=true` also its sessions.
@@ -90,6 +105,9 @@ pub async fn delete(
     ApiPath(id): ApiPath<String>,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
-    state.meta.delete_subject(subject_id(&id)?, query.cascade).await?;
+    state
+        .meta
+        .delete_subject(subject_id(&id)?, query.cascade)
+        .await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -52,10 +52,13 @@ impl AssetKind {
 impl FromStr for AssetKind {
     type Err = Invalid;
     fn from_str(s: &str) -> Result<Self, Invalid> {
-        Self::ALL.into_iter().find(|k| k.as_str() == s).ok_or_else(|| {
-            let known: Vec<_> = Self::ALL.iter().map(|k| k.as_str()).collect();
-            Invalid::new("kind", format!("{s:?} is not one of {}", known.join(", ")))
-        })
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| {
+                let known: Vec<_> = Self::ALL.iter().map(|k| k.as_str()).collect();
+                Invalid::new("kind", format!("{s:?} is not one of {}", known.join(", ")))
+            })
     }
 }
 
@@ -160,8 +163,14 @@ mod tests {
 
     #[test]
     fn file_names_lose_their_directories() {
-        assert_eq!(FileName::parse("../../etc/passwd").unwrap().as_str(), "passwd");
-        assert_eq!(FileName::parse("C:\\scans\\CT 1.dcm").unwrap().as_str(), "CT 1.dcm");
+        assert_eq!(
+            FileName::parse("../../etc/passwd").unwrap().as_str(),
+            "passwd"
+        );
+        assert_eq!(
+            FileName::parse("C:\\scans\\CT 1.dcm").unwrap().as_str(),
+            "CT 1.dcm"
+        );
         assert_eq!(FileName::parse("a\nb.nii").unwrap().as_str(), "ab.nii");
         assert!(FileName::parse("../").is_err());
         assert!(FileName::parse("..").is_err());

@@ -8,7 +8,10 @@ fn checked(field: &'static str, raw: &str, max_chars: usize) -> Result<String, I
         return Err(Invalid::new(field, "must not be empty"));
     }
     if value.chars().count() > max_chars {
-        return Err(Invalid::new(field, format!("must be at most {max_chars} characters")));
+        return Err(Invalid::new(
+            field,
+            format!("must be at most {max_chars} characters"),
+        ));
     }
     if value.chars().any(char::is_control) {
         return Err(Invalid::new(field, "must not contain control characters"));
@@ -39,7 +42,10 @@ impl Label {
     pub fn parse(raw: &str) -> Result<Self, Invalid> {
         let value = checked("label", raw, 120)?;
         if value.contains(['/', '\\']) || value == "." || value == ".." {
-            return Err(Invalid::new("label", "must not contain '/' or '\\' nor be '.' or '..'"));
+            return Err(Invalid::new(
+                "label",
+                "must not contain '/' or '\\' nor be '.' or '..'",
+            ));
         }
         Ok(Self(value))
     }
@@ -56,10 +62,19 @@ pub struct Description(String);
 impl Description {
     pub fn parse(raw: &str) -> Result<Self, Invalid> {
         if raw.chars().count() > 10_000 {
-            return Err(Invalid::new("description", "must be at most 10000 characters"));
+            return Err(Invalid::new(
+                "description",
+                "must be at most 10000 characters",
+            ));
         }
-        if raw.chars().any(|c| c.is_control() && c != '\n' && c != '\t' && c != '\r') {
-            return Err(Invalid::new("description", "must not contain control characters"));
+        if raw
+            .chars()
+            .any(|c| c.is_control() && c != '\n' && c != '\t' && c != '\r')
+        {
+            return Err(Invalid::new(
+                "description",
+                "must not contain control characters",
+            ));
         }
         Ok(Self(raw.to_owned()))
     }
@@ -91,7 +106,10 @@ mod tests {
 
     #[test]
     fn names_are_trimmed_and_bounded() {
-        assert_eq!(Name::parse("  Phantom study ").unwrap().as_str(), "Phantom study");
+        assert_eq!(
+            Name::parse("  Phantom study ").unwrap().as_str(),
+            "Phantom study"
+        );
         assert_eq!(Name::parse("   ").unwrap_err().field, "name");
         assert!(Name::parse(&"x".repeat(201)).is_err());
         assert!(Name::parse("a\u{0}b").is_err());

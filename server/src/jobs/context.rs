@@ -67,7 +67,11 @@ impl JobContext {
 
     /// Fraction done, 0 to 1; persisted by the heartbeat.
     pub fn set_progress(&self, fraction: f64) {
-        let clamped = if fraction.is_finite() { fraction.clamp(0.0, 1.0) } else { 0.0 };
+        let clamped = if fraction.is_finite() {
+            fraction.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         self.signals
             .progress_bits
             .store(clamped.to_bits(), Ordering::Relaxed);
@@ -96,7 +100,8 @@ impl JobContext {
 
     /// Returns an error once the job should stop: cancellation asked, lease lost, or the worker shutting down.
     pub fn checkpoint(&self) -> Result<(), JobError> {
-        if self.signals.lease_lost.load(Ordering::Relaxed) || self.shutdown.load(Ordering::Relaxed) {
+        if self.signals.lease_lost.load(Ordering::Relaxed) || self.shutdown.load(Ordering::Relaxed)
+        {
             return Err(JobError::Interrupted);
         }
         if self.signals.cancel_requested.load(Ordering::Relaxed) {

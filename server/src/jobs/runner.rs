@@ -47,7 +47,11 @@ impl WorkerPool {
         wake: Arc<Notify>,
     ) -> std::io::Result<Self> {
         let shutdown = Arc::new(AtomicBool::new(false));
-        let process = format!("{}-{}", std::process::id(), &uuid::Uuid::now_v7().simple().to_string()[20..]);
+        let process = format!(
+            "{}-{}",
+            std::process::id(),
+            &uuid::Uuid::now_v7().simple().to_string()[20..]
+        );
         let mut threads = Vec::with_capacity(settings.threads);
         for index in 0..settings.threads {
             let worker = Worker {
@@ -100,12 +104,15 @@ impl Worker {
         let lease_ms = self.settings.lease.as_millis() as i64;
         while !self.shutdown.load(Ordering::SeqCst) {
             let notified = self.wake.notified();
-            match self.runtime.block_on(self.queue.claim(&self.owner, lease_ms)) {
+            match self
+                .runtime
+                .block_on(self.queue.claim(&self.owner, lease_ms))
+            {
                 Ok(Some((lease, job))) => self.run_attempt(lease, job),
                 Ok(None) => {
-                    let _ = self
-                        .runtime
-                        .block_on(async { tokio::time::timeout(self.settings.poll, notified).await });
+                    let _ = self.runtime.block_on(async {
+                        tokio::time::timeout(self.settings.poll, notified).await
+                    });
                 }
                 Err(e) => {
                     tracing::warn!(worker = %self.owner, "could not claim a job: {e}");
@@ -147,7 +154,9 @@ impl Worker {
             Ok(false) => {
                 tracing::warn!(job = %lease.job_id, attempt = lease.attempt, "a newer attempt owns the job: result discarded")
             }
-            Err(e) => tracing::error!(job = %lease.job_id, "could not record the end of the job: {e}"),
+            Err(e) => {
+                tracing::error!(job = %lease.job_id, "could not record the end of the job: {e}")
+            }
         }
     }
 
@@ -177,7 +186,10 @@ impl Worker {
             job,
             inputs,
         };
-        ctx.log("info", format!("attempt {} started on {}", lease.attempt, self.owner));
+        ctx.log(
+            "info",
+            format!("attempt {} started on {}", lease.attempt, self.owner),
+        );
         let ran = std::panic::catch_unwind(AssertUnwindSafe(|| handler.run(&mut ctx)));
         Some(match ran {
             Ok(Ok(result)) => {
@@ -195,7 +207,10 @@ impl Worker {
                 if signals.lease_lost.load(Ordering::SeqCst) {
                     return None;
                 }
-                ctx.log("warn", "interrupted by shutdown; the job goes back to the queue");
+                ctx.log(
+                    "warn",
+                    "interrupted by shutdown; the job goes back to the queue",
+                );
                 Finish::Released
             }
             Ok(Err(JobError::Failed(error))) => {
@@ -218,7 +233,12 @@ impl Worker {
 
 /// Renews the lease and persists progress until aborted; marks the lease lost if another worker took the job
 /// or the store stayed unreachable for longer than the lease.
-async fn heartbeat(queue: Arc<dyn JobQueue>, lease: Lease, signals: Arc<Signals>, settings: WorkerSettings) {
+async fn heartbeat(
+    queue: Arc<dyn JobQueue>,
+    lease: Lease,
+    signals: Arc<Signals>,
+    settings: WorkerSettings,
+) {
     let lease_ms = settings.lease.as_millis() as i64;
     let mut last_renewal = tokio::time::Instant::now();
     let mut ticker = tokio::time::interval(settings.heartbeat);
@@ -232,7 +252,9 @@ async fn heartbeat(queue: Arc<dyn JobQueue>, lease: Lease, signals: Arc<Signals>
         {
             Ok(Heartbeat::Held { cancel_requested }) => {
                 last_renewal = tokio::time::Instant::now();
-                signals.cancel_requested.store(cancel_requested, Ordering::SeqCst);
+                signals
+                    .cancel_requested
+                    .store(cancel_requested, Ordering::SeqCst);
             }
             Ok(Heartbeat::Lost) => {
                 signals.lease_lost.store(true, Ordering::SeqCst);

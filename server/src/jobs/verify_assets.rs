@@ -48,7 +48,10 @@ impl JobHandler for VerifyAssets {
             .as_object()
             .and_then(|o| o.keys().find(|k| *k != "max_bytes_per_second"))
         {
-            return Err(Invalid::new("parameters", format!("unknown parameter {unknown:?}")));
+            return Err(Invalid::new(
+                "parameters",
+                format!("unknown parameter {unknown:?}"),
+            ));
         }
         rate_limit(parameters)?;
         if inputs.is_empty() {
@@ -65,10 +68,19 @@ impl JobHandler for VerifyAssets {
         let mut reports = Vec::new();
         let inputs = ctx.inputs.clone();
         for (index, asset) in inputs.iter().enumerate() {
-            ctx.set_stage(format!("verifying {} ({}/{})", asset.file_name, index + 1, inputs.len()));
+            ctx.set_stage(format!(
+                "verifying {} ({}/{})",
+                asset.file_name,
+                index + 1,
+                inputs.len()
+            ));
             let report = verify_one(ctx, asset, |bytes| {
                 done += bytes;
-                ctx.set_progress(if total == 0 { 1.0 } else { done as f64 / total as f64 });
+                ctx.set_progress(if total == 0 {
+                    1.0
+                } else {
+                    done as f64 / total as f64
+                });
                 if let Some(rate) = rate {
                     let due = Duration::from_secs_f64(done as f64 / rate);
                     if let Some(wait) = due.checked_sub(started.elapsed()) {
@@ -84,7 +96,11 @@ impl JobHandler for VerifyAssets {
                     "{} {}: {}",
                     asset.id,
                     asset.file_name,
-                    if ok { "intact" } else { report["problem"].as_str().unwrap_or("damaged") }
+                    if ok {
+                        "intact"
+                    } else {
+                        report["problem"].as_str().unwrap_or("damaged")
+                    }
                 ),
             );
             reports.push(report);
@@ -98,7 +114,8 @@ impl JobHandler for VerifyAssets {
             "assets": reports,
         });
         ctx.set_stage("writing report");
-        let body = serde_json::to_vec_pretty(&summary).map_err(|e| JobError::Failed(e.to_string()))?;
+        let body =
+            serde_json::to_vec_pretty(&summary).map_err(|e| JobError::Failed(e.to_string()))?;
         ctx.add_output(
             AssetKind::Report,
             "verify-assets-report.json",

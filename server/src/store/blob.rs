@@ -74,7 +74,10 @@ impl BlobStore {
         };
         blobs
             .store
-            .put(&Path::from(SENTINEL), PutPayload::from_static(b"carina blob store v1\n"))
+            .put(
+                &Path::from(SENTINEL),
+                PutPayload::from_static(b"carina blob store v1\n"),
+            )
             .await?;
         Ok(blobs)
     }
@@ -128,8 +131,11 @@ impl BlobStore {
     /// Stores a small in-memory blob, such as a job's report.
     pub async fn put_bytes(&self, bytes: Bytes) -> Result<StoredBlob, BlobError> {
         let size = bytes.len() as u64;
-        self.ingest(futures::stream::iter([Ok::<_, std::io::Error>(bytes)]), size)
-            .await
+        self.ingest(
+            futures::stream::iter([Ok::<_, std::io::Error>(bytes)]),
+            size,
+        )
+        .await
     }
 
     async fn promote(&self, staging: &Path, sha256: &Sha256) -> Result<(), BlobError> {
@@ -195,7 +201,9 @@ impl BlobStore {
     }
 
     /// Every blob in the store, for garbage collection and audits.
-    pub async fn list_blobs(&self) -> Result<Vec<(Sha256, chrono::DateTime<chrono::Utc>)>, BlobError> {
+    pub async fn list_blobs(
+        &self,
+    ) -> Result<Vec<(Sha256, chrono::DateTime<chrono::Utc>)>, BlobError> {
         let metas: Vec<_> = self
             .store
             .list(Some(&Path::from(BLOBS)))
@@ -222,7 +230,9 @@ impl BlobStore {
 mod tests {
     use super::*;
 
-    fn chunks(parts: Vec<&'static [u8]>) -> impl Stream<Item = Result<Bytes, std::io::Error>> + Unpin {
+    fn chunks(
+        parts: Vec<&'static [u8]>,
+    ) -> impl Stream<Item = Result<Bytes, std::io::Error>> + Unpin {
         futures::stream::iter(parts.into_iter().map(|p| Ok(Bytes::from_static(p))))
     }
 
@@ -230,7 +240,9 @@ mod tests {
         let mut out = Vec::new();
         let mut stack = vec![dir.to_path_buf()];
         while let Some(d) = stack.pop() {
-            let Ok(mut entries) = tokio::fs::read_dir(&d).await else { continue };
+            let Ok(mut entries) = tokio::fs::read_dir(&d).await else {
+                continue;
+            };
             while let Some(e) = entries.next_entry().await.unwrap() {
                 if e.file_type().await.unwrap().is_dir() {
                     stack.push(e.path());
@@ -245,9 +257,17 @@ mod tests {
     #[tokio::test]
     async fn identical_content_is_stored_once_under_its_hash() {
         let dir = tempfile::tempdir().unwrap();
-        let blobs = BlobStore::open_local(dir.path().to_path_buf(), false).await.unwrap();
-        let a = blobs.ingest(chunks(vec![b"hello ", b"world"]), 100).await.unwrap();
-        let b = blobs.ingest(chunks(vec![b"hello world"]), 100).await.unwrap();
+        let blobs = BlobStore::open_local(dir.path().to_path_buf(), false)
+            .await
+            .unwrap();
+        let a = blobs
+            .ingest(chunks(vec![b"hello ", b"world"]), 100)
+            .await
+            .unwrap();
+        let b = blobs
+            .ingest(chunks(vec![b"hello world"]), 100)
+            .await
+            .unwrap();
         assert_eq!(a, b);
         assert_eq!(a.size, 11);
         assert_eq!(
@@ -255,15 +275,26 @@ mod tests {
             "b94d27b9934d3e08a52e52d7da7dabfac484efe37a5380ee9088f7ace2efcde9"
         );
         assert_eq!(blobs.list_blobs().await.unwrap().len(), 1);
-        let bytes: Vec<Bytes> = blobs.read(&a.sha256, Some(6..11)).await.unwrap().try_collect().await.unwrap();
+        let bytes: Vec<Bytes> = blobs
+            .read(&a.sha256, Some(6..11))
+            .await
+            .unwrap()
+            .try_collect()
+            .await
+            .unwrap();
         assert_eq!(bytes.concat(), b"world");
     }
 
     #[tokio::test]
     async fn an_oversized_or_broken_upload_leaves_nothing() {
         let dir = tempfile::tempdir().unwrap();
-        let blobs = BlobStore::open_local(dir.path().to_path_buf(), false).await.unwrap();
-        let err = blobs.ingest(chunks(vec![b"0123456789", b"abc"]), 12).await.unwrap_err();
+        let blobs = BlobStore::open_local(dir.path().to_path_buf(), false)
+            .await
+            .unwrap();
+        let err = blobs
+            .ingest(chunks(vec![b"0123456789", b"abc"]), 12)
+            .await
+            .unwrap_err();
         assert!(matches!(err, BlobError::TooLarge { limit: 12 }));
         let broken = futures::stream::iter(vec![
             Ok(Bytes::from_static(b"partial")),
@@ -285,7 +316,9 @@ mod tests {
         let staging = dir.path().join(STAGING);
         std::fs::create_dir_all(&staging).unwrap();
         std::fs::write(staging.join("0193aa#1"), b"half an upload").unwrap();
-        let blobs = BlobStore::open_local(dir.path().to_path_buf(), false).await.unwrap();
+        let blobs = BlobStore::open_local(dir.path().to_path_buf(), false)
+            .await
+            .unwrap();
         assert_eq!(blobs.sweep_staging().await.unwrap(), 1);
         assert!(files_under(&staging).await.is_empty());
     }

@@ -203,7 +203,13 @@ pub trait JobQueue: Send + Sync {
     /// Ends the attempt. Returns false, and changes nothing, if the lease is no longer this worker's.
     async fn finish(&self, lease: &Lease, finish: Finish) -> StoreResult<bool>;
 
-    async fn append_log(&self, job: JobId, attempt: i64, level: &str, message: &str) -> StoreResult<()>;
+    async fn append_log(
+        &self,
+        job: JobId,
+        attempt: i64,
+        level: &str,
+        message: &str,
+    ) -> StoreResult<()>;
     async fn read_log(&self, job: JobId, after: i64, limit: u32) -> StoreResult<Vec<JobLogEntry>>;
     async fn job_inputs(&self, job: JobId) -> StoreResult<Vec<Asset>>;
     /// Number of jobs in each state, for metrics.

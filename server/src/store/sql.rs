@@ -100,15 +100,19 @@ pub struct SqlStore {
 
 impl std::fmt::Debug for SqlStore {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SqlStore").field("backend", &self.backend).finish()
+        f.debug_struct("SqlStore")
+            .field("backend", &self.backend)
+            .finish()
     }
 }
 
 const PROJECT_COLUMNS: &str = "id, name, description, created_at, updated_at";
 const SUBJECT_COLUMNS: &str = "id, project_id, label, description, created_at, updated_at";
-const SESSION_COLUMNS: &str = "s.id, s.subject_id, sub.project_id, s.label, s.acquired_on, s.description, \
+const SESSION_COLUMNS: &str =
+    "s.id, s.subject_id, sub.project_id, s.label, s.acquired_on, s.description, \
                                s.created_at, s.updated_at";
-const ASSET_COLUMNS: &str = "id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, \
+const ASSET_COLUMNS: &str =
+    "id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, \
                              created_at, metadata, produced_by_job";
 const JOB_COLUMNS: &str = "id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, \
                            cancel_requested, lease_owner, created_by, created_at, started_at, finished_at, \
@@ -232,7 +236,9 @@ impl SqlStore {
             // WAL is a property of the database file, so setting it once covers every connection. sqlx turns
             // foreign keys on for each SQLite connection and leaves synchronous at SQLite's FULL, so a committed
             // upload or job result survives a power cut, not just a crash.
-            sqlx::raw_sql("PRAGMA journal_mode = WAL").execute(&pool).await?;
+            sqlx::raw_sql("PRAGMA journal_mode = WAL")
+                .execute(&pool)
+                .await?;
         }
         let store = Self { pool, backend };
         store.migrate().await?;
@@ -265,20 +271,22 @@ impl SqlStore {
     }
 
     async fn fill_job_assets(&self, mut job: Job) -> StoreResult<Job> {
-        job.input_asset_ids = sqlx::query("SELECT asset_id FROM job_inputs WHERE job_id = $1 ORDER BY position")
-            .bind(job.id.clone())
-            .fetch_all(&self.pool)
-            .await?
-            .iter()
-            .map(|r| r.try_get(0))
-            .collect::<Result<_, _>>()?;
-        job.result_asset_ids = sqlx::query("SELECT id FROM assets WHERE produced_by_job = $1 ORDER BY id")
-            .bind(job.id.clone())
-            .fetch_all(&self.pool)
-            .await?
-            .iter()
-            .map(|r| r.try_get(0))
-            .collect::<Result<_, _>>()?;
+        job.input_asset_ids =
+            sqlx::query("SELECT asset_id FROM job_inputs WHERE job_id = $1 ORDER BY position")
+                .bind(job.id.clone())
+                .fetch_all(&self.pool)
+                .await?
+                .iter()
+                .map(|r| r.try_get(0))
+                .collect::<Result<_, _>>()?;
+        job.result_asset_ids =
+            sqlx::query("SELECT id FROM assets WHERE produced_by_job = $1 ORDER BY id")
+                .bind(job.id.clone())
+                .fetch_all(&self.pool)
+                .await?
+                .iter()
+                .map(|r| r.try_get(0))
+                .collect::<Result<_, _>>()?;
         Ok(job)
     }
 
@@ -371,9 +379,8 @@ impl MetadataStore for SqlStore {
     }
 
     async fn list_projects(&self, page: &Page) -> StoreResult<Vec<Project>> {
-        let sql = format!(
-            "SELECT {PROJECT_COLUMNS} FROM projects WHERE id > $1 ORDER BY id LIMIT $2"
-        );
+        let sql =
+            format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id > $1 ORDER BY id LIMIT $2");
         sqlx::query(&sql)
             .bind(page.after.clone().unwrap_or_default())
             .bind(limit(page))
@@ -400,26 +407,31 @@ impl MetadataStore for SqlStore {
         let description = patch
             .description
             .map_or(current.description, |d| d.as_str().to_owned());
-        sqlx::query("UPDATE projects SET name = $1, description = $2, updated_at = $3 WHERE id = $4")
-            .bind(name.clone())
-            .bind(description)
-            .bind(now_ms())
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await
-            .map_err(|e| {
-                if is_unique_violation(&e) {
-                    StoreError::Conflict(format!("a project named {name:?} already exists"))
-                } else {
-                    e.into()
-                }
-            })?;
+        sqlx::query(
+            "UPDATE projects SET name = $1, description = $2, updated_at = $3 WHERE id = $4",
+        )
+        .bind(name.clone())
+        .bind(description)
+        .bind(now_ms())
+        .bind(id.to_string())
+        .execute(&self.pool)
+        .await
+        .map_err(|e| {
+            if is_unique_violation(&e) {
+                StoreError::Conflict(format!("a project named {name:?} already exists"))
+            } else {
+                e.into()
+            }
+        })?;
         self.get_project(id).await
     }
 
     async fn delete_project(&self, id: ProjectId, cascade: bool) -> StoreResult<()> {
         let children = self
-            .count("SELECT COUNT(*) FROM subjects WHERE project_id = $1", &id.to_string())
+            .count(
+                "SELECT COUNT(*) FROM subjects WHERE project_id = $1",
+                &id.to_string(),
+            )
             .await?;
         if children > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
@@ -503,26 +515,33 @@ impl MetadataStore for SqlStore {
         let description = patch
             .description
             .map_or(current.description, |d| d.as_str().to_owned());
-        sqlx::query("UPDATE subjects SET label = $1, description = $2, updated_at = $3 WHERE id = $4")
-            .bind(label.clone())
-            .bind(description)
-            .bind(now_ms())
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await
-            .map_err(|e| {
-                if is_unique_violation(&e) {
-                    StoreError::Conflict(format!("the project already has a subject labelled {label:?}"))
-                } else {
-                    e.into()
-                }
-            })?;
+        sqlx::query(
+            "UPDATE subjects SET label = $1, description = $2, updated_at = $3 WHERE id = $4",
+        )
+        .bind(label.clone())
+        .bind(description)
+        .bind(now_ms())
+        .bind(id.to_string())
+        .execute(&self.pool)
+        .await
+        .map_err(|e| {
+            if is_unique_violation(&e) {
+                StoreError::Conflict(format!(
+                    "the project already has a subject labelled {label:?}"
+                ))
+            } else {
+                e.into()
+            }
+        })?;
         self.get_subject(id).await
     }
 
     async fn delete_subject(&self, id: SubjectId, cascade: bool) -> StoreResult<()> {
         let children = self
-            .count("SELECT COUNT(*) FROM sessions WHERE subject_id = $1", &id.to_string())
+            .count(
+                "SELECT COUNT(*) FROM sessions WHERE subject_id = $1",
+                &id.to_string(),
+            )
             .await?;
         if children > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
@@ -629,10 +648,16 @@ impl MetadataStore for SqlStore {
 
     async fn delete_session(&self, id: SessionId, cascade: bool) -> StoreResult<()> {
         let assets = self
-            .count("SELECT COUNT(*) FROM assets WHERE session_id = $1", &id.to_string())
+            .count(
+                "SELECT COUNT(*) FROM assets WHERE session_id = $1",
+                &id.to_string(),
+            )
             .await?;
         let jobs = self
-            .count("SELECT COUNT(*) FROM jobs WHERE session_id = $1", &id.to_string())
+            .count(
+                "SELECT COUNT(*) FROM jobs WHERE session_id = $1",
+                &id.to_string(),
+            )
             .await?;
         if assets + jobs > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
@@ -733,7 +758,10 @@ impl MetadataStore for SqlStore {
 
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool> {
         Ok(self
-            .count("SELECT COUNT(*) FROM assets WHERE sha256 = $1", sha256.as_str())
+            .count(
+                "SELECT COUNT(*) FROM assets WHERE sha256 = $1",
+                sha256.as_str(),
+            )
             .await?
             > 0)
     }
@@ -785,7 +813,9 @@ impl JobQueue for SqlStore {
                 .await
                 .map_err(|e| {
                     if is_unique_violation(&e) {
-                        StoreError::Conflict(format!("asset {asset} is listed twice among the inputs"))
+                        StoreError::Conflict(format!(
+                            "asset {asset} is listed twice among the inputs"
+                        ))
                     } else {
                         e.into()
                     }
@@ -957,7 +987,13 @@ impl JobQueue for SqlStore {
         Ok(true)
     }
 
-    async fn append_log(&self, job: JobId, attempt: i64, level: &str, message: &str) -> StoreResult<()> {
+    async fn append_log(
+        &self,
+        job: JobId,
+        attempt: i64,
+        level: &str,
+        message: &str,
+    ) -> StoreResult<()> {
         sqlx::query("INSERT INTO job_logs (job_id, attempt, at, level, message) VALUES ($1, $2, $3, $4, $5)")
             .bind(job.to_string())
             .bind(attempt)

@@ -1,0 +1,347 @@
+//! The one test helper: start carina on a fresh data directory (and a fresh PostgreSQL database when the
+//! backend is PostgreSQL) and talk to it over HTTP.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use carina::app::{Application, Role};
+use carina::config::Config;
+use serde_json::{json, Value};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+/// Runs each named async test once per backend: `mod <name> { sqlite, postgres }`. The PostgreSQL run needs
+/// `CARINA_TEST_DATABASE_URL` (CI sets it); without it the run says so and passes.
+#[macro_export]
+macro_rules! on_both_backends {
+    ($($name:ident),* $(,)?) => {
+        $(
+            mod $name {
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn sqlite() {
+                    super::$name(super::common::Backend::Sqlite).await
+                }
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn postgres() {
+                    if super::common::postgres_url().is_none() {
+                        eprintln!("CARINA_TEST_DATABASE_URL is not set: PostgreSQL run skipped");
+                        return;
+                    }
+                    super::$name(super::common::Backend::Postgres).await
+                }
+            }
+        )*
+    };
+}
+
+pub fn postgres_url() -> Option<String> {
+    std::env::var("CARINA_TEST_DATABASE_URL")
+        .ok()
+        .filter(|s| !s.is_empty())
+}
+
+/// A PostgreSQL database of its own for one test, dropped afterwards.
+pub struct TestDatabase {
+    pub url: String,
+    admin_url: String,
+    name: String,
+}
+
+impl TestDatabase {
+    /// A fresh database for PostgreSQL runs; SQLite runs keep theirs in the test's data directory.
+    pub async fn for_backend(backend: Backend) -> Option<Self> {
+        match backend {
+            Backend::Sqlite => None,
+            Backend::Postgres => Some(Self::create().await),
+        }
+    }
+
+    pub async fn create() -> Self {
+        let admin_url = postgres_url().expect("CARINA_TEST_DATABASE_URL");
+        let name = format!("carina_test_{}", uuid::Uuid::new_v4().simple());
+        sqlx::any::install_default_drivers();
+        let mut admin = <sqlx::AnyConnection as sqlx::Connection>::connect(&admin_url)
+            .await
+            .expect("connect to CARINA_TEST_DATABASE_URL");
+        sqlx::raw_sql(&format!("CREATE DATABASE {name}"))
+            .execute(&mut admin)
+            .await
+            .expect("create test database");
+        let mut url = url::Url::parse(&admin_url).expect("CARINA_TEST_DATABASE_URL is a URL");
+        url.set_path(&name);
+        Self {
+            url: url.to_string(),
+            admin_url,
+            name,
+        }
+    }
+}
+
+impl Drop for TestDatabase {
+    fn drop(&mut self) {
+        let admin_url = self.admin_url.clone();
+        let name = self.name.clone();
+        // Drop runs inside the test's runtime, which cannot be blocked on; a thread with its own runtime can.
+        let _ = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .unwrap();
+            rt.block_on(async {
+                if let Ok(mut admin) =
+                    <sqlx::AnyConnection as sqlx::Connection>::connect(&admin_url).await
+                {
+                    let _ = sqlx::raw_sql(&format!("DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+                        .execute(&mut admin)
+                        .await;
+                }
+            });
+        })
+        .join();
+    }
+}
+
+/// Configuration for a test server: loopback, a free port, short leases so that recovery is quick.
+pub fn test_config(data_dir: &Path, database_url: Option<&str>) -> Config {
+    Config {
+        data_dir: data_dir.to_path_buf(),
+        database_url: database_url.unwrap_or_default().to_owned(),
+        bind: "127.0.0.1:0".parse().unwrap(),
+        workers: 2,
+        lease_seconds: 2.0,
+        heartbeat_seconds: 0.2,
+        poll_seconds: 0.1,
+        fsync: false,
+        ..Config::default()
+    }
+}
+
+pub struct TestApp {
+    pub base: String,
+    pub client: reqwest::Client,
+    pub data_dir: tempfile::TempDir,
+    pub backend: Backend,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    server: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
+    _database: Option<TestDatabase>,
+}
+
+pub async fn spawn_app(backend: Backend) -> TestApp {
+    spawn_app_with(backend, |_| {}).await
+}
+
+pub async fn spawn_app_with(backend: Backend, adjust: impl FnOnce(&mut Config)) -> TestApp {
+    let data_dir = tempfile::tempdir().unwrap();
+    let database = TestDatabase::for_backend(backend).await;
+    let mut config = test_config(data_dir.path(), database.as_ref().map(|d| d.url.as_str()));
+    adjust(&mut config);
+    let app = Application::build(config, Role::Server)
+        .await
+        .expect("server starts");
+    let addr = app.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(app.run_until(async {
+        let _ = stopped.await;
+    }));
+    TestApp {
+        base: format!("http://{addr}"),
+        client: reqwest::Client::new(),
+        data_dir,
+        backend,
+        stop: Some(stop),
+        server: Some(server),
+        _database: database,
+    }
+}
+
+impl TestApp {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn post_json(&self, path: &str, body: Value) -> reqwest::Response {
+        self.client
+            .post(self.url(path))
+            .json(&body)
+            .send()
+            .await
+            .unwrap()
+    }
+
+    pub async fn get(&self, path: &str) -> reqwest::Response {
+        self.client.get(self.url(path)).send().await.unwrap()
+    }
+
+    pub async fn get_json(&self, path: &str) -> Value {
+        let response = self.get(path).await;
+        assert!(
+            response.status().is_success(),
+            "GET {path}: {}",
+            response.status()
+        );
+        response.json().await.unwrap()
+    }
+
+    /// Creates project → subject → session and returns the session's id.
+    pub async fn session(&self) -> String {
+        let name = format!("Project {}", uuid::Uuid::new_v4());
+        let project: Value = self
+            .post_json("/api/v1/projects", json!({ "name": name }))
+            .await
+            .json()
+            .await
+            .unwrap();
+        let subject: Value = self
+            .post_json(
+                &format!(
+                    "/api/v1/projects/{}/subjects",
+                    project["id"].as_str().unwrap()
+                ),
+                json!({ "label": "S-001" }),
+            )
+            .await
+            .json()
+            .await
+            .unwrap();
+        let session: Value = self
+            .post_json(
+                &format!(
+                    "/api/v1/subjects/{}/sessions",
+                    subject["id"].as_str().unwrap()
+                ),
+                json!({ "label": "bronchoscopy-1", "acquired_on": "2026-11-30" }),
+            )
+            .await
+            .json()
+            .await
+            .unwrap();
+        session["id"].as_str().unwrap().to_owned()
+    }
+
+    pub async fn upload(
+        &self,
+        session: &str,
+        kind: &str,
+        file_name: &str,
+        bytes: Vec<u8>,
+    ) -> reqwest::Response {
+        self.client
+            .post(self.url(&format!("/api/v1/sessions/{session}/assets")))
+            .query(&[("kind", kind), ("file_name", file_name)])
+            .header("content-type", "application/octet-stream")
+            .body(bytes)
+            .send()
+            .await
+            .unwrap()
+    }
+
+    pub async fn upload_ok(&self, session: &str, file_name: &str, bytes: Vec<u8>) -> Value {
+        let response = self.upload(session, "other", file_name, bytes).await;
+        assert_eq!(response.status(), 201);
+        response.json().await.unwrap()
+    }
+
+    /// Polls a job until `done` holds for it, for at most `timeout`.
+    pub async fn wait_job(
+        &self,
+        job: &str,
+        timeout: Duration,
+        done: impl Fn(&Value) -> bool,
+    ) -> Value {
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            let record = self.get_json(&format!("/api/v1/jobs/{job}")).await;
+            if done(&record) {
+                return record;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "job never reached the state: {record}"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    pub fn blob_files(&self) -> Vec<PathBuf> {
+        files_under(&self.data_dir.path().join("blobs"))
+            .into_iter()
+            .filter(|p| !p.ends_with("carina-blob-store"))
+            .collect()
+    }
+
+    pub async fn stop(mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(server) = self.server.take() {
+            server.await.unwrap().unwrap();
+        }
+    }
+}
+
+impl Drop for TestApp {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+    }
+}
+
+pub fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            if entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
+                stack.push(entry.path());
+            } else {
+                out.push(entry.path());
+            }
+        }
+    }
+    out
+}
+
+/// Reproducible pseudo-random bytes (xorshift64*), so uploads are not trivially compressible or aligned.
+pub fn test_bytes(len: usize, seed: u64) -> Vec<u8> {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut out = Vec::with_capacity(len + 8);
+    while out.len() < len {
+        state ^= state >> 12;
+        state ^= state << 25;
+        state ^= state >> 27;
+        out.extend_from_slice(&state.wrapping_mul(0x2545_F491_4F6C_DD1D).to_le_bytes());
+    }
+    out.truncate(len);
+    out
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    hex::encode(sha2::Sha256::digest(bytes))
+}
+
+pub async fn assert_problem(response: reqwest::Response, status: u16, code: &str) -> Value {
+    assert_eq!(response.status().as_u16(), status, "status");
+    let content_type = response
+        .headers()
+        .get("content-type")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or_default()
+        .to_owned();
+    assert_eq!(content_type, "application/problem+json");
+    let body: Value = response.json().await.unwrap();
+    assert_eq!(body["code"], code, "{body}");
+    assert_eq!(body["status"], status);
+    assert!(body["type"].as_str().unwrap().ends_with(code));
+    assert!(!body["detail"].as_str().unwrap().is_empty());
+    body
+}

@@ -1,0 +1,263 @@
+//! Crash safety: `kill -9` the real `carina serve` mid-job and mid-upload, start it again, and check that
+//! nothing is lost, duplicated or left behind — on SQLite and on PostgreSQL.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use common::{files_under, test_bytes, Backend, TestDatabase};
+use serde_json::{json, Value};
+
+struct Server {
+    child: Child,
+    base: String,
+}
+
+fn start(data_dir: &std::path::Path, database_url: Option<&str>) -> Server {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_carina"));
+    command
+        .arg("serve")
+        .env("CARINA_DATA_DIR", data_dir)
+        .env("CARINA_BIND", "127.0.0.1:0")
+        .env("CARINA_WORKERS", "1")
+        .env("CARINA_LEASE_SECONDS", "1.5")
+        .env("CARINA_HEARTBEAT_SECONDS", "0.2")
+        .env("CARINA_POLL_SECONDS", "0.1")
+        .env("CARINA_LOG_FILTER", "warn")
+        .env_remove("CARINA_CONFIG")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit());
+    if let Some(url) = database_url {
+        command.env("CARINA_DATABASE_URL", url);
+    }
+    let mut child = command.spawn().expect("carina starts");
+    let stdout = child.stdout.take().unwrap();
+    let mut line = String::new();
+    BufReader::new(stdout).read_line(&mut line).unwrap();
+    let base = line
+        .trim()
+        .strip_prefix("carina listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .trim_end_matches('/')
+        .to_owned();
+    Server { child, base }
+}
+
+impl Server {
+    fn kill_9(mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+async fn session(client: &reqwest::Client, base: &str) -> String {
+    let id = |v: Value| v["id"].as_str().unwrap().to_owned();
+    let p = id(client
+        .post(format!("{base}/api/v1/projects"))
+        .json(&json!({"name": "Crash"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap());
+    let s = id(client
+        .post(format!("{base}/api/v1/projects/{p}/subjects"))
+        .json(&json!({"label": "S"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap());
+    id(client
+        .post(format!("{base}/api/v1/subjects/{s}/sessions"))
+        .json(&json!({"label": "1"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap())
+}
+
+async fn job(client: &reqwest::Client, base: &str, id: &str) -> Value {
+    client
+        .get(format!("{base}/api/v1/jobs/{id}"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
+on_both_backends!(
+    a_job_killed_mid_run_completes_once_on_restart,
+    an_upload_killed_halfway_leaves_nothing
+);
+
+async fn a_job_killed_mid_run_completes_once_on_restart(backend: Backend) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = TestDatabase::for_backend(backend).await;
+    let url = db.as_ref().map(|d| d.url.as_str());
+    let client = reqwest::Client::new();
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let session = session(&client, &base).await;
+    let asset: Value = client
+        .post(format!(
+            "{base}/api/v1/sessions/{session}/assets?kind=other&file_name=big.bin"
+        ))
+        .body(test_bytes(3 * 1024 * 1024, 4))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let submitted: Value = client
+        .post(format!("{base}/api/v1/jobs"))
+        .json(&json!({
+            "session_id": session, "kind": "verify-assets", "inputs": [asset["id"]],
+            "parameters": { "max_bytes_per_second": 1_048_576 }
+        }))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let id = submitted["id"].as_str().unwrap().to_owned();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
+    loop {
+        let j = job(&client, &base, &id).await;
+        if j["state"] == "running" && j["progress"].as_f64().unwrap() > 0.1 {
+            break;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "never ran: {j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    server.kill_9();
+
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    let done = loop {
+        let j = job(&client, &base, &id).await;
+        if j["state"] != "running" && j["state"] != "queued" {
+            break j;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "never finished after restart: {j}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(done["state"], "succeeded", "{done}");
+    assert_eq!(done["attempt"], 2);
+    assert_eq!(done["result_asset_ids"].as_array().unwrap().len(), 1);
+    assert_eq!(done["result"]["all_intact"], true);
+    let assets: Value = client
+        .get(format!(
+            "{base}/api/v1/sessions/{session}/assets?kind=report"
+        ))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        assets["items"].as_array().unwrap().len(),
+        1,
+        "exactly one result"
+    );
+    let log: Value = client
+        .get(format!("{base}/api/v1/jobs/{id}/log"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let attempts: Vec<i64> = log
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["attempt"].as_i64().unwrap())
+        .collect();
+    assert!(attempts.contains(&1) && attempts.contains(&2), "{log}");
+    drop(server);
+}
+
+async fn an_upload_killed_halfway_leaves_nothing(backend: Backend) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = TestDatabase::for_backend(backend).await;
+    let url = db.as_ref().map(|d| d.url.as_str());
+    let client = reqwest::Client::new();
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let session = session(&client, &base).await;
+
+    // Sends 12 MiB, then holds the connection open as a slow client would.
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Vec<u8>, std::io::Error>>(4);
+    let body = reqwest::Body::wrap_stream(tokio_stream_from(rx));
+    let upload = tokio::spawn({
+        let client = client.clone();
+        let url = format!("{base}/api/v1/sessions/{session}/assets?kind=video&file_name=half.mp4");
+        async move { client.post(url).body(body).send().await }
+    });
+    for i in 0..12 {
+        tx.send(Ok(test_bytes(1024 * 1024, i))).await.unwrap();
+    }
+    let staging = dir.path().join("blobs").join("staging");
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    while files_under(&staging).is_empty() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the upload never reached the blob store"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    server.kill_9();
+    drop(tx);
+    let _ = upload.await;
+    assert!(
+        !files_under(&staging).is_empty(),
+        "the crash left a partial upload to sweep"
+    );
+
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let assets: Value = client
+        .get(format!("{base}/api/v1/sessions/{session}/assets"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert!(assets["items"].as_array().unwrap().is_empty(), "{assets}");
+    let left: Vec<_> = files_under(&dir.path().join("blobs"))
+        .into_iter()
+        .filter(|p| !p.ends_with("carina-blob-store"))
+        .collect();
+    assert!(left.is_empty(), "orphans after restart: {left:?}");
+    drop(server);
+}
+
+fn tokio_stream_from<T: Send + 'static>(
+    mut rx: tokio::sync::mpsc::Receiver<T>,
+) -> impl futures::Stream<Item = T> + Send + 'static {
+    futures::stream::poll_fn(move |cx| rx.poll_recv(cx))
+}

@@ -1,0 +1,284 @@
+//! The job queue's guarantees, checked directly on the store — on SQLite and on PostgreSQL.
+
+mod common;
+
+use std::collections::HashSet;
+use std::sync::Arc;
+use std::time::Duration;
+
+use carina::domain::{
+    AssetId, AssetKind, Description, FileName, JobKind, JobState, Label, MediaType, Name, Sha256,
+    UserName,
+};
+use carina::store::{
+    Finish, Heartbeat, JobQueue, MetadataStore, NewAsset, NewJob, NewProject, NewSession,
+    NewSubject, SqlStore, StoredBlob,
+};
+use common::{Backend, TestDatabase};
+use serde_json::json;
+
+struct Queue {
+    store: Arc<SqlStore>,
+    session: carina::domain::SessionId,
+    _dir: tempfile::TempDir,
+    _db: Option<TestDatabase>,
+}
+
+async fn queue(backend: Backend) -> Queue {
+    let dir = tempfile::tempdir().unwrap();
+    let db = TestDatabase::for_backend(backend).await;
+    let url = match &db {
+        Some(db) => db.url.clone(),
+        None => format!("sqlite://{}?mode=rwc", dir.path().join("q.db").display()),
+    };
+    let store = Arc::new(SqlStore::connect(&url, 10).await.unwrap());
+    let project = store
+        .create_project(NewProject {
+            name: Name::parse("Q").unwrap(),
+            description: Description::default(),
+        })
+        .await
+        .unwrap();
+    let subject = store
+        .create_subject(NewSubject {
+            project_id: carina::domain::ProjectId::parse(&project.id).unwrap(),
+            label: Label::parse("S").unwrap(),
+            description: Description::default(),
+        })
+        .await
+        .unwrap();
+    let session = store
+        .create_session(NewSession {
+            subject_id: carina::domain::SubjectId::parse(&subject.id).unwrap(),
+            label: Label::parse("1").unwrap(),
+            acquired_on: None,
+            description: Description::default(),
+        })
+        .await
+        .unwrap();
+    Queue {
+        store,
+        session: carina::domain::SessionId::parse(&session.id).unwrap(),
+        _dir: dir,
+        _db: db,
+    }
+}
+
+impl Queue {
+    async fn submit(&self, max_attempts: u32) -> carina::domain::JobId {
+        let job = self
+            .store
+            .submit(NewJob {
+                session_id: self.session,
+                kind: JobKind::parse("verify-assets").unwrap(),
+                parameters: json!({}),
+                inputs: vec![],
+                created_by: UserName::anonymous(),
+                max_attempts,
+            })
+            .await
+            .unwrap();
+        carina::domain::JobId::parse(&job.id).unwrap()
+    }
+
+    fn output(&self, name: &str) -> NewAsset {
+        NewAsset {
+            id: AssetId::generate(),
+            session_id: self.session,
+            kind: AssetKind::Report,
+            file_name: FileName::parse(name).unwrap(),
+            media_type: MediaType::parse("application/json").unwrap(),
+            blob: StoredBlob {
+                sha256: Sha256::parse(&"ab".repeat(32)).unwrap(),
+                size: 2,
+            },
+            created_by: UserName::anonymous(),
+            metadata: json!({}),
+        }
+    }
+}
+
+on_both_backends!(
+    concurrent_workers_never_claim_the_same_job,
+    an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off,
+    a_job_that_loses_its_last_attempt_fails,
+    cancellation_reaches_queued_and_running_jobs,
+    a_released_job_runs_again,
+);
+
+async fn concurrent_workers_never_claim_the_same_job(backend: Backend) {
+    let q = queue(backend).await;
+    let mut submitted = HashSet::new();
+    for _ in 0..24 {
+        submitted.insert(q.submit(3).await.to_string());
+    }
+    let mut tasks = Vec::new();
+    for w in 0..4 {
+        let store = q.store.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut mine = Vec::new();
+            while let Some((lease, job)) = store.claim(&format!("w{w}"), 60_000).await.unwrap() {
+                assert_eq!(lease.attempt, 1);
+                assert!(store
+                    .finish(
+                        &lease,
+                        Finish::Succeeded {
+                            result: json!({}),
+                            outputs: vec![]
+                        }
+                    )
+                    .await
+                    .unwrap());
+                mine.push(job.id);
+            }
+            mine
+        }));
+    }
+    let mut claimed = Vec::new();
+    for t in tasks {
+        claimed.extend(t.await.unwrap());
+    }
+    let unique: HashSet<_> = claimed.iter().cloned().collect();
+    assert_eq!(claimed.len(), 24, "every job claimed once");
+    assert_eq!(unique, submitted);
+    let counts = q.store.count_by_state().await.unwrap();
+    assert!(counts.contains(&(JobState::Succeeded, 24)), "{counts:?}");
+}
+
+async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(backend: Backend) {
+    let q = queue(backend).await;
+    let id = q.submit(3).await;
+    let (first, _) = q.store.claim("dead-worker", 100).await.unwrap().unwrap();
+    assert_eq!(first.attempt, 1);
+    assert!(
+        q.store.claim("other", 100).await.unwrap().is_none(),
+        "the lease is still held"
+    );
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (second, job) = q.store.claim("live-worker", 60_000).await.unwrap().unwrap();
+    assert_eq!(second.job_id, id);
+    assert_eq!(second.attempt, 2);
+    assert_eq!(job.attempt, 2);
+
+    assert_eq!(
+        q.store
+            .heartbeat(&first, 60_000, 0.5, "late")
+            .await
+            .unwrap(),
+        Heartbeat::Lost
+    );
+    let stale = Finish::Succeeded {
+        result: json!({ "from": "stale" }),
+        outputs: vec![q.output("stale.json")],
+    };
+    assert!(
+        !q.store.finish(&first, stale).await.unwrap(),
+        "a stale worker cannot finish"
+    );
+    assert_eq!(
+        q.store
+            .heartbeat(&second, 60_000, 0.5, "halfway")
+            .await
+            .unwrap(),
+        Heartbeat::Held {
+            cancel_requested: false
+        }
+    );
+    let running = q.store.get_job(id).await.unwrap();
+    assert_eq!(running.progress, 0.5);
+    assert_eq!(running.stage, "halfway");
+
+    let fresh = Finish::Succeeded {
+        result: json!({ "from": "fresh" }),
+        outputs: vec![q.output("fresh.json")],
+    };
+    assert!(q.store.finish(&second, fresh).await.unwrap());
+    let done = q.store.get_job(id).await.unwrap();
+    assert_eq!(done.state, JobState::Succeeded);
+    assert_eq!(done.attempt, 2);
+    assert_eq!(done.result, Some(json!({ "from": "fresh" })));
+    assert_eq!(
+        done.result_asset_ids.len(),
+        1,
+        "one result, from the live attempt"
+    );
+    let again = Finish::Succeeded {
+        result: json!({}),
+        outputs: vec![q.output("twice.json")],
+    };
+    assert!(
+        !q.store.finish(&second, again).await.unwrap(),
+        "a job completes once"
+    );
+    assert_eq!(q.store.get_job(id).await.unwrap().result_asset_ids.len(), 1);
+}
+
+async fn a_job_that_loses_its_last_attempt_fails(backend: Backend) {
+    let q = queue(backend).await;
+    let id = q.submit(1).await;
+    q.store.claim("w", 50).await.unwrap().unwrap();
+    tokio::time::sleep(Duration::from_millis(120)).await;
+    assert!(q.store.claim("w2", 50).await.unwrap().is_none());
+    let job = q.store.get_job(id).await.unwrap();
+    assert_eq!(job.state, JobState::Failed);
+    assert!(job.error.unwrap().contains("stopped answering"));
+}
+
+async fn cancellation_reaches_queued_and_running_jobs(backend: Backend) {
+    let q = queue(backend).await;
+    let queued = q.submit(3).await;
+    let job = q.store.request_cancel(queued).await.unwrap();
+    assert_eq!(job.state, JobState::Cancelled);
+    assert!(
+        q.store.claim("w", 60_000).await.unwrap().is_none(),
+        "a cancelled job is never claimed"
+    );
+
+    let running = q.submit(3).await;
+    let (lease, _) = q.store.claim("w", 60_000).await.unwrap().unwrap();
+    assert_eq!(
+        q.store.request_cancel(running).await.unwrap().state,
+        JobState::Running
+    );
+    assert_eq!(
+        q.store.heartbeat(&lease, 60_000, 0.2, "x").await.unwrap(),
+        Heartbeat::Held {
+            cancel_requested: true
+        }
+    );
+    assert!(q.store.finish(&lease, Finish::Cancelled).await.unwrap());
+    assert_eq!(
+        q.store.get_job(running).await.unwrap().state,
+        JobState::Cancelled
+    );
+}
+
+async fn a_released_job_runs_again(backend: Backend) {
+    let q = queue(backend).await;
+    let id = q.submit(3).await;
+    let (lease, _) = q.store.claim("w", 60_000).await.unwrap().unwrap();
+    q.store
+        .append_log(id, lease.attempt, "info", "first try")
+        .await
+        .unwrap();
+    assert!(q.store.finish(&lease, Finish::Released).await.unwrap());
+    assert_eq!(q.store.get_job(id).await.unwrap().state, JobState::Queued);
+    let (again, _) = q.store.claim("w", 60_000).await.unwrap().unwrap();
+    assert_eq!(again.attempt, 2);
+    assert!(q
+        .store
+        .finish(
+            &again,
+            Finish::Failed {
+                error: "bad input".into()
+            }
+        )
+        .await
+        .unwrap());
+    let job = q.store.get_job(id).await.unwrap();
+    assert_eq!(job.state, JobState::Failed);
+    assert_eq!(job.error.as_deref(), Some("bad input"));
+    let log = q.store.read_log(id, 0, 10).await.unwrap();
+    assert_eq!(log.len(), 1);
+    assert_eq!(log[0].attempt, 1);
+}
