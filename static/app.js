@@ -1,0 +1,302 @@
+// The first page: browse projects → subjects → sessions, upload assets, run and follow jobs.
+// Plain ES modules, no build step; everything goes through the public REST API.
+
+const api = "/api/v1";
+const $ = (selector) => document.querySelector(selector);
+
+const state = { project: null, subject: null, session: null, events: null, jobs: new Map(), logJob: null };
+
+async function call(path, options = {}) {
+  const response = await fetch(api + path, options);
+  if (response.status === 204) return null;
+  const type = response.headers.get("content-type") || "";
+  const body = type.includes("json") ? await response.json() : await response.text();
+  if (!response.ok) {
+    const message = body && body.detail ? `${body.detail} (${body.code})` : `${response.status}`;
+    throw new Error(message);
+  }
+  return body;
+}
+
+const postJson = (path, value) =>
+  call(path, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(value) });
+
+async function listAll(path) {
+  const items = [];
+  let cursor = null;
+  do {
+    const sep = path.includes("?") ? "&" : "?";
+    const page = await call(`${path}${sep}limit=500${cursor ? `&cursor=${cursor}` : ""}`);
+    items.push(...page.items);
+    cursor = page.next_cursor;
+  } while (cursor);
+  return items;
+}
+
+function showError(error) {
+  const box = $("#error");
+  box.textContent = error.message || String(error);
+  box.hidden = false;
+  setTimeout(() => (box.hidden = true), 8000);
+}
+
+const text = (tag, content, className) => {
+  const el = document.createElement(tag);
+  el.textContent = content;
+  if (className) el.className = className;
+  return el;
+};
+
+function bytes(n) {
+  const units = ["B", "KiB", "MiB", "GiB", "TiB"];
+  let i = 0;
+  while (n >= 1024 && i < units.length - 1) { n /= 1024; i++; }
+  return `${n.toFixed(i ? 1 : 0)} ${units[i]}`;
+}
+
+const when = (iso) => (iso ? new Date(iso).toLocaleString() : "");
+
+function select(kind, record) {
+  document.querySelectorAll("ul.tree span.selected").forEach((el) => el.classList.remove("selected"));
+  const el = document.querySelector(`[data-id="${record.id}"]`);
+  if (el) el.classList.add("selected");
+  for (const view of ["welcome", "project-view", "subject-view", "session-view"]) $(`#${view}`).hidden = true;
+  if (state.events) { state.events.close(); state.events = null; }
+  if (kind === "project") { state.project = record; showProject(record); }
+  if (kind === "subject") { state.subject = record; showSubject(record); }
+  if (kind === "session") { state.session = record; showSession(record).catch(showError); }
+}
+
+async function loadTree() {
+  const list = $("#projects");
+  list.replaceChildren();
+  for (const project of await listAll("/projects")) {
+    const li = document.createElement("li");
+    const label = text("span", project.name, "kind-project");
+    label.dataset.id = project.id;
+    const children = document.createElement("ul");
+    label.onclick = async () => {
+      select("project", project);
+      children.replaceChildren();
+      for (const subject of await listAll(`/projects/${project.id}/subjects`)) {
+        const sli = document.createElement("li");
+        const slabel = text("span", subject.label, "kind-subject");
+        slabel.dataset.id = subject.id;
+        const sessions = document.createElement("ul");
+        slabel.onclick = async (event) => {
+          event.stopPropagation();
+          select("subject", subject);
+          sessions.replaceChildren();
+          for (const session of await listAll(`/subjects/${subject.id}/sessions`)) {
+            const eli = document.createElement("li");
+            const elabel = text("span", session.label, "kind-session");
+            elabel.dataset.id = session.id;
+            elabel.onclick = (e) => { e.stopPropagation(); select("session", session); };
+            eli.append(elabel);
+            sessions.append(eli);
+          }
+        };
+        sli.append(slabel, sessions);
+        children.append(sli);
+      }
+    };
+    li.append(label, children);
+    list.append(li);
+  }
+}
+
+function showProject(project) {
+  $("#project-view").hidden = false;
+  $("#project-title").textContent = project.name;
+  $("#project-description").textContent = project.description || "";
+}
+
+function showSubject(subject) {
+  $("#subject-view").hidden = false;
+  $("#subject-title").textContent = `Subject ${subject.label}`;
+}
+
+async function showSession(session) {
+  $("#session-view").hidden = false;
+  $("#session-title").textContent = `Session ${session.label}`;
+  $("#session-meta").textContent = session.acquired_on ? `acquired on ${session.acquired_on}` : "";
+  $("#job-log").hidden = true;
+  await Promise.all([loadAssets(session), loadJobs(session)]);
+  state.events = new EventSource(`${api}/events/jobs?session_id=${session.id}`);
+  state.events.addEventListener("job", (event) => {
+    const job = JSON.parse(event.data);
+    state.jobs.set(job.id, job);
+    renderJobs();
+    if (job.state === "succeeded" && job.result_asset_ids.length) loadAssets(session);
+    if (state.logJob === job.id) showLog(job.id);
+  });
+}
+
+async function loadAssets(session) {
+  const body = $("#assets tbody");
+  const assets = await listAll(`/sessions/${session.id}/assets`);
+  body.replaceChildren();
+  for (const asset of assets) {
+    const row = document.createElement("tr");
+    const check = document.createElement("input");
+    check.type = "checkbox";
+    check.value = asset.id;
+    const pick = document.createElement("td");
+    pick.append(check);
+    const link = document.createElement("a");
+    link.href = `${api}/assets/${asset.id}/content`;
+    link.textContent = "download";
+    const dl = document.createElement("td");
+    dl.append(link);
+    row.append(
+      pick,
+      text("td", asset.file_name),
+      text("td", asset.kind),
+      text("td", bytes(asset.size_bytes)),
+      text("td", asset.sha256.slice(0, 12) + "…", "hash"),
+      text("td", `${when(asset.created_at)} · ${asset.created_by}`),
+      dl,
+    );
+    row.title = asset.sha256;
+    body.append(row);
+  }
+  if (!assets.length) {
+    const row = document.createElement("tr");
+    const cell = text("td", "No assets yet.", "muted");
+    cell.colSpan = 7;
+    row.append(cell);
+    body.append(row);
+  }
+}
+
+async function loadJobs(session) {
+  state.jobs.clear();
+  for (const job of await listAll(`/jobs?session_id=${session.id}`)) state.jobs.set(job.id, job);
+  renderJobs();
+}
+
+function renderJobs() {
+  const body = $("#jobs tbody");
+  body.replaceChildren();
+  const jobs = [...state.jobs.values()].filter((j) => state.session && j.session_id === state.session.id);
+  jobs.sort((a, b) => (a.id < b.id ? 1 : -1));
+  for (const job of jobs) {
+    const row = document.createElement("tr");
+    row.dataset.job = job.id;
+    const bar = document.createElement("progress");
+    bar.max = 1;
+    bar.value = job.progress;
+    const progress = document.createElement("td");
+    progress.append(bar, text("span", ` ${Math.round(job.progress * 100)}%`));
+    const actions = document.createElement("td");
+    const log = text("button", "log", "secondary");
+    log.onclick = () => showLog(job.id).catch(showError);
+    actions.append(log);
+    if (job.state === "queued" || job.state === "running") {
+      const cancel = text("button", job.cancel_requested ? "cancelling…" : "cancel", "secondary");
+      cancel.disabled = job.cancel_requested;
+      cancel.onclick = () => call(`/jobs/${job.id}/cancel`, { method: "POST" }).catch(showError);
+      actions.append(" ", cancel);
+    }
+    row.append(
+      text("td", job.kind),
+      text("td", job.state, `state-${job.state}`),
+      progress,
+      text("td", job.error || job.stage),
+      text("td", `${job.attempt}/${job.max_attempts}`),
+      text("td", when(job.created_at)),
+      actions,
+    );
+    body.append(row);
+  }
+}
+
+async function showLog(jobId) {
+  state.logJob = jobId;
+  const lines = await call(`/jobs/${jobId}/log`);
+  const pre = $("#job-log");
+  pre.textContent = lines.map((l) => `${l.at}  #${l.attempt}  ${l.level.padEnd(5)}  ${l.message}`).join("\n") || "(empty)";
+  pre.hidden = false;
+}
+
+function upload(form) {
+  const file = form.file.files[0];
+  if (!file || !state.session) return;
+  const bar = $("#upload-progress");
+  const status = $("#upload-status");
+  const query = new URLSearchParams({ kind: form.kind.value, file_name: file.name });
+  // XMLHttpRequest, not fetch, because only it reports upload progress; the file streams from disk.
+  const xhr = new XMLHttpRequest();
+  xhr.open("POST", `${api}/sessions/${state.session.id}/assets?${query}`);
+  xhr.setRequestHeader("content-type", file.type || "application/octet-stream");
+  xhr.upload.onprogress = (e) => { if (e.lengthComputable) bar.value = e.loaded / e.total; };
+  xhr.onload = () => {
+    bar.hidden = true;
+    if (xhr.status === 201) {
+      status.textContent = `stored ${file.name}`;
+      form.reset();
+      loadAssets(state.session);
+    } else {
+      let problem = {};
+      try { problem = JSON.parse(xhr.responseText); } catch (_) { /* not JSON */ }
+      showError(new Error(problem.detail ? `${problem.detail} (${problem.code})` : `upload failed: ${xhr.status}`));
+      status.textContent = "";
+    }
+  };
+  xhr.onerror = () => { bar.hidden = true; showError(new Error("upload interrupted")); };
+  bar.value = 0;
+  bar.hidden = false;
+  status.textContent = `uploading ${file.name}…`;
+  xhr.send(file);
+}
+
+async function init() {
+  const kinds = ["ct_volume", "video", "tracking_log", "camera_calibration", "mesh", "shape_model", "report", "annotation", "other"];
+  const kindSelect = $("#upload select[name=kind]");
+  for (const kind of kinds) kindSelect.append(new Option(kind, kind));
+
+  $("#new-project").onsubmit = async (e) => {
+    e.preventDefault();
+    try { await postJson("/projects", { name: e.target.name.value }); e.target.reset(); await loadTree(); }
+    catch (error) { showError(error); }
+  };
+  $("#new-subject").onsubmit = async (e) => {
+    e.preventDefault();
+    try {
+      await postJson(`/projects/${state.project.id}/subjects`, { label: e.target.label.value });
+      e.target.reset();
+      document.querySelector(`[data-id="${state.project.id}"]`).click();
+    } catch (error) { showError(error); }
+  };
+  $("#new-session").onsubmit = async (e) => {
+    e.preventDefault();
+    try {
+      const body = { label: e.target.label.value };
+      if (e.target.acquired_on.value) body.acquired_on = e.target.acquired_on.value;
+      await postJson(`/subjects/${state.subject.id}/sessions`, body);
+      e.target.reset();
+      document.querySelector(`[data-id="${state.subject.id}"]`).click();
+    } catch (error) { showError(error); }
+  };
+  $("#upload").onsubmit = (e) => { e.preventDefault(); upload(e.target); };
+  $("#select-all").onchange = (e) => {
+    document.querySelectorAll("#assets tbody input[type=checkbox]").forEach((c) => (c.checked = e.target.checked));
+  };
+  $("#verify").onclick = async () => {
+    const inputs = [...document.querySelectorAll("#assets tbody input:checked")].map((c) => c.value);
+    if (!inputs.length) return showError(new Error("select the assets to verify"));
+    try {
+      const job = await postJson("/jobs", { session_id: state.session.id, kind: "verify-assets", inputs });
+      state.jobs.set(job.id, job);
+      renderJobs();
+    } catch (error) { showError(error); }
+  };
+
+  try {
+    const ready = await fetch("/readyz").then((r) => r.json());
+    $("#health").textContent = ready.status;
+  } catch (_) { $("#health").textContent = "unreachable"; }
+  await loadTree();
+}
+
+init().catch(showError);

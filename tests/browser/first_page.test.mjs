@@ -1,0 +1,105 @@
+// The first page in a real headless Chromium: a person creates a project, a subject and a session, uploads a
+// file, verifies it, and watches the job finish live. Starts the real `carina` binary ($CARINA_BIN).
+
+import { test, before, after } from "node:test";
+import assert from "node:assert/strict";
+import { spawn } from "node:child_process";
+import { mkdtempSync, rmSync, existsSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { join } from "node:path";
+import { createInterface } from "node:readline";
+import { chromium } from "playwright-core";
+
+const carinaBin = process.env.CARINA_BIN || new URL("../../target/debug/carina", import.meta.url).pathname;
+const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
+
+let server;
+let base;
+let browser;
+let dataDir;
+
+before(async () => {
+  assert.ok(existsSync(carinaBin), `no carina binary at ${carinaBin}: run cargo build first`);
+  assert.ok(existsSync(chromiumPath), `no Chromium at ${chromiumPath}: apt-get install chromium`);
+  dataDir = mkdtempSync(join(tmpdir(), "carina-browser-"));
+  server = spawn(carinaBin, ["serve"], {
+    env: { ...process.env, CARINA_DATA_DIR: dataDir, CARINA_BIND: "127.0.0.1:0", CARINA_LOG_FILTER: "warn", CARINA_HEARTBEAT_SECONDS: "0.2" },
+    stdio: ["ignore", "pipe", "inherit"],
+  });
+  const lines = createInterface({ input: server.stdout });
+  base = await new Promise((resolve, reject) => {
+    server.once("exit", (code) => reject(new Error(`carina exited with ${code}`)));
+    lines.once("line", (line) => resolve(line.replace("carina listening on ", "").replace(/\/$/, "")));
+  });
+  browser = await chromium.launch({
+    executablePath: chromiumPath,
+    args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+      "--disable-component-update", "--disable-sync"],
+  });
+});
+
+after(async () => {
+  if (browser) await browser.close();
+  if (server) server.kill("SIGKILL");
+  if (dataDir) rmSync(dataDir, { recursive: true, force: true });
+});
+
+test("a person curates a session and verifies an upload, following the job live", async () => {
+  const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
+  const errors = [];
+  page.on("pageerror", (e) => errors.push(e.message));
+  await page.goto(`${base}/`);
+  await page.getByText("ready", { exact: true }).waitFor();
+
+  await page.fill("#new-project input[name=name]", "Browser study");
+  await page.click("#new-project button");
+  await page.getByText("Browser study", { exact: true }).click();
+  await page.fill("#new-subject input[name=label]", "B-01");
+  await page.click("#new-subject button");
+  await page.getByText("B-01", { exact: true }).click();
+  await page.fill("#new-session input[name=label]", "first bronchoscopy");
+  await page.fill("#new-session input[name=acquired_on]", "2026-11-30");
+  await page.click("#new-session button");
+  await page.getByText("first bronchoscopy", { exact: true }).click();
+  await page.getByText("acquired on 2026-11-30").waitFor();
+
+  const content = Buffer.alloc(3 * 1024 * 1024, 7);
+  await page.setInputFiles("#upload input[type=file]", { name: "tip-sensor.csv", mimeType: "text/csv", buffer: content });
+  await page.selectOption("#upload select[name=kind]", "tracking_log");
+  await page.click("#upload button");
+  const row = page.locator("#assets tbody tr", { hasText: "tip-sensor.csv" });
+  await row.waitFor();
+  assert.match(await row.innerText(), /tracking_log/);
+  assert.match(await row.innerText(), /3\.0 MiB/);
+
+  await row.locator("input[type=checkbox]").check();
+  await page.click("#verify");
+  const job = page.locator("#jobs tbody tr", { hasText: "verify-assets" }).first();
+  await job.locator(".state-succeeded").waitFor({ timeout: 20000 });
+  assert.match(await job.innerText(), /100%/);
+  // The job's report arrives as a new asset without reloading the page.
+  await page.locator("#assets tbody tr", { hasText: "verify-assets-report.json" }).waitFor();
+  await job.getByText("log").click();
+  await page.getByText(/tip-sensor\.csv: intact/).waitFor();
+
+  await page.screenshot({ path: join(tmpdir(), "carina-first-page.png"), fullPage: true });
+  assert.deepEqual(errors, []);
+});
+
+test("the API page renders the OpenAPI document", async () => {
+  const page = await browser.newPage();
+  await page.goto(`${base}/api.html`);
+  await page.locator(".op summary", { hasText: "/api/v1/sessions/{id}/assets" }).first().waitFor();
+  const text = await page.locator("#version").innerText();
+  assert.match(text, /OpenAPI 3\.1/);
+});
+
+test("a bad request shows the server's problem detail to the person", async () => {
+  const page = await browser.newPage();
+  await page.goto(`${base}/`);
+  await page.fill("#new-project input[name=name]", "Browser study");
+  await page.click("#new-project button");
+  await page.fill("#new-project input[name=name]", "Browser study");
+  await page.click("#new-project button");
+  await page.locator("#error", { hasText: "already exists (conflict)" }).waitFor();
+});
