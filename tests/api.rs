@@ -20,6 +20,8 @@ on_both_backends!(
     the_event_stream_follows_a_job_to_its_end,
     verification_finds_a_damaged_blob,
     operations_endpoints_answer,
+    a_client_that_breaks_off_an_upload_leaves_nothing,
+    shutdown_is_not_held_up_by_open_event_streams,
 );
 
 async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend) {
@@ -756,4 +758,43 @@ async fn operations_endpoints_answer(backend: Backend) {
     let docs = app.get("/api.html").await;
     assert_eq!(docs.status(), 200);
     assert_problem(app.get("/../Cargo.toml").await, 404, "not_found").await;
+}
+
+async fn a_client_that_breaks_off_an_upload_leaves_nothing(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    let mut chunks: Vec<Result<Vec<u8>, std::io::Error>> =
+        (0..12).map(|i| Ok(test_bytes(1024 * 1024, i))).collect();
+    chunks.push(Err(std::io::Error::other("the client's disk went away")));
+    let sent = app
+        .client
+        .post(app.url(&format!("/api/v1/sessions/{session}/assets")))
+        .query(&[("kind", "video"), ("file_name", "broken.mp4")])
+        .body(reqwest::Body::wrap_stream(futures::stream::iter(chunks)))
+        .send()
+        .await;
+    assert!(sent.is_err() || !sent.unwrap().status().is_success());
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+    while !app.blob_files().is_empty() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "left behind: {:?}",
+            app.blob_files()
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let listed = app
+        .get_json(&format!("/api/v1/sessions/{session}/assets"))
+        .await;
+    assert!(listed["items"].as_array().unwrap().is_empty());
+}
+
+async fn shutdown_is_not_held_up_by_open_event_streams(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let stream = app.get("/api/v1/events/jobs").await;
+    assert_eq!(stream.status(), 200);
+    tokio::time::timeout(Duration::from_secs(10), app.stop())
+        .await
+        .expect("the server stops while a client holds an event stream open");
+    drop(stream);
 }

@@ -1,14 +1,23 @@
 #!/usr/bin/env bash
 # The whole test suite: Rust unit and end-to-end tests (SQLite always; PostgreSQL too when
 # CARINA_TEST_DATABASE_URL is set), then the browser tests in Debian's headless Chromium.
+# Installs what it needs first: Chromium from Debian's packages, playwright-core from npm.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+chromium="${CHROMIUM:-/usr/bin/chromium}"
+if [ ! -x "$chromium" ]; then
+  echo "tests/run.sh: installing Debian's chromium for the browser tests" >&2
+  sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq
+  $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
+fi
+if [ -z "${CARINA_TEST_DATABASE_URL:-}" ]; then
+  echo "tests/run.sh: CARINA_TEST_DATABASE_URL is not set, so the PostgreSQL runs are skipped" >&2
+fi
+
 cargo test --workspace --all-targets
 
-if ! command -v node >/dev/null || [ ! -x "${CHROMIUM:-/usr/bin/chromium}" ]; then
-  echo "tests/run.sh: the browser tests need Node.js and Chromium (apt-get install chromium); .ci/run installs them" >&2
-  exit 1
-fi
 (cd tests && npm ci --no-audit --no-fund --loglevel=error)
-CARINA_BIN="$PWD/target/debug/carina" npm --prefix tests test
+CARINA_BIN="$PWD/target/debug/carina" CHROMIUM="$chromium" npm --prefix tests test

@@ -78,6 +78,7 @@ impl Application {
             config: Arc::new(config.clone()),
             wake: wake.clone(),
             metrics: crate::telemetry::metrics_handle(),
+            shutdown: tokio_util::sync::CancellationToken::new(),
         };
         let listener = match role {
             Role::Server => Some(
@@ -134,6 +135,11 @@ impl Application {
             listener,
             workers,
         } = self;
+        let streams = state.shutdown.clone();
+        let shutdown = async move {
+            shutdown.await;
+            streams.cancel();
+        };
         match listener {
             Some(listener) => {
                 axum::serve(listener, api::router(state))

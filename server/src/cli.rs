@@ -49,6 +49,29 @@ pub enum Command {
         #[arg(long, default_value_t = 1.0)]
         grace_hours: f64,
     },
+    /// Benchmarks of the server foundation; results are printed as JSON.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Stream a large upload through `carina serve` and compare with `cp` on the same disk; reports peak RSS.
+    Upload {
+        /// Size of the upload in MiB.
+        #[arg(long, default_value_t = 2048)]
+        size_mib: u64,
+        /// Folder on the disk to measure (default: the system's temporary folder).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
+    /// Job claim + complete throughput with several worker threads, on the configured database.
+    Queue {
+        #[arg(long, default_value_t = 2000)]
+        jobs: u64,
+        #[arg(long, default_value_t = 4)]
+        threads: usize,
+    },
 }
 
 pub fn run() -> anyhow::Result<()> {
@@ -69,6 +92,13 @@ pub fn run() -> anyhow::Result<()> {
         .context("cannot start the async runtime")?;
     runtime.block_on(async move {
         match cli.command {
+            Command::Bench(BenchCommand::Queue { jobs, threads }) => {
+                crate::bench::queue(&config, jobs, threads).await
+            }
+            Command::Bench(BenchCommand::Upload { size_mib, dir }) => {
+                let dir = dir.unwrap_or_else(crate::bench::default_dir);
+                tokio::task::block_in_place(|| crate::bench::upload(&dir, size_mib))
+            }
             Command::Serve => serve(config, false).await,
             Command::Demo => serve(config, true).await,
             Command::Worker => {

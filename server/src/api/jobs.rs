@@ -5,7 +5,7 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::Json;
-use futures::Stream;
+use futures::{Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
@@ -220,6 +220,7 @@ pub async fn job_events(
 ) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
     let id = job_id(&id)?;
     let first = state.queue.get_job(id).await?;
+    let stop = state.shutdown.clone().cancelled_owned();
     let stream = futures::stream::unfold(
         (state, Some(first), None::<i64>),
         move |(state, pending, last_seen)| async move {
@@ -245,7 +246,7 @@ pub async fn job_events(
             }
         },
     );
-    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+    Ok(Sse::new(stream.take_until(stop)).keep_alive(KeepAlive::default()))
 }
 
 /// A Server-Sent-Events stream of every job change on the server (or in one session): an event `job` each time.
@@ -261,6 +262,7 @@ pub async fn all_job_events(
         .map(session_id)
         .transpose()?
         .map(|s| s.to_string());
+    let stop = state.shutdown.clone().cancelled_owned();
     let cursor = Cursor {
         at: crate::domain::now_ms(),
         seen_at: Vec::new(),
@@ -291,7 +293,7 @@ pub async fn all_job_events(
             }
         },
     );
-    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+    Ok(Sse::new(stream.take_until(stop)).keep_alive(KeepAlive::default()))
 }
 
 /// Position in the stream of job changes. Changes are read from `at` inclusive, because another change may

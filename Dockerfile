@@ -1,0 +1,24 @@
+# carina: build on the Rust 1.95 image, run on slim Debian as a non-root user with data in a volume.
+# Same toolchain and commands as .ci/run; no Docker engine runs where carina is developed, so keep the two in step.
+FROM rust:1.95-bookworm AS build
+WORKDIR /src
+COPY . .
+RUN cargo build --release --locked --bin carina
+
+FROM debian:bookworm-slim
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends ca-certificates curl \
+ && rm -rf /var/lib/apt/lists/* \
+ && useradd --system --uid 10001 --home-dir /var/lib/carina --shell /usr/sbin/nologin carina \
+ && mkdir -p /var/lib/carina \
+ && chown carina:carina /var/lib/carina
+COPY --from=build /src/target/release/carina /usr/local/bin/carina
+USER carina
+ENV CARINA_DATA_DIR=/var/lib/carina \
+    CARINA_BIND=0.0.0.0:8080
+VOLUME ["/var/lib/carina"]
+EXPOSE 8080
+HEALTHCHECK --interval=30s --timeout=5s --start-period=10s --retries=3 \
+  CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1
+ENTRYPOINT ["carina"]
+CMD ["serve"]
