@@ -1,1 +1,11 @@
+//! carina-core: the science and the formats of carina, with no HTTP, SQL or Rerun in it.
+//!
+//! Coordinates are DICOM patient coordinates (LPS: x towards the patient's left, y posterior, z towards the
+//! head), in millimetres, everywhere in this crate. Readers convert into it; writers convert out of it.
 
+pub mod error;
+pub mod formats;
+pub mod volume;
+
+pub use error::FormatError;
+pub use volume::{CtVolume, Voxels};

@@ -1,0 +1,76 @@
+//! The readers against real files from scanners and tools, in `../shared/data/` beside the repository.
+
+use std::path::PathBuf;
+
+use carina_core::error::ReadLimits;
+use carina_core::formats::{metaimage, nifti};
+use nalgebra::{Matrix3, Vector3};
+
+fn sample(relative: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data")
+        .join(relative)
+}
+
+#[test]
+fn totalsegmentator_nifti_has_the_geometry_and_values_of_the_scan() {
+    let f = nifti::read(
+        &sample("ct/totalseg_example_ct_sm.nii.gz"),
+        &nifti::NiftiOptions::default(),
+    )
+    .unwrap();
+    let v = &f.volume;
+    assert_eq!(f.format, "nifti-1");
+    assert_eq!(v.dims(), [122, 101, 30]);
+    assert_eq!(v.spacing(), [3.0, 3.0, 3.0]);
+    // The sform is RAS (x = 3i − 177.956…); in LPS the first two axes turn round.
+    let origin = v.origin();
+    assert!(
+        (origin[0] - 177.956_329_345_703_12).abs() < 1e-9,
+        "{origin:?}"
+    );
+    assert!(
+        (origin[1] + 11.319_000_244_140_625).abs() < 1e-9,
+        "{origin:?}"
+    );
+    assert!((origin[2] - 94.301_757_812_5).abs() < 1e-9, "{origin:?}");
+    assert_eq!(
+        v.direction(),
+        Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0))
+    );
+    assert_eq!(v.value_range(), (-1100.0, 1207.0));
+    assert_eq!(v.value(0, 0, 0), Some(-1024.0));
+    assert_eq!(v.value(60, 50, 15), Some(-17.0));
+    assert!(
+        f.warnings.iter().any(|w| w.contains("millimetres assumed")),
+        "{:?}",
+        f.warnings
+    );
+}
+
+#[test]
+fn the_real_scan_survives_every_writer() {
+    let original = nifti::read(
+        &sample("ct/totalseg_example_ct_sm.nii.gz"),
+        &nifti::NiftiOptions::default(),
+    )
+    .unwrap()
+    .volume;
+    let dir = tempfile::tempdir().unwrap();
+    let nii = dir.path().join("scan.nii");
+    nifti::write(&nii, &original).unwrap();
+    let back = nifti::read(&nii, &nifti::NiftiOptions::default())
+        .unwrap()
+        .volume;
+    assert!(back.geometry_difference(&original) < 1e-4);
+    assert_eq!(back.voxels(), original.voxels());
+    for (name, compress) in [("scan.mha", true), ("scan.mhd", false)] {
+        let path = dir.path().join(name);
+        metaimage::write(&path, &original, metaimage::WriteOptions { compress }).unwrap();
+        let back = metaimage::read(&path, &ReadLimits::default())
+            .unwrap()
+            .volume;
+        assert!(back.geometry_difference(&original) < 1e-4, "{name}");
+        assert_eq!(back.voxels(), original.voxels(), "{name}");
+    }
+}
