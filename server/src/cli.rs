@@ -49,6 +49,8 @@ pub enum Command {
         #[arg(long, default_value_t = 1.0)]
         grace_hours: f64,
     },
+    /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
+    Inspect { path: PathBuf },
     /// Benchmarks of the server foundation; results are printed as JSON.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -76,6 +78,18 @@ pub enum BenchCommand {
 
 pub fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    if let Command::Inspect { path } = &cli.command {
+        match crate::inspect::inspect(path) {
+            Ok(summary) => {
+                println!("{summary}");
+                return Ok(());
+            }
+            Err(e) => {
+                eprintln!("carina inspect: {e}");
+                std::process::exit(2);
+            }
+        }
+    }
     let overrides = Overrides {
         data_dir: cli.data_dir.clone(),
         database_url: cli.database_url.clone(),
@@ -92,6 +106,7 @@ pub fn run() -> anyhow::Result<()> {
         .context("cannot start the async runtime")?;
     runtime.block_on(async move {
         match cli.command {
+            Command::Inspect { .. } => Ok(()),
             Command::Bench(BenchCommand::Queue { jobs, threads }) => {
                 crate::bench::queue(&config, jobs, threads).await
             }

@@ -7,6 +7,7 @@ pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod domain;
+pub mod inspect;
 pub mod jobs;
 pub mod store;
 pub mod telemetry;

@@ -47,6 +47,13 @@ impl MetaHeader {
             .transpose()
     }
 
+    /// PLUS sequence metafiles carry per-frame fields `Seq_Frame0000_…`; they hold tracking (and video), not CT.
+    pub fn is_sequence(&self) -> bool {
+        self.fields
+            .iter()
+            .any(|(k, _)| k.len() > 9 && k[..9].eq_ignore_ascii_case("Seq_Frame"))
+    }
+
     pub fn flag(&self, key: &str) -> bool {
         self.get(key)
             .is_some_and(|v| v.eq_ignore_ascii_case("true") || v == "1")
@@ -159,6 +166,12 @@ fn read_inner(
 ) -> Result<VolumeFile, FormatError> {
     let header = parse_header(file, bytes)?;
     let mut warnings = Vec::new();
+    if header.is_sequence() {
+        return Err(FormatError::new(
+            file,
+            "is a PLUS sequence metafile (tracked frames), not a CT volume; read it as a tracking log",
+        ));
+    }
     if let Some(kind) = header.get("ObjectType") {
         if !kind.eq_ignore_ascii_case("Image") {
             return Err(FormatError::new(
@@ -530,6 +543,15 @@ mod tests {
             .problem
             .contains("x.raw"));
         assert!(read_bytes("none.mha", b"NDims = 3\n", &ReadLimits::default()).is_err());
+    }
+
+    #[test]
+    fn sequence_metafiles_are_not_taken_for_ct() {
+        let seq =
+            b"ObjectType = Image\nNDims = 3\nDimSize = 1 1 1\nSeq_Frame0000_Timestamp = 1.0\n\
+            ElementType = MET_UCHAR\nElementDataFile = LOCAL\n\x00";
+        let err = read_bytes("track.igs.mha", seq, &ReadLimits::default()).unwrap_err();
+        assert!(err.problem.contains("tracking log"), "{err}");
     }
 
     #[test]

@@ -38,3 +38,74 @@ pub(crate) fn read_up_to<R: std::io::Read + ?Sized>(
 pub(crate) fn file_label(path: &std::path::Path) -> String {
     path.display().to_string()
 }
+
+/// Reads a CT volume from a file, recognising the format by its content, not its name.
+pub fn read_volume(
+    path: &std::path::Path,
+    limits: &crate::error::ReadLimits,
+) -> Result<VolumeFile, crate::FormatError> {
+    let file = file_label(path);
+    let mut head = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| std::io::Read::read_to_end(&mut std::io::Read::take(f, 4096), &mut head))
+        .map_err(|e| crate::FormatError::io(&file, e))?;
+    match detect_volume(&head) {
+        Some(VolumeFormat::Nifti) => nifti::read(
+            path,
+            &nifti::NiftiOptions {
+                limits: *limits,
+                ..Default::default()
+            },
+        ),
+        Some(VolumeFormat::MetaImage) => metaimage::read(path, limits),
+        Some(VolumeFormat::Nrrd) => nrrd::read(path, limits),
+        None => Err(crate::FormatError::new(
+            file,
+            "is not a CT volume carina reads (NIfTI-1/2, MetaImage, NRRD; gzip-compressed or not)",
+        )),
+    }
+}
+
+/// Reads a CT volume held in memory (an upload); detached data files cannot be followed.
+pub fn read_volume_bytes(
+    file: &str,
+    bytes: &[u8],
+    limits: &crate::error::ReadLimits,
+) -> Result<VolumeFile, crate::FormatError> {
+    match detect_volume(bytes) {
+        Some(VolumeFormat::Nifti) => nifti::read_bytes(
+            file,
+            bytes,
+            &nifti::NiftiOptions {
+                limits: *limits,
+                ..Default::default()
+            },
+        ),
+        Some(VolumeFormat::MetaImage) => metaimage::read_bytes(file, bytes, limits),
+        Some(VolumeFormat::Nrrd) => nrrd::read_bytes(file, bytes, limits),
+        None => Err(crate::FormatError::new(
+            file,
+            "is not a CT volume carina reads (NIfTI-1/2, MetaImage, NRRD; gzip-compressed or not)",
+        )),
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VolumeFormat {
+    Nifti,
+    MetaImage,
+    Nrrd,
+}
+
+/// Recognises a volume format from the first bytes of a file.
+pub fn detect_volume(head: &[u8]) -> Option<VolumeFormat> {
+    if nrrd::sniff(head) {
+        Some(VolumeFormat::Nrrd)
+    } else if nifti::sniff(head) {
+        Some(VolumeFormat::Nifti)
+    } else if metaimage::sniff(head) {
+        Some(VolumeFormat::MetaImage)
+    } else {
+        None
+    }
+}

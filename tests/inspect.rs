@@ -1,0 +1,60 @@
+//! `carina inspect` on the real samples in ../shared/data: one JSON object and exit 0, or the problem and exit 2.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use serde_json::Value;
+
+fn sample(relative: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data")
+        .join(relative)
+}
+
+fn inspect(path: &std::path::Path) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_carina"))
+        .arg("inspect")
+        .arg(path)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+#[test]
+fn a_nifti_ct_is_summarised() {
+    let (code, stdout, _) = inspect(&sample("ct/totalseg_example_ct_sm.nii.gz"));
+    assert_eq!(code, 0);
+    let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(summary["kind"], "ct_volume");
+    assert_eq!(summary["format"], "nifti-1");
+    assert_eq!(summary["dims"], serde_json::json!([122, 101, 30]));
+    assert_eq!(summary["spacing"], serde_json::json!([3.0, 3.0, 3.0]));
+    assert_eq!(
+        summary["direction"],
+        serde_json::json!([-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0])
+    );
+    assert_eq!(summary["hu_range"], serde_json::json!([-1100.0, 1207.0]));
+    assert_eq!(summary["warnings"].as_array().unwrap().len(), 1);
+}
+
+#[test]
+fn what_cannot_be_read_exits_2_naming_the_file() {
+    let missing = sample("ct/no-such-file.nii");
+    let (code, stdout, stderr) = inspect(&missing);
+    assert_eq!(code, 2);
+    assert!(stdout.is_empty());
+    assert!(stderr.contains("no-such-file.nii"), "{stderr}");
+    let dir = tempfile::tempdir().unwrap();
+    let junk = dir.path().join("notes.txt");
+    std::fs::write(&junk, "not a volume").unwrap();
+    let (code, _, stderr) = inspect(&junk);
+    assert_eq!(code, 2);
+    assert!(
+        stderr.contains("notes.txt") && stderr.contains("is not a CT volume"),
+        "{stderr}"
+    );
+}
