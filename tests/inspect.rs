@@ -54,7 +54,46 @@ fn what_cannot_be_read_exits_2_naming_the_file() {
     let (code, _, stderr) = inspect(&junk);
     assert_eq!(code, 2);
     assert!(
-        stderr.contains("notes.txt") && stderr.contains("is not a CT volume"),
+        stderr.contains("notes.txt") && stderr.contains("no NDI header row"),
         "{stderr}"
+    );
+    let binary = dir.path().join("blob.bin");
+    std::fs::write(&binary, [0xffu8, 0xfe, 0x00, 0x81, 0x92]).unwrap();
+    let (code, _, stderr) = inspect(&binary);
+    assert_eq!(code, 2);
+    assert!(
+        stderr.contains("blob.bin") && stderr.contains("not a file carina reads"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn every_tracking_sample_is_summarised() {
+    for (name, tools) in [
+        ("em/ndi/NDIdata_snakeravenTest_2_2_21.csv", 4),
+        ("em/plus/NwirePhantomFreehandCropped.igs.mha", 4),
+        ("em/plus/Prostate10_tracker.igs.mha", 1),
+        ("em/plus/SlidingProbeTrackingData.igs.mha", 3),
+        ("em/plus/SyntheticTrackerBuffer20.igs.mha", 1),
+        (
+            "em/plus/WaterTankBottomTranslationTrackerBuffer-trimmed.igs.mha",
+            3,
+        ),
+    ] {
+        let (code, stdout, stderr) = inspect(&sample(name));
+        assert_eq!(code, 0, "{name}: {stderr}");
+        let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!(summary["kind"], "tracking_log", "{name}");
+        assert_eq!(summary["tools"].as_array().unwrap().len(), tools, "{name}");
+        assert!(
+            summary["time_range"][0].as_f64().unwrap()
+                <= summary["time_range"][1].as_f64().unwrap()
+        );
+    }
+    let (_, stdout, _) = inspect(&sample("em/ndi/NDIdata_snakeravenTest_2_2_21.csv"));
+    let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(
+        summary["tools"][0],
+        serde_json::json!({"name": "sensor a", "samples": 158, "valid": 156, "dof": 6})
     );
 }

@@ -5,6 +5,7 @@
 
 pub mod error;
 pub mod formats;
+pub mod tracking;
 pub mod volume;
 
 pub use error::FormatError;

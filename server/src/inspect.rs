@@ -4,6 +4,8 @@ use std::path::Path;
 
 use carina_core::error::ReadLimits;
 use carina_core::formats::{self, VolumeFile};
+use carina_core::tracking::{read_tracking_log, TrackingLog};
+use carina_core::FormatError;
 use serde_json::{json, Value};
 
 /// The summary of a CT volume that `inspect` prints and uploads store in their metadata.
@@ -23,12 +25,51 @@ pub fn volume_summary(file: &VolumeFile) -> Value {
     })
 }
 
-pub fn inspect(path: &Path) -> Result<Value, carina_core::FormatError> {
+/// The summary of a tracking log that `inspect` prints.
+pub fn tracking_summary(log: &TrackingLog) -> Value {
+    json!({
+        "kind": "tracking_log",
+        "format": log.format,
+        "tools": log.tools.iter().map(|t| json!({
+            "name": t.name,
+            "samples": t.samples.len(),
+            "valid": t.valid_count(),
+            "dof": t.dof.count(),
+        })).collect::<Vec<_>>(),
+        "time_range": log.time_range().map(|(a, b)| vec![a, b]),
+        "warnings": log.warnings,
+    })
+}
+
+pub fn inspect(path: &Path) -> Result<Value, FormatError> {
+    let file = path.display().to_string();
     if path.is_dir() {
-        return Err(carina_core::FormatError::new(
-            path.display().to_string(),
-            "is a folder; DICOM series are not read yet (NIfTI, MetaImage and NRRD files are)",
+        return Err(FormatError::new(
+            file,
+            "is a folder; DICOM series are not read yet (NIfTI, MetaImage, NRRD and tracking logs are)",
         ));
     }
-    formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f))
+    let mut head = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| std::io::Read::read_to_end(&mut std::io::Read::take(f, 1 << 20), &mut head))
+        .map_err(|e| FormatError::io(&file, e))?;
+    let is_sequence = formats::metaimage::sniff(&head)
+        && formats::metaimage::parse_header(&file, &head).map_or_else(
+            // A long PLUS header may not fit in the first MiB; its first frame field does.
+            |_| String::from_utf8_lossy(&head).contains("Seq_Frame"),
+            |h| h.is_sequence(),
+        );
+    if is_sequence {
+        return read_tracking_log(path).map(|log| tracking_summary(&log));
+    }
+    if formats::detect_volume(&head).is_some() {
+        return formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f));
+    }
+    if std::str::from_utf8(&head[..head.len().min(4096)]).is_ok() {
+        return read_tracking_log(path).map(|log| tracking_summary(&log));
+    }
+    Err(FormatError::new(
+        file,
+        "is not a file carina reads yet (CT: NIfTI, MetaImage, NRRD; tracking: NDI CSV, PLUS sequence, carina CSV)",
+    ))
 }

@@ -1,0 +1,288 @@
+//! PLUS toolkit sequence metafiles (`.igs.mha`, `.seq.mha`, `.mha`/`.mhd`): a MetaImage header whose
+//! `Seq_FrameNNNN_<Field>` entries carry each frame's timestamp and, per tool, a 4×4 `…Transform` (row-major,
+//! tool to tracker, mm) with its `…TransformStatus`. Tracker-only buffers declare `DimSize = 0 0 N`.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
+
+use super::{Dof, Sample, SampleStatus, Tool, TrackingLog};
+use crate::formats::metaimage::parse_header;
+use crate::FormatError;
+
+/// `NeedleToTrackerTransform` → `Needle`; `StylusTipToReferenceTransform` → `StylusTipToReference`.
+fn tool_name(field: &str) -> &str {
+    field
+        .strip_suffix("ToTrackerTransform")
+        .or_else(|| field.strip_suffix("Transform"))
+        .filter(|n| !n.is_empty())
+        .unwrap_or(field)
+}
+
+fn matrix(file: &str, key: &str, text: &str) -> Result<Matrix4<f64>, FormatError> {
+    let values: Vec<f64> = text
+        .split_whitespace()
+        .map(|n| n.parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| FormatError::new(file, format!("{key} is not a list of numbers")))?;
+    match values.len() {
+        16 => Ok(Matrix4::from_row_slice(&values)),
+        12 => {
+            let mut m = Matrix4::identity();
+            m.fixed_view_mut::<3, 4>(0, 0)
+                .copy_from(&nalgebra::Matrix3x4::from_row_slice(&values));
+            Ok(m)
+        }
+        n => Err(FormatError::new(
+            file,
+            format!("{key} has {n} numbers, not 16"),
+        )),
+    }
+}
+
+/// The rotation nearest to a (possibly not quite orthonormal) 3×3 block, and how far the block was from one.
+pub(crate) fn nearest_rotation(m: &Matrix3<f64>) -> (UnitQuaternion<f64>, f64) {
+    let svd = m.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return (UnitQuaternion::identity(), f64::INFINITY);
+    };
+    let mut r = u * v_t;
+    if r.determinant() < 0.0 {
+        let mut u = u;
+        let flipped = -u.column(2);
+        u.set_column(2, &flipped);
+        r = u * v_t;
+    }
+    let off = (m - r).abs().max();
+    (
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        off,
+    )
+}
+
+pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, FormatError> {
+    let header = parse_header(file, bytes)?;
+    if !header.is_sequence() {
+        return Err(FormatError::new(
+            file,
+            "is a MetaImage without Seq_Frame fields, not a PLUS sequence",
+        ));
+    }
+    let mut warnings = Vec::new();
+    let mut frames: BTreeMap<u64, BTreeMap<&str, &str>> = BTreeMap::new();
+    for (key, value) in &header.fields {
+        let Some(rest) = key
+            .get(9..)
+            .filter(|_| key[..9].eq_ignore_ascii_case("Seq_Frame"))
+        else {
+            continue;
+        };
+        let Some((number, field)) = rest.split_once('_') else {
+            continue;
+        };
+        let Ok(index) = number.parse::<u64>() else {
+            return Err(FormatError::new(
+                file,
+                format!("{key}: {number:?} is not a frame number"),
+            ));
+        };
+        frames
+            .entry(index)
+            .or_default()
+            .insert(field, value.as_str());
+    }
+    let declared = header
+        .numbers(file, "DimSize")?
+        .and_then(|d| d.last().copied())
+        .map(|n| n as u64);
+    if let Some(declared) = declared {
+        if declared != frames.len() as u64 {
+            warnings.push(format!(
+                "the header declares {declared} frames but {} have fields; the fields are read",
+                frames.len()
+            ));
+        }
+    }
+    let mut tools: BTreeMap<String, Tool> = BTreeMap::new();
+    let mut unorthonormal = 0usize;
+    for (index, fields) in &frames {
+        let time = match fields.get("Timestamp") {
+            Some(t) => t.trim().parse::<f64>().map_err(|_| {
+                FormatError::new(
+                    file,
+                    format!("Seq_Frame{index:04}_Timestamp {t:?} is not a number"),
+                )
+            })?,
+            None => {
+                return Err(FormatError::new(
+                    file,
+                    format!("frame {index} has no Timestamp"),
+                ));
+            }
+        };
+        for (field, value) in fields {
+            if !field.ends_with("Transform") {
+                continue;
+            }
+            let key = format!("Seq_Frame{index:04}_{field}");
+            let status_field = format!("{field}Status");
+            let ok = fields
+                .get(status_field.as_str())
+                .is_none_or(|s| s.trim().eq_ignore_ascii_case("OK"));
+            let m = matrix(file, &key, value)?;
+            let name = tool_name(field).to_owned();
+            let tool = tools.entry(name.clone()).or_insert_with(|| Tool {
+                name,
+                dof: Dof::Six,
+                samples: Vec::new(),
+            });
+            if !ok {
+                tool.samples.push(Sample::missing(time));
+                continue;
+            }
+            let (rotation, off) = nearest_rotation(&m.fixed_view::<3, 3>(0, 0).into_owned());
+            if off > 1e-3 {
+                unorthonormal += 1;
+            }
+            tool.samples.push(Sample {
+                time,
+                position: Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+                rotation,
+                status: SampleStatus::Valid,
+                error: None,
+            });
+        }
+    }
+    if unorthonormal > 0 {
+        warnings.push(format!(
+            "{unorthonormal} transforms are not rotations (scaled or sheared); the nearest rotation was used"
+        ));
+    }
+    if tools.is_empty() {
+        return Err(FormatError::new(
+            file,
+            "has frames but no …Transform fields",
+        ));
+    }
+    let mut tools: Vec<Tool> = tools.into_values().collect();
+    for tool in &mut tools {
+        tool.samples.sort_by(|a, b| a.time.total_cmp(&b.time));
+    }
+    Ok(TrackingLog {
+        format: "plus-sequence",
+        tools,
+        warnings,
+    })
+}
+
+/// Writes a tracker-only PLUS sequence: one frame per distinct sample time; a tool without a sample at a
+/// frame's time is written as an identity transform with status INVALID, as PLUS does.
+pub fn write_plus_sequence(log: &TrackingLog) -> Vec<u8> {
+    let mut times: Vec<f64> = log
+        .tools
+        .iter()
+        .flat_map(|t| t.samples.iter().map(|s| s.time))
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times.dedup();
+    let mut out = String::new();
+    let _ = write!(
+        out,
+        "ObjectType = Image\nNDims = 3\nAnatomicalOrientation = RAI\nBinaryData = True\n\
+         BinaryDataByteOrderMSB = False\nCenterOfRotation = 0 0 0\nCompressedData = False\n\
+         DimSize = 0 0 {}\nElementNumberOfChannels = 1\nElementSpacing = 1 1 1\nElementType = MET_UCHAR\n\
+         Offset = 0 0 0\nTransformMatrix = 1 0 0 0 1 0 0 0 1\nUltrasoundImageOrientation = ??\n",
+        times.len()
+    );
+    let mut cursor = vec![0usize; log.tools.len()];
+    for (frame, &time) in times.iter().enumerate() {
+        let _ = writeln!(out, "Seq_Frame{frame:04}_Timestamp = {time}");
+        for (n, tool) in log.tools.iter().enumerate() {
+            // PLUS field names are identifiers: "sensor a" becomes "sensora".
+            let name: String = tool
+                .name
+                .chars()
+                .filter(char::is_ascii_alphanumeric)
+                .collect();
+            let field = format!(
+                "{}ToTrackerTransform",
+                if name.is_empty() { "Tool" } else { &name }
+            );
+            let sample = tool.samples.get(cursor[n]).filter(|s| s.time == time);
+            let (m, status) = match sample {
+                Some(s) => {
+                    cursor[n] += 1;
+                    let mut m = Matrix4::identity();
+                    m.fixed_view_mut::<3, 3>(0, 0)
+                        .copy_from(s.rotation.to_rotation_matrix().matrix());
+                    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&s.position);
+                    (m, if s.is_valid() { "OK" } else { "INVALID" })
+                }
+                None => (Matrix4::identity(), "INVALID"),
+            };
+            let numbers: Vec<String> = (0..4)
+                .flat_map(|r| (0..4).map(move |c| m[(r, c)]))
+                .map(|v| format!("{v}"))
+                .collect();
+            let _ = writeln!(out, "Seq_Frame{frame:04}_{field} = {}", numbers.join(" "));
+            let _ = writeln!(out, "Seq_Frame{frame:04}_{field}Status = {status}");
+        }
+    }
+    out.push_str("ElementDataFile = LOCAL\n");
+    out.into_bytes()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tool_names_lose_their_suffix() {
+        assert_eq!(tool_name("NeedleToTrackerTransform"), "Needle");
+        assert_eq!(
+            tool_name("StylusTipToReferenceTransform"),
+            "StylusTipToReference"
+        );
+        assert_eq!(tool_name("Transform"), "Transform");
+    }
+
+    #[test]
+    fn written_sequences_read_back() {
+        let rotation = UnitQuaternion::from_euler_angles(0.1, -0.4, 1.2);
+        let sample = |t: f64, x: f64| Sample {
+            time: t,
+            position: Vector3::new(x, -20.5, 300.25),
+            rotation,
+            status: SampleStatus::Valid,
+            error: None,
+        };
+        let log = TrackingLog {
+            format: "carina-csv",
+            tools: vec![
+                Tool {
+                    name: "Tip".into(),
+                    dof: Dof::Six,
+                    samples: vec![sample(0.0, 1.0), sample(0.025, 2.0)],
+                },
+                Tool {
+                    name: "Reference".into(),
+                    dof: Dof::Six,
+                    samples: vec![sample(0.025, 9.0)],
+                },
+            ],
+            warnings: vec![],
+        };
+        let bytes = write_plus_sequence(&log);
+        let back = read_plus_sequence("w.igs.mha", &bytes).unwrap();
+        assert!(back.warnings.is_empty(), "{:?}", back.warnings);
+        let tip = back.tool("Tip").unwrap();
+        assert_eq!(tip.valid_count(), 2);
+        assert!((tip.samples[1].position - Vector3::new(2.0, -20.5, 300.25)).norm() < 1e-9);
+        assert!(tip.samples[1].rotation.angle_to(&rotation) < 1e-9);
+        let reference = back.tool("Reference").unwrap();
+        assert_eq!(reference.samples.len(), 2);
+        assert_eq!(reference.valid_count(), 1);
+        assert_eq!(reference.samples[0].status, SampleStatus::Missing);
+    }
+}

@@ -1,0 +1,101 @@
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// Degrees of freedom a sensor measures. A 5-DoF coil gives position and its axis; its roll about that axis
+/// is arbitrary and nothing downstream may trust it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Dof {
+    Five,
+    Six,
+}
+
+impl Dof {
+    pub fn count(self) -> u8 {
+        match self {
+            Self::Five => 5,
+            Self::Six => 6,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SampleStatus {
+    Valid,
+    /// Not seen, out of volume, flagged invalid by the tracker, or a placeholder value.
+    Missing,
+}
+
+/// One measurement of a tool: its pose in the tracker's (field generator's) frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// Seconds on the log's own clock.
+    pub time: f64,
+    /// Tool origin in tracker coordinates, millimetres.
+    pub position: Vector3<f64>,
+    /// Tool-to-tracker rotation.
+    pub rotation: UnitQuaternion<f64>,
+    pub status: SampleStatus,
+    /// The tracker's own error estimate (RMS, mm), where it gives one.
+    pub error: Option<f64>,
+}
+
+impl Sample {
+    pub fn missing(time: f64) -> Self {
+        Self {
+            time,
+            position: Vector3::zeros(),
+            rotation: UnitQuaternion::identity(),
+            status: SampleStatus::Missing,
+            error: None,
+        }
+    }
+
+    pub fn is_valid(&self) -> bool {
+        self.status == SampleStatus::Valid
+    }
+
+    /// The tool's z axis in tracker coordinates: what a 5-DoF coil really measures.
+    pub fn axis(&self) -> Vector3<f64> {
+        self.rotation * Vector3::z()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tool {
+    pub name: String,
+    pub dof: Dof,
+    /// In time order.
+    pub samples: Vec<Sample>,
+}
+
+impl Tool {
+    pub fn valid_count(&self) -> usize {
+        self.samples.iter().filter(|s| s.is_valid()).count()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackingLog {
+    /// e.g. `plus-sequence`, `ndi-track-csv`, `ndi-combined-api-csv`, `carina-csv`.
+    pub format: &'static str,
+    pub tools: Vec<Tool>,
+    pub warnings: Vec<String>,
+}
+
+impl TrackingLog {
+    pub fn tool(&self, name: &str) -> Option<&Tool> {
+        self.tools.iter().find(|t| t.name == name)
+    }
+
+    /// First and last sample time over all tools.
+    pub fn time_range(&self) -> Option<(f64, f64)> {
+        let times = self
+            .tools
+            .iter()
+            .flat_map(|t| t.samples.iter().map(|s| s.time));
+        times.fold(None, |range, t| match range {
+            None => Some((t, t)),
+            Some((lo, hi)) => Some((f64::min(lo, t), f64::max(hi, t))),
+        })
+    }
+}
