@@ -97,3 +97,15 @@ fn every_tracking_sample_is_summarised() {
         serde_json::json!({"name": "sensor a", "samples": 158, "valid": 156, "dof": 6})
     );
 }
+
+#[test]
+fn the_opencv_calibration_is_summarised() {
+    let (code, stdout, stderr) = inspect(&sample("calib/opencv_realsense_gen2_calibration.yml"));
+    assert_eq!(code, 0, "{stderr}");
+    let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(summary["kind"], "camera_calibration");
+    assert_eq!(summary["model"], "pinhole_radial_tangential");
+    assert_eq!(summary["image_size"], serde_json::json!([640, 480]));
+    assert_eq!(summary["fx"], 6.837_481_332_319_600_8e2);
+    assert_eq!(summary["distortion"].as_array().unwrap().len(), 5);
+}

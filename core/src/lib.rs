@@ -3,6 +3,7 @@
 //! Coordinates are DICOM patient coordinates (LPS: x towards the patient's left, y posterior, z towards the
 //! head), in millimetres, everywhere in this crate. Readers convert into it; writers convert out of it.
 
+pub mod camera;
 pub mod error;
 pub mod formats;
 pub mod tracking;

@@ -74,3 +74,28 @@ fn the_real_scan_survives_every_writer() {
         assert_eq!(back.voxels(), original.voxels(), "{name}");
     }
 }
+
+#[test]
+fn opencv_yaml_calibration_from_a_realsense() {
+    let c = carina_core::camera::read_calibration(&sample(
+        "calib/opencv_realsense_gen2_calibration.yml",
+    ))
+    .unwrap();
+    assert_eq!(c.image_size, [640, 480]);
+    assert_eq!(c.fx, 6.837_481_332_319_600_8e2);
+    assert_eq!(c.fy, 6.894_029_430_050_048_9e2);
+    assert_eq!(c.cx, 3.421_431_774_085_375e2);
+    assert_eq!(c.cy, 2.277_010_801_627_089_6e2);
+    assert_eq!(
+        c.lens.coefficients(),
+        vec![
+            -1.173_082_667_183_962_4e-1,
+            1.039_006_482_343_982_8e-1,
+            2.301_920_306_810_526_6e-2,
+            2.751_308_660_067_484_7e-3,
+            -1.540_412_099_872_976_4
+        ]
+    );
+    assert_eq!(c.lens.name(), "pinhole_radial_tangential");
+    assert!(c.sensor_to_camera.is_none());
+}

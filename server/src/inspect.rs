@@ -41,6 +41,28 @@ pub fn tracking_summary(log: &TrackingLog) -> Value {
     })
 }
 
+/// The summary of a camera calibration that `inspect` prints.
+pub fn calibration_summary(c: &carina_core::camera::CameraCalibration) -> Value {
+    let mut summary = json!({
+        "kind": "camera_calibration",
+        "model": c.lens.name(),
+        "image_size": c.image_size,
+        "fx": c.fx,
+        "fy": c.fy,
+        "cx": c.cx,
+        "cy": c.cy,
+        "distortion": c.lens.coefficients(),
+        "horizontal_fov_degrees": c.horizontal_fov_degrees(),
+    });
+    if let Some(t) = &c.sensor_to_camera {
+        let m = t.to_homogeneous();
+        summary["sensor_to_camera"] = json!((0..4)
+            .flat_map(|r| (0..4).map(move |k| m[(r, k)]))
+            .collect::<Vec<f64>>());
+    }
+    summary
+}
+
 pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     let file = path.display().to_string();
     if path.is_dir() {
@@ -64,6 +86,9 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     }
     if formats::detect_volume(&head).is_some() {
         return formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f));
+    }
+    if carina_core::camera::sniff(&head) {
+        return carina_core::camera::read_calibration(path).map(|c| calibration_summary(&c));
     }
     if std::str::from_utf8(&head[..head.len().min(4096)]).is_ok() {
         return read_tracking_log(path).map(|log| tracking_summary(&log));
