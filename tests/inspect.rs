@@ -106,6 +106,6 @@ fn the_opencv_calibration_is_summarised() {
     assert_eq!(summary["kind"], "camera_calibration");
     assert_eq!(summary["model"], "pinhole_radial_tangential");
     assert_eq!(summary["image_size"], serde_json::json!([640, 480]));
-    assert_eq!(summary["fx"], 6.837_481_332_319_600_8e2);
+    assert_eq!(summary["fx"], 683.748_133_231_960_1);
     assert_eq!(summary["distortion"].as_array().unwrap().len(), 5);
 }
