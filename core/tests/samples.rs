@@ -82,20 +82,20 @@ fn opencv_yaml_calibration_from_a_realsense() {
     ))
     .unwrap();
     assert_eq!(c.image_size, [640, 480]);
-    assert_eq!(c.fx, 6.837_481_332_319_600_8e2);
-    assert_eq!(c.fy, 6.894_029_430_050_048_9e2);
-    assert_eq!(c.cx, 3.421_431_774_085_375e2);
-    assert_eq!(c.cy, 2.277_010_801_627_089_6e2);
-    assert_eq!(
-        c.lens.coefficients(),
-        vec![
-            -1.173_082_667_183_962_4e-1,
-            1.039_006_482_343_982_8e-1,
-            2.301_920_306_810_526_6e-2,
-            2.751_308_660_067_484_7e-3,
-            -1.540_412_099_872_976_4
-        ]
-    );
+    // The numbers exactly as the file spells them.
+    let n = |text: &str| text.parse::<f64>().unwrap();
+    assert_eq!(c.fx, n("6.8374813323196008e+02"));
+    assert_eq!(c.fy, n("6.8940294300500489e+02"));
+    assert_eq!(c.cx, n("3.4214317740853750e+02"));
+    assert_eq!(c.cy, n("2.2770108016270896e+02"));
+    let distortion = [
+        "-1.1730826671839624e-01",
+        "1.0390064823439828e-01",
+        "2.3019203068105266e-02",
+        "2.7513086600674847e-03",
+        "-1.5404120998729764e+00",
+    ];
+    assert_eq!(c.lens.coefficients(), distortion.map(n).to_vec());
     assert_eq!(c.lens.name(), "pinhole_radial_tangential");
     assert!(c.sensor_to_camera.is_none());
 }
