@@ -109,3 +109,26 @@ fn the_opencv_calibration_is_summarised() {
     assert_eq!(summary["fx"], 683.748_133_231_960_1);
     assert_eq!(summary["distortion"].as_array().unwrap().len(), 5);
 }
+
+#[test]
+fn dicom_series_and_files_are_summarised() {
+    let (code, stdout, stderr) = inspect(&sample("ct/totalseg_example_ct_dicom"));
+    assert_eq!(code, 0, "{stderr}");
+    let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(summary["format"], "dicom");
+    assert_eq!(summary["dims"], serde_json::json!([512, 512, 20]));
+    assert_eq!(
+        summary["origin"],
+        serde_json::json!([-249.51171875, -437.51171875, -804.5])
+    );
+    assert_eq!(summary["hu_range"], serde_json::json!([-1024.0, 1839.0]));
+    for single in [
+        "ct/single/pydicom_CT_small.dcm",
+        "ct/single/pydicom-data_eCT_Supplemental.dcm",
+    ] {
+        let (code, stdout, stderr) = inspect(&sample(single));
+        assert_eq!(code, 0, "{single}: {stderr}");
+        let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!(summary["kind"], "ct_volume", "{single}");
+    }
+}

@@ -66,10 +66,7 @@ pub fn calibration_summary(c: &carina_core::camera::CameraCalibration) -> Value 
 pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     let file = path.display().to_string();
     if path.is_dir() {
-        return Err(FormatError::new(
-            file,
-            "is a folder; DICOM series are not read yet (NIfTI, MetaImage, NRRD and tracking logs are)",
-        ));
+        return formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f));
     }
     let mut head = Vec::new();
     std::fs::File::open(path)
@@ -84,7 +81,7 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     if is_sequence {
         return read_tracking_log(path).map(|log| tracking_summary(&log));
     }
-    if formats::detect_volume(&head).is_some() {
+    if formats::detect_volume(&head).is_some() || head.starts_with(b"PK\x03\x04") {
         return formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f));
     }
     if carina_core::camera::sniff(&head) {
@@ -95,6 +92,6 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     }
     Err(FormatError::new(
         file,
-        "is not a file carina reads yet (CT: NIfTI, MetaImage, NRRD; tracking: NDI CSV, PLUS sequence, carina CSV)",
+        "is not a file carina reads (CT: DICOM, NIfTI, MetaImage, NRRD; tracking: NDI CSV, PLUS sequence, carina CSV; OpenCV calibrations)",
     ))
 }

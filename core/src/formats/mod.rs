@@ -1,6 +1,7 @@
 //! Readers and writers of the file formats carina meets: each reader follows its specification, accepts what
 //! real devices write, and rejects what is broken with a [`FormatError`](crate::FormatError) naming the file.
 
+pub mod dicom;
 pub mod metaimage;
 pub mod nifti;
 pub mod nrrd;
@@ -46,10 +47,17 @@ pub fn read_volume(
 ) -> Result<VolumeFile, crate::FormatError> {
     let file = file_label(path);
     let mut head = Vec::new();
+    if path.is_dir() {
+        return dicom::read_series(path, limits);
+    }
     std::fs::File::open(path)
         .and_then(|f| std::io::Read::read_to_end(&mut std::io::Read::take(f, 4096), &mut head))
         .map_err(|e| crate::FormatError::io(&file, e))?;
+    if head.starts_with(b"PK\x03\x04") {
+        return dicom::read_series(path, limits);
+    }
     match detect_volume(&head) {
+        Some(VolumeFormat::Dicom) => dicom::read_series(path, limits),
         Some(VolumeFormat::Nifti) => nifti::read(
             path,
             &nifti::NiftiOptions {
@@ -61,7 +69,7 @@ pub fn read_volume(
         Some(VolumeFormat::Nrrd) => nrrd::read(path, limits),
         None => Err(crate::FormatError::new(
             file,
-            "is not a CT volume carina reads (NIfTI-1/2, MetaImage, NRRD; gzip-compressed or not)",
+            "is not a CT volume carina reads (DICOM, NIfTI-1/2, MetaImage, NRRD; gzip-compressed or not)",
         )),
     }
 }
@@ -72,7 +80,11 @@ pub fn read_volume_bytes(
     bytes: &[u8],
     limits: &crate::error::ReadLimits,
 ) -> Result<VolumeFile, crate::FormatError> {
+    if bytes.starts_with(b"PK\x03\x04") {
+        return dicom::read_series_bytes(file, bytes.to_vec(), limits);
+    }
     match detect_volume(bytes) {
+        Some(VolumeFormat::Dicom) => dicom::read_series_bytes(file, bytes.to_vec(), limits),
         Some(VolumeFormat::Nifti) => nifti::read_bytes(
             file,
             bytes,
@@ -85,13 +97,14 @@ pub fn read_volume_bytes(
         Some(VolumeFormat::Nrrd) => nrrd::read_bytes(file, bytes, limits),
         None => Err(crate::FormatError::new(
             file,
-            "is not a CT volume carina reads (NIfTI-1/2, MetaImage, NRRD; gzip-compressed or not)",
+            "is not a CT volume carina reads (DICOM, NIfTI-1/2, MetaImage, NRRD; gzip-compressed or not)",
         )),
     }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum VolumeFormat {
+    Dicom,
     Nifti,
     MetaImage,
     Nrrd,
@@ -99,7 +112,9 @@ pub enum VolumeFormat {
 
 /// Recognises a volume format from the first bytes of a file.
 pub fn detect_volume(head: &[u8]) -> Option<VolumeFormat> {
-    if nrrd::sniff(head) {
+    if dicom::sniff(head) {
+        Some(VolumeFormat::Dicom)
+    } else if nrrd::sniff(head) {
         Some(VolumeFormat::Nrrd)
     } else if nifti::sniff(head) {
         Some(VolumeFormat::Nifti)

@@ -1,0 +1,516 @@
+//! DICOM CT series from a folder, a zip, or single files, through the `dicom-object` and `dicom-pixeldata`
+//! crates (JPEG 2000, JPEG baseline and lossless, RLE and deflate transfer syntaxes decode).
+//!
+//! Slices are grouped into series by SeriesInstanceUID, or, where that is empty (as some exporters write it),
+//! by frame of reference + orientation + matrix size; they are ordered along the slice normal by
+//! ImagePositionPatient, never by file name or InstanceNumber. Enhanced (multi-frame) CT takes its geometry
+//! from the shared and per-frame functional groups. What the reader notices — uneven or overlapping slices,
+//! gantry tilt, duplicates, other series — it says in the warnings, with what it did about it.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use dicom_dictionary_std::tags;
+use dicom_object::file::ReadPreamble;
+use dicom_object::{DefaultDicomObject, InMemDicomObject, OpenFileOptions};
+use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder};
+use nalgebra::{Matrix3, Vector3};
+
+use super::samples::Rescale;
+use super::{file_label, VolumeFile};
+use crate::error::{FormatError, ReadLimits};
+use crate::volume::{CtVolume, Voxels};
+
+/// One 2-D image of a series, whether its own file or a frame of an enhanced multi-frame object.
+#[derive(Debug, Clone)]
+struct Slice {
+    source: usize,
+    frame: u32,
+    position: Vector3<f64>,
+    row: Vector3<f64>,
+    column: Vector3<f64>,
+    pixel_spacing: [f64; 2],
+    thickness: Option<f64>,
+    rescale: Rescale,
+}
+
+struct Source {
+    label: String,
+    object: DefaultDicomObject,
+}
+
+fn text(obj: &InMemDicomObject, tag: dicom_core::Tag) -> Option<String> {
+    obj.element_opt(tag)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_str().ok())
+        .map(|s| s.trim().trim_end_matches('\0').to_owned())
+}
+
+fn numbers(obj: &InMemDicomObject, tag: dicom_core::Tag) -> Option<Vec<f64>> {
+    obj.element_opt(tag)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_multi_float64().ok())
+}
+
+fn number(obj: &InMemDicomObject, tag: dicom_core::Tag) -> Option<f64> {
+    numbers(obj, tag).and_then(|v| v.first().copied())
+}
+
+fn item(obj: &InMemDicomObject, sequence: dicom_core::Tag) -> Option<&InMemDicomObject> {
+    obj.element_opt(sequence)
+        .ok()
+        .flatten()
+        .and_then(|e| e.items())
+        .and_then(|i| i.first())
+}
+
+/// Looks for `tag` in the object itself, then inside `sequence` of the given functional group items.
+fn in_groups<'a>(
+    groups: &[Option<&'a InMemDicomObject>],
+    sequence: dicom_core::Tag,
+) -> Option<&'a InMemDicomObject> {
+    groups.iter().flatten().find_map(|g| item(g, sequence))
+}
+
+/// A file that does not parse as DICOM is skipped (and counted), as a folder may hold other files too.
+fn open_bytes(bytes: &[u8]) -> Option<DefaultDicomObject> {
+    OpenFileOptions::new()
+        .read_preamble(ReadPreamble::Auto)
+        .from_reader(std::io::Cursor::new(bytes))
+        .ok()
+}
+
+fn slices_of(source: usize, obj: &InMemDicomObject, file: &str) -> Result<Vec<Slice>, FormatError> {
+    let frames = text(obj, tags::NUMBER_OF_FRAMES)
+        .and_then(|n| n.parse::<u32>().ok())
+        .unwrap_or(1);
+    let shared = item(obj, tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE);
+    let per_frame: Vec<&InMemDicomObject> = obj
+        .element_opt(tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE)
+        .ok()
+        .flatten()
+        .and_then(|e| e.items())
+        .map(|items| items.iter().collect())
+        .unwrap_or_default();
+    let mut out = Vec::with_capacity(frames as usize);
+    for frame in 0..frames {
+        let this = per_frame.get(frame as usize).copied();
+        let groups = [this, shared];
+        let position = in_groups(&groups, tags::PLANE_POSITION_SEQUENCE)
+            .and_then(|g| numbers(g, tags::IMAGE_POSITION_PATIENT))
+            .or_else(|| numbers(obj, tags::IMAGE_POSITION_PATIENT));
+        let orientation = in_groups(&groups, tags::PLANE_ORIENTATION_SEQUENCE)
+            .and_then(|g| numbers(g, tags::IMAGE_ORIENTATION_PATIENT))
+            .or_else(|| numbers(obj, tags::IMAGE_ORIENTATION_PATIENT));
+        let measures = in_groups(&groups, tags::PIXEL_MEASURES_SEQUENCE);
+        let spacing = measures
+            .and_then(|g| numbers(g, tags::PIXEL_SPACING))
+            .or_else(|| numbers(obj, tags::PIXEL_SPACING));
+        let thickness = measures
+            .and_then(|g| number(g, tags::SLICE_THICKNESS))
+            .or_else(|| number(obj, tags::SLICE_THICKNESS));
+        let transformation = in_groups(&groups, tags::PIXEL_VALUE_TRANSFORMATION_SEQUENCE);
+        let slope = transformation
+            .and_then(|g| number(g, tags::RESCALE_SLOPE))
+            .or_else(|| number(obj, tags::RESCALE_SLOPE))
+            .unwrap_or(1.0);
+        let intercept = transformation
+            .and_then(|g| number(g, tags::RESCALE_INTERCEPT))
+            .or_else(|| number(obj, tags::RESCALE_INTERCEPT))
+            .unwrap_or(0.0);
+        let (Some(p), Some(o), Some(s)) = (position, orientation, spacing) else {
+            return Err(FormatError::new(
+                file,
+                "lacks ImagePositionPatient, ImageOrientationPatient or PixelSpacing, so it cannot be placed in space",
+            ));
+        };
+        if p.len() < 3 || o.len() < 6 || s.len() < 2 {
+            return Err(FormatError::new(
+                file,
+                "has a malformed position, orientation or pixel spacing",
+            ));
+        }
+        let row = Vector3::new(o[0], o[1], o[2]);
+        let column = Vector3::new(o[3], o[4], o[5]);
+        if (row.norm() - 1.0).abs() > 1e-2
+            || (column.norm() - 1.0).abs() > 1e-2
+            || row.dot(&column).abs() > 1e-2
+        {
+            return Err(FormatError::new(
+                file,
+                format!("ImageOrientationPatient {o:?} is not two unit, orthogonal vectors"),
+            ));
+        }
+        if !(s[0] > 0.0 && s[1] > 0.0) {
+            return Err(FormatError::new(
+                file,
+                format!("PixelSpacing {s:?} is not positive"),
+            ));
+        }
+        out.push(Slice {
+            source,
+            frame,
+            position: Vector3::new(p[0], p[1], p[2]),
+            row: row.normalize(),
+            column: column.normalize(),
+            pixel_spacing: [s[0], s[1]],
+            thickness,
+            rescale: Rescale { slope, intercept },
+        });
+    }
+    Ok(out)
+}
+
+/// Feeds `consider` the files inside a zip, or the file itself.
+fn unpack(
+    label: &str,
+    bytes: Vec<u8>,
+    limits: &ReadLimits,
+    consider: &mut dyn FnMut(String, Vec<u8>),
+) -> Result<(), FormatError> {
+    if !bytes.starts_with(b"PK\x03\x04") {
+        consider(label.to_owned(), bytes);
+        return Ok(());
+    }
+    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes))
+        .map_err(|e| FormatError::new(label, format!("is a damaged zip: {e}")))?;
+    let mut total: u64 = 0;
+    for n in 0..archive.len() {
+        let mut entry = archive
+            .by_index(n)
+            .map_err(|e| FormatError::new(label, format!("zip entry {n}: {e}")))?;
+        if entry.is_dir() {
+            continue;
+        }
+        let name = format!("{label}!{}", entry.name());
+        let mut data = Vec::new();
+        (&mut entry)
+            .take(limits.max_decompressed_bytes.saturating_sub(total) + 1)
+            .read_to_end(&mut data)
+            .map_err(|e| FormatError::new(&name, format!("cannot be unzipped: {e}")))?;
+        total += data.len() as u64;
+        if total > limits.max_decompressed_bytes {
+            return Err(FormatError::new(
+                label,
+                "unzips to more than the configured limit",
+            ));
+        }
+        consider(name, data);
+    }
+    Ok(())
+}
+
+/// Lists the DICOM inputs at `path`: every file of a folder (recursively), the entries of a zip, or one file.
+fn gather(path: &Path, limits: &ReadLimits) -> Result<(Vec<Source>, usize), FormatError> {
+    let label = file_label(path);
+    let mut sources = Vec::new();
+    let mut skipped = 0;
+    let mut consider = |name: String, bytes: Vec<u8>| match open_bytes(&bytes) {
+        Some(object) => sources.push(Source {
+            label: name,
+            object,
+        }),
+        None => skipped += 1,
+    };
+    if path.is_dir() {
+        let mut stack = vec![path.to_path_buf()];
+        let mut files: Vec<PathBuf> = Vec::new();
+        while let Some(dir) = stack.pop() {
+            let entries =
+                std::fs::read_dir(&dir).map_err(|e| FormatError::io(file_label(&dir), e))?;
+            for entry in entries.flatten() {
+                let p = entry.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    files.push(p);
+                }
+            }
+        }
+        files.sort();
+        for f in files {
+            let bytes = std::fs::read(&f).map_err(|e| FormatError::io(file_label(&f), e))?;
+            consider(file_label(&f), bytes);
+        }
+    } else {
+        let bytes = std::fs::read(path).map_err(|e| FormatError::io(&label, e))?;
+        unpack(&label, bytes, limits, &mut consider)?;
+    }
+    if sources.is_empty() {
+        return Err(FormatError::new(label, "holds no DICOM files"));
+    }
+    Ok((sources, skipped))
+}
+
+fn series_key(obj: &InMemDicomObject, slice: &Slice, rows: u32, columns: u32) -> String {
+    match text(obj, tags::SERIES_INSTANCE_UID).filter(|s| !s.is_empty()) {
+        Some(uid) => uid,
+        None => format!(
+            "frame of reference {} · orientation {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} · {rows}×{columns}",
+            text(obj, tags::FRAME_OF_REFERENCE_UID).unwrap_or_default(),
+            slice.row.x, slice.row.y, slice.row.z, slice.column.x, slice.column.y, slice.column.z
+        ),
+    }
+}
+
+/// Reads the largest CT series found at `path` (a folder, a zip, or a file).
+pub fn read_series(path: &Path, limits: &ReadLimits) -> Result<VolumeFile, FormatError> {
+    let label = file_label(path);
+    let (sources, skipped) = gather(path, limits)?;
+    assemble(&label, sources, skipped, limits)
+}
+
+/// Reads the largest CT series in a zip, or a single DICOM file, held in memory (an upload).
+pub fn read_series_bytes(
+    label: &str,
+    bytes: Vec<u8>,
+    limits: &ReadLimits,
+) -> Result<VolumeFile, FormatError> {
+    let mut sources = Vec::new();
+    let mut skipped = 0;
+    unpack(
+        label,
+        bytes,
+        limits,
+        &mut |name, data| match open_bytes(&data) {
+            Some(object) => sources.push(Source {
+                label: name,
+                object,
+            }),
+            None => skipped += 1,
+        },
+    )?;
+    if sources.is_empty() {
+        return Err(FormatError::new(label, "holds no DICOM files"));
+    }
+    assemble(label, sources, skipped, limits)
+}
+
+fn assemble(
+    label: &str,
+    sources: Vec<Source>,
+    skipped: usize,
+    limits: &ReadLimits,
+) -> Result<VolumeFile, FormatError> {
+    let label = label.to_owned();
+    let mut warnings = Vec::new();
+    if skipped > 0 {
+        warnings.push(format!("{skipped} file(s) are not DICOM and were skipped"));
+    }
+    let mut series: BTreeMap<String, Vec<Slice>> = BTreeMap::new();
+    let mut sizes: BTreeMap<String, (u32, u32)> = BTreeMap::new();
+    let mut empty_uid = false;
+    for (n, source) in sources.iter().enumerate() {
+        let obj: &InMemDicomObject = &source.object;
+        let rows = text(obj, tags::ROWS)
+            .and_then(|r| r.parse().ok())
+            .unwrap_or(0);
+        let columns = text(obj, tags::COLUMNS)
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(0);
+        if obj.element_opt(tags::PIXEL_DATA).ok().flatten().is_none() {
+            warnings.push(format!(
+                "{} has no pixel data and was skipped",
+                source.label
+            ));
+            continue;
+        }
+        if text(obj, tags::SERIES_INSTANCE_UID).is_none_or(|s| s.is_empty()) {
+            empty_uid = true;
+        }
+        for slice in slices_of(n, obj, &source.label)? {
+            let key = series_key(obj, &slice, rows, columns);
+            sizes.insert(key.clone(), (rows, columns));
+            series.entry(key).or_default().push(slice);
+        }
+    }
+    if empty_uid {
+        warnings.push("SeriesInstanceUID is empty; slices were grouped by frame of reference, orientation and size".into());
+    }
+    let (key, mut slices) = series
+        .iter()
+        .max_by_key(|(_, s)| s.len())
+        .map(|(k, s)| (k.clone(), s.clone()))
+        .ok_or_else(|| FormatError::new(&label, "holds no image with pixel data"))?;
+    if series.len() > 1 {
+        let others: Vec<String> = series
+            .iter()
+            .filter(|(k, _)| **k != key)
+            .map(|(k, s)| format!("{k} ({} slices)", s.len()))
+            .collect();
+        warnings.push(format!(
+            "{} other series were not read: {}",
+            others.len(),
+            others.join("; ")
+        ));
+    }
+    let (rows, columns) = sizes[&key];
+    let first = slices[0].clone();
+    let normal = first.row.cross(&first.column);
+    slices.sort_by(|a, b| normal.dot(&a.position).total_cmp(&normal.dot(&b.position)));
+    // Slices at the same place (a re-export, or two echoes) are kept once.
+    let before = slices.len();
+    slices.dedup_by(|b, a| (normal.dot(&b.position) - normal.dot(&a.position)).abs() < 1e-3);
+    if slices.len() < before {
+        warnings.push(format!(
+            "{} slice(s) repeat a position already taken and were dropped",
+            before - slices.len()
+        ));
+    }
+    let depth = slices.len();
+    let voxels = rows as u64 * columns as u64 * depth as u64;
+    if voxels == 0 {
+        return Err(FormatError::new(
+            &label,
+            "the series has an empty image matrix",
+        ));
+    }
+    if voxels > limits.max_voxels {
+        return Err(FormatError::new(
+            &label,
+            format!(
+                "the series has {voxels} voxels, over the limit of {}",
+                limits.max_voxels
+            ),
+        ));
+    }
+    let gaps: Vec<f64> = slices
+        .windows(2)
+        .map(|w| normal.dot(&(w[1].position - w[0].position)))
+        .collect();
+    let slice_spacing = if gaps.is_empty() {
+        first.thickness.filter(|t| *t > 0.0).unwrap_or(1.0)
+    } else {
+        gaps.iter().sum::<f64>() / gaps.len() as f64
+    };
+    if let (Some(lo), Some(hi)) = (
+        gaps.iter().copied().reduce(f64::min),
+        gaps.iter().copied().reduce(f64::max),
+    ) {
+        if hi - lo > 0.01 * slice_spacing.max(1e-6) {
+            warnings.push(format!(
+                "slice spacing is not uniform ({lo:.3} to {hi:.3} mm); the volume uses the mean {slice_spacing:.3} mm, \
+                 so slices may lie up to {:.3} mm from their true place (not resampled)",
+                (hi - lo) * depth as f64 / 2.0
+            ));
+        }
+    }
+    if let Some(thickness) = first.thickness {
+        if !gaps.is_empty() && thickness > slice_spacing + 1e-3 {
+            warnings.push(format!(
+                "slices overlap: thickness {thickness} mm, spacing {slice_spacing:.3} mm; kept as acquired"
+            ));
+        }
+    }
+    if depth > 1 {
+        let along = slices[depth - 1].position - slices[0].position;
+        let tilt = along
+            .normalize()
+            .dot(&normal)
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        if tilt > 0.05 {
+            warnings.push(format!(
+                "gantry tilt of {tilt:.2}°: slices are stacked along the slice normal, which shifts them by up to \
+                 {:.2} mm (not resampled)",
+                along.norm() * tilt.to_radians().sin()
+            ));
+        }
+    }
+    if slices
+        .iter()
+        .any(|s| (s.row - first.row).norm() > 1e-3 || (s.column - first.column).norm() > 1e-3)
+    {
+        return Err(FormatError::new(
+            &label,
+            "the slices of the series are not all oriented alike",
+        ));
+    }
+
+    // Decode and stack. Values are rescaled per slice (slope and intercept may differ between slices).
+    let plane = rows as usize * columns as usize;
+    let mut values: Vec<f64> = Vec::with_capacity(plane * depth);
+    let raw = ConvertOptions::new().with_modality_lut(ModalityLutOption::None);
+    let mut decoded_source: Option<(usize, Vec<f64>)> = None;
+    for slice in &slices {
+        let source = &sources[slice.source];
+        if decoded_source.as_ref().map(|(n, _)| *n) != Some(slice.source) {
+            let decoded = source.object.decode_pixel_data().map_err(|e| {
+                FormatError::new(&source.label, format!("pixel data cannot be decoded: {e}"))
+            })?;
+            if decoded.samples_per_pixel() != 1 {
+                return Err(FormatError::new(
+                    &source.label,
+                    "has colour pixels; CT has one sample per pixel",
+                ));
+            }
+            if decoded.rows() != rows || decoded.columns() != columns {
+                return Err(FormatError::new(
+                    &source.label,
+                    "its image size differs from the rest of the series",
+                ));
+            }
+            let all: Vec<f64> = decoded.to_vec_with_options(&raw).map_err(|e| {
+                FormatError::new(
+                    &source.label,
+                    format!("pixel data cannot be converted: {e}"),
+                )
+            })?;
+            decoded_source = Some((slice.source, all));
+        }
+        let all = &decoded_source
+            .as_ref()
+            .map(|(_, v)| v)
+            .ok_or_else(|| FormatError::new(&label, "no pixel data"))?;
+        let start = slice.frame as usize * plane;
+        let frame = all.get(start..start + plane).ok_or_else(|| {
+            FormatError::new(
+                &source.label,
+                format!("holds fewer pixels than frame {} needs", slice.frame),
+            )
+        })?;
+        values.extend(
+            frame
+                .iter()
+                .map(|v| slice.rescale.slope * v + slice.rescale.intercept),
+        );
+    }
+    let fits = values
+        .iter()
+        .all(|v| v.fract() == 0.0 && (f64::from(i16::MIN)..=f64::from(i16::MAX)).contains(v));
+    let voxels = if fits {
+        Voxels::I16(values.iter().map(|&v| v as i16).collect())
+    } else {
+        Voxels::F32(values.iter().map(|&v| v as f32).collect())
+    };
+    let direction = Matrix3::from_columns(&[first.row, first.column, normal]);
+    // PixelSpacing is (between rows, between columns): the column step is along the row direction (i).
+    let spacing = [
+        first.pixel_spacing[1],
+        first.pixel_spacing[0],
+        slice_spacing.abs().max(1e-6),
+    ];
+    let origin = slices[0].position;
+    let volume = CtVolume::new(
+        [columns as usize, rows as usize, depth],
+        spacing,
+        origin.into(),
+        direction,
+        voxels,
+    )
+    .map_err(|e| FormatError::new(&label, e.to_string()))?;
+    Ok(VolumeFile {
+        volume,
+        format: "dicom",
+        warnings,
+    })
+}
+
+/// Whether `bytes` are a DICOM Part 10 file (the `DICM` magic after the 128-byte preamble).
+pub fn sniff(bytes: &[u8]) -> bool {
+    bytes.get(128..132) == Some(b"DICM")
+}
