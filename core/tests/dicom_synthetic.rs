@@ -1,0 +1,267 @@
+//! The DICOM reader on series written here with known geometry, for the cases the samples do not show:
+//! uneven spacing, gantry tilt, repeated slices, several series, shuffled file names, rescale per slice.
+
+use std::path::Path;
+
+use carina_core::error::ReadLimits;
+use carina_core::formats::dicom;
+use dicom_core::{DataElement, PrimitiveValue, VR};
+use dicom_dictionary_std::tags;
+use dicom_object::{FileMetaTableBuilder, InMemDicomObject};
+
+struct Slice<'a> {
+    file: &'a str,
+    series: &'a str,
+    position: [f64; 3],
+    orientation: [f64; 6],
+    instance: i32,
+    slope: f64,
+    intercept: f64,
+    fill: u16,
+}
+
+fn strs(values: &[f64]) -> PrimitiveValue {
+    PrimitiveValue::Strs(values.iter().map(|v| format!("{v}")).collect())
+}
+
+fn write_slice(dir: &Path, s: &Slice) {
+    const CT: &str = "1.2.840.10008.5.1.4.1.1.2";
+    let sop = format!("2.25.{}{}", s.instance, s.file.len());
+    let mut obj = InMemDicomObject::new_empty();
+    let put = |obj: &mut InMemDicomObject, tag, vr, value: PrimitiveValue| {
+        obj.put(DataElement::new(tag, vr, value))
+    };
+    put(
+        &mut obj,
+        tags::SOP_CLASS_UID,
+        VR::UI,
+        PrimitiveValue::from(CT),
+    );
+    put(
+        &mut obj,
+        tags::SOP_INSTANCE_UID,
+        VR::UI,
+        PrimitiveValue::from(sop.as_str()),
+    );
+    put(&mut obj, tags::MODALITY, VR::CS, PrimitiveValue::from("CT"));
+    put(
+        &mut obj,
+        tags::SERIES_INSTANCE_UID,
+        VR::UI,
+        PrimitiveValue::from(s.series),
+    );
+    put(
+        &mut obj,
+        tags::FRAME_OF_REFERENCE_UID,
+        VR::UI,
+        PrimitiveValue::from("2.25.77"),
+    );
+    put(
+        &mut obj,
+        tags::INSTANCE_NUMBER,
+        VR::IS,
+        PrimitiveValue::from(format!("{}", s.instance)),
+    );
+    put(
+        &mut obj,
+        tags::IMAGE_POSITION_PATIENT,
+        VR::DS,
+        strs(&s.position),
+    );
+    put(
+        &mut obj,
+        tags::IMAGE_ORIENTATION_PATIENT,
+        VR::DS,
+        strs(&s.orientation),
+    );
+    put(&mut obj, tags::PIXEL_SPACING, VR::DS, strs(&[0.5, 0.75]));
+    put(&mut obj, tags::SLICE_THICKNESS, VR::DS, strs(&[1.0]));
+    put(&mut obj, tags::RESCALE_SLOPE, VR::DS, strs(&[s.slope]));
+    put(
+        &mut obj,
+        tags::RESCALE_INTERCEPT,
+        VR::DS,
+        strs(&[s.intercept]),
+    );
+    put(
+        &mut obj,
+        tags::SAMPLES_PER_PIXEL,
+        VR::US,
+        PrimitiveValue::from(1u16),
+    );
+    put(
+        &mut obj,
+        tags::PHOTOMETRIC_INTERPRETATION,
+        VR::CS,
+        PrimitiveValue::from("MONOCHROME2"),
+    );
+    put(&mut obj, tags::ROWS, VR::US, PrimitiveValue::from(3u16));
+    put(&mut obj, tags::COLUMNS, VR::US, PrimitiveValue::from(4u16));
+    put(
+        &mut obj,
+        tags::BITS_ALLOCATED,
+        VR::US,
+        PrimitiveValue::from(16u16),
+    );
+    put(
+        &mut obj,
+        tags::BITS_STORED,
+        VR::US,
+        PrimitiveValue::from(16u16),
+    );
+    put(
+        &mut obj,
+        tags::HIGH_BIT,
+        VR::US,
+        PrimitiveValue::from(15u16),
+    );
+    put(
+        &mut obj,
+        tags::PIXEL_REPRESENTATION,
+        VR::US,
+        PrimitiveValue::from(0u16),
+    );
+    // Pixel (row r, column c) holds fill + 10 r + c, so that the layout can be checked.
+    let pixels: Vec<u16> = (0..3)
+        .flat_map(|r| (0..4).map(move |c| s.fill + 10 * r + c))
+        .collect();
+    put(
+        &mut obj,
+        tags::PIXEL_DATA,
+        VR::OW,
+        PrimitiveValue::U16(pixels.into()),
+    );
+    let file = obj
+        .with_meta(
+            FileMetaTableBuilder::new()
+                .transfer_syntax("1.2.840.10008.1.2.1")
+                .media_storage_sop_class_uid(CT)
+                .media_storage_sop_instance_uid(sop.as_str()),
+        )
+        .unwrap();
+    file.write_to_file(dir.join(s.file)).unwrap();
+}
+
+const AXIAL: [f64; 6] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+
+fn slice<'a>(file: &'a str, z: f64, instance: i32) -> Slice<'a> {
+    Slice {
+        file,
+        series: "2.25.1",
+        position: [-10.0, 20.0, z],
+        orientation: AXIAL,
+        instance,
+        slope: 1.0,
+        intercept: -1024.0,
+        fill: 1000 + instance as u16 * 100,
+    }
+}
+
+#[test]
+fn order_comes_from_positions_not_names_or_instance_numbers() {
+    let dir = tempfile::tempdir().unwrap();
+    // File names and instance numbers both run against the slice positions.
+    for (n, (name, z)) in [("a", 4.0), ("b", 2.0), ("c", 0.0)].iter().enumerate() {
+        write_slice(dir.path(), &slice(name, *z, n as i32));
+    }
+    let f = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap();
+    let v = &f.volume;
+    assert_eq!(v.dims(), [4, 3, 3]);
+    // PixelSpacing is (row spacing, column spacing) = (0.5, 0.75): the column step (along i) is 0.75 mm.
+    assert_eq!(v.spacing(), [0.75, 0.5, 2.0]);
+    assert_eq!(v.origin(), [-10.0, 20.0, 0.0]);
+    // The slice at z = 0 is file "c", instance 2: fill 1200, less the intercept.
+    assert_eq!(v.value(0, 0, 0), Some(1200.0 - 1024.0));
+    assert_eq!(v.value(3, 2, 0), Some(1200.0 + 23.0 - 1024.0));
+    assert_eq!(v.value(0, 0, 2), Some(1000.0 - 1024.0));
+    assert!(f.warnings.is_empty(), "{:?}", f.warnings);
+}
+
+#[test]
+fn uneven_spacing_duplicates_and_other_series_are_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    write_slice(dir.path(), &slice("1", 0.0, 1));
+    write_slice(dir.path(), &slice("2", 1.0, 2));
+    write_slice(dir.path(), &slice("3", 3.0, 3));
+    write_slice(dir.path(), &slice("3-again", 3.0, 4));
+    write_slice(
+        dir.path(),
+        &Slice {
+            series: "2.25.2",
+            ..slice("scout", 0.0, 9)
+        },
+    );
+    let f = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap();
+    assert_eq!(f.volume.dims()[2], 3);
+    let said = f.warnings.join("\n");
+    assert!(
+        said.contains("slice spacing is not uniform (1.000 to 2.000 mm)"),
+        "{said}"
+    );
+    assert!(said.contains("1 slice(s) repeat a position"), "{said}");
+    assert!(
+        said.contains("1 other series were not read: 2.25.2 (1 slices)"),
+        "{said}"
+    );
+}
+
+#[test]
+fn gantry_tilt_is_measured_and_said() {
+    let dir = tempfile::tempdir().unwrap();
+    // Each slice 2 mm up and 0.2 mm back: a tilt of atan(0.1) = 5.71°.
+    for n in 0..4 {
+        let mut s = slice(["t0", "t1", "t2", "t3"][n], 2.0 * n as f64, n as i32);
+        s.position[1] += 0.2 * n as f64;
+        write_slice(dir.path(), &s);
+    }
+    let f = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap();
+    assert!(
+        f.warnings
+            .iter()
+            .any(|w| w.contains("gantry tilt of 5.71°")),
+        "{:?}",
+        f.warnings
+    );
+}
+
+#[test]
+fn rescale_is_applied_per_slice_and_fractions_give_floats() {
+    let dir = tempfile::tempdir().unwrap();
+    write_slice(
+        dir.path(),
+        &Slice {
+            slope: 0.5,
+            intercept: -1000.0,
+            ..slice("x", 0.0, 1)
+        },
+    );
+    write_slice(
+        dir.path(),
+        &Slice {
+            slope: 1.0,
+            intercept: -1024.0,
+            ..slice("y", 1.0, 2)
+        },
+    );
+    let f = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap();
+    // 1101 · 0.5 − 1000 = −449.5 is not an integer, so the volume is float.
+    assert_eq!(f.volume.value(1, 0, 0), Some(1101.0 * 0.5 - 1000.0));
+    assert_eq!(f.volume.value(1, 0, 1), Some(1201.0 - 1024.0));
+    assert!(matches!(f.volume.voxels(), carina_core::Voxels::F32(_)));
+}
+
+#[test]
+fn mixed_orientations_in_one_series_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    write_slice(dir.path(), &slice("a", 0.0, 1));
+    write_slice(
+        dir.path(),
+        &Slice {
+            orientation: [1.0, 0.0, 0.0, 0.0, 0.0, -1.0],
+            ..slice("b", 1.0, 2)
+        },
+    );
+    // One SeriesInstanceUID, two orientations: not one volume, and the reader says so.
+    let err = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap_err();
+    assert!(err.problem.contains("not all oriented alike"), "{err}");
+}
