@@ -22,6 +22,8 @@ on_both_backends!(
     operations_endpoints_answer,
     a_client_that_breaks_off_an_upload_leaves_nothing,
     shutdown_is_not_held_up_by_open_event_streams,
+    uploads_of_known_kinds_are_read_and_summarised,
+    unreadable_uploads_are_refused_and_leave_nothing,
 );
 
 async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend) {
@@ -149,7 +151,7 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     let response = app
         .client
         .post(app.url(&format!("/api/v1/sessions/{session}/assets")))
-        .query(&[("kind", "ct_volume")])
+        .query(&[("kind", "other")])
         .header("content-type", "application/gzip")
         .header(
             "content-disposition",
@@ -163,7 +165,7 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     assert_eq!(response.status(), 201);
     let asset: Value = response.json().await.unwrap();
     assert_eq!(asset["file_name"], "thorax phase 1.nii.gz");
-    assert_eq!(asset["kind"], "ct_volume");
+    assert_eq!(asset["kind"], "other");
     assert_eq!(asset["media_type"], "application/gzip");
     assert_eq!(asset["size_bytes"], bytes.len());
     assert_eq!(asset["sha256"], sha256_hex(&bytes));
@@ -192,14 +194,22 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
         "identical content is stored once"
     );
 
-    let listed = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets?kind=ct_volume"))
+    let report = app
+        .upload(&session, "report", "summary.json", b"{}".to_vec())
         .await;
-    assert_eq!(listed["items"].as_array().unwrap().len(), 1);
+    assert_eq!(report.status(), 201);
+    let listed = app
+        .get_json(&format!("/api/v1/sessions/{session}/assets?kind=other"))
+        .await;
+    assert_eq!(listed["items"].as_array().unwrap().len(), 2);
+    let reports = app
+        .get_json(&format!("/api/v1/sessions/{session}/assets?kind=report"))
+        .await;
+    assert_eq!(reports["items"].as_array().unwrap().len(), 1);
     let all = app
         .get_json(&format!("/api/v1/sessions/{session}/assets"))
         .await;
-    assert_eq!(all["items"].as_array().unwrap().len(), 2);
+    assert_eq!(all["items"].as_array().unwrap().len(), 3);
 
     let empty = app.upload_ok(&session, "empty.txt", Vec::new()).await;
     assert_eq!(empty["size_bytes"], 0);
@@ -797,4 +807,113 @@ async fn shutdown_is_not_held_up_by_open_event_streams(backend: Backend) {
         .await
         .expect("the server stops while a client holds an event stream open");
     drop(stream);
+}
+
+fn shared(relative: &str) -> Vec<u8> {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data")
+        .join(relative);
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+async fn uploads_of_known_kinds_are_read_and_summarised(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    // Named .bin on purpose: the format is recognised by content, not by name.
+    let ct = app
+        .upload(
+            &session,
+            "ct_volume",
+            "phase1.bin",
+            shared("ct/totalseg_example_ct_sm.nii.gz"),
+        )
+        .await;
+    assert_eq!(ct.status(), 201);
+    let ct: Value = ct.json().await.unwrap();
+    assert_eq!(ct["metadata"]["format"]["format"], "nifti-1");
+    assert_eq!(ct["metadata"]["format"]["dims"], json!([122, 101, 30]));
+    let log = app
+        .upload(
+            &session,
+            "tracking_log",
+            "aurora.csv",
+            shared("em/ndi/NDIdata_snakeravenTest_2_2_21.csv"),
+        )
+        .await;
+    assert_eq!(log.status(), 201);
+    let log: Value = log.json().await.unwrap();
+    assert_eq!(
+        log["metadata"]["format"]["tools"].as_array().unwrap().len(),
+        4
+    );
+    let plus = app
+        .upload(
+            &session,
+            "tracking_log",
+            "buffer.mha",
+            shared("em/plus/SlidingProbeTrackingData.igs.mha"),
+        )
+        .await;
+    assert_eq!(plus.status(), 201);
+    let calibration = app
+        .upload(
+            &session,
+            "camera_calibration",
+            "scope.yml",
+            shared("calib/opencv_realsense_gen2_calibration.yml"),
+        )
+        .await;
+    assert_eq!(calibration.status(), 201);
+    let calibration: Value = calibration.json().await.unwrap();
+    assert_eq!(
+        calibration["metadata"]["format"]["image_size"],
+        json!([640, 480])
+    );
+}
+
+async fn unreadable_uploads_are_refused_and_leave_nothing(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    let garbage = app
+        .upload(&session, "ct_volume", "scan.nii", test_bytes(5000, 3))
+        .await;
+    let problem = assert_problem(garbage, 422, "unreadable_file").await;
+    assert!(
+        problem["detail"]
+            .as_str()
+            .unwrap()
+            .starts_with("scan.nii: "),
+        "{problem}"
+    );
+    let truncated = shared("ct/totalseg_example_ct_sm.nii.gz");
+    let cut = app
+        .upload(
+            &session,
+            "ct_volume",
+            "cut.nii.gz",
+            truncated[..truncated.len() / 2].to_vec(),
+        )
+        .await;
+    assert_problem(cut, 422, "unreadable_file").await;
+    let wrong_kind = app
+        .upload(
+            &session,
+            "tracking_log",
+            "scan.nii.gz",
+            shared("ct/totalseg_example_ct_sm.nii.gz"),
+        )
+        .await;
+    assert_problem(wrong_kind, 422, "unreadable_file").await;
+    let listed = app
+        .get_json(&format!("/api/v1/sessions/{session}/assets"))
+        .await;
+    assert!(
+        listed["items"].as_array().unwrap().is_empty(),
+        "nothing stored: {listed}"
+    );
+    assert!(
+        app.blob_files().is_empty(),
+        "no blob left: {:?}",
+        app.blob_files()
+    );
 }

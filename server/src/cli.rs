@@ -98,6 +98,9 @@ pub fn run() -> anyhow::Result<()> {
     };
     let config = Config::load(cli.config.as_deref(), &overrides)?;
     crate::telemetry::init_logging(config.log_format, &config.log_filter);
+    for name in Config::unknown_environment() {
+        tracing::warn!("{name} is set but names no carina setting; it is ignored");
+    }
     tracing::debug!(?config, "configuration");
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -93,6 +93,38 @@ pub struct Overrides {
 }
 
 impl Config {
+    const KEYS: [&'static str; 14] = [
+        "data_dir",
+        "database_url",
+        "blob_dir",
+        "bind",
+        "workers",
+        "max_upload_bytes",
+        "lease_seconds",
+        "heartbeat_seconds",
+        "poll_seconds",
+        "max_attempts",
+        "log_format",
+        "log_filter",
+        "static_dir",
+        "fsync",
+    ];
+
+    /// `CARINA_*` variables in the environment that name no setting, so that a typo can be reported.
+    pub fn unknown_environment() -> Vec<String> {
+        let known: Vec<String> = Self::KEYS
+            .iter()
+            .map(|k| format!("CARINA_{}", k.to_ascii_uppercase()))
+            .collect();
+        let tools = ["CARINA_CONFIG", "CARINA_TEST_DATABASE_URL", "CARINA_BIN"];
+        std::env::vars()
+            .map(|(k, _)| k)
+            .filter(|k| {
+                k.starts_with("CARINA_") && !known.contains(k) && !tools.contains(&k.as_str())
+            })
+            .collect()
+    }
+
     /// Loads the layers in order. `file` is the `--config` path; without it `./carina.toml` is read if present.
     pub fn load(file: Option<&Path>, overrides: &Overrides) -> Result<Self, ConfigError> {
         let mut figment = Figment::from(Serialized::defaults(Config::default()));
@@ -109,7 +141,8 @@ impl Config {
             None => figment = figment.merge(Toml::file("carina.toml")),
         }
         let config: Config = figment
-            .merge(Env::prefixed("CARINA_").ignore(&["CONFIG", "TEST_DATABASE_URL"]))
+            // Only the keys of this struct: other programs (test harnesses, wrappers) use CARINA_* names too.
+            .merge(Env::prefixed("CARINA_").only(&Self::KEYS))
             .merge(Serialized::defaults(overrides))
             .extract()
             .map_err(|e| ConfigError::Figment(Box::new(e)))?;
@@ -263,6 +296,21 @@ mod tests {
             };
             let config = Config::load(Some(Path::new("lab.toml")), &flags).unwrap();
             assert_eq!(config.workers, 7);
+            Ok(())
+        });
+    }
+
+    #[test]
+    fn foreign_environment_variables_are_left_alone() {
+        figment::Jail::expect_with(|jail| {
+            jail.set_env("CARINA_BIN", "/usr/local/bin/carina");
+            jail.set_env("CARINA_WROKERS", "9");
+            let config = Config::load(None, &Overrides::default()).unwrap();
+            assert_eq!(config.workers, 0);
+            assert_eq!(
+                Config::unknown_environment(),
+                vec!["CARINA_WROKERS".to_owned()]
+            );
             Ok(())
         });
     }

@@ -95,3 +95,33 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
         "is not a file carina reads (CT: DICOM, NIfTI, MetaImage, NRRD; tracking: NDI CSV, PLUS sequence, carina CSV; OpenCV calibrations)",
     ))
 }
+
+/// Reads an uploaded file as the kind it was declared, by its content. The summary goes into the asset's
+/// metadata; an error means the upload is refused. Kinds without a reader are accepted as they are.
+pub fn validate_upload(
+    kind: crate::domain::AssetKind,
+    file_name: &str,
+    bytes: &[u8],
+) -> Result<Option<Value>, FormatError> {
+    use crate::domain::AssetKind;
+    match kind {
+        AssetKind::CtVolume => formats::read_volume_bytes(file_name, bytes, &ReadLimits::default())
+            .map(|f| Some(volume_summary(&f))),
+        AssetKind::TrackingLog => carina_core::tracking::read_tracking_log_bytes(file_name, bytes)
+            .map(|log| Some(tracking_summary(&log))),
+        AssetKind::CameraCalibration => {
+            carina_core::camera::read_calibration_bytes(file_name, bytes)
+                .map(|c| Some(calibration_summary(&c)))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// Whether uploads of this kind are read and checked before they are stored.
+pub fn is_validated(kind: crate::domain::AssetKind) -> bool {
+    use crate::domain::AssetKind;
+    matches!(
+        kind,
+        AssetKind::CtVolume | AssetKind::TrackingLog | AssetKind::CameraCalibration
+    )
+}

@@ -4,7 +4,7 @@
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
 import { spawn } from "node:child_process";
-import { mkdtempSync, rmSync, existsSync } from "node:fs";
+import { mkdtempSync, rmSync, existsSync, readFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { createInterface } from "node:readline";
@@ -23,7 +23,7 @@ before(async () => {
   assert.ok(existsSync(chromiumPath), `no Chromium at ${chromiumPath}: apt-get install chromium`);
   dataDir = mkdtempSync(join(tmpdir(), "carina-browser-"));
   server = spawn(carinaBin, ["serve"], {
-    env: { ...process.env, CARINA_DATA_DIR: dataDir, CARINA_BIND: "127.0.0.1:0", CARINA_LOG_FILTER: "warn", CARINA_HEARTBEAT_SECONDS: "0.2" },
+    env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_BIND: "127.0.0.1:0", CARINA_LOG_FILTER: "warn", CARINA_HEARTBEAT_SECONDS: "0.2" },
     stdio: ["ignore", "pipe", "inherit"],
   });
   const lines = createInterface({ input: server.stdout });
@@ -63,14 +63,21 @@ test("a person curates a session and verifies an upload, following the job live"
   await page.getByText("first bronchoscopy", { exact: true }).click();
   await page.getByText("acquired on 2026-11-30").waitFor();
 
-  const content = Buffer.alloc(3 * 1024 * 1024, 7);
+  // A real Aurora recording, read and checked by the server when it is uploaded as a tracking log.
+  const content = readFileSync(new URL("../../../shared/data/em/ndi/NDIdata_snakeravenTest_2_2_21.csv", import.meta.url));
   await page.setInputFiles("#upload input[type=file]", { name: "tip-sensor.csv", mimeType: "text/csv", buffer: content });
   await page.selectOption("#upload select[name=kind]", "tracking_log");
   await page.click("#upload button");
   const row = page.locator("#assets tbody tr", { hasText: "tip-sensor.csv" });
   await row.waitFor();
   assert.match(await row.innerText(), /tracking_log/);
-  assert.match(await row.innerText(), /3\.0 MiB/);
+  assert.match(await row.innerText(), /44\.5 KiB/);
+
+  // Bytes that are no tracking log are refused, and the person is told why.
+  await page.setInputFiles("#upload input[type=file]", { name: "noise.csv", mimeType: "text/csv", buffer: Buffer.alloc(4096, 7) });
+  await page.selectOption("#upload select[name=kind]", "tracking_log");
+  await page.click("#upload button");
+  await page.locator("#error", { hasText: "noise.csv" }).waitFor();
 
   await row.locator("input[type=checkbox]").check();
   await page.click("#verify");

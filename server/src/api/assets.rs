@@ -123,8 +123,42 @@ pub async fn upload(
     }
     // Refuse before reading a byte if the session is gone.
     state.meta.get_session(session_id).await?;
-    let blob = state.blobs.ingest(body.into_data_stream(), limit).await?;
     let mut metadata = json!({});
+    let blob = if crate::inspect::is_validated(kind) {
+        let staged = state.blobs.stage(body.into_data_stream(), limit).await?;
+        let name = file_name.as_str().to_owned();
+        let checked = match state.blobs.staged_bytes(&staged).await {
+            Ok(bytes) => tokio::task::spawn_blocking(move || {
+                crate::inspect::validate_upload(kind, &name, &bytes)
+            })
+            .await
+            .map_err(ApiError::internal),
+            Err(e) => Err(ApiError::from(e)),
+        };
+        match checked {
+            Ok(Ok(summary)) => {
+                if let Some(summary) = summary {
+                    metadata["format"] = summary;
+                }
+                state.blobs.commit(staged).await?
+            }
+            Ok(Err(problem)) => {
+                state.blobs.discard(staged).await;
+                return Err(ApiError::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    "unreadable_file",
+                    problem.to_string(),
+                )
+                .with_field("body"));
+            }
+            Err(e) => {
+                state.blobs.discard(staged).await;
+                return Err(e);
+            }
+        }
+    } else {
+        state.blobs.ingest(body.into_data_stream(), limit).await?
+    };
     if raw_name != file_name.as_str() {
         metadata["client_file_name"] = json!(raw_name);
     }

@@ -28,6 +28,13 @@ pub struct StoredBlob {
     pub size: u64,
 }
 
+/// An upload that is complete and hashed but not yet visible: commit or discard it.
+#[derive(Debug)]
+pub struct Staged {
+    location: Path,
+    pub blob: StoredBlob,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum BlobError {
     #[error("the upload is larger than the limit of {limit} bytes")]
@@ -95,6 +102,16 @@ impl BlobStore {
         S: Stream<Item = Result<Bytes, E>> + Unpin,
         E: std::fmt::Display,
     {
+        let staged = self.stage(body, limit).await?;
+        self.commit(staged).await
+    }
+
+    /// Streams `body` into a staging object, hashed but not yet visible, so that it can be checked first.
+    pub async fn stage<S, E>(&self, body: S, limit: u64) -> Result<Staged, BlobError>
+    where
+        S: Stream<Item = Result<Bytes, E>> + Unpin,
+        E: std::fmt::Display,
+    {
         let staging = Path::from(format!("{STAGING}/{}", uuid::Uuid::now_v7()));
         let upload = self.store.put_multipart(&staging).await?;
         let mut writer = WriteMultipart::new_with_chunk_size(upload, PART_BYTES);
@@ -124,8 +141,26 @@ impl BlobStore {
         }
         writer.finish().await?;
         let sha256 = Sha256::from_digest(&hasher.finalize());
-        self.promote(&staging, &sha256).await?;
-        Ok(StoredBlob { sha256, size })
+        Ok(Staged {
+            location: staging,
+            blob: StoredBlob { sha256, size },
+        })
+    }
+
+    /// The whole content of a staged upload, for validation.
+    pub async fn staged_bytes(&self, staged: &Staged) -> Result<Bytes, BlobError> {
+        Ok(self.store.get(&staged.location).await?.bytes().await?)
+    }
+
+    /// Makes a staged upload visible under its hash.
+    pub async fn commit(&self, staged: Staged) -> Result<StoredBlob, BlobError> {
+        self.promote(&staged.location, &staged.blob.sha256).await?;
+        Ok(staged.blob)
+    }
+
+    /// Drops a staged upload that was refused.
+    pub async fn discard(&self, staged: Staged) {
+        let _ = self.store.delete(&staged.location).await;
     }
 
     /// Stores a small in-memory blob, such as a job's report.

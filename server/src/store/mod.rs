@@ -7,7 +7,7 @@ mod sql;
 
 use async_trait::async_trait;
 
-pub use blob::{BlobError, BlobStore, StoredBlob};
+pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
 pub use records::{Asset, Job, JobLogEntry, Project, Session, Subject};
 pub use sql::{Backend, SqlStore};
 
