@@ -121,6 +121,8 @@ async function showSession(session) {
   $("#session-title").textContent = `Session ${session.label}`;
   $("#session-meta").textContent = session.acquired_on ? `acquired on ${session.acquired_on}` : "";
   $("#job-log").hidden = true;
+  $("#ct-viewer").hidden = true;
+  $("#track-viewer").hidden = true;
   await Promise.all([loadAssets(session), loadJobs(session)]);
   state.events = new EventSource(`${api}/events/jobs?session_id=${session.id}`);
   state.events.addEventListener("job", (event) => {
@@ -148,6 +150,11 @@ async function loadAssets(session) {
     link.textContent = "download";
     const dl = document.createElement("td");
     dl.append(link);
+    if (asset.kind === "ct_volume" || asset.kind === "tracking_log") {
+      const view = text("button", "view", "secondary");
+      view.onclick = () => (asset.kind === "ct_volume" ? showVolume(asset) : showTrack(asset)).catch(showError);
+      dl.append(" ", view);
+    }
     row.append(
       pick,
       text("td", asset.file_name),
@@ -167,6 +174,82 @@ async function loadAssets(session) {
     row.append(cell);
     body.append(row);
   }
+}
+
+const viewer = { asset: null, url: null };
+
+async function showVolume(asset) {
+  $("#track-viewer").hidden = true;
+  $("#ct-viewer").hidden = false;
+  viewer.asset = asset;
+  const f = asset.metadata.format || {};
+  $("#ct-title").textContent = `${asset.file_name} · ${f.format || ""} ${f.dims ? f.dims.join("×") : ""}`;
+  const form = $("#ct-controls");
+  form.index.value = -1;
+  await drawSlice(true);
+}
+
+async function drawSlice(middle) {
+  const form = $("#ct-controls");
+  const query = new URLSearchParams({ plane: form.plane.value, window: form.window.value });
+  if (!middle) query.set("index", form.index.value);
+  const response = await fetch(`${api}/assets/${viewer.asset.id}/slice.png?${query}`);
+  if (!response.ok) {
+    const problem = await response.json();
+    throw new Error(`${problem.detail} (${problem.code})`);
+  }
+  const count = Number(response.headers.get("x-slice-count"));
+  const index = Number(response.headers.get("x-slice-index"));
+  form.index.max = count - 1;
+  form.index.value = index;
+  $("#ct-index").textContent = `slice ${index + 1} of ${count} · ${response.headers.get("x-pixel-mm")} mm pixels`;
+  if (viewer.url) URL.revokeObjectURL(viewer.url);
+  viewer.url = URL.createObjectURL(await response.blob());
+  const img = $("#ct-image");
+  img.src = viewer.url;
+  img.onload = () => { img.style.width = `${Math.max(384, img.naturalWidth)}px`; };
+}
+
+async function showTrack(asset) {
+  $("#ct-viewer").hidden = true;
+  $("#track-viewer").hidden = false;
+  $("#track-title").textContent = `${asset.file_name} · EM track`;
+  const data = await call(`/assets/${asset.id}/samples`);
+  const canvas = $("#track-canvas");
+  const ctx = canvas.getContext("2d");
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  const colours = ["#f4a259", "#5bc0eb", "#9bc53d", "#e55934", "#c879ff", "#fde74c"];
+  const points = data.tools.flatMap((t) => t.samples.filter((s) => s.position).map((s) => s.position));
+  if (!points.length) { $("#track-legend").textContent = "no valid samples"; return; }
+  const lo = [0, 1, 2].map((a) => Math.min(...points.map((p) => p[a])));
+  const hi = [0, 1, 2].map((a) => Math.max(...points.map((p) => p[a])));
+  // Two views side by side: from above (x right, y down) and from the side (y right, z up).
+  const views = [{ a: 0, b: 1, flip: false, x0: 10, label: "x–y" }, { a: 1, b: 2, flip: true, x0: canvas.width / 2 + 10, label: "y–z" }];
+  const w = canvas.width / 2 - 20, h = canvas.height - 40;
+  for (const view of views) {
+    const span = Math.max(hi[view.a] - lo[view.a], hi[view.b] - lo[view.b], 1e-6);
+    const px = (p) => view.x0 + ((p[view.a] - lo[view.a]) / span) * w;
+    const py = (p) => 20 + (view.flip ? 1 - (p[view.b] - lo[view.b]) / span : (p[view.b] - lo[view.b]) / span) * h;
+    ctx.fillStyle = "#8b93a7";
+    ctx.fillText(`${view.label} (${span.toFixed(1)} mm across)`, view.x0, 12);
+    data.tools.forEach((tool, n) => {
+      ctx.strokeStyle = colours[n % colours.length];
+      ctx.beginPath();
+      let drawing = false;
+      for (const s of tool.samples) {
+        if (!s.position) { drawing = false; continue; }
+        if (drawing) ctx.lineTo(px(s.position), py(s.position)); else ctx.moveTo(px(s.position), py(s.position));
+        drawing = true;
+      }
+      ctx.stroke();
+    });
+  }
+  $("#track-legend").replaceChildren(...data.tools.map((t, n) => {
+    const valid = t.samples.filter((s) => s.position).length;
+    const span = text("span", `■ ${t.name} (${t.dof}-DoF, ${valid}/${t.samples.length} valid)  `);
+    span.style.color = colours[n % colours.length];
+    return span;
+  }));
 }
 
 async function loadJobs(session) {
@@ -279,6 +362,7 @@ async function init() {
     } catch (error) { showError(error); }
   };
   $("#upload").onsubmit = (e) => { e.preventDefault(); upload(e.target); };
+  $("#ct-controls").oninput = (e) => drawSlice(e.target.name !== "index").catch(showError);
   $("#select-all").onchange = (e) => {
     document.querySelectorAll("#assets tbody input[type=checkbox]").forEach((c) => (c.checked = e.target.checked));
   };

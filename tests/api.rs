@@ -24,6 +24,8 @@ on_both_backends!(
     shutdown_is_not_held_up_by_open_event_streams,
     uploads_of_known_kinds_are_read_and_summarised,
     unreadable_uploads_are_refused_and_leave_nothing,
+    ct_slices_are_served_as_windowed_png,
+    tracking_samples_are_served_and_resampled,
 );
 
 async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend) {
@@ -916,4 +918,124 @@ async fn unreadable_uploads_are_refused_and_leave_nothing(backend: Backend) {
         "no blob left: {:?}",
         app.blob_files()
     );
+}
+
+async fn ct_slices_are_served_as_windowed_png(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    let ct: Value = app
+        .upload(
+            &session,
+            "ct_volume",
+            "abdomen.nii.gz",
+            shared("ct/totalseg_example_ct_sm.nii.gz"),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    let id = ct["id"].as_str().unwrap();
+    let response = app
+        .get(&format!(
+            "/api/v1/assets/{id}/slice.png?plane=axial&index=15&window=soft_tissue"
+        ))
+        .await;
+    assert_eq!(response.status(), 200);
+    assert_eq!(response.headers()["content-type"], "image/png");
+    assert_eq!(response.headers()["x-slice-count"], "30");
+    let png = image::load_from_memory(&response.bytes().await.unwrap())
+        .unwrap()
+        .to_luma8();
+    assert_eq!(png.dimensions(), (122, 101));
+    // Voxel (60, 50, 15) is −17 HU; the volume's i and j run to the patient's right and front, so the viewer
+    // shows it mirrored: column 121 − 60, row 100 − 50. Soft tissue window: (−17 + 160) / 400 · 255 = 91.
+    assert_eq!(png.get_pixel(61, 50).0[0], 91);
+    let coronal = app
+        .get(&format!(
+            "/api/v1/assets/{id}/slice.png?plane=coronal&window=lung"
+        ))
+        .await;
+    let coronal = image::load_from_memory(&coronal.bytes().await.unwrap()).unwrap();
+    assert_eq!((coronal.width(), coronal.height()), (122, 30));
+    let through = app
+        .get(&format!("/api/v1/assets/{id}/slice.png?world=0,0,139.3"))
+        .await;
+    assert_eq!(
+        through.headers()["x-slice-index"],
+        "15",
+        "z = 94.3 + 3 · 15"
+    );
+
+    let bad_plane = app
+        .get(&format!("/api/v1/assets/{id}/slice.png?plane=oblique"))
+        .await;
+    assert_eq!(
+        assert_problem(bad_plane, 422, "invalid_field").await["field"],
+        "plane"
+    );
+    let outside = app
+        .get(&format!("/api/v1/assets/{id}/slice.png?index=30"))
+        .await;
+    assert_eq!(
+        assert_problem(outside, 422, "invalid_field").await["field"],
+        "index"
+    );
+    let other = app
+        .upload_ok(&session, "notes.txt", b"hello".to_vec())
+        .await;
+    let not_ct = app
+        .get(&format!(
+            "/api/v1/assets/{}/slice.png",
+            other["id"].as_str().unwrap()
+        ))
+        .await;
+    assert_problem(not_ct, 409, "not_a_volume").await;
+}
+
+async fn tracking_samples_are_served_and_resampled(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    let log: Value = app
+        .upload(
+            &session,
+            "tracking_log",
+            "buffer.mha",
+            shared("em/plus/SyntheticTrackerBuffer20.igs.mha"),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    let id = log["id"].as_str().unwrap();
+    let all = app.get_json(&format!("/api/v1/assets/{id}/samples")).await;
+    assert_eq!(all["resampled"], false);
+    let tool = &all["tools"][0];
+    assert_eq!(tool["samples"].as_array().unwrap().len(), 20);
+    assert_eq!(tool["samples"][1]["position"], json!([10.0, 20.0, 31.0]));
+    // Frames at 1.25 s lie halfway between the samples at 1.0 s (z 30) and 1.5 s (z 31).
+    let at = app
+        .get_json(&format!(
+            "/api/v1/assets/{id}/samples?at=1.25,0.2&max_gap=0.6"
+        ))
+        .await;
+    let frames = at["tools"][0]["samples"].as_array().unwrap();
+    assert_eq!(frames[0]["position"], json!([10.0, 20.0, 30.5]));
+    assert!(
+        frames[1]["position"].is_null(),
+        "before the first sample: marked, not filled"
+    );
+    let shifted = app
+        .get_json(&format!(
+            "/api/v1/assets/{id}/samples?frames=2&fps=2&clock_offset=1.0"
+        ))
+        .await;
+    assert_eq!(shifted["tools"][0]["samples"][1]["t"], 0.5);
+    assert_eq!(
+        shifted["tools"][0]["samples"][1]["position"],
+        json!([10.0, 20.0, 31.0])
+    );
+    let bad = app
+        .get(&format!("/api/v1/assets/{id}/samples?at=soon"))
+        .await;
+    assert_problem(bad, 422, "invalid_field").await;
 }

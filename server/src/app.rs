@@ -79,6 +79,7 @@ impl Application {
             wake: wake.clone(),
             metrics: crate::telemetry::metrics_handle(),
             shutdown: tokio_util::sync::CancellationToken::new(),
+            volumes: Default::default(),
         };
         let listener = match role {
             Role::Server => Some(

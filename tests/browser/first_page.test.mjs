@@ -89,6 +89,25 @@ test("a person curates a session and verifies an upload, following the job live"
   await job.getByText("log").click();
   await page.getByText(/tip-sensor\.csv: intact/).waitFor();
 
+  // The EM track is plotted.
+  await row.getByText("view").click();
+  await page.locator("#track-legend", { hasText: "sensor a (6-DoF, 156/158 valid)" }).waitFor();
+
+  // A CT volume: scroll through its slices.
+  const ct = readFileSync(new URL("../../../shared/data/ct/totalseg_example_ct_sm.nii.gz", import.meta.url));
+  await page.setInputFiles("#upload input[type=file]", { name: "abdomen.nii.gz", mimeType: "application/gzip", buffer: ct });
+  await page.selectOption("#upload select[name=kind]", "ct_volume");
+  await page.click("#upload button");
+  const ctRow = page.locator("#assets tbody tr", { hasText: "abdomen.nii.gz" });
+  await ctRow.getByText("view").click();
+  await page.locator("#ct-index", { hasText: "slice 16 of 30" }).waitFor();
+  await page.locator("#ct-controls input[name=index]").fill("3");
+  await page.locator("#ct-index", { hasText: "slice 4 of 30" }).waitFor();
+  await page.selectOption("#ct-controls select[name=plane]", "coronal");
+  await page.locator("#ct-index", { hasText: "of 101" }).waitFor();
+  const size = await page.locator("#ct-image").evaluate((img) => [img.naturalWidth, img.naturalHeight]);
+  assert.deepEqual(size, [122, 30]);
+
   await page.screenshot({ path: join(tmpdir(), "carina-first-page.png"), fullPage: true });
   assert.deepEqual(errors, []);
 });

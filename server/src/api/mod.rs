@@ -9,8 +9,10 @@ mod pages;
 mod problem;
 mod projects;
 mod sessions;
+mod slices;
 mod state;
 mod subjects;
+mod tracking;
 
 use axum::extract::DefaultBodyLimit;
 use axum::routing::{get, post};
@@ -20,6 +22,7 @@ use tower_http::trace::TraceLayer;
 
 pub use openapi::ApiDoc;
 pub use problem::{ApiError, Problem};
+pub use slices::VolumeCache;
 pub use state::AppState;
 
 /// JSON bodies are small; files go through the streaming upload, which has its own limit.
@@ -65,6 +68,8 @@ pub fn router(state: AppState) -> Router {
                 .delete(assets::delete),
         )
         .route("/assets/{id}/content", get(assets::content))
+        .route("/assets/{id}/slice.png", get(slices::slice_png))
+        .route("/assets/{id}/samples", get(tracking::samples))
         .route("/job-kinds", get(jobs::kinds))
         .route("/jobs", get(jobs::list).post(jobs::submit))
         .route("/jobs/{id}", get(jobs::get))

@@ -18,6 +18,8 @@ pub struct AppState {
     /// Wakes this process's idle workers when a job is submitted.
     pub wake: Arc<Notify>,
     pub metrics: PrometheusHandle,
+    /// CT volumes recently decoded for slice views.
+    pub volumes: Arc<super::VolumeCache>,
     /// Cancelled when the server begins to shut down, so that endless event streams end and let it stop.
     pub shutdown: tokio_util::sync::CancellationToken,
 }
