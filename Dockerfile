@@ -1,5 +1,5 @@
 # carina: build on the Rust 1.95 image, run on slim Debian as a non-root user with data in a volume.
-# Same toolchain and commands as .ci/run; no Docker engine runs where carina is developed, so keep the two in step.
+# ffmpeg reads the bronchoscope videos (as a subprocess). Same toolchain and commands as .ci/run; no Docker engine runs where carina is developed, so keep the two in step.
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
@@ -7,7 +7,7 @@ RUN cargo build --release --locked --bin carina
 
 FROM debian:bookworm-slim
 RUN apt-get update \
- && apt-get install -y --no-install-recommends ca-certificates curl \
+ && apt-get install -y --no-install-recommends ca-certificates curl ffmpeg \
  && rm -rf /var/lib/apt/lists/* \
  && useradd --system --uid 10001 --home-dir /var/lib/carina --shell /usr/sbin/nologin carina \
  && mkdir -p /var/lib/carina \

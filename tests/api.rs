@@ -26,6 +26,7 @@ on_both_backends!(
     unreadable_uploads_are_refused_and_leave_nothing,
     ct_slices_are_served_as_windowed_png,
     tracking_samples_are_served_and_resampled,
+    videos_are_probed_on_upload_and_served_frame_by_frame,
 );
 
 async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend) {
@@ -1038,4 +1039,103 @@ async fn tracking_samples_are_served_and_resampled(backend: Backend) {
         .get(&format!("/api/v1/assets/{id}/samples?at=soon"))
         .await;
     assert_problem(bad, 422, "invalid_field").await;
+}
+
+fn make_video(args: &[&str]) -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("clip.mp4");
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-v", "error", "-y", "-f", "lavfi"])
+        .args(args)
+        .arg(&path)
+        .status()
+        .expect("ffmpeg runs (apt-get install ffmpeg)");
+    assert!(status.success());
+    std::fs::read(path).unwrap()
+}
+
+async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    let clip = make_video(&[
+        "-i",
+        "testsrc2=size=720x576:rate=25",
+        "-frames:v",
+        "20",
+        "-c:v",
+        "libx264",
+        "-flags",
+        "+ildct+ilme",
+        "-x264-params",
+        "tff=1",
+        "-pix_fmt",
+        "yuv420p",
+    ]);
+    let video = app
+        .upload(&session, "video", "bronchoscopy.mp4", clip)
+        .await;
+    assert_eq!(video.status(), 201);
+    let video: Value = video.json().await.unwrap();
+    let summary = &video["metadata"]["format"];
+    assert_eq!(
+        (summary["width"].as_u64(), summary["height"].as_u64()),
+        (Some(720), Some(576))
+    );
+    assert_eq!(summary["frames"], 20);
+    assert_eq!(summary["interlaced"], true);
+    let id = video["id"].as_str().unwrap();
+
+    let frame = app.get(&format!("/api/v1/assets/{id}/frames/7")).await;
+    assert_eq!(frame.status(), 200);
+    assert_eq!(frame.headers()["x-frame-time"], "0.28");
+    let picture = image::load_from_memory(&frame.bytes().await.unwrap()).unwrap();
+    assert_eq!((picture.width(), picture.height()), (720, 576));
+    let field = app
+        .get(&format!(
+            "/api/v1/assets/{id}/frames/7?mode=top_field&format=jpeg"
+        ))
+        .await;
+    assert_eq!(field.headers()["content-type"], "image/jpeg");
+
+    let calibration = app
+        .upload(
+            &session,
+            "camera_calibration",
+            "scope.yml",
+            shared("calib/opencv_realsense_gen2_calibration.yml"),
+        )
+        .await;
+    let calibration: Value = calibration.json().await.unwrap();
+    let undistorted = app
+        .get(&format!(
+            "/api/v1/assets/{id}/frames/7?mode=undistorted&calibration={}",
+            calibration["id"].as_str().unwrap()
+        ))
+        .await;
+    assert_eq!(undistorted.status(), 200);
+    let past_end = app.get(&format!("/api/v1/assets/{id}/frames/20")).await;
+    assert_eq!(
+        assert_problem(past_end, 422, "invalid_field").await["field"],
+        "n"
+    );
+    let no_calibration = app
+        .get(&format!("/api/v1/assets/{id}/frames/1?mode=undistorted"))
+        .await;
+    assert_problem(no_calibration, 422, "invalid_field").await;
+
+    let broken = app
+        .upload(&session, "video", "broken.mp4", test_bytes(20_000, 5))
+        .await;
+    let problem = assert_problem(broken, 422, "unreadable_file").await;
+    assert!(
+        problem["detail"]
+            .as_str()
+            .unwrap()
+            .starts_with("broken.mp4: "),
+        "{problem}"
+    );
+    let listed = app
+        .get_json(&format!("/api/v1/sessions/{session}/assets?kind=video"))
+        .await;
+    assert_eq!(listed["items"].as_array().unwrap().len(), 1);
 }

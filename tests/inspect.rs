@@ -132,3 +132,35 @@ fn dicom_series_and_files_are_summarised() {
         assert_eq!(summary["kind"], "ct_volume", "{single}");
     }
 }
+
+#[test]
+fn a_video_is_summarised() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("scope.avi");
+    let status = Command::new("ffmpeg")
+        .args([
+            "-v",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc2=size=352x288:rate=25",
+            "-frames:v",
+            "12",
+            "-c:v",
+            "mjpeg",
+        ])
+        .arg(&path)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let (code, stdout, stderr) = inspect(&path);
+    assert_eq!(code, 0, "{stderr}");
+    let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(summary["kind"], "video");
+    assert_eq!(summary["codec"], "mjpeg");
+    assert_eq!(summary["frames"], 12);
+    assert_eq!(summary["width"], 352);
+    assert_eq!(summary["fps"], 25.0);
+    assert_eq!(summary["interlaced"], false);
+}

@@ -7,6 +7,7 @@ pub mod camera;
 pub mod error;
 pub mod formats;
 pub mod tracking;
+pub mod video;
 pub mod volume;
 
 pub use error::FormatError;

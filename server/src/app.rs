@@ -80,6 +80,7 @@ impl Application {
             metrics: crate::telemetry::metrics_handle(),
             shutdown: tokio_util::sync::CancellationToken::new(),
             volumes: Default::default(),
+            frame_tables: Default::default(),
         };
         let listener = match role {
             Role::Server => Some(

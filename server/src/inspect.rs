@@ -41,6 +41,22 @@ pub fn tracking_summary(log: &TrackingLog) -> Value {
     })
 }
 
+/// The summary of a video that `inspect` prints.
+pub fn video_summary(info: &carina_core::video::VideoInfo) -> Value {
+    json!({
+        "kind": "video",
+        "format": info.format,
+        "width": info.width,
+        "height": info.height,
+        "fps": info.fps,
+        "frames": info.frames,
+        "codec": info.codec,
+        "interlaced": info.interlaced,
+        "field_order": info.field_order,
+        "duration": info.duration,
+    })
+}
+
 /// The summary of a camera calibration that `inspect` prints.
 pub fn calibration_summary(c: &carina_core::camera::CameraCalibration) -> Value {
     let mut summary = json!({
@@ -84,6 +100,9 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     if formats::detect_volume(&head).is_some() || head.starts_with(b"PK\x03\x04") {
         return formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f));
     }
+    if carina_core::video::sniff(&head) {
+        return carina_core::video::probe(path).map(|info| video_summary(&info));
+    }
     if carina_core::camera::sniff(&head) {
         return carina_core::camera::read_calibration(path).map(|c| calibration_summary(&c));
     }
@@ -122,6 +141,16 @@ pub fn is_validated(kind: crate::domain::AssetKind) -> bool {
     use crate::domain::AssetKind;
     matches!(
         kind,
-        AssetKind::CtVolume | AssetKind::TrackingLog | AssetKind::CameraCalibration
+        AssetKind::CtVolume
+            | AssetKind::TrackingLog
+            | AssetKind::CameraCalibration
+            | AssetKind::Video
     )
+}
+
+/// Probes an uploaded video from a file on disk (ffprobe needs to seek, so it cannot read a stream).
+pub fn validate_video(file_name: &str, path: &Path) -> Result<Value, FormatError> {
+    carina_core::video::probe(path)
+        .map(|info| video_summary(&info))
+        .map_err(|e| FormatError::new(file_name, e.problem))
 }

@@ -127,13 +127,26 @@ pub async fn upload(
     let blob = if crate::inspect::is_validated(kind) {
         let staged = state.blobs.stage(body.into_data_stream(), limit).await?;
         let name = file_name.as_str().to_owned();
-        let checked = match state.blobs.staged_bytes(&staged).await {
-            Ok(bytes) => tokio::task::spawn_blocking(move || {
-                crate::inspect::validate_upload(kind, &name, &bytes)
-            })
-            .await
-            .map_err(ApiError::internal),
-            Err(e) => Err(ApiError::from(e)),
+        let checked = if kind == AssetKind::Video {
+            match state.blobs.staged_local_path(&staged) {
+                Some(path) => tokio::task::spawn_blocking(move || {
+                    crate::inspect::validate_video(&name, &path).map(Some)
+                })
+                .await
+                .map_err(ApiError::internal),
+                None => Err(ApiError::internal(
+                    "videos can only be checked on a local blob store",
+                )),
+            }
+        } else {
+            match state.blobs.staged_bytes(&staged).await {
+                Ok(bytes) => tokio::task::spawn_blocking(move || {
+                    crate::inspect::validate_upload(kind, &name, &bytes)
+                })
+                .await
+                .map_err(ApiError::internal),
+                Err(e) => Err(ApiError::from(e)),
+            }
         };
         match checked {
             Ok(Ok(summary)) => {

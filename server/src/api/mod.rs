@@ -2,6 +2,7 @@
 
 mod assets;
 mod extract;
+mod frames;
 mod jobs;
 mod openapi;
 mod operations;
@@ -20,6 +21,7 @@ use axum::Router;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::trace::TraceLayer;
 
+pub use frames::FrameTables;
 pub use openapi::ApiDoc;
 pub use problem::{ApiError, Problem};
 pub use slices::VolumeCache;
@@ -70,6 +72,7 @@ pub fn router(state: AppState) -> Router {
         .route("/assets/{id}/content", get(assets::content))
         .route("/assets/{id}/slice.png", get(slices::slice_png))
         .route("/assets/{id}/samples", get(tracking::samples))
+        .route("/assets/{id}/frames/{n}", get(frames::frame))
         .route("/job-kinds", get(jobs::kinds))
         .route("/jobs", get(jobs::list).post(jobs::submit))
         .route("/jobs/{id}", get(jobs::get))

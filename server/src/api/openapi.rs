@@ -1,7 +1,9 @@
 use axum::Json;
 use utoipa::OpenApi;
 
-use super::{assets, extract, jobs, problem, projects, sessions, slices, subjects, tracking};
+use super::{
+    assets, extract, frames, jobs, problem, projects, sessions, slices, subjects, tracking,
+};
 use crate::store;
 
 #[derive(OpenApi)]
@@ -15,7 +17,7 @@ use crate::store;
         projects::create, projects::list, projects::get, projects::update, projects::delete,
         subjects::create, subjects::list, subjects::get, subjects::update, subjects::delete,
         sessions::create, sessions::list, sessions::get, sessions::update, sessions::delete,
-        assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content, slices::slice_png, tracking::samples,
+        assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content, slices::slice_png, tracking::samples, frames::frame,
         jobs::kinds, jobs::submit, jobs::list, jobs::get, jobs::cancel, jobs::log, jobs::job_events,
         jobs::all_job_events,
     ),

@@ -20,6 +20,8 @@ pub struct AppState {
     pub metrics: PrometheusHandle,
     /// CT volumes recently decoded for slice views.
     pub volumes: Arc<super::VolumeCache>,
+    /// Frame tables of videos recently viewed.
+    pub frame_tables: Arc<super::FrameTables>,
     /// Cancelled when the server begins to shut down, so that endless event streams end and let it stop.
     pub shutdown: tokio_util::sync::CancellationToken,
 }

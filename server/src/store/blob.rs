@@ -152,6 +152,20 @@ impl BlobStore {
         Ok(self.store.get(&staged.location).await?.bytes().await?)
     }
 
+    /// The file holding a staged upload, for tools that need a path (ffprobe); `None` off the local disk.
+    pub fn staged_local_path(&self, staged: &Staged) -> Option<PathBuf> {
+        self.local_root
+            .as_ref()
+            .map(|root| root.join(staged.location.as_ref()))
+    }
+
+    /// The file holding a blob, for tools that need a path (ffmpeg); `None` off the local disk.
+    pub fn local_path(&self, sha256: &Sha256) -> Option<PathBuf> {
+        self.local_root
+            .as_ref()
+            .map(|root| root.join(blob_path(sha256).as_ref()))
+    }
+
     /// Makes a staged upload visible under its hash.
     pub async fn commit(&self, staged: Staged) -> Result<StoredBlob, BlobError> {
         self.promote(&staged.location, &staged.blob.sha256).await?;

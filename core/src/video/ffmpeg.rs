@@ -1,0 +1,259 @@
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use image::RgbImage;
+use serde_json::Value;
+
+use crate::FormatError;
+
+/// What `ffprobe` says of a video's first video stream.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct VideoInfo {
+    /// The container, e.g. `mov,mp4,m4a,3gp,3g2,mj2` or `avi`.
+    pub format: String,
+    pub width: u32,
+    pub height: u32,
+    /// Average frame rate (frames per second).
+    pub fps: f64,
+    /// Number of frames, counted from the stream.
+    pub frames: usize,
+    pub codec: String,
+    pub interlaced: bool,
+    /// `progressive`, `tt`, `bb`, `tb`, `bt`, or `unknown`.
+    pub field_order: String,
+    pub duration: f64,
+}
+
+fn run(file: &str, program: &str, args: &[&str]) -> Result<Vec<u8>, FormatError> {
+    let output = Command::new(program)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| {
+            FormatError::new(
+                file,
+                format!("cannot run {program} (install Debian's ffmpeg): {e}"),
+            )
+        })?;
+    if !output.status.success() {
+        let message = String::from_utf8_lossy(&output.stderr);
+        let first = message
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("no message");
+        return Err(FormatError::new(
+            file,
+            format!("is not a video {program} can read: {}", first.trim()),
+        ));
+    }
+    Ok(output.stdout)
+}
+
+fn rate(text: &str) -> Option<f64> {
+    let (n, d) = text.split_once('/')?;
+    let (n, d) = (n.parse::<f64>().ok()?, d.parse::<f64>().ok()?);
+    (d != 0.0 && n > 0.0).then(|| n / d)
+}
+
+/// Probes a video file: size, rate, frame count (from the frame table), codec, interlacing, duration.
+pub fn probe(path: &Path) -> Result<VideoInfo, FormatError> {
+    let file = path.display().to_string();
+    let p = path
+        .to_str()
+        .ok_or_else(|| FormatError::new(&file, "has a name that is not UTF-8"))?;
+    let out = run(
+        &file,
+        "ffprobe",
+        &[
+            "-v",
+            "error",
+            "-print_format",
+            "json",
+            "-show_format",
+            "-show_streams",
+            "-select_streams",
+            "v:0",
+            p,
+        ],
+    )?;
+    let json: Value = serde_json::from_slice(&out)
+        .map_err(|e| FormatError::new(&file, format!("ffprobe said something unreadable: {e}")))?;
+    let stream = json["streams"]
+        .get(0)
+        .ok_or_else(|| FormatError::new(&file, "has no video stream"))?;
+    let field_order = stream["field_order"]
+        .as_str()
+        .unwrap_or("unknown")
+        .to_owned();
+    let fps = stream["avg_frame_rate"]
+        .as_str()
+        .and_then(rate)
+        .or_else(|| stream["r_frame_rate"].as_str().and_then(rate))
+        .unwrap_or(0.0);
+    let frames = frame_times(path)?.len();
+    let duration = json["format"]["duration"]
+        .as_str()
+        .and_then(|d| d.parse().ok())
+        .unwrap_or(0.0);
+    Ok(VideoInfo {
+        format: json["format"]["format_name"]
+            .as_str()
+            .unwrap_or("unknown")
+            .to_owned(),
+        width: stream["width"].as_u64().unwrap_or(0) as u32,
+        height: stream["height"].as_u64().unwrap_or(0) as u32,
+        fps,
+        frames,
+        codec: stream["codec_name"]
+            .as_str()
+            .unwrap_or("unknown")
+            .to_owned(),
+        interlaced: matches!(field_order.as_str(), "tt" | "bb" | "tb" | "bt"),
+        field_order,
+        duration,
+    })
+}
+
+/// The presentation time (s) of every frame, in presentation order, read from the decoded stream.
+pub fn frame_times(path: &Path) -> Result<Vec<f64>, FormatError> {
+    let file = path.display().to_string();
+    let p = path
+        .to_str()
+        .ok_or_else(|| FormatError::new(&file, "has a name that is not UTF-8"))?;
+    let out = run(
+        &file,
+        "ffprobe",
+        &[
+            "-v",
+            "error",
+            "-select_streams",
+            "v:0",
+            "-show_entries",
+            "frame=best_effort_timestamp_time",
+            "-of",
+            "csv=p=0",
+            p,
+        ],
+    )?;
+    let text = String::from_utf8_lossy(&out);
+    let mut times: Vec<f64> = text
+        .lines()
+        .filter_map(|l| l.trim().trim_end_matches(',').parse::<f64>().ok())
+        .collect();
+    times.sort_by(f64::total_cmp);
+    if times.is_empty() {
+        return Err(FormatError::new(
+            file,
+            "has a video stream with no decodable frames",
+        ));
+    }
+    Ok(times)
+}
+
+/// How to turn an interlaced frame into a progressive one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Deinterlace {
+    /// One field, its lines doubled: no mixing of the two instants 20 ms apart.
+    TopField,
+    BottomField,
+    /// FFmpeg's yadif, one output frame per input frame.
+    Yadif,
+}
+
+/// Frame `index` of the video as RGB, given the frame table from [`frame_times`].
+pub fn frame_rgb(
+    path: &Path,
+    times: &[f64],
+    index: usize,
+    deinterlace: Option<Deinterlace>,
+) -> Result<RgbImage, FormatError> {
+    let file = path.display().to_string();
+    let p = path
+        .to_str()
+        .ok_or_else(|| FormatError::new(&file, "has a name that is not UTF-8"))?;
+    let t = *times.get(index).ok_or_else(|| {
+        FormatError::new(
+            &file,
+            format!("has {} frames; there is no frame {index}", times.len()),
+        )
+    })?;
+    // Seek to a second before the frame, keep the stream's own timestamps (-copyts), and pick the frame by its
+    // presentation time, so that neither keyframe spacing nor rounding can land on a neighbour.
+    let start = (t - 1.0).max(0.0);
+    let tolerance = if times.len() > 1 {
+        (times[1] - times[0]).abs() / 4.0
+    } else {
+        0.001
+    };
+    let mut filters = vec![format!("select='gte(t\\,{:.6})'", t - tolerance)];
+    match deinterlace {
+        Some(Deinterlace::TopField) => {
+            filters.push("field=top,scale=iw:ih*2:flags=neighbor".into())
+        }
+        Some(Deinterlace::BottomField) => {
+            filters.push("field=bottom,scale=iw:ih*2:flags=neighbor".into())
+        }
+        Some(Deinterlace::Yadif) => filters.push("yadif=mode=send_frame".into()),
+        None => {}
+    }
+    let filter = filters.join(",");
+    let start_text = format!("{start:.6}");
+    let out = run(
+        &file,
+        "ffmpeg",
+        &[
+            "-v",
+            "error",
+            "-nostdin",
+            "-copyts",
+            "-ss",
+            &start_text,
+            "-i",
+            p,
+            "-vf",
+            &filter,
+            "-frames:v",
+            "1",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "pipe:1",
+        ],
+    )?;
+    let info = probe_size(&file, p)?;
+    RgbImage::from_raw(info.0, info.1, out).ok_or_else(|| {
+        FormatError::new(
+            &file,
+            format!(
+                "frame {index} did not decode to a {}×{} picture",
+                info.0, info.1
+            ),
+        )
+    })
+}
+
+fn probe_size(file: &str, p: &str) -> Result<(u32, u32), FormatError> {
+    let out = run(
+        file,
+        "ffprobe",
+        &[
+            "-v",
+            "error",
+            "-select_streams",
+            "v:0",
+            "-show_entries",
+            "stream=width,height",
+            "-of",
+            "csv=p=0",
+            p,
+        ],
+    )?;
+    let text = String::from_utf8_lossy(&out);
+    let mut parts = text.trim().split(',').map(|n| n.trim().parse::<u32>());
+    match (parts.next(), parts.next()) {
+        (Some(Ok(w)), Some(Ok(h))) => Ok((w, h)),
+        _ => Err(FormatError::new(file, "has no frame size")),
+    }
+}

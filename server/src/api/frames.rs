@@ -1,0 +1,204 @@
+//! Video frames as PNG or JPEG by index: raw, deinterlaced (field separation or yadif), or undistorted with a
+//! calibration asset. Each video's frame table is read once and kept, keyed by content.
+
+use std::collections::HashMap;
+use std::io::Cursor;
+use std::sync::{Arc, Mutex};
+
+use axum::extract::State;
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use carina_core::video::{frame_rgb, frame_times, undistort, Deinterlace};
+use serde::Deserialize;
+use utoipa::IntoParams;
+
+use super::assets::asset_id;
+use super::extract::{ApiPath, ApiQuery};
+use super::problem::{ApiError, ApiResult, Problem};
+use super::AppState;
+use crate::domain::{AssetKind, Invalid, Sha256};
+
+#[derive(Default)]
+pub struct FrameTables {
+    tables: Mutex<HashMap<Sha256, Arc<Vec<f64>>>>,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct FrameQuery {
+    /// raw (default), top_field, bottom_field, yadif, or undistorted (needs `calibration`).
+    pub mode: Option<String>,
+    /// A camera_calibration asset of the same session, for `mode=undistorted`.
+    pub calibration: Option<String>,
+    /// png (default) or jpeg.
+    pub format: Option<String>,
+}
+
+/// Frame `n` of a video asset.
+#[utoipa::path(get, path = "/api/v1/assets/{id}/frames/{n}", tag = "assets", params(FrameQuery),
+    responses((status = 200, content_type = "image/png"), (status = 404, body = Problem),
+              (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn frame(
+    State(state): State<AppState>,
+    ApiPath((id, n)): ApiPath<(String, String)>,
+    ApiQuery(query): ApiQuery<FrameQuery>,
+) -> ApiResult<Response> {
+    let index: usize = n
+        .parse()
+        .map_err(|_| Invalid::new("n", format!("{n:?} is not a frame number")))?;
+    let mode = query.mode.as_deref().unwrap_or("raw");
+    let deinterlace = match mode {
+        "raw" | "undistorted" => None,
+        "top_field" => Some(Deinterlace::TopField),
+        "bottom_field" => Some(Deinterlace::BottomField),
+        "yadif" => Some(Deinterlace::Yadif),
+        other => {
+            return Err(Invalid::new(
+                "mode",
+                format!("{other:?} is not raw, top_field, bottom_field, yadif or undistorted"),
+            )
+            .into())
+        }
+    };
+    let jpeg = match query.format.as_deref().unwrap_or("png") {
+        "png" => false,
+        "jpeg" | "jpg" => true,
+        other => {
+            return Err(Invalid::new("format", format!("{other:?} is not png or jpeg")).into())
+        }
+    };
+    let asset = state.meta.get_asset(asset_id(&id)?).await?;
+    if asset.kind != AssetKind::Video {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "not_a_video",
+            format!("asset {} is a {}, not a video", asset.id, asset.kind),
+        ));
+    }
+    let calibration = match (mode, &query.calibration) {
+        ("undistorted", Some(c)) => {
+            let calibration = state.meta.get_asset(asset_id(c)?).await?;
+            if calibration.kind != AssetKind::CameraCalibration {
+                return Err(Invalid::new(
+                    "calibration",
+                    format!("asset {c} is not a camera_calibration"),
+                )
+                .into());
+            }
+            let sha = Sha256::parse(&calibration.sha256).map_err(ApiError::internal)?;
+            let chunks: Vec<bytes::Bytes> =
+                futures::TryStreamExt::try_collect(state.blobs.read(&sha, None).await?).await?;
+            Some(
+                carina_core::camera::read_calibration_bytes(
+                    &calibration.file_name,
+                    &chunks.concat(),
+                )
+                .map_err(|e| {
+                    ApiError::new(
+                        StatusCode::UNPROCESSABLE_ENTITY,
+                        "unreadable_file",
+                        e.to_string(),
+                    )
+                })?,
+            )
+        }
+        ("undistorted", None) => {
+            return Err(
+                Invalid::new("calibration", "mode=undistorted needs a calibration asset").into(),
+            )
+        }
+        (_, Some(_)) => {
+            return Err(
+                Invalid::new("calibration", "only mode=undistorted uses a calibration").into(),
+            )
+        }
+        _ => None,
+    };
+    let sha256 = Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
+    let path = state
+        .blobs
+        .local_path(&sha256)
+        .ok_or_else(|| ApiError::internal("video frames need a local blob store"))?;
+    let cached = state
+        .frame_tables
+        .tables
+        .lock()
+        .ok()
+        .and_then(|t| t.get(&sha256).cloned());
+    let times = match cached {
+        Some(t) => t,
+        None => {
+            let p = path.clone();
+            let times = Arc::new(
+                tokio::task::spawn_blocking(move || frame_times(&p))
+                    .await
+                    .map_err(ApiError::internal)?
+                    .map_err(|e| {
+                        ApiError::new(
+                            StatusCode::UNPROCESSABLE_ENTITY,
+                            "unreadable_file",
+                            e.to_string(),
+                        )
+                    })?,
+            );
+            if let Ok(mut tables) = state.frame_tables.tables.lock() {
+                tables.insert(sha256.clone(), times.clone());
+            }
+            times
+        }
+    };
+    if index >= times.len() {
+        return Err(Invalid::new(
+            "n",
+            format!(
+                "the video has {} frames (0 to {})",
+                times.len(),
+                times.len() - 1
+            ),
+        )
+        .into());
+    }
+    let pts = times[index];
+    let count = times.len();
+    let encoded = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, String> {
+        let mut picture =
+            frame_rgb(&path, &times, index, deinterlace).map_err(|e| e.to_string())?;
+        if let Some(c) = &calibration {
+            picture = undistort(&picture, c);
+        }
+        let mut out = Cursor::new(Vec::new());
+        let format = if jpeg {
+            image::ImageFormat::Jpeg
+        } else {
+            image::ImageFormat::Png
+        };
+        picture
+            .write_to(&mut out, format)
+            .map_err(|e| e.to_string())?;
+        Ok(out.into_inner())
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "unreadable_file", e))?;
+    let mut response = (
+        StatusCode::OK,
+        [(
+            header::CONTENT_TYPE,
+            if jpeg { "image/jpeg" } else { "image/png" },
+        )],
+        encoded,
+    )
+        .into_response();
+    let h = response.headers_mut();
+    for (name, value) in [
+        ("x-frame-index", index.to_string()),
+        ("x-frame-count", count.to_string()),
+        ("x-frame-time", format!("{pts}")),
+    ] {
+        if let Ok(v) = HeaderValue::from_str(&value) {
+            h.insert(name, v);
+        }
+    }
+    Ok(response)
+}
