@@ -118,14 +118,19 @@ pub async fn upload(
         .and_then(|v| v.parse::<u64>().ok())
     {
         if length > limit {
+            drain(body.into_data_stream()).await;
             return Err(crate::store::BlobError::TooLarge { limit }.into());
         }
     }
     // Refuse before reading a byte if the session is gone.
     state.meta.get_session(session_id).await?;
     let mut metadata = json!({});
+    let mut stream = body.into_data_stream();
     let blob = if crate::inspect::is_validated(kind) {
-        let staged = state.blobs.stage(body.into_data_stream(), limit).await?;
+        let staged = match state.blobs.stage(&mut stream, limit).await {
+            Ok(staged) => staged,
+            Err(e) => return Err(refuse(stream, e).await),
+        };
         let name = file_name.as_str().to_owned();
         let checked = if kind == AssetKind::Video {
             match state.blobs.staged_local_path(&staged) {
@@ -170,7 +175,10 @@ pub async fn upload(
             }
         }
     } else {
-        state.blobs.ingest(body.into_data_stream(), limit).await?
+        match state.blobs.ingest(&mut stream, limit).await {
+            Ok(blob) => blob,
+            Err(e) => return Err(refuse(stream, e).await),
+        }
     };
     if raw_name != file_name.as_str() {
         metadata["client_file_name"] = json!(raw_name);
@@ -188,6 +196,30 @@ pub async fn upload(
     let asset = state.meta.insert_asset(new).await?;
     metrics::counter!("carina_upload_bytes_total").increment(asset.size_bytes as u64);
     Ok((StatusCode::CREATED, Json(asset)))
+}
+
+/// How much of a refused body is read and thrown away before answering. Closing a socket with unread data
+/// makes TCP reset it, and the client may then lose the 413 it was about to read; past this much, a client
+/// should have sent `Expect: 100-continue`.
+const DRAIN_BYTES: u64 = 16 * 1024 * 1024;
+
+async fn drain(mut stream: axum::body::BodyDataStream) {
+    use futures::StreamExt;
+    let mut seen: u64 = 0;
+    while let Some(Ok(chunk)) = stream.next().await {
+        seen += chunk.len() as u64;
+        if seen > DRAIN_BYTES {
+            break;
+        }
+    }
+}
+
+/// The error for a failed upload, after draining what the client is still sending if it was too large.
+async fn refuse(stream: axum::body::BodyDataStream, e: crate::store::BlobError) -> ApiError {
+    if matches!(e, crate::store::BlobError::TooLarge { .. }) {
+        drain(stream).await;
+    }
+    e.into()
 }
 
 /// List a session's assets.
