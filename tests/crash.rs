@@ -16,9 +16,13 @@ struct Server {
 }
 
 fn start(data_dir: &std::path::Path, database_url: Option<&str>) -> Server {
+    start_as("serve", data_dir, database_url)
+}
+
+fn start_as(role: &str, data_dir: &std::path::Path, database_url: Option<&str>) -> Server {
     let mut command = Command::new(env!("CARGO_BIN_EXE_carina"));
     command
-        .arg("serve")
+        .arg(role)
         .env("CARINA_DATA_DIR", data_dir)
         .env("CARINA_BIND", "127.0.0.1:0")
         .env("CARINA_WORKERS", "1")
@@ -36,12 +40,21 @@ fn start(data_dir: &std::path::Path, database_url: Option<&str>) -> Server {
     let stdout = child.stdout.take().unwrap();
     let mut line = String::new();
     BufReader::new(stdout).read_line(&mut line).unwrap();
-    let base = line
-        .trim()
-        .strip_prefix("carina listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .trim_end_matches('/')
-        .to_owned();
+    let base = match role {
+        "worker" => {
+            assert!(
+                line.starts_with("carina worker running"),
+                "unexpected first line {line:?}"
+            );
+            String::new()
+        }
+        _ => line
+            .trim()
+            .strip_prefix("carina listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .trim_end_matches('/')
+            .to_owned(),
+    };
     Server { child, base }
 }
 
@@ -102,6 +115,7 @@ async fn job(client: &reqwest::Client, base: &str, id: &str) -> Value {
 }
 
 on_both_backends!(
+    a_separate_worker_process_shares_the_queue,
     a_job_killed_mid_run_completes_once_on_restart,
     an_upload_killed_halfway_leaves_nothing
 );
@@ -260,4 +274,75 @@ fn tokio_stream_from<T: Send + 'static>(
     mut rx: tokio::sync::mpsc::Receiver<T>,
 ) -> impl futures::Stream<Item = T> + Send + 'static {
     futures::stream::poll_fn(move |cx| rx.poll_recv(cx))
+}
+
+async fn a_separate_worker_process_shares_the_queue(backend: Backend) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = TestDatabase::for_backend(backend).await;
+    let url = db.as_ref().map(|d| d.url.as_str());
+    let client = reqwest::Client::new();
+    let server = start(dir.path(), url);
+    let worker = start_as("worker", dir.path(), url);
+    let base = server.base.clone();
+    let session = session(&client, &base).await;
+    let asset: Value = client
+        .post(format!(
+            "{base}/api/v1/sessions/{session}/assets?kind=other&file_name=a.bin"
+        ))
+        .body(test_bytes(1024 * 1024, 8))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let mut ids = Vec::new();
+    for _ in 0..4 {
+        let job: Value = client
+            .post(format!("{base}/api/v1/jobs"))
+            .json(&json!({
+                "session_id": session, "kind": "verify-assets", "inputs": [asset["id"]],
+                "parameters": { "max_bytes_per_second": 1_048_576 }
+            }))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        ids.push(job["id"].as_str().unwrap().to_owned());
+    }
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    let mut owners = std::collections::HashSet::new();
+    for id in &ids {
+        loop {
+            let j = job(&client, &base, id).await;
+            if j["state"] == "succeeded" {
+                break;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "never finished: {j}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let log: Value = client
+            .get(format!("{base}/api/v1/jobs/{id}/log"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let first = log[0]["message"].as_str().unwrap().to_owned();
+        // "attempt 1 started on worker-<pid>-…": the process that ran it.
+        owners.insert(first.split('-').nth(1).unwrap().to_owned());
+    }
+    assert_eq!(
+        owners.len(),
+        2,
+        "both the server and the worker process ran jobs: {owners:?}"
+    );
+    drop(worker);
+    drop(server);
 }
