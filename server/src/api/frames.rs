@@ -87,20 +87,16 @@ pub async fn frame(
                 .into());
             }
             let sha = Sha256::parse(&calibration.sha256).map_err(ApiError::internal)?;
-            let chunks: Vec<bytes::Bytes> =
-                futures::TryStreamExt::try_collect(state.blobs.read(&sha, None).await?).await?;
+            let bytes = state.blobs.read_all(&sha).await?;
             Some(
-                carina_core::camera::read_calibration_bytes(
-                    &calibration.file_name,
-                    &chunks.concat(),
-                )
-                .map_err(|e| {
-                    ApiError::new(
-                        StatusCode::UNPROCESSABLE_ENTITY,
-                        "unreadable_file",
-                        e.to_string(),
-                    )
-                })?,
+                carina_core::camera::read_calibration_bytes(&calibration.file_name, &bytes)
+                    .map_err(|e| {
+                        ApiError::new(
+                            StatusCode::UNPROCESSABLE_ENTITY,
+                            "unreadable_file",
+                            e.to_string(),
+                        )
+                    })?,
             )
         }
         ("undistorted", None) => {

@@ -87,11 +87,10 @@ pub async fn load_volume(
     if let Some(volume) = state.volumes.get(&sha256) {
         return Ok((asset, volume));
     }
-    let stream = state.blobs.read(&sha256, None).await?;
-    let chunks: Vec<bytes::Bytes> = futures::TryStreamExt::try_collect(stream).await?;
+    let bytes = state.blobs.read_all(&sha256).await?;
     let name = asset.file_name.clone();
     let volume = tokio::task::spawn_blocking(move || {
-        carina_core::formats::read_volume_bytes(&name, &chunks.concat(), &Default::default())
+        carina_core::formats::read_volume_bytes(&name, &bytes, &Default::default())
     })
     .await
     .map_err(ApiError::internal)?

@@ -115,15 +115,14 @@ pub async fn samples(
         return Err(Invalid::new("max_gap", "must be positive").into());
     }
     let sha256 = Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
-    let chunks: Vec<bytes::Bytes> =
-        futures::TryStreamExt::try_collect(state.blobs.read(&sha256, None).await?).await?;
+    let bytes = state.blobs.read_all(&sha256).await?;
     let name = asset.file_name.clone();
     let alignment = Alignment {
         clock_offset: query.clock_offset,
         max_gap,
     };
     let view = tokio::task::spawn_blocking(move || -> Result<SamplesView, String> {
-        let log = read_tracking_log_bytes(&name, &chunks.concat()).map_err(|e| e.to_string())?;
+        let log = read_tracking_log_bytes(&name, &bytes).map_err(|e| e.to_string())?;
         let tools = log
             .tools
             .iter()

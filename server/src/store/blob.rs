@@ -224,6 +224,15 @@ impl BlobStore {
         }
     }
 
+    /// The whole of a blob in memory, for the readers that parse a file at once.
+    pub async fn read_all(&self, sha256: &Sha256) -> Result<Bytes, BlobError> {
+        match self.store.get(&blob_path(sha256)).await {
+            Ok(result) => Ok(result.bytes().await?),
+            Err(object_store::Error::NotFound { .. }) => Err(BlobError::Missing(sha256.clone())),
+            Err(e) => Err(e.into()),
+        }
+    }
+
     /// Removes what crashed uploads left: staged objects, and for the local backend the partial files the
     /// multipart writer keeps beside them. Called at start-up, before uploads are accepted.
     pub async fn sweep_staging(&self) -> Result<usize, BlobError> {
