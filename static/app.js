@@ -121,8 +121,7 @@ async function showSession(session) {
   $("#session-title").textContent = `Session ${session.label}`;
   $("#session-meta").textContent = session.acquired_on ? `acquired on ${session.acquired_on}` : "";
   $("#job-log").hidden = true;
-  $("#ct-viewer").hidden = true;
-  $("#track-viewer").hidden = true;
+  showOnly(null);
   await Promise.all([loadAssets(session), loadJobs(session)]);
   state.events = new EventSource(`${api}/events/jobs?session_id=${session.id}`);
   state.events.addEventListener("job", (event) => {
@@ -150,9 +149,10 @@ async function loadAssets(session) {
     link.textContent = "download";
     const dl = document.createElement("td");
     dl.append(link);
-    if (asset.kind === "ct_volume" || asset.kind === "tracking_log") {
+    const viewers = { ct_volume: showVolume, tracking_log: showTrack, video: showVideo };
+    if (viewers[asset.kind]) {
       const view = text("button", "view", "secondary");
-      view.onclick = () => (asset.kind === "ct_volume" ? showVolume(asset) : showTrack(asset)).catch(showError);
+      view.onclick = () => viewers[asset.kind](asset).catch(showError);
       dl.append(" ", view);
     }
     row.append(
@@ -179,8 +179,7 @@ async function loadAssets(session) {
 const viewer = { asset: null, url: null };
 
 async function showVolume(asset) {
-  $("#track-viewer").hidden = true;
-  $("#ct-viewer").hidden = false;
+  showOnly("ct-viewer");
   viewer.asset = asset;
   const f = asset.metadata.format || {};
   $("#ct-title").textContent = `${asset.file_name} · ${f.format || ""} ${f.dims ? f.dims.join("×") : ""}`;
@@ -210,8 +209,46 @@ async function drawSlice(middle) {
   img.onload = () => { img.style.width = `${Math.max(384, img.naturalWidth)}px`; };
 }
 
+function showOnly(id) {
+  for (const v of ["ct-viewer", "track-viewer", "video-viewer"]) $(`#${v}`).hidden = v !== id;
+}
+
+const video = { asset: null, url: null };
+
+async function showVideo(asset) {
+  showOnly("video-viewer");
+  video.asset = asset;
+  const f = asset.metadata.format || {};
+  $("#video-title").textContent =
+    `${asset.file_name} · ${f.codec || ""} ${f.width}×${f.height} · ${f.fps} fps · ${f.frames} frames${f.interlaced ? " · interlaced" : ""}`;
+  const form = $("#video-controls");
+  form.frame.max = Math.max(0, (f.frames || 1) - 1);
+  form.frame.value = 0;
+  const calibrations = await listAll(`/sessions/${asset.session_id}/assets?kind=camera_calibration`);
+  form.calibration.replaceChildren(...calibrations.map((c) => new Option(c.file_name, c.id)));
+  form.calibration.hidden = !calibrations.length;
+  await drawFrame();
+}
+
+async function drawFrame() {
+  const form = $("#video-controls");
+  const query = new URLSearchParams({ mode: form.mode.value, format: "jpeg" });
+  if (form.mode.value === "undistorted") query.set("calibration", form.calibration.value);
+  const response = await fetch(`${api}/assets/${video.asset.id}/frames/${form.frame.value}?${query}`);
+  if (!response.ok) {
+    const problem = await response.json();
+    throw new Error(`${problem.detail} (${problem.code})`);
+  }
+  const index = Number(response.headers.get("x-frame-index"));
+  $("#video-index").textContent =
+    `frame ${index + 1} of ${response.headers.get("x-frame-count")} · t = ${Number(response.headers.get("x-frame-time")).toFixed(3)} s`;
+  if (video.url) URL.revokeObjectURL(video.url);
+  video.url = URL.createObjectURL(await response.blob());
+  $("#video-image").src = video.url;
+}
+
 async function showTrack(asset) {
-  $("#ct-viewer").hidden = true;
+  showOnly("track-viewer");
   $("#track-viewer").hidden = false;
   $("#track-title").textContent = `${asset.file_name} · EM track`;
   const data = await call(`/assets/${asset.id}/samples`);
@@ -363,6 +400,7 @@ async function init() {
   };
   $("#upload").onsubmit = (e) => { e.preventDefault(); upload(e.target); };
   $("#ct-controls").oninput = (e) => drawSlice(e.target.name !== "index").catch(showError);
+  $("#video-controls").oninput = () => drawFrame().catch(showError);
   $("#select-all").onchange = (e) => {
     document.querySelectorAll("#assets tbody input[type=checkbox]").forEach((c) => (c.checked = e.target.checked));
   };

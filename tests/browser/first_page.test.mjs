@@ -3,7 +3,7 @@
 
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
-import { spawn } from "node:child_process";
+import { spawn, execFileSync } from "node:child_process";
 import { mkdtempSync, rmSync, existsSync, readFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
@@ -107,6 +107,22 @@ test("a person curates a session and verifies an upload, following the job live"
   await page.locator("#ct-index", { hasText: "of 101" }).waitFor();
   const size = await page.locator("#ct-image").evaluate((img) => [img.naturalWidth, img.naturalHeight]);
   assert.deepEqual(size, [122, 30]);
+
+  // A bronchoscope video: step through its frames, deinterlaced.
+  const clip = join(dataDir, "clip.mp4");
+  execFileSync("ffmpeg", ["-v", "error", "-f", "lavfi", "-i", "testsrc2=size=720x576:rate=25", "-frames:v", "12",
+    "-c:v", "libx264", "-flags", "+ildct+ilme", "-x264-params", "tff=1", "-pix_fmt", "yuv420p", clip]);
+  await page.setInputFiles("#upload input[type=file]", { name: "scope.mp4", mimeType: "video/mp4", buffer: readFileSync(clip) });
+  await page.selectOption("#upload select[name=kind]", "video");
+  await page.click("#upload button");
+  await page.locator("#assets tbody tr", { hasText: "scope.mp4" }).getByText("view").click();
+  await page.locator("#video-title", { hasText: "12 frames · interlaced" }).waitFor();
+  await page.locator("#video-index", { hasText: "frame 1 of 12" }).waitFor();
+  await page.locator("#video-controls input[name=frame]").fill("5");
+  await page.locator("#video-index", { hasText: "frame 6 of 12 · t = 0.200 s" }).waitFor();
+  await page.selectOption("#video-controls select[name=mode]", "top_field");
+  await page.locator("#video-image").evaluate((img) => img.decode());
+  assert.deepEqual(await page.locator("#video-image").evaluate((img) => [img.naturalWidth, img.naturalHeight]), [720, 576]);
 
   await page.screenshot({ path: join(tmpdir(), "carina-first-page.png"), fullPage: true });
   assert.deepEqual(errors, []);
