@@ -164,3 +164,33 @@ fn a_video_is_summarised() {
     assert_eq!(summary["fps"], 25.0);
     assert_eq!(summary["interlaced"], false);
 }
+
+#[test]
+fn a_folder_of_frames_is_a_video() {
+    let dir = tempfile::tempdir().unwrap();
+    for n in 0..5 {
+        let status = Command::new("ffmpeg")
+            .args([
+                "-v",
+                "error",
+                "-f",
+                "lavfi",
+                "-i",
+                "testsrc2=size=160x120",
+                "-frames:v",
+                "1",
+            ])
+            .arg(dir.path().join(format!("frame{n}.jpg")))
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+    let (code, stdout, stderr) = inspect(dir.path());
+    assert_eq!(code, 0, "{stderr}");
+    let summary: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(summary["kind"], "video");
+    assert_eq!(summary["format"], "image-sequence-folder");
+    assert_eq!(summary["frames"], 5);
+    assert_eq!(summary["codec"], "jpeg");
+    assert_eq!(summary["fps_assumed"], true);
+}

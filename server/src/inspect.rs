@@ -79,10 +79,33 @@ pub fn calibration_summary(c: &carina_core::camera::CameraCalibration) -> Value 
     summary
 }
 
+/// Frame rate assumed for an image sequence, which carries none: PAL, the bronchoscopes' video rate.
+const IMAGE_SEQUENCE_FPS: f64 = 25.0;
+
+/// A folder or zip is a DICOM series, or else a sequence of PNG/JPEG frames.
+fn volume_or_image_sequence(path: &Path) -> Result<Value, FormatError> {
+    match formats::read_volume(path, &ReadLimits::default()) {
+        Ok(f) => Ok(volume_summary(&f)),
+        Err(dicom) if dicom.problem.contains("no DICOM files") => {
+            let sequence = carina_core::video::ImageSequence::open(path, IMAGE_SEQUENCE_FPS)
+                .map_err(|_| {
+                    FormatError::new(
+                        &dicom.file,
+                        "holds neither a DICOM series nor PNG/JPEG video frames",
+                    )
+                })?;
+            let mut summary = video_summary(&sequence.probe()?);
+            summary["fps_assumed"] = json!(true);
+            Ok(summary)
+        }
+        Err(e) => Err(e),
+    }
+}
+
 pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     let file = path.display().to_string();
     if path.is_dir() {
-        return formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f));
+        return volume_or_image_sequence(path);
     }
     let mut head = Vec::new();
     std::fs::File::open(path)
@@ -97,7 +120,10 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     if is_sequence {
         return read_tracking_log(path).map(|log| tracking_summary(&log));
     }
-    if formats::detect_volume(&head).is_some() || head.starts_with(b"PK\x03\x04") {
+    if head.starts_with(b"PK\x03\x04") {
+        return volume_or_image_sequence(path);
+    }
+    if formats::detect_volume(&head).is_some() {
         return formats::read_volume(path, &ReadLimits::default()).map(|f| volume_summary(&f));
     }
     if carina_core::video::sniff(&head) {

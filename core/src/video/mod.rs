@@ -1,12 +1,15 @@
 //! Bronchoscope video through Debian's `ffmpeg` and `ffprobe`, run as subprocesses (the pict-rs way: no
-//! FFmpeg bindings to build, and a crash in a decoder cannot take the server down). Probing, the exact table
+//! FFmpeg bindings to build, and a crash in a decoder cannot take the server down). Image sequences (a folder or zip of PNG/JPEG frames) are read
+//! directly. Probing, the exact table
 //! of frame presentation times read from the stream, random access to frame N as RGB, deinterlacing (field
 //! separation or yadif) and lens undistortion from a calibration.
 
 mod ffmpeg;
+mod image_sequence;
 mod undistort;
 
 pub use ffmpeg::{frame_rgb, frame_times, probe, Deinterlace, VideoInfo};
+pub use image_sequence::ImageSequence;
 pub use undistort::undistort;
 
 /// Whether `head` starts like a video container carina hands to ffmpeg: MP4/MOV (`ftyp`, `moov`, `mdat`,
