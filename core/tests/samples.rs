@@ -99,3 +99,55 @@ fn opencv_yaml_calibration_from_a_realsense() {
     assert_eq!(c.lens.name(), "pinhole_radial_tangential");
     assert!(c.sensor_to_camera.is_none());
 }
+
+#[test]
+fn analyze_style_pairs_and_detached_data_files_are_followed() {
+    let original = nifti::read(
+        &sample("ct/totalseg_example_ct_sm.nii.gz"),
+        &nifti::NiftiOptions::default(),
+    )
+    .unwrap()
+    .volume;
+    let dir = tempfile::tempdir().unwrap();
+    // A .hdr/.img pair: the single-file bytes split at vox_offset, with the magic changed to "ni1".
+    let bytes = nifti::encode(&original);
+    let mut header = bytes[..348].to_vec();
+    header[344..348].copy_from_slice(b"ni1\0");
+    header[108..112].copy_from_slice(&0f32.to_le_bytes());
+    std::fs::write(dir.path().join("pair.hdr"), &header).unwrap();
+    std::fs::write(dir.path().join("pair.img"), &bytes[352..]).unwrap();
+    let pair = nifti::read(
+        &dir.path().join("pair.hdr"),
+        &nifti::NiftiOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(pair.volume.voxels(), original.voxels());
+    assert!(pair.volume.geometry_difference(&original) < 1e-4);
+    std::fs::remove_file(dir.path().join("pair.img")).unwrap();
+    let err = nifti::read(
+        &dir.path().join("pair.hdr"),
+        &nifti::NiftiOptions::default(),
+    )
+    .unwrap_err();
+    assert!(err.problem.contains(".img"), "{err}");
+
+    // A detached NRRD header beside its raw data.
+    let raw: Vec<u8> = [1i16, -2, 3, -4, 5, -6, 7, -8]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    std::fs::write(dir.path().join("ct.raw"), &raw).unwrap();
+    std::fs::write(
+        dir.path().join("ct.nhdr"),
+        "NRRD0004\ntype: short\ndimension: 3\nsizes: 2 2 2\nspace: left-posterior-superior\n\
+         space directions: (0.5,0,0) (0,0.5,0) (0,0,1.25)\nspace origin: (1,2,3)\nencoding: raw\n\
+         endian: little\ndata file: ct.raw\n",
+    )
+    .unwrap();
+    let nrrd =
+        carina_core::formats::nrrd::read(&dir.path().join("ct.nhdr"), &ReadLimits::default())
+            .unwrap();
+    assert_eq!(nrrd.volume.value(1, 1, 1), Some(-8.0));
+    assert_eq!(nrrd.volume.spacing(), [0.5, 0.5, 1.25]);
+    assert_eq!(nrrd.volume.origin(), [1.0, 2.0, 3.0]);
+}
