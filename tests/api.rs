@@ -1113,6 +1113,32 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
         ))
         .await;
     assert_eq!(undistorted.status(), 200);
+    let log: Value = app
+        .upload(
+            &session,
+            "tracking_log",
+            "tip.mha",
+            shared("em/plus/SyntheticTrackerBuffer20.igs.mha"),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    // The log's clock starts at 1.0 s; with the offset, frame n (n / 25 s) is looked up at 1 + n / 25.
+    let aligned = app
+        .get_json(&format!(
+            "/api/v1/assets/{}/samples?video={id}&clock_offset=1.0&max_gap=0.6",
+            log["id"].as_str().unwrap()
+        ))
+        .await;
+    let frames = aligned["tools"][0]["samples"].as_array().unwrap();
+    assert_eq!(frames.len(), 20, "one pose per video frame");
+    assert_eq!(frames[0]["position"], json!([10.0, 20.0, 30.0]));
+    let z = frames[5]["position"][2].as_f64().unwrap();
+    assert!(
+        (z - 30.4).abs() < 1e-9,
+        "frame 5 at 1.2 s lies 40 % of the way from z 30 to z 31: {z}"
+    );
     let past_end = app.get(&format!("/api/v1/assets/{id}/frames/20")).await;
     assert_eq!(
         assert_problem(past_end, 422, "invalid_field").await["field"],

@@ -35,6 +35,44 @@ pub struct FrameQuery {
     pub format: Option<String>,
 }
 
+/// A video asset's file and its frame table (read once per content, then kept).
+pub async fn frame_table(
+    state: &AppState,
+    asset: &crate::store::Asset,
+) -> ApiResult<(std::path::PathBuf, Arc<Vec<f64>>)> {
+    let sha256 = Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
+    let path = state
+        .blobs
+        .local_path(&sha256)
+        .ok_or_else(|| ApiError::internal("video frames need a local blob store"))?;
+    let cached = state
+        .frame_tables
+        .tables
+        .lock()
+        .ok()
+        .and_then(|t| t.get(&sha256).cloned());
+    if let Some(times) = cached {
+        return Ok((path, times));
+    }
+    let p = path.clone();
+    let times = Arc::new(
+        tokio::task::spawn_blocking(move || frame_times(&p))
+            .await
+            .map_err(ApiError::internal)?
+            .map_err(|e| {
+                ApiError::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    "unreadable_file",
+                    e.to_string(),
+                )
+            })?,
+    );
+    if let Ok(mut tables) = state.frame_tables.tables.lock() {
+        tables.insert(sha256, times.clone());
+    }
+    Ok((path, times))
+}
+
 /// Frame `n` of a video asset.
 #[utoipa::path(get, path = "/api/v1/assets/{id}/frames/{n}", tag = "assets", params(FrameQuery),
     responses((status = 200, content_type = "image/png"), (status = 404, body = Problem),
@@ -111,39 +149,7 @@ pub async fn frame(
         }
         _ => None,
     };
-    let sha256 = Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
-    let path = state
-        .blobs
-        .local_path(&sha256)
-        .ok_or_else(|| ApiError::internal("video frames need a local blob store"))?;
-    let cached = state
-        .frame_tables
-        .tables
-        .lock()
-        .ok()
-        .and_then(|t| t.get(&sha256).cloned());
-    let times = match cached {
-        Some(t) => t,
-        None => {
-            let p = path.clone();
-            let times = Arc::new(
-                tokio::task::spawn_blocking(move || frame_times(&p))
-                    .await
-                    .map_err(ApiError::internal)?
-                    .map_err(|e| {
-                        ApiError::new(
-                            StatusCode::UNPROCESSABLE_ENTITY,
-                            "unreadable_file",
-                            e.to_string(),
-                        )
-                    })?,
-            );
-            if let Ok(mut tables) = state.frame_tables.tables.lock() {
-                tables.insert(sha256.clone(), times.clone());
-            }
-            times
-        }
-    };
+    let (path, times) = frame_table(&state, &asset).await?;
     if index >= times.len() {
         return Err(Invalid::new(
             "n",

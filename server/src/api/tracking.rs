@@ -19,6 +19,8 @@ use crate::domain::{AssetKind, Invalid, Sha256};
 pub struct SamplesQuery {
     /// Resample at these times (seconds on the video's clock), comma-separated, instead of listing the log.
     pub at: Option<String>,
+    /// Resample at the frames of this video asset (its presentation times, from the stream).
+    pub video: Option<String>,
     /// Resample at `frames` frames of `fps` from time 0 (with `fps`).
     pub frames: Option<usize>,
     pub fps: Option<f64>,
@@ -91,21 +93,30 @@ pub async fn samples(
             format!("asset {} is a {}, not a tracking_log", asset.id, asset.kind),
         ));
     }
-    let times: Option<Vec<f64>> = match (&query.at, query.frames, query.fps) {
-        (Some(at), None, None) => Some(
+    let times: Option<Vec<f64>> = match (&query.at, query.frames, query.fps, &query.video) {
+        (Some(at), None, None, None) => Some(
             at.split(',')
                 .map(|t| t.trim().parse::<f64>().ok().filter(|t| t.is_finite()))
                 .collect::<Option<_>>()
                 .ok_or_else(|| Invalid::new("at", "must be comma-separated seconds"))?,
         ),
-        (None, Some(frames), Some(fps)) if fps > 0.0 && frames <= 1_000_000 => {
+        (None, Some(frames), Some(fps), None) if fps > 0.0 && frames <= 1_000_000 => {
             Some((0..frames).map(|n| n as f64 / fps).collect())
         }
-        (None, None, None) => None,
+        (None, None, None, Some(video)) => {
+            let video = state.meta.get_asset(asset_id(video)?).await?;
+            if video.kind != AssetKind::Video {
+                return Err(
+                    Invalid::new("video", format!("asset {} is not a video", video.id)).into(),
+                );
+            }
+            Some(super::frames::frame_table(&state, &video).await?.1.to_vec())
+        }
+        (None, None, None, None) => None,
         _ => {
             return Err(Invalid::new(
                 "at",
-                "give `at`, or `frames` with a positive `fps` (up to 1e6 frames)",
+                "give one of `at`, `frames` with a positive `fps` (up to 1e6 frames), or `video`",
             )
             .into())
         }
