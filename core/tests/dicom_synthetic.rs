@@ -265,3 +265,24 @@ fn mixed_orientations_in_one_series_are_refused() {
     let err = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap_err();
     assert!(err.problem.contains("not all oriented alike"), "{err}");
 }
+
+#[test]
+fn the_series_writer_round_trips_the_real_scan() {
+    let original = carina_core::formats::nifti::read(
+        &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../shared/data/ct/totalseg_example_ct_sm.nii.gz"),
+        &Default::default(),
+    )
+    .unwrap()
+    .volume;
+    let dir = tempfile::tempdir().unwrap();
+    dicom::write_series(dir.path(), &original, "round trip").unwrap();
+    let back = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap();
+    assert_eq!(back.volume.voxels(), original.voxels());
+    assert!(
+        back.volume.geometry_difference(&original) < 1e-4,
+        "{}",
+        back.volume.geometry_difference(&original)
+    );
+    assert!(back.warnings.is_empty(), "{:?}", back.warnings);
+}

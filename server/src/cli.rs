@@ -67,6 +67,14 @@ pub enum BenchCommand {
         #[arg(long)]
         dir: Option<PathBuf>,
     },
+    /// DICOM series ingest against SimpleITK, CT slice PNG latency, video random frame access.
+    Formats {
+        /// Slices of the generated 512 × 512 series.
+        #[arg(long, default_value_t = 400)]
+        slices: usize,
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
     /// Job claim + complete throughput with several worker threads, on the configured database.
     Queue {
         #[arg(long, default_value_t = 2000)]
@@ -112,6 +120,10 @@ pub fn run() -> anyhow::Result<()> {
             Command::Inspect { .. } => Ok(()),
             Command::Bench(BenchCommand::Queue { jobs, threads }) => {
                 crate::bench::queue(&config, jobs, threads).await
+            }
+            Command::Bench(BenchCommand::Formats { slices, dir }) => {
+                let dir = dir.unwrap_or_else(crate::bench::default_dir);
+                tokio::task::block_in_place(|| crate::bench::formats(&dir, slices))
             }
             Command::Bench(BenchCommand::Upload { size_mib, dir }) => {
                 let dir = dir.unwrap_or_else(crate::bench::default_dir);

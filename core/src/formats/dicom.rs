@@ -514,3 +514,135 @@ fn assemble(
 pub fn sniff(bytes: &[u8]) -> bool {
     bytes.get(128..132) == Some(b"DICM")
 }
+
+/// Writes `volume` as a CT series, one Explicit VR Little Endian file per slice (`slice-0000.dcm`, …), with
+/// fresh UIDs under the `2.25` (UUID) root. HU are stored as int16 with RescaleIntercept 0 and slope 1, or, for a
+/// float volume, rounded to the nearest HU.
+pub fn write_series(
+    folder: &Path,
+    volume: &CtVolume,
+    series_description: &str,
+) -> Result<(), FormatError> {
+    use dicom_core::{DataElement, PrimitiveValue, VR};
+    use dicom_object::FileMetaTableBuilder;
+    const CT_IMAGE_STORAGE: &str = "1.2.840.10008.5.1.4.1.1.2";
+    let label = file_label(folder);
+    std::fs::create_dir_all(folder)
+        .map_err(|e| FormatError::new(&label, format!("cannot be created: {e}")))?;
+    // UUID-derived UIDs (PS3.5 B.2): the 2.25 root and a 128-bit number, here from the clock and process.
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    let base = now.as_nanos() ^ (u128::from(std::process::id()) << 96);
+    let uid = |n: u128| format!("2.25.{}", base.wrapping_add(n));
+    let (study, series, frame_of_reference) = (uid(0), uid(1), uid(2));
+    let [nx, ny, nz] = volume.dims();
+    let spacing = volume.spacing();
+    let d = volume.direction();
+    let ds =
+        |values: &[f64]| PrimitiveValue::Strs(values.iter().map(|v| format!("{:.6}", v)).collect());
+    for k in 0..nz {
+        let position = volume.voxel_to_world(Vector3::new(0.0, 0.0, k as f64));
+        let instance = format!("{series}.{}", k + 1);
+        let mut obj = InMemDicomObject::new_empty();
+        let mut put = |tag, vr, value: PrimitiveValue| {
+            obj.put(DataElement::new(tag, vr, value));
+        };
+        put(
+            tags::SOP_CLASS_UID,
+            VR::UI,
+            PrimitiveValue::from(CT_IMAGE_STORAGE),
+        );
+        put(
+            tags::SOP_INSTANCE_UID,
+            VR::UI,
+            PrimitiveValue::from(instance.as_str()),
+        );
+        put(tags::MODALITY, VR::CS, PrimitiveValue::from("CT"));
+        put(
+            tags::SERIES_DESCRIPTION,
+            VR::LO,
+            PrimitiveValue::from(series_description),
+        );
+        put(
+            tags::STUDY_INSTANCE_UID,
+            VR::UI,
+            PrimitiveValue::from(study.as_str()),
+        );
+        put(
+            tags::SERIES_INSTANCE_UID,
+            VR::UI,
+            PrimitiveValue::from(series.as_str()),
+        );
+        put(
+            tags::FRAME_OF_REFERENCE_UID,
+            VR::UI,
+            PrimitiveValue::from(frame_of_reference.as_str()),
+        );
+        put(
+            tags::INSTANCE_NUMBER,
+            VR::IS,
+            PrimitiveValue::from(format!("{}", k + 1)),
+        );
+        put(
+            tags::IMAGE_POSITION_PATIENT,
+            VR::DS,
+            ds(&[position.x, position.y, position.z]),
+        );
+        put(
+            tags::IMAGE_ORIENTATION_PATIENT,
+            VR::DS,
+            ds(&[
+                d[(0, 0)],
+                d[(1, 0)],
+                d[(2, 0)],
+                d[(0, 1)],
+                d[(1, 1)],
+                d[(2, 1)],
+            ]),
+        );
+        put(tags::PIXEL_SPACING, VR::DS, ds(&[spacing[1], spacing[0]]));
+        put(tags::SLICE_THICKNESS, VR::DS, ds(&[spacing[2]]));
+        put(tags::RESCALE_INTERCEPT, VR::DS, ds(&[0.0]));
+        put(tags::RESCALE_SLOPE, VR::DS, ds(&[1.0]));
+        put(tags::SAMPLES_PER_PIXEL, VR::US, PrimitiveValue::from(1u16));
+        put(
+            tags::PHOTOMETRIC_INTERPRETATION,
+            VR::CS,
+            PrimitiveValue::from("MONOCHROME2"),
+        );
+        put(tags::ROWS, VR::US, PrimitiveValue::from(ny as u16));
+        put(tags::COLUMNS, VR::US, PrimitiveValue::from(nx as u16));
+        put(tags::BITS_ALLOCATED, VR::US, PrimitiveValue::from(16u16));
+        put(tags::BITS_STORED, VR::US, PrimitiveValue::from(16u16));
+        put(tags::HIGH_BIT, VR::US, PrimitiveValue::from(15u16));
+        put(
+            tags::PIXEL_REPRESENTATION,
+            VR::US,
+            PrimitiveValue::from(1u16),
+        );
+        let plane: Vec<i16> = (0..ny)
+            .flat_map(|j| (0..nx).map(move |i| (i, j)))
+            .map(|(i, j)| {
+                volume
+                    .value(i, j, k)
+                    .unwrap_or(0.0)
+                    .round()
+                    .clamp(-32768.0, 32767.0) as i16
+            })
+            .collect();
+        put(tags::PIXEL_DATA, VR::OW, PrimitiveValue::I16(plane.into()));
+        let path = folder.join(format!("slice-{k:04}.dcm"));
+        let file = obj
+            .with_meta(
+                FileMetaTableBuilder::new()
+                    .transfer_syntax("1.2.840.10008.1.2.1")
+                    .media_storage_sop_class_uid(CT_IMAGE_STORAGE)
+                    .media_storage_sop_instance_uid(instance.as_str()),
+            )
+            .map_err(|e| FormatError::new(file_label(&path), format!("cannot be encoded: {e}")))?;
+        file.write_to_file(&path)
+            .map_err(|e| FormatError::new(file_label(&path), format!("cannot be written: {e}")))?;
+    }
+    Ok(())
+}
