@@ -529,7 +529,7 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
             .wrapping_add(1442695040888963407);
         let index = (seed >> 33) as usize % times.len();
         let started = Instant::now();
-        carina_core::video::frame_rgb(&clip, &times, index, None)?;
+        carina_core::video::frame_rgb_sized(&clip, &times, index, None, Some((720, 576)))?;
         frame_latencies.push(started.elapsed().as_secs_f64());
     }
     let (frame_median, frame_p99) = median_ms(frame_latencies);

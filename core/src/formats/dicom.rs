@@ -433,7 +433,9 @@ fn assemble(
 
     // Decode and stack. Values are rescaled per slice (slope and intercept may differ between slices).
     let plane = rows as usize * columns as usize;
-    let mut values: Vec<f64> = Vec::with_capacity(plane * depth);
+    // Integral HU that fit i16 are kept as i16 as they come; the first that does not turns the volume to f32.
+    // No f64 copy of the whole series is made (a 512² × 400 series would need 840 MB for it).
+    let mut voxels = Voxels::I16(Vec::with_capacity(plane * depth));
     let raw = ConvertOptions::new().with_modality_lut(ModalityLutOption::None);
     let mut decoded_source: Option<(usize, Vec<f64>)> = None;
     for slice in &slices {
@@ -473,20 +475,25 @@ fn assemble(
                 format!("holds fewer pixels than frame {} needs", slice.frame),
             )
         })?;
-        values.extend(
-            frame
-                .iter()
-                .map(|v| slice.rescale.slope * v + slice.rescale.intercept),
-        );
+        for &stored in frame {
+            let hu = slice.rescale.slope * stored + slice.rescale.intercept;
+            match &mut voxels {
+                Voxels::I16(v)
+                    if hu.fract() == 0.0
+                        && (f64::from(i16::MIN)..=f64::from(i16::MAX)).contains(&hu) =>
+                {
+                    v.push(hu as i16)
+                }
+                Voxels::I16(v) => {
+                    let mut widened: Vec<f32> = Vec::with_capacity(plane * depth);
+                    widened.extend(v.iter().map(|&x| f32::from(x)));
+                    widened.push(hu as f32);
+                    voxels = Voxels::F32(widened);
+                }
+                Voxels::F32(v) => v.push(hu as f32),
+            }
+        }
     }
-    let fits = values
-        .iter()
-        .all(|v| v.fract() == 0.0 && (f64::from(i16::MIN)..=f64::from(i16::MAX)).contains(v));
-    let voxels = if fits {
-        Voxels::I16(values.iter().map(|&v| v as i16).collect())
-    } else {
-        Voxels::F32(values.iter().map(|&v| v as f32).collect())
-    };
     let direction = Matrix3::from_columns(&[first.row, first.column, normal]);
     // PixelSpacing is (between rows, between columns): the column step is along the row direction (i).
     let spacing = [

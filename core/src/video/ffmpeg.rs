@@ -168,6 +168,17 @@ pub fn frame_rgb(
     index: usize,
     deinterlace: Option<Deinterlace>,
 ) -> Result<RgbImage, FormatError> {
+    frame_rgb_sized(path, times, index, deinterlace, None)
+}
+
+/// [`frame_rgb`] for a video whose frame size is already known, which saves an ffprobe run per frame.
+pub fn frame_rgb_sized(
+    path: &Path,
+    times: &[f64],
+    index: usize,
+    deinterlace: Option<Deinterlace>,
+    size: Option<(u32, u32)>,
+) -> Result<RgbImage, FormatError> {
     let file = path.display().to_string();
     let p = path
         .to_str()
@@ -178,14 +189,15 @@ pub fn frame_rgb(
             format!("has {} frames; there is no frame {index}", times.len()),
         )
     })?;
-    // Seek to a second before the frame, keep the stream's own timestamps (-copyts), and pick the frame by its
-    // presentation time, so that neither keyframe spacing nor rounding can land on a neighbour.
-    let start = (t - 1.0).max(0.0);
+    // Seek to just before the frame (ffmpeg decodes from the keyframe before it and drops what precedes the
+    // seek point), keep the stream's own timestamps (-copyts), and pick the frame by its presentation time, so
+    // that rounding cannot land on a neighbour.
     let tolerance = if times.len() > 1 {
         (times[1] - times[0]).abs() / 4.0
     } else {
         0.001
     };
+    let start = (t - tolerance).max(0.0);
     let mut filters = vec![format!("select='gte(t\\,{:.6})'", t - tolerance)];
     match deinterlace {
         Some(Deinterlace::TopField) => {
@@ -222,7 +234,10 @@ pub fn frame_rgb(
             "pipe:1",
         ],
     )?;
-    let info = probe_size(&file, p)?;
+    let info = match size {
+        Some(size) => size,
+        None => probe_size(&file, p)?,
+    };
     RgbImage::from_raw(info.0, info.1, out).ok_or_else(|| {
         FormatError::new(
             &file,

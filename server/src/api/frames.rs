@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use carina_core::video::{frame_rgb, frame_times, undistort, Deinterlace};
+use carina_core::video::{frame_rgb_sized, frame_times, undistort, Deinterlace};
 use serde::Deserialize;
 use utoipa::IntoParams;
 
@@ -150,6 +150,14 @@ pub async fn frame(
         _ => None,
     };
     let (path, times) = frame_table(&state, &asset).await?;
+    // The size probed at upload saves an ffprobe run per frame.
+    let size = match (
+        asset.metadata["format"]["width"].as_u64(),
+        asset.metadata["format"]["height"].as_u64(),
+    ) {
+        (Some(w), Some(h)) => Some((w as u32, h as u32)),
+        _ => None,
+    };
     if index >= times.len() {
         return Err(Invalid::new(
             "n",
@@ -165,7 +173,7 @@ pub async fn frame(
     let count = times.len();
     let encoded = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, String> {
         let mut picture =
-            frame_rgb(&path, &times, index, deinterlace).map_err(|e| e.to_string())?;
+            frame_rgb_sized(&path, &times, index, deinterlace, size).map_err(|e| e.to_string())?;
         if let Some(c) = &calibration {
             picture = undistort(&picture, c);
         }
