@@ -103,6 +103,27 @@ async fn session(client: &reqwest::Client, base: &str) -> String {
         .unwrap())
 }
 
+/// Submits a verification of `asset` throttled to 1 MiB/s, so that it runs long enough to be interrupted.
+async fn submit_verify(
+    client: &reqwest::Client,
+    base: &str,
+    session: &str,
+    asset: &Value,
+) -> Value {
+    client
+        .post(format!("{base}/api/v1/jobs"))
+        .json(&json!({
+            "session_id": session, "kind": "verify-assets", "inputs": [asset["id"]],
+            "parameters": { "max_bytes_per_second": 1_048_576 }
+        }))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
 async fn job(client: &reqwest::Client, base: &str, id: &str) -> Value {
     client
         .get(format!("{base}/api/v1/jobs/{id}"))
@@ -139,18 +160,7 @@ async fn a_job_killed_mid_run_completes_once_on_restart(backend: Backend) {
         .json()
         .await
         .unwrap();
-    let submitted: Value = client
-        .post(format!("{base}/api/v1/jobs"))
-        .json(&json!({
-            "session_id": session, "kind": "verify-assets", "inputs": [asset["id"]],
-            "parameters": { "max_bytes_per_second": 1_048_576 }
-        }))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let submitted = submit_verify(&client, &base, &session, &asset).await;
     let id = submitted["id"].as_str().unwrap().to_owned();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
     loop {
@@ -298,18 +308,7 @@ async fn a_separate_worker_process_shares_the_queue(backend: Backend) {
         .unwrap();
     let mut ids = Vec::new();
     for _ in 0..4 {
-        let job: Value = client
-            .post(format!("{base}/api/v1/jobs"))
-            .json(&json!({
-                "session_id": session, "kind": "verify-assets", "inputs": [asset["id"]],
-                "parameters": { "max_bytes_per_second": 1_048_576 }
-            }))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let job = submit_verify(&client, &base, &session, &asset).await;
         ids.push(job["id"].as_str().unwrap().to_owned());
     }
     let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
