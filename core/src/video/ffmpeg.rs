@@ -50,6 +50,15 @@ fn run(file: &str, program: &str, args: &[&str]) -> Result<Vec<u8>, FormatError>
     Ok(output.stdout)
 }
 
+/// The file's name for messages, and its path as the UTF-8 argument ffmpeg takes.
+fn names(path: &Path) -> Result<(String, &str), FormatError> {
+    let file = path.display().to_string();
+    match path.to_str() {
+        Some(p) => Ok((file, p)),
+        None => Err(FormatError::new(file, "has a name that is not UTF-8")),
+    }
+}
+
 fn rate(text: &str) -> Option<f64> {
     let (n, d) = text.split_once('/')?;
     let (n, d) = (n.parse::<f64>().ok()?, d.parse::<f64>().ok()?);
@@ -58,10 +67,7 @@ fn rate(text: &str) -> Option<f64> {
 
 /// Probes a video file: size, rate, frame count (from the frame table), codec, interlacing, duration.
 pub fn probe(path: &Path) -> Result<VideoInfo, FormatError> {
-    let file = path.display().to_string();
-    let p = path
-        .to_str()
-        .ok_or_else(|| FormatError::new(&file, "has a name that is not UTF-8"))?;
+    let (file, p) = names(path)?;
     let out = run(
         &file,
         "ffprobe",
@@ -117,10 +123,7 @@ pub fn probe(path: &Path) -> Result<VideoInfo, FormatError> {
 
 /// The presentation time (s) of every frame, in presentation order, read from the decoded stream.
 pub fn frame_times(path: &Path) -> Result<Vec<f64>, FormatError> {
-    let file = path.display().to_string();
-    let p = path
-        .to_str()
-        .ok_or_else(|| FormatError::new(&file, "has a name that is not UTF-8"))?;
+    let (file, p) = names(path)?;
     let out = run(
         &file,
         "ffprobe",
@@ -179,10 +182,7 @@ pub fn frame_rgb_sized(
     deinterlace: Option<Deinterlace>,
     size: Option<(u32, u32)>,
 ) -> Result<RgbImage, FormatError> {
-    let file = path.display().to_string();
-    let p = path
-        .to_str()
-        .ok_or_else(|| FormatError::new(&file, "has a name that is not UTF-8"))?;
+    let (file, p) = names(path)?;
     let t = *times.get(index).ok_or_else(|| {
         FormatError::new(
             &file,

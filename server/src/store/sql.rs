@@ -129,6 +129,15 @@ fn is_unique_violation(e: &sqlx::Error) -> bool {
     matches!(e, sqlx::Error::Database(db) if db.is_unique_violation())
 }
 
+/// A unique-constraint violation as a conflict the client can act on; any other error as it is.
+fn unique_conflict(e: sqlx::Error, message: impl FnOnce() -> String) -> StoreError {
+    if is_unique_violation(&e) {
+        StoreError::Conflict(message())
+    } else {
+        e.into()
+    }
+}
+
 fn json_column(row: &AnyRow, column: &str) -> StoreResult<serde_json::Value> {
     let text: String = row.try_get(column)?;
     serde_json::from_str(&text).map_err(|e| StoreError::Corrupt(format!("{column}: {e}")))
@@ -368,13 +377,7 @@ impl MetadataStore for SqlStore {
             .bind(now)
             .execute(&self.pool)
             .await
-            .map_err(|e| {
-                if is_unique_violation(&e) {
-                    StoreError::Conflict(format!("a project named {:?} already exists", project.name))
-                } else {
-                    e.into()
-                }
-            })?;
+            .map_err(|e| unique_conflict(e, || format!("a project named {:?} already exists", project.name)))?;
         Ok(project)
     }
 
@@ -416,13 +419,7 @@ impl MetadataStore for SqlStore {
         .bind(id.to_string())
         .execute(&self.pool)
         .await
-        .map_err(|e| {
-            if is_unique_violation(&e) {
-                StoreError::Conflict(format!("a project named {name:?} already exists"))
-            } else {
-                e.into()
-            }
-        })?;
+        .map_err(|e| unique_conflict(e, || format!("a project named {name:?} already exists")))?;
         self.get_project(id).await
     }
 
@@ -525,13 +522,9 @@ impl MetadataStore for SqlStore {
         .execute(&self.pool)
         .await
         .map_err(|e| {
-            if is_unique_violation(&e) {
-                StoreError::Conflict(format!(
-                    "the project already has a subject labelled {label:?}"
-                ))
-            } else {
-                e.into()
-            }
+            unique_conflict(e, || {
+                format!("the project already has a subject labelled {label:?}")
+            })
         })?;
         self.get_subject(id).await
     }
@@ -636,13 +629,7 @@ impl MetadataStore for SqlStore {
         .bind(id.to_string())
         .execute(&self.pool)
         .await
-        .map_err(|e| {
-            if is_unique_violation(&e) {
-                StoreError::Conflict(format!("the subject already has a session labelled {label:?}"))
-            } else {
-                e.into()
-            }
-        })?;
+        .map_err(|e| unique_conflict(e, || format!("the subject already has a session labelled {label:?}")))?;
         self.get_session(id).await
     }
 
@@ -812,13 +799,9 @@ impl JobQueue for SqlStore {
                 .execute(&mut *tx)
                 .await
                 .map_err(|e| {
-                    if is_unique_violation(&e) {
-                        StoreError::Conflict(format!(
-                            "asset {asset} is listed twice among the inputs"
-                        ))
-                    } else {
-                        e.into()
-                    }
+                    unique_conflict(e, || {
+                        format!("asset {asset} is listed twice among the inputs")
+                    })
                 })?;
         }
         tx.commit().await?;
