@@ -18,6 +18,61 @@ struct Slice<'a> {
     slope: f64,
     intercept: f64,
     fill: u16,
+    bits_stored: u16,
+    signed: bool,
+    encoding: Encoding,
+}
+
+/// How the pixel data is stored: the fast native path, and the transfer syntaxes that go through the decoders.
+#[derive(Clone, Copy, PartialEq)]
+enum Encoding {
+    ExplicitLittle,
+    ImplicitLittle,
+    ExplicitBig,
+    Deflated,
+    Rle,
+}
+
+impl Encoding {
+    fn uid(self) -> &'static str {
+        match self {
+            Self::ExplicitLittle => "1.2.840.10008.1.2.1",
+            Self::ImplicitLittle => "1.2.840.10008.1.2",
+            Self::ExplicitBig => "1.2.840.10008.1.2.2",
+            Self::Deflated => "1.2.840.10008.1.2.1.99",
+            Self::Rle => "1.2.840.10008.1.2.5",
+        }
+    }
+}
+
+/// RLE Lossless (PS3.5 Annex G): one segment per byte plane, most significant first, each a PackBits stream,
+/// written here as literal runs of at most 128 bytes.
+fn rle_frame(pixels: &[u16]) -> Vec<u8> {
+    let planes: [Vec<u8>; 2] = [
+        pixels.iter().map(|p| (p >> 8) as u8).collect(),
+        pixels.iter().map(|p| *p as u8).collect(),
+    ];
+    let mut segments = Vec::new();
+    for plane in &planes {
+        let mut segment = Vec::new();
+        for run in plane.chunks(128) {
+            segment.push((run.len() - 1) as u8);
+            segment.extend_from_slice(run);
+        }
+        if segment.len() % 2 == 1 {
+            segment.push(0);
+        }
+        segments.push(segment);
+    }
+    let mut header = [0u32; 16];
+    header[0] = 2;
+    header[1] = 64;
+    header[2] = 64 + segments[0].len() as u32;
+    let mut out: Vec<u8> = header.iter().flat_map(|h| h.to_le_bytes()).collect();
+    for segment in segments {
+        out.extend(segment);
+    }
+    out
 }
 
 fn strs(values: &[f64]) -> PrimitiveValue {
@@ -107,34 +162,42 @@ fn write_slice(dir: &Path, s: &Slice) {
         &mut obj,
         tags::BITS_STORED,
         VR::US,
-        PrimitiveValue::from(16u16),
+        PrimitiveValue::from(s.bits_stored),
     );
     put(
         &mut obj,
         tags::HIGH_BIT,
         VR::US,
-        PrimitiveValue::from(15u16),
+        PrimitiveValue::from(s.bits_stored - 1),
     );
     put(
         &mut obj,
         tags::PIXEL_REPRESENTATION,
         VR::US,
-        PrimitiveValue::from(0u16),
+        PrimitiveValue::from(u16::from(s.signed)),
     );
     // Pixel (row r, column c) holds fill + 10 r + c, so that the layout can be checked.
     let pixels: Vec<u16> = (0..3)
         .flat_map(|r| (0..4).map(move |c| s.fill + 10 * r + c))
         .collect();
-    put(
-        &mut obj,
-        tags::PIXEL_DATA,
-        VR::OW,
-        PrimitiveValue::U16(pixels.into()),
-    );
+    if s.encoding == Encoding::Rle {
+        obj.put(DataElement::new(
+            tags::PIXEL_DATA,
+            VR::OB,
+            dicom_core::value::PixelFragmentSequence::new(vec![], vec![rle_frame(&pixels)]),
+        ));
+    } else {
+        put(
+            &mut obj,
+            tags::PIXEL_DATA,
+            VR::OW,
+            PrimitiveValue::U16(pixels.into()),
+        );
+    }
     let file = obj
         .with_meta(
             FileMetaTableBuilder::new()
-                .transfer_syntax("1.2.840.10008.1.2.1")
+                .transfer_syntax(s.encoding.uid())
                 .media_storage_sop_class_uid(CT)
                 .media_storage_sop_instance_uid(sop.as_str()),
         )
@@ -154,6 +217,9 @@ fn slice<'a>(file: &'a str, z: f64, instance: i32) -> Slice<'a> {
         slope: 1.0,
         intercept: -1024.0,
         fill: 1000 + instance as u16 * 100,
+        bits_stored: 16,
+        signed: false,
+        encoding: Encoding::ExplicitLittle,
     }
 }
 
@@ -285,4 +351,75 @@ fn the_series_writer_round_trips_the_real_scan() {
         back.volume.geometry_difference(&original)
     );
     assert!(back.warnings.is_empty(), "{:?}", back.warnings);
+}
+
+/// The same three slices in every encoding read to the same HU, through the fast native path and the decoders.
+#[test]
+fn every_transfer_syntax_gives_the_same_hu() {
+    let read = |encoding: Encoding| {
+        let dir = tempfile::tempdir().unwrap();
+        for (n, z) in [0.0, 1.5, 3.0].iter().enumerate() {
+            write_slice(
+                dir.path(),
+                &Slice {
+                    encoding,
+                    ..slice(["p", "q", "r"][n], *z, n as i32)
+                },
+            );
+        }
+        dicom::read_series(dir.path(), &ReadLimits::default())
+            .unwrap_or_else(|e| panic!("{}: {e}", encoding.uid()))
+            .volume
+    };
+    let reference = read(Encoding::ExplicitLittle);
+    assert_eq!(reference.value(3, 2, 1), Some(1100.0 + 23.0 - 1024.0));
+    for encoding in [
+        Encoding::ImplicitLittle,
+        Encoding::ExplicitBig,
+        Encoding::Deflated,
+        Encoding::Rle,
+    ] {
+        let other = read(encoding);
+        assert_eq!(other.voxels(), reference.voxels(), "{}", encoding.uid());
+        assert_eq!(other.geometry_difference(&reference), 0.0);
+    }
+}
+
+/// Bits above BitsStored can hold overlay planes or noise (PS3.5 8.1.1): they are masked off, or, for signed
+/// pixels, the sign is extended from the high bit.
+#[test]
+fn bits_above_bits_stored_are_ignored() {
+    let dir = tempfile::tempdir().unwrap();
+    // 12 bits, unsigned: 0x3E8 (1000) with garbage 0xB in the top nibble.
+    write_slice(
+        dir.path(),
+        &Slice {
+            bits_stored: 12,
+            fill: 0xB000 | 1000,
+            intercept: 0.0,
+            ..slice("u", 0.0, 1)
+        },
+    );
+    let f = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap();
+    assert_eq!(f.volume.value(0, 0, 0), Some(1000.0));
+    assert_eq!(f.volume.value(3, 2, 0), Some(1023.0));
+
+    let dir = tempfile::tempdir().unwrap();
+    // 12 bits, signed: −24 is 0xFE8 in 12-bit two's complement; garbage 0xA above it.
+    for encoding in [Encoding::ExplicitLittle, Encoding::ExplicitBig] {
+        write_slice(
+            dir.path(),
+            &Slice {
+                bits_stored: 12,
+                signed: true,
+                fill: 0xAFE8,
+                intercept: 0.0,
+                encoding,
+                ..slice("s", 0.0, 1)
+            },
+        );
+        let f = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap();
+        assert_eq!(f.volume.value(0, 0, 0), Some(-24.0), "{}", encoding.uid());
+        assert_eq!(f.volume.value(3, 2, 0), Some(-1.0), "{}", encoding.uid());
+    }
 }

@@ -140,3 +140,31 @@ fn real_logs_round_trip_through_both_writers() {
         }
     }
 }
+
+/// A PLUS `.igs.nrrd` holds the same per-frame fields as key/value pairs (`key:=value`) in an NRRD header;
+/// the real tracker buffer, rewritten that way as PLUS's NRRD writer does, reads to the same tools and samples.
+#[test]
+fn plus_sequence_in_nrrd_form_reads_like_its_metaimage_form() {
+    let path = sample("plus/WaterTankBottomTranslationTrackerBuffer-trimmed.igs.mha");
+    let text = String::from_utf8(std::fs::read(&path).unwrap()).unwrap();
+    let mut nrrd = String::from(
+        "NRRD0005\n# Complete NRRD file format specification at:\n# http://teem.sourceforge.net/nrrd/format.html\n\
+         type: unsigned char\ndimension: 3\nspace: left-posterior-superior\nsizes: 0 0 801\nencoding: raw\n",
+    );
+    for line in text.lines() {
+        if let Some((key, value)) = line.split_once(" = ") {
+            if key.starts_with("Seq_Frame") {
+                nrrd.push_str(&format!("{key}:={value}\n"));
+            }
+        }
+    }
+    nrrd.push('\n');
+    let from_nrrd =
+        carina_core::tracking::read_plus_sequence("buffer.igs.nrrd", nrrd.as_bytes()).unwrap();
+    let from_mha = read_tracking_log(&path).unwrap();
+    assert_eq!(from_nrrd.tools, from_mha.tools);
+    assert!(from_nrrd.warnings.is_empty(), "{:?}", from_nrrd.warnings);
+    let short = nrrd.replace("sizes: 0 0 801", "sizes: 0 0 800");
+    let log = carina_core::tracking::read_plus_sequence("buffer.igs.nrrd", short.as_bytes()).unwrap();
+    assert!(log.warnings[0].contains("declares 800 frames but 801"), "{:?}", log.warnings);
+}

@@ -382,21 +382,25 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     let script = "import sys, time, SimpleITK as sitk\n\
         r = sitk.ImageSeriesReader()\n\
         names = r.GetGDCMSeriesFileNames(sys.argv[1])\n\
-        runs = []\n\
+        runs = []; whole = []\n\
         for _ in range(3):\n\
-        \x20   t = time.perf_counter(); img = sitk.ReadImage(names); runs.append(time.perf_counter() - t)\n\
-        print(sorted(runs)[1], img.GetSize())\n";
+        \x20   t0 = time.perf_counter(); names = r.GetGDCMSeriesFileNames(sys.argv[1])\n\
+        \x20   t = time.perf_counter(); img = sitk.ReadImage(names); t1 = time.perf_counter()\n\
+        \x20   runs.append(t1 - t); whole.append(t1 - t0)\n\
+        print(sorted(runs)[1], sorted(whole)[1], img.GetSize())\n";
     let sitk = Command::new("python3")
         .arg("-c")
         .arg(script)
         .arg(&series)
         .output();
-    let sitk_seconds = match sitk {
-        Ok(out) if out.status.success() => String::from_utf8_lossy(&out.stdout)
-            .split_whitespace()
-            .next()
-            .and_then(|s| s.parse::<f64>().ok()),
-        _ => None,
+    // ReadImage alone, and with GetGDCMSeriesFileNames, which groups and orders the files as carina's reader does.
+    let (sitk_seconds, sitk_with_discovery) = match sitk {
+        Ok(out) if out.status.success() => {
+            let text = String::from_utf8_lossy(&out.stdout);
+            let mut numbers = text.split_whitespace().map(|s| s.parse::<f64>().ok());
+            (numbers.next().flatten(), numbers.next().flatten())
+        }
+        _ => (None, None),
     };
     let (carina_median, _) = median_ms(carina_runs);
 
@@ -539,6 +543,7 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
         "dicom_series": { "slices": slices, "rows": 512, "columns": 512,
             "carina_seconds_median_of_3": carina_median / 1e3,
             "simpleitk_seconds_median_of_3": sitk_seconds,
+            "simpleitk_with_series_discovery_seconds_median_of_3": sitk_with_discovery,
             "carina_speedup": sitk_seconds.map(|s| s / (carina_median / 1e3)) },
         "ct_slice_png": { "volume": [512, 512, slices], "first_request_ms (decode + cache)": first * 1e3,
             "requests": 300, "median_ms": slice_median, "p99_ms": slice_p99 },

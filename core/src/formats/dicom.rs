@@ -164,6 +164,28 @@ fn slices_of(source: usize, obj: &InMemDicomObject, file: &str) -> Result<Vec<Sl
     Ok(out)
 }
 
+/// `f` over `items` on all cores, results in the items' order.
+fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, items.len().max(1));
+    let f = &f;
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = items
+            .chunks(items.len().div_ceil(threads).max(1))
+            .map(|chunk| scope.spawn(move || chunk.iter().map(f).collect::<Vec<R>>()))
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| {
+                w.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            })
+            .collect()
+    })
+}
+
 /// Feeds `consider` the files inside a zip, or the file itself.
 fn unpack(
     label: &str,
@@ -231,9 +253,22 @@ fn gather(path: &Path, limits: &ReadLimits) -> Result<(Vec<Source>, usize), Form
             }
         }
         files.sort();
-        for f in files {
-            let bytes = std::fs::read(&f).map_err(|e| FormatError::io(file_label(&f), e))?;
-            consider(file_label(&f), bytes);
+        // Reading and parsing the files is most of an ingest; the cores share it, the order stays the files'.
+        let parsed = parallel_map(&files, |f| {
+            let name = file_label(f);
+            let object = std::fs::read(f)
+                .map(|bytes| open_bytes(&bytes))
+                .map_err(|e| FormatError::io(&name, e));
+            (name, object)
+        });
+        for (name, object) in parsed {
+            match object? {
+                Some(object) => sources.push(Source {
+                    label: name,
+                    object,
+                }),
+                None => skipped += 1,
+            }
         }
     } else {
         let bytes = std::fs::read(path).map_err(|e| FormatError::io(&label, e))?;
@@ -269,20 +304,23 @@ pub fn read_series_bytes(
     bytes: Vec<u8>,
     limits: &ReadLimits,
 ) -> Result<VolumeFile, FormatError> {
+    let mut entries = Vec::new();
+    unpack(label, bytes, limits, &mut |name, data| {
+        entries.push((name, data))
+    })?;
+    let parsed = parallel_map(&entries, |(name, data)| (name.clone(), open_bytes(data)));
+    drop(entries);
     let mut sources = Vec::new();
     let mut skipped = 0;
-    unpack(
-        label,
-        bytes,
-        limits,
-        &mut |name, data| match open_bytes(&data) {
+    for (name, object) in parsed {
+        match object {
             Some(object) => sources.push(Source {
                 label: name,
                 object,
             }),
             None => skipped += 1,
-        },
-    )?;
+        }
+    }
     if sources.is_empty() {
         return Err(FormatError::new(label, "holds no DICOM files"));
     }
@@ -431,69 +469,19 @@ fn assemble(
         ));
     }
 
-    // Decode and stack. Values are rescaled per slice (slope and intercept may differ between slices).
+    // Decode and stack, each slice into its own plane of the output, in parallel. Values are rescaled per
+    // slice (slope and intercept may differ between slices). Integral HU that fit i16 are kept as i16; if any
+    // slice's do not, the series is decoded again as f32 (rare: a fractional slope, or PET-like ranges).
     let plane = rows as usize * columns as usize;
-    // Integral HU that fit i16 are kept as i16 as they come; the first that does not turns the volume to f32.
-    // No f64 copy of the whole series is made (a 512² × 400 series would need 840 MB for it).
-    let mut voxels = Voxels::I16(Vec::with_capacity(plane * depth));
-    let raw = ConvertOptions::new().with_modality_lut(ModalityLutOption::None);
-    let mut decoded_source: Option<(usize, Vec<f64>)> = None;
-    for slice in &slices {
-        let source = &sources[slice.source];
-        if decoded_source.as_ref().map(|(n, _)| *n) != Some(slice.source) {
-            let decoded = source.object.decode_pixel_data().map_err(|e| {
-                FormatError::new(&source.label, format!("pixel data cannot be decoded: {e}"))
-            })?;
-            if decoded.samples_per_pixel() != 1 {
-                return Err(FormatError::new(
-                    &source.label,
-                    "has colour pixels; CT has one sample per pixel",
-                ));
-            }
-            if decoded.rows() != rows || decoded.columns() != columns {
-                return Err(FormatError::new(
-                    &source.label,
-                    "its image size differs from the rest of the series",
-                ));
-            }
-            let all: Vec<f64> = decoded.to_vec_with_options(&raw).map_err(|e| {
-                FormatError::new(
-                    &source.label,
-                    format!("pixel data cannot be converted: {e}"),
-                )
-            })?;
-            decoded_source = Some((slice.source, all));
-        }
-        let all = &decoded_source
-            .as_ref()
-            .map(|(_, v)| v)
-            .ok_or_else(|| FormatError::new(&label, "no pixel data"))?;
-        let start = slice.frame as usize * plane;
-        let frame = all.get(start..start + plane).ok_or_else(|| {
-            FormatError::new(
-                &source.label,
-                format!("holds fewer pixels than frame {} needs", slice.frame),
-            )
-        })?;
-        for &stored in frame {
-            let hu = slice.rescale.slope * stored + slice.rescale.intercept;
-            match &mut voxels {
-                Voxels::I16(v)
-                    if hu.fract() == 0.0
-                        && (f64::from(i16::MIN)..=f64::from(i16::MAX)).contains(&hu) =>
-                {
-                    v.push(hu as i16)
-                }
-                Voxels::I16(v) => {
-                    let mut widened: Vec<f32> = Vec::with_capacity(plane * depth);
-                    widened.extend(v.iter().map(|&x| f32::from(x)));
-                    widened.push(hu as f32);
-                    voxels = Voxels::F32(widened);
-                }
-                Voxels::F32(v) => v.push(hu as f32),
-            }
-        }
-    }
+    let decode_all = |target: VoxelTarget| -> Result<Option<Voxels>, FormatError> {
+        decode_stack(&sources, &slices, (rows, columns), target)
+    };
+    let voxels = match decode_all(VoxelTarget::I16)? {
+        Some(voxels) => voxels,
+        None => decode_all(VoxelTarget::F32)?
+            .ok_or_else(|| FormatError::new(&label, "pixel data cannot be converted"))?,
+    };
+    debug_assert_eq!(voxels.len(), plane * depth);
     let direction = Matrix3::from_columns(&[first.row, first.column, normal]);
     // PixelSpacing is (between rows, between columns): the column step is along the row direction (i).
     let spacing = [
@@ -515,6 +503,263 @@ fn assemble(
         format: "dicom",
         warnings,
     })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum VoxelTarget {
+    I16,
+    F32,
+}
+
+/// The slices' HU stacked in order. `None` when `target` is `I16` and some value is fractional or out of range.
+fn decode_stack(
+    sources: &[Source],
+    slices: &[Slice],
+    (rows, columns): (u32, u32),
+    target: VoxelTarget,
+) -> Result<Option<Voxels>, FormatError> {
+    let plane = rows as usize * columns as usize;
+    let depth = slices.len();
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, depth.max(1));
+    let per_thread = depth.div_ceil(threads);
+    match target {
+        VoxelTarget::I16 => {
+            let mut out = vec![0i16; plane * depth];
+            let fits = std::thread::scope(|scope| {
+                let workers: Vec<_> = out
+                    .chunks_mut(plane * per_thread)
+                    .zip(slices.chunks(per_thread))
+                    .map(|(planes, slices)| {
+                        scope.spawn(move || -> Result<bool, FormatError> {
+                            for (out, slice) in planes.chunks_mut(plane).zip(slices) {
+                                if !decode_slice(sources, slice, (rows, columns), Plane::I16(out))?
+                                {
+                                    return Ok(false);
+                                }
+                            }
+                            Ok(true)
+                        })
+                    })
+                    .collect();
+                workers.into_iter().try_fold(true, |fits, worker| {
+                    let this = worker
+                        .join()
+                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+                    Ok::<bool, FormatError>(fits && this)
+                })
+            })?;
+            Ok(fits.then_some(Voxels::I16(out)))
+        }
+        VoxelTarget::F32 => {
+            let mut out = vec![0f32; plane * depth];
+            std::thread::scope(|scope| {
+                let workers: Vec<_> = out
+                    .chunks_mut(plane * per_thread)
+                    .zip(slices.chunks(per_thread))
+                    .map(|(planes, slices)| {
+                        scope.spawn(move || -> Result<(), FormatError> {
+                            for (out, slice) in planes.chunks_mut(plane).zip(slices) {
+                                decode_slice(sources, slice, (rows, columns), Plane::F32(out))?;
+                            }
+                            Ok(())
+                        })
+                    })
+                    .collect();
+                workers.into_iter().try_for_each(|worker| {
+                    worker
+                        .join()
+                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+                })
+            })?;
+            Ok(Some(Voxels::F32(out)))
+        }
+    }
+}
+
+enum Plane<'a> {
+    I16(&'a mut [i16]),
+    F32(&'a mut [f32]),
+}
+
+/// Native (uncompressed) little-endian transfer syntaxes, whose 16-bit pixel data the parser has already read
+/// as `u16` values: implicit VR, explicit VR, and deflated explicit VR (inflated by then).
+const NATIVE_LITTLE_ENDIAN: [&str; 3] = [
+    "1.2.840.10008.1.2",
+    "1.2.840.10008.1.2.1",
+    "1.2.840.10008.1.2.1.99",
+];
+
+/// Writes one slice's HU into `out`; `false` when `out` is `I16` and a value does not fit it.
+fn decode_slice(
+    sources: &[Source],
+    slice: &Slice,
+    (rows, columns): (u32, u32),
+    out: Plane<'_>,
+) -> Result<bool, FormatError> {
+    let source = &sources[slice.source];
+    let plane = rows as usize * columns as usize;
+    let obj: &InMemDicomObject = &source.object;
+    let bits_allocated = number(obj, tags::BITS_ALLOCATED).unwrap_or(0.0);
+    let samples_per_pixel = number(obj, tags::SAMPLES_PER_PIXEL).unwrap_or(1.0);
+    let native = NATIVE_LITTLE_ENDIAN.contains(&source.object.meta().transfer_syntax());
+    // The common case, straight from the parsed values: no intermediate copy of the slice, integer arithmetic.
+    if native && bits_allocated == 16.0 && samples_per_pixel == 1.0 {
+        if let Some(dicom_core::value::Value::Primitive(dicom_core::PrimitiveValue::U16(stored))) =
+            obj.element_opt(tags::PIXEL_DATA)
+                .ok()
+                .flatten()
+                .map(|e| e.value())
+        {
+            let start = slice.frame as usize * plane;
+            let frame = stored.get(start..start + plane).ok_or_else(|| {
+                FormatError::new(
+                    &source.label,
+                    format!("holds fewer pixels than frame {} needs", slice.frame),
+                )
+            })?;
+            let signed = number(obj, tags::PIXEL_REPRESENTATION) == Some(1.0);
+            let bits_stored = number(obj, tags::BITS_STORED)
+                .filter(|b| (1.0..=16.0).contains(b))
+                .unwrap_or(16.0) as u32;
+            // Bits above BitsStored may hold overlays or garbage (PS3.5 8.1.1): masked, or sign-extended.
+            let shift = 16 - bits_stored;
+            let Rescale { slope, intercept } = slice.rescale;
+            return Ok(match out {
+                // CT's own case (slope 1, integral intercept) in i32, which the compiler vectorises well.
+                Plane::I16(out)
+                    if slope == 1.0 && intercept.fract() == 0.0 && intercept.abs() < 1e6 =>
+                {
+                    let intercept = intercept as i32;
+                    if signed {
+                        stack_i16(out, frame, |raw| {
+                            i32::from(((raw << shift) as i16) >> shift) + intercept
+                        })
+                    } else {
+                        let mask = u16::MAX >> shift;
+                        stack_i16(out, frame, |raw| i32::from(raw & mask) + intercept)
+                    }
+                }
+                Plane::I16(out)
+                    if slope.fract() == 0.0
+                        && intercept.fract() == 0.0
+                        && slope.abs() < 65536.0
+                        && intercept.abs() < 1e9 =>
+                {
+                    let (slope, intercept) = (i64::from(slope as i32), intercept as i64);
+                    stack_i16_wide(out, frame, |raw| {
+                        i64::from(stored_value(raw, signed, shift)) * slope + intercept
+                    })
+                }
+                Plane::I16(_) => false,
+                Plane::F32(out) => {
+                    for (o, &raw) in out.iter_mut().zip(frame) {
+                        *o = (slope * f64::from(stored_value(raw, signed, shift)) + intercept)
+                            as f32;
+                    }
+                    true
+                }
+            });
+        }
+    }
+    // Everything else (compressed syntaxes, 8 or 32 bits, big endian) through dicom-pixeldata.
+    let decoded = source
+        .object
+        .decode_pixel_data_frame(slice.frame)
+        .map_err(|e| {
+            FormatError::new(&source.label, format!("pixel data cannot be decoded: {e}"))
+        })?;
+    if decoded.samples_per_pixel() != 1 {
+        return Err(FormatError::new(
+            &source.label,
+            "has colour pixels; CT has one sample per pixel",
+        ));
+    }
+    if decoded.rows() != rows || decoded.columns() != columns {
+        return Err(FormatError::new(
+            &source.label,
+            "its image size differs from the rest of the series",
+        ));
+    }
+    let raw = ConvertOptions::new().with_modality_lut(ModalityLutOption::None);
+    let stored: Vec<f64> = decoded.to_vec_with_options(&raw).map_err(|e| {
+        FormatError::new(
+            &source.label,
+            format!("pixel data cannot be converted: {e}"),
+        )
+    })?;
+    let frame = stored.get(..plane).ok_or_else(|| {
+        FormatError::new(
+            &source.label,
+            format!("holds fewer pixels than frame {} needs", slice.frame),
+        )
+    })?;
+    // dicom-pixeldata takes all 16 bits as the value; bits above BitsStored are dropped here, as on the fast path.
+    let bits_stored = number(obj, tags::BITS_STORED).unwrap_or(bits_allocated);
+    let masked: Vec<f64>;
+    let frame = if bits_allocated == 16.0 && (1.0..16.0).contains(&bits_stored) {
+        let signed = number(obj, tags::PIXEL_REPRESENTATION) == Some(1.0);
+        let shift = 16 - bits_stored as u32;
+        masked = frame
+            .iter()
+            .map(|&v| f64::from(stored_value(v as i32 as u16, signed, shift)))
+            .collect();
+        &masked[..]
+    } else {
+        frame
+    };
+    let Rescale { slope, intercept } = slice.rescale;
+    Ok(match out {
+        Plane::I16(out) => {
+            let mut fits = true;
+            for (o, &v) in out.iter_mut().zip(frame) {
+                let hu = slope * v + intercept;
+                fits &=
+                    hu.fract() == 0.0 && (f64::from(i16::MIN)..=f64::from(i16::MAX)).contains(&hu);
+                *o = hu as i16;
+            }
+            fits
+        }
+        Plane::F32(out) => {
+            for (o, &v) in out.iter_mut().zip(frame) {
+                *o = (slope * v + intercept) as f32;
+            }
+            true
+        }
+    })
+}
+
+/// A stored 16-bit sample as its integer value: bits above BitsStored masked off, or the sign extended from it.
+fn stored_value(raw: u16, signed: bool, shift: u32) -> i32 {
+    if signed {
+        i32::from(((raw << shift) as i16) >> shift)
+    } else {
+        i32::from(raw & (u16::MAX >> shift))
+    }
+}
+
+/// Writes `hu(raw)` for each sample; `false` if one does not fit i16.
+#[inline(always)]
+fn stack_i16(out: &mut [i16], frame: &[u16], hu: impl Fn(u16) -> i32) -> bool {
+    let mut fits = true;
+    for (o, &raw) in out.iter_mut().zip(frame) {
+        let v = hu(raw);
+        fits &= i32::from(v as i16) == v;
+        *o = v as i16;
+    }
+    fits
+}
+
+fn stack_i16_wide(out: &mut [i16], frame: &[u16], hu: impl Fn(u16) -> i64) -> bool {
+    let mut fits = true;
+    for (o, &raw) in out.iter_mut().zip(frame) {
+        let v = hu(raw);
+        fits &= i64::from(v as i16) == v;
+        *o = v as i16;
+    }
+    fits
 }
 
 /// Whether `bytes` are a DICOM Part 10 file (the `DICM` magic after the 128-byte preamble).

@@ -1,4 +1,4 @@
-//! PLUS toolkit sequence metafiles (`.igs.mha`, `.seq.mha`, `.mha`/`.mhd`): a MetaImage header whose
+//! PLUS toolkit sequence files (`.igs.mha`, `.seq.mha`, `.mha`/`.mhd`, and `.igs.nrrd`): a MetaImage (or NRRD) header whose
 //! `Seq_FrameNNNN_<Field>` entries carry each frame's timestamp and, per tool, a 4×4 `…Transform` (row-major,
 //! tool to tracker, mm) with its `…TransformStatus`. Tracker-only buffers declare `DimSize = 0 0 N`.
 
@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
 
 use super::{Dof, Sample, SampleStatus, Tool, TrackingLog};
-use crate::formats::metaimage::parse_header;
+use crate::formats::metaimage::{parse_header, MetaHeader};
 use crate::FormatError;
 
 /// `NeedleToTrackerTransform` → `Needle`; `StylusTipToReferenceTransform` → `StylusTipToReference`.
@@ -61,8 +61,50 @@ pub(crate) fn nearest_rotation(m: &Matrix3<f64>) -> (UnitQuaternion<f64>, f64) {
     )
 }
 
+/// The header of a PLUS `.igs.nrrd`: NRRD fields (`sizes: …`, read as `DimSize`) and key/value pairs
+/// (`Seq_Frame0000_Timestamp:=…`), up to the blank line that ends it.
+fn nrrd_header(file: &str, bytes: &[u8]) -> Result<MetaHeader, FormatError> {
+    let mut header = MetaHeader::default();
+    let end = bytes
+        .windows(2)
+        .position(|w| w == b"\n\n")
+        .map_or(bytes.len(), |n| n + 2);
+    let text = std::str::from_utf8(&bytes[..end])
+        .map_err(|_| FormatError::new(file, "the NRRD header is not text"))?;
+    for line in text.lines().skip(1) {
+        let line = line.trim_end_matches('\r');
+        if line.is_empty() {
+            break;
+        }
+        if line.starts_with('#') {
+            continue;
+        }
+        if let Some((key, value)) = line.split_once(":=") {
+            header.fields.push((key.trim().to_owned(), value.trim().to_owned()));
+        } else if let Some((field, value)) = line.split_once(": ") {
+            let field = if field.trim().eq_ignore_ascii_case("sizes") {
+                "DimSize"
+            } else {
+                field.trim()
+            };
+            header.fields.push((field.to_owned(), value.trim().to_owned()));
+        } else {
+            return Err(FormatError::new(
+                file,
+                format!("NRRD header line {line:?} is neither `field: value` nor `key:=value`"),
+            ));
+        }
+    }
+    header.data_offset = end;
+    Ok(header)
+}
+
 pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, FormatError> {
-    let header = parse_header(file, bytes)?;
+    let header = if bytes.starts_with(b"NRRD") {
+        nrrd_header(file, bytes)?
+    } else {
+        parse_header(file, bytes)?
+    };
     if !header.is_sequence() {
         return Err(FormatError::new(
             file,
