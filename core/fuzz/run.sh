@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs every fuzz target in turn for SECONDS each (default 600), seeded with carina's own writers' output and the
-# real samples in ../shared/data. Crashes land in core/fuzz/artifacts/<target>/; each one found becomes a
+# real samples in ../shared/data. It keeps going past a crash (fork mode) so that every run lasts SECONDS. Crashes land in core/fuzz/artifacts/<target>/; each one found becomes a
 # regression test in core/tests/fuzz_regressions.rs.
 #
 #   cargo install cargo-fuzz   # once
@@ -34,6 +34,6 @@ for target in "${targets[@]}"; do
   max_len=16384
   [ "$target" = dicom ] && max_len=65536
   cargo fuzz run --fuzz-dir fuzz "$target" "$corpus/$target" -- \
-    -max_total_time="$seconds" -max_len="$max_len" -rss_limit_mb=2048 -timeout=20 -print_final_stats=1 \
-    2>&1 | tee "$here/logs/$target.log" | grep -E "^#[0-9]+ +(DONE|INITED)|stat::|SUMMARY|panicked|Test unit written" || true
+    -max_total_time="$seconds" -max_len="$max_len" -fork=1 -ignore_crashes=1 -ignore_ooms=1 -ignore_timeouts=1 -rss_limit_mb=2048 -timeout=20 -print_final_stats=1 \
+    2>&1 | tee "$here/logs/$target.log" | grep -E "^#[0-9]+: cov|INFO: fuzzed for|stat::|SUMMARY|panicked|Test unit written|crash-|oom-" | tail -n 20 || true
 done

@@ -165,6 +165,11 @@ fn plus_sequence_in_nrrd_form_reads_like_its_metaimage_form() {
     assert_eq!(from_nrrd.tools, from_mha.tools);
     assert!(from_nrrd.warnings.is_empty(), "{:?}", from_nrrd.warnings);
     let short = nrrd.replace("sizes: 0 0 801", "sizes: 0 0 800");
-    let log = carina_core::tracking::read_plus_sequence("buffer.igs.nrrd", short.as_bytes()).unwrap();
-    assert!(log.warnings[0].contains("declares 800 frames but 801"), "{:?}", log.warnings);
+    let log =
+        carina_core::tracking::read_plus_sequence("buffer.igs.nrrd", short.as_bytes()).unwrap();
+    assert!(
+        log.warnings[0].contains("declares 800 frames but 801"),
+        "{:?}",
+        log.warnings
+    );
 }

@@ -111,12 +111,7 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     std::fs::File::open(path)
         .and_then(|f| std::io::Read::read_to_end(&mut std::io::Read::take(f, 1 << 20), &mut head))
         .map_err(|e| FormatError::io(&file, e))?;
-    let is_sequence = formats::metaimage::sniff(&head)
-        && formats::metaimage::parse_header(&file, &head).map_or_else(
-            // A long PLUS header may not fit in the first MiB; its first frame field does.
-            |_| String::from_utf8_lossy(&head).contains("Seq_Frame"),
-            |h| h.is_sequence(),
-        );
+    let is_sequence = carina_core::tracking::is_plus_sequence(&head);
     if is_sequence {
         return read_tracking_log(path).map(|log| tracking_summary(&log));
     }

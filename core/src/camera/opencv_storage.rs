@@ -125,7 +125,7 @@ fn matrix(file: &str, key: &str, value: &Value) -> Result<(usize, usize, Vec<f64
         .map(|v| v.as_f64().filter(|x| x.is_finite()))
         .collect::<Option<_>>()
         .ok_or_else(|| bad("data holds something that is not a number"))?;
-    if numbers.len() != rows * cols {
+    if Some(numbers.len()) != rows.checked_mul(cols) {
         return Err(bad(&format!(
             "has {} numbers for {rows}×{cols}",
             numbers.len()

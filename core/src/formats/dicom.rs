@@ -75,12 +75,22 @@ fn in_groups<'a>(
     groups.iter().flatten().find_map(|g| item(g, sequence))
 }
 
-/// A file that does not parse as DICOM is skipped (and counted), as a folder may hold other files too.
-fn open_bytes(bytes: &[u8]) -> Option<DefaultDicomObject> {
-    OpenFileOptions::new()
+/// A file that does not parse as DICOM is skipped (and counted), as a folder may hold other files too; one
+/// whose headers claim more bytes than it holds is an error naming the element.
+fn open_bytes(
+    label: &str,
+    bytes: &[u8],
+    limits: &ReadLimits,
+) -> Result<Option<DefaultDicomObject>, FormatError> {
+    if !sniff(bytes) && !bytes.starts_with(b"DICM") {
+        return Ok(None);
+    }
+    super::dicom_lengths::check(bytes, limits)
+        .map_err(|problem| FormatError::new(label, problem))?;
+    Ok(OpenFileOptions::new()
         .read_preamble(ReadPreamble::Auto)
         .from_reader(std::io::Cursor::new(bytes))
-        .ok()
+        .ok())
 }
 
 fn slices_of(source: usize, obj: &InMemDicomObject, file: &str) -> Result<Vec<Slice>, FormatError> {
@@ -225,18 +235,46 @@ fn unpack(
     Ok(())
 }
 
-/// Lists the DICOM inputs at `path`: every file of a folder (recursively), the entries of a zip, or one file.
-fn gather(path: &Path, limits: &ReadLimits) -> Result<(Vec<Source>, usize), FormatError> {
-    let label = file_label(path);
-    let mut sources = Vec::new();
-    let mut skipped = 0;
-    let mut consider = |name: String, bytes: Vec<u8>| match open_bytes(&bytes) {
-        Some(object) => sources.push(Source {
-            label: name,
-            object,
-        }),
-        None => skipped += 1,
+/// The DICOM objects among `parsed`, the number of files that are not DICOM, and what was wrong with the
+/// damaged ones (skipped, each named), or the error when nothing usable is left.
+struct Gathered {
+    sources: Vec<Source>,
+    skipped: usize,
+    damaged: Vec<String>,
+}
+
+fn sort_out(
+    label: &str,
+    parsed: Vec<(String, Result<Option<DefaultDicomObject>, FormatError>)>,
+) -> Result<Gathered, FormatError> {
+    let mut gathered = Gathered {
+        sources: Vec::new(),
+        skipped: 0,
+        damaged: Vec::new(),
     };
+    let mut first_damage = None;
+    for (name, object) in parsed {
+        match object {
+            Ok(Some(object)) => gathered.sources.push(Source {
+                label: name,
+                object,
+            }),
+            Ok(None) => gathered.skipped += 1,
+            Err(e) => {
+                gathered.damaged.push(format!("{e}; the file was skipped"));
+                first_damage.get_or_insert(e);
+            }
+        }
+    }
+    if gathered.sources.is_empty() {
+        return Err(first_damage.unwrap_or_else(|| FormatError::new(label, "holds no DICOM files")));
+    }
+    Ok(gathered)
+}
+
+/// Lists the DICOM inputs at `path`: every file of a folder (recursively), the entries of a zip, or one file.
+fn gather(path: &Path, limits: &ReadLimits) -> Result<Gathered, FormatError> {
+    let label = file_label(path);
     if path.is_dir() {
         let mut stack = vec![path.to_path_buf()];
         let mut files: Vec<PathBuf> = Vec::new();
@@ -257,27 +295,28 @@ fn gather(path: &Path, limits: &ReadLimits) -> Result<(Vec<Source>, usize), Form
         let parsed = parallel_map(&files, |f| {
             let name = file_label(f);
             let object = std::fs::read(f)
-                .map(|bytes| open_bytes(&bytes))
-                .map_err(|e| FormatError::io(&name, e));
+                .map_err(|e| FormatError::io(&name, e))
+                .and_then(|bytes| open_bytes(&name, &bytes, limits));
             (name, object)
         });
-        for (name, object) in parsed {
-            match object? {
-                Some(object) => sources.push(Source {
-                    label: name,
-                    object,
-                }),
-                None => skipped += 1,
-            }
-        }
+        sort_out(&label, parsed)
     } else {
         let bytes = std::fs::read(path).map_err(|e| FormatError::io(&label, e))?;
-        unpack(&label, bytes, limits, &mut consider)?;
+        gather_bytes(&label, bytes, limits)
     }
-    if sources.is_empty() {
-        return Err(FormatError::new(label, "holds no DICOM files"));
-    }
-    Ok((sources, skipped))
+}
+
+/// The entries of a zip, or one file, held in memory.
+fn gather_bytes(label: &str, bytes: Vec<u8>, limits: &ReadLimits) -> Result<Gathered, FormatError> {
+    let mut entries = Vec::new();
+    unpack(label, bytes, limits, &mut |name, data| {
+        entries.push((name, data))
+    })?;
+    let parsed = parallel_map(&entries, |(name, data)| {
+        (name.clone(), open_bytes(name, data, limits))
+    });
+    drop(entries);
+    sort_out(label, parsed)
 }
 
 fn series_key(obj: &InMemDicomObject, slice: &Slice, rows: u32, columns: u32) -> String {
@@ -293,9 +332,7 @@ fn series_key(obj: &InMemDicomObject, slice: &Slice, rows: u32, columns: u32) ->
 
 /// Reads the largest CT series found at `path` (a folder, a zip, or a file).
 pub fn read_series(path: &Path, limits: &ReadLimits) -> Result<VolumeFile, FormatError> {
-    let label = file_label(path);
-    let (sources, skipped) = gather(path, limits)?;
-    assemble(&label, sources, skipped, limits)
+    assemble(&file_label(path), gather(path, limits)?, limits)
 }
 
 /// Reads the largest CT series in a zip, or a single DICOM file, held in memory (an upload).
@@ -304,37 +341,21 @@ pub fn read_series_bytes(
     bytes: Vec<u8>,
     limits: &ReadLimits,
 ) -> Result<VolumeFile, FormatError> {
-    let mut entries = Vec::new();
-    unpack(label, bytes, limits, &mut |name, data| {
-        entries.push((name, data))
-    })?;
-    let parsed = parallel_map(&entries, |(name, data)| (name.clone(), open_bytes(data)));
-    drop(entries);
-    let mut sources = Vec::new();
-    let mut skipped = 0;
-    for (name, object) in parsed {
-        match object {
-            Some(object) => sources.push(Source {
-                label: name,
-                object,
-            }),
-            None => skipped += 1,
-        }
-    }
-    if sources.is_empty() {
-        return Err(FormatError::new(label, "holds no DICOM files"));
-    }
-    assemble(label, sources, skipped, limits)
+    assemble(label, gather_bytes(label, bytes, limits)?, limits)
 }
 
 fn assemble(
     label: &str,
-    sources: Vec<Source>,
-    skipped: usize,
+    gathered: Gathered,
     limits: &ReadLimits,
 ) -> Result<VolumeFile, FormatError> {
+    let Gathered {
+        sources,
+        skipped,
+        damaged,
+    } = gathered;
     let label = label.to_owned();
-    let mut warnings = Vec::new();
+    let mut warnings = damaged;
     if skipped > 0 {
         warnings.push(format!("{skipped} file(s) are not DICOM and were skipped"));
     }

@@ -265,7 +265,7 @@ fn read_inner(
         }
     }
     let big_endian = header.flag("BinaryDataByteOrderMSB") || header.flag("ElementByteOrderMSB");
-    let voxels: u64 = dims.iter().map(|&d| d as u64).product();
+    let voxels: u64 = super::declared_count(dims.iter().map(|&d| d as u64));
     if voxels > limits.max_voxels {
         return Err(FormatError::new(
             file,

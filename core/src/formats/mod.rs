@@ -2,6 +2,7 @@
 //! real devices write, and rejects what is broken with a [`FormatError`](crate::FormatError) naming the file.
 
 pub mod dicom;
+mod dicom_lengths;
 pub mod metaimage;
 pub mod nifti;
 pub mod nrrd;
@@ -34,6 +35,14 @@ pub(crate) fn read_up_to<R: std::io::Read + ?Sized>(
     let mut out = Vec::new();
     std::io::Read::read_to_end(&mut std::io::Read::take(reader, limit), &mut out)?;
     Ok(out)
+}
+
+/// The number of voxels (or volumes) `sizes` declare; `u64::MAX`, over any limit, when the product overflows.
+pub(crate) fn declared_count(sizes: impl IntoIterator<Item = u64>) -> u64 {
+    sizes
+        .into_iter()
+        .try_fold(1u64, |acc, n| acc.checked_mul(n))
+        .unwrap_or(u64::MAX)
 }
 
 pub(crate) fn file_label(path: &std::path::Path) -> String {

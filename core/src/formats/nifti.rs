@@ -345,7 +345,7 @@ fn read_from(
     let spatial: Vec<u64> = (0..3)
         .map(|n| h.dims.get(n).copied().unwrap_or(1))
         .collect();
-    let volumes: u64 = h.dims.iter().skip(3).product();
+    let volumes: u64 = super::declared_count(h.dims.iter().skip(3).copied());
     if h.dims.iter().skip(4).any(|&d| d > 1) {
         return Err(FormatError::new(
             file,
@@ -375,7 +375,7 @@ fn read_from(
         }
         (_, Some(i)) => i as u64,
     };
-    let voxels: u64 = spatial.iter().product();
+    let voxels: u64 = super::declared_count(spatial.iter().copied());
     if voxels > options.limits.max_voxels {
         return Err(FormatError::new(
             file,
@@ -508,11 +508,30 @@ pub fn sniff(bytes: &[u8]) -> bool {
     parse_header("", &head).is_ok()
 }
 
-/// Writes a single-file NIfTI-1 (`int16` or `float32`), gzip-compressed if the name ends in `.gz`, with the
-/// geometry in both the sform and the qform (codes 1, scanner anatomical) and units of millimetres.
+/// Which header [`write`] and [`encode`] produce.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NiftiVersion {
+    /// 348-byte header, float32 geometry, dimensions up to 32767: what every tool reads.
+    #[default]
+    One,
+    /// 540-byte header, float64 geometry, 64-bit dimensions.
+    Two,
+}
+
+/// Writes a single-file NIfTI (`int16` or `float32`), gzip-compressed if the name ends in `.gz`, with the
+/// geometry in both the sform and the qform (codes 1, scanner anatomical) and units of millimetres. NIfTI-1
+/// unless asked for NIfTI-2, or a dimension exceeds NIfTI-1's 32767.
 pub fn write(path: &Path, volume: &CtVolume) -> Result<(), FormatError> {
+    write_version(path, volume, NiftiVersion::One)
+}
+
+pub fn write_version(
+    path: &Path,
+    volume: &CtVolume,
+    version: NiftiVersion,
+) -> Result<(), FormatError> {
     let file = file_label(path);
-    let bytes = encode(volume);
+    let bytes = encode_version(volume, version);
     let gz = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("gz"));
@@ -530,74 +549,140 @@ pub fn write(path: &Path, volume: &CtVolume) -> Result<(), FormatError> {
     result.map_err(|e| FormatError::new(&file, format!("cannot be written: {e}")))
 }
 
-/// The bytes of a single-file NIfTI-1 holding `volume`.
+/// The bytes of a single-file NIfTI-1 holding `volume` (NIfTI-2 if a dimension does not fit NIfTI-1).
 pub fn encode(volume: &CtVolume) -> Vec<u8> {
-    let mut h = vec![0u8; 352];
-    let put = |h: &mut Vec<u8>, at: usize, b: &[u8]| h[at..at + b.len()].copy_from_slice(b);
-    put(&mut h, 0, &348i32.to_le_bytes());
-    let [nx, ny, nz] = volume.dims();
-    let dim: [i16; 8] = [3, nx as i16, ny as i16, nz as i16, 1, 1, 1, 1];
-    for (n, d) in dim.iter().enumerate() {
-        put(&mut h, 40 + 2 * n, &d.to_le_bytes());
-    }
-    let (datatype, bitpix): (i16, i16) = match volume.voxels() {
-        Voxels::I16(_) => (4, 16),
-        Voxels::F32(_) => (16, 32),
-    };
-    put(&mut h, 70, &datatype.to_le_bytes());
-    put(&mut h, 72, &bitpix.to_le_bytes());
+    encode_version(volume, NiftiVersion::One)
+}
+
+/// What both header versions say about the geometry, in NIfTI's RAS+ convention.
+struct NiftiGeometry {
+    qfac: f64,
+    quaternion: [f64; 3],
+    origin_ras: Vector3<f64>,
+    affine: Matrix4<f64>,
+}
+
+fn nifti_geometry(volume: &CtVolume) -> NiftiGeometry {
     let spacing = volume.spacing();
     let lps_to_ras = Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0));
     let direction_ras = lps_to_ras * volume.direction();
     let origin_ras = lps_to_ras * Vector3::from(volume.origin());
     // A reflection cannot be a quaternion; NIfTI carries it in qfac = pixdim[0] by flipping the k axis.
-    let det = direction_ras.determinant();
-    let qfac: f64 = if det < 0.0 { -1.0 } else { 1.0 };
+    let qfac: f64 = if direction_ras.determinant() < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
     let mut rotation = direction_ras;
     if qfac < 0.0 {
         let flipped = -rotation.column(2);
         rotation.set_column(2, &flipped);
     }
-    let pixdim = [qfac, spacing[0], spacing[1], spacing[2], 1.0, 1.0, 1.0, 1.0];
-    for (n, p) in pixdim.iter().enumerate() {
-        put(&mut h, 76 + 4 * n, &(*p as f32).to_le_bytes());
-    }
-    put(&mut h, 108, &352f32.to_le_bytes());
-    put(&mut h, 112, &1f32.to_le_bytes());
-    put(&mut h, 116, &0f32.to_le_bytes());
-    h[123] = 2 | 8; // millimetres, seconds
-    put(&mut h, 148, b"carina");
-    put(&mut h, 252, &1i16.to_le_bytes());
-    put(&mut h, 254, &1i16.to_le_bytes());
     let q = UnitQuaternion::from_matrix(&rotation);
     let q = if q.w < 0.0 {
         UnitQuaternion::new_unchecked(-q.into_inner())
     } else {
         q
     };
-    for (n, v) in [q.i, q.j, q.k].iter().enumerate() {
-        put(&mut h, 256 + 4 * n, &(*v as f32).to_le_bytes());
+    let mut affine = Matrix4::identity();
+    let linear = direction_ras * Matrix3::from_diagonal(&Vector3::from(spacing));
+    affine.fixed_view_mut::<3, 3>(0, 0).copy_from(&linear);
+    affine.fixed_view_mut::<3, 1>(0, 3).copy_from(&origin_ras);
+    NiftiGeometry {
+        qfac,
+        quaternion: [q.i, q.j, q.k],
+        origin_ras,
+        affine,
     }
-    for (n, v) in origin_ras.iter().enumerate() {
-        put(&mut h, 268 + 4 * n, &(*v as f32).to_le_bytes());
-    }
-    let affine: Matrix4<f64> = {
-        let mut m = Matrix4::identity();
-        let linear = direction_ras * Matrix3::from_diagonal(&Vector3::from(spacing));
-        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&linear);
-        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&origin_ras);
-        m
+}
+
+pub fn encode_version(volume: &CtVolume, version: NiftiVersion) -> Vec<u8> {
+    let [nx, ny, nz] = volume.dims();
+    let version = if [nx, ny, nz].iter().any(|&d| d > i16::MAX as usize) {
+        NiftiVersion::Two
+    } else {
+        version
     };
-    for r in 0..3 {
-        for c in 0..4 {
-            put(
-                &mut h,
-                280 + 16 * r + 4 * c,
-                &(affine[(r, c)] as f32).to_le_bytes(),
-            );
+    let (datatype, bitpix): (i16, i16) = match volume.voxels() {
+        Voxels::I16(_) => (4, 16),
+        Voxels::F32(_) => (16, 32),
+    };
+    let spacing = volume.spacing();
+    let g = nifti_geometry(volume);
+    let pixdim = [
+        g.qfac, spacing[0], spacing[1], spacing[2], 1.0, 1.0, 1.0, 1.0,
+    ];
+    let put = |h: &mut Vec<u8>, at: usize, b: &[u8]| h[at..at + b.len()].copy_from_slice(b);
+    let mut h;
+    match version {
+        NiftiVersion::One => {
+            h = vec![0u8; 352];
+            put(&mut h, 0, &348i32.to_le_bytes());
+            let dim: [i16; 8] = [3, nx as i16, ny as i16, nz as i16, 1, 1, 1, 1];
+            for (n, d) in dim.iter().enumerate() {
+                put(&mut h, 40 + 2 * n, &d.to_le_bytes());
+            }
+            put(&mut h, 70, &datatype.to_le_bytes());
+            put(&mut h, 72, &bitpix.to_le_bytes());
+            for (n, p) in pixdim.iter().enumerate() {
+                put(&mut h, 76 + 4 * n, &(*p as f32).to_le_bytes());
+            }
+            put(&mut h, 108, &352f32.to_le_bytes());
+            put(&mut h, 112, &1f32.to_le_bytes());
+            put(&mut h, 116, &0f32.to_le_bytes());
+            h[123] = 2 | 8; // millimetres, seconds
+            put(&mut h, 148, b"carina");
+            put(&mut h, 252, &1i16.to_le_bytes());
+            put(&mut h, 254, &1i16.to_le_bytes());
+            for (n, v) in g.quaternion.iter().chain(g.origin_ras.iter()).enumerate() {
+                put(&mut h, 256 + 4 * n, &(*v as f32).to_le_bytes());
+            }
+            for r in 0..3 {
+                for c in 0..4 {
+                    put(
+                        &mut h,
+                        280 + 16 * r + 4 * c,
+                        &(g.affine[(r, c)] as f32).to_le_bytes(),
+                    );
+                }
+            }
+            put(&mut h, 344, b"n+1\0");
+        }
+        NiftiVersion::Two => {
+            // 540-byte header, then the 4-byte extension flag (zero): data at 544.
+            h = vec![0u8; 544];
+            put(&mut h, 0, &540i32.to_le_bytes());
+            put(&mut h, 4, b"n+2\0\r\n\x1a\n");
+            put(&mut h, 12, &datatype.to_le_bytes());
+            put(&mut h, 14, &bitpix.to_le_bytes());
+            let dim: [i64; 8] = [3, nx as i64, ny as i64, nz as i64, 1, 1, 1, 1];
+            for (n, d) in dim.iter().enumerate() {
+                put(&mut h, 16 + 8 * n, &d.to_le_bytes());
+            }
+            for (n, p) in pixdim.iter().enumerate() {
+                put(&mut h, 104 + 8 * n, &p.to_le_bytes());
+            }
+            put(&mut h, 168, &544i64.to_le_bytes());
+            put(&mut h, 176, &1f64.to_le_bytes());
+            put(&mut h, 184, &0f64.to_le_bytes());
+            put(&mut h, 240, b"carina");
+            put(&mut h, 344, &1i32.to_le_bytes());
+            put(&mut h, 348, &1i32.to_le_bytes());
+            for (n, v) in g.quaternion.iter().chain(g.origin_ras.iter()).enumerate() {
+                put(&mut h, 352 + 8 * n, &v.to_le_bytes());
+            }
+            for r in 0..3 {
+                for c in 0..4 {
+                    put(
+                        &mut h,
+                        400 + 32 * r + 8 * c,
+                        &g.affine[(r, c)].to_le_bytes(),
+                    );
+                }
+            }
+            put(&mut h, 500, &(2i32 | 8).to_le_bytes());
         }
     }
-    put(&mut h, 344, b"n+1\0");
     h.extend(samples::encode_le(volume.voxels()));
     h
 }
@@ -628,12 +713,18 @@ mod tests {
             Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0)),
         ];
         let dir = tempfile::tempdir().unwrap();
-        for (n, r) in rotations.into_iter().enumerate() {
+        for ((n, r), (version, name)) in rotations.into_iter().enumerate().flat_map(|r| {
+            [
+                (NiftiVersion::One, "nifti-1"),
+                (NiftiVersion::Two, "nifti-2"),
+            ]
+            .map(|v| (r, v))
+        }) {
             let original = volume(r);
-            let path = dir.path().join(format!("v{n}.nii.gz"));
-            write(&path, &original).unwrap();
+            let path = dir.path().join(format!("v{n}-{name}.nii.gz"));
+            write_version(&path, &original, version).unwrap();
             let back = read(&path, &NiftiOptions::default()).unwrap();
-            assert_eq!(back.format, "nifti-1");
+            assert_eq!(back.format, name);
             assert!(back.warnings.is_empty(), "{:?}", back.warnings);
             assert!(
                 back.volume.geometry_difference(&original) < 1e-4,
@@ -641,7 +732,27 @@ mod tests {
                 back.volume.geometry_difference(&original)
             );
             assert_eq!(back.volume.voxels(), original.voxels());
+            if version == NiftiVersion::Two {
+                // float64 geometry: exact to rounding, not only to float32's 1e-5.
+                assert!(back.volume.geometry_difference(&original) < 1e-9);
+            }
         }
+    }
+
+    #[test]
+    fn a_dimension_over_32767_is_written_as_nifti_2() {
+        let long = CtVolume::new(
+            [40000, 1, 1],
+            [0.1, 1.0, 1.0],
+            [0.0; 3],
+            Matrix3::identity(),
+            Voxels::I16(vec![-5; 40000]),
+        )
+        .unwrap();
+        let bytes = encode(&long);
+        let back = read_bytes("long.nii", &bytes, &NiftiOptions::default()).unwrap();
+        assert_eq!(back.format, "nifti-2");
+        assert_eq!(back.volume.dims(), [40000, 1, 1]);
     }
 
     #[test]

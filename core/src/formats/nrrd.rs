@@ -218,7 +218,7 @@ fn read_inner(
     for (slot, &axis) in spatial.iter().enumerate() {
         dims[slot] = sizes[axis] as usize;
     }
-    let voxels: u64 = sizes.iter().product();
+    let voxels: u64 = super::declared_count(sizes.iter().copied());
     if voxels > limits.max_voxels {
         return Err(FormatError::new(
             file,

@@ -19,6 +19,23 @@ pub fn read_tracking_log(path: &std::path::Path) -> Result<TrackingLog, crate::F
     read_tracking_log_bytes(&file, &bytes)
 }
 
+/// Whether the first bytes of a file (a MiB is plenty) are a PLUS sequence, in MetaImage or NRRD form, rather
+/// than an image of the same format.
+pub fn is_plus_sequence(head: &[u8]) -> bool {
+    let metaimage = crate::formats::metaimage::sniff(head);
+    if !metaimage && !head.starts_with(b"NRRD") {
+        return false;
+    }
+    if metaimage {
+        if let Ok(header) = crate::formats::metaimage::parse_header("", head) {
+            return header.is_sequence();
+        }
+    }
+    // A long PLUS header may not fit in `head`; its first frame field does.
+    head.windows(9)
+        .any(|w| w.eq_ignore_ascii_case(b"Seq_Frame"))
+}
+
 pub fn read_tracking_log_bytes(
     file: &str,
     bytes: &[u8],

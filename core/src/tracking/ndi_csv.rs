@@ -9,8 +9,9 @@
 //!
 //! Euler angles are taken as NDI documents them: rotation = Rz(Rz) · Ry(Ry) · Rx(Rx).
 
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
+use super::tracking_log::rotation_from_quaternion;
 use super::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 use crate::FormatError;
 
@@ -45,11 +46,13 @@ pub fn read_ndi_csv(file: &str, text: &str) -> Result<TrackingLog, FormatError> 
         ));
     };
     let header = cells(lines[header_at]);
-    if header.iter().any(|c| c.starts_with("Port")) {
+    let mut log = if header.iter().any(|c| c.starts_with("Port")) {
         read_track_export(file, &header, &lines[header_at + 1..])
     } else {
         read_combined_api(file, &header, &lines[header_at + 1..])
-    }
+    }?;
+    log.put_in_time_order();
+    Ok(log)
 }
 
 fn read_combined_api(
@@ -144,16 +147,18 @@ fn read_combined_api(
         };
         for (tool, (_, p)) in tools.iter_mut().zip(&blocks) {
             let v: Vec<f64> = p.iter().map(|&i| number(c.get(i)).unwrap_or(0.0)).collect();
-            let q = Quaternion::new(v[3], v[4], v[5], v[6]);
             // The logger writes a sensor it did not see as all zeros; a zero quaternion is no rotation at all.
-            if q.norm() < 0.5 {
+            let (Some(rotation), true) = (
+                rotation_from_quaternion(v[3], v[4], v[5], v[6]),
+                v[..3].iter().all(|p| p.is_finite()),
+            ) else {
                 tool.samples.push(Sample::missing(time));
                 continue;
-            }
+            };
             tool.samples.push(Sample {
                 time,
                 position: Vector3::new(v[0], v[1], v[2]),
-                rotation: UnitQuaternion::from_quaternion(q),
+                rotation,
                 status: SampleStatus::Valid,
                 error: None,
             });
@@ -285,11 +290,7 @@ fn read_track_export(
                     .map(|i| i.and_then(|i| number(c.get(i))))
                     .collect();
                 match (q[0], q[1], q[2], q[3]) {
-                    (Some(w), Some(x), Some(y), Some(z))
-                        if Quaternion::new(w, x, y, z).norm() > 0.5 =>
-                    {
-                        Some(UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)))
-                    }
+                    (Some(w), Some(x), Some(y), Some(z)) => rotation_from_quaternion(w, x, y, z),
                     _ => None,
                 }
             } else {

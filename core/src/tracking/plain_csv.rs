@@ -9,8 +9,9 @@
 //! One row per sample; `dof` is 5 or 6; `status` is `valid` or `missing`; positions in millimetres in the
 //! tracker's frame; the quaternion (w, x, y, z) rotates tool to tracker; `error_mm` may be empty.
 
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
+use super::tracking_log::rotation_from_quaternion;
 use super::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 use crate::FormatError;
 
@@ -96,18 +97,22 @@ pub fn read_plain_csv(file: &str, text: &str) -> Result<TrackingLog, FormatError
         let time = num(2, "time_s")?;
         let sample = match c[3] {
             "valid" => {
-                let q =
-                    Quaternion::new(num(7, "qw")?, num(8, "qx")?, num(9, "qy")?, num(10, "qz")?);
-                if q.norm() < 0.5 {
-                    return Err(FormatError::new(
+                let rotation = rotation_from_quaternion(
+                    num(7, "qw")?,
+                    num(8, "qx")?,
+                    num(9, "qy")?,
+                    num(10, "qz")?,
+                )
+                .ok_or_else(|| {
+                    FormatError::new(
                         file,
-                        format!("line {row}: the quaternion is not a rotation"),
-                    ));
-                }
+                        format!("line {row}: the quaternion is not a rotation (its length is far from 1)"),
+                    )
+                })?;
                 Sample {
                     time,
                     position: Vector3::new(num(4, "x_mm")?, num(5, "y_mm")?, num(6, "z_mm")?),
-                    rotation: UnitQuaternion::from_quaternion(q),
+                    rotation,
                     status: SampleStatus::Valid,
                     error: if c[11].is_empty() {
                         None
@@ -141,14 +146,13 @@ pub fn read_plain_csv(file: &str, text: &str) -> Result<TrackingLog, FormatError
             }),
         }
     }
-    for tool in &mut tools {
-        tool.samples.sort_by(|a, b| a.time.total_cmp(&b.time));
-    }
-    Ok(TrackingLog {
+    let mut log = TrackingLog {
         format: "carina-csv",
         tools,
         warnings: Vec::new(),
-    })
+    };
+    log.put_in_time_order();
+    Ok(log)
 }
 
 #[cfg(test)]
@@ -166,7 +170,7 @@ mod tests {
                     Sample {
                         time: 0.5,
                         position: Vector3::new(12.5, -40.25, -210.0),
-                        rotation: UnitQuaternion::from_euler_angles(0.3, 0.2, 0.1),
+                        rotation: nalgebra::UnitQuaternion::from_euler_angles(0.3, 0.2, 0.1),
                         status: SampleStatus::Valid,
                         error: Some(0.31),
                     },

@@ -55,10 +55,13 @@ pub(crate) fn nearest_rotation(m: &Matrix3<f64>) -> (UnitQuaternion<f64>, f64) {
         r = u * v_t;
     }
     let off = (m - r).abs().max();
-    (
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
-        off,
-    )
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    // Entries so large that the decomposition itself loses its way give no rotation at all.
+    let rotation_ok = (q.norm() - 1.0).abs() < 1e-9 && (r.determinant() - 1.0).abs() < 1e-6;
+    if !off.is_finite() || !rotation_ok {
+        return (UnitQuaternion::identity(), f64::INFINITY);
+    }
+    (q, off)
 }
 
 /// The header of a PLUS `.igs.nrrd`: NRRD fields (`sizes: …`, read as `DimSize`) and key/value pairs
@@ -80,14 +83,18 @@ fn nrrd_header(file: &str, bytes: &[u8]) -> Result<MetaHeader, FormatError> {
             continue;
         }
         if let Some((key, value)) = line.split_once(":=") {
-            header.fields.push((key.trim().to_owned(), value.trim().to_owned()));
+            header
+                .fields
+                .push((key.trim().to_owned(), value.trim().to_owned()));
         } else if let Some((field, value)) = line.split_once(": ") {
             let field = if field.trim().eq_ignore_ascii_case("sizes") {
                 "DimSize"
             } else {
                 field.trim()
             };
-            header.fields.push((field.to_owned(), value.trim().to_owned()));
+            header
+                .fields
+                .push((field.to_owned(), value.trim().to_owned()));
         } else {
             return Err(FormatError::new(
                 file,
@@ -148,6 +155,7 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
     }
     let mut tools: BTreeMap<String, Tool> = BTreeMap::new();
     let mut unorthonormal = 0usize;
+    let mut unusable = 0usize;
     for (index, fields) in &frames {
         let time = match fields.get("Timestamp") {
             Some(t) => t.trim().parse::<f64>().map_err(|_| {
@@ -184,12 +192,18 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
                 continue;
             }
             let (rotation, off) = nearest_rotation(&m.fixed_view::<3, 3>(0, 0).into_owned());
+            let position = Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+            if !off.is_finite() || !position.iter().all(|p| p.is_finite()) {
+                unusable += 1;
+                tool.samples.push(Sample::missing(time));
+                continue;
+            }
             if off > 1e-3 {
                 unorthonormal += 1;
             }
             tool.samples.push(Sample {
                 time,
-                position: Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+                position,
                 rotation,
                 status: SampleStatus::Valid,
                 error: None,
@@ -199,6 +213,11 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
     if unorthonormal > 0 {
         warnings.push(format!(
             "{unorthonormal} transforms are not rotations (scaled or sheared); the nearest rotation was used"
+        ));
+    }
+    if unusable > 0 {
+        warnings.push(format!(
+            "{unusable} transforms have no rotation near them (non-finite or huge entries); marked missing"
         ));
     }
     if tools.is_empty() {

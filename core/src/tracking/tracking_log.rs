@@ -1,5 +1,18 @@
 use nalgebra::{UnitQuaternion, Vector3};
 
+/// The rotation a logged quaternion stands for. Trackers write unit quaternions to four or more decimals; one
+/// far from unit length (all zeros for "not seen", or garbage) is no rotation at all.
+pub(crate) fn rotation_from_quaternion(
+    w: f64,
+    x: f64,
+    y: f64,
+    z: f64,
+) -> Option<UnitQuaternion<f64>> {
+    let q = nalgebra::Quaternion::new(w, x, y, z);
+    let norm = q.norm();
+    (norm.is_finite() && (0.5..=2.0).contains(&norm)).then(|| UnitQuaternion::from_quaternion(q))
+}
+
 /// Degrees of freedom a sensor measures. A 5-DoF coil gives position and its axis; its roll about that axis
 /// is arbitrary and nothing downstream may trust it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -85,6 +98,24 @@ pub struct TrackingLog {
 impl TrackingLog {
     pub fn tool(&self, name: &str) -> Option<&Tool> {
         self.tools.iter().find(|t| t.name == name)
+    }
+
+    /// Sorts each tool's samples by time (stably), saying so when a file had them out of order (a restarted
+    /// recording, rows pasted twice): everything downstream relies on the order.
+    pub fn put_in_time_order(&mut self) {
+        let mut reordered = Vec::new();
+        for tool in &mut self.tools {
+            if !tool.samples.windows(2).all(|w| w[0].time <= w[1].time) {
+                tool.samples.sort_by(|a, b| a.time.total_cmp(&b.time));
+                reordered.push(tool.name.clone());
+            }
+        }
+        if !reordered.is_empty() {
+            self.warnings.push(format!(
+                "samples are not in time order for {}; they were sorted by time",
+                reordered.join(", ")
+            ));
+        }
     }
 
     /// First and last sample time over all tools.
