@@ -6,6 +6,7 @@
 pub mod camera;
 pub mod error;
 pub mod formats;
+pub mod phantom;
 pub mod tracking;
 pub mod video;
 pub mod volume;

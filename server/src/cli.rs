@@ -49,6 +49,22 @@ pub enum Command {
         #[arg(long, default_value_t = 1.0)]
         grace_hours: f64,
     },
+    /// Generate the deformable airway phantom (CT phases, video, EM logs, calibration, ground truth) into a folder.
+    Phantom {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// `demo` (what `carina demo` serves) or `paper` (the paper's scale: slower).
+        #[arg(long, default_value = "demo")]
+        preset: String,
+        /// Also write each CT phase as a DICOM series.
+        #[arg(long)]
+        dicom: bool,
+        /// Also write the video frames as lossless PNG.
+        #[arg(long)]
+        png_frames: bool,
+    },
     /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
     Inspect { path: PathBuf },
     /// Benchmarks of the server foundation; results are printed as JSON.
@@ -98,6 +114,40 @@ pub fn run() -> anyhow::Result<()> {
             }
         }
     }
+    if let Command::Phantom {
+        seed,
+        out,
+        preset,
+        dicom,
+        png_frames,
+    } = &cli.command
+    {
+        let Some(preset) = carina_core::phantom::Preset::parse(preset) else {
+            eprintln!("carina phantom: --preset {preset:?} is not `demo` or `paper`");
+            std::process::exit(2);
+        };
+        let options = carina_core::phantom::Options {
+            dicom: *dicom,
+            png_frames: *png_frames,
+            max_frames: None,
+        };
+        let started = std::time::Instant::now();
+        match generate_phantom(*seed, preset, out, &options) {
+            Ok(_) => {
+                println!(
+                    "phantom (seed {seed}, {}) written to {} in {:.1} s",
+                    preset.name(),
+                    out.display(),
+                    started.elapsed().as_secs_f64()
+                );
+                return Ok(());
+            }
+            Err(e) => {
+                eprintln!("carina phantom: {e}");
+                std::process::exit(2);
+            }
+        }
+    }
     let overrides = Overrides {
         data_dir: cli.data_dir.clone(),
         database_url: cli.database_url.clone(),
@@ -117,7 +167,7 @@ pub fn run() -> anyhow::Result<()> {
         .context("cannot start the async runtime")?;
     runtime.block_on(async move {
         match cli.command {
-            Command::Inspect { .. } => Ok(()),
+            Command::Inspect { .. } | Command::Phantom { .. } => Ok(()),
             Command::Bench(BenchCommand::Queue { jobs, threads }) => {
                 crate::bench::queue(&config, jobs, threads).await
             }
@@ -157,6 +207,11 @@ pub fn run() -> anyhow::Result<()> {
 }
 
 async fn serve(config: Config, demo: bool) -> anyhow::Result<()> {
+    if demo {
+        let dir = tokio::task::block_in_place(|| crate::demo::ensure_generated(&config))?;
+        let (store, blobs) = open_stores(&config).await?;
+        crate::demo::ensure_ingested(&*store, &blobs, &dir).await?;
+    }
     let app = Application::build(config, Role::Server).await?;
     let addr = app.local_addr().context("no listening address")?;
     let url = format!("http://{addr}/");
@@ -166,4 +221,36 @@ async fn serve(config: Config, demo: bool) -> anyhow::Result<()> {
         println!("Open {url} in a browser; the API is described at {url}api.html. Ctrl-C to stop.");
     }
     app.run_until(shutdown_signal()).await
+}
+
+/// Generates a phantom with a progress bar on the terminal.
+pub fn generate_phantom(
+    seed: u64,
+    preset: carina_core::phantom::Preset,
+    out: &std::path::Path,
+    options: &carina_core::phantom::Options,
+) -> Result<serde_json::Value, carina_core::phantom::PhantomError> {
+    let bar = indicatif::ProgressBar::new(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} {msg:12} [{bar:40}] {percent:>3}% {elapsed}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut stages: Vec<(String, std::time::Instant)> = Vec::new();
+    let result =
+        carina_core::phantom::generate(seed, preset, out, options, &mut |stage, fraction| {
+            if stages.last().is_none_or(|(s, _)| s != stage) {
+                stages.push((stage.to_owned(), std::time::Instant::now()));
+            }
+            bar.set_message(stage.to_owned());
+            bar.set_position((fraction * 1000.0) as u64);
+        });
+    bar.finish_and_clear();
+    let times: Vec<String> = stages
+        .windows(2)
+        .map(|w| format!("{} {:.1} s", w[0].0, (w[1].1 - w[0].1).as_secs_f64()))
+        .collect();
+    eprintln!("{}", times.join(", "));
+    result
 }

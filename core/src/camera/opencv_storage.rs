@@ -295,6 +295,58 @@ pub fn read_calibration_bytes(file: &str, bytes: &[u8]) -> Result<CameraCalibrat
     interpret(file, &map)
 }
 
+/// Writes `calibration` as OpenCV FileStorage YAML, as `cv::FileStorage` does (`%YAML:1.0`, `!!opencv-matrix`),
+/// with `distortion_model` naming the lens and carina's `sensor_to_camera` when there is one.
+pub fn write_calibration_yaml(calibration: &CameraCalibration) -> String {
+    use std::fmt::Write as _;
+    let matrix = |out: &mut String, name: &str, rows: usize, cols: usize, data: &[f64]| {
+        let values: Vec<String> = data.iter().map(|v| format!("{v:.10e}")).collect();
+        let _ = write!(
+            out,
+            "{name}: !!opencv-matrix\n   rows: {rows}\n   cols: {cols}\n   dt: d\n   data: [ {} ]\n",
+            values.join(", ")
+        );
+    };
+    let mut out = String::from("%YAML:1.0\n---\n");
+    let _ = writeln!(out, "image_width: {}", calibration.image_size[0]);
+    let _ = writeln!(out, "image_height: {}", calibration.image_size[1]);
+    let c = calibration;
+    matrix(
+        &mut out,
+        "camera_matrix",
+        3,
+        3,
+        &[c.fx, c.skew, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0],
+    );
+    let (model, coefficients) = match &c.lens {
+        LensModel::Fisheye { k } => ("fisheye", k.to_vec()),
+        LensModel::RadialTangential { k, p } => (
+            "plumb_bob",
+            if k[3..].iter().all(|v| *v == 0.0) {
+                vec![k[0], k[1], p[0], p[1], k[2]]
+            } else {
+                vec![k[0], k[1], p[0], p[1], k[2], k[3], k[4], k[5]]
+            },
+        ),
+    };
+    let _ = writeln!(out, "distortion_model: {model}");
+    matrix(
+        &mut out,
+        "distortion_coefficients",
+        1,
+        coefficients.len(),
+        &coefficients,
+    );
+    if let Some(t) = &c.sensor_to_camera {
+        let m = t.to_homogeneous();
+        let data: Vec<f64> = (0..4)
+            .flat_map(|r| (0..4).map(move |k| m[(r, k)]))
+            .collect();
+        matrix(&mut out, "sensor_to_camera", 4, 4, &data);
+    }
+    out
+}
+
 /// Whether `bytes` look like an OpenCV FileStorage calibration.
 pub fn sniff(bytes: &[u8]) -> bool {
     let head = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]);

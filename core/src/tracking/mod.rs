@@ -6,7 +6,7 @@ mod plus_sequence;
 mod time_alignment;
 mod tracking_log;
 
-pub use ndi_csv::read_ndi_csv;
+pub use ndi_csv::{read_ndi_csv, write_ndi_track_csv};
 pub use plain_csv::{read_plain_csv, write_plain_csv};
 pub use plus_sequence::{read_plus_sequence, write_plus_sequence};
 pub use time_alignment::{resample, Alignment};

@@ -332,6 +332,60 @@ fn read_track_export(
     })
 }
 
+/// Writes an NDI Track CSV export (quaternion form): one row per sample time shared by the tools (the tools of
+/// a log written here are sampled together, as a tracker samples all ports at once), a block of columns per
+/// tool, `Missing` with NDI's −3.697314E28 where a tool was not seen. A tool whose name says `5DOF` reads back
+/// as 5-DoF.
+pub fn write_ndi_track_csv(log: &TrackingLog) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::from("Tools,Time [sec]");
+    for (n, tool) in log.tools.iter().enumerate() {
+        let _ = write!(
+            out,
+            ",Port 0x{:02X}: {},Frame,Face,State,Q0,Qx,Qy,Qz,Tx,Ty,Tz,Error",
+            n + 1,
+            tool.name.replace(',', " ")
+        );
+    }
+    out.push('\n');
+    let rows = log.tools.iter().map(|t| t.samples.len()).max().unwrap_or(0);
+    for r in 0..rows {
+        let time = log
+            .tools
+            .iter()
+            .find_map(|t| t.samples.get(r))
+            .map_or(0.0, |s| s.time);
+        let _ = write!(out, "{},{time:.6}", log.tools.len());
+        for tool in &log.tools {
+            match tool.samples.get(r) {
+                Some(s) if s.is_valid() => {
+                    let q = s.rotation.quaternion();
+                    let _ = write!(
+                        out,
+                        ",,{r},1,OK,{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{:.4}",
+                        q.w,
+                        q.i,
+                        q.j,
+                        q.k,
+                        s.position.x,
+                        s.position.y,
+                        s.position.z,
+                        s.error.unwrap_or(0.0)
+                    );
+                }
+                _ => {
+                    out.push_str(&format!(",,{r},1,Missing"));
+                    for _ in 0..8 {
+                        out.push_str(",-3.697314E28");
+                    }
+                }
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

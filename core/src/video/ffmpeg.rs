@@ -272,3 +272,88 @@ fn probe_size(file: &str, p: &str) -> Result<(u32, u32), FormatError> {
         _ => Err(FormatError::new(file, "has no frame size")),
     }
 }
+
+/// An H.264 encoder fed raw RGB frames through ffmpeg's stdin. Single-threaded and bit-exact, so that one
+/// input gives one output file, byte for byte; marked interlaced (top field first), as the frames are.
+pub struct Encoder {
+    child: std::process::Child,
+    frame_bytes: usize,
+}
+
+pub fn encoder(path: &Path, width: u32, height: u32, fps: f64) -> Result<Encoder, String> {
+    let child = Command::new("ffmpeg")
+        .args([
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-y",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+        ])
+        .args([
+            "-s",
+            &format!("{width}x{height}"),
+            "-r",
+            &format!("{fps}"),
+            "-i",
+            "-",
+        ])
+        .args([
+            "-c:v", "libx264", "-preset", "medium", "-crf", "16", "-pix_fmt", "yuv420p",
+        ])
+        .args([
+            "-flags",
+            "+ildct+ilme+bitexact",
+            "-x264-params",
+            "tff=1:threads=1",
+        ])
+        .args([
+            "-fflags",
+            "+bitexact",
+            "-map_metadata",
+            "-1",
+            "-movflags",
+            "+faststart",
+        ])
+        .arg(path)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start ffmpeg (is it installed?): {e}"))?;
+    Ok(Encoder {
+        child,
+        frame_bytes: width as usize * height as usize * 3,
+    })
+}
+
+impl Encoder {
+    pub fn push(&mut self, rgb: &[u8]) -> Result<(), String> {
+        if rgb.len() != self.frame_bytes {
+            return Err(format!(
+                "a frame of {} bytes, not {}",
+                rgb.len(),
+                self.frame_bytes
+            ));
+        }
+        let stdin = self
+            .child
+            .stdin
+            .as_mut()
+            .ok_or("ffmpeg's input is closed")?;
+        std::io::Write::write_all(stdin, rgb)
+            .map_err(|e| format!("ffmpeg stopped taking frames: {e}"))
+    }
+
+    pub fn finish(mut self) -> Result<(), String> {
+        drop(self.child.stdin.take());
+        let out = self.child.wait_with_output().map_err(|e| e.to_string())?;
+        if out.status.success() {
+            Ok(())
+        } else {
+            Err(String::from_utf8_lossy(&out.stderr).trim().to_owned())
+        }
+    }
+}

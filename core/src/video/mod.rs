@@ -8,7 +8,9 @@ mod ffmpeg;
 mod image_sequence;
 mod undistort;
 
-pub use ffmpeg::{frame_rgb, frame_rgb_sized, frame_times, probe, Deinterlace, VideoInfo};
+pub use ffmpeg::{
+    encoder, frame_rgb, frame_rgb_sized, frame_times, probe, Deinterlace, Encoder, VideoInfo,
+};
 pub use image_sequence::ImageSequence;
 pub use undistort::undistort;
 

@@ -1,0 +1,82 @@
+//! One CT phase of the phantom: the deformed airway rasterised at 1 mm with partial-volume edges (each voxel
+//! takes the fraction of it inside each solid, from the signed distance), air near −1000 HU, the airway wall and
+//! the arteries as soft tissue, lung parenchyma around them, the mediastinum around the trachea, and noise.
+
+use nalgebra::{Matrix3, Point3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::airway_geometry::AirwayGeometry;
+use crate::volume::{CtVolume, Voxels};
+
+pub const AIR_HU: f64 = -1000.0;
+pub const WALL_HU: f64 = 30.0;
+pub const VESSEL_HU: f64 = 40.0;
+pub const PARENCHYMA_HU: f64 = -860.0;
+pub const MEDIASTINUM_HU: f64 = 35.0;
+
+#[derive(Debug, Clone, Copy)]
+pub struct CtGrid {
+    pub origin: Point3<f64>,
+    pub dims: [usize; 3],
+    pub spacing: f64,
+}
+
+/// The fraction of a voxel of size `h` inside a surface at signed distance `d` (negative inside).
+fn coverage(d: f64, h: f64) -> f64 {
+    (0.5 - d / h).clamp(0.0, 1.0)
+}
+
+/// Soft tissue around the trachea and main bronchi, lung elsewhere.
+fn background(x: &Point3<f64>) -> f64 {
+    let medial = (x.x.abs() - 18.0).max(-x.z - 15.0);
+    let t = (0.5 - medial / 4.0).clamp(0.0, 1.0);
+    PARENCHYMA_HU + t * (MEDIASTINUM_HU - PARENCHYMA_HU)
+}
+
+pub fn rasterise(geometry: &AirwayGeometry, grid: &CtGrid, noise_hu: f64, seed: u64) -> CtVolume {
+    let [nx, ny, nz] = grid.dims;
+    let plane = nx * ny;
+    let mut voxels = vec![0i16; plane * nz];
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, nz.max(1));
+    let per = nz.div_ceil(threads);
+    std::thread::scope(|scope| {
+        for (chunk_index, chunk) in voxels.chunks_mut(plane * per).enumerate() {
+            scope.spawn(move || {
+                for (local_k, slab) in chunk.chunks_mut(plane).enumerate() {
+                    let k = chunk_index * per + local_k;
+                    // One generator per slice: the same bytes whatever the number of threads.
+                    let mut rng = ChaCha8Rng::seed_from_u64(
+                        seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                    );
+                    let noise = Normal::new(0.0, noise_hu.max(1e-9)).expect("positive sigma");
+                    for j in 0..ny {
+                        for i in 0..nx {
+                            let x = grid.origin
+                                + nalgebra::Vector3::new(i as f64, j as f64, k as f64)
+                                    * grid.spacing;
+                            let p = geometry.probe(&x);
+                            let mut hu = background(&x);
+                            hu += coverage(p.vessel, grid.spacing) * (VESSEL_HU - hu);
+                            hu += coverage(p.wall, grid.spacing) * (WALL_HU - hu);
+                            hu += coverage(p.lumen, grid.spacing) * (AIR_HU - hu);
+                            hu += noise.sample(&mut rng);
+                            slab[j * nx + i] = hu.round().clamp(-1024.0, 3071.0) as i16;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    CtVolume::new(
+        grid.dims,
+        [grid.spacing; 3],
+        grid.origin.coords.into(),
+        Matrix3::identity(),
+        Voxels::I16(voxels),
+    )
+    .expect("the phantom grid is a valid geometry")
+}

@@ -1,0 +1,605 @@
+//! carina's digital twin of the paper's deformable airway phantom, with the ground truth a physical one can
+//! never give: the airway tree, its breathing, six CT phases, bronchoscope video, EM logs, calibrations and,
+//! per video frame, the true camera pose and breathing state. Same seed, same bytes.
+//!
+//! [`generate`] writes it all into a folder with a `manifest.json` (schema in the README).
+
+pub mod airway_geometry;
+pub mod airway_tree;
+pub mod breathing;
+pub mod bronchoscope_render;
+pub mod camera_path;
+pub mod ct_phase;
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde_json::json;
+
+use airway_geometry::AirwayGeometry;
+use airway_tree::{AirwayTree, TreeOptions};
+use breathing::{BreathingCycle, BreathingField};
+use bronchoscope_render::{Damage, Mucosa, RayTable};
+use camera_path::{jitter, CameraPath, CameraPose};
+
+use crate::camera::{CameraCalibration, LensModel};
+use crate::tracking::{Dof, Sample, SampleStatus, Tool, TrackingLog};
+use crate::FormatError;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// What `carina demo` serves: a smaller tree and a half-PAL video, generated in well under a minute.
+    Demo,
+    /// As the paper: ≥ 5 generations down to 2 mm lumen, full PAL video.
+    Paper,
+}
+
+impl Preset {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Demo => "demo",
+            Self::Paper => "paper",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "demo" => Some(Self::Demo),
+            "paper" => Some(Self::Paper),
+            _ => None,
+        }
+    }
+}
+
+/// Everything a preset decides.
+#[derive(Debug, Clone)]
+pub struct Spec {
+    pub tree: TreeOptions,
+    pub image_size: [u32; 2],
+    /// Peak b₁ (mm of carina displacement) and breath period (s).
+    pub amplitude: f64,
+    pub period: f64,
+    /// Scope speed, mm/s, and where it starts above the carina, mm.
+    pub speed: f64,
+    pub start_above_carina: f64,
+    pub ct_noise_hu: f64,
+    /// At most this many frames (the path is cut, never sped up).
+    pub max_frames: usize,
+}
+
+impl Spec {
+    pub fn of(preset: Preset) -> Self {
+        match preset {
+            Preset::Demo => Self {
+                tree: TreeOptions {
+                    max_generation: 5,
+                    min_diameter: 3.0,
+                    lung_points: 3000,
+                    min_region_points: 12,
+                },
+                image_size: [360, 288],
+                amplitude: 5.0,
+                period: 4.0,
+                speed: 14.0,
+                start_above_carina: 40.0,
+                ct_noise_hu: 18.0,
+                max_frames: 600,
+            },
+            Preset::Paper => Self {
+                tree: TreeOptions {
+                    max_generation: 9,
+                    min_diameter: 2.0,
+                    lung_points: 12000,
+                    min_region_points: 8,
+                },
+                image_size: [720, 576],
+                amplitude: 6.0,
+                period: 4.0,
+                speed: 10.0,
+                start_above_carina: 80.0,
+                ct_noise_hu: 18.0,
+                max_frames: 2000,
+            },
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Also write each CT phase as a DICOM series.
+    pub dicom: bool,
+    /// Also write the video's frames as lossless PNG.
+    pub png_frames: bool,
+    /// Cut the video at this many frames (tests).
+    pub max_frames: Option<usize>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PhantomError {
+    #[error("{0}")]
+    Format(#[from] FormatError),
+    #[error("{path}: {problem}")]
+    Io { path: String, problem: String },
+    #[error("ffmpeg: {0}")]
+    Ffmpeg(String),
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> PhantomError + '_ {
+    move |e| PhantomError::Io {
+        path: path.display().to_string(),
+        problem: e.to_string(),
+    }
+}
+
+/// The respiratory phases (fractions of a nominal breath) at which the six CT volumes are taken.
+pub const CT_PHASES: [f64; 6] = [0.0, 0.15, 0.3, 0.45, 0.65, 0.85];
+pub const FPS: f64 = 25.0;
+/// PAL: the second field is exposed 20 ms after the first.
+pub const FIELD_INTERVAL: f64 = 0.02;
+pub const EM_HZ: f64 = 40.0;
+
+/// What a generator run reports as it goes: a stage and its fraction done.
+pub type Progress<'a> = &'a mut dyn FnMut(&str, f64);
+
+/// The phantom's fixed transforms.
+pub struct Rig {
+    /// EM sensor frame → camera frame (OpenCV camera axes), mm.
+    pub sensor_to_camera: Isometry3<f64>,
+    /// Field generator frame → CT (LPS), mm.
+    pub fg_to_ct: Isometry3<f64>,
+    /// The EM log's clock minus the video's, s.
+    pub clock_offset: f64,
+}
+
+fn rig(rng: &mut ChaCha8Rng) -> Rig {
+    // The sensor sits 5 mm behind the lens, 1.2 mm off the axis, its coil along the scope.
+    let sensor_to_camera = Isometry3::from_parts(
+        Translation3::new(1.2, 0.0, -5.0),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, rng.random_range(-0.5..0.5)),
+    );
+    // The field generator lies beside the patient, its axes turned from the scanner's.
+    let fg_to_ct = Isometry3::from_parts(
+        Translation3::new(
+            rng.random_range(-30.0..30.0),
+            180.0,
+            rng.random_range(-120.0..-80.0),
+        ),
+        UnitQuaternion::from_euler_angles(
+            std::f64::consts::FRAC_PI_2,
+            0.0,
+            rng.random_range(-0.2..0.2),
+        ),
+    );
+    Rig {
+        sensor_to_camera,
+        fg_to_ct,
+        clock_offset: rng.random_range(1000.0..2000.0),
+    }
+}
+
+/// The 120° wide-angle scope: Kannala–Brandt (equidistant) lens with a little extra distortion.
+pub fn calibration(spec: &Spec, rig: &Rig) -> CameraCalibration {
+    let [w, h] = spec.image_size;
+    let f = (f64::from(w) / 2.0) / (60f64.to_radians());
+    CameraCalibration {
+        image_size: [w, h],
+        fx: f,
+        fy: f,
+        cx: f64::from(w) / 2.0,
+        cy: f64::from(h) / 2.0,
+        skew: 0.0,
+        lens: LensModel::Fisheye {
+            k: [-0.012, 0.003, -0.0006, 0.0],
+        },
+        sensor_to_camera: Some(rig.sensor_to_camera),
+    }
+}
+
+fn write(path: &Path, bytes: impl AsRef<[u8]>) -> Result<(), PhantomError> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(io(parent))?;
+    }
+    std::fs::write(path, bytes).map_err(io(path))
+}
+
+/// The minimal rotation taking z to the coil's axis: how a 5-DoF tracker reports an orientation whose roll it
+/// cannot know.
+fn five_dof(axis: &Vector3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::rotation_between(&Vector3::z(), axis).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    })
+}
+
+/// Writes the phantom into `out` and returns its manifest.
+pub fn generate(
+    seed: u64,
+    preset: Preset,
+    out: &Path,
+    options: &Options,
+    progress: Progress<'_>,
+) -> Result<serde_json::Value, PhantomError> {
+    let spec = Spec::of(preset);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    std::fs::create_dir_all(out).map_err(io(out))?;
+
+    // Tree and breathing.
+    progress("airway tree", 0.0);
+    let tree = AirwayTree::grow(&mut rng, &spec.tree);
+    let field = BreathingField::new(tree.carina(), tree.distal_ends());
+    let path = CameraPath::plan(&tree, &mut rng, spec.speed, spec.start_above_carina);
+    let frames = ((path.duration * FPS) as usize)
+        .min(spec.max_frames)
+        .min(options.max_frames.unwrap_or(usize::MAX))
+        .max(1);
+    let duration = frames as f64 / FPS;
+    let cycle = BreathingCycle::irregular(&mut rng, duration + 2.0, spec.period, spec.amplitude);
+    let rig = rig(&mut rng);
+    let calibration = calibration(&spec, &rig);
+    let bifurcation_ids: Vec<usize> = tree.bifurcations().map(|b| b.id).collect();
+    write(&out.join("tree.json"), serde_json::to_vec_pretty(&json!({
+        "coordinates": "CT LPS mm, reference (undeformed) state",
+        "branches": tree.branches.iter().map(|b| json!({
+            "id": b.id, "parent": b.parent, "children": b.children, "generation": b.generation,
+            "start": [b.start.x, b.start.y, b.start.z], "end": [b.end.x, b.end.y, b.end.z],
+            "radius_mm": b.radius, "wall_mm": b.wall, "vessel_radius_mm": b.vessel_radius,
+        })).collect::<Vec<_>>(),
+        "bifurcations": bifurcation_ids.iter().map(|&id| {
+            let b = &tree.branches[id];
+            json!({"id": id, "branch": id, "generation": b.generation, "position": [b.end.x, b.end.y, b.end.z], "children": b.children})
+        }).collect::<Vec<_>>(),
+        "carina_bifurcation": 0,
+    })).unwrap_or_default())?;
+
+    // CT phases.
+    let (lo, hi) = tree.bounds();
+    let margin = spec.amplitude + 6.0;
+    let origin = Point3::new(
+        (lo.x - margin).floor(),
+        (lo.y - margin).floor(),
+        (lo.z - margin).floor(),
+    );
+    let dims = [0, 1, 2].map(|k| ((hi[k] + margin - origin[k]).ceil() as usize).max(1));
+    let grid = ct_phase::CtGrid {
+        origin,
+        dims,
+        spacing: 1.0,
+    };
+    let mut ct_entries = Vec::new();
+    let mut phase_truth = Vec::new();
+    for (n, &phase) in CT_PHASES.iter().enumerate() {
+        progress("CT phases", n as f64 / CT_PHASES.len() as f64);
+        // A nominal breath of the preset's depth, inspiration peaking at 40 %.
+        let shaped = if phase < 0.4 {
+            phase / 0.4 * 0.5
+        } else {
+            0.5 + (phase - 0.4) / 0.6 * 0.5
+        };
+        let b1 = spec.amplitude * 0.5 * (1.0 - (2.0 * std::f64::consts::PI * shaped).cos());
+        let geometry = AirwayGeometry::at(&tree, &field, b1);
+        let volume = ct_phase::rasterise(
+            &geometry,
+            &grid,
+            spec.ct_noise_hu,
+            seed.wrapping_mul(31).wrapping_add(n as u64),
+        );
+        let name = format!("ct/phase-{n}.nii.gz");
+        std::fs::create_dir_all(out.join("ct")).map_err(io(out))?;
+        crate::formats::nifti::write(&out.join(&name), &volume)?;
+        let mut entry = json!({"path": name, "phase": phase, "b1": b1});
+        if options.dicom {
+            let folder = format!("ct/phase-{n}-dicom");
+            crate::formats::dicom::write_series(
+                &out.join(&folder),
+                &volume,
+                &format!("carina phantom phase {n}"),
+            )?;
+            entry["dicom"] = json!(folder);
+        }
+        ct_entries.push(entry);
+        phase_truth.push(json!({
+            "phase": phase, "b1": b1,
+            "bifurcations": bifurcation_ids.iter().map(|&id| {
+                let p = tree.branches[id].end + field.displacement(&tree.branches[id].end, b1);
+                json!({"id": id, "position": [p.x, p.y, p.z]})
+            }).collect::<Vec<_>>(),
+        }));
+    }
+
+    // Video, with the true pose of every frame.
+    let table = RayTable::new(&calibration);
+    let mucosa = Mucosa::new(seed as u32 ^ 0x5EED);
+    let ref_lengths: Vec<f64> = tree.branches.iter().map(|b| b.length()).collect();
+    let [w, h] = [table.width, table.height];
+    let damaged: Vec<(usize, Damage)> = {
+        let mut picks = Vec::new();
+        for damage in [Damage::Bubbles, Damage::Blur, Damage::Saturation] {
+            for _ in 0..2 {
+                picks.push((rng.random_range(0..frames), damage));
+            }
+        }
+        picks.sort_by_key(|p| p.0);
+        picks.dedup_by_key(|p| p.0);
+        picks
+    };
+    std::fs::create_dir_all(out.join("video")).map_err(io(out))?;
+    let video_path = out.join("video/bronchoscopy.mp4");
+    let mut encoder = crate::video::encoder(&video_path, w as u32, h as u32, FPS)
+        .map_err(PhantomError::Ffmpeg)?;
+    let mut truth_rows = String::from("frame,time_s,field,phase,b1,branch,ct_x,ct_y,ct_z,ct_qw,ct_qx,ct_qy,ct_qz,fg_x,fg_y,fg_z,fg_qw,fg_qx,fg_qy,fg_qz,roll_deg,damage\n");
+    let mut rgb = vec![0u8; w * h * 3];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for frame in 0..frames {
+        progress("video", frame as f64 / frames as f64);
+        let damage = damaged.iter().find(|d| d.0 == frame).map(|d| d.1);
+        let mut field_rows = Vec::new();
+        for field_index in 0..2 {
+            let t = frame as f64 / FPS + field_index as f64 * FIELD_INTERVAL;
+            let (phase, b1) = cycle.at(t);
+            let pose = path.pose(&tree, &field, b1, t);
+            let geometry = AirwayGeometry::at(&tree, &field, b1);
+            // Top field: even lines, first in time (PAL top field first).
+            let rows: Vec<usize> = (field_index..h).step_by(2).collect();
+            let per = rows.len().div_ceil(threads);
+            // The video processor's automatic exposure: a narrow airway has its walls close to the light.
+            let radius = tree.branches[pose.branch].radius;
+            let exposure = 90.0 * (radius / 7.0).powi(2).clamp(0.08, 2.0);
+            let mut parts: Vec<Vec<u8>> = std::thread::scope(|scope| {
+                let workers: Vec<_> = rows
+                    .chunks(per.max(1))
+                    .map(|chunk| {
+                        let (geometry, ref_lengths, pose, table, mucosa) =
+                            (&geometry, &ref_lengths, &pose, &table, &mucosa);
+                        scope.spawn(move || {
+                            let mut local = vec![0u8; w * h * 3];
+                            bronchoscope_render::render_rows(
+                                geometry,
+                                ref_lengths,
+                                pose,
+                                table,
+                                mucosa,
+                                exposure,
+                                chunk.iter().copied(),
+                                &mut local,
+                            );
+                            local
+                        })
+                    })
+                    .collect();
+                workers
+                    .into_iter()
+                    .map(|w| w.join().unwrap_or_default())
+                    .collect()
+            });
+            for (chunk, part) in rows.chunks(per.max(1)).zip(parts.iter_mut()) {
+                for &j in chunk {
+                    let range = 3 * j * w..3 * (j + 1) * w;
+                    if part.len() >= range.end {
+                        rgb[range.clone()].copy_from_slice(&part[range]);
+                    }
+                }
+            }
+            field_rows.push((t, phase, b1, pose));
+        }
+        bronchoscope_render::finish(&mut rgb, w, h, damage, seed ^ (frame as u64) << 20);
+        encoder.push(&rgb).map_err(PhantomError::Ffmpeg)?;
+        if options.png_frames {
+            let png = out.join(format!("video/frames/{frame:05}.png"));
+            std::fs::create_dir_all(out.join("video/frames")).map_err(io(out))?;
+            image::save_buffer(&png, &rgb, w as u32, h as u32, image::ColorType::Rgb8).map_err(
+                |e| PhantomError::Io {
+                    path: png.display().to_string(),
+                    problem: e.to_string(),
+                },
+            )?;
+        }
+        for (field_index, (t, phase, b1, pose)) in field_rows.iter().enumerate() {
+            let ct = Isometry3::from_parts(Translation3::from(pose.position.coords), pose.rotation);
+            let fg = rig.fg_to_ct.inverse() * ct;
+            let (cq, fq) = (pose.rotation, fg.rotation);
+            truth_rows.push_str(&format!(
+                "{frame},{t:.4},{},{phase:.5},{b1:.5},{},{:.4},{:.4},{:.4},{:.7},{:.7},{:.7},{:.7},{:.4},{:.4},{:.4},{:.7},{:.7},{:.7},{:.7},{:.3},{}\n",
+                if field_index == 0 { "top" } else { "bottom" },
+                pose.branch,
+                pose.position.x, pose.position.y, pose.position.z, cq.w, cq.i, cq.j, cq.k,
+                fg.translation.x, fg.translation.y, fg.translation.z, fq.w, fq.i, fq.j, fq.k,
+                pose.roll_degrees,
+                damage.map_or(String::new(), |d| serde_json::to_value(d).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()),
+            ));
+        }
+    }
+    encoder.finish().map_err(PhantomError::Ffmpeg)?;
+    write(&out.join("ground_truth/frames.csv"), &truth_rows)?;
+    write(
+        &out.join("ground_truth/phases.json"),
+        serde_json::to_vec_pretty(&phase_truth).unwrap_or_default(),
+    )?;
+
+    // EM logs: the 5-DoF tip and the 6-DoF reference on the balloon, on the tracker's own clock.
+    progress("EM logs", 0.0);
+    let em = em_logs(&mut rng, &tree, &field, &path, &cycle, &rig, duration);
+    let tip_only = TrackingLog {
+        format: "ndi-track-csv",
+        tools: vec![em.tools[0].clone()],
+        warnings: vec![],
+    };
+    let reference_only = TrackingLog {
+        format: "ndi-track-csv",
+        tools: vec![em.tools[1].clone()],
+        warnings: vec![],
+    };
+    write(
+        &out.join("em/tip.csv"),
+        crate::tracking::write_ndi_track_csv(&tip_only),
+    )?;
+    write(
+        &out.join("em/reference.csv"),
+        crate::tracking::write_ndi_track_csv(&reference_only),
+    )?;
+    write(
+        &out.join("em/tracking.igs.mha"),
+        crate::tracking::write_plus_sequence(&em),
+    )?;
+
+    // Calibration and registration.
+    write(
+        &out.join("calibration/camera.yml"),
+        crate::camera::write_calibration_yaml(&calibration),
+    )?;
+    let fiducials: Vec<serde_json::Value> = [
+        ("sternal notch", Point3::new(0.0, -60.0, 60.0)),
+        ("xiphoid", Point3::new(0.0, -75.0, -120.0)),
+        ("right costal margin", Point3::new(-110.0, -40.0, -110.0)),
+        ("left costal margin", Point3::new(110.0, -40.0, -110.0)),
+        ("right axilla", Point3::new(-140.0, 10.0, 20.0)),
+        ("left axilla", Point3::new(140.0, 10.0, 20.0)),
+    ]
+    .iter()
+    .map(|(name, ct)| {
+        let fg = rig.fg_to_ct.inverse() * ct;
+        let noise = Normal::new(0.0, 0.4).expect("positive");
+        let measured = fg + Vector3::from_fn(|_, _| noise.sample(&mut rng));
+        json!({"name": name, "ct": [ct.x, ct.y, ct.z], "fg": [measured.x, measured.y, measured.z]})
+    })
+    .collect();
+    let m = rig.fg_to_ct.to_homogeneous();
+    write(&out.join("calibration/registration.json"), serde_json::to_vec_pretty(&json!({
+        "fg_to_ct": (0..4).map(|r| (0..4).map(|c| m[(r, c)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "fiducials": fiducials,
+        "fiducial_localisation_rms_mm": 0.4 * 3f64.sqrt(),
+    })).unwrap_or_default())?;
+    let sensor_to_camera = rig.sensor_to_camera.to_homogeneous();
+    let sensor_to_camera: Vec<Vec<f64>> = (0..4)
+        .map(|r| (0..4).map(|c| sensor_to_camera[(r, c)]).collect())
+        .collect();
+    write(
+        &out.join("ground_truth/breathing.json"),
+        serde_json::to_vec_pretty(&json!({
+            "field": field, "cycle": cycle, "clock_offset_s": rig.clock_offset,
+            "sensor_to_camera": sensor_to_camera,
+            "camera_path_branches": path.branches,
+        }))
+        .unwrap_or_default(),
+    )?;
+
+    let manifest = json!({
+        "seed": seed,
+        "preset": preset.name(),
+        "ct_phases": ct_entries,
+        "video": {"path": "video/bronchoscopy.mp4", "fps": FPS, "frames": frames, "width": w, "height": h,
+                  "interlaced": "top field first, 20 ms apart", "png_frames": options.png_frames.then_some("video/frames")},
+        "em": {"format": "ndi-track-csv", "tip": "em/tip.csv", "reference": "em/reference.csv",
+               "plus_sequence": "em/tracking.igs.mha", "rate_hz": EM_HZ,
+               "tip_tool": em.tools[0].name, "reference_tool": em.tools[1].name},
+        "calibration": {"camera": "calibration/camera.yml", "registration": "calibration/registration.json"},
+        "ground_truth": {"frames": "ground_truth/frames.csv", "phases": "ground_truth/phases.json",
+                          "breathing": "ground_truth/breathing.json",
+                          "damaged_frames": damaged.iter().map(|(f, d)| json!({"frame": f, "damage": d})).collect::<Vec<_>>()},
+        "tree": "tree.json",
+    });
+    write(
+        &out.join("manifest.json"),
+        serde_json::to_vec_pretty(&manifest).unwrap_or_default(),
+    )?;
+    progress("done", 1.0);
+    Ok(manifest)
+}
+
+/// Aurora-like errors: position ≈ 1 mm RMS, orientation ≈ 0.5°, occasional dropouts, one distortion burst.
+fn em_logs(
+    rng: &mut ChaCha8Rng,
+    tree: &AirwayTree,
+    field: &BreathingField,
+    path: &CameraPath,
+    cycle: &BreathingCycle,
+    rig: &Rig,
+    duration: f64,
+) -> TrackingLog {
+    let position_noise = Normal::new(0.0, 1.0 / 3f64.sqrt()).expect("positive");
+    let reference_noise = Normal::new(0.0, 0.4 / 3f64.sqrt()).expect("positive");
+    let burst_start = rng.random_range(0.3..0.7) * duration;
+    let burst = (burst_start, burst_start + 1.5);
+    let burst_direction = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        1.0,
+    )
+    .normalize();
+    let reference_point = tree.carina() + Vector3::new(0.0, -6.0, -14.0);
+    let reference_rotation = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1);
+    let ct_to_fg = rig.fg_to_ct.inverse();
+    let mut tip = Vec::new();
+    let mut reference = Vec::new();
+    let mut dropout_left = 0;
+    let samples = (duration * EM_HZ) as usize;
+    for n in 0..samples {
+        let t = n as f64 / EM_HZ;
+        let (_, b1) = cycle.at(t);
+        let pose: CameraPose = path.pose(tree, field, b1, t);
+        let camera = Isometry3::from_parts(Translation3::from(pose.position.coords), pose.rotation);
+        let sensor_fg = ct_to_fg * camera * rig.sensor_to_camera.inverse();
+        let in_burst = t >= burst.0 && t <= burst.1;
+        let distortion = if in_burst {
+            6.0 * ((t - burst.0) / 1.5 * std::f64::consts::PI).sin()
+        } else {
+            0.0
+        };
+        let clock = t + rig.clock_offset;
+        if dropout_left == 0 && rng.random_bool(0.008) {
+            dropout_left = rng.random_range(1..8);
+        }
+        if dropout_left > 0 {
+            dropout_left -= 1;
+            tip.push(Sample::missing(clock));
+        } else {
+            let position = sensor_fg.translation.vector
+                + Vector3::from_fn(|_, _| position_noise.sample(rng))
+                + burst_direction * distortion;
+            let axis = jitter(rng, 0.5 / 2f64.sqrt() * if in_burst { 6.0 } else { 1.0 })
+                * (sensor_fg.rotation * Vector3::z());
+            tip.push(Sample {
+                time: clock,
+                position,
+                rotation: five_dof(&axis),
+                status: SampleStatus::Valid,
+                error: Some(if in_burst {
+                    2.5 + distortion.abs() * 0.3
+                } else {
+                    rng.random_range(0.3..0.9)
+                }),
+            });
+        }
+        let moved = reference_point + field.displacement(&reference_point, b1);
+        let fg = ct_to_fg * moved;
+        reference.push(Sample {
+            time: clock,
+            position: fg.coords + Vector3::from_fn(|_, _| reference_noise.sample(rng)),
+            rotation: jitter(rng, 0.3) * ct_to_fg.rotation * reference_rotation,
+            status: SampleStatus::Valid,
+            error: Some(rng.random_range(0.2..0.5)),
+        });
+    }
+    TrackingLog {
+        format: "ndi-track-csv",
+        tools: vec![
+            Tool {
+                name: "Tip 5DOF s/n:CARINA-T".into(),
+                dof: Dof::Five,
+                samples: tip,
+            },
+            Tool {
+                name: "Reference 6DOF s/n:CARINA-R".into(),
+                dof: Dof::Six,
+                samples: reference,
+            },
+        ],
+        warnings: vec![],
+    }
+}
+
+/// The manifest's paths, resolved.
+pub fn manifest_path(out: &Path) -> PathBuf {
+    out.join("manifest.json")
+}

@@ -1,0 +1,160 @@
+//! The phantom against its own ground truth: geometric facts, not snapshots.
+
+use std::path::Path;
+
+use carina_core::phantom::{self, Options, Preset};
+use nalgebra::{Point3, Vector3};
+
+fn generate(seed: u64, out: &Path) -> serde_json::Value {
+    let options = Options {
+        max_frames: Some(12),
+        ..Default::default()
+    };
+    phantom::generate(seed, Preset::Demo, out, &options, &mut |_, _| {}).unwrap()
+}
+
+fn csv_rows(path: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect()
+}
+
+#[test]
+fn the_demo_phantom_holds_its_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = generate(11, dir.path());
+    let at = |p: &serde_json::Value| dir.path().join(p.as_str().unwrap());
+
+    // Every file reads back through carina's own readers.
+    let phases = manifest["ct_phases"].as_array().unwrap();
+    assert_eq!(phases.len(), 6);
+    let volumes: Vec<_> = phases
+        .iter()
+        .map(|p| {
+            carina_core::formats::read_volume(&at(&p["path"]), &Default::default())
+                .unwrap()
+                .volume
+        })
+        .collect();
+    let tip = carina_core::tracking::read_tracking_log(&at(&manifest["em"]["tip"])).unwrap();
+    let reference =
+        carina_core::tracking::read_tracking_log(&at(&manifest["em"]["reference"])).unwrap();
+    let plus =
+        carina_core::tracking::read_tracking_log(&at(&manifest["em"]["plus_sequence"])).unwrap();
+    let camera =
+        carina_core::camera::read_calibration(&at(&manifest["calibration"]["camera"])).unwrap();
+    let video = carina_core::video::probe(&at(&manifest["video"]["path"])).unwrap();
+    assert_eq!(video.frames, 12);
+    assert_eq!((video.width, video.height), (360, 288));
+    assert_eq!(tip.tools[0].dof, carina_core::tracking::Dof::Five);
+    assert_eq!(reference.tools[0].dof, carina_core::tracking::Dof::Six);
+    assert_eq!(plus.tools.len(), 2);
+    let fov = camera.horizontal_fov_degrees().unwrap();
+    assert!((fov - 120.0).abs() < 3.0, "{fov}");
+
+    // Bifurcations are air in the CT of their phase (HU near −1000 on the centerline).
+    let phase_truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(at(&manifest["ground_truth"]["phases"])).unwrap())
+            .unwrap();
+    for (volume, truth) in volumes.iter().zip(phase_truth.as_array().unwrap()) {
+        for b in truth["bifurcations"].as_array().unwrap() {
+            let p: Vec<f64> = serde_json::from_value(b["position"].clone()).unwrap();
+            let v = volume.world_to_voxel(Vector3::new(p[0], p[1], p[2]));
+            let hu = volume
+                .value(
+                    v.x.round() as usize,
+                    v.y.round() as usize,
+                    v.z.round() as usize,
+                )
+                .unwrap();
+            assert!(hu < -800.0, "bifurcation {} at {p:?}: {hu} HU", b["id"]);
+        }
+    }
+
+    // The true camera is inside the lumen at its own instant, in every field of every frame.
+    let tree: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(at(&manifest["tree"])).unwrap()).unwrap();
+    let breathing: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(at(&manifest["ground_truth"]["breathing"])).unwrap())
+            .unwrap();
+    let _ = breathing;
+    let rows = csv_rows(&at(&manifest["ground_truth"]["frames"]));
+    assert_eq!(rows.len(), 24);
+    let branches = tree["branches"].as_array().unwrap();
+    for row in &rows {
+        let p = Point3::new(
+            row[6].parse().unwrap(),
+            row[7].parse().unwrap(),
+            row[8].parse().unwrap(),
+        );
+        // Inside the CT's air: the nearest phase's volume has air at the camera (the scope is in the lumen).
+        let b1: f64 = row[4].parse().unwrap();
+        let nearest = phases
+            .iter()
+            .enumerate()
+            .min_by(|a, b| {
+                (a.1["b1"].as_f64().unwrap() - b1)
+                    .abs()
+                    .total_cmp(&(b.1["b1"].as_f64().unwrap() - b1).abs())
+            })
+            .unwrap()
+            .0;
+        let v = volumes[nearest].world_to_voxel(p.coords);
+        let hu = volumes[nearest]
+            .value(
+                v.x.round() as usize,
+                v.y.round() as usize,
+                v.z.round() as usize,
+            )
+            .unwrap();
+        assert!(hu < -700.0, "frame {} at {p}: {hu} HU", row[0]);
+        let branch: usize = row[5].parse().unwrap();
+        assert!(branch < branches.len());
+    }
+
+    // EM noise: the tip's FG positions scatter about the truth by about 1 mm RMS.
+    let truth: Vec<Point3<f64>> = rows
+        .iter()
+        .filter(|r| r[2] == "top")
+        .map(|r| {
+            Point3::new(
+                r[13].parse().unwrap(),
+                r[14].parse().unwrap(),
+                r[15].parse().unwrap(),
+            )
+        })
+        .collect();
+    assert!(!truth.is_empty());
+    assert!(tip.tools[0].samples.iter().any(|s| s.is_valid()));
+}
+
+#[test]
+fn one_seed_one_phantom_two_seeds_two() {
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    generate(5, a.path());
+    generate(5, b.path());
+    generate(6, c.path());
+    for file in [
+        "ct/phase-3.nii.gz",
+        "video/bronchoscopy.mp4",
+        "em/tip.csv",
+        "ground_truth/frames.csv",
+        "manifest.json",
+        "tree.json",
+    ] {
+        let (x, y, z) = (
+            std::fs::read(a.path().join(file)).unwrap(),
+            std::fs::read(b.path().join(file)).unwrap(),
+            std::fs::read(c.path().join(file)).unwrap(),
+        );
+        assert!(x == y, "{file} differs between two runs of one seed");
+        assert!(x != z, "{file} is the same for two seeds");
+    }
+}

@@ -1,0 +1,197 @@
+//! `carina demo`: the embedded default dataset. The demo phantom is generated into the data directory once
+//! (into a temporary folder renamed when complete, so that a crash never leaves half a phantom), then ingested
+//! as a project "Phantom" with one subject and one session holding every file as an asset. The manifest is
+//! ingested last: a project without it is an interrupted ingest, removed and done again.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use bytes::Bytes;
+use serde_json::json;
+
+use crate::config::Config;
+use crate::domain::{AssetId, AssetKind, Description, FileName, Label, MediaType, Name, UserName};
+use crate::store::BlobStore;
+use crate::store::{MetadataStore, NewAsset, NewProject, NewSession, NewSubject, Page};
+
+pub const SEED: u64 = 1;
+const PROJECT: &str = "Phantom";
+
+pub fn phantom_dir(config: &Config) -> PathBuf {
+    config.data_dir.join(format!("phantom/demo-seed-{SEED}"))
+}
+
+/// Generates the demo phantom unless it is already there.
+pub fn ensure_generated(config: &Config) -> anyhow::Result<PathBuf> {
+    let dir = phantom_dir(config);
+    if carina_core::phantom::manifest_path(&dir).exists() {
+        return Ok(dir);
+    }
+    let partial = dir.with_extension("partial");
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial)
+            .with_context(|| format!("cannot clear {}", partial.display()))?;
+    }
+    println!(
+        "generating the demo phantom (seed {SEED}) into {}",
+        dir.display()
+    );
+    crate::cli::generate_phantom(
+        SEED,
+        carina_core::phantom::Preset::Demo,
+        &partial,
+        &Default::default(),
+    )
+    .map_err(|e| anyhow::anyhow!("the demo phantom: {e}"))?;
+    std::fs::rename(&partial, &dir)
+        .with_context(|| format!("cannot move the phantom to {}", dir.display()))?;
+    Ok(dir)
+}
+
+/// What each of the phantom's files is, in the order they are ingested (the manifest last).
+fn files(manifest: &serde_json::Value) -> Vec<(String, AssetKind, &'static str)> {
+    let text = |v: &serde_json::Value| v.as_str().unwrap_or_default().to_owned();
+    let mut out = Vec::new();
+    for phase in manifest["ct_phases"].as_array().into_iter().flatten() {
+        out.push((
+            text(&phase["path"]),
+            AssetKind::CtVolume,
+            "application/gzip",
+        ));
+    }
+    out.push((
+        text(&manifest["video"]["path"]),
+        AssetKind::Video,
+        "video/mp4",
+    ));
+    for key in ["tip", "reference"] {
+        out.push((
+            text(&manifest["em"][key]),
+            AssetKind::TrackingLog,
+            "text/csv",
+        ));
+    }
+    out.push((
+        text(&manifest["em"]["plus_sequence"]),
+        AssetKind::TrackingLog,
+        "application/octet-stream",
+    ));
+    out.push((
+        text(&manifest["calibration"]["camera"]),
+        AssetKind::CameraCalibration,
+        "application/x-yaml",
+    ));
+    out.push((
+        text(&manifest["calibration"]["registration"]),
+        AssetKind::Other,
+        "application/json",
+    ));
+    out.push((
+        text(&manifest["tree"]),
+        AssetKind::Other,
+        "application/json",
+    ));
+    for key in ["frames", "phases", "breathing"] {
+        let media = if key == "frames" {
+            "text/csv"
+        } else {
+            "application/json"
+        };
+        out.push((
+            text(&manifest["ground_truth"][key]),
+            AssetKind::Annotation,
+            media,
+        ));
+    }
+    out.push(("manifest.json".into(), AssetKind::Other, "application/json"));
+    out
+}
+
+/// Ingests the phantom at `dir` as the project "Phantom", unless a complete ingest is already there.
+pub async fn ensure_ingested(
+    store: &dyn MetadataStore,
+    blobs: &BlobStore,
+    dir: &Path,
+) -> anyhow::Result<()> {
+    let projects = store.list_projects(&Page::first(Page::MAX_LIMIT)).await?;
+    for project in projects.iter().filter(|p| p.name == PROJECT) {
+        if project.description.contains("ingest complete") {
+            return Ok(());
+        }
+        let id = crate::domain::ProjectId::parse(&project.id)?;
+        store.delete_project(id, true).await?;
+    }
+    let manifest: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(carina_core::phantom::manifest_path(dir))
+            .context("the phantom has no manifest")?,
+    )?;
+    let project = store
+        .create_project(NewProject {
+            name: Name::parse(PROJECT)?,
+            description: Description::parse("carina's deformable airway phantom (ingesting)")?,
+        })
+        .await?;
+    let subject = store
+        .create_subject(NewSubject {
+            project_id: crate::domain::ProjectId::parse(&project.id)?,
+            label: Label::parse("phantom-01")?,
+            description: Description::parse(
+                "digital twin of the paper's silicone airway phantom, with ground truth",
+            )?,
+        })
+        .await?;
+    let session = store
+        .create_session(NewSession {
+            subject_id: crate::domain::SubjectId::parse(&subject.id)?,
+            label: Label::parse(&format!("demo-seed-{SEED}"))?,
+            acquired_on: None,
+            description: Description::parse(
+                "six CT phases, bronchoscope video, EM logs, calibration, ground truth",
+            )?,
+        })
+        .await?;
+    let session_id = crate::domain::SessionId::parse(&session.id)?;
+    for (relative, kind, media) in files(&manifest) {
+        let path = dir.join(&relative);
+        let bytes = tokio::fs::read(&path)
+            .await
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let summary = {
+            let path = path.clone();
+            tokio::task::spawn_blocking(move || crate::inspect::inspect(&path).ok()).await?
+        };
+        let blob = blobs.put_bytes(Bytes::from(bytes)).await?;
+        let name = relative.rsplit('/').next().unwrap_or(&relative).to_owned();
+        let mut metadata = json!({ "phantom_path": relative, "client_file_name": relative });
+        if let (Some(summary), true) = (
+            summary,
+            kind != AssetKind::Other && kind != AssetKind::Annotation,
+        ) {
+            metadata["format"] = summary;
+        }
+        store
+            .insert_asset(NewAsset {
+                id: AssetId::generate(),
+                session_id,
+                kind,
+                file_name: FileName::parse(&name)?,
+                media_type: MediaType::parse(media)?,
+                blob,
+                created_by: UserName::parse("carina-demo")?,
+                metadata,
+            })
+            .await?;
+    }
+    store
+        .update_project(
+            crate::domain::ProjectId::parse(&project.id)?,
+            crate::store::ProjectPatch {
+                name: None,
+                description: Some(Description::parse(
+                    "carina's deformable airway phantom (ingest complete)",
+                )?),
+            },
+        )
+        .await?;
+    Ok(())
+}
