@@ -114,21 +114,31 @@ impl Walk<'_> {
             }
             let (vr, length, header) = if explicit {
                 let vr = [self.bytes[self.at + 4], self.bytes[self.at + 5]];
-                let long = matches!(
+                // The VRs with a 2-byte length; anything else, an unknown VR included, is read (as the
+                // parser reads it) with a 4-byte one.
+                let long = !matches!(
                     &vr,
-                    b"OB"
-                        | b"OD"
-                        | b"OF"
-                        | b"OL"
-                        | b"OV"
-                        | b"OW"
-                        | b"SQ"
-                        | b"SV"
-                        | b"UC"
-                        | b"UN"
-                        | b"UR"
-                        | b"UT"
-                        | b"UV"
+                    b"AE"
+                        | b"AS"
+                        | b"AT"
+                        | b"CS"
+                        | b"DA"
+                        | b"DS"
+                        | b"DT"
+                        | b"FL"
+                        | b"FD"
+                        | b"IS"
+                        | b"LO"
+                        | b"LT"
+                        | b"PN"
+                        | b"SH"
+                        | b"SL"
+                        | b"SS"
+                        | b"ST"
+                        | b"TM"
+                        | b"UI"
+                        | b"UL"
+                        | b"US"
                 );
                 if long {
                     let Some(length) = self.u32(self.at + 8, big_endian) else {

@@ -51,7 +51,7 @@ impl MetaHeader {
     pub fn is_sequence(&self) -> bool {
         self.fields
             .iter()
-            .any(|(k, _)| k.len() > 9 && k[..9].eq_ignore_ascii_case("Seq_Frame"))
+            .any(|(k, _)| k.len() > 9 && k.as_bytes()[..9].eq_ignore_ascii_case(b"Seq_Frame"))
     }
 
     pub fn flag(&self, key: &str) -> bool {

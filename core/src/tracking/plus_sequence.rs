@@ -123,7 +123,7 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
     for (key, value) in &header.fields {
         let Some(rest) = key
             .get(9..)
-            .filter(|_| key[..9].eq_ignore_ascii_case("Seq_Frame"))
+            .filter(|_| key.as_bytes()[..9].eq_ignore_ascii_case(b"Seq_Frame"))
         else {
             continue;
         };
