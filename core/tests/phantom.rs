@@ -7,7 +7,7 @@ use nalgebra::{Point3, Vector3};
 
 fn generate(seed: u64, out: &Path) -> serde_json::Value {
     let options = Options {
-        max_frames: Some(12),
+        max_frames: Some(40),
         ..Default::default()
     };
     phantom::generate(seed, Preset::Demo, out, &options, &mut |_, _| {}).unwrap()
@@ -47,7 +47,7 @@ fn the_demo_phantom_holds_its_ground_truth() {
     let camera =
         carina_core::camera::read_calibration(&at(&manifest["calibration"]["camera"])).unwrap();
     let video = carina_core::video::probe(&at(&manifest["video"]["path"])).unwrap();
-    assert_eq!(video.frames, 12);
+    assert_eq!(video.frames, 40);
     assert_eq!((video.width, video.height), (360, 288));
     assert_eq!(tip.tools[0].dof, carina_core::tracking::Dof::Five);
     assert_eq!(reference.tools[0].dof, carina_core::tracking::Dof::Six);
@@ -80,9 +80,8 @@ fn the_demo_phantom_holds_its_ground_truth() {
     let breathing: serde_json::Value =
         serde_json::from_slice(&std::fs::read(at(&manifest["ground_truth"]["breathing"])).unwrap())
             .unwrap();
-    let _ = breathing;
     let rows = csv_rows(&at(&manifest["ground_truth"]["frames"]));
-    assert_eq!(rows.len(), 24);
+    assert_eq!(rows.len(), 80);
     let branches = tree["branches"].as_array().unwrap();
     for row in &rows {
         let p = Point3::new(
@@ -115,20 +114,60 @@ fn the_demo_phantom_holds_its_ground_truth() {
         assert!(branch < branches.len());
     }
 
-    // EM noise: the tip's FG positions scatter about the truth by about 1 mm RMS.
-    let truth: Vec<Point3<f64>> = rows
+    // EM noise: the tip's positions scatter about the true sensor (the true camera pose through the
+    // sensor-to-camera transform, in the field generator's frame) by the configured 1 mm RMS, its axis by 0.5°.
+    let sensor_to_camera = camera.sensor_to_camera.unwrap();
+    let truth: Vec<(f64, nalgebra::Isometry3<f64>)> = rows
         .iter()
-        .filter(|r| r[2] == "top")
         .map(|r| {
-            Point3::new(
-                r[13].parse().unwrap(),
-                r[14].parse().unwrap(),
-                r[15].parse().unwrap(),
-            )
+            let f = |k: usize| r[k].parse::<f64>().unwrap();
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                f(16),
+                f(17),
+                f(18),
+                f(19),
+            ));
+            let camera = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(f(13), f(14), f(15)),
+                q,
+            );
+            (f(1), camera * sensor_to_camera)
         })
         .collect();
-    assert!(!truth.is_empty());
-    assert!(tip.tools[0].samples.iter().any(|s| s.is_valid()));
+    let offset = breathing["clock_offset_s"].as_f64().unwrap();
+    let burst: Vec<f64> =
+        serde_json::from_value(manifest["ground_truth"]["em_distortion_burst_s"].clone()).unwrap();
+    let (mut position_sq, mut angle_sq, mut n) = (0.0, 0.0, 0usize);
+    for s in tip.tools[0].samples.iter().filter(|s| s.is_valid()) {
+        let t = s.time - offset;
+        if t >= burst[0] - 0.1 && t <= burst[1] + 0.1 {
+            continue;
+        }
+        let Some(k) = truth.windows(2).position(|w| w[0].0 <= t && t <= w[1].0) else {
+            continue;
+        };
+        let (t0, a) = truth[k];
+        let (t1, b) = truth[k + 1];
+        let f = (t - t0) / (t1 - t0);
+        let true_position = a.translation.vector.lerp(&b.translation.vector, f);
+        let true_axis = a.rotation.slerp(&b.rotation, f) * Vector3::z();
+        position_sq += (s.position - true_position).norm_squared();
+        angle_sq += s.axis().angle(&true_axis).to_degrees().powi(2);
+        n += 1;
+    }
+    assert!(n >= 10, "{n} samples compared");
+    let (position_rms, angle_rms) = (
+        (position_sq / n as f64).sqrt(),
+        (angle_sq / n as f64).sqrt(),
+    );
+    assert!(
+        (0.65..1.35).contains(&position_rms),
+        "position RMS {position_rms} mm over {n}"
+    );
+    assert!(
+        (0.3..0.75).contains(&angle_rms),
+        "axis RMS {angle_rms}° over {n}"
+    );
 }
 
 #[test]

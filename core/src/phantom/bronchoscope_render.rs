@@ -1,4 +1,5 @@
-//! The phantom's bronchoscope images, rendered on the CPU by sphere tracing the deformed airway: a textured
+//! The phantom's bronchoscope images, rendered on the CPU by casting each pixel's ray through the deformed airway
+//! (exact ray–capsule intervals, merged to find where the ray leaves the lumen): a textured
 //! mucosa (procedural Perlin texture, vessels, red splashes) under a point light at the camera with 1/r²
 //! falloff, Lambertian plus Blinn–Phong specular reflection, vignetting, the calibrated wide-angle lens (each
 //! pixel's ray comes from the calibration's own undistortion, so the image carries its distortion exactly),
@@ -110,13 +111,22 @@ pub fn render_rows(
 ) {
     let rotation = pose.rotation.to_rotation_matrix();
     let origin = pose.position;
+    let candidates = visible_capsules(geometry, &origin);
     for j in rows {
         for i in 0..table.width {
             let n = j * table.width + i;
             let colour = table.rays[n]
                 .map(|ray| {
                     let dir = rotation * ray;
-                    shade(geometry, ref_lengths, &origin, &dir, mucosa, exposure) * table.falloff[n]
+                    shade(
+                        geometry,
+                        &candidates,
+                        ref_lengths,
+                        &origin,
+                        &dir,
+                        mucosa,
+                        exposure,
+                    ) * table.falloff[n]
                 })
                 .unwrap_or_else(Vector3::zeros);
             for c in 0..3 {
@@ -127,51 +137,128 @@ pub fn render_rows(
     }
 }
 
+/// The interval of the ray `o + t d` (unit d) inside the capsule of segment `a`–`b` and radius `r`: a capsule is
+/// convex, so it is the hull of the intervals inside its flat-capped cylinder and its two end spheres.
+fn capsule_interval(
+    o: &Point3<f64>,
+    d: &Vector3<f64>,
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    r: f64,
+) -> Option<(f64, f64)> {
+    let sphere = |centre: &Point3<f64>| {
+        let oc = o - centre;
+        let half_b = oc.dot(d);
+        let disc = half_b * half_b - (oc.norm_squared() - r * r);
+        (disc >= 0.0).then(|| (-half_b - disc.sqrt(), -half_b + disc.sqrt()))
+    };
+    let ba = b - a;
+    let oc = o - a;
+    let baba = ba.norm_squared();
+    let bard = ba.dot(d);
+    let baoc = ba.dot(&oc);
+    let k2 = baba - bard * bard;
+    let k1 = baba * oc.dot(d) - baoc * bard;
+    let k0 = baba * oc.norm_squared() - baoc * baoc - r * r * baba;
+    let infinite = if k2.abs() < 1e-12 {
+        (k0 <= 0.0).then_some((f64::NEG_INFINITY, f64::INFINITY))
+    } else {
+        let disc = k1 * k1 - k2 * k0;
+        (disc >= 0.0).then(|| ((-k1 - disc.sqrt()) / k2, (-k1 + disc.sqrt()) / k2))
+    };
+    let slab = if bard.abs() < 1e-12 {
+        (0.0..=baba)
+            .contains(&baoc)
+            .then_some((f64::NEG_INFINITY, f64::INFINITY))
+    } else {
+        let (t0, t1) = (-baoc / bard, (baba - baoc) / bard);
+        Some((t0.min(t1), t0.max(t1)))
+    };
+    let cylinder = match (infinite, slab) {
+        (Some(c), Some(s)) if c.0.max(s.0) <= c.1.min(s.1) => Some((c.0.max(s.0), c.1.min(s.1))),
+        _ => None,
+    };
+    [cylinder, sphere(a), sphere(b)]
+        .into_iter()
+        .flatten()
+        .reduce(|x, y| (x.0.min(y.0), x.1.max(y.1)))
+}
+
+/// Where the ray from inside the airway first leaves the union of the lumen capsules, and through which one.
+fn exit(
+    geometry: &AirwayGeometry,
+    candidates: &[usize],
+    o: &Point3<f64>,
+    d: &Vector3<f64>,
+) -> Option<(f64, usize)> {
+    let mut intervals: Vec<(f64, f64, usize)> = candidates
+        .iter()
+        .filter_map(|&n| {
+            let c = &geometry.capsules[n];
+            capsule_interval(o, d, &c.a, &c.b, c.radius)
+                .filter(|(_, t1)| *t1 > 0.0)
+                .map(|(t0, t1)| (t0, t1, n))
+        })
+        .collect();
+    intervals.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut reach: Option<(f64, usize)> = None;
+    for (t0, t1, n) in intervals {
+        let current = reach.map_or(0.0, |r| r.0);
+        if t0 > current + 1e-9 {
+            break;
+        }
+        if t1 > current {
+            reach = Some((t1, n));
+        }
+    }
+    reach
+}
+
+/// The capsules a frame can see: those within reach of the camera.
+pub fn visible_capsules(geometry: &AirwayGeometry, camera: &Point3<f64>) -> Vec<usize> {
+    (0..geometry.capsules.len())
+        .filter(|&n| {
+            let c = &geometry.capsules[n];
+            segment_distance(camera, &c.a, &c.b).0 < 160.0 + c.radius
+        })
+        .collect()
+}
+
+#[allow(clippy::too_many_arguments)]
 fn shade(
     geometry: &AirwayGeometry,
+    candidates: &[usize],
     ref_lengths: &[f64],
     origin: &Point3<f64>,
     dir: &Vector3<f64>,
     mucosa: &Mucosa,
     exposure: f64,
 ) -> Vector3<f64> {
-    let mut t = 0.0;
-    for _ in 0..160 {
-        let p = origin + dir * t;
-        let probe = geometry.probe(&p);
-        if probe.lumen > -0.02 && probe.branch != usize::MAX {
-            let c = &geometry.capsules[probe.branch];
-            let axis_point = c.a + (c.b - c.a) * probe.along;
-            let outward = (p - axis_point).normalize();
-            let normal = -outward;
-            let to_light = -dir;
-            let r = t.max(1.0);
-            let lambert = normal.dot(&to_light).max(0.0);
-            let specular = 0.35 * lambert.powi(40);
-            // Texture coordinates fixed to the tissue: along the reference branch, around it, per branch.
-            let (_, along) = segment_distance(&p, &c.a, &c.b);
-            let length = ref_lengths[probe.branch];
-            let side = super::airway_geometry::perpendicular(&(c.b - c.a).normalize());
-            let other = (c.b - c.a).normalize().cross(&side);
-            let angle = outward.dot(&other).atan2(outward.dot(&side));
-            let tex = [
-                along * length + 37.0 * probe.branch as f64,
-                angle.cos() * c.radius * 2.0,
-                angle.sin() * c.radius * 2.0,
-            ];
-            let albedo = mucosa.albedo(tex);
-            let radiance = (albedo * lambert + Vector3::repeat(specular)) * (exposure / (r * r));
-            return radiance;
-        }
-        if probe.lumen > 0.0 {
-            return Vector3::zeros();
-        }
-        t += (-probe.lumen).max(0.05);
-        if t > 250.0 {
-            break;
-        }
-    }
-    Vector3::zeros()
+    let Some((t, branch)) = exit(geometry, candidates, origin, dir) else {
+        return Vector3::zeros();
+    };
+    let p = origin + dir * t;
+    let c = &geometry.capsules[branch];
+    let (_, along) = segment_distance(&p, &c.a, &c.b);
+    let axis_point = c.a + (c.b - c.a) * along;
+    let outward = (p - axis_point).normalize();
+    let normal = -outward;
+    let to_light = -dir;
+    let r = t.max(1.0);
+    let lambert = normal.dot(&to_light).max(0.0);
+    let specular = 0.35 * lambert.powi(40);
+    // Texture coordinates fixed to the tissue: along the reference branch, around it, per branch.
+    let length = ref_lengths[c.branch];
+    let axis = (c.b - c.a).normalize();
+    let side = super::airway_geometry::perpendicular(&axis);
+    let other = axis.cross(&side);
+    let angle = outward.dot(&other).atan2(outward.dot(&side));
+    let tex = [
+        along * length + 37.0 * c.branch as f64,
+        angle.cos() * c.radius * 2.0,
+        angle.sin() * c.radius * 2.0,
+    ];
+    (mucosa.albedo(tex) * lambert + Vector3::repeat(specular)) * (exposure / (r * r))
 }
 
 /// Sensor noise, and the damage of a spoilt frame, applied to a finished frame.
@@ -240,5 +327,26 @@ pub fn finish(rgb: &mut [u8], width: usize, height: usize, damage: Option<Damage
         *v = (f64::from(*v) + noise.sample(&mut rng))
             .round()
             .clamp(0.0, 255.0) as u8;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_ray_leaves_a_capsule_where_geometry_says() {
+        let (a, b) = (Point3::new(0.0, 0.0, 0.0), Point3::new(0.0, 0.0, 20.0));
+        let o = Point3::new(0.0, 0.0, 5.0);
+        // Along the axis: out through the far cap at z = 20 + r.
+        let (t0, t1) = capsule_interval(&o, &Vector3::z(), &a, &b, 3.0).unwrap();
+        assert!((t1 - 18.0).abs() < 1e-9 && (t0 + 8.0).abs() < 1e-9);
+        // Across: out through the wall at r.
+        let (_, t1) = capsule_interval(&o, &Vector3::x(), &a, &b, 3.0).unwrap();
+        assert!((t1 - 3.0).abs() < 1e-9);
+        // Missing it entirely.
+        assert!(
+            capsule_interval(&Point3::new(10.0, 0.0, 5.0), &Vector3::y(), &a, &b, 3.0).is_none()
+        );
     }
 }

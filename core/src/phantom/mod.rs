@@ -419,7 +419,7 @@ pub fn generate(
 
     // EM logs: the 5-DoF tip and the 6-DoF reference on the balloon, on the tracker's own clock.
     progress("EM logs", 0.0);
-    let em = em_logs(&mut rng, &tree, &field, &path, &cycle, &rig, duration);
+    let (em, burst) = em_logs(&mut rng, &tree, &field, &path, &cycle, &rig, duration);
     let tip_only = TrackingLog {
         format: "ndi-track-csv",
         tools: vec![em.tools[0].clone()],
@@ -496,6 +496,8 @@ pub fn generate(
         "calibration": {"camera": "calibration/camera.yml", "registration": "calibration/registration.json"},
         "ground_truth": {"frames": "ground_truth/frames.csv", "phases": "ground_truth/phases.json",
                           "breathing": "ground_truth/breathing.json",
+                          "em_position_rms_mm": 1.0, "em_axis_rms_deg": 0.5,
+                          "em_distortion_burst_s": [burst.0, burst.1],
                           "damaged_frames": damaged.iter().map(|(f, d)| json!({"frame": f, "damage": d})).collect::<Vec<_>>()},
         "tree": "tree.json",
     });
@@ -516,7 +518,7 @@ fn em_logs(
     cycle: &BreathingCycle,
     rig: &Rig,
     duration: f64,
-) -> TrackingLog {
+) -> (TrackingLog, (f64, f64)) {
     let position_noise = Normal::new(0.0, 1.0 / 3f64.sqrt()).expect("positive");
     let reference_noise = Normal::new(0.0, 0.4 / 3f64.sqrt()).expect("positive");
     let burst_start = rng.random_range(0.3..0.7) * duration;
@@ -539,7 +541,8 @@ fn em_logs(
         let (_, b1) = cycle.at(t);
         let pose: CameraPose = path.pose(tree, field, b1, t);
         let camera = Isometry3::from_parts(Translation3::from(pose.position.coords), pose.rotation);
-        let sensor_fg = ct_to_fg * camera * rig.sensor_to_camera.inverse();
+        // sensor_to_camera maps sensor coordinates into the camera's: it is the sensor's pose in the camera frame.
+        let sensor_fg = ct_to_fg * camera * rig.sensor_to_camera;
         let in_burst = t >= burst.0 && t <= burst.1;
         let distortion = if in_burst {
             6.0 * ((t - burst.0) / 1.5 * std::f64::consts::PI).sin()
@@ -581,7 +584,7 @@ fn em_logs(
             error: Some(rng.random_range(0.2..0.5)),
         });
     }
-    TrackingLog {
+    let log = TrackingLog {
         format: "ndi-track-csv",
         tools: vec![
             Tool {
@@ -596,7 +599,8 @@ fn em_logs(
             },
         ],
         warnings: vec![],
-    }
+    };
+    (log, burst)
 }
 
 /// The manifest's paths, resolved.
