@@ -122,3 +122,20 @@ fn non_dicom_input_is_refused_by_name() {
     let err = dicom::read_series(dir.path(), &ReadLimits::default()).unwrap_err();
     assert!(err.problem.contains("no DICOM files"), "{err}");
 }
+
+/// `fixtures/ct_small_jpeg_lossless.dcm` is the pydicom CT sample transcoded by GDCM 3 (python-gdcm from PyPI,
+/// `ImageChangeTransferSyntax` to JPEG Lossless, Non-Hierarchical, First-Order Prediction, 1.2.840.10008.1.2.4.70):
+/// decoding it must give exactly the uncompressed original's HU.
+#[test]
+fn jpeg_lossless_decodes_to_the_uncompressed_values() {
+    let fixture = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/ct_small_jpeg_lossless.dcm");
+    let original = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data/ct/single/pydicom_CT_small.dcm");
+    let limits = carina_core::error::ReadLimits::default();
+    let compressed = carina_core::formats::dicom::read_series(&fixture, &limits).unwrap();
+    let plain = carina_core::formats::dicom::read_series(&original, &limits).unwrap();
+    assert_eq!(compressed.volume.dims(), [128, 128, 1]);
+    assert_eq!(compressed.volume.voxels(), plain.volume.voxels());
+    assert!(compressed.volume.geometry_difference(&plain.volume) < 1e-9);
+}
