@@ -538,7 +538,8 @@ pub fn write_version(
     let out = std::fs::File::create(path)
         .map_err(|e| FormatError::new(&file, format!("cannot be written: {e}")))?;
     let result = if gz {
-        let mut encoder = flate2::write::GzEncoder::new(out, flate2::Compression::default());
+        // Level 1: CT noise does not compress much harder at higher levels, and level 6 takes several times as long.
+        let mut encoder = flate2::write::GzEncoder::new(out, flate2::Compression::fast());
         encoder
             .write_all(&bytes)
             .and_then(|_| encoder.finish().map(|_| ()))

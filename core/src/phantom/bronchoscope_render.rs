@@ -111,27 +111,69 @@ pub fn render_rows(
 ) {
     let rotation = pose.rotation.to_rotation_matrix();
     let origin = pose.position;
-    let candidates = visible_capsules(geometry, &origin);
-    for j in rows {
+    let visible = visible_capsules(geometry, &origin);
+    // Tiles of 8 rows × 16 columns: each keeps only the capsules whose bounding sphere its cone of rays meets,
+    // so that a ray tests a handful of capsules rather than the whole tree.
+    let rows: Vec<usize> = rows.collect();
+    for band in rows.chunks(8) {
+        for column in (0..table.width).step_by(16) {
+            let columns = column..(column + 16).min(table.width);
+            let tile: Vec<(usize, Vector3<f64>)> = band
+                .iter()
+                .flat_map(|&j| columns.clone().map(move |i| j * table.width + i))
+                .filter_map(|n| table.rays[n].map(|ray| (n, rotation * ray)))
+                .collect();
+            let sum: Vector3<f64> = tile.iter().map(|(_, d)| d).sum();
+            let Some(axis) = sum.try_normalize(1e-12) else {
+                for &(n, _) in &tile {
+                    rgb[3 * n..3 * n + 3].fill(0);
+                }
+                continue;
+            };
+            let cone = tile
+                .iter()
+                .map(|(_, d)| d.dot(&axis).clamp(-1.0, 1.0).acos())
+                .fold(0.0, f64::max);
+            let candidates: Vec<usize> = visible
+                .iter()
+                .copied()
+                .filter(|&n| {
+                    let c = &geometry.capsules[n];
+                    let centre = nalgebra::center(&c.a, &c.b);
+                    let bound = (c.b - c.a).norm() / 2.0 + c.radius;
+                    let to_centre = centre - origin;
+                    let distance = to_centre.norm();
+                    if distance <= bound {
+                        return true;
+                    }
+                    let angle = (to_centre / distance).dot(&axis).clamp(-1.0, 1.0).acos();
+                    angle - (bound / distance).asin() <= cone
+                })
+                .collect();
+            for &(n, dir) in &tile {
+                let colour = shade(
+                    geometry,
+                    &candidates,
+                    ref_lengths,
+                    &origin,
+                    &dir,
+                    mucosa,
+                    exposure,
+                ) * table.falloff[n];
+                for c in 0..3 {
+                    // Display gamma.
+                    rgb[3 * n + c] =
+                        (255.0 * colour[c].clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as u8;
+                }
+            }
+        }
+    }
+    // Pixels outside the lens's image circle (no ray) stay black.
+    for &j in &rows {
         for i in 0..table.width {
             let n = j * table.width + i;
-            let colour = table.rays[n]
-                .map(|ray| {
-                    let dir = rotation * ray;
-                    shade(
-                        geometry,
-                        &candidates,
-                        ref_lengths,
-                        &origin,
-                        &dir,
-                        mucosa,
-                        exposure,
-                    ) * table.falloff[n]
-                })
-                .unwrap_or_else(Vector3::zeros);
-            for c in 0..3 {
-                // Display gamma.
-                rgb[3 * n + c] = (255.0 * colour[c].clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as u8;
+            if table.rays[n].is_none() {
+                rgb[3 * n..3 * n + 3].fill(0);
             }
         }
     }
@@ -195,6 +237,14 @@ fn exit(
         .iter()
         .filter_map(|&n| {
             let c = &geometry.capsules[n];
+            // A bounding sphere first: most capsules are nowhere near a given ray.
+            let centre = nalgebra::center(&c.a, &c.b);
+            let bound = (c.b - c.a).norm() / 2.0 + c.radius;
+            let to_centre = centre - o;
+            let along = to_centre.dot(d);
+            if along < -bound || to_centre.norm_squared() - along * along > bound * bound {
+                return None;
+            }
             capsule_interval(o, d, &c.a, &c.b, c.radius)
                 .filter(|(_, t1)| *t1 > 0.0)
                 .map(|(t0, t1)| (t0, t1, n))
