@@ -607,3 +607,40 @@ fn em_logs(
 pub fn manifest_path(out: &Path) -> PathBuf {
     out.join("manifest.json")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The phantom's own field, over the whole CT grid of both presets, at a depth beyond the deepest breath:
+    /// x ↦ x + b₁ m(x) has det ∇ > 0 everywhere (no folding) and does not move the fixed distal ends.
+    #[test]
+    fn the_phantoms_breathing_never_folds_and_holds_the_ends() {
+        for preset in [Preset::Demo, Preset::Paper] {
+            let spec = Spec::of(preset);
+            let tree = AirwayTree::grow(&mut ChaCha8Rng::seed_from_u64(1), &spec.tree);
+            let field = BreathingField::new(tree.carina(), tree.distal_ends());
+            let b1 = spec.amplitude * 1.25;
+            let (lo, hi) = tree.bounds();
+            let mut worst = f64::MAX;
+            let step = 4.0;
+            let mut x = lo.x;
+            while x <= hi.x {
+                let mut y = lo.y;
+                while y <= hi.y {
+                    let mut z = lo.z;
+                    while z <= hi.z {
+                        worst = worst.min(field.jacobian(&Point3::new(x, y, z), b1).determinant());
+                        z += step;
+                    }
+                    y += step;
+                }
+                x += step;
+            }
+            assert!(worst > 0.2, "{}: smallest det ∇ {worst}", preset.name());
+            for end in tree.distal_ends() {
+                assert!(field.displacement(&end, b1).norm() < 1e-9);
+            }
+        }
+    }
+}
