@@ -210,6 +210,8 @@ pub(crate) fn check(bytes: &[u8], limits: &ReadLimits) -> Result<(), String> {
         },
     };
     let mut transfer_syntax = String::new();
+    // Where (0002,0000) says the group ends: the parser may trust it over the elements themselves.
+    let mut group_end: Option<usize> = None;
     while walk.u16(walk.at, false) == Some(0x0002) {
         let element = walk.u16(walk.at + 2, false).unwrap_or(0);
         let before = walk.at;
@@ -218,7 +220,31 @@ pub(crate) fn check(bytes: &[u8], limits: &ReadLimits) -> Result<(), String> {
             return Ok(());
         };
         let vr = bytes.get(walk.at + 4..walk.at + 6).unwrap_or_default();
-        let (length, header) = if matches!(vr, b"OB" | b"UN" | b"UT" | b"SQ" | b"OW") {
+        let short = matches!(
+            vr,
+            b"AE"
+                | b"AS"
+                | b"AT"
+                | b"CS"
+                | b"DA"
+                | b"DS"
+                | b"DT"
+                | b"FL"
+                | b"FD"
+                | b"IS"
+                | b"LO"
+                | b"LT"
+                | b"PN"
+                | b"SH"
+                | b"SL"
+                | b"SS"
+                | b"ST"
+                | b"TM"
+                | b"UI"
+                | b"UL"
+                | b"US"
+        );
+        let (length, header) = if !short {
             match walk.u32(walk.at + 8, false) {
                 Some(l) => (l, 12),
                 None => return Ok(()),
@@ -228,6 +254,12 @@ pub(crate) fn check(bytes: &[u8], limits: &ReadLimits) -> Result<(), String> {
         };
         walk.at += header;
         walk.claim((0x0002, element), length, bytes.len())?;
+        if element == 0x0000 && length == 4 {
+            group_end = walk
+                .u32(walk.at, false)
+                .map(|n| walk.at + 4 + n as usize)
+                .filter(|&end| end <= bytes.len());
+        }
         if element == 0x0010 {
             transfer_syntax = String::from_utf8_lossy(&bytes[walk.at..walk.at + length as usize])
                 .trim_end_matches(['\0', ' '])
@@ -274,7 +306,12 @@ pub(crate) fn check(bytes: &[u8], limits: &ReadLimits) -> Result<(), String> {
         // Explicit VR little endian, and every compressed syntax (whose data sets are encoded so).
         _ => {}
     }
-    walk.level(bytes.len(), Level::Bounded, 0)
+    walk.level(bytes.len(), Level::Bounded, 0)?;
+    if let Some(start) = group_end.filter(|&end| end != data_set) {
+        walk.at = start;
+        walk.level(bytes.len(), Level::Bounded, 0)?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
