@@ -22,6 +22,35 @@ struct Encoding {
     big_endian: bool,
 }
 
+/// Whether an explicit-VR element of this VR has a 2-byte length. Anything else, an unknown VR included, is read
+/// (as the parser reads it) with a 4-byte one.
+fn has_short_length(vr: &[u8]) -> bool {
+    matches!(
+        vr,
+        b"AE"
+            | b"AS"
+            | b"AT"
+            | b"CS"
+            | b"DA"
+            | b"DS"
+            | b"DT"
+            | b"FL"
+            | b"FD"
+            | b"IS"
+            | b"LO"
+            | b"LT"
+            | b"PN"
+            | b"SH"
+            | b"SL"
+            | b"SS"
+            | b"ST"
+            | b"TM"
+            | b"UI"
+            | b"UL"
+            | b"US"
+    )
+}
+
 struct Walk<'a> {
     bytes: &'a [u8],
     at: usize,
@@ -114,32 +143,7 @@ impl Walk<'_> {
             }
             let (vr, length, header) = if explicit {
                 let vr = [self.bytes[self.at + 4], self.bytes[self.at + 5]];
-                // The VRs with a 2-byte length; anything else, an unknown VR included, is read (as the
-                // parser reads it) with a 4-byte one.
-                let long = !matches!(
-                    &vr,
-                    b"AE"
-                        | b"AS"
-                        | b"AT"
-                        | b"CS"
-                        | b"DA"
-                        | b"DS"
-                        | b"DT"
-                        | b"FL"
-                        | b"FD"
-                        | b"IS"
-                        | b"LO"
-                        | b"LT"
-                        | b"PN"
-                        | b"SH"
-                        | b"SL"
-                        | b"SS"
-                        | b"ST"
-                        | b"TM"
-                        | b"UI"
-                        | b"UL"
-                        | b"US"
-                );
+                let long = !has_short_length(&vr);
                 if long {
                     let Some(length) = self.u32(self.at + 8, big_endian) else {
                         return Ok(());
@@ -220,30 +224,7 @@ pub(crate) fn check(bytes: &[u8], limits: &ReadLimits) -> Result<(), String> {
             return Ok(());
         };
         let vr = bytes.get(walk.at + 4..walk.at + 6).unwrap_or_default();
-        let short = matches!(
-            vr,
-            b"AE"
-                | b"AS"
-                | b"AT"
-                | b"CS"
-                | b"DA"
-                | b"DS"
-                | b"DT"
-                | b"FL"
-                | b"FD"
-                | b"IS"
-                | b"LO"
-                | b"LT"
-                | b"PN"
-                | b"SH"
-                | b"SL"
-                | b"SS"
-                | b"ST"
-                | b"TM"
-                | b"UI"
-                | b"UL"
-                | b"US"
-        );
+        let short = has_short_length(vr);
         let (length, header) = if !short {
             match walk.u32(walk.at + 8, false) {
                 Some(l) => (l, 12),
