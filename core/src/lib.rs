@@ -6,7 +6,10 @@
 pub mod camera;
 pub mod error;
 pub mod formats;
+pub mod mesh;
 pub mod phantom;
+pub mod segmentation;
+pub mod skeleton;
 pub mod tracking;
 pub mod video;
 pub mod volume;

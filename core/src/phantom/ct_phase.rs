@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::airway_geometry::AirwayGeometry;
-use crate::volume::{CtVolume, Voxels};
+use crate::volume::{CtVolume, VoxelGrid, VoxelMask, Voxels};
 
 pub const AIR_HU: f64 = -1000.0;
 pub const WALL_HU: f64 = 30.0;
@@ -79,4 +79,29 @@ pub fn rasterise(geometry: &AirwayGeometry, grid: &CtGrid, noise_hu: f64, seed: 
         Voxels::I16(voxels),
     )
     .expect("the phantom grid is a valid geometry")
+}
+
+impl CtGrid {
+    pub fn voxel_grid(&self) -> VoxelGrid {
+        VoxelGrid {
+            dims: self.dims,
+            spacing: nalgebra::Vector3::repeat(self.spacing),
+            origin: self.origin.coords,
+            direction: Matrix3::identity(),
+        }
+    }
+}
+
+/// Ground truth on the CT grid: the voxels whose centre lies in the air (those the rasteriser makes more than
+/// half air), and those more than half artery.
+pub fn true_masks(geometry: &AirwayGeometry, grid: &CtGrid) -> (VoxelMask, VoxelMask) {
+    let vg = grid.voxel_grid();
+    let mut lumen = VoxelMask::empty(vg.clone());
+    let mut vessel = VoxelMask::empty(vg);
+    for n in 0..lumen.inside.len() {
+        let p = geometry.probe(&Point3::from(lumen.grid.position(n)));
+        lumen.inside[n] = p.lumen <= 0.0;
+        vessel.inside[n] = p.vessel <= 0.0 && p.wall > 0.0;
+    }
+    (lumen, vessel)
 }

@@ -213,6 +213,44 @@ fn five_dof(axis: &Vector3<f64>) -> UnitQuaternion<f64> {
     })
 }
 
+/// The airway tree a seed grows: the first thing drawn from the seed's generator, so that tests and later
+/// stages can rebuild the phantom's anatomy without its video.
+pub fn airway_tree(seed: u64, spec: &Spec) -> AirwayTree {
+    AirwayTree::grow(&mut ChaCha8Rng::seed_from_u64(seed), &spec.tree)
+}
+
+/// The balloon's field for a tree: largest at the carina, zero at the fixed distal ends.
+pub fn breathing_field(tree: &AirwayTree) -> BreathingField {
+    BreathingField::new(tree.carina(), tree.distal_ends())
+}
+
+/// The CT grid: 1 mm voxels over the tree and the largest excursion, with a margin.
+pub fn ct_grid(tree: &AirwayTree, spec: &Spec) -> ct_phase::CtGrid {
+    let (lo, hi) = tree.bounds();
+    let margin = spec.amplitude + 6.0;
+    let origin = Point3::new(
+        (lo.x - margin).floor(),
+        (lo.y - margin).floor(),
+        (lo.z - margin).floor(),
+    );
+    let dims = [0, 1, 2].map(|k| ((hi[k] + margin - origin[k]).ceil() as usize).max(1));
+    ct_phase::CtGrid {
+        origin,
+        dims,
+        spacing: 1.0,
+    }
+}
+
+/// b₁ of the CT taken at `phase` (0–1) of a nominal breath of the preset's depth, inspiration peaking at 40 %.
+pub fn phase_b1(spec: &Spec, phase: f64) -> f64 {
+    let shaped = if phase < 0.4 {
+        phase / 0.4 * 0.5
+    } else {
+        0.5 + (phase - 0.4) / 0.6 * 0.5
+    };
+    spec.amplitude * 0.5 * (1.0 - (2.0 * std::f64::consts::PI * shaped).cos())
+}
+
 /// Writes the phantom into `out` and returns its manifest.
 pub fn generate(
     seed: u64,
@@ -228,7 +266,7 @@ pub fn generate(
     // Tree and breathing.
     progress("airway tree", 0.0);
     let tree = AirwayTree::grow(&mut rng, &spec.tree);
-    let field = BreathingField::new(tree.carina(), tree.distal_ends());
+    let field = breathing_field(&tree);
     let path = CameraPath::plan(&tree, &mut rng, spec.speed, spec.start_above_carina);
     let frames = ((path.duration * FPS) as usize)
         .min(spec.max_frames)
@@ -254,30 +292,12 @@ pub fn generate(
     })).unwrap_or_default())?;
 
     // CT phases.
-    let (lo, hi) = tree.bounds();
-    let margin = spec.amplitude + 6.0;
-    let origin = Point3::new(
-        (lo.x - margin).floor(),
-        (lo.y - margin).floor(),
-        (lo.z - margin).floor(),
-    );
-    let dims = [0, 1, 2].map(|k| ((hi[k] + margin - origin[k]).ceil() as usize).max(1));
-    let grid = ct_phase::CtGrid {
-        origin,
-        dims,
-        spacing: 1.0,
-    };
+    let grid = ct_grid(&tree, &spec);
     let mut ct_entries = Vec::new();
     let mut phase_truth = Vec::new();
     for (n, &phase) in CT_PHASES.iter().enumerate() {
         progress("CT phases", n as f64 / CT_PHASES.len() as f64);
-        // A nominal breath of the preset's depth, inspiration peaking at 40 %.
-        let shaped = if phase < 0.4 {
-            phase / 0.4 * 0.5
-        } else {
-            0.5 + (phase - 0.4) / 0.6 * 0.5
-        };
-        let b1 = spec.amplitude * 0.5 * (1.0 - (2.0 * std::f64::consts::PI * shaped).cos());
+        let b1 = phase_b1(&spec, phase);
         let geometry = AirwayGeometry::at(&tree, &field, b1);
         let volume = ct_phase::rasterise(
             &geometry,

@@ -2,5 +2,7 @@
 
 mod ct_volume;
 pub mod slice;
+mod voxel_mask;
 
 pub use ct_volume::{CtVolume, GeometryError, Voxels};
+pub use voxel_mask::{VoxelGrid, VoxelMask};

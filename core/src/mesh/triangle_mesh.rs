@@ -1,0 +1,206 @@
+//! An indexed triangle mesh and the checks that say whether it bounds a solid: every edge shared by exactly two
+//! triangles in opposite directions (watertight, consistently oriented), every vertex's triangles one fan
+//! (manifold).
+
+use std::collections::HashMap;
+
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TriangleMesh {
+    pub vertices: Vec<Point3<f64>>,
+    /// Counter-clockwise seen from outside: normals point out of the solid.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MeshTopology {
+    pub vertices: usize,
+    pub triangles: usize,
+    /// Every edge has exactly two triangles, which traverse it in opposite directions.
+    pub watertight: bool,
+    /// Watertight and every vertex's triangles form a single fan.
+    pub manifold: bool,
+    pub boundary_edges: usize,
+    /// Edges with more than two triangles, or two traversing it the same way.
+    pub bad_edges: usize,
+    pub non_manifold_vertices: usize,
+    pub components: usize,
+    pub euler_characteristic: i64,
+}
+
+impl TriangleMesh {
+    pub fn triangle(&self, t: usize) -> [Point3<f64>; 3] {
+        self.triangles[t].map(|i| self.vertices[i as usize])
+    }
+
+    /// Area-weighted (unnormalised ×2) normal of triangle `t`.
+    pub fn triangle_normal(&self, t: usize) -> Vector3<f64> {
+        let [a, b, c] = self.triangle(t);
+        (b - a).cross(&(c - a))
+    }
+
+    pub fn area(&self) -> f64 {
+        (0..self.triangles.len())
+            .map(|t| 0.5 * self.triangle_normal(t).norm())
+            .sum()
+    }
+
+    /// Enclosed volume (divergence theorem), mm³: positive when the normals point out.
+    pub fn signed_volume(&self) -> f64 {
+        (0..self.triangles.len())
+            .map(|t| {
+                let [a, b, c] = self.triangle(t);
+                a.coords.dot(&b.coords.cross(&c.coords)) / 6.0
+            })
+            .sum()
+    }
+
+    /// Per-vertex normals: the area-weighted mean of the triangles around each vertex, unit length.
+    pub fn vertex_normals(&self) -> Vec<Vector3<f64>> {
+        let mut n = vec![Vector3::zeros(); self.vertices.len()];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            let f = self.triangle_normal(t);
+            for &i in tri {
+                n[i as usize] += f;
+            }
+        }
+        n.iter()
+            .map(|v| v.try_normalize(1e-20).unwrap_or_else(Vector3::z))
+            .collect()
+    }
+
+    /// Each vertex's neighbours along edges.
+    pub fn vertex_neighbours(&self) -> Vec<Vec<u32>> {
+        let mut adj: Vec<Vec<u32>> = vec![Vec::new(); self.vertices.len()];
+        for tri in &self.triangles {
+            for e in 0..3 {
+                let (a, b) = (tri[e], tri[(e + 1) % 3]);
+                adj[a as usize].push(b);
+                adj[b as usize].push(a);
+            }
+        }
+        for list in &mut adj {
+            list.sort_unstable();
+            list.dedup();
+        }
+        adj
+    }
+
+    /// Triangles whose normal turned by more than 90° from the same triangle in `reference` (a mesh with the
+    /// same triangles, before a deformation): folded or inverted.
+    pub fn folded_against(&self, reference: &TriangleMesh) -> usize {
+        (0..self.triangles.len().min(reference.triangles.len()))
+            .filter(|&t| self.triangle_normal(t).dot(&reference.triangle_normal(t)) <= 0.0)
+            .count()
+    }
+
+    pub fn topology(&self) -> MeshTopology {
+        // Directed edge → how many triangles traverse it.
+        let mut directed: HashMap<(u32, u32), u32> =
+            HashMap::with_capacity(self.triangles.len() * 3);
+        for tri in &self.triangles {
+            for e in 0..3 {
+                *directed.entry((tri[e], tri[(e + 1) % 3])).or_default() += 1;
+            }
+        }
+        let (mut boundary, mut bad, mut edges) = (0usize, 0usize, 0usize);
+        for (&(a, b), &count) in &directed {
+            let back = directed.get(&(b, a)).copied().unwrap_or(0);
+            if a < b || back == 0 {
+                edges += 1;
+            }
+            if count > 1 {
+                bad += 1;
+            } else if back == 0 {
+                boundary += 1;
+            }
+        }
+        // A vertex is manifold when walking from triangle to triangle around it, across shared edges, visits
+        // all of its triangles: one fan.
+        let mut around: Vec<Vec<u32>> = vec![Vec::new(); self.vertices.len()];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            for &v in tri {
+                around[v as usize].push(t as u32);
+            }
+        }
+        let mut non_manifold = 0;
+        for (v, tris) in around.iter().enumerate() {
+            if tris.len() < 2 {
+                non_manifold += usize::from(tris.len() == 1);
+                continue;
+            }
+            // The edge leaving v in each triangle, and the edge arriving at it.
+            let next_of = |t: u32| {
+                let tri = self.triangles[t as usize];
+                let k = tri.iter().position(|&x| x as usize == v).unwrap_or(0);
+                (tri[(k + 1) % 3], tri[(k + 2) % 3])
+            };
+            let mut seen = 1;
+            let start = tris[0];
+            let mut current = start;
+            loop {
+                let (_, prev) = next_of(current);
+                // The triangle that leaves v towards `prev` follows this one around v.
+                let following = tris
+                    .iter()
+                    .copied()
+                    .find(|&u| u != current && next_of(u).0 == prev);
+                match following {
+                    Some(u) if u == start => break,
+                    Some(u) if seen < tris.len() => {
+                        seen += 1;
+                        current = u;
+                    }
+                    _ => break,
+                }
+            }
+            if seen != tris.len() {
+                non_manifold += 1;
+            }
+        }
+        let components = self.components();
+        let used = around.iter().filter(|t| !t.is_empty()).count();
+        let watertight = boundary == 0 && bad == 0;
+        MeshTopology {
+            vertices: self.vertices.len(),
+            triangles: self.triangles.len(),
+            watertight,
+            manifold: watertight && non_manifold == 0,
+            boundary_edges: boundary,
+            bad_edges: bad,
+            non_manifold_vertices: non_manifold,
+            components,
+            euler_characteristic: used as i64 - edges as i64 + self.triangles.len() as i64,
+        }
+    }
+
+    /// Number of pieces connected through shared vertices.
+    pub fn components(&self) -> usize {
+        let mut parent: Vec<u32> = (0..self.vertices.len() as u32).collect();
+        fn find(parent: &mut [u32], mut x: u32) -> u32 {
+            while parent[x as usize] != x {
+                parent[x as usize] = parent[parent[x as usize] as usize];
+                x = parent[x as usize];
+            }
+            x
+        }
+        for tri in &self.triangles {
+            let r0 = find(&mut parent, tri[0]);
+            for &v in &tri[1..] {
+                let r = find(&mut parent, v);
+                parent[r as usize] = r0;
+            }
+        }
+        let mut used = vec![false; self.vertices.len()];
+        for tri in &self.triangles {
+            for &v in tri {
+                used[v as usize] = true;
+            }
+        }
+        (0..self.vertices.len() as u32)
+            .filter(|&v| used[v as usize] && find(&mut parent, v) == v)
+            .count()
+    }
+}

@@ -1,0 +1,165 @@
+//! Stage 1 of the airway model: the airway lumen as a mask, from CT or from a ready-made mask.
+//!
+//! From CT: find the trachea ([`trachea_seed`]), grow from it with a rising threshold under explosion control
+//! ([`region_growing`]), take the half-height edge ([`partial_volume`]), fill enclosed cavities
+//! ([`morphology`]). A ready-made mask is reduced to its largest piece and its cavities filled, so that the later
+//! stages see one solid whatever its source.
+
+pub mod morphology;
+pub mod partial_volume;
+pub mod region_growing;
+pub mod trachea_seed;
+
+use serde::Serialize;
+
+pub use region_growing::{Growth, GrowthOptions, GrowthStep};
+pub use trachea_seed::{SeedOptions, TracheaSeed};
+
+use crate::volume::{CtVolume, VoxelGrid, VoxelMask};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SegmentationError {
+    #[error("{0}")]
+    NoTrachea(String),
+    #[error("the seed at {0:?} mm is outside the volume")]
+    SeedOutside([f64; 3]),
+    #[error("{0}")]
+    Growth(String),
+    #[error("the airway mask is empty: no voxel is labelled")]
+    EmptyMask,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SegmentationOptions {
+    pub seed: SeedOptions,
+    pub growth: GrowthOptions,
+    /// A seed given by hand (LPS mm), instead of finding the trachea.
+    pub seed_at: Option<[f64; 3]>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SegmentationReport {
+    /// `region_growing` from CT, or `ready_made_mask`.
+    pub method: &'static str,
+    pub trachea: Option<TracheaSeed>,
+    pub seed_voxel: Option<[usize; 3]>,
+    pub air_level_hu: Option<f32>,
+    pub growth: Option<Growth>,
+    pub leaks_undone: usize,
+    pub partial_volume_voxels: usize,
+    pub cavities_filled_voxels: usize,
+    pub dropped_voxels: usize,
+    pub volume_ml: f64,
+    pub voxels: usize,
+    /// What was done and why, in words.
+    pub choices: Vec<String>,
+}
+
+/// Segments the airway lumen from CT.
+pub fn segment_airway(
+    ct: &CtVolume,
+    options: &SegmentationOptions,
+) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
+    let grid = VoxelGrid::of(ct);
+    let mut choices = Vec::new();
+    let (trachea, seed, air_level) = match options.seed_at {
+        Some(p) => {
+            let v = grid.world_to_voxel(p.into());
+            let ijk = [0, 1, 2].map(|a| v[a].round());
+            if (0..3).any(|a| ijk[a] < 0.0 || ijk[a] >= grid.dims[a] as f64) {
+                return Err(SegmentationError::SeedOutside(p));
+            }
+            let ijk = ijk.map(|x| x as usize);
+            let n = grid.index(ijk);
+            let air = ct.voxels().get(n).unwrap_or(-1000.0).min(-900.0);
+            choices.push(format!(
+                "seed given at {p:?} mm (voxel {ijk:?}); air level taken as {air} HU"
+            ));
+            (None, n, air)
+        }
+        None => {
+            let t = trachea_seed::find_trachea(ct, &options.seed)
+                .map_err(SegmentationError::NoTrachea)?;
+            choices.push(format!(
+                "trachea found automatically: a round air region {:.1} mm across followed over {:.0} mm from \
+                 the head end ({} candidate tracks weighed); seed at its darkest voxel a third of the way down; \
+                 air level {} HU (median of its sections)",
+                t.diameter_mm, t.followed_mm, t.candidates, t.air_level_hu
+            ));
+            let n = grid.index(t.voxel);
+            let air = t.air_level_hu;
+            (Some(t), n, air)
+        }
+    };
+    let (mut mask, growth, state) = region_growing::grow(ct, seed, air_level, &options.growth)
+        .map_err(SegmentationError::Growth)?;
+    choices.push(format!(
+        "6-connected region growing, threshold raised from {} to {} HU in {} HU steps; a piece admitted in one \
+         step larger than {:.0} % of the region (and {} ml) was taken as a leak, undone and barred: {} undone",
+        growth.steps[0].threshold_hu,
+        growth.final_threshold_hu,
+        options.growth.step_hu,
+        options.growth.leak_share * 100.0,
+        options.growth.leak_min_ml,
+        growth.leaks_undone
+    ));
+    let edge = partial_volume::add_half_height_edge(&mut mask, ct, air_level, |n| {
+        region_growing::is_barred(state[n])
+    });
+    choices.push(format!(
+        "{edge} boundary voxels added at half height between the air level and the brightest tissue next to them \
+         (the partial-volume edge)"
+    ));
+    let filled = morphology::fill_cavities(&mut mask);
+    choices.push(format!("{filled} voxels of enclosed cavities filled"));
+    let leaks = growth.leaks_undone;
+    Ok((
+        mask.clone(),
+        SegmentationReport {
+            method: "region_growing",
+            trachea,
+            seed_voxel: Some(grid.coords(seed)),
+            air_level_hu: Some(air_level),
+            growth: Some(growth),
+            leaks_undone: leaks,
+            partial_volume_voxels: edge,
+            cavities_filled_voxels: filled,
+            dropped_voxels: 0,
+            volume_ml: mask.volume_ml(),
+            voxels: mask.count(),
+            choices,
+        },
+    ))
+}
+
+/// Takes a ready-made airway mask (any non-zero label is airway): its largest piece, cavities filled.
+pub fn clean_mask(labels: &CtVolume) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
+    let mut mask = VoxelMask::from_volume(labels, 0.5);
+    if mask.count() == 0 {
+        return Err(SegmentationError::EmptyMask);
+    }
+    let dropped = morphology::keep_largest_component(&mut mask);
+    let filled = morphology::fill_cavities(&mut mask);
+    let choices = vec![
+        "ready-made mask: every voxel above 0.5 is airway".to_string(),
+        format!("largest 6-connected piece kept ({dropped} voxels in other pieces dropped)"),
+        format!("{filled} voxels of enclosed cavities filled"),
+    ];
+    Ok((
+        mask.clone(),
+        SegmentationReport {
+            method: "ready_made_mask",
+            trachea: None,
+            seed_voxel: None,
+            air_level_hu: None,
+            growth: None,
+            leaks_undone: 0,
+            partial_volume_voxels: 0,
+            cavities_filled_voxels: filled,
+            dropped_voxels: dropped,
+            volume_ml: mask.volume_ml(),
+            voxels: mask.count(),
+            choices,
+        },
+    ))
+}

@@ -1,0 +1,47 @@
+//! The lumen's edge at half height. Region growing stops below soft tissue to stay out of the lung, so it misses
+//! the boundary voxels that are mostly air but mixed with wall. A voxel next to the region joins it when it is
+//! darker than halfway between the airway's air and the brightest tissue around it: the half-maximum edge of a
+//! blurred step, which is where the true surface lies. Next to lung rather than wall the halfway level is close
+//! to air, so this one-voxel step cannot leak.
+
+use super::morphology::{for_26_neighbours, for_face_neighbours};
+use crate::volume::{CtVolume, VoxelMask};
+
+/// Adds the half-height edge voxels to `mask`, never one of `barred`; returns how many were added.
+pub fn add_half_height_edge(
+    mask: &mut VoxelMask,
+    volume: &CtVolume,
+    air_level: f32,
+    barred: impl Fn(usize) -> bool,
+) -> usize {
+    let dims = mask.grid.dims;
+    let value = |n: usize| volume.voxels().get(n).unwrap_or(f32::MAX);
+    let mut candidates = Vec::new();
+    let mut seen = vec![false; mask.inside.len()];
+    for n in (0..mask.inside.len()).filter(|&n| mask.inside[n]) {
+        for_face_neighbours(dims, n, |m| {
+            if !mask.inside[m] && !seen[m] && !barred(m) {
+                seen[m] = true;
+                candidates.push(m);
+            }
+        });
+    }
+    let mut added = Vec::new();
+    for &m in &candidates {
+        let mut tissue = f32::MIN;
+        for_26_neighbours(dims, m, |q| {
+            if !mask.inside[q] {
+                tissue = tissue.max(value(q));
+            }
+        });
+        // Bone or contrast next to the airway would raise the level past what a wall gives; soft tissue is enough.
+        let tissue = tissue.max(value(m)).min(100.0);
+        if value(m) < 0.5 * (air_level + tissue) {
+            added.push(m);
+        }
+    }
+    for &m in &added {
+        mask.inside[m] = true;
+    }
+    added.len()
+}

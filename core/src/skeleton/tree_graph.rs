@@ -1,0 +1,520 @@
+//! From skeleton voxels to the airway tree: end points and junctions as nodes (touching junction voxels are one
+//! node), the voxel curves between them as branches; loops broken by keeping the widest spanning tree; spurs
+//! pruned; the tree rooted at the trachea's upper end, generations counted from there, the carina being the
+//! trachea's lower node.
+
+use std::collections::{HashMap, HashSet, VecDeque};
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::segmentation::morphology::for_26_neighbours;
+use crate::volume::VoxelGrid;
+
+#[derive(Debug, Clone, Copy)]
+pub struct PruningOptions {
+    /// A terminal branch shorter than this many times the radius at its junction is a spur…
+    pub relative_length: f64,
+    /// …or shorter than this, mm.
+    pub min_length_mm: f64,
+}
+
+impl Default for PruningOptions {
+    fn default() -> Self {
+        Self {
+            relative_length: 1.5,
+            min_length_mm: 2.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SkeletonNode {
+    pub id: usize,
+    pub position: [f64; 3],
+    /// Inscribed radius at the node, mm.
+    pub radius_mm: f64,
+    /// `root`, `bifurcation` (two or more children) or `end`.
+    pub kind: &'static str,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SkeletonBranch {
+    pub id: usize,
+    pub parent: Option<usize>,
+    pub children: Vec<usize>,
+    /// 0 for the trachea, 1 for the main bronchi, …
+    pub generation: u32,
+    pub start_node: usize,
+    pub end_node: usize,
+    /// The centre line from the proximal node to the distal one, mm.
+    pub points: Vec<[f64; 3]>,
+    /// Inscribed radius at each point, mm.
+    pub radii_mm: Vec<f64>,
+    pub length_mm: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Bifurcation {
+    /// The node's id.
+    pub id: usize,
+    pub position: [f64; 3],
+    /// The generation of the branch that divides here: 0 at the carina.
+    pub generation: u32,
+    /// The dividing branch and its children.
+    pub parent_branch: usize,
+    pub child_branches: Vec<usize>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AirwaySkeleton {
+    pub coordinates: &'static str,
+    pub nodes: Vec<SkeletonNode>,
+    pub branches: Vec<SkeletonBranch>,
+    pub bifurcations: Vec<Bifurcation>,
+    pub root_node: usize,
+    /// The carina's node, when the trachea divides.
+    pub carina: Option<usize>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SkeletonReport {
+    pub skeleton_voxels: usize,
+    pub branches: usize,
+    pub bifurcations: Vec<Bifurcation>,
+    pub total_length_mm: f64,
+    pub spurs_pruned: usize,
+    pub loops_broken: usize,
+    /// Skeleton pieces not connected to the trachea's (dropped), in voxels.
+    pub detached_voxels: usize,
+    pub max_generation: u32,
+    pub choices: Vec<String>,
+}
+
+/// An edge of the working graph.
+#[derive(Debug, Clone)]
+struct Edge {
+    a: usize,
+    b: usize,
+    /// Voxel centres from node a's side to node b's, excluding the nodes.
+    path: Vec<Vector3<f64>>,
+    radii: Vec<f64>,
+    alive: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Node {
+    position: Vector3<f64>,
+    radius: f64,
+    alive: bool,
+}
+
+struct Graph {
+    nodes: Vec<Node>,
+    edges: Vec<Edge>,
+}
+
+impl Graph {
+    fn incident(&self, n: usize) -> Vec<usize> {
+        (0..self.edges.len())
+            .filter(|&e| self.edges[e].alive && (self.edges[e].a == n || self.edges[e].b == n))
+            .collect()
+    }
+
+    fn length(&self, e: usize) -> f64 {
+        let edge = &self.edges[e];
+        let mut pts = vec![self.nodes[edge.a].position];
+        pts.extend(edge.path.iter().copied());
+        pts.push(self.nodes[edge.b].position);
+        pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+    }
+
+    fn mean_radius(&self, e: usize) -> f64 {
+        let edge = &self.edges[e];
+        if edge.radii.is_empty() {
+            0.5 * (self.nodes[edge.a].radius + self.nodes[edge.b].radius)
+        } else {
+            edge.radii.iter().sum::<f64>() / edge.radii.len() as f64
+        }
+    }
+
+    /// Joins the two edges at every live node with exactly two, so that branches run junction to junction.
+    fn merge_through(&mut self, keep: usize) {
+        loop {
+            let mut merged = false;
+            for n in 0..self.nodes.len() {
+                if !self.nodes[n].alive || n == keep {
+                    continue;
+                }
+                let inc = self.incident(n);
+                if inc.len() != 2 || inc[0] == inc[1] {
+                    continue;
+                }
+                let (e1, e2) = (inc[0], inc[1]);
+                // Orient e1 to end at n and e2 to start at n.
+                let mut first = self.edges[e1].clone();
+                if first.a == n {
+                    first.path.reverse();
+                    first.radii.reverse();
+                    std::mem::swap(&mut first.a, &mut first.b);
+                }
+                let mut second = self.edges[e2].clone();
+                if second.b == n {
+                    second.path.reverse();
+                    second.radii.reverse();
+                    std::mem::swap(&mut second.a, &mut second.b);
+                }
+                if first.a == second.b {
+                    // A loop through n alone: leave it to the spanning tree.
+                    continue;
+                }
+                first.path.push(self.nodes[n].position);
+                first.radii.push(self.nodes[n].radius);
+                first.path.extend(second.path);
+                first.radii.extend(second.radii);
+                first.b = second.b;
+                self.edges[e1] = first;
+                self.edges[e2].alive = false;
+                self.nodes[n].alive = false;
+                merged = true;
+            }
+            if !merged {
+                break;
+            }
+        }
+    }
+}
+
+/// Builds the tree from skeleton voxels. `squared_depth` is the squared distance to the outside, mm², per
+/// grid voxel (the radius the skeleton carries).
+pub fn build(
+    grid: &VoxelGrid,
+    skeleton: &[usize],
+    squared_depth: &[f32],
+    pruning: &PruningOptions,
+) -> Option<(AirwaySkeleton, SkeletonReport)> {
+    let half_voxel = grid.spacing.mean() / 2.0;
+    let radius_at = |n: usize| (f64::from(squared_depth[n]).sqrt() - half_voxel).max(half_voxel);
+    let set: HashSet<usize> = skeleton.iter().copied().collect();
+    let degree = |n: usize| {
+        let mut d = 0;
+        for_26_neighbours(grid.dims, n, |m| d += usize::from(set.contains(&m)));
+        d
+    };
+    // Node voxels (not exactly two neighbours), grouped into touching clusters.
+    let node_voxels: Vec<usize> = skeleton
+        .iter()
+        .copied()
+        .filter(|&n| degree(n) != 2)
+        .collect();
+    let mut cluster_of: HashMap<usize, usize> = HashMap::new();
+    let mut nodes: Vec<Node> = Vec::new();
+    let node_set: HashSet<usize> = node_voxels.iter().copied().collect();
+    for &start in &node_voxels {
+        if cluster_of.contains_key(&start) {
+            continue;
+        }
+        let id = nodes.len();
+        let mut members = vec![start];
+        cluster_of.insert(start, id);
+        let mut head = 0;
+        while head < members.len() {
+            let v = members[head];
+            head += 1;
+            for_26_neighbours(grid.dims, v, |m| {
+                if node_set.contains(&m) && !cluster_of.contains_key(&m) {
+                    cluster_of.insert(m, id);
+                    members.push(m);
+                }
+            });
+        }
+        let position = members
+            .iter()
+            .map(|&v| grid.position(v))
+            .sum::<Vector3<f64>>()
+            / members.len() as f64;
+        let radius = members.iter().map(|&v| radius_at(v)).fold(0.0, f64::max);
+        nodes.push(Node {
+            position,
+            radius,
+            alive: true,
+        });
+    }
+    if nodes.is_empty() {
+        return None;
+    }
+    // Trace the curves between nodes.
+    let mut edges: Vec<Edge> = Vec::new();
+    let mut visited: HashSet<usize> = HashSet::new();
+    let mut direct: HashSet<(usize, usize)> = HashSet::new();
+    for &v in &node_voxels {
+        let from = cluster_of[&v];
+        let mut next = Vec::new();
+        for_26_neighbours(grid.dims, v, |m| {
+            if set.contains(&m) {
+                next.push(m);
+            }
+        });
+        for w in next {
+            if let Some(&to) = cluster_of.get(&w) {
+                if to != from && direct.insert((from.min(to), from.max(to))) {
+                    edges.push(Edge {
+                        a: from,
+                        b: to,
+                        path: Vec::new(),
+                        radii: Vec::new(),
+                        alive: true,
+                    });
+                }
+                continue;
+            }
+            if visited.contains(&w) {
+                continue;
+            }
+            let (mut prev, mut cur) = (v, w);
+            let mut path = Vec::new();
+            let mut radii = Vec::new();
+            let end = loop {
+                visited.insert(cur);
+                path.push(grid.position(cur));
+                radii.push(radius_at(cur));
+                let mut onward = None;
+                let mut at_node = None;
+                for_26_neighbours(grid.dims, cur, |m| {
+                    if m == prev || !set.contains(&m) {
+                        return;
+                    }
+                    if let Some(&c) = cluster_of.get(&m) {
+                        at_node = Some(c);
+                    } else if !visited.contains(&m) {
+                        onward = Some(m);
+                    }
+                });
+                match (at_node, onward) {
+                    (Some(c), _) if path.len() > 1 || c != from => break Some(c),
+                    (_, Some(m)) => {
+                        prev = cur;
+                        cur = m;
+                    }
+                    (Some(c), None) => break Some(c),
+                    (None, None) => break None,
+                }
+            };
+            if let Some(to) = end {
+                if to != from || path.len() > 2 {
+                    edges.push(Edge {
+                        a: from,
+                        b: to,
+                        path,
+                        radii,
+                        alive: true,
+                    });
+                }
+            }
+        }
+    }
+    let mut g = Graph { nodes, edges };
+    let mut choices = Vec::new();
+
+    // Root: the highest end point (the trachea's upper end), else the highest node.
+    let ends: Vec<usize> = (0..g.nodes.len())
+        .filter(|&n| g.incident(n).len() == 1)
+        .collect();
+    let highest = |list: &[usize]| {
+        list.iter()
+            .copied()
+            .max_by(|&a, &b| g.nodes[a].position.z.total_cmp(&g.nodes[b].position.z))
+    };
+    let root = highest(&ends).or_else(|| highest(&(0..g.nodes.len()).collect::<Vec<_>>()))?;
+
+    // Loops: keep the maximum spanning tree by mean radius (Kruskal), from the root's piece only.
+    let mut order: Vec<usize> = (0..g.edges.len()).collect();
+    order.sort_by(|&a, &b| g.mean_radius(b).total_cmp(&g.mean_radius(a)));
+    let mut parent: Vec<usize> = (0..g.nodes.len()).collect();
+    fn find(parent: &mut [usize], mut x: usize) -> usize {
+        while parent[x] != x {
+            parent[x] = parent[parent[x]];
+            x = parent[x];
+        }
+        x
+    }
+    let mut loops_broken = 0;
+    for e in order {
+        let (ra, rb) = (
+            find(&mut parent, g.edges[e].a),
+            find(&mut parent, g.edges[e].b),
+        );
+        if ra == rb {
+            g.edges[e].alive = false;
+            loops_broken += 1;
+        } else {
+            parent[ra] = rb;
+        }
+    }
+    let root_set = find(&mut parent, root);
+    let mut detached_voxels = 0;
+    for n in 0..g.nodes.len() {
+        if find(&mut parent, n) != root_set {
+            g.nodes[n].alive = false;
+        }
+    }
+    for e in 0..g.edges.len() {
+        if g.edges[e].alive && !g.nodes[g.edges[e].a].alive {
+            g.edges[e].alive = false;
+            detached_voxels += g.edges[e].path.len();
+        }
+    }
+    choices.push(format!(
+        "skeleton voxels with other than two neighbours are nodes (touching ones merged); {loops_broken} loops \
+         broken by keeping the widest spanning tree; {detached_voxels} voxels not connected to the trachea dropped"
+    ));
+    g.merge_through(root);
+
+    // Spurs: the shortest too-short terminal branch at each junction, round after round.
+    let mut pruned = 0;
+    loop {
+        let mut cut: HashMap<usize, (f64, usize)> = HashMap::new();
+        for e in 0..g.edges.len() {
+            if !g.edges[e].alive {
+                continue;
+            }
+            let (a, b) = (g.edges[e].a, g.edges[e].b);
+            let (da, db) = (g.incident(a).len(), g.incident(b).len());
+            let (tip, junction) = if da == 1 && db >= 3 {
+                (a, b)
+            } else if db == 1 && da >= 3 {
+                (b, a)
+            } else {
+                continue;
+            };
+            if tip == root {
+                continue;
+            }
+            let length = g.length(e);
+            let limit =
+                (pruning.relative_length * g.nodes[junction].radius).max(pruning.min_length_mm);
+            if length < limit && cut.get(&junction).is_none_or(|&(l, _)| length < l) {
+                cut.insert(junction, (length, e));
+            }
+        }
+        if cut.is_empty() {
+            break;
+        }
+        for (_, (_, e)) in cut {
+            g.edges[e].alive = false;
+            let (a, b) = (g.edges[e].a, g.edges[e].b);
+            for n in [a, b] {
+                if g.incident(n).is_empty() {
+                    g.nodes[n].alive = false;
+                }
+            }
+            pruned += 1;
+        }
+        g.merge_through(root);
+    }
+    choices.push(format!(
+        "{pruned} spurs pruned: terminal branches shorter than {} × the radius at their junction or {} mm",
+        pruning.relative_length, pruning.min_length_mm
+    ));
+
+    // Root the tree and number it.
+    let mut node_id: HashMap<usize, usize> = HashMap::new();
+    let mut out_nodes: Vec<SkeletonNode> = Vec::new();
+    let mut out_branches: Vec<SkeletonBranch> = Vec::new();
+    let mut add_node = |n: usize, g: &Graph, out_nodes: &mut Vec<SkeletonNode>| -> usize {
+        *node_id.entry(n).or_insert_with(|| {
+            out_nodes.push(SkeletonNode {
+                id: out_nodes.len(),
+                position: g.nodes[n].position.into(),
+                radius_mm: g.nodes[n].radius,
+                kind: "end",
+            });
+            out_nodes.len() - 1
+        })
+    };
+    let root_id = add_node(root, &g, &mut out_nodes);
+    // (graph node, branch arriving at it, generation of branches leaving it)
+    let mut queue = VecDeque::from([(root, None::<usize>, 0u32)]);
+    let mut used_edges: HashSet<usize> = HashSet::new();
+    while let Some((n, arriving, generation)) = queue.pop_front() {
+        for e in g.incident(n) {
+            if !used_edges.insert(e) {
+                continue;
+            }
+            let edge = &g.edges[e];
+            let (far, mut path, mut radii) = if edge.a == n {
+                (edge.b, edge.path.clone(), edge.radii.clone())
+            } else {
+                let mut p = edge.path.clone();
+                let mut r = edge.radii.clone();
+                p.reverse();
+                r.reverse();
+                (edge.a, p, r)
+            };
+            let start_node = add_node(n, &g, &mut out_nodes);
+            let end_node = add_node(far, &g, &mut out_nodes);
+            path.insert(0, g.nodes[n].position);
+            radii.insert(0, g.nodes[n].radius);
+            path.push(g.nodes[far].position);
+            radii.push(g.nodes[far].radius);
+            let id = out_branches.len();
+            out_branches.push(SkeletonBranch {
+                id,
+                parent: arriving,
+                children: Vec::new(),
+                generation,
+                start_node,
+                end_node,
+                length_mm: path.windows(2).map(|w| (w[1] - w[0]).norm()).sum(),
+                points: path.iter().map(|p| (*p).into()).collect(),
+                radii_mm: radii,
+            });
+            if let Some(p) = arriving {
+                out_branches[p].children.push(id);
+            }
+            queue.push_back((far, Some(id), generation + 1));
+        }
+    }
+    out_nodes[root_id].kind = "root";
+    let mut bifurcations = Vec::new();
+    for b in &out_branches {
+        if b.children.len() >= 2 {
+            out_nodes[b.end_node].kind = "bifurcation";
+            bifurcations.push(Bifurcation {
+                id: b.end_node,
+                position: out_nodes[b.end_node].position,
+                generation: b.generation,
+                parent_branch: b.id,
+                child_branches: b.children.clone(),
+            });
+        }
+    }
+    let carina = out_branches
+        .first()
+        .filter(|b| b.children.len() >= 2)
+        .map(|b| b.end_node);
+    let total_length_mm = out_branches.iter().map(|b| b.length_mm).sum();
+    let max_generation = out_branches.iter().map(|b| b.generation).max().unwrap_or(0);
+    let report = SkeletonReport {
+        skeleton_voxels: skeleton.len(),
+        branches: out_branches.len(),
+        bifurcations: bifurcations.clone(),
+        total_length_mm,
+        spurs_pruned: pruned,
+        loops_broken,
+        detached_voxels,
+        max_generation,
+        choices,
+    };
+    Some((
+        AirwaySkeleton {
+            coordinates: "CT LPS mm",
+            nodes: out_nodes,
+            branches: out_branches,
+            bifurcations,
+            root_node: root_id,
+            carina,
+        },
+        report,
+    ))
+}
