@@ -18,7 +18,7 @@ pub fn skeletonize(
 ) -> Option<(AirwaySkeleton, SkeletonReport)> {
     let depth = distance_transform::squared_distance_to_outside(mask);
     let voxels = thinning::thin(mask, &depth);
-    let (skeleton, mut report) = tree_graph::build(&mask.grid, &voxels, &depth, pruning)?;
+    let (skeleton, mut report) = tree_graph::build(mask, &voxels, &depth, pruning)?;
     report.choices.insert(
         0,
         "directional topology-preserving thinning (Lee et al. 1994: six sub-iterations; simple points by \

@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::segmentation::morphology::for_26_neighbours;
-use crate::volume::VoxelGrid;
+use crate::volume::VoxelMask;
 
 #[derive(Debug, Clone, Copy)]
 pub struct PruningOptions {
@@ -188,11 +188,12 @@ impl Graph {
 /// Builds the tree from skeleton voxels. `squared_depth` is the squared distance to the outside, mm², per
 /// grid voxel (the radius the skeleton carries).
 pub fn build(
-    grid: &VoxelGrid,
+    mask: &VoxelMask,
     skeleton: &[usize],
     squared_depth: &[f32],
     pruning: &PruningOptions,
 ) -> Option<(AirwaySkeleton, SkeletonReport)> {
+    let grid = &mask.grid;
     let half_voxel = grid.spacing.mean() / 2.0;
     let radius_at = |n: usize| (f64::from(squared_depth[n]).sqrt() - half_voxel).max(half_voxel);
     let set: HashSet<usize> = skeleton.iter().copied().collect();
@@ -475,6 +476,11 @@ pub fn build(
             queue.push_back((far, Some(id), generation + 1));
         }
     }
+    let refined = refine_junctions(&mut out_nodes, &mut out_branches, mask);
+    choices.push(format!(
+        "{refined} junctions moved to the point nearest the centre lines of their branches (lines fitted beyond \
+         the junction's own radius, where thinning leaves the curves straight)"
+    ));
     out_nodes[root_id].kind = "root";
     let mut bifurcations = Vec::new();
     for b in &out_branches {
@@ -517,4 +523,182 @@ pub fn build(
         },
         report,
     ))
+}
+
+/// Thinning puts a junction where the largest ball fits, which at a Y lies off the point where the branches'
+/// centre lines meet, by up to about a radius. Each junction is moved to the least-squares point nearest the
+/// lines fitted to its branches' centre lines, from one to four junction radii away from it: each line through
+/// the centroids of the lumen's cross-sections there (one voxel thick), refitted three times.
+fn refine_junctions(
+    nodes: &mut [SkeletonNode],
+    branches: &mut [SkeletonBranch],
+    mask: &VoxelMask,
+) -> usize {
+    let mut moved = 0;
+    for n in 0..nodes.len() {
+        let arriving: Vec<usize> = (0..branches.len())
+            .filter(|&b| branches[b].end_node == n)
+            .collect();
+        let leaving: Vec<usize> = (0..branches.len())
+            .filter(|&b| branches[b].start_node == n)
+            .collect();
+        if arriving.len() + leaving.len() < 3 {
+            continue;
+        }
+        let at = Vector3::from(nodes[n].position);
+        let r = nodes[n].radius_mm.max(0.5);
+        let mut normal = nalgebra::Matrix3::zeros();
+        let mut rhs = Vector3::zeros();
+        let mut lines = 0;
+        for (b, from_end) in arriving
+            .iter()
+            .map(|&b| (b, true))
+            .chain(leaving.iter().map(|&b| (b, false)))
+        {
+            let mut pts: Vec<Vector3<f64>> = branches[b]
+                .points
+                .iter()
+                .map(|&p| Vector3::from(p))
+                .collect();
+            if from_end {
+                pts.reverse();
+            }
+            let length: f64 = branches[b].length_mm;
+            // From one junction radius (clear of the junction's own bulge) to four (or most of a short branch).
+            let (near, far) = (r.min(0.3 * length), (4.0 * r).min(0.6 * length));
+            let run: Vec<Vector3<f64>> = pts
+                .iter()
+                .copied()
+                .filter(|p| {
+                    let d = (p - at).norm();
+                    d >= near && d <= far
+                })
+                .collect();
+            if run.len() < 3 {
+                continue;
+            }
+            let (mut centre, mut d) = principal_axis(&run);
+            // The voxel curve sits up to half a voxel off the centre; the lumen's own voxels around the line
+            // do not.
+            let mut radii: Vec<f64> = branches[b].radii_mm.clone();
+            radii.sort_by(f64::total_cmp);
+            // Wide enough that the lumen's edge, not this cylinder, bounds each cross-section.
+            let rho = radii[radii.len() / 2] + mask.grid.spacing.max();
+            let t_of = |p: &Vector3<f64>, c: &Vector3<f64>, d: &Vector3<f64>| (p - c).dot(d);
+            for _ in 0..3 {
+                let t_junction = t_of(&at, &centre, &d);
+                let sign = if t_of(&run[run.len() - 1], &centre, &d) >= t_junction {
+                    1.0
+                } else {
+                    -1.0
+                };
+                // Cross-section centroids of the lumen in slabs one voxel thick along the line, and the line
+                // through them.
+                let step = mask.grid.spacing.min();
+                let slabs = ((far - near) / step).floor().max(1.0) as usize;
+                let mut sums = vec![(Vector3::zeros(), 0usize); slabs];
+                for p in voxels_near_segment(mask, &centre, &d, rho, |p| {
+                    let t = sign * (t_of(p, &centre, &d) - t_junction);
+                    t >= near && t < far
+                }) {
+                    let t = sign * (t_of(&p, &centre, &d) - t_junction);
+                    let k = (((t - near) / step) as usize).min(slabs - 1);
+                    sums[k].0 += p;
+                    sums[k].1 += 1;
+                }
+                let centroids: Vec<Vector3<f64>> = sums
+                    .iter()
+                    .filter(|s| s.1 >= 3)
+                    .map(|s| s.0 / s.1 as f64)
+                    .collect();
+                if centroids.len() < 3 {
+                    break;
+                }
+                let (c, dir) = principal_axis(&centroids);
+                centre = c;
+                d = dir;
+            }
+            let proj = nalgebra::Matrix3::identity() - d * d.transpose();
+            normal += proj;
+            rhs += proj * centre;
+            lines += 1;
+        }
+        if lines < 3 {
+            continue;
+        }
+        let Some(x) = normal.try_inverse().map(|inv| inv * rhs) else {
+            continue;
+        };
+        // A fit that lands far away (nearly parallel branches) is worse than the voxel junction.
+        if (x - at).norm() > 2.0 * r {
+            continue;
+        }
+        nodes[n].position = x.into();
+        for &b in &arriving {
+            if let Some(last) = branches[b].points.last_mut() {
+                *last = x.into();
+            }
+        }
+        for &b in &leaving {
+            if let Some(first) = branches[b].points.first_mut() {
+                *first = x.into();
+            }
+        }
+        moved += 1;
+    }
+    for b in branches.iter_mut() {
+        b.length_mm = b
+            .points
+            .windows(2)
+            .map(|w| (Vector3::from(w[1]) - Vector3::from(w[0])).norm())
+            .sum();
+    }
+    moved
+}
+
+/// Centroid and principal direction of points.
+fn principal_axis(points: &[Vector3<f64>]) -> (Vector3<f64>, Vector3<f64>) {
+    let centre = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
+    let cov = points
+        .iter()
+        .map(|p| (p - centre) * (p - centre).transpose())
+        .sum::<nalgebra::Matrix3<f64>>();
+    let eig = cov.symmetric_eigen();
+    let d = eig.eigenvectors.column(eig.eigenvalues.imax()).into_owned();
+    (centre, d)
+}
+
+/// Positions of the mask's voxels within `radius` of the line through `centre` along `d` that `keep` accepts.
+fn voxels_near_segment(
+    mask: &VoxelMask,
+    centre: &Vector3<f64>,
+    d: &Vector3<f64>,
+    radius: f64,
+    keep: impl Fn(&Vector3<f64>) -> bool,
+) -> Vec<Vector3<f64>> {
+    let g = &mask.grid;
+    let reach = 4.0 * radius + 8.0;
+    let lo = g.world_to_voxel(centre - Vector3::repeat(reach));
+    let hi = g.world_to_voxel(centre + Vector3::repeat(reach));
+    let range = |a: usize| {
+        let (x, y) = (lo[a].min(hi[a]).floor().max(0.0), lo[a].max(hi[a]).ceil());
+        (x as usize)..((y.max(0.0) as usize + 1).min(g.dims[a]))
+    };
+    let mut out = Vec::new();
+    for k in range(2) {
+        for j in range(1) {
+            for i in range(0) {
+                let n = g.index([i, j, k]);
+                if !mask.inside[n] {
+                    continue;
+                }
+                let p = g.position(n);
+                let v = p - centre;
+                if (v - d * v.dot(d)).norm() <= radius && keep(&p) {
+                    out.push(p);
+                }
+            }
+        }
+    }
+    out
 }
