@@ -3,12 +3,15 @@
 //! Coordinates are DICOM patient coordinates (LPS: x towards the patient's left, y posterior, z towards the
 //! head), in millimetres, everywhere in this crate. Readers convert into it; writers convert out of it.
 
+pub mod airway_model;
 pub mod camera;
+pub mod deformation;
 pub mod error;
 pub mod formats;
 pub mod mesh;
 pub mod phantom;
 pub mod segmentation;
+pub mod shape_model;
 pub mod skeleton;
 pub mod tracking;
 pub mod video;

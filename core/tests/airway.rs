@@ -120,3 +120,154 @@ fn skeleton_and_mesh_match_the_true_tree_and_surface() {
     assert!(mean <= 0.3);
     assert!(found as f64 >= 0.95 * truth.len() as f64);
 }
+
+#[test]
+fn the_motion_model_of_six_phases_captures_the_breathing() {
+    use carina_core::airway_model::{self, AirwayInput, AirwayOptions, ModelOptions};
+    use carina_core::shape_model::respiratory_phase::PhaseFromSensor;
+    use nalgebra::{Point3, Vector3};
+    let spec = Spec::of(Preset::Demo);
+    let tree = phantom::airway_tree(5, &spec);
+    let field = phantom::breathing_field(&tree);
+    let t0 = std::time::Instant::now();
+    let phases: Vec<Phase> = (0..6).map(|n| phase(5, n)).collect();
+    let analyses: Vec<_> = phases
+        .iter()
+        .map(|p| {
+            airway_model::analyse(
+                AirwayInput::Ct(&p.ct),
+                &AirwayOptions::default(),
+                &mut |_, _| {},
+            )
+            .unwrap()
+        })
+        .collect();
+    eprintln!("six phases analysed in {:?}", t0.elapsed());
+    let t0 = std::time::Instant::now();
+    let model = airway_model::build(&analyses, &ModelOptions::default(), &mut |_, _| {}).unwrap();
+    eprintln!(
+        "model in {:?}: {}",
+        t0.elapsed(),
+        serde_json::to_string_pretty(&model.report).unwrap()
+    );
+    let true_b1: Vec<f64> = phantom::CT_PHASES
+        .iter()
+        .map(|&ph| phantom::phase_b1(&spec, ph))
+        .collect();
+
+    // Correspondence: each matched bifurcation is the same true bifurcation in all six phases.
+    let truth_ids: Vec<usize> = tree.bifurcations().map(|b| b.id).collect();
+    for ids in &model.correspondence.matched {
+        let mut seen = Vec::new();
+        for (p, a) in analyses.iter().enumerate() {
+            let b = &a.skeleton.branches[ids[p]];
+            if b.children.len() < 2 {
+                continue;
+            }
+            let pos = Point3::from(a.skeleton.nodes[b.end_node].position);
+            let nearest = truth_ids
+                .iter()
+                .min_by(|&&x, &&y| {
+                    let d = |id: usize| {
+                        let e = tree.branches[id].end;
+                        (e + field.displacement(&e, true_b1[p]) - pos).norm()
+                    };
+                    d(x).total_cmp(&d(y))
+                })
+                .copied();
+            seen.push(nearest);
+        }
+        assert!(
+            seen.windows(2).all(|w| w[0] == w[1]),
+            "branch {ids:?} meets different bifurcations: {seen:?}"
+        );
+    }
+    assert_eq!(model.correspondence.dropped.len(), 0);
+
+    // The first mode is the breathing; one mode reconstructs a held-out phase within 1 mm.
+    let explained = model.model.explained();
+    assert!(explained[0] >= 0.9, "first mode explains {}", explained[0]);
+    let g = model.report["generalisation_mm"].as_f64().unwrap();
+    assert!(g <= 1.0, "generalisation {g}");
+
+    // The RBF-deformed mesh against the true surface of each phase.
+    for (p, ph) in phases.iter().enumerate() {
+        let b = model.model.project(&model.shapes[p], 1);
+        let mesh = model.deform(&b);
+        let mean = mesh
+            .vertices
+            .iter()
+            .map(|v| ph.geometry.lumen_distance(v).abs())
+            .sum::<f64>()
+            / mesh.vertices.len() as f64;
+        eprintln!(
+            "phase {p}: b1 {:.3} (true {:.3}), deformed mesh to true surface {mean:.3} mm",
+            b[0], true_b1[p]
+        );
+        assert!(mean <= 1.0, "phase {p}: {mean}");
+    }
+
+    // Eq. 4: b1 from the reference sensor on the balloon, against the truth over a breath.
+    let fit = {
+        let b: Vec<f64> = model.model.training_b.iter().map(|x| x[0]).collect();
+        let (mx, my) = (
+            true_b1.iter().sum::<f64>() / 6.0,
+            b.iter().sum::<f64>() / 6.0,
+        );
+        let slope = true_b1
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - mx) * (y - my))
+            .sum::<f64>()
+            / true_b1.iter().map(|x| (x - mx).powi(2)).sum::<f64>();
+        move |truth: f64| my + slope * (truth - mx)
+    };
+    // The sensor as an Aurora reports it: 0.4 mm RMS of noise (the phantom's figure), seeded.
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let noise = Normal::new(0.0, 0.4 / 3f64.sqrt()).unwrap();
+    let mut sensor_at = |b1: f64| {
+        let p = tree.carina() + Vector3::new(0.0, -6.0, -14.0);
+        p + field.displacement(&p, b1) + Vector3::from_fn(|_, _| noise.sample(&mut rng))
+    };
+    // A second of readings held still during each CT phase, averaged, calibrates the offset and scale.
+    let calibration: Vec<(Point3<f64>, f64)> = true_b1
+        .iter()
+        .zip(&model.model.training_b)
+        .map(|(&t, b)| {
+            let mean = (0..40).map(|_| sensor_at(t).coords).sum::<Vector3<f64>>() / 40.0;
+            (Point3::from(mean), b[0])
+        })
+        .collect();
+    let typical = sensor_at(2.5);
+    let phase = PhaseFromSensor::new(&model.model, &typical, &calibration, &[]).unwrap();
+    // Two breaths at 40 Hz, with a dropout.
+    let truth_at = |t: f64| {
+        spec.amplitude * 0.5 * (1.0 - (2.0 * std::f64::consts::PI * t / spec.period).cos())
+    };
+    let samples: Vec<(f64, Option<Point3<f64>>)> = (0..(2.0 * spec.period * 40.0) as usize)
+        .map(|k| {
+            let t = k as f64 / 40.0;
+            (t, (k % 97 != 5).then(|| sensor_at(truth_at(t))))
+        })
+        .collect();
+    let series = phase.series(&samples, 0.4);
+    let range = (fit(spec.amplitude) - fit(0.0)).abs();
+    let errors: Vec<f64> = series
+        .iter()
+        .filter_map(|&(t, b)| b.map(|b| (b - fit(truth_at(t))).abs() / range))
+        .collect();
+    assert_eq!(
+        series.iter().filter(|s| s.1.is_none()).count(),
+        samples.iter().filter(|s| s.1.is_none()).count()
+    );
+    let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+    let worst = errors.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "Eq. 4 with 0.4 mm sensor noise, 0.4 s window: RMS {:.2} %, worst {:.2} % of the range",
+        100.0 * rms,
+        100.0 * worst
+    );
+    assert!(worst <= 0.05, "worst error {worst} of the range");
+}

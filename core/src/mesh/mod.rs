@@ -5,6 +5,7 @@ pub mod export;
 pub mod lumen_field;
 pub mod marching_cubes;
 pub mod taubin;
+pub mod triangle_grid;
 mod triangle_mesh;
 
 pub use triangle_mesh::{MeshTopology, TriangleMesh};

@@ -109,15 +109,14 @@ mod tests {
             mask.inside[n] = (i * 7 + j * 3 + k * 5) % 11 != 0;
         }
         let d = squared_distance_to_outside(&mask);
-        for n in 0..mask.inside.len() {
+        for (n, &got) in d.iter().enumerate() {
             let brute = (0..mask.inside.len())
                 .filter(|&m| !mask.inside[m])
                 .map(|m| (grid.position(n) - grid.position(m)).norm_squared())
                 .fold(f64::INFINITY, f64::min);
             assert!(
-                (f64::from(d[n]) - brute).abs() < 1e-3,
-                "voxel {n}: {} vs {brute}",
-                d[n]
+                (f64::from(got) - brute).abs() < 1e-3,
+                "voxel {n}: {got} vs {brute}"
             );
         }
     }

@@ -3,6 +3,7 @@
 //! [`thinning`] reduces the mask to one-voxel curves with its topology; [`tree_graph`] turns the curves into the
 //! rooted tree with radii (from the [`distance_transform`]), spurs pruned and generations counted.
 
+pub mod centre_line;
 pub mod distance_transform;
 pub mod thinning;
 pub mod tree_graph;

@@ -23,7 +23,7 @@ impl Default for PruningOptions {
     fn default() -> Self {
         Self {
             relative_length: 1.5,
-            min_length_mm: 2.0,
+            min_length_mm: 3.0,
         }
     }
 }
@@ -373,6 +373,7 @@ pub fn build(
 
     // Spurs: the shortest too-short terminal branch at each junction, round after round.
     let mut pruned = 0;
+    let mut twins = 0;
     loop {
         let mut cut: HashMap<usize, (f64, usize)> = HashMap::new();
         for e in 0..g.edges.len() {
@@ -392,10 +393,54 @@ pub fn build(
                 continue;
             }
             let length = g.length(e);
-            let limit =
-                (pruning.relative_length * g.nodes[junction].radius).max(pruning.min_length_mm);
+            // The radius of the airway the spur leaves: the widest other branch at the junction, along its
+            // length (a spur's junction node often sits off the centre, where the inscribed ball is small).
+            let local = g
+                .incident(junction)
+                .into_iter()
+                .filter(|&o| o != e)
+                .map(|o| g.mean_radius(o))
+                .fold(g.nodes[junction].radius, f64::max);
+            let limit = (pruning.relative_length * local).max(pruning.min_length_mm);
             if length < limit && cut.get(&junction).is_none_or(|&(l, _)| length < l) {
                 cut.insert(junction, (length, e));
+            }
+        }
+        // Twin tips: a junction whose two terminal branches end within a couple of radii of each other is a
+        // flat or forked end of one tube (thinning leaves a fork where a thin tube's end is not round), not a
+        // bifurcation, whose children diverge; the shorter arm goes.
+        for n in 0..g.nodes.len() {
+            if !g.nodes[n].alive || cut.contains_key(&n) {
+                continue;
+            }
+            let inc = g.incident(n);
+            let terminal: Vec<(usize, usize)> = inc
+                .iter()
+                .filter_map(|&e| {
+                    let other = if g.edges[e].a == n {
+                        g.edges[e].b
+                    } else {
+                        g.edges[e].a
+                    };
+                    (other != root && g.incident(other).len() == 1).then_some((e, other))
+                })
+                .collect();
+            if inc.len() != 3 || terminal.len() != 2 {
+                continue;
+            }
+            let gap = (g.nodes[terminal[0].1].position - g.nodes[terminal[1].1].position).norm();
+            let local = inc
+                .iter()
+                .map(|&e| g.mean_radius(e))
+                .fold(g.nodes[n].radius, f64::max);
+            if gap < 2.5 * local {
+                let shorter = if g.length(terminal[0].0) <= g.length(terminal[1].0) {
+                    terminal[0].0
+                } else {
+                    terminal[1].0
+                };
+                cut.insert(n, (g.length(shorter), shorter));
+                twins += 1;
             }
         }
         if cut.is_empty() {
@@ -414,7 +459,8 @@ pub fn build(
         g.merge_through(root);
     }
     choices.push(format!(
-        "{pruned} spurs pruned: terminal branches shorter than {} × the radius at their junction or {} mm",
+        "{pruned} spurs pruned: terminal branches shorter than {} × the radius at their junction or {} mm, and \
+         the shorter arm of {twins} twin tips (two terminal branches ending within 2.5 junction radii of each other)",
         pruning.relative_length, pruning.min_length_mm
     ));
 
@@ -481,6 +527,7 @@ pub fn build(
         "{refined} junctions moved to the point nearest the centre lines of their branches (lines fitted beyond \
          the junction's own radius, where thinning leaves the curves straight)"
     ));
+    smooth_centre_lines(&mut out_branches);
     out_nodes[root_id].kind = "root";
     let mut bifurcations = Vec::new();
     for b in &out_branches {
@@ -535,6 +582,8 @@ fn refine_junctions(
     mask: &VoxelMask,
 ) -> usize {
     let mut moved = 0;
+    #[allow(clippy::needless_range_loop)]
+    // n is a node id that branches refer to, not only an index
     for n in 0..nodes.len() {
         let arriving: Vec<usize> = (0..branches.len())
             .filter(|&b| branches[b].end_node == n)
@@ -701,4 +750,31 @@ fn voxels_near_segment(
         }
     }
     out
+}
+
+/// A moving average over five points (about ±2.5 mm on 1 mm voxels), twice, with the nodes held: the voxel
+/// curve's zigzag is not the airway's.
+fn smooth_centre_lines(branches: &mut [SkeletonBranch]) {
+    for b in branches.iter_mut() {
+        let n = b.points.len();
+        if n < 5 {
+            continue;
+        }
+        for _ in 0..2 {
+            let pts: Vec<Vector3<f64>> = b.points.iter().map(|&p| p.into()).collect();
+            let radii = b.radii_mm.clone();
+            for i in 1..n - 1 {
+                let w = 2.min(i).min(n - 1 - i);
+                let span = (i - w)..=(i + w);
+                let count = (2 * w + 1) as f64;
+                b.points[i] = (span.clone().map(|j| pts[j]).sum::<Vector3<f64>>() / count).into();
+                b.radii_mm[i] = span.map(|j| radii[j]).sum::<f64>() / count;
+            }
+        }
+        b.length_mm = b
+            .points
+            .windows(2)
+            .map(|w| (Vector3::from(w[1]) - Vector3::from(w[0])).norm())
+            .sum();
+    }
 }

@@ -1,0 +1,3 @@
+//! Deforming meshes from sparse control points.
+
+pub mod rbf;
