@@ -85,7 +85,22 @@ fn skeleton_and_mesh_match_the_true_tree_and_surface() {
             .map(|b| (Point3::from(b.position) - t).norm())
             .fold(f64::INFINITY, f64::min);
         found += usize::from(d <= 1.5);
-        eprintln!("true bifurcation {n}: nearest detected {d:.2} mm");
+        if d > 1.5 {
+            let b = tree.bifurcations().nth(n).unwrap();
+            let kids: Vec<String> = b
+                .children
+                .iter()
+                .map(|&c| {
+                    format!(
+                        "{} len {:.1} r {:.1}",
+                        c,
+                        tree.branches[c].length(),
+                        tree.branches[c].radius
+                    )
+                })
+                .collect();
+            eprintln!("true bifurcation {n} (branch {} r {:.1}): nearest detected {d:.2} mm; children {kids:?}", b.id, b.radius);
+        }
     }
     eprintln!(
         "{found}/{} found; {} branches, {} detected bifurcations, {} true branches, length {:.0} mm",
@@ -95,6 +110,28 @@ fn skeleton_and_mesh_match_the_true_tree_and_surface() {
         tree.branches.len(),
         report.total_length_mm
     );
+    // No spurious branch: every detected terminal branch ends near a true distal end (the tip falls short of
+    // it by about a radius, where thinning stops).
+    let true_ends: Vec<Point3<f64>> = tree
+        .branches
+        .iter()
+        .filter(|b| b.children.is_empty())
+        .map(|b| b.end + field.displacement(&b.end, b1))
+        .collect();
+    for b in skel.branches.iter().filter(|b| b.children.is_empty()) {
+        let tip = Point3::from(skel.nodes[b.end_node].position);
+        let gap = true_ends
+            .iter()
+            .map(|e| (e - tip).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            gap <= 6.0,
+            "branch {} ({:.1} mm long) ends {gap:.1} mm from any true end",
+            b.id,
+            b.length_mm
+        );
+    }
+    assert_eq!(skel.branches.len(), tree.branches.len());
     let t0 = std::time::Instant::now();
     let f = lumen_field::from_ct(&p.ct, &mask, seg.air_level_hu.unwrap());
     let mut mesh = f.surface(&mask.grid);

@@ -65,6 +65,27 @@ pub enum Command {
         #[arg(long)]
         png_frames: bool,
     },
+    /// Airway stages 1–4 on one CT (or a ready-made mask): mask, skeleton, mesh, control points, report.json.
+    Airway {
+        /// The CT volume (DICOM folder or zip, NIfTI, MetaImage, NRRD).
+        ct: Option<PathBuf>,
+        /// A ready-made airway mask instead of the CT (any non-zero voxel is airway).
+        #[arg(long, conflicts_with = "ct")]
+        mask: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// The airway motion model over the CT phases of one subject: shape model, deformation basis, report.json.
+    Model {
+        /// Two or more CT phases of one subject.
+        #[arg(required = true, num_args = 2..)]
+        cts: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// The phase (0-based) whose mesh the model deforms.
+        #[arg(long, default_value_t = 0)]
+        reference: usize,
+    },
     /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
     Inspect { path: PathBuf },
     /// Benchmarks of the server foundation; results are printed as JSON.
@@ -148,6 +169,26 @@ pub fn run() -> anyhow::Result<()> {
             }
         }
     }
+    match &cli.command {
+        Command::Airway { ct, mask, out } => {
+            let result = match (ct, mask) {
+                (Some(ct), None) => run_airway(ct, false, out),
+                (None, Some(mask)) => run_airway(mask, true, out),
+                _ => Err(anyhow::anyhow!(
+                    "give a CT volume, or --mask with a ready-made airway mask"
+                )),
+            };
+            return exit_on_error("carina airway", result);
+        }
+        Command::Model {
+            cts,
+            out,
+            reference,
+        } => {
+            return exit_on_error("carina model", run_model(cts, out, *reference));
+        }
+        _ => {}
+    }
     let overrides = Overrides {
         data_dir: cli.data_dir.clone(),
         database_url: cli.database_url.clone(),
@@ -167,7 +208,10 @@ pub fn run() -> anyhow::Result<()> {
         .context("cannot start the async runtime")?;
     runtime.block_on(async move {
         match cli.command {
-            Command::Inspect { .. } | Command::Phantom { .. } => Ok(()),
+            Command::Inspect { .. }
+            | Command::Phantom { .. }
+            | Command::Airway { .. }
+            | Command::Model { .. } => Ok(()),
             Command::Bench(BenchCommand::Queue { jobs, threads }) => {
                 crate::bench::queue(&config, jobs, threads).await
             }
@@ -253,4 +297,133 @@ pub fn generate_phantom(
         .collect();
     eprintln!("{}", times.join(", "));
     result
+}
+
+fn exit_on_error(command: &str, result: anyhow::Result<()>) -> anyhow::Result<()> {
+    if let Err(e) = result {
+        eprintln!("{command}: {e:#}");
+        std::process::exit(2);
+    }
+    Ok(())
+}
+
+fn progress_bar() -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} {msg:28} [{bar:40}] {percent:>3}% {elapsed}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+fn read_ct(path: &std::path::Path) -> anyhow::Result<carina_core::CtVolume> {
+    Ok(carina_core::formats::read_volume(path, &Default::default())?.volume)
+}
+
+/// Runs stages 1–4 on one volume with a progress bar; returns the analysis and the seconds per stage.
+fn analyse_with_bar(
+    volume: &carina_core::CtVolume,
+    is_mask: bool,
+    bar: &indicatif::ProgressBar,
+    label: &str,
+    span: (f64, f64),
+) -> anyhow::Result<(carina_core::airway_model::AirwayAnalysis, serde_json::Value)> {
+    use carina_core::airway_model::{analyse, AirwayInput, AirwayOptions};
+    let input = if is_mask {
+        AirwayInput::Mask(volume)
+    } else {
+        AirwayInput::Ct(volume)
+    };
+    let mut times = serde_json::Map::new();
+    let mut last: Option<(String, std::time::Instant)> = None;
+    let analysis = analyse(input, &AirwayOptions::default(), &mut |stage, fraction| {
+        if let Some((name, at)) = &last {
+            if name != stage {
+                times.insert(name.clone(), at.elapsed().as_secs_f64().into());
+            }
+        }
+        if last.as_ref().is_none_or(|(name, _)| name != stage) {
+            last = Some((stage.to_owned(), std::time::Instant::now()));
+        }
+        bar.set_message(format!("{label}{stage}"));
+        bar.set_position(((span.0 + fraction * (span.1 - span.0)) * 1000.0) as u64);
+    })?;
+    Ok((analysis, serde_json::Value::Object(times)))
+}
+
+fn run_airway(path: &std::path::Path, is_mask: bool, out: &std::path::Path) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let volume = read_ct(path)?;
+    let bar = progress_bar();
+    let (analysis, times) = analyse_with_bar(&volume, is_mask, &bar, "", (0.0, 1.0))?;
+    bar.finish_and_clear();
+    let files = crate::airway::airway_files(&analysis, "", &times);
+    crate::airway::write_files(out, &files)?;
+    let r = &analysis.skeleton_report;
+    println!(
+        "airway: {:.1} ml, {} branches, {} bifurcations, {:.0} mm of centre line, mesh {} triangles ({}); written to {} in {:.1} s",
+        analysis.segmentation.volume_ml,
+        r.branches,
+        r.bifurcations.len(),
+        r.total_length_mm,
+        analysis.mesh_report.topology.triangles,
+        if analysis.mesh_report.topology.watertight { "watertight" } else { "NOT watertight" },
+        out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn run_model(paths: &[PathBuf], out: &std::path::Path, reference: usize) -> anyhow::Result<()> {
+    use carina_core::airway_model::{build, ModelOptions};
+    let started = std::time::Instant::now();
+    if reference >= paths.len() {
+        anyhow::bail!(
+            "--reference {reference} is not one of the {} phases (0-based)",
+            paths.len()
+        );
+    }
+    let bar = progress_bar();
+    let n = paths.len() as f64;
+    let mut analyses = Vec::new();
+    let mut reports = Vec::new();
+    let mut sources = Vec::new();
+    for (k, path) in paths.iter().enumerate() {
+        let volume = read_ct(path)?;
+        let span = (0.7 * k as f64 / n, 0.7 * (k + 1) as f64 / n);
+        let (analysis, times) =
+            analyse_with_bar(&volume, false, &bar, &format!("phase {k}: "), span)
+                .with_context(|| format!("phase {k} ({})", path.display()))?;
+        let mut report = analysis.report();
+        report["source"] = path.display().to_string().into();
+        report["timings_s"] = times;
+        reports.push(report);
+        sources.push(path.display().to_string());
+        analyses.push(analysis);
+    }
+    let options = ModelOptions {
+        reference,
+        ..Default::default()
+    };
+    let model = build(&analyses, &options, &mut |stage, fraction| {
+        bar.set_message(stage.to_owned());
+        bar.set_position(((0.7 + 0.3 * fraction) * 1000.0) as u64);
+    })?;
+    bar.finish_and_clear();
+    crate::airway::write_files(out, &crate::airway::model_files(&model, &sources, reports))?;
+    let explained = model.model.explained();
+    println!(
+        "model: {} phases, {} points, first mode {:.1} % of the variance, generalisation {:.2} mm, {} branches matched, {} dropped; written to {} in {:.1} s",
+        paths.len(),
+        model.model.points(),
+        100.0 * explained.first().copied().unwrap_or(0.0),
+        model.report["generalisation_mm"].as_f64().unwrap_or(f64::NAN),
+        model.correspondence.matched.len(),
+        model.correspondence.dropped.len(),
+        out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
 }

@@ -1,6 +1,7 @@
 //! carina: the server of the respiratory-motion-aware bronchoscope tracking system. CLI, configuration,
 //! HTTP API, store, job queue and workers; the science lives in `carina-core`.
 
+pub mod airway;
 pub mod api;
 pub mod app;
 pub mod bench;

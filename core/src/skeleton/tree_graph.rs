@@ -15,8 +15,12 @@ use crate::volume::VoxelMask;
 pub struct PruningOptions {
     /// A terminal branch shorter than this many times the radius at its junction is a spur…
     pub relative_length: f64,
-    /// …or shorter than this, mm.
+    /// …or shorter than this, mm…
     pub min_length_mm: f64,
+    /// …or leaves its parent's direction by more than this angle, degrees…
+    pub spur_angle_deg: f64,
+    /// …and is shorter than this many times the radius at its junction.
+    pub spur_relative_length: f64,
 }
 
 impl Default for PruningOptions {
@@ -24,6 +28,8 @@ impl Default for PruningOptions {
         Self {
             relative_length: 1.5,
             min_length_mm: 3.0,
+            spur_angle_deg: 60.0,
+            spur_relative_length: 3.5,
         }
     }
 }
@@ -127,6 +133,47 @@ impl Graph {
         pts.extend(edge.path.iter().copied());
         pts.push(self.nodes[edge.b].position);
         pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+    }
+
+    /// Edges between each node and `root` (usize::MAX where unreachable).
+    fn hops_from(&self, root: usize) -> Vec<usize> {
+        let mut hops = vec![usize::MAX; self.nodes.len()];
+        hops[root] = 0;
+        let mut queue = VecDeque::from([root]);
+        while let Some(n) = queue.pop_front() {
+            for e in self.incident(n) {
+                let far = if self.edges[e].a == n {
+                    self.edges[e].b
+                } else {
+                    self.edges[e].a
+                };
+                if hops[far] == usize::MAX {
+                    hops[far] = hops[n] + 1;
+                    queue.push_back(far);
+                }
+            }
+        }
+        hops
+    }
+
+    /// The point `distance` mm along edge `e` from its node `from` (or its far node, if shorter).
+    fn point_from(&self, e: usize, from: usize, distance: f64) -> Vector3<f64> {
+        let edge = &self.edges[e];
+        let mut pts = vec![self.nodes[edge.a].position];
+        pts.extend(edge.path.iter().copied());
+        pts.push(self.nodes[edge.b].position);
+        if edge.a != from {
+            pts.reverse();
+        }
+        let mut left = distance;
+        for w in pts.windows(2) {
+            let step = (w[1] - w[0]).norm();
+            if step >= left {
+                return w[0] + (w[1] - w[0]) * (left / step.max(1e-12));
+            }
+            left -= step;
+        }
+        pts[pts.len() - 1]
     }
 
     fn mean_radius(&self, e: usize) -> f64 {
@@ -375,6 +422,7 @@ pub fn build(
     let mut pruned = 0;
     let mut twins = 0;
     loop {
+        let hops = g.hops_from(root);
         let mut cut: HashMap<usize, (f64, usize)> = HashMap::new();
         for e in 0..g.edges.len() {
             if !g.edges[e].alive {
@@ -402,7 +450,27 @@ pub fn build(
                 .map(|o| g.mean_radius(o))
                 .fold(g.nodes[junction].radius, f64::max);
             let limit = (pruning.relative_length * local).max(pruning.min_length_mm);
-            if length < limit && cut.get(&junction).is_none_or(|&(l, _)| length < l) {
+            // A spur also shows by its direction: it leaves the airway across it, towards the wall, where a
+            // real child runs on at a branching angle (measured on the phantom: spurs 63–121° from the
+            // parent's direction, real children at most 53°), and it stays short.
+            let parent_dir = g
+                .incident(junction)
+                .into_iter()
+                .filter(|&o| o != e)
+                .find(|&o| {
+                    let far = if g.edges[o].a == junction {
+                        g.edges[o].b
+                    } else {
+                        g.edges[o].a
+                    };
+                    hops[far] < hops[junction]
+                })
+                .map(|o| g.nodes[junction].position - g.point_from(o, junction, 5.0));
+            let heading = g.point_from(e, junction, 5.0) - g.nodes[junction].position;
+            let across =
+                parent_dir.is_some_and(|d| d.angle(&heading).to_degrees() > pruning.spur_angle_deg);
+            let spur = length < limit || (across && length < pruning.spur_relative_length * local);
+            if spur && cut.get(&junction).is_none_or(|&(l, _)| length < l) {
                 cut.insert(junction, (length, e));
             }
         }
@@ -459,9 +527,13 @@ pub fn build(
         g.merge_through(root);
     }
     choices.push(format!(
-        "{pruned} spurs pruned: terminal branches shorter than {} × the radius at their junction or {} mm, and \
+        "{pruned} spurs pruned: terminal branches shorter than {} × the radius at their junction or {} mm, or \
+         leaving their parent's direction by more than {}° and shorter than {} × that radius, and \
          the shorter arm of {twins} twin tips (two terminal branches ending within 2.5 junction radii of each other)",
-        pruning.relative_length, pruning.min_length_mm
+        pruning.relative_length,
+        pruning.min_length_mm,
+        pruning.spur_angle_deg,
+        pruning.spur_relative_length
     ));
 
     // Root the tree and number it.
