@@ -72,6 +72,48 @@ fn the_demo_phantom_holds_its_ground_truth() {
                 .unwrap();
             assert!(hu < -800.0, "bifurcation {} at {p:?}: {hu} HU", b["id"]);
         }
+        // The true mesh of the phase: a PLY whose vertices lie on the lumen's edge in that CT (half way
+        // between air and wall, so between the two at the nearest voxels).
+        let ply = std::fs::read(at(&truth["mesh"])).unwrap();
+        let header_end = ply.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        let header = String::from_utf8_lossy(&ply[..header_end]);
+        let vertices: usize = header
+            .lines()
+            .find_map(|l| l.strip_prefix("element vertex "))
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(vertices > 10_000, "{vertices} vertices");
+        let lumen_edge = (0..vertices).step_by(97).filter(|&i| {
+            let at = header_end + 12 * i;
+            let c = |k: usize| {
+                f64::from(f32::from_le_bytes(
+                    ply[at + 4 * k..at + 4 * k + 4].try_into().unwrap(),
+                ))
+            };
+            let v = volume.world_to_voxel(Vector3::new(c(0), c(1), c(2)));
+            let (lo, hi) = (v.map(|x| x.floor() as usize), v.map(|x| x.ceil() as usize));
+            // Among the eight voxels around the vertex, some are air and some are not.
+            let mut values = Vec::new();
+            for k in [lo.z, hi.z] {
+                for j in [lo.y, hi.y] {
+                    for i in [lo.x, hi.x] {
+                        values.push(volume.value(i, j, k).unwrap());
+                    }
+                }
+            }
+            values.iter().any(|&x| x < -500.0) && values.iter().any(|&x| x > -500.0)
+        });
+        let checked = (0..vertices).step_by(97).count();
+        let on_edge = lumen_edge.count();
+        // Not all: where a thin wall lets the lung show through, every voxel around is darker than the cut.
+        assert!(
+            on_edge as f64 >= 0.9 * checked as f64,
+            "{on_edge} of {checked}"
+        );
+        let sensor: Vec<f64> =
+            serde_json::from_value(truth["reference_sensor_ct"].clone()).unwrap();
+        assert_eq!(sensor.len(), 3);
     }
 
     // The true camera is inside the lumen at its own instant, in every field of every frame.

@@ -93,6 +93,40 @@ fn open_bytes(
         .ok())
 }
 
+/// How many frames of the declared matrix the pixel data can hold, so that a header's claims never decide an
+/// allocation: native data holds its length over a frame's bytes; compressed data at least one fragment per
+/// frame, and no frame decodes to more than 1024 times its share of the compressed bytes (RLE at its best is
+/// 64:1, lossless JPEG far less) plus a megabyte.
+fn frames_held(obj: &InMemDicomObject) -> u64 {
+    let dim = |tag| number(obj, tag).unwrap_or(0.0).max(0.0) as u64;
+    let bytes_per_sample = dim(tags::BITS_ALLOCATED).div_ceil(8).max(1);
+    let frame_bytes = (dim(tags::ROWS) * dim(tags::COLUMNS))
+        .saturating_mul(dim(tags::SAMPLES_PER_PIXEL).max(1))
+        .saturating_mul(bytes_per_sample)
+        .max(1);
+    let Some(value) = obj
+        .element_opt(tags::PIXEL_DATA)
+        .ok()
+        .flatten()
+        .map(|e| e.value())
+    else {
+        return 0;
+    };
+    match value.fragments() {
+        Some(fragments) => {
+            let compressed: u64 = fragments.iter().map(|f| f.len() as u64).sum();
+            let by_size = compressed.saturating_mul(1024).saturating_add(1 << 20) / frame_bytes;
+            (fragments.len() as u64).min(by_size.max(1))
+        }
+        None => {
+            value
+                .primitive()
+                .map_or(0, |p| p.calculate_byte_len() as u64)
+                / frame_bytes
+        }
+    }
+}
+
 fn slices_of(source: usize, obj: &InMemDicomObject, file: &str) -> Result<Vec<Slice>, FormatError> {
     let frames = text(obj, tags::NUMBER_OF_FRAMES)
         .and_then(|n| n.parse::<u32>().ok())
@@ -105,6 +139,17 @@ fn slices_of(source: usize, obj: &InMemDicomObject, file: &str) -> Result<Vec<Sl
         .and_then(|e| e.items())
         .map(|items| items.iter().collect())
         .unwrap_or_default();
+    let held = frames_held(obj);
+    if u64::from(frames) > held {
+        return Err(FormatError::new(
+            file,
+            format!(
+                "declares {frames} frame(s) of {} × {} but its pixel data holds at most {held}",
+                text(obj, tags::ROWS).unwrap_or_default(),
+                text(obj, tags::COLUMNS).unwrap_or_default()
+            ),
+        ));
+    }
     let mut out = Vec::with_capacity(frames as usize);
     for frame in 0..frames {
         let this = per_frame.get(frame as usize).copied();

@@ -105,3 +105,15 @@ pub fn true_masks(geometry: &AirwayGeometry, grid: &CtGrid) -> (VoxelMask, Voxel
     }
     (lumen, vessel)
 }
+
+/// The true lumen surface: marching cubes on the exact signed distance to the lumen, sampled at the voxel
+/// centres (the distance is smooth, so its zero level lies within a few hundredths of a millimetre of the solid).
+pub fn true_surface(geometry: &AirwayGeometry, grid: &CtGrid) -> crate::mesh::TriangleMesh {
+    let vg = grid.voxel_grid();
+    let values: Vec<f32> = (0..vg.len())
+        .map(|n| geometry.lumen_distance(&Point3::from(vg.position(n))) as f32)
+        .collect();
+    crate::mesh::marching_cubes::marching_cubes(&values, grid.dims, 0.0, |q| {
+        vg.voxel_to_world(q).into()
+    })
+}

@@ -251,6 +251,11 @@ pub fn phase_b1(spec: &Spec, phase: f64) -> f64 {
     spec.amplitude * 0.5 * (1.0 - (2.0 * std::f64::consts::PI * shaped).cos())
 }
 
+/// Where the 6-DoF reference sensor sits on the balloon, in the reference state: below the carina, anterior.
+pub fn reference_sensor_point(tree: &AirwayTree) -> Point3<f64> {
+    tree.carina() + Vector3::new(0.0, -6.0, -14.0)
+}
+
 /// Writes the phantom into `out` and returns its manifest.
 pub fn generate(
     seed: u64,
@@ -319,8 +324,18 @@ pub fn generate(
             entry["dicom"] = json!(folder);
         }
         ct_entries.push(entry);
+        // The true lumen surface at this phase, and the reference sensor as it read during the scan (what a user
+        // of the physical phantom records to index the CT phases to the breathing).
+        let mesh_name = format!("ground_truth/mesh-phase-{n}.ply");
+        write(
+            &out.join(&mesh_name),
+            crate::mesh::export::ply(&ct_phase::true_surface(&geometry, &grid)),
+        )?;
+        let sensor = reference_sensor_point(&tree);
+        let sensor = sensor + field.displacement(&sensor, b1);
         phase_truth.push(json!({
-            "phase": phase, "b1": b1,
+            "phase": phase, "b1": b1, "mesh": mesh_name,
+            "reference_sensor_ct": [sensor.x, sensor.y, sensor.z],
             "bifurcations": bifurcation_ids.iter().map(|&id| {
                 let p = tree.branches[id].end + field.displacement(&tree.branches[id].end, b1);
                 json!({"id": id, "position": [p.x, p.y, p.z]})
@@ -549,7 +564,7 @@ fn em_logs(
         1.0,
     )
     .normalize();
-    let reference_point = tree.carina() + Vector3::new(0.0, -6.0, -14.0);
+    let reference_point = reference_sensor_point(tree);
     let reference_rotation = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1);
     let ct_to_fg = rig.fg_to_ct.inverse();
     let mut tip = Vec::new();
