@@ -86,4 +86,63 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
             );
         }
     }
+
+    // The demo builds the airway motion model over the six phases: one job, however often it starts.
+    for _ in 0..2 {
+        demo::ensure_model_job(&store).await.unwrap();
+    }
+    use carina::store::{JobFilter, JobQueue};
+    let filter = JobFilter {
+        session_id: Some(session),
+        state: None,
+    };
+    let jobs = store.list_jobs(&filter, &Page::first(10)).await.unwrap();
+    assert_eq!(jobs.len(), 1);
+    assert_eq!(jobs[0].kind, "build-airway-model");
+    let job_id = carina::domain::JobId::parse(&jobs[0].id).unwrap();
+    let app = carina::app::Application::build(config.clone(), carina::app::Role::Worker)
+        .await
+        .unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let worker = tokio::spawn(app.run_until(async {
+        let _ = stopped.await;
+    }));
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(600);
+    let job = loop {
+        let job = store.get_job(job_id).await.unwrap();
+        if job.state.is_terminal() || std::time::Instant::now() > deadline {
+            break job;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    };
+    let _ = stop.send(());
+    worker.await.unwrap().unwrap();
+    assert_eq!(job.state.as_str(), "succeeded", "{:?}", job.error);
+    let result = job.result.clone().unwrap();
+    assert!(
+        result["modes"][0]["explained"].as_f64().unwrap() >= 0.9,
+        "{result}"
+    );
+    assert_eq!(result["correspondence"]["branches_dropped"], 0);
+    let outputs: Vec<String> = store
+        .list_assets(session, None, &Page::first(200))
+        .await
+        .unwrap()
+        .into_iter()
+        .filter(|a| a.produced_by_job.as_deref() == Some(jobs[0].id.as_str()))
+        .map(|a| a.file_name)
+        .collect();
+    for name in [
+        "shape_model.json",
+        "deformation.bin",
+        "reference_mesh.ply",
+        "report.json",
+        "phase-0-mesh.stl",
+        "phase-5-mask.nii.gz",
+    ] {
+        assert!(
+            outputs.iter().any(|o| o == name),
+            "{name} not among {outputs:?}"
+        );
+    }
 }

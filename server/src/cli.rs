@@ -255,6 +255,7 @@ async fn serve(config: Config, demo: bool) -> anyhow::Result<()> {
         let dir = tokio::task::block_in_place(|| crate::demo::ensure_generated(&config))?;
         let (store, blobs) = open_stores(&config).await?;
         crate::demo::ensure_ingested(&*store, &blobs, &dir).await?;
+        crate::demo::ensure_model_job(&store).await?;
     }
     let app = Application::build(config, Role::Server).await?;
     let addr = app.local_addr().context("no listening address")?;

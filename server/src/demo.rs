@@ -195,3 +195,64 @@ pub async fn ensure_ingested(
         .await?;
     Ok(())
 }
+
+/// Queues the `build-airway-model` job over the phantom's six CT phases, unless one was already queued for its
+/// session (whatever became of it: a finished model is kept, a failed one is there to be read).
+pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<()> {
+    use crate::store::{JobFilter, JobQueue, NewJob};
+    let projects = store.list_projects(&Page::first(Page::MAX_LIMIT)).await?;
+    let Some(project) = projects.iter().find(|p| p.name == PROJECT) else {
+        return Ok(());
+    };
+    let project_id = crate::domain::ProjectId::parse(&project.id)?;
+    for subject in store
+        .list_subjects(project_id, &Page::first(Page::MAX_LIMIT))
+        .await?
+    {
+        let subject_id = crate::domain::SubjectId::parse(&subject.id)?;
+        for session in store
+            .list_sessions(subject_id, &Page::first(Page::MAX_LIMIT))
+            .await?
+        {
+            let session_id = crate::domain::SessionId::parse(&session.id)?;
+            let filter = JobFilter {
+                session_id: Some(session_id),
+                state: None,
+            };
+            let jobs = store
+                .list_jobs(&filter, &Page::first(Page::MAX_LIMIT))
+                .await?;
+            if jobs.iter().any(|j| j.kind == "build-airway-model") {
+                continue;
+            }
+            let mut cts: Vec<_> = store
+                .list_assets(
+                    session_id,
+                    Some(AssetKind::CtVolume),
+                    &Page::first(Page::MAX_LIMIT),
+                )
+                .await?
+                .into_iter()
+                .filter(|a| a.produced_by_job.is_none())
+                .collect();
+            cts.sort_by(|a, b| a.file_name.cmp(&b.file_name));
+            if cts.len() < 2 {
+                continue;
+            }
+            store
+                .submit(NewJob {
+                    session_id,
+                    kind: crate::domain::JobKind::parse("build-airway-model")?,
+                    parameters: json!({}),
+                    inputs: cts
+                        .iter()
+                        .map(|a| AssetId::parse(&a.id))
+                        .collect::<Result<_, _>>()?,
+                    created_by: UserName::parse("carina-demo")?,
+                    max_attempts: 3,
+                })
+                .await?;
+        }
+    }
+    Ok(())
+}

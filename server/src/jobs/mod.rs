@@ -1,6 +1,7 @@
 //! Jobs: the registry of kinds the server can run, the context a running job sees, and the pool of worker
 //! OS threads that claim jobs from the queue. CPU-bound work runs on those threads, never on the async runtime.
 
+mod build_airway_model;
 mod context;
 mod runner;
 mod verify_assets;
@@ -36,6 +37,7 @@ impl JobRegistry {
     pub fn builtin() -> Self {
         let mut registry = Self::default();
         registry.register(Arc::new(verify_assets::VerifyAssets));
+        registry.register(Arc::new(build_airway_model::BuildAirwayModel));
         registry
     }
 
