@@ -150,6 +150,9 @@ async function loadAssets(session) {
     const dl = document.createElement("td");
     dl.append(link);
     const viewers = { ct_volume: showVolume, tracking_log: showTrack, video: showVideo };
+    if (asset.kind === "shape_model" && asset.file_name.endsWith(".json")) {
+      viewers.shape_model = (a) => showModel(a, assets);
+    }
     if (viewers[asset.kind]) {
       const view = text("button", "view", "secondary");
       view.onclick = () => viewers[asset.kind](asset).catch(showError);
@@ -166,6 +169,12 @@ async function loadAssets(session) {
     );
     row.title = asset.sha256;
     body.append(row);
+  }
+  // A session with an airway model opens on it: the breathing airway is what a reviewer looks at first.
+  const model = assets.find((a) => a.kind === "shape_model" && a.file_name === "shape_model.json");
+  if (model && state.shownModel !== model.id) {
+    state.shownModel = model.id;
+    showModel(model, assets).catch(showError);
   }
   if (!assets.length) {
     const row = document.createElement("tr");
@@ -209,8 +218,14 @@ async function drawSlice(middle) {
   img.onload = () => { img.style.width = `${Math.max(384, img.naturalWidth)}px`; };
 }
 
+async function showModel(asset, assets) {
+  showOnly("airway-viewer");
+  const { showAirwayModelOf } = await import("./airway_view.js");
+  await showAirwayModelOf($("#airway-viewer"), asset, assets);
+}
+
 function showOnly(id) {
-  for (const v of ["ct-viewer", "track-viewer", "video-viewer"]) $(`#${v}`).hidden = v !== id;
+  for (const v of ["ct-viewer", "track-viewer", "video-viewer", "airway-viewer"]) $(`#${v}`).hidden = v !== id;
 }
 
 const video = { asset: null, url: null };

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite: Rust unit and end-to-end tests (SQLite always; PostgreSQL too when
 # CARINA_TEST_DATABASE_URL is set), then the browser tests in Debian's headless Chromium.
-# Installs what it needs first: Chromium and ffmpeg from Debian's packages, playwright-core from npm.
+# Installs what it needs first: Chromium and ffmpeg from Debian's packages, playwright-core and three.js from npm.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -23,4 +23,6 @@ fi
 cargo test --workspace --all-targets
 
 (cd tests && npm ci --no-audit --no-fund --loglevel=error)
+# three.js for the 3-D airway view, from npm into static/vendor/ (not committed).
+(cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build)
 CARINA_BIN="$PWD/target/debug/carina" CHROMIUM="$chromium" npm --prefix tests test

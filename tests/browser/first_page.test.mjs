@@ -145,3 +145,57 @@ test("a bad request shows the server's problem detail to the person", async () =
   await page.click("#new-project button");
   await page.locator("#error", { hasText: "already exists (conflict)" }).waitFor();
 });
+
+test("the airway model opens in 3-D and its breathing slider deforms the mesh", async () => {
+  // A small model in the files' own format: an octahedron whose first mode lifts its top vertex.
+  const vertices = [[0, 0, 10], [10, 0, 0], [0, 10, 0], [-10, 0, 0], [0, -10, 0], [0, 0, -10]];
+  const triangles = [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1], [5, 2, 1], [5, 3, 2], [5, 4, 3], [5, 1, 4]];
+  const floats = [...vertices.flat(), ...new Array(18).fill(0), ...vertices.flatMap((v, i) => (i === 0 ? [0, 0, 1] : [0, 0, 0]))];
+  const bin = Buffer.alloc(4 * floats.length + 4 * 24);
+  floats.forEach((x, i) => bin.writeFloatLE(x, 4 * i));
+  triangles.flat().forEach((x, i) => bin.writeUInt32LE(x, 4 * floats.length + 4 * i));
+  const model = {
+    format: "carina-shape-model", version: 1, phases: [{}, {}], points: 6, explained: [0.97, 0.03],
+    deformation: { file: "deformation.bin", vertices: 6, triangles: 8, modes: 1, b_sd: [2.0] },
+  };
+  const post = async (path, body) => {
+    const response = await fetch(`${base}/api/v1${path}`, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+    assert.ok(response.ok, `${path}: ${response.status}`);
+    return response.json();
+  };
+  const project = await post("/projects", { name: "Model study" });
+  const subject = await post(`/projects/${project.id}/subjects`, { label: "M-01" });
+  const session = await post(`/subjects/${subject.id}/sessions`, { label: "phases" });
+  for (const [name, body] of [["deformation.bin", bin], ["shape_model.json", Buffer.from(JSON.stringify(model))]]) {
+    const query = new URLSearchParams({ kind: "shape_model", file_name: name });
+    const response = await fetch(`${base}/api/v1/sessions/${session.id}/assets?${query}`, { method: "POST", body });
+    assert.ok(response.ok, `${name}: ${response.status}`);
+  }
+
+  const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
+  const errors = [];
+  page.on("pageerror", (e) => errors.push(e.message));
+  await page.goto(`${base}/`);
+  await page.getByText("Model study", { exact: true }).click();
+  await page.getByText("M-01", { exact: true }).click();
+  await page.getByText("phases", { exact: true }).click();
+  // The session opens on its model.
+  await page.locator("#airway-viewer h3", { hasText: "Airway motion model (2 phases, 6 points)" }).waitFor();
+  await page.locator("#airway-viewer .b1-value", { hasText: "mode 1 explains 97.0 %" }).waitFor();
+  assert.deepEqual(await page.evaluate(() => window.carinaAirwayView.vertexAt(0)), [0, 0, 10]);
+  await page.locator("#airway-controls input[name=b1]").fill("4");
+  await page.locator("#airway-viewer .b1-value", { hasText: "b₁ = 4.0 (2.00 σ)" }).waitFor();
+  assert.deepEqual(await page.evaluate(() => window.carinaAirwayView.vertexAt(0)), [0, 0, 14]);
+  assert.deepEqual(await page.evaluate(() => window.carinaAirwayView.vertexAt(1)), [10, 0, 0]);
+  // Something was drawn: the canvas is not all background.
+  const drawn = await page.locator("#airway-canvas").evaluate((canvas) => {
+    const gl = canvas.getContext("webgl2") || canvas.getContext("webgl");
+    const pixels = new Uint8Array(canvas.width * canvas.height * 4);
+    gl.readPixels(0, 0, canvas.width, canvas.height, gl.RGBA, gl.UNSIGNED_BYTE, pixels);
+    let lit = 0;
+    for (let i = 0; i < pixels.length; i += 4) if (pixels[i] > 60) lit++;
+    return lit;
+  });
+  assert.ok(drawn > 500, `only ${drawn} pixels drawn`);
+  assert.deepEqual(errors, []);
+});
