@@ -553,3 +553,129 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
+
+/// The airway stages on the `paper` phantom and on a 512 × 512 × 400 volume (the same airway, finer voxels),
+/// against scikit-image and VTK on the same inputs in the same run (`bench/airway_peers.py`).
+pub fn airway(dir: &Path) -> anyhow::Result<()> {
+    use carina_core::airway_model::{analyse, AirwayInput, AirwayOptions};
+    use carina_core::mesh::{lumen_field, taubin};
+    use carina_core::phantom::{self, airway_geometry::AirwayGeometry, ct_phase, Preset, Spec};
+    use carina_core::segmentation;
+    use carina_core::skeleton;
+    let work = tempfile::Builder::new()
+        .prefix("carina-bench-airway-")
+        .tempdir_in(dir)?;
+    let spec = Spec::of(Preset::Paper);
+    let tree = phantom::airway_tree(1, &spec);
+    let field = phantom::breathing_field(&tree);
+    let geometry = AirwayGeometry::at(&tree, &field, 0.0);
+    let paper = phantom::ct_grid(&tree, &spec);
+    let big = {
+        let (lo, hi) = tree.bounds();
+        let dims = [512usize, 512, 400];
+        let margin = 8.0;
+        let spacing = (0..3)
+            .map(|a| (hi[a] - lo[a] + 2.0 * margin) / dims[a] as f64)
+            .fold(0.0, f64::max);
+        let centre = nalgebra::center(&lo, &hi);
+        let origin = centre
+            - nalgebra::Vector3::new(dims[0] as f64, dims[1] as f64, dims[2] as f64)
+                * (spacing / 2.0);
+        ct_phase::CtGrid {
+            origin,
+            dims,
+            spacing,
+        }
+    };
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench/airway_peers.py");
+    let mut cases = Vec::new();
+    for (name, grid) in [("paper phantom", paper), ("512×512×400", big)] {
+        eprintln!(
+            "{name}: rasterising {:?} voxels of {:.2} mm",
+            grid.dims, grid.spacing
+        );
+        let ct = ct_phase::rasterise(&geometry, &grid, spec.ct_noise_hu, 7);
+        let options = AirwayOptions::default();
+        let time = |f: &mut dyn FnMut()| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        };
+        let mut seg = None;
+        let seg_s =
+            time(&mut || seg = Some(segmentation::segment_airway(&ct, &options.segmentation)));
+        let (mask, report) = seg.expect("ran")?;
+        let mut skel = None;
+        let skel_s = time(&mut || skel = skeleton::skeletonize(&mask, &options.pruning));
+        let (_, skel_report) =
+            skel.ok_or_else(|| anyhow::anyhow!("{name}: nothing left after thinning"))?;
+        let mut mesh = None;
+        let mesh_s = time(&mut || {
+            let f = lumen_field::from_ct(&ct, &mask, report.air_level_hu.unwrap_or(-1000.0));
+            let mut m = f.surface(&mask.grid);
+            taubin::smooth(&mut m, &options.smoothing);
+            mesh = Some(m);
+        });
+        let mesh = mesh.expect("ran");
+        let mut whole = None;
+        let whole_s =
+            time(&mut || whole = Some(analyse(AirwayInput::Ct(&ct), &options, &mut |_, _| {})));
+        whole.expect("ran")?;
+        let ct_path = work.path().join("ct.nii");
+        let mask_path = work.path().join("mask.nii");
+        carina_core::formats::nifti::write(&ct_path, &ct)?;
+        carina_core::formats::nifti::write(&mask_path, &mask.to_volume())?;
+        let seed = report.seed_voxel.unwrap_or([0; 3]);
+        let start = report
+            .growth
+            .as_ref()
+            .map_or(-900.0, |g| g.steps[0].threshold_hu);
+        eprintln!("{name}: carina done ({whole_s:.2} s for stages 1–4); timing the peers");
+        let peers = Command::new("python3")
+            .arg(script)
+            .arg(&ct_path)
+            .arg(&mask_path)
+            .args(seed.iter().map(|x| x.to_string()))
+            .arg(start.to_string())
+            .stderr(Stdio::inherit())
+            .output();
+        let peers: serde_json::Value = match peers {
+            Ok(out) if out.status.success() => {
+                serde_json::from_slice(&out.stdout).unwrap_or_default()
+            }
+            Ok(out) => {
+                serde_json::json!({"error": format!("{} exited with {}", script, out.status)})
+            }
+            Err(e) => serde_json::json!({"error": format!("cannot run {script}: {e}")}),
+        };
+        let ratio = |peer: &str, ours: f64| peers[peer].as_f64().map(|p| p / ours);
+        cases.push(serde_json::json!({
+            "case": name,
+            "dims": grid.dims,
+            "spacing_mm": grid.spacing,
+            "mask_voxels": mask.count(),
+            "branches": skel_report.branches,
+            "triangles": mesh.triangles.len(),
+            "carina_s": {
+                "segmentation": seg_s, "skeleton": skel_s, "mesh": mesh_s,
+                "ct_to_mesh_and_skeleton": seg_s + skel_s + mesh_s, "stages_1_to_4": whole_s,
+            },
+            "peers_s": peers,
+            "speedup": {
+                "segmentation_vs_flood": ratio("flood_s", seg_s),
+                "skeleton_vs_skeletonize": ratio("skeletonize_s", skel_s),
+                "mesh_vs_marching_cubes": ratio("marching_cubes_s", mesh_s),
+                "mesh_vs_flying_edges": ratio("flying_edges_s", mesh_s),
+                "ct_to_mesh_and_skeleton": ratio("ct_to_mesh_and_skeleton_s", seg_s + skel_s + mesh_s),
+            },
+        }));
+    }
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&serde_json::json!({
+            "machine": {"cores": std::thread::available_parallelism().map_or(1, |n| n.get())},
+            "cases": cases,
+        }))?
+    );
+    Ok(())
+}

@@ -112,6 +112,12 @@ pub enum BenchCommand {
         #[arg(long)]
         dir: Option<PathBuf>,
     },
+    /// Airway stages (segmentation, skeleton, mesh) on the paper phantom and a 512 × 512 × 400 volume, against
+    /// scikit-image and VTK (bench/airway_peers.py installs them with pip).
+    Airway {
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
     /// Job claim + complete throughput with several worker threads, on the configured database.
     Queue {
         #[arg(long, default_value_t = 2000)]
@@ -218,6 +224,10 @@ pub fn run() -> anyhow::Result<()> {
             Command::Bench(BenchCommand::Formats { slices, dir }) => {
                 let dir = dir.unwrap_or_else(crate::bench::default_dir);
                 tokio::task::block_in_place(|| crate::bench::formats(&dir, slices))
+            }
+            Command::Bench(BenchCommand::Airway { dir }) => {
+                let dir = dir.unwrap_or_else(crate::bench::default_dir);
+                tokio::task::block_in_place(|| crate::bench::airway(&dir))
             }
             Command::Bench(BenchCommand::Upload { size_mib, dir }) => {
                 let dir = dir.unwrap_or_else(crate::bench::default_dir);

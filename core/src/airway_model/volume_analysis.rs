@@ -21,7 +21,7 @@ pub struct AirwayOptions {
 #[derive(Debug, thiserror::Error)]
 pub enum AirwayError {
     #[error("segmentation: {0}")]
-    Segmentation(#[from] SegmentationError),
+    Segmentation(SegmentationError),
     #[error("skeleton: nothing is left after thinning the mask")]
     EmptySkeleton,
     #[error(
@@ -30,6 +30,13 @@ pub enum AirwayError {
     NoBifurcation,
     #[error("{0}")]
     Model(String),
+}
+
+// Not `#[from]`: that would also make it the error's source, and a report of the chain would say it twice.
+impl From<SegmentationError> for AirwayError {
+    fn from(e: SegmentationError) -> Self {
+        Self::Segmentation(e)
+    }
 }
 
 /// What the airway stages start from.

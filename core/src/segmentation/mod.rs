@@ -27,6 +27,11 @@ pub enum SegmentationError {
     Growth(String),
     #[error("the airway mask is empty: no voxel is labelled")]
     EmptyMask,
+    #[error(
+        "the volume covers only {0:.0} mm from head to foot; the airway model needs the chest from the trachea to \
+         the lobar bronchi (at least {1:.0} mm)"
+    )]
+    TooShort(f64, f64),
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -61,6 +66,12 @@ pub fn segment_airway(
     options: &SegmentationOptions,
 ) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
     let grid = VoxelGrid::of(ct);
+    let (axis, _) = grid.axial_axis();
+    let extent = grid.dims[axis] as f64 * grid.spacing[axis];
+    const SHORTEST_MM: f64 = 40.0;
+    if extent < SHORTEST_MM {
+        return Err(SegmentationError::TooShort(extent, SHORTEST_MM));
+    }
     let mut choices = Vec::new();
     let (trachea, seed, air_level) = match options.seed_at {
         Some(p) => {

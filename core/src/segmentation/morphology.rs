@@ -93,53 +93,75 @@ pub fn keep_largest_component(mask: &mut VoxelMask) -> usize {
 }
 
 /// Fills background pieces that do not reach the outside of the mask's bounding box (grown by one voxel);
-/// returns how many voxels were filled.
+/// returns how many voxels were filled. Works on a byte copy of the box with a shell of outside around it, so
+/// that the flood needs no bounds checks.
 pub fn fill_cavities(mask: &mut VoxelMask) -> usize {
     let Some((lo, hi)) = mask.bounding_box() else {
         return 0;
     };
-    let dims = mask.grid.dims;
-    let lo = lo.map(|x| x.saturating_sub(1));
-    let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(dims[a] - 1));
-    let in_box = |n: usize| {
-        let c = mask.grid.coords(n);
-        (0..3).all(|a| c[a] >= lo[a] && c[a] <= hi[a])
-    };
-    let mut outside = vec![false; mask.inside.len()];
-    let mut stack = Vec::new();
-    for k in lo[2]..=hi[2] {
-        for j in lo[1]..=hi[1] {
-            for i in lo[0]..=hi[0] {
-                let on_shell = [i, j, k]
+    let g = mask.grid.clone();
+    // The box plus one voxel each side, plus the shell: two more.
+    let lo = lo.map(|x| x as i64 - 2);
+    let hi = hi.map(|x| x as i64 + 2);
+    let d = [0, 1, 2].map(|a| (hi[a] - lo[a] + 1) as usize);
+    let (sy, sz) = (d[0], d[0] * d[1]);
+    const BACKGROUND: u8 = 0;
+    const INSIDE: u8 = 1;
+    const REACHED: u8 = 2;
+    let mut cells = vec![BACKGROUND; d[0] * d[1] * d[2]];
+    for k in 0..d[2] {
+        let gk = lo[2] + k as i64;
+        for j in 0..d[1] {
+            let gj = lo[1] + j as i64;
+            for i in 0..d[0] {
+                let gi = lo[0] + i as i64;
+                let on_grid = [gi, gj, gk]
                     .iter()
-                    .zip(lo.iter().zip(&hi))
-                    .any(|(&x, (&l, &h))| x == l || x == h);
-                let n = mask.grid.index([i, j, k]);
-                if on_shell && !mask.inside[n] && !outside[n] {
-                    outside[n] = true;
-                    stack.push(n);
+                    .zip(&g.dims)
+                    .all(|(&x, &n)| x >= 0 && x < n as i64);
+                if on_grid && mask.inside[g.index([gi as usize, gj as usize, gk as usize])] {
+                    cells[i + sy * j + sz * k] = INSIDE;
                 }
             }
         }
     }
+    // The shell is outside and connected: flood from one of its corners, staying off the shell's far side.
+    let mut stack = vec![0usize];
+    cells[0] = REACHED;
     while let Some(n) = stack.pop() {
-        for_face_neighbours(dims, n, |m| {
-            if !mask.inside[m] && !outside[m] && in_box(m) {
-                outside[m] = true;
+        let (i, j, k) = (n % d[0], (n / d[0]) % d[1], n / sz);
+        let mut visit = |m: usize| {
+            if cells[m] == BACKGROUND {
+                cells[m] = REACHED;
                 stack.push(m);
             }
-        });
+        };
+        if i > 0 {
+            visit(n - 1);
+        }
+        if i + 1 < d[0] {
+            visit(n + 1);
+        }
+        if j > 0 {
+            visit(n - sy);
+        }
+        if j + 1 < d[1] {
+            visit(n + sy);
+        }
+        if k > 0 {
+            visit(n - sz);
+        }
+        if k + 1 < d[2] {
+            visit(n + sz);
+        }
     }
     let mut filled = 0;
-    for k in lo[2]..=hi[2] {
-        for j in lo[1]..=hi[1] {
-            for i in lo[0]..=hi[0] {
-                let n = mask.grid.index([i, j, k]);
-                if !mask.inside[n] && !outside[n] {
-                    mask.inside[n] = true;
-                    filled += 1;
-                }
-            }
+    for (n, &c) in cells.iter().enumerate() {
+        if c == BACKGROUND {
+            let (i, j, k) = (n % d[0], (n / d[0]) % d[1], n / sz);
+            let at = [lo[0] + i as i64, lo[1] + j as i64, lo[2] + k as i64].map(|x| x as usize);
+            mask.inside[g.index(at)] = true;
+            filled += 1;
         }
     }
     filled

@@ -4,16 +4,58 @@
 
 use crate::volume::VoxelMask;
 
-/// Squared distance, mm², from each voxel centre to the nearest voxel outside `mask` (0 outside).
-pub fn squared_distance_to_outside(mask: &VoxelMask) -> Vec<f32> {
-    let dims = mask.grid.dims;
-    let spacing = mask.grid.spacing;
+/// Squared distances on the box around a mask (with one voxel of outside around it), indexed by grid voxel.
+#[derive(Debug, Clone)]
+pub struct DepthMap {
+    lo: [usize; 3],
+    dims: [usize; 3],
+    grid_dims: [usize; 3],
+    values: Vec<f32>,
+}
+
+impl DepthMap {
+    /// Squared distance (mm²) of grid voxel `n`; 0 outside the mask's box.
+    pub fn at(&self, n: usize) -> f32 {
+        let [nx, ny, _] = self.grid_dims;
+        let c = [n % nx, (n / nx) % ny, n / (nx * ny)];
+        let mut b = [0usize; 3];
+        for a in 0..3 {
+            if c[a] < self.lo[a] || c[a] >= self.lo[a] + self.dims[a] {
+                return 0.0;
+            }
+            b[a] = c[a] - self.lo[a];
+        }
+        self.values[b[0] + self.dims[0] * (b[1] + self.dims[1] * b[2])]
+    }
+}
+
+/// Squared distance, mm², from each voxel centre of `mask` to the nearest voxel outside it, computed on the
+/// mask's box only (an airway fills a few per cent of a chest CT).
+pub fn squared_distance_to_outside(mask: &VoxelMask) -> DepthMap {
+    let g = &mask.grid;
+    let grid_dims = g.dims;
+    let Some((lo, hi)) = mask.bounding_box() else {
+        return DepthMap {
+            lo: [0; 3],
+            dims: [0; 3],
+            grid_dims,
+            values: Vec::new(),
+        };
+    };
+    let lo = lo.map(|x| x.saturating_sub(1));
+    let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(grid_dims[a] - 1));
+    let dims = [0, 1, 2].map(|a| hi[a] - lo[a] + 1);
+    let spacing = g.spacing;
     let big = f64::from(f32::MAX) / 4.0;
-    let mut d: Vec<f64> = mask
-        .inside
-        .iter()
-        .map(|&b| if b { big } else { 0.0 })
-        .collect();
+    let mut d: Vec<f64> = Vec::with_capacity(dims.iter().product());
+    for k in 0..dims[2] {
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let inside = mask.inside[g.index([lo[0] + i, lo[1] + j, lo[2] + k])];
+                d.push(if inside { big } else { 0.0 });
+            }
+        }
+    }
     let strides = [1, dims[0], dims[0] * dims[1]];
     let longest = dims.iter().copied().max().unwrap_or(0);
     let mut f = vec![0f64; longest];
@@ -31,8 +73,14 @@ pub fn squared_distance_to_outside(mask: &VoxelMask) -> Vec<f32> {
         for u in 0..dims[a] {
             for w in 0..dims[b] {
                 let base = u * strides[a] + w * strides[b];
+                let mut any = false;
                 for q in 0..n {
                     f[q] = d[base + q * strides[axis]];
+                    any |= f[q] != 0.0;
+                }
+                // A line all outside stays all zero: most of an airway's box.
+                if !any {
+                    continue;
                 }
                 envelope(&f[..n], s2, big, &mut v, &mut z, &mut out[..n]);
                 for q in 0..n {
@@ -41,7 +89,12 @@ pub fn squared_distance_to_outside(mask: &VoxelMask) -> Vec<f32> {
             }
         }
     }
-    d.into_iter().map(|x| x.min(big) as f32).collect()
+    DepthMap {
+        lo,
+        dims,
+        grid_dims,
+        values: d.into_iter().map(|x| x.min(big) as f32).collect(),
+    }
 }
 
 /// One axis: out[p] = min_q (s2·(p − q)² + f[q]).
@@ -109,7 +162,8 @@ mod tests {
             mask.inside[n] = (i * 7 + j * 3 + k * 5) % 11 != 0;
         }
         let d = squared_distance_to_outside(&mask);
-        for (n, &got) in d.iter().enumerate() {
+        for n in 0..mask.inside.len() {
+            let got = d.at(n);
             let brute = (0..mask.inside.len())
                 .filter(|&m| !mask.inside[m])
                 .map(|m| (grid.position(n) - grid.position(m)).norm_squared())

@@ -12,6 +12,7 @@
 
 use std::sync::OnceLock;
 
+use super::distance_transform::DepthMap;
 use crate::volume::VoxelMask;
 
 /// Position of a neighbour offset in the 3×3×3 cube; 13 is the centre.
@@ -119,7 +120,7 @@ const DIRECTIONS: [(i32, i32, i32); 6] = [
 
 /// Thins `mask` to curves one voxel thick; `depth` (any per-voxel order key, e.g. squared distance to the
 /// outside) orders the one-by-one re-check. Returns the skeleton's voxel indices on the mask's grid.
-pub fn thin(mask: &VoxelMask, depth: &[f32]) -> Vec<usize> {
+pub fn thin(mask: &VoxelMask, depth: &DepthMap) -> Vec<usize> {
     let Some((lo, hi)) = mask.bounding_box() else {
         return Vec::new();
     };
@@ -179,8 +180,9 @@ pub fn thin(mask: &VoxelMask, depth: &[f32]) -> Vec<usize> {
                 }
             }
             candidates.sort_by(|&a, &b| {
-                depth[to_grid(a)]
-                    .total_cmp(&depth[to_grid(b)])
+                depth
+                    .at(to_grid(a))
+                    .total_cmp(&depth.at(to_grid(b)))
                     .then(a.cmp(&b))
             });
             for &p in &candidates {
@@ -204,6 +206,7 @@ pub fn thin(mask: &VoxelMask, depth: &[f32]) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::skeleton::distance_transform::squared_distance_to_outside;
     use crate::volume::VoxelGrid;
     use nalgebra::{Matrix3, Vector3};
 
@@ -240,8 +243,7 @@ mod tests {
             let [i, j, k] = g.coords(n);
             bar.inside[n] = (2..28).contains(&i) && (2..7).contains(&j) && (2..7).contains(&k);
         }
-        let depth = vec![0.0; bar.inside.len()];
-        let skel = thin(&bar, &depth);
+        let skel = thin(&bar, &squared_distance_to_outside(&bar));
         assert!(skel.len() >= 18, "{}", skel.len());
         for &n in &skel {
             let [_, j, k] = g.coords(n);
@@ -260,7 +262,7 @@ mod tests {
             let hole = (5..11).contains(&i) && (5..11).contains(&j);
             ring.inside[n] = outer && !hole;
         }
-        let skel = thin(&ring, &vec![0.0; ring.inside.len()]);
+        let skel = thin(&ring, &squared_distance_to_outside(&ring));
         let set: std::collections::HashSet<usize> = skel.iter().copied().collect();
         for &n in &skel {
             let mut count = 0;

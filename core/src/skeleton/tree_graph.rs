@@ -237,12 +237,12 @@ impl Graph {
 pub fn build(
     mask: &VoxelMask,
     skeleton: &[usize],
-    squared_depth: &[f32],
+    squared_depth: &super::distance_transform::DepthMap,
     pruning: &PruningOptions,
 ) -> Option<(AirwaySkeleton, SkeletonReport)> {
     let grid = &mask.grid;
     let half_voxel = grid.spacing.mean() / 2.0;
-    let radius_at = |n: usize| (f64::from(squared_depth[n]).sqrt() - half_voxel).max(half_voxel);
+    let radius_at = |n: usize| (f64::from(squared_depth.at(n)).sqrt() - half_voxel).max(half_voxel);
     let set: HashSet<usize> = skeleton.iter().copied().collect();
     let degree = |n: usize| {
         let mut d = 0;
