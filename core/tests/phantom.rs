@@ -6,8 +6,13 @@ use carina_core::phantom::{self, Options, Preset};
 use nalgebra::{Point3, Vector3};
 
 fn generate(seed: u64, out: &Path) -> serde_json::Value {
+    generate_with(seed, out, false)
+}
+
+fn generate_with(seed: u64, out: &Path, png_frames: bool) -> serde_json::Value {
     let options = Options {
         max_frames: Some(40),
+        png_frames,
         ..Default::default()
     };
     phantom::generate(seed, Preset::Demo, out, &options, &mut |_, _| {}).unwrap()
@@ -25,7 +30,7 @@ fn csv_rows(path: &Path) -> Vec<Vec<String>> {
 #[test]
 fn the_demo_phantom_holds_its_ground_truth() {
     let dir = tempfile::tempdir().unwrap();
-    let manifest = generate(11, dir.path());
+    let manifest = generate_with(11, dir.path(), true);
     let at = |p: &serde_json::Value| dir.path().join(p.as_str().unwrap());
 
     // Every file reads back through carina's own readers.
@@ -49,6 +54,25 @@ fn the_demo_phantom_holds_its_ground_truth() {
     let video = carina_core::video::probe(&at(&manifest["video"]["path"])).unwrap();
     assert_eq!(video.frames, 40);
     assert_eq!((video.width, video.height), (360, 288));
+    // The lossless frames are the video's frames before compression: one PNG per frame, and the H.264 frame
+    // decoded from the MP4 close to it.
+    let frames_dir = at(&manifest["video"]["png_frames"]);
+    assert_eq!(std::fs::read_dir(&frames_dir).unwrap().count(), 40);
+    let times = carina_core::video::frame_times(&at(&manifest["video"]["path"])).unwrap();
+    for index in [0usize, 17, 39] {
+        let png = image::open(frames_dir.join(format!("{index:05}.png"))).unwrap().to_rgb8();
+        assert_eq!(png.dimensions(), (360, 288));
+        let decoded = carina_core::video::frame_rgb(&at(&manifest["video"]["path"]), &times, index, None).unwrap();
+        let mse = png
+            .as_raw()
+            .iter()
+            .zip(decoded.as_raw())
+            .map(|(&a, &b)| (f64::from(a) - f64::from(b)).powi(2))
+            .sum::<f64>()
+            / png.as_raw().len() as f64;
+        let psnr = 10.0 * (255.0f64.powi(2) / mse.max(1e-9)).log10();
+        assert!(psnr > 30.0, "frame {index}: PSNR {psnr:.1} dB between the PNG and the MP4");
+    }
     assert_eq!(tip.tools[0].dof, carina_core::tracking::Dof::Five);
     assert_eq!(reference.tools[0].dof, carina_core::tracking::Dof::Six);
     assert_eq!(plus.tools.len(), 2);
