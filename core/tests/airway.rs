@@ -308,3 +308,65 @@ fn the_motion_model_of_six_phases_captures_the_breathing() {
     );
     assert!(worst <= 0.05, "worst error {worst} of the range");
 }
+
+#[test]
+fn anisotropic_voxels_2_mm_slices() {
+    use carina_core::skeleton::{self, PruningOptions};
+    use carina_core::volume::{VoxelGrid, Voxels};
+    use nalgebra::{Matrix3, Point3, Vector3};
+    // The 1 mm phantom with pairs of slices averaged: 1 × 1 × 2 mm voxels, as a thick-slice scanner gives.
+    let p = phase(5, 0);
+    let [nx, ny, nz] = p.ct.dims();
+    let Voxels::I16(v) = p.ct.voxels() else {
+        panic!("the phantom is int16")
+    };
+    let nz2 = nz / 2;
+    let thick: Vec<i16> = (0..nx * ny * nz2)
+        .map(|n| {
+            let (ij, k) = (n % (nx * ny), n / (nx * ny));
+            ((i32::from(v[ij + nx * ny * 2 * k]) + i32::from(v[ij + nx * ny * (2 * k + 1)])) / 2)
+                as i16
+        })
+        .collect();
+    let origin = Vector3::from(p.ct.origin()) + Vector3::new(0.0, 0.0, 0.5);
+    let ct = CtVolume::new(
+        [nx, ny, nz2],
+        [1.0, 1.0, 2.0],
+        origin.into(),
+        Matrix3::identity(),
+        Voxels::I16(thick),
+    )
+    .unwrap();
+    let (mask, _) = segmentation::segment_airway(&ct, &SegmentationOptions::default()).unwrap();
+    // Truth on this grid: the voxels more than half air (centre inside the lumen, to within the slab's partial
+    // volume).
+    let grid = VoxelGrid::of(&ct);
+    let mut truth = VoxelMask::empty(grid.clone());
+    for n in 0..truth.inside.len() {
+        let c = Point3::from(grid.position(n));
+        let inside = [-0.5, 0.5]
+            .iter()
+            .filter(|&&dz| p.geometry.lumen_distance(&(c + Vector3::new(0.0, 0.0, dz))) <= 0.0)
+            .count();
+        truth.inside[n] = inside == 2;
+    }
+    let dice = mask.dice(&truth);
+    let (skel, _) = skeleton::skeletonize(&mask, &PruningOptions::default()).unwrap();
+    let spec = Spec::of(Preset::Demo);
+    let tree = phantom::airway_tree(5, &spec);
+    let found = tree
+        .bifurcations()
+        .filter(|b| {
+            skel.bifurcations
+                .iter()
+                .any(|d| (Point3::from(d.position) - b.end).norm() <= 2.0)
+        })
+        .count();
+    let total = tree.bifurcations().count();
+    eprintln!(
+        "2 mm slices: Dice {dice:.3}, {found}/{total} bifurcations within 2 mm, {} branches",
+        skel.branches.len()
+    );
+    assert!(dice >= 0.9, "Dice {dice}");
+    assert!(found as f64 >= 0.9 * total as f64, "{found}/{total}");
+}

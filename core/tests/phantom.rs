@@ -60,9 +60,13 @@ fn the_demo_phantom_holds_its_ground_truth() {
     assert_eq!(std::fs::read_dir(&frames_dir).unwrap().count(), 40);
     let times = carina_core::video::frame_times(&at(&manifest["video"]["path"])).unwrap();
     for index in [0usize, 17, 39] {
-        let png = image::open(frames_dir.join(format!("{index:05}.png"))).unwrap().to_rgb8();
+        let png = image::open(frames_dir.join(format!("{index:05}.png")))
+            .unwrap()
+            .to_rgb8();
         assert_eq!(png.dimensions(), (360, 288));
-        let decoded = carina_core::video::frame_rgb(&at(&manifest["video"]["path"]), &times, index, None).unwrap();
+        let decoded =
+            carina_core::video::frame_rgb(&at(&manifest["video"]["path"]), &times, index, None)
+                .unwrap();
         let mse = png
             .as_raw()
             .iter()
@@ -71,7 +75,10 @@ fn the_demo_phantom_holds_its_ground_truth() {
             .sum::<f64>()
             / png.as_raw().len() as f64;
         let psnr = 10.0 * (255.0f64.powi(2) / mse.max(1e-9)).log10();
-        assert!(psnr > 30.0, "frame {index}: PSNR {psnr:.1} dB between the PNG and the MP4");
+        assert!(
+            psnr > 30.0,
+            "frame {index}: PSNR {psnr:.1} dB between the PNG and the MP4"
+        );
     }
     assert_eq!(tip.tools[0].dof, carina_core::tracking::Dof::Five);
     assert_eq!(reference.tools[0].dof, carina_core::tracking::Dof::Six);

@@ -617,6 +617,34 @@ pub fn airway(dir: &Path) -> anyhow::Result<()> {
             mesh = Some(m);
         });
         let mesh = mesh.expect("ran");
+        // RBF deformation of this mesh: fit to 1200 control points, one mode's field at every vertex (done once
+        // per mode when a model is built), then the mesh at a new b (what the viewer and the tracker do).
+        let rbf = {
+            use carina_core::deformation::rbf::{spread_subset, Kernel, RbfInterpolant};
+            let t = Instant::now();
+            let picks = spread_subset(&mesh.vertices, 1200);
+            let centres: Vec<_> = picks.iter().map(|&i| mesh.vertices[i]).collect();
+            let field: Vec<nalgebra::Vector3<f64>> = centres
+                .iter()
+                .map(|c| nalgebra::Vector3::new((c.z * 0.05).sin(), 0.0, (c.x * 0.03).cos()))
+                .collect();
+            let interpolant = RbfInterpolant::new(centres, Kernel::ThinPlate)?;
+            let weights = interpolant.solve(&[field])?;
+            let fit_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let mode = interpolant.evaluate(&weights, &mesh.vertices).remove(0);
+            let evaluate_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let mut deformed = mesh.vertices.clone();
+            for _ in 0..10 {
+                for (p, (v, d)) in deformed.iter_mut().zip(mesh.vertices.iter().zip(&mode)) {
+                    *p = v + d * 1.7;
+                }
+            }
+            let deform_s = t.elapsed().as_secs_f64() / 10.0;
+            serde_json::json!({"vertices": mesh.vertices.len(), "centres": 1200, "fit_s": fit_s,
+                "mode_field_s": evaluate_s, "deform_to_b_s": deform_s, "checksum": deformed[0].x})
+        };
         let mut whole = None;
         let whole_s =
             time(&mut || whole = Some(analyse(AirwayInput::Ct(&ct), &options, &mut |_, _| {})));
@@ -656,6 +684,7 @@ pub fn airway(dir: &Path) -> anyhow::Result<()> {
             "mask_voxels": mask.count(),
             "branches": skel_report.branches,
             "triangles": mesh.triangles.len(),
+            "rbf": rbf,
             "carina_s": {
                 "segmentation": seg_s, "skeleton": skel_s, "mesh": mesh_s,
                 "ct_to_mesh_and_skeleton": seg_s + skel_s + mesh_s, "stages_1_to_4": whole_s,

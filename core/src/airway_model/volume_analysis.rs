@@ -146,6 +146,16 @@ impl AirwayAnalysis {
             "control_points": {
                 "points": self.control_points.points.len(),
                 "rays_missed": self.control_points.missed,
+                "choices": [
+                    "at samples about 4 mm apart along each branch (not in its first fifth, where the plane cuts \
+                     the junction's bulge, nor near a terminal tip), a ring of 12 rays in the plane across the \
+                     centre line, cast to the mesh",
+                    "the angular reference carried by parallel transport from the trachea, where it starts as the \
+                     patient's anterior",
+                    "each ring recentred twice on its own centroid (the voxel centre line sits up to half a voxel \
+                     off); a ray meeting no surface within 3 radii + 3 mm puts its point at the branch radius and \
+                     is counted in rays_missed",
+                ],
             },
         })
     }
