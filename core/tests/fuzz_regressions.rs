@@ -4,6 +4,11 @@
 
 use std::path::PathBuf;
 
+// As carina's binaries do, so that the DICOM findings replay as errors rather than gigabyte reservations.
+#[global_allocator]
+static ALLOCATOR: carina_core::allocation_cap::CappedAllocator =
+    carina_core::allocation_cap::CappedAllocator;
+
 use carina_core::error::ReadLimits;
 use carina_core::formats::{dicom, metaimage, nifti, nrrd, VolumeFile};
 use carina_core::tracking::{self, TrackingLog};
@@ -86,4 +91,15 @@ fn every_recorded_fuzz_finding_is_handled() {
         seen += 1;
     }
     assert!(seen > 0, "no findings recorded in {}", dir.display());
+    // Several findings are files of a kilobyte that once reserved gigabytes: none may now.
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let peak_kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0);
+    assert!(
+        peak_kb < 512 * 1024,
+        "replaying the findings peaked at {peak_kb} kB"
+    );
 }

@@ -87,10 +87,19 @@ fn open_bytes(
     }
     super::dicom_lengths::check(bytes, limits)
         .map_err(|problem| FormatError::new(label, problem))?;
-    Ok(OpenFileOptions::new()
-        .read_preamble(ReadPreamble::Auto)
-        .from_reader(std::io::Cursor::new(bytes))
-        .ok())
+    // No value the parser reads can be larger than the file, or than the inflated data set of a deflated one;
+    // a header that says otherwise must not decide a reservation (see `allocation_cap`).
+    // 256×, for deflated data sets of very uniform images; at least 256 MB.
+    let cap = (bytes.len() as u64)
+        .saturating_mul(256)
+        .max(256 << 20)
+        .min(limits.max_decompressed_bytes.max(256 << 20));
+    Ok(crate::allocation_cap::with_cap(cap as usize, || {
+        OpenFileOptions::new()
+            .read_preamble(ReadPreamble::Auto)
+            .from_reader(std::io::Cursor::new(bytes))
+            .ok()
+    }))
 }
 
 /// How many frames of the declared matrix the pixel data can hold, so that a header's claims never decide an
