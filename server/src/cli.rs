@@ -285,13 +285,7 @@ pub fn generate_phantom(
     out: &std::path::Path,
     options: &carina_core::phantom::Options,
 ) -> Result<serde_json::Value, carina_core::phantom::PhantomError> {
-    let bar = indicatif::ProgressBar::new(1000);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} {msg:12} [{bar:40}] {percent:>3}% {elapsed}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = progress_bar(12);
     let mut stages: Vec<(String, std::time::Instant)> = Vec::new();
     let result =
         carina_core::phantom::generate(seed, preset, out, options, &mut |stage, fraction| {
@@ -318,13 +312,14 @@ fn exit_on_error(command: &str, result: anyhow::Result<()>) -> anyhow::Result<()
     Ok(())
 }
 
-fn progress_bar() -> indicatif::ProgressBar {
+/// A progress bar over 0–1000 with a stage message `message_width` characters wide.
+fn progress_bar(message_width: usize) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(1000);
+    let template =
+        format!("{{spinner}} {{msg:{message_width}}} [{{bar:40}}] {{percent:>3}}% {{elapsed}}");
     bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} {msg:28} [{bar:40}] {percent:>3}% {elapsed}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        indicatif::ProgressStyle::with_template(&template)
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar
 }
@@ -367,7 +362,7 @@ fn analyse_with_bar(
 fn run_airway(path: &std::path::Path, is_mask: bool, out: &std::path::Path) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let volume = read_ct(path)?;
-    let bar = progress_bar();
+    let bar = progress_bar(28);
     let (analysis, times) = analyse_with_bar(&volume, is_mask, &bar, "", (0.0, 1.0))?;
     bar.finish_and_clear();
     let files = crate::airway::airway_files(&analysis, "", &times);
@@ -396,7 +391,7 @@ fn run_model(paths: &[PathBuf], out: &std::path::Path, reference: usize) -> anyh
             paths.len()
         );
     }
-    let bar = progress_bar();
+    let bar = progress_bar(28);
     let n = paths.len() as f64;
     let mut analyses = Vec::new();
     let mut reports = Vec::new();

@@ -124,8 +124,9 @@ pub fn segment_airway(
     let filled = morphology::fill_cavities(&mut mask);
     choices.push(format!("{filled} voxels of enclosed cavities filled"));
     let leaks = growth.leaks_undone;
+    let (volume_ml, voxels) = (mask.volume_ml(), mask.count());
     Ok((
-        mask.clone(),
+        mask,
         SegmentationReport {
             method: "region_growing",
             trachea,
@@ -136,8 +137,8 @@ pub fn segment_airway(
             partial_volume_voxels: edge,
             cavities_filled_voxels: filled,
             dropped_voxels: 0,
-            volume_ml: mask.volume_ml(),
-            voxels: mask.count(),
+            volume_ml,
+            voxels,
             choices,
         },
     ))
@@ -156,8 +157,9 @@ pub fn clean_mask(labels: &CtVolume) -> Result<(VoxelMask, SegmentationReport), 
         format!("largest 6-connected piece kept ({dropped} voxels in other pieces dropped)"),
         format!("{filled} voxels of enclosed cavities filled"),
     ];
+    let (volume_ml, voxels) = (mask.volume_ml(), mask.count());
     Ok((
-        mask.clone(),
+        mask,
         SegmentationReport {
             method: "ready_made_mask",
             trachea: None,
@@ -168,8 +170,8 @@ pub fn clean_mask(labels: &CtVolume) -> Result<(VoxelMask, SegmentationReport), 
             partial_volume_voxels: 0,
             cavities_filled_voxels: filled,
             dropped_voxels: dropped,
-            volume_ml: mask.volume_ml(),
-            voxels: mask.count(),
+            volume_ml,
+            voxels,
             choices,
         },
     ))

@@ -127,12 +127,20 @@ impl Graph {
             .collect()
     }
 
-    fn length(&self, e: usize) -> f64 {
+    /// The edge's centre line from node a to node b, both nodes included.
+    fn polyline(&self, e: usize) -> Vec<Vector3<f64>> {
         let edge = &self.edges[e];
         let mut pts = vec![self.nodes[edge.a].position];
         pts.extend(edge.path.iter().copied());
         pts.push(self.nodes[edge.b].position);
-        pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+        pts
+    }
+
+    fn length(&self, e: usize) -> f64 {
+        self.polyline(e)
+            .windows(2)
+            .map(|w| (w[1] - w[0]).norm())
+            .sum()
     }
 
     /// Edges between each node and `root` (usize::MAX where unreachable).
@@ -158,11 +166,8 @@ impl Graph {
 
     /// The point `distance` mm along edge `e` from its node `from` (or its far node, if shorter).
     fn point_from(&self, e: usize, from: usize, distance: f64) -> Vector3<f64> {
-        let edge = &self.edges[e];
-        let mut pts = vec![self.nodes[edge.a].position];
-        pts.extend(edge.path.iter().copied());
-        pts.push(self.nodes[edge.b].position);
-        if edge.a != from {
+        let mut pts = self.polyline(e);
+        if self.edges[e].a != from {
             pts.reverse();
         }
         let mut left = distance;
