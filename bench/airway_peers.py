@@ -33,6 +33,9 @@ def ensure_peers():
     raise SystemExit("the peers could not be installed")
 
 
+RUNS = int(os.environ.get("CARINA_BENCH_RUNS", "3"))
+
+
 def best_of(runs, fn):
     times = []
     result = None
@@ -63,12 +66,12 @@ def main():
 
     # Flood from the same seed at the same air threshold carina starts from (one flood; carina steps the threshold
     # and checks for leaks, so it does more).
-    out["flood_s"], grown = best_of(3, lambda: flood(ct < float(threshold), seed))
+    out["flood_s"], grown = best_of(RUNS, lambda: flood(ct < float(threshold), seed))
     out["flood_voxels"] = int(grown.sum())
-    out["skeletonize_s"], skeleton = best_of(1, lambda: skeletonize(mask))
+    out["skeletonize_s"], skeleton = best_of(RUNS, lambda: skeletonize(mask))
     out["skeleton_voxels"] = int(skeleton.sum())
     field = mask.astype(np.float32)
-    out["marching_cubes_s"], (verts, faces, _, _) = best_of(3, lambda: marching_cubes(field, 0.5))
+    out["marching_cubes_s"], (verts, faces, _, _) = best_of(RUNS, lambda: marching_cubes(field, 0.5))
     out["marching_cubes_triangles"] = int(len(faces))
 
     image = vtk.vtkImageData()
@@ -81,7 +84,7 @@ def main():
         fe.ComputeNormalsOff()
         fe.Update()
         return fe.GetOutput().GetNumberOfCells()
-    out["flying_edges_s"], cells = best_of(3, flying_edges)
+    out["flying_edges_s"], cells = best_of(RUNS, flying_edges)
     out["flying_edges_triangles"] = int(cells)
     out["ct_to_mesh_and_skeleton_s"] = out["flood_s"] + out["skeletonize_s"] + out["marching_cubes_s"]
     print(json.dumps(out))

@@ -556,7 +556,15 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
 
 /// The airway stages on the `paper` phantom and on a 512 × 512 × 400 volume (the same airway, finer voxels),
 /// against scikit-image and VTK on the same inputs in the same run (`bench/airway_peers.py`).
-pub fn airway(dir: &Path) -> anyhow::Result<()> {
+pub struct AirwayBench {
+    /// Best of this many runs, carina and peers alike.
+    pub runs: usize,
+    pub peers: bool,
+    /// Only the case whose name starts with this.
+    pub only: Option<String>,
+}
+
+pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
     use carina_core::airway_model::{analyse, AirwayInput, AirwayOptions};
     use carina_core::mesh::{lumen_field, taubin};
     use carina_core::phantom::{self, airway_geometry::AirwayGeometry, ct_phase, Preset, Spec};
@@ -590,6 +598,13 @@ pub fn airway(dir: &Path) -> anyhow::Result<()> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench/airway_peers.py");
     let mut cases = Vec::new();
     for (name, grid) in [("paper phantom", paper), ("512×512×400", big)] {
+        if bench
+            .only
+            .as_ref()
+            .is_some_and(|o| !name.starts_with(o.as_str()))
+        {
+            continue;
+        }
         eprintln!(
             "{name}: rasterising {:?} voxels of {:.2} mm",
             grid.dims, grid.spacing
@@ -597,9 +612,13 @@ pub fn airway(dir: &Path) -> anyhow::Result<()> {
         let ct = ct_phase::rasterise(&geometry, &grid, spec.ct_noise_hu, 7);
         let options = AirwayOptions::default();
         let time = |f: &mut dyn FnMut()| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64()
+            (0..bench.runs)
+                .map(|_| {
+                    let t = Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64()
+                })
+                .fold(f64::INFINITY, f64::min)
         };
         let mut seg = None;
         let seg_s =
@@ -659,22 +678,29 @@ pub fn airway(dir: &Path) -> anyhow::Result<()> {
             .as_ref()
             .map_or(-900.0, |g| g.steps[0].threshold_hu);
         eprintln!("{name}: carina done ({whole_s:.2} s for stages 1–4); timing the peers");
-        let peers = Command::new("python3")
-            .arg(script)
-            .arg(&ct_path)
-            .arg(&mask_path)
-            .args(seed.iter().map(|x| x.to_string()))
-            .arg(start.to_string())
-            .stderr(Stdio::inherit())
-            .output();
-        let peers: serde_json::Value = match peers {
-            Ok(out) if out.status.success() => {
-                serde_json::from_slice(&out.stdout).unwrap_or_default()
+        let run_peers = || {
+            Command::new("python3")
+                .arg(script)
+                .env("CARINA_BENCH_RUNS", bench.runs.to_string())
+                .arg(&ct_path)
+                .arg(&mask_path)
+                .args(seed.iter().map(|x| x.to_string()))
+                .arg(start.to_string())
+                .stderr(Stdio::inherit())
+                .output()
+        };
+        let peers: serde_json::Value = if !bench.peers {
+            serde_json::json!({"skipped": true})
+        } else {
+            match run_peers() {
+                Ok(out) if out.status.success() => {
+                    serde_json::from_slice(&out.stdout).unwrap_or_default()
+                }
+                Ok(out) => {
+                    serde_json::json!({"error": format!("{} exited with {}", script, out.status)})
+                }
+                Err(e) => serde_json::json!({"error": format!("cannot run {script}: {e}")}),
             }
-            Ok(out) => {
-                serde_json::json!({"error": format!("{} exited with {}", script, out.status)})
-            }
-            Err(e) => serde_json::json!({"error": format!("cannot run {script}: {e}")}),
         };
         let ratio = |peer: &str, ours: f64| peers[peer].as_f64().map(|p| p / ours);
         cases.push(serde_json::json!({

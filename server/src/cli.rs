@@ -117,6 +117,15 @@ pub enum BenchCommand {
     Airway {
         #[arg(long)]
         dir: Option<PathBuf>,
+        /// Each stage is timed this many times, carina and peers alike; the best run counts.
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Time carina only (no Python peers).
+        #[arg(long)]
+        no_peers: bool,
+        /// Only the case whose name starts with this (`paper` or `512`).
+        #[arg(long)]
+        only: Option<String>,
     },
     /// Job claim + complete throughput with several worker threads, on the configured database.
     Queue {
@@ -225,9 +234,19 @@ pub fn run() -> anyhow::Result<()> {
                 let dir = dir.unwrap_or_else(crate::bench::default_dir);
                 tokio::task::block_in_place(|| crate::bench::formats(&dir, slices))
             }
-            Command::Bench(BenchCommand::Airway { dir }) => {
+            Command::Bench(BenchCommand::Airway {
+                dir,
+                runs,
+                no_peers,
+                only,
+            }) => {
                 let dir = dir.unwrap_or_else(crate::bench::default_dir);
-                tokio::task::block_in_place(|| crate::bench::airway(&dir))
+                let options = crate::bench::AirwayBench {
+                    runs: runs.max(1),
+                    peers: !no_peers,
+                    only,
+                };
+                tokio::task::block_in_place(|| crate::bench::airway(&dir, &options))
             }
             Command::Bench(BenchCommand::Upload { size_mib, dir }) => {
                 let dir = dir.unwrap_or_else(crate::bench::default_dir);

@@ -1,8 +1,10 @@
 //! Volumes and their geometry.
 
 mod ct_volume;
+pub mod mask_runs;
 pub mod slice;
 mod voxel_mask;
 
 pub use ct_volume::{CtVolume, GeometryError, Voxels};
+pub use mask_runs::{MaskRuns, Run};
 pub use voxel_mask::{VoxelGrid, VoxelMask};

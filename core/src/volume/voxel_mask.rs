@@ -129,7 +129,7 @@ impl VoxelMask {
     }
 
     pub fn count(&self) -> usize {
-        self.inside.iter().filter(|&&b| b).count()
+        self.inside.iter().map(|&b| usize::from(b)).sum()
     }
 
     pub fn volume_ml(&self) -> f64 {
@@ -160,15 +160,19 @@ impl VoxelMask {
 
     /// The smallest box `[lo, hi]` (inclusive voxel indices) holding every inside voxel.
     pub fn bounding_box(&self) -> Option<([usize; 3], [usize; 3])> {
+        let [nx, ny, _] = self.grid.dims;
         let mut lo = [usize::MAX; 3];
         let mut hi = [0usize; 3];
         let mut any = false;
-        for (n, _) in self.inside.iter().enumerate().filter(|(_, &b)| b) {
-            let c = self.grid.coords(n);
-            for a in 0..3 {
-                lo[a] = lo[a].min(c[a]);
-                hi[a] = hi[a].max(c[a]);
+        for (row, voxels) in self.inside.chunks_exact(nx.max(1)).enumerate() {
+            if !voxels.iter().fold(false, |a, &b| a | b) {
+                continue;
             }
+            let first = voxels.iter().position(|&b| b).unwrap_or(0);
+            let last = voxels.iter().rposition(|&b| b).unwrap_or(0);
+            let (j, k) = (row % ny, row / ny);
+            lo = [lo[0].min(first), lo[1].min(j), lo[2].min(k)];
+            hi = [hi[0].max(last), hi[1].max(j), hi[2].max(k)];
             any = true;
         }
         any.then_some((lo, hi))

@@ -1,0 +1,95 @@
+//! Times the sub-steps of airway stages 1–3 on the bench's two cases (CT cached under /tmp/carina-profile).
+use std::time::Instant;
+
+use carina_core::mesh::{lumen_field, taubin};
+use carina_core::phantom::{self, airway_geometry::AirwayGeometry, ct_phase, Preset, Spec};
+use carina_core::segmentation::{self, morphology, partial_volume, region_growing, trachea_seed};
+use carina_core::skeleton::{distance_transform, thinning, tree_graph};
+
+fn t<R>(what: &str, f: impl FnOnce() -> R) -> R {
+    let s = Instant::now();
+    let r = f();
+    eprintln!("  {what:<28} {:8.1} ms", s.elapsed().as_secs_f64() * 1e3);
+    r
+}
+
+fn main() {
+    let case = std::env::args().nth(1).unwrap_or("paper".into());
+    let spec = Spec::of(Preset::Paper);
+    let dir = std::path::Path::new("/tmp/carina-profile");
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join(format!("{case}.nii"));
+    let ct = if path.exists() {
+        carina_core::formats::nifti::read(&path, &Default::default())
+            .unwrap()
+            .volume
+    } else {
+        let tree = phantom::airway_tree(1, &spec);
+        let field = phantom::breathing_field(&tree);
+        let geometry = AirwayGeometry::at(&tree, &field, 0.0);
+        let grid = if case == "paper" {
+            phantom::ct_grid(&tree, &spec)
+        } else {
+            let (lo, hi) = tree.bounds();
+            let dims = [512usize, 512, 400];
+            let spacing = (0..3)
+                .map(|a| (hi[a] - lo[a] + 16.0) / dims[a] as f64)
+                .fold(0.0, f64::max);
+            let centre = nalgebra::center(&lo, &hi);
+            let origin = centre - nalgebra::Vector3::new(512.0, 512.0, 400.0) * (spacing / 2.0);
+            ct_phase::CtGrid {
+                origin,
+                dims,
+                spacing,
+            }
+        };
+        let ct = ct_phase::rasterise(&geometry, &grid, spec.ct_noise_hu, 7);
+        carina_core::formats::nifti::write(&path, &ct).unwrap();
+        ct
+    };
+    for round in 0..2 {
+        eprintln!("round {round}");
+        let all = Instant::now();
+        let opts = segmentation::SegmentationOptions::default();
+        let seed = t("trachea", || {
+            trachea_seed::find_trachea(&ct, &opts.seed).unwrap()
+        });
+        let grid = carina_core::volume::VoxelGrid::of(&ct);
+        let (mut mask, _, state) = t("grow", || {
+            region_growing::grow(&ct, grid.index(seed.voxel), seed.air_level_hu, &opts.growth)
+                .unwrap()
+        });
+        t("half height", || {
+            partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, |n| {
+                region_growing::is_barred(state[n])
+            })
+        });
+        let filled = t("fill cavities", || morphology::fill_cavities(&mut mask));
+        let depth = t("distance", || {
+            distance_transform::squared_distance_to_outside(&mask)
+        });
+        let voxels = t("thin", || thinning::thin(&mask, &depth));
+        let tree = t("tree", || {
+            tree_graph::build(&mask, &voxels, &depth, &Default::default())
+        });
+        let f = t("lumen field", || {
+            lumen_field::from_ct(&ct, &mask, seed.air_level_hu)
+        });
+        let mut m = t("marching cubes", || f.surface(&mask.grid));
+        t("taubin", || taubin::smooth(&mut m, &Default::default()));
+        eprintln!("  total {:.1} ms", all.elapsed().as_secs_f64() * 1e3);
+        let depth_sum: f64 = (0..mask.inside.len())
+            .filter(|&n| mask.inside[n])
+            .map(|n| f64::from(depth.at(n)))
+            .sum();
+        let skel_hash = voxels
+            .iter()
+            .fold(0u64, |h, &v| h.wrapping_mul(1000003).wrapping_add(v as u64));
+        let vsum: f64 = m.vertices.iter().map(|p| p.x + 2.0 * p.y + 3.0 * p.z).sum();
+        let (_, rep) = tree.unwrap();
+        println!(
+            "seed {:?} air {} mask {} filled {filled} depth {depth_sum:.3} skeleton {} #{skel_hash:x} branches {} bif {} mesh {} {} {vsum:.6}",
+            seed.voxel, seed.air_level_hu, mask.count(), voxels.len(), rep.branches, rep.bifurcations.len(), m.vertices.len(), m.triangles.len()
+        );
+    }
+}

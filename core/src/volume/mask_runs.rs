@@ -1,0 +1,140 @@
+//! A mask as runs of inside voxels along x, row by row.
+//!
+//! An airway fills one or two per cent of a chest CT and even of its own bounding box, so the stages that only
+//! care about the airway (distance transform, cavity filling, thinning, the surface) walk its runs instead of
+//! the grid: one pass over the grid finds them, skipping empty stretches 32 voxels at a time, and everything
+//! after that costs in proportion to the airway.
+
+use super::VoxelMask;
+
+/// Inside voxels `start..end` (x indices) of row `row` (= j + ny·k).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Run {
+    pub row: usize,
+    pub start: usize,
+    pub end: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MaskRuns {
+    pub dims: [usize; 3],
+    /// In grid order: by row, then by start.
+    pub runs: Vec<Run>,
+}
+
+/// Is any of these voxels inside? Written as a bitwise fold so that it vectorises (no early exit).
+fn any_inside(voxels: &[bool]) -> bool {
+    voxels.iter().fold(false, |a, &b| a | b)
+}
+
+impl MaskRuns {
+    pub fn of(mask: &VoxelMask) -> Self {
+        let dims = mask.grid.dims;
+        let nx = dims[0];
+        let mut runs = Vec::new();
+        if nx == 0 {
+            return Self { dims, runs };
+        }
+        for (row, voxels) in mask.inside.chunks_exact(nx).enumerate() {
+            if !any_inside(voxels) {
+                continue;
+            }
+            let mut i = 0;
+            while i < nx {
+                if !voxels[i] {
+                    // Skip outside stretches a block at a time.
+                    const BLOCK: usize = 32;
+                    if i % BLOCK == 0 && i + BLOCK <= nx && !any_inside(&voxels[i..i + BLOCK]) {
+                        i += BLOCK;
+                    } else {
+                        i += 1;
+                    }
+                    continue;
+                }
+                let start = i;
+                while i < nx && voxels[i] {
+                    i += 1;
+                }
+                runs.push(Run { row, start, end: i });
+            }
+        }
+        Self { dims, runs }
+    }
+
+    pub fn count(&self) -> usize {
+        self.runs.iter().map(|r| r.end - r.start).sum()
+    }
+
+    /// The row's (j, k).
+    pub fn row_coords(&self, row: usize) -> (usize, usize) {
+        (row % self.dims[1], row / self.dims[1])
+    }
+
+    /// The smallest box `[lo, hi]` (inclusive) holding every inside voxel.
+    pub fn bounding_box(&self) -> Option<([usize; 3], [usize; 3])> {
+        let first = self.runs.first()?;
+        let mut lo = [usize::MAX, usize::MAX, self.row_coords(first.row).1];
+        let mut hi = [0, 0, self.row_coords(self.runs.last()?.row).1];
+        for r in &self.runs {
+            let (j, _) = self.row_coords(r.row);
+            lo[0] = lo[0].min(r.start);
+            hi[0] = hi[0].max(r.end - 1);
+            lo[1] = lo[1].min(j);
+            hi[1] = hi[1].max(j);
+        }
+        Some((lo, hi))
+    }
+
+    /// The grid indices of the inside voxels, ascending.
+    pub fn indices(&self) -> Vec<usize> {
+        let nx = self.dims[0];
+        let mut out = Vec::with_capacity(self.count());
+        for r in &self.runs {
+            out.extend(r.row * nx + r.start..r.row * nx + r.end);
+        }
+        out
+    }
+
+    /// Index ranges into `runs`, one per row that has any.
+    pub fn rows(&self) -> impl Iterator<Item = (usize, &[Run])> + '_ {
+        self.runs
+            .chunk_by(|a, b| a.row == b.row)
+            .map(|rs| (rs[0].row, rs))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::volume::VoxelGrid;
+    use nalgebra::{Matrix3, Vector3};
+
+    #[test]
+    fn runs_bounding_box_and_indices_agree_with_the_mask() {
+        let grid = VoxelGrid {
+            dims: [70, 5, 4],
+            spacing: Vector3::repeat(1.0),
+            origin: Vector3::zeros(),
+            direction: Matrix3::identity(),
+        };
+        let mut mask = VoxelMask::empty(grid.clone());
+        for n in 0..mask.inside.len() {
+            let [i, j, k] = grid.coords(n);
+            // Runs that start and end at the row ends, cross block boundaries and stand alone.
+            mask.inside[n] =
+                (j + k) % 3 == 1 && (i < 3 || (30..41).contains(&i) || i == 50 || i >= 68);
+        }
+        let runs = MaskRuns::of(&mask);
+        assert_eq!(runs.count(), mask.count());
+        assert_eq!(runs.bounding_box(), mask.bounding_box());
+        let expected: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
+        assert_eq!(runs.indices(), expected);
+        assert_eq!(
+            runs.rows().count(),
+            (0..20).filter(|r| (r % 5 + r / 5) % 3 == 1).count()
+        );
+        assert!(MaskRuns::of(&VoxelMask::empty(grid))
+            .bounding_box()
+            .is_none());
+    }
+}
