@@ -1,98 +1,115 @@
 //! Exact Euclidean distance transform in millimetres on anisotropic voxels (Felzenszwalb & Huttenlocher 2012:
 //! a lower envelope of parabolas along each axis in turn, each axis weighted by its spacing), linear in the
-//! number of voxels.
+//! number of inside voxels and the lines through them.
 
-use crate::volume::VoxelMask;
+use crate::volume::{MaskRuns, VoxelMask};
 
-/// Squared distances on the box around a mask (with one voxel of outside around it), indexed by grid voxel.
-#[derive(Debug, Clone)]
+/// Squared distances (mm²) of the inside voxels of a mask, by grid index.
+#[derive(Debug, Clone, Default)]
 pub struct DepthMap {
-    lo: [usize; 3],
-    dims: [usize; 3],
-    grid_dims: [usize; 3],
+    /// Grid indices of the inside voxels, ascending.
+    indices: Vec<usize>,
     values: Vec<f32>,
 }
 
 impl DepthMap {
-    /// Squared distance (mm²) of grid voxel `n`; 0 outside the mask's box.
+    /// Squared distance (mm²) of grid voxel `n`; 0 outside the mask.
     pub fn at(&self, n: usize) -> f32 {
-        let [nx, ny, _] = self.grid_dims;
-        let c = [n % nx, (n / nx) % ny, n / (nx * ny)];
-        let mut b = [0usize; 3];
-        for a in 0..3 {
-            if c[a] < self.lo[a] || c[a] >= self.lo[a] + self.dims[a] {
-                return 0.0;
-            }
-            b[a] = c[a] - self.lo[a];
-        }
-        self.values[b[0] + self.dims[0] * (b[1] + self.dims[1] * b[2])]
+        self.indices
+            .binary_search(&n)
+            .map_or(0.0, |slot| self.values[slot])
+    }
+
+    /// The inside voxels' grid indices, ascending, and their squared distances in the same order.
+    pub fn inside(&self) -> (&[usize], &[f32]) {
+        (&self.indices, &self.values)
     }
 }
 
-/// Squared distance, mm², from each voxel centre of `mask` to the nearest voxel outside it, computed on the
-/// mask's box only (an airway fills a few per cent of a chest CT).
+/// A stable order of `keys` (each below `buckets`) by counting sort.
+fn stable_order(keys: &[u32], buckets: usize) -> Vec<u32> {
+    let mut start = vec![0u32; buckets + 1];
+    for &k in keys {
+        start[k as usize + 1] += 1;
+    }
+    for b in 0..buckets {
+        start[b + 1] += start[b];
+    }
+    let mut order = vec![0u32; keys.len()];
+    for (e, &k) in keys.iter().enumerate() {
+        order[start[k as usize] as usize] = e as u32;
+        start[k as usize] += 1;
+    }
+    order
+}
+
+/// Squared distance, mm², from each voxel centre of `mask` to the nearest voxel outside it. Works on the mask's
+/// runs: along x a run's distances are its ends'; along y and z each line of inside voxels is solved on the
+/// stretch from the voxel before its first to the voxel after its last, because an outside voxel beyond those
+/// two is never nearer than they are. The cost follows the airway, not its box.
 pub fn squared_distance_to_outside(mask: &VoxelMask) -> DepthMap {
-    let g = &mask.grid;
-    let grid_dims = g.dims;
-    let Some((lo, hi)) = mask.bounding_box() else {
-        return DepthMap {
-            lo: [0; 3],
-            dims: [0; 3],
-            grid_dims,
-            values: Vec::new(),
-        };
-    };
-    let lo = lo.map(|x| x.saturating_sub(1));
-    let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(grid_dims[a] - 1));
-    let dims = [0, 1, 2].map(|a| hi[a] - lo[a] + 1);
-    let spacing = g.spacing;
+    let runs = MaskRuns::of(mask);
+    let [nx, ny, nz] = runs.dims;
+    let spacing = mask.grid.spacing;
     let big = f64::from(f32::MAX) / 4.0;
-    let mut d: Vec<f64> = Vec::with_capacity(dims.iter().product());
-    for k in 0..dims[2] {
-        for j in 0..dims[1] {
-            for i in 0..dims[0] {
-                let inside = mask.inside[g.index([lo[0] + i, lo[1] + j, lo[2] + k])];
-                d.push(if inside { big } else { 0.0 });
-            }
+    let indices = runs.indices();
+    let count = indices.len();
+    let mut d = Vec::with_capacity(count);
+    let (mut ii, mut jj, mut kk) = (
+        Vec::with_capacity(count),
+        Vec::with_capacity(count),
+        Vec::with_capacity(count),
+    );
+    let sx2 = spacing[0] * spacing[0];
+    for r in &runs.runs {
+        let (j, k) = runs.row_coords(r.row);
+        for i in r.start..r.end {
+            let left = (r.start > 0).then(|| i - (r.start - 1));
+            let right = (r.end < nx).then(|| r.end - i);
+            let near = match (left, right) {
+                (Some(a), Some(b)) => Some(a.min(b)),
+                (a, b) => a.or(b),
+            };
+            d.push(near.map_or(big, |q| sx2 * (q as f64).powi(2)));
+            ii.push(i as u32);
+            jj.push(j as u32);
+            kk.push(k as u32);
         }
     }
-    let strides = [1, dims[0], dims[0] * dims[1]];
-    let longest = dims.iter().copied().max().unwrap_or(0);
+    let longest = nx.max(ny).max(nz);
     let mut f = vec![0f64; longest];
     let mut out = vec![0f64; longest];
     let mut v = vec![0usize; longest];
     let mut z = vec![0f64; longest + 1];
-    for axis in 0..3 {
-        let n = dims[axis];
-        let s2 = spacing[axis] * spacing[axis];
-        let (a, b) = match axis {
-            0 => (1, 2),
-            1 => (0, 2),
-            _ => (0, 1),
+    // Along y, lines (k, i) in j order; along z, lines (j, i) in k order.
+    for axis in [1usize, 2] {
+        let (keys, buckets, pos, n): (Vec<u32>, usize, &[u32], usize) = if axis == 1 {
+            let keys = (0..count).map(|e| kk[e] * nx as u32 + ii[e]).collect();
+            (keys, nx * nz, &jj, ny)
+        } else {
+            let keys = (0..count).map(|e| jj[e] * nx as u32 + ii[e]).collect();
+            (keys, nx * ny, &kk, nz)
         };
-        for u in 0..dims[a] {
-            for w in 0..dims[b] {
-                let base = u * strides[a] + w * strides[b];
-                let mut any = false;
-                for q in 0..n {
-                    f[q] = d[base + q * strides[axis]];
-                    any |= f[q] != 0.0;
-                }
-                // A line all outside stays all zero: most of an airway's box.
-                if !any {
-                    continue;
-                }
-                envelope(&f[..n], s2, big, &mut v, &mut z, &mut out[..n]);
-                for q in 0..n {
-                    d[base + q * strides[axis]] = out[q];
-                }
+        let order = stable_order(&keys, buckets);
+        let s2 = spacing[axis] * spacing[axis];
+        for line in order.chunk_by(|&a, &b| keys[a as usize] == keys[b as usize]) {
+            let first = pos[line[0] as usize] as usize;
+            let last = pos[line[line.len() - 1] as usize] as usize;
+            let lo = first.saturating_sub(1);
+            let hi = (last + 1).min(n - 1);
+            let len = hi - lo + 1;
+            f[..len].fill(0.0);
+            for &e in line {
+                f[pos[e as usize] as usize - lo] = d[e as usize];
+            }
+            envelope(&f[..len], s2, big, &mut v, &mut z, &mut out[..len]);
+            for &e in line {
+                d[e as usize] = out[pos[e as usize] as usize - lo];
             }
         }
     }
     DepthMap {
-        lo,
-        dims,
-        grid_dims,
+        indices,
         values: d.into_iter().map(|x| x.min(big) as f32).collect(),
     }
 }

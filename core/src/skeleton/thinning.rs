@@ -13,16 +13,15 @@
 use std::sync::OnceLock;
 
 use super::distance_transform::DepthMap;
-use crate::volume::VoxelMask;
+use crate::volume::{BitVolume, MaskRuns, VoxelMask};
 
 /// Position of a neighbour offset in the 3×3×3 cube; 13 is the centre.
+#[cfg(test)]
 const fn position(dx: i32, dy: i32, dz: i32) -> usize {
     ((dx + 1) + 3 * (dy + 1) + 9 * (dz + 1)) as usize
 }
 
 struct Masks {
-    adj26: [u32; 27],
-    adj6: [u32; 27],
     n6: u32,
     n18: u32,
     n26: u32,
@@ -39,8 +38,6 @@ fn masks() -> &'static Masks {
             ]
         };
         let mut m = Masks {
-            adj26: [0; 27],
-            adj6: [0; 27],
             n6: 0,
             n18: 0,
             n26: 0,
@@ -55,57 +52,84 @@ fn masks() -> &'static Masks {
             if nonzero == 1 {
                 m.n6 |= 1 << p;
             }
-            for q in (0..27).filter(|&q| q != 13 && q != p) {
-                let d = coords(q);
-                let diff: Vec<i32> = (0..3).map(|a| (c[a] - d[a]).abs()).collect();
-                if diff.iter().all(|&x| x <= 1) {
-                    m.adj26[p] |= 1 << q;
-                    if diff.iter().sum::<i32>() == 1 {
-                        m.adj6[p] |= 1 << q;
-                    }
-                }
-            }
         }
         m
     })
 }
 
-/// Number of pieces of `set` under adjacency `adj`, counting only those that meet `touch`.
-fn components(set: u32, adj: &[u32; 27], touch: u32) -> u32 {
-    let mut left = set;
-    let mut count = 0;
-    while left != 0 {
-        let mut piece = left & left.wrapping_neg();
-        loop {
-            let mut grown = piece;
-            let mut bits = piece;
-            while bits != 0 {
-                let b = bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                grown |= adj[b] & set;
-            }
-            if grown == piece {
-                break;
-            }
-            piece = grown;
+/// Cube positions with x (resp. y, z) = 0 and = 2, for shifting bit sets without wrapping.
+const fn plane(axis: usize, value: usize) -> u32 {
+    let mut bits = 0u32;
+    let mut p = 0;
+    while p < 27 {
+        let c = [p % 3, (p / 3) % 3, p / 9];
+        if c[axis] == value {
+            bits |= 1 << p;
         }
-        left &= !piece;
-        if piece & touch != 0 {
-            count += 1;
-        }
+        p += 1;
     }
-    count
+    bits
+}
+const X0: u32 = plane(0, 0);
+const X2: u32 = plane(0, 2);
+const Y0: u32 = plane(1, 0);
+const Y2: u32 = plane(1, 2);
+const Z0: u32 = plane(2, 0);
+const Z2: u32 = plane(2, 2);
+
+/// One step along each axis, both ways, of every position in `p` (bits falling off the cube are dropped).
+#[inline]
+fn steps(p: u32) -> [u32; 3] {
+    [
+        ((p & !X2) << 1) | ((p & !X0) >> 1),
+        ((p & !Y2) << 3) | ((p & !Y0) >> 3),
+        ((p & !Z2) << 9) | ((p & !Z0) >> 9),
+    ]
 }
 
-/// Is the centre of this neighbourhood (bit p set when position p is object) a simple voxel?
+/// The positions 26-adjacent to `p`, with `p`: a 3 × 3 × 3 dilation, one axis after the other.
+#[inline]
+fn dilate26(p: u32) -> u32 {
+    let x = p | steps(p)[0];
+    let y = x | steps(x)[1];
+    y | steps(y)[2]
+}
+
+#[inline]
+fn dilate6(p: u32) -> u32 {
+    let [x, y, z] = steps(p);
+    p | x | y | z
+}
+
+/// The piece of `set` connected to `seed` (a subset of it) under the adjacency `dilate` gives.
+#[inline]
+fn grow(seed: u32, set: u32, dilate: fn(u32) -> u32) -> u32 {
+    let mut piece = seed;
+    loop {
+        let grown = dilate(piece) & set;
+        if grown == piece {
+            return piece;
+        }
+        piece = grown;
+    }
+}
+
+/// Is the centre of this neighbourhood (bit p set when position p is object) a simple voxel? The object in the
+/// 26-neighbourhood is one 26-connected piece, and the background in the 18-neighbourhood that meets the six
+/// faces is one 6-connected piece; both grown as bit sets, a whole layer at a time.
 pub fn is_simple(neighbourhood: u32) -> bool {
     let m = masks();
     let object = neighbourhood & m.n26;
-    if components(object, &m.adj26, m.n26) != 1 {
+    if object == 0 || grow(object & object.wrapping_neg(), object, dilate26) != object {
         return false;
     }
     let background = !neighbourhood & m.n18;
-    components(background, &m.adj6, m.n6) == 1
+    let faces = background & m.n6;
+    if faces == 0 {
+        return false;
+    }
+    let piece = grow(faces & faces.wrapping_neg(), background, dilate6);
+    faces & !piece == 0
 }
 
 /// The six directional sub-iterations: the face neighbour that must be background.
@@ -118,87 +142,116 @@ const DIRECTIONS: [(i32, i32, i32); 6] = [
     (-1, 0, 0),
 ];
 
-/// Thins `mask` to curves one voxel thick; `depth` (any per-voxel order key, e.g. squared distance to the
-/// outside) orders the one-by-one re-check. Returns the skeleton's voxel indices on the mask's grid.
+/// Thins `mask` to curves one voxel thick; `depth` (squared distance to the outside) orders the one-by-one
+/// re-check. Returns the skeleton's voxel indices on the mask's grid.
+///
+/// Works on a bit copy of the mask's box with one voxel of background around it, and keeps a list of the
+/// border voxels (those with a background face neighbour): only they can be removed, so each sub-iteration
+/// looks at them rather than at the whole object, and a voxel joins the list when a face neighbour goes.
 pub fn thin(mask: &VoxelMask, depth: &DepthMap) -> Vec<usize> {
-    let Some((lo, hi)) = mask.bounding_box() else {
+    let runs = MaskRuns::of(mask);
+    let Some((lo, hi)) = runs.bounding_box() else {
         return Vec::new();
     };
-    // A copy of the box with one voxel of background around it: neighbours never leave the array.
     let pd = [0, 1, 2].map(|a| hi[a] - lo[a] + 3);
-    let (sx, sy) = (1isize, pd[0] as isize);
-    let sz = (pd[0] * pd[1]) as isize;
-    let to_grid = |p: usize| {
-        let (i, j, k) = (p % pd[0], (p / pd[0]) % pd[1], p / (pd[0] * pd[1]));
-        mask.grid
-            .index([i + lo[0] - 1, j + lo[1] - 1, k + lo[2] - 1])
+    let mut img = BitVolume::new(pd);
+    let [gx, gy, _] = mask.grid.dims;
+    // Padded row of a grid row, and back.
+    let to_padded = |row: usize| {
+        let (j, k) = (row % gy, row / gy);
+        (j - lo[1] + 1) + pd[1] * (k - lo[2] + 1)
     };
-    let mut img = vec![false; pd.iter().product()];
-    let mut object: Vec<usize> = Vec::new();
-    for k in 1..pd[2] - 1 {
-        for j in 1..pd[1] - 1 {
-            for i in 1..pd[0] - 1 {
-                let p = i + pd[0] * (j + pd[1] * k);
-                if mask.inside[to_grid(p)] {
-                    img[p] = true;
-                    object.push(p);
-                }
+    let to_grid = |row: usize, i: usize| {
+        let (j, k) = (row % pd[1], row / pd[1]);
+        (i + lo[0] - 1) + gx * ((j + lo[1] - 1) + gy * (k + lo[2] - 1))
+    };
+    for r in &runs.runs {
+        img.set_run(to_padded(r.row), r.start - lo[0] + 1, r.end - lo[0] + 1);
+    }
+    let (inside, squared) = depth.inside();
+    let depth_of = |row: usize, i: usize| {
+        let n = to_grid(row, i);
+        inside.binary_search(&n).map_or(0.0, |slot| squared[slot])
+    };
+    let ny = pd[1];
+    let faces = |row: usize, i: usize| {
+        [
+            (row, i - 1),
+            (row, i + 1),
+            (row - 1, i),
+            (row + 1, i),
+            (row - ny, i),
+            (row + ny, i),
+        ]
+    };
+    // Border voxels as (depth, row, i); `listed` marks those in the list.
+    let mut listed = BitVolume::new(pd);
+    let mut border: Vec<(f32, usize, usize)> = Vec::new();
+    for r in &runs.runs {
+        let row = to_padded(r.row);
+        for i in r.start - lo[0] + 1..r.end - lo[0] + 1 {
+            if faces(row, i).iter().any(|&(q, x)| !img.get(q, x)) {
+                listed.set(row, i, true);
+                border.push((depth_of(row, i), row, i));
             }
         }
     }
-    let mut offsets = [0isize; 27];
-    for (q, o) in offsets.iter_mut().enumerate() {
-        let (dx, dy, dz) = (
-            (q % 3) as isize - 1,
-            ((q / 3) % 3) as isize - 1,
-            (q / 9) as isize - 1,
-        );
-        *o = dx * sx + dy * sy + dz * sz;
-    }
-    let neighbourhood = |img: &[bool], p: usize| {
-        let mut bits = 0u32;
-        for (q, &o) in offsets.iter().enumerate() {
-            if q != 13 && img[(p as isize + o) as usize] {
-                bits |= 1 << q;
-            }
-        }
-        bits
-    };
-    let mut candidates = Vec::new();
+    // Offsets of the six directions' face neighbour: (row step, x step).
+    let side_of =
+        |(dx, dy, dz): (i32, i32, i32)| (dy as isize + dz as isize * ny as isize, dx as isize);
+    let mut candidates: Vec<(f32, usize, usize)> = Vec::new();
+    let mut exposed: Vec<(usize, usize)> = Vec::new();
     loop {
         let mut removed = 0;
-        for &(dx, dy, dz) in &DIRECTIONS {
-            let side = offsets[position(dx, dy, dz)];
+        for &direction in &DIRECTIONS {
+            let (dr, dx) = side_of(direction);
             candidates.clear();
-            for &p in &object {
-                if !img[p] || img[(p as isize + side) as usize] {
+            for &(d, row, i) in &border {
+                if !img.get(row, i) {
                     continue;
                 }
-                let nb = neighbourhood(&img, p);
+                let (sr, si) = ((row as isize + dr) as usize, (i as isize + dx) as usize);
+                if img.get(sr, si) {
+                    continue;
+                }
+                let nb = img.neighbourhood(row, i);
                 if nb.count_ones() > 1 && is_simple(nb) {
-                    candidates.push(p);
+                    candidates.push((d, row, i));
                 }
             }
-            candidates.sort_by(|&a, &b| {
-                depth
-                    .at(to_grid(a))
-                    .total_cmp(&depth.at(to_grid(b)))
-                    .then(a.cmp(&b))
-            });
-            for &p in &candidates {
-                let nb = neighbourhood(&img, p);
+            // The same order as the grid's (row, then x) among equal depths.
+            candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then((a.1, a.2).cmp(&(b.1, b.2))));
+            for &(_, row, i) in &candidates {
+                let nb = img.neighbourhood(row, i);
                 if nb.count_ones() > 1 && is_simple(nb) {
-                    img[p] = false;
+                    img.set(row, i, false);
                     removed += 1;
+                    for (q, x) in faces(row, i) {
+                        if img.get(q, x) && !listed.get(q, x) {
+                            listed.set(q, x, true);
+                            exposed.push((q, x));
+                        }
+                    }
                 }
             }
+            border.extend(exposed.drain(..).map(|(q, x)| (depth_of(q, x), q, x)));
         }
-        object.retain(|&p| img[p]);
+        border.retain(|&(_, row, i)| img.get(row, i));
         if removed == 0 {
             break;
         }
     }
-    let mut out: Vec<usize> = object.into_iter().map(to_grid).collect();
+    // Every voxel left, interior ones included should any remain.
+    let mut out = Vec::new();
+    for row in 0..pd[1] * pd[2] {
+        for (w, &word) in img.row_words(row).iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                out.push(to_grid(row, w * 64 + bits.trailing_zeros() as usize));
+                bits &= bits - 1;
+            }
+        }
+    }
     out.sort_unstable();
     out
 }
@@ -233,6 +286,75 @@ mod tests {
             .filter(|&q| q != 13 && q / 9 <= 1)
             .fold(0, |acc, q| acc | 1 << q);
         assert!(is_simple(below));
+    }
+
+    /// Simple-point test by coordinates and a queue, as the textbook states it.
+    fn simple_by_flood(nb: u32) -> bool {
+        let coords = |p: usize| {
+            [
+                (p % 3) as i32 - 1,
+                ((p / 3) % 3) as i32 - 1,
+                (p / 9) as i32 - 1,
+            ]
+        };
+        let pieces = |set: Vec<usize>, six: bool, touch: &dyn Fn(usize) -> bool| {
+            let mut left = set.clone();
+            let mut count = 0;
+            while let Some(s) = left.pop() {
+                let mut piece = vec![s];
+                let mut head = 0;
+                while head < piece.len() {
+                    let c = coords(piece[head]);
+                    head += 1;
+                    let mut k = 0;
+                    while k < left.len() {
+                        let d = coords(left[k]);
+                        let diff: Vec<i32> = (0..3).map(|a| (c[a] - d[a]).abs()).collect();
+                        let adjacent =
+                            diff.iter().all(|&x| x <= 1) && (!six || diff.iter().sum::<i32>() == 1);
+                        if adjacent {
+                            piece.push(left.swap_remove(k));
+                        } else {
+                            k += 1;
+                        }
+                    }
+                }
+                if piece.iter().any(|&p| touch(p)) {
+                    count += 1;
+                }
+            }
+            count
+        };
+        let nonzero = |p: usize| coords(p).iter().filter(|&&x| x != 0).count();
+        let object: Vec<usize> = (0..27).filter(|&p| p != 13 && nb >> p & 1 == 1).collect();
+        let background: Vec<usize> = (0..27)
+            .filter(|&p| p != 13 && nb >> p & 1 == 0 && nonzero(p) <= 2)
+            .collect();
+        pieces(object, false, &|_| true) == 1 && pieces(background, true, &|p| nonzero(p) == 1) == 1
+    }
+
+    #[test]
+    fn the_bit_set_simple_test_agrees_with_a_flood_by_coordinates() {
+        let mut state = 7u64;
+        let mut simple = 0;
+        for trial in 0..20000 {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let mut nb = (state >> 20) as u32 & ((1 << 27) - 1) & !(1 << 13);
+            // Sparse and dense neighbourhoods alike.
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            match trial % 3 {
+                0 => nb &= (state >> 22) as u32,
+                1 => nb |= (state >> 22) as u32 & !(1 << 13) & ((1 << 27) - 1),
+                _ => {}
+            }
+            assert_eq!(is_simple(nb), simple_by_flood(nb), "{nb:027b}");
+            simple += usize::from(is_simple(nb));
+        }
+        assert!(simple > 1000, "{simple}");
     }
 
     #[test]
