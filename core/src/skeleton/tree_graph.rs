@@ -118,13 +118,34 @@ struct Node {
 struct Graph {
     nodes: Vec<Node>,
     edges: Vec<Edge>,
+    /// Per node, every edge that has ever ended at it (dead ones and ones since moved included).
+    touching: Vec<Vec<usize>>,
 }
 
 impl Graph {
+    fn new(nodes: Vec<Node>, edges: Vec<Edge>) -> Self {
+        let mut touching = vec![Vec::new(); nodes.len()];
+        for (e, edge) in edges.iter().enumerate() {
+            touching[edge.a].push(e);
+            touching[edge.b].push(e);
+        }
+        Self {
+            nodes,
+            edges,
+            touching,
+        }
+    }
+
+    /// The live edges at node `n`, ascending.
     fn incident(&self, n: usize) -> Vec<usize> {
-        (0..self.edges.len())
+        let mut out: Vec<usize> = self.touching[n]
+            .iter()
+            .copied()
             .filter(|&e| self.edges[e].alive && (self.edges[e].a == n || self.edges[e].b == n))
-            .collect()
+            .collect();
+        out.sort_unstable();
+        out.dedup();
+        out
     }
 
     /// The edge's centre line from node a to node b, both nodes included.
@@ -225,6 +246,7 @@ impl Graph {
                 first.path.extend(second.path);
                 first.radii.extend(second.radii);
                 first.b = second.b;
+                self.touching[second.b].push(e1);
                 self.edges[e1] = first;
                 self.edges[e2].alive = false;
                 self.nodes[n].alive = false;
@@ -366,7 +388,7 @@ pub fn build(
             }
         }
     }
-    let mut g = Graph { nodes, edges };
+    let mut g = Graph::new(nodes, edges);
     let mut choices = Vec::new();
 
     // Root: the highest end point (the trachea's upper end), else the highest node.
@@ -723,7 +745,8 @@ fn refine_junctions(
                 let step = mask.grid.spacing.min();
                 let slabs = ((far - near) / step).floor().max(1.0) as usize;
                 let mut sums = vec![(Vector3::zeros(), 0usize); slabs];
-                for p in voxels_near_segment(mask, &centre, &d, rho, |p| {
+                let ends = [near, far].map(|x| centre + d * (t_junction + sign * x));
+                for p in voxels_near_segment(mask, &centre, &d, rho, ends, |p| {
                     let t = sign * (t_of(p, &centre, &d) - t_junction);
                     t >= near && t < far
                 }) {
@@ -800,14 +823,34 @@ fn voxels_near_segment(
     centre: &Vector3<f64>,
     d: &Vector3<f64>,
     radius: f64,
+    ends: [Vector3<f64>; 2],
     keep: impl Fn(&Vector3<f64>) -> bool,
 ) -> Vec<Vector3<f64>> {
     let g = &mask.grid;
     let reach = 4.0 * radius + 8.0;
     let lo = g.world_to_voxel(centre - Vector3::repeat(reach));
     let hi = g.world_to_voxel(centre + Vector3::repeat(reach));
+    // Only the voxels within `radius` of the segment between `ends` can be kept: its box, grown by the radius
+    // and a voxel, cut down the search (every corner mapped, for grids not aligned with the patient axes).
+    let pad = Vector3::repeat(radius + g.spacing.max());
+    let (wlo, whi) = (ends[0].inf(&ends[1]) - pad, ends[0].sup(&ends[1]) + pad);
+    let mut tight = [(f64::INFINITY, f64::NEG_INFINITY); 3];
+    for c in 0..8 {
+        let corner = Vector3::new(
+            if c & 1 == 0 { wlo.x } else { whi.x },
+            if c & 2 == 0 { wlo.y } else { whi.y },
+            if c & 4 == 0 { wlo.z } else { whi.z },
+        );
+        let v = g.world_to_voxel(corner);
+        for a in 0..3 {
+            tight[a] = (tight[a].0.min(v[a]), tight[a].1.max(v[a]));
+        }
+    }
     let range = |a: usize| {
-        let (x, y) = (lo[a].min(hi[a]).floor().max(0.0), lo[a].max(hi[a]).ceil());
+        let (x, y) = (
+            lo[a].min(hi[a]).max(tight[a].0).floor().max(0.0),
+            lo[a].max(hi[a]).min(tight[a].1).ceil(),
+        );
         (x as usize)..((y.max(0.0) as usize + 1).min(g.dims[a]))
     };
     let mut out = Vec::new();
