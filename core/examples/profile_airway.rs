@@ -87,7 +87,11 @@ fn main() {
             .fold(0u64, |h, &v| h.wrapping_mul(1000003).wrapping_add(v as u64));
         let vsum: f64 = m.vertices.iter().map(|p| p.x + 2.0 * p.y + 3.0 * p.z).sum();
         let (_, rep) = tree.unwrap();
-        let bsum: f64 = rep.bifurcations.iter().map(|b| b.position[0] + 2.0 * b.position[1] + 3.0 * b.position[2]).sum();
+        let bsum: f64 = rep
+            .bifurcations
+            .iter()
+            .map(|b| b.position[0] + 2.0 * b.position[1] + 3.0 * b.position[2])
+            .sum();
         println!("bifurcations {bsum:.9} length {:.9}", rep.total_length_mm);
         println!(
             "seed {:?} air {} mask {} filled {filled} depth {depth_sum:.3} skeleton {} #{skel_hash:x} branches {} bif {} mesh {} {} {vsum:.6}",

@@ -15,6 +15,7 @@ use std::sync::OnceLock;
 use nalgebra::{Point3, Vector3};
 
 use super::TriangleMesh;
+use crate::volume::BitVolume;
 
 /// Corner `c` of the unit cube sits at `(c & 1, (c >> 1) & 1, (c >> 2) & 1)`.
 fn corner(c: usize) -> [usize; 3] {
@@ -170,9 +171,19 @@ pub fn marching_cubes(
     iso: f32,
     to_world: impl Fn(Vector3<f64>) -> Point3<f64>,
 ) -> TriangleMesh {
-    let table = table();
     let [nx, ny, nz] = dims;
     assert_eq!(values.len(), nx * ny * nz, "field size");
+    let mut inside = BitVolume::new([nx + 2, ny + 2, nz + 2]);
+    for k in 0..nz {
+        for j in 0..ny {
+            let row = (j + 1) + (ny + 2) * (k + 1);
+            for i in 0..nx {
+                if values[i + nx * (j + ny * k)] < iso {
+                    inside.set(row, i + 1, true);
+                }
+            }
+        }
+    }
     let at = |i: isize, j: isize, k: isize| -> f32 {
         if i < 0 || j < 0 || k < 0 || i >= nx as isize || j >= ny as isize || k >= nz as isize {
             f32::INFINITY
@@ -180,18 +191,38 @@ pub fn marching_cubes(
             values[i as usize + nx * (j as usize + ny * k as usize)]
         }
     };
+    surface(&inside, iso, at, to_world)
+}
+
+/// The same surface from its inside voxels and a field read only where the surface cuts an edge: `inside`
+/// covers the grid with one layer of outside around it (voxel (i, j, k) of the grid is (i + 1, j + 1, k + 1)
+/// of `inside`) and must agree with `at(i, j, k) < iso`; `at` is infinite where the field has no value. Only the
+/// cubes with corners on both sides are visited, found 64 at a time from the bit rows.
+pub fn surface(
+    inside: &BitVolume,
+    iso: f32,
+    at: impl Fn(isize, isize, isize) -> f32,
+    to_world: impl Fn(Vector3<f64>) -> Point3<f64>,
+) -> TriangleMesh {
+    let table = table();
+    let [px, py, pz] = inside.dims;
     let mut mesh = TriangleMesh::default();
+    if px < 2 || py < 2 || pz < 2 {
+        return mesh;
+    }
     // Cubes run from −1 to n−1 on each axis (the padding); grid points likewise. Vertex caches are indexed by
     // the lower grid point of each edge, shifted by one for the padding: per axis, (n + 1) slots.
-    let (cx, cy) = (nx + 1, ny + 1);
+    let (cx, cy) = (px - 1, py - 1);
     let slot = |i: isize, j: isize| (i + 1) as usize + cx * (j + 1) as usize;
     const NONE: u32 = u32::MAX;
-    // x- and y-edges on the lower and upper planes of the current cube layer, and z-edges between them.
+    // x- and y-edges on the lower and upper planes of the current cube layer, and z-edges between them, with
+    // the slots each has filled (cleared by list, not by sweeping the plane).
     let mut x_lo = vec![NONE; cx * cy];
     let mut y_lo = vec![NONE; cx * cy];
     let mut x_hi = vec![NONE; cx * cy];
     let mut y_hi = vec![NONE; cx * cy];
     let mut z_mid = vec![NONE; cx * cy];
+    let mut filled: [Vec<usize>; 5] = Default::default();
     let vertex = |mesh: &mut TriangleMesh, p: [isize; 3], axis: usize, va: f32, vb: f32| -> u32 {
         // Next to the padding the field has no value to interpolate to: put the surface halfway.
         let t = if va.is_finite() && vb.is_finite() {
@@ -206,58 +237,91 @@ pub fn marching_cubes(
         mesh.vertices.push(to_world(q));
         (mesh.vertices.len() - 1) as u32
     };
-    for k in -1..nz as isize {
-        x_hi.iter_mut().for_each(|v| *v = NONE);
-        y_hi.iter_mut().for_each(|v| *v = NONE);
-        z_mid.iter_mut().for_each(|v| *v = NONE);
-        for j in -1..ny as isize {
-            for i in -1..nx as isize {
-                let mut v = [0f32; 8];
-                let mut config = 0usize;
-                for (c, value) in v.iter_mut().enumerate() {
-                    let [a, b, d] = corner(c);
-                    *value = at(i + a as isize, j + b as isize, k + d as isize);
-                    if *value < iso {
-                        config |= 1 << c;
+    let words = inside.row_words(0).len();
+    let mut any = vec![0u64; words];
+    let mut all = vec![0u64; words];
+    for ck in 0..pz - 1 {
+        let k = ck as isize - 1;
+        // Filled slots: 0 x_lo, 1 y_lo, 2 x_hi, 3 y_hi, 4 z_mid.
+        for (cache, list) in [(&mut x_hi, 2), (&mut y_hi, 3), (&mut z_mid, 4)] {
+            for s in filled[list].drain(..) {
+                cache[s] = NONE;
+            }
+        }
+        for cj in 0..py - 1 {
+            let j = cj as isize - 1;
+            let rows = [
+                cj + py * ck,
+                cj + 1 + py * ck,
+                cj + py * (ck + 1),
+                cj + 1 + py * (ck + 1),
+            ];
+            for w in 0..words {
+                let r: [u64; 4] = rows.map(|row| inside.row_words(row)[w]);
+                any[w] = r[0] | r[1] | r[2] | r[3];
+                all[w] = r[0] & r[1] & r[2] & r[3];
+            }
+            for w in 0..words {
+                // Corner x and x + 1 of each cube: the next bit, carried over from the next word.
+                let next = |v: &[u64], fill: u64| {
+                    (v[w] >> 1) | (v.get(w + 1).copied().unwrap_or(fill) << 63)
+                };
+                let mut mixed = (any[w] | next(&any, 0)) & !(all[w] & next(&all, 0));
+                while mixed != 0 {
+                    let cxi = w * 64 + mixed.trailing_zeros() as usize;
+                    mixed &= mixed - 1;
+                    if cxi + 1 >= px {
+                        break;
                     }
-                }
-                if config == 0 || config == 255 {
-                    continue;
-                }
-                let mut ids = [NONE; 12];
-                for tri in &table[config] {
-                    for &e in tri {
-                        let e = e as usize;
-                        if ids[e] != NONE {
-                            continue;
+                    let i = cxi as isize - 1;
+                    let mut config = 0usize;
+                    for c in 0..8 {
+                        let [a, b, d] = corner(c);
+                        if inside.get(rows[b + 2 * d], cxi + a) {
+                            config |= 1 << c;
                         }
-                        let (a, b) = EDGES[e];
-                        let pa = corner(a);
-                        let p = [i + pa[0] as isize, j + pa[1] as isize, k + pa[2] as isize];
-                        let axis = e / 4;
-                        let s = slot(p[0], p[1]);
-                        let cache = match (axis, pa[2]) {
-                            (0, 0) => &mut x_lo,
-                            (0, _) => &mut x_hi,
-                            (1, 0) => &mut y_lo,
-                            (1, _) => &mut y_hi,
-                            _ => &mut z_mid,
-                        };
-                        if cache[s] == NONE {
-                            cache[s] = vertex(&mut mesh, p, axis, v[a], v[b]);
-                        }
-                        ids[e] = cache[s];
                     }
-                    mesh.triangles.push([
-                        ids[tri[0] as usize],
-                        ids[tri[1] as usize],
-                        ids[tri[2] as usize],
-                    ]);
+                    let mut ids = [NONE; 12];
+                    for tri in &table[config] {
+                        for &e in tri {
+                            let e = e as usize;
+                            if ids[e] != NONE {
+                                continue;
+                            }
+                            let (a, b) = EDGES[e];
+                            let (pa, pb) = (corner(a), corner(b));
+                            let p = [i + pa[0] as isize, j + pa[1] as isize, k + pa[2] as isize];
+                            let axis = e / 4;
+                            let s = slot(p[0], p[1]);
+                            let (cache, list) = match (axis, pa[2]) {
+                                (0, 0) => (&mut x_lo, 0),
+                                (0, _) => (&mut x_hi, 2),
+                                (1, 0) => (&mut y_lo, 1),
+                                (1, _) => (&mut y_hi, 3),
+                                _ => (&mut z_mid, 4),
+                            };
+                            if cache[s] == NONE {
+                                let q =
+                                    [i + pb[0] as isize, j + pb[1] as isize, k + pb[2] as isize];
+                                let (va, vb) = (at(p[0], p[1], p[2]), at(q[0], q[1], q[2]));
+                                cache[s] = vertex(&mut mesh, p, axis, va, vb);
+                                filled[list].push(s);
+                            }
+                            ids[e] = cache[s];
+                        }
+                        mesh.triangles.push([
+                            ids[tri[0] as usize],
+                            ids[tri[1] as usize],
+                            ids[tri[2] as usize],
+                        ]);
+                    }
                 }
             }
         }
         std::mem::swap(&mut x_lo, &mut x_hi);
         std::mem::swap(&mut y_lo, &mut y_hi);
+        filled.swap(0, 2);
+        filled.swap(1, 3);
     }
     mesh
 }
