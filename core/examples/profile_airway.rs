@@ -6,10 +6,21 @@ use carina_core::phantom::{self, airway_geometry::AirwayGeometry, ct_phase, Pres
 use carina_core::segmentation::{self, morphology, partial_volume, region_growing, trachea_seed};
 use carina_core::skeleton::{distance_transform, thinning, tree_graph};
 
-fn t<R>(what: &str, f: impl FnOnce() -> R) -> R {
+thread_local! {
+    static BEST: std::cell::RefCell<Vec<(&'static str, f64)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+fn t<R>(what: &'static str, f: impl FnOnce() -> R) -> R {
     let s = Instant::now();
     let r = f();
-    eprintln!("  {what:<28} {:8.1} ms", s.elapsed().as_secs_f64() * 1e3);
+    let ms = s.elapsed().as_secs_f64() * 1e3;
+    BEST.with(|b| {
+        let mut b = b.borrow_mut();
+        match b.iter_mut().find(|(w, _)| *w == what) {
+            Some(e) => e.1 = e.1.min(ms),
+            None => b.push((what, ms)),
+        }
+    });
     r
 }
 
@@ -47,8 +58,8 @@ fn main() {
         carina_core::formats::nifti::write(&path, &ct).unwrap();
         ct
     };
-    for round in 0..2 {
-        eprintln!("round {round}");
+    let rounds: usize = std::env::args().nth(2).map_or(5, |r| r.parse().unwrap());
+    for round in 0..rounds {
         let all = Instant::now();
         let opts = segmentation::SegmentationOptions::default();
         let seed = t("trachea", || {
@@ -77,7 +88,22 @@ fn main() {
         });
         let mut m = t("marching cubes", || f.surface(&mask.grid));
         t("taubin", || taubin::smooth(&mut m, &Default::default()));
-        eprintln!("  total {:.1} ms", all.elapsed().as_secs_f64() * 1e3);
+        let total = all.elapsed().as_secs_f64() * 1e3;
+        BEST.with(|b| {
+            let mut b = b.borrow_mut();
+            match b.iter_mut().find(|(w, _)| *w == "total") {
+                Some(e) => e.1 = e.1.min(total),
+                None => b.push(("total", total)),
+            }
+        });
+        if round + 1 < rounds {
+            continue;
+        }
+        BEST.with(|b| {
+            for (w, ms) in b.borrow().iter() {
+                eprintln!("  {w:<28} {ms:8.1} ms");
+            }
+        });
         let depth_sum: f64 = (0..mask.inside.len())
             .filter(|&n| mask.inside[n])
             .map(|n| f64::from(depth.at(n)))

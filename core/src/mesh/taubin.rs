@@ -25,25 +25,42 @@ impl Default for TaubinOptions {
 }
 
 pub fn smooth(mesh: &mut TriangleMesh, options: &TaubinOptions) {
-    let neighbours = mesh.vertex_neighbours();
-    let mut delta = vec![Vector3::zeros(); mesh.vertices.len()];
+    let (start, list) = mesh.vertex_neighbour_table();
+    let mut pos: Vec<Vector3<f64>> = mesh.vertices.iter().map(|p| p.coords).collect();
+    let mut next = pos.clone();
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(8);
+    // Below this many vertices a thread costs more than it saves.
+    let chunk = pos.len().div_ceil(threads).max(20_000);
     for _ in 0..options.iterations {
         for factor in [options.lambda, options.mu] {
-            for (v, list) in neighbours.iter().enumerate() {
-                if list.is_empty() {
-                    continue;
+            let step = |first: usize, out: &mut [Vector3<f64>]| {
+                for (o, v) in out.iter_mut().zip(first..) {
+                    let around = &list[start[v]..start[v + 1]];
+                    *o = if around.is_empty() {
+                        pos[v]
+                    } else {
+                        let mut sum = Vector3::zeros();
+                        for &u in around {
+                            sum += pos[u as usize];
+                        }
+                        let mean = sum / around.len() as f64;
+                        pos[v] + (mean - pos[v]) * factor
+                    };
                 }
-                let mean = list
-                    .iter()
-                    .map(|&u| mesh.vertices[u as usize].coords)
-                    .sum::<Vector3<f64>>()
-                    / list.len() as f64;
-                delta[v] = (mean - mesh.vertices[v].coords) * factor;
-            }
-            for (p, d) in mesh.vertices.iter_mut().zip(&delta) {
-                *p += d;
-            }
+            };
+            std::thread::scope(|scope| {
+                for (c, out) in next.chunks_mut(chunk).enumerate() {
+                    let step = &step;
+                    scope.spawn(move || step(c * chunk, out));
+                }
+            });
+            std::mem::swap(&mut pos, &mut next);
         }
+    }
+    for (p, q) in mesh.vertices.iter_mut().zip(&pos) {
+        p.coords = *q;
     }
 }
 

@@ -88,6 +88,49 @@ impl TriangleMesh {
         adj
     }
 
+    /// The same neighbours as one table: vertex v's are `list[start[v]..start[v + 1]]`, ascending.
+    pub fn vertex_neighbour_table(&self) -> (Vec<usize>, Vec<u32>) {
+        let n = self.vertices.len();
+        let mut start = vec![0usize; n + 1];
+        for tri in &self.triangles {
+            for &v in tri {
+                start[v as usize + 1] += 2;
+            }
+        }
+        for v in 0..n {
+            start[v + 1] += start[v];
+        }
+        let mut fill = start.clone();
+        let mut list = vec![0u32; start[n]];
+        for tri in &self.triangles {
+            for e in 0..3 {
+                let (a, b) = (tri[e], tri[(e + 1) % 3]);
+                list[fill[a as usize]] = b;
+                fill[a as usize] += 1;
+                list[fill[b as usize]] = a;
+                fill[b as usize] += 1;
+            }
+        }
+        // Sort and deduplicate each vertex's stretch, packing the table as it goes.
+        let mut out_start = vec![0usize; n + 1];
+        let mut w = 0;
+        for v in 0..n {
+            let (a, b) = (start[v], start[v + 1]);
+            list[a..b].sort_unstable();
+            let mut last = None;
+            for r in a..b {
+                if last != Some(list[r]) {
+                    last = Some(list[r]);
+                    list[w] = list[r];
+                    w += 1;
+                }
+            }
+            out_start[v + 1] = w;
+        }
+        list.truncate(w);
+        (out_start, list)
+    }
+
     /// Triangles whose normal turned by more than 90° from the same triangle in `reference` (a mesh with the
     /// same triangles, before a deformation): folded or inverted.
     pub fn folded_against(&self, reference: &TriangleMesh) -> usize {
