@@ -66,13 +66,16 @@ fn main() {
             trachea_seed::find_trachea(&ct, &opts.seed).unwrap()
         });
         let grid = carina_core::volume::VoxelGrid::of(&ct);
-        let (mut mask, _, state) = t("grow", || {
+        let (mut mask, growth, state) = t("grow", || {
             region_growing::grow(&ct, grid.index(seed.voxel), seed.air_level_hu, &opts.growth)
                 .unwrap()
         });
+        if round == 0 {
+            dump(&growth);
+        }
         t("half height", || {
             partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, |n| {
-                region_growing::is_barred(state[n])
+                state.is_barred(n)
             })
         });
         let filled = t("fill cavities", || morphology::fill_cavities(&mut mask));
@@ -123,5 +126,11 @@ fn main() {
             "seed {:?} air {} mask {} filled {filled} depth {depth_sum:.3} skeleton {} #{skel_hash:x} branches {} bif {} mesh {} {} {vsum:.6}",
             seed.voxel, seed.air_level_hu, mask.count(), voxels.len(), rep.branches, rep.bifurcations.len(), m.vertices.len(), m.triangles.len()
         );
+    }
+}
+#[allow(dead_code)]
+fn dump(g: &carina_core::segmentation::Growth) {
+    for s in &g.steps {
+        eprintln!("{:?}", s);
     }
 }

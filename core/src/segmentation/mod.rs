@@ -12,7 +12,7 @@ pub mod trachea_seed;
 
 use serde::Serialize;
 
-pub use region_growing::{Growth, GrowthOptions, GrowthStep};
+pub use region_growing::{Growth, GrowthOptions, GrowthState, GrowthStep};
 pub use trachea_seed::{SeedOptions, TracheaSeed};
 
 use crate::volume::{CtVolume, VoxelGrid, VoxelMask};
@@ -114,9 +114,8 @@ pub fn segment_airway(
         options.growth.leak_min_ml,
         growth.leaks_undone
     ));
-    let edge = partial_volume::add_half_height_edge(&mut mask, ct, air_level, |n| {
-        region_growing::is_barred(state[n])
-    });
+    let edge =
+        partial_volume::add_half_height_edge(&mut mask, ct, air_level, |n| state.is_barred(n));
     choices.push(format!(
         "{edge} boundary voxels added at half height between the air level and the brightest tissue next to them \
          (the partial-volume edge)"

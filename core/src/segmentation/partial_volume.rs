@@ -5,7 +5,7 @@
 //! to air, so this one-voxel step cannot leak.
 
 use super::morphology::{for_26_neighbours, for_face_neighbours};
-use crate::volume::{CtVolume, VoxelMask};
+use crate::volume::{CtVolume, MaskRuns, VoxelMask, Voxels};
 
 /// Adds the half-height edge voxels to `mask`, never one of `barred`; returns how many were added.
 pub fn add_half_height_edge(
@@ -14,20 +14,36 @@ pub fn add_half_height_edge(
     air_level: f32,
     barred: impl Fn(usize) -> bool,
 ) -> usize {
+    match volume.voxels() {
+        Voxels::I16(v) => edge_on(mask, |n| f32::from(v[n]), air_level, barred),
+        Voxels::F32(v) => edge_on(mask, |n| v[n], air_level, barred),
+    }
+}
+
+fn edge_on(
+    mask: &mut VoxelMask,
+    value: impl Fn(usize) -> f32,
+    air_level: f32,
+    barred: impl Fn(usize) -> bool,
+) -> usize {
     let dims = mask.grid.dims;
-    let value = |n: usize| volume.voxels().get(n).unwrap_or(f32::MAX);
+    // The outside face neighbours of the mask, each once (the decision reads the mask as it was, so the order
+    // does not matter).
     let mut candidates = Vec::new();
-    let mut seen = vec![false; mask.inside.len()];
-    for n in (0..mask.inside.len()).filter(|&n| mask.inside[n]) {
+    for n in MaskRuns::of(mask).indices() {
         for_face_neighbours(dims, n, |m| {
-            if !mask.inside[m] && !seen[m] && !barred(m) {
-                seen[m] = true;
+            if !mask.inside[m] {
                 candidates.push(m);
             }
         });
     }
+    candidates.sort_unstable();
+    candidates.dedup();
     let mut added = Vec::new();
     for &m in &candidates {
+        if barred(m) {
+            continue;
+        }
         let mut tissue = f32::MIN;
         for_26_neighbours(dims, m, |q| {
             if !mask.inside[q] {

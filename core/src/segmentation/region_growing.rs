@@ -9,8 +9,7 @@
 
 use serde::Serialize;
 
-use super::morphology::for_face_neighbours;
-use crate::volume::{CtVolume, VoxelGrid, VoxelMask};
+use crate::volume::{CtVolume, VoxelGrid, VoxelMask, Voxels};
 
 #[derive(Debug, Clone, Copy)]
 pub struct GrowthOptions {
@@ -63,6 +62,73 @@ const REGION: u8 = 1;
 const BARRED: u8 = 2;
 const FRONTIER: u8 = 3;
 const PIECE: u8 = 4;
+/// The layer around the grid in the padded state: never entered, so that neighbours need no bounds checks.
+const WALL: u8 = 5;
+
+/// The growth's state per voxel, on the grid with one layer of wall around it.
+#[derive(Debug, Clone)]
+pub struct GrowthState {
+    dims: [usize; 3],
+    state: Vec<u8>,
+}
+
+impl GrowthState {
+    fn new(dims: [usize; 3]) -> Self {
+        let p = [dims[0] + 2, dims[1] + 2, dims[2] + 2];
+        let mut state = vec![OUTSIDE; p[0] * p[1] * p[2]];
+        let plane = p[0] * p[1];
+        state[..plane].fill(WALL);
+        let len = state.len();
+        state[len - plane..].fill(WALL);
+        for k in 1..p[2] - 1 {
+            for j in 0..p[1] {
+                let row = (j + p[1] * k) * p[0];
+                if j == 0 || j == p[1] - 1 {
+                    state[row..row + p[0]].fill(WALL);
+                } else {
+                    state[row] = WALL;
+                    state[row + p[0] - 1] = WALL;
+                }
+            }
+        }
+        Self { dims, state }
+    }
+
+    /// The padded index of grid voxel `n`.
+    fn padded(&self, n: usize) -> usize {
+        let [nx, ny, _] = self.dims;
+        let (i, j, k) = (n % nx, (n / nx) % ny, n / (nx * ny));
+        (i + 1) + (nx + 2) * ((j + 1) + (ny + 2) * (k + 1))
+    }
+
+    /// Was grid voxel `n` barred as a leak?
+    pub fn is_barred(&self, n: usize) -> bool {
+        self.state[self.padded(n)] == BARRED
+    }
+
+    /// (padded step, grid step) to the six face neighbours.
+    fn steps(&self) -> [(isize, isize); 6] {
+        let [nx, ny, _] = self.dims;
+        let (px, pxy) = ((nx + 2) as isize, ((nx + 2) * (ny + 2)) as isize);
+        let (gx, gxy) = (nx as isize, (nx * ny) as isize);
+        [
+            (-1, -1),
+            (1, 1),
+            (-px, -gx),
+            (px, gx),
+            (-pxy, -gxy),
+            (pxy, gxy),
+        ]
+    }
+}
+
+/// A voxel as (padded index, grid index).
+type At = (usize, usize);
+
+#[inline]
+fn step(at: At, s: (isize, isize)) -> At {
+    (at.0.wrapping_add_signed(s.0), at.1.wrapping_add_signed(s.1))
+}
 
 /// Grows the airway from `seed`. `values` are the CT's HU; `air_level` the trachea's median HU.
 pub fn grow(
@@ -70,39 +136,56 @@ pub fn grow(
     seed: usize,
     air_level: f32,
     options: &GrowthOptions,
-) -> Result<(VoxelMask, Growth, Vec<u8>), String> {
+) -> Result<(VoxelMask, Growth, GrowthState), String> {
+    match volume.voxels() {
+        Voxels::I16(v) => grow_on(volume, |n| f32::from(v[n]), seed, air_level, options),
+        Voxels::F32(v) => grow_on(volume, |n| v[n], seed, air_level, options),
+    }
+}
+
+fn grow_on(
+    volume: &CtVolume,
+    value: impl Fn(usize) -> f32,
+    seed: usize,
+    air_level: f32,
+    options: &GrowthOptions,
+) -> Result<(VoxelMask, Growth, GrowthState), String> {
     let grid = VoxelGrid::of(volume);
     let ml = grid.voxel_volume_mm3() / 1000.0;
-    let value = |n: usize| volume.voxels().get(n).unwrap_or(f32::MAX);
-    let dims = grid.dims;
-    let mut state = vec![OUTSIDE; grid.len()];
+    let mut st = GrowthState::new(grid.dims);
+    let steps = st.steps();
+    let seed_at: At = (st.padded(seed), seed);
+    let state = &mut st.state;
 
     // The first region: everything connected to the seed below the first threshold, lowered while it is too big
     // to be an airway.
     let mut threshold = (air_level + options.start_above_air_hu).min(options.last_hu);
     let max_voxels = (options.max_airway_ml / ml) as usize;
-    let mut region: Vec<usize>;
+    let mut region: Vec<At> = Vec::new();
     loop {
-        region = Vec::new();
-        state.iter_mut().for_each(|s| *s = OUTSIDE);
+        for &(p, _) in &region {
+            state[p] = OUTSIDE;
+        }
+        region.clear();
         if value(seed) >= threshold {
             return Err(format!(
                 "the seed voxel ({} HU) is not air below {threshold} HU",
                 value(seed)
             ));
         }
-        state[seed] = REGION;
-        region.push(seed);
+        state[seed_at.0] = REGION;
+        region.push(seed_at);
         let mut head = 0;
         while head < region.len() && region.len() <= max_voxels {
-            let n = region[head];
+            let at = region[head];
             head += 1;
-            for_face_neighbours(dims, n, |m| {
-                if state[m] == OUTSIDE && value(m) < threshold {
-                    state[m] = REGION;
+            for s in steps {
+                let m = step(at, s);
+                if state[m.0] == OUTSIDE && value(m.1) < threshold {
+                    state[m.0] = REGION;
                     region.push(m);
                 }
-            });
+            }
         }
         if region.len() <= max_voxels {
             break;
@@ -116,17 +199,35 @@ pub fn grow(
             ));
         }
     }
-    let mut frontier: Vec<usize> = Vec::new();
-    for &n in &region {
-        for_face_neighbours(dims, n, |m| {
-            if state[m] == OUTSIDE {
-                state[m] = FRONTIER;
-                frontier.push(m);
+    // The thresholds still to come, and the frontier by the first of them that admits each voxel: a voxel
+    // is looked at in the step that can take it, not again in every step before (the frontier of a chest CT's
+    // airway is tens of thousands of voxels scattered over the volume, each read a cache miss).
+    let mut thresholds = Vec::new();
+    {
+        let mut t = threshold;
+        while t + options.step_hu <= options.last_hu + 1e-3 {
+            t += options.step_hu;
+            thresholds.push(t);
+        }
+    }
+    let mut buckets: Vec<Vec<At>> = vec![Vec::new(); thresholds.len()];
+    let bucket_of = |x: f32, from: usize| {
+        let s = from + thresholds[from.min(thresholds.len())..].partition_point(|&t| t <= x);
+        (s < thresholds.len()).then_some(s)
+    };
+    for &at in &region {
+        for s in steps {
+            let m = step(at, s);
+            if state[m.0] == OUTSIDE {
+                state[m.0] = FRONTIER;
+                if let Some(b) = bucket_of(value(m.1), 0) {
+                    buckets[b].push(m);
+                }
             }
-        });
+        }
     }
     let mut volume_voxels = region.len();
-    let mut steps = vec![GrowthStep {
+    let mut growth_steps = vec![GrowthStep {
         threshold_hu: threshold,
         volume_ml: volume_voxels as f64 * ml,
         added_ml: volume_voxels as f64 * ml,
@@ -134,26 +235,21 @@ pub fn grow(
         undone_ml: 0.0,
     }];
     let mut leaks_total = 0;
-    let mut piece = Vec::new();
-    let mut touched = Vec::new();
-    while threshold + options.step_hu <= options.last_hu + 1e-3 {
-        threshold += options.step_hu;
+    let mut piece: Vec<At> = Vec::new();
+    let mut touched: Vec<At> = Vec::new();
+    for now in 0..thresholds.len() {
+        threshold = thresholds[now];
         let limit =
             ((options.leak_share * volume_voxels as f64).max(options.leak_min_ml / ml)) as usize;
-        let mut next_frontier = Vec::with_capacity(frontier.len());
         let (mut added, mut leaks, mut undone) = (0usize, 0usize, 0usize);
-        for start in std::mem::take(&mut frontier) {
-            if state[start] != FRONTIER {
-                continue;
-            }
-            if value(start) >= threshold {
-                next_frontier.push(start);
+        for start in std::mem::take(&mut buckets[now]) {
+            if state[start.0] != FRONTIER {
                 continue;
             }
             // Follow this piece until it ends or passes the leak limit.
             piece.clear();
             touched.clear();
-            state[start] = PIECE;
+            state[start.0] = PIECE;
             piece.push(start);
             let mut head = 0;
             let mut leaked = false;
@@ -162,44 +258,53 @@ pub fn grow(
                     leaked = true;
                     break;
                 }
-                let n = piece[head];
+                let at = piece[head];
                 head += 1;
-                for_face_neighbours(dims, n, |m| match state[m] {
-                    OUTSIDE | FRONTIER if value(m) < threshold => {
-                        state[m] = PIECE;
-                        piece.push(m);
+                for s in steps {
+                    let m = step(at, s);
+                    match state[m.0] {
+                        OUTSIDE | FRONTIER if value(m.1) < threshold => {
+                            state[m.0] = PIECE;
+                            piece.push(m);
+                        }
+                        OUTSIDE => {
+                            state[m.0] = FRONTIER;
+                            touched.push(m);
+                        }
+                        _ => {}
                     }
-                    OUTSIDE => {
-                        state[m] = FRONTIER;
-                        touched.push(m);
-                    }
-                    _ => {}
-                });
+                }
             }
             if leaked {
-                for &n in &piece {
-                    state[n] = BARRED;
+                for &(p, _) in &piece {
+                    state[p] = BARRED;
                 }
                 // What the leak reached but did not take goes back to being unseen.
-                for &n in &touched {
-                    if state[n] == FRONTIER {
-                        state[n] = OUTSIDE;
+                for &(p, _) in &touched {
+                    if state[p] == FRONTIER {
+                        state[p] = OUTSIDE;
                     }
                 }
                 leaks += 1;
                 undone += piece.len();
             } else {
-                for &n in &piece {
-                    state[n] = REGION;
+                for &(p, _) in &piece {
+                    state[p] = REGION;
                 }
                 added += piece.len();
-                next_frontier.extend(touched.iter().copied().filter(|&n| state[n] == FRONTIER));
+                region.extend_from_slice(&piece);
+                for &m in &touched {
+                    if state[m.0] == FRONTIER {
+                        if let Some(b) = bucket_of(value(m.1), now + 1) {
+                            buckets[b].push(m);
+                        }
+                    }
+                }
             }
         }
-        frontier = next_frontier;
         volume_voxels += added;
         leaks_total += leaks;
-        steps.push(GrowthStep {
+        growth_steps.push(GrowthStep {
             threshold_hu: threshold,
             volume_ml: volume_voxels as f64 * ml,
             added_ml: added as f64 * ml,
@@ -207,22 +312,17 @@ pub fn grow(
             undone_ml: undone as f64 * ml,
         });
     }
-    let mask = VoxelMask {
-        inside: state.iter().map(|&s| s == REGION).collect(),
-        grid,
-    };
+    let mut mask = VoxelMask::empty(grid);
+    for &(_, n) in &region {
+        mask.inside[n] = true;
+    }
     Ok((
         mask,
         Growth {
-            steps,
+            steps: growth_steps,
             leaks_undone: leaks_total,
             final_threshold_hu: threshold,
         },
-        state,
+        st,
     ))
-}
-
-/// Is voxel state `s` (from [`grow`]) one barred as a leak?
-pub fn is_barred(s: u8) -> bool {
-    s == BARRED
 }

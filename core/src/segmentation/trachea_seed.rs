@@ -6,7 +6,7 @@
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use crate::volume::{CtVolume, VoxelGrid};
+use crate::volume::{CtVolume, VoxelGrid, Voxels};
 
 #[derive(Debug, Clone, Copy)]
 pub struct SeedOptions {
@@ -59,16 +59,6 @@ struct Track {
     sections: Vec<Section>,
 }
 
-/// The voxel index of in-plane coordinates `(u, v)` on slice `s` along `axis`.
-fn slice_index(grid: &VoxelGrid, axis: usize, s: usize, u: usize, v: usize) -> usize {
-    let (a, b) = in_plane(axis);
-    let mut ijk = [0usize; 3];
-    ijk[axis] = s;
-    ijk[a] = u;
-    ijk[b] = v;
-    grid.index(ijk)
-}
-
 fn in_plane(axis: usize) -> (usize, usize) {
     match axis {
         0 => (1, 2),
@@ -77,43 +67,80 @@ fn in_plane(axis: usize) -> (usize, usize) {
     }
 }
 
+/// How the axial slices are read: every `step`-th pixel in each in-plane direction, so that the pixels are
+/// about a millimetre (a trachea is 15–25 mm across; finer pixels only cost time here).
+struct Sampling {
+    axis: usize,
+    /// Grid strides along the axis and the two in-plane directions (sampled pixels).
+    stride: [usize; 3],
+    /// Sampled pixels per in-plane direction.
+    nu: usize,
+    nv: usize,
+    /// Sampled pixel size, mm.
+    du: f64,
+    dv: f64,
+    /// Grid voxels per sampled pixel, in-plane.
+    step: (usize, usize),
+}
+
+impl Sampling {
+    fn new(grid: &VoxelGrid, axis: usize) -> Self {
+        let (a, b) = in_plane(axis);
+        let strides = [1, grid.dims[0], grid.dims[0] * grid.dims[1]];
+        let step = |d: usize| ((1.0 / grid.spacing[d]).floor() as usize).max(1);
+        let (sa, sb) = (step(a), step(b));
+        Self {
+            axis,
+            stride: [strides[axis], strides[a] * sa, strides[b] * sb],
+            nu: grid.dims[a].div_ceil(sa),
+            nv: grid.dims[b].div_ceil(sb),
+            du: grid.spacing[a] * sa as f64,
+            dv: grid.spacing[b] * sb as f64,
+            step: (sa, sb),
+        }
+    }
+
+    #[inline]
+    fn index(&self, s: usize, u: usize, v: usize) -> usize {
+        s * self.stride[0] + u * self.stride[1] + v * self.stride[2]
+    }
+}
+
 /// The round, border-free air regions of one slice.
 fn sections(
-    volume: &CtVolume,
+    value: &impl Fn(usize) -> f32,
     grid: &VoxelGrid,
-    axis: usize,
+    at: &Sampling,
     s: usize,
     o: &SeedOptions,
 ) -> Vec<Section> {
-    let (a, b) = in_plane(axis);
-    let (nu, nv) = (grid.dims[a], grid.dims[b]);
-    let pixel_area = grid.spacing[a] * grid.spacing[b];
+    let (nu, nv) = (at.nu, at.nv);
+    let pixel_area = at.du * at.dv;
     let (dmin, dmax) = o.diameter_mm;
     let area_range = (
         std::f64::consts::PI * (dmin / 2.0).powi(2),
         std::f64::consts::PI * (dmax / 2.0).powi(2),
     );
-    let value = |u: usize, v: usize| {
-        volume
-            .voxels()
-            .get(slice_index(grid, axis, s, u, v))
-            .unwrap_or(f32::MAX)
-    };
+    let air = |u: usize, v: usize| value(at.index(s, u, v)) < o.air_below_hu;
     let mut label = vec![false; nu * nv];
     let mut found = Vec::new();
     let mut stack = Vec::new();
+    let mut pixels = Vec::new();
+    let too_big = (area_range.1 / pixel_area * 4.0) as usize;
     for v0 in 0..nv {
         for u0 in 0..nu {
-            if label[v0 * nu + u0] || value(u0, v0) >= o.air_below_hu {
+            if label[v0 * nu + u0] || !air(u0, v0) {
                 continue;
             }
             label[v0 * nu + u0] = true;
             stack.push((u0, v0));
-            let mut pixels = Vec::new();
+            pixels.clear();
             let mut border = false;
-            let too_big = (area_range.1 / pixel_area * 4.0) as usize;
             while let Some((u, v)) = stack.pop() {
-                pixels.push((u, v));
+                // A region already too big to be a trachea is labelled to the end but not kept.
+                if pixels.len() <= too_big {
+                    pixels.push((u, v));
+                }
                 border |= u == 0 || v == 0 || u + 1 == nu || v + 1 == nv;
                 let around = [
                     (u.wrapping_sub(1), v),
@@ -122,7 +149,7 @@ fn sections(
                     (u, v + 1),
                 ];
                 for (x, y) in around {
-                    if x < nu && y < nv && !label[y * nu + x] && value(x, y) < o.air_below_hu {
+                    if x < nu && y < nv && !label[y * nu + x] && air(x, y) {
                         label[y * nu + x] = true;
                         stack.push((x, y));
                     }
@@ -140,8 +167,8 @@ fn sections(
                 .iter()
                 .fold((usize::MAX, 0), |(l, h), p| (l.min(p.1), h.max(p.1)));
             let (w, h) = (
-                (umax - umin + 1) as f64 * grid.spacing[a],
-                (vmax - vmin + 1) as f64 * grid.spacing[b],
+                (umax - umin + 1) as f64 * at.du,
+                (vmax - vmin + 1) as f64 * at.dv,
             );
             let fill = area / (std::f64::consts::PI * w * h / 4.0);
             if fill < 0.6 || w.max(h) > 2.0 * w.min(h) {
@@ -151,9 +178,9 @@ fn sections(
             let mut darkest = (f32::MAX, 0usize);
             let mut values = Vec::with_capacity(pixels.len());
             for &(u, v) in &pixels {
-                let n = slice_index(grid, axis, s, u, v);
+                let n = at.index(s, u, v);
                 centroid += grid.position(n);
-                let x = value(u, v);
+                let x = value(n);
                 values.push(x);
                 if x < darkest.0 {
                     darkest = (x, n);
@@ -170,16 +197,27 @@ fn sections(
     found
 }
 
-/// The body's left–right centre: the mean x (LPS) of soft-tissue voxels over the searched slices.
-fn body_centre_x(volume: &CtVolume, grid: &VoxelGrid, axis: usize, slices: &[usize]) -> f64 {
-    let (a, b) = in_plane(axis);
-    let (mut sum, mut count) = (0.0, 0usize);
+/// The body's left–right centre: the mean x (LPS) of soft-tissue voxels over the searched slices (the mean
+/// voxel index, mapped: the grid's map to LPS is affine).
+fn body_centre_x(
+    value: &impl Fn(usize) -> f32,
+    grid: &VoxelGrid,
+    at: &Sampling,
+    slices: &[usize],
+) -> f64 {
+    let (a, b) = in_plane(at.axis);
+    let (ra, rb) = at.step;
+    let mut sum = Vector3::zeros();
+    let mut count = 0usize;
     for &s in slices.iter().step_by(4) {
-        for v in (0..grid.dims[b]).step_by(2) {
-            for u in (0..grid.dims[a]).step_by(2) {
-                let n = slice_index(grid, axis, s, u, v);
-                if volume.voxels().get(n).unwrap_or(f32::MIN) > -500.0 {
-                    sum += grid.position(n).x;
+        for v in (0..at.nv).step_by(2) {
+            for u in (0..at.nu).step_by(2) {
+                if value(at.index(s, u, v)) > -500.0 {
+                    let mut ijk = Vector3::zeros();
+                    ijk[at.axis] = s as f64;
+                    ijk[a] = (u * ra) as f64;
+                    ijk[b] = (v * rb) as f64;
+                    sum += ijk;
                     count += 1;
                 }
             }
@@ -189,27 +227,40 @@ fn body_centre_x(volume: &CtVolume, grid: &VoxelGrid, axis: usize, slices: &[usi
         grid.voxel_to_world(grid.dims.map(|d| (d as f64 - 1.0) / 2.0).into())
             .x
     } else {
-        sum / count as f64
+        grid.voxel_to_world(sum / count as f64).x
     }
 }
 
 /// Finds the trachea and a seed voxel inside it, or says why not.
 pub fn find_trachea(volume: &CtVolume, options: &SeedOptions) -> Result<TracheaSeed, String> {
+    match volume.voxels() {
+        Voxels::I16(v) => find_in(volume, |n| f32::from(v[n]), options),
+        Voxels::F32(v) => find_in(volume, |n| v[n], options),
+    }
+}
+
+fn find_in(
+    volume: &CtVolume,
+    value: impl Fn(usize) -> f32,
+    options: &SeedOptions,
+) -> Result<TracheaSeed, String> {
     let grid = VoxelGrid::of(volume);
+    let sampling = Sampling::new(&grid, grid.axial_axis().0);
     let (axis, up) = grid.axial_axis();
     let n = grid.dims[axis];
     let searched = ((n as f64 * options.search_fraction).ceil() as usize).clamp(1, n);
-    // From the head end downwards.
+    // From the head end downwards, a slice every 1.5 mm or so: the trachea runs straight for centimetres.
+    let every = ((1.5 / grid.spacing[axis]).round() as usize).max(1);
     let slices: Vec<usize> = if up {
-        (n - searched..n).rev().collect()
+        (n - searched..n).rev().step_by(every).collect()
     } else {
-        (0..searched).collect()
+        (0..searched).step_by(every).collect()
     };
-    let step_mm = grid.spacing[axis];
+    let step_mm = grid.spacing[axis] * every as f64;
     let mut open: Vec<Track> = Vec::new();
     let mut closed: Vec<Track> = Vec::new();
     for &s in &slices {
-        let found = sections(volume, &grid, axis, s, options);
+        let found = sections(&value, &grid, &sampling, s, options);
         let mut next_open = Vec::new();
         let mut used = vec![false; found.len()];
         for mut track in open.drain(..) {
@@ -245,7 +296,7 @@ pub fn find_trachea(volume: &CtVolume, options: &SeedOptions) -> Result<TracheaS
         open = next_open;
     }
     closed.extend(open);
-    let centre_x = body_centre_x(volume, &grid, axis, &slices);
+    let centre_x = body_centre_x(&value, &grid, &sampling, &slices);
     let length = |t: &Track| t.sections.len() as f64 * step_mm;
     let candidates = closed.len();
     let score = |t: &Track| {
