@@ -87,7 +87,7 @@ impl Sampling {
     fn new(grid: &VoxelGrid, axis: usize) -> Self {
         let (a, b) = in_plane(axis);
         let strides = [1, grid.dims[0], grid.dims[0] * grid.dims[1]];
-        let step = |d: usize| ((1.0 / grid.spacing[d]).floor() as usize).max(1);
+        let step = |d: usize| ((1.0 / grid.spacing[d]).round() as usize).max(1);
         let (sa, sb) = (step(a), step(b));
         Self {
             axis,
