@@ -370,3 +370,21 @@ fn anisotropic_voxels_2_mm_slices() {
     assert!(dice >= 0.9, "Dice {dice}");
     assert!(found as f64 >= 0.9 * total as f64, "{found}/{total}");
 }
+
+/// The real CT samples are not chests: the pipeline must stop at segmentation and say why, not grow an airway
+/// from bowel gas.
+#[test]
+fn real_abdominal_ct_stops_with_the_reason() {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data/ct/totalseg_example_ct_sm.nii.gz");
+    let ct = carina_core::formats::nifti::read(&path, &Default::default())
+        .unwrap()
+        .volume;
+    let err = segmentation::segment_airway(&ct, &SegmentationOptions::default())
+        .expect_err("an abdomen has no trachea")
+        .to_string();
+    assert!(
+        err.contains("no trachea found") && err.contains("lung") && err.contains("seed"),
+        "{err}"
+    );
+}

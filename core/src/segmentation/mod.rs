@@ -93,9 +93,15 @@ pub fn segment_airway(
                 .map_err(SegmentationError::NoTrachea)?;
             choices.push(format!(
                 "trachea found automatically: a round air region {:.1} mm across followed over {:.0} mm from \
-                 the head end ({} candidate tracks weighed); seed at its darkest voxel a third of the way down; \
-                 air level {} HU (median of its sections)",
-                t.diameter_mm, t.followed_mm, t.candidates, t.air_level_hu
+                 the head end ({} candidate tracks weighed, the best-placed one with lung on both sides where it \
+                 ends: {:.0} / {:.0} mm² left / right); seed at its darkest voxel a third of the way down; air \
+                 level {} HU (median of its sections)",
+                t.diameter_mm,
+                t.followed_mm,
+                t.candidates,
+                t.lung_beside_mm2[0],
+                t.lung_beside_mm2[1],
+                t.air_level_hu
             ));
             let n = grid.index(t.voxel);
             let air = t.air_level_hu;

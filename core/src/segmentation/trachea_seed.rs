@@ -18,6 +18,10 @@ pub struct SeedOptions {
     pub min_length_mm: f64,
     /// Look only in this fraction of the volume's head–foot extent, from the head end.
     pub search_fraction: f64,
+    /// Where the trachea ends there is at least this much lung on each side, mm², in the 80 × 100 mm windows
+    /// beside it (lung fills most of them at the carina; the phantom's fill them: about 8000 mm²; the
+    /// abdominal sample's bowel gas gives 1350 and 1584).
+    pub lung_beside_mm2: f64,
 }
 
 impl Default for SeedOptions {
@@ -27,6 +31,7 @@ impl Default for SeedOptions {
             diameter_mm: (6.0, 32.0),
             min_length_mm: 15.0,
             search_fraction: 0.6,
+            lung_beside_mm2: 2500.0,
         }
     }
 }
@@ -43,6 +48,8 @@ pub struct TracheaSeed {
     pub air_level_hu: f32,
     /// How many candidate tracks (round air regions followed across slices) were weighed.
     pub candidates: usize,
+    /// Lung area left and right of the trachea's lowest followed section, mm².
+    pub lung_beside_mm2: [f64; 2],
 }
 
 #[derive(Debug, Clone)]
@@ -52,6 +59,8 @@ struct Section {
     /// The section's darkest voxel, a safe seed.
     darkest: usize,
     values: Vec<f32>,
+    /// The slice it lies on.
+    slice: usize,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -191,10 +200,56 @@ fn sections(
                 diameter: 2.0 * (area / std::f64::consts::PI).sqrt(),
                 darkest: darkest.1,
                 values,
+                slice: s,
             });
         }
     }
     found
+}
+
+/// Lung beside a tracheal section, on its slice: the area, mm², of aerated parenchyma (−950 to −400 HU: lung
+/// tissue, not the pure air of bowel gas, the oesophagus or the outside, whose partial-volume rims are thin)
+/// within 40 mm front to back of the section and from its own width to 120 mm to the left and to the right.
+fn lungs_beside(
+    value: &impl Fn(usize) -> f32,
+    grid: &VoxelGrid,
+    at: &Sampling,
+    section: &Section,
+) -> (f64, f64) {
+    let (a, b) = in_plane(at.axis);
+    let s = section.slice;
+    let mut origin = Vector3::zeros();
+    origin[at.axis] = s as f64;
+    let p0 = grid.voxel_to_world(origin);
+    let mut du = Vector3::zeros();
+    du[a] = at.step.0 as f64;
+    let mut dv = Vector3::zeros();
+    dv[b] = at.step.1 as f64;
+    let (eu, ev) = (
+        grid.voxel_to_world(origin + du) - p0,
+        grid.voxel_to_world(origin + dv) - p0,
+    );
+    let pixel = at.du * at.dv;
+    let (mut left, mut right) = (0.0, 0.0);
+    for v in 0..at.nv {
+        for u in 0..at.nu {
+            let d = p0 + eu * u as f64 + ev * v as f64 - section.centroid;
+            let side = d.x.abs();
+            if d.y.abs() > 40.0 || side < section.diameter || side > 120.0 {
+                continue;
+            }
+            let hu = value(at.index(s, u, v));
+            if (-950.0..-400.0).contains(&hu) {
+                // LPS: +x is the patient's left.
+                if d.x > 0.0 {
+                    left += pixel;
+                } else {
+                    right += pixel;
+                }
+            }
+        }
+    }
+    (left, right)
 }
 
 /// The body's left–right centre: the mean x (LPS) of soft-tissue voxels over the searched slices (the mean
@@ -303,22 +358,51 @@ fn find_in(
         let x = t.sections.iter().map(|s| s.centroid.x).sum::<f64>() / t.sections.len() as f64;
         length(t) - 2.0 * (x - centre_x).abs()
     };
-    let best = closed
+    let mut tracks: Vec<Track> = closed
         .into_iter()
         .filter(|t| length(t) >= options.min_length_mm)
-        .max_by(|a, b| score(a).total_cmp(&score(b)))
-        .ok_or_else(|| {
-            format!(
-                "no trachea found: no round air region (below {} HU, {}–{} mm across, clear of the slice \
-                 border) runs {} mm or more through the upper {:.0} % of the slices; give a seed or a ready-made \
-                 airway mask",
-                options.air_below_hu,
-                options.diameter_mm.0,
-                options.diameter_mm.1,
-                options.min_length_mm,
-                options.search_fraction * 100.0
-            )
-        })?;
+        .collect();
+    if tracks.is_empty() {
+        return Err(format!(
+            "no trachea found: no round air region (below {} HU, {}–{} mm across, clear of the slice \
+             border) runs {} mm or more through the upper {:.0} % of the slices; give a seed or a ready-made \
+             airway mask",
+            options.air_below_hu,
+            options.diameter_mm.0,
+            options.diameter_mm.1,
+            options.min_length_mm,
+            options.search_fraction * 100.0
+        ));
+    }
+    tracks.sort_by(|a, b| score(b).total_cmp(&score(a)));
+    // The best-scoring track with lung on both sides where it ends (towards the carina).
+    let mut weighed = Vec::new();
+    let mut best = None;
+    for t in tracks {
+        let end = t.sections.last().expect("tracks are never empty");
+        let (left, right) = lungs_beside(&value, &grid, &sampling, end);
+        if left.min(right) >= options.lung_beside_mm2 {
+            best = Some((t, left, right));
+            break;
+        }
+        weighed.push(format!(
+            "{:.0} mm long at x = {:.0} mm: {:.0} / {:.0} mm² of lung left / right",
+            length(&t),
+            end.centroid.x,
+            left,
+            right
+        ));
+    }
+    let Some((best, lung_left, lung_right)) = best else {
+        return Err(format!(
+            "no trachea found: {} round air tracks long enough, but none has lung (−950 to −400 HU, within \
+             120 mm) of at least {:.0} mm² on both sides where it ends ({}); the volume does not seem to show \
+             the chest; give a seed or a ready-made airway mask",
+            weighed.len(),
+            options.lung_beside_mm2,
+            weighed.iter().take(3).cloned().collect::<Vec<_>>().join("; ")
+        ));
+    };
     // A third of the way down the followed part: inside the trachea, clear of its upper end and of the carina.
     let at = &best.sections[best.sections.len() / 3];
     let mut values: Vec<f32> = best
@@ -335,5 +419,6 @@ fn find_in(
             / best.sections.len() as f64,
         air_level_hu: values[values.len() / 2],
         candidates,
+        lung_beside_mm2: [lung_left, lung_right],
     })
 }
