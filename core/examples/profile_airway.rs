@@ -30,6 +30,12 @@ fn main() {
     let dir = std::path::Path::new("/tmp/carina-profile");
     std::fs::create_dir_all(dir).unwrap();
     let path = dir.join(format!("{case}.nii"));
+    let truth = (case == "paper").then(|| {
+        let tree = phantom::airway_tree(1, &spec);
+        let field = phantom::breathing_field(&tree);
+        let geometry = AirwayGeometry::at(&tree, &field, 0.0);
+        ct_phase::true_masks(&geometry, &phantom::ct_grid(&tree, &spec)).0
+    });
     let ct = if path.exists() {
         carina_core::formats::nifti::read(&path, &Default::default())
             .unwrap()
@@ -79,6 +85,17 @@ fn main() {
             })
         });
         let filled = t("fill cavities", || morphology::fill_cavities(&mut mask));
+        if let (Some(truth), 0) = (&truth, round) {
+            let both = (0..mask.inside.len())
+                .filter(|&n| mask.inside[n] && truth.inside[n])
+                .count();
+            println!(
+                "dice {:.4} (mask {} truth {} both {both})",
+                mask.dice(truth),
+                mask.count(),
+                truth.count()
+            );
+        }
         let depth = t("distance", || {
             distance_transform::squared_distance_to_outside(&mask)
         });

@@ -112,7 +112,8 @@ pub fn segment_airway(
         .map_err(SegmentationError::Growth)?;
     choices.push(format!(
         "6-connected region growing, threshold raised from {} to {} HU in {} HU steps; a piece admitted in one \
-         step larger than {:.0} % of the region (and {} ml) was taken as a leak, undone and barred: {} undone",
+         step larger than {:.0} % of the region (and {} ml), or one that reached a leak already undone, was taken \
+         as a leak, undone and barred: {} undone",
         growth.steps[0].threshold_hu,
         growth.final_threshold_hu,
         options.growth.step_hu,
