@@ -1,4 +1,8 @@
-//! Times the sub-steps of airway stages 1–3 on the bench's two cases (CT cached under /tmp/carina-profile).
+//! Times the sub-steps of airway stages 1–3 on the bench's two cases, best of N rounds, and prints checksums
+//! of every output (and, for the paper phantom, Dice against its true lumen), so that a speed change can be
+//! shown to change nothing else. The CT is cached under /tmp/carina-profile.
+//!
+//!     cargo run --release -p carina-core --example profile_airway -- paper|big [ROUNDS]
 use std::time::Instant;
 
 use carina_core::mesh::{lumen_field, taubin};
@@ -72,13 +76,10 @@ fn main() {
             trachea_seed::find_trachea(&ct, &opts.seed).unwrap()
         });
         let grid = carina_core::volume::VoxelGrid::of(&ct);
-        let (mut mask, growth, state) = t("grow", || {
+        let (mut mask, _, state) = t("grow", || {
             region_growing::grow(&ct, grid.index(seed.voxel), seed.air_level_hu, &opts.growth)
                 .unwrap()
         });
-        if round == 0 {
-            dump(&growth);
-        }
         t("half height", || {
             partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, |n| {
                 state.is_barred(n)
@@ -143,11 +144,5 @@ fn main() {
             "seed {:?} air {} mask {} filled {filled} depth {depth_sum:.3} skeleton {} #{skel_hash:x} branches {} bif {} mesh {} {} {vsum:.6}",
             seed.voxel, seed.air_level_hu, mask.count(), voxels.len(), rep.branches, rep.bifurcations.len(), m.vertices.len(), m.triangles.len()
         );
-    }
-}
-#[allow(dead_code)]
-fn dump(g: &carina_core::segmentation::Growth) {
-    for s in &g.steps {
-        eprintln!("{:?}", s);
     }
 }

@@ -218,8 +218,8 @@ pub fn fill_cavities(mask: &mut VoxelMask) -> usize {
         }
     }
     let mut root_outside = vec![false; gaps.len()];
-    for g in 0..gaps.len() {
-        if outside[g] {
+    for (g, &out) in outside.iter().enumerate() {
+        if out {
             let r = pieces.root(g as u32) as usize;
             root_outside[r] = true;
         }
