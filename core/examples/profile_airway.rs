@@ -76,7 +76,7 @@ fn main() {
             trachea_seed::find_trachea(&ct, &opts.seed).unwrap()
         });
         let grid = carina_core::volume::VoxelGrid::of(&ct);
-        let (mut mask, _, state) = t("grow", || {
+        let (mut mask, growth, state) = t("grow", || {
             region_growing::grow(&ct, grid.index(seed.voxel), seed.air_level_hu, &opts.growth)
                 .unwrap()
         });
@@ -86,6 +86,10 @@ fn main() {
             })
         });
         let filled = t("fill cavities", || morphology::fill_cavities(&mut mask));
+        if round == 0 {
+            let undone: f64 = growth.steps.iter().map(|s| s.undone_ml).sum();
+            println!("leaks {} undone {undone:.1} ml", growth.leaks_undone);
+        }
         if let (Some(truth), 0) = (&truth, round) {
             let both = (0..mask.inside.len())
                 .filter(|&n| mask.inside[n] && truth.inside[n])

@@ -33,6 +33,22 @@ pub fn for_face_neighbours(dims: [usize; 3], n: usize, mut f: impl FnMut(usize))
 pub fn for_26_neighbours(dims: [usize; 3], n: usize, mut f: impl FnMut(usize)) {
     let [nx, ny, nz] = dims;
     let (i, j, k) = (n % nx, (n / nx) % ny, n / (nx * ny));
+    if i > 0 && j > 0 && k > 0 && i + 1 < nx && j + 1 < ny && k + 1 < nz {
+        // Off the grid's outer layer (nearly always): no bounds to check, same order as below.
+        let plane = nx * ny;
+        let first = n - plane - nx - 1;
+        for dk in 0..3 {
+            for dj in 0..3 {
+                let row = first + dk * plane + dj * nx;
+                for di in 0..3 {
+                    if dk != 1 || dj != 1 || di != 1 {
+                        f(row + di);
+                    }
+                }
+            }
+        }
+        return;
+    }
     for dk in -1i64..=1 {
         let kk = k as i64 + dk;
         if kk < 0 || kk >= nz as i64 {

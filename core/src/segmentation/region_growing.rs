@@ -73,6 +73,9 @@ pub struct GrowthState {
 }
 
 impl GrowthState {
+    /// The walls across y and z are whole rows and planes, cheap to write; the walls at the two ends of each
+    /// row are not written (that would touch every page of the volume): steps along x check the voxel's x
+    /// instead, carried with it.
     fn new(dims: [usize; 3]) -> Self {
         let p = [dims[0] + 2, dims[1] + 2, dims[2] + 2];
         let mut state = vec![OUTSIDE; p[0] * p[1] * p[2]];
@@ -81,14 +84,9 @@ impl GrowthState {
         let len = state.len();
         state[len - plane..].fill(WALL);
         for k in 1..p[2] - 1 {
-            for j in 0..p[1] {
+            for j in [0, p[1] - 1] {
                 let row = (j + p[1] * k) * p[0];
-                if j == 0 || j == p[1] - 1 {
-                    state[row..row + p[0]].fill(WALL);
-                } else {
-                    state[row] = WALL;
-                    state[row + p[0] - 1] = WALL;
-                }
+                state[row..row + p[0]].fill(WALL);
             }
         }
         Self { dims, state }
@@ -106,28 +104,45 @@ impl GrowthState {
         self.state[self.padded(n)] == BARRED
     }
 
-    /// (padded step, grid step) to the six face neighbours.
-    fn steps(&self) -> [(isize, isize); 6] {
+    /// ((padded step, grid step), x step) to the six face neighbours.
+    fn steps(&self) -> [((isize, isize), isize); 6] {
         let [nx, ny, _] = self.dims;
         let (px, pxy) = ((nx + 2) as isize, ((nx + 2) * (ny + 2)) as isize);
         let (gx, gxy) = (nx as isize, (nx * ny) as isize);
         [
-            (-1, -1),
-            (1, 1),
-            (-px, -gx),
-            (px, gx),
-            (-pxy, -gxy),
-            (pxy, gxy),
+            ((-1, -1), -1),
+            ((1, 1), 1),
+            ((-px, -gx), 0),
+            ((px, gx), 0),
+            ((-pxy, -gxy), 0),
+            ((pxy, gxy), 0),
         ]
     }
 }
 
-/// A voxel as (padded index, grid index).
-type At = (usize, usize);
+/// A voxel: padded index, grid index, x.
+#[derive(Debug, Clone, Copy)]
+struct At {
+    p: usize,
+    n: usize,
+    i: usize,
+}
 
+/// Off the grid along x: the first padded cell, a wall.
+const OFF: At = At { p: 0, n: 0, i: 0 };
+
+/// The face neighbour `s` (index into [`GrowthState::steps`]) of `at`, or [`OFF`].
 #[inline]
-fn step(at: At, s: (isize, isize)) -> At {
-    (at.0.wrapping_add_signed(s.0), at.1.wrapping_add_signed(s.1))
+fn step(at: At, s: (isize, isize), x: isize, nx: usize) -> At {
+    let i = at.i.wrapping_add_signed(x);
+    if i >= nx {
+        return OFF;
+    }
+    At {
+        p: at.p.wrapping_add_signed(s.0),
+        n: at.n.wrapping_add_signed(s.1),
+        i,
+    }
 }
 
 /// Grows the airway from `seed`. `values` are the CT's HU; `air_level` the trachea's median HU.
@@ -154,7 +169,12 @@ fn grow_on(
     let ml = grid.voxel_volume_mm3() / 1000.0;
     let mut st = GrowthState::new(grid.dims);
     let steps = st.steps();
-    let seed_at: At = (st.padded(seed), seed);
+    let nx = grid.dims[0];
+    let seed_at = At {
+        p: st.padded(seed),
+        n: seed,
+        i: seed % nx,
+    };
     let state = &mut st.state;
 
     // The first region: everything connected to the seed below the first threshold, lowered while it is too big
@@ -163,7 +183,7 @@ fn grow_on(
     let max_voxels = (options.max_airway_ml / ml) as usize;
     let mut region: Vec<At> = Vec::new();
     loop {
-        for &(p, _) in &region {
+        for &At { p, .. } in &region {
             state[p] = OUTSIDE;
         }
         region.clear();
@@ -173,16 +193,16 @@ fn grow_on(
                 value(seed)
             ));
         }
-        state[seed_at.0] = REGION;
+        state[seed_at.p] = REGION;
         region.push(seed_at);
         let mut head = 0;
         while head < region.len() && region.len() <= max_voxels {
             let at = region[head];
             head += 1;
             for s in steps {
-                let m = step(at, s);
-                if state[m.0] == OUTSIDE && value(m.1) < threshold {
-                    state[m.0] = REGION;
+                let m = step(at, s.0, s.1, nx);
+                if state[m.p] == OUTSIDE && value(m.n) < threshold {
+                    state[m.p] = REGION;
                     region.push(m);
                 }
             }
@@ -217,10 +237,10 @@ fn grow_on(
     };
     for &at in &region {
         for s in steps {
-            let m = step(at, s);
-            if state[m.0] == OUTSIDE {
-                state[m.0] = FRONTIER;
-                if let Some(b) = bucket_of(value(m.1), 0) {
+            let m = step(at, s.0, s.1, nx);
+            if state[m.p] == OUTSIDE {
+                state[m.p] = FRONTIER;
+                if let Some(b) = bucket_of(value(m.n), 0) {
                     buckets[b].push(m);
                 }
             }
@@ -237,58 +257,122 @@ fn grow_on(
     let mut leaks_total = 0;
     let mut piece: Vec<At> = Vec::new();
     let mut touched: Vec<At> = Vec::new();
+    let mut seeds: std::collections::VecDeque<At> = std::collections::VecDeque::new();
+    const SPAN: usize = 16;
     for now in 0..thresholds.len() {
         threshold = thresholds[now];
         let limit =
             ((options.leak_share * volume_voxels as f64).max(options.leak_min_ml / ml)) as usize;
         let (mut added, mut leaks, mut undone) = (0usize, 0usize, 0usize);
         for start in std::mem::take(&mut buckets[now]) {
-            if state[start.0] != FRONTIER {
+            if state[start.p] != FRONTIER {
                 continue;
             }
-            // Follow this piece until it ends or passes the leak limit.
+            // Follow this piece until it ends, passes the leak limit or reaches an undone leak (through
+            // voxels this step admits: then this piece is the way into it, the wall where the leak went
+            // through, and is undone with it rather than left as a bulge on the airway; on the paper phantom
+            // that took Dice from 0.970 to 0.974 and a quarter of the false positives). A run along x at a
+            // time: a leak walks the lung by the ten thousand voxels, and along x the state and the CT are
+            // read in order.
             piece.clear();
             touched.clear();
-            state[start.0] = PIECE;
-            piece.push(start);
-            let mut head = 0;
+            seeds.clear();
+            seeds.push_back(start);
             let mut leaked = false;
-            while head < piece.len() {
+            // Taken by this step; `None` for a barred voxel it would take (the piece is a leak).
+            let takes = |state: &[u8], m: At| match state[m.p] {
+                OUTSIDE | FRONTIER => Some(value(m.n) < threshold),
+                BARRED if value(m.n) < threshold => None,
+                _ => Some(false),
+            };
+            'piece: while let Some(seed) = seeds.pop_front() {
                 if piece.len() > limit {
                     leaked = true;
                     break;
                 }
-                let at = piece[head];
-                head += 1;
-                for s in steps {
-                    let m = step(at, s);
-                    match state[m.0] {
-                        OUTSIDE | FRONTIER if value(m.1) < threshold => {
-                            state[m.0] = PIECE;
-                            piece.push(m);
+                if state[seed.p] == PIECE {
+                    continue;
+                }
+                let (mut lo, mut hi) = (seed, seed);
+                for (end, s) in [(&mut lo, steps[0]), (&mut hi, steps[1])] {
+                    for reach in 0.. {
+                        let m = step(*end, s.0, s.1, nx);
+                        match takes(state, m) {
+                            // Runs of a few voxels, taken in the order they were found, keep the piece about
+                            // as round as a voxel-by-voxel flood would (what a leak bars seals its way in).
+                            Some(true) if reach == SPAN => {
+                                seeds.push_back(m);
+                                break;
+                            }
+                            Some(true) => *end = m,
+                            Some(false) => {
+                                if state[m.p] == OUTSIDE {
+                                    state[m.p] = FRONTIER;
+                                    touched.push(m);
+                                }
+                                break;
+                            }
+                            None => {
+                                leaked = true;
+                                break;
+                            }
                         }
-                        OUTSIDE => {
-                            state[m.0] = FRONTIER;
-                            touched.push(m);
-                        }
-                        // An undone leak reached through voxels this step admits: this piece is the way into
-                        // it (the wall where the leak went through), and is undone with it rather than left as a
-                        // bulge on the airway. Measured on the paper phantom: Dice 0.970 → 0.974, a quarter of the
-                        // false positives.
-                        BARRED if value(m.1) < threshold => leaked = true,
-                        _ => {}
                     }
+                }
+                let len = hi.p - lo.p + 1;
+                for t in 0..len {
+                    state[lo.p + t] = PIECE;
+                    piece.push(At {
+                        p: lo.p + t,
+                        n: lo.n + t,
+                        i: lo.i + t,
+                    });
                 }
                 if leaked {
                     break;
                 }
+                for &s in &steps[2..] {
+                    let mut open = false;
+                    for t in 0..len {
+                        let m = step(
+                            At {
+                                p: lo.p + t,
+                                n: lo.n + t,
+                                i: lo.i + t,
+                            },
+                            s.0,
+                            s.1,
+                            nx,
+                        );
+                        match takes(state, m) {
+                            Some(true) => {
+                                if !open {
+                                    seeds.push_back(m);
+                                }
+                                open = true;
+                            }
+                            Some(false) => {
+                                if state[m.p] == OUTSIDE {
+                                    state[m.p] = FRONTIER;
+                                    touched.push(m);
+                                }
+                                open = false;
+                            }
+                            None => {
+                                leaked = true;
+                                break 'piece;
+                            }
+                        }
+                    }
+                }
             }
+            leaked |= piece.len() > limit;
             if leaked {
-                for &(p, _) in &piece {
+                for &At { p, .. } in &piece {
                     state[p] = BARRED;
                 }
                 // What the leak reached but did not take goes back to being unseen.
-                for &(p, _) in &touched {
+                for &At { p, .. } in &touched {
                     if state[p] == FRONTIER {
                         state[p] = OUTSIDE;
                     }
@@ -296,14 +380,14 @@ fn grow_on(
                 leaks += 1;
                 undone += piece.len();
             } else {
-                for &(p, _) in &piece {
+                for &At { p, .. } in &piece {
                     state[p] = REGION;
                 }
                 added += piece.len();
                 region.extend_from_slice(&piece);
                 for &m in &touched {
-                    if state[m.0] == FRONTIER {
-                        if let Some(b) = bucket_of(value(m.1), now + 1) {
+                    if state[m.p] == FRONTIER {
+                        if let Some(b) = bucket_of(value(m.n), now + 1) {
                             buckets[b].push(m);
                         }
                     }
@@ -321,7 +405,7 @@ fn grow_on(
         });
     }
     let mut mask = VoxelMask::empty(grid);
-    for &(_, n) in &region {
+    for &At { n, .. } in &region {
         mask.inside[n] = true;
     }
     Ok((

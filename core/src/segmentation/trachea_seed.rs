@@ -296,7 +296,7 @@ pub fn find_trachea(volume: &CtVolume, options: &SeedOptions) -> Result<TracheaS
 
 fn find_in(
     volume: &CtVolume,
-    value: impl Fn(usize) -> f32,
+    value: impl Fn(usize) -> f32 + Sync,
     options: &SeedOptions,
 ) -> Result<TracheaSeed, String> {
     let grid = VoxelGrid::of(volume);
@@ -314,8 +314,29 @@ fn find_in(
     let step_mm = grid.spacing[axis] * every as f64;
     let mut open: Vec<Track> = Vec::new();
     let mut closed: Vec<Track> = Vec::new();
-    for &s in &slices {
-        let found = sections(&value, &grid, &sampling, s, options);
+    // The slices' sections on every core, then the tracks through them in order.
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, 8);
+    let per = slices.len().div_ceil(threads).max(1);
+    let found_per_slice: Vec<Vec<Section>> = std::thread::scope(|scope| {
+        let jobs: Vec<_> = slices
+            .chunks(per)
+            .map(|chunk| {
+                let (value, grid, sampling) = (&value, &grid, &sampling);
+                scope.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|&s| sections(value, grid, sampling, s, options))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        jobs.into_iter()
+            .flat_map(|j| j.join().expect("a slice's sections do not panic"))
+            .collect()
+    });
+    for found in found_per_slice {
         let mut next_open = Vec::new();
         let mut used = vec![false; found.len()];
         for mut track in open.drain(..) {

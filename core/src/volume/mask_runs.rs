@@ -27,37 +27,71 @@ fn any_inside(voxels: &[bool]) -> bool {
     voxels.iter().fold(false, |a, &b| a | b)
 }
 
+/// The runs of consecutive rows of `nx` voxels, the first being row `first`.
+fn runs_of_rows(inside: &[bool], nx: usize, first: usize) -> Vec<Run> {
+    let mut runs = Vec::new();
+    for (r, voxels) in inside.chunks_exact(nx).enumerate() {
+        if !any_inside(voxels) {
+            continue;
+        }
+        let row = first + r;
+        let mut i = 0;
+        while i < nx {
+            if !voxels[i] {
+                // Skip outside stretches a block at a time.
+                const BLOCK: usize = 32;
+                if i % BLOCK == 0 && i + BLOCK <= nx && !any_inside(&voxels[i..i + BLOCK]) {
+                    i += BLOCK;
+                } else {
+                    i += 1;
+                }
+                continue;
+            }
+            let start = i;
+            while i < nx && voxels[i] {
+                i += 1;
+            }
+            runs.push(Run { row, start, end: i });
+        }
+    }
+    runs
+}
+
 impl MaskRuns {
     pub fn of(mask: &VoxelMask) -> Self {
         let dims = mask.grid.dims;
         let nx = dims[0];
-        let mut runs = Vec::new();
         if nx == 0 {
-            return Self { dims, runs };
+            return Self {
+                dims,
+                runs: Vec::new(),
+            };
         }
-        for (row, voxels) in mask.inside.chunks_exact(nx).enumerate() {
-            if !any_inside(voxels) {
-                continue;
+        let rows = mask.inside.len() / nx;
+        // The scan is bound by memory; on a chest CT's 10⁸ voxels two cores read it nearly twice as fast.
+        let threads = if mask.inside.len() < 1 << 22 {
+            1
+        } else {
+            std::thread::available_parallelism()
+                .map_or(1, |n| n.get())
+                .min(4)
+        };
+        let per = rows.div_ceil(threads).max(1);
+        let runs = std::thread::scope(|scope| {
+            let jobs: Vec<_> = (0..rows)
+                .step_by(per)
+                .map(|first| {
+                    let last = (first + per).min(rows);
+                    let voxels = &mask.inside[first * nx..last * nx];
+                    scope.spawn(move || runs_of_rows(voxels, nx, first))
+                })
+                .collect();
+            let mut runs = Vec::new();
+            for j in jobs {
+                runs.extend(j.join().expect("a scan of rows does not panic"));
             }
-            let mut i = 0;
-            while i < nx {
-                if !voxels[i] {
-                    // Skip outside stretches a block at a time.
-                    const BLOCK: usize = 32;
-                    if i % BLOCK == 0 && i + BLOCK <= nx && !any_inside(&voxels[i..i + BLOCK]) {
-                        i += BLOCK;
-                    } else {
-                        i += 1;
-                    }
-                    continue;
-                }
-                let start = i;
-                while i < nx && voxels[i] {
-                    i += 1;
-                }
-                runs.push(Run { row, start, end: i });
-            }
-        }
+            runs
+        });
         Self { dims, runs }
     }
 
