@@ -72,6 +72,9 @@ fn main() {
     for round in 0..rounds {
         let all = Instant::now();
         let opts = segmentation::SegmentationOptions::default();
+        t("segment_airway, whole", || {
+            segmentation::segment_airway(&ct, &opts).unwrap()
+        });
         let seed = t("trachea", || {
             trachea_seed::find_trachea(&ct, &opts.seed).unwrap()
         });

@@ -36,6 +36,8 @@ fn segmentation_finds_the_true_lumen_without_leaking() {
         let p = phase(5, n);
         let (mask, report) =
             segmentation::segment_airway(&p.ct, &SegmentationOptions::default()).unwrap();
+        // The report's count is kept as voxels are added, not counted: it must agree with the mask.
+        assert_eq!(report.voxels, mask.count());
         let dice = mask.dice(&p.lumen);
         let in_vessels = mask
             .inside

@@ -130,7 +130,9 @@ pub fn segment_airway(
     let filled = morphology::fill_cavities(&mut mask);
     choices.push(format!("{filled} voxels of enclosed cavities filled"));
     let leaks = growth.leaks_undone;
-    let (volume_ml, voxels) = (mask.volume_ml(), mask.count());
+    // Counted as they were added: a count of the mask would read every voxel of the CT's grid again.
+    let voxels = growth.voxels + edge + filled;
+    let volume_ml = voxels as f64 * grid.voxel_volume_mm3() / 1000.0;
     Ok((
         mask,
         SegmentationReport {

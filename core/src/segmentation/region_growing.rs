@@ -55,6 +55,8 @@ pub struct Growth {
     pub steps: Vec<GrowthStep>,
     pub leaks_undone: usize,
     pub final_threshold_hu: f32,
+    /// Voxels in the grown region.
+    pub voxels: usize,
 }
 
 const OUTSIDE: u8 = 0;
@@ -414,6 +416,7 @@ fn grow_on(
             steps: growth_steps,
             leaks_undone: leaks_total,
             final_threshold_hu: threshold,
+            voxels: region.len(),
         },
         st,
     ))
