@@ -311,7 +311,7 @@ pub fn build(
     });
     let grids: Vec<TriangleGrid<'_>> = analyses
         .iter()
-        .map(|a| TriangleGrid::new(&a.mesh, 2.0))
+        .map(|a| TriangleGrid::new(&a.mesh, 1.0))
         .collect();
     let reach = 30.0;
     // A mesh deformed from the reference to a shape vector, through the same interpolant.

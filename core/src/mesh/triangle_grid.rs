@@ -100,8 +100,8 @@ impl<'a> TriangleGrid<'a> {
                 }
             }
         }
-        out.sort_unstable();
-        out.dedup();
+        // A triangle listed in several of these cells comes back once per cell: both callers only take a
+        // minimum, and a repeat costs less than sorting the list away.
     }
 
     /// The first surface crossing of the ray `origin + t·dir` (dir unit) for `t` in `(0, max_t]`: `t` and the
@@ -142,7 +142,8 @@ impl<'a> TriangleGrid<'a> {
     /// The nearest point of the surface to `p` within `reach`: distance and point.
     pub fn nearest(&self, p: &Point3<f64>, reach: f64) -> Option<(f64, Point3<f64>)> {
         let mut cand = Vec::new();
-        let mut r = self.cell.min(reach);
+        // Most queries are a fraction of a millimetre from the surface: start with a box about one cell wide.
+        let mut r = (0.5 * self.cell).min(reach);
         loop {
             self.candidates(
                 &(p - Vector3::repeat(r)),
@@ -234,16 +235,30 @@ pub fn vertex_distances(
     reach: f64,
     step: usize,
 ) -> (f64, f64) {
-    let mut sum = 0.0;
-    let mut worst: f64 = 0.0;
-    let mut count = 0usize;
-    for v in from.vertices.iter().step_by(step.max(1)) {
-        count += 1;
-        let d = to.nearest(v, reach).map_or(reach, |(d, _)| d);
-        sum += d;
-        worst = worst.max(d);
-    }
-    (sum / count.max(1) as f64, worst)
+    let picked: Vec<&Point3<f64>> = from.vertices.iter().step_by(step.max(1)).collect();
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(8);
+    let per = picked.len().div_ceil(threads).max(1024);
+    let parts: Vec<(f64, f64)> = std::thread::scope(|scope| {
+        let jobs: Vec<_> = picked
+            .chunks(per)
+            .map(|chunk| {
+                scope.spawn(move || {
+                    chunk.iter().fold((0.0, 0.0f64), |(sum, worst), v| {
+                        let d = to.nearest(v, reach).map_or(reach, |(d, _)| d);
+                        (sum + d, worst.max(d))
+                    })
+                })
+            })
+            .collect();
+        jobs.into_iter()
+            .map(|j| j.join().expect("distances do not panic"))
+            .collect()
+    });
+    let sum: f64 = parts.iter().map(|p| p.0).sum();
+    let worst = parts.iter().map(|p| p.1).fold(0.0, f64::max);
+    (sum / picked.len().max(1) as f64, worst)
 }
 
 #[cfg(test)]
