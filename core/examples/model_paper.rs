@@ -34,7 +34,11 @@ fn main() {
         .collect();
     eprintln!("six phases in {:?}", t0.elapsed());
     let t0 = std::time::Instant::now();
-    let model = airway_model::build(&analyses, &ModelOptions::default(), &mut |_, _| {}).unwrap();
+    let options = ModelOptions {
+        min_ring_radius_mm: std::env::var("MIN_RING_RADIUS").map_or(0.0, |v| v.parse().unwrap()),
+        ..Default::default()
+    };
+    let model = airway_model::build(&analyses, &options, &mut |_, _| {}).unwrap();
     eprintln!("model in {:?}", t0.elapsed());
     let r = &model.report;
     for key in [

@@ -26,6 +26,11 @@ pub struct ModelOptions {
     pub matching: MatchOptions,
     pub specificity_samples: usize,
     pub seed: u64,
+    /// Branches of the reference phase narrower than this (median radius, mm, as the skeleton measures it)
+    /// carry no rings of control points, only their junctions; their surface follows the points around them.
+    /// 1.5 mm: on the paper phantom the first mode explains 77 % with every branch, 90 % without these (the
+    /// demo phantom, whose branches are wider, 97.8 % and 98.3 %).
+    pub min_ring_radius_mm: f64,
 }
 
 impl Default for ModelOptions {
@@ -39,6 +44,7 @@ impl Default for ModelOptions {
             matching: MatchOptions::default(),
             specificity_samples: 20,
             seed: 1,
+            min_ring_radius_mm: 1.5,
         }
     }
 }
@@ -143,6 +149,7 @@ fn shape_vectors(
     analyses: &[AirwayAnalysis],
     correspondence: &Correspondence,
     rings: &RingOptions,
+    min_ring_radius_mm: f64,
 ) -> (Vec<Vec<f64>>, Vec<PointLabel>) {
     let reference = &analyses[correspondence.reference].skeleton;
     let skeletons: Vec<AirwaySkeleton> = (0..analyses.len())
@@ -165,6 +172,11 @@ fn shape_vectors(
         .iter()
         .zip(&terminal)
         .map(|(b, &t)| {
+            let mut r = b.radii_mm.clone();
+            r.sort_by(f64::total_cmp);
+            if r.get(r.len() / 2).is_some_and(|&m| m < min_ring_radius_mm) {
+                return Vec::new();
+            }
             control_points::ring_fractions(
                 b.length_mm,
                 rings.spacing_mm,
@@ -260,7 +272,12 @@ pub fn build(
             "no branch could be matched across the phases".into(),
         ));
     }
-    let (raw_shapes, labels) = shape_vectors(analyses, &correspondence, &options.rings);
+    let (raw_shapes, labels) = shape_vectors(
+        analyses,
+        &correspondence,
+        &options.rings,
+        options.min_ring_radius_mm,
+    );
     let shapes = if options.procrustes {
         align_rigidly(&raw_shapes)
     } else {
@@ -392,7 +409,7 @@ pub fn build(
         },
         "choices": [
             format!("trees matched to phase {reference}'s from the trachea down, children paired by the least total angle (at most {}°)", options.matching.max_angle_deg),
-            format!("rings of {} points every {} mm (at the same fractions of each matched branch in every phase), plus the tree's nodes", options.rings.points_per_ring, options.rings.spacing_mm),
+            format!("rings of {} points every {} mm (at the same fractions of each matched branch in every phase), plus the tree's nodes; branches under {} mm median radius (a lumen a few voxels across, whose rings trace the mesh's staircase more than the airway: on the paper phantom they put 16 % of the variance in a second mode) carry only their nodes", options.rings.points_per_ring, options.rings.spacing_mm, options.min_ring_radius_mm),
             if options.procrustes { "rigid Procrustes alignment before PCA".to_string() } else { "no Procrustes alignment: the phases share the scanner's coordinates, and the rigid part of the motion is modelled".to_string() },
             "PCA by the eigen-decomposition of the phases' Gram matrix (the SVD of the data)".to_string(),
             format!("generalisation and specificity with {modes_used} mode(s), on the control points and on the surfaces (reference mesh deformed by the RBF, distance from its vertices to each phase's own mesh)"),
