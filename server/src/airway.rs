@@ -7,7 +7,6 @@
 //! endian: `f32` vertices (V×3), `f32` offset field (V×3, the mean shape's displacement from the reference
 //! phase), `f32` mode fields (K×V×3, per unit of b_k), `u32` triangles (T×3); V, T and K are in the JSON.
 
-use std::io::Write as _;
 
 use anyhow::Context;
 use carina_core::airway_model::{AirwayAnalysis, MotionModel};
@@ -21,13 +20,6 @@ pub struct OutputFile {
     pub kind: AssetKind,
     pub media_type: &'static str,
     pub bytes: Vec<u8>,
-}
-
-fn gzip(bytes: &[u8]) -> Vec<u8> {
-    let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
-    // Writing into a Vec cannot fail.
-    let _ = encoder.write_all(bytes);
-    encoder.finish().unwrap_or_default()
 }
 
 fn media_type(format: MeshFormat) -> &'static str {
@@ -58,9 +50,7 @@ pub fn airway_files(
         name: format!("{prefix}mask.nii.gz"),
         kind: AssetKind::CtVolume,
         media_type: "application/gzip",
-        bytes: gzip(&carina_core::formats::nifti::encode(
-            &analysis.mask.to_volume(),
-        )),
+        bytes: carina_core::formats::nifti::encode_gz(&analysis.mask.to_volume()),
     }];
     files.push(json_file(
         format!("{prefix}skeleton.json"),

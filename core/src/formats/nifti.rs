@@ -535,19 +535,22 @@ pub fn write_version(
     let gz = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("gz"));
-    let out = std::fs::File::create(path)
-        .map_err(|e| FormatError::new(&file, format!("cannot be written: {e}")))?;
-    let result = if gz {
-        // Level 1: CT noise does not compress much harder at higher levels, and level 6 takes several times as long.
-        let mut encoder = flate2::write::GzEncoder::new(out, flate2::Compression::fast());
-        encoder
-            .write_all(&bytes)
-            .and_then(|_| encoder.finish().map(|_| ()))
-    } else {
-        let mut out = out;
-        out.write_all(&bytes)
-    };
-    result.map_err(|e| FormatError::new(&file, format!("cannot be written: {e}")))
+    let bytes = if gz { gzip(&bytes) } else { bytes };
+    std::fs::write(path, bytes)
+        .map_err(|e| FormatError::new(&file, format!("cannot be written: {e}")))
+}
+
+/// Level 1: CT noise does not compress much harder at higher levels, and level 6 takes several times as long.
+fn gzip(bytes: &[u8]) -> Vec<u8> {
+    let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    // Writing into a Vec cannot fail.
+    let _ = encoder.write_all(bytes);
+    encoder.finish().unwrap_or_default()
+}
+
+/// The bytes of a `.nii.gz` holding `volume`.
+pub fn encode_gz(volume: &CtVolume) -> Vec<u8> {
+    gzip(&encode(volume))
 }
 
 /// The bytes of a single-file NIfTI-1 holding `volume` (NIfTI-2 if a dimension does not fit NIfTI-1).
