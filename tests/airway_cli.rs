@@ -83,6 +83,27 @@ fn airway_and_model_commands_write_what_the_issue_names() {
     );
     assert_eq!(mesh["watertight"], true);
 
+    // The trachea it found, given back as a seed by hand: the same airway.
+    let p = &seg["trachea"]["position_mm"];
+    let at = format!("{},{},{}", p[0], p[1], p[2]);
+    let seeded = dir.path().join("seeded");
+    let (code, _, err) = carina(&[
+        "airway".as_ref(),
+        phases[0].as_os_str(),
+        "--seed".as_ref(),
+        at.as_ref(),
+        "--out".as_ref(),
+        seeded.as_os_str(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let by_hand = json(&seeded.join("report.json"));
+    assert!(by_hand["segmentation"]["trachea"].is_null());
+    let seeded_ml = by_hand["segmentation"]["volume_ml"].as_f64().unwrap();
+    assert!(
+        (seeded_ml / seg["volume_ml"].as_f64().unwrap() - 1.0).abs() < 0.02,
+        "{seeded_ml}"
+    );
+
     // The mask it wrote, given back as a ready-made mask.
     let again = dir.path().join("from-mask");
     let (code, _, err) = carina(&[

@@ -7,7 +7,6 @@
 //! endian: `f32` vertices (V×3), `f32` offset field (V×3, the mean shape's displacement from the reference
 //! phase), `f32` mode fields (K×V×3, per unit of b_k), `u32` triangles (T×3); V, T and K are in the JSON.
 
-
 use anyhow::Context;
 use carina_core::airway_model::{AirwayAnalysis, MotionModel};
 use carina_core::mesh::export::{self, MeshFormat};

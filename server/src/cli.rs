@@ -74,6 +74,9 @@ pub enum Command {
         mask: Option<PathBuf>,
         #[arg(long)]
         out: PathBuf,
+        /// A point inside the trachea, `x,y,z` in LPS mm, instead of finding it.
+        #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
+        seed: Option<Vec<f64>>,
     },
     /// The airway motion model over the CT phases of one subject: shape model, deformation basis, report.json.
     Model {
@@ -85,6 +88,9 @@ pub enum Command {
         /// The phase (0-based) whose mesh the model deforms.
         #[arg(long, default_value_t = 0)]
         reference: usize,
+        /// A point inside the trachea in every phase, `x,y,z` in LPS mm, instead of finding it.
+        #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
+        seed: Option<Vec<f64>>,
     },
     /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
     Inspect { path: PathBuf },
@@ -185,10 +191,16 @@ pub fn run() -> anyhow::Result<()> {
         }
     }
     match &cli.command {
-        Command::Airway { ct, mask, out } => {
-            let result = match (ct, mask) {
-                (Some(ct), None) => run_airway(ct, false, out),
-                (None, Some(mask)) => run_airway(mask, true, out),
+        Command::Airway {
+            ct,
+            mask,
+            out,
+            seed,
+        } => {
+            let result = match (ct, mask, seed_point(seed)) {
+                (_, _, Err(e)) => Err(e),
+                (Some(ct), None, Ok(seed)) => run_airway(ct, false, out, seed),
+                (None, Some(mask), Ok(seed)) => run_airway(mask, true, out, seed),
                 _ => Err(anyhow::anyhow!(
                     "give a CT volume, or --mask with a ready-made airway mask"
                 )),
@@ -199,8 +211,10 @@ pub fn run() -> anyhow::Result<()> {
             cts,
             out,
             reference,
+            seed,
         } => {
-            return exit_on_error("carina model", run_model(cts, out, *reference));
+            let result = seed_point(seed).and_then(|seed| run_model(cts, out, *reference, seed));
+            return exit_on_error("carina model", result);
         }
         _ => {}
     }
@@ -348,9 +362,24 @@ fn read_ct(path: &std::path::Path) -> anyhow::Result<carina_core::CtVolume> {
 }
 
 /// Runs stages 1–4 on one volume with a progress bar; returns the analysis and the seconds per stage.
+/// `--seed x,y,z`: three numbers or a clear error.
+fn seed_point(seed: &Option<Vec<f64>>) -> anyhow::Result<Option<[f64; 3]>> {
+    seed.as_ref()
+        .map(|v| {
+            <[f64; 3]>::try_from(v.as_slice()).map_err(|_| {
+                anyhow::anyhow!(
+                    "--seed takes three numbers, x,y,z in LPS mm; got {}",
+                    v.len()
+                )
+            })
+        })
+        .transpose()
+}
+
 fn analyse_with_bar(
     volume: &carina_core::CtVolume,
     is_mask: bool,
+    seed: Option<[f64; 3]>,
     bar: &indicatif::ProgressBar,
     label: &str,
     span: (f64, f64),
@@ -363,7 +392,9 @@ fn analyse_with_bar(
     };
     let mut times = serde_json::Map::new();
     let mut last: Option<(String, std::time::Instant)> = None;
-    let analysis = analyse(input, &AirwayOptions::default(), &mut |stage, fraction| {
+    let mut options = AirwayOptions::default();
+    options.segmentation.seed_at = seed;
+    let analysis = analyse(input, &options, &mut |stage, fraction| {
         if let Some((name, at)) = &last {
             if name != stage {
                 times.insert(name.clone(), at.elapsed().as_secs_f64().into());
@@ -378,11 +409,16 @@ fn analyse_with_bar(
     Ok((analysis, serde_json::Value::Object(times)))
 }
 
-fn run_airway(path: &std::path::Path, is_mask: bool, out: &std::path::Path) -> anyhow::Result<()> {
+fn run_airway(
+    path: &std::path::Path,
+    is_mask: bool,
+    out: &std::path::Path,
+    seed: Option<[f64; 3]>,
+) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let volume = read_ct(path)?;
     let bar = progress_bar(28);
-    let (analysis, times) = analyse_with_bar(&volume, is_mask, &bar, "", (0.0, 1.0))?;
+    let (analysis, times) = analyse_with_bar(&volume, is_mask, seed, &bar, "", (0.0, 1.0))?;
     bar.finish_and_clear();
     let files = crate::airway::airway_files(&analysis, "", &times);
     crate::airway::write_files(out, &files)?;
@@ -401,7 +437,12 @@ fn run_airway(path: &std::path::Path, is_mask: bool, out: &std::path::Path) -> a
     Ok(())
 }
 
-fn run_model(paths: &[PathBuf], out: &std::path::Path, reference: usize) -> anyhow::Result<()> {
+fn run_model(
+    paths: &[PathBuf],
+    out: &std::path::Path,
+    reference: usize,
+    seed: Option<[f64; 3]>,
+) -> anyhow::Result<()> {
     use carina_core::airway_model::{build, ModelOptions};
     let started = std::time::Instant::now();
     if reference >= paths.len() {
@@ -419,7 +460,7 @@ fn run_model(paths: &[PathBuf], out: &std::path::Path, reference: usize) -> anyh
         let volume = read_ct(path)?;
         let span = (0.7 * k as f64 / n, 0.7 * (k + 1) as f64 / n);
         let (analysis, times) =
-            analyse_with_bar(&volume, false, &bar, &format!("phase {k}: "), span)
+            analyse_with_bar(&volume, false, seed, &bar, &format!("phase {k}: "), span)
                 .with_context(|| format!("phase {k} ({})", path.display()))?;
         let mut report = analysis.report();
         report["source"] = path.display().to_string().into();
