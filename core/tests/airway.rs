@@ -390,3 +390,63 @@ fn real_abdominal_ct_stops_with_the_reason() {
         "{err}"
     );
 }
+
+/// Odd masks and volumes — a voxel, a plate one voxel thick, pieces touching every face of the grid, noise,
+/// thick slices — go through every stage or stop with an error, never a panic.
+#[test]
+fn odd_masks_and_volumes_never_panic() {
+    use carina_core::airway_model::{analyse, AirwayInput, AirwayOptions};
+    use carina_core::volume::{VoxelGrid, Voxels};
+    use nalgebra::{Matrix3, Vector3};
+    let mut state = 2024u64;
+    let mut random = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 33) as u32
+    };
+    let shapes: Vec<([usize; 3], [f64; 3])> = vec![
+        ([1, 1, 1], [1.0, 1.0, 1.0]),
+        ([5, 1, 7], [0.7, 1.0, 2.5]),
+        ([9, 9, 9], [1.0, 1.0, 1.0]),
+        ([70, 3, 4], [0.5, 0.5, 3.0]),
+        ([20, 20, 60], [1.0, 1.0, 1.0]),
+        ([6, 5, 50], [1.0, 1.0, 1.0]),
+        ([64, 65, 45], [0.6, 0.6, 1.0]),
+    ];
+    for (dims, spacing) in shapes {
+        let grid = VoxelGrid {
+            dims,
+            spacing: Vector3::from(spacing),
+            origin: Vector3::new(-3.0, 2.0, 10.0),
+            direction: Matrix3::identity(),
+        };
+        for fill in [0u32, 3, 30, 60, 95, 100] {
+            let labels: Vec<i16> = (0..grid.len())
+                .map(|_| i16::from(random() % 100 < fill))
+                .collect();
+            let mask = grid.volume(Voxels::I16(labels));
+            let _ = analyse(
+                AirwayInput::Mask(&mask),
+                &AirwayOptions::default(),
+                &mut |_, _| {},
+            );
+            // The same numbers as HU: air where labelled.
+            let hu: Vec<i16> = (0..grid.len())
+                .map(|_| if random() % 100 < fill { -1000 } else { 40 })
+                .collect();
+            let ct = grid.volume(Voxels::I16(hu));
+            let _ = analyse(
+                AirwayInput::Ct(&ct),
+                &AirwayOptions::default(),
+                &mut |_, _| {},
+            );
+            // With a seed by hand (at the centre, and off the grid), so that the growth itself runs.
+            for at in [grid.position(grid.len() / 2), Vector3::new(1e6, 0.0, 0.0)] {
+                let mut options = AirwayOptions::default();
+                options.segmentation.seed_at = Some(at.into());
+                let _ = analyse(AirwayInput::Ct(&ct), &options, &mut |_, _| {});
+            }
+        }
+    }
+}
