@@ -93,20 +93,6 @@ fn boundary_voxels(mask: &VoxelMask, runs: &MaskRuns) -> Vec<usize> {
     out
 }
 
-/// The box's inside voxels as bits, with one layer of outside around the box.
-fn inside_bits(runs: &MaskRuns, offset: [usize; 3], dims: [usize; 3]) -> BitVolume {
-    let mut bits = BitVolume::new([dims[0] + 2, dims[1] + 2, dims[2] + 2]);
-    for r in &runs.runs {
-        let (j, k) = runs.row_coords(r.row);
-        bits.set_run(
-            (j - offset[1] + 1) + (dims[1] + 2) * (k - offset[2] + 1),
-            r.start - offset[0] + 1,
-            r.end - offset[0] + 1,
-        );
-    }
-    bits
-}
-
 /// The locally normalised CT around `mask`.
 pub fn from_ct(ct: &CtVolume, mask: &VoxelMask, air_level: f32) -> LumenField {
     match ct.voxels() {
@@ -142,7 +128,7 @@ fn from_ct_values(value: impl Fn(usize) -> f32, mask: &VoxelMask, air_level: f32
     LumenField {
         dims,
         offset,
-        inside: inside_bits(&runs, offset, dims),
+        inside: BitVolume::of_box(&runs, offset, dims),
         boundary,
         values,
     }
@@ -209,7 +195,7 @@ pub fn from_mask(mask: &VoxelMask) -> LumenField {
     LumenField {
         dims,
         offset,
-        inside: inside_bits(&runs, offset, dims),
+        inside: BitVolume::of_box(&runs, offset, dims),
         boundary,
         values,
     }

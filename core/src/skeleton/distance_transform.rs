@@ -19,11 +19,6 @@ impl DepthMap {
             .binary_search(&n)
             .map_or(0.0, |slot| self.values[slot])
     }
-
-    /// The inside voxels' grid indices, ascending, and their squared distances in the same order.
-    pub fn inside(&self) -> (&[usize], &[f32]) {
-        (&self.indices, &self.values)
-    }
 }
 
 /// A stable order of `keys` (each below `buckets`) by counting sort.

@@ -153,8 +153,8 @@ pub fn thin(mask: &VoxelMask, depth: &DepthMap) -> Vec<usize> {
     let Some((lo, hi)) = runs.bounding_box() else {
         return Vec::new();
     };
-    let pd = [0, 1, 2].map(|a| hi[a] - lo[a] + 3);
-    let mut img = BitVolume::new(pd);
+    let mut img = BitVolume::of_box(&runs, lo, [0, 1, 2].map(|a| hi[a] - lo[a] + 1));
+    let pd = img.dims;
     let [gx, gy, _] = mask.grid.dims;
     // Padded row of a grid row, and back.
     let to_padded = |row: usize| {
@@ -165,14 +165,7 @@ pub fn thin(mask: &VoxelMask, depth: &DepthMap) -> Vec<usize> {
         let (j, k) = (row % pd[1], row / pd[1]);
         (i + lo[0] - 1) + gx * ((j + lo[1] - 1) + gy * (k + lo[2] - 1))
     };
-    for r in &runs.runs {
-        img.set_run(to_padded(r.row), r.start - lo[0] + 1, r.end - lo[0] + 1);
-    }
-    let (inside, squared) = depth.inside();
-    let depth_of = |row: usize, i: usize| {
-        let n = to_grid(row, i);
-        inside.binary_search(&n).map_or(0.0, |slot| squared[slot])
-    };
+    let depth_of = |row: usize, i: usize| depth.at(to_grid(row, i));
     let ny = pd[1];
     let faces = |row: usize, i: usize| {
         [

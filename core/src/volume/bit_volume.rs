@@ -2,6 +2,8 @@
 //! neighbourhood of a voxel is nine 3-bit reads, and an airway's box fits in cache where a byte per voxel
 //! would not.
 
+use super::MaskRuns;
+
 #[derive(Debug, Clone)]
 pub struct BitVolume {
     pub dims: [usize; 3],
@@ -17,6 +19,22 @@ impl BitVolume {
             words_per_row,
             words: vec![0; words_per_row * dims[1] * dims[2]],
         }
+    }
+
+    /// The inside voxels of `runs` within the box of `dims` voxels at grid voxel `offset`, with one layer of
+    /// outside around the box: grid voxel `offset + (i, j, k)` is (row `(j + 1) + (dims[1] + 2)(k + 1)`,
+    /// x `i + 1`). Every run must lie in the box.
+    pub fn of_box(runs: &MaskRuns, offset: [usize; 3], dims: [usize; 3]) -> Self {
+        let mut bits = Self::new([dims[0] + 2, dims[1] + 2, dims[2] + 2]);
+        for r in &runs.runs {
+            let (j, k) = runs.row_coords(r.row);
+            bits.set_run(
+                (j - offset[1] + 1) + (dims[1] + 2) * (k - offset[2] + 1),
+                r.start - offset[0] + 1,
+                r.end - offset[0] + 1,
+            );
+        }
+        bits
     }
 
     /// Row `row` = j + ny·k.
