@@ -71,24 +71,8 @@ impl TriangleMesh {
             .collect()
     }
 
-    /// Each vertex's neighbours along edges.
-    pub fn vertex_neighbours(&self) -> Vec<Vec<u32>> {
-        let mut adj: Vec<Vec<u32>> = vec![Vec::new(); self.vertices.len()];
-        for tri in &self.triangles {
-            for e in 0..3 {
-                let (a, b) = (tri[e], tri[(e + 1) % 3]);
-                adj[a as usize].push(b);
-                adj[b as usize].push(a);
-            }
-        }
-        for list in &mut adj {
-            list.sort_unstable();
-            list.dedup();
-        }
-        adj
-    }
-
-    /// The same neighbours as one table: vertex v's are `list[start[v]..start[v + 1]]`, ascending.
+    /// Each vertex's neighbours along edges, as one table: vertex v's are `list[start[v]..start[v + 1]]`,
+    /// ascending.
     pub fn vertex_neighbour_table(&self) -> (Vec<usize>, Vec<u32>) {
         let n = self.vertices.len();
         let mut start = vec![0usize; n + 1];
