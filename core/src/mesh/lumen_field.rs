@@ -9,7 +9,7 @@
 use nalgebra::Vector3;
 
 use super::{marching_cubes::surface, TriangleMesh};
-use crate::segmentation::morphology::{for_26_neighbours, for_face_neighbours};
+use crate::segmentation::morphology::for_26_neighbours;
 use crate::volume::{BitVolume, CtVolume, MaskRuns, VoxelGrid, VoxelMask, Voxels};
 
 /// The field on a box of the grid: box voxel `(i, j, k)` is grid voxel `offset + (i, j, k)`. Only the voxels on
@@ -74,23 +74,10 @@ fn padded_box(mask: &VoxelMask, runs: &MaskRuns, pad: usize) -> ([usize; 3], [us
 /// The voxels with a face neighbour on the other side of the mask, ascending: the only ones a surface edge
 /// can end at.
 fn boundary_voxels(mask: &VoxelMask, runs: &MaskRuns) -> Vec<usize> {
-    let dims = mask.grid.dims;
-    let mut out = Vec::new();
-    for n in runs.indices() {
-        let mut edge = false;
-        for_face_neighbours(dims, n, |m| {
-            if !mask.inside[m] {
-                edge = true;
-                out.push(m);
-            }
-        });
-        if edge {
-            out.push(n);
-        }
-    }
-    out.sort_unstable();
-    out.dedup();
-    out
+    let (mut both, outer) = runs.face_boundary(mask);
+    both.extend(outer);
+    both.sort_unstable();
+    both
 }
 
 /// The locally normalised CT around `mask`.

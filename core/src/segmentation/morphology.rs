@@ -1,7 +1,7 @@
 //! Binary clean-up on masks: the largest connected piece, and filling enclosed cavities (background not
 //! connected to the outside, as noise leaves inside a lumen).
 
-use crate::volume::{MaskRuns, Run, VoxelMask};
+use crate::volume::{MaskRuns, VoxelMask};
 
 /// Calls `f` for each existing face neighbour of voxel `n`.
 #[inline]
@@ -99,18 +99,6 @@ impl Pieces {
     }
 }
 
-/// The rows that hold runs, ascending, with each one's range in the run list.
-fn row_table(runs: &[Run]) -> Vec<(usize, std::ops::Range<usize>)> {
-    let mut table: Vec<(usize, std::ops::Range<usize>)> = Vec::new();
-    for (i, r) in runs.iter().enumerate() {
-        match table.last_mut() {
-            Some((row, range)) if *row == r.row => range.end = i + 1,
-            _ => table.push((r.row, i..i + 1)),
-        }
-    }
-    table
-}
-
 /// The face-neighbour rows of `row` (j ± 1, k ± 1) that exist on the grid; `None` for one off the grid.
 fn neighbour_rows(dims: [usize; 3], row: usize) -> [Option<usize>; 4] {
     let (ny, nz) = (dims[1], dims[2]);
@@ -142,7 +130,7 @@ fn for_overlaps(a: &[(usize, usize)], b: &[(usize, usize)], mut f: impl FnMut(us
 /// that overlap in x in face-neighbouring rows.
 pub fn keep_largest_component(mask: &mut VoxelMask) -> usize {
     let runs = MaskRuns::of(mask);
-    let table = row_table(&runs.runs);
+    let table = runs.rows();
     let spans: Vec<(usize, usize)> = runs.runs.iter().map(|r| (r.start, r.end)).collect();
     let mut pieces = Pieces::new(runs.runs.len());
     for (row, range) in &table {
@@ -189,7 +177,7 @@ pub fn keep_largest_component(mask: &mut VoxelMask) -> usize {
 /// outside. What is left is enclosed.
 pub fn fill_cavities(mask: &mut VoxelMask) -> usize {
     let runs = MaskRuns::of(mask);
-    let table = row_table(&runs.runs);
+    let table = runs.rows();
     // Gaps per row, in the same order as the table.
     let mut gaps: Vec<(usize, usize)> = Vec::new();
     let mut gap_rows: Vec<std::ops::Range<usize>> = Vec::with_capacity(table.len());

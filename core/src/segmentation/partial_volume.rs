@@ -27,37 +27,9 @@ fn edge_on(
     barred: impl Fn(usize) -> bool,
 ) -> usize {
     let dims = mask.grid.dims;
-    let [nx, ny, nz] = dims;
-    let (sy, sz) = (nx, nx * ny);
-    // The outside face neighbours of the mask, each once (the decision reads the mask as it was, so the order
-    // does not matter), found from its runs without dividing indices into coordinates.
-    let runs = MaskRuns::of(mask);
-    let mut candidates = Vec::new();
-    for r in &runs.runs {
-        let (j, k) = runs.row_coords(r.row);
-        let base = r.row * nx;
-        if r.start > 0 {
-            candidates.push(base + r.start - 1);
-        }
-        if r.end < nx {
-            candidates.push(base + r.end);
-        }
-        for n in base + r.start..base + r.end {
-            let around = [
-                (j > 0).then(|| n - sy),
-                (j + 1 < ny).then(|| n + sy),
-                (k > 0).then(|| n - sz),
-                (k + 1 < nz).then(|| n + sz),
-            ];
-            for m in around.into_iter().flatten() {
-                if !mask.inside[m] {
-                    candidates.push(m);
-                }
-            }
-        }
-    }
-    candidates.sort_unstable();
-    candidates.dedup();
+    // The outside face neighbours of the mask (the decision reads the mask as it was, so the order does not
+    // matter).
+    let (_, candidates) = MaskRuns::of(mask).face_boundary(mask);
     let mut added = Vec::new();
     for &m in &candidates {
         if barred(m) {

@@ -23,7 +23,7 @@ pub struct MaskRuns {
 }
 
 /// Is any of these voxels inside? Written as a bitwise fold so that it vectorises (no early exit).
-fn any_inside(voxels: &[bool]) -> bool {
+pub(crate) fn any_inside(voxels: &[bool]) -> bool {
     voxels.iter().fold(false, |a, &b| a | b)
 }
 
@@ -68,7 +68,7 @@ impl MaskRuns {
             };
         }
         let rows = mask.inside.len() / nx;
-        // The scan is bound by memory; on a chest CT's 10⁸ voxels two cores read it nearly twice as fast.
+        // The scan is bound by memory: a second core took 7–18 % off the stages that scan on 512 × 512 × 400.
         let threads = if mask.inside.len() < 1 << 22 {
             1
         } else {
@@ -129,11 +129,53 @@ impl MaskRuns {
         out
     }
 
-    /// Index ranges into `runs`, one per row that has any.
-    pub fn rows(&self) -> impl Iterator<Item = (usize, &[Run])> + '_ {
-        self.runs
-            .chunk_by(|a, b| a.row == b.row)
-            .map(|rs| (rs[0].row, rs))
+    /// The rows that hold runs, ascending, each with its index range in `runs`.
+    pub fn rows(&self) -> Vec<(usize, std::ops::Range<usize>)> {
+        let mut table: Vec<(usize, std::ops::Range<usize>)> = Vec::new();
+        for (i, r) in self.runs.iter().enumerate() {
+            match table.last_mut() {
+                Some((row, range)) if *row == r.row => range.end = i + 1,
+                _ => table.push((r.row, i..i + 1)),
+            }
+        }
+        table
+    }
+
+    /// The mask's boundary by face neighbours, each list ascending: the inside voxels with an outside face
+    /// neighbour, and the outside voxels with an inside one. Found from the runs: along x only a run's two ends
+    /// can have one, across it each voxel looks at the four rows beside its own.
+    pub fn face_boundary(&self, mask: &VoxelMask) -> (Vec<usize>, Vec<usize>) {
+        let [nx, ny, nz] = self.dims;
+        let (sy, sz) = (nx, nx * ny);
+        let (mut inner, mut outer) = (Vec::new(), Vec::new());
+        for r in &self.runs {
+            let (j, k) = self.row_coords(r.row);
+            let base = r.row * nx;
+            for n in base + r.start..base + r.end {
+                let i = n - base;
+                let around = [
+                    (i == r.start && i > 0).then(|| n - 1),
+                    (i + 1 == r.end && i + 1 < nx).then(|| n + 1),
+                    (j > 0).then(|| n - sy),
+                    (j + 1 < ny).then(|| n + sy),
+                    (k > 0).then(|| n - sz),
+                    (k + 1 < nz).then(|| n + sz),
+                ];
+                let mut edge = false;
+                for m in around.into_iter().flatten() {
+                    if !mask.inside[m] {
+                        edge = true;
+                        outer.push(m);
+                    }
+                }
+                if edge {
+                    inner.push(n);
+                }
+            }
+        }
+        outer.sort_unstable();
+        outer.dedup();
+        (inner, outer)
     }
 }
 
@@ -164,9 +206,27 @@ mod tests {
         let expected: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
         assert_eq!(runs.indices(), expected);
         assert_eq!(
-            runs.rows().count(),
+            runs.rows().len(),
             (0..20).filter(|r| (r % 5 + r / 5) % 3 == 1).count()
         );
+        // The face boundary, voxel by voxel.
+        let (mut inner, mut outer) = (Vec::new(), Vec::new());
+        for n in (0..mask.inside.len()).filter(|&n| mask.inside[n]) {
+            let mut edge = false;
+            crate::segmentation::morphology::for_face_neighbours(grid.dims, n, |m| {
+                if !mask.inside[m] {
+                    edge = true;
+                    outer.push(m);
+                }
+            });
+            if edge {
+                inner.push(n);
+            }
+        }
+        outer.sort_unstable();
+        outer.dedup();
+        assert!(!inner.is_empty() && !outer.is_empty());
+        assert_eq!(runs.face_boundary(&mask), (inner, outer));
         assert!(MaskRuns::of(&VoxelMask::empty(grid))
             .bounding_box()
             .is_none());
