@@ -165,7 +165,7 @@ impl VoxelMask {
         let mut hi = [0usize; 3];
         let mut any = false;
         for (row, voxels) in self.inside.chunks_exact(nx.max(1)).enumerate() {
-            if !voxels.iter().fold(false, |a, &b| a | b) {
+            if !super::mask_runs::any_inside(voxels) {
                 continue;
             }
             let first = voxels.iter().position(|&b| b).unwrap_or(0);
