@@ -130,20 +130,39 @@ struct At {
     i: usize,
 }
 
+impl At {
+    /// The voxel `t` further along x on the same row.
+    fn along(self, t: usize) -> At {
+        At {
+            p: self.p + t,
+            n: self.n + t,
+            i: self.i + t,
+        }
+    }
+}
+
 /// Off the grid along x: the first padded cell, a wall.
 const OFF: At = At { p: 0, n: 0, i: 0 };
 
-/// The face neighbour `s` (index into [`GrowthState::steps`]) of `at`, or [`OFF`].
+/// The face neighbour of `at` one of [`GrowthState::steps`] leads to, or [`OFF`].
 #[inline]
-fn step(at: At, s: (isize, isize), x: isize, nx: usize) -> At {
-    let i = at.i.wrapping_add_signed(x);
+fn step(at: At, ((dp, dn), dx): ((isize, isize), isize), nx: usize) -> At {
+    let i = at.i.wrapping_add_signed(dx);
     if i >= nx {
         return OFF;
     }
     At {
-        p: at.p.wrapping_add_signed(s.0),
-        n: at.n.wrapping_add_signed(s.1),
+        p: at.p.wrapping_add_signed(dp),
+        n: at.n.wrapping_add_signed(dn),
         i,
+    }
+}
+
+/// A voxel a piece reached but did not take joins the frontier, if it was unseen.
+fn touch(state: &mut [u8], touched: &mut Vec<At>, m: At) {
+    if state[m.p] == OUTSIDE {
+        state[m.p] = FRONTIER;
+        touched.push(m);
     }
 }
 
@@ -202,7 +221,7 @@ fn grow_on(
             let at = region[head];
             head += 1;
             for s in steps {
-                let m = step(at, s.0, s.1, nx);
+                let m = step(at, s, nx);
                 if state[m.p] == OUTSIDE && value(m.n) < threshold {
                     state[m.p] = REGION;
                     region.push(m);
@@ -239,7 +258,7 @@ fn grow_on(
     };
     for &at in &region {
         for s in steps {
-            let m = step(at, s.0, s.1, nx);
+            let m = step(at, s, nx);
             if state[m.p] == OUTSIDE {
                 state[m.p] = FRONTIER;
                 if let Some(b) = bucket_of(value(m.n), 0) {
@@ -248,11 +267,10 @@ fn grow_on(
             }
         }
     }
-    let mut volume_voxels = region.len();
     let mut growth_steps = vec![GrowthStep {
         threshold_hu: threshold,
-        volume_ml: volume_voxels as f64 * ml,
-        added_ml: volume_voxels as f64 * ml,
+        volume_ml: region.len() as f64 * ml,
+        added_ml: region.len() as f64 * ml,
         leaks_undone: 0,
         undone_ml: 0.0,
     }];
@@ -264,7 +282,7 @@ fn grow_on(
     for now in 0..thresholds.len() {
         threshold = thresholds[now];
         let limit =
-            ((options.leak_share * volume_voxels as f64).max(options.leak_min_ml / ml)) as usize;
+            ((options.leak_share * region.len() as f64).max(options.leak_min_ml / ml)) as usize;
         let (mut added, mut leaks, mut undone) = (0usize, 0usize, 0usize);
         for start in std::mem::take(&mut buckets[now]) {
             if state[start.p] != FRONTIER {
@@ -298,7 +316,7 @@ fn grow_on(
                 let (mut lo, mut hi) = (seed, seed);
                 for (end, s) in [(&mut lo, steps[0]), (&mut hi, steps[1])] {
                     for reach in 0.. {
-                        let m = step(*end, s.0, s.1, nx);
+                        let m = step(*end, s, nx);
                         match takes(state, m) {
                             // Runs of a few voxels, taken in the order they were found, keep the piece about
                             // as round as a voxel-by-voxel flood would (what a leak bars seals its way in).
@@ -308,10 +326,7 @@ fn grow_on(
                             }
                             Some(true) => *end = m,
                             Some(false) => {
-                                if state[m.p] == OUTSIDE {
-                                    state[m.p] = FRONTIER;
-                                    touched.push(m);
-                                }
+                                touch(state, &mut touched, m);
                                 break;
                             }
                             None => {
@@ -324,11 +339,7 @@ fn grow_on(
                 let len = hi.p - lo.p + 1;
                 for t in 0..len {
                     state[lo.p + t] = PIECE;
-                    piece.push(At {
-                        p: lo.p + t,
-                        n: lo.n + t,
-                        i: lo.i + t,
-                    });
+                    piece.push(lo.along(t));
                 }
                 if leaked {
                     break;
@@ -336,16 +347,7 @@ fn grow_on(
                 for &s in &steps[2..] {
                     let mut open = false;
                     for t in 0..len {
-                        let m = step(
-                            At {
-                                p: lo.p + t,
-                                n: lo.n + t,
-                                i: lo.i + t,
-                            },
-                            s.0,
-                            s.1,
-                            nx,
-                        );
+                        let m = step(lo.along(t), s, nx);
                         match takes(state, m) {
                             Some(true) => {
                                 if !open {
@@ -354,10 +356,7 @@ fn grow_on(
                                 open = true;
                             }
                             Some(false) => {
-                                if state[m.p] == OUTSIDE {
-                                    state[m.p] = FRONTIER;
-                                    touched.push(m);
-                                }
+                                touch(state, &mut touched, m);
                                 open = false;
                             }
                             None => {
@@ -396,11 +395,10 @@ fn grow_on(
                 }
             }
         }
-        volume_voxels += added;
         leaks_total += leaks;
         growth_steps.push(GrowthStep {
             threshold_hu: threshold,
-            volume_ml: volume_voxels as f64 * ml,
+            volume_ml: region.len() as f64 * ml,
             added_ml: added as f64 * ml,
             leaks_undone: leaks,
             undone_ml: undone as f64 * ml,
