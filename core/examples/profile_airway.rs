@@ -80,8 +80,14 @@ fn main() {
         });
         let grid = carina_core::volume::VoxelGrid::of(&ct);
         let (mut mask, growth, state) = t("grow", || {
-            region_growing::grow(&ct, grid.index(seed.voxel), seed.air_level_hu, &opts.growth)
-                .unwrap()
+            region_growing::grow(
+                &ct,
+                grid.index(seed.voxel),
+                seed.air_level_hu,
+                seed.diameter_mm,
+                &opts.growth,
+            )
+            .unwrap()
         });
         t("half height", || {
             partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, |n| {

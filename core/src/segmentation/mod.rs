@@ -73,7 +73,7 @@ pub fn segment_airway(
         return Err(SegmentationError::TooShort(extent, SHORTEST_MM));
     }
     let mut choices = Vec::new();
-    let (trachea, seed, air_level) = match options.seed_at {
+    let (trachea, seed, air_level, trachea_mm) = match options.seed_at {
         Some(p) => {
             let v = grid.world_to_voxel(p.into());
             let ijk = [0, 1, 2].map(|a| v[a].round());
@@ -86,7 +86,7 @@ pub fn segment_airway(
             choices.push(format!(
                 "seed given at {p:?} mm (voxel {ijk:?}); air level taken as {air} HU"
             ));
-            (None, n, air)
+            (None, n, air, options.growth.trachea_diameter_mm)
         }
         None => {
             let t = trachea_seed::find_trachea(ct, &options.seed)
@@ -104,22 +104,28 @@ pub fn segment_airway(
                 t.air_level_hu
             ));
             let n = grid.index(t.voxel);
-            let air = t.air_level_hu;
-            (Some(t), n, air)
+            let (air, width) = (t.air_level_hu, t.diameter_mm);
+            (Some(t), n, air, width)
         }
     };
-    let (mut mask, growth, state) = region_growing::grow(ct, seed, air_level, &options.growth)
-        .map_err(SegmentationError::Growth)?;
+    let (mut mask, growth, state) =
+        region_growing::grow(ct, seed, air_level, trachea_mm, &options.growth)
+            .map_err(SegmentationError::Growth)?;
     choices.push(format!(
         "6-connected region growing, threshold raised from {} to {} HU in {} HU steps; a piece admitted in one \
-         step larger than {:.0} % of the region (and {} ml), or one that reached a leak already undone, was taken \
-         as a leak, undone and barred: {} undone",
+         step whose wave front grew wider than {:.0} % of the trachea's cross-section ({:.1} mm across, {}), \
+         or larger than {:.0} % of the region (and {} ml), or that reached a leak already undone, was taken as a \
+         leak, undone and barred: {} undone ({:.1} ml followed before they were known)",
         growth.steps[0].threshold_hu,
         growth.final_threshold_hu,
         options.growth.step_hu,
+        options.growth.leak_front_share * 100.0,
+        trachea_mm,
+        if trachea.is_some() { "measured" } else { "assumed: the seed was given by hand" },
         options.growth.leak_share * 100.0,
         options.growth.leak_min_ml,
-        growth.leaks_undone
+        growth.leaks_undone,
+        growth.steps.iter().map(|s| s.undone_ml).sum::<f64>()
     ));
     let edge =
         partial_volume::add_half_height_edge(&mut mask, ct, air_level, |n| state.is_barred(n));

@@ -1,11 +1,17 @@
 //! 3-D region growing from the tracheal seed with a rising threshold and local explosion control.
 //!
 //! The threshold rises in steps from just above the airway's own air level. At each step the voxels newly
-//! admitted from the region's frontier are grouped into 6-connected pieces; a piece larger than a set share of
-//! the region (a leak through a thin or partial-volumed wall into the lung, which is all connected below the cut)
-//! is undone and its voxels barred from later steps, while the other pieces are kept. This is the volume-growth
-//! explosion control of the EXACT'09 methods (Lo et al., IEEE TMI 2012), applied per piece so that one leak does
-//! not stop the growth everywhere else. 6-connectivity keeps the air from slipping between voxels of a wall.
+//! admitted from the region's frontier are grouped into 6-connected pieces, each followed breadth first from
+//! where it touches the region. A piece is a leak (through a thin or partial-volumed wall into the lung, which is
+//! all connected below the cut) when its wave front grows wider than the trachea's cross-section (an airway piece
+//! is tubes, whose front is their cross-section; lung entered through a hole spreads as a half-ball whose front
+//! grows as the square of its depth, so it is known within a few ml), when it grows larger than a set share of the
+//! region, or when it reaches a leak already undone. A leak is undone and its voxels barred from later steps,
+//! while the other pieces are kept. This is the volume-growth explosion control of the EXACT'09 methods (Lo et al.,
+//! IEEE TMI 2012), applied per piece so that one leak does not stop the growth everywhere else, with the
+//! front-width test of the wave-propagation methods (Schlathölter et al., SPIE Medical Imaging 2002) so that a
+//! leak is known before it has walked far into the lung. 6-connectivity keeps the air from slipping between
+//! voxels of a wall.
 
 use serde::Serialize;
 
@@ -23,6 +29,11 @@ pub struct GrowthOptions {
     pub leak_share: f64,
     /// …if it is also larger than this, ml.
     pub leak_min_ml: f64,
+    /// A piece whose wave front (its voxels one step further from where it started) grows wider than this share
+    /// of the trachea's cross-section is a leak.
+    pub leak_front_share: f64,
+    /// The trachea's width where it was not measured (a seed given by hand), mm: an adult's is 13–25 mm.
+    pub trachea_diameter_mm: f64,
     /// An airway tree is never larger than this, ml: a first region above it means the seed is in the lung.
     pub max_airway_ml: f64,
 }
@@ -35,6 +46,8 @@ impl Default for GrowthOptions {
             last_hu: -550.0,
             leak_share: 0.3,
             leak_min_ml: 2.0,
+            leak_front_share: 1.0,
+            trachea_diameter_mm: 20.0,
             max_airway_ml: 1000.0,
         }
     }
@@ -130,17 +143,6 @@ struct At {
     i: usize,
 }
 
-impl At {
-    /// The voxel `t` further along x on the same row.
-    fn along(self, t: usize) -> At {
-        At {
-            p: self.p + t,
-            n: self.n + t,
-            i: self.i + t,
-        }
-    }
-}
-
 /// Off the grid along x: the first padded cell, a wall.
 const OFF: At = At { p: 0, n: 0, i: 0 };
 
@@ -166,16 +168,31 @@ fn touch(state: &mut [u8], touched: &mut Vec<At>, m: At) {
     }
 }
 
-/// Grows the airway from `seed`. `values` are the CT's HU; `air_level` the trachea's median HU.
+/// Grows the airway from `seed`. `air_level` is the trachea's median HU, `trachea_diameter_mm` its width.
 pub fn grow(
     volume: &CtVolume,
     seed: usize,
     air_level: f32,
+    trachea_diameter_mm: f64,
     options: &GrowthOptions,
 ) -> Result<(VoxelMask, Growth, GrowthState), String> {
     match volume.voxels() {
-        Voxels::I16(v) => grow_on(volume, |n| f32::from(v[n]), seed, air_level, options),
-        Voxels::F32(v) => grow_on(volume, |n| v[n], seed, air_level, options),
+        Voxels::I16(v) => grow_on(
+            volume,
+            |n| f32::from(v[n]),
+            seed,
+            air_level,
+            trachea_diameter_mm,
+            options,
+        ),
+        Voxels::F32(v) => grow_on(
+            volume,
+            |n| v[n],
+            seed,
+            air_level,
+            trachea_diameter_mm,
+            options,
+        ),
     }
 }
 
@@ -184,6 +201,7 @@ fn grow_on(
     value: impl Fn(usize) -> f32,
     seed: usize,
     air_level: f32,
+    trachea_diameter_mm: f64,
     options: &GrowthOptions,
 ) -> Result<(VoxelMask, Growth, GrowthState), String> {
     let grid = VoxelGrid::of(volume);
@@ -232,7 +250,7 @@ fn grow_on(
             break;
         }
         threshold -= options.step_hu;
-        if threshold < air_level {
+        if threshold < air_level || value(seed) >= threshold {
             return Err(format!(
                 "the air connected to the seed exceeds {} ml at every threshold down to the air level \
                  ({air_level} HU): the seed is not in an airway",
@@ -277,8 +295,10 @@ fn grow_on(
     let mut leaks_total = 0;
     let mut piece: Vec<At> = Vec::new();
     let mut touched: Vec<At> = Vec::new();
-    let mut seeds: std::collections::VecDeque<At> = std::collections::VecDeque::new();
-    const SPAN: usize = 16;
+    let (sx, sy, sz) = (grid.spacing.x, grid.spacing.y, grid.spacing.z);
+    let front_mm2 =
+        options.leak_front_share * std::f64::consts::PI * (trachea_diameter_mm / 2.0).powi(2);
+    let front_limit = (front_mm2 / ((sx * sy + sy * sz + sz * sx) / 3.0)).max(1.0) as usize;
     for now in 0..thresholds.len() {
         threshold = thresholds[now];
         let limit =
@@ -288,83 +308,40 @@ fn grow_on(
             if state[start.p] != FRONTIER {
                 continue;
             }
-            // Follow this piece until it ends, passes the leak limit or reaches an undone leak (through
-            // voxels this step admits: then this piece is the way into it, the wall where the leak went
-            // through, and is undone with it rather than left as a bulge on the airway; on the paper phantom
-            // that took Dice from 0.970 to 0.974 and a quarter of the false positives). A run along x at a
-            // time: a leak walks the lung by the ten thousand voxels, and along x the state and the CT are
-            // read in order.
+            // Follow this piece breadth first, a wave front at a time, until it ends, its front grows wider
+            // than the trachea (no airway is: the lung, entered through a wall, is), it passes the volume
+            // limit, or it reaches an undone leak through voxels this step admits (then this piece is the way
+            // into it, the wall where the leak went through, and is undone with it rather than left as a bulge
+            // on the airway).
             piece.clear();
             touched.clear();
-            seeds.clear();
-            seeds.push_back(start);
+            state[start.p] = PIECE;
+            piece.push(start);
+            let mut front = 0..1;
             let mut leaked = false;
-            // Taken by this step; `None` for a barred voxel it would take (the piece is a leak).
-            let takes = |state: &[u8], m: At| match state[m.p] {
-                OUTSIDE | FRONTIER => Some(value(m.n) < threshold),
-                BARRED if value(m.n) < threshold => None,
-                _ => Some(false),
-            };
-            'piece: while let Some(seed) = seeds.pop_front() {
-                if piece.len() > limit {
-                    leaked = true;
-                    break;
-                }
-                if state[seed.p] == PIECE {
-                    continue;
-                }
-                let (mut lo, mut hi) = (seed, seed);
-                for (end, s) in [(&mut lo, steps[0]), (&mut hi, steps[1])] {
-                    for reach in 0.. {
-                        let m = step(*end, s, nx);
-                        match takes(state, m) {
-                            // Runs of a few voxels, taken in the order they were found, keep the piece about
-                            // as round as a voxel-by-voxel flood would (what a leak bars seals its way in).
-                            Some(true) if reach == SPAN => {
-                                seeds.push_back(m);
-                                break;
+            'piece: while !front.is_empty() {
+                for h in front.clone() {
+                    let at = piece[h];
+                    for s in steps {
+                        let m = step(at, s, nx);
+                        match state[m.p] {
+                            OUTSIDE | FRONTIER if value(m.n) < threshold => {
+                                state[m.p] = PIECE;
+                                piece.push(m);
                             }
-                            Some(true) => *end = m,
-                            Some(false) => {
-                                touch(state, &mut touched, m);
-                                break;
-                            }
-                            None => {
-                                leaked = true;
-                                break;
-                            }
-                        }
-                    }
-                }
-                let len = hi.p - lo.p + 1;
-                for t in 0..len {
-                    state[lo.p + t] = PIECE;
-                    piece.push(lo.along(t));
-                }
-                if leaked {
-                    break;
-                }
-                for &s in &steps[2..] {
-                    let mut open = false;
-                    for t in 0..len {
-                        let m = step(lo.along(t), s, nx);
-                        match takes(state, m) {
-                            Some(true) => {
-                                if !open {
-                                    seeds.push_back(m);
-                                }
-                                open = true;
-                            }
-                            Some(false) => {
-                                touch(state, &mut touched, m);
-                                open = false;
-                            }
-                            None => {
+                            OUTSIDE => touch(state, &mut touched, m),
+                            BARRED if value(m.n) < threshold => {
                                 leaked = true;
                                 break 'piece;
                             }
+                            _ => {}
                         }
                     }
+                }
+                front = front.end..piece.len();
+                if front.len() > front_limit || piece.len() > limit {
+                    leaked = true;
+                    break;
                 }
             }
             leaked |= piece.len() > limit;
@@ -418,4 +395,129 @@ fn grow_on(
         },
         st,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    const D: [usize; 3] = [120, 120, 140];
+
+    /// A chest in 1 mm voxels: soft tissue, a trachea (16 mm, along z), a side branch (8 mm, along x) behind a
+    /// partial-volumed neck, a lung block reached through a pinhole in a wall, and a long narrow tube reached
+    /// through another: what each part is, for the assertions.
+    #[derive(Clone, Copy, PartialEq, Debug)]
+    enum Part {
+        Tissue,
+        Trachea,
+        Branch,
+        Lung,
+        Tube,
+        Pinhole,
+    }
+
+    fn part(i: usize, j: usize, k: usize) -> Part {
+        let (x, y, z) = (i as f64, j as f64, k as f64);
+        let trachea = (x - 60.0).powi(2) + (y - 60.0).powi(2) <= 64.0 && k >= 30;
+        if trachea {
+            return Part::Trachea;
+        }
+        if (y - 60.0).powi(2) + (z - 60.0).powi(2) <= 16.0 && (60..116).contains(&i) {
+            return Part::Branch;
+        }
+        if (5..40).contains(&i) && (40..80).contains(&j) && (30..130).contains(&k) {
+            return Part::Lung;
+        }
+        if (10..115).contains(&i) && (25..35).contains(&j) && (60..70).contains(&k) {
+            return Part::Tube;
+        }
+        let to_lung = (40..60).contains(&i) && (59..61).contains(&j) && (99..101).contains(&k);
+        let to_tube = (59..61).contains(&i) && (35..60).contains(&j) && (64..66).contains(&k);
+        if to_lung || to_tube {
+            return Part::Pinhole;
+        }
+        Part::Tissue
+    }
+
+    fn chest() -> CtVolume {
+        let mut v = vec![0i16; D[0] * D[1] * D[2]];
+        for k in 0..D[2] {
+            for j in 0..D[1] {
+                for i in 0..D[0] {
+                    v[i + D[0] * (j + D[1] * k)] = match part(i, j, k) {
+                        Part::Tissue => 40,
+                        Part::Trachea => -1000,
+                        // The neck where the branch leaves the trachea is partial-volumed.
+                        Part::Branch if i < 72 => -800,
+                        Part::Branch => -1000,
+                        Part::Lung => -850,
+                        Part::Tube => -1000,
+                        Part::Pinhole => -700,
+                    };
+                }
+            }
+        }
+        CtVolume::new(D, [1.0; 3], [0.0; 3], Matrix3::identity(), Voxels::I16(v)).unwrap()
+    }
+
+    #[test]
+    fn the_branch_is_kept_and_both_leaks_undone() {
+        let ct = chest();
+        let seed = 60 + D[0] * (60 + D[1] * 120);
+        let options = GrowthOptions::default();
+        let (mask, growth, state) = grow(&ct, seed, -1000.0, 16.0, &options).unwrap();
+        let mut wrong = Vec::new();
+        for k in 0..D[2] {
+            for j in 0..D[1] {
+                for i in 0..D[0] {
+                    let n = i + D[0] * (j + D[1] * k);
+                    let p = part(i, j, k);
+                    let airway = matches!(p, Part::Trachea | Part::Branch);
+                    if mask.inside[n] != airway {
+                        wrong.push((p, [i, j, k]));
+                    }
+                }
+            }
+        }
+        assert!(
+            wrong.is_empty(),
+            "{} voxels wrong, e.g. {:?}",
+            wrong.len(),
+            &wrong[..wrong.len().min(5)]
+        );
+        assert_eq!(growth.voxels, mask.count());
+        assert_eq!(growth.leaks_undone, 2, "{:#?}", growth.steps);
+        // The branch came in as one piece at the step that admits its neck (−800 HU).
+        let branch_step = growth.steps[1..].iter().find(|s| s.added_ml > 0.0).unwrap();
+        assert!(
+            (branch_step.threshold_hu - -799.0).abs() < 21.0,
+            "{branch_step:?}"
+        );
+        assert!(
+            branch_step.added_ml > options.leak_min_ml,
+            "{branch_step:?}"
+        );
+        // The lung was followed only until its front outgrew the trachea (a few ml, not the 140 ml block); the
+        // tube, whose front never does, until it passed 30 % of the region.
+        let leak_step = growth.steps.iter().find(|s| s.leaks_undone > 0).unwrap();
+        let region_ml = leak_step.volume_ml;
+        assert!(leak_step.undone_ml < 0.3 * region_ml + 3.0, "{leak_step:?}");
+        assert!(leak_step.undone_ml > 0.3 * region_ml, "{leak_step:?}");
+        // Both pinholes are barred: the half-height edge must not take them.
+        assert!(state.is_barred(50 + D[0] * (60 + D[1] * 100)));
+        assert!(state.is_barred(60 + D[0] * (40 + D[1] * 64)));
+    }
+
+    #[test]
+    fn a_seed_in_the_lung_is_refused() {
+        let ct = chest();
+        let seed = 20 + D[0] * (60 + D[1] * 80);
+        let options = GrowthOptions {
+            max_airway_ml: 50.0,
+            ..Default::default()
+        };
+        let err = grow(&ct, seed, -850.0, 16.0, &options).unwrap_err();
+        assert!(err.contains("not in an airway"), "{err}");
+    }
 }
