@@ -71,7 +71,13 @@ fn main() {
     let rounds: usize = std::env::args().nth(2).map_or(5, |r| r.parse().unwrap());
     for round in 0..rounds {
         let all = Instant::now();
-        let opts = segmentation::SegmentationOptions::default();
+        let mut opts = segmentation::SegmentationOptions::default();
+        if let Some(v) = std::env::var("FRONT_SHARE")
+            .ok()
+            .and_then(|v| v.parse().ok())
+        {
+            opts.growth.leak_front_share = v;
+        }
         t("segment_airway, whole", || {
             segmentation::segment_airway(&ct, &opts).unwrap()
         });
@@ -89,15 +95,31 @@ fn main() {
             )
             .unwrap()
         });
-        t("half height", || {
-            partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, |n| {
-                state.is_barred(n)
-            })
+        let rim = t("open rim", || state.rim());
+        let edge = t("half height", || {
+            partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, rim)
         });
-        let filled = t("fill cavities", || morphology::fill_cavities(&mut mask));
+        if round == 0 {
+            println!("rim {} edge {}", rim.len(), edge.len());
+        }
+        let filled = t("fill cavities", || {
+            let runs = carina_core::volume::MaskRuns::of_voxels(
+                grid.dims,
+                state.region().chain(edge.iter().copied()),
+            );
+            morphology::fill_cavities_of(&mut mask, &runs)
+        });
         if round == 0 {
             let undone: f64 = growth.steps.iter().map(|s| s.undone_ml).sum();
             println!("leaks {} undone {undone:.1} ml", growth.leaks_undone);
+            if std::env::var_os("STEPS").is_some() {
+                for s in &growth.steps {
+                    println!(
+                        "  {} HU: +{:.3} ml, {} leaks, {:.2} ml followed",
+                        s.threshold_hu, s.added_ml, s.leaks_undone, s.undone_ml
+                    );
+                }
+            }
         }
         if let (Some(truth), 0) = (&truth, round) {
             let both = (0..mask.inside.len())
@@ -109,6 +131,16 @@ fn main() {
                 mask.count(),
                 truth.count()
             );
+        }
+        if std::env::var_os("ONLY_SEGMENTATION").is_some() {
+            if round + 1 == rounds {
+                BEST.with(|b| {
+                    for (w, ms) in b.borrow().iter() {
+                        eprintln!("  {w:<28} {ms:8.1} ms");
+                    }
+                });
+            }
+            continue;
         }
         let depth = t("distance", || {
             distance_transform::squared_distance_to_outside(&mask)

@@ -15,7 +15,7 @@ use serde::Serialize;
 pub use region_growing::{Growth, GrowthOptions, GrowthState, GrowthStep};
 pub use trachea_seed::{SeedOptions, TracheaSeed};
 
-use crate::volume::{CtVolume, VoxelGrid, VoxelMask};
+use crate::volume::{CtVolume, MaskRuns, VoxelGrid, VoxelMask};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SegmentationError {
@@ -127,14 +127,17 @@ pub fn segment_airway(
         growth.leaks_undone,
         growth.steps.iter().map(|s| s.undone_ml).sum::<f64>()
     ));
-    let edge =
-        partial_volume::add_half_height_edge(&mut mask, ct, air_level, |n| state.is_barred(n));
+    let edge = partial_volume::add_half_height_edge(&mut mask, ct, air_level, state.rim());
     choices.push(format!(
-        "{edge} boundary voxels added at half height between the air level and the brightest tissue next to them \
-         (the partial-volume edge)"
+        "{} boundary voxels added at half height between the air level and the brightest tissue next to them \
+         (the partial-volume edge)",
+        edge.len()
     ));
-    let filled = morphology::fill_cavities(&mut mask);
+    // The mask's runs from the voxels the growth and the edge took, not from a scan of the whole grid.
+    let runs = MaskRuns::of_voxels(grid.dims, state.region().chain(edge.iter().copied()));
+    let filled = morphology::fill_cavities_of(&mut mask, &runs);
     choices.push(format!("{filled} voxels of enclosed cavities filled"));
+    let edge = edge.len();
     let leaks = growth.leaks_undone;
     // Counted as they were added: a count of the mask would read every voxel of the CT's grid again.
     let voxels = growth.voxels + edge + filled;

@@ -177,6 +177,11 @@ pub fn keep_largest_component(mask: &mut VoxelMask) -> usize {
 /// outside. What is left is enclosed.
 pub fn fill_cavities(mask: &mut VoxelMask) -> usize {
     let runs = MaskRuns::of(mask);
+    fill_cavities_of(mask, &runs)
+}
+
+/// [`fill_cavities`] with the mask's runs already known.
+pub fn fill_cavities_of(mask: &mut VoxelMask, runs: &MaskRuns) -> usize {
     let table = runs.rows();
     // Gaps per row, in the same order as the table.
     let mut gaps: Vec<(usize, usize)> = Vec::new();

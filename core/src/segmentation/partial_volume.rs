@@ -5,18 +5,19 @@
 //! to air, so this one-voxel step cannot leak.
 
 use super::morphology::for_26_neighbours;
-use crate::volume::{CtVolume, MaskRuns, VoxelMask, Voxels};
+use crate::volume::{CtVolume, VoxelMask, Voxels};
 
-/// Adds the half-height edge voxels to `mask`, never one of `barred`; returns how many were added.
+/// Adds to `mask` those of `candidates` (outside voxels with a face on it, each once, with their HU) that lie
+/// within the half-height edge; returns them.
 pub fn add_half_height_edge(
     mask: &mut VoxelMask,
     volume: &CtVolume,
     air_level: f32,
-    barred: impl Fn(usize) -> bool,
-) -> usize {
+    candidates: &[(usize, f32)],
+) -> Vec<usize> {
     match volume.voxels() {
-        Voxels::I16(v) => edge_on(mask, |n| f32::from(v[n]), air_level, barred),
-        Voxels::F32(v) => edge_on(mask, |n| v[n], air_level, barred),
+        Voxels::I16(v) => edge_on(mask, |n| f32::from(v[n]), air_level, candidates),
+        Voxels::F32(v) => edge_on(mask, |n| v[n], air_level, candidates),
     }
 }
 
@@ -24,15 +25,17 @@ fn edge_on(
     mask: &mut VoxelMask,
     value: impl Fn(usize) -> f32,
     air_level: f32,
-    barred: impl Fn(usize) -> bool,
-) -> usize {
+    candidates: &[(usize, f32)],
+) -> Vec<usize> {
     let dims = mask.grid.dims;
-    // The outside face neighbours of the mask (the decision reads the mask as it was, so the order does not
-    // matter).
-    let (_, candidates) = MaskRuns::of(mask).face_boundary(mask);
+    // The decision reads the mask as it was, so the order does not matter.
     let mut added = Vec::new();
-    for &m in &candidates {
-        if barred(m) {
+    // Tissue is taken no brighter than soft tissue, so a voxel above this can never be edge: most candidates
+    // are wall, and need no look around.
+    const SOFT_TISSUE_HU: f32 = 100.0;
+    let never = 0.5 * (air_level + SOFT_TISSUE_HU);
+    for &(m, hu) in candidates {
+        if hu >= never {
             continue;
         }
         let mut tissue = f32::MIN;
@@ -42,13 +45,13 @@ fn edge_on(
             }
         });
         // Bone or contrast next to the airway would raise the level past what a wall gives; soft tissue is enough.
-        let tissue = tissue.max(value(m)).min(100.0);
-        if value(m) < 0.5 * (air_level + tissue) {
+        let tissue = tissue.max(hu).min(SOFT_TISSUE_HU);
+        if hu < 0.5 * (air_level + tissue) {
             added.push(m);
         }
     }
     for &m in &added {
         mask.inside[m] = true;
     }
-    added.len()
+    added
 }

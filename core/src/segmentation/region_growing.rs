@@ -85,6 +85,10 @@ const WALL: u8 = 5;
 pub struct GrowthState {
     dims: [usize; 3],
     state: Vec<u8>,
+    /// The grown region's voxels, in the order they were taken.
+    region: Vec<At>,
+    /// The voxels outside the region with a face on it that were not barred as leaks, with their HU.
+    rim: Vec<(usize, f32)>,
 }
 
 impl GrowthState {
@@ -104,7 +108,12 @@ impl GrowthState {
                 state[row..row + p[0]].fill(WALL);
             }
         }
-        Self { dims, state }
+        Self {
+            dims,
+            state,
+            region: Vec::new(),
+            rim: Vec::new(),
+        }
     }
 
     /// The padded index of grid voxel `n`.
@@ -117,6 +126,17 @@ impl GrowthState {
     /// Was grid voxel `n` barred as a leak?
     pub fn is_barred(&self, n: usize) -> bool {
         self.state[self.padded(n)] == BARRED
+    }
+
+    /// The grown region's voxels (grid indices), in the order they were taken.
+    pub fn region(&self) -> impl Iterator<Item = usize> + Clone + '_ {
+        self.region.iter().map(|at| at.n)
+    }
+
+    /// The voxels outside the region with a face on it that were not barred as leaks (grid index and HU, each
+    /// once): where its partial-volumed edge may lie.
+    pub fn rim(&self) -> &[(usize, f32)] {
+        &self.rim
     }
 
     /// ((padded step, grid step), x step) to the six face neighbours.
@@ -157,14 +177,6 @@ fn step(at: At, ((dp, dn), dx): ((isize, isize), isize), nx: usize) -> At {
         p: at.p.wrapping_add_signed(dp),
         n: at.n.wrapping_add_signed(dn),
         i,
-    }
-}
-
-/// A voxel a piece reached but did not take joins the frontier, if it was unseen.
-fn touch(state: &mut [u8], touched: &mut Vec<At>, m: At) {
-    if state[m.p] == OUTSIDE {
-        state[m.p] = FRONTIER;
-        touched.push(m);
     }
 }
 
@@ -221,28 +233,75 @@ fn grow_on(
     let mut threshold = (air_level + options.start_above_air_hu).min(options.last_hu);
     let max_voxels = (options.max_airway_ml / ml) as usize;
     let mut region: Vec<At> = Vec::new();
+    // Every voxel that became the region's frontier (touched by it, not taken), with its HU: the first
+    // region's, then each kept piece's. What is still frontier at the end is the region's rim.
+    let mut rim: Vec<(At, f32)> = Vec::new();
+    let mut runs: Vec<At> = Vec::new();
     loop {
-        for &At { p, .. } in &region {
+        for &At { p, .. } in region.iter().chain(rim.iter().map(|(at, _)| at)) {
             state[p] = OUTSIDE;
         }
         region.clear();
+        rim.clear();
         if value(seed) >= threshold {
             return Err(format!(
                 "the seed voxel ({} HU) is not air below {threshold} HU",
                 value(seed)
             ));
         }
-        state[seed_at.p] = REGION;
-        region.push(seed_at);
-        let mut head = 0;
-        while head < region.len() && region.len() <= max_voxels {
-            let at = region[head];
-            head += 1;
-            for s in steps {
-                let m = step(at, s, nx);
-                if state[m.p] == OUTSIDE && value(m.n) < threshold {
-                    state[m.p] = REGION;
-                    region.push(m);
+        // A scanline flood: whole runs along x, so that the state and the CT are read in order; each run
+        // looks at the four rows beside it for the next runs.
+        runs.clear();
+        runs.push(seed_at);
+        while let Some(start) = runs.pop() {
+            if state[start.p] != OUTSIDE || region.len() > max_voxels {
+                continue;
+            }
+            let (mut lo, mut hi) = (start, start);
+            for (end, s) in [(&mut lo, steps[0]), (&mut hi, steps[1])] {
+                loop {
+                    let m = step(*end, s, nx);
+                    if state[m.p] != OUTSIDE {
+                        break;
+                    }
+                    let hu = value(m.n);
+                    if hu >= threshold {
+                        state[m.p] = FRONTIER;
+                        rim.push((m, hu));
+                        break;
+                    }
+                    *end = m;
+                }
+            }
+            let len = hi.p - lo.p + 1;
+            for t in 0..len {
+                let at = At {
+                    p: lo.p + t,
+                    n: lo.n + t,
+                    i: lo.i + t,
+                };
+                state[at.p] = REGION;
+                region.push(at);
+            }
+            for &s in &steps[2..] {
+                let mut open = false;
+                for &at in &region[region.len() - len..] {
+                    let m = step(at, s, nx);
+                    if state[m.p] != OUTSIDE {
+                        open = false;
+                        continue;
+                    }
+                    let hu = value(m.n);
+                    if hu < threshold {
+                        if !open {
+                            runs.push(m);
+                        }
+                        open = true;
+                    } else {
+                        state[m.p] = FRONTIER;
+                        rim.push((m, hu));
+                        open = false;
+                    }
                 }
             }
         }
@@ -274,15 +333,9 @@ fn grow_on(
         let s = from + thresholds[from.min(thresholds.len())..].partition_point(|&t| t <= x);
         (s < thresholds.len()).then_some(s)
     };
-    for &at in &region {
-        for s in steps {
-            let m = step(at, s, nx);
-            if state[m.p] == OUTSIDE {
-                state[m.p] = FRONTIER;
-                if let Some(b) = bucket_of(value(m.n), 0) {
-                    buckets[b].push(m);
-                }
-            }
+    for &(m, hu) in &rim {
+        if let Some(b) = bucket_of(hu, 0) {
+            buckets[b].push(m);
         }
     }
     let mut growth_steps = vec![GrowthStep {
@@ -294,7 +347,7 @@ fn grow_on(
     }];
     let mut leaks_total = 0;
     let mut piece: Vec<At> = Vec::new();
-    let mut touched: Vec<At> = Vec::new();
+    let mut touched: Vec<(At, f32)> = Vec::new();
     let (sx, sy, sz) = (grid.spacing.x, grid.spacing.y, grid.spacing.z);
     let front_mm2 =
         options.leak_front_share * std::f64::consts::PI * (trachea_diameter_mm / 2.0).powi(2);
@@ -325,11 +378,16 @@ fn grow_on(
                     for s in steps {
                         let m = step(at, s, nx);
                         match state[m.p] {
-                            OUTSIDE | FRONTIER if value(m.n) < threshold => {
-                                state[m.p] = PIECE;
-                                piece.push(m);
+                            seen @ (OUTSIDE | FRONTIER) => {
+                                let hu = value(m.n);
+                                if hu < threshold {
+                                    state[m.p] = PIECE;
+                                    piece.push(m);
+                                } else if seen == OUTSIDE {
+                                    state[m.p] = FRONTIER;
+                                    touched.push((m, hu));
+                                }
                             }
-                            OUTSIDE => touch(state, &mut touched, m),
                             BARRED if value(m.n) < threshold => {
                                 leaked = true;
                                 break 'piece;
@@ -350,7 +408,7 @@ fn grow_on(
                     state[p] = BARRED;
                 }
                 // What the leak reached but did not take goes back to being unseen.
-                for &At { p, .. } in &touched {
+                for &(At { p, .. }, _) in &touched {
                     if state[p] == FRONTIER {
                         state[p] = OUTSIDE;
                     }
@@ -363,11 +421,12 @@ fn grow_on(
                 }
                 added += piece.len();
                 region.extend_from_slice(&piece);
-                for &m in &touched {
+                for &(m, hu) in &touched {
                     if state[m.p] == FRONTIER {
-                        if let Some(b) = bucket_of(value(m.n), now + 1) {
+                        if let Some(b) = bucket_of(hu, now + 1) {
                             buckets[b].push(m);
                         }
+                        rim.push((m, hu));
                     }
                 }
             }
@@ -385,13 +444,20 @@ fn grow_on(
     for &At { n, .. } in &region {
         mask.inside[n] = true;
     }
+    let voxels = region.len();
+    st.rim = rim
+        .into_iter()
+        .filter(|(at, _)| st.state[at.p] == FRONTIER)
+        .map(|(at, hu)| (at.n, hu))
+        .collect();
+    st.region = region;
     Ok((
         mask,
         Growth {
             steps: growth_steps,
             leaks_undone: leaks_total,
             final_threshold_hu: threshold,
-            voxels: region.len(),
+            voxels,
         },
         st,
     ))
@@ -504,6 +570,18 @@ mod tests {
         let region_ml = leak_step.volume_ml;
         assert!(leak_step.undone_ml < 0.3 * region_ml + 3.0, "{leak_step:?}");
         assert!(leak_step.undone_ml > 0.3 * region_ml, "{leak_step:?}");
+        // The rim is the region's outer face boundary less the barred voxels, each once, with its HU.
+        let (_, outer) = crate::volume::MaskRuns::of(&mask).face_boundary(&mask);
+        let expected: Vec<usize> = outer.into_iter().filter(|&n| !state.is_barred(n)).collect();
+        let mut rim: Vec<usize> = state.rim().iter().map(|&(n, _)| n).collect();
+        rim.sort_unstable();
+        assert_eq!(rim, expected);
+        let Voxels::I16(hu) = ct.voxels() else {
+            unreachable!()
+        };
+        assert!(state.rim().iter().all(|&(n, v)| v == f32::from(hu[n])));
+        assert_eq!(state.region().count(), mask.count());
+        assert!(state.region().all(|n| mask.inside[n]));
         // Both pinholes are barred: the half-height edge must not take them.
         assert!(state.is_barred(50 + D[0] * (60 + D[1] * 100)));
         assert!(state.is_barred(60 + D[0] * (40 + D[1] * 64)));

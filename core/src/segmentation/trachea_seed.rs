@@ -116,8 +116,8 @@ impl Sampling {
 }
 
 /// The round, border-free air regions of one slice.
-fn sections(
-    value: &impl Fn(usize) -> f32,
+fn sections<T: Copy + Into<f32>>(
+    voxels: &[T],
     grid: &VoxelGrid,
     at: &Sampling,
     s: usize,
@@ -130,18 +130,33 @@ fn sections(
         std::f64::consts::PI * (dmin / 2.0).powi(2),
         std::f64::consts::PI * (dmax / 2.0).powi(2),
     );
-    let air = |u: usize, v: usize| value(at.index(s, u, v)) < o.air_below_hu;
-    let mut label = vec![false; nu * nv];
+    let value = |n: usize| -> f32 { voxels[n].into() };
+    // The slice's air first, row by row: along a row the voxels are read in order and the comparison
+    // vectorises, where the flood below would read them one by one. A pixel is cleared when the flood takes
+    // it, so what is left set is air not yet labelled.
+    let mut air = vec![false; nu * nv];
+    for (v, row) in air.chunks_exact_mut(nu).enumerate() {
+        let first = at.index(s, 0, v);
+        if at.stride[1] == 1 {
+            for (a, &x) in row.iter_mut().zip(&voxels[first..first + nu]) {
+                *a = x.into() < o.air_below_hu;
+            }
+        } else {
+            for (u, a) in row.iter_mut().enumerate() {
+                *a = value(first + u * at.stride[1]) < o.air_below_hu;
+            }
+        }
+    }
     let mut found = Vec::new();
     let mut stack = Vec::new();
     let mut pixels = Vec::new();
     let too_big = (area_range.1 / pixel_area * 4.0) as usize;
     for v0 in 0..nv {
         for u0 in 0..nu {
-            if label[v0 * nu + u0] || !air(u0, v0) {
+            if !air[v0 * nu + u0] {
                 continue;
             }
-            label[v0 * nu + u0] = true;
+            air[v0 * nu + u0] = false;
             stack.push((u0, v0));
             pixels.clear();
             let mut border = false;
@@ -158,8 +173,8 @@ fn sections(
                     (u, v + 1),
                 ];
                 for (x, y) in around {
-                    if x < nu && y < nv && !label[y * nu + x] && air(x, y) {
-                        label[y * nu + x] = true;
+                    if x < nu && y < nv && air[y * nu + x] {
+                        air[y * nu + x] = false;
                         stack.push((x, y));
                     }
                 }
@@ -289,16 +304,17 @@ fn body_centre_x(
 /// Finds the trachea and a seed voxel inside it, or says why not.
 pub fn find_trachea(volume: &CtVolume, options: &SeedOptions) -> Result<TracheaSeed, String> {
     match volume.voxels() {
-        Voxels::I16(v) => find_in(volume, |n| f32::from(v[n]), options),
-        Voxels::F32(v) => find_in(volume, |n| v[n], options),
+        Voxels::I16(v) => find_in(volume, v, options),
+        Voxels::F32(v) => find_in(volume, v, options),
     }
 }
 
-fn find_in(
+fn find_in<T: Copy + Into<f32> + Sync>(
     volume: &CtVolume,
-    value: impl Fn(usize) -> f32 + Sync,
+    voxels: &[T],
     options: &SeedOptions,
 ) -> Result<TracheaSeed, String> {
+    let value = |n: usize| -> f32 { voxels[n].into() };
     let grid = VoxelGrid::of(volume);
     let sampling = Sampling::new(&grid, grid.axial_axis().0);
     let (axis, up) = grid.axial_axis();
@@ -323,11 +339,11 @@ fn find_in(
         let jobs: Vec<_> = slices
             .chunks(per)
             .map(|chunk| {
-                let (value, grid, sampling) = (&value, &grid, &sampling);
+                let (grid, sampling) = (&grid, &sampling);
                 scope.spawn(move || {
                     chunk
                         .iter()
-                        .map(|&s| sections(value, grid, sampling, s, options))
+                        .map(|&s| sections(voxels, grid, sampling, s, options))
                         .collect::<Vec<_>>()
                 })
             })

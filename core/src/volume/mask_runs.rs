@@ -95,6 +95,59 @@ impl MaskRuns {
         Self { dims, runs }
     }
 
+    /// The runs of a mask known by its voxels' grid indices (any order, repeats allowed): a counting sort by
+    /// row, in time proportional to the voxels and the rows, not the grid.
+    pub fn of_voxels<I>(dims: [usize; 3], voxels: I) -> Self
+    where
+        I: IntoIterator<Item = usize>,
+        I::IntoIter: Clone,
+    {
+        let voxels = voxels.into_iter();
+        let nx = dims[0].max(1);
+        let rows = dims[1] * dims[2];
+        let mut first = vec![0usize; rows + 1];
+        for n in voxels.clone() {
+            first[n / nx + 1] += 1;
+        }
+        for r in 0..rows {
+            first[r + 1] += first[r];
+        }
+        let mut next = first.clone();
+        let mut xs = vec![0usize; first[rows]];
+        for n in voxels {
+            let r = n / nx;
+            xs[next[r]] = n % nx;
+            next[r] += 1;
+        }
+        let mut runs = Vec::new();
+        for row in 0..rows {
+            let xs = &mut xs[first[row]..first[row + 1]];
+            if xs.is_empty() {
+                continue;
+            }
+            xs.sort_unstable();
+            let mut run = Run {
+                row,
+                start: xs[0],
+                end: xs[0] + 1,
+            };
+            for &x in &xs[1..] {
+                if x > run.end {
+                    runs.push(run);
+                    run = Run {
+                        row,
+                        start: x,
+                        end: x + 1,
+                    };
+                } else {
+                    run.end = x + 1;
+                }
+            }
+            runs.push(run);
+        }
+        Self { dims, runs }
+    }
+
     pub fn count(&self) -> usize {
         self.runs.iter().map(|r| r.end - r.start).sum()
     }
@@ -201,6 +254,13 @@ mod tests {
                 (j + k) % 3 == 1 && (i < 3 || (30..41).contains(&i) || i == 50 || i >= 68);
         }
         let runs = MaskRuns::of(&mask);
+        // From the voxels, shuffled and some twice.
+        let mut listed: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
+        listed.extend(listed.clone().iter().step_by(3));
+        listed.reverse();
+        listed.swap(0, 7);
+        assert_eq!(MaskRuns::of_voxels(grid.dims, listed.iter().copied()), runs);
+        assert_eq!(MaskRuns::of_voxels(grid.dims, []).runs, vec![]);
         assert_eq!(runs.count(), mask.count());
         assert_eq!(runs.bounding_box(), mask.bounding_box());
         let expected: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
