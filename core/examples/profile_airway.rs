@@ -100,7 +100,14 @@ fn main() {
             partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, rim)
         });
         if round == 0 {
-            println!("rim {} edge {}", rim.len(), edge.len());
+            println!(
+                "rim {} dark {} edge {}",
+                rim.len(),
+                rim.iter()
+                    .filter(|r| r.1 < 0.5 * (seed.air_level_hu + 100.0))
+                    .count(),
+                edge.len()
+            );
         }
         let filled = t("fill cavities", || {
             let runs = carina_core::volume::MaskRuns::of_voxels(

@@ -320,8 +320,9 @@ fn find_in<T: Copy + Into<f32> + Sync>(
     let (axis, up) = grid.axial_axis();
     let n = grid.dims[axis];
     let searched = ((n as f64 * options.search_fraction).ceil() as usize).clamp(1, n);
-    // From the head end downwards, a slice every 1.5 mm or so: the trachea runs straight for centimetres.
-    let every = ((1.5 / grid.spacing[axis]).round() as usize).max(1);
+    // From the head end downwards, a slice every 3 mm or so: the trachea runs straight for centimetres, and a
+    // track needs five sections to be long enough (most of the search's time is reading slices).
+    let every = ((3.0 / grid.spacing[axis]).round() as usize).max(1);
     let slices: Vec<usize> = if up {
         (n - searched..n).rev().step_by(every).collect()
     } else {

@@ -105,9 +105,22 @@ impl MaskRuns {
         let voxels = voxels.into_iter();
         let nx = dims[0].max(1);
         let rows = dims[1] * dims[2];
+        // n / nx by a multiplication (an integer division is tens of cycles, and this is done twice for
+        // each voxel), corrected for rounding.
+        let inverse = 1.0 / nx as f64;
+        let row_of = |n: usize| {
+            let r = (n as f64 * inverse) as usize;
+            if r * nx > n {
+                r - 1
+            } else if (r + 1) * nx <= n {
+                r + 1
+            } else {
+                r
+            }
+        };
         let mut first = vec![0usize; rows + 1];
         for n in voxels.clone() {
-            first[n / nx + 1] += 1;
+            first[row_of(n) + 1] += 1;
         }
         for r in 0..rows {
             first[r + 1] += first[r];
@@ -115,8 +128,8 @@ impl MaskRuns {
         let mut next = first.clone();
         let mut xs = vec![0usize; first[rows]];
         for n in voxels {
-            let r = n / nx;
-            xs[next[r]] = n % nx;
+            let r = row_of(n);
+            xs[next[r]] = n - r * nx;
             next[r] += 1;
         }
         let mut runs = Vec::new();
