@@ -10,7 +10,13 @@ use carina_core::phantom::{self, airway_geometry::AirwayGeometry, ct_phase, Pres
 use carina_core::segmentation::{self, morphology, partial_volume, region_growing, trachea_seed};
 use carina_core::skeleton::{distance_transform, thinning, tree_graph};
 
+type Segmented = (
+    carina_core::volume::VoxelMask,
+    segmentation::SegmentationReport,
+);
+
 thread_local! {
+    static KEPT: std::cell::RefCell<Option<Segmented>> = const { std::cell::RefCell::new(None) };
     static BEST: std::cell::RefCell<Vec<(&'static str, f64)>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
@@ -78,9 +84,11 @@ fn main() {
         {
             opts.growth.leak_front_share = v;
         }
-        t("segment_airway, whole", || {
+        // As `carina bench` times it: the last run's result still held while the next runs.
+        let kept = t("segment_airway, whole", || {
             segmentation::segment_airway(&ct, &opts).unwrap()
         });
+        KEPT.with(|k| *k.borrow_mut() = Some(kept));
         let seed = t("trachea", || {
             trachea_seed::find_trachea(&ct, &opts.seed).unwrap()
         });

@@ -58,6 +58,18 @@ fn segmentation_finds_the_true_lumen_without_leaking() {
         let seed = report.trachea.as_ref().unwrap();
         let probe = p.geometry.probe(&seed.position_mm.into());
         assert!(probe.lumen < 0.0 && probe.branch == 0, "{probe:?}");
+        // The two halves give the same mask as the whole; a start off the grid is an error, not a panic.
+        let options = SegmentationOptions::default();
+        let mut start = segmentation::find_start(&p.ct, &options).unwrap();
+        assert_eq!(
+            segmentation::segment_from(&p.ct, &start, &options)
+                .unwrap()
+                .0,
+            mask
+        );
+        start.seed = p.ct.voxels().len();
+        let err = segmentation::segment_from(&p.ct, &start, &options).unwrap_err();
+        assert!(err.to_string().contains("outside the grid"), "{err}");
     }
 }
 

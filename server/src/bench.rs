@@ -624,6 +624,25 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
         let seg_s =
             time(&mut || seg = Some(segmentation::segment_airway(&ct, &options.segmentation)));
         let (mask, report) = seg.expect("ran")?;
+        // The two halves of it: the trachea search (flood has none: it is given carina's seed), and the growth
+        // from that seed, which is what flood does.
+        let mut start = None;
+        let search_s =
+            time(&mut || start = Some(segmentation::find_start(&ct, &options.segmentation)));
+        let start = start.expect("ran")?;
+        let mut grown = None;
+        let from_seed_s = time(&mut || {
+            grown = Some(segmentation::segment_from(
+                &ct,
+                &start,
+                &options.segmentation,
+            ))
+        });
+        let (grown, _) = grown.expect("ran")?;
+        anyhow::ensure!(
+            grown == mask,
+            "{name}: the growth from the found seed differs from the whole segmentation"
+        );
         let mut skel = None;
         let skel_s = time(&mut || skel = skeleton::skeletonize(&mask, &options.pruning));
         let (_, skel_report) =
@@ -712,12 +731,14 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
             "triangles": mesh.triangles.len(),
             "rbf": rbf,
             "carina_s": {
-                "segmentation": seg_s, "skeleton": skel_s, "mesh": mesh_s,
+                "segmentation": seg_s, "trachea_search": search_s, "segmentation_from_seed": from_seed_s,
+                "skeleton": skel_s, "mesh": mesh_s,
                 "ct_to_mesh_and_skeleton": seg_s + skel_s + mesh_s, "stages_1_to_4": whole_s,
             },
             "peers_s": peers,
             "speedup": {
-                "segmentation_vs_flood": ratio("flood_s", seg_s),
+                "segmentation_from_seed_vs_flood": ratio("flood_s", from_seed_s),
+                "segmentation_with_trachea_search_vs_flood": ratio("flood_s", seg_s),
                 "skeleton_vs_skeletonize": ratio("skeletonize_s", skel_s),
                 "mesh_vs_marching_cubes": ratio("marching_cubes_s", mesh_s),
                 "mesh_vs_flying_edges": ratio("flying_edges_s", mesh_s),

@@ -60,11 +60,33 @@ pub struct SegmentationReport {
     pub choices: Vec<String>,
 }
 
-/// Segments the airway lumen from CT.
+/// Where the growth starts: the trachea found (or the seed given) and the air level it sets.
+#[derive(Debug, Clone)]
+pub struct GrowthStart {
+    pub trachea: Option<TracheaSeed>,
+    /// Grid index of the seed voxel.
+    pub seed: usize,
+    pub air_level_hu: f32,
+    /// The trachea's width, measured or assumed, mm.
+    pub trachea_mm: f64,
+    /// How it was found, in words.
+    pub choice: String,
+}
+
+/// Segments the airway lumen from CT: [`find_start`], then [`segment_from`].
 pub fn segment_airway(
     ct: &CtVolume,
     options: &SegmentationOptions,
 ) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
+    let start = find_start(ct, options)?;
+    segment_from(ct, &start, options)
+}
+
+/// Finds the trachea (or takes the seed given) and the airway's air level.
+pub fn find_start(
+    ct: &CtVolume,
+    options: &SegmentationOptions,
+) -> Result<GrowthStart, SegmentationError> {
     let grid = VoxelGrid::of(ct);
     let (axis, _) = grid.axial_axis();
     let extent = grid.dims[axis] as f64 * grid.spacing[axis];
@@ -72,8 +94,7 @@ pub fn segment_airway(
     if extent < SHORTEST_MM {
         return Err(SegmentationError::TooShort(extent, SHORTEST_MM));
     }
-    let mut choices = Vec::new();
-    let (trachea, seed, air_level, trachea_mm) = match options.seed_at {
+    let start = match options.seed_at {
         Some(p) => {
             let v = grid.world_to_voxel(p.into());
             let ijk = [0, 1, 2].map(|a| v[a].round());
@@ -83,15 +104,20 @@ pub fn segment_airway(
             let ijk = ijk.map(|x| x as usize);
             let n = grid.index(ijk);
             let air = ct.voxels().get(n).unwrap_or(-1000.0).min(-900.0);
-            choices.push(format!(
-                "seed given at {p:?} mm (voxel {ijk:?}); air level taken as {air} HU"
-            ));
-            (None, n, air, options.growth.trachea_diameter_mm)
+            GrowthStart {
+                trachea: None,
+                seed: n,
+                air_level_hu: air,
+                trachea_mm: options.growth.trachea_diameter_mm,
+                choice: format!(
+                    "seed given at {p:?} mm (voxel {ijk:?}); air level taken as {air} HU"
+                ),
+            }
         }
         None => {
             let t = trachea_seed::find_trachea(ct, &options.seed)
                 .map_err(SegmentationError::NoTrachea)?;
-            choices.push(format!(
+            let choice = format!(
                 "trachea found automatically: a round air region {:.1} mm across followed over {:.0} mm from \
                  the head end ({} candidate tracks weighed, the best-placed one with lung on both sides where it \
                  ends: {:.0} / {:.0} mm² left / right); seed at its darkest voxel a third of the way down; air \
@@ -102,12 +128,35 @@ pub fn segment_airway(
                 t.lung_beside_mm2[0],
                 t.lung_beside_mm2[1],
                 t.air_level_hu
-            ));
-            let n = grid.index(t.voxel);
-            let (air, width) = (t.air_level_hu, t.diameter_mm);
-            (Some(t), n, air, width)
+            );
+            GrowthStart {
+                seed: grid.index(t.voxel),
+                air_level_hu: t.air_level_hu,
+                trachea_mm: t.diameter_mm,
+                trachea: Some(t),
+                choice,
+            }
         }
     };
+    Ok(start)
+}
+
+/// Grows the airway from `start`, adds its partial-volumed edge and fills its cavities.
+pub fn segment_from(
+    ct: &CtVolume,
+    start: &GrowthStart,
+    options: &SegmentationOptions,
+) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
+    let grid = VoxelGrid::of(ct);
+    let (seed, air_level, trachea_mm) = (start.seed, start.air_level_hu, start.trachea_mm);
+    if seed >= grid.len() {
+        return Err(SegmentationError::Growth(format!(
+            "the seed voxel (index {seed}) is outside the grid of {:?} voxels",
+            grid.dims
+        )));
+    }
+    let trachea = start.trachea.clone();
+    let mut choices = vec![start.choice.clone()];
     let (mut mask, growth, state) =
         region_growing::grow(ct, seed, air_level, trachea_mm, &options.growth)
             .map_err(SegmentationError::Growth)?;
