@@ -103,7 +103,7 @@ fn main() {
             )
             .unwrap()
         });
-        let rim = t("open rim", || state.rim());
+        let rim = state.rim();
         let edge = t("half height", || {
             partial_volume::add_half_height_edge(&mut mask, &ct, seed.air_level_hu, rim)
         });
