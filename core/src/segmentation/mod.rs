@@ -176,14 +176,20 @@ pub fn segment_from(
         growth.leaks_undone,
         growth.steps.iter().map(|s| s.undone_ml).sum::<f64>()
     ));
-    let edge = partial_volume::add_half_height_edge(&mut mask, ct, air_level, state.rim());
+    // The region's runs on the other core while this one takes the edge; the edge's few voxels are merged in
+    // after.
+    let (edge, region_runs) = std::thread::scope(|scope| {
+        let runs = scope.spawn(|| MaskRuns::of_voxels(grid.dims, state.region()));
+        let edge = partial_volume::add_half_height_edge(&mut mask, ct, air_level, state.rim());
+        (edge, runs.join().expect("finding runs does not panic"))
+    });
     choices.push(format!(
         "{} boundary voxels added at half height between the air level and the brightest tissue next to them \
          (the partial-volume edge)",
         edge.len()
     ));
     // The mask's runs from the voxels the growth and the edge took, not from a scan of the whole grid.
-    let runs = MaskRuns::of_voxels(grid.dims, state.region().chain(edge.iter().copied()));
+    let runs = region_runs.union(&MaskRuns::of_voxels(grid.dims, edge.iter().copied()));
     let filled = morphology::fill_cavities_of(&mut mask, &runs);
     choices.push(format!("{filled} voxels of enclosed cavities filled"));
     let edge = edge.len();

@@ -188,24 +188,35 @@ pub fn grow(
     trachea_diameter_mm: f64,
     options: &GrowthOptions,
 ) -> Result<(VoxelMask, Growth, GrowthState), String> {
-    match volume.voxels() {
-        Voxels::I16(v) => grow_on(
-            volume,
-            |n| f32::from(v[n]),
-            seed,
-            air_level,
-            trachea_diameter_mm,
-            options,
-        ),
-        Voxels::F32(v) => grow_on(
-            volume,
-            |n| v[n],
-            seed,
-            air_level,
-            trachea_diameter_mm,
-            options,
-        ),
-    }
+    let grid = VoxelGrid::of(volume);
+    std::thread::scope(|scope| {
+        // The output mask, a byte a voxel, is cleared on another core while this one grows.
+        let blank = scope.spawn(|| VoxelMask::empty(grid));
+        let grown = match volume.voxels() {
+            Voxels::I16(v) => grow_on(
+                volume,
+                |n| f32::from(v[n]),
+                seed,
+                air_level,
+                trachea_diameter_mm,
+                options,
+            ),
+            Voxels::F32(v) => grow_on(
+                volume,
+                |n| v[n],
+                seed,
+                air_level,
+                trachea_diameter_mm,
+                options,
+            ),
+        };
+        let mut mask = blank.join().expect("clearing a mask does not panic");
+        let (growth, state) = grown?;
+        for n in state.region() {
+            mask.inside[n] = true;
+        }
+        Ok((mask, growth, state))
+    })
 }
 
 fn grow_on(
@@ -215,7 +226,7 @@ fn grow_on(
     air_level: f32,
     trachea_diameter_mm: f64,
     options: &GrowthOptions,
-) -> Result<(VoxelMask, Growth, GrowthState), String> {
+) -> Result<(Growth, GrowthState), String> {
     let grid = VoxelGrid::of(volume);
     let ml = grid.voxel_volume_mm3() / 1000.0;
     let mut st = GrowthState::new(grid.dims);
@@ -440,10 +451,6 @@ fn grow_on(
             undone_ml: undone as f64 * ml,
         });
     }
-    let mut mask = VoxelMask::empty(grid);
-    for &At { n, .. } in &region {
-        mask.inside[n] = true;
-    }
     let voxels = region.len();
     st.rim = rim
         .into_iter()
@@ -452,7 +459,6 @@ fn grow_on(
         .collect();
     st.region = region;
     Ok((
-        mask,
         Growth {
             steps: growth_steps,
             leaks_undone: leaks_total,

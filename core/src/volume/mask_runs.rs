@@ -161,6 +161,35 @@ impl MaskRuns {
         Self { dims, runs }
     }
 
+    /// The runs of the union of two masks on the same grid.
+    pub fn union(&self, other: &MaskRuns) -> MaskRuns {
+        let (a, b) = (&self.runs, &other.runs);
+        let mut runs: Vec<Run> = Vec::with_capacity(a.len() + b.len());
+        let (mut i, mut j) = (0, 0);
+        while i < a.len() || j < b.len() {
+            let take_a =
+                j == b.len() || (i < a.len() && (a[i].row, a[i].start) <= (b[j].row, b[j].start));
+            let next = if take_a {
+                i += 1;
+                a[i - 1]
+            } else {
+                j += 1;
+                b[j - 1]
+            };
+            match runs.last_mut() {
+                // Overlapping or touching runs of one row are one run.
+                Some(last) if last.row == next.row && next.start <= last.end => {
+                    last.end = last.end.max(next.end);
+                }
+                _ => runs.push(next),
+            }
+        }
+        MaskRuns {
+            dims: self.dims,
+            runs,
+        }
+    }
+
     pub fn count(&self) -> usize {
         self.runs.iter().map(|r| r.end - r.start).sum()
     }
@@ -274,6 +303,24 @@ mod tests {
         listed.swap(0, 7);
         assert_eq!(MaskRuns::of_voxels(grid.dims, listed.iter().copied()), runs);
         assert_eq!(MaskRuns::of_voxels(grid.dims, []).runs, vec![]);
+        // A union, against the runs of the or-ed masks: overlapping, touching, inside and apart.
+        let mut other = VoxelMask::empty(grid.clone());
+        for n in 0..other.inside.len() {
+            let [i, j, k] = grid.coords(n);
+            other.inside[n] = (j + 2 * k) % 4 == 1
+                && ((2..9).contains(&i)
+                    || (34..36).contains(&i)
+                    || (41..45).contains(&i)
+                    || i == 60);
+        }
+        let mut both = mask.clone();
+        for (b, &o) in both.inside.iter_mut().zip(&other.inside) {
+            *b |= o;
+        }
+        let theirs = MaskRuns::of(&other);
+        assert_eq!(runs.union(&theirs), MaskRuns::of(&both));
+        assert_eq!(theirs.union(&runs), MaskRuns::of(&both));
+        assert_eq!(runs.union(&MaskRuns::of_voxels(grid.dims, [])), runs);
         assert_eq!(runs.count(), mask.count());
         assert_eq!(runs.bounding_box(), mask.bounding_box());
         let expected: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
