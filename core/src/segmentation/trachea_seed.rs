@@ -6,6 +6,7 @@
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::volume::mask_runs::any_inside;
 use crate::volume::{CtVolume, VoxelGrid, Voxels};
 
 #[derive(Debug, Clone, Copy)]
@@ -151,12 +152,22 @@ fn sections<T: Copy + Into<f32>>(
     let mut stack = Vec::new();
     let mut pixels = Vec::new();
     let too_big = (area_range.1 / pixel_area * 4.0) as usize;
-    for v0 in 0..nv {
-        for u0 in 0..nu {
-            if !air[v0 * nu + u0] {
-                continue;
-            }
-            air[v0 * nu + u0] = false;
+    let mut next = 0;
+    while next < air.len() {
+        // Air is a few per cent of a chest slice (the lung's noise below the cut): skip eight pixels at a time.
+        const BLOCK: usize = 8;
+        if next % BLOCK == 0 && next + BLOCK <= air.len() && !any_inside(&air[next..next + BLOCK]) {
+            next += BLOCK;
+            continue;
+        }
+        let at0 = next;
+        next += 1;
+        if !air[at0] {
+            continue;
+        }
+        let (u0, v0) = (at0 % nu, at0 / nu);
+        {
+            air[at0] = false;
             stack.push((u0, v0));
             pixels.clear();
             let mut border = false;
