@@ -37,6 +37,8 @@ RUNS = int(os.environ.get("CARINA_BENCH_RUNS", "3"))
 
 
 def best_of(runs, fn):
+    # One untimed run first, as carina's side does: the first run pays for memory not touched yet.
+    fn()
     times = []
     result = None
     for _ in range(runs):

@@ -611,7 +611,10 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
         );
         let ct = ct_phase::rasterise(&geometry, &grid, spec.ct_noise_hu, 7);
         let options = AirwayOptions::default();
+        // One untimed run first, here and in the peers' script: the first run of anything pays for memory the
+        // process has not touched yet.
         let time = |f: &mut dyn FnMut()| {
+            f();
             (0..bench.runs)
                 .map(|_| {
                     let t = Instant::now();
@@ -620,24 +623,41 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
                 })
                 .fold(f64::INFINITY, f64::min)
         };
-        let mut seg = None;
-        let seg_s =
-            time(&mut || seg = Some(segmentation::segment_airway(&ct, &options.segmentation)));
-        let (mask, report) = seg.expect("ran")?;
-        // The two halves of it: the trachea search (flood has none: it is given carina's seed), and the growth
-        // from that seed, which is what flood does.
-        let mut start = None;
-        let search_s =
-            time(&mut || start = Some(segmentation::find_start(&ct, &options.segmentation)));
-        let start = start.expect("ran")?;
-        let mut grown = None;
-        let from_seed_s = time(&mut || {
+        // The whole segmentation and its two halves: the trachea search (flood has none: it is given carina's
+        // seed), and the growth from that seed, which is what flood does. Timed in turn, round after round, so
+        // that none of the three is measured while the process is still settling (the first timed was up to a
+        // quarter slower than the same work timed later).
+        let (mut seg, mut start, mut grown) = (None, None, None);
+        let (mut seg_s, mut search_s, mut from_seed_s) =
+            (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        for round in 0..=bench.runs {
+            let t = Instant::now();
+            seg = Some(segmentation::segment_airway(&ct, &options.segmentation));
+            let whole = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            start = Some(segmentation::find_start(&ct, &options.segmentation));
+            let search = t.elapsed().as_secs_f64();
+            let found = start
+                .as_ref()
+                .expect("ran")
+                .as_ref()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let t = Instant::now();
             grown = Some(segmentation::segment_from(
                 &ct,
-                &start,
+                found,
                 &options.segmentation,
-            ))
-        });
+            ));
+            let from_seed = t.elapsed().as_secs_f64();
+            // Round 0 is the untimed first run.
+            if round > 0 {
+                seg_s = seg_s.min(whole);
+                search_s = search_s.min(search);
+                from_seed_s = from_seed_s.min(from_seed);
+            }
+        }
+        let (mask, report) = seg.expect("ran")?;
+        start.expect("ran")?;
         let (grown, _) = grown.expect("ran")?;
         anyhow::ensure!(
             grown == mask,

@@ -260,7 +260,13 @@ pub fn run() -> anyhow::Result<()> {
                     peers: !no_peers,
                     only,
                 };
-                tokio::task::block_in_place(|| crate::bench::airway(&dir, &options))
+                // On a thread of its own, away from the runtime's workers: timed with the runtime's threads
+                // beside it, the segmentation measured 10–30 % slower than the same code outside.
+                tokio::task::block_in_place(|| {
+                    std::thread::spawn(move || crate::bench::airway(&dir, &options))
+                        .join()
+                        .map_err(|_| anyhow::anyhow!("the airway benchmark panicked"))?
+                })
             }
             Command::Bench(BenchCommand::Upload { size_mib, dir }) => {
                 let dir = dir.unwrap_or_else(crate::bench::default_dir);
