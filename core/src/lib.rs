@@ -4,6 +4,7 @@
 //! head), in millimetres, everywhere in this crate. Readers convert into it; writers convert out of it.
 
 pub mod airway_model;
+pub mod all_cores;
 pub mod allocation_cap;
 pub mod camera;
 pub mod deformation;

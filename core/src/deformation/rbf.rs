@@ -9,6 +9,8 @@
 use nalgebra::{DMatrix, Point3, Vector3};
 use serde::Serialize;
 
+use crate::all_cores;
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "kernel", rename_all = "snake_case")]
 pub enum Kernel {
@@ -117,55 +119,33 @@ impl RbfInterpolant {
     pub fn evaluate(&self, weights: &RbfWeights, points: &[Point3<f64>]) -> Vec<Vec<Vector3<f64>>> {
         let fields = weights.w.ncols() / 3;
         let n = self.centres.len();
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |t| t.get())
-            .min(points.len().max(1));
-        let per = points.len().div_ceil(threads.max(1)).max(1);
         let mut out = vec![vec![Vector3::zeros(); points.len()]; fields];
-        let chunks: Vec<Vec<Vec<Vector3<f64>>>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = points
-                .chunks(per)
-                .map(|chunk| {
-                    scope.spawn(move || {
-                        let mut part = vec![vec![Vector3::zeros(); chunk.len()]; fields];
-                        let mut phi = vec![0.0; n];
-                        for (v, p) in chunk.iter().enumerate() {
-                            for (i, c) in self.centres.iter().enumerate() {
-                                phi[i] = self.kernel.phi((p - c).norm());
-                            }
-                            for (f, field) in part.iter_mut().enumerate() {
-                                let mut d = Vector3::zeros();
-                                for a in 0..3 {
-                                    let col = weights.w.column(3 * f + a);
-                                    let mut s: f64 =
-                                        phi.iter().zip(col.iter()).map(|(x, w)| x * w).sum();
-                                    if self.kernel.affine() {
-                                        s += col[n]
-                                            + col[n + 1] * p.x
-                                            + col[n + 2] * p.y
-                                            + col[n + 3] * p.z;
-                                    }
-                                    d[a] = s;
-                                }
-                                field[v] = d;
-                            }
+        let chunks = all_cores::map_chunks(points, 1, 1, |first, chunk| {
+            let mut part = vec![vec![Vector3::zeros(); chunk.len()]; fields];
+            let mut phi = vec![0.0; n];
+            for (v, p) in chunk.iter().enumerate() {
+                for (i, c) in self.centres.iter().enumerate() {
+                    phi[i] = self.kernel.phi((p - c).norm());
+                }
+                for (f, field) in part.iter_mut().enumerate() {
+                    let mut d = Vector3::zeros();
+                    for a in 0..3 {
+                        let col = weights.w.column(3 * f + a);
+                        let mut s: f64 = phi.iter().zip(col.iter()).map(|(x, w)| x * w).sum();
+                        if self.kernel.affine() {
+                            s += col[n] + col[n + 1] * p.x + col[n + 2] * p.y + col[n + 3] * p.z;
                         }
-                        part
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("RBF worker"))
-                .collect()
-        });
-        let mut start = 0;
-        for part in chunks {
-            let len = part[0].len();
-            for (f, field) in part.into_iter().enumerate() {
-                out[f][start..start + len].copy_from_slice(&field);
+                        d[a] = s;
+                    }
+                    field[v] = d;
+                }
             }
-            start += len;
+            (first, part)
+        });
+        for (first, part) in chunks {
+            for (f, field) in part.into_iter().enumerate() {
+                out[f][first..first + field.len()].copy_from_slice(&field);
+            }
         }
         out
     }

@@ -19,6 +19,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::samples::Rescale;
 use super::{file_label, VolumeFile};
+use crate::all_cores;
 use crate::error::{FormatError, ReadLimits};
 use crate::volume::{CtVolume, Voxels};
 
@@ -230,24 +231,12 @@ fn slices_of(source: usize, obj: &InMemDicomObject, file: &str) -> Result<Vec<Sl
 
 /// `f` over `items` on all cores, results in the items' order.
 fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .clamp(1, items.len().max(1));
-    let f = &f;
-    std::thread::scope(|scope| {
-        let workers: Vec<_> = items
-            .chunks(items.len().div_ceil(threads).max(1))
-            .map(|chunk| scope.spawn(move || chunk.iter().map(f).collect::<Vec<R>>()))
-            .collect();
-        workers
-            .into_iter()
-            .flat_map(|w| {
-                w.join()
-                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-            })
-            .collect()
+    all_cores::map_chunks(items, 1, 1, |_, chunk| {
+        chunk.iter().map(&f).collect::<Vec<R>>()
     })
+    .into_iter()
+    .flatten()
+    .collect()
 }
 
 /// Feeds `consider` the files inside a zip, or the file itself.
@@ -595,60 +584,33 @@ fn decode_stack(
 ) -> Result<Option<Voxels>, FormatError> {
     let plane = rows as usize * columns as usize;
     let depth = slices.len();
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .clamp(1, depth.max(1));
-    let per_thread = depth.div_ceil(threads);
+    // Each thread decodes a run of whole planes.
+    let slices_of = |first: usize| &slices[first / plane.max(1)..];
     match target {
         VoxelTarget::I16 => {
             let mut out = vec![0i16; plane * depth];
-            let fits = std::thread::scope(|scope| {
-                let workers: Vec<_> = out
-                    .chunks_mut(plane * per_thread)
-                    .zip(slices.chunks(per_thread))
-                    .map(|(planes, slices)| {
-                        scope.spawn(move || -> Result<bool, FormatError> {
-                            for (out, slice) in planes.chunks_mut(plane).zip(slices) {
-                                if !decode_slice(sources, slice, (rows, columns), Plane::I16(out))?
-                                {
-                                    return Ok(false);
-                                }
-                            }
-                            Ok(true)
-                        })
-                    })
-                    .collect();
-                workers.into_iter().try_fold(true, |fits, worker| {
-                    let this = worker
-                        .join()
-                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
-                    Ok::<bool, FormatError>(fits && this)
-                })
-            })?;
+            let fits = all_cores::fill_chunks(&mut out, plane, 1, |first, planes| {
+                for (out, slice) in planes.chunks_mut(plane.max(1)).zip(slices_of(first)) {
+                    if !decode_slice(sources, slice, (rows, columns), Plane::I16(out))? {
+                        return Ok(false);
+                    }
+                }
+                Ok(true)
+            })
+            .into_iter()
+            .try_fold(true, |fits, this| Ok::<bool, FormatError>(fits && this?))?;
             Ok(fits.then_some(Voxels::I16(out)))
         }
         VoxelTarget::F32 => {
             let mut out = vec![0f32; plane * depth];
-            std::thread::scope(|scope| {
-                let workers: Vec<_> = out
-                    .chunks_mut(plane * per_thread)
-                    .zip(slices.chunks(per_thread))
-                    .map(|(planes, slices)| {
-                        scope.spawn(move || -> Result<(), FormatError> {
-                            for (out, slice) in planes.chunks_mut(plane).zip(slices) {
-                                decode_slice(sources, slice, (rows, columns), Plane::F32(out))?;
-                            }
-                            Ok(())
-                        })
-                    })
-                    .collect();
-                workers.into_iter().try_for_each(|worker| {
-                    worker
-                        .join()
-                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-                })
-            })?;
+            all_cores::fill_chunks(&mut out, plane, 1, |first, planes| {
+                for (out, slice) in planes.chunks_mut(plane.max(1)).zip(slices_of(first)) {
+                    decode_slice(sources, slice, (rows, columns), Plane::F32(out))?;
+                }
+                Ok::<(), FormatError>(())
+            })
+            .into_iter()
+            .collect::<Result<Vec<()>, FormatError>>()?;
             Ok(Some(Voxels::F32(out)))
         }
     }

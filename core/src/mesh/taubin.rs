@@ -5,6 +5,7 @@
 use nalgebra::Vector3;
 
 use super::TriangleMesh;
+use crate::all_cores;
 
 #[derive(Debug, Clone, Copy)]
 pub struct TaubinOptions {
@@ -28,11 +29,8 @@ pub fn smooth(mesh: &mut TriangleMesh, options: &TaubinOptions) {
     let (start, list) = mesh.vertex_neighbour_table();
     let mut pos: Vec<Vector3<f64>> = mesh.vertices.iter().map(|p| p.coords).collect();
     let mut next = pos.clone();
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(8);
     // Below this many vertices a thread costs more than it saves.
-    let chunk = pos.len().div_ceil(threads).max(20_000);
+    const LEAST_PER_THREAD: usize = 20_000;
     for _ in 0..options.iterations {
         for factor in [options.lambda, options.mu] {
             let step = |first: usize, out: &mut [Vector3<f64>]| {
@@ -50,12 +48,7 @@ pub fn smooth(mesh: &mut TriangleMesh, options: &TaubinOptions) {
                     };
                 }
             };
-            std::thread::scope(|scope| {
-                for (c, out) in next.chunks_mut(chunk).enumerate() {
-                    let step = &step;
-                    scope.spawn(move || step(c * chunk, out));
-                }
-            });
+            all_cores::fill_chunks(&mut next, 1, LEAST_PER_THREAD, step);
             std::mem::swap(&mut pos, &mut next);
         }
     }

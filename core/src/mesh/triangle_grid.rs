@@ -6,6 +6,7 @@
 use nalgebra::{Point3, Vector3};
 
 use super::TriangleMesh;
+use crate::all_cores;
 
 pub struct TriangleGrid<'a> {
     mesh: &'a TriangleMesh,
@@ -236,25 +237,11 @@ pub fn vertex_distances(
     step: usize,
 ) -> (f64, f64) {
     let picked: Vec<&Point3<f64>> = from.vertices.iter().step_by(step.max(1)).collect();
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(8);
-    let per = picked.len().div_ceil(threads).max(1024);
-    let parts: Vec<(f64, f64)> = std::thread::scope(|scope| {
-        let jobs: Vec<_> = picked
-            .chunks(per)
-            .map(|chunk| {
-                scope.spawn(move || {
-                    chunk.iter().fold((0.0, 0.0f64), |(sum, worst), v| {
-                        let d = to.nearest(v, reach).map_or(reach, |(d, _)| d);
-                        (sum + d, worst.max(d))
-                    })
-                })
-            })
-            .collect();
-        jobs.into_iter()
-            .map(|j| j.join().expect("distances do not panic"))
-            .collect()
+    let parts = all_cores::map_chunks(&picked, 1, 1024, |_, chunk| {
+        chunk.iter().fold((0.0, 0.0f64), |(sum, worst), v| {
+            let d = to.nearest(v, reach).map_or(reach, |(d, _)| d);
+            (sum + d, worst.max(d))
+        })
     });
     let sum: f64 = parts.iter().map(|p| p.0).sum();
     let worst = parts.iter().map(|p| p.1).fold(0.0, f64::max);

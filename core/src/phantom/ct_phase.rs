@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::airway_geometry::AirwayGeometry;
+use crate::all_cores;
 use crate::volume::{CtVolume, VoxelGrid, VoxelMask, Voxels};
 
 pub const AIR_HU: f64 = -1000.0;
@@ -39,36 +40,26 @@ pub fn rasterise(geometry: &AirwayGeometry, grid: &CtGrid, noise_hu: f64, seed: 
     let [nx, ny, nz] = grid.dims;
     let plane = nx * ny;
     let mut voxels = vec![0i16; plane * nz];
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .clamp(1, nz.max(1));
-    let per = nz.div_ceil(threads);
-    std::thread::scope(|scope| {
-        for (chunk_index, chunk) in voxels.chunks_mut(plane * per).enumerate() {
-            scope.spawn(move || {
-                for (local_k, slab) in chunk.chunks_mut(plane).enumerate() {
-                    let k = chunk_index * per + local_k;
-                    // One generator per slice: the same bytes whatever the number of threads.
-                    let mut rng = ChaCha8Rng::seed_from_u64(
-                        seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-                    );
-                    let noise = Normal::new(0.0, noise_hu.max(1e-9)).expect("positive sigma");
-                    for j in 0..ny {
-                        for i in 0..nx {
-                            let x = grid.origin
-                                + nalgebra::Vector3::new(i as f64, j as f64, k as f64)
-                                    * grid.spacing;
-                            let p = geometry.probe(&x);
-                            let mut hu = background(&x);
-                            hu += coverage(p.vessel, grid.spacing) * (VESSEL_HU - hu);
-                            hu += coverage(p.wall, grid.spacing) * (WALL_HU - hu);
-                            hu += coverage(p.lumen, grid.spacing) * (AIR_HU - hu);
-                            hu += noise.sample(&mut rng);
-                            slab[j * nx + i] = hu.round().clamp(-1024.0, 3071.0) as i16;
-                        }
-                    }
+    all_cores::fill_chunks(&mut voxels, plane, 1, |first, chunk| {
+        for (local_k, slab) in chunk.chunks_mut(plane).enumerate() {
+            let k = first / plane + local_k;
+            // One generator per slice: the same bytes whatever the number of threads.
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let noise = Normal::new(0.0, noise_hu.max(1e-9)).expect("positive sigma");
+            for j in 0..ny {
+                for i in 0..nx {
+                    let x = grid.origin
+                        + nalgebra::Vector3::new(i as f64, j as f64, k as f64) * grid.spacing;
+                    let p = geometry.probe(&x);
+                    let mut hu = background(&x);
+                    hu += coverage(p.vessel, grid.spacing) * (VESSEL_HU - hu);
+                    hu += coverage(p.wall, grid.spacing) * (WALL_HU - hu);
+                    hu += coverage(p.lumen, grid.spacing) * (AIR_HU - hu);
+                    hu += noise.sample(&mut rng);
+                    slab[j * nx + i] = hu.round().clamp(-1024.0, 3071.0) as i16;
                 }
-            });
+            }
         }
     });
     CtVolume::new(

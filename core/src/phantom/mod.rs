@@ -25,6 +25,7 @@ use breathing::{BreathingCycle, BreathingField};
 use bronchoscope_render::{Damage, Mucosa, RayTable};
 use camera_path::{jitter, CameraPath, CameraPose};
 
+use crate::all_cores;
 use crate::camera::{CameraCalibration, LensModel};
 use crate::tracking::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 use crate::FormatError;
@@ -365,7 +366,6 @@ pub fn generate(
         .map_err(PhantomError::Ffmpeg)?;
     let mut truth_rows = String::from("frame,time_s,field,phase,b1,branch,ct_x,ct_y,ct_z,ct_qw,ct_qx,ct_qy,ct_qz,fg_x,fg_y,fg_z,fg_qw,fg_qx,fg_qy,fg_qz,roll_deg,damage\n");
     let mut rgb = vec![0u8; w * h * 3];
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     for frame in 0..frames {
         progress("video", frame as f64 / frames as f64);
         let damage = damaged.iter().find(|d| d.0 == frame).map(|d| d.1);
@@ -377,43 +377,27 @@ pub fn generate(
             let geometry = AirwayGeometry::at(&tree, &field, b1);
             // Top field: even lines, first in time (PAL top field first).
             let rows: Vec<usize> = (field_index..h).step_by(2).collect();
-            let per = rows.len().div_ceil(threads);
             // The video processor's automatic exposure: a narrow airway has its walls close to the light.
             let radius = tree.branches[pose.branch].radius;
             let exposure = 90.0 * (radius / 7.0).powi(2).clamp(0.08, 2.0);
-            let mut parts: Vec<Vec<u8>> = std::thread::scope(|scope| {
-                let workers: Vec<_> = rows
-                    .chunks(per.max(1))
-                    .map(|chunk| {
-                        let (geometry, ref_lengths, pose, table, mucosa) =
-                            (&geometry, &ref_lengths, &pose, &table, &mucosa);
-                        scope.spawn(move || {
-                            let mut local = vec![0u8; w * h * 3];
-                            bronchoscope_render::render_rows(
-                                geometry,
-                                ref_lengths,
-                                pose,
-                                table,
-                                mucosa,
-                                exposure,
-                                chunk.iter().copied(),
-                                &mut local,
-                            );
-                            local
-                        })
-                    })
-                    .collect();
-                workers
-                    .into_iter()
-                    .map(|w| w.join().unwrap_or_default())
-                    .collect()
+            let parts = all_cores::map_chunks(&rows, 1, 1, |first, chunk| {
+                let mut local = vec![0u8; w * h * 3];
+                bronchoscope_render::render_rows(
+                    &geometry,
+                    &ref_lengths,
+                    &pose,
+                    &table,
+                    &mucosa,
+                    exposure,
+                    chunk.iter().copied(),
+                    &mut local,
+                );
+                (first..first + chunk.len(), local)
             });
-            for (chunk, part) in rows.chunks(per.max(1)).zip(parts.iter_mut()) {
-                for &j in chunk {
+            for (chunk, part) in parts {
+                for &j in &rows[chunk] {
                     let range = 3 * j * w..3 * (j + 1) * w;
-                    if part.len() >= range.end {
-                        rgb[range.clone()].copy_from_slice(&part[range]);
-                    }
+                    rgb[range.clone()].copy_from_slice(&part[range]);
                 }
             }
             field_rows.push((t, phase, b1, pose));

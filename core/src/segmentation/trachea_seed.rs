@@ -6,6 +6,7 @@
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::all_cores;
 use crate::volume::mask_runs::any_inside;
 use crate::volume::{CtVolume, VoxelGrid, Voxels};
 
@@ -343,27 +344,14 @@ fn find_in<T: Copy + Into<f32> + Sync>(
     let mut open: Vec<Track> = Vec::new();
     let mut closed: Vec<Track> = Vec::new();
     // The slices' sections on every core, then the tracks through them in order.
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .clamp(1, 8);
-    let per = slices.len().div_ceil(threads).max(1);
-    let found_per_slice: Vec<Vec<Section>> = std::thread::scope(|scope| {
-        let jobs: Vec<_> = slices
-            .chunks(per)
-            .map(|chunk| {
-                let (grid, sampling) = (&grid, &sampling);
-                scope.spawn(move || {
-                    chunk
-                        .iter()
-                        .map(|&s| sections(voxels, grid, sampling, s, options))
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        jobs.into_iter()
-            .flat_map(|j| j.join().expect("a slice's sections do not panic"))
-            .collect()
-    });
+    let found_per_slice = all_cores::map_chunks(&slices, 1, 1, |_, chunk| {
+        chunk
+            .iter()
+            .map(|&s| sections(voxels, &grid, &sampling, s, options))
+            .collect::<Vec<_>>()
+    })
+    .into_iter()
+    .flatten();
     for found in found_per_slice {
         let mut next_open = Vec::new();
         let mut used = vec![false; found.len()];

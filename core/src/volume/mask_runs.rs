@@ -6,6 +6,7 @@
 //! after that costs in proportion to the airway.
 
 use super::VoxelMask;
+use crate::all_cores;
 
 /// Inside voxels `start..end` (x indices) of row `row` (= j + ny·k).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,31 +68,13 @@ impl MaskRuns {
                 runs: Vec::new(),
             };
         }
-        let rows = mask.inside.len() / nx;
-        // The scan is bound by memory: a second core took 7–18 % off the stages that scan on 512 × 512 × 400.
-        let threads = if mask.inside.len() < 1 << 22 {
-            1
-        } else {
-            std::thread::available_parallelism()
-                .map_or(1, |n| n.get())
-                .min(4)
-        };
-        let per = rows.div_ceil(threads).max(1);
-        let runs = std::thread::scope(|scope| {
-            let jobs: Vec<_> = (0..rows)
-                .step_by(per)
-                .map(|first| {
-                    let last = (first + per).min(rows);
-                    let voxels = &mask.inside[first * nx..last * nx];
-                    scope.spawn(move || runs_of_rows(voxels, nx, first))
-                })
-                .collect();
-            let mut runs = Vec::new();
-            for j in jobs {
-                runs.extend(j.join().expect("a scan of rows does not panic"));
-            }
-            runs
-        });
+        // The scan is bound by memory: a second core took 7–18 % off the stages that scan on 512 × 512 × 400,
+        // and nothing off a volume of a few million voxels.
+        let least_rows = (1 << 22) / nx;
+        let runs = all_cores::map_chunks(&mask.inside, nx, least_rows, |first, voxels| {
+            runs_of_rows(voxels, nx, first / nx)
+        })
+        .concat();
         Self { dims, runs }
     }
 
