@@ -362,7 +362,10 @@ fn grow_on(
     let (sx, sy, sz) = (grid.spacing.x, grid.spacing.y, grid.spacing.z);
     let front_mm2 =
         options.leak_front_share * std::f64::consts::PI * (trachea_diameter_mm / 2.0).powi(2);
-    let front_limit = (front_mm2 / ((sx * sy + sy * sz + sz * sx) / 3.0)).max(1.0) as usize;
+    // In voxels, by the smallest voxel face: with thick slices a tube along the slices' normal shows its
+    // cross-section as many small faces, and its front must never count as wider than it is.
+    let face_mm2 = (sx * sy).min(sy * sz).min(sz * sx);
+    let front_limit = (front_mm2 / face_mm2).max(1.0) as usize;
     for now in 0..thresholds.len() {
         threshold = thresholds[now];
         let limit =
@@ -591,6 +594,41 @@ mod tests {
         // Both pinholes are barred: the half-height edge must not take them.
         assert!(state.is_barred(50 + D[0] * (60 + D[1] * 100)));
         assert!(state.is_barred(60 + D[0] * (40 + D[1] * 64)));
+    }
+
+    #[test]
+    fn with_thick_slices_a_bronchus_along_the_slice_normal_is_kept() {
+        // 0.5 × 0.5 × 2.5 mm: a trachea (16 mm) down to z = 75 mm, a partial-volumed neck, then a bronchus
+        // (12 mm) along z for 25 mm. Its front is its cross-section: some 450 in-plane faces, more than the
+        // trachea's area spread over the voxels' mean face.
+        let d = [80usize, 80, 60];
+        let mut v = vec![40i16; d[0] * d[1] * d[2]];
+        for k in 18..d[2] {
+            for j in 0..d[1] {
+                for i in 0..d[0] {
+                    let r2 = (i as f64 - 40.0).powi(2) + (j as f64 - 40.0).powi(2);
+                    v[i + d[0] * (j + d[1] * k)] = match k {
+                        30.. if r2 <= 256.0 => -1000,
+                        28..30 if r2 <= 144.0 => -800,
+                        ..28 if r2 <= 144.0 => -1000,
+                        _ => 40,
+                    };
+                }
+            }
+        }
+        let ct = CtVolume::new(
+            d,
+            [0.5, 0.5, 2.5],
+            [0.0; 3],
+            Matrix3::identity(),
+            Voxels::I16(v),
+        )
+        .unwrap();
+        let seed = 40 + d[0] * (40 + d[1] * 50);
+        let (mask, growth, _) = grow(&ct, seed, -1000.0, 16.0, &GrowthOptions::default()).unwrap();
+        assert_eq!(growth.leaks_undone, 0, "{:#?}", growth.steps);
+        let bronchus_tip = 40 + d[0] * (40 + d[1] * 19);
+        assert!(mask.inside[bronchus_tip], "{:#?}", growth.steps);
     }
 
     #[test]
