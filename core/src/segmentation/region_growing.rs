@@ -340,9 +340,27 @@ fn grow_on(
         }
     }
     let mut buckets: Vec<Vec<At>> = vec![Vec::new(); thresholds.len()];
+    // The first threshold at or after `from` that admits `x`. The thresholds rise evenly, so the index is
+    // found by arithmetic and then made exact against the list (a search per frontier voxel was a tenth of the
+    // growth's time).
     let bucket_of = |x: f32, from: usize| {
-        let s = from + thresholds[from.min(thresholds.len())..].partition_point(|&t| t <= x);
-        (s < thresholds.len()).then_some(s)
+        let count = thresholds.len();
+        let first = *thresholds.first()?;
+        let mut s = if x < first {
+            0
+        } else {
+            (((x - first) / options.step_hu) as usize)
+                .saturating_add(1)
+                .min(count)
+        };
+        while s > 0 && thresholds[s - 1] > x {
+            s -= 1;
+        }
+        while s < count && thresholds[s] <= x {
+            s += 1;
+        }
+        let s = s.max(from);
+        (s < count).then_some(s)
     };
     for &(m, hu) in &rim {
         if let Some(b) = bucket_of(hu, 0) {
