@@ -627,7 +627,7 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
         // seed), and the growth from that seed, which is what flood does. Timed in turn, round after round, so
         // that none of the three is measured while the process is still settling (the first timed was up to a
         // quarter slower than the same work timed later).
-        let (mut seg, mut start, mut grown) = (None, None, None);
+        let (mut seg, mut grown) = (None, None);
         let (mut seg_s, mut search_s, mut from_seed_s) =
             (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         for round in 0..=bench.runs {
@@ -635,17 +635,12 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
             seg = Some(segmentation::segment_airway(&ct, &options.segmentation));
             let whole = t.elapsed().as_secs_f64();
             let t = Instant::now();
-            start = Some(segmentation::find_start(&ct, &options.segmentation));
+            let start = segmentation::find_start(&ct, &options.segmentation)?;
             let search = t.elapsed().as_secs_f64();
-            let found = start
-                .as_ref()
-                .expect("ran")
-                .as_ref()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
             let t = Instant::now();
             grown = Some(segmentation::segment_from(
                 &ct,
-                found,
+                &start,
                 &options.segmentation,
             ));
             let from_seed = t.elapsed().as_secs_f64();
@@ -657,7 +652,6 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
             }
         }
         let (mask, report) = seg.expect("ran")?;
-        start.expect("ran")?;
         let (grown, _) = grown.expect("ran")?;
         anyhow::ensure!(
             grown == mask,

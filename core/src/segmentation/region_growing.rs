@@ -191,10 +191,10 @@ pub fn grow(
     let grid = VoxelGrid::of(volume);
     std::thread::scope(|scope| {
         // The output mask, a byte a voxel, is cleared on another core while this one grows.
-        let blank = scope.spawn(|| VoxelMask::empty(grid));
+        let blank = scope.spawn(|| VoxelMask::empty(grid.clone()));
         let grown = match volume.voxels() {
             Voxels::I16(v) => grow_on(
-                volume,
+                &grid,
                 |n| f32::from(v[n]),
                 seed,
                 air_level,
@@ -202,7 +202,7 @@ pub fn grow(
                 options,
             ),
             Voxels::F32(v) => grow_on(
-                volume,
+                &grid,
                 |n| v[n],
                 seed,
                 air_level,
@@ -220,14 +220,13 @@ pub fn grow(
 }
 
 fn grow_on(
-    volume: &CtVolume,
+    grid: &VoxelGrid,
     value: impl Fn(usize) -> f32,
     seed: usize,
     air_level: f32,
     trachea_diameter_mm: f64,
     options: &GrowthOptions,
 ) -> Result<(Growth, GrowthState), String> {
-    let grid = VoxelGrid::of(volume);
     let ml = grid.voxel_volume_mm3() / 1000.0;
     let mut st = GrowthState::new(grid.dims);
     let steps = st.steps();

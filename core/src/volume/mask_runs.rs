@@ -279,9 +279,10 @@ mod tests {
                 (j + k) % 3 == 1 && (i < 3 || (30..41).contains(&i) || i == 50 || i >= 68);
         }
         let runs = MaskRuns::of(&mask);
+        let expected: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
         // From the voxels, shuffled and some twice.
-        let mut listed: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
-        listed.extend(listed.clone().iter().step_by(3));
+        let mut listed = expected.clone();
+        listed.extend(expected.iter().step_by(3));
         listed.reverse();
         listed.swap(0, 7);
         assert_eq!(MaskRuns::of_voxels(grid.dims, listed.iter().copied()), runs);
@@ -306,7 +307,6 @@ mod tests {
         assert_eq!(runs.union(&MaskRuns::of_voxels(grid.dims, [])), runs);
         assert_eq!(runs.count(), mask.count());
         assert_eq!(runs.bounding_box(), mask.bounding_box());
-        let expected: Vec<usize> = (0..mask.inside.len()).filter(|&n| mask.inside[n]).collect();
         assert_eq!(runs.indices(), expected);
         assert_eq!(
             runs.rows().len(),
