@@ -67,9 +67,13 @@ def main():
            "shape": list(ct.shape), "mask_voxels": int(mask.sum())}
 
     # Flood from the same seed at the same air threshold carina starts from (one flood; carina steps the threshold
-    # and checks for leaks, so it does more).
-    out["flood_s"], grown = best_of(RUNS, lambda: flood(ct < float(threshold), seed))
+    # and checks for leaks, so it does more). With face neighbours only (connectivity=1), as carina grows, so that
+    # both flood the same voxels; scikit-image's default (every neighbour of the 3 × 3 × 3 cube) reaches more
+    # voxels through diagonal gaps and is slower, and is timed too for reference.
+    out["flood_s"], grown = best_of(RUNS, lambda: flood(ct < float(threshold), seed, connectivity=1))
     out["flood_voxels"] = int(grown.sum())
+    out["flood_26_s"], grown = best_of(RUNS, lambda: flood(ct < float(threshold), seed))
+    out["flood_26_voxels"] = int(grown.sum())
     out["skeletonize_s"], skeleton = best_of(RUNS, lambda: skeletonize(mask))
     out["skeleton_voxels"] = int(skeleton.sum())
     field = mask.astype(np.float32)

@@ -710,6 +710,10 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
             .growth
             .as_ref()
             .map_or(-900.0, |g| g.steps[0].threshold_hu);
+        // What the peer's flood should reach: carina's first region, grown at that threshold from that seed.
+        let first_region_voxels = report.growth.as_ref().map_or(0, |g| {
+            (g.steps[0].volume_ml * 1000.0 / mask.grid.voxel_volume_mm3()).round() as usize
+        });
         eprintln!("{name}: carina done ({whole_s:.2} s for stages 1–4); timing the peers");
         let run_peers = || {
             Command::new("python3")
@@ -741,6 +745,7 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
             "dims": grid.dims,
             "spacing_mm": grid.spacing,
             "mask_voxels": mask.count(),
+            "first_region_voxels": first_region_voxels,
             "branches": skel_report.branches,
             "triangles": mesh.triangles.len(),
             "rbf": rbf,
@@ -753,6 +758,7 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
             "speedup": {
                 "segmentation_from_seed_vs_flood": ratio("flood_s", from_seed_s),
                 "segmentation_with_trachea_search_vs_flood": ratio("flood_s", seg_s),
+                "segmentation_from_seed_vs_flood_26": ratio("flood_26_s", from_seed_s),
                 "skeleton_vs_skeletonize": ratio("skeletonize_s", skel_s),
                 "mesh_vs_marching_cubes": ratio("marching_cubes_s", mesh_s),
                 "mesh_vs_flying_edges": ratio("flying_edges_s", mesh_s),
