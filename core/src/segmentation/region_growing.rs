@@ -322,7 +322,8 @@ fn grow_on(
         if threshold < air_level || value(seed) >= threshold {
             return Err(format!(
                 "the air connected to the seed exceeds {} ml at every threshold down to the air level \
-                 ({air_level} HU): the seed is not in an airway",
+                 ({air_level} HU): the seed is not in an airway, or the airway's air is joined to the air \
+                 outside the body (an open tracheostomy or mouth in the scan); give a ready-made airway mask",
                 options.max_airway_ml
             ));
         }
