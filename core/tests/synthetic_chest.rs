@@ -124,8 +124,8 @@ struct Chest {
 }
 
 /// The chest, stored head first (`feet_first` false: slice index rising towards the head) or feet first, with
-/// or without a tracheostomy.
-fn chest(feet_first: bool, tracheostomy: bool) -> Chest {
+/// or without a tracheostomy, with noise of `noise_hu` (standard deviation).
+fn chest(feet_first: bool, tracheostomy: bool, noise_hu: f64) -> Chest {
     let (origin, direction) = if feet_first {
         let mut o = ORIGIN;
         o[2] = ORIGIN[2] + SPACING[2] * (DIMS[2] - 1) as f64;
@@ -137,7 +137,7 @@ fn chest(feet_first: bool, tracheostomy: bool) -> Chest {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
         11 + u64::from(feet_first) + 2 * u64::from(tracheostomy),
     );
-    let noise = Normal::new(0.0, 20.0).unwrap();
+    let noise = Normal::new(0.0, noise_hu).unwrap();
     for k in 0..DIMS[2] {
         for j in 0..DIMS[1] {
             for i in 0..DIMS[0] {
@@ -171,14 +171,22 @@ fn chest(feet_first: bool, tracheostomy: bool) -> Chest {
 
 #[test]
 fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
-    for (feet_first, tracheostomy) in [(false, false), (true, false), (false, true)] {
-        let Chest { ct, grid } = chest(feet_first, tracheostomy);
+    // Noise of 20 HU is a chest CT's at a standard dose; at 8 HU (a smooth kernel, a high dose) the air outside
+    // the body reached through the tracheostomy is not broken up by it at any threshold near the air level.
+    let cases = [
+        (false, false, 20.0),
+        (true, false, 20.0),
+        (false, true, 20.0),
+        (false, true, 8.0),
+    ];
+    for (feet_first, tracheostomy, noise_hu) in cases {
+        let Chest { ct, grid } = chest(feet_first, tracheostomy, noise_hu);
         let (mask, report) =
             segmentation::segment_airway(&ct, &SegmentationOptions::default()).unwrap();
         let trachea = report.trachea.as_ref().expect("found without a seed");
         let seed = Point3::from(trachea.position_mm);
         eprintln!(
-            "feet first {feet_first}, tracheostomy {tracheostomy}: seed {seed:?}, {:.1} mm across, air {} HU, {} candidates, lung beside \
+            "feet first {feet_first}, tracheostomy {tracheostomy}, noise {noise_hu} HU: seed {seed:?}, {:.1} mm across, air {} HU, {} candidates, lung beside \
              {:?}\n{}",
             trachea.diameter_mm,
             trachea.air_level_hu,
@@ -231,9 +239,11 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
             &wrong[..wrong.len().min(5)]
         );
         assert!(dice > 0.9, "Dice {dice}");
-        // The lumen touches the lung through walls thinner than a voxel, and through the tracheostomy the air
-        // outside: the leaks were met and undone.
+        // The lumen touches the lung through walls thinner than a voxel: the leaks were met and undone.
         assert!(report.leaks_undone > 0);
+        // Through the tracheostomy the first region ran out into the air outside, which was barred.
+        let growth = report.growth.as_ref().unwrap();
+        assert_eq!(growth.outside_air_voxels > 0, tracheostomy, "{growth:?}");
         // Every lobar bronchus is reached to its end.
         for &(_, tip, r) in &AIRWAY[3..] {
             let near_tip = (0..mask.inside.len())

@@ -160,6 +160,15 @@ pub fn segment_from(
     let (mut mask, growth, state) =
         region_growing::grow(ct, seed, air_level, trachea_mm, &options.growth)
             .map_err(SegmentationError::Growth)?;
+    if growth.outside_air_voxels > 0 {
+        choices.push(format!(
+            "the air joined to the seed ran beyond {} ml (an open tracheostomy or mouth joins the airway to the air \
+             outside the body): the air joined to the border of its axial slice, {:.0} ml, was barred, and the \
+             airway grown without it (slices where the opening lies lose their airway with it)",
+            options.growth.max_airway_ml,
+            growth.outside_air_voxels as f64 * grid.voxel_volume_mm3() / 1000.0
+        ));
+    }
     choices.push(format!(
         "6-connected region growing, threshold raised from {} to {} HU in {} HU steps; a piece admitted in one \
          step whose wave front grew wider than {:.0} % of the trachea's cross-section ({:.1} mm across, {}), \

@@ -70,6 +70,9 @@ pub struct Growth {
     pub final_threshold_hu: f32,
     /// Voxels in the grown region.
     pub voxels: usize,
+    /// Voxels of air outside the body barred before the first region was grown (0 unless the air joined to the
+    /// seed ran beyond an airway's size: an open tracheostomy or mouth joins the airway to the outside).
+    pub outside_air_voxels: usize,
 }
 
 const OUTSIDE: u8 = 0;
@@ -247,12 +250,8 @@ fn grow_on(
     // region's, then each kept piece's. What is still frontier at the end is the region's rim.
     let mut rim: Vec<(At, f32)> = Vec::new();
     let mut runs: Vec<At> = Vec::new();
+    let mut outside_air = None;
     loop {
-        for &At { p, .. } in region.iter().chain(rim.iter().map(|(at, _)| at)) {
-            state[p] = OUTSIDE;
-        }
-        region.clear();
-        rim.clear();
         if value(seed) >= threshold {
             return Err(format!(
                 "the seed voxel ({} HU) is not air below {threshold} HU",
@@ -317,6 +316,20 @@ fn grow_on(
         }
         if region.len() <= max_voxels {
             break;
+        }
+        for &At { p, .. } in region.iter().chain(rim.iter().map(|(at, _)| at)) {
+            state[p] = OUTSIDE;
+        }
+        region.clear();
+        rim.clear();
+        // Too big to be an airway. The air outside the body may have been reached (an open tracheostomy or
+        // mouth in the scan): barred, the same threshold is tried again before a lower one.
+        if outside_air.is_none() {
+            let barred = bar_outside_air(state, grid, &value, seed, threshold);
+            outside_air = Some(barred);
+            if barred > 0 {
+                continue;
+            }
         }
         threshold -= options.step_hu;
         if threshold < air_level || value(seed) >= threshold {
@@ -473,6 +486,7 @@ fn grow_on(
         });
     }
     let voxels = region.len();
+    let outside_air_voxels = outside_air.unwrap_or(0);
     st.rim = rim
         .into_iter()
         .filter(|(at, _)| st.state[at.p] == FRONTIER)
@@ -485,9 +499,84 @@ fn grow_on(
             leaks_undone: leaks_total,
             final_threshold_hu: threshold,
             voxels,
+            outside_air_voxels,
         },
         st,
     ))
+}
+
+/// Bars the air outside the body: in each axial slice, the voxels below `threshold` joined to the slice's
+/// border through face neighbours in the slice (a tracheostomy runs front to back, a mouth opens forwards: each
+/// lies across a few slices, which lose their airway with it; the airway below is joined to them only through
+/// the slices above). Nothing is barred when the seed's own slice joins it to the border. Returns how many voxels
+/// were barred.
+fn bar_outside_air(
+    state: &mut [u8],
+    grid: &VoxelGrid,
+    value: &impl Fn(usize) -> f32,
+    seed: usize,
+    threshold: f32,
+) -> usize {
+    let d = grid.dims;
+    let (axis, _) = grid.axial_axis();
+    let (a, b) = match axis {
+        0 => (1, 2),
+        1 => (0, 2),
+        _ => (0, 1),
+    };
+    let index = |c: [usize; 3]| c[0] + d[0] * (c[1] + d[1] * c[2]);
+    let padded = |c: [usize; 3]| (c[0] + 1) + (d[0] + 2) * ((c[1] + 1) + (d[1] + 2) * (c[2] + 1));
+    let on_border = |c: [usize; 3]| c[a] == 0 || c[b] == 0 || c[a] + 1 == d[a] || c[b] + 1 == d[b];
+    let around = |c: [usize; 3]| {
+        [(a, false), (a, true), (b, false), (b, true)]
+            .into_iter()
+            .filter_map(move |(axis, up)| {
+                let mut m = c;
+                m[axis] = if up {
+                    c[axis] + 1
+                } else {
+                    c[axis].checked_sub(1)?
+                };
+                (m[axis] < d[axis]).then_some(m)
+            })
+    };
+    // The seed's slice first, flooded from the seed: if that reaches the border, the seed is in outside air.
+    let seed_c = [seed % d[0], (seed / d[0]) % d[1], seed / (d[0] * d[1])];
+    let mut seen = std::collections::HashSet::new();
+    let mut stack = vec![seed_c];
+    seen.insert(seed_c);
+    while let Some(c) = stack.pop() {
+        if on_border(c) {
+            return 0;
+        }
+        for m in around(c) {
+            if value(index(m)) < threshold && seen.insert(m) {
+                stack.push(m);
+            }
+        }
+    }
+    let mut barred = 0;
+    for s in 0..d[axis] {
+        let mut c = [0; 3];
+        c[axis] = s;
+        let edges = (0..d[a]).flat_map(|u| [(u, 0), (u, d[b] - 1)]);
+        let sides = (1..d[b].saturating_sub(1)).flat_map(|v| [(0, v), (d[a] - 1, v)]);
+        for (u, v) in edges.chain(sides) {
+            c[a] = u;
+            c[b] = v;
+            stack.push(c);
+        }
+        while let Some(c) = stack.pop() {
+            let p = padded(c);
+            if state[p] != OUTSIDE || value(index(c)) >= threshold {
+                continue;
+            }
+            state[p] = BARRED;
+            barred += 1;
+            stack.extend(around(c));
+        }
+    }
+    barred
 }
 
 #[cfg(test)]
