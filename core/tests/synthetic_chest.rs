@@ -105,7 +105,7 @@ fn tissue(p: &Point3<f64>) -> Tissue {
     Tissue::Body
 }
 
-fn hu_of(t: Tissue) -> f64 {
+fn hu_of(t: Tissue, lung_hu: f64) -> f64 {
     match t {
         Tissue::OutsideAir | Tissue::CouchChannel | Tissue::OesophagusAir | Tissue::StomachGas => {
             -1000.0
@@ -114,7 +114,7 @@ fn hu_of(t: Tissue) -> f64 {
         Tissue::Body => 40.0,
         Tissue::Spine => 700.0,
         Tissue::Aorta => 250.0,
-        Tissue::Lung => -850.0,
+        Tissue::Lung => lung_hu,
     }
 }
 
@@ -123,9 +123,25 @@ struct Chest {
     grid: VoxelGrid,
 }
 
-/// The chest, stored head first (`feet_first` false: slice index rising towards the head) or feet first, with
-/// or without a tracheostomy, with noise of `noise_hu` (standard deviation).
-fn chest(feet_first: bool, tracheostomy: bool, noise_hu: f64) -> Chest {
+/// How the chest is made.
+#[derive(Debug, Clone, Copy)]
+struct Case {
+    /// Stored feet first (slice index rising towards the feet) rather than head first.
+    feet_first: bool,
+    tracheostomy: bool,
+    /// The noise's standard deviation, HU.
+    noise_hu: f64,
+    /// The lung's mean, HU: −850 healthy, −965 severe emphysema (most of it below −950).
+    lung_hu: f64,
+}
+
+fn chest(case: Case) -> Chest {
+    let Case {
+        feet_first,
+        tracheostomy,
+        noise_hu,
+        lung_hu,
+    } = case;
     let (origin, direction) = if feet_first {
         let mut o = ORIGIN;
         o[2] = ORIGIN[2] + SPACING[2] * (DIMS[2] - 1) as f64;
@@ -145,7 +161,7 @@ fn chest(feet_first: bool, tracheostomy: bool, noise_hu: f64) -> Chest {
                     * Vector3::new(i as f64, j as f64, k as f64)
                         .component_mul(&Vector3::from(SPACING));
                 let p = Point3::from(origin) + v;
-                let around = hu_of(tissue(&p));
+                let around = hu_of(tissue(&p), lung_hu);
                 // The bronchial wall, 1.5 mm of soft tissue, and the lumen's edge blurred over 1.6 mm: in the lung
                 // the wall is thinner than a voxel, and the lumen reaches the lung between voxel centres.
                 let mut d = airway_distance(&p);
@@ -173,20 +189,41 @@ fn chest(feet_first: bool, tracheostomy: bool, noise_hu: f64) -> Chest {
 fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
     // Noise of 20 HU is a chest CT's at a standard dose; at 8 HU (a smooth kernel, a high dose) the air outside
     // the body reached through the tracheostomy is not broken up by it at any threshold near the air level.
+    let healthy = Case {
+        feet_first: false,
+        tracheostomy: false,
+        noise_hu: 20.0,
+        lung_hu: -850.0,
+    };
     let cases = [
-        (false, false, 20.0),
-        (true, false, 20.0),
-        (false, true, 20.0),
-        (false, true, 8.0),
+        healthy,
+        Case {
+            feet_first: true,
+            ..healthy
+        },
+        Case {
+            tracheostomy: true,
+            ..healthy
+        },
+        Case {
+            tracheostomy: true,
+            noise_hu: 8.0,
+            ..healthy
+        },
+        Case {
+            lung_hu: -965.0,
+            ..healthy
+        },
     ];
-    for (feet_first, tracheostomy, noise_hu) in cases {
-        let Chest { ct, grid } = chest(feet_first, tracheostomy, noise_hu);
+    for case in cases {
+        let tracheostomy = case.tracheostomy;
+        let Chest { ct, grid } = chest(case);
         let (mask, report) =
             segmentation::segment_airway(&ct, &SegmentationOptions::default()).unwrap();
         let trachea = report.trachea.as_ref().expect("found without a seed");
         let seed = Point3::from(trachea.position_mm);
         eprintln!(
-            "feet first {feet_first}, tracheostomy {tracheostomy}, noise {noise_hu} HU: seed {seed:?}, {:.1} mm across, air {} HU, {} candidates, lung beside \
+            "{case:?}: seed {seed:?}, {:.1} mm across, air {} HU, {} candidates, lung beside \
              {:?}\n{}",
             trachea.diameter_mm,
             trachea.air_level_hu,
@@ -202,6 +239,15 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
             trachea.diameter_mm
         );
         assert!(trachea.candidates >= 3, "{}", trachea.candidates);
+        // Emphysema leaves too little lung in the parenchyma's range: the aerated area is what shows the chest.
+        let parenchyma = trachea.lung_beside_mm2[0].min(trachea.lung_beside_mm2[1]);
+        let emphysema = case.lung_hu < -950.0;
+        assert_eq!(
+            parenchyma < SegmentationOptions::default().seed.lung_beside_mm2,
+            emphysema,
+            "{:?}",
+            trachea.lung_beside_mm2
+        );
 
         let (mut both, mut truth, mut wrong) = (0usize, 0usize, Vec::new());
         for n in 0..mask.inside.len() {

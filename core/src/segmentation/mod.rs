@@ -120,13 +120,16 @@ pub fn find_start(
             let choice = format!(
                 "trachea found automatically: a round air region {:.1} mm across followed over {:.0} mm from \
                  the head end ({} candidate tracks weighed, the best-placed one with lung on both sides where it \
-                 ends: {:.0} / {:.0} mm² left / right); seed at its darkest voxel a third of the way down; air \
-                 level {} HU (median of its sections)",
+                 ends: {:.0} / {:.0} mm² of parenchyma, −950 to −400 HU, and {:.0} / {:.0} mm² of anything below \
+                 −400 HU, left / right); seed at its darkest voxel a third of the way down; air level {} HU \
+                 (median of its sections)",
                 t.diameter_mm,
                 t.followed_mm,
                 t.candidates,
                 t.lung_beside_mm2[0],
                 t.lung_beside_mm2[1],
+                t.aerated_beside_mm2[0],
+                t.aerated_beside_mm2[1],
                 t.air_level_hu
             );
             GrowthStart {

@@ -24,6 +24,10 @@ pub struct SeedOptions {
     /// beside it (lung fills most of them at the carina; the phantom's fill them: about 8000 mm²; the
     /// abdominal sample's bowel gas gives 1350 and 1584).
     pub lung_beside_mm2: f64,
+    /// …or at least this much of anything aerated (below −400 HU, air included), mm², on each side: lung with
+    /// severe emphysema is mostly below −950 HU, where the parenchyma's range ends (the abdominal sample gives
+    /// 2484 and 2889: its bowel gas; the phantom's and an emphysematous chest's windows are nearly full, 7000+).
+    pub aerated_beside_mm2: f64,
 }
 
 impl Default for SeedOptions {
@@ -34,6 +38,7 @@ impl Default for SeedOptions {
             min_length_mm: 15.0,
             search_fraction: 0.6,
             lung_beside_mm2: 2500.0,
+            aerated_beside_mm2: 5000.0,
         }
     }
 }
@@ -50,8 +55,11 @@ pub struct TracheaSeed {
     pub air_level_hu: f32,
     /// How many candidate tracks (round air regions followed across slices) were weighed.
     pub candidates: usize,
-    /// Lung area left and right of the trachea's lowest followed section, mm².
+    /// Lung area (aerated parenchyma, −950 to −400 HU) left and right of the trachea's lowest followed section,
+    /// mm².
     pub lung_beside_mm2: [f64; 2],
+    /// Aerated area (below −400 HU, air included: emphysema) there, left and right, mm².
+    pub aerated_beside_mm2: [f64; 2],
 }
 
 #[derive(Debug, Clone)]
@@ -234,15 +242,16 @@ fn sections<T: Copy + Into<f32>>(
     found
 }
 
-/// Lung beside a tracheal section, on its slice: the area, mm², of aerated parenchyma (−950 to −400 HU: lung
-/// tissue, not the pure air of bowel gas, the oesophagus or the outside, whose partial-volume rims are thin)
-/// within 40 mm front to back of the section and from its own width to 120 mm to the left and to the right.
+/// Lung beside a tracheal section, on its slice, within 40 mm front to back of the section and from its own
+/// width to 120 mm to the left and to the right: the area, mm², left and right, of aerated parenchyma (−950 to
+/// −400 HU: lung tissue, not the pure air of bowel gas, the oesophagus or the outside, whose partial-volume rims
+/// are thin), and of anything aerated (below −400 HU).
 fn lungs_beside(
     value: &impl Fn(usize) -> f32,
     grid: &VoxelGrid,
     at: &Sampling,
     section: &Section,
-) -> (f64, f64) {
+) -> ([f64; 2], [f64; 2]) {
     let (a, b) = in_plane(at.axis);
     let s = section.slice;
     let mut origin = Vector3::zeros();
@@ -257,7 +266,7 @@ fn lungs_beside(
         grid.voxel_to_world(origin + dv) - p0,
     );
     let pixel = at.du * at.dv;
-    let (mut left, mut right) = (0.0, 0.0);
+    let (mut parenchyma, mut aerated) = ([0.0; 2], [0.0; 2]);
     for v in 0..at.nv {
         for u in 0..at.nu {
             let d = p0 + eu * u as f64 + ev * v as f64 - section.centroid;
@@ -266,17 +275,17 @@ fn lungs_beside(
                 continue;
             }
             let hu = value(at.index(s, u, v));
-            if (-950.0..-400.0).contains(&hu) {
-                // LPS: +x is the patient's left.
-                if d.x > 0.0 {
-                    left += pixel;
-                } else {
-                    right += pixel;
+            // LPS: +x is the patient's left.
+            let side = usize::from(d.x <= 0.0);
+            if hu < -400.0 {
+                aerated[side] += pixel;
+                if hu >= -950.0 {
+                    parenchyma[side] += pixel;
                 }
             }
         }
     }
-    (left, right)
+    (parenchyma, aerated)
 }
 
 /// The body's left–right centre: the mean x (LPS) of soft-tissue voxels over the searched slices (the mean
@@ -417,26 +426,32 @@ fn find_in<T: Copy + Into<f32> + Sync>(
     let mut best = None;
     for t in tracks {
         let end = t.sections.last().expect("tracks are never empty");
-        let (left, right) = lungs_beside(&value, &grid, &sampling, end);
-        if left.min(right) >= options.lung_beside_mm2 {
-            best = Some((t, left, right));
+        let (lung, aerated) = lungs_beside(&value, &grid, &sampling, end);
+        if lung[0].min(lung[1]) >= options.lung_beside_mm2
+            || aerated[0].min(aerated[1]) >= options.aerated_beside_mm2
+        {
+            best = Some((t, lung, aerated));
             break;
         }
         weighed.push(format!(
-            "{:.0} mm long at x = {:.0} mm: {:.0} / {:.0} mm² of lung left / right",
+            "{:.0} mm long at x = {:.0} mm: {:.0} / {:.0} mm² of lung, {:.0} / {:.0} mm² aerated, left / right",
             length(&t),
             end.centroid.x,
-            left,
-            right
+            lung[0],
+            lung[1],
+            aerated[0],
+            aerated[1]
         ));
     }
-    let Some((best, lung_left, lung_right)) = best else {
+    let Some((best, lung, aerated)) = best else {
         return Err(format!(
             "no trachea found: {} round air tracks long enough, but none has lung (−950 to −400 HU, within \
-             120 mm) of at least {:.0} mm² on both sides where it ends ({}); the volume does not seem to show \
-             the chest; give a seed or a ready-made airway mask",
+             120 mm) of at least {:.0} mm², or {:.0} mm² of anything below −400 HU (emphysema), on both sides \
+             where it ends ({}); the volume does not seem to show the chest; give a seed or a ready-made airway \
+             mask",
             weighed.len(),
             options.lung_beside_mm2,
+            options.aerated_beside_mm2,
             weighed.iter().take(3).cloned().collect::<Vec<_>>().join("; ")
         ));
     };
@@ -456,6 +471,7 @@ fn find_in<T: Copy + Into<f32> + Sync>(
             / best.sections.len() as f64,
         air_level_hu: values[values.len() / 2],
         candidates,
-        lung_beside_mm2: [lung_left, lung_right],
+        lung_beside_mm2: lung,
+        aerated_beside_mm2: aerated,
     })
 }
