@@ -302,3 +302,80 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
         }
     }
 }
+
+/// Stages 1–4 on the chest: its seven branches, the carina and the two lobar divisions where they are, a
+/// watertight mesh on the true surface.
+#[test]
+fn the_whole_path_on_the_chest_gives_its_tree() {
+    use carina_core::airway_model::{analyse, AirwayInput, AirwayOptions};
+    let Chest { ct, .. } = chest(Case {
+        feet_first: false,
+        tracheostomy: false,
+        noise_hu: 20.0,
+        lung_hu: -850.0,
+    });
+    let a = analyse(
+        AirwayInput::Ct(&ct),
+        &AirwayOptions::default(),
+        &mut |_, _| {},
+    )
+    .unwrap();
+    let s = &a.skeleton_report;
+    let truth = [
+        ([0.0, -25.0, -130.0], 0),
+        ([45.0, -20.0, -170.0], 1),
+        ([-40.0, -20.0, -160.0], 1),
+    ];
+    eprintln!(
+        "{} branches, {:.0} mm; bifurcations {:?}; mesh {:?}",
+        s.branches,
+        s.total_length_mm,
+        s.bifurcations
+            .iter()
+            .map(|b| (b.position, b.generation))
+            .collect::<Vec<_>>(),
+        a.mesh_report.topology
+    );
+    let distances: Vec<f64> = a
+        .mesh
+        .vertices
+        .iter()
+        .map(|v| airway_distance(v).abs())
+        .collect();
+    let mean = distances.iter().sum::<f64>() / distances.len() as f64;
+    eprintln!("mesh to the true surface: mean {mean:.3} mm");
+    assert_eq!(s.branches, AIRWAY.len());
+    assert_eq!(s.bifurcations.len(), truth.len());
+    for (at, generation) in truth {
+        let found = s.bifurcations.iter().any(|b| {
+            b.generation == generation
+                && (Vector3::from(b.position) - Vector3::from(at)).norm() < 1.5
+        });
+        assert!(
+            found,
+            "no bifurcation of generation {generation} within 1.5 mm of {at:?}"
+        );
+    }
+    let carina = a.skeleton.carina.map(|n| a.skeleton.nodes[n].position);
+    assert!(
+        carina.is_some_and(|c| (Vector3::from(c) - Vector3::from(truth[0].0)).norm() < 1.5),
+        "{carina:?}"
+    );
+    // The centrelines' length, less the lumen's radius at each of the four open ends (the skeleton stops a
+    // radius short of a rounded tip).
+    let centrelines: f64 = AIRWAY
+        .iter()
+        .map(|&(a, b, _)| (Vector3::from(b) - Vector3::from(a)).norm())
+        .sum::<f64>()
+        - 10.0;
+    let tips: f64 = AIRWAY[3..].iter().map(|t| t.2).sum();
+    let expected = centrelines - tips;
+    assert!(
+        (s.total_length_mm - expected).abs() < 0.03 * expected,
+        "{} mm against {expected} mm",
+        s.total_length_mm
+    );
+    let t = &a.mesh_report.topology;
+    assert!(t.watertight && t.manifold && t.components == 1, "{t:?}");
+    assert!(mean <= 0.3, "mean distance {mean} mm");
+}
