@@ -40,6 +40,18 @@ fn tube_distance(p: &Point3<f64>, &(a, b, r): &([f64; 3], [f64; 3], f64)) -> f64
     (p - (a + ab * t)).norm() - r
 }
 
+/// An endotracheal tube: its axis in the trachea (x, y), its tip, and the radii of its lumen and outer wall, mm.
+const TUBE: ([f64; 2], f64, f64, f64) = ([0.0, -27.0], -95.0, 4.0, 5.5);
+
+/// Distance to the tube's plastic (0 inside it), mm.
+fn tube_wall_distance(p: &Point3<f64>) -> f64 {
+    let ([x, y], tip, inner, outer) = TUBE;
+    let r = ((p.x - x).powi(2) + (p.y - y).powi(2)).sqrt();
+    let radial = (inner - r).max(r - outer).max(0.0);
+    let along = (tip - p.z).max(0.0);
+    radial.hypot(along)
+}
+
 /// Signed distance to the airway's lumen surface, mm (negative inside).
 fn airway_distance(p: &Point3<f64>) -> f64 {
     AIRWAY
@@ -129,16 +141,29 @@ struct Case {
     /// Stored feet first (slice index rising towards the feet) rather than head first.
     feet_first: bool,
     tracheostomy: bool,
+    /// Intubated: an endotracheal tube in the trachea, down to 35 mm above the carina.
+    intubated: bool,
     /// The noise's standard deviation, HU.
     noise_hu: f64,
     /// The lung's mean, HU: −850 healthy, −965 severe emphysema (most of it below −950).
     lung_hu: f64,
 }
 
+impl Case {
+    const HEALTHY: Case = Case {
+        feet_first: false,
+        tracheostomy: false,
+        intubated: false,
+        noise_hu: 20.0,
+        lung_hu: -850.0,
+    };
+}
+
 fn chest(case: Case) -> Chest {
     let Case {
         feet_first,
         tracheostomy,
+        intubated,
         noise_hu,
         lung_hu,
     } = case;
@@ -151,7 +176,7 @@ fn chest(case: Case) -> Chest {
     };
     let mut voxels = vec![0i16; DIMS.iter().product()];
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-        11 + u64::from(feet_first) + 2 * u64::from(tracheostomy),
+        11 + u64::from(feet_first) + 2 * u64::from(tracheostomy) + 4 * u64::from(intubated),
     );
     let noise = Normal::new(0.0, noise_hu).unwrap();
     for k in 0..DIMS[2] {
@@ -170,7 +195,9 @@ fn chest(case: Case) -> Chest {
                 }
                 let outside_lumen = if d < 1.5 { 40.0 } else { around };
                 let t = ((d + 0.8) / 1.6).clamp(0.0, 1.0);
-                let hu = if tissue(&p) == Tissue::Body || tissue(&p) == Tissue::Lung {
+                let hu = if intubated && tube_wall_distance(&p) == 0.0 {
+                    100.0
+                } else if tissue(&p) == Tissue::Body || tissue(&p) == Tissue::Lung {
                     -1000.0 * (1.0 - t) + outside_lumen * t
                 } else {
                     around
@@ -189,12 +216,7 @@ fn chest(case: Case) -> Chest {
 fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
     // Noise of 20 HU is a chest CT's at a standard dose; at 8 HU (a smooth kernel, a high dose) the air outside
     // the body reached through the tracheostomy is not broken up by it at any threshold near the air level.
-    let healthy = Case {
-        feet_first: false,
-        tracheostomy: false,
-        noise_hu: 20.0,
-        lung_hu: -850.0,
-    };
+    let healthy = Case::HEALTHY;
     let cases = [
         healthy,
         Case {
@@ -212,6 +234,10 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
         },
         Case {
             lung_hu: -965.0,
+            ..healthy
+        },
+        Case {
+            intubated: true,
             ..healthy
         },
     ];
@@ -233,8 +259,13 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
         );
         // In the trachea, above the carina: not the couch's channel (longer, centred), not the oesophagus.
         assert!(airway_distance(&seed) < 0.0 && seed.z > -125.0, "{seed:?}");
-        assert!(
-            (trachea.diameter_mm - 18.0).abs() < 2.5,
+        // Its width, 18 mm, for the wave-front test: in an intubated patient the search sees the tube's lumen
+        // (or the ring of air around it), and the section through the seed in the first region is what shows it.
+        let growth = report.growth.as_ref().unwrap();
+        assert!((growth.trachea_mm - 18.0).abs() < 3.5, "{growth:?}");
+        assert_eq!(
+            (trachea.diameter_mm - 18.0).abs() >= 3.5,
+            case.intubated,
             "{}",
             trachea.diameter_mm
         );
@@ -253,7 +284,7 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
         for n in 0..mask.inside.len() {
             let p = Point3::from(grid.position(n));
             let d = airway_distance(&p);
-            let lumen = d < 0.0;
+            let lumen = d < 0.0 && !(case.intubated && tube_wall_distance(&p) == 0.0);
             truth += usize::from(lumen);
             if mask.inside[n] {
                 if lumen {
@@ -288,7 +319,6 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
         // The lumen touches the lung through walls thinner than a voxel: the leaks were met and undone.
         assert!(report.leaks_undone > 0);
         // Through the tracheostomy the first region ran out into the air outside, which was barred.
-        let growth = report.growth.as_ref().unwrap();
         assert_eq!(growth.outside_air_voxels > 0, tracheostomy, "{growth:?}");
         // Every lobar bronchus is reached to its end.
         for &(_, tip, r) in &AIRWAY[3..] {
@@ -303,17 +333,24 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
     }
 }
 
-/// Stages 1–4 on the chest: its seven branches, the carina and the two lobar divisions where they are, a
-/// watertight mesh on the true surface.
+/// Stages 1–4 on the chest, healthy and intubated: its seven branches, the carina and the two lobar divisions
+/// where they are, a watertight mesh on the true surface.
 #[test]
 fn the_whole_path_on_the_chest_gives_its_tree() {
+    for case in [
+        Case::HEALTHY,
+        Case {
+            intubated: true,
+            ..Case::HEALTHY
+        },
+    ] {
+        whole_path(case);
+    }
+}
+
+fn whole_path(case: Case) {
     use carina_core::airway_model::{analyse, AirwayInput, AirwayOptions};
-    let Chest { ct, .. } = chest(Case {
-        feet_first: false,
-        tracheostomy: false,
-        noise_hu: 20.0,
-        lung_hu: -850.0,
-    });
+    let Chest { ct, .. } = chest(case);
     let a = analyse(
         AirwayInput::Ct(&ct),
         &AirwayOptions::default(),
@@ -327,7 +364,7 @@ fn the_whole_path_on_the_chest_gives_its_tree() {
         ([-40.0, -20.0, -160.0], 1),
     ];
     eprintln!(
-        "{} branches, {:.0} mm; bifurcations {:?}; mesh {:?}",
+        "{case:?}: {} branches, {:.0} mm; bifurcations {:?}; mesh {:?}",
         s.branches,
         s.total_length_mm,
         s.bifurcations
@@ -340,7 +377,15 @@ fn the_whole_path_on_the_chest_gives_its_tree() {
         .mesh
         .vertices
         .iter()
-        .map(|v| airway_distance(v).abs())
+        .map(|v| {
+            let d = airway_distance(v).abs();
+            // The tube's plastic is not airway: its surfaces are the mask's too.
+            if case.intubated {
+                d.min(tube_wall_distance(v))
+            } else {
+                d
+            }
+        })
         .collect();
     let mean = distances.iter().sum::<f64>() / distances.len() as f64;
     eprintln!("mesh to the true surface: mean {mean:.3} mm");

@@ -181,8 +181,14 @@ pub fn segment_from(
         growth.final_threshold_hu,
         options.growth.step_hu,
         options.growth.leak_front_share * 100.0,
-        trachea_mm,
-        if trachea.is_some() { "measured" } else { "assumed: the seed was given by hand" },
+        growth.trachea_mm,
+        if growth.trachea_mm > trachea_mm {
+            "its section through the seed in the first region, wider than it was measured"
+        } else if trachea.is_some() {
+            "measured"
+        } else {
+            "assumed: the seed was given by hand"
+        },
         options.growth.leak_share * 100.0,
         options.growth.leak_min_ml,
         growth.leaks_undone,

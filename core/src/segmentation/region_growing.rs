@@ -34,6 +34,8 @@ pub struct GrowthOptions {
     pub leak_front_share: f64,
     /// The trachea's width where it was not measured (a seed given by hand), mm: an adult's is 13–25 mm.
     pub trachea_diameter_mm: f64,
+    /// No trachea is wider than this, mm: the section through the seed is looked for within half of it.
+    pub widest_trachea_mm: f64,
     /// An airway tree is never larger than this, ml: a first region above it means the seed is in the lung.
     pub max_airway_ml: f64,
 }
@@ -48,6 +50,7 @@ impl Default for GrowthOptions {
             leak_min_ml: 2.0,
             leak_front_share: 1.0,
             trachea_diameter_mm: 20.0,
+            widest_trachea_mm: 32.0,
             max_airway_ml: 1000.0,
         }
     }
@@ -70,6 +73,9 @@ pub struct Growth {
     pub final_threshold_hu: f32,
     /// Voxels in the grown region.
     pub voxels: usize,
+    /// The trachea's width the wave-front test used, mm: as measured (or assumed), or its section through the
+    /// seed in the first region where that is wider.
+    pub trachea_mm: f64,
     /// Voxels of air outside the body barred before the first region was grown (0 unless the air joined to the
     /// seed ran beyond an airway's size: an open tracheostomy or mouth joins the airway to the outside).
     pub outside_air_voxels: usize,
@@ -391,8 +397,12 @@ fn grow_on(
     let mut piece: Vec<At> = Vec::new();
     let mut touched: Vec<(At, f32)> = Vec::new();
     let (sx, sy, sz) = (grid.spacing.x, grid.spacing.y, grid.spacing.z);
-    let front_mm2 =
-        options.leak_front_share * std::f64::consts::PI * (trachea_diameter_mm / 2.0).powi(2);
+    // The trachea as wide as its section through the seed shows it, if that is wider than it was measured: in
+    // an intubated patient the search measures the tube's lumen, and the air around the tube is region too.
+    let widest_mm = options.widest_trachea_mm;
+    let trachea_mm =
+        trachea_diameter_mm.max(section_diameter_mm(state, grid, seed, widest_mm / 2.0));
+    let front_mm2 = options.leak_front_share * std::f64::consts::PI * (trachea_mm / 2.0).powi(2);
     // In voxels, by the smallest voxel face: with thick slices a tube along the slices' normal shows its
     // cross-section as many small faces, and its front must never count as wider than it is.
     let face_mm2 = (sx * sy).min(sy * sz).min(sz * sx);
@@ -499,10 +509,76 @@ fn grow_on(
             leaks_undone: leaks_total,
             final_threshold_hu: threshold,
             voxels,
+            trachea_mm,
             outside_air_voxels,
         },
         st,
     ))
+}
+
+/// The grid seen as axial slices: voxel coordinates, their grid and padded indices, and their neighbours within
+/// the slice.
+struct AxialSlices {
+    d: [usize; 3],
+    /// The axis across the slices, and the two within them.
+    axis: usize,
+    a: usize,
+    b: usize,
+}
+
+impl AxialSlices {
+    fn of(grid: &VoxelGrid) -> Self {
+        let (axis, _) = grid.axial_axis();
+        let (a, b) = match axis {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        Self {
+            d: grid.dims,
+            axis,
+            a,
+            b,
+        }
+    }
+
+    fn coords(&self, n: usize) -> [usize; 3] {
+        let d = self.d;
+        [n % d[0], (n / d[0]) % d[1], n / (d[0] * d[1])]
+    }
+
+    fn index(&self, c: [usize; 3]) -> usize {
+        c[0] + self.d[0] * (c[1] + self.d[1] * c[2])
+    }
+
+    fn padded(&self, c: [usize; 3]) -> usize {
+        (c[0] + 1) + (self.d[0] + 2) * ((c[1] + 1) + (self.d[1] + 2) * (c[2] + 1))
+    }
+
+    fn on_border(&self, c: [usize; 3]) -> bool {
+        let (a, b, d) = (self.a, self.b, self.d);
+        c[a] == 0 || c[b] == 0 || c[a] + 1 == d[a] || c[b] + 1 == d[b]
+    }
+
+    /// The face neighbours of `c` within its slice.
+    fn around(&self, c: [usize; 3]) -> impl Iterator<Item = [usize; 3]> + '_ {
+        [
+            (self.a, false),
+            (self.a, true),
+            (self.b, false),
+            (self.b, true),
+        ]
+        .into_iter()
+        .filter_map(move |(axis, up)| {
+            let mut m = c;
+            m[axis] = if up {
+                c[axis] + 1
+            } else {
+                c[axis].checked_sub(1)?
+            };
+            (m[axis] < self.d[axis]).then_some(m)
+        })
+    }
 }
 
 /// Bars the air outside the body: in each axial slice, the voxels below `threshold` joined to the slice's
@@ -517,40 +593,19 @@ fn bar_outside_air(
     seed: usize,
     threshold: f32,
 ) -> usize {
-    let d = grid.dims;
-    let (axis, _) = grid.axial_axis();
-    let (a, b) = match axis {
-        0 => (1, 2),
-        1 => (0, 2),
-        _ => (0, 1),
-    };
-    let index = |c: [usize; 3]| c[0] + d[0] * (c[1] + d[1] * c[2]);
-    let padded = |c: [usize; 3]| (c[0] + 1) + (d[0] + 2) * ((c[1] + 1) + (d[1] + 2) * (c[2] + 1));
-    let on_border = |c: [usize; 3]| c[a] == 0 || c[b] == 0 || c[a] + 1 == d[a] || c[b] + 1 == d[b];
-    let around = |c: [usize; 3]| {
-        [(a, false), (a, true), (b, false), (b, true)]
-            .into_iter()
-            .filter_map(move |(axis, up)| {
-                let mut m = c;
-                m[axis] = if up {
-                    c[axis] + 1
-                } else {
-                    c[axis].checked_sub(1)?
-                };
-                (m[axis] < d[axis]).then_some(m)
-            })
-    };
+    let slices = AxialSlices::of(grid);
+    let (d, axis, a, b) = (slices.d, slices.axis, slices.a, slices.b);
     // The seed's slice first, flooded from the seed: if that reaches the border, the seed is in outside air.
-    let seed_c = [seed % d[0], (seed / d[0]) % d[1], seed / (d[0] * d[1])];
+    let seed_c = slices.coords(seed);
     let mut seen = std::collections::HashSet::new();
     let mut stack = vec![seed_c];
     seen.insert(seed_c);
     while let Some(c) = stack.pop() {
-        if on_border(c) {
+        if slices.on_border(c) {
             return 0;
         }
-        for m in around(c) {
-            if value(index(m)) < threshold && seen.insert(m) {
+        for m in slices.around(c) {
+            if value(slices.index(m)) < threshold && seen.insert(m) {
                 stack.push(m);
             }
         }
@@ -567,16 +622,46 @@ fn bar_outside_air(
             stack.push(c);
         }
         while let Some(c) = stack.pop() {
-            let p = padded(c);
-            if state[p] != OUTSIDE || value(index(c)) >= threshold {
+            let p = slices.padded(c);
+            if state[p] != OUTSIDE || value(slices.index(c)) >= threshold {
                 continue;
             }
             state[p] = BARRED;
             barred += 1;
-            stack.extend(around(c));
+            stack.extend(slices.around(c));
         }
     }
     barred
+}
+
+/// The equivalent diameter, mm, of the region's section through the seed: its voxels in the seed's axial slice
+/// within `radius_mm` of the seed (joined in 3-D, not necessarily within the slice: around an endotracheal tube
+/// the air lies in a ring, apart from the tube's lumen).
+fn section_diameter_mm(state: &[u8], grid: &VoxelGrid, seed: usize, radius_mm: f64) -> f64 {
+    let slices = AxialSlices::of(grid);
+    let (a, b) = (slices.a, slices.b);
+    let (sa, sb) = (grid.spacing[a], grid.spacing[b]);
+    let centre = slices.coords(seed);
+    let reach = |s: f64, d: usize, at: usize| {
+        let r = (radius_mm / s).ceil() as usize;
+        at.saturating_sub(r)..(at + r + 1).min(d)
+    };
+    let mut inside = 0usize;
+    for u in reach(sa, slices.d[a], centre[a]) {
+        for v in reach(sb, slices.d[b], centre[b]) {
+            let (du, dv) = (
+                (u as f64 - centre[a] as f64) * sa,
+                (v as f64 - centre[b] as f64) * sb,
+            );
+            let mut c = centre;
+            c[a] = u;
+            c[b] = v;
+            if du * du + dv * dv <= radius_mm * radius_mm && state[slices.padded(c)] == REGION {
+                inside += 1;
+            }
+        }
+    }
+    2.0 * (inside as f64 * sa * sb / std::f64::consts::PI).sqrt()
 }
 
 #[cfg(test)]
