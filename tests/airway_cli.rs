@@ -119,6 +119,58 @@ fn airway_and_model_commands_write_what_the_issue_names() {
     assert_eq!(from_mask["segmentation"]["voxels"], seg["voxels"]);
     assert_eq!(from_mask["mesh"]["watertight"], true);
 
+    // The same mask inside a label map of several structures (the airway 3, a slab of "lung" 7 beside it, as a
+    // segmentation tool writes them): refused with the labels named, taken with --label.
+    let written = carina_core::formats::nifti::read(&out.join("mask.nii.gz"), &Default::default())
+        .unwrap()
+        .volume;
+    let mut labels: Vec<i16> = (0..written.voxels().len())
+        .map(|n| {
+            if written.voxels().get(n) == Some(1.0) {
+                3
+            } else {
+                0
+            }
+        })
+        .collect();
+    let slab = written.dims()[0] * written.dims()[1];
+    for label in labels.iter_mut().take(slab).filter(|l| **l == 0) {
+        *label = 7;
+    }
+    let label_map = dir.path().join("labels.nii.gz");
+    carina_core::formats::nifti::write(
+        &label_map,
+        &carina_core::volume::VoxelGrid::of(&written).volume(carina_core::Voxels::I16(labels)),
+    )
+    .unwrap();
+    let refused = dir.path().join("refused");
+    let (code, _, err) = carina(&[
+        "airway".as_ref(),
+        "--mask".as_ref(),
+        label_map.as_os_str(),
+        "--out".as_ref(),
+        refused.as_os_str(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("several labels") && err.contains("7 (") && err.contains("3 ("),
+        "{err}"
+    );
+    assert!(!refused.exists(), "nothing is written for a refused mask");
+    let labelled = dir.path().join("labelled");
+    let (code, _, err) = carina(&[
+        "airway".as_ref(),
+        "--mask".as_ref(),
+        label_map.as_os_str(),
+        "--label".as_ref(),
+        "3".as_ref(),
+        "--out".as_ref(),
+        labelled.as_os_str(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let from_labels = json(&labelled.join("report.json"));
+    assert_eq!(from_labels["segmentation"]["voxels"], seg["voxels"]);
+
     // Three phases: the model.
     let model = dir.path().join("model");
     let mut args: Vec<&std::ffi::OsStr> = vec!["model".as_ref()];

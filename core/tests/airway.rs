@@ -439,7 +439,7 @@ fn odd_masks_and_volumes_never_panic() {
                 .collect();
             let mask = grid.volume(Voxels::I16(labels));
             let _ = analyse(
-                AirwayInput::Mask(&mask),
+                AirwayInput::Mask(&mask, Default::default()),
                 &AirwayOptions::default(),
                 &mut |_, _| {},
             );

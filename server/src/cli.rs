@@ -69,9 +69,19 @@ pub enum Command {
     Airway {
         /// The CT volume (DICOM folder or zip, NIfTI, MetaImage, NRRD).
         ct: Option<PathBuf>,
-        /// A ready-made airway mask instead of the CT (any non-zero voxel is airway).
+        /// A ready-made airway mask instead of the CT (a NIfTI, MetaImage, NRRD or DICOM label volume). A mask
+        /// of one label is taken whole (a probability map above 0.5); a label map of several needs --label.
         #[arg(long, conflicts_with = "ct")]
         mask: Option<PathBuf>,
+        /// The airway's label (or labels, `1,2`) in a --mask that holds several structures.
+        #[arg(
+            long,
+            requires = "mask",
+            value_delimiter = ',',
+            num_args = 1,
+            allow_hyphen_values = true
+        )]
+        label: Option<Vec<i32>>,
         #[arg(long)]
         out: PathBuf,
         /// A point inside the trachea, `x,y,z` in LPS mm, instead of finding it.
@@ -194,13 +204,16 @@ pub fn run() -> anyhow::Result<()> {
         Command::Airway {
             ct,
             mask,
+            label,
             out,
             seed,
         } => {
+            use carina_core::segmentation::MaskLabels;
+            let which = label.as_deref().map_or(MaskLabels::Any, MaskLabels::Only);
             let result = match (ct, mask, seed_point(seed)) {
                 (_, _, Err(e)) => Err(e),
-                (Some(ct), None, Ok(seed)) => run_airway(ct, false, out, seed),
-                (None, Some(mask), Ok(seed)) => run_airway(mask, true, out, seed),
+                (Some(ct), None, Ok(seed)) => run_airway(ct, None, out, seed),
+                (None, Some(mask), Ok(seed)) => run_airway(mask, Some(which), out, seed),
                 _ => Err(anyhow::anyhow!(
                     "give a CT volume, or --mask with a ready-made airway mask"
                 )),
@@ -382,19 +395,19 @@ fn seed_point(seed: &Option<Vec<f64>>) -> anyhow::Result<Option<[f64; 3]>> {
         .transpose()
 }
 
+/// `mask`: the volume is a ready-made mask, and which of its voxels are airway; `None`: it is a CT.
 fn analyse_with_bar(
     volume: &carina_core::CtVolume,
-    is_mask: bool,
+    mask: Option<carina_core::segmentation::MaskLabels<'_>>,
     seed: Option<[f64; 3]>,
     bar: &indicatif::ProgressBar,
     label: &str,
     span: (f64, f64),
 ) -> anyhow::Result<(carina_core::airway_model::AirwayAnalysis, serde_json::Value)> {
     use carina_core::airway_model::{analyse, AirwayInput, AirwayOptions};
-    let input = if is_mask {
-        AirwayInput::Mask(volume)
-    } else {
-        AirwayInput::Ct(volume)
+    let input = match mask {
+        Some(which) => AirwayInput::Mask(volume, which),
+        None => AirwayInput::Ct(volume),
     };
     let mut times = serde_json::Map::new();
     let mut last: Option<(String, std::time::Instant)> = None;
@@ -417,14 +430,14 @@ fn analyse_with_bar(
 
 fn run_airway(
     path: &std::path::Path,
-    is_mask: bool,
+    mask: Option<carina_core::segmentation::MaskLabels<'_>>,
     out: &std::path::Path,
     seed: Option<[f64; 3]>,
 ) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let volume = read_ct(path)?;
     let bar = progress_bar(28);
-    let (analysis, times) = analyse_with_bar(&volume, is_mask, seed, &bar, "", (0.0, 1.0))?;
+    let (analysis, times) = analyse_with_bar(&volume, mask, seed, &bar, "", (0.0, 1.0))?;
     bar.finish_and_clear();
     let files = crate::airway::airway_files(&analysis, "", &times);
     crate::airway::write_files(out, &files)?;
@@ -466,7 +479,7 @@ fn run_model(
         let volume = read_ct(path)?;
         let span = (0.7 * k as f64 / n, 0.7 * (k + 1) as f64 / n);
         let (analysis, times) =
-            analyse_with_bar(&volume, false, seed, &bar, &format!("phase {k}: "), span)
+            analyse_with_bar(&volume, None, seed, &bar, &format!("phase {k}: "), span)
                 .with_context(|| format!("phase {k} ({})", path.display()))?;
         let mut report = analysis.report();
         report["source"] = path.display().to_string().into();

@@ -4,7 +4,9 @@ use serde::Serialize;
 use serde_json::json;
 
 use crate::mesh::{lumen_field, taubin, MeshTopology, TriangleMesh};
-use crate::segmentation::{self, SegmentationError, SegmentationOptions, SegmentationReport};
+use crate::segmentation::{
+    self, MaskLabels, SegmentationError, SegmentationOptions, SegmentationReport,
+};
 use crate::shape_model::control_points::{self, ControlPoints, RingOptions};
 use crate::skeleton::{self, AirwaySkeleton, PruningOptions, SkeletonReport};
 use crate::volume::VoxelMask;
@@ -42,8 +44,8 @@ impl From<SegmentationError> for AirwayError {
 /// What the airway stages start from.
 pub enum AirwayInput<'a> {
     Ct(&'a CtVolume),
-    /// A ready-made airway mask (non-zero is airway).
-    Mask(&'a CtVolume),
+    /// A ready-made airway mask, and which of its voxels are airway.
+    Mask(&'a CtVolume, MaskLabels<'a>),
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -76,8 +78,8 @@ pub fn analyse(
             let (m, r) = segmentation::segment_airway(ct, &options.segmentation)?;
             (m, r, Some(ct))
         }
-        AirwayInput::Mask(labels) => {
-            let (m, r) = segmentation::clean_mask(labels)?;
+        AirwayInput::Mask(labels, which) => {
+            let (m, r) = segmentation::clean_mask(labels, which)?;
             (m, r, None)
         }
     };

@@ -5,6 +5,7 @@
 //! ([`morphology`]). A ready-made mask is reduced to its largest piece and its cavities filled, so that the later
 //! stages see one solid whatever its source.
 
+pub mod mask_labels;
 pub mod morphology;
 pub mod partial_volume;
 pub mod region_growing;
@@ -12,6 +13,7 @@ pub mod trachea_seed;
 
 use serde::Serialize;
 
+pub use mask_labels::MaskLabels;
 pub use region_growing::{Growth, GrowthOptions, GrowthState, GrowthStep};
 pub use trachea_seed::{SeedOptions, TracheaSeed};
 
@@ -27,6 +29,13 @@ pub enum SegmentationError {
     Growth(String),
     #[error("the airway mask is empty: no voxel is labelled")]
     EmptyMask,
+    #[error(
+        "the mask holds several labels ({0}), as a label map of several structures does: name the airway's label \
+         (or labels)"
+    )]
+    SeveralLabels(String),
+    #[error("no voxel of the mask has a label in {0:?}; its labels are {1}")]
+    NoSuchLabel(Vec<i32>, String),
     #[error(
         "the volume covers only {0:.0} mm from head to foot; the airway model needs the chest from the trachea to \
          the lobar bronchi (at least {1:.0} mm)"
@@ -234,16 +243,17 @@ pub fn segment_from(
     ))
 }
 
-/// Takes a ready-made airway mask (any non-zero label is airway): its largest piece, cavities filled.
-pub fn clean_mask(labels: &CtVolume) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
-    let mut mask = VoxelMask::from_volume(labels, 0.5);
-    if mask.count() == 0 {
-        return Err(SegmentationError::EmptyMask);
-    }
+/// Takes a ready-made airway mask (the voxels with the airway's labels, see [`MaskLabels`]): its largest piece,
+/// cavities filled.
+pub fn clean_mask(
+    labels: &CtVolume,
+    which: MaskLabels<'_>,
+) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
+    let (mut mask, taken) = mask_labels::airway_of(labels, which)?;
     let dropped = morphology::keep_largest_component(&mut mask);
     let filled = morphology::fill_cavities(&mut mask);
     let choices = vec![
-        "ready-made mask: every voxel above 0.5 is airway".to_string(),
+        taken,
         format!("largest 6-connected piece kept ({dropped} voxels in other pieces dropped)"),
         format!("{filled} voxels of enclosed cavities filled"),
     ];
