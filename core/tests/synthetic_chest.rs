@@ -3,8 +3,9 @@
 //! better centred than the trachea), the spine, the descending aorta with contrast, an oesophagus holding a
 //! 60 mm column of air, stomach gas, lungs whose bronchial walls are thinner than a voxel (so the lumen touches
 //! the lung at the first thresholds), 1.25 × 1.25 × 2 mm voxels and noise. The trachea must be found without a
-//! click and grown without leaking into any of them; stored head first or feet first; and with a tracheostomy,
-//! whose channel joins the airway's air to the air outside the body.
+//! click and grown without leaking into any of them: stored head first or feet first; with a tracheostomy,
+//! whose channel joins the airway's air to the air outside the body; with lungs of severe emphysema, mostly
+//! below −950 HU; intubated, with an endotracheal tube in the trachea.
 
 use carina_core::segmentation::{self, SegmentationOptions};
 use carina_core::volume::VoxelGrid;
