@@ -25,39 +25,50 @@ pub fn airway_of(
     labels: &CtVolume,
     which: MaskLabels<'_>,
 ) -> Result<(VoxelMask, String), SegmentationError> {
-    let grid = VoxelGrid::of(labels);
-    let values: Vec<f32> = match labels.voxels() {
-        Voxels::I16(v) => v.iter().map(|&x| f32::from(x)).collect(),
-        Voxels::F32(v) => v.clone(),
+    let (mask, choice) = match labels.voxels() {
+        Voxels::I16(v) => airway_in(labels, v, which)?,
+        Voxels::F32(v) => airway_in(labels, v, which)?,
     };
-    let integral = values.iter().all(|x| x.fract() == 0.0 && x.abs() < 1e9);
+    if mask.count() == 0 {
+        return Err(SegmentationError::EmptyMask);
+    }
+    Ok((mask, choice))
+}
+
+fn airway_in<T: Copy + Into<f32>>(
+    labels: &CtVolume,
+    voxels: &[T],
+    which: MaskLabels<'_>,
+) -> Result<(VoxelMask, String), SegmentationError> {
+    let values = || voxels.iter().map(|&x| -> f32 { x.into() });
+    let taking = |airway: &dyn Fn(f32) -> bool| VoxelMask {
+        grid: VoxelGrid::of(labels),
+        inside: values().map(airway).collect(),
+    };
     let counts = || {
         let mut counts = BTreeMap::new();
-        for &x in values.iter().filter(|&&x| x != 0.0) {
+        for x in values().filter(|&x| x != 0.0) {
             *counts.entry(x as i64).or_insert(0usize) += 1;
         }
         counts
     };
-    let (inside, choice): (Vec<bool>, String) = match which {
+    match which {
         MaskLabels::Only(wanted) => {
-            let inside: Vec<bool> = values
-                .iter()
-                .map(|&x| wanted.iter().any(|&l| x == l as f32))
-                .collect();
-            if !inside.contains(&true) {
+            let mask = taking(&|x| wanted.iter().any(|&l| x == l as f32));
+            if mask.count() == 0 {
                 return Err(SegmentationError::NoSuchLabel(
                     wanted.to_vec(),
                     listed(&counts()),
                 ));
             }
             let choice = format!("ready-made mask: the voxels labelled {wanted:?} are airway");
-            (inside, choice)
+            Ok((mask, choice))
         }
-        MaskLabels::Any if !integral => (
-            values.iter().map(|&x| x > 0.5).collect(),
+        MaskLabels::Any if !values().all(|x| x.fract() == 0.0 && x.abs() < 1e9) => Ok((
+            VoxelMask::from_volume(labels, 0.5),
             "ready-made mask with fractional values (a probability map): every voxel above 0.5 is airway"
                 .to_string(),
-        ),
+        )),
         MaskLabels::Any => {
             let counts = counts();
             if counts.len() > 1 {
@@ -67,14 +78,9 @@ pub fn airway_of(
                 Some(label) => format!("ready-made mask: every voxel labelled {label} is airway"),
                 None => String::new(),
             };
-            (values.iter().map(|&x| x != 0.0).collect(), choice)
+            Ok((taking(&|x| x != 0.0), choice))
         }
-    };
-    let mask = VoxelMask { grid, inside };
-    if mask.count() == 0 {
-        return Err(SegmentationError::EmptyMask);
     }
-    Ok((mask, choice))
 }
 
 /// "1 (120 345 voxels), 2 (…)", the largest first, at most eight.
