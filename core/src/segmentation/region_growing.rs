@@ -128,8 +128,7 @@ impl GrowthState {
     /// The padded index of grid voxel `n`.
     fn padded(&self, n: usize) -> usize {
         let [nx, ny, _] = self.dims;
-        let (i, j, k) = (n % nx, (n / nx) % ny, n / (nx * ny));
-        (i + 1) + (nx + 2) * ((j + 1) + (ny + 2) * (k + 1))
+        padded_index(self.dims, [n % nx, (n / nx) % ny, n / (nx * ny)])
     }
 
     /// Was grid voxel `n` barred as a leak?
@@ -162,6 +161,11 @@ impl GrowthState {
             ((pxy, gxy), 0),
         ]
     }
+}
+
+/// The index in the padded state of the grid voxel at `c`.
+fn padded_index(dims: [usize; 3], [i, j, k]: [usize; 3]) -> usize {
+    (i + 1) + (dims[0] + 2) * ((j + 1) + (dims[1] + 2) * (k + 1))
 }
 
 /// A voxel: padded index, grid index, x.
@@ -516,8 +520,7 @@ fn grow_on(
     ))
 }
 
-/// The grid seen as axial slices: voxel coordinates, their grid and padded indices, and their neighbours within
-/// the slice.
+/// The grid seen as axial slices: voxels' padded indices, and their neighbours within the slice.
 struct AxialSlices {
     d: [usize; 3],
     /// The axis across the slices, and the two within them.
@@ -529,11 +532,7 @@ struct AxialSlices {
 impl AxialSlices {
     fn of(grid: &VoxelGrid) -> Self {
         let (axis, _) = grid.axial_axis();
-        let (a, b) = match axis {
-            0 => (1, 2),
-            1 => (0, 2),
-            _ => (0, 1),
-        };
+        let (a, b) = VoxelGrid::in_plane_axes(axis);
         Self {
             d: grid.dims,
             axis,
@@ -542,17 +541,8 @@ impl AxialSlices {
         }
     }
 
-    fn coords(&self, n: usize) -> [usize; 3] {
-        let d = self.d;
-        [n % d[0], (n / d[0]) % d[1], n / (d[0] * d[1])]
-    }
-
-    fn index(&self, c: [usize; 3]) -> usize {
-        c[0] + self.d[0] * (c[1] + self.d[1] * c[2])
-    }
-
     fn padded(&self, c: [usize; 3]) -> usize {
-        (c[0] + 1) + (self.d[0] + 2) * ((c[1] + 1) + (self.d[1] + 2) * (c[2] + 1))
+        padded_index(self.d, c)
     }
 
     fn on_border(&self, c: [usize; 3]) -> bool {
@@ -596,7 +586,7 @@ fn bar_outside_air(
     let slices = AxialSlices::of(grid);
     let (d, axis, a, b) = (slices.d, slices.axis, slices.a, slices.b);
     // The seed's slice first, flooded from the seed: if that reaches the border, the seed is in outside air.
-    let seed_c = slices.coords(seed);
+    let seed_c = grid.coords(seed);
     let mut seen = std::collections::HashSet::new();
     let mut stack = vec![seed_c];
     seen.insert(seed_c);
@@ -605,7 +595,7 @@ fn bar_outside_air(
             return 0;
         }
         for m in slices.around(c) {
-            if value(slices.index(m)) < threshold && seen.insert(m) {
+            if value(grid.index(m)) < threshold && seen.insert(m) {
                 stack.push(m);
             }
         }
@@ -623,7 +613,7 @@ fn bar_outside_air(
         }
         while let Some(c) = stack.pop() {
             let p = slices.padded(c);
-            if state[p] != OUTSIDE || value(slices.index(c)) >= threshold {
+            if state[p] != OUTSIDE || value(grid.index(c)) >= threshold {
                 continue;
             }
             state[p] = BARRED;
@@ -641,7 +631,7 @@ fn section_diameter_mm(state: &[u8], grid: &VoxelGrid, seed: usize, radius_mm: f
     let slices = AxialSlices::of(grid);
     let (a, b) = (slices.a, slices.b);
     let (sa, sb) = (grid.spacing[a], grid.spacing[b]);
-    let centre = slices.coords(seed);
+    let centre = grid.coords(seed);
     let reach = |s: f64, d: usize, at: usize| {
         let r = (radius_mm / s).ceil() as usize;
         at.saturating_sub(r)..(at + r + 1).min(d)

@@ -78,14 +78,6 @@ struct Track {
     sections: Vec<Section>,
 }
 
-fn in_plane(axis: usize) -> (usize, usize) {
-    match axis {
-        0 => (1, 2),
-        1 => (0, 2),
-        _ => (0, 1),
-    }
-}
-
 /// How the axial slices are read: every `step`-th pixel in each in-plane direction, so that the pixels are
 /// about a millimetre (a trachea is 15–25 mm across; finer pixels only cost time here).
 struct Sampling {
@@ -104,7 +96,7 @@ struct Sampling {
 
 impl Sampling {
     fn new(grid: &VoxelGrid, axis: usize) -> Self {
-        let (a, b) = in_plane(axis);
+        let (a, b) = VoxelGrid::in_plane_axes(axis);
         let strides = [1, grid.dims[0], grid.dims[0] * grid.dims[1]];
         let step = |d: usize| ((1.0 / grid.spacing[d]).round() as usize).max(1);
         let (sa, sb) = (step(a), step(b));
@@ -252,7 +244,7 @@ fn lungs_beside(
     at: &Sampling,
     section: &Section,
 ) -> ([f64; 2], [f64; 2]) {
-    let (a, b) = in_plane(at.axis);
+    let (a, b) = VoxelGrid::in_plane_axes(at.axis);
     let s = section.slice;
     let mut origin = Vector3::zeros();
     origin[at.axis] = s as f64;
@@ -296,7 +288,7 @@ fn body_centre_x(
     at: &Sampling,
     slices: &[usize],
 ) -> f64 {
-    let (a, b) = in_plane(at.axis);
+    let (a, b) = VoxelGrid::in_plane_axes(at.axis);
     let (ra, rb) = at.step;
     let mut sum = Vector3::zeros();
     let mut count = 0usize;

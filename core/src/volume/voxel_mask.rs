@@ -92,6 +92,15 @@ impl VoxelGrid {
         (axis, self.direction[(2, axis)] > 0.0)
     }
 
+    /// The two voxel axes across `axis`, in order: those of a slice along it.
+    pub fn in_plane_axes(axis: usize) -> (usize, usize) {
+        match axis {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        }
+    }
+
     /// A CT volume with this geometry.
     pub fn volume(&self, voxels: Voxels) -> CtVolume {
         CtVolume::new(
