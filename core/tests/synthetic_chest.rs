@@ -187,7 +187,8 @@ fn chest(case: Case) -> Chest {
                     * Vector3::new(i as f64, j as f64, k as f64)
                         .component_mul(&Vector3::from(SPACING));
                 let p = Point3::from(origin) + v;
-                let around = hu_of(tissue(&p), lung_hu);
+                let here = tissue(&p);
+                let around = hu_of(here, lung_hu);
                 // The bronchial wall, 1.5 mm of soft tissue, and the lumen's edge blurred over 1.6 mm: in the lung
                 // the wall is thinner than a voxel, and the lumen reaches the lung between voxel centres.
                 let mut d = airway_distance(&p);
@@ -198,7 +199,7 @@ fn chest(case: Case) -> Chest {
                 let t = ((d + 0.8) / 1.6).clamp(0.0, 1.0);
                 let hu = if intubated && tube_wall_distance(&p) == 0.0 {
                     100.0
-                } else if tissue(&p) == Tissue::Body || tissue(&p) == Tissue::Lung {
+                } else if here == Tissue::Body || here == Tissue::Lung {
                     -1000.0 * (1.0 - t) + outside_lumen * t
                 } else {
                     around
