@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """The peers of carina's airway stages, timed on the same inputs: scikit-image's flood, skeletonize (Lee's
-method in 3-D) and marching_cubes (Lewiner), and VTK's flying edges. Called by `carina bench airway`; run by hand:
+method in 3-D) and marching_cubes (Lewiner), and VTK's flying edges. Called by `carina-bench airway`; run by hand:
 
     python3 bench/airway_peers.py CT.nii.gz MASK.nii.gz SEED_I SEED_J SEED_K THRESHOLD_HU
 
@@ -8,29 +8,15 @@ Installs the peers with pip into a virtual environment (bench/.venv) on first us
 """
 import json
 import os
-import subprocess
 import sys
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-VENV = os.path.join(HERE, ".venv")
-PEERS = ["scikit-image", "vtk", "nibabel", "numpy"]
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import peers  # noqa: E402
 
 
 def ensure_peers():
-    try:
-        import skimage, vtk, nibabel  # noqa: F401
-        return
-    except ImportError:
-        pass
-    python = os.path.join(VENV, "bin", "python3")
-    if os.environ.get("CARINA_PEERS_VENV") != VENV:
-        if not os.path.exists(python):
-            subprocess.run([sys.executable, "-m", "venv", VENV], check=True)
-            subprocess.run([python, "-m", "pip", "install", "-q", *PEERS], check=True)
-        env = dict(os.environ, CARINA_PEERS_VENV=VENV)
-        os.execve(python, [python, *sys.argv], env)
-    raise SystemExit("the peers could not be installed")
+    peers.ensure(["skimage", "vtk", "nibabel", "numpy"], ["scikit-image", "vtk", "nibabel", "numpy"])
 
 
 RUNS = int(os.environ.get("CARINA_BENCH_RUNS", "3"))

@@ -3,7 +3,7 @@
 
 mod common;
 
-use carina::demo;
+use carina::cli::demo;
 use carina::store::{MetadataStore, Page};
 use common::{test_config, Backend, TestDatabase};
 
@@ -25,7 +25,7 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
             carina_core::phantom::Preset::Demo,
             &dir,
             &options,
-            &mut |_, _| {},
+            &carina_core::progress::Progress::none(),
         )
     })
     .unwrap();

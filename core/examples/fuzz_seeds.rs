@@ -3,10 +3,10 @@
 //!
 //! `cargo run -p carina-core --example fuzz_seeds -- DIR` writes `DIR/<target>/…`.
 
-use carina_core::formats::{dicom, metaimage, nifti};
-use carina_core::tracking::{
+use carina_core::em::{
     write_plain_csv, write_plus_sequence, Dof, Sample, SampleStatus, Tool, TrackingLog,
 };
+use carina_core::formats::{dicom, metaimage, nifti};
 use carina_core::{CtVolume, Voxels};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use std::path::Path;

@@ -19,7 +19,7 @@ fn main() {
             let a = airway_model::analyse(
                 AirwayInput::Ct(&ct),
                 &AirwayOptions::default(),
-                &mut |_, _| {},
+                &carina_core::progress::Progress::none(),
             )
             .unwrap();
             eprintln!(
@@ -38,9 +38,14 @@ fn main() {
         min_ring_radius_mm: std::env::var("MIN_RING_RADIUS").map_or(0.0, |v| v.parse().unwrap()),
         ..Default::default()
     };
-    let model = airway_model::build(&analyses, &options, &mut |_, _| {}).unwrap();
+    let model = airway_model::build(
+        &analyses,
+        &options,
+        &carina_core::progress::Progress::none(),
+    )
+    .unwrap();
     eprintln!("model in {:?}", t0.elapsed());
-    let r = &model.report;
+    let r = serde_json::to_value(&model.report).unwrap();
     for key in [
         "correspondence",
         "modes",

@@ -86,7 +86,8 @@ fn main() {
         }
         // As `carina bench` times it: the last run's result still held while the next runs.
         let kept = t("segment_airway, whole", || {
-            segmentation::segment_airway(&ct, &opts).unwrap()
+            segmentation::segment_airway(&ct, &opts, &carina_core::progress::Progress::none())
+                .unwrap()
         });
         KEPT.with(|k| *k.borrow_mut() = Some(kept));
         let seed = t("trachea", || {
@@ -100,6 +101,7 @@ fn main() {
                 seed.air_level_hu,
                 seed.diameter_mm,
                 &opts.growth,
+                &carina_core::progress::Progress::none(),
             )
             .unwrap()
         });
@@ -160,7 +162,9 @@ fn main() {
         let depth = t("distance", || {
             distance_transform::squared_distance_to_outside(&mask)
         });
-        let voxels = t("thin", || thinning::thin(&mask, &depth));
+        let voxels = t("thin", || {
+            thinning::thin(&mask, &depth, &carina_core::progress::Progress::none()).unwrap()
+        });
         let tree = t("tree", || {
             tree_graph::build(&mask, &voxels, &depth, &Default::default())
         });

@@ -4,18 +4,20 @@
 //! head), in millimetres, everywhere in this crate. Readers convert into it; writers convert out of it.
 
 pub mod airway_model;
-pub mod all_cores;
 pub mod allocation_cap;
 pub mod camera;
 pub mod deformation;
+pub mod em;
 pub mod error;
 pub mod formats;
 pub mod mesh;
+pub mod model_files;
+pub mod par_chunks;
 pub mod phantom;
+pub mod progress;
 pub mod segmentation;
 pub mod shape_model;
 pub mod skeleton;
-pub mod tracking;
 pub mod video;
 pub mod volume;
 

@@ -34,8 +34,12 @@ fn phase(seed: u64, n: usize) -> Phase {
 fn segmentation_finds_the_true_lumen_without_leaking() {
     for n in [0, 2] {
         let p = phase(5, n);
-        let (mask, report) =
-            segmentation::segment_airway(&p.ct, &SegmentationOptions::default()).unwrap();
+        let (mask, report) = segmentation::segment_airway(
+            &p.ct,
+            &SegmentationOptions::default(),
+            &carina_core::progress::Progress::none(),
+        )
+        .unwrap();
         // The report's count is kept as voxels are added, not counted: it must agree with the mask.
         assert_eq!(report.voxels, mask.count());
         let dice = mask.dice(&p.lumen);
@@ -62,13 +66,24 @@ fn segmentation_finds_the_true_lumen_without_leaking() {
         let options = SegmentationOptions::default();
         let mut start = segmentation::find_start(&p.ct, &options).unwrap();
         assert_eq!(
-            segmentation::segment_from(&p.ct, &start, &options)
-                .unwrap()
-                .0,
+            segmentation::segment_from(
+                &p.ct,
+                &start,
+                &options,
+                &carina_core::progress::Progress::none()
+            )
+            .unwrap()
+            .0,
             mask
         );
         start.seed = p.ct.voxels().len();
-        let err = segmentation::segment_from(&p.ct, &start, &options).unwrap_err();
+        let err = segmentation::segment_from(
+            &p.ct,
+            &start,
+            &options,
+            &carina_core::progress::Progress::none(),
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("outside the grid"), "{err}");
     }
 }
@@ -83,9 +98,19 @@ fn skeleton_and_mesh_match_the_true_tree_and_surface() {
     let field = phantom::breathing_field(&tree);
     let b1 = phantom::phase_b1(&spec, phantom::CT_PHASES[0]);
     let p = phase(5, 0);
-    let (mask, seg) = segmentation::segment_airway(&p.ct, &SegmentationOptions::default()).unwrap();
+    let (mask, seg) = segmentation::segment_airway(
+        &p.ct,
+        &SegmentationOptions::default(),
+        &carina_core::progress::Progress::none(),
+    )
+    .unwrap();
     let t0 = std::time::Instant::now();
-    let (skel, report) = skeleton::skeletonize(&mask, &PruningOptions::default()).unwrap();
+    let (skel, report) = skeleton::skeletonize(
+        &mask,
+        &PruningOptions::default(),
+        &carina_core::progress::Progress::none(),
+    )
+    .unwrap();
     eprintln!("skeleton in {:?}: {:#?}", t0.elapsed(), report.choices);
     let truth: Vec<Point3<f64>> = tree
         .bifurcations()
@@ -188,14 +213,19 @@ fn the_motion_model_of_six_phases_captures_the_breathing() {
             airway_model::analyse(
                 AirwayInput::Ct(&p.ct),
                 &AirwayOptions::default(),
-                &mut |_, _| {},
+                &carina_core::progress::Progress::none(),
             )
             .unwrap()
         })
         .collect();
     eprintln!("six phases analysed in {:?}", t0.elapsed());
     let t0 = std::time::Instant::now();
-    let model = airway_model::build(&analyses, &ModelOptions::default(), &mut |_, _| {}).unwrap();
+    let model = airway_model::build(
+        &analyses,
+        &ModelOptions::default(),
+        &carina_core::progress::Progress::none(),
+    )
+    .unwrap();
     eprintln!(
         "model in {:?}: {}",
         t0.elapsed(),
@@ -238,7 +268,7 @@ fn the_motion_model_of_six_phases_captures_the_breathing() {
     // The first mode is the breathing; one mode reconstructs a held-out phase within 1 mm.
     let explained = model.model.explained();
     assert!(explained[0] >= 0.9, "first mode explains {}", explained[0]);
-    let g = model.report["generalisation_mm"].as_f64().unwrap();
+    let g = model.report.generalisation_mm.unwrap();
     assert!(g <= 1.0, "generalisation {g}");
 
     // The RBF-deformed mesh against the true surface of each phase.
@@ -351,7 +381,12 @@ fn anisotropic_voxels_2_mm_slices() {
         Voxels::I16(thick),
     )
     .unwrap();
-    let (mask, _) = segmentation::segment_airway(&ct, &SegmentationOptions::default()).unwrap();
+    let (mask, _) = segmentation::segment_airway(
+        &ct,
+        &SegmentationOptions::default(),
+        &carina_core::progress::Progress::none(),
+    )
+    .unwrap();
     // Truth on this grid: the voxels more than half air (centre inside the lumen, to within the slab's partial
     // volume).
     let grid = VoxelGrid::of(&ct);
@@ -365,7 +400,12 @@ fn anisotropic_voxels_2_mm_slices() {
         truth.inside[n] = inside == 2;
     }
     let dice = mask.dice(&truth);
-    let (skel, _) = skeleton::skeletonize(&mask, &PruningOptions::default()).unwrap();
+    let (skel, _) = skeleton::skeletonize(
+        &mask,
+        &PruningOptions::default(),
+        &carina_core::progress::Progress::none(),
+    )
+    .unwrap();
     let spec = Spec::of(Preset::Demo);
     let tree = phantom::airway_tree(5, &spec);
     let found = tree
@@ -394,9 +434,13 @@ fn real_abdominal_ct_stops_with_the_reason() {
     let ct = carina_core::formats::nifti::read(&path, &Default::default())
         .unwrap()
         .volume;
-    let err = segmentation::segment_airway(&ct, &SegmentationOptions::default())
-        .expect_err("an abdomen has no trachea")
-        .to_string();
+    let err = segmentation::segment_airway(
+        &ct,
+        &SegmentationOptions::default(),
+        &carina_core::progress::Progress::none(),
+    )
+    .expect_err("an abdomen has no trachea")
+    .to_string();
     assert!(
         err.contains("no trachea found") && err.contains("lung") && err.contains("seed"),
         "{err}"
@@ -441,7 +485,7 @@ fn odd_masks_and_volumes_never_panic() {
             let _ = analyse(
                 AirwayInput::Mask(&mask, Default::default()),
                 &AirwayOptions::default(),
-                &mut |_, _| {},
+                &carina_core::progress::Progress::none(),
             );
             // The same numbers as HU: air where labelled.
             let hu: Vec<i16> = (0..grid.len())
@@ -451,13 +495,17 @@ fn odd_masks_and_volumes_never_panic() {
             let _ = analyse(
                 AirwayInput::Ct(&ct),
                 &AirwayOptions::default(),
-                &mut |_, _| {},
+                &carina_core::progress::Progress::none(),
             );
             // With a seed by hand (at the centre, and off the grid), so that the growth itself runs.
             for at in [grid.position(grid.len() / 2), Vector3::new(1e6, 0.0, 0.0)] {
                 let mut options = AirwayOptions::default();
                 options.segmentation.seed_at = Some(at.into());
-                let _ = analyse(AirwayInput::Ct(&ct), &options, &mut |_, _| {});
+                let _ = analyse(
+                    AirwayInput::Ct(&ct),
+                    &options,
+                    &carina_core::progress::Progress::none(),
+                );
             }
         }
     }

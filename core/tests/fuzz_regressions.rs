@@ -9,9 +9,9 @@ use std::path::PathBuf;
 static ALLOCATOR: carina_core::allocation_cap::CappedAllocator =
     carina_core::allocation_cap::CappedAllocator;
 
+use carina_core::em::{self, TrackingLog};
 use carina_core::error::ReadLimits;
 use carina_core::formats::{dicom, metaimage, nifti, nrrd, VolumeFile};
-use carina_core::tracking::{self, TrackingLog};
 use carina_core::FormatError;
 
 fn limits() -> ReadLimits {
@@ -80,9 +80,9 @@ fn every_recorded_fuzz_finding_is_handled() {
                 &name,
                 dicom::read_series_bytes(&name, data.clone(), &limits()),
             ),
-            "plus_sequence" => check_log(&name, tracking::read_plus_sequence(&name, &data)),
-            "ndi_csv" => check_log(&name, tracking::read_ndi_csv(&name, text.unwrap_or(""))),
-            "plain_csv" => check_log(&name, tracking::read_plain_csv(&name, text.unwrap_or(""))),
+            "plus_sequence" => check_log(&name, em::read_plus_sequence(&name, &data)),
+            "ndi_csv" => check_log(&name, em::read_ndi_csv(&name, text.unwrap_or(""))),
+            "plain_csv" => check_log(&name, em::read_plain_csv(&name, text.unwrap_or(""))),
             "camera_calibration" => {
                 let _ = carina_core::camera::read_calibration_bytes(&name, &data);
             }

@@ -2,20 +2,25 @@
 
 use std::path::Path;
 
+use carina_core::model_files::PhantomManifest;
 use carina_core::phantom::{self, Options, Preset};
+use carina_core::progress::Progress;
 use nalgebra::{Point3, Vector3};
 
-fn generate(seed: u64, out: &Path) -> serde_json::Value {
+fn generate(seed: u64, out: &Path) -> PhantomManifest {
     generate_with(seed, out, false)
 }
 
-fn generate_with(seed: u64, out: &Path, png_frames: bool) -> serde_json::Value {
+fn generate_with(seed: u64, out: &Path, png_frames: bool) -> PhantomManifest {
     let options = Options {
         max_frames: Some(40),
         png_frames,
         ..Default::default()
     };
-    phantom::generate(seed, Preset::Demo, out, &options, &mut |_, _| {}).unwrap()
+    let manifest = phantom::generate(seed, Preset::Demo, out, &options, &Progress::none()).unwrap();
+    // What the folder's manifest says is what the generator returned.
+    assert_eq!(PhantomManifest::read_from(out).unwrap(), manifest);
+    manifest
 }
 
 fn csv_rows(path: &Path) -> Vec<Vec<String>> {
@@ -31,42 +36,38 @@ fn csv_rows(path: &Path) -> Vec<Vec<String>> {
 fn the_demo_phantom_holds_its_ground_truth() {
     let dir = tempfile::tempdir().unwrap();
     let manifest = generate_with(11, dir.path(), true);
-    let at = |p: &serde_json::Value| dir.path().join(p.as_str().unwrap());
+    let at = |p: &str| dir.path().join(p);
 
     // Every file reads back through carina's own readers.
-    let phases = manifest["ct_phases"].as_array().unwrap();
+    let phases = &manifest.ct_phases;
     assert_eq!(phases.len(), 6);
     let volumes: Vec<_> = phases
         .iter()
         .map(|p| {
-            carina_core::formats::read_volume(&at(&p["path"]), &Default::default())
+            carina_core::formats::read_volume(&at(&p.path), &Default::default())
                 .unwrap()
                 .volume
         })
         .collect();
-    let tip = carina_core::tracking::read_tracking_log(&at(&manifest["em"]["tip"])).unwrap();
-    let reference =
-        carina_core::tracking::read_tracking_log(&at(&manifest["em"]["reference"])).unwrap();
-    let plus =
-        carina_core::tracking::read_tracking_log(&at(&manifest["em"]["plus_sequence"])).unwrap();
-    let camera =
-        carina_core::camera::read_calibration(&at(&manifest["calibration"]["camera"])).unwrap();
-    let video = carina_core::video::probe(&at(&manifest["video"]["path"])).unwrap();
+    let tip = carina_core::em::read_tracking_log(&at(&manifest.em.tip)).unwrap();
+    let reference = carina_core::em::read_tracking_log(&at(&manifest.em.reference)).unwrap();
+    let plus = carina_core::em::read_tracking_log(&at(&manifest.em.plus_sequence)).unwrap();
+    let camera = carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
+    let video = carina_core::video::probe(&at(&manifest.video.path)).unwrap();
     assert_eq!(video.frames, 40);
     assert_eq!((video.width, video.height), (360, 288));
     // The lossless frames are the video's frames before compression: one PNG per frame, and the H.264 frame
     // decoded from the MP4 close to it.
-    let frames_dir = at(&manifest["video"]["png_frames"]);
+    let frames_dir = at(manifest.video.png_frames.as_deref().unwrap());
     assert_eq!(std::fs::read_dir(&frames_dir).unwrap().count(), 40);
-    let times = carina_core::video::frame_times(&at(&manifest["video"]["path"])).unwrap();
+    let times = carina_core::video::frame_times(&at(&manifest.video.path)).unwrap();
     for index in [0usize, 17, 39] {
         let png = image::open(frames_dir.join(format!("{index:05}.png")))
             .unwrap()
             .to_rgb8();
         assert_eq!(png.dimensions(), (360, 288));
         let decoded =
-            carina_core::video::frame_rgb(&at(&manifest["video"]["path"]), &times, index, None)
-                .unwrap();
+            carina_core::video::frame_rgb(&at(&manifest.video.path), &times, index, None).unwrap();
         let mse = png
             .as_raw()
             .iter()
@@ -80,16 +81,15 @@ fn the_demo_phantom_holds_its_ground_truth() {
             "frame {index}: PSNR {psnr:.1} dB between the PNG and the MP4"
         );
     }
-    assert_eq!(tip.tools[0].dof, carina_core::tracking::Dof::Five);
-    assert_eq!(reference.tools[0].dof, carina_core::tracking::Dof::Six);
+    assert_eq!(tip.tools[0].dof, carina_core::em::Dof::Five);
+    assert_eq!(reference.tools[0].dof, carina_core::em::Dof::Six);
     assert_eq!(plus.tools.len(), 2);
     let fov = camera.horizontal_fov_degrees().unwrap();
     assert!((fov - 120.0).abs() < 3.0, "{fov}");
 
     // Bifurcations are air in the CT of their phase (HU near −1000 on the centerline).
     let phase_truth: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(at(&manifest["ground_truth"]["phases"])).unwrap())
-            .unwrap();
+        serde_json::from_slice(&std::fs::read(at(&manifest.ground_truth.phases)).unwrap()).unwrap();
     for (volume, truth) in volumes.iter().zip(phase_truth.as_array().unwrap()) {
         for b in truth["bifurcations"].as_array().unwrap() {
             let p: Vec<f64> = serde_json::from_value(b["position"].clone()).unwrap();
@@ -105,7 +105,7 @@ fn the_demo_phantom_holds_its_ground_truth() {
         }
         // The true mesh of the phase: a PLY whose vertices lie on the lumen's edge in that CT (half way
         // between air and wall, so between the two at the nearest voxels).
-        let ply = std::fs::read(at(&truth["mesh"])).unwrap();
+        let ply = std::fs::read(at(truth["mesh"].as_str().unwrap())).unwrap();
         let header_end = ply.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
         let header = String::from_utf8_lossy(&ply[..header_end]);
         let vertices: usize = header
@@ -149,11 +149,11 @@ fn the_demo_phantom_holds_its_ground_truth() {
 
     // The true camera is inside the lumen at its own instant, in every field of every frame.
     let tree: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(at(&manifest["tree"])).unwrap()).unwrap();
+        serde_json::from_slice(&std::fs::read(at(&manifest.tree)).unwrap()).unwrap();
     let breathing: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(at(&manifest["ground_truth"]["breathing"])).unwrap())
+        serde_json::from_slice(&std::fs::read(at(&manifest.ground_truth.breathing)).unwrap())
             .unwrap();
-    let rows = csv_rows(&at(&manifest["ground_truth"]["frames"]));
+    let rows = csv_rows(&at(&manifest.ground_truth.frames));
     assert_eq!(rows.len(), 80);
     let branches = tree["branches"].as_array().unwrap();
     for row in &rows {
@@ -167,11 +167,7 @@ fn the_demo_phantom_holds_its_ground_truth() {
         let nearest = phases
             .iter()
             .enumerate()
-            .min_by(|a, b| {
-                (a.1["b1"].as_f64().unwrap() - b1)
-                    .abs()
-                    .total_cmp(&(b.1["b1"].as_f64().unwrap() - b1).abs())
-            })
+            .min_by(|a, b| (a.1.b1 - b1).abs().total_cmp(&(b.1.b1 - b1).abs()))
             .unwrap()
             .0;
         let v = volumes[nearest].world_to_voxel(p.coords);
@@ -208,8 +204,7 @@ fn the_demo_phantom_holds_its_ground_truth() {
         })
         .collect();
     let offset = breathing["clock_offset_s"].as_f64().unwrap();
-    let burst: Vec<f64> =
-        serde_json::from_value(manifest["ground_truth"]["em_distortion_burst_s"].clone()).unwrap();
+    let burst: Vec<f64> = manifest.ground_truth.em_distortion_burst_s.into();
     let (mut position_sq, mut angle_sq, mut n) = (0.0, 0.0, 0usize);
     for s in tip.tools[0].samples.iter().filter(|s| s.is_valid()) {
         let t = s.time - offset;

@@ -246,8 +246,12 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
     for case in cases {
         let tracheostomy = case.tracheostomy;
         let Chest { ct, grid } = chest(case);
-        let (mask, report) =
-            segmentation::segment_airway(&ct, &SegmentationOptions::default()).unwrap();
+        let (mask, report) = segmentation::segment_airway(
+            &ct,
+            &SegmentationOptions::default(),
+            &carina_core::progress::Progress::none(),
+        )
+        .unwrap();
         let trachea = report.trachea.as_ref().expect("found without a seed");
         let seed = Point3::from(trachea.position_mm);
         eprintln!(
@@ -356,7 +360,7 @@ fn whole_path(case: Case) {
     let a = analyse(
         AirwayInput::Ct(&ct),
         &AirwayOptions::default(),
-        &mut |_, _| {},
+        &carina_core::progress::Progress::none(),
     )
     .unwrap();
     let s = &a.skeleton_report;

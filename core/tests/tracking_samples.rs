@@ -2,9 +2,7 @@
 
 use std::path::PathBuf;
 
-use carina_core::tracking::{
-    read_tracking_log, write_plain_csv, write_plus_sequence, SampleStatus,
-};
+use carina_core::em::{read_tracking_log, write_plain_csv, write_plus_sequence, SampleStatus};
 use nalgebra::Vector3;
 
 fn sample(relative: &str) -> PathBuf {
@@ -160,13 +158,12 @@ fn plus_sequence_in_nrrd_form_reads_like_its_metaimage_form() {
     }
     nrrd.push('\n');
     let from_nrrd =
-        carina_core::tracking::read_plus_sequence("buffer.igs.nrrd", nrrd.as_bytes()).unwrap();
+        carina_core::em::read_plus_sequence("buffer.igs.nrrd", nrrd.as_bytes()).unwrap();
     let from_mha = read_tracking_log(&path).unwrap();
     assert_eq!(from_nrrd.tools, from_mha.tools);
     assert!(from_nrrd.warnings.is_empty(), "{:?}", from_nrrd.warnings);
     let short = nrrd.replace("sizes: 0 0 801", "sizes: 0 0 800");
-    let log =
-        carina_core::tracking::read_plus_sequence("buffer.igs.nrrd", short.as_bytes()).unwrap();
+    let log = carina_core::em::read_plus_sequence("buffer.igs.nrrd", short.as_bytes()).unwrap();
     assert!(
         log.warnings[0].contains("declares 800 frames but 801"),
         "{:?}",

@@ -100,6 +100,7 @@ impl Application {
                     registry,
                     WorkerSettings {
                         threads,
+                        cores_per_worker: config.cores_per_worker(),
                         lease: config.lease(),
                         heartbeat: config.heartbeat(),
                         poll: config.poll(),

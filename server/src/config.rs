@@ -23,6 +23,10 @@ pub struct Config {
     pub bind: SocketAddr,
     /// Worker threads for CPU-bound jobs; 0 means one per core.
     pub workers: usize,
+    /// Cores the workers share; 0 means every core of the machine. Each worker runs a job's parallel parts on a
+    /// pool of its own of `cores / workers` threads (at least one), so that the workers together never ask for
+    /// more threads than there are cores.
+    pub cores: usize,
     /// Largest accepted upload, in bytes.
     pub max_upload_bytes: u64,
     /// How long a claimed job stays a worker's without a heartbeat.
@@ -58,6 +62,7 @@ impl Default for Config {
             blob_dir: String::new(),
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             workers: 0,
+            cores: 0,
             max_upload_bytes: 64 * 1024 * 1024 * 1024,
             lease_seconds: 30.0,
             heartbeat_seconds: 2.0,
@@ -93,12 +98,13 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 14] = [
+    const KEYS: [&'static str; 15] = [
         "data_dir",
         "database_url",
         "blob_dir",
         "bind",
         "workers",
+        "cores",
         "max_upload_bytes",
         "lease_seconds",
         "heartbeat_seconds",
@@ -209,6 +215,16 @@ impl Config {
         }
     }
 
+    /// Threads of each worker's pool for a job's parallel parts.
+    pub fn cores_per_worker(&self) -> usize {
+        let cores = if self.cores == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            self.cores
+        };
+        (cores / self.worker_threads()).max(1)
+    }
+
     pub fn lease(&self) -> Duration {
         Duration::from_secs_f64(self.lease_seconds)
     }
@@ -240,6 +256,7 @@ impl fmt::Debug for Config {
             .field("blob_dir", &self.blob_dir())
             .field("bind", &self.bind)
             .field("workers", &self.worker_threads())
+            .field("cores_per_worker", &self.cores_per_worker())
             .field("max_upload_bytes", &self.max_upload_bytes)
             .field("lease_seconds", &self.lease_seconds)
             .field("heartbeat_seconds", &self.heartbeat_seconds)

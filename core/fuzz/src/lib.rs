@@ -3,7 +3,7 @@
 
 use carina_core::error::ReadLimits;
 use carina_core::formats::VolumeFile;
-use carina_core::tracking::TrackingLog;
+use carina_core::em::TrackingLog;
 use carina_core::FormatError;
 
 /// Small enough that libFuzzer's 2 GB RSS limit is never the reason a run stops.

@@ -1,9 +1,9 @@
-//! The airway motion model end to end (section 2.1 of the paper and Eq. 4): each stage is a plain function in
-//! its own module ([`crate::segmentation`], [`crate::skeleton`], [`crate::mesh`], [`crate::shape_model`],
-//! [`crate::deformation`]); this module runs them in order with progress and puts their reports together.
+//! The §2.1 pipeline end to end: CT phases → mask, skeleton, mesh → shape model → deformation basis; one call.
 
 pub mod motion_model;
+pub mod pipeline;
 pub mod volume_analysis;
 
 pub use motion_model::{build, ModelOptions, MotionModel};
+pub use pipeline::{run, PhaseInput, PipelineError, PipelineOptions, PipelineOutput};
 pub use volume_analysis::{analyse, AirwayAnalysis, AirwayError, AirwayInput, AirwayOptions};

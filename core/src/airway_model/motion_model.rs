@@ -2,12 +2,15 @@
 //! deformation basis that turns any b into a mesh.
 
 use nalgebra::{Point3, Vector3};
-use serde_json::json;
 
 use super::volume_analysis::{AirwayAnalysis, AirwayError};
 use crate::deformation::rbf::{spread_subset, Kernel, RbfInterpolant};
 use crate::mesh::triangle_grid::{vertex_distances, TriangleGrid};
 use crate::mesh::TriangleMesh;
+use crate::model_files::model_report::{
+    CorrespondenceReport, Fold, ModeShare, ModelReport, RbfReport,
+};
+use crate::progress::Progress;
 use crate::shape_model::active_shape_model::{align_rigidly, mean_point_distance};
 use crate::shape_model::control_points::{self, PointLabel, RingOptions};
 use crate::shape_model::correspondence::{self, Correspondence, MatchOptions};
@@ -66,7 +69,8 @@ pub struct MotionModel {
     pub reference_mesh: TriangleMesh,
     pub basis: DeformationBasis,
     pub correspondence: Correspondence,
-    pub report: serde_json::Value,
+    /// The measures and choices, without the phases' own reports (the pipeline adds those).
+    pub report: ModelReport,
 }
 
 impl MotionModel {
@@ -135,7 +139,7 @@ fn matched_skeleton(
         }
     }
     AirwaySkeleton {
-        coordinates: skeleton.coordinates,
+        coordinates: skeleton.coordinates.clone(),
         nodes: skeleton.nodes.clone(),
         branches,
         bifurcations: Vec::new(),
@@ -255,7 +259,7 @@ fn shape_vectors(
 pub fn build(
     analyses: &[AirwayAnalysis],
     options: &ModelOptions,
-    progress: &mut dyn FnMut(&str, f64),
+    progress: &Progress<'_>,
 ) -> Result<MotionModel, AirwayError> {
     if analyses.len() < 2 {
         return Err(AirwayError::Model(format!(
@@ -264,7 +268,7 @@ pub fn build(
         )));
     }
     let reference = options.reference.min(analyses.len() - 1);
-    progress("correspondence", 0.0);
+    progress.enter("correspondence", 0.0)?;
     let skeletons: Vec<_> = analyses.iter().map(|a| &a.skeleton).collect();
     let correspondence = correspondence::match_trees(&skeletons, reference, &options.matching);
     if correspondence.matched.is_empty() {
@@ -283,11 +287,11 @@ pub fn build(
     } else {
         raw_shapes
     };
-    progress("shape model", 0.3);
+    progress.enter("shape model", 0.3)?;
     let model = ShapeModel::fit(&shapes).map_err(|e| AirwayError::Model(e.to_string()))?;
 
     // The deformation basis on the reference mesh.
-    progress("RBF deformation", 0.45);
+    progress.enter("RBF deformation", 0.45)?;
     let reference_points = to_points(&shapes[reference]);
     let centres = spread_subset(&reference_points, options.max_rbf_centres);
     let rbf = RbfInterpolant::new(
@@ -307,9 +311,11 @@ pub fn build(
             Vector3::new(mode[3 * i], mode[3 * i + 1], mode[3 * i + 2])
         }));
     }
+    progress.check()?;
     let weights = rbf
         .solve(&fields)
         .map_err(|e| AirwayError::Model(format!("RBF: {e}")))?;
+    progress.check()?;
     let reference_mesh = analyses[reference].mesh.clone();
     let mut evaluated = rbf.evaluate(&weights, &reference_mesh.vertices);
     let offset = evaluated.remove(0);
@@ -320,7 +326,10 @@ pub fn build(
     };
 
     // Measures on the control points and on the surfaces.
-    progress("model measures", 0.6);
+    progress.enter("model measures", 0.6)?;
+    // The measures call their distances many times, each an RBF solve or a surface distance; once a stop is
+    // asked the rest come back as NaN at once and the stop is returned after the call.
+    let stopping = || progress.check().is_err();
     // The measures the issue names are for the breathing mode alone.
     let modes_used = 1;
     let generalisation_points = quality::generalisation(&shapes, modes_used, |i, s| {
@@ -348,9 +357,12 @@ pub fn build(
     };
     let surface_distance = |m: &TriangleMesh, j: usize| vertex_distances(m, &grids[j], reach, 3).0;
     let generalisation_surface = quality::generalisation(&shapes, modes_used, |i, s| {
+        if stopping() {
+            return f64::NAN;
+        }
         deform_to(s).map_or(f64::NAN, |m| surface_distance(&m, i))
     });
-    progress("model measures", 0.8);
+    progress.enter("model measures", 0.8)?;
     let specificity_points = quality::specificity(
         &model,
         shapes.len(),
@@ -366,11 +378,15 @@ pub fn build(
         options.specificity_samples,
         options.seed,
         |s, j| {
+            if stopping() {
+                return f64::NAN;
+            }
             // A model instance is s̄ + P b, which the basis deforms to exactly.
             let b = model.project(s, usize::MAX);
             surface_distance(&deform_with(&reference_mesh, &basis, &b), j)
         },
     );
+    progress.enter("model measures", 0.95)?;
     // Folds: the reference mesh deformed to ±3 σ along each mode.
     let mut folds = Vec::new();
     for (k, v) in model.variances.iter().enumerate() {
@@ -378,36 +394,49 @@ pub fn build(
             let mut b = vec![0.0; k + 1];
             b[k] = sign * v.sqrt();
             let m = deform_with(&reference_mesh, &basis, &b);
-            folds.push(json!({"mode": k + 1, "b_sd": sign, "folded_triangles": m.folded_against(&reference_mesh)}));
+            folds.push(Fold {
+                mode: k + 1,
+                b_sd: sign,
+                folded_triangles: m.folded_against(&reference_mesh),
+            });
         }
     }
-    progress("done", 1.0);
+    progress.report("done", 1.0);
     let explained = model.explained();
     let compactness = quality::compactness(&model);
-    let report = json!({
-        "phases": analyses.len(),
-        "reference_phase": reference,
-        "points": model.points(),
-        "modes": model.variances.iter().zip(&explained).map(|(v, e)| json!({"variance": v, "explained": e})).collect::<Vec<_>>(),
-        "compactness": compactness,
-        "generalisation_mm": generalisation_points,
-        "generalisation_surface_mm": generalisation_surface,
-        "specificity_mm": specificity_points,
-        "specificity_surface_mm": specificity_surface,
-        "measures_modes": modes_used,
-        "training_b": model.training_b,
-        "correspondence": {
-            "branches_matched": correspondence.matched.len(),
-            "junctions_passed": correspondence.junctions_passed,
-            "branches_dropped": correspondence.dropped.len(),
-            "dropped": correspondence.dropped,
+    let finite = |x: f64| x.is_finite().then_some(x);
+    let report = ModelReport {
+        phases: analyses.len(),
+        reference_phase: reference,
+        points: model.points(),
+        modes: model
+            .variances
+            .iter()
+            .zip(&explained)
+            .map(|(&variance, &explained)| ModeShare {
+                variance,
+                explained,
+            })
+            .collect(),
+        compactness,
+        generalisation_mm: generalisation_points.and_then(finite),
+        generalisation_surface_mm: generalisation_surface.and_then(finite),
+        specificity_mm: finite(specificity_points),
+        specificity_surface_mm: finite(specificity_surface),
+        measures_modes: modes_used,
+        training_b: model.training_b.clone(),
+        correspondence: CorrespondenceReport {
+            branches_matched: correspondence.matched.len(),
+            junctions_passed: correspondence.junctions_passed,
+            branches_dropped: correspondence.dropped.len(),
+            dropped: correspondence.dropped.clone(),
         },
-        "rbf": {
-            "kernel": options.kernel,
-            "centres": centres.len(),
-            "folds": folds,
+        rbf: RbfReport {
+            kernel: options.kernel,
+            centres: centres.len(),
+            folds,
         },
-        "choices": [
+        choices: vec![
             format!("trees matched to phase {reference}'s from the trachea down, children paired by the least total angle (at most {}°)", options.matching.max_angle_deg),
             format!("rings of {} points every {} mm (at the same fractions of each matched branch in every phase), plus the tree's nodes; branches under {} mm median radius (a lumen a few voxels across, whose rings trace the mesh's staircase more than the airway: on the paper phantom they put 16 % of the variance in a second mode) carry only their nodes", options.rings.points_per_ring, options.rings.spacing_mm, options.min_ring_radius_mm),
             if options.procrustes { "rigid Procrustes alignment before PCA".to_string() } else { "no Procrustes alignment: the phases share the scanner's coordinates, and the rigid part of the motion is modelled".to_string() },
@@ -415,7 +444,8 @@ pub fn build(
             format!("generalisation and specificity with {modes_used} mode(s), on the control points and on the surfaces (reference mesh deformed by the RBF, distance from its vertices to each phase's own mesh)"),
             format!("{:?} RBF on {} control points chosen by farthest-point sampling", options.kernel, centres.len()),
         ],
-    });
+        phase_reports: Vec::new(),
+    };
     Ok(MotionModel {
         model,
         labels,

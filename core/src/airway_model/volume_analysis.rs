@@ -1,14 +1,16 @@
 //! Stages 1–4 on one volume: mask, skeleton, mesh and control points, each with its report.
 
-use serde::Serialize;
-use serde_json::json;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 use crate::mesh::{lumen_field, taubin, MeshTopology, TriangleMesh};
+use crate::model_files::airway_report::{AirwayReport, ControlPointsReport, PhaseSource};
+use crate::progress::{Progress, Stopped};
 use crate::segmentation::{
     self, MaskLabels, SegmentationError, SegmentationOptions, SegmentationReport,
 };
 use crate::shape_model::control_points::{self, ControlPoints, RingOptions};
-use crate::skeleton::{self, AirwaySkeleton, PruningOptions, SkeletonReport};
+use crate::skeleton::{self, AirwaySkeleton, PruningOptions, SkeletonError, SkeletonReport};
 use crate::volume::VoxelMask;
 use crate::CtVolume;
 
@@ -32,12 +34,26 @@ pub enum AirwayError {
     NoBifurcation,
     #[error("{0}")]
     Model(String),
+    #[error(transparent)]
+    Stopped(#[from] Stopped),
+}
+
+impl From<SkeletonError> for AirwayError {
+    fn from(e: SkeletonError) -> Self {
+        match e {
+            SkeletonError::Empty => Self::EmptySkeleton,
+            SkeletonError::Stopped(s) => Self::Stopped(s),
+        }
+    }
 }
 
 // Not `#[from]`: that would also make it the error's source, and a report of the chain would say it twice.
 impl From<SegmentationError> for AirwayError {
     fn from(e: SegmentationError) -> Self {
-        Self::Segmentation(e)
+        match e {
+            SegmentationError::Stopped(s) => Self::Stopped(s),
+            e => Self::Segmentation(e),
+        }
     }
 }
 
@@ -48,7 +64,7 @@ pub enum AirwayInput<'a> {
     Mask(&'a CtVolume, MaskLabels<'a>),
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MeshReport {
     #[serde(flatten)]
     pub topology: MeshTopology,
@@ -65,28 +81,43 @@ pub struct AirwayAnalysis {
     pub mesh: TriangleMesh,
     pub mesh_report: MeshReport,
     pub control_points: ControlPoints,
+    /// Seconds each stage took.
+    pub timings_s: BTreeMap<String, f64>,
 }
 
 pub fn analyse(
     input: AirwayInput<'_>,
     options: &AirwayOptions,
-    progress: &mut dyn FnMut(&str, f64),
+    progress: &Progress<'_>,
 ) -> Result<AirwayAnalysis, AirwayError> {
-    progress("segmentation", 0.0);
+    let mut timings_s = BTreeMap::new();
+    let mut clock = std::time::Instant::now();
+    let mut lap = |stage: &str| {
+        timings_s.insert(stage.to_owned(), clock.elapsed().as_secs_f64());
+        clock = std::time::Instant::now();
+    };
+    progress.enter("segmentation", 0.0)?;
+    let segmentation_progress = progress.part(0.0, 0.25).named("segmentation: ");
     let (mask, segmentation, ct) = match input {
         AirwayInput::Ct(ct) => {
-            let (m, r) = segmentation::segment_airway(ct, &options.segmentation)?;
+            let (m, r) =
+                segmentation::segment_airway(ct, &options.segmentation, &segmentation_progress)?;
             (m, r, Some(ct))
         }
         AirwayInput::Mask(labels, which) => {
-            let (m, r) = segmentation::clean_mask(labels, which)?;
+            let (m, r) = segmentation::clean_mask(labels, which, &segmentation_progress)?;
             (m, r, None)
         }
     };
-    progress("skeleton", 0.25);
-    let (skeleton, skeleton_report) =
-        skeleton::skeletonize(&mask, &options.pruning).ok_or(AirwayError::EmptySkeleton)?;
-    progress("mesh", 0.5);
+    lap("segmentation");
+    progress.enter("skeleton", 0.25)?;
+    let (skeleton, skeleton_report) = skeleton::skeletonize(
+        &mask,
+        &options.pruning,
+        &progress.part(0.25, 0.5).named("skeleton: "),
+    )?;
+    lap("skeleton");
+    progress.enter("mesh", 0.5)?;
     let (field, source) = match (ct, segmentation.air_level_hu) {
         (Some(ct), Some(air)) => (
             lumen_field::from_ct(ct, &mask, air),
@@ -97,7 +128,9 @@ pub fn analyse(
             "the mask blurred with a Gaussian of 0.7 voxel",
         ),
     };
+    progress.enter("mesh: marching cubes", 0.6)?;
     let mut mesh = field.surface(&mask.grid);
+    progress.enter("mesh: smoothing", 0.7)?;
     taubin::smooth(&mut mesh, &options.smoothing);
     let topology = mesh.topology();
     let mesh_report = MeshReport {
@@ -112,7 +145,8 @@ pub fn analyse(
         ],
         topology,
     };
-    progress("control points", 0.75);
+    lap("mesh");
+    progress.enter("control points", 0.75)?;
     let branches: Vec<(usize, Vec<f64>)> = skeleton
         .branches
         .iter()
@@ -126,7 +160,8 @@ pub fn analyse(
         .collect();
     let control_points =
         control_points::control_points(&skeleton, &mesh, &branches, &options.rings);
-    progress("done", 1.0);
+    lap("control points");
+    progress.report("done", 1.0);
     Ok(AirwayAnalysis {
         mask,
         segmentation,
@@ -135,20 +170,22 @@ pub fn analyse(
         mesh,
         mesh_report,
         control_points,
+        timings_s,
     })
 }
 
 impl AirwayAnalysis {
-    /// `report.json` of `carina airway`.
-    pub fn report(&self) -> serde_json::Value {
-        json!({
-            "segmentation": self.segmentation,
-            "skeleton": self.skeleton_report,
-            "mesh": self.mesh_report,
-            "control_points": {
-                "points": self.control_points.points.len(),
-                "rays_missed": self.control_points.missed,
-                "choices": [
+    /// `report.json` of the airway stages on this volume.
+    pub fn report(&self, source: PhaseSource) -> AirwayReport {
+        AirwayReport {
+            source,
+            segmentation: self.segmentation.clone(),
+            skeleton: self.skeleton_report.clone(),
+            mesh: self.mesh_report.clone(),
+            control_points: ControlPointsReport {
+                points: self.control_points.points.len(),
+                rays_missed: self.control_points.missed,
+                choices: [
                     "at samples about 4 mm apart along each branch (not in its first fifth, where the plane cuts \
                      the junction's bulge, nor near a terminal tip), a ring of 12 rays in the plane across the \
                      centre line, cast to the mesh",
@@ -157,8 +194,11 @@ impl AirwayAnalysis {
                     "each ring recentred twice on its own centroid (the voxel centre line sits up to half a voxel \
                      off); a ray meeting no surface within 3 radii + 3 mm puts its point at the branch radius and \
                      is counted in rays_missed",
-                ],
+                ]
+                .map(String::from)
+                .to_vec(),
             },
-        })
+            timings_s: self.timings_s.clone(),
+        }
     }
 }

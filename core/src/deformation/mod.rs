@@ -1,3 +1,3 @@
-//! Deforming meshes from sparse control points.
+//! Meshes moved by displacements given at sparse control points: radial basis function interpolation (Eq. 4).
 
 pub mod rbf;

@@ -7,11 +7,11 @@
 //! computed once and deforming to any b is then a sum of vectors per vertex.
 
 use nalgebra::{DMatrix, Point3, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use crate::all_cores;
+use crate::par_chunks;
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kernel", rename_all = "snake_case")]
 pub enum Kernel {
     ThinPlate,
@@ -120,7 +120,7 @@ impl RbfInterpolant {
         let fields = weights.w.ncols() / 3;
         let n = self.centres.len();
         let mut out = vec![vec![Vector3::zeros(); points.len()]; fields];
-        let chunks = all_cores::map_chunks(points, 1, 1, |first, chunk| {
+        let chunks = par_chunks::map_chunks(points, 1, 1, |first, chunk| {
             let mut part = vec![vec![Vector3::zeros(); chunk.len()]; fields];
             let mut phi = vec![0.0; n];
             for (v, p) in chunk.iter().enumerate() {

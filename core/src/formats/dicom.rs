@@ -19,8 +19,8 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::samples::Rescale;
 use super::{file_label, VolumeFile};
-use crate::all_cores;
 use crate::error::{FormatError, ReadLimits};
+use crate::par_chunks;
 use crate::volume::{CtVolume, Voxels};
 
 /// One 2-D image of a series, whether its own file or a frame of an enhanced multi-frame object.
@@ -231,7 +231,7 @@ fn slices_of(source: usize, obj: &InMemDicomObject, file: &str) -> Result<Vec<Sl
 
 /// `f` over `items` on all cores, results in the items' order.
 fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    all_cores::map_chunks(items, 1, 1, |_, chunk| {
+    par_chunks::map_chunks(items, 1, 1, |_, chunk| {
         chunk.iter().map(&f).collect::<Vec<R>>()
     })
     .into_iter()
@@ -268,7 +268,7 @@ fn unpack(
             .map_err(|e| FormatError::new(&name, format!("cannot be unzipped: {e}")))?;
         total += data.len() as u64;
         if total > limits.max_decompressed_bytes {
-            return Err(FormatError::new(
+            return Err(FormatError::over_limit(
                 label,
                 "unzips to more than the configured limit",
             ));
@@ -310,7 +310,9 @@ fn sort_out(
         }
     }
     if gathered.sources.is_empty() {
-        return Err(first_damage.unwrap_or_else(|| FormatError::new(label, "holds no DICOM files")));
+        return Err(
+            first_damage.unwrap_or_else(|| FormatError::empty(label, "holds no DICOM files"))
+        );
     }
     Ok(gathered)
 }
@@ -436,7 +438,7 @@ fn assemble(
         .iter()
         .max_by_key(|(_, s)| s.len())
         .map(|(k, s)| (k.clone(), s.clone()))
-        .ok_or_else(|| FormatError::new(&label, "holds no image with pixel data"))?;
+        .ok_or_else(|| FormatError::empty(&label, "holds no image with pixel data"))?;
     if series.len() > 1 {
         let others: Vec<String> = series
             .iter()
@@ -471,7 +473,7 @@ fn assemble(
         ));
     }
     if voxels > limits.max_voxels {
-        return Err(FormatError::new(
+        return Err(FormatError::over_limit(
             &label,
             format!(
                 "the series has {voxels} voxels, over the limit of {}",
@@ -589,7 +591,7 @@ fn decode_stack(
     match target {
         VoxelTarget::I16 => {
             let mut out = vec![0i16; plane * depth];
-            let fits = all_cores::fill_chunks(&mut out, plane, 1, |first, planes| {
+            let fits = par_chunks::fill_chunks(&mut out, plane, 1, |first, planes| {
                 for (out, slice) in planes.chunks_mut(plane.max(1)).zip(slices_of(first)) {
                     if !decode_slice(sources, slice, (rows, columns), Plane::I16(out))? {
                         return Ok(false);
@@ -603,7 +605,7 @@ fn decode_stack(
         }
         VoxelTarget::F32 => {
             let mut out = vec![0f32; plane * depth];
-            all_cores::fill_chunks(&mut out, plane, 1, |first, planes| {
+            par_chunks::fill_chunks(&mut out, plane, 1, |first, planes| {
                 for (out, slice) in planes.chunks_mut(plane.max(1)).zip(slices_of(first)) {
                     decode_slice(sources, slice, (rows, columns), Plane::F32(out))?;
                 }

@@ -97,7 +97,7 @@ pub fn parse_header(file: &str, bytes: &[u8]) -> Result<MetaHeader, FormatError>
         }
     }
     if header.fields.is_empty() {
-        return Err(FormatError::new(file, "is empty"));
+        return Err(FormatError::empty(file, "is empty"));
     }
     Err(FormatError::new(
         file,
@@ -267,7 +267,7 @@ fn read_inner(
     let big_endian = header.flag("BinaryDataByteOrderMSB") || header.flag("ElementByteOrderMSB");
     let voxels: u64 = super::declared_count(dims.iter().map(|&d| d as u64));
     if voxels > limits.max_voxels {
-        return Err(FormatError::new(
+        return Err(FormatError::over_limit(
             file,
             format!(
                 "declares {voxels} voxels, over the limit of {}",
@@ -282,7 +282,7 @@ fn read_inner(
     let (stored, stored_label): (&[u8], String) = if data_file.eq_ignore_ascii_case("LOCAL") {
         (&bytes[header.data_offset..], file.to_owned())
     } else if data_file.eq_ignore_ascii_case("LIST") || data_file.contains('%') {
-        return Err(FormatError::new(
+        return Err(FormatError::unsupported(
             file,
             format!("ElementDataFile {data_file} (one file per slice) is not supported"),
         ));

@@ -377,7 +377,7 @@ fn read_from(
     };
     let voxels: u64 = super::declared_count(spatial.iter().copied());
     if voxels > options.limits.max_voxels {
-        return Err(FormatError::new(
+        return Err(FormatError::over_limit(
             file,
             format!(
                 "declares {voxels} voxels per volume, over the limit of {}",

@@ -220,7 +220,7 @@ fn read_inner(
     }
     let voxels: u64 = super::declared_count(sizes.iter().copied());
     if voxels > limits.max_voxels {
-        return Err(FormatError::new(
+        return Err(FormatError::over_limit(
             file,
             format!(
                 "declares {voxels} voxels, over the limit of {}",
@@ -297,7 +297,7 @@ fn read_inner(
     let (stored, label): (&[u8], String) = match get("data file").or(get("datafile")) {
         None => (&bytes[at..], file.to_owned()),
         Some(name) if name.starts_with("LIST") || name.contains('%') => {
-            return Err(FormatError::new(
+            return Err(FormatError::unsupported(
                 file,
                 format!("data file {name} (one file per slice) is not supported"),
             ))
@@ -375,7 +375,7 @@ fn read_inner(
             )
         }
         other => {
-            return Err(FormatError::new(
+            return Err(FormatError::unsupported(
                 file,
                 format!("encoding {other} is not supported (raw, gzip and text are)"),
             ))

@@ -9,7 +9,7 @@
 use nalgebra::Vector3;
 
 use super::{marching_cubes::surface, TriangleMesh};
-use crate::segmentation::morphology::for_26_neighbours;
+use crate::volume::neighbourhood::for_26_neighbours;
 use crate::volume::{BitVolume, CtVolume, MaskRuns, VoxelGrid, VoxelMask, Voxels};
 
 /// The field on a box of the grid: box voxel `(i, j, k)` is grid voxel `offset + (i, j, k)`. Only the voxels on

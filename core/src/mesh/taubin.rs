@@ -5,7 +5,7 @@
 use nalgebra::Vector3;
 
 use super::TriangleMesh;
-use crate::all_cores;
+use crate::par_chunks;
 
 #[derive(Debug, Clone, Copy)]
 pub struct TaubinOptions {
@@ -48,7 +48,7 @@ pub fn smooth(mesh: &mut TriangleMesh, options: &TaubinOptions) {
                     };
                 }
             };
-            all_cores::fill_chunks(&mut next, 1, LEAST_PER_THREAD, step);
+            par_chunks::fill_chunks(&mut next, 1, LEAST_PER_THREAD, step);
             std::mem::swap(&mut pos, &mut next);
         }
     }

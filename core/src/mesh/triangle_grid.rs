@@ -6,7 +6,7 @@
 use nalgebra::{Point3, Vector3};
 
 use super::TriangleMesh;
-use crate::all_cores;
+use crate::par_chunks;
 
 pub struct TriangleGrid<'a> {
     mesh: &'a TriangleMesh,
@@ -237,7 +237,7 @@ pub fn vertex_distances(
     step: usize,
 ) -> (f64, f64) {
     let picked: Vec<&Point3<f64>> = from.vertices.iter().step_by(step.max(1)).collect();
-    let parts = all_cores::map_chunks(&picked, 1, 1024, |_, chunk| {
+    let parts = par_chunks::map_chunks(&picked, 1, 1024, |_, chunk| {
         chunk.iter().fold((0.0, 0.0f64), |(sum, worst), v| {
             let d = to.nearest(v, reach).map_or(reach, |(d, _)| d);
             (sum + d, worst.max(d))

@@ -89,7 +89,7 @@ impl Mucosa {
 }
 
 /// How a frame is spoilt, as real bronchoscopy frames are.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Damage {
     Bubbles,

@@ -8,7 +8,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::airway_geometry::AirwayGeometry;
-use crate::all_cores;
+use crate::par_chunks;
+use crate::progress::{Progress, Stopped};
 use crate::volume::{CtVolume, VoxelGrid, VoxelMask, Voxels};
 
 pub const AIR_HU: f64 = -1000.0;
@@ -37,11 +38,26 @@ fn background(x: &Point3<f64>) -> f64 {
 }
 
 pub fn rasterise(geometry: &AirwayGeometry, grid: &CtGrid, noise_hu: f64, seed: u64) -> CtVolume {
+    match rasterise_stopping(geometry, grid, noise_hu, seed, &Progress::none()) {
+        Ok(ct) => ct,
+        Err(Stopped) => unreachable!("a silent progress handle never stops"),
+    }
+}
+
+/// [`rasterise`], checking for a stop before each slice.
+pub fn rasterise_stopping(
+    geometry: &AirwayGeometry,
+    grid: &CtGrid,
+    noise_hu: f64,
+    seed: u64,
+    progress: &Progress<'_>,
+) -> Result<CtVolume, Stopped> {
     let [nx, ny, nz] = grid.dims;
     let plane = nx * ny;
     let mut voxels = vec![0i16; plane * nz];
-    all_cores::fill_chunks(&mut voxels, plane, 1, |first, chunk| {
+    let stopped = par_chunks::fill_chunks(&mut voxels, plane, 1, |first, chunk| {
         for (local_k, slab) in chunk.chunks_mut(plane).enumerate() {
+            progress.check()?;
             let k = first / plane + local_k;
             // One generator per slice: the same bytes whatever the number of threads.
             let mut rng =
@@ -61,15 +77,17 @@ pub fn rasterise(geometry: &AirwayGeometry, grid: &CtGrid, noise_hu: f64, seed: 
                 }
             }
         }
+        Ok(())
     });
-    CtVolume::new(
+    stopped.into_iter().collect::<Result<(), Stopped>>()?;
+    Ok(CtVolume::new(
         grid.dims,
         [grid.spacing; 3],
         grid.origin.coords.into(),
         Matrix3::identity(),
         Voxels::I16(voxels),
     )
-    .expect("the phantom grid is a valid geometry")
+    .expect("the phantom grid is a valid geometry"))
 }
 
 impl CtGrid {

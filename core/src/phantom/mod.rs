@@ -2,7 +2,7 @@
 //! never give: the airway tree, its breathing, six CT phases, bronchoscope video, EM logs, calibrations and,
 //! per video frame, the true camera pose and breathing state. Same seed, same bytes.
 //!
-//! [`generate`] writes it all into a folder with a `manifest.json` (schema in the README).
+//! [`generate`] writes it all into a folder with a `manifest.json` ([`crate::model_files::PhantomManifest`]).
 
 pub mod airway_geometry;
 pub mod airway_tree;
@@ -25,9 +25,14 @@ use breathing::{BreathingCycle, BreathingField};
 use bronchoscope_render::{Damage, Mucosa, RayTable};
 use camera_path::{jitter, CameraPath, CameraPose};
 
-use crate::all_cores;
 use crate::camera::{CameraCalibration, LensModel};
-use crate::tracking::{Dof, Sample, SampleStatus, Tool, TrackingLog};
+use crate::em::{Dof, Sample, SampleStatus, Tool, TrackingLog};
+use crate::model_files::phantom_manifest::{
+    CalibrationEntry, CtPhaseEntry, DamagedFrame, EmEntry, GroundTruthEntry, VideoEntry,
+};
+use crate::model_files::{PhantomManifest, VersionedJson};
+use crate::par_chunks;
+use crate::progress::{Progress, Stopped};
 use crate::FormatError;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -126,6 +131,8 @@ pub enum PhantomError {
     Io { path: String, problem: String },
     #[error("ffmpeg: {0}")]
     Ffmpeg(String),
+    #[error(transparent)]
+    Stopped(#[from] Stopped),
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> PhantomError + '_ {
@@ -141,9 +148,6 @@ pub const FPS: f64 = 25.0;
 /// PAL: the second field is exposed 20 ms after the first.
 pub const FIELD_INTERVAL: f64 = 0.02;
 pub const EM_HZ: f64 = 40.0;
-
-/// What a generator run reports as it goes: a stage and its fraction done.
-pub type Progress<'a> = &'a mut dyn FnMut(&str, f64);
 
 /// The phantom's fixed transforms.
 pub struct Rig {
@@ -263,14 +267,14 @@ pub fn generate(
     preset: Preset,
     out: &Path,
     options: &Options,
-    progress: Progress<'_>,
-) -> Result<serde_json::Value, PhantomError> {
+    progress: &Progress<'_>,
+) -> Result<PhantomManifest, PhantomError> {
     let spec = Spec::of(preset);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     std::fs::create_dir_all(out).map_err(io(out))?;
 
     // Tree and breathing.
-    progress("airway tree", 0.0);
+    progress.enter("airway tree", 0.0)?;
     let tree = AirwayTree::grow(&mut rng, &spec.tree);
     let field = breathing_field(&tree);
     let path = CameraPath::plan(&tree, &mut rng, spec.speed, spec.start_above_carina);
@@ -302,19 +306,25 @@ pub fn generate(
     let mut ct_entries = Vec::new();
     let mut phase_truth = Vec::new();
     for (n, &phase) in CT_PHASES.iter().enumerate() {
-        progress("CT phases", n as f64 / CT_PHASES.len() as f64);
+        progress.enter("CT phases", 0.02 + 0.48 * n as f64 / CT_PHASES.len() as f64)?;
         let b1 = phase_b1(&spec, phase);
         let geometry = AirwayGeometry::at(&tree, &field, b1);
-        let volume = ct_phase::rasterise(
+        let volume = ct_phase::rasterise_stopping(
             &geometry,
             &grid,
             spec.ct_noise_hu,
             seed.wrapping_mul(31).wrapping_add(n as u64),
-        );
+            progress,
+        )?;
         let name = format!("ct/phase-{n}.nii.gz");
         std::fs::create_dir_all(out.join("ct")).map_err(io(out))?;
         crate::formats::nifti::write(&out.join(&name), &volume)?;
-        let mut entry = json!({"path": name, "phase": phase, "b1": b1});
+        let mut entry = CtPhaseEntry {
+            path: name.clone(),
+            phase,
+            b1,
+            dicom: None,
+        };
         if options.dicom {
             let folder = format!("ct/phase-{n}-dicom");
             crate::formats::dicom::write_series(
@@ -322,7 +332,7 @@ pub fn generate(
                 &volume,
                 &format!("carina phantom phase {n}"),
             )?;
-            entry["dicom"] = json!(folder);
+            entry.dicom = Some(folder);
         }
         ct_entries.push(entry);
         // The true lumen surface at this phase, and the reference sensor as it read during the scan (what a user
@@ -367,7 +377,7 @@ pub fn generate(
     let mut truth_rows = String::from("frame,time_s,field,phase,b1,branch,ct_x,ct_y,ct_z,ct_qw,ct_qx,ct_qy,ct_qz,fg_x,fg_y,fg_z,fg_qw,fg_qx,fg_qy,fg_qz,roll_deg,damage\n");
     let mut rgb = vec![0u8; w * h * 3];
     for frame in 0..frames {
-        progress("video", frame as f64 / frames as f64);
+        progress.enter("video", 0.5 + 0.45 * frame as f64 / frames as f64)?;
         let damage = damaged.iter().find(|d| d.0 == frame).map(|d| d.1);
         let mut field_rows = Vec::new();
         for field_index in 0..2 {
@@ -380,7 +390,7 @@ pub fn generate(
             // The video processor's automatic exposure: a narrow airway has its walls close to the light.
             let radius = tree.branches[pose.branch].radius;
             let exposure = 90.0 * (radius / 7.0).powi(2).clamp(0.08, 2.0);
-            let parts = all_cores::map_chunks(&rows, 1, 1, |first, chunk| {
+            let parts = par_chunks::map_chunks(&rows, 1, 1, |first, chunk| {
                 let mut local = vec![0u8; w * h * 3];
                 bronchoscope_render::render_rows(
                     &geometry,
@@ -437,7 +447,7 @@ pub fn generate(
     )?;
 
     // EM logs: the 5-DoF tip and the 6-DoF reference on the balloon, on the tracker's own clock.
-    progress("EM logs", 0.0);
+    progress.enter("EM logs", 0.95)?;
     let (em, burst) = em_logs(&mut rng, &tree, &field, &path, &cycle, &rig, duration);
     let tip_only = TrackingLog {
         format: "ndi-track-csv",
@@ -451,15 +461,15 @@ pub fn generate(
     };
     write(
         &out.join("em/tip.csv"),
-        crate::tracking::write_ndi_track_csv(&tip_only),
+        crate::em::write_ndi_track_csv(&tip_only),
     )?;
     write(
         &out.join("em/reference.csv"),
-        crate::tracking::write_ndi_track_csv(&reference_only),
+        crate::em::write_ndi_track_csv(&reference_only),
     )?;
     write(
         &out.join("em/tracking.igs.mha"),
-        crate::tracking::write_plus_sequence(&em),
+        crate::em::write_plus_sequence(&em),
     )?;
 
     // Calibration and registration.
@@ -503,28 +513,48 @@ pub fn generate(
         .unwrap_or_default(),
     )?;
 
-    let manifest = json!({
-        "seed": seed,
-        "preset": preset.name(),
-        "ct_phases": ct_entries,
-        "video": {"path": "video/bronchoscopy.mp4", "fps": FPS, "frames": frames, "width": w, "height": h,
-                  "interlaced": "top field first, 20 ms apart", "png_frames": options.png_frames.then_some("video/frames")},
-        "em": {"format": "ndi-track-csv", "tip": "em/tip.csv", "reference": "em/reference.csv",
-               "plus_sequence": "em/tracking.igs.mha", "rate_hz": EM_HZ,
-               "tip_tool": em.tools[0].name, "reference_tool": em.tools[1].name},
-        "calibration": {"camera": "calibration/camera.yml", "registration": "calibration/registration.json"},
-        "ground_truth": {"frames": "ground_truth/frames.csv", "phases": "ground_truth/phases.json",
-                          "breathing": "ground_truth/breathing.json",
-                          "em_position_rms_mm": 1.0, "em_axis_rms_deg": 0.5,
-                          "em_distortion_burst_s": [burst.0, burst.1],
-                          "damaged_frames": damaged.iter().map(|(f, d)| json!({"frame": f, "damage": d})).collect::<Vec<_>>()},
-        "tree": "tree.json",
-    });
-    write(
-        &out.join("manifest.json"),
-        serde_json::to_vec_pretty(&manifest).unwrap_or_default(),
-    )?;
-    progress("done", 1.0);
+    let manifest = PhantomManifest {
+        seed,
+        preset: preset.name().into(),
+        ct_phases: ct_entries,
+        video: VideoEntry {
+            path: "video/bronchoscopy.mp4".into(),
+            fps: FPS,
+            frames,
+            width: w,
+            height: h,
+            interlaced: "top field first, 20 ms apart".into(),
+            png_frames: options.png_frames.then(|| "video/frames".into()),
+        },
+        em: EmEntry {
+            format: "ndi-track-csv".into(),
+            tip: "em/tip.csv".into(),
+            reference: "em/reference.csv".into(),
+            plus_sequence: "em/tracking.igs.mha".into(),
+            rate_hz: EM_HZ,
+            tip_tool: em.tools[0].name.clone(),
+            reference_tool: em.tools[1].name.clone(),
+        },
+        calibration: CalibrationEntry {
+            camera: "calibration/camera.yml".into(),
+            registration: "calibration/registration.json".into(),
+        },
+        ground_truth: GroundTruthEntry {
+            frames: "ground_truth/frames.csv".into(),
+            phases: "ground_truth/phases.json".into(),
+            breathing: "ground_truth/breathing.json".into(),
+            em_position_rms_mm: 1.0,
+            em_axis_rms_deg: 0.5,
+            em_distortion_burst_s: [burst.0, burst.1],
+            damaged_frames: damaged
+                .iter()
+                .map(|&(frame, damage)| DamagedFrame { frame, damage })
+                .collect(),
+        },
+        tree: "tree.json".into(),
+    };
+    write(&manifest_path(out), manifest.to_json())?;
+    progress.report("done", 1.0);
     Ok(manifest)
 }
 
@@ -622,7 +652,7 @@ fn em_logs(
     (log, burst)
 }
 
-/// The manifest's paths, resolved.
+/// Where a phantom folder's manifest lies.
 pub fn manifest_path(out: &Path) -> PathBuf {
     out.join("manifest.json")
 }

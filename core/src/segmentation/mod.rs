@@ -11,12 +11,13 @@ pub mod partial_volume;
 pub mod region_growing;
 pub mod trachea_seed;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 pub use mask_labels::MaskLabels;
 pub use region_growing::{Growth, GrowthOptions, GrowthState, GrowthStep};
 pub use trachea_seed::{SeedOptions, TracheaSeed};
 
+use crate::progress::{Progress, Stopped};
 use crate::volume::{CtVolume, MaskRuns, VoxelGrid, VoxelMask};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -41,6 +42,8 @@ pub enum SegmentationError {
          the lobar bronchi (at least {1:.0} mm)"
     )]
     TooShort(f64, f64),
+    #[error(transparent)]
+    Stopped(#[from] Stopped),
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -51,10 +54,19 @@ pub struct SegmentationOptions {
     pub seed_at: Option<[f64; 3]>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+/// How the mask was made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SegmentationMethod {
+    /// Grown from the CT.
+    RegionGrowing,
+    /// Taken from a mask a segmentation tool made.
+    ReadyMadeMask,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SegmentationReport {
-    /// `region_growing` from CT, or `ready_made_mask`.
-    pub method: &'static str,
+    pub method: SegmentationMethod,
     pub trachea: Option<TracheaSeed>,
     pub seed_voxel: Option<[usize; 3]>,
     pub air_level_hu: Option<f32>,
@@ -86,9 +98,12 @@ pub struct GrowthStart {
 pub fn segment_airway(
     ct: &CtVolume,
     options: &SegmentationOptions,
+    progress: &Progress<'_>,
 ) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
+    progress.enter("finding the trachea", 0.0)?;
     let start = find_start(ct, options)?;
-    segment_from(ct, &start, options)
+    progress.enter("region growing", 0.2)?;
+    segment_from(ct, &start, options, progress)
 }
 
 /// Finds the trachea (or takes the seed given) and the airway's air level.
@@ -158,6 +173,7 @@ pub fn segment_from(
     ct: &CtVolume,
     start: &GrowthStart,
     options: &SegmentationOptions,
+    progress: &Progress<'_>,
 ) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
     let grid = VoxelGrid::of(ct);
     let (seed, air_level, trachea_mm) = (start.seed, start.air_level_hu, start.trachea_mm);
@@ -170,8 +186,13 @@ pub fn segment_from(
     let trachea = start.trachea.clone();
     let mut choices = vec![start.choice.clone()];
     let (mut mask, growth, state) =
-        region_growing::grow(ct, seed, air_level, trachea_mm, &options.growth)
-            .map_err(SegmentationError::Growth)?;
+        region_growing::grow(ct, seed, air_level, trachea_mm, &options.growth, progress).map_err(
+            |e| match e {
+                region_growing::GrowthError::Failed(why) => SegmentationError::Growth(why),
+                region_growing::GrowthError::Stopped(s) => SegmentationError::Stopped(s),
+            },
+        )?;
+    progress.enter("partial-volume edge", 0.8)?;
     if growth.outside_air_voxels > 0 {
         choices.push(format!(
             "the air joined to the seed ran beyond {} ml (an open tracheostomy or mouth joins the airway to the air \
@@ -203,13 +224,12 @@ pub fn segment_from(
         growth.leaks_undone,
         growth.steps.iter().map(|s| s.undone_ml).sum::<f64>()
     ));
-    // The region's runs on the other core while this one takes the edge; the edge's few voxels are merged in
-    // after.
-    let (edge, region_runs) = std::thread::scope(|scope| {
-        let runs = scope.spawn(|| MaskRuns::of_voxels(grid.dims, state.region()));
-        let edge = partial_volume::add_half_height_edge(&mut mask, ct, air_level, state.rim());
-        (edge, runs.join().expect("finding runs does not panic"))
-    });
+    // The region's runs on another thread of the pool while this one takes the edge; the edge's few voxels
+    // are merged in after.
+    let (region_runs, edge) = rayon::join(
+        || MaskRuns::of_voxels(grid.dims, state.region()),
+        || partial_volume::add_half_height_edge(&mut mask, ct, air_level, state.rim()),
+    );
     choices.push(format!(
         "{} boundary voxels added at half height between the air level and the brightest tissue next to them \
          (the partial-volume edge)",
@@ -227,7 +247,7 @@ pub fn segment_from(
     Ok((
         mask,
         SegmentationReport {
-            method: "region_growing",
+            method: SegmentationMethod::RegionGrowing,
             trachea,
             seed_voxel: Some(grid.coords(seed)),
             air_level_hu: Some(air_level),
@@ -248,9 +268,13 @@ pub fn segment_from(
 pub fn clean_mask(
     labels: &CtVolume,
     which: MaskLabels<'_>,
+    progress: &Progress<'_>,
 ) -> Result<(VoxelMask, SegmentationReport), SegmentationError> {
+    progress.enter("reading the mask's labels", 0.0)?;
     let (mut mask, taken) = mask_labels::airway_of(labels, which)?;
+    progress.enter("largest piece", 0.4)?;
     let dropped = morphology::keep_largest_component(&mut mask);
+    progress.enter("filling cavities", 0.7)?;
     let filled = morphology::fill_cavities(&mut mask);
     let choices = vec![
         taken,
@@ -261,7 +285,7 @@ pub fn clean_mask(
     Ok((
         mask,
         SegmentationReport {
-            method: "ready_made_mask",
+            method: SegmentationMethod::ReadyMadeMask,
             trachea: None,
             seed_voxel: None,
             air_level_hu: None,

@@ -4,7 +4,7 @@
 //! blurred step, which is where the true surface lies. Next to lung rather than wall the halfway level is close
 //! to air, so this one-voxel step cannot leak.
 
-use super::morphology::for_26_neighbours;
+use crate::volume::neighbourhood::for_26_neighbours;
 use crate::volume::{CtVolume, VoxelMask, Voxels};
 
 /// Adds to `mask` those of `candidates` (outside voxels with a face on it, each once, with their HU) that lie

@@ -13,8 +13,9 @@
 //! leak is known before it has walked far into the lung. 6-connectivity keeps the air from slipping between
 //! voxels of a wall.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
+use crate::progress::{Progress, Stopped};
 use crate::volume::{CtVolume, VoxelGrid, VoxelMask, Voxels};
 
 #[derive(Debug, Clone, Copy)]
@@ -56,7 +57,7 @@ impl Default for GrowthOptions {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct GrowthStep {
     pub threshold_hu: f32,
     pub volume_ml: f64,
@@ -66,7 +67,7 @@ pub struct GrowthStep {
     pub undone_ml: f64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Growth {
     pub steps: Vec<GrowthStep>,
     pub leaks_undone: usize,
@@ -200,12 +201,13 @@ pub fn grow(
     air_level: f32,
     trachea_diameter_mm: f64,
     options: &GrowthOptions,
-) -> Result<(VoxelMask, Growth, GrowthState), String> {
+    progress: &Progress<'_>,
+) -> Result<(VoxelMask, Growth, GrowthState), GrowthError> {
     let grid = VoxelGrid::of(volume);
-    std::thread::scope(|scope| {
-        // The output mask, a byte a voxel, is cleared on another core while this one grows.
-        let blank = scope.spawn(|| VoxelMask::empty(grid.clone()));
-        let grown = match volume.voxels() {
+    // The output mask, a byte a voxel, is cleared on another thread of the pool while this one grows.
+    let (blank, grown) = rayon::join(
+        || VoxelMask::empty(grid.clone()),
+        || match volume.voxels() {
             Voxels::I16(v) => grow_on(
                 &grid,
                 |n| f32::from(v[n]),
@@ -213,6 +215,7 @@ pub fn grow(
                 air_level,
                 trachea_diameter_mm,
                 options,
+                progress,
             ),
             Voxels::F32(v) => grow_on(
                 &grid,
@@ -221,15 +224,25 @@ pub fn grow(
                 air_level,
                 trachea_diameter_mm,
                 options,
+                progress,
             ),
-        };
-        let mut mask = blank.join().expect("clearing a mask does not panic");
-        let (growth, state) = grown?;
-        for n in state.region() {
-            mask.inside[n] = true;
-        }
-        Ok((mask, growth, state))
-    })
+        },
+    );
+    let mut mask = blank;
+    let (growth, state) = grown?;
+    for n in state.region() {
+        mask.inside[n] = true;
+    }
+    Ok((mask, growth, state))
+}
+
+/// Why growing stopped short of a mask.
+#[derive(Debug, thiserror::Error)]
+pub enum GrowthError {
+    #[error("{0}")]
+    Failed(String),
+    #[error(transparent)]
+    Stopped(#[from] Stopped),
 }
 
 fn grow_on(
@@ -239,7 +252,8 @@ fn grow_on(
     air_level: f32,
     trachea_diameter_mm: f64,
     options: &GrowthOptions,
-) -> Result<(Growth, GrowthState), String> {
+    progress: &Progress<'_>,
+) -> Result<(Growth, GrowthState), GrowthError> {
     let ml = grid.voxel_volume_mm3() / 1000.0;
     let mut st = GrowthState::new(grid.dims);
     let steps = st.steps();
@@ -263,10 +277,10 @@ fn grow_on(
     let mut outside_air = None;
     loop {
         if value(seed) >= threshold {
-            return Err(format!(
+            return Err(GrowthError::Failed(format!(
                 "the seed voxel ({} HU) is not air below {threshold} HU",
                 value(seed)
-            ));
+            )));
         }
         // A scanline flood: whole runs along x, so that the state and the CT are read in order; each run
         // looks at the four rows beside it for the next runs.
@@ -343,12 +357,12 @@ fn grow_on(
         }
         threshold -= options.step_hu;
         if threshold < air_level || value(seed) >= threshold {
-            return Err(format!(
+            return Err(GrowthError::Failed(format!(
                 "the air connected to the seed exceeds {} ml at every threshold down to the air level \
                  ({air_level} HU): the seed is not in an airway, or the airway's air is joined to the air \
                  outside the body (an open tracheostomy or mouth in the scan); give a ready-made airway mask",
                 options.max_airway_ml
-            ));
+            )));
         }
     }
     // The thresholds still to come, and the frontier by the first of them that admits each voxel: a voxel
@@ -412,6 +426,7 @@ fn grow_on(
     let face_mm2 = (sx * sy).min(sy * sz).min(sz * sx);
     let front_limit = (front_mm2 / face_mm2).max(1.0) as usize;
     for now in 0..thresholds.len() {
+        progress.check()?;
         threshold = thresholds[now];
         let limit =
             ((options.leak_share * region.len() as f64).max(options.leak_min_ml / ml)) as usize;
@@ -723,7 +738,8 @@ mod tests {
         let ct = chest();
         let seed = 60 + D[0] * (60 + D[1] * 120);
         let options = GrowthOptions::default();
-        let (mask, growth, state) = grow(&ct, seed, -1000.0, 16.0, &options).unwrap();
+        let (mask, growth, state) =
+            grow(&ct, seed, -1000.0, 16.0, &options, &Progress::none()).unwrap();
         let mut wrong = Vec::new();
         for k in 0..D[2] {
             for j in 0..D[1] {
@@ -807,7 +823,15 @@ mod tests {
         )
         .unwrap();
         let seed = 40 + d[0] * (40 + d[1] * 50);
-        let (mask, growth, _) = grow(&ct, seed, -1000.0, 16.0, &GrowthOptions::default()).unwrap();
+        let (mask, growth, _) = grow(
+            &ct,
+            seed,
+            -1000.0,
+            16.0,
+            &GrowthOptions::default(),
+            &Progress::none(),
+        )
+        .unwrap();
         assert_eq!(growth.leaks_undone, 0, "{:#?}", growth.steps);
         let bronchus_tip = 40 + d[0] * (40 + d[1] * 19);
         assert!(mask.inside[bronchus_tip], "{:#?}", growth.steps);
@@ -821,7 +845,7 @@ mod tests {
             max_airway_ml: 50.0,
             ..Default::default()
         };
-        let err = grow(&ct, seed, -850.0, 16.0, &options).unwrap_err();
-        assert!(err.contains("not in an airway"), "{err}");
+        let err = grow(&ct, seed, -850.0, 16.0, &options, &Progress::none()).unwrap_err();
+        assert!(err.to_string().contains("not in an airway"), "{err}");
     }
 }

@@ -4,9 +4,9 @@
 //! hold a little air, but not over several centimetres at tracheal width.
 
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use crate::all_cores;
+use crate::par_chunks;
 use crate::volume::mask_runs::any_inside;
 use crate::volume::{CtVolume, VoxelGrid, Voxels};
 
@@ -43,7 +43,7 @@ impl Default for SeedOptions {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TracheaSeed {
     pub voxel: [usize; 3],
     pub position_mm: [f64; 3],
@@ -345,7 +345,7 @@ fn find_in<T: Copy + Into<f32> + Sync>(
     let mut open: Vec<Track> = Vec::new();
     let mut closed: Vec<Track> = Vec::new();
     // The slices' sections on every core, then the tracks through them in order.
-    let found_per_slice = all_cores::map_chunks(&slices, 1, 1, |_, chunk| {
+    let found_per_slice = par_chunks::map_chunks(&slices, 1, 1, |_, chunk| {
         chunk
             .iter()
             .map(|&s| sections(voxels, &grid, &sampling, s, options))

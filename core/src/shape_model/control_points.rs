@@ -5,7 +5,7 @@
 //! point k of a ring faces the same way in every phase.
 
 use nalgebra::{Point3, Rotation3, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::mesh::triangle_grid::TriangleGrid;
 use crate::mesh::TriangleMesh;
@@ -29,7 +29,7 @@ impl Default for RingOptions {
 }
 
 /// What a control point is: on the centre line, or point `k` of a ring.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PointLabel {
     /// The branch in the skeleton it was taken from.
     pub branch: usize,

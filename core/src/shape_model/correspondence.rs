@@ -5,7 +5,7 @@
 //! the same fractions of their length in every phase, which is what makes one shape vector per phase.
 
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::skeleton::centre_line::CentreLine;
 use crate::skeleton::AirwaySkeleton;
@@ -24,7 +24,7 @@ impl Default for MatchOptions {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DroppedBranch {
     /// The branch in the reference phase's skeleton.
     pub branch: usize,

@@ -1,5 +1,4 @@
-//! Stages 4–8 of the airway model: control points on the surface, correspondence across phases, the Active
-//! Shape Model of breathing and its quality measures, and the respiratory phase from a reference sensor.
+//! Points that move with breathing: control points, their correspondence across phases, the Active Shape Model.
 
 pub mod active_shape_model;
 pub mod control_points;

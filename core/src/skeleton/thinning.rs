@@ -13,6 +13,7 @@
 use std::sync::OnceLock;
 
 use super::distance_transform::DepthMap;
+use crate::progress::{Progress, Stopped};
 use crate::volume::{BitVolume, MaskRuns, VoxelMask};
 
 /// Position of a neighbour offset in the 3×3×3 cube; 13 is the centre.
@@ -148,10 +149,14 @@ const DIRECTIONS: [(i32, i32, i32); 6] = [
 /// Works on a bit copy of the mask's box with one voxel of background around it, and keeps a list of the
 /// border voxels (those with a background face neighbour): only they can be removed, so each sub-iteration
 /// looks at them rather than at the whole object, and a voxel joins the list when a face neighbour goes.
-pub fn thin(mask: &VoxelMask, depth: &DepthMap) -> Vec<usize> {
+pub fn thin(
+    mask: &VoxelMask,
+    depth: &DepthMap,
+    progress: &Progress<'_>,
+) -> Result<Vec<usize>, Stopped> {
     let runs = MaskRuns::of(mask);
     let Some((lo, hi)) = runs.bounding_box() else {
-        return Vec::new();
+        return Ok(Vec::new());
     };
     let mut img = BitVolume::of_box(&runs, lo, [0, 1, 2].map(|a| hi[a] - lo[a] + 1));
     let pd = img.dims;
@@ -195,6 +200,7 @@ pub fn thin(mask: &VoxelMask, depth: &DepthMap) -> Vec<usize> {
     let mut candidates: Vec<(f32, usize, usize)> = Vec::new();
     let mut exposed: Vec<(usize, usize)> = Vec::new();
     loop {
+        progress.check()?;
         let mut removed = 0;
         for &direction in &DIRECTIONS {
             let (dr, dx) = side_of(direction);
@@ -246,7 +252,7 @@ pub fn thin(mask: &VoxelMask, depth: &DepthMap) -> Vec<usize> {
         }
     }
     out.sort_unstable();
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -358,7 +364,7 @@ mod tests {
             let [i, j, k] = g.coords(n);
             bar.inside[n] = (2..28).contains(&i) && (2..7).contains(&j) && (2..7).contains(&k);
         }
-        let skel = thin(&bar, &squared_distance_to_outside(&bar));
+        let skel = thin(&bar, &squared_distance_to_outside(&bar), &Progress::none()).unwrap();
         assert!(skel.len() >= 18, "{}", skel.len());
         for &n in &skel {
             let [_, j, k] = g.coords(n);
@@ -377,11 +383,16 @@ mod tests {
             let hole = (5..11).contains(&i) && (5..11).contains(&j);
             ring.inside[n] = outer && !hole;
         }
-        let skel = thin(&ring, &squared_distance_to_outside(&ring));
+        let skel = thin(
+            &ring,
+            &squared_distance_to_outside(&ring),
+            &Progress::none(),
+        )
+        .unwrap();
         let set: std::collections::HashSet<usize> = skel.iter().copied().collect();
         for &n in &skel {
             let mut count = 0;
-            crate::segmentation::morphology::for_26_neighbours(g.dims, n, |m| {
+            crate::volume::neighbourhood::for_26_neighbours(g.dims, n, |m| {
                 count += usize::from(set.contains(&m))
             });
             assert!(

@@ -6,9 +6,9 @@
 use std::collections::{HashMap, HashSet, VecDeque};
 
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use crate::segmentation::morphology::for_26_neighbours;
+use crate::volume::neighbourhood::for_26_neighbours;
 use crate::volume::VoxelMask;
 
 #[derive(Debug, Clone, Copy)]
@@ -34,17 +34,28 @@ impl Default for PruningOptions {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+/// What a node of the tree is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NodeKind {
+    /// The trachea's upper end.
+    Root,
+    /// Two or more children.
+    Bifurcation,
+    /// A branch's distal tip.
+    End,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SkeletonNode {
     pub id: usize,
     pub position: [f64; 3],
     /// Inscribed radius at the node, mm.
     pub radius_mm: f64,
-    /// `root`, `bifurcation` (two or more children) or `end`.
-    pub kind: &'static str,
+    pub kind: NodeKind,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SkeletonBranch {
     pub id: usize,
     pub parent: Option<usize>,
@@ -60,7 +71,7 @@ pub struct SkeletonBranch {
     pub length_mm: f64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Bifurcation {
     /// The node's id.
     pub id: usize,
@@ -72,9 +83,9 @@ pub struct Bifurcation {
     pub child_branches: Vec<usize>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AirwaySkeleton {
-    pub coordinates: &'static str,
+    pub coordinates: String,
     pub nodes: Vec<SkeletonNode>,
     pub branches: Vec<SkeletonBranch>,
     pub bifurcations: Vec<Bifurcation>,
@@ -83,7 +94,7 @@ pub struct AirwaySkeleton {
     pub carina: Option<usize>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SkeletonReport {
     pub skeleton_voxels: usize,
     pub branches: usize,
@@ -573,7 +584,7 @@ pub fn build(
                 id: out_nodes.len(),
                 position: g.nodes[n].position.into(),
                 radius_mm: g.nodes[n].radius,
-                kind: "end",
+                kind: NodeKind::End,
             });
             out_nodes.len() - 1
         })
@@ -627,11 +638,11 @@ pub fn build(
          the junction's own radius, where thinning leaves the curves straight)"
     ));
     smooth_centre_lines(&mut out_branches);
-    out_nodes[root_id].kind = "root";
+    out_nodes[root_id].kind = NodeKind::Root;
     let mut bifurcations = Vec::new();
     for b in &out_branches {
         if b.children.len() >= 2 {
-            out_nodes[b.end_node].kind = "bifurcation";
+            out_nodes[b.end_node].kind = NodeKind::Bifurcation;
             bifurcations.push(Bifurcation {
                 id: b.end_node,
                 position: out_nodes[b.end_node].position,
@@ -660,7 +671,7 @@ pub fn build(
     };
     Some((
         AirwaySkeleton {
-            coordinates: "CT LPS mm",
+            coordinates: "CT LPS mm".into(),
             nodes: out_nodes,
             branches: out_branches,
             bifurcations,

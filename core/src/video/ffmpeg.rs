@@ -30,7 +30,8 @@ fn run(file: &str, program: &str, args: &[&str]) -> Result<Vec<u8>, FormatError>
         .stdin(Stdio::null())
         .output()
         .map_err(|e| {
-            FormatError::new(
+            FormatError::of_kind(
+                crate::error::FormatErrorKind::ToolMissing,
                 file,
                 format!("cannot run {program} (install Debian's ffmpeg): {e}"),
             )

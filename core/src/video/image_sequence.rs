@@ -91,7 +91,7 @@ impl ImageSequence {
             Frames::Zip { names, .. } => names.len(),
         };
         if count == 0 {
-            return Err(FormatError::new(label, "holds no PNG or JPEG frames"));
+            return Err(FormatError::empty(label, "holds no PNG or JPEG frames"));
         }
         Ok(Self { label, frames, fps })
     }

@@ -6,7 +6,7 @@
 //! after that costs in proportion to the airway.
 
 use super::VoxelMask;
-use crate::all_cores;
+use crate::par_chunks;
 
 /// Inside voxels `start..end` (x indices) of row `row` (= j + ny·k).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -71,7 +71,7 @@ impl MaskRuns {
         // The scan is bound by memory: a second core took 7–18 % off the stages that scan on 512 × 512 × 400,
         // and nothing off a volume of a few million voxels.
         let least_rows = (1 << 22) / nx;
-        let runs = all_cores::map_chunks(&mask.inside, nx, least_rows, |first, voxels| {
+        let runs = par_chunks::map_chunks(&mask.inside, nx, least_rows, |first, voxels| {
             runs_of_rows(voxels, nx, first / nx)
         })
         .concat();
@@ -316,7 +316,7 @@ mod tests {
         let (mut inner, mut outer) = (Vec::new(), Vec::new());
         for n in (0..mask.inside.len()).filter(|&n| mask.inside[n]) {
             let mut edge = false;
-            crate::segmentation::morphology::for_face_neighbours(grid.dims, n, |m| {
+            crate::volume::neighbourhood::for_face_neighbours(grid.dims, n, |m| {
                 if !mask.inside[m] {
                     edge = true;
                     outer.push(m);

@@ -3,6 +3,7 @@
 pub mod bit_volume;
 mod ct_volume;
 pub mod mask_runs;
+pub mod neighbourhood;
 pub mod slice;
 mod voxel_mask;
 

@@ -126,7 +126,7 @@ pub async fn upload(
     state.meta.get_session(session_id).await?;
     let mut metadata = json!({});
     let mut stream = body.into_data_stream();
-    let blob = if crate::inspect::is_validated(kind) {
+    let blob = if crate::services::file_summary::is_validated(kind) {
         let staged = match state.blobs.stage(&mut stream, limit).await {
             Ok(staged) => staged,
             Err(e) => return Err(refuse(stream, e).await),
@@ -135,7 +135,7 @@ pub async fn upload(
         let checked = if kind == AssetKind::Video {
             match state.blobs.staged_local_path(&staged) {
                 Some(path) => tokio::task::spawn_blocking(move || {
-                    crate::inspect::validate_video(&name, &path).map(Some)
+                    crate::services::file_summary::validate_video(&name, &path).map(Some)
                 })
                 .await
                 .map_err(ApiError::internal),
@@ -146,7 +146,7 @@ pub async fn upload(
         } else {
             match state.blobs.staged_bytes(&staged).await {
                 Ok(bytes) => tokio::task::spawn_blocking(move || {
-                    crate::inspect::validate_upload(kind, &name, &bytes)
+                    crate::services::file_summary::validate_upload(kind, &name, &bytes)
                 })
                 .await
                 .map_err(ApiError::internal),

@@ -1,6 +1,7 @@
 //! The HTTP API under `/api/v1`, the operations endpoints and the pages.
 
 mod assets;
+mod em_samples;
 mod extract;
 mod frames;
 mod jobs;
@@ -13,7 +14,6 @@ mod sessions;
 mod slices;
 mod state;
 mod subjects;
-mod tracking;
 
 use axum::extract::DefaultBodyLimit;
 use axum::routing::{get, post};
@@ -71,7 +71,7 @@ pub fn router(state: AppState) -> Router {
         )
         .route("/assets/{id}/content", get(assets::content))
         .route("/assets/{id}/slice.png", get(slices::slice_png))
-        .route("/assets/{id}/samples", get(tracking::samples))
+        .route("/assets/{id}/samples", get(em_samples::samples))
         .route("/assets/{id}/frames/{n}", get(frames::frame))
         .route("/job-kinds", get(jobs::kinds))
         .route("/jobs", get(jobs::list).post(jobs::submit))

@@ -2,7 +2,7 @@ use axum::Json;
 use utoipa::OpenApi;
 
 use super::{
-    assets, extract, frames, jobs, problem, projects, sessions, slices, subjects, tracking,
+    assets, em_samples, extract, frames, jobs, problem, projects, sessions, slices, subjects,
 };
 use crate::store;
 
@@ -17,7 +17,7 @@ use crate::store;
         projects::create, projects::list, projects::get, projects::update, projects::delete,
         subjects::create, subjects::list, subjects::get, subjects::update, subjects::delete,
         sessions::create, sessions::list, sessions::get, sessions::update, sessions::delete,
-        assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content, slices::slice_png, tracking::samples, frames::frame,
+        assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content, slices::slice_png, em_samples::samples, frames::frame,
         jobs::kinds, jobs::submit, jobs::list, jobs::get, jobs::cancel, jobs::log, jobs::job_events,
         jobs::all_job_events,
     ),
@@ -25,7 +25,7 @@ use crate::store;
         problem::Problem, store::Project, store::Subject, store::Session, store::Asset, store::Job,
         store::JobLogEntry, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
         subjects::UpdateSubject, sessions::CreateSession, sessions::UpdateSession, assets::UpdateAsset,
-        jobs::SubmitJob, jobs::JobKindInfo, tracking::SamplesView, tracking::ToolView, tracking::SampleView, extract::Listing<store::Project>,
+        jobs::SubmitJob, jobs::JobKindInfo, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<store::Project>,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),

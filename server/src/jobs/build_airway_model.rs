@@ -1,4 +1,4 @@
-//! `build-airway-model`: the airway motion model over a session's CT phases (issue 5's pipeline): for each CT,
+//! `build-airway-model`: the airway motion model over a session's CT phases ([`airway_model::run`]): for each CT,
 //! segmentation, skeleton, mesh and control points; over all of them, correspondence, the shape model, its
 //! measures and the deformation basis. Every file is stored as an asset of the session; with one CT only the
 //! per-volume stages run.
@@ -6,7 +6,11 @@
 use std::io::Read;
 
 use bytes::Bytes;
-use carina_core::airway_model::{self, AirwayInput, AirwayOptions, ModelOptions};
+use carina_core::airway_model::{self, ModelOptions, PhaseInput, PipelineError, PipelineOptions};
+use carina_core::error::{FormatError, FormatErrorKind};
+use carina_core::model_files::airway_report::PhaseSource;
+use carina_core::model_files::OutputRole;
+use carina_core::progress::Progress;
 use serde_json::{json, Value};
 
 use super::{JobContext, JobError, JobHandler};
@@ -75,119 +79,124 @@ impl JobHandler for BuildAirwayModel {
     }
 
     fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
-        let reference = reference(&ctx.job.parameters, ctx.inputs.len())
-            .map_err(|e| JobError::Failed(e.to_string()))?;
+        let reference =
+            reference(&ctx.job.parameters, ctx.inputs.len()).map_err(JobError::failed)?;
         let inputs = ctx.inputs.clone();
-        let n = inputs.len() as f64;
-        // Per-volume stages take most of the time when there are several phases.
-        let share = if inputs.len() > 1 { 0.7 } else { 1.0 };
-        let mut analyses = Vec::new();
-        let mut reports = Vec::new();
-        for (k, asset) in inputs.iter().enumerate() {
-            ctx.checkpoint()?;
-            ctx.set_stage(format!("phase {k}: reading {}", asset.file_name));
-            let sha = Sha256::parse(&asset.sha256).map_err(|e| JobError::Failed(e.to_string()))?;
-            let mut bytes = Vec::new();
-            ctx.open_blob(&sha)?.read_to_end(&mut bytes).map_err(|e| {
-                JobError::Failed(format!("{}: cannot be read: {e}", asset.file_name))
-            })?;
-            let volume = carina_core::formats::read_volume_bytes(
-                &asset.file_name,
-                &bytes,
-                &Default::default(),
-            )
-            .map_err(|e| JobError::Failed(e.to_string()))?
-            .volume;
-            drop(bytes);
-            let started = std::time::Instant::now();
-            let analysis = {
-                let ctx = &*ctx;
-                airway_model::analyse(
-                    AirwayInput::Ct(&volume),
-                    &AirwayOptions::default(),
-                    &mut |stage, f| {
-                        ctx.set_stage(format!("phase {k}: {stage}"));
-                        ctx.set_progress(share * (k as f64 + f) / n);
+        let options = PipelineOptions {
+            model: ModelOptions {
+                reference,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let output = {
+            let ctx = &*ctx;
+            let phases = inputs
+                .iter()
+                .map(|asset| PhaseInput {
+                    source: PhaseSource {
+                        name: asset.file_name.clone(),
+                        asset: Some(asset.id.clone()),
                     },
-                )
-            }
-            .map_err(|e| JobError::Failed(format!("{} (phase {k}): {e}", asset.file_name)))?;
-            let mut report = analysis.report();
-            report["source"] = json!({"asset": asset.id, "file_name": asset.file_name});
+                    read: Box::new(move || read_volume(ctx, asset)),
+                })
+                .collect();
+            airway_model::run(phases, &options, &Progress::new(ctx))
+        };
+        let output = match output {
+            Ok(output) => output,
+            Err(PipelineError::Stopped(_)) => return Err(ctx.stopped()),
+            Err(e) => return Err(JobError::failed(e)),
+        };
+        for (k, phase) in output.phases.iter().enumerate() {
+            let r = &phase.report;
             ctx.log(
                 "info",
                 format!(
                     "phase {k} ({}): {:.1} ml, {} branches, {} bifurcations, mesh {} triangles, in {:.1} s",
-                    asset.file_name,
-                    analysis.segmentation.volume_ml,
-                    analysis.skeleton_report.branches,
-                    analysis.skeleton_report.bifurcations.len(),
-                    analysis.mesh_report.topology.triangles,
-                    started.elapsed().as_secs_f64()
+                    r.source.name,
+                    r.segmentation.volume_ml,
+                    r.skeleton.branches,
+                    r.skeleton.bifurcations.len(),
+                    r.mesh.topology.triangles,
+                    r.timings_s.values().sum::<f64>()
                 ),
             );
-            let prefix = format!("phase-{k}-");
-            for file in crate::airway::airway_files(&analysis, &prefix, &json!({})) {
-                ctx.add_output(
-                    file.kind,
-                    &file.name,
-                    file.media_type,
-                    Bytes::from(file.bytes),
-                    json!({"job_kind": self.kind(), "phase": k, "source_asset": asset.id}),
-                )?;
-            }
-            reports.push(report);
-            analyses.push(analysis);
         }
         ctx.checkpoint()?;
-        if analyses.len() < 2 {
+        let files = output.files();
+        let phase_of = |name: &str| {
+            name.strip_prefix("phase-")
+                .and_then(|rest| rest.split('-').next())
+                .and_then(|k| k.parse::<usize>().ok())
+        };
+        for file in files {
+            let metadata = match (phase_of(&file.name), output.phases.len()) {
+                (Some(k), _) => {
+                    json!({"job_kind": self.kind(), "phase": k, "source_asset": inputs[k].id})
+                }
+                (None, 1) => {
+                    json!({"job_kind": self.kind(), "phase": 0, "source_asset": inputs[0].id})
+                }
+                (None, _) => json!({"job_kind": self.kind(), "model": true}),
+            };
+            ctx.add_output(
+                asset_kind(file.role),
+                &file.name,
+                file.media_type,
+                Bytes::from(file.bytes),
+                metadata,
+            )?;
+        }
+        let Some(model) = &output.model else {
             return Ok(json!({
                 "phases": 1,
                 "model": null,
                 "reason": "one CT volume: the airway stages ran, a motion model needs two phases or more",
-                "airway": reports.first(),
+                "airway": output.phases.first().map(|p| &p.report),
             }));
-        }
-        let sources: Vec<String> = inputs.iter().map(|a| a.file_name.clone()).collect();
-        let model = {
-            let ctx = &*ctx;
-            airway_model::build(
-                &analyses,
-                &ModelOptions {
-                    reference,
-                    ..Default::default()
-                },
-                &mut |stage, f| {
-                    ctx.set_stage(format!("model: {stage}"));
-                    ctx.set_progress(share + (1.0 - share) * f);
-                },
-            )
-        }
-        .map_err(|e| JobError::Failed(e.to_string()))?;
-        for file in crate::airway::model_files(&model, &sources, reports) {
-            ctx.add_output(
-                file.kind,
-                &file.name,
-                file.media_type,
-                Bytes::from(file.bytes),
-                json!({"job_kind": self.kind(), "model": true}),
-            )?;
-        }
+        };
         let r = &model.report;
         Ok(json!({
-            "phases": analyses.len(),
-            "reference_phase": reference,
-            "points": model.model.points(),
-            "modes": r["modes"],
-            "compactness": r["compactness"],
-            "generalisation_mm": r["generalisation_mm"],
-            "generalisation_surface_mm": r["generalisation_surface_mm"],
-            "specificity_mm": r["specificity_mm"],
-            "specificity_surface_mm": r["specificity_surface_mm"],
+            "phases": r.phases,
+            "reference_phase": r.reference_phase,
+            "points": r.points,
+            "modes": r.modes,
+            "compactness": r.compactness,
+            "generalisation_mm": r.generalisation_mm,
+            "generalisation_surface_mm": r.generalisation_surface_mm,
+            "specificity_mm": r.specificity_mm,
+            "specificity_surface_mm": r.specificity_surface_mm,
             "correspondence": {
-                "branches_matched": r["correspondence"]["branches_matched"],
-                "branches_dropped": r["correspondence"]["branches_dropped"],
+                "branches_matched": r.correspondence.branches_matched,
+                "branches_dropped": r.correspondence.branches_dropped,
             },
         }))
     }
+}
+
+/// Where each of the pipeline's files is filed.
+fn asset_kind(role: OutputRole) -> AssetKind {
+    match role {
+        OutputRole::Mask => AssetKind::CtVolume,
+        OutputRole::Skeleton => AssetKind::Other,
+        OutputRole::Mesh => AssetKind::Mesh,
+        OutputRole::Report => AssetKind::Report,
+        OutputRole::ShapeModel => AssetKind::ShapeModel,
+    }
+}
+
+fn read_volume(ctx: &JobContext, asset: &Asset) -> Result<carina_core::CtVolume, FormatError> {
+    let unreadable =
+        |e: String| FormatError::of_kind(FormatErrorKind::Unreadable, &asset.file_name, e);
+    let sha = Sha256::parse(&asset.sha256).map_err(|e| unreadable(e.to_string()))?;
+    let mut bytes = Vec::new();
+    ctx.open_blob(&sha)
+        .map_err(|e| unreadable(e.to_string()))?
+        .read_to_end(&mut bytes)
+        .map_err(|e| unreadable(format!("cannot be read: {e}")))?;
+    Ok(
+        carina_core::formats::read_volume_bytes(&asset.file_name, &bytes, &Default::default())?
+            .volume,
+    )
 }

@@ -18,13 +18,24 @@ pub enum JobError {
     /// The worker lost its lease or is shutting down; the job will run again under a new attempt.
     #[error("interrupted")]
     Interrupted,
-    #[error("{0}")]
-    Failed(String),
+    /// The job cannot succeed; the error keeps its chain of causes (the job's record shows them joined).
+    #[error("{0:#}")]
+    Failed(anyhow::Error),
+}
+
+impl JobError {
+    pub fn failed(e: impl Into<anyhow::Error>) -> Self {
+        Self::Failed(e.into())
+    }
+
+    pub fn message(message: impl std::fmt::Display) -> Self {
+        Self::Failed(anyhow::anyhow!("{message}"))
+    }
 }
 
 impl From<BlobError> for JobError {
     fn from(e: BlobError) -> Self {
-        Self::Failed(e.to_string())
+        Self::failed(e)
     }
 }
 
@@ -146,7 +157,9 @@ impl JobContext {
         content: Bytes,
         metadata: serde_json::Value,
     ) -> Result<(), JobError> {
-        let bad = |e: crate::domain::Invalid| JobError::Failed(format!("output {file_name}: {e}"));
+        let bad = |e: crate::domain::Invalid| {
+            JobError::Failed(anyhow::Error::new(e).context(format!("output {file_name}")))
+        };
         let file_name = FileName::parse(file_name).map_err(bad)?;
         let media_type = MediaType::parse(media_type).map_err(bad)?;
         let session_id = SessionId::parse(&self.job.session_id).map_err(bad)?;
@@ -162,6 +175,26 @@ impl JobContext {
             metadata,
         });
         Ok(())
+    }
+}
+
+/// A running job is the sink of its stages' progress: their stage and fraction go to its record (the heartbeat
+/// persists them), and a cancellation, a lost lease or a shutdown asks them to stop.
+impl carina_core::progress::ProgressSink for JobContext {
+    fn report(&self, stage: &str, fraction: f64) {
+        self.set_stage(stage);
+        self.set_progress(fraction);
+    }
+
+    fn stop_requested(&self) -> bool {
+        self.checkpoint().is_err()
+    }
+}
+
+impl JobContext {
+    /// Why a stage that answered [`carina_core::progress::Stopped`] stopped: cancelled, or interrupted.
+    pub fn stopped(&self) -> JobError {
+        self.checkpoint().err().unwrap_or(JobError::Cancelled)
     }
 }
 

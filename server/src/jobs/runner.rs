@@ -14,6 +14,8 @@ use crate::store::{BlobStore, Finish, Heartbeat, Job, JobQueue, Lease};
 #[derive(Debug, Clone)]
 pub struct WorkerSettings {
     pub threads: usize,
+    /// Threads of each worker's own pool, on which a job's parallel parts run.
+    pub cores_per_worker: usize,
     pub lease: Duration,
     pub heartbeat: Duration,
     pub poll: Duration,
@@ -101,6 +103,25 @@ impl Drop for WorkerPool {
 
 impl Worker {
     fn run(self) {
+        // A pool of its own, so that N workers run N × cores_per_worker threads, not N × every core.
+        let pool = match rayon::ThreadPoolBuilder::new()
+            .num_threads(self.settings.cores_per_worker.max(1))
+            .thread_name({
+                let owner = self.owner.clone();
+                move |i| format!("{owner}-pool-{i}")
+            })
+            .build()
+        {
+            Ok(pool) => pool,
+            Err(e) => {
+                tracing::error!(worker = %self.owner, "cannot start the worker's thread pool: {e}");
+                return;
+            }
+        };
+        pool.install(|| self.claim_and_run());
+    }
+
+    fn claim_and_run(&self) {
         let lease_ms = self.settings.lease.as_millis() as i64;
         while !self.shutdown.load(Ordering::SeqCst) {
             let notified = self.wake.notified();
@@ -214,6 +235,7 @@ impl Worker {
                 Finish::Released
             }
             Ok(Err(JobError::Failed(error))) => {
+                let error = format!("{error:#}");
                 ctx.log("error", &error);
                 Finish::Failed { error }
             }

@@ -61,7 +61,7 @@ impl JobHandler for VerifyAssets {
     }
 
     fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
-        let rate = rate_limit(&ctx.job.parameters).map_err(|e| JobError::Failed(e.to_string()))?;
+        let rate = rate_limit(&ctx.job.parameters).map_err(JobError::failed)?;
         let total: u64 = ctx.inputs.iter().map(|a| a.size_bytes.max(0) as u64).sum();
         let started = Instant::now();
         let mut done: u64 = 0;
@@ -114,8 +114,7 @@ impl JobHandler for VerifyAssets {
             "assets": reports,
         });
         ctx.set_stage("writing report");
-        let body =
-            serde_json::to_vec_pretty(&summary).map_err(|e| JobError::Failed(e.to_string()))?;
+        let body = serde_json::to_vec_pretty(&summary).map_err(JobError::failed)?;
         ctx.add_output(
             AssetKind::Report,
             "verify-assets-report.json",
@@ -132,7 +131,7 @@ fn verify_one(
     asset: &Asset,
     mut on_chunk: impl FnMut(u64) -> Result<(), JobError>,
 ) -> Result<Value, JobError> {
-    let expected = Sha256::parse(&asset.sha256).map_err(|e| JobError::Failed(e.to_string()))?;
+    let expected = Sha256::parse(&asset.sha256).map_err(JobError::failed)?;
     let mut report = json!({
         "asset_id": asset.id,
         "file_name": asset.file_name,
@@ -143,7 +142,7 @@ fn verify_one(
         Ok(r) => r,
         Err(JobError::Failed(problem)) => {
             report["ok"] = json!(false);
-            report["problem"] = json!(problem);
+            report["problem"] = json!(format!("{problem:#}"));
             return Ok(report);
         }
         Err(e) => return Err(e),

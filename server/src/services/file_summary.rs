@@ -1,10 +1,12 @@
-//! `carina inspect PATH`: what a file is, as one JSON object on stdout; or the problem on stderr and exit 2.
+//! What a file is, by its content: a summary of a CT volume, tracking log, video or camera calibration as one JSON
+//! object (what `carina inspect` prints and uploads keep in their metadata), or the problem that stops it being read.
 
 use std::path::Path;
 
+use carina_core::em::{read_tracking_log, TrackingLog};
+use carina_core::error::FormatErrorKind;
 use carina_core::error::ReadLimits;
 use carina_core::formats::{self, VolumeFile};
-use carina_core::tracking::{read_tracking_log, TrackingLog};
 use carina_core::FormatError;
 use serde_json::{json, Value};
 
@@ -86,7 +88,7 @@ const IMAGE_SEQUENCE_FPS: f64 = 25.0;
 fn volume_or_image_sequence(path: &Path) -> Result<Value, FormatError> {
     match formats::read_volume(path, &ReadLimits::default()) {
         Ok(f) => Ok(volume_summary(&f)),
-        Err(dicom) if dicom.problem.contains("no DICOM files") => {
+        Err(dicom) if dicom.kind == FormatErrorKind::Empty => {
             let sequence = carina_core::video::ImageSequence::open(path, IMAGE_SEQUENCE_FPS)
                 .map_err(|_| {
                     FormatError::new(
@@ -111,7 +113,7 @@ pub fn inspect(path: &Path) -> Result<Value, FormatError> {
     std::fs::File::open(path)
         .and_then(|f| std::io::Read::read_to_end(&mut std::io::Read::take(f, 1 << 20), &mut head))
         .map_err(|e| FormatError::io(&file, e))?;
-    let is_sequence = carina_core::tracking::is_plus_sequence(&head);
+    let is_sequence = carina_core::em::is_plus_sequence(&head);
     if is_sequence {
         return read_tracking_log(path).map(|log| tracking_summary(&log));
     }
@@ -147,7 +149,7 @@ pub fn validate_upload(
     match kind {
         AssetKind::CtVolume => formats::read_volume_bytes(file_name, bytes, &ReadLimits::default())
             .map(|f| Some(volume_summary(&f))),
-        AssetKind::TrackingLog => carina_core::tracking::read_tracking_log_bytes(file_name, bytes)
+        AssetKind::TrackingLog => carina_core::em::read_tracking_log_bytes(file_name, bytes)
             .map(|log| Some(tracking_summary(&log))),
         AssetKind::CameraCalibration => {
             carina_core::camera::read_calibration_bytes(file_name, bytes)
@@ -173,5 +175,5 @@ pub fn is_validated(kind: crate::domain::AssetKind) -> bool {
 pub fn validate_video(file_name: &str, path: &Path) -> Result<Value, FormatError> {
     carina_core::video::probe(path)
         .map(|info| video_summary(&info))
-        .map_err(|e| FormatError::new(file_name, e.problem))
+        .map_err(|e| e.for_file(file_name))
 }

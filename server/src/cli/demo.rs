@@ -9,6 +9,8 @@ use anyhow::Context;
 use bytes::Bytes;
 use serde_json::json;
 
+use carina_core::model_files::PhantomManifest;
+
 use crate::config::Config;
 use crate::domain::{AssetId, AssetKind, Description, FileName, Label, MediaType, Name, UserName};
 use crate::store::BlobStore;
@@ -36,7 +38,7 @@ pub fn ensure_generated(config: &Config) -> anyhow::Result<PathBuf> {
         "generating the demo phantom (seed {SEED}) into {}",
         dir.display()
     );
-    crate::cli::generate_phantom(
+    super::phantom::generate(
         SEED,
         carina_core::phantom::Preset::Demo,
         &partial,
@@ -49,61 +51,47 @@ pub fn ensure_generated(config: &Config) -> anyhow::Result<PathBuf> {
 }
 
 /// What each of the phantom's files is, in the order they are ingested (the manifest last).
-fn files(manifest: &serde_json::Value) -> Vec<(String, AssetKind, &'static str)> {
-    let text = |v: &serde_json::Value| v.as_str().unwrap_or_default().to_owned();
-    let mut out = Vec::new();
-    for phase in manifest["ct_phases"].as_array().into_iter().flatten() {
-        out.push((
-            text(&phase["path"]),
-            AssetKind::CtVolume,
-            "application/gzip",
-        ));
-    }
-    out.push((
-        text(&manifest["video"]["path"]),
-        AssetKind::Video,
-        "video/mp4",
-    ));
-    for key in ["tip", "reference"] {
-        out.push((
-            text(&manifest["em"][key]),
+fn files(manifest: &PhantomManifest) -> Vec<(String, AssetKind, &'static str)> {
+    let mut out: Vec<(String, AssetKind, &'static str)> = manifest
+        .ct_phases
+        .iter()
+        .map(|phase| (phase.path.clone(), AssetKind::CtVolume, "application/gzip"))
+        .collect();
+    let em = &manifest.em;
+    let truth = &manifest.ground_truth;
+    out.extend([
+        (manifest.video.path.clone(), AssetKind::Video, "video/mp4"),
+        (em.tip.clone(), AssetKind::TrackingLog, "text/csv"),
+        (em.reference.clone(), AssetKind::TrackingLog, "text/csv"),
+        (
+            em.plus_sequence.clone(),
             AssetKind::TrackingLog,
-            "text/csv",
-        ));
-    }
-    out.push((
-        text(&manifest["em"]["plus_sequence"]),
-        AssetKind::TrackingLog,
-        "application/octet-stream",
-    ));
-    out.push((
-        text(&manifest["calibration"]["camera"]),
-        AssetKind::CameraCalibration,
-        "application/x-yaml",
-    ));
-    out.push((
-        text(&manifest["calibration"]["registration"]),
-        AssetKind::Other,
-        "application/json",
-    ));
-    out.push((
-        text(&manifest["tree"]),
-        AssetKind::Other,
-        "application/json",
-    ));
-    for key in ["frames", "phases", "breathing"] {
-        let media = if key == "frames" {
-            "text/csv"
-        } else {
-            "application/json"
-        };
-        out.push((
-            text(&manifest["ground_truth"][key]),
+            "application/octet-stream",
+        ),
+        (
+            manifest.calibration.camera.clone(),
+            AssetKind::CameraCalibration,
+            "application/x-yaml",
+        ),
+        (
+            manifest.calibration.registration.clone(),
+            AssetKind::Other,
+            "application/json",
+        ),
+        (manifest.tree.clone(), AssetKind::Other, "application/json"),
+        (truth.frames.clone(), AssetKind::Annotation, "text/csv"),
+        (
+            truth.phases.clone(),
             AssetKind::Annotation,
-            media,
-        ));
-    }
-    out.push(("manifest.json".into(), AssetKind::Other, "application/json"));
+            "application/json",
+        ),
+        (
+            truth.breathing.clone(),
+            AssetKind::Annotation,
+            "application/json",
+        ),
+        ("manifest.json".into(), AssetKind::Other, "application/json"),
+    ]);
     out
 }
 
@@ -121,10 +109,7 @@ pub async fn ensure_ingested(
         let id = crate::domain::ProjectId::parse(&project.id)?;
         store.delete_project(id, true).await?;
     }
-    let manifest: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(carina_core::phantom::manifest_path(dir))
-            .context("the phantom has no manifest")?,
-    )?;
+    let manifest = PhantomManifest::read_from(dir)?;
     let project = store
         .create_project(NewProject {
             name: Name::parse(PROJECT)?,
@@ -158,7 +143,8 @@ pub async fn ensure_ingested(
             .with_context(|| format!("cannot read {}", path.display()))?;
         let summary = {
             let path = path.clone();
-            tokio::task::spawn_blocking(move || crate::inspect::inspect(&path).ok()).await?
+            tokio::task::spawn_blocking(move || crate::services::file_summary::inspect(&path).ok())
+                .await?
         };
         let blob = blobs.put_bytes(Bytes::from(bytes)).await?;
         let name = relative.rsplit('/').next().unwrap_or(&relative).to_owned();

@@ -1,4 +1,4 @@
-//! EM tracking logs: every tracker's file becomes one [`TrackingLog`].
+//! EM tracker logs (the sensor's record, not camera tracking): every tracker's file becomes one [`TrackingLog`].
 
 mod ndi_csv;
 mod plain_csv;

@@ -3,7 +3,7 @@
 use axum::extract::State;
 use axum::http::StatusCode;
 use axum::Json;
-use carina_core::tracking::{read_tracking_log_bytes, resample, Alignment, Sample};
+use carina_core::em::{read_tracking_log_bytes, resample, Alignment, Sample};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 

@@ -1,24 +1,21 @@
-//! Independent work (slices, rows, vertices) split over the machine's cores: each thread takes one contiguous
-//! chunk, so results come back in the items' order and a thread's memory is read in order.
+//! Independent work (slices, rows, vertices) split into contiguous chunks on the caller's rayon pool: results
+//! come back in the items' order and each task reads its memory in order. The pool is whichever the caller
+//! runs in (`ThreadPool::install`): the global one in the CLI, a worker's share of the cores in the server.
 
-/// How many items each thread takes: `items` split over the cores, in whole `unit`s (rows, planes), never
-/// fewer than `min_units` units a thread (below that a thread costs more than it saves).
+use rayon::prelude::*;
+
+/// How many items each task takes: `items` split over the pool's threads, in whole `unit`s (rows, planes),
+/// never fewer than `min_units` units a task (below that a task costs more than it saves).
 fn chunk_len(items: usize, unit: usize, min_units: usize) -> usize {
     let unit = unit.max(1);
     let units = items.div_ceil(unit);
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = rayon::current_num_threads().max(1);
     units.div_ceil(threads).max(min_units).max(1) * unit
 }
 
-/// Waits for a worker, passing its panic on as it was.
-fn join<R>(worker: std::thread::ScopedJoinHandle<'_, R>) -> R {
-    worker
-        .join()
-        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-}
-
 /// `f(first, chunk)` over contiguous chunks of `items`, in whole `unit`s and at least `min_units` of them each,
-/// on all cores (`first`: the index of the chunk's first item); one result per chunk, in order.
+/// on the current pool (`first`: the index of the chunk's first item); one result per chunk, in order. A
+/// task's panic is passed on as it was.
 pub fn map_chunks<T: Sync, R: Send>(
     items: &[T],
     unit: usize,
@@ -29,19 +26,15 @@ pub fn map_chunks<T: Sync, R: Send>(
     if items.len() <= per {
         return vec![f(0, items)];
     }
-    let f = &f;
-    std::thread::scope(|scope| {
-        let workers: Vec<_> = items
-            .chunks(per)
-            .enumerate()
-            .map(|(c, chunk)| scope.spawn(move || f(c * per, chunk)))
-            .collect();
-        workers.into_iter().map(join).collect()
-    })
+    items
+        .par_chunks(per)
+        .enumerate()
+        .map(|(c, chunk)| f(c * per, chunk))
+        .collect()
 }
 
 /// `f(first, chunk)` over contiguous chunks of `out`, in whole `unit`s and at least `min_units` of them each,
-/// on all cores; one result per chunk, in order.
+/// on the current pool; one result per chunk, in order.
 pub fn fill_chunks<T: Send, R: Send>(
     out: &mut [T],
     unit: usize,
@@ -52,15 +45,10 @@ pub fn fill_chunks<T: Send, R: Send>(
     if out.len() <= per {
         return vec![f(0, out)];
     }
-    let f = &f;
-    std::thread::scope(|scope| {
-        let workers: Vec<_> = out
-            .chunks_mut(per)
-            .enumerate()
-            .map(|(c, chunk)| scope.spawn(move || f(c * per, chunk)))
-            .collect();
-        workers.into_iter().map(join).collect()
-    })
+    out.par_chunks_mut(per)
+        .enumerate()
+        .map(|(c, chunk)| f(c * per, chunk))
+        .collect()
 }
 
 #[cfg(test)]
@@ -92,11 +80,25 @@ mod tests {
     }
 
     #[test]
+    fn chunks_follow_the_callers_pool() {
+        let items = vec![0u8; 10_000];
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let parts = pool.install(|| map_chunks(&items, 1, 1, |_, c| c.len()));
+            assert_eq!(parts.len(), threads);
+            assert_eq!(parts.iter().sum::<usize>(), items.len());
+        }
+    }
+
+    #[test]
     #[should_panic(expected = "a worker's own message")]
     fn a_workers_panic_is_passed_on() {
         let items = vec![0u8; 1 << 16];
         map_chunks(&items, 1, 1, |first, _| {
-            if first > 0 || std::thread::available_parallelism().map_or(1, |n| n.get()) == 1 {
+            if first > 0 || rayon::current_num_threads() == 1 {
                 panic!("a worker's own message");
             }
         });

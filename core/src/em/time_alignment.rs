@@ -54,7 +54,7 @@ pub fn resample(tool: &Tool, frame_times: &[f64], alignment: Alignment) -> Vec<O
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tracking::Dof;
+    use crate::em::Dof;
     use nalgebra::{UnitQuaternion, Vector3};
 
     fn moving_tool() -> Tool {

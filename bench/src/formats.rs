@@ -1,0 +1,198 @@
+//! `formats`: DICOM series ingest against SimpleITK, CT slice PNG latency through the server, video random
+//! frame access.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use serde_json::json;
+
+use crate::support::*;
+
+pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
+    let work = tempfile::Builder::new()
+        .prefix("carina-bench-formats-")
+        .tempdir_in(dir)?;
+    let volume = synthetic_ct(512, 512, slices)?;
+
+    // DICOM ingest: carina's reader and SimpleITK's ReadImage on the same files, three runs each, median.
+    let series = work.path().join("series");
+    carina_core::formats::dicom::write_series(&series, &volume, "carina bench")?;
+    let mut carina_runs = Vec::new();
+    for _ in 0..3 {
+        let started = Instant::now();
+        let read = carina_core::formats::dicom::read_series(&series, &Default::default())?;
+        carina_runs.push(started.elapsed().as_secs_f64());
+        if read.volume.dims() != [512, 512, slices] {
+            bail!("the series read back as {:?}", read.volume.dims());
+        }
+    }
+    // ReadImage alone, and with GetGDCMSeriesFileNames, which groups and orders the files as carina's reader does.
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/formats_peers.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .arg(&series)
+        .stderr(Stdio::inherit())
+        .output()
+        .with_context(|| format!("cannot run {script}"))?;
+    if !out.status.success() {
+        bail!("{script} exited with {}", out.status);
+    }
+    let peer: serde_json::Value =
+        serde_json::from_slice(&out.stdout).with_context(|| format!("{script} printed no JSON"))?;
+    let (sitk_seconds, sitk_with_discovery) = (
+        peer["read_image_s"].as_f64(),
+        peer["with_discovery_s"].as_f64(),
+    );
+    let (carina_median, _) = median_ms(carina_runs);
+
+    // Slice PNG latency through the real server, on a kept-alive connection.
+    let nii = work.path().join("ct.nii");
+    carina_core::formats::nifti::write(&nii, &volume)?;
+    let data_dir = work.path().join("data");
+    let mut child = Command::new(std::env::current_exe()?)
+        .arg("serve")
+        .env("CARINA_DATA_DIR", &data_dir)
+        .env("CARINA_BIND", "127.0.0.1:0")
+        .env("CARINA_LOG_FILTER", "warn")
+        .stdout(Stdio::piped())
+        .spawn()?;
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().context("stdout")?),
+        &mut line,
+    )?;
+    let base = line
+        .trim()
+        .strip_prefix("carina listening on ")
+        .context("no address")?
+        .trim_end_matches('/')
+        .to_owned();
+    let host = base.trim_start_matches("http://").to_owned();
+    let post = |path: &str, body: &str| -> anyhow::Result<String> {
+        let out = Command::new("curl")
+            .args([
+                "-sS",
+                "--fail-with-body",
+                "-H",
+                "content-type: application/json",
+                "-d",
+                body,
+                &format!("{base}{path}"),
+            ])
+            .output()?;
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+        Ok(v["id"].as_str().unwrap_or_default().to_owned())
+    };
+    let project = post("/api/v1/projects", r#"{"name":"bench"}"#)?;
+    let subject = post(
+        &format!("/api/v1/projects/{project}/subjects"),
+        r#"{"label":"b"}"#,
+    )?;
+    let session = post(
+        &format!("/api/v1/subjects/{subject}/sessions"),
+        r#"{"label":"b"}"#,
+    )?;
+    let out = Command::new("curl")
+        .args([
+            "-sS",
+            "--fail-with-body",
+            "-X",
+            "POST",
+            "-T",
+            &nii.display().to_string(),
+        ])
+        .arg(format!(
+            "{base}/api/v1/sessions/{session}/assets?kind=ct_volume&file_name=ct.nii"
+        ))
+        .output()?;
+    let asset: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    let id = asset["id"].as_str().context("upload failed")?.to_owned();
+    let mut stream = std::net::TcpStream::connect(&host)?;
+    stream.set_nodelay(true)?;
+    let started = Instant::now();
+    http_get(
+        &mut stream,
+        &host,
+        &format!("/api/v1/assets/{id}/slice.png?index=0"),
+    )?;
+    let first = started.elapsed().as_secs_f64();
+    let mut latencies = Vec::new();
+    let mut seed: u64 = 12345;
+    for n in 0..300 {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let index = (seed >> 33) as usize % slices;
+        let window = ["lung", "soft_tissue", "bone"][n % 3];
+        let started = Instant::now();
+        http_get(
+            &mut stream,
+            &host,
+            &format!("/api/v1/assets/{id}/slice.png?plane=axial&index={index}&window={window}"),
+        )?;
+        latencies.push(started.elapsed().as_secs_f64());
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let (slice_median, slice_p99) = median_ms(latencies);
+
+    // Video random access: an interlaced PAL H.264 clip of 10 s, 40 frames chosen at random.
+    let clip = work.path().join("pal.mp4");
+    let status = Command::new("ffmpeg")
+        .args([
+            "-v",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc2=size=720x576:rate=25",
+            "-frames:v",
+            "250",
+            "-c:v",
+            "libx264",
+            "-g",
+            "25",
+            "-flags",
+            "+ildct+ilme",
+            "-x264-params",
+            "tff=1",
+            "-pix_fmt",
+            "yuv420p",
+        ])
+        .arg(&clip)
+        .status()?;
+    if !status.success() {
+        bail!("ffmpeg could not make the test clip");
+    }
+    let table_started = Instant::now();
+    let times = carina_core::video::frame_times(&clip)?;
+    let table_seconds = table_started.elapsed().as_secs_f64();
+    let mut frame_latencies = Vec::new();
+    for _ in 0..40 {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let index = (seed >> 33) as usize % times.len();
+        let started = Instant::now();
+        carina_core::video::frame_rgb_sized(&clip, &times, index, None, Some((720, 576)))?;
+        frame_latencies.push(started.elapsed().as_secs_f64());
+    }
+    let (frame_median, frame_p99) = median_ms(frame_latencies);
+
+    let report = json!({
+        "benchmark": "formats",
+        "dicom_series": { "slices": slices, "rows": 512, "columns": 512,
+            "carina_seconds_median_of_3": carina_median / 1e3,
+            "simpleitk_seconds_median_of_3": sitk_seconds,
+            "simpleitk_with_series_discovery_seconds_median_of_3": sitk_with_discovery,
+            "carina_speedup": sitk_seconds.map(|s| s / (carina_median / 1e3)) },
+        "ct_slice_png": { "volume": [512, 512, slices], "first_request_ms (decode + cache)": first * 1e3,
+            "requests": 300, "median_ms": slice_median, "p99_ms": slice_p99 },
+        "video_random_access": { "size": [720, 576], "frames": times.len(), "gop": 25,
+            "frame_table_seconds": table_seconds, "samples": 40, "median_ms": frame_median, "p99_ms": frame_p99 },
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}

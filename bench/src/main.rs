@@ -1,0 +1,122 @@
+//! `carina-bench`: carina's benchmarks, each against a named peer in the same run, printed as JSON. Kept out of
+//! the server's binary: it writes large scratch files, starts servers and installs Python peers with pip.
+//!
+//!     cargo run --release -p carina-bench -- airway|formats|upload|queue [FLAGS]
+
+mod airway;
+mod formats;
+mod queue;
+mod support;
+mod upload;
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "carina-bench",
+    about = "carina's benchmarks against named peers"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Stream a large upload through the carina server and compare with `cp` on the same disk; reports peak RSS.
+    Upload {
+        /// Size of the upload in MiB.
+        #[arg(long, default_value_t = 2048)]
+        size_mib: u64,
+        /// Folder on the disk to measure (default: the system's temporary folder).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
+    /// DICOM series ingest against SimpleITK, CT slice PNG latency, video random frame access.
+    Formats {
+        /// Slices of the generated 512 × 512 series.
+        #[arg(long, default_value_t = 400)]
+        slices: usize,
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
+    /// Airway stages (segmentation, skeleton, mesh) on the paper phantom, a 512 × 512 × 400 volume and a mask
+    /// shaped like real ones, against scikit-image and VTK (bench/airway_peers.py installs them with pip).
+    Airway {
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// Each stage is timed this many times, carina and peers alike; the best run counts.
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Time carina only (no Python peers).
+        #[arg(long)]
+        no_peers: bool,
+        /// Only the case whose name starts with this (`paper`, `512` or `real`).
+        #[arg(long)]
+        only: Option<String>,
+    },
+    /// Job claim + complete throughput with several worker threads, on the database of CARINA_DATABASE_URL
+    /// (default: a SQLite file in a temporary folder).
+    Queue {
+        #[arg(long, default_value_t = 2000)]
+        jobs: u64,
+        #[arg(long, default_value_t = 4)]
+        threads: usize,
+    },
+    /// The carina server, configured from CARINA_* variables: what `upload` and `formats` measure.
+    #[command(hide = true)]
+    Serve,
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let dir = |d: Option<PathBuf>| d.unwrap_or_else(std::env::temp_dir);
+    match cli.command {
+        Command::Upload { size_mib, dir: d } => upload::upload(&dir(d), size_mib),
+        Command::Formats { slices, dir: d } => formats::formats(&dir(d), slices),
+        Command::Airway {
+            dir: d,
+            runs,
+            no_peers,
+            only,
+        } => airway::airway(
+            &dir(d),
+            &airway::AirwayBench {
+                runs: runs.max(1),
+                peers: !no_peers,
+                only,
+            },
+        ),
+        Command::Queue { jobs, threads } => {
+            let scratch = tempfile::tempdir()?;
+            let mut config =
+                carina::config::Config::load(None, &carina::config::Overrides::default())?;
+            if std::env::var_os("CARINA_DATA_DIR").is_none() {
+                config.data_dir = scratch.path().to_owned();
+            }
+            runtime()?.block_on(queue::queue(&config, jobs, threads))
+        }
+        Command::Serve => {
+            let config = carina::config::Config::load(None, &carina::config::Overrides::default())?;
+            carina::telemetry::init_logging(config.log_format, &config.log_filter);
+            runtime()?.block_on(async move {
+                let app =
+                    carina::app::Application::build(config, carina::app::Role::Server).await?;
+                let addr = app.local_addr().context("no listening address")?;
+                // The benchmarks read this line to find the port.
+                println!("carina listening on http://{addr}/");
+                app.run_until(carina::app::shutdown_signal()).await
+            })
+        }
+    }
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}

@@ -1,0 +1,134 @@
+//! `upload`: a large streaming upload through the carina server against `cp` of the same file on the same disk,
+//! with the server's peak resident memory.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use serde_json::json;
+
+use crate::support::*;
+
+pub fn upload(dir: &Path, size_mib: u64) -> anyhow::Result<()> {
+    let size = size_mib * 1024 * 1024;
+    let work = tempfile::Builder::new()
+        .prefix("carina-bench-")
+        .tempdir_in(dir)?;
+    let source = work.path().join("source.bin");
+    write_test_file(&source, size)?;
+    drop_page_cache_hint(&source);
+
+    let copy_target = work.path().join("copy.bin");
+    let started = Instant::now();
+    let status = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "cp '{}' '{}' && sync '{}'",
+            source.display(),
+            copy_target.display(),
+            copy_target.display()
+        ))
+        .status()
+        .context("cp")?;
+    if !status.success() {
+        bail!("cp failed");
+    }
+    let cp_seconds = started.elapsed().as_secs_f64();
+    std::fs::remove_file(&copy_target)?;
+
+    let data_dir = work.path().join("data");
+    let exe = std::env::current_exe()?;
+    let mut child = Command::new(exe)
+        .arg("serve")
+        .env("CARINA_DATA_DIR", &data_dir)
+        .env("CARINA_BIND", "127.0.0.1:0")
+        .env("CARINA_LOG_FILTER", "warn")
+        .env("CARINA_MAX_UPLOAD_BYTES", (size * 2).to_string())
+        .stdout(Stdio::piped())
+        .spawn()
+        .context("start carina serve")?;
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().context("stdout")?),
+        &mut line,
+    )?;
+    let base = line
+        .trim()
+        .strip_prefix("carina listening on ")
+        .context("carina serve did not print its address")?
+        .trim_end_matches('/')
+        .to_owned();
+    let curl = |args: &[&str]| -> anyhow::Result<serde_json::Value> {
+        let out = Command::new("curl")
+            .args(["-sS", "--fail-with-body"])
+            .args(args)
+            .output()
+            .context("curl")?;
+        if !out.status.success() {
+            bail!("curl {args:?}: {}", String::from_utf8_lossy(&out.stdout));
+        }
+        Ok(serde_json::from_slice(&out.stdout)?)
+    };
+    let json_post = |path: &str, body: serde_json::Value| {
+        curl(&[
+            "-X",
+            "POST",
+            "-H",
+            "content-type: application/json",
+            "-d",
+            &body.to_string(),
+            &format!("{base}{path}"),
+        ])
+    };
+    let id = |v: serde_json::Value| v["id"].as_str().unwrap_or_default().to_owned();
+    let project = id(json_post("/api/v1/projects", json!({ "name": "bench" }))?);
+    let subject = id(json_post(
+        &format!("/api/v1/projects/{project}/subjects"),
+        json!({ "label": "b" }),
+    )?);
+    let session = id(json_post(
+        &format!("/api/v1/subjects/{subject}/sessions"),
+        json!({ "label": "b" }),
+    )?);
+    let rss_before = peak_rss_bytes(child.id()).unwrap_or(0);
+
+    let started = Instant::now();
+    let url = format!("{base}/api/v1/sessions/{session}/assets?kind=other&file_name=source.bin");
+    // -T streams the file from disk; --data-binary would read it into curl's memory first.
+    let asset = curl(&[
+        "-X",
+        "POST",
+        "-T",
+        &source.display().to_string(),
+        "-H",
+        "content-type: application/octet-stream",
+        &url,
+    ])?;
+    let upload_seconds = started.elapsed().as_secs_f64();
+    let peak = peak_rss_bytes(child.id()).unwrap_or(0);
+    let _ = child.kill();
+    let _ = child.wait();
+    if asset["size_bytes"].as_u64() != Some(size) {
+        bail!(
+            "the upload stored {:?} bytes, not {size}",
+            asset["size_bytes"]
+        );
+    }
+    let mib = size as f64 / (1024.0 * 1024.0);
+    let report = json!({
+        "benchmark": "upload",
+        "bytes": size,
+        "cp_seconds": cp_seconds,
+        "cp_mib_per_s": mib / cp_seconds,
+        "upload_seconds": upload_seconds,
+        "upload_mib_per_s": mib / upload_seconds,
+        "upload_vs_cp": cp_seconds / upload_seconds,
+        "server_peak_rss_mib_before_upload": rss_before as f64 / (1024.0 * 1024.0),
+        "server_peak_rss_mib": peak as f64 / (1024.0 * 1024.0),
+        "peak_rss_target_mib": 150,
+        "meets_target": peak < 150 * 1024 * 1024,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}

@@ -1,0 +1,240 @@
+//! The `carina` command line: the commands and their flags here, each group's work in its own file.
+
+mod airway;
+pub mod demo;
+mod phantom;
+mod progress_bar;
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+use crate::app::{open_stores, shutdown_signal, Application, Role};
+use crate::config::{Config, Overrides};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "carina",
+    version,
+    about = "Respiratory-motion-aware bronchoscope tracking and its expert review"
+)]
+pub struct Cli {
+    /// TOML configuration file (default: ./carina.toml if present). CARINA_* variables override it.
+    #[arg(long, global = true, env = "CARINA_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Folder for the embedded database and the blob store.
+    #[arg(long, global = true)]
+    pub data_dir: Option<PathBuf>,
+    /// sqlite://… or postgres://user:password@host/db
+    #[arg(long, global = true)]
+    pub database_url: Option<String>,
+    /// Address to listen on, e.g. 127.0.0.1:8080 (port 0 picks a free one).
+    #[arg(long, global = true)]
+    pub bind: Option<std::net::SocketAddr>,
+    /// Worker threads for jobs (0: one per core).
+    #[arg(long, global = true)]
+    pub workers: Option<usize>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Serve the HTTP API and the pages, with job workers in the same process.
+    Serve,
+    /// Run job workers only, against the same database and blob store as a server.
+    Worker,
+    /// Apply the database migrations and exit.
+    Migrate,
+    /// Run carina on its embedded default store and print the URL to open.
+    Demo,
+    /// Delete blobs no asset refers to (older than --grace-hours).
+    Gc {
+        #[arg(long, default_value_t = 1.0)]
+        grace_hours: f64,
+    },
+    /// Generate the deformable airway phantom (CT phases, video, EM logs, calibration, ground truth) into a folder.
+    Phantom {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// `demo` (what `carina demo` serves) or `paper` (the paper's scale: slower).
+        #[arg(long, default_value = "demo")]
+        preset: String,
+        /// Also write each CT phase as a DICOM series.
+        #[arg(long)]
+        dicom: bool,
+        /// Also write the video frames as lossless PNG.
+        #[arg(long)]
+        png_frames: bool,
+    },
+    /// Airway stages 1–4 on one CT (or a ready-made mask): mask, skeleton, mesh, control points, report.json.
+    Airway {
+        /// The CT volume (DICOM folder or zip, NIfTI, MetaImage, NRRD).
+        ct: Option<PathBuf>,
+        /// A ready-made airway mask instead of the CT (a NIfTI, MetaImage, NRRD or DICOM label volume). A mask
+        /// of one label is taken whole (a probability map above 0.5); a label map of several needs --label.
+        #[arg(long, conflicts_with = "ct")]
+        mask: Option<PathBuf>,
+        /// The airway's label (or labels, `1,2`) in a --mask that holds several structures.
+        #[arg(
+            long,
+            requires = "mask",
+            value_delimiter = ',',
+            num_args = 1,
+            allow_hyphen_values = true
+        )]
+        label: Option<Vec<i32>>,
+        #[arg(long)]
+        out: PathBuf,
+        /// A point inside the trachea, `x,y,z` in LPS mm, instead of finding it.
+        #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
+        seed: Option<Vec<f64>>,
+    },
+    /// The airway motion model over the CT phases of one subject: shape model, deformation basis, report.json.
+    Model {
+        /// Two or more CT phases of one subject.
+        #[arg(required = true, num_args = 2..)]
+        cts: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// The phase (0-based) whose mesh the model deforms.
+        #[arg(long, default_value_t = 0)]
+        reference: usize,
+        /// A point inside the trachea in every phase, `x,y,z` in LPS mm, instead of finding it.
+        #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
+        seed: Option<Vec<f64>>,
+    },
+    /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
+    Inspect { path: PathBuf },
+}
+
+pub fn run() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    // The commands that read and write files only, without the configuration, the store or the runtime.
+    match &cli.command {
+        Command::Inspect { path } => match crate::services::file_summary::inspect(path) {
+            Ok(summary) => {
+                println!("{summary}");
+                return Ok(());
+            }
+            Err(e) => {
+                eprintln!("carina inspect: {e}");
+                std::process::exit(2);
+            }
+        },
+        Command::Phantom {
+            seed,
+            out,
+            preset,
+            dicom,
+            png_frames,
+        } => phantom::run(*seed, preset, out, *dicom, *png_frames),
+        Command::Airway {
+            ct,
+            mask,
+            label,
+            out,
+            seed,
+        } => {
+            use carina_core::segmentation::MaskLabels;
+            let which = label.as_deref().map_or(MaskLabels::Any, MaskLabels::Only);
+            let result = match (ct, mask, airway::seed_point(seed)) {
+                (_, _, Err(e)) => Err(e),
+                (Some(ct), None, Ok(seed)) => airway::airway(ct, None, out, seed),
+                (None, Some(mask), Ok(seed)) => airway::airway(mask, Some(which), out, seed),
+                _ => Err(anyhow::anyhow!(
+                    "give a CT volume, or --mask with a ready-made airway mask"
+                )),
+            };
+            return exit_on_error("carina airway", result);
+        }
+        Command::Model {
+            cts,
+            out,
+            reference,
+            seed,
+        } => {
+            let result =
+                airway::seed_point(seed).and_then(|seed| airway::model(cts, out, *reference, seed));
+            return exit_on_error("carina model", result);
+        }
+        _ => {}
+    }
+    let overrides = Overrides {
+        data_dir: cli.data_dir.clone(),
+        database_url: cli.database_url.clone(),
+        bind: cli.bind,
+        workers: cli.workers,
+    };
+    let config = Config::load(cli.config.as_deref(), &overrides)?;
+    crate::telemetry::init_logging(config.log_format, &config.log_filter);
+    for name in Config::unknown_environment() {
+        tracing::warn!("{name} is set but names no carina setting; it is ignored");
+    }
+    tracing::debug!(?config, "configuration");
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("carina-io")
+        .build()
+        .context("cannot start the async runtime")?;
+    runtime.block_on(async move {
+        match cli.command {
+            Command::Inspect { .. }
+            | Command::Phantom { .. }
+            | Command::Airway { .. }
+            | Command::Model { .. } => Ok(()),
+            Command::Serve => serve(config, false).await,
+            Command::Demo => serve(config, true).await,
+            Command::Worker => {
+                let app = Application::build(config, Role::Worker).await?;
+                println!("carina worker running; Ctrl-C to stop");
+                app.run_until(shutdown_signal()).await
+            }
+            Command::Migrate => {
+                let (store, _) = open_stores(&config).await?;
+                println!(
+                    "database is at the latest schema ({})",
+                    store.backend().name()
+                );
+                store.close().await;
+                Ok(())
+            }
+            Command::Gc { grace_hours } => {
+                let (store, blobs) = open_stores(&config).await?;
+                let grace = std::time::Duration::from_secs_f64(grace_hours.max(0.0) * 3600.0);
+                let removed = crate::app::collect_garbage(store.as_ref(), &blobs, grace).await?;
+                println!("removed {removed} unreferenced blob(s)");
+                Ok(())
+            }
+        }
+    })
+}
+
+async fn serve(config: Config, with_demo: bool) -> anyhow::Result<()> {
+    if with_demo {
+        let dir = tokio::task::block_in_place(|| demo::ensure_generated(&config))?;
+        let (store, blobs) = open_stores(&config).await?;
+        demo::ensure_ingested(&*store, &blobs, &dir).await?;
+        demo::ensure_model_job(&store).await?;
+    }
+    let app = Application::build(config, Role::Server).await?;
+    let addr = app.local_addr().context("no listening address")?;
+    let url = format!("http://{addr}/");
+    // Tests and scripts read this line to find the port.
+    println!("carina listening on {url}");
+    if with_demo {
+        println!("Open {url} in a browser; the API is described at {url}api.html. Ctrl-C to stop.");
+    }
+    app.run_until(shutdown_signal()).await
+}
+
+fn exit_on_error(command: &str, result: anyhow::Result<()>) -> anyhow::Result<()> {
+    if let Err(e) = result {
+        eprintln!("{command}: {e:#}");
+        std::process::exit(2);
+    }
+    Ok(())
+}
