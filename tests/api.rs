@@ -1,6 +1,8 @@
 //! The HTTP API, end to end, against a real server on 127.0.0.1:0 — on SQLite and on PostgreSQL.
 
 mod common;
+#[path = "../server/static_digest.rs"]
+mod static_digest;
 
 use std::time::Duration;
 
@@ -764,6 +766,12 @@ async fn operations_endpoints_answer(backend: Backend) {
     }
     let page = app.get("/").await;
     assert_eq!(page.status(), 200);
+    // The binary serves the pages as they are on disk now: a change under static/ (the web step's three.js
+    // added after a first build, say) rebuilt it.
+    let on_disk = static_digest::static_digest(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../static"),
+    );
+    assert_eq!(page.headers()["x-carina-pages"], on_disk.as_str());
     assert!(page.headers()["content-type"]
         .to_str()
         .unwrap()

@@ -6,23 +6,19 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 chromium="${CHROMIUM:-/usr/bin/chromium}"
-missing=()
-[ -x "$chromium" ] || missing+=(chromium)
-command -v ffmpeg >/dev/null && command -v ffprobe >/dev/null || missing+=(ffmpeg)
-if [ ${#missing[@]} -gt 0 ]; then
-  echo "tests/run.sh: installing Debian's ${missing[*]} for the tests" >&2
-  sudo=""
-  [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq
-  $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-fi
+CHROMIUM="$chromium" bash scripts/system_packages.sh chromium ffmpeg
 if [ -z "${CARINA_TEST_DATABASE_URL:-}" ]; then
+  if [ -n "${CI:-}" ]; then
+    echo "tests/run.sh: CI is set but CARINA_TEST_DATABASE_URL is not: CI runs every test on PostgreSQL too" >&2
+    exit 1
+  fi
   echo "tests/run.sh: CARINA_TEST_DATABASE_URL is not set, so the PostgreSQL runs are skipped" >&2
 fi
 
+# three.js for the 3-D airway view, from npm into static/vendor/ (not committed), before the binary that embeds
+# it is built.
+(cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build)
 cargo test --workspace --all-targets
 
 (cd tests && npm ci --no-audit --no-fund --loglevel=error)
-# three.js for the 3-D airway view, from npm into static/vendor/ (not committed).
-(cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build)
 CARINA_BIN="$PWD/target/debug/carina" CHROMIUM="$chromium" npm --prefix tests test

@@ -56,7 +56,8 @@ fn segmentation_finds_the_true_lumen_without_leaking() {
             report.leaks_undone,
             report.choices.join("\n")
         );
-        assert!(dice >= 0.95, "phase {n}: Dice {dice}");
+        // Measured 0.9918 and 0.9916: twice that error.
+        assert!(dice >= 0.983, "phase {n}: Dice {dice}");
         assert_eq!(in_vessels, 0, "phase {n}: the mask entered a vessel");
         // The seed is in the trachea: inside the true lumen, above the carina.
         let seed = report.trachea.as_ref().unwrap();
@@ -117,12 +118,14 @@ fn skeleton_and_mesh_match_the_true_tree_and_surface() {
         .map(|b| b.end + field.displacement(&b.end, b1))
         .collect();
     let mut found = 0;
+    let mut worst_bifurcation = 0.0f64;
     for (n, t) in truth.iter().enumerate() {
         let d = skel
             .bifurcations
             .iter()
             .map(|b| (Point3::from(b.position) - t).norm())
             .fold(f64::INFINITY, f64::min);
+        worst_bifurcation = worst_bifurcation.max(d);
         found += usize::from(d <= 1.5);
         if d > 1.5 {
             let b = tree.bifurcations().nth(n).unwrap();
@@ -192,9 +195,18 @@ fn skeleton_and_mesh_match_the_true_tree_and_surface() {
         "mesh in {:?}: {topo:?}, mean distance raw {raw:.3} smoothed {mean:.3}",
         t0.elapsed()
     );
-    assert!(topo.watertight && topo.manifold);
-    assert!(mean <= 0.3);
-    assert!(found as f64 >= 0.95 * truth.len() as f64);
+    // Measured: 0.052 mm, one piece, χ = 2; every bifurcation, the worst 0.55 mm off.
+    assert!(topo.watertight && topo.manifold, "{topo:?}");
+    assert!(
+        topo.components == 1 && topo.euler_characteristic == 2,
+        "{topo:?}"
+    );
+    assert!(mean <= 0.1, "mesh {mean} mm from the true surface");
+    assert_eq!(found, truth.len(), "bifurcations within 1.5 mm");
+    assert!(
+        worst_bifurcation <= 1.1,
+        "a bifurcation {worst_bifurcation} mm off"
+    );
 }
 
 #[test]
@@ -267,9 +279,16 @@ fn the_motion_model_of_six_phases_captures_the_breathing() {
 
     // The first mode is the breathing; one mode reconstructs a held-out phase within 1 mm.
     let explained = model.model.explained();
-    assert!(explained[0] >= 0.9, "first mode explains {}", explained[0]);
+    // Measured: 98.3 %, 0.14 mm on the points and 0.06 mm on the surfaces; twice those errors.
+    assert!(
+        explained[0] >= 0.966,
+        "first mode explains {}",
+        explained[0]
+    );
     let g = model.report.generalisation_mm.unwrap();
-    assert!(g <= 1.0, "generalisation {g}");
+    assert!(g <= 0.3, "generalisation {g}");
+    let gs = model.report.generalisation_surface_mm.unwrap();
+    assert!(gs <= 0.12, "surface generalisation {gs}");
 
     // The RBF-deformed mesh against the true surface of each phase.
     for (p, ph) in phases.iter().enumerate() {
@@ -285,7 +304,39 @@ fn the_motion_model_of_six_phases_captures_the_breathing() {
             "phase {p}: b1 {:.3} (true {:.3}), deformed mesh to true surface {mean:.3} mm",
             b[0], true_b1[p]
         );
-        assert!(mean <= 1.0, "phase {p}: {mean}");
+        // Measured 0.060–0.097 mm.
+        assert!(mean <= 0.2, "phase {p}: {mean}");
+    }
+
+    // The model's files read back as what was written, and deformation.bin deforms as the model does.
+    {
+        use carina_core::model_files::{
+            DeformationFile, ModelReport, ShapeModelFile, VersionedJson,
+        };
+        let sources: Vec<String> = (0..6).map(|n| format!("phase-{n}.nii.gz")).collect();
+        let file = ShapeModelFile::of(&model, &sources);
+        let back = ShapeModelFile::from_json("shape_model.json", &file.to_json()).unwrap();
+        assert_eq!(back, file);
+        let bin = DeformationFile::of(&model.reference_mesh, &model.basis).encode();
+        let read = DeformationFile::decode("deformation.bin", &bin, &back.deformation).unwrap();
+        let b = [
+            2.0 * back.deformation.b_sd[0],
+            -0.5 * back.deformation.b_sd[1],
+        ];
+        let (ours, theirs) = (model.deform(&b), read.deform(&b));
+        assert_eq!(ours.triangles, theirs.triangles);
+        let worst = ours
+            .vertices
+            .iter()
+            .zip(&theirs.vertices)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-3, "deformation.bin is {worst} mm off the model");
+        let report = ModelReport::from_json("report.json", &model.report.to_json()).unwrap();
+        assert_eq!(
+            serde_json::to_value(&report).unwrap(),
+            serde_json::to_value(&model.report).unwrap()
+        );
     }
 
     // Eq. 4: b1 from the reference sensor on the balloon, against the truth over a breath.
@@ -350,6 +401,8 @@ fn the_motion_model_of_six_phases_captures_the_breathing() {
         100.0 * rms,
         100.0 * worst
     );
+    // Measured: RMS 1.6 %, worst 4.9 %.
+    assert!(rms <= 0.032, "RMS error {rms} of the range");
     assert!(worst <= 0.05, "worst error {worst} of the range");
 }
 
@@ -421,8 +474,15 @@ fn anisotropic_voxels_2_mm_slices() {
         "2 mm slices: Dice {dice:.3}, {found}/{total} bifurcations within 2 mm, {} branches",
         skel.branches.len()
     );
-    assert!(dice >= 0.9, "Dice {dice}");
-    assert!(found as f64 >= 0.9 * total as f64, "{found}/{total}");
+    // Measured: Dice 0.974, 30/31 bifurcations, 61 branches for the true 63 (77 with thinning on the thick
+    // slices directly).
+    assert!(dice >= 0.948, "Dice {dice}");
+    assert!(found + 2 >= total, "{found}/{total}");
+    assert!(
+        (59..=65).contains(&skel.branches.len()),
+        "{} branches for the true 63",
+        skel.branches.len()
+    );
 }
 
 /// The real CT samples are not chests: the pipeline must stop at segmentation and say why, not grow an airway

@@ -321,7 +321,9 @@ fn the_trachea_is_found_and_grown_without_leaking_into_the_chest() {
             wrong.len(),
             &wrong[..wrong.len().min(5)]
         );
-        assert!(dice > 0.9, "Dice {dice}");
+        // Measured: 0.997 (0.936 with a tracheostomy, the trachea above the stoma lost); twice those errors.
+        let least = if tracheostomy { 0.87 } else { 0.994 };
+        assert!(dice >= least, "Dice {dice}");
         // The lumen touches the lung through walls thinner than a voxel: the leaks were met and undone.
         assert!(report.leaks_undone > 0);
         // Through the tracheostomy the first region ran out into the air outside, which was barred.
@@ -400,16 +402,17 @@ fn whole_path(case: Case) {
     for (at, generation) in truth {
         let found = s.bifurcations.iter().any(|b| {
             b.generation == generation
-                && (Vector3::from(b.position) - Vector3::from(at)).norm() < 1.5
+                && (Vector3::from(b.position) - Vector3::from(at)).norm() < 1.0
         });
+        // Measured within 0.5 mm.
         assert!(
             found,
-            "no bifurcation of generation {generation} within 1.5 mm of {at:?}"
+            "no bifurcation of generation {generation} within 1 mm of {at:?}"
         );
     }
     let carina = a.skeleton.carina.map(|n| a.skeleton.nodes[n].position);
     assert!(
-        carina.is_some_and(|c| (Vector3::from(c) - Vector3::from(truth[0].0)).norm() < 1.5),
+        carina.is_some_and(|c| (Vector3::from(c) - Vector3::from(truth[0].0)).norm() < 1.0),
         "{carina:?}"
     );
     // The centrelines' length, less the lumen's radius at each of the four open ends (the skeleton stops a
@@ -428,5 +431,6 @@ fn whole_path(case: Case) {
     );
     let t = &a.mesh_report.topology;
     assert!(t.watertight && t.manifold && t.components == 1, "{t:?}");
-    assert!(mean <= 0.3, "mean distance {mean} mm");
+    // Measured 0.06–0.09 mm.
+    assert!(mean <= 0.18, "mean distance {mean} mm");
 }

@@ -31,7 +31,8 @@ pub struct Config {
     pub max_upload_bytes: u64,
     /// How long a claimed job stays a worker's without a heartbeat.
     pub lease_seconds: f64,
-    /// How often a running job renews its lease and persists its progress.
+    /// How often a running job renews its lease, persists its progress and looks for a cancellation (a
+    /// cancelled job stops within this and a stage's check, well under a second).
     pub heartbeat_seconds: f64,
     /// How often an idle worker looks for queued jobs submitted by other processes.
     pub poll_seconds: f64,
@@ -65,7 +66,7 @@ impl Default for Config {
             cores: 0,
             max_upload_bytes: 64 * 1024 * 1024 * 1024,
             lease_seconds: 30.0,
-            heartbeat_seconds: 2.0,
+            heartbeat_seconds: 0.5,
             poll_seconds: 1.0,
             max_attempts: 3,
             log_format: LogFormat::Human,

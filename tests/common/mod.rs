@@ -39,10 +39,17 @@ macro_rules! on_both_backends {
     };
 }
 
+/// The PostgreSQL server the tests run on too; none skips those runs, except under CI, where every test must
+/// have run on both backends.
 pub fn postgres_url() -> Option<String> {
-    std::env::var("CARINA_TEST_DATABASE_URL")
+    let url = std::env::var("CARINA_TEST_DATABASE_URL")
         .ok()
-        .filter(|s| !s.is_empty())
+        .filter(|s| !s.is_empty());
+    assert!(
+        url.is_some() || std::env::var_os("CI").is_none_or(|v| v.is_empty()),
+        "CI is set but CARINA_TEST_DATABASE_URL is not: under CI the PostgreSQL runs are not skipped"
+    );
+    url
 }
 
 /// A PostgreSQL database of its own for one test, dropped afterwards.

@@ -4,13 +4,13 @@
 use nalgebra::{Point3, Vector3};
 
 use super::volume_analysis::{AirwayAnalysis, AirwayError};
-use crate::deformation::rbf::{spread_subset, Kernel, RbfInterpolant};
+use crate::deformation::rbf::{spread_subset, Kernel, RbfInterpolant, RbfWeights};
 use crate::mesh::triangle_grid::{vertex_distances, TriangleGrid};
 use crate::mesh::TriangleMesh;
 use crate::model_files::model_report::{
     CorrespondenceReport, Fold, ModeShare, ModelReport, RbfReport,
 };
-use crate::progress::Progress;
+use crate::progress::{Progress, Stopped};
 use crate::shape_model::active_shape_model::{align_rigidly, mean_point_distance};
 use crate::shape_model::control_points::{self, PointLabel, RingOptions};
 use crate::shape_model::correspondence::{self, Correspondence, MatchOptions};
@@ -317,7 +317,7 @@ pub fn build(
         .map_err(|e| AirwayError::Model(format!("RBF: {e}")))?;
     progress.check()?;
     let reference_mesh = analyses[reference].mesh.clone();
-    let mut evaluated = rbf.evaluate(&weights, &reference_mesh.vertices);
+    let mut evaluated = evaluate_in_blocks(&rbf, &weights, &reference_mesh.vertices, progress)?;
     let offset = evaluated.remove(0);
     let basis = DeformationBasis {
         offset,
@@ -348,7 +348,9 @@ pub fn build(
             .map(|&i| target[i] - reference_points[i])
             .collect();
         let w = rbf.solve(&[field]).ok()?;
-        let d = rbf.evaluate(&w, &reference_mesh.vertices).remove(0);
+        let d = evaluate_in_blocks(&rbf, &w, &reference_mesh.vertices, progress)
+            .ok()?
+            .remove(0);
         let mut m = reference_mesh.clone();
         for (p, dv) in m.vertices.iter_mut().zip(d) {
             *p += dv;
@@ -401,6 +403,7 @@ pub fn build(
             });
         }
     }
+    progress.check()?;
     progress.report("done", 1.0);
     let explained = model.explained();
     let compactness = quality::compactness(&model);
@@ -456,6 +459,33 @@ pub fn build(
         correspondence,
         report,
     })
+}
+
+/// The interpolant's fields at `points`, a block of vertices at a time with a stop checked between: on a chest
+/// CT's mesh (a million vertices, 1200 centres) the whole evaluation takes seconds.
+fn evaluate_in_blocks(
+    rbf: &RbfInterpolant,
+    weights: &RbfWeights,
+    points: &[Point3<f64>],
+    progress: &Progress<'_>,
+) -> Result<Vec<Vec<Vector3<f64>>>, Stopped> {
+    const BLOCK: usize = 50_000;
+    let mut fields: Vec<Vec<Vector3<f64>>> = Vec::new();
+    for block in points.chunks(BLOCK) {
+        progress.check()?;
+        let part = rbf.evaluate(weights, block);
+        if fields.is_empty() {
+            fields = part;
+        } else {
+            for (field, more) in fields.iter_mut().zip(part) {
+                field.extend(more);
+            }
+        }
+    }
+    if fields.is_empty() {
+        fields = rbf.evaluate(weights, points);
+    }
+    Ok(fields)
 }
 
 fn deform_with(mesh: &TriangleMesh, basis: &DeformationBasis, b: &[f64]) -> TriangleMesh {

@@ -76,19 +76,31 @@ impl PipelineOutput {
     /// Every file: one volume's under their plain names; with several, each phase's under `phase-k-` and the
     /// model's.
     pub fn files(&self) -> Vec<OutputFile> {
-        if let [only] = self.phases.as_slice() {
-            return airway_files(&only.analysis, &only.report, "");
+        (0..self.parts()).flat_map(|k| self.part_files(k)).collect()
+    }
+
+    /// How many parts [`PipelineOutput::part_files`] gives: each phase, and the model if there is one.
+    pub fn parts(&self) -> usize {
+        self.phases.len() + usize::from(self.model.is_some())
+    }
+
+    /// The files of part `k`: phase k's, or after the phases the model's (encoding them takes seconds on a
+    /// chest CT, so a caller can store them part by part and stop between).
+    pub fn part_files(&self, k: usize) -> Vec<OutputFile> {
+        match (self.phases.get(k), &self.model) {
+            (Some(p), _) => {
+                let prefix = if self.phases.len() == 1 {
+                    String::new()
+                } else {
+                    format!("phase-{k}-")
+                };
+                airway_files(&p.analysis, &p.report, &prefix)
+            }
+            (None, Some(m)) if k == self.phases.len() => {
+                model_files(&m.model, &m.shape_model, &m.report)
+            }
+            _ => Vec::new(),
         }
-        let mut files: Vec<OutputFile> = self
-            .phases
-            .iter()
-            .enumerate()
-            .flat_map(|(k, p)| airway_files(&p.analysis, &p.report, &format!("phase-{k}-")))
-            .collect();
-        if let Some(m) = &self.model {
-            files.extend(model_files(&m.model, &m.shape_model, &m.report));
-        }
-        files
     }
 }
 

@@ -161,6 +161,7 @@ pub fn analyse(
     let control_points =
         control_points::control_points(&skeleton, &mesh, &branches, &options.rings);
     lap("control points");
+    progress.check()?;
     progress.report("done", 1.0);
     Ok(AirwayAnalysis {
         mask,

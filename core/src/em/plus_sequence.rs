@@ -1,6 +1,7 @@
 //! PLUS toolkit sequence files (`.igs.mha`, `.seq.mha`, `.mha`/`.mhd`, and `.igs.nrrd`): a MetaImage (or NRRD) header whose
 //! `Seq_FrameNNNN_<Field>` entries carry each frame's timestamp and, per tool, a 4×4 `…Transform` (row-major,
-//! tool to tracker, mm) with its `…TransformStatus`. Tracker-only buffers declare `DimSize = 0 0 N`.
+//! tool to tracker, mm) with its `…TransformStatus`. Tracker-only buffers declare `DimSize = 0 0 N`. A 4 × 4 matrix
+//! under another name is read as a tool too, and any other field is named in the warnings.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -10,6 +11,29 @@ use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
 use super::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 use crate::formats::metaimage::{parse_header, MetaHeader};
 use crate::FormatError;
+
+/// What PLUS writes beside the transforms in each frame: its time stamps, frame number and statuses (a status
+/// of a transform, or of a matrix field without the suffix, is read with it).
+fn is_frame_bookkeeping(field: &str, fields: &BTreeMap<&str, &str>) -> bool {
+    matches!(
+        field,
+        "Timestamp" | "UnfilteredTimestamp" | "FrameNumber" | "ImageStatus"
+    ) || field
+        .strip_suffix("Status")
+        .is_some_and(|of| of.ends_with("Transform") || fields.contains_key(of))
+}
+
+/// Sixteen numbers: a 4 × 4 matrix written row by row.
+fn is_matrix(value: &str) -> bool {
+    let mut n = 0;
+    for word in value.split_whitespace() {
+        if word.parse::<f64>().is_err() {
+            return false;
+        }
+        n += 1;
+    }
+    n == 16
+}
 
 /// `NeedleToTrackerTransform` → `Needle`; `StylusTipToReferenceTransform` → `StylusTipToReference`.
 fn tool_name(field: &str) -> &str {
@@ -154,6 +178,10 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
         }
     }
     let mut tools: BTreeMap<String, Tool> = BTreeMap::new();
+    // Fields that are neither a transform nor what PLUS writes beside one, by name, with how many frames have
+    // them: nothing a file holds is dropped without a word.
+    let mut matrices_unsuffixed: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut not_read: BTreeMap<&str, usize> = BTreeMap::new();
     let mut unorthonormal = 0usize;
     let mut unusable = 0usize;
     for (index, fields) in &frames {
@@ -173,7 +201,15 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
         };
         for (field, value) in fields {
             if !field.ends_with("Transform") {
-                continue;
+                if is_frame_bookkeeping(field, fields) {
+                    continue;
+                }
+                if !is_matrix(value) {
+                    *not_read.entry(field).or_default() += 1;
+                    continue;
+                }
+                // A 4 × 4 matrix under another name (PLUS's own test data has `Seq_Frame0000_Stylus`): a tool.
+                *matrices_unsuffixed.entry(field).or_default() += 1;
             }
             let key = format!("Seq_Frame{index:04}_{field}");
             let status_field = format!("{field}Status");
@@ -210,6 +246,17 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
             });
         }
     }
+    for (field, frames) in &matrices_unsuffixed {
+        warnings.push(format!(
+            "the field {field} holds a 4 × 4 matrix without PLUS's …Transform suffix (in {frames} frames); read as \
+             the tool {field}"
+        ));
+    }
+    for (field, frames) in &not_read {
+        warnings.push(format!(
+            "the field {field} (in {frames} frames) is not a transform, nor a timestamp or status; not read"
+        ));
+    }
     if unorthonormal > 0 {
         warnings.push(format!(
             "{unorthonormal} transforms are not rotations (scaled or sheared); the nearest rotation was used"
@@ -223,7 +270,7 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
     if tools.is_empty() {
         return Err(FormatError::new(
             file,
-            "has frames but no …Transform fields",
+            "has frames but no …Transform fields (nor any other 4 × 4 matrix)",
         ));
     }
     let mut tools: Vec<Tool> = tools.into_values().collect();
@@ -345,5 +392,37 @@ mod tests {
         assert_eq!(reference.samples.len(), 2);
         assert_eq!(reference.valid_count(), 1);
         assert_eq!(reference.samples[0].status, SampleStatus::Missing);
+    }
+
+    #[test]
+    fn a_matrix_without_the_suffix_is_a_tool_and_other_fields_are_named() {
+        let identity = "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1";
+        let moved = "1 0 0 10.5 0 1 0 -2 0 0 1 3 0 0 0 1";
+        let header = format!(
+            "ObjectType = Image\nNDims = 3\nDimSize = 0 0 2\nElementType = MET_OTHER\n\
+             Seq_Frame0000_Timestamp = 1.0\nSeq_Frame0000_Stylus = {identity}\nSeq_Frame0000_StylusStatus = OK\n\
+             Seq_Frame0000_ProbeToTrackerTransform = {identity}\nSeq_Frame0000_ProbeToTrackerTransformStatus = OK\n\
+             Seq_Frame0000_Comment = pivot calibration\n\
+             Seq_Frame0001_Timestamp = 1.1\nSeq_Frame0001_Stylus = {moved}\nSeq_Frame0001_StylusStatus = INVALID\n\
+             Seq_Frame0001_ProbeToTrackerTransform = {moved}\nSeq_Frame0001_ProbeToTrackerTransformStatus = OK\n\
+             Seq_Frame0001_Comment = done\nElementDataFile = LOCAL\n"
+        );
+        let log = read_plus_sequence("stylus.igs.mha", header.as_bytes()).unwrap();
+        let stylus = log.tool("Stylus").expect("the unsuffixed matrix is a tool");
+        assert_eq!(stylus.samples.len(), 2);
+        assert_eq!(stylus.valid_count(), 1, "its status field is read with it");
+        let probe = log.tool("Probe").unwrap();
+        assert!((probe.samples[1].position - Vector3::new(10.5, -2.0, 3.0)).norm() < 1e-12);
+        assert_eq!(log.tools.len(), 2);
+        let said = log.warnings.join("\n");
+        assert!(
+            said.contains("Stylus holds a 4 × 4 matrix") && said.contains("(in 2 frames)"),
+            "{said}"
+        );
+        assert!(
+            said.contains("the field Comment (in 2 frames) is not a transform"),
+            "{said}"
+        );
+        assert!(!said.contains("StylusStatus"), "{said}");
     }
 }

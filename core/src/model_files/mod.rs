@@ -87,3 +87,113 @@ pub trait VersionedJson: Serialize + DeserializeOwned {
         Self::from_json(&file, &bytes)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shape_model::control_points::PointLabel;
+
+    fn shape_model() -> ShapeModelFile {
+        ShapeModelFile {
+            coordinates: "CT LPS mm".into(),
+            phases: vec![shape_model_file::PhaseShape {
+                source: "a.nii.gz".into(),
+                b: vec![1.25, -0.1],
+            }],
+            reference_phase: 0,
+            points: 1,
+            labels: vec![PointLabel {
+                branch: 3,
+                fraction: 0.5,
+                ring: Some(2),
+            }],
+            mean: vec![1.0, 2.0, 3.0],
+            modes: vec![vec![0.0, 0.6, 0.8]],
+            variances: vec![4.0],
+            explained: vec![1.0],
+            reference_mesh: "reference_mesh.ply".into(),
+            deformation: DeformationLayout {
+                file: "deformation.bin".into(),
+                vertices: 3,
+                triangles: 1,
+                modes: 1,
+                b_sd: vec![2.0],
+                layout: deformation_file::LAYOUT.into(),
+            },
+            rbf_centres: vec![0],
+        }
+    }
+
+    #[test]
+    fn a_file_reads_back_as_written_and_another_version_is_refused() {
+        let file = shape_model();
+        let bytes = file.to_json();
+        assert_eq!(ShapeModelFile::from_json("m.json", &bytes).unwrap(), file);
+        let mut value: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        assert_eq!(value["format"], "carina-shape-model");
+        value["version"] = 2.into();
+        let err =
+            ShapeModelFile::from_json("m.json", &serde_json::to_vec(&value).unwrap()).unwrap_err();
+        assert_eq!(err.kind, FormatErrorKind::WrongVersion);
+        assert!(
+            err.to_string().contains("m.json")
+                && err.to_string().contains("version 2")
+                && err.to_string().contains("reads version 1"),
+            "{err}"
+        );
+        value["version"] = 1.into();
+        value["format"] = "carina-model-report".into();
+        let err =
+            ShapeModelFile::from_json("m.json", &serde_json::to_vec(&value).unwrap()).unwrap_err();
+        assert_eq!(err.kind, FormatErrorKind::WrongVersion);
+        assert!(
+            err.problem
+                .contains("carina-model-report file, not carina-shape-model"),
+            "{err}"
+        );
+        value.as_object_mut().unwrap().remove("format");
+        let err =
+            ShapeModelFile::from_json("m.json", &serde_json::to_vec(&value).unwrap()).unwrap_err();
+        assert!(err.problem.contains("no `format`"), "{err}");
+        let err = ShapeModelFile::from_json(
+            "m.json",
+            b"{\"format\": \"carina-shape-model\", \"version\": 1}",
+        )
+        .unwrap_err();
+        assert_eq!(err.kind, FormatErrorKind::Malformed);
+        assert!(err.problem.contains("missing field"), "{err}");
+        assert_eq!(
+            ShapeModelFile::from_json("m.json", b"not json")
+                .unwrap_err()
+                .kind,
+            FormatErrorKind::Malformed
+        );
+    }
+
+    #[test]
+    fn deformation_bin_reads_back_and_is_refused_when_it_does_not_fit() {
+        let layout = shape_model().deformation;
+        let file = DeformationFile {
+            vertices: vec![[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, -1.5]],
+            offset: vec![[0.5, 0.0, 0.0]; 3],
+            modes: vec![vec![[0.0, 0.0, 1.0], [0.0, 0.0, 2.0], [0.0, 0.0, -1.0]]],
+            triangles: vec![[0, 1, 2]],
+        };
+        let bytes = file.encode();
+        assert_eq!(bytes.len(), 4 * (3 * 3 * 3 + 3));
+        assert_eq!(
+            DeformationFile::decode("d.bin", &bytes, &layout).unwrap(),
+            file
+        );
+        let mesh = file.deform(&[2.0]);
+        assert_eq!(mesh.vertices[1], nalgebra::Point3::new(10.5, 0.0, 4.0));
+        let short =
+            DeformationFile::decode("d.bin", &bytes[..bytes.len() - 4], &layout).unwrap_err();
+        assert!(short.problem.contains("makes it 120 bytes"), "{short}");
+        let mut bad = bytes.clone();
+        let n = bad.len();
+        bad[n - 4..].copy_from_slice(&7u32.to_le_bytes());
+        let err = DeformationFile::decode("d.bin", &bad, &layout).unwrap_err();
+        assert!(err.problem.contains("past the 3 vertices"), "{err}");
+    }
+}

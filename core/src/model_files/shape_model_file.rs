@@ -8,7 +8,7 @@ use super::VersionedJson;
 use crate::airway_model::MotionModel;
 use crate::shape_model::control_points::PointLabel;
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ShapeModelFile {
     /// Always `CT LPS mm`.
     pub coordinates: String,

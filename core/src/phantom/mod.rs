@@ -318,6 +318,7 @@ pub fn generate(
         )?;
         let name = format!("ct/phase-{n}.nii.gz");
         std::fs::create_dir_all(out.join("ct")).map_err(io(out))?;
+        progress.check()?;
         crate::formats::nifti::write(&out.join(&name), &volume)?;
         let mut entry = CtPhaseEntry {
             path: name.clone(),
@@ -326,6 +327,7 @@ pub fn generate(
             dicom: None,
         };
         if options.dicom {
+            progress.check()?;
             let folder = format!("ct/phase-{n}-dicom");
             crate::formats::dicom::write_series(
                 &out.join(&folder),
@@ -338,6 +340,7 @@ pub fn generate(
         // The true lumen surface at this phase, and the reference sensor as it read during the scan (what a user
         // of the physical phantom records to index the CT phases to the breathing).
         let mesh_name = format!("ground_truth/mesh-phase-{n}.ply");
+        progress.check()?;
         write(
             &out.join(&mesh_name),
             crate::mesh::export::ply(&ct_phase::true_surface(&geometry, &grid)),
@@ -553,6 +556,8 @@ pub fn generate(
         },
         tree: "tree.json".into(),
     };
+    // The manifest last, and only if no stop was asked: a folder without one is an unfinished phantom.
+    progress.check()?;
     write(&manifest_path(out), manifest.to_json())?;
     progress.report("done", 1.0);
     Ok(manifest)

@@ -108,6 +108,9 @@ pub struct SkeletonReport {
     pub choices: Vec<String>,
 }
 
+/// How far below the highest end point another end may lie and still be taken for the trachea's, mm.
+const ROOT_BAND_MM: f64 = 15.0;
+
 /// An edge of the working graph.
 #[derive(Debug, Clone)]
 struct Edge {
@@ -411,7 +414,25 @@ pub fn build(
             .copied()
             .max_by(|&a, &b| g.nodes[a].position.z.total_cmp(&g.nodes[b].position.z))
     };
-    let root = highest(&ends).or_else(|| highest(&(0..g.nodes.len()).collect::<Vec<_>>()))?;
+    let top = highest(&ends).or_else(|| highest(&(0..g.nodes.len()).collect::<Vec<_>>()))?;
+    // Of the ends nearly as high as the highest, the widest: a scan cut through the trachea (a chest crop, a
+    // scan that starts below the larynx) cuts upper-lobe bronchi at the same slice, and the trachea is the
+    // widest airway there is. Measured along the end's branch: at a cut end the inscribed radius is the
+    // distance to the scan's edge.
+    let branch_width = |n: usize| {
+        g.incident(n).first().map_or(g.nodes[n].radius, |&e| {
+            let mut r = g.edges[e].radii.clone();
+            r.sort_by(f64::total_cmp);
+            r.get(r.len() / 2).copied().unwrap_or(g.nodes[n].radius)
+        })
+    };
+    let top_z = g.nodes[top].position.z;
+    let root = ends
+        .iter()
+        .copied()
+        .filter(|&n| g.nodes[n].position.z >= top_z - ROOT_BAND_MM)
+        .max_by(|&a, &b| branch_width(a).total_cmp(&branch_width(b)))
+        .unwrap_or(top);
 
     // Loops: keep the maximum spanning tree by mean radius (Kruskal), from the root's piece only.
     let mut order: Vec<usize> = (0..g.edges.len()).collect();

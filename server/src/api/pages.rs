@@ -8,6 +8,9 @@ use axum::response::{IntoResponse, Response};
 use super::problem::ApiError;
 use super::AppState;
 
+/// The digest of `static/` as it was when the binary was built (see `build.rs`).
+pub const EMBEDDED_DIGEST: &str = env!("PAGES_DIGEST");
+
 #[derive(rust_embed::RustEmbed)]
 #[folder = "../static"]
 struct Pages;
@@ -37,6 +40,14 @@ pub async fn serve(State(state): State<AppState>, uri: Uri, _request: Request) -
                 [
                     (header::CONTENT_TYPE, mime.essence_str().to_owned()),
                     (header::CACHE_CONTROL, "no-cache".to_owned()),
+                    (
+                        header::HeaderName::from_static("x-carina-pages"),
+                        if state.config.static_dir.is_some() {
+                            "from-disk".to_owned()
+                        } else {
+                            EMBEDDED_DIGEST.to_owned()
+                        },
+                    ),
                 ],
                 bytes,
             )

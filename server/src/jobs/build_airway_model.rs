@@ -123,30 +123,29 @@ impl JobHandler for BuildAirwayModel {
                 ),
             );
         }
-        ctx.checkpoint()?;
-        let files = output.files();
-        let phase_of = |name: &str| {
-            name.strip_prefix("phase-")
-                .and_then(|rest| rest.split('-').next())
-                .and_then(|k| k.parse::<usize>().ok())
-        };
-        for file in files {
-            let metadata = match (phase_of(&file.name), output.phases.len()) {
-                (Some(k), _) => {
-                    json!({"job_kind": self.kind(), "phase": k, "source_asset": inputs[k].id})
-                }
-                (None, 1) => {
-                    json!({"job_kind": self.kind(), "phase": 0, "source_asset": inputs[0].id})
-                }
-                (None, _) => json!({"job_kind": self.kind(), "model": true}),
-            };
-            ctx.add_output(
-                asset_kind(file.role),
-                &file.name,
-                file.media_type,
-                Bytes::from(file.bytes),
-                metadata,
-            )?;
+        for part in 0..output.parts() {
+            ctx.checkpoint()?;
+            let phase = (part < output.phases.len()).then_some(part);
+            ctx.set_stage(match phase {
+                Some(k) => format!("storing phase {k}'s files"),
+                None => "storing the model's files".to_owned(),
+            });
+            for file in output.part_files(part) {
+                ctx.checkpoint()?;
+                let metadata = match phase {
+                    Some(k) => {
+                        json!({"job_kind": self.kind(), "phase": k, "source_asset": inputs[k].id})
+                    }
+                    None => json!({"job_kind": self.kind(), "model": true}),
+                };
+                ctx.add_output(
+                    asset_kind(file.role),
+                    &file.name,
+                    file.media_type,
+                    Bytes::from(file.bytes),
+                    metadata,
+                )?;
+            }
         }
         let Some(model) = &output.model else {
             return Ok(json!({
