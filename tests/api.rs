@@ -579,24 +579,14 @@ async fn a_running_job_can_be_cancelled(backend: Backend) {
     let id = job["id"].as_str().unwrap();
     app.wait_job(id, Duration::from_secs(10), |j| j["state"] == "running")
         .await;
-    let cancel = app
-        .client
-        .post(app.url(&format!("/api/v1/jobs/{id}/cancel")))
-        .send()
-        .await
-        .unwrap();
+    let cancel = app.cancel(id).await;
     assert_eq!(cancel.status(), 202);
     let cancelled = app
         .wait_job(id, Duration::from_secs(10), |j| j["state"] == "cancelled")
         .await;
     assert!(cancelled["progress"].as_f64().unwrap() < 1.0);
     assert!(cancelled["result_asset_ids"].as_array().unwrap().is_empty());
-    let again = app
-        .client
-        .post(app.url(&format!("/api/v1/jobs/{id}/cancel")))
-        .send()
-        .await
-        .unwrap();
+    let again = app.cancel(id).await;
     assert_eq!(
         again.status(),
         200,

@@ -99,12 +99,7 @@ async fn a_model_job_is_cancelled_promptly_in_every_stage() {
         let asked = loop {
             let r = record(&app, &job).await;
             if r["stage"].as_str() == Some(target.as_str()) && r["state"] == "running" {
-                let cancel = app
-                    .client
-                    .post(app.url(&format!("/api/v1/jobs/{job}/cancel")))
-                    .send()
-                    .await
-                    .unwrap();
+                let cancel = app.cancel(&job).await;
                 assert_eq!(cancel.status(), 202);
                 break Some(Instant::now());
             }

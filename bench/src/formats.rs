@@ -51,24 +51,7 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     let nii = work.path().join("ct.nii");
     carina_core::formats::nifti::write(&nii, &volume)?;
     let data_dir = work.path().join("data");
-    let mut child = Command::new(std::env::current_exe()?)
-        .arg("serve")
-        .env("CARINA_DATA_DIR", &data_dir)
-        .env("CARINA_BIND", "127.0.0.1:0")
-        .env("CARINA_LOG_FILTER", "warn")
-        .stdout(Stdio::piped())
-        .spawn()?;
-    let mut line = String::new();
-    std::io::BufRead::read_line(
-        &mut std::io::BufReader::new(child.stdout.take().context("stdout")?),
-        &mut line,
-    )?;
-    let base = line
-        .trim()
-        .strip_prefix("carina listening on ")
-        .context("no address")?
-        .trim_end_matches('/')
-        .to_owned();
+    let (mut child, base) = start_server(&data_dir, &[])?;
     let host = base.trim_start_matches("http://").to_owned();
     let post = |path: &str, body: &str| -> anyhow::Result<String> {
         let out = Command::new("curl")

@@ -125,3 +125,33 @@ pub fn http_get(stream: &mut std::net::TcpStream, host: &str, path: &str) -> any
     reader.read_exact(&mut body)?;
     Ok(length)
 }
+
+/// Starts the carina server (this binary's hidden `serve`) on a free port with its data in `data_dir` and
+/// `extra` settings; returns the process and its base URL.
+pub fn start_server(
+    data_dir: &Path,
+    extra: &[(&str, String)],
+) -> anyhow::Result<(std::process::Child, String)> {
+    use anyhow::Context;
+    let mut child = Command::new(std::env::current_exe()?)
+        .arg("serve")
+        .env("CARINA_DATA_DIR", data_dir)
+        .env("CARINA_BIND", "127.0.0.1:0")
+        .env("CARINA_LOG_FILTER", "warn")
+        .envs(extra.iter().map(|(k, v)| (k, v)))
+        .stdout(Stdio::piped())
+        .spawn()
+        .context("start the carina server")?;
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().context("stdout")?),
+        &mut line,
+    )?;
+    let base = line
+        .trim()
+        .strip_prefix("carina listening on ")
+        .context("the carina server did not print its address")?
+        .trim_end_matches('/')
+        .to_owned();
+    Ok((child, base))
+}

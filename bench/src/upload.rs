@@ -38,27 +38,10 @@ pub fn upload(dir: &Path, size_mib: u64) -> anyhow::Result<()> {
     std::fs::remove_file(&copy_target)?;
 
     let data_dir = work.path().join("data");
-    let exe = std::env::current_exe()?;
-    let mut child = Command::new(exe)
-        .arg("serve")
-        .env("CARINA_DATA_DIR", &data_dir)
-        .env("CARINA_BIND", "127.0.0.1:0")
-        .env("CARINA_LOG_FILTER", "warn")
-        .env("CARINA_MAX_UPLOAD_BYTES", (size * 2).to_string())
-        .stdout(Stdio::piped())
-        .spawn()
-        .context("start carina serve")?;
-    let mut line = String::new();
-    std::io::BufRead::read_line(
-        &mut std::io::BufReader::new(child.stdout.take().context("stdout")?),
-        &mut line,
+    let (mut child, base) = start_server(
+        &data_dir,
+        &[("CARINA_MAX_UPLOAD_BYTES", (size * 2).to_string())],
     )?;
-    let base = line
-        .trim()
-        .strip_prefix("carina listening on ")
-        .context("carina serve did not print its address")?
-        .trim_end_matches('/')
-        .to_owned();
     let curl = |args: &[&str]| -> anyhow::Result<serde_json::Value> {
         let out = Command::new("curl")
             .args(["-sS", "--fail-with-body"])

@@ -123,6 +123,39 @@ fn non_dicom_input_is_refused_by_name() {
     assert!(err.problem.contains("no DICOM files"), "{err}");
 }
 
+/// The real series is JPEG 2000 (lossless). `fixtures/totalseg_j2k_slice_by_gdcm.u16le.gz` is one of its files
+/// decoded by another decoder, GDCM 3 (python-gdcm from PyPI, `ImageReader` then `Image.GetBuffer`): its stored
+/// values, little-endian u16, 512 × 512. carina's decoding must give exactly those values, rescaled (slope 1,
+/// intercept −1024).
+#[test]
+fn jpeg_2000_decodes_to_what_another_decoder_gives() {
+    use std::io::Read;
+    let file = sample(
+        "totalseg_example_ct_dicom/CT.1.3.12.2.1107.5.1.4.60064.30000022120808113428000016573",
+    );
+    let fixture = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/totalseg_j2k_slice_by_gdcm.u16le.gz");
+    let mut raw = Vec::new();
+    flate2::read::GzDecoder::new(std::fs::File::open(fixture).unwrap())
+        .read_to_end(&mut raw)
+        .unwrap();
+    let theirs: Vec<f32> = raw
+        .chunks_exact(2)
+        .map(|b| f32::from(u16::from_le_bytes([b[0], b[1]])) - 1024.0)
+        .collect();
+    let ours = dicom::read_series(&file, &ReadLimits::default())
+        .unwrap()
+        .volume;
+    assert_eq!(ours.dims(), [512, 512, 1]);
+    let differing = (0..512 * 512)
+        .filter(|&n| ours.value(n % 512, n / 512, 0) != Some(theirs[n]))
+        .count();
+    assert_eq!(differing, 0, "voxels that differ from GDCM's decoding");
+    // Not a flat image: the check compares real anatomy.
+    let (lo, hi) = ours.value_range();
+    assert!(lo <= -1000.0 && hi >= 1000.0, "{lo}..{hi}");
+}
+
 /// `fixtures/ct_small_jpeg_lossless.dcm` is the pydicom CT sample transcoded by GDCM 3 (python-gdcm from PyPI,
 /// `ImageChangeTransferSyntax` to JPEG Lossless, Non-Hierarchical, First-Order Prediction, 1.2.840.10008.1.2.4.70):
 /// decoding it must give exactly the uncompressed original's HU.

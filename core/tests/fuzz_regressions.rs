@@ -92,12 +92,14 @@ fn every_recorded_fuzz_finding_is_handled() {
     }
     assert!(seen > 0, "no findings recorded in {}", dir.display());
     // Several findings are files of a kilobyte that once reserved gigabytes: none may now.
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    // Linux reports the peak in /proc; where it cannot be read the check cannot be made, and says so.
+    let status = std::fs::read_to_string("/proc/self/status")
+        .expect("/proc/self/status holds the process's peak memory (VmHWM)");
     let peak_kb: u64 = status
         .lines()
         .find_map(|l| l.strip_prefix("VmHWM:"))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap_or(0);
+        .expect("a VmHWM line in /proc/self/status");
     assert!(
         peak_kb < 512 * 1024,
         "replaying the findings peaked at {peak_kb} kB"

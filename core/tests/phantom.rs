@@ -81,6 +81,90 @@ fn the_demo_phantom_holds_its_ground_truth() {
             "frame {index}: PSNR {psnr:.1} dB between the PNG and the MP4"
         );
     }
+    // The video is interlaced as PAL is, top field first: the even rows were exposed 20 ms before the odd ones,
+    // from another pose. Each field carina separates is ffmpeg's `field=top|bottom` of that frame, its lines
+    // doubled; it matches its own rows of the lossless frame better than the other field's rows (a swap of the
+    // fields fails here), and the two fields differ.
+    {
+        use carina_core::video::{frame_rgb, Deinterlace};
+        let video = at(&manifest.video.path);
+        let index = 17usize;
+        let png = image::open(frames_dir.join(format!("{index:05}.png")))
+            .unwrap()
+            .to_rgb8();
+        let (w, h) = png.dimensions();
+        let row = |img: &image::RgbImage, y: u32| -> Vec<f64> {
+            (0..w)
+                .flat_map(|x| img.get_pixel(x, y).0.map(f64::from))
+                .collect()
+        };
+        // Mean absolute difference between rows `ys` of `a` and rows `ys` shifted by `shift` of `b`.
+        let differ = |a: &image::RgbImage, b: &image::RgbImage, parity: u32, shift: i32| {
+            let ys: Vec<u32> = (parity..h)
+                .step_by(2)
+                .filter(|&y| (y as i32 + shift) >= 0 && ((y as i32 + shift) as u32) < h)
+                .collect();
+            ys.iter()
+                .map(|&y| {
+                    row(a, y)
+                        .iter()
+                        .zip(row(b, (y as i32 + shift) as u32))
+                        .map(|(p, q)| (p - q).abs())
+                        .sum::<f64>()
+                })
+                .sum::<f64>()
+                / (ys.len() as f64 * w as f64 * 3.0)
+        };
+        for (mode, parity, name) in [
+            (Deinterlace::TopField, 0u32, "top"),
+            (Deinterlace::BottomField, 1u32, "bottom"),
+        ] {
+            let field = frame_rgb(&video, &times, index, Some(mode)).unwrap();
+            assert_eq!(field.dimensions(), (w, h));
+            // What ffmpeg itself gives for that frame and field, by frame number rather than by time.
+            let out = std::process::Command::new("ffmpeg")
+                .args(["-v", "error", "-nostdin", "-i"])
+                .arg(&video)
+                .args([
+                    "-vf",
+                    &format!("select=eq(n\\,{index}),field={name},scale=iw:ih*2:flags=neighbor"),
+                    "-frames:v",
+                    "1",
+                    "-f",
+                    "rawvideo",
+                    "-pix_fmt",
+                    "rgb24",
+                    "pipe:1",
+                ])
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            assert_eq!(
+                field.as_raw(),
+                &out.stdout,
+                "the {name} field is not ffmpeg's"
+            );
+            // Doubled lines: each field row stands twice.
+            for y in (0..h).step_by(2).take(40) {
+                assert_eq!(field.get_pixel(50, y), field.get_pixel(50, y + 1), "{name}");
+            }
+            let own = differ(&field, &png, parity, 0);
+            let other = differ(&field, &png, parity, if parity == 0 { 1 } else { -1 });
+            eprintln!("{name} field: {own:.2} from its own rows of the frame, {other:.2} from the other field's");
+            assert!(own < 0.8 * other, "{name} field: {own} against {other}");
+        }
+        let top = frame_rgb(&video, &times, index, Some(Deinterlace::TopField)).unwrap();
+        let bottom = frame_rgb(&video, &times, index, Some(Deinterlace::BottomField)).unwrap();
+        assert_ne!(
+            top.as_raw(),
+            bottom.as_raw(),
+            "the two fields are the same picture"
+        );
+    }
     assert_eq!(tip.tools[0].dof, carina_core::em::Dof::Five);
     assert_eq!(reference.tools[0].dof, carina_core::em::Dof::Six);
     assert_eq!(plus.tools.len(), 2);

@@ -171,6 +171,15 @@ impl TestApp {
         format!("{}{path}", self.base)
     }
 
+    /// Asks for a job's cancellation.
+    pub async fn cancel(&self, job: &str) -> reqwest::Response {
+        self.client
+            .post(self.url(&format!("/api/v1/jobs/{job}/cancel")))
+            .send()
+            .await
+            .unwrap()
+    }
+
     pub async fn post_json(&self, path: &str, body: Value) -> reqwest::Response {
         self.client
             .post(self.url(path))
