@@ -11,14 +11,16 @@ use carina::domain::{
     UserName,
 };
 use carina::store::{
-    Finish, Heartbeat, JobQueue, MetadataStore, NewAsset, NewJob, NewProject, NewSession,
-    NewSubject, SqlStore, StoredBlob,
+    Finish, Heartbeat, JobQueue, ManualClock, MetadataStore, NewAsset, NewJob, NewProject,
+    NewSession, NewSubject, SqlStore, StoredBlob,
 };
 use common::{Backend, TestDatabase};
 use serde_json::json;
 
 struct Queue {
     store: Arc<SqlStore>,
+    /// The store's time, moved by hand: a lease expires when the test says so, however loaded the machine.
+    clock: Arc<ManualClock>,
     session: carina::domain::SessionId,
     _dir: tempfile::TempDir,
     _db: Option<TestDatabase>,
@@ -31,7 +33,13 @@ async fn queue(backend: Backend) -> Queue {
         Some(db) => db.url.clone(),
         None => format!("sqlite://{}?mode=rwc", dir.path().join("q.db").display()),
     };
-    let store = Arc::new(SqlStore::connect(&url, 10).await.unwrap());
+    let clock = Arc::new(ManualClock::starting_now());
+    let store = Arc::new(
+        SqlStore::connect(&url, 10)
+            .await
+            .unwrap()
+            .with_clock(clock.clone()),
+    );
     let project = store
         .create_project(NewProject {
             name: Name::parse("Q").unwrap(),
@@ -58,6 +66,7 @@ async fn queue(backend: Backend) -> Queue {
         .unwrap();
     Queue {
         store,
+        clock,
         session: carina::domain::SessionId::parse(&session.id).unwrap(),
         _dir: dir,
         _db: db,
@@ -154,7 +163,12 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
         q.store.claim("other", 100).await.unwrap().is_none(),
         "the lease is still held"
     );
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    q.clock.advance(Duration::from_millis(99));
+    assert!(
+        q.store.claim("other", 100).await.unwrap().is_none(),
+        "the lease is held to its last millisecond"
+    );
+    q.clock.advance(Duration::from_millis(2));
     let (second, job) = q.store.claim("live-worker", 60_000).await.unwrap().unwrap();
     assert_eq!(second.job_id, id);
     assert_eq!(second.attempt, 2);
@@ -217,7 +231,7 @@ async fn a_job_that_loses_its_last_attempt_fails(backend: Backend) {
     let q = queue(backend).await;
     let id = q.submit(1).await;
     q.store.claim("w", 50).await.unwrap().unwrap();
-    tokio::time::sleep(Duration::from_millis(120)).await;
+    q.clock.advance(Duration::from_millis(51));
     assert!(q.store.claim("w2", 50).await.unwrap().is_none());
     let job = q.store.get_job(id).await.unwrap();
     assert_eq!(job.state, JobState::Failed);

@@ -9,7 +9,7 @@ use async_trait::async_trait;
 
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
 pub use records::{Asset, Job, JobLogEntry, Project, Session, Subject};
-pub use sql::{Backend, SqlStore};
+pub use sql::{Backend, Clock, ManualClock, SqlStore, SystemClock};
 
 use crate::domain::{
     AssetId, AssetKind, Description, FileName, JobId, JobKind, JobState, Label, MediaType, Name,

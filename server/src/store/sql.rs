@@ -6,6 +6,7 @@
 //! start, and two copies of every query would drift apart.
 
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Duration;
 
 use async_trait::async_trait;
@@ -96,6 +97,42 @@ impl Backend {
 pub struct SqlStore {
     pool: AnyPool,
     backend: Backend,
+    clock: Arc<dyn Clock>,
+}
+
+/// Where the store reads the time it stamps records and measures leases by: the system's, or one a test moves
+/// by hand, so that a lease's expiry never depends on how loaded the machine is.
+pub trait Clock: Send + Sync {
+    fn now_ms(&self) -> i64;
+}
+
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn now_ms(&self) -> i64 {
+        now_ms()
+    }
+}
+
+/// A clock that stands still until it is moved.
+#[derive(Debug)]
+pub struct ManualClock(std::sync::atomic::AtomicI64);
+
+impl ManualClock {
+    pub fn starting_now() -> Self {
+        Self(std::sync::atomic::AtomicI64::new(now_ms()))
+    }
+
+    pub fn advance(&self, by: Duration) {
+        self.0
+            .fetch_add(by.as_millis() as i64, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+impl Clock for ManualClock {
+    fn now_ms(&self) -> i64 {
+        self.0.load(std::sync::atomic::Ordering::SeqCst)
+    }
 }
 
 impl std::fmt::Debug for SqlStore {
@@ -249,9 +286,18 @@ impl SqlStore {
                 .execute(&pool)
                 .await?;
         }
-        let store = Self { pool, backend };
+        let store = Self {
+            pool,
+            backend,
+            clock: Arc::new(SystemClock),
+        };
         store.migrate().await?;
         Ok(store)
+    }
+
+    /// The same store reading its time from `clock`.
+    pub fn with_clock(self, clock: Arc<dyn Clock>) -> Self {
+        Self { clock, ..self }
     }
 
     pub async fn migrate(&self) -> StoreResult<()> {
@@ -362,7 +408,7 @@ impl MetadataStore for SqlStore {
     }
 
     async fn create_project(&self, new: NewProject) -> StoreResult<Project> {
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let project = Project {
             id: ProjectId::generate().to_string(),
             name: new.name.as_str().to_owned(),
@@ -415,7 +461,7 @@ impl MetadataStore for SqlStore {
         )
         .bind(name.clone())
         .bind(description)
-        .bind(now_ms())
+        .bind(self.clock.now_ms())
         .bind(id.to_string())
         .execute(&self.pool)
         .await
@@ -447,7 +493,7 @@ impl MetadataStore for SqlStore {
 
     async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject> {
         self.get_project(new.project_id).await?;
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let subject = Subject {
             id: SubjectId::generate().to_string(),
             project_id: new.project_id.to_string(),
@@ -517,7 +563,7 @@ impl MetadataStore for SqlStore {
         )
         .bind(label.clone())
         .bind(description)
-        .bind(now_ms())
+        .bind(self.clock.now_ms())
         .bind(id.to_string())
         .execute(&self.pool)
         .await
@@ -554,7 +600,7 @@ impl MetadataStore for SqlStore {
     async fn create_session(&self, new: NewSession) -> StoreResult<Session> {
         self.get_subject(new.subject_id).await?;
         let id = SessionId::generate();
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let label = new.label.as_str().to_owned();
         sqlx::query(
             "INSERT INTO sessions (id, subject_id, label, acquired_on, description, created_at, updated_at)
@@ -625,7 +671,7 @@ impl MetadataStore for SqlStore {
         .bind(label.clone())
         .bind(acquired_on)
         .bind(description)
-        .bind(now_ms())
+        .bind(self.clock.now_ms())
         .bind(id.to_string())
         .execute(&self.pool)
         .await
@@ -662,7 +708,7 @@ impl MetadataStore for SqlStore {
     }
 
     async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset> {
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let mut conn = self.pool.acquire().await?;
         insert_asset_row(&mut conn, &new, None, now).await?;
         drop(conn);
@@ -759,7 +805,7 @@ impl JobQueue for SqlStore {
     async fn submit(&self, new: NewJob) -> StoreResult<Job> {
         self.get_session(new.session_id).await?;
         let id = JobId::generate();
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let mut tx = self.begin_write().await?;
         sqlx::query(
             "INSERT INTO jobs (id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts,
@@ -859,7 +905,7 @@ impl JobQueue for SqlStore {
     }
 
     async fn request_cancel(&self, id: JobId) -> StoreResult<Job> {
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let done = sqlx::query(
             "UPDATE jobs SET cancel_requested = 1, updated_at = $1,
                  state = CASE WHEN state = 'queued' THEN 'cancelled' ELSE state END,
@@ -878,7 +924,7 @@ impl JobQueue for SqlStore {
     }
 
     async fn claim(&self, owner: &str, lease_ms: i64) -> StoreResult<Option<(Lease, Job)>> {
-        let now = now_ms();
+        let now = self.clock.now_ms();
         self.reap_expired(now).await?;
         let claimed = sqlx::query(self.backend.claim_sql())
             .bind(owner.to_owned())
@@ -905,7 +951,7 @@ impl JobQueue for SqlStore {
         progress: f64,
         stage: &str,
     ) -> StoreResult<Heartbeat> {
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let row = sqlx::query(
             "UPDATE jobs SET lease_expires_at = $1,
                  updated_at = CASE WHEN progress <> $2 OR stage <> $3 THEN $4 ELSE updated_at END,
@@ -931,7 +977,7 @@ impl JobQueue for SqlStore {
     }
 
     async fn finish(&self, lease: &Lease, finish: Finish) -> StoreResult<bool> {
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let (state, progress_sql, error, result, outputs) = match finish {
             Finish::Succeeded { result, outputs } => {
                 ("succeeded", "1", None, Some(result.to_string()), outputs)
@@ -980,7 +1026,7 @@ impl JobQueue for SqlStore {
         sqlx::query("INSERT INTO job_logs (job_id, attempt, at, level, message) VALUES ($1, $2, $3, $4, $5)")
             .bind(job.to_string())
             .bind(attempt)
-            .bind(now_ms())
+            .bind(self.clock.now_ms())
             .bind(level.to_owned())
             .bind(message.to_owned())
             .execute(&self.pool)
