@@ -232,6 +232,13 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
             },
         }));
     }
+    if bench
+        .only
+        .as_ref()
+        .is_none_or(|o| "real-shaped mask".starts_with(o.as_str()))
+    {
+        cases.push(real_shaped_mask(&geometry, &tree, work.path(), bench.runs)?);
+    }
     println!(
         "{}",
         serde_json::to_string_pretty(&serde_json::json!({
@@ -240,4 +247,96 @@ pub fn airway(dir: &Path, bench: &AirwayBench) -> anyhow::Result<()> {
         }))?
     );
     Ok(())
+}
+
+/// The `carina airway --mask` path on a mask shaped like those LIDC-based data sets ship: the `paper` phantom's
+/// airway at 0.55 × 0.55 × 0.7 mm on a grid of about 500 × 330 × 512, its surface roughened by half a voxel of
+/// smooth noise (segmentation tools leave ragged, stair-stepped edges), written as gzipped NIfTI. Timed whole as
+/// the command runs it: reading the file, the ready-made mask's clean-up, skeleton, mesh, control points, and
+/// writing every output file.
+fn real_shaped_mask(
+    geometry: &carina_core::phantom::airway_geometry::AirwayGeometry,
+    tree: &carina_core::phantom::airway_tree::AirwayTree,
+    work: &Path,
+    runs: usize,
+) -> anyhow::Result<serde_json::Value> {
+    use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
+    use carina_core::model_files::airway_report::PhaseSource;
+    use carina_core::model_files::output_files::write_to_folder;
+    use carina_core::progress::Progress;
+    use carina_core::segmentation::MaskLabels;
+    use carina_core::volume::{VoxelGrid, VoxelMask};
+    use nalgebra::{Matrix3, Point3, Vector3};
+    use noise::NoiseFn;
+    let spacing = Vector3::new(0.55, 0.55, 0.7);
+    let (lo, hi) = tree.bounds();
+    let margin = Vector3::repeat(6.0);
+    let extent: Vector3<f64> = hi - lo + 2.0 * margin;
+    let dims = [0, 1, 2].map(|a| (extent[a] / spacing[a]).ceil() as usize);
+    let grid = VoxelGrid {
+        dims,
+        spacing,
+        origin: lo.coords - margin,
+        direction: Matrix3::identity(),
+    };
+    eprintln!("real-shaped mask: rasterising {dims:?} voxels of 0.55 × 0.55 × 0.7 mm");
+    let rough = noise::Perlin::new(11);
+    let mut mask = VoxelMask::empty(grid.clone());
+    carina_core::par_chunks::fill_chunks(&mut mask.inside, dims[0] * dims[1], 1, |first, chunk| {
+        for (k, inside) in chunk.iter_mut().enumerate() {
+            let p = Point3::from(grid.position(first + k));
+            let bump = 0.3 * rough.get([p.x / 1.5, p.y / 1.5, p.z / 1.5]);
+            *inside = geometry.lumen_distance(&p) + bump < 0.0;
+        }
+    });
+    let voxels = mask.count();
+    let file = work.join("real_shaped_mask.nii.gz");
+    carina_core::formats::nifti::write(&file, &mask.to_volume())?;
+    let out = work.join("real_shaped_out");
+    let mut best: Option<(f64, serde_json::Value)> = None;
+    // One untimed run first, as for the other cases.
+    for round in 0..=runs {
+        let started = Instant::now();
+        let phase = PhaseInput {
+            source: PhaseSource {
+                name: file.display().to_string(),
+                asset: None,
+            },
+            read: Box::new(|| {
+                Ok(carina_core::formats::read_volume(&file, &Default::default())?.volume)
+            }),
+        };
+        let output = airway_model::run(
+            vec![phase],
+            &PipelineOptions {
+                mask: Some(MaskLabels::Any),
+                ..Default::default()
+            },
+            &Progress::none(),
+        )?;
+        let processed = started.elapsed().as_secs_f64();
+        write_to_folder(&out, &output.files())?;
+        let whole = started.elapsed().as_secs_f64();
+        let report = &output.phases[0].report;
+        let stages: f64 = report.timings_s.values().sum();
+        let figures = serde_json::json!({
+            "case": "real-shaped mask",
+            "dims": dims,
+            "spacing_mm": [0.55, 0.55, 0.7],
+            "mask_voxels": voxels,
+            "mask_ml": report.segmentation.volume_ml,
+            "branches": report.skeleton.branches,
+            "triangles": report.mesh.topology.triangles,
+            "carina_s": {
+                "whole_mask_path": whole,
+                "reading": processed - stages,
+                "stages": report.timings_s,
+                "writing_outputs": whole - processed,
+            },
+        });
+        if round > 0 && best.as_ref().is_none_or(|(t, _)| whole < *t) {
+            best = Some((whole, figures));
+        }
+    }
+    Ok(best.map(|b| b.1).unwrap_or_default())
 }
