@@ -263,7 +263,7 @@ fn real_shaped_mask(
     use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
     use carina_core::model_files::airway_report::PhaseSource;
     use carina_core::model_files::output_files::write_to_folder;
-    use carina_core::progress::Progress;
+    use carina_core::progress::{Progress, ReportTo};
     use carina_core::segmentation::MaskLabels;
     use carina_core::volume::{VoxelGrid, VoxelMask};
     use nalgebra::{Matrix3, Point3, Vector3};
@@ -306,15 +306,37 @@ fn real_shaped_mask(
                 Ok(carina_core::formats::read_volume(&file, &Default::default())?.volume)
             }),
         };
+        // Each stage's time from when the pipeline first names it to when it names the next.
+        let entered = std::sync::Mutex::new(Vec::<(String, Instant)>::new());
+        let sink = ReportTo::new(|stage: &str, _| {
+            let mut entered = entered.lock().unwrap_or_else(|e| e.into_inner());
+            if entered.last().is_none_or(|(last, _)| last != stage) {
+                entered.push((stage.to_owned(), Instant::now()));
+            }
+        });
         let output = airway_model::run(
             vec![phase],
             &PipelineOptions {
                 mask: Some(MaskLabels::Any),
                 ..Default::default()
             },
-            &Progress::none(),
+            &Progress::new(&sink),
         )?;
         let processed = started.elapsed().as_secs_f64();
+        let entered = entered.into_inner().unwrap_or_else(|e| e.into_inner());
+        let mut sub_stages = serde_json::Map::new();
+        for (n, (stage, at)) in entered.iter().enumerate() {
+            let until = entered.get(n + 1).map_or(
+                started + std::time::Duration::from_secs_f64(processed),
+                |e| e.1,
+            );
+            let seconds = until.duration_since(*at).as_secs_f64();
+            let total = sub_stages
+                .get(stage)
+                .and_then(|v| v.as_f64())
+                .unwrap_or(0.0);
+            sub_stages.insert(stage.clone(), (total + seconds).into());
+        }
         write_to_folder(&out, &output.files())?;
         let whole = started.elapsed().as_secs_f64();
         let report = &output.phases[0].report;
@@ -332,6 +354,7 @@ fn real_shaped_mask(
                 "reading": processed - stages,
                 "stages": report.timings_s,
                 "writing_outputs": whole - processed,
+                "sub_stages": sub_stages,
             },
         });
         if round > 0 && best.as_ref().is_none_or(|(t, _)| whole < *t) {

@@ -4,6 +4,7 @@
 //! rooted tree with radii (from the [`distance_transform`]), spurs pruned and generations counted.
 
 pub mod centre_line;
+pub mod cubic_voxels;
 pub mod distance_transform;
 pub mod thinning;
 pub mod tree_graph;
@@ -35,7 +36,7 @@ pub fn skeletonize(
     let iso;
     let work = if anisotropic {
         progress.enter("resampling to cubes", 0.0)?;
-        iso = isotropic(mask).ok_or(SkeletonError::Empty)?;
+        iso = cubic_voxels::resample(mask).ok_or(SkeletonError::Empty)?;
         &iso
     } else {
         mask
@@ -67,82 +68,4 @@ pub fn skeletonize(
         );
     }
     Ok((skeleton, report))
-}
-
-/// The mask on cubic voxels of its smallest spacing, over its box (plus a voxel), same origin convention.
-fn isotropic(mask: &VoxelMask) -> Option<VoxelMask> {
-    use crate::volume::VoxelGrid;
-    use nalgebra::Vector3;
-    let g = &mask.grid;
-    let (lo, hi) = mask.bounding_box()?;
-    let lo = lo.map(|x| x.saturating_sub(1));
-    let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(g.dims[a] - 1));
-    let h = g.spacing.min();
-    let extent = Vector3::from_fn(|a, _| (hi[a] - lo[a]) as f64 * g.spacing[a]);
-    let dims = [0, 1, 2].map(|a| (extent[a] / h).floor() as usize + 1);
-    let origin = g.voxel_to_world(Vector3::new(lo[0] as f64, lo[1] as f64, lo[2] as f64));
-    let grid = VoxelGrid {
-        dims,
-        spacing: Vector3::repeat(h),
-        origin,
-        direction: g.direction,
-    };
-    let at = |i: usize, j: usize, k: usize| -> f64 {
-        let i = i.min(g.dims[0] - 1);
-        let j = j.min(g.dims[1] - 1);
-        let k = k.min(g.dims[2] - 1);
-        f64::from(u8::from(mask.inside[g.index([i, j, k])]))
-    };
-    let mut field = vec![0f32; grid.len()];
-    for k in 0..dims[2] {
-        for j in 0..dims[1] {
-            for i in 0..dims[0] {
-                // Continuous index in the original grid.
-                let q = Vector3::new(i as f64, j as f64, k as f64) * h;
-                let c = Vector3::from_fn(|a, _| lo[a] as f64 + q[a] / g.spacing[a]);
-                let b = c.map(|x| x.floor());
-                let f = c - b;
-                let (bi, bj, bk) = (b.x as usize, b.y as usize, b.z as usize);
-                let mut v = 0.0;
-                for (dk, wk) in [(0, 1.0 - f.z), (1, f.z)] {
-                    for (dj, wj) in [(0, 1.0 - f.y), (1, f.y)] {
-                        for (di, wi) in [(0, 1.0 - f.x), (1, f.x)] {
-                            let w = wi * wj * wk;
-                            if w > 0.0 {
-                                v += w * at(bi + di, bj + dj, bk + dk);
-                            }
-                        }
-                    }
-                }
-                field[grid.index([i, j, k])] = v as f32;
-            }
-        }
-    }
-    // Trilinear interpolation of a thick-slice mask still steps at every slice; a light blur ([1 2 1]/4 twice
-    // per axis, σ ≈ 1 voxel) rounds the steps off before the cut.
-    let strides = [1usize, dims[0], dims[0] * dims[1]];
-    for axis in 0..3 {
-        for _ in 0..2 {
-            let src = field.clone();
-            for (n, out) in field.iter_mut().enumerate() {
-                let c = [
-                    n % dims[0],
-                    (n / dims[0]) % dims[1],
-                    n / (dims[0] * dims[1]),
-                ][axis];
-                let before = if c > 0 { src[n - strides[axis]] } else { 0.0 };
-                let after = if c + 1 < dims[axis] {
-                    src[n + strides[axis]]
-                } else {
-                    0.0
-                };
-                *out = 0.25 * before + 0.5 * src[n] + 0.25 * after;
-            }
-        }
-    }
-    let mut out = VoxelMask::empty(grid);
-    for (inside, &v) in out.inside.iter_mut().zip(&field) {
-        *inside = v >= 0.5;
-    }
-    Some(out)
 }
