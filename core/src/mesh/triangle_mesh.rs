@@ -2,8 +2,6 @@
 //! triangles in opposite directions (watertight, consistently oriented), every vertex's triangles one fan
 //! (manifold).
 
-use std::collections::HashMap;
-
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -124,71 +122,110 @@ impl TriangleMesh {
     }
 
     pub fn topology(&self) -> MeshTopology {
-        // Directed edge → how many triangles traverse it.
-        let mut directed: HashMap<(u32, u32), u32> =
-            HashMap::with_capacity(self.triangles.len() * 3);
-        for tri in &self.triangles {
-            for e in 0..3 {
-                *directed.entry((tri[e], tri[(e + 1) % 3])).or_default() += 1;
-            }
-        }
-        let (mut boundary, mut bad, mut edges) = (0usize, 0usize, 0usize);
-        for (&(a, b), &count) in &directed {
-            let back = directed.get(&(b, a)).copied().unwrap_or(0);
-            if a < b || back == 0 {
-                edges += 1;
-            }
-            if count > 1 {
-                bad += 1;
-            } else if back == 0 {
-                boundary += 1;
-            }
-        }
-        // A vertex is manifold when walking from triangle to triangle around it, across shared edges, visits
-        // all of its triangles: one fan.
-        let mut around: Vec<Vec<u32>> = vec![Vec::new(); self.vertices.len()];
-        for (t, tri) in self.triangles.iter().enumerate() {
-            for &v in tri {
-                around[v as usize].push(t as u32);
-            }
-        }
-        let mut non_manifold = 0;
-        for (v, tris) in around.iter().enumerate() {
-            if tris.len() < 2 {
-                non_manifold += usize::from(tris.len() == 1);
-                continue;
-            }
-            // The edge leaving v in each triangle, and the edge arriving at it.
-            let next_of = |t: u32| {
-                let tri = self.triangles[t as usize];
-                let k = tri.iter().position(|&x| x as usize == v).unwrap_or(0);
-                (tri[(k + 1) % 3], tri[(k + 2) % 3])
-            };
-            let mut seen = 1;
-            let start = tris[0];
-            let mut current = start;
-            loop {
-                let (_, prev) = next_of(current);
-                // The triangle that leaves v towards `prev` follows this one around v.
-                let following = tris
-                    .iter()
-                    .copied()
-                    .find(|&u| u != current && next_of(u).0 == prev);
-                match following {
-                    Some(u) if u == start => break,
-                    Some(u) if seen < tris.len() => {
-                        seen += 1;
-                        current = u;
-                    }
-                    _ => break,
+        use rayon::prelude::*;
+        let n = self.vertices.len();
+        // Per vertex, as tables in one array each: the ends of the directed edges leaving it, the starts of those
+        // arriving at it, and the triangles it is a corner of. Everything below then looks at one vertex at a
+        // time, in parallel.
+        // `entries(triangle, corner)` gives (vertex, value); a value of u32::MAX stands for the triangle's index.
+        let table = |entries: &dyn Fn(&[u32; 3], usize) -> (u32, u32)| {
+            let mut start = vec![0usize; n + 1];
+            for tri in &self.triangles {
+                for e in 0..3 {
+                    start[entries(tri, e).0 as usize + 1] += 1;
                 }
             }
-            if seen != tris.len() {
-                non_manifold += 1;
+            for v in 0..n {
+                start[v + 1] += start[v];
             }
-        }
+            let mut fill = start.clone();
+            let mut list = vec![0u32; start[n]];
+            for (t, tri) in self.triangles.iter().enumerate() {
+                for e in 0..3 {
+                    let (at, value) = entries(tri, e);
+                    let value = if value == u32::MAX { t as u32 } else { value };
+                    list[fill[at as usize]] = value;
+                    fill[at as usize] += 1;
+                }
+            }
+            (start, list)
+        };
+        let (out_start, mut outgoing) = table(&|tri, e| (tri[e], tri[(e + 1) % 3]));
+        let (in_start, mut incoming) = table(&|tri, e| (tri[(e + 1) % 3], tri[e]));
+        let (around_start, around) = table(&|tri, e| (tri[e], u32::MAX));
+        let sort_each = |start: &[usize], list: &mut [u32]| {
+            let mut pieces = Vec::with_capacity(n);
+            let mut rest = list;
+            for v in 0..n {
+                let (piece, after) = rest.split_at_mut(start[v + 1] - start[v]);
+                pieces.push(piece);
+                rest = after;
+            }
+            pieces.into_par_iter().for_each(|p| p.sort_unstable());
+        };
+        sort_each(&out_start, &mut outgoing);
+        sort_each(&in_start, &mut incoming);
+        // Each directed edge (a, b) once, with how many triangles traverse it and how many traverse (b, a).
+        let (edges, bad, boundary) = (0..n)
+            .into_par_iter()
+            .map(|a| {
+                let out = &outgoing[out_start[a]..out_start[a + 1]];
+                let inc = &incoming[in_start[a]..in_start[a + 1]];
+                let (mut edges, mut bad, mut boundary) = (0usize, 0usize, 0usize);
+                for run in out.chunk_by(|x, y| x == y) {
+                    let b = run[0];
+                    let back = inc.partition_point(|&x| x <= b) - inc.partition_point(|&x| x < b);
+                    if (a as u32) < b || back == 0 {
+                        edges += 1;
+                    }
+                    if run.len() > 1 {
+                        bad += 1;
+                    } else if back == 0 {
+                        boundary += 1;
+                    }
+                }
+                (edges, bad, boundary)
+            })
+            .reduce(|| (0, 0, 0), |x, y| (x.0 + y.0, x.1 + y.1, x.2 + y.2));
+        // A vertex is manifold when walking from triangle to triangle around it, across shared edges, visits
+        // all of its triangles: one fan.
+        let non_manifold: usize = (0..n)
+            .into_par_iter()
+            .map(|v| {
+                let tris = &around[around_start[v]..around_start[v + 1]];
+                if tris.len() < 2 {
+                    return usize::from(tris.len() == 1);
+                }
+                // The edge leaving v in each triangle, and the edge arriving at it.
+                let next_of = |t: u32| {
+                    let tri = self.triangles[t as usize];
+                    let k = tri.iter().position(|&x| x as usize == v).unwrap_or(0);
+                    (tri[(k + 1) % 3], tri[(k + 2) % 3])
+                };
+                let mut seen = 1;
+                let start = tris[0];
+                let mut current = start;
+                loop {
+                    let (_, prev) = next_of(current);
+                    // The triangle that leaves v towards `prev` follows this one around v.
+                    let following = tris
+                        .iter()
+                        .copied()
+                        .find(|&u| u != current && next_of(u).0 == prev);
+                    match following {
+                        Some(u) if u == start => break,
+                        Some(u) if seen < tris.len() => {
+                            seen += 1;
+                            current = u;
+                        }
+                        _ => break,
+                    }
+                }
+                usize::from(seen != tris.len())
+            })
+            .sum();
         let components = self.components();
-        let used = around.iter().filter(|t| !t.is_empty()).count();
+        let used = (0..n).filter(|&v| around_start[v + 1] > around_start[v]).count();
         let watertight = boundary == 0 && bad == 0;
         MeshTopology {
             vertices: self.vertices.len(),

@@ -46,61 +46,83 @@ pub fn airway_files(
     prefix: &str,
 ) -> Vec<OutputFile> {
     let skeleton = &analysis.skeleton;
-    let lines: Vec<Vec<nalgebra::Point3<f64>>> = skeleton
-        .branches
-        .iter()
-        .map(|b| b.points.iter().map(|&p| p.into()).collect())
-        .collect();
-    let radii: Vec<Vec<f64>> = skeleton
-        .branches
-        .iter()
-        .map(|b| b.radii_mm.clone())
-        .collect();
-    let generations: Vec<i64> = skeleton
-        .branches
-        .iter()
-        .map(|b| i64::from(b.generation))
-        .collect();
-    let mut files = vec![
-        OutputFile {
-            name: format!("{prefix}mask.nii.gz"),
-            role: OutputRole::Mask,
-            media_type: "application/gzip",
-            bytes: crate::formats::nifti::encode_gz(&analysis.mask.to_volume()),
-        },
-        OutputFile {
-            name: format!("{prefix}skeleton.json"),
-            role: OutputRole::Skeleton,
-            media_type: "application/json",
-            bytes: serde_json::to_vec_pretty(skeleton).unwrap_or_default(),
-        },
-        OutputFile {
-            name: format!("{prefix}skeleton.vtp"),
-            role: OutputRole::Skeleton,
-            media_type: "application/xml",
-            bytes: export::vtp_polylines(
-                &lines,
-                ("radius_mm", &radii),
-                ("generation", &generations),
-            )
-            .into_bytes(),
-        },
+    let skeleton_vtp = || {
+        let lines: Vec<Vec<nalgebra::Point3<f64>>> = skeleton
+            .branches
+            .iter()
+            .map(|b| b.points.iter().map(|&p| p.into()).collect())
+            .collect();
+        let radii: Vec<Vec<f64>> = skeleton
+            .branches
+            .iter()
+            .map(|b| b.radii_mm.clone())
+            .collect();
+        let generations: Vec<i64> = skeleton
+            .branches
+            .iter()
+            .map(|b| i64::from(b.generation))
+            .collect();
+        export::vtp_polylines(&lines, ("radius_mm", &radii), ("generation", &generations))
+            .into_bytes()
+    };
+    let mut planned: Vec<Planned<'_>> = vec![
+        (
+            format!("{prefix}mask.nii.gz"),
+            OutputRole::Mask,
+            "application/gzip",
+            Box::new(|| crate::formats::nifti::encode_gz(&analysis.mask.to_volume())),
+        ),
+        (
+            format!("{prefix}skeleton.json"),
+            OutputRole::Skeleton,
+            "application/json",
+            Box::new(|| serde_json::to_vec_pretty(skeleton).unwrap_or_default()),
+        ),
+        (
+            format!("{prefix}skeleton.vtp"),
+            OutputRole::Skeleton,
+            "application/xml",
+            Box::new(skeleton_vtp),
+        ),
     ];
     for format in MeshFormat::ALL {
-        files.push(OutputFile {
-            name: format!("{prefix}mesh.{}", format.extension()),
-            role: OutputRole::Mesh,
-            media_type: mesh_media_type(format),
-            bytes: format.encode(&analysis.mesh),
-        });
+        planned.push((
+            format!("{prefix}mesh.{}", format.extension()),
+            OutputRole::Mesh,
+            mesh_media_type(format),
+            Box::new(move || format.encode(&analysis.mesh)),
+        ));
     }
-    files.push(OutputFile {
-        name: format!("{prefix}report.json"),
-        role: OutputRole::Report,
-        media_type: "application/json",
-        bytes: report.to_json(),
-    });
-    files
+    planned.push((
+        format!("{prefix}report.json"),
+        OutputRole::Report,
+        "application/json",
+        Box::new(|| report.to_json()),
+    ));
+    encode_all(planned)
+}
+
+/// A file to encode: its name, role, media type and how to make its bytes.
+type Planned<'a> = (
+    String,
+    OutputRole,
+    &'static str,
+    Box<dyn Fn() -> Vec<u8> + Send + Sync + 'a>,
+);
+
+/// The files' bytes, encoded in parallel (the mask's gzip and the four meshes each take a good fraction of a
+/// second on a chest), in the order planned.
+fn encode_all(planned: Vec<Planned<'_>>) -> Vec<OutputFile> {
+    use rayon::prelude::*;
+    planned
+        .into_par_iter()
+        .map(|(name, role, media_type, encode)| OutputFile {
+            name,
+            role,
+            media_type,
+            bytes: encode(),
+        })
+        .collect()
 }
 
 /// The model over all phases: `shape_model.json`, `deformation.bin`, the reference mesh and `report.json`.

@@ -8,6 +8,7 @@ use nalgebra::{Point3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::mesh::triangle_grid::TriangleGrid;
+use rayon::prelude::*;
 use crate::mesh::TriangleMesh;
 use crate::skeleton::centre_line::CentreLine;
 use crate::skeleton::AirwaySkeleton;
@@ -103,8 +104,11 @@ pub fn control_points(
         start_ref[b] = Some(r0);
         end_ref[b] = Some(carry(line, &r0, 1.0));
     }
-    let mut out = ControlPoints::default();
-    for (b, fractions) in branches {
+    // Branch by branch in parallel, then joined in the branches' order.
+    let per_branch: Vec<ControlPoints> = branches
+        .par_iter()
+        .map(|(b, fractions)| {
+        let mut out = ControlPoints::default();
         let line = &lines[*b];
         let r0 =
             start_ref[*b].unwrap_or_else(|| orthogonal(&Vector3::x(), &line.tangent(0.0, 2.0)));
@@ -164,6 +168,14 @@ pub fn control_points(
                 });
             }
         }
+        out
+        })
+        .collect();
+    let mut out = ControlPoints::default();
+    for part in per_branch {
+        out.missed += part.missed;
+        out.points.extend(part.points);
+        out.labels.extend(part.labels);
     }
     out
 }

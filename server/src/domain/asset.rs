@@ -72,7 +72,7 @@ impl fmt::Display for AssetKind {
 /// so this name never becomes a path; it is still cleaned because it comes back in Content-Disposition and
 /// in exports, where `../` or a control character would do harm.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct FileName(String);
 
 impl FileName {
@@ -98,7 +98,7 @@ impl FileName {
 
 /// An RFC 6838 media type such as `application/dicom`, lower-cased, parameters kept.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct MediaType(String);
 
 impl MediaType {
@@ -132,7 +132,7 @@ impl MediaType {
 
 /// A SHA-256 digest as 64 lower-case hex digits: the address of a blob.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct Sha256(String);
 
 impl Sha256 {
@@ -156,6 +156,8 @@ impl fmt::Display for Sha256 {
         f.write_str(&self.0)
     }
 }
+
+parsed_from_string!(FileName, MediaType, Sha256);
 
 #[cfg(test)]
 mod tests {

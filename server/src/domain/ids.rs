@@ -10,7 +10,7 @@ macro_rules! entity_id {
         $(#[$doc])*
         /// Time-ordered (UUIDv7), so that ordering by id is ordering by creation and pagination cursors are ids.
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-        #[serde(transparent)]
+        #[serde(try_from = "String", into = "String")]
         pub struct $name(Uuid);
 
         impl $name {
@@ -28,6 +28,8 @@ macro_rules! entity_id {
                 self.0
             }
         }
+
+        parsed_from_string!($name);
 
         impl fmt::Display for $name {
             fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

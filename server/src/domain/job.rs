@@ -61,7 +61,7 @@ impl fmt::Display for JobState {
 /// The name of a job kind, such as `verify-assets`. Whether the server can run it is checked against the
 /// registry of handlers when the job is submitted.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct JobKind(String);
 
 impl JobKind {
@@ -90,3 +90,5 @@ impl fmt::Display for JobKind {
         f.write_str(&self.0)
     }
 }
+
+parsed_from_string!(JobKind);

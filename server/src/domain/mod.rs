@@ -1,6 +1,25 @@
 //! The words of a lab's data: projects, subjects, sessions, assets and jobs, as validated types.
 //! Anything that reaches the store has passed through one of these constructors.
 
+/// Deserialising a newtype (a request body, a stored row) goes through its `parse`, like every other way in; it
+/// serialises as the string it holds.
+macro_rules! parsed_from_string {
+    ($($name:ident),* $(,)?) => {$(
+        impl TryFrom<String> for $name {
+            type Error = $crate::domain::Invalid;
+            fn try_from(raw: String) -> Result<Self, $crate::domain::Invalid> {
+                Self::parse(&raw)
+            }
+        }
+
+        impl From<$name> for String {
+            fn from(value: $name) -> String {
+                value.0.to_string()
+            }
+        }
+    )*};
+}
+
 mod asset;
 mod ids;
 mod job;

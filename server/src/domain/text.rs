@@ -21,7 +21,7 @@ fn checked(field: &'static str, raw: &str, max_chars: usize) -> Result<String, I
 
 /// A project's display name, unique on the server.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct Name(String);
 
 impl Name {
@@ -35,7 +35,7 @@ impl Name {
 
 /// A subject's or session's label: short, pseudonymous, and safe to put in a path or a file name.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct Label(String);
 
 impl Label {
@@ -56,7 +56,7 @@ impl Label {
 
 /// Free text describing a record; may be empty.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct Description(String);
 
 impl Description {
@@ -85,7 +85,7 @@ impl Description {
 
 /// Who did something, as recorded beside uploads and jobs.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct UserName(String);
 
 impl UserName {
@@ -99,6 +99,8 @@ impl UserName {
         &self.0
     }
 }
+
+parsed_from_string!(Name, Label, Description, UserName);
 
 #[cfg(test)]
 mod tests {
