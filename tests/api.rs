@@ -465,7 +465,7 @@ async fn submit_verify(
 ) -> reqwest::Response {
     app.post_json(
         "/api/v1/jobs",
-        json!({ "session_id": session, "kind": "verify-assets", "inputs": inputs, "parameters": parameters }),
+        json!({ "session_id": session, "kind": carina::jobs::kinds::VERIFY_ASSETS, "inputs": inputs, "parameters": parameters }),
     )
     .await
 }
@@ -619,7 +619,7 @@ async fn jobs_are_checked_when_submitted(backend: Backend) {
     assert!(problem["detail"]
         .as_str()
         .unwrap()
-        .contains("verify-assets"));
+        .contains(carina::jobs::kinds::VERIFY_ASSETS));
     let no_inputs = submit_verify(&app, &session, &[], json!({})).await;
     assert_eq!(
         assert_problem(no_inputs, 422, "invalid_field").await["field"],
@@ -659,7 +659,7 @@ async fn jobs_are_checked_when_submitted(backend: Backend) {
         .as_array()
         .unwrap()
         .iter()
-        .any(|k| k["kind"] == "verify-assets"));
+        .any(|k| k["kind"] == carina::jobs::kinds::VERIFY_ASSETS));
 }
 
 async fn the_event_stream_follows_a_job_to_its_end(backend: Backend) {

@@ -32,7 +32,7 @@ async fn submit(app: &TestApp, session: &str, inputs: &[String]) -> String {
     let response = app
         .post_json(
             "/api/v1/jobs",
-            json!({"session_id": session, "kind": "build-airway-model", "inputs": inputs}),
+            json!({"session_id": session, "kind": carina::jobs::kinds::BUILD_AIRWAY_MODEL, "inputs": inputs}),
         )
         .await;
     assert_eq!(response.status(), 202);

@@ -113,7 +113,7 @@ async fn submit_verify(
     client
         .post(format!("{base}/api/v1/jobs"))
         .json(&json!({
-            "session_id": session, "kind": "verify-assets", "inputs": [asset["id"]],
+            "session_id": session, "kind": carina::jobs::kinds::VERIFY_ASSETS, "inputs": [asset["id"]],
             "parameters": { "max_bytes_per_second": 1_048_576 }
         }))
         .send()

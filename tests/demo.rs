@@ -47,19 +47,22 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         demo::ensure_ingested(&*store, &blobs, &dir).await.unwrap();
     }
     let projects = store.list_projects(&Page::first(100)).await.unwrap();
-    let phantom: Vec<_> = projects.iter().filter(|p| p.name == "Phantom").collect();
+    let phantom: Vec<_> = projects
+        .iter()
+        .filter(|p| p.name.as_str() == "Phantom")
+        .collect();
     assert_eq!(phantom.len(), 1, "one project, not two");
-    let project = carina::domain::ProjectId::parse(&phantom[0].id).unwrap();
+    let project = phantom[0].id;
     let subjects = store
         .list_subjects(project, &Page::first(10))
         .await
         .unwrap();
-    let subject = carina::domain::SubjectId::parse(&subjects[0].id).unwrap();
+    let subject = subjects[0].id;
     let sessions = store
         .list_sessions(subject, &Page::first(10))
         .await
         .unwrap();
-    let session = carina::domain::SessionId::parse(&sessions[0].id).unwrap();
+    let session = sessions[0].id;
     let assets = store
         .list_assets(session, None, &Page::first(100))
         .await
@@ -98,8 +101,11 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
     };
     let jobs = store.list_jobs(&filter, &Page::first(10)).await.unwrap();
     assert_eq!(jobs.len(), 1);
-    assert_eq!(jobs[0].kind, "build-airway-model");
-    let job_id = carina::domain::JobId::parse(&jobs[0].id).unwrap();
+    assert_eq!(
+        jobs[0].kind.as_str(),
+        carina::jobs::kinds::BUILD_AIRWAY_MODEL
+    );
+    let job_id = jobs[0].id;
     let app = carina::app::Application::build(config.clone(), carina::app::Role::Worker)
         .await
         .unwrap();
@@ -129,8 +135,8 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         .await
         .unwrap()
         .into_iter()
-        .filter(|a| a.produced_by_job.as_deref() == Some(jobs[0].id.as_str()))
-        .map(|a| a.file_name)
+        .filter(|a| a.produced_by_job == Some(jobs[0].id))
+        .map(|a| a.file_name.to_string())
         .collect();
     for name in [
         "shape_model.json",

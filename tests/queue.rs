@@ -49,7 +49,7 @@ async fn queue(backend: Backend) -> Queue {
         .unwrap();
     let subject = store
         .create_subject(NewSubject {
-            project_id: carina::domain::ProjectId::parse(&project.id).unwrap(),
+            project_id: project.id,
             label: Label::parse("S").unwrap(),
             description: Description::default(),
         })
@@ -57,7 +57,7 @@ async fn queue(backend: Backend) -> Queue {
         .unwrap();
     let session = store
         .create_session(NewSession {
-            subject_id: carina::domain::SubjectId::parse(&subject.id).unwrap(),
+            subject_id: subject.id,
             label: Label::parse("1").unwrap(),
             acquired_on: None,
             description: Description::default(),
@@ -67,7 +67,7 @@ async fn queue(backend: Backend) -> Queue {
     Queue {
         store,
         clock,
-        session: carina::domain::SessionId::parse(&session.id).unwrap(),
+        session: session.id,
         _dir: dir,
         _db: db,
     }
@@ -79,7 +79,7 @@ impl Queue {
             .store
             .submit(NewJob {
                 session_id: self.session,
-                kind: JobKind::parse("verify-assets").unwrap(),
+                kind: JobKind::parse(carina::jobs::kinds::VERIFY_ASSETS).unwrap(),
                 parameters: json!({}),
                 inputs: vec![],
                 created_by: UserName::anonymous(),
@@ -87,7 +87,7 @@ impl Queue {
             })
             .await
             .unwrap();
-        carina::domain::JobId::parse(&job.id).unwrap()
+        job.id
     }
 
     fn output(&self, name: &str) -> NewAsset {
@@ -119,7 +119,7 @@ async fn concurrent_workers_never_claim_the_same_job(backend: Backend) {
     let q = queue(backend).await;
     let mut submitted = HashSet::new();
     for _ in 0..24 {
-        submitted.insert(q.submit(3).await.to_string());
+        submitted.insert(q.submit(3).await);
     }
     let mut tasks = Vec::new();
     for w in 0..4 {

@@ -8,9 +8,7 @@ use anyhow::bail;
 use serde_json::json;
 
 use crate::support::bar;
-use carina::domain::{
-    Description, JobKind, Label, Name, ProjectId, SessionId, SubjectId, UserName,
-};
+use carina::domain::{Description, JobKind, Label, Name, UserName};
 use carina::store::{Finish, JobQueue, MetadataStore, NewJob, NewProject, NewSession, NewSubject};
 
 pub async fn queue(
@@ -28,20 +26,20 @@ pub async fn queue(
         .await?;
     let subject = store
         .create_subject(NewSubject {
-            project_id: ProjectId::parse(&project.id)?,
+            project_id: project.id,
             label: Label::parse("bench")?,
             description: Description::default(),
         })
         .await?;
     let session = store
         .create_session(NewSession {
-            subject_id: SubjectId::parse(&subject.id)?,
+            subject_id: subject.id,
             label: Label::parse("bench")?,
             acquired_on: None,
             description: Description::default(),
         })
         .await?;
-    let session_id = SessionId::parse(&session.id)?;
+    let session_id = session.id;
     let progress = bar(jobs, "submit");
     let started = Instant::now();
     for _ in 0..jobs {
@@ -94,9 +92,7 @@ pub async fn queue(
     }
     let run_seconds = started.elapsed().as_secs_f64();
     let completed = done.load(Ordering::Relaxed);
-    store
-        .delete_project(ProjectId::parse(&project.id)?, true)
-        .await?;
+    store.delete_project(project.id, true).await?;
     let report = json!({
         "benchmark": "queue",
         "backend": store.backend().name(),

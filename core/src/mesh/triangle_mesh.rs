@@ -122,13 +122,14 @@ impl TriangleMesh {
     }
 
     pub fn topology(&self) -> MeshTopology {
+        type Corner = dyn Fn(&[u32; 3], usize) -> (u32, u32);
         use rayon::prelude::*;
         let n = self.vertices.len();
         // Per vertex, as tables in one array each: the ends of the directed edges leaving it, the starts of those
         // arriving at it, and the triangles it is a corner of. Everything below then looks at one vertex at a
         // time, in parallel.
         // `entries(triangle, corner)` gives (vertex, value); a value of u32::MAX stands for the triangle's index.
-        let table = |entries: &dyn Fn(&[u32; 3], usize) -> (u32, u32)| {
+        let table = |entries: &Corner| {
             let mut start = vec![0usize; n + 1];
             for tri in &self.triangles {
                 for e in 0..3 {
@@ -225,7 +226,9 @@ impl TriangleMesh {
             })
             .sum();
         let components = self.components();
-        let used = (0..n).filter(|&v| around_start[v + 1] > around_start[v]).count();
+        let used = (0..n)
+            .filter(|&v| around_start[v + 1] > around_start[v])
+            .count();
         let watertight = boundary == 0 && bad == 0;
         MeshTopology {
             vertices: self.vertices.len(),

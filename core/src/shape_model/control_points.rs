@@ -8,10 +8,10 @@ use nalgebra::{Point3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::mesh::triangle_grid::TriangleGrid;
-use rayon::prelude::*;
 use crate::mesh::TriangleMesh;
 use crate::skeleton::centre_line::CentreLine;
 use crate::skeleton::AirwaySkeleton;
+use rayon::prelude::*;
 
 #[derive(Debug, Clone, Copy)]
 pub struct RingOptions {
@@ -108,67 +108,67 @@ pub fn control_points(
     let per_branch: Vec<ControlPoints> = branches
         .par_iter()
         .map(|(b, fractions)| {
-        let mut out = ControlPoints::default();
-        let line = &lines[*b];
-        let r0 =
-            start_ref[*b].unwrap_or_else(|| orthogonal(&Vector3::x(), &line.tangent(0.0, 2.0)));
-        for &f in fractions {
-            let s = f * line.length();
-            let t = line.tangent(s, h(line, s));
-            let e1 = carry(line, &r0, f);
-            let e2 = t.cross(&e1);
-            let radius = line.radius(s);
-            let reach = 3.0 * radius + 3.0;
-            let cast = |c: &Vector3<f64>| -> (Vec<Point3<f64>>, usize) {
-                let origin = Point3::from(*c);
-                let mut missed = 0;
-                let ring = (0..options.points_per_ring)
-                    .map(|k| {
-                        let a =
-                            2.0 * std::f64::consts::PI * k as f64 / options.points_per_ring as f64;
-                        let dir = e1 * a.cos() + e2 * a.sin();
-                        match index.ray_hit(&origin, &dir, reach) {
-                            Some((d, _)) => origin + dir * d,
-                            None => {
-                                missed += 1;
-                                origin + dir * radius
+            let mut out = ControlPoints::default();
+            let line = &lines[*b];
+            let r0 =
+                start_ref[*b].unwrap_or_else(|| orthogonal(&Vector3::x(), &line.tangent(0.0, 2.0)));
+            for &f in fractions {
+                let s = f * line.length();
+                let t = line.tangent(s, h(line, s));
+                let e1 = carry(line, &r0, f);
+                let e2 = t.cross(&e1);
+                let radius = line.radius(s);
+                let reach = 3.0 * radius + 3.0;
+                let cast = |c: &Vector3<f64>| -> (Vec<Point3<f64>>, usize) {
+                    let origin = Point3::from(*c);
+                    let mut missed = 0;
+                    let ring = (0..options.points_per_ring)
+                        .map(|k| {
+                            let a = 2.0 * std::f64::consts::PI * k as f64
+                                / options.points_per_ring as f64;
+                            let dir = e1 * a.cos() + e2 * a.sin();
+                            match index.ray_hit(&origin, &dir, reach) {
+                                Some((d, _)) => origin + dir * d,
+                                None => {
+                                    missed += 1;
+                                    origin + dir * radius
+                                }
                             }
-                        }
-                    })
-                    .collect();
-                (ring, missed)
-            };
-            // The voxel centre line is up to half a voxel off; the ring's own centroid (in its plane) is not.
-            // Recentre twice and cast from there.
-            let mut c = line.point(s);
-            let (mut ring, mut missed) = cast(&c);
-            for _ in 0..2 {
-                if missed > 0 {
-                    break;
+                        })
+                        .collect();
+                    (ring, missed)
+                };
+                // The voxel centre line is up to half a voxel off; the ring's own centroid (in its plane) is not.
+                // Recentre twice and cast from there.
+                let mut c = line.point(s);
+                let (mut ring, mut missed) = cast(&c);
+                for _ in 0..2 {
+                    if missed > 0 {
+                        break;
+                    }
+                    let centroid =
+                        ring.iter().map(|p| p.coords).sum::<Vector3<f64>>() / ring.len() as f64;
+                    let shift = centroid - c;
+                    c += shift - t * shift.dot(&t);
+                    (ring, missed) = cast(&c);
                 }
-                let centroid =
-                    ring.iter().map(|p| p.coords).sum::<Vector3<f64>>() / ring.len() as f64;
-                let shift = centroid - c;
-                c += shift - t * shift.dot(&t);
-                (ring, missed) = cast(&c);
-            }
-            out.missed += missed;
-            out.points.push(Point3::from(c));
-            out.labels.push(PointLabel {
-                branch: *b,
-                fraction: f,
-                ring: None,
-            });
-            for (k, p) in ring.into_iter().enumerate() {
-                out.points.push(p);
+                out.missed += missed;
+                out.points.push(Point3::from(c));
                 out.labels.push(PointLabel {
                     branch: *b,
                     fraction: f,
-                    ring: Some(k as u16),
+                    ring: None,
                 });
+                for (k, p) in ring.into_iter().enumerate() {
+                    out.points.push(p);
+                    out.labels.push(PointLabel {
+                        branch: *b,
+                        fraction: f,
+                        ring: Some(k as u16),
+                    });
+                }
             }
-        }
-        out
+            out
         })
         .collect();
     let mut out = ControlPoints::default();

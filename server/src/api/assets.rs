@@ -11,12 +11,13 @@ use serde::Deserialize;
 use serde_json::json;
 use utoipa::{IntoParams, ToSchema};
 
+use super::bodies::Asset;
 use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, ListQuery, Listing};
 use super::problem::{ApiError, ApiResult, Problem};
 use super::sessions::session_id;
 use super::AppState;
 use crate::domain::{AssetId, AssetKind, FileName, Invalid, MediaType};
-use crate::store::{Asset, NewAsset};
+use crate::store::NewAsset;
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -195,7 +196,7 @@ pub async fn upload(
     };
     let asset = state.meta.insert_asset(new).await?;
     metrics::counter!("carina_upload_bytes_total").increment(asset.size_bytes as u64);
-    Ok((StatusCode::CREATED, Json(asset)))
+    Ok((StatusCode::CREATED, Json(asset.into())))
 }
 
 /// How much of a refused body is read and thrown away before answering. Closing a socket with unread data
@@ -244,7 +245,7 @@ pub async fn list(
         .meta
         .list_assets(session_id(&session)?, kind, &page)
         .await?;
-    Ok(Json(Listing::from_page(items, &page, |a| a.id.clone())))
+    Ok(Json(Listing::from_page(items, &page, |a| a.id.to_string())))
 }
 
 /// Get an asset's record.
@@ -254,7 +255,7 @@ pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Json<Asset>> {
-    Ok(Json(state.meta.get_asset(asset_id(&id)?).await?))
+    Ok(Json(state.meta.get_asset(asset_id(&id)?).await?.into()))
 }
 
 /// Replace an asset's metadata.
@@ -272,7 +273,8 @@ pub async fn update(
         state
             .meta
             .update_asset_metadata(asset_id(&id)?, body.metadata)
-            .await?,
+            .await?
+            .into(),
     ))
 }
 
@@ -355,7 +357,7 @@ pub async fn content(
     headers: HeaderMap,
 ) -> ApiResult<Response> {
     let asset = state.meta.get_asset(asset_id(&id)?).await?;
-    let sha256 = crate::domain::Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
+    let sha256 = asset.sha256.clone();
     let size = asset.size_bytes as u64;
     let etag = format!("\"{}\"", asset.sha256);
     let etag_matches = |value: &str| {
@@ -392,12 +394,12 @@ pub async fn content(
         RangeRequest::Whole
     };
 
-    let media_type = HeaderValue::from_str(&asset.media_type)
+    let media_type = HeaderValue::from_str(asset.media_type.as_str())
         .unwrap_or_else(|_| HeaderValue::from_static("application/octet-stream"));
     response_headers.insert(header::CONTENT_TYPE, media_type);
     response_headers.insert(
         header::CONTENT_DISPOSITION,
-        content_disposition(&asset.file_name),
+        content_disposition(asset.file_name.as_str()),
     );
 
     let (status, range) = match range {

@@ -11,7 +11,7 @@ use super::assets::asset_id;
 use super::extract::{ApiPath, ApiQuery};
 use super::problem::{ApiError, ApiResult, Problem};
 use super::AppState;
-use crate::domain::{AssetKind, Invalid, Sha256};
+use crate::domain::{AssetKind, Invalid};
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -125,9 +125,9 @@ pub async fn samples(
     if !(max_gap > 0.0 && query.clock_offset.is_finite()) {
         return Err(Invalid::new("max_gap", "must be positive").into());
     }
-    let sha256 = Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
+    let sha256 = asset.sha256.clone();
     let bytes = state.blobs.read_all(&sha256).await?;
-    let name = asset.file_name.clone();
+    let name = asset.file_name.as_str().to_owned();
     let alignment = Alignment {
         clock_offset: query.clock_offset,
         max_gap,

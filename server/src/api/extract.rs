@@ -57,7 +57,11 @@ pub struct Listing<T> {
 }
 
 impl<T> Listing<T> {
-    pub fn from_page(mut items: Vec<T>, page: &Page, id: impl Fn(&T) -> String) -> Self {
+    /// The page of bodies made from the store's `items` (one more than the page holds, when there is more).
+    pub fn from_page<R>(mut items: Vec<R>, page: &Page, id: impl Fn(&R) -> String) -> Self
+    where
+        T: From<R>,
+    {
         let wanted = (page.limit - 1) as usize;
         let next_cursor = if items.len() > wanted {
             items.truncate(wanted);
@@ -65,7 +69,10 @@ impl<T> Listing<T> {
         } else {
             None
         };
-        Self { items, next_cursor }
+        Self {
+            items: items.into_iter().map(T::from).collect(),
+            next_cursor,
+        }
     }
 }
 

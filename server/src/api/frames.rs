@@ -40,7 +40,7 @@ pub async fn frame_table(
     state: &AppState,
     asset: &crate::store::Asset,
 ) -> ApiResult<(std::path::PathBuf, Arc<Vec<f64>>)> {
-    let sha256 = Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
+    let sha256 = asset.sha256.clone();
     let path = state
         .blobs
         .local_path(&sha256)
@@ -124,10 +124,10 @@ pub async fn frame(
                 )
                 .into());
             }
-            let sha = Sha256::parse(&calibration.sha256).map_err(ApiError::internal)?;
+            let sha = calibration.sha256.clone();
             let bytes = state.blobs.read_all(&sha).await?;
             Some(
-                carina_core::camera::read_calibration_bytes(&calibration.file_name, &bytes)
+                carina_core::camera::read_calibration_bytes(calibration.file_name.as_str(), &bytes)
                     .map_err(|e| {
                         ApiError::new(
                             StatusCode::UNPROCESSABLE_ENTITY,

@@ -10,12 +10,13 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::assets::asset_id;
+use super::bodies::{Job, JobLogEntry};
 use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, ListQuery, Listing};
 use super::problem::{ApiError, ApiResult, Problem};
 use super::sessions::session_id;
 use super::AppState;
 use crate::domain::{Invalid, JobId, JobKind, JobState};
-use crate::store::{Job, JobFilter, JobLogEntry, NewJob};
+use crate::store::{self, JobFilter, NewJob};
 
 /// How often progress streams look at the database; workers may live in other processes.
 const STREAM_POLL: Duration = Duration::from_millis(250);
@@ -132,7 +133,7 @@ pub async fn submit(
         })
         .await?;
     state.wake.notify_one();
-    Ok((StatusCode::ACCEPTED, Json(job)))
+    Ok((StatusCode::ACCEPTED, Json(job.into())))
 }
 
 /// List jobs, optionally of one session or in one state.
@@ -156,7 +157,7 @@ pub async fn list(
             .transpose()?,
     };
     let items = state.queue.list_jobs(&filter, &page).await?;
-    Ok(Json(Listing::from_page(items, &page, |j| j.id.clone())))
+    Ok(Json(Listing::from_page(items, &page, |j| j.id.to_string())))
 }
 
 /// Get a job: state, progress, stage, attempt, timings, inputs and result assets.
@@ -166,7 +167,7 @@ pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Json<Job>> {
-    Ok(Json(state.queue.get_job(job_id(&id)?).await?))
+    Ok(Json(state.queue.get_job(job_id(&id)?).await?.into()))
 }
 
 /// Cancel a job: a queued job at once, a running one at its next checkpoint. Finished jobs are unchanged.
@@ -179,11 +180,11 @@ pub async fn cancel(
     let id = job_id(&id)?;
     let job = state.queue.get_job(id).await?;
     if job.state.is_terminal() {
-        return Ok((StatusCode::OK, Json(job)));
+        return Ok((StatusCode::OK, Json(job.into())));
     }
     Ok((
         StatusCode::ACCEPTED,
-        Json(state.queue.request_cancel(id).await?),
+        Json(state.queue.request_cancel(id).await?.into()),
     ))
 }
 
@@ -199,14 +200,14 @@ pub async fn log(
         .queue
         .read_log(job_id(&id)?, query.after, query.limit.unwrap_or(1000))
         .await?;
-    Ok(Json(lines))
+    Ok(Json(lines.into_iter().map(JobLogEntry::from).collect()))
 }
 
-fn job_event(job: &Job) -> Event {
+fn job_event(job: &store::Job) -> Event {
     Event::default()
         .event("job")
         .id(format!("{}", job.updated_at))
-        .json_data(job)
+        .json_data(Job::from(job.clone()))
         .unwrap_or_else(|_| Event::default().event("error"))
 }
 
@@ -256,21 +257,19 @@ pub async fn all_job_events(
     State(state): State<AppState>,
     ApiQuery(query): ApiQuery<EventsQuery>,
 ) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
-    let session = query
-        .session_id
-        .as_deref()
-        .map(session_id)
-        .transpose()?
-        .map(|s| s.to_string());
+    let session = query.session_id.as_deref().map(session_id).transpose()?;
     let stop = state.shutdown.clone().cancelled_owned();
     let cursor = Cursor {
         at: crate::domain::now_ms(),
         seen_at: Vec::new(),
     };
     let stream = futures::stream::unfold(
-        (state, cursor, std::collections::VecDeque::<Job>::new()),
+        (
+            state,
+            cursor,
+            std::collections::VecDeque::<store::Job>::new(),
+        ),
         move |(state, mut cursor, mut ready)| {
-            let session = session.clone();
             async move {
                 loop {
                     if let Some(job) = ready.pop_front() {
@@ -285,7 +284,7 @@ pub async fn all_job_events(
                         if !cursor.advance(&job) {
                             continue;
                         }
-                        if session.as_ref().is_none_or(|s| *s == job.session_id) {
+                        if session.is_none_or(|s| s == job.session_id) {
                             ready.push_back(job);
                         }
                     }
@@ -300,12 +299,12 @@ pub async fn all_job_events(
 /// commit later with the same millisecond; the ids already sent for that millisecond are skipped.
 struct Cursor {
     at: i64,
-    seen_at: Vec<String>,
+    seen_at: Vec<JobId>,
 }
 
 impl Cursor {
     /// Whether `job`'s change is new, moving the cursor past it.
-    fn advance(&mut self, job: &Job) -> bool {
+    fn advance(&mut self, job: &store::Job) -> bool {
         if job.updated_at < self.at || (job.updated_at == self.at && self.seen_at.contains(&job.id))
         {
             return false;
@@ -314,7 +313,7 @@ impl Cursor {
             self.at = job.updated_at;
             self.seen_at.clear();
         }
-        self.seen_at.push(job.id.clone());
+        self.seen_at.push(job.id);
         true
     }
 }

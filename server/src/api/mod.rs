@@ -1,6 +1,7 @@
 //! The HTTP API under `/api/v1`, the operations endpoints and the pages.
 
 mod assets;
+pub mod bodies;
 mod em_samples;
 mod extract;
 mod frames;

@@ -2,9 +2,9 @@ use axum::Json;
 use utoipa::OpenApi;
 
 use super::{
-    assets, em_samples, extract, frames, jobs, problem, projects, sessions, slices, subjects,
+    assets, bodies, em_samples, extract, frames, jobs, problem, projects, sessions, slices,
+    subjects,
 };
-use crate::store;
 
 #[derive(OpenApi)]
 #[openapi(
@@ -22,10 +22,10 @@ use crate::store;
         jobs::all_job_events,
     ),
     components(schemas(
-        problem::Problem, store::Project, store::Subject, store::Session, store::Asset, store::Job,
-        store::JobLogEntry, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
+        problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
+        bodies::JobLogEntry, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
         subjects::UpdateSubject, sessions::CreateSession, sessions::UpdateSession, assets::UpdateAsset,
-        jobs::SubmitJob, jobs::JobKindInfo, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<store::Project>,
+        jobs::SubmitJob, jobs::JobKindInfo, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),

@@ -4,11 +4,12 @@ use axum::Json;
 use serde::Deserialize;
 use utoipa::ToSchema;
 
+use super::bodies::Project;
 use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
 use super::problem::{ApiResult, Problem};
 use super::AppState;
 use crate::domain::{Description, Name, ProjectId};
-use crate::store::{NewProject, Project, ProjectPatch};
+use crate::store::{NewProject, ProjectPatch};
 
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -42,7 +43,7 @@ pub async fn create(
     };
     Ok((
         StatusCode::CREATED,
-        Json(state.meta.create_project(new).await?),
+        Json(state.meta.create_project(new).await?.into()),
     ))
 }
 
@@ -55,7 +56,7 @@ pub async fn list(
 ) -> ApiResult<Json<Listing<Project>>> {
     let page = query.page()?;
     let items = state.meta.list_projects(&page).await?;
-    Ok(Json(Listing::from_page(items, &page, |p| p.id.clone())))
+    Ok(Json(Listing::from_page(items, &page, |p| p.id.to_string())))
 }
 
 /// Get a project.
@@ -65,7 +66,7 @@ pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Json<Project>> {
-    Ok(Json(state.meta.get_project(project_id(&id)?).await?))
+    Ok(Json(state.meta.get_project(project_id(&id)?).await?.into()))
 }
 
 /// Rename or re-describe a project.
@@ -85,7 +86,11 @@ pub async fn update(
             .transpose()?,
     };
     Ok(Json(
-        state.meta.update_project(project_id(&id)?, patch).await?,
+        state
+            .meta
+            .update_project(project_id(&id)?, patch)
+            .await?
+            .into(),
     ))
 }
 

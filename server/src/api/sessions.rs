@@ -4,12 +4,13 @@ use axum::Json;
 use serde::{Deserialize, Deserializer};
 use utoipa::ToSchema;
 
+use super::bodies::Session;
 use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
 use super::problem::{ApiResult, Problem};
 use super::subjects::subject_id;
 use super::AppState;
 use crate::domain::{Description, Invalid, Label, SessionId};
-use crate::store::{NewSession, Session, SessionPatch};
+use crate::store::{NewSession, SessionPatch};
 
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -63,7 +64,7 @@ pub async fn create(
     };
     Ok((
         StatusCode::CREATED,
-        Json(state.meta.create_session(new).await?),
+        Json(state.meta.create_session(new).await?.into()),
     ))
 }
 
@@ -80,7 +81,7 @@ pub async fn list(
         .meta
         .list_sessions(subject_id(&subject)?, &page)
         .await?;
-    Ok(Json(Listing::from_page(items, &page, |s| s.id.clone())))
+    Ok(Json(Listing::from_page(items, &page, |s| s.id.to_string())))
 }
 
 /// Get a session.
@@ -90,7 +91,7 @@ pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Json<Session>> {
-    Ok(Json(state.meta.get_session(session_id(&id)?).await?))
+    Ok(Json(state.meta.get_session(session_id(&id)?).await?.into()))
 }
 
 /// Change a session's label, date or description.
@@ -114,7 +115,11 @@ pub async fn update(
             .transpose()?,
     };
     Ok(Json(
-        state.meta.update_session(session_id(&id)?, patch).await?,
+        state
+            .meta
+            .update_session(session_id(&id)?, patch)
+            .await?
+            .into(),
     ))
 }
 

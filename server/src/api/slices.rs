@@ -83,12 +83,12 @@ pub async fn load_volume(
             format!("asset {} is a {}, not a ct_volume", asset.id, asset.kind),
         ));
     }
-    let sha256 = Sha256::parse(&asset.sha256).map_err(ApiError::internal)?;
+    let sha256 = asset.sha256.clone();
     if let Some(volume) = state.volumes.get(&sha256) {
         return Ok((asset, volume));
     }
     let bytes = state.blobs.read_all(&sha256).await?;
-    let name = asset.file_name.clone();
+    let name = asset.file_name.as_str().to_owned();
     let volume = tokio::task::spawn_blocking(move || {
         carina_core::formats::read_volume_bytes(&name, &bytes, &Default::default())
     })

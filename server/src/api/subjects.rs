@@ -4,12 +4,13 @@ use axum::Json;
 use serde::Deserialize;
 use utoipa::ToSchema;
 
+use super::bodies::Subject;
 use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
 use super::problem::{ApiResult, Problem};
 use super::projects::project_id;
 use super::AppState;
 use crate::domain::{Description, Label, SubjectId};
-use crate::store::{NewSubject, Subject, SubjectPatch};
+use crate::store::{NewSubject, SubjectPatch};
 
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -46,7 +47,7 @@ pub async fn create(
     };
     Ok((
         StatusCode::CREATED,
-        Json(state.meta.create_subject(new).await?),
+        Json(state.meta.create_subject(new).await?.into()),
     ))
 }
 
@@ -63,7 +64,7 @@ pub async fn list(
         .meta
         .list_subjects(project_id(&project)?, &page)
         .await?;
-    Ok(Json(Listing::from_page(items, &page, |s| s.id.clone())))
+    Ok(Json(Listing::from_page(items, &page, |s| s.id.to_string())))
 }
 
 /// Get a subject.
@@ -73,7 +74,7 @@ pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Json<Subject>> {
-    Ok(Json(state.meta.get_subject(subject_id(&id)?).await?))
+    Ok(Json(state.meta.get_subject(subject_id(&id)?).await?.into()))
 }
 
 /// Relabel or re-describe a subject.
@@ -93,7 +94,11 @@ pub async fn update(
             .transpose()?,
     };
     Ok(Json(
-        state.meta.update_subject(subject_id(&id)?, patch).await?,
+        state
+            .meta
+            .update_subject(subject_id(&id)?, patch)
+            .await?
+            .into(),
     ))
 }
 

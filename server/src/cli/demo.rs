@@ -101,24 +101,28 @@ pub async fn ensure_ingested(
     blobs: &BlobStore,
     dir: &Path,
 ) -> anyhow::Result<()> {
+    let manifest = PhantomManifest::read_from(dir)?;
+    let wanted: std::collections::BTreeSet<String> = files(&manifest)
+        .into_iter()
+        .map(|(path, _, _)| path)
+        .collect();
     let projects = store.list_projects(&Page::first(Page::MAX_LIMIT)).await?;
-    for project in projects.iter().filter(|p| p.name == PROJECT) {
-        if project.description.contains("ingest complete") {
+    for project in projects.iter().filter(|p| p.name.as_str() == PROJECT) {
+        // Complete when the project holds every file of the phantom: a crash part-way leaves fewer.
+        if ingested_files(store, project.id).await? == wanted {
             return Ok(());
         }
-        let id = crate::domain::ProjectId::parse(&project.id)?;
-        store.delete_project(id, true).await?;
+        store.delete_project(project.id, true).await?;
     }
-    let manifest = PhantomManifest::read_from(dir)?;
     let project = store
         .create_project(NewProject {
             name: Name::parse(PROJECT)?,
-            description: Description::parse("carina's deformable airway phantom (ingesting)")?,
+            description: Description::parse("carina's deformable airway phantom")?,
         })
         .await?;
     let subject = store
         .create_subject(NewSubject {
-            project_id: crate::domain::ProjectId::parse(&project.id)?,
+            project_id: project.id,
             label: Label::parse("phantom-01")?,
             description: Description::parse(
                 "digital twin of the paper's silicone airway phantom, with ground truth",
@@ -127,7 +131,7 @@ pub async fn ensure_ingested(
         .await?;
     let session = store
         .create_session(NewSession {
-            subject_id: crate::domain::SubjectId::parse(&subject.id)?,
+            subject_id: subject.id,
             label: Label::parse(&format!("demo-seed-{SEED}"))?,
             acquired_on: None,
             description: Description::parse(
@@ -135,7 +139,7 @@ pub async fn ensure_ingested(
             )?,
         })
         .await?;
-    let session_id = crate::domain::SessionId::parse(&session.id)?;
+    let session_id = session.id;
     for (relative, kind, media) in files(&manifest) {
         let path = dir.join(&relative);
         let bytes = tokio::fs::read(&path)
@@ -168,18 +172,26 @@ pub async fn ensure_ingested(
             })
             .await?;
     }
-    store
-        .update_project(
-            crate::domain::ProjectId::parse(&project.id)?,
-            crate::store::ProjectPatch {
-                name: None,
-                description: Some(Description::parse(
-                    "carina's deformable airway phantom (ingest complete)",
-                )?),
-            },
-        )
-        .await?;
     Ok(())
+}
+
+/// The phantom paths of the files a project's sessions hold.
+async fn ingested_files(
+    store: &dyn MetadataStore,
+    project: crate::domain::ProjectId,
+) -> anyhow::Result<std::collections::BTreeSet<String>> {
+    let mut paths = std::collections::BTreeSet::new();
+    let all = || Page::first(Page::MAX_LIMIT);
+    for subject in store.list_subjects(project, &all()).await? {
+        for session in store.list_sessions(subject.id, &all()).await? {
+            for asset in store.list_assets(session.id, None, &all()).await? {
+                if let Some(path) = asset.metadata["phantom_path"].as_str() {
+                    paths.insert(path.to_owned());
+                }
+            }
+        }
+    }
+    Ok(paths)
 }
 
 /// Queues the `build-airway-model` job over the phantom's six CT phases, unless one was already queued for its
@@ -187,20 +199,20 @@ pub async fn ensure_ingested(
 pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<()> {
     use crate::store::{JobFilter, JobQueue, NewJob};
     let projects = store.list_projects(&Page::first(Page::MAX_LIMIT)).await?;
-    let Some(project) = projects.iter().find(|p| p.name == PROJECT) else {
+    let Some(project) = projects.iter().find(|p| p.name.as_str() == PROJECT) else {
         return Ok(());
     };
-    let project_id = crate::domain::ProjectId::parse(&project.id)?;
+    let project_id = project.id;
     for subject in store
         .list_subjects(project_id, &Page::first(Page::MAX_LIMIT))
         .await?
     {
-        let subject_id = crate::domain::SubjectId::parse(&subject.id)?;
+        let subject_id = subject.id;
         for session in store
             .list_sessions(subject_id, &Page::first(Page::MAX_LIMIT))
             .await?
         {
-            let session_id = crate::domain::SessionId::parse(&session.id)?;
+            let session_id = session.id;
             let filter = JobFilter {
                 session_id: Some(session_id),
                 state: None,
@@ -208,7 +220,10 @@ pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<
             let jobs = store
                 .list_jobs(&filter, &Page::first(Page::MAX_LIMIT))
                 .await?;
-            if jobs.iter().any(|j| j.kind == "build-airway-model") {
+            if jobs
+                .iter()
+                .any(|j| j.kind.as_str() == crate::jobs::kinds::BUILD_AIRWAY_MODEL)
+            {
                 continue;
             }
             let mut cts: Vec<_> = store
@@ -221,19 +236,16 @@ pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<
                 .into_iter()
                 .filter(|a| a.produced_by_job.is_none())
                 .collect();
-            cts.sort_by(|a, b| a.file_name.cmp(&b.file_name));
+            cts.sort_by(|a, b| a.file_name.as_str().cmp(b.file_name.as_str()));
             if cts.len() < 2 {
                 continue;
             }
             store
                 .submit(NewJob {
                     session_id,
-                    kind: crate::domain::JobKind::parse("build-airway-model")?,
+                    kind: crate::domain::JobKind::parse(crate::jobs::kinds::BUILD_AIRWAY_MODEL)?,
                     parameters: json!({}),
-                    inputs: cts
-                        .iter()
-                        .map(|a| AssetId::parse(&a.id))
-                        .collect::<Result<_, _>>()?,
+                    inputs: cts.iter().map(|a| a.id).collect(),
                     created_by: UserName::parse("carina-demo")?,
                     max_attempts: 3,
                 })

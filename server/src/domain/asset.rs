@@ -157,6 +157,7 @@ impl fmt::Display for Sha256 {
     }
 }
 
+displayed_as_text!(FileName, MediaType);
 parsed_from_string!(FileName, MediaType, Sha256);
 
 #[cfg(test)]

@@ -20,6 +20,17 @@ macro_rules! parsed_from_string {
     )*};
 }
 
+/// Text newtypes print as the text they hold.
+macro_rules! displayed_as_text {
+    ($($name:ident),* $(,)?) => {$(
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+    )*};
+}
+
 mod asset;
 mod ids;
 mod job;

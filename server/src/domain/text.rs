@@ -100,6 +100,7 @@ impl UserName {
     }
 }
 
+displayed_as_text!(Name, Label, Description, UserName);
 parsed_from_string!(Name, Label, Description, UserName);
 
 #[cfg(test)]

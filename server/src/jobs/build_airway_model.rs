@@ -14,7 +14,7 @@ use carina_core::progress::Progress;
 use serde_json::{json, Value};
 
 use super::{JobContext, JobError, JobHandler};
-use crate::domain::{AssetKind, Invalid, Sha256};
+use crate::domain::{AssetKind, Invalid};
 use crate::store::Asset;
 
 pub struct BuildAirwayModel;
@@ -37,7 +37,7 @@ fn reference(parameters: &Value, inputs: usize) -> Result<usize, Invalid> {
 
 impl JobHandler for BuildAirwayModel {
     fn kind(&self) -> &'static str {
-        "build-airway-model"
+        super::kinds::BUILD_AIRWAY_MODEL
     }
 
     fn description(&self) -> &'static str {
@@ -95,8 +95,8 @@ impl JobHandler for BuildAirwayModel {
                 .iter()
                 .map(|asset| PhaseInput {
                     source: PhaseSource {
-                        name: asset.file_name.clone(),
-                        asset: Some(asset.id.clone()),
+                        name: asset.file_name.to_string(),
+                        asset: Some(asset.id.to_string()),
                     },
                     read: Box::new(move || read_volume(ctx, asset)),
                 })
@@ -187,15 +187,17 @@ fn asset_kind(role: OutputRole) -> AssetKind {
 
 fn read_volume(ctx: &JobContext, asset: &Asset) -> Result<carina_core::CtVolume, FormatError> {
     let unreadable =
-        |e: String| FormatError::of_kind(FormatErrorKind::Unreadable, &asset.file_name, e);
-    let sha = Sha256::parse(&asset.sha256).map_err(|e| unreadable(e.to_string()))?;
+        |e: String| FormatError::of_kind(FormatErrorKind::Unreadable, asset.file_name.as_str(), e);
+    let sha = asset.sha256.clone();
     let mut bytes = Vec::new();
     ctx.open_blob(&sha)
         .map_err(|e| unreadable(e.to_string()))?
         .read_to_end(&mut bytes)
         .map_err(|e| unreadable(format!("cannot be read: {e}")))?;
-    Ok(
-        carina_core::formats::read_volume_bytes(&asset.file_name, &bytes, &Default::default())?
-            .volume,
-    )
+    Ok(carina_core::formats::read_volume_bytes(
+        asset.file_name.as_str(),
+        &bytes,
+        &Default::default(),
+    )?
+    .volume)
 }

@@ -7,7 +7,7 @@ use futures::stream::BoxStream;
 use futures::StreamExt;
 use tokio::runtime::Handle;
 
-use crate::domain::{AssetId, AssetKind, FileName, MediaType, SessionId, Sha256, UserName};
+use crate::domain::{AssetId, AssetKind, FileName, MediaType, Sha256, UserName};
 use crate::store::{Asset, BlobError, BlobStore, Job, JobQueue, Lease, NewAsset};
 
 /// How a job stops short of success.
@@ -162,7 +162,7 @@ impl JobContext {
         };
         let file_name = FileName::parse(file_name).map_err(bad)?;
         let media_type = MediaType::parse(media_type).map_err(bad)?;
-        let session_id = SessionId::parse(&self.job.session_id).map_err(bad)?;
+        let session_id = self.job.session_id;
         let blob = self.runtime.block_on(self.blobs.put_bytes(content))?;
         self.outputs.push(NewAsset {
             id: AssetId::generate(),

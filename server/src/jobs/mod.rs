@@ -10,6 +10,12 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 pub use context::{BlobReader, JobContext, JobError};
+
+/// The kinds this build can run, by name, for whoever submits them (the demo, the tests, scripts).
+pub mod kinds {
+    pub const VERIFY_ASSETS: &str = "verify-assets";
+    pub const BUILD_AIRWAY_MODEL: &str = "build-airway-model";
+}
 pub use runner::{WorkerPool, WorkerSettings};
 
 use crate::domain::Invalid;

@@ -183,7 +183,7 @@ impl Worker {
 
     /// Runs the handler; `None` means the attempt was interrupted with nothing to record.
     fn execute(&self, lease: &Lease, job: Job, signals: &Arc<Signals>) -> Option<Finish> {
-        let Some(handler) = self.registry.get(&job.kind) else {
+        let Some(handler) = self.registry.get(job.kind.as_str()) else {
             return Some(Finish::Failed {
                 error: format!("this server cannot run jobs of kind {:?}", job.kind),
             });

@@ -32,7 +32,7 @@ fn rate_limit(parameters: &Value) -> Result<Option<f64>, Invalid> {
 
 impl JobHandler for VerifyAssets {
     fn kind(&self) -> &'static str {
-        "verify-assets"
+        super::kinds::VERIFY_ASSETS
     }
 
     fn description(&self) -> &'static str {
@@ -62,7 +62,7 @@ impl JobHandler for VerifyAssets {
 
     fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
         let rate = rate_limit(&ctx.job.parameters).map_err(JobError::failed)?;
-        let total: u64 = ctx.inputs.iter().map(|a| a.size_bytes.max(0) as u64).sum();
+        let total: u64 = ctx.inputs.iter().map(|a| a.size_bytes).sum();
         let started = Instant::now();
         let mut done: u64 = 0;
         let mut reports = Vec::new();
@@ -120,7 +120,7 @@ impl JobHandler for VerifyAssets {
             "verify-assets-report.json",
             "application/json",
             Bytes::from(body),
-            json!({ "job_kind": "verify-assets", "all_intact": damaged == 0 }),
+            json!({ "job_kind": super::kinds::VERIFY_ASSETS, "all_intact": damaged == 0 }),
         )?;
         Ok(json!({ "verified": reports.len(), "damaged": damaged, "all_intact": damaged == 0 }))
     }
@@ -131,7 +131,7 @@ fn verify_one(
     asset: &Asset,
     mut on_chunk: impl FnMut(u64) -> Result<(), JobError>,
 ) -> Result<Value, JobError> {
-    let expected = Sha256::parse(&asset.sha256).map_err(JobError::failed)?;
+    let expected = asset.sha256.clone();
     let mut report = json!({
         "asset_id": asset.id,
         "file_name": asset.file_name,
@@ -167,7 +167,7 @@ fn verify_one(
     let actual = Sha256::from_digest(&hasher.finalize());
     report["actual_size"] = json!(size);
     report["actual_sha256"] = json!(actual.as_str());
-    let ok = size == asset.size_bytes as u64 && actual == expected;
+    let ok = size == asset.size_bytes && actual == expected;
     report["ok"] = json!(ok);
     if !ok {
         report["problem"] = json!(format!(

@@ -2,14 +2,16 @@
 //! Handlers and workers see the metadata only through the [`MetadataStore`] and [`JobQueue`] traits.
 
 mod blob;
+mod clock;
 mod records;
 mod sql;
 
 use async_trait::async_trait;
 
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
+pub use clock::{Clock, ManualClock, SystemClock};
 pub use records::{Asset, Job, JobLogEntry, Project, Session, Subject};
-pub use sql::{Backend, Clock, ManualClock, SqlStore, SystemClock};
+pub use sql::{Backend, SqlStore};
 
 use crate::domain::{
     AssetId, AssetKind, Description, FileName, JobId, JobKind, JobState, Label, MediaType, Name,

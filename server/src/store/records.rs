@@ -1,90 +1,65 @@
-//! What the store hands back: one struct per table, shaped as the API shows it.
+//! What the store hands back: one struct per table, its fields the domain's validated types, so that nothing
+//! downstream parses an id or a digest again. The API's bodies are made from these (`api::bodies`); the rows
+//! as the database holds them are the SQL store's own (`sql::rows`).
 
-use serde::Serialize;
-use utoipa::ToSchema;
+use crate::domain::{
+    AssetId, AssetKind, Description, FileName, JobId, JobKind, JobState, Label, MediaType, Name,
+    ProjectId, SessionId, Sha256, SubjectId, UserName,
+};
 
-use crate::domain::{rfc3339, AssetKind, JobState};
-
-fn ms<S: serde::Serializer>(value: &i64, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(&rfc3339(*value))
-}
-
-fn opt_ms<S: serde::Serializer>(value: &Option<i64>, s: S) -> Result<S::Ok, S::Error> {
-    match value {
-        Some(v) => s.serialize_str(&rfc3339(*v)),
-        None => s.serialize_none(),
-    }
-}
-
-#[derive(Debug, Clone, Serialize, ToSchema)]
+/// Times are milliseconds since the Unix epoch, UTC, as both databases keep them.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Project {
-    pub id: String,
-    pub name: String,
-    pub description: String,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
+    pub id: ProjectId,
+    pub name: Name,
+    pub description: Description,
     pub created_at: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
     pub updated_at: i64,
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Subject {
-    pub id: String,
-    pub project_id: String,
-    pub label: String,
-    pub description: String,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
+    pub id: SubjectId,
+    pub project_id: ProjectId,
+    pub label: Label,
+    pub description: Description,
     pub created_at: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
     pub updated_at: i64,
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Session {
-    pub id: String,
-    pub subject_id: String,
-    pub project_id: String,
-    pub label: String,
-    /// Date of the acquisition, `YYYY-MM-DD`, when known.
-    pub acquired_on: Option<String>,
-    pub description: String,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
+    pub id: SessionId,
+    pub subject_id: SubjectId,
+    pub project_id: ProjectId,
+    pub label: Label,
+    pub acquired_on: Option<chrono::NaiveDate>,
+    pub description: Description,
     pub created_at: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
     pub updated_at: i64,
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Asset {
-    pub id: String,
-    pub session_id: String,
+    pub id: AssetId,
+    pub session_id: SessionId,
     pub kind: AssetKind,
-    pub file_name: String,
-    pub media_type: String,
-    pub size_bytes: i64,
-    pub sha256: String,
-    pub created_by: String,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
+    pub file_name: FileName,
+    pub media_type: MediaType,
+    pub size_bytes: u64,
+    pub sha256: Sha256,
+    pub created_by: UserName,
     pub created_at: i64,
-    #[schema(value_type = Object)]
     pub metadata: serde_json::Value,
     /// The job that produced this asset, for results.
-    pub produced_by_job: Option<String>,
+    pub produced_by_job: Option<JobId>,
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Job {
-    pub id: String,
-    pub session_id: String,
-    pub kind: String,
-    #[schema(value_type = Object)]
+    pub id: JobId,
+    pub session_id: SessionId,
+    pub kind: JobKind,
     pub parameters: serde_json::Value,
     pub state: JobState,
     /// Fraction done, 0 to 1.
@@ -95,35 +70,23 @@ pub struct Job {
     pub attempt: i64,
     pub max_attempts: i64,
     pub cancel_requested: bool,
-    pub created_by: String,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
+    pub created_by: UserName,
     pub created_at: i64,
-    #[serde(serialize_with = "opt_ms")]
-    #[schema(value_type = Option<String>, format = DateTime)]
     pub started_at: Option<i64>,
-    #[serde(serialize_with = "opt_ms")]
-    #[schema(value_type = Option<String>, format = DateTime)]
     pub finished_at: Option<i64>,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
     pub updated_at: i64,
     pub error: Option<String>,
-    #[schema(value_type = Option<Object>)]
     pub result: Option<serde_json::Value>,
-    pub input_asset_ids: Vec<String>,
-    pub result_asset_ids: Vec<String>,
-    #[serde(skip)]
+    pub input_asset_ids: Vec<AssetId>,
+    pub result_asset_ids: Vec<AssetId>,
     pub lease_owner: Option<String>,
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct JobLogEntry {
-    /// Increases with every line; pass it as `after` to read on.
+    /// Increases with every line.
     pub seq: i64,
     pub attempt: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
     pub at: i64,
     pub level: String,
     pub message: String,

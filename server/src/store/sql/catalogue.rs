@@ -1,0 +1,407 @@
+//! Projects, subjects, sessions and assets.
+
+use async_trait::async_trait;
+
+use super::rows::{
+    asset_row, project_row, session_row, subject_row, ASSET_COLUMNS, PROJECT_COLUMNS,
+    SESSION_COLUMNS, SUBJECT_COLUMNS,
+};
+use super::*;
+
+#[async_trait]
+impl MetadataStore for SqlStore {
+    async fn ping(&self) -> StoreResult<()> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn create_project(&self, new: NewProject) -> StoreResult<Project> {
+        let now = self.clock.now_ms();
+        let project = Project {
+            id: ProjectId::generate(),
+            name: new.name,
+            description: new.description,
+            created_at: now,
+            updated_at: now,
+        };
+        sqlx::query("INSERT INTO projects (id, name, description, created_at, updated_at) VALUES ($1, $2, $3, $4, $4)")
+            .bind(project.id.to_string())
+            .bind(project.name.as_str().to_owned())
+            .bind(project.description.as_str().to_owned())
+            .bind(now)
+            .execute(&self.pool)
+            .await
+            .map_err(|e| unique_conflict(e, || format!("a project named {:?} already exists", project.name.as_str())))?;
+        Ok(project)
+    }
+
+    async fn list_projects(&self, page: &Page) -> StoreResult<Vec<Project>> {
+        let sql =
+            format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id > $1 ORDER BY id LIMIT $2");
+        sqlx::query(&sql)
+            .bind(page.after.clone().unwrap_or_default())
+            .bind(limit(page))
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(project_row)
+            .collect()
+    }
+
+    async fn get_project(&self, id: ProjectId) -> StoreResult<Project> {
+        let sql = format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id = $1");
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| not_found("project", id))?;
+        project_row(&row)
+    }
+
+    async fn update_project(&self, id: ProjectId, patch: ProjectPatch) -> StoreResult<Project> {
+        let current = self.get_project(id).await?;
+        let name = patch.name.unwrap_or(current.name);
+        let description = patch.description.unwrap_or(current.description);
+        sqlx::query(
+            "UPDATE projects SET name = $1, description = $2, updated_at = $3 WHERE id = $4",
+        )
+        .bind(name.as_str().to_owned())
+        .bind(description.as_str().to_owned())
+        .bind(self.clock.now_ms())
+        .bind(id.to_string())
+        .execute(&self.pool)
+        .await
+        .map_err(|e| {
+            unique_conflict(e, || {
+                format!("a project named {:?} already exists", name.as_str())
+            })
+        })?;
+        self.get_project(id).await
+    }
+
+    async fn delete_project(&self, id: ProjectId, cascade: bool) -> StoreResult<()> {
+        let children = self
+            .count(
+                "SELECT COUNT(*) FROM subjects WHERE project_id = $1",
+                &id.to_string(),
+            )
+            .await?;
+        if children > 0 && !cascade {
+            return Err(StoreError::Conflict(format!(
+                "project {id} still has {children} subject(s); delete them first or pass cascade=true"
+            )));
+        }
+        let done = sqlx::query("DELETE FROM projects WHERE id = $1")
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+        if done.rows_affected() == 0 {
+            return Err(not_found("project", id));
+        }
+        Ok(())
+    }
+
+    async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject> {
+        self.get_project(new.project_id).await?;
+        let now = self.clock.now_ms();
+        let subject = Subject {
+            id: SubjectId::generate(),
+            project_id: new.project_id,
+            label: new.label,
+            description: new.description,
+            created_at: now,
+            updated_at: now,
+        };
+        sqlx::query(
+            "INSERT INTO subjects (id, project_id, label, description, created_at, updated_at)
+             VALUES ($1, $2, $3, $4, $5, $5)",
+        )
+        .bind(subject.id.to_string())
+        .bind(subject.project_id.to_string())
+        .bind(subject.label.as_str().to_owned())
+        .bind(subject.description.as_str().to_owned())
+        .bind(now)
+        .execute(&self.pool)
+        .await
+        .map_err(|e| match &e {
+            _ if is_unique_violation(&e) => StoreError::Conflict(format!(
+                "the project already has a subject labelled {:?}",
+                subject.label.as_str()
+            )),
+            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
+                not_found("project", new.project_id)
+            }
+            _ => e.into(),
+        })?;
+        Ok(subject)
+    }
+
+    async fn list_subjects(&self, project: ProjectId, page: &Page) -> StoreResult<Vec<Subject>> {
+        self.get_project(project).await?;
+        let sql = format!(
+            "SELECT {SUBJECT_COLUMNS} FROM subjects WHERE project_id = $1 AND id > $2 ORDER BY id LIMIT $3"
+        );
+        sqlx::query(&sql)
+            .bind(project.to_string())
+            .bind(page.after.clone().unwrap_or_default())
+            .bind(limit(page))
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(subject_row)
+            .collect()
+    }
+
+    async fn get_subject(&self, id: SubjectId) -> StoreResult<Subject> {
+        let sql = format!("SELECT {SUBJECT_COLUMNS} FROM subjects WHERE id = $1");
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| not_found("subject", id))?;
+        subject_row(&row)
+    }
+
+    async fn update_subject(&self, id: SubjectId, patch: SubjectPatch) -> StoreResult<Subject> {
+        let current = self.get_subject(id).await?;
+        let label = patch.label.unwrap_or(current.label);
+        let description = patch.description.unwrap_or(current.description);
+        sqlx::query(
+            "UPDATE subjects SET label = $1, description = $2, updated_at = $3 WHERE id = $4",
+        )
+        .bind(label.as_str().to_owned())
+        .bind(description.as_str().to_owned())
+        .bind(self.clock.now_ms())
+        .bind(id.to_string())
+        .execute(&self.pool)
+        .await
+        .map_err(|e| {
+            unique_conflict(e, || {
+                format!(
+                    "the project already has a subject labelled {:?}",
+                    label.as_str()
+                )
+            })
+        })?;
+        self.get_subject(id).await
+    }
+
+    async fn delete_subject(&self, id: SubjectId, cascade: bool) -> StoreResult<()> {
+        let children = self
+            .count(
+                "SELECT COUNT(*) FROM sessions WHERE subject_id = $1",
+                &id.to_string(),
+            )
+            .await?;
+        if children > 0 && !cascade {
+            return Err(StoreError::Conflict(format!(
+                "subject {id} still has {children} session(s); delete them first or pass cascade=true"
+            )));
+        }
+        let done = sqlx::query("DELETE FROM subjects WHERE id = $1")
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+        if done.rows_affected() == 0 {
+            return Err(not_found("subject", id));
+        }
+        Ok(())
+    }
+
+    async fn create_session(&self, new: NewSession) -> StoreResult<Session> {
+        self.get_subject(new.subject_id).await?;
+        let id = SessionId::generate();
+        let now = self.clock.now_ms();
+        let label = new.label.as_str().to_owned();
+        sqlx::query(
+            "INSERT INTO sessions (id, subject_id, label, acquired_on, description, created_at, updated_at)
+             VALUES ($1, $2, $3, $4, $5, $6, $6)",
+        )
+        .bind(id.to_string())
+        .bind(new.subject_id.to_string())
+        .bind(label.clone())
+        .bind(new.acquired_on.map(|d| d.to_string()))
+        .bind(new.description.as_str().to_owned())
+        .bind(now)
+        .execute(&self.pool)
+        .await
+        .map_err(|e| match &e {
+            _ if is_unique_violation(&e) => {
+                StoreError::Conflict(format!("the subject already has a session labelled {label:?}"))
+            }
+            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
+                not_found("subject", new.subject_id)
+            }
+            _ => e.into(),
+        })?;
+        self.get_session(id).await
+    }
+
+    async fn list_sessions(&self, subject: SubjectId, page: &Page) -> StoreResult<Vec<Session>> {
+        self.get_subject(subject).await?;
+        let sql = format!(
+            "SELECT {SESSION_COLUMNS} FROM sessions s JOIN subjects sub ON sub.id = s.subject_id
+             WHERE s.subject_id = $1 AND s.id > $2 ORDER BY s.id LIMIT $3"
+        );
+        sqlx::query(&sql)
+            .bind(subject.to_string())
+            .bind(page.after.clone().unwrap_or_default())
+            .bind(limit(page))
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(session_row)
+            .collect()
+    }
+
+    async fn get_session(&self, id: SessionId) -> StoreResult<Session> {
+        let sql = format!(
+            "SELECT {SESSION_COLUMNS} FROM sessions s JOIN subjects sub ON sub.id = s.subject_id WHERE s.id = $1"
+        );
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| not_found("session", id))?;
+        session_row(&row)
+    }
+
+    async fn update_session(&self, id: SessionId, patch: SessionPatch) -> StoreResult<Session> {
+        let current = self.get_session(id).await?;
+        let label = patch.label.unwrap_or(current.label);
+        let acquired_on = patch.acquired_on.unwrap_or(current.acquired_on);
+        let description = patch.description.unwrap_or(current.description);
+        sqlx::query(
+            "UPDATE sessions SET label = $1, acquired_on = $2, description = $3, updated_at = $4 WHERE id = $5",
+        )
+        .bind(label.as_str().to_owned())
+        .bind(acquired_on.map(|d| d.to_string()))
+        .bind(description.as_str().to_owned())
+        .bind(self.clock.now_ms())
+        .bind(id.to_string())
+        .execute(&self.pool)
+        .await
+        .map_err(|e| unique_conflict(e, || format!("the subject already has a session labelled {:?}", label.as_str())))?;
+        self.get_session(id).await
+    }
+
+    async fn delete_session(&self, id: SessionId, cascade: bool) -> StoreResult<()> {
+        let assets = self
+            .count(
+                "SELECT COUNT(*) FROM assets WHERE session_id = $1",
+                &id.to_string(),
+            )
+            .await?;
+        let jobs = self
+            .count(
+                "SELECT COUNT(*) FROM jobs WHERE session_id = $1",
+                &id.to_string(),
+            )
+            .await?;
+        if assets + jobs > 0 && !cascade {
+            return Err(StoreError::Conflict(format!(
+                "session {id} still has {assets} asset(s) and {jobs} job(s); delete them first or pass cascade=true"
+            )));
+        }
+        let done = sqlx::query("DELETE FROM sessions WHERE id = $1")
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+        if done.rows_affected() == 0 {
+            return Err(not_found("session", id));
+        }
+        Ok(())
+    }
+
+    async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset> {
+        let now = self.clock.now_ms();
+        let mut conn = self.pool.acquire().await?;
+        insert_asset_row(&mut conn, &new, None, now).await?;
+        drop(conn);
+        self.get_asset(new.id).await
+    }
+
+    async fn list_assets(
+        &self,
+        session: SessionId,
+        kind: Option<AssetKind>,
+        page: &Page,
+    ) -> StoreResult<Vec<Asset>> {
+        self.get_session(session).await?;
+        let after = page.after.clone().unwrap_or_default();
+        let rows = match kind {
+            Some(kind) => {
+                let sql = format!(
+                    "SELECT {ASSET_COLUMNS} FROM assets WHERE session_id = $1 AND kind = $2 AND id > $3
+                     ORDER BY id LIMIT $4"
+                );
+                sqlx::query(&sql)
+                    .bind(session.to_string())
+                    .bind(kind.as_str())
+                    .bind(after)
+                    .bind(limit(page))
+                    .fetch_all(&self.pool)
+                    .await?
+            }
+            None => {
+                let sql = format!(
+                    "SELECT {ASSET_COLUMNS} FROM assets WHERE session_id = $1 AND id > $2 ORDER BY id LIMIT $3"
+                );
+                sqlx::query(&sql)
+                    .bind(session.to_string())
+                    .bind(after)
+                    .bind(limit(page))
+                    .fetch_all(&self.pool)
+                    .await?
+            }
+        };
+        rows.iter().map(asset_row).collect()
+    }
+
+    async fn get_asset(&self, id: AssetId) -> StoreResult<Asset> {
+        let sql = format!("SELECT {ASSET_COLUMNS} FROM assets WHERE id = $1");
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| not_found("asset", id))?;
+        asset_row(&row)
+    }
+
+    async fn update_asset_metadata(
+        &self,
+        id: AssetId,
+        metadata: serde_json::Value,
+    ) -> StoreResult<Asset> {
+        let done = sqlx::query("UPDATE assets SET metadata = $1 WHERE id = $2")
+            .bind(metadata.to_string())
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+        if done.rows_affected() == 0 {
+            return Err(not_found("asset", id));
+        }
+        self.get_asset(id).await
+    }
+
+    async fn delete_asset(&self, id: AssetId) -> StoreResult<()> {
+        let done = sqlx::query("DELETE FROM assets WHERE id = $1")
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+        if done.rows_affected() == 0 {
+            return Err(not_found("asset", id));
+        }
+        Ok(())
+    }
+
+    async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool> {
+        Ok(self
+            .count(
+                "SELECT COUNT(*) FROM assets WHERE sha256 = $1",
+                sha256.as_str(),
+            )
+            .await?
+            > 0)
+    }
+}

@@ -1,0 +1,276 @@
+//! The SQL store over sqlx's `Any` driver: one body of SQL written in the dialect SQLite and PostgreSQL
+//! share (`$n` placeholders, `RETURNING`, BIGINT epoch-millisecond times, JSON kept as TEXT), with the few
+//! statements that must differ chosen by [`Backend`]. Both backends run the same test suite.
+//!
+//! Why `Any` rather than two typed pools: the queries are identical but for job claiming and transaction
+//! start, and two copies of every query would drift apart. The catalogue (projects, subjects, sessions,
+//! assets) and the queue (jobs, their inputs and logs) are implemented apart; rows are read by sqlx
+//! ([`rows`]) and turned into the store's records through the domain's constructors.
+
+mod catalogue;
+mod queue;
+mod rows;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use sqlx::any::AnyPoolOptions;
+use sqlx::migrate::Migrator;
+use sqlx::{AnyPool, Row};
+
+use super::clock::{Clock, SystemClock};
+use super::*;
+
+static SQLITE_MIGRATIONS: Migrator = sqlx::migrate!("../migrations/sqlite");
+static POSTGRES_MIGRATIONS: Migrator = sqlx::migrate!("../migrations/postgres");
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+impl Backend {
+    pub fn of_url(url: &str) -> Option<Self> {
+        if url.starts_with("sqlite:") {
+            Some(Self::Sqlite)
+        } else if url.starts_with("postgres:") || url.starts_with("postgresql:") {
+            Some(Self::Postgres)
+        } else {
+            None
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sqlite => "sqlite",
+            Self::Postgres => "postgres",
+        }
+    }
+
+    fn migrator(self) -> &'static Migrator {
+        match self {
+            Self::Sqlite => &SQLITE_MIGRATIONS,
+            Self::Postgres => &POSTGRES_MIGRATIONS,
+        }
+    }
+
+    /// SQLite must take the write lock when the transaction starts: a deferred transaction that reads and
+    /// then writes fails with SQLITE_BUSY instead of waiting when another connection wrote in between.
+    fn begin_write(self) -> &'static str {
+        match self {
+            Self::Sqlite => "BEGIN IMMEDIATE",
+            Self::Postgres => "BEGIN",
+        }
+    }
+
+    /// PostgreSQL lets concurrent claimers skip each other's rows; SQLite serialises writers, so the
+    /// single UPDATE is already atomic there.
+    fn claim_sql(self) -> &'static str {
+        match self {
+            Self::Sqlite => {
+                "UPDATE jobs SET state = 'running', attempt = attempt + 1, lease_owner = $1,
+                    lease_expires_at = $2, started_at = COALESCE(started_at, $3), updated_at = $3,
+                    stage = 'started', progress = 0
+                 WHERE id = (SELECT id FROM jobs
+                             WHERE cancel_requested = 0
+                               AND (state = 'queued'
+                                    OR (state = 'running' AND lease_expires_at < $3 AND attempt < max_attempts))
+                             ORDER BY created_at, id LIMIT 1)
+                 RETURNING id, attempt"
+            }
+            Self::Postgres => {
+                "UPDATE jobs SET state = 'running', attempt = attempt + 1, lease_owner = $1,
+                    lease_expires_at = $2, started_at = COALESCE(started_at, $3), updated_at = $3,
+                    stage = 'started', progress = 0
+                 WHERE id = (SELECT id FROM jobs
+                             WHERE cancel_requested = 0
+                               AND (state = 'queued'
+                                    OR (state = 'running' AND lease_expires_at < $3 AND attempt < max_attempts))
+                             ORDER BY created_at, id LIMIT 1
+                             FOR UPDATE SKIP LOCKED)
+                   AND cancel_requested = 0
+                   AND (state = 'queued' OR (state = 'running' AND lease_expires_at < $3))
+                 RETURNING id, attempt"
+            }
+        }
+    }
+}
+
+#[derive(Clone)]
+pub struct SqlStore {
+    pool: AnyPool,
+    backend: Backend,
+    clock: Arc<dyn Clock>,
+}
+
+impl std::fmt::Debug for SqlStore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SqlStore")
+            .field("backend", &self.backend)
+            .finish()
+    }
+}
+
+fn not_found(entity: &'static str, id: impl ToString) -> StoreError {
+    StoreError::NotFound {
+        entity,
+        id: id.to_string(),
+    }
+}
+
+fn is_unique_violation(e: &sqlx::Error) -> bool {
+    matches!(e, sqlx::Error::Database(db) if db.is_unique_violation())
+}
+
+/// A unique-constraint violation as a conflict the client can act on; any other error as it is.
+fn unique_conflict(e: sqlx::Error, message: impl FnOnce() -> String) -> StoreError {
+    if is_unique_violation(&e) {
+        StoreError::Conflict(message())
+    } else {
+        e.into()
+    }
+}
+
+fn limit(page: &Page) -> i64 {
+    i64::from(page.limit.clamp(1, Page::MAX_LIMIT))
+}
+
+impl SqlStore {
+    /// Connects and applies the migrations of the URL's backend.
+    pub async fn connect(url: &str, max_connections: u32) -> StoreResult<Self> {
+        sqlx::any::install_default_drivers();
+        let backend = Backend::of_url(url).ok_or_else(|| {
+            StoreError::Database(sqlx::Error::Configuration(
+                "database_url must start with sqlite: or postgres:".into(),
+            ))
+        })?;
+        let options = AnyPoolOptions::new()
+            .max_connections(max_connections)
+            .acquire_timeout(Duration::from_secs(30));
+        let pool = options.connect(url).await?;
+        if backend == Backend::Sqlite {
+            // WAL is a property of the database file, so setting it once covers every connection. sqlx turns
+            // foreign keys on for each SQLite connection and leaves synchronous at SQLite's FULL, so a committed
+            // upload or job result survives a power cut, not just a crash.
+            sqlx::raw_sql("PRAGMA journal_mode = WAL")
+                .execute(&pool)
+                .await?;
+        }
+        let store = Self {
+            pool,
+            backend,
+            clock: Arc::new(SystemClock),
+        };
+        store.migrate().await?;
+        Ok(store)
+    }
+
+    /// The same store reading its time from `clock`.
+    pub fn with_clock(self, clock: Arc<dyn Clock>) -> Self {
+        Self { clock, ..self }
+    }
+
+    pub async fn migrate(&self) -> StoreResult<()> {
+        self.backend.migrator().run(&self.pool).await?;
+        Ok(())
+    }
+
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    async fn begin_write(&self) -> StoreResult<sqlx::Transaction<'static, sqlx::Any>> {
+        Ok(self.pool.begin_with(self.backend.begin_write()).await?)
+    }
+
+    async fn count(&self, sql: &str, id: &str) -> StoreResult<i64> {
+        Ok(sqlx::query(sql)
+            .bind(id.to_owned())
+            .fetch_one(&self.pool)
+            .await?
+            .try_get(0)?)
+    }
+
+    async fn fill_job_assets(&self, mut job: Job) -> StoreResult<Job> {
+        let ids = |rows: Vec<sqlx::any::AnyRow>| -> StoreResult<Vec<AssetId>> {
+            rows.iter()
+                .map(|r| {
+                    AssetId::parse(&r.try_get::<String, _>(0)?)
+                        .map_err(|e| StoreError::Corrupt(e.to_string()))
+                })
+                .collect()
+        };
+        job.input_asset_ids = ids(sqlx::query(
+            "SELECT asset_id FROM job_inputs WHERE job_id = $1 ORDER BY position",
+        )
+        .bind(job.id.to_string())
+        .fetch_all(&self.pool)
+        .await?)?;
+        job.result_asset_ids = ids(sqlx::query(
+            "SELECT id FROM assets WHERE produced_by_job = $1 ORDER BY id",
+        )
+        .bind(job.id.to_string())
+        .fetch_all(&self.pool)
+        .await?)?;
+        Ok(job)
+    }
+
+    async fn reap_expired(&self, now: i64) -> StoreResult<()> {
+        sqlx::query(
+            "UPDATE jobs SET state = 'cancelled', finished_at = $1, updated_at = $1, lease_owner = NULL,
+                 lease_expires_at = NULL, stage = 'cancelled'
+             WHERE state = 'running' AND lease_expires_at < $1 AND cancel_requested = 1",
+        )
+        .bind(now)
+        .execute(&self.pool)
+        .await?;
+        sqlx::query(
+            "UPDATE jobs SET state = 'failed', finished_at = $1, updated_at = $1, lease_owner = NULL,
+                 lease_expires_at = NULL, stage = 'failed',
+                 error = 'the worker running attempt ' || attempt || ' stopped answering and no attempts are left'
+             WHERE state = 'running' AND lease_expires_at < $1 AND attempt >= max_attempts",
+        )
+        .bind(now)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+}
+
+async fn insert_asset_row(
+    conn: &mut sqlx::AnyConnection,
+    new: &NewAsset,
+    produced_by: Option<&str>,
+    now: i64,
+) -> StoreResult<()> {
+    sqlx::query(
+        "INSERT INTO assets (id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by,
+                             created_at, metadata, produced_by_job)
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)",
+    )
+    .bind(new.id.to_string())
+    .bind(new.session_id.to_string())
+    .bind(new.kind.as_str())
+    .bind(new.file_name.as_str().to_owned())
+    .bind(new.media_type.as_str().to_owned())
+    .bind(new.blob.size as i64)
+    .bind(new.blob.sha256.as_str().to_owned())
+    .bind(new.created_by.as_str().to_owned())
+    .bind(now)
+    .bind(new.metadata.to_string())
+    .bind(produced_by.map(str::to_owned))
+    .execute(conn)
+    .await
+    .map_err(|e| match &e {
+        sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
+            not_found("session", new.session_id)
+        }
+        _ => StoreError::Database(e),
+    })?;
+    Ok(())
+}

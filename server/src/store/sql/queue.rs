@@ -1,0 +1,295 @@
+//! Jobs: submission, claiming under a lease, heartbeats, finishing, and their logs.
+
+use std::str::FromStr;
+
+use async_trait::async_trait;
+
+use sqlx::FromRow;
+
+use super::rows::{asset_row, job_row, JobLogRow, ASSET_COLUMNS, JOB_COLUMNS};
+use super::*;
+
+#[async_trait]
+impl JobQueue for SqlStore {
+    async fn submit(&self, new: NewJob) -> StoreResult<Job> {
+        self.get_session(new.session_id).await?;
+        let id = JobId::generate();
+        let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
+        sqlx::query(
+            "INSERT INTO jobs (id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts,
+                               cancel_requested, created_by, created_at, updated_at)
+             VALUES ($1, $2, $3, $4, 'queued', 0, 'queued', 0, $5, 0, $6, $7, $7)",
+        )
+        .bind(id.to_string())
+        .bind(new.session_id.to_string())
+        .bind(new.kind.as_str().to_owned())
+        .bind(new.parameters.to_string())
+        .bind(i64::from(new.max_attempts))
+        .bind(new.created_by.as_str().to_owned())
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+        for (position, asset) in new.inputs.iter().enumerate() {
+            let owner: Option<String> = sqlx::query("SELECT session_id FROM assets WHERE id = $1")
+                .bind(asset.to_string())
+                .fetch_optional(&mut *tx)
+                .await?
+                .map(|r| r.try_get(0))
+                .transpose()?;
+            match owner {
+                None => return Err(not_found("asset", asset)),
+                Some(s) if s != new.session_id.to_string() => {
+                    return Err(StoreError::Conflict(format!(
+                        "asset {asset} belongs to session {s}, not to the job's session {}",
+                        new.session_id
+                    )))
+                }
+                Some(_) => {}
+            }
+            sqlx::query("INSERT INTO job_inputs (job_id, asset_id, position) VALUES ($1, $2, $3)")
+                .bind(id.to_string())
+                .bind(asset.to_string())
+                .bind(position as i64)
+                .execute(&mut *tx)
+                .await
+                .map_err(|e| {
+                    unique_conflict(e, || {
+                        format!("asset {asset} is listed twice among the inputs")
+                    })
+                })?;
+        }
+        tx.commit().await?;
+        self.get_job(id).await
+    }
+
+    async fn get_job(&self, id: JobId) -> StoreResult<Job> {
+        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = $1");
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| not_found("job", id))?;
+        self.fill_job_assets(job_row(&row)?).await
+    }
+
+    async fn list_jobs(&self, filter: &JobFilter, page: &Page) -> StoreResult<Vec<Job>> {
+        let mut sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id > $1");
+        let mut binds = vec![page.after.clone().unwrap_or_default()];
+        if let Some(session) = filter.session_id {
+            binds.push(session.to_string());
+            sql.push_str(&format!(" AND session_id = ${}", binds.len()));
+        }
+        if let Some(state) = filter.state {
+            binds.push(state.as_str().to_owned());
+            sql.push_str(&format!(" AND state = ${}", binds.len()));
+        }
+        sql.push_str(&format!(" ORDER BY id LIMIT ${}", binds.len() + 1));
+        let mut query = sqlx::query(&sql);
+        for b in binds {
+            query = query.bind(b);
+        }
+        let rows = query.bind(limit(page)).fetch_all(&self.pool).await?;
+        let mut jobs = Vec::with_capacity(rows.len());
+        for row in &rows {
+            jobs.push(self.fill_job_assets(job_row(row)?).await?);
+        }
+        Ok(jobs)
+    }
+
+    async fn jobs_changed_since(&self, since: i64, limit: u32) -> StoreResult<Vec<Job>> {
+        let sql = format!(
+            "SELECT {JOB_COLUMNS} FROM jobs WHERE updated_at > $1 ORDER BY updated_at, id LIMIT $2"
+        );
+        let rows = sqlx::query(&sql)
+            .bind(since)
+            .bind(i64::from(limit))
+            .fetch_all(&self.pool)
+            .await?;
+        let mut jobs = Vec::with_capacity(rows.len());
+        for row in &rows {
+            jobs.push(self.fill_job_assets(job_row(row)?).await?);
+        }
+        Ok(jobs)
+    }
+
+    async fn request_cancel(&self, id: JobId) -> StoreResult<Job> {
+        let now = self.clock.now_ms();
+        let done = sqlx::query(
+            "UPDATE jobs SET cancel_requested = 1, updated_at = $1,
+                 state = CASE WHEN state = 'queued' THEN 'cancelled' ELSE state END,
+                 finished_at = CASE WHEN state = 'queued' THEN $1 ELSE finished_at END,
+                 stage = CASE WHEN state = 'queued' THEN 'cancelled' ELSE stage END
+             WHERE id = $2",
+        )
+        .bind(now)
+        .bind(id.to_string())
+        .execute(&self.pool)
+        .await?;
+        if done.rows_affected() == 0 {
+            return Err(not_found("job", id));
+        }
+        self.get_job(id).await
+    }
+
+    async fn claim(&self, owner: &str, lease_ms: i64) -> StoreResult<Option<(Lease, Job)>> {
+        let now = self.clock.now_ms();
+        self.reap_expired(now).await?;
+        let claimed = sqlx::query(self.backend.claim_sql())
+            .bind(owner.to_owned())
+            .bind(now + lease_ms)
+            .bind(now)
+            .fetch_optional(&self.pool)
+            .await?;
+        let Some(row) = claimed else { return Ok(None) };
+        let id: String = row.try_get("id")?;
+        let attempt: i64 = row.try_get("attempt")?;
+        let job_id = JobId::parse(&id).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+        let lease = Lease {
+            job_id,
+            attempt,
+            owner: owner.to_owned(),
+        };
+        Ok(Some((lease, self.get_job(job_id).await?)))
+    }
+
+    async fn heartbeat(
+        &self,
+        lease: &Lease,
+        lease_ms: i64,
+        progress: f64,
+        stage: &str,
+    ) -> StoreResult<Heartbeat> {
+        let now = self.clock.now_ms();
+        let row = sqlx::query(
+            "UPDATE jobs SET lease_expires_at = $1,
+                 updated_at = CASE WHEN progress <> $2 OR stage <> $3 THEN $4 ELSE updated_at END,
+                 progress = $2, stage = $3
+             WHERE id = $5 AND attempt = $6 AND lease_owner = $7 AND state = 'running'
+             RETURNING cancel_requested",
+        )
+        .bind(now + lease_ms)
+        .bind(progress.clamp(0.0, 1.0))
+        .bind(stage.to_owned())
+        .bind(now)
+        .bind(lease.job_id.to_string())
+        .bind(lease.attempt)
+        .bind(lease.owner.clone())
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(match row {
+            Some(row) => Heartbeat::Held {
+                cancel_requested: row.try_get::<i64, _>(0)? != 0,
+            },
+            None => Heartbeat::Lost,
+        })
+    }
+
+    async fn finish(&self, lease: &Lease, finish: Finish) -> StoreResult<bool> {
+        let now = self.clock.now_ms();
+        let (state, progress_sql, error, result, outputs) = match finish {
+            Finish::Succeeded { result, outputs } => {
+                ("succeeded", "1", None, Some(result.to_string()), outputs)
+            }
+            Finish::Failed { error } => ("failed", "progress", Some(error), None, Vec::new()),
+            Finish::Cancelled => ("cancelled", "progress", None, None, Vec::new()),
+            Finish::Released => ("queued", "progress", None, None, Vec::new()),
+        };
+        let finished_at = (state != "queued").then_some(now);
+        let sql = format!(
+            "UPDATE jobs SET state = $1, progress = {progress_sql}, stage = $1, finished_at = $2, updated_at = $3,
+                 error = $4, result = $5, lease_owner = NULL, lease_expires_at = NULL
+             WHERE id = $6 AND attempt = $7 AND lease_owner = $8 AND state = 'running'"
+        );
+        let mut tx = self.begin_write().await?;
+        let done = sqlx::query(&sql)
+            .bind(state)
+            .bind(finished_at)
+            .bind(now)
+            .bind(error)
+            .bind(result)
+            .bind(lease.job_id.to_string())
+            .bind(lease.attempt)
+            .bind(lease.owner.clone())
+            .execute(&mut *tx)
+            .await?;
+        if done.rows_affected() != 1 {
+            tx.rollback().await?;
+            return Ok(false);
+        }
+        let job_id = lease.job_id.to_string();
+        for output in &outputs {
+            insert_asset_row(&mut tx, output, Some(&job_id), now).await?;
+        }
+        tx.commit().await?;
+        Ok(true)
+    }
+
+    async fn append_log(
+        &self,
+        job: JobId,
+        attempt: i64,
+        level: &str,
+        message: &str,
+    ) -> StoreResult<()> {
+        sqlx::query("INSERT INTO job_logs (job_id, attempt, at, level, message) VALUES ($1, $2, $3, $4, $5)")
+            .bind(job.to_string())
+            .bind(attempt)
+            .bind(self.clock.now_ms())
+            .bind(level.to_owned())
+            .bind(message.to_owned())
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    async fn read_log(&self, job: JobId, after: i64, limit: u32) -> StoreResult<Vec<JobLogEntry>> {
+        self.get_job(job).await?;
+        sqlx::query(
+            "SELECT id, attempt, at, level, message FROM job_logs WHERE job_id = $1 AND id > $2 ORDER BY id LIMIT $3",
+        )
+        .bind(job.to_string())
+        .bind(after)
+        .bind(i64::from(limit.clamp(1, 10_000)))
+        .fetch_all(&self.pool)
+        .await?
+        .iter()
+        .map(|r| Ok(JobLogRow::from_row(r)?.into()))
+        .collect()
+    }
+
+    async fn job_inputs(&self, job: JobId) -> StoreResult<Vec<Asset>> {
+        let sql = format!(
+            "SELECT {} FROM assets a JOIN job_inputs i ON i.asset_id = a.id WHERE i.job_id = $1 ORDER BY i.position",
+            ASSET_COLUMNS
+                .split(", ")
+                .map(|c| format!("a.{c}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        sqlx::query(&sql)
+            .bind(job.to_string())
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(asset_row)
+            .collect()
+    }
+
+    async fn count_by_state(&self) -> StoreResult<Vec<(JobState, i64)>> {
+        let rows = sqlx::query("SELECT state, COUNT(*) FROM jobs GROUP BY state")
+            .fetch_all(&self.pool)
+            .await?;
+        let mut counts: Vec<(JobState, i64)> = JobState::ALL.iter().map(|s| (*s, 0)).collect();
+        for row in rows {
+            let state: String = row.try_get(0)?;
+            let n: i64 = row.try_get(1)?;
+            if let Ok(state) = JobState::from_str(&state) {
+                if let Some(slot) = counts.iter_mut().find(|(s, _)| *s == state) {
+                    slot.1 = n;
+                }
+            }
+        }
+        Ok(counts)
+    }
+}

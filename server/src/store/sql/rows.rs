@@ -1,0 +1,208 @@
+//! The tables' rows as the database holds them (text, integers), read by sqlx, and turned into the store's
+//! records through the domain's constructors: a row that no longer parses is reported as corrupt, not passed on.
+
+use std::str::FromStr;
+
+use sqlx::any::AnyRow;
+use sqlx::FromRow;
+
+use super::super::{Asset, Job, JobLogEntry, Project, Session, StoreError, StoreResult, Subject};
+use crate::domain::{AssetKind, Invalid, JobState};
+
+pub const PROJECT_COLUMNS: &str = "id, name, description, created_at, updated_at";
+pub const SUBJECT_COLUMNS: &str = "id, project_id, label, description, created_at, updated_at";
+pub const SESSION_COLUMNS: &str =
+    "s.id, s.subject_id, sub.project_id, s.label, s.acquired_on, s.description, s.created_at, s.updated_at";
+pub const ASSET_COLUMNS: &str =
+    "id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, \
+                                 created_at, metadata, produced_by_job";
+pub const JOB_COLUMNS: &str = "id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, \
+                               cancel_requested, lease_owner, created_by, created_at, started_at, finished_at, \
+                               updated_at, error, result";
+
+fn corrupt(e: impl std::fmt::Display) -> StoreError {
+    StoreError::Corrupt(e.to_string())
+}
+
+/// A stored text column through its type's constructor.
+fn parsed<T: TryFrom<String, Error = Invalid>>(raw: String) -> StoreResult<T> {
+    T::try_from(raw).map_err(corrupt)
+}
+
+fn json(column: &str, text: &str) -> StoreResult<serde_json::Value> {
+    serde_json::from_str(text).map_err(|e| StoreError::Corrupt(format!("{column}: {e}")))
+}
+
+#[derive(FromRow)]
+struct ProjectRow {
+    id: String,
+    name: String,
+    description: String,
+    created_at: i64,
+    updated_at: i64,
+}
+
+pub fn project_row(row: &AnyRow) -> StoreResult<Project> {
+    let r = ProjectRow::from_row(row)?;
+    Ok(Project {
+        id: parsed(r.id)?,
+        name: parsed(r.name)?,
+        description: parsed(r.description)?,
+        created_at: r.created_at,
+        updated_at: r.updated_at,
+    })
+}
+
+#[derive(FromRow)]
+struct SubjectRow {
+    id: String,
+    project_id: String,
+    label: String,
+    description: String,
+    created_at: i64,
+    updated_at: i64,
+}
+
+pub fn subject_row(row: &AnyRow) -> StoreResult<Subject> {
+    let r = SubjectRow::from_row(row)?;
+    Ok(Subject {
+        id: parsed(r.id)?,
+        project_id: parsed(r.project_id)?,
+        label: parsed(r.label)?,
+        description: parsed(r.description)?,
+        created_at: r.created_at,
+        updated_at: r.updated_at,
+    })
+}
+
+#[derive(FromRow)]
+struct SessionRow {
+    id: String,
+    subject_id: String,
+    project_id: String,
+    label: String,
+    acquired_on: Option<String>,
+    description: String,
+    created_at: i64,
+    updated_at: i64,
+}
+
+pub fn session_row(row: &AnyRow) -> StoreResult<Session> {
+    let r = SessionRow::from_row(row)?;
+    Ok(Session {
+        id: parsed(r.id)?,
+        subject_id: parsed(r.subject_id)?,
+        project_id: parsed(r.project_id)?,
+        label: parsed(r.label)?,
+        acquired_on: r
+            .acquired_on
+            .map(|d| chrono::NaiveDate::from_str(&d))
+            .transpose()
+            .map_err(|e| StoreError::Corrupt(format!("acquired_on: {e}")))?,
+        description: parsed(r.description)?,
+        created_at: r.created_at,
+        updated_at: r.updated_at,
+    })
+}
+
+#[derive(FromRow)]
+struct AssetRow {
+    id: String,
+    session_id: String,
+    kind: String,
+    file_name: String,
+    media_type: String,
+    size_bytes: i64,
+    sha256: String,
+    created_by: String,
+    created_at: i64,
+    metadata: String,
+    produced_by_job: Option<String>,
+}
+
+pub fn asset_row(row: &AnyRow) -> StoreResult<Asset> {
+    let r = AssetRow::from_row(row)?;
+    Ok(Asset {
+        id: parsed(r.id)?,
+        session_id: parsed(r.session_id)?,
+        kind: AssetKind::from_str(&r.kind).map_err(corrupt)?,
+        file_name: parsed(r.file_name)?,
+        media_type: parsed(r.media_type)?,
+        size_bytes: u64::try_from(r.size_bytes).map_err(corrupt)?,
+        sha256: parsed(r.sha256)?,
+        created_by: parsed(r.created_by)?,
+        created_at: r.created_at,
+        metadata: json("metadata", &r.metadata)?,
+        produced_by_job: r.produced_by_job.map(parsed).transpose()?,
+    })
+}
+
+#[derive(FromRow)]
+struct JobRow {
+    id: String,
+    session_id: String,
+    kind: String,
+    parameters: String,
+    state: String,
+    progress: f64,
+    stage: String,
+    attempt: i64,
+    max_attempts: i64,
+    cancel_requested: i64,
+    lease_owner: Option<String>,
+    created_by: String,
+    created_at: i64,
+    started_at: Option<i64>,
+    finished_at: Option<i64>,
+    updated_at: i64,
+    error: Option<String>,
+    result: Option<String>,
+}
+
+/// A job without its input and result assets, which come from their own tables.
+pub fn job_row(row: &AnyRow) -> StoreResult<Job> {
+    let r = JobRow::from_row(row)?;
+    Ok(Job {
+        id: parsed(r.id)?,
+        session_id: parsed(r.session_id)?,
+        kind: parsed(r.kind)?,
+        parameters: json("parameters", &r.parameters)?,
+        state: JobState::from_str(&r.state).map_err(corrupt)?,
+        progress: r.progress,
+        stage: r.stage,
+        attempt: r.attempt,
+        max_attempts: r.max_attempts,
+        cancel_requested: r.cancel_requested != 0,
+        lease_owner: r.lease_owner,
+        created_by: parsed(r.created_by)?,
+        created_at: r.created_at,
+        started_at: r.started_at,
+        finished_at: r.finished_at,
+        updated_at: r.updated_at,
+        error: r.error,
+        result: r.result.map(|t| json("result", &t)).transpose()?,
+        input_asset_ids: Vec::new(),
+        result_asset_ids: Vec::new(),
+    })
+}
+
+#[derive(FromRow)]
+pub struct JobLogRow {
+    id: i64,
+    attempt: i64,
+    at: i64,
+    level: String,
+    message: String,
+}
+
+impl From<JobLogRow> for JobLogEntry {
+    fn from(r: JobLogRow) -> Self {
+        Self {
+            seq: r.id,
+            attempt: r.attempt,
+            at: r.at,
+            level: r.level,
+            message: r.message,
+        }
+    }
+}
