@@ -70,6 +70,10 @@ impl Application {
         }
         let registry = Arc::new(JobRegistry::builtin());
         let wake = Arc::new(Notify::new());
+        let decoded = Arc::new(crate::services::decoded_assets::DecodedAssets::new(
+            blobs.clone(),
+            config.decode_cache_mib,
+        ));
         let state = AppState {
             meta: store.clone(),
             queue: store.clone(),
@@ -79,8 +83,7 @@ impl Application {
             wake: wake.clone(),
             metrics: crate::telemetry::metrics_handle(),
             shutdown: tokio_util::sync::CancellationToken::new(),
-            volumes: Default::default(),
-            frame_tables: Default::default(),
+            decoded: decoded.clone(),
         };
         let listener = match role {
             Role::Server => Some(
@@ -97,6 +100,7 @@ impl Application {
                     tokio::runtime::Handle::current(),
                     store.clone(),
                     blobs,
+                    decoded,
                     registry,
                     WorkerSettings {
                         threads,

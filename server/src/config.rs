@@ -29,6 +29,9 @@ pub struct Config {
     pub cores: usize,
     /// Largest accepted upload, in bytes.
     pub max_upload_bytes: u64,
+    /// Memory for decoded assets kept between requests (CT volumes for slices, frame tables, EM logs), in MiB;
+    /// the least used go first once it is full.
+    pub decode_cache_mib: u64,
     /// How long a claimed job stays a worker's without a heartbeat.
     pub lease_seconds: f64,
     /// How often a running job renews its lease, persists its progress and looks for a cancellation (a
@@ -65,6 +68,7 @@ impl Default for Config {
             workers: 0,
             cores: 0,
             max_upload_bytes: 64 * 1024 * 1024 * 1024,
+            decode_cache_mib: 2048,
             lease_seconds: 30.0,
             heartbeat_seconds: 0.5,
             poll_seconds: 1.0,
@@ -99,7 +103,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 15] = [
+    const KEYS: [&'static str; 16] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -107,6 +111,7 @@ impl Config {
         "workers",
         "cores",
         "max_upload_bytes",
+        "decode_cache_mib",
         "lease_seconds",
         "heartbeat_seconds",
         "poll_seconds",
@@ -259,6 +264,7 @@ impl fmt::Debug for Config {
             .field("workers", &self.worker_threads())
             .field("cores_per_worker", &self.cores_per_worker())
             .field("max_upload_bytes", &self.max_upload_bytes)
+            .field("decode_cache_mib", &self.decode_cache_mib)
             .field("lease_seconds", &self.lease_seconds)
             .field("heartbeat_seconds", &self.heartbeat_seconds)
             .field("log_format", &self.log_format)

@@ -17,7 +17,7 @@ use super::problem::{ApiError, ApiResult, Problem};
 use super::sessions::session_id;
 use super::AppState;
 use crate::domain::{AssetId, AssetKind, FileName, Invalid, MediaType};
-use crate::store::NewAsset;
+use crate::services::ingest::{ingest, Incoming, IngestError};
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -123,78 +123,32 @@ pub async fn upload(
             return Err(crate::store::BlobError::TooLarge { limit }.into());
         }
     }
-    // Refuse before reading a byte if the session is gone.
-    state.meta.get_session(session_id).await?;
     let mut metadata = json!({});
-    let mut stream = body.into_data_stream();
-    let blob = if crate::services::file_summary::is_validated(kind) {
-        let staged = match state.blobs.stage(&mut stream, limit).await {
-            Ok(staged) => staged,
-            Err(e) => return Err(refuse(stream, e).await),
-        };
-        let name = file_name.as_str().to_owned();
-        let checked = if kind == AssetKind::Video {
-            match state.blobs.staged_local_path(&staged) {
-                Some(path) => tokio::task::spawn_blocking(move || {
-                    crate::services::file_summary::validate_video(&name, &path).map(Some)
-                })
-                .await
-                .map_err(ApiError::internal),
-                None => Err(ApiError::internal(
-                    "videos can only be checked on a local blob store",
-                )),
-            }
-        } else {
-            match state.blobs.staged_bytes(&staged).await {
-                Ok(bytes) => tokio::task::spawn_blocking(move || {
-                    crate::services::file_summary::validate_upload(kind, &name, &bytes)
-                })
-                .await
-                .map_err(ApiError::internal),
-                Err(e) => Err(ApiError::from(e)),
-            }
-        };
-        match checked {
-            Ok(Ok(summary)) => {
-                if let Some(summary) = summary {
-                    metadata["format"] = summary;
-                }
-                state.blobs.commit(staged).await?
-            }
-            Ok(Err(problem)) => {
-                state.blobs.discard(staged).await;
-                return Err(ApiError::new(
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    "unreadable_file",
-                    problem.to_string(),
-                )
-                .with_field("body"));
-            }
-            Err(e) => {
-                state.blobs.discard(staged).await;
-                return Err(e);
-            }
-        }
-    } else {
-        match state.blobs.ingest(&mut stream, limit).await {
-            Ok(blob) => blob,
-            Err(e) => return Err(refuse(stream, e).await),
-        }
-    };
     if raw_name != file_name.as_str() {
         metadata["client_file_name"] = json!(raw_name);
     }
-    let new = NewAsset {
-        id: AssetId::generate(),
+    let incoming = Incoming {
         session_id,
         kind,
         file_name,
         media_type,
-        blob,
         created_by: user,
         metadata,
     };
-    let asset = state.meta.insert_asset(new).await?;
+    let mut stream = body.into_data_stream();
+    let asset = match ingest(
+        state.meta.as_ref(),
+        &state.blobs,
+        incoming,
+        &mut stream,
+        limit,
+    )
+    .await
+    {
+        Ok(asset) => asset,
+        Err(IngestError::Blob(e)) => return Err(refuse(stream, e).await),
+        Err(e) => return Err(e.into()),
+    };
     metrics::counter!("carina_upload_bytes_total").increment(asset.size_bytes as u64);
     Ok((StatusCode::CREATED, Json(asset.into())))
 }

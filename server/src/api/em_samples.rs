@@ -3,7 +3,7 @@
 use axum::extract::State;
 use axum::http::StatusCode;
 use axum::Json;
-use carina_core::em::{read_tracking_log_bytes, resample, Alignment, Sample};
+use carina_core::em::{resample, Alignment, Sample};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
@@ -125,15 +125,12 @@ pub async fn samples(
     if !(max_gap > 0.0 && query.clock_offset.is_finite()) {
         return Err(Invalid::new("max_gap", "must be positive").into());
     }
-    let sha256 = asset.sha256.clone();
-    let bytes = state.blobs.read_all(&sha256).await?;
-    let name = asset.file_name.as_str().to_owned();
+    let log = state.decoded.tracking_log(&asset).await?;
     let alignment = Alignment {
         clock_offset: query.clock_offset,
         max_gap,
     };
     let view = tokio::task::spawn_blocking(move || -> Result<SamplesView, String> {
-        let log = read_tracking_log_bytes(&name, &bytes).map_err(|e| e.to_string())?;
         let tools = log
             .tools
             .iter()

@@ -1,14 +1,13 @@
 //! Video frames as PNG or JPEG by index: raw, deinterlaced (field separation or yadif), or undistorted with a
-//! calibration asset. Each video's frame table is read once and kept, keyed by content.
+//! calibration asset. Each video's frame table is decoded once, through the decode service.
 
-use std::collections::HashMap;
 use std::io::Cursor;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use carina_core::video::{frame_rgb_sized, frame_times, undistort, Deinterlace};
+use carina_core::video::{frame_rgb_sized, undistort, Deinterlace};
 use serde::Deserialize;
 use utoipa::IntoParams;
 
@@ -16,12 +15,7 @@ use super::assets::asset_id;
 use super::extract::{ApiPath, ApiQuery};
 use super::problem::{ApiError, ApiResult, Problem};
 use super::AppState;
-use crate::domain::{AssetKind, Invalid, Sha256};
-
-#[derive(Default)]
-pub struct FrameTables {
-    tables: Mutex<HashMap<Sha256, Arc<Vec<f64>>>>,
-}
+use crate::domain::{AssetKind, Invalid};
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -35,42 +29,12 @@ pub struct FrameQuery {
     pub format: Option<String>,
 }
 
-/// A video asset's file and its frame table (read once per content, then kept).
+/// A video asset's file and its frame table (decoded once per content, then kept).
 pub async fn frame_table(
     state: &AppState,
     asset: &crate::store::Asset,
 ) -> ApiResult<(std::path::PathBuf, Arc<Vec<f64>>)> {
-    let sha256 = asset.sha256.clone();
-    let path = state
-        .blobs
-        .local_path(&sha256)
-        .ok_or_else(|| ApiError::internal("video frames need a local blob store"))?;
-    let cached = state
-        .frame_tables
-        .tables
-        .lock()
-        .ok()
-        .and_then(|t| t.get(&sha256).cloned());
-    if let Some(times) = cached {
-        return Ok((path, times));
-    }
-    let p = path.clone();
-    let times = Arc::new(
-        tokio::task::spawn_blocking(move || frame_times(&p))
-            .await
-            .map_err(ApiError::internal)?
-            .map_err(|e| {
-                ApiError::new(
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    "unreadable_file",
-                    e.to_string(),
-                )
-            })?,
-    );
-    if let Ok(mut tables) = state.frame_tables.tables.lock() {
-        tables.insert(sha256, times.clone());
-    }
-    Ok((path, times))
+    Ok(state.decoded.frame_table(asset).await?)
 }
 
 /// Frame `n` of a video asset.
@@ -124,18 +88,7 @@ pub async fn frame(
                 )
                 .into());
             }
-            let sha = calibration.sha256.clone();
-            let bytes = state.blobs.read_all(&sha).await?;
-            Some(
-                carina_core::camera::read_calibration_bytes(calibration.file_name.as_str(), &bytes)
-                    .map_err(|e| {
-                        ApiError::new(
-                            StatusCode::UNPROCESSABLE_ENTITY,
-                            "unreadable_file",
-                            e.to_string(),
-                        )
-                    })?,
-            )
+            Some(state.decoded.calibration(&calibration).await?)
         }
         ("undistorted", None) => {
             return Err(

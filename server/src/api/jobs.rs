@@ -269,24 +269,21 @@ pub async fn all_job_events(
             cursor,
             std::collections::VecDeque::<store::Job>::new(),
         ),
-        move |(state, mut cursor, mut ready)| {
-            async move {
-                loop {
-                    if let Some(job) = ready.pop_front() {
-                        return Some((Ok(job_event(&job)), (state, cursor, ready)));
+        move |(state, mut cursor, mut ready)| async move {
+            loop {
+                if let Some(job) = ready.pop_front() {
+                    return Some((Ok(job_event(&job)), (state, cursor, ready)));
+                }
+                tokio::time::sleep(STREAM_POLL).await;
+                let Ok(changed) = state.queue.jobs_changed_since(cursor.at - 1, 500).await else {
+                    return None;
+                };
+                for job in changed {
+                    if !cursor.advance(&job) {
+                        continue;
                     }
-                    tokio::time::sleep(STREAM_POLL).await;
-                    let Ok(changed) = state.queue.jobs_changed_since(cursor.at - 1, 500).await
-                    else {
-                        return None;
-                    };
-                    for job in changed {
-                        if !cursor.advance(&job) {
-                            continue;
-                        }
-                        if session.is_none_or(|s| s == job.session_id) {
-                            ready.push_back(job);
-                        }
+                    if session.is_none_or(|s| s == job.session_id) {
+                        ready.push_back(job);
                     }
                 }
             }

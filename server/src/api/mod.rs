@@ -22,10 +22,8 @@ use axum::Router;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::trace::TraceLayer;
 
-pub use frames::FrameTables;
 pub use openapi::ApiDoc;
 pub use problem::{ApiError, Problem};
-pub use slices::VolumeCache;
 pub use state::AppState;
 
 /// JSON bodies are small; files go through the streaming upload, which has its own limit.

@@ -143,6 +143,37 @@ impl From<BlobError> for ApiError {
     }
 }
 
+impl From<crate::services::ingest::IngestError> for ApiError {
+    fn from(e: crate::services::ingest::IngestError) -> Self {
+        use crate::services::ingest::IngestError;
+        match e {
+            IngestError::Blob(e) => e.into(),
+            IngestError::Store(e) => e.into(),
+            IngestError::Unreadable(e) => Self::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "unreadable_file",
+                e.to_string(),
+            )
+            .with_field("body"),
+            IngestError::Internal(e) => Self::internal(e),
+        }
+    }
+}
+
+impl From<crate::services::decoded_assets::DecodeError> for ApiError {
+    fn from(e: crate::services::decoded_assets::DecodeError) -> Self {
+        use crate::services::decoded_assets::DecodeError;
+        match e {
+            DecodeError::Unreadable(e) => Self::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "unreadable_file",
+                e.to_string(),
+            ),
+            DecodeError::Storage(e) => Self::internal(e),
+        }
+    }
+}
+
 impl From<JsonRejection> for ApiError {
     fn from(e: JsonRejection) -> Self {
         match e {

@@ -1,8 +1,8 @@
 //! CT slices as PNG for the viewer: axial, coronal or sagittal, at an index or a world position, with a
-//! window preset or an explicit centre and width. Decoded volumes are kept in a small cache keyed by content.
+//! window preset or an explicit centre and width. Volumes are decoded once through the decode service and kept within its memory budget.
 
 use std::io::Cursor;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
@@ -16,34 +16,7 @@ use super::assets::asset_id;
 use super::extract::{ApiPath, ApiQuery};
 use super::problem::{ApiError, ApiResult, Problem};
 use super::AppState;
-use crate::domain::{AssetKind, Invalid, Sha256};
-
-/// The last few volumes decoded, by content hash: scrolling through slices must not decode a series each time.
-#[derive(Default)]
-pub struct VolumeCache {
-    entries: Mutex<Vec<(Sha256, Arc<CtVolume>)>>,
-}
-
-const CACHED_VOLUMES: usize = 4;
-
-impl VolumeCache {
-    fn get(&self, sha256: &Sha256) -> Option<Arc<CtVolume>> {
-        let mut entries = self.entries.lock().ok()?;
-        let at = entries.iter().position(|(s, _)| s == sha256)?;
-        let entry = entries.remove(at);
-        let volume = entry.1.clone();
-        entries.insert(0, entry);
-        Some(volume)
-    }
-
-    fn put(&self, sha256: Sha256, volume: Arc<CtVolume>) {
-        if let Ok(mut entries) = self.entries.lock() {
-            entries.retain(|(s, _)| *s != sha256);
-            entries.insert(0, (sha256, volume));
-            entries.truncate(CACHED_VOLUMES);
-        }
-    }
-}
+use crate::domain::{AssetKind, Invalid};
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -83,26 +56,7 @@ pub async fn load_volume(
             format!("asset {} is a {}, not a ct_volume", asset.id, asset.kind),
         ));
     }
-    let sha256 = asset.sha256.clone();
-    if let Some(volume) = state.volumes.get(&sha256) {
-        return Ok((asset, volume));
-    }
-    let bytes = state.blobs.read_all(&sha256).await?;
-    let name = asset.file_name.as_str().to_owned();
-    let volume = tokio::task::spawn_blocking(move || {
-        carina_core::formats::read_volume_bytes(&name, &bytes, &Default::default())
-    })
-    .await
-    .map_err(ApiError::internal)?
-    .map_err(|e| {
-        ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "unreadable_file",
-            e.to_string(),
-        )
-    })?;
-    let volume = Arc::new(volume.volume);
-    state.volumes.put(sha256, volume.clone());
+    let volume = state.decoded.volume(&asset).await?;
     Ok((asset, volume))
 }
 

@@ -18,10 +18,8 @@ pub struct AppState {
     /// Wakes this process's idle workers when a job is submitted.
     pub wake: Arc<Notify>,
     pub metrics: PrometheusHandle,
-    /// CT volumes recently decoded for slice views.
-    pub volumes: Arc<super::VolumeCache>,
-    /// Frame tables of videos recently viewed.
-    pub frame_tables: Arc<super::FrameTables>,
+    /// Stored assets decoded once and kept within the memory budget (slices, frames, samples, jobs).
+    pub decoded: Arc<crate::services::decoded_assets::DecodedAssets>,
     /// Cancelled when the server begins to shut down, so that endless event streams end and let it stop.
     pub shutdown: tokio_util::sync::CancellationToken,
 }

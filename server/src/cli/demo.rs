@@ -6,15 +6,15 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use bytes::Bytes;
 use serde_json::json;
 
 use carina_core::model_files::PhantomManifest;
 
 use crate::config::Config;
-use crate::domain::{AssetId, AssetKind, Description, FileName, Label, MediaType, Name, UserName};
+use crate::domain::{AssetKind, Description, FileName, Label, MediaType, Name, UserName};
+use crate::services::ingest::{ingest_file, Incoming};
 use crate::store::BlobStore;
-use crate::store::{MetadataStore, NewAsset, NewProject, NewSession, NewSubject, Page};
+use crate::store::{MetadataStore, NewProject, NewSession, NewSubject, Page};
 
 pub const SEED: u64 = 1;
 const PROJECT: &str = "Phantom";
@@ -142,35 +142,18 @@ pub async fn ensure_ingested(
     let session_id = session.id;
     for (relative, kind, media) in files(&manifest) {
         let path = dir.join(&relative);
-        let bytes = tokio::fs::read(&path)
-            .await
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let summary = {
-            let path = path.clone();
-            tokio::task::spawn_blocking(move || crate::services::file_summary::inspect(&path).ok())
-                .await?
-        };
-        let blob = blobs.put_bytes(Bytes::from(bytes)).await?;
         let name = relative.rsplit('/').next().unwrap_or(&relative).to_owned();
-        let mut metadata = json!({ "phantom_path": relative, "client_file_name": relative });
-        if let (Some(summary), true) = (
-            summary,
-            kind != AssetKind::Other && kind != AssetKind::Annotation,
-        ) {
-            metadata["format"] = summary;
-        }
-        store
-            .insert_asset(NewAsset {
-                id: AssetId::generate(),
-                session_id,
-                kind,
-                file_name: FileName::parse(&name)?,
-                media_type: MediaType::parse(media)?,
-                blob,
-                created_by: UserName::parse("carina-demo")?,
-                metadata,
-            })
-            .await?;
+        let incoming = Incoming {
+            session_id,
+            kind,
+            file_name: FileName::parse(&name)?,
+            media_type: MediaType::parse(media)?,
+            created_by: UserName::parse("carina-demo")?,
+            metadata: json!({ "phantom_path": relative, "client_file_name": relative }),
+        };
+        ingest_file(store, blobs, incoming, &path)
+            .await
+            .with_context(|| format!("cannot ingest {}", path.display()))?;
     }
     Ok(())
 }

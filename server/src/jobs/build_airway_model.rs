@@ -3,8 +3,6 @@
 //! measures and the deformation basis. Every file is stored as an asset of the session; with one CT only the
 //! per-volume stages run.
 
-use std::io::Read;
-
 use bytes::Bytes;
 use carina_core::airway_model::{self, ModelOptions, PhaseInput, PipelineError, PipelineOptions};
 use carina_core::error::{FormatError, FormatErrorKind};
@@ -185,19 +183,17 @@ fn asset_kind(role: OutputRole) -> AssetKind {
     }
 }
 
+/// An input's volume through the decode service; the pipeline owns what it reads, so the cached volume is
+/// copied (a fraction of a second beside the stages).
 fn read_volume(ctx: &JobContext, asset: &Asset) -> Result<carina_core::CtVolume, FormatError> {
-    let unreadable =
-        |e: String| FormatError::of_kind(FormatErrorKind::Unreadable, asset.file_name.as_str(), e);
-    let sha = asset.sha256.clone();
-    let mut bytes = Vec::new();
-    ctx.open_blob(&sha)
-        .map_err(|e| unreadable(e.to_string()))?
-        .read_to_end(&mut bytes)
-        .map_err(|e| unreadable(format!("cannot be read: {e}")))?;
-    Ok(carina_core::formats::read_volume_bytes(
-        asset.file_name.as_str(),
-        &bytes,
-        &Default::default(),
-    )?
-    .volume)
+    use crate::services::decoded_assets::DecodeError;
+    match ctx.volume(asset) {
+        Ok(volume) => Ok(std::sync::Arc::unwrap_or_clone(volume)),
+        Err(DecodeError::Unreadable(e)) => Err(e),
+        Err(DecodeError::Storage(e)) => Err(FormatError::of_kind(
+            FormatErrorKind::Unreadable,
+            asset.file_name.as_str(),
+            e,
+        )),
+    }
 }

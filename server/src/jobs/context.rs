@@ -63,6 +63,7 @@ pub struct JobContext {
     pub(crate) runtime: Handle,
     pub(crate) queue: Arc<dyn JobQueue>,
     pub(crate) blobs: BlobStore,
+    pub(crate) decoded: Arc<crate::services::decoded_assets::DecodedAssets>,
     pub(crate) lease: Lease,
     pub(crate) signals: Arc<Signals>,
     pub(crate) shutdown: Arc<AtomicBool>,
@@ -132,6 +133,14 @@ impl JobContext {
             }
             std::thread::sleep((deadline - now).min(std::time::Duration::from_millis(50)));
         }
+    }
+
+    /// The CT volume an input holds, through the decode service (decoded once per content).
+    pub fn volume(
+        &self,
+        asset: &Asset,
+    ) -> Result<Arc<carina_core::CtVolume>, crate::services::decoded_assets::DecodeError> {
+        self.runtime.block_on(self.decoded.volume(asset))
     }
 
     /// Reads an asset's content as a blocking reader.

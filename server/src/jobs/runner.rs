@@ -9,6 +9,7 @@ use tokio::sync::Notify;
 
 use super::context::Signals;
 use super::{JobContext, JobError, JobRegistry};
+use crate::services::decoded_assets::DecodedAssets;
 use crate::store::{BlobStore, Finish, Heartbeat, Job, JobQueue, Lease};
 
 #[derive(Debug, Clone)]
@@ -33,6 +34,7 @@ struct Worker {
     runtime: Handle,
     queue: Arc<dyn JobQueue>,
     blobs: BlobStore,
+    decoded: Arc<DecodedAssets>,
     registry: Arc<JobRegistry>,
     settings: WorkerSettings,
     shutdown: Arc<AtomicBool>,
@@ -44,6 +46,7 @@ impl WorkerPool {
         runtime: Handle,
         queue: Arc<dyn JobQueue>,
         blobs: BlobStore,
+        decoded: Arc<DecodedAssets>,
         registry: Arc<JobRegistry>,
         settings: WorkerSettings,
         wake: Arc<Notify>,
@@ -61,6 +64,7 @@ impl WorkerPool {
                 runtime: runtime.clone(),
                 queue: queue.clone(),
                 blobs: blobs.clone(),
+                decoded: decoded.clone(),
                 registry: registry.clone(),
                 settings: settings.clone(),
                 shutdown: shutdown.clone(),
@@ -200,6 +204,7 @@ impl Worker {
             runtime: self.runtime.clone(),
             queue: self.queue.clone(),
             blobs: self.blobs.clone(),
+            decoded: self.decoded.clone(),
             lease: lease.clone(),
             signals: signals.clone(),
             shutdown: self.shutdown.clone(),

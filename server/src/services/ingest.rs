@@ -1,0 +1,121 @@
+//! The one way a file becomes an asset: stage its bytes, read it as the kind it was declared (refusing it if
+//! it is not one), commit the blob, then write the asset's row. An upload, the demo's phantom and the imports to
+//! come all go through [`ingest`], so a file is checked the same way whoever brings it, and a refusal or a crash
+//! at any step leaves no asset and no committed blob behind.
+
+use bytes::Bytes;
+use futures::Stream;
+use serde_json::Value;
+
+use crate::domain::{AssetId, AssetKind, FileName, MediaType, SessionId, UserName};
+use crate::services::file_summary;
+use crate::store::{Asset, BlobError, BlobStore, MetadataStore, NewAsset, StoreError};
+
+/// What is known of a file before its bytes arrive.
+#[derive(Debug, Clone)]
+pub struct Incoming {
+    pub session_id: SessionId,
+    pub kind: AssetKind,
+    pub file_name: FileName,
+    pub media_type: MediaType,
+    pub created_by: UserName,
+    /// Kept as given; the reader's summary is added as `format`.
+    pub metadata: Value,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    /// Too large, or the blob store failed.
+    #[error(transparent)]
+    Blob(#[from] BlobError),
+    /// The file is not a readable file of its declared kind.
+    #[error(transparent)]
+    Unreadable(carina_core::FormatError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{0}")]
+    Internal(String),
+}
+
+/// Stores `body` as an asset of `incoming.session_id`, at most `limit` bytes.
+pub async fn ingest<S, E>(
+    meta: &dyn MetadataStore,
+    blobs: &BlobStore,
+    incoming: Incoming,
+    body: &mut S,
+    limit: u64,
+) -> Result<Asset, IngestError>
+where
+    S: Stream<Item = Result<Bytes, E>> + Unpin + Send,
+    E: std::fmt::Display,
+{
+    // Refuse before reading a byte if the session is gone.
+    meta.get_session(incoming.session_id).await?;
+    let mut metadata = incoming.metadata;
+    if !metadata.is_object() {
+        metadata = serde_json::json!({});
+    }
+    let staged = blobs.stage(body, limit).await?;
+    if file_summary::is_validated(incoming.kind) {
+        match check(blobs, &staged, incoming.kind, &incoming.file_name).await {
+            Ok(Some(summary)) => metadata["format"] = summary,
+            Ok(None) => {}
+            Err(e) => {
+                blobs.discard(staged).await;
+                return Err(e);
+            }
+        }
+    }
+    let blob = blobs.commit(staged).await?;
+    Ok(meta
+        .insert_asset(NewAsset {
+            id: AssetId::generate(),
+            session_id: incoming.session_id,
+            kind: incoming.kind,
+            file_name: incoming.file_name,
+            media_type: incoming.media_type,
+            blob,
+            created_by: incoming.created_by,
+            metadata,
+        })
+        .await?)
+}
+
+/// Reads the staged file as `kind`: its summary, or why it is refused.
+async fn check(
+    blobs: &BlobStore,
+    staged: &crate::store::Staged,
+    kind: AssetKind,
+    file_name: &FileName,
+) -> Result<Option<Value>, IngestError> {
+    let name = file_name.as_str().to_owned();
+    let joined = if kind == AssetKind::Video {
+        // ffprobe seeks, so a video is read from its staged file.
+        let path = blobs.staged_local_path(staged).ok_or_else(|| {
+            IngestError::Internal("videos can only be checked on a local blob store".into())
+        })?;
+        tokio::task::spawn_blocking(move || file_summary::validate_video(&name, &path).map(Some))
+            .await
+    } else {
+        let bytes = blobs.staged_bytes(staged).await?;
+        tokio::task::spawn_blocking(move || file_summary::validate_upload(kind, &name, &bytes))
+            .await
+    };
+    joined
+        .map_err(|e| IngestError::Internal(e.to_string()))?
+        .map_err(IngestError::Unreadable)
+}
+
+/// Stores the file at `path` as an asset, through [`ingest`].
+pub async fn ingest_file(
+    meta: &dyn MetadataStore,
+    blobs: &BlobStore,
+    incoming: Incoming,
+    path: &std::path::Path,
+) -> Result<Asset, IngestError> {
+    let file = tokio::fs::File::open(path).await.map_err(|e| {
+        IngestError::Unreadable(carina_core::FormatError::io(path.display().to_string(), e))
+    })?;
+    let mut stream = tokio_util::io::ReaderStream::new(file);
+    ingest(meta, blobs, incoming, &mut stream, u64::MAX).await
+}
