@@ -94,23 +94,31 @@ async fn a_model_job_is_cancelled_promptly_in_every_stage() {
     // The last stage stores the model's few small files and ends in the job's success, sooner than a heartbeat
     // can carry a cancellation there: not a target.
     for target in &stages[..stages.len() - 1] {
-        let job = submit(&app, &session, &inputs).await;
-        let deadline = Instant::now() + Duration::from_secs(300);
-        let asked = loop {
-            let r = record(&app, &job).await;
-            if r["stage"].as_str() == Some(target.as_str()) && r["state"] == "running" {
-                let cancel = app.cancel(&job).await;
-                assert_eq!(cancel.status(), 202);
-                break Some(Instant::now());
+        // A stage about as long as a heartbeat shows in some runs and not in others: up to three runs each.
+        let mut attempt = None;
+        for _ in 0..3 {
+            let job = submit(&app, &session, &inputs).await;
+            let deadline = Instant::now() + Duration::from_secs(300);
+            let asked = loop {
+                let r = record(&app, &job).await;
+                if r["stage"].as_str() == Some(target.as_str()) && r["state"] == "running" {
+                    let cancel = app.cancel(&job).await;
+                    assert_eq!(cancel.status(), 202);
+                    break Some(Instant::now());
+                }
+                if r["state"] == "succeeded" {
+                    break None;
+                }
+                assert!(Instant::now() < deadline, "never saw {target:?}");
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            };
+            if let Some(asked) = asked {
+                attempt = Some((job, asked));
+                break;
             }
-            if r["state"] == "succeeded" {
-                break None;
-            }
-            assert!(Instant::now() < deadline, "never saw {target:?}");
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        };
-        let Some(asked) = asked else {
-            // This run passed through the stage between two looks at its record.
+        }
+        let Some((job, asked)) = attempt else {
+            // Every run passed through the stage between two looks at its record.
             skipped.push(target.clone());
             continue;
         };

@@ -24,15 +24,15 @@ macro_rules! on_both_backends {
             mod $name {
                 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
                 async fn sqlite() {
-                    super::$name(super::common::Backend::Sqlite).await
+                    super::$name($crate::common::Backend::Sqlite).await
                 }
                 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
                 async fn postgres() {
-                    if super::common::postgres_url().is_none() {
+                    if $crate::common::postgres_url().is_none() {
                         eprintln!("CARINA_TEST_DATABASE_URL is not set: PostgreSQL run skipped");
                         return;
                     }
-                    super::$name(super::common::Backend::Postgres).await
+                    super::$name($crate::common::Backend::Postgres).await
                 }
             }
         )*
@@ -360,4 +360,11 @@ pub async fn assert_problem(response: reqwest::Response, status: u16, code: &str
     assert!(body["type"].as_str().unwrap().ends_with(code));
     assert!(!body["detail"].as_str().unwrap().is_empty());
     body
+}
+
+pub fn shared(relative: &str) -> Vec<u8> {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data")
+        .join(relative);
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }

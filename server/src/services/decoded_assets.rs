@@ -244,7 +244,10 @@ mod tests {
             decoded.volume(&other).await.unwrap();
         }
         let (entries, kib) = decoded.usage().await;
-        assert!(kib <= 1024, "{entries} entries weigh {kib} KiB, over the 1024 KiB budget");
+        assert!(
+            kib <= 1024,
+            "{entries} entries weigh {kib} KiB, over the 1024 KiB budget"
+        );
         assert!(entries >= 1);
     }
 

@@ -1,0 +1,13 @@
+//! The HTTP API, end to end, against a real server on 127.0.0.1:0 — on SQLite and on PostgreSQL — one module
+//! per resource, the helpers in `tests/common`.
+
+#[path = "../common/mod.rs"]
+mod common;
+#[path = "../../server/static_digest.rs"]
+mod static_digest;
+
+mod assets;
+mod jobs;
+mod lab;
+mod operations;
+mod views;
