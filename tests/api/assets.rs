@@ -2,8 +2,9 @@
 
 use std::time::Duration;
 
+use crate::common::bodies::Asset;
 use crate::common::{
-    assert_problem, sha256_hex, shared, spawn_app, spawn_app_with, test_bytes, Backend,
+    assert_problem, read_as, sha256_hex, shared, spawn_app, spawn_app_with, test_bytes, Backend,
 };
 use serde_json::{json, Value};
 
@@ -35,20 +36,16 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
         .send()
         .await
         .unwrap();
-    assert_eq!(response.status(), 201);
-    let asset: Value = response.json().await.unwrap();
-    assert_eq!(asset["file_name"], "thorax phase 1.nii.gz");
-    assert_eq!(asset["kind"], "other");
-    assert_eq!(asset["media_type"], "application/gzip");
-    assert_eq!(asset["size_bytes"], bytes.len());
-    assert_eq!(asset["sha256"], sha256_hex(&bytes));
-    assert_eq!(asset["created_by"], "dr.lee");
+    let asset: Asset = read_as(response, 201).await;
+    assert_eq!(asset.file_name, "thorax phase 1.nii.gz");
+    assert_eq!(asset.kind, "other");
+    assert_eq!(asset.media_type, "application/gzip");
+    assert_eq!(asset.size_bytes, bytes.len() as u64);
+    assert_eq!(asset.sha256, sha256_hex(&bytes));
+    assert_eq!(asset.created_by, "dr.lee");
 
     let download = app
-        .get(&format!(
-            "/api/v1/assets/{}/content",
-            asset["id"].as_str().unwrap()
-        ))
+        .get(&format!("/api/v1/assets/{}/content", asset.id.as_str()))
         .await;
     assert_eq!(download.status(), 200);
     assert_eq!(download.headers()["content-type"], "application/gzip");
@@ -59,8 +56,8 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     assert_eq!(download.bytes().await.unwrap().as_ref(), bytes.as_slice());
 
     let again = app.upload_ok(&session, "copy.nii.gz", bytes.clone()).await;
-    assert_ne!(again["id"], asset["id"]);
-    assert_eq!(again["sha256"], asset["sha256"]);
+    assert_ne!(again.id, asset.id);
+    assert_eq!(again.sha256, asset.sha256);
     assert_eq!(
         app.blob_files().len(),
         1,
@@ -85,12 +82,9 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     assert_eq!(all["items"].as_array().unwrap().len(), 3);
 
     let empty = app.upload_ok(&session, "empty.txt", Vec::new()).await;
-    assert_eq!(empty["size_bytes"], 0);
+    assert_eq!(empty.size_bytes, 0);
     let body = app
-        .get(&format!(
-            "/api/v1/assets/{}/content",
-            empty["id"].as_str().unwrap()
-        ))
+        .get(&format!("/api/v1/assets/{}/content", empty.id.as_str()))
         .await
         .bytes()
         .await
@@ -103,10 +97,7 @@ async fn range_requests_and_etags_follow_rfc_9110(backend: Backend) {
     let session = app.session().await;
     let bytes = test_bytes(10_000, 3);
     let asset = app.upload_ok(&session, "log.csv", bytes.clone()).await;
-    let path = app.url(&format!(
-        "/api/v1/assets/{}/content",
-        asset["id"].as_str().unwrap()
-    ));
+    let path = app.url(&format!("/api/v1/assets/{}/content", asset.id.as_str()));
     let etag = format!("\"{}\"", sha256_hex(&bytes));
 
     let get_range = |range: &'static str| app.client.get(&path).header("range", range).send();
@@ -200,17 +191,14 @@ async fn file_names_with_dot_dot_are_stored_safely(backend: Backend) {
     let asset = app
         .upload_ok(&session, "../../../etc/passwd", b"root:x:0:0".to_vec())
         .await;
-    assert_eq!(asset["file_name"], "passwd");
-    assert_eq!(asset["metadata"]["client_file_name"], "../../../etc/passwd");
+    assert_eq!(asset.file_name, "passwd");
+    assert_eq!(asset.metadata["client_file_name"], "../../../etc/passwd");
     let files = app.blob_files();
     assert_eq!(files.len(), 1);
     assert!(files[0].starts_with(app.data_dir.path()), "{files:?}");
     assert!(files[0].ends_with(sha256_hex(b"root:x:0:0")), "{files:?}");
     let download = app
-        .get(&format!(
-            "/api/v1/assets/{}/content",
-            asset["id"].as_str().unwrap()
-        ))
+        .get(&format!("/api/v1/assets/{}/content", asset.id.as_str()))
         .await;
     let disposition = download.headers()["content-disposition"]
         .to_str()
@@ -222,7 +210,7 @@ async fn file_names_with_dot_dot_are_stored_safely(backend: Backend) {
     let windows = app
         .upload_ok(&session, "C:\\scans\\..\\CT\u{7}1.dcm", vec![0; 10])
         .await;
-    assert_eq!(windows["file_name"], "CT1.dcm");
+    assert_eq!(windows.file_name, "CT1.dcm");
     let hopeless = app.upload(&session, "other", "../..", vec![0; 10]).await;
     assert_problem(hopeless, 422, "invalid_field").await;
 }
@@ -318,13 +306,7 @@ async fn unreadable_uploads_are_refused_and_leave_nothing(backend: Backend) {
         .upload(&session, "ct_volume", "scan.nii", test_bytes(5000, 3))
         .await;
     let problem = assert_problem(garbage, 422, "unreadable_file").await;
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .starts_with("scan.nii: "),
-        "{problem}"
-    );
+    assert!(problem.detail.starts_with("scan.nii: "), "{problem:?}");
     let truncated = shared("ct/totalseg_example_ct_sm.nii.gz");
     let cut = app
         .upload(

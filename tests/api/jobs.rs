@@ -2,7 +2,8 @@
 
 use std::time::Duration;
 
-use crate::common::{assert_problem, spawn_app, test_bytes, Backend};
+use crate::common::bodies::{Asset, Job};
+use crate::common::{assert_problem, read_as, spawn_app, test_bytes, Backend};
 use serde_json::{json, Value};
 
 crate::on_both_backends!(
@@ -35,7 +36,7 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
     let b = app
         .upload_ok(&session, "b.bin", test_bytes(1024 * 1024, 2))
         .await;
-    let ids = [a["id"].as_str().unwrap(), b["id"].as_str().unwrap()];
+    let ids = [a.id.as_str(), b.id.as_str()];
     // 2 MiB at 1.5 MiB/s: long enough to be seen running part-way.
     let response = submit_verify(
         &app,
@@ -44,11 +45,12 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
         json!({ "max_bytes_per_second": 1_572_864 }),
     )
     .await;
-    assert_eq!(response.status(), 202);
-    let job: Value = response.json().await.unwrap();
-    assert_eq!(job["state"], "queued");
-    assert_eq!(job["input_asset_ids"], json!(ids));
-    let id = job["id"].as_str().unwrap();
+    let job: Job = read_as(response, 202).await;
+    assert_eq!(job.state, "queued");
+    assert_eq!(job.kind, carina::jobs::kinds::VERIFY_ASSETS);
+    assert_eq!(job.input_asset_ids, ids);
+    assert!(job.result_asset_ids.is_empty() && !job.cancel_requested);
+    let id = job.id.as_str();
 
     let midway = app
         .wait_job(id, Duration::from_secs(10), |j| {
@@ -62,30 +64,32 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
     );
     assert_eq!(midway["attempt"], 1);
 
-    let done = app
-        .wait_job(id, Duration::from_secs(20), |j| j["state"] == "succeeded")
+    let done: Job = serde_json::from_value(
+        app.wait_job(id, Duration::from_secs(20), |j| j["state"] == "succeeded")
+            .await,
+    )
+    .unwrap();
+    assert_eq!(done.progress, 1.0);
+    let result = done.result.expect("a result");
+    assert_eq!(result["all_intact"], true);
+    assert_eq!(result["verified"], 2);
+    assert!(done.finished_at.is_some() && done.started_at.is_some());
+    assert_eq!(done.result_asset_ids.len(), 1);
+    let report_asset: Asset = app
+        .get_as(&format!("/api/v1/assets/{}", done.result_asset_ids[0]))
         .await;
-    assert_eq!(done["progress"], 1.0);
-    assert_eq!(done["result"]["all_intact"], true);
-    assert_eq!(done["result"]["verified"], 2);
-    assert!(done["finished_at"].is_string() && done["started_at"].is_string());
-    let results = done["result_asset_ids"].as_array().unwrap();
-    assert_eq!(results.len(), 1);
-    let report_asset = app
-        .get_json(&format!("/api/v1/assets/{}", results[0].as_str().unwrap()))
-        .await;
-    assert_eq!(report_asset["kind"], "report");
-    assert_eq!(report_asset["produced_by_job"], id);
+    assert_eq!(report_asset.kind, "report");
+    assert_eq!(report_asset.produced_by_job.as_deref(), Some(id));
     let report: Value = app
         .get(&format!(
             "/api/v1/assets/{}/content",
-            results[0].as_str().unwrap()
+            done.result_asset_ids[0]
         ))
         .await
         .json()
         .await
         .unwrap();
-    assert_eq!(report["assets"][1]["actual_sha256"], b["sha256"]);
+    assert_eq!(report["assets"][1]["actual_sha256"], b.sha256.as_str());
     assert_eq!(report["bytes_read"], 2 * 1024 * 1024);
 
     let log: Value = app.get_json(&format!("/api/v1/jobs/{id}/log")).await;
@@ -125,7 +129,7 @@ async fn a_running_job_can_be_cancelled(backend: Backend) {
     let job: Value = submit_verify(
         &app,
         &session,
-        &[a["id"].as_str().unwrap()],
+        &[a.id.as_str()],
         json!({ "max_bytes_per_second": 65536 }),
     )
     .await
@@ -172,30 +176,19 @@ async fn jobs_are_checked_when_submitted(backend: Backend) {
         )
         .await;
     let problem = assert_problem(unknown_kind, 422, "invalid_field").await;
-    assert!(problem["detail"]
-        .as_str()
-        .unwrap()
-        .contains(carina::jobs::kinds::VERIFY_ASSETS));
+    assert!(problem.detail.contains(carina::jobs::kinds::VERIFY_ASSETS));
     let no_inputs = submit_verify(&app, &session, &[], json!({})).await;
     assert_eq!(
-        assert_problem(no_inputs, 422, "invalid_field").await["field"],
-        "inputs"
+        assert_problem(no_inputs, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("inputs")
     );
-    let bad_parameter = submit_verify(
-        &app,
-        &session,
-        &[mine["id"].as_str().unwrap()],
-        json!({ "speed": 3 }),
-    )
-    .await;
+    let bad_parameter =
+        submit_verify(&app, &session, &[mine.id.as_str()], json!({ "speed": 3 })).await;
     assert_problem(bad_parameter, 422, "invalid_field").await;
-    let cross = submit_verify(
-        &app,
-        &session,
-        &[foreign["id"].as_str().unwrap()],
-        json!({}),
-    )
-    .await;
+    let cross = submit_verify(&app, &session, &[foreign.id.as_str()], json!({})).await;
     assert_problem(cross, 409, "conflict").await;
     let missing = submit_verify(
         &app,
@@ -227,7 +220,7 @@ async fn the_event_stream_follows_a_job_to_its_end(backend: Backend) {
     let job: Value = submit_verify(
         &app,
         &session,
-        &[a["id"].as_str().unwrap()],
+        &[a.id.as_str()],
         json!({ "max_bytes_per_second": 524288 }),
     )
     .await
@@ -264,7 +257,7 @@ async fn verification_finds_a_damaged_blob(backend: Backend) {
     let mut damaged = std::fs::read(&blob).unwrap();
     damaged[1234] ^= 0x40;
     std::fs::write(&blob, damaged).unwrap();
-    let job: Value = submit_verify(&app, &session, &[asset["id"].as_str().unwrap()], json!({}))
+    let job: Value = submit_verify(&app, &session, &[asset.id.as_str()], json!({}))
         .await
         .json()
         .await

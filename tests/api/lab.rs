@@ -1,7 +1,8 @@
 //! Projects, subjects and sessions: created, listed, changed, refused and deleted.
 
-use crate::common::{assert_problem, spawn_app, Backend};
-use serde_json::{json, Value};
+use crate::common::bodies::{Listing, Project, Session, Subject};
+use crate::common::{assert_problem, read_as, spawn_app, Backend};
+use serde_json::json;
 
 crate::on_both_backends!(lab_records_can_be_created_listed_changed_and_deleted,);
 
@@ -12,79 +13,79 @@ async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend)
         let response = app
             .post_json("/api/v1/projects", json!({ "name": name }))
             .await;
-        assert_eq!(response.status(), 201);
-        let project: Value = response.json().await.unwrap();
-        assert_eq!(project["name"], name);
-        ids.push(project["id"].as_str().unwrap().to_owned());
+        let project: Project = read_as(response, 201).await;
+        assert_eq!(project.name, name);
+        assert_eq!(project.created_at, project.updated_at);
+        ids.push(project.id);
     }
     let duplicate = app
         .post_json("/api/v1/projects", json!({ "name": "Phantom study" }))
         .await;
     assert_problem(duplicate, 409, "conflict").await;
 
-    let first = app.get_json("/api/v1/projects?limit=2").await;
-    assert_eq!(first["items"].as_array().unwrap().len(), 2);
-    let cursor = first["next_cursor"].as_str().expect("a second page");
-    let second = app
-        .get_json(&format!("/api/v1/projects?limit=2&cursor={cursor}"))
+    let first: Listing<Project> = app.get_as("/api/v1/projects?limit=2").await;
+    assert_eq!(first.items.len(), 2);
+    let cursor = first.next_cursor.as_deref().expect("a second page");
+    let second: Listing<Project> = app
+        .get_as(&format!("/api/v1/projects?limit=2&cursor={cursor}"))
         .await;
-    assert_eq!(second["items"].as_array().unwrap().len(), 1);
-    assert!(second["next_cursor"].is_null());
-    let listed: Vec<&str> = first["items"]
-        .as_array()
-        .unwrap()
+    assert_eq!(second.items.len(), 1);
+    assert!(second.next_cursor.is_none());
+    let listed: Vec<&str> = first
+        .items
         .iter()
-        .chain(second["items"].as_array().unwrap())
-        .map(|p| p["id"].as_str().unwrap())
+        .chain(&second.items)
+        .map(|p| p.id.as_str())
         .collect();
     assert_eq!(listed, ids.iter().map(String::as_str).collect::<Vec<_>>());
 
-    let patched: Value = app
-        .client
-        .patch(app.url(&format!("/api/v1/projects/{}", ids[0])))
-        .json(&json!({ "description": "Silicone airway, six CT phases" }))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    assert_eq!(patched["description"], "Silicone airway, six CT phases");
-    assert_eq!(patched["name"], "Phantom study");
+    let patched: Project = read_as(
+        app.client
+            .patch(app.url(&format!("/api/v1/projects/{}", ids[0])))
+            .json(&json!({ "description": "Silicone airway, six CT phases" }))
+            .send()
+            .await
+            .unwrap(),
+        200,
+    )
+    .await;
+    assert_eq!(patched.description, "Silicone airway, six CT phases");
+    assert_eq!(patched.name, "Phantom study");
 
-    let subject: Value = app
-        .post_json(
+    let subject: Subject = read_as(
+        app.post_json(
             &format!("/api/v1/projects/{}/subjects", ids[0]),
             json!({ "label": "PH-01" }),
         )
-        .await
-        .json()
-        .await
-        .unwrap();
-    let subject_id = subject["id"].as_str().unwrap();
+        .await,
+        201,
+    )
+    .await;
+    assert_eq!(subject.project_id, ids[0]);
+    let subject_id = subject.id.as_str();
     let session = app
         .post_json(
             &format!("/api/v1/subjects/{subject_id}/sessions"),
             json!({ "label": "2026-11-30", "acquired_on": "2026-11-30" }),
         )
         .await;
-    assert_eq!(session.status(), 201);
-    let session: Value = session.json().await.unwrap();
-    assert_eq!(session["project_id"], ids[0].as_str());
-    let session_id = session["id"].as_str().unwrap();
+    let session: Session = read_as(session, 201).await;
+    assert_eq!(session.project_id, ids[0]);
+    assert_eq!(session.acquired_on.as_deref(), Some("2026-11-30"));
+    let session_id = session.id.as_str();
 
-    let cleared: Value = app
-        .client
-        .patch(app.url(&format!("/api/v1/sessions/{session_id}")))
-        .json(&json!({ "acquired_on": null }))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    assert!(cleared["acquired_on"].is_null());
-    assert_eq!(cleared["label"], "2026-11-30");
+    let cleared: Session = read_as(
+        app.client
+            .patch(app.url(&format!("/api/v1/sessions/{session_id}")))
+            .json(&json!({ "acquired_on": null }))
+            .send()
+            .await
+            .unwrap(),
+        200,
+    )
+    .await;
+    assert!(cleared.acquired_on.is_none());
+    assert_eq!(cleared.label, "2026-11-30");
 
     let bad_date = app
         .post_json(
@@ -93,7 +94,7 @@ async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend)
         )
         .await;
     let problem = assert_problem(bad_date, 422, "invalid_field").await;
-    assert_eq!(problem["field"], "acquired_on");
+    assert_eq!(problem.field.as_deref(), Some("acquired_on"));
 
     let refused = app
         .client

@@ -42,7 +42,7 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
         .post_json("/api/v1/projects", json!({ "name": "   " }))
         .await;
     let problem = assert_problem(blank, 422, "invalid_field").await;
-    assert_eq!(problem["field"], "name");
+    assert_eq!(problem.field.as_deref(), Some("name"));
 
     let unknown = app
         .get("/api/v1/projects/01938a6e-0000-7000-8000-000000000000")
@@ -59,7 +59,7 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
 
     let not_an_id = app.get("/api/v1/sessions/42").await;
     let problem = assert_problem(not_an_id, 422, "invalid_field").await;
-    assert_eq!(problem["field"], "session_id");
+    assert_eq!(problem.field.as_deref(), Some("session_id"));
 
     assert_problem(
         app.get("/api/v1/no-such-thing").await,
@@ -78,7 +78,7 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
     let session = app.session().await;
     let bad_kind = app.upload(&session, "ct", "a.nii", vec![1, 2, 3]).await;
     let problem = assert_problem(bad_kind, 422, "invalid_field").await;
-    assert_eq!(problem["field"], "kind");
+    assert_eq!(problem.field.as_deref(), Some("kind"));
     let no_name = app
         .client
         .post(app.url(&format!("/api/v1/sessions/{session}/assets?kind=other")))

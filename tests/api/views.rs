@@ -59,24 +59,27 @@ async fn ct_slices_are_served_as_windowed_png(backend: Backend) {
         .get(&format!("/api/v1/assets/{id}/slice.png?plane=oblique"))
         .await;
     assert_eq!(
-        assert_problem(bad_plane, 422, "invalid_field").await["field"],
-        "plane"
+        assert_problem(bad_plane, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("plane")
     );
     let outside = app
         .get(&format!("/api/v1/assets/{id}/slice.png?index=30"))
         .await;
     assert_eq!(
-        assert_problem(outside, 422, "invalid_field").await["field"],
-        "index"
+        assert_problem(outside, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("index")
     );
     let other = app
         .upload_ok(&session, "notes.txt", b"hello".to_vec())
         .await;
     let not_ct = app
-        .get(&format!(
-            "/api/v1/assets/{}/slice.png",
-            other["id"].as_str().unwrap()
-        ))
+        .get(&format!("/api/v1/assets/{}/slice.png", other.id.as_str()))
         .await;
     assert_problem(not_ct, 409, "not_a_volume").await;
 }
@@ -229,8 +232,11 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
     );
     let past_end = app.get(&format!("/api/v1/assets/{id}/frames/20")).await;
     assert_eq!(
-        assert_problem(past_end, 422, "invalid_field").await["field"],
-        "n"
+        assert_problem(past_end, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("n")
     );
     let no_calibration = app
         .get(&format!("/api/v1/assets/{id}/frames/1?mode=undistorted"))
@@ -241,13 +247,7 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
         .upload(&session, "video", "broken.mp4", test_bytes(20_000, 5))
         .await;
     let problem = assert_problem(broken, 422, "unreadable_file").await;
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .starts_with("broken.mp4: "),
-        "{problem}"
-    );
+    assert!(problem.detail.starts_with("broken.mp4: "), "{problem:?}");
     let listed = app
         .get_json(&format!("/api/v1/sessions/{session}/assets?kind=video"))
         .await;

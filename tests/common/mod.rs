@@ -2,6 +2,8 @@
 //! backend is PostgreSQL) and talk to it over HTTP.
 #![allow(dead_code)]
 
+pub mod bodies;
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -193,6 +195,11 @@ impl TestApp {
         self.client.get(self.url(path)).send().await.unwrap()
     }
 
+    /// GET `path`, expecting 200 and a body of type `T`.
+    pub async fn get_as<T: serde::de::DeserializeOwned>(&self, path: &str) -> T {
+        read_as(self.get(path).await, 200).await
+    }
+
     pub async fn get_json(&self, path: &str) -> Value {
         let response = self.get(path).await;
         assert!(
@@ -206,37 +213,32 @@ impl TestApp {
     /// Creates project → subject → session and returns the session's id.
     pub async fn session(&self) -> String {
         let name = format!("Project {}", uuid::Uuid::new_v4());
-        let project: Value = self
-            .post_json("/api/v1/projects", json!({ "name": name }))
-            .await
-            .json()
-            .await
-            .unwrap();
-        let subject: Value = self
-            .post_json(
-                &format!(
-                    "/api/v1/projects/{}/subjects",
-                    project["id"].as_str().unwrap()
-                ),
+        let project: bodies::Project = read_as(
+            self.post_json("/api/v1/projects", json!({ "name": name }))
+                .await,
+            201,
+        )
+        .await;
+        let subject: bodies::Subject = read_as(
+            self.post_json(
+                &format!("/api/v1/projects/{}/subjects", project.id),
                 json!({ "label": "S-001" }),
             )
-            .await
-            .json()
-            .await
-            .unwrap();
-        let session: Value = self
-            .post_json(
-                &format!(
-                    "/api/v1/subjects/{}/sessions",
-                    subject["id"].as_str().unwrap()
-                ),
+            .await,
+            201,
+        )
+        .await;
+        let session: bodies::Session = read_as(
+            self.post_json(
+                &format!("/api/v1/subjects/{}/sessions", subject.id),
                 json!({ "label": "bronchoscopy-1", "acquired_on": "2026-11-30" }),
             )
-            .await
-            .json()
-            .await
-            .unwrap();
-        session["id"].as_str().unwrap().to_owned()
+            .await,
+            201,
+        )
+        .await;
+        assert_eq!(session.acquired_on.as_deref(), Some("2026-11-30"));
+        session.id
     }
 
     pub async fn upload(
@@ -256,10 +258,8 @@ impl TestApp {
             .unwrap()
     }
 
-    pub async fn upload_ok(&self, session: &str, file_name: &str, bytes: Vec<u8>) -> Value {
-        let response = self.upload(session, "other", file_name, bytes).await;
-        assert_eq!(response.status(), 201);
-        response.json().await.unwrap()
+    pub async fn upload_ok(&self, session: &str, file_name: &str, bytes: Vec<u8>) -> bodies::Asset {
+        read_as(self.upload(session, "other", file_name, bytes).await, 201).await
     }
 
     /// Polls a job until `done` holds for it, for at most `timeout`.
@@ -345,7 +345,12 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(sha2::Sha256::digest(bytes))
 }
 
-pub async fn assert_problem(response: reqwest::Response, status: u16, code: &str) -> Value {
+/// The response is a problem document of `status` and `code`, read as [`bodies::Problem`].
+pub async fn assert_problem(
+    response: reqwest::Response,
+    status: u16,
+    code: &str,
+) -> bodies::Problem {
     assert_eq!(response.status().as_u16(), status, "status");
     let content_type = response
         .headers()
@@ -354,12 +359,24 @@ pub async fn assert_problem(response: reqwest::Response, status: u16, code: &str
         .unwrap_or_default()
         .to_owned();
     assert_eq!(content_type, "application/problem+json");
-    let body: Value = response.json().await.unwrap();
-    assert_eq!(body["code"], code, "{body}");
-    assert_eq!(body["status"], status);
-    assert!(body["type"].as_str().unwrap().ends_with(code));
-    assert!(!body["detail"].as_str().unwrap().is_empty());
+    let text = response.text().await.unwrap();
+    let body: bodies::Problem = serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("not a problem document ({e}): {text}"));
+    assert_eq!(body.code, code, "{text}");
+    assert_eq!(body.status, status);
+    assert!(body.problem_type.ends_with(code), "{text}");
+    assert!(!body.detail.is_empty());
     body
+}
+
+/// Reads a successful response of `status` as `T`, naming the body when it does not fit.
+pub async fn read_as<T: serde::de::DeserializeOwned>(
+    response: reqwest::Response,
+    status: u16,
+) -> T {
+    assert_eq!(response.status().as_u16(), status, "status");
+    let text = response.text().await.unwrap();
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("unexpected body ({e}): {text}"))
 }
 
 pub fn shared(relative: &str) -> Vec<u8> {
