@@ -1,14 +1,15 @@
 //! A `build-airway-model` job over two phases of the `paper` phantom is cancelled within 2 s of the request in
 //! the stages its record shows: one run to see the stages the record passes through, then one run per stage,
-//! cancelled as soon as the record shows that stage. (Stages shorter than a heartbeat show only now and then;
-//! `core/tests/cancellation.rs` stops the pipeline in every one of its stages.)
+//! cancelled as soon as the record shows that stage. (Stages shorter than a heartbeat show only now and then, and
+//! a phase read once is not read again: the decode service keeps it; `core/tests/cancellation.rs` stops the
+//! pipeline in every one of its stages.)
 
 mod common;
 
 use std::time::{Duration, Instant};
 
 use carina_core::phantom::{self, airway_geometry::AirwayGeometry, ct_phase, Preset, Spec};
-use common::{spawn_app, Backend, TestApp};
+use common::{spawn_app_with, Backend, TestApp};
 use serde_json::{json, Value};
 
 const PROMPT: Duration = Duration::from_secs(2);
@@ -46,7 +47,9 @@ async fn record(app: &TestApp, job: &str) -> Value {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_model_job_is_cancelled_promptly_in_every_stage() {
-    let app = spawn_app(Backend::Sqlite).await;
+    // A heartbeat of 0.1 s (0.5 s by default) persists the stage often enough for the record to show the
+    // shorter stages; the cancellation is still carried by the heartbeat and checked by the stage.
+    let app = spawn_app_with(Backend::Sqlite, |c| c.heartbeat_seconds = 0.1).await;
     let session = app.session().await;
     let mut inputs = Vec::new();
     for n in [0, 3] {
@@ -148,7 +151,7 @@ async fn a_model_job_is_cancelled_promptly_in_every_stage() {
         slowest.1
     );
     // A stage shorter than a heartbeat shows in the record only now and then; every stage of the pipeline is
-    // stopped by itself in core/tests/cancellation.rs. Here: the reading, each phase, the model and the storing.
+    // stopped by itself in core/tests/cancellation.rs. Here: each phase, the model and the storing.
     let caught: Vec<&String> = stages[..stages.len() - 1]
         .iter()
         .filter(|s| !skipped.contains(*s))

@@ -68,7 +68,7 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         .await
         .unwrap();
     assert_eq!(assets.len(), 17);
-    let kinds = |kind: &str| assets.iter().filter(|a| a.kind.to_string() == kind).count();
+    let kinds = |kind: &str| assets.iter().filter(|a| a.kind == kind).count();
     assert_eq!(
         (
             kinds("ct_volume"),

@@ -2,11 +2,11 @@
 
 use std::time::Duration;
 
-use crate::common::bodies::Asset;
 use crate::common::{
     assert_problem, read_as, sha256_hex, shared, spawn_app, spawn_app_with, test_bytes, Backend,
 };
-use serde_json::{json, Value};
+use carina::api::bodies::Asset;
+use serde_json::json;
 
 crate::on_both_backends!(
     upload_and_download_are_byte_exact_and_deduplicated,
@@ -41,11 +41,11 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     assert_eq!(asset.kind, "other");
     assert_eq!(asset.media_type, "application/gzip");
     assert_eq!(asset.size_bytes, bytes.len() as u64);
-    assert_eq!(asset.sha256, sha256_hex(&bytes));
+    assert_eq!(asset.sha256, sha256_hex(&bytes).as_str());
     assert_eq!(asset.created_by, "dr.lee");
 
     let download = app
-        .get(&format!("/api/v1/assets/{}/content", asset.id.as_str()))
+        .get(&format!("/api/v1/assets/{}/content", asset.id))
         .await;
     assert_eq!(download.status(), 200);
     assert_eq!(download.headers()["content-type"], "application/gzip");
@@ -84,7 +84,7 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     let empty = app.upload_ok(&session, "empty.txt", Vec::new()).await;
     assert_eq!(empty.size_bytes, 0);
     let body = app
-        .get(&format!("/api/v1/assets/{}/content", empty.id.as_str()))
+        .get(&format!("/api/v1/assets/{}/content", empty.id))
         .await
         .bytes()
         .await
@@ -97,7 +97,7 @@ async fn range_requests_and_etags_follow_rfc_9110(backend: Backend) {
     let session = app.session().await;
     let bytes = test_bytes(10_000, 3);
     let asset = app.upload_ok(&session, "log.csv", bytes.clone()).await;
-    let path = app.url(&format!("/api/v1/assets/{}/content", asset.id.as_str()));
+    let path = app.url(&format!("/api/v1/assets/{}/content", asset.id));
     let etag = format!("\"{}\"", sha256_hex(&bytes));
 
     let get_range = |range: &'static str| app.client.get(&path).header("range", range).send();
@@ -198,7 +198,7 @@ async fn file_names_with_dot_dot_are_stored_safely(backend: Backend) {
     assert!(files[0].starts_with(app.data_dir.path()), "{files:?}");
     assert!(files[0].ends_with(sha256_hex(b"root:x:0:0")), "{files:?}");
     let download = app
-        .get(&format!("/api/v1/assets/{}/content", asset.id.as_str()))
+        .get(&format!("/api/v1/assets/{}/content", asset.id))
         .await;
     let disposition = download.headers()["content-disposition"]
         .to_str()
@@ -248,53 +248,45 @@ async fn uploads_of_known_kinds_are_read_and_summarised(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
     // Named .bin on purpose: the format is recognised by content, not by name.
-    let ct = app
-        .upload(
+    // Read by its content: the name says nothing.
+    let ct: Asset = read_as(
+        app.upload(
             &session,
             "ct_volume",
             "phase1.bin",
             shared("ct/totalseg_example_ct_sm.nii.gz"),
         )
-        .await;
-    assert_eq!(ct.status(), 201);
-    let ct: Value = ct.json().await.unwrap();
-    assert_eq!(ct["metadata"]["format"]["format"], "nifti-1");
-    assert_eq!(ct["metadata"]["format"]["dims"], json!([122, 101, 30]));
+        .await,
+        201,
+    )
+    .await;
+    assert_eq!(ct.metadata["format"]["format"], "nifti-1");
+    assert_eq!(ct.metadata["format"]["dims"], json!([122, 101, 30]));
     let log = app
-        .upload(
+        .upload_shared(
             &session,
             "tracking_log",
-            "aurora.csv",
-            shared("em/ndi/NDIdata_snakeravenTest_2_2_21.csv"),
+            "em/ndi/NDIdata_snakeravenTest_2_2_21.csv",
         )
         .await;
-    assert_eq!(log.status(), 201);
-    let log: Value = log.json().await.unwrap();
-    assert_eq!(
-        log["metadata"]["format"]["tools"].as_array().unwrap().len(),
-        4
-    );
+    assert_eq!(log.metadata["format"]["tools"].as_array().unwrap().len(), 4);
     let plus = app
-        .upload(
+        .upload_shared(
             &session,
             "tracking_log",
-            "buffer.mha",
-            shared("em/plus/SlidingProbeTrackingData.igs.mha"),
+            "em/plus/SlidingProbeTrackingData.igs.mha",
         )
         .await;
-    assert_eq!(plus.status(), 201);
+    assert_eq!(plus.metadata["format"]["format"], "plus-sequence");
     let calibration = app
-        .upload(
+        .upload_shared(
             &session,
             "camera_calibration",
-            "scope.yml",
-            shared("calib/opencv_realsense_gen2_calibration.yml"),
+            "calib/opencv_realsense_gen2_calibration.yml",
         )
         .await;
-    assert_eq!(calibration.status(), 201);
-    let calibration: Value = calibration.json().await.unwrap();
     assert_eq!(
-        calibration["metadata"]["format"]["image_size"],
+        calibration.metadata["format"]["image_size"],
         json!([640, 480])
     );
 }

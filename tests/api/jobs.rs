@@ -2,8 +2,8 @@
 
 use std::time::Duration;
 
-use crate::common::bodies::{Asset, Job};
-use crate::common::{assert_problem, read_as, spawn_app, test_bytes, Backend};
+use crate::common::{assert_invalid, assert_problem, read_as, spawn_app, test_bytes, Backend};
+use carina::api::bodies::{Asset, Job};
 use serde_json::{json, Value};
 
 crate::on_both_backends!(
@@ -17,7 +17,7 @@ crate::on_both_backends!(
 async fn submit_verify(
     app: &crate::common::TestApp,
     session: &str,
-    inputs: &[&str],
+    inputs: &[String],
     parameters: Value,
 ) -> reqwest::Response {
     app.post_json(
@@ -36,7 +36,7 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
     let b = app
         .upload_ok(&session, "b.bin", test_bytes(1024 * 1024, 2))
         .await;
-    let ids = [a.id.as_str(), b.id.as_str()];
+    let ids = [a.id.to_string(), b.id.to_string()];
     // 2 MiB at 1.5 MiB/s: long enough to be seen running part-way.
     let response = submit_verify(
         &app,
@@ -48,9 +48,9 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
     let job: Job = read_as(response, 202).await;
     assert_eq!(job.state, "queued");
     assert_eq!(job.kind, carina::jobs::kinds::VERIFY_ASSETS);
-    assert_eq!(job.input_asset_ids, ids);
+    assert_eq!(job.input_asset_ids, [a.id, b.id]);
     assert!(job.result_asset_ids.is_empty() && !job.cancel_requested);
-    let id = job.id.as_str();
+    let id = &job.id.to_string();
 
     let midway = app
         .wait_job(id, Duration::from_secs(10), |j| {
@@ -79,7 +79,7 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
         .get_as(&format!("/api/v1/assets/{}", done.result_asset_ids[0]))
         .await;
     assert_eq!(report_asset.kind, "report");
-    assert_eq!(report_asset.produced_by_job.as_deref(), Some(id));
+    assert_eq!(report_asset.produced_by_job, Some(job.id));
     let report: Value = app
         .get(&format!(
             "/api/v1/assets/{}/content",
@@ -129,7 +129,7 @@ async fn a_running_job_can_be_cancelled(backend: Backend) {
     let job: Value = submit_verify(
         &app,
         &session,
-        &[a.id.as_str()],
+        &[a.id.to_string()],
         json!({ "max_bytes_per_second": 65536 }),
     )
     .await
@@ -178,22 +178,21 @@ async fn jobs_are_checked_when_submitted(backend: Backend) {
     let problem = assert_problem(unknown_kind, 422, "invalid_field").await;
     assert!(problem.detail.contains(carina::jobs::kinds::VERIFY_ASSETS));
     let no_inputs = submit_verify(&app, &session, &[], json!({})).await;
-    assert_eq!(
-        assert_problem(no_inputs, 422, "invalid_field")
-            .await
-            .field
-            .as_deref(),
-        Some("inputs")
-    );
-    let bad_parameter =
-        submit_verify(&app, &session, &[mine.id.as_str()], json!({ "speed": 3 })).await;
+    assert_invalid(no_inputs, "inputs").await;
+    let bad_parameter = submit_verify(
+        &app,
+        &session,
+        &[mine.id.to_string()],
+        json!({ "speed": 3 }),
+    )
+    .await;
     assert_problem(bad_parameter, 422, "invalid_field").await;
-    let cross = submit_verify(&app, &session, &[foreign.id.as_str()], json!({})).await;
+    let cross = submit_verify(&app, &session, &[foreign.id.to_string()], json!({})).await;
     assert_problem(cross, 409, "conflict").await;
     let missing = submit_verify(
         &app,
         &session,
-        &["01938a6e-0000-7000-8000-000000000000"],
+        &["01938a6e-0000-7000-8000-000000000000".to_owned()],
         json!({}),
     )
     .await;
@@ -220,7 +219,7 @@ async fn the_event_stream_follows_a_job_to_its_end(backend: Backend) {
     let job: Value = submit_verify(
         &app,
         &session,
-        &[a.id.as_str()],
+        &[a.id.to_string()],
         json!({ "max_bytes_per_second": 524288 }),
     )
     .await
@@ -257,7 +256,7 @@ async fn verification_finds_a_damaged_blob(backend: Backend) {
     let mut damaged = std::fs::read(&blob).unwrap();
     damaged[1234] ^= 0x40;
     std::fs::write(&blob, damaged).unwrap();
-    let job: Value = submit_verify(&app, &session, &[asset.id.as_str()], json!({}))
+    let job: Value = submit_verify(&app, &session, &[asset.id.to_string()], json!({}))
         .await
         .json()
         .await

@@ -1,7 +1,8 @@
 //! Projects, subjects and sessions: created, listed, changed, refused and deleted.
 
-use crate::common::bodies::{Listing, Project, Session, Subject};
-use crate::common::{assert_problem, read_as, spawn_app, Backend};
+use crate::common::{assert_invalid, assert_problem, read_as, spawn_app, Backend};
+use carina::api::bodies::{Project, Session, Subject};
+use carina::api::Listing;
 use serde_json::json;
 
 crate::on_both_backends!(lab_records_can_be_created_listed_changed_and_deleted,);
@@ -31,13 +32,13 @@ async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend)
         .await;
     assert_eq!(second.items.len(), 1);
     assert!(second.next_cursor.is_none());
-    let listed: Vec<&str> = first
+    let listed: Vec<_> = first
         .items
         .iter()
         .chain(&second.items)
-        .map(|p| p.id.as_str())
+        .map(|p| p.id)
         .collect();
-    assert_eq!(listed, ids.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(listed, ids);
 
     let patched: Project = read_as(
         app.client
@@ -62,7 +63,7 @@ async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend)
     )
     .await;
     assert_eq!(subject.project_id, ids[0]);
-    let subject_id = subject.id.as_str();
+    let subject_id = &subject.id.to_string();
     let session = app
         .post_json(
             &format!("/api/v1/subjects/{subject_id}/sessions"),
@@ -71,8 +72,11 @@ async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend)
         .await;
     let session: Session = read_as(session, 201).await;
     assert_eq!(session.project_id, ids[0]);
-    assert_eq!(session.acquired_on.as_deref(), Some("2026-11-30"));
-    let session_id = session.id.as_str();
+    assert_eq!(
+        session.acquired_on.map(|d| d.to_string()).as_deref(),
+        Some("2026-11-30")
+    );
+    let session_id = &session.id.to_string();
 
     let cleared: Session = read_as(
         app.client
@@ -93,22 +97,13 @@ async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend)
             json!({ "label": "x", "acquired_on": "30/11/2026" }),
         )
         .await;
-    let problem = assert_problem(bad_date, 422, "invalid_field").await;
-    assert_eq!(problem.field.as_deref(), Some("acquired_on"));
+    assert_invalid(bad_date, "acquired_on").await;
 
-    let refused = app
-        .client
-        .delete(app.url(&format!("/api/v1/projects/{}", ids[0])))
-        .send()
-        .await
-        .unwrap();
+    let refused = app.delete(&format!("/api/v1/projects/{}", ids[0])).await;
     assert_problem(refused, 409, "conflict").await;
     let deleted = app
-        .client
-        .delete(app.url(&format!("/api/v1/projects/{}?cascade=true", ids[0])))
-        .send()
-        .await
-        .unwrap();
+        .delete(&format!("/api/v1/projects/{}?cascade=true", ids[0]))
+        .await;
     assert_eq!(deleted.status(), 204);
     assert_problem(
         app.get(&format!("/api/v1/sessions/{session_id}")).await,

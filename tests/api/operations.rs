@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use crate::common::{assert_problem, spawn_app, Backend};
+use crate::common::{assert_invalid, assert_problem, spawn_app, Backend};
 use serde_json::json;
 
 crate::on_both_backends!(
@@ -14,23 +14,13 @@ crate::on_both_backends!(
 async fn bad_requests_get_problem_documents(backend: Backend) {
     let app = spawn_app(backend).await;
     let malformed = app
-        .client
-        .post(app.url("/api/v1/projects"))
-        .header("content-type", "application/json")
-        .body("{\"name\": ")
-        .send()
-        .await
-        .unwrap();
+        .post_raw("/api/v1/projects", "application/json", "{\"name\": ")
+        .await;
     assert_problem(malformed, 400, "malformed_json").await;
 
     let wrong_type = app
-        .client
-        .post(app.url("/api/v1/projects"))
-        .header("content-type", "text/plain")
-        .body("{\"name\": \"x\"}")
-        .send()
-        .await
-        .unwrap();
+        .post_raw("/api/v1/projects", "text/plain", "{\"name\": \"x\"}")
+        .await;
     assert_problem(wrong_type, 415, "unsupported_media_type").await;
 
     let typo = app
@@ -41,8 +31,7 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
     let blank = app
         .post_json("/api/v1/projects", json!({ "name": "   " }))
         .await;
-    let problem = assert_problem(blank, 422, "invalid_field").await;
-    assert_eq!(problem.field.as_deref(), Some("name"));
+    assert_invalid(blank, "name").await;
 
     let unknown = app
         .get("/api/v1/projects/01938a6e-0000-7000-8000-000000000000")
@@ -58,8 +47,7 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
     assert_problem(unknown_job, 404, "not_found").await;
 
     let not_an_id = app.get("/api/v1/sessions/42").await;
-    let problem = assert_problem(not_an_id, 422, "invalid_field").await;
-    assert_eq!(problem.field.as_deref(), Some("session_id"));
+    assert_invalid(not_an_id, "session_id").await;
 
     assert_problem(
         app.get("/api/v1/no-such-thing").await,
@@ -77,8 +65,7 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
 
     let session = app.session().await;
     let bad_kind = app.upload(&session, "ct", "a.nii", vec![1, 2, 3]).await;
-    let problem = assert_problem(bad_kind, 422, "invalid_field").await;
-    assert_eq!(problem.field.as_deref(), Some("kind"));
+    assert_invalid(bad_kind, "kind").await;
     let no_name = app
         .client
         .post(app.url(&format!("/api/v1/sessions/{session}/assets?kind=other")))

@@ -1,6 +1,6 @@
 //! What the viewer reads from assets: CT slices, EM samples at video times, video frames and fields.
 
-use crate::common::{assert_problem, shared, spawn_app, test_bytes, Backend};
+use crate::common::{assert_invalid, assert_problem, spawn_app, test_bytes, Backend};
 use serde_json::{json, Value};
 
 crate::on_both_backends!(
@@ -12,18 +12,10 @@ crate::on_both_backends!(
 async fn ct_slices_are_served_as_windowed_png(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
-    let ct: Value = app
-        .upload(
-            &session,
-            "ct_volume",
-            "abdomen.nii.gz",
-            shared("ct/totalseg_example_ct_sm.nii.gz"),
-        )
-        .await
-        .json()
-        .await
-        .unwrap();
-    let id = ct["id"].as_str().unwrap();
+    let ct = app
+        .upload_shared(&session, "ct_volume", "ct/totalseg_example_ct_sm.nii.gz")
+        .await;
+    let id = &ct.id.to_string();
     let response = app
         .get(&format!(
             "/api/v1/assets/{id}/slice.png?plane=axial&index=15&window=soft_tissue"
@@ -58,28 +50,16 @@ async fn ct_slices_are_served_as_windowed_png(backend: Backend) {
     let bad_plane = app
         .get(&format!("/api/v1/assets/{id}/slice.png?plane=oblique"))
         .await;
-    assert_eq!(
-        assert_problem(bad_plane, 422, "invalid_field")
-            .await
-            .field
-            .as_deref(),
-        Some("plane")
-    );
+    assert_invalid(bad_plane, "plane").await;
     let outside = app
         .get(&format!("/api/v1/assets/{id}/slice.png?index=30"))
         .await;
-    assert_eq!(
-        assert_problem(outside, 422, "invalid_field")
-            .await
-            .field
-            .as_deref(),
-        Some("index")
-    );
+    assert_invalid(outside, "index").await;
     let other = app
         .upload_ok(&session, "notes.txt", b"hello".to_vec())
         .await;
     let not_ct = app
-        .get(&format!("/api/v1/assets/{}/slice.png", other.id.as_str()))
+        .get(&format!("/api/v1/assets/{}/slice.png", other.id))
         .await;
     assert_problem(not_ct, 409, "not_a_volume").await;
 }
@@ -87,18 +67,14 @@ async fn ct_slices_are_served_as_windowed_png(backend: Backend) {
 async fn tracking_samples_are_served_and_resampled(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
-    let log: Value = app
-        .upload(
+    let log = app
+        .upload_shared(
             &session,
             "tracking_log",
-            "buffer.mha",
-            shared("em/plus/SyntheticTrackerBuffer20.igs.mha"),
+            "em/plus/SyntheticTrackerBuffer20.igs.mha",
         )
-        .await
-        .json()
-        .await
-        .unwrap();
-    let id = log["id"].as_str().unwrap();
+        .await;
+    let id = &log.id.to_string();
     let all = app.get_json(&format!("/api/v1/assets/{id}/samples")).await;
     assert_eq!(all["resampled"], false);
     let tool = &all["tools"][0];
@@ -189,37 +165,31 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
     assert_eq!(field.headers()["content-type"], "image/jpeg");
 
     let calibration = app
-        .upload(
+        .upload_shared(
             &session,
             "camera_calibration",
-            "scope.yml",
-            shared("calib/opencv_realsense_gen2_calibration.yml"),
+            "calib/opencv_realsense_gen2_calibration.yml",
         )
         .await;
-    let calibration: Value = calibration.json().await.unwrap();
     let undistorted = app
         .get(&format!(
             "/api/v1/assets/{id}/frames/7?mode=undistorted&calibration={}",
-            calibration["id"].as_str().unwrap()
+            calibration.id
         ))
         .await;
     assert_eq!(undistorted.status(), 200);
-    let log: Value = app
-        .upload(
+    let log = app
+        .upload_shared(
             &session,
             "tracking_log",
-            "tip.mha",
-            shared("em/plus/SyntheticTrackerBuffer20.igs.mha"),
+            "em/plus/SyntheticTrackerBuffer20.igs.mha",
         )
-        .await
-        .json()
-        .await
-        .unwrap();
+        .await;
     // The log's clock starts at 1.0 s; with the offset, frame n (n / 25 s) is looked up at 1 + n / 25.
     let aligned = app
         .get_json(&format!(
             "/api/v1/assets/{}/samples?video={id}&clock_offset=1.0&max_gap=0.6",
-            log["id"].as_str().unwrap()
+            log.id
         ))
         .await;
     let frames = aligned["tools"][0]["samples"].as_array().unwrap();
@@ -231,13 +201,7 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
         "frame 5 at 1.2 s lies 40 % of the way from z 30 to z 31: {z}"
     );
     let past_end = app.get(&format!("/api/v1/assets/{id}/frames/20")).await;
-    assert_eq!(
-        assert_problem(past_end, 422, "invalid_field")
-            .await
-            .field
-            .as_deref(),
-        Some("n")
-    );
+    assert_invalid(past_end, "n").await;
     let no_calibration = app
         .get(&format!("/api/v1/assets/{id}/frames/1?mode=undistorted"))
         .await;

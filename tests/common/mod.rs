@@ -2,8 +2,6 @@
 //! backend is PostgreSQL) and talk to it over HTTP.
 #![allow(dead_code)]
 
-pub mod bodies;
-
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -191,6 +189,36 @@ impl TestApp {
             .unwrap()
     }
 
+    /// POST `body` to `path`, expecting `status` and a body of type `T`.
+    pub async fn post_as<T: serde::de::DeserializeOwned>(
+        &self,
+        path: &str,
+        body: Value,
+        status: u16,
+    ) -> T {
+        read_as(self.post_json(path, body).await, status).await
+    }
+
+    /// POST raw bytes with this content type.
+    pub async fn post_raw(
+        &self,
+        path: &str,
+        content_type: &str,
+        body: impl Into<reqwest::Body>,
+    ) -> reqwest::Response {
+        self.client
+            .post(self.url(path))
+            .header("content-type", content_type)
+            .body(body)
+            .send()
+            .await
+            .unwrap()
+    }
+
+    pub async fn delete(&self, path: &str) -> reqwest::Response {
+        self.client.delete(self.url(path)).send().await.unwrap()
+    }
+
     pub async fn get(&self, path: &str) -> reqwest::Response {
         self.client.get(self.url(path)).send().await.unwrap()
     }
@@ -213,32 +241,28 @@ impl TestApp {
     /// Creates project → subject → session and returns the session's id.
     pub async fn session(&self) -> String {
         let name = format!("Project {}", uuid::Uuid::new_v4());
-        let project: bodies::Project = read_as(
-            self.post_json("/api/v1/projects", json!({ "name": name }))
-                .await,
-            201,
-        )
-        .await;
-        let subject: bodies::Subject = read_as(
-            self.post_json(
+        let project: carina::api::bodies::Project = self
+            .post_as("/api/v1/projects", json!({ "name": name }), 201)
+            .await;
+        let subject: carina::api::bodies::Subject = self
+            .post_as(
                 &format!("/api/v1/projects/{}/subjects", project.id),
                 json!({ "label": "S-001" }),
+                201,
             )
-            .await,
-            201,
-        )
-        .await;
-        let session: bodies::Session = read_as(
-            self.post_json(
+            .await;
+        let session: carina::api::bodies::Session = self
+            .post_as(
                 &format!("/api/v1/subjects/{}/sessions", subject.id),
                 json!({ "label": "bronchoscopy-1", "acquired_on": "2026-11-30" }),
+                201,
             )
-            .await,
-            201,
-        )
-        .await;
-        assert_eq!(session.acquired_on.as_deref(), Some("2026-11-30"));
-        session.id
+            .await;
+        assert_eq!(
+            session.acquired_on.map(|d| d.to_string()).as_deref(),
+            Some("2026-11-30")
+        );
+        session.id.to_string()
     }
 
     pub async fn upload(
@@ -258,7 +282,27 @@ impl TestApp {
             .unwrap()
     }
 
-    pub async fn upload_ok(&self, session: &str, file_name: &str, bytes: Vec<u8>) -> bodies::Asset {
+    /// Uploads the sample `relative` of `../shared/data` under its own name as `kind`, expecting it stored.
+    pub async fn upload_shared(
+        &self,
+        session: &str,
+        kind: &str,
+        relative: &str,
+    ) -> carina::api::bodies::Asset {
+        let name = relative.rsplit('/').next().unwrap_or(relative);
+        read_as(
+            self.upload(session, kind, name, shared(relative)).await,
+            201,
+        )
+        .await
+    }
+
+    pub async fn upload_ok(
+        &self,
+        session: &str,
+        file_name: &str,
+        bytes: Vec<u8>,
+    ) -> carina::api::bodies::Asset {
         read_as(self.upload(session, "other", file_name, bytes).await, 201).await
     }
 
@@ -345,12 +389,12 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(sha2::Sha256::digest(bytes))
 }
 
-/// The response is a problem document of `status` and `code`, read as [`bodies::Problem`].
+/// The response is a problem document of `status` and `code`, read as [`carina::api::Problem`].
 pub async fn assert_problem(
     response: reqwest::Response,
     status: u16,
     code: &str,
-) -> bodies::Problem {
+) -> carina::api::Problem {
     assert_eq!(response.status().as_u16(), status, "status");
     let content_type = response
         .headers()
@@ -360,13 +404,19 @@ pub async fn assert_problem(
         .to_owned();
     assert_eq!(content_type, "application/problem+json");
     let text = response.text().await.unwrap();
-    let body: bodies::Problem = serde_json::from_str(&text)
+    let body: carina::api::Problem = serde_json::from_str(&text)
         .unwrap_or_else(|e| panic!("not a problem document ({e}): {text}"));
     assert_eq!(body.code, code, "{text}");
     assert_eq!(body.status, status);
     assert!(body.problem_type.ends_with(code), "{text}");
     assert!(!body.detail.is_empty());
     body
+}
+
+/// The response is a 422 `invalid_field` problem naming `field`.
+pub async fn assert_invalid(response: reqwest::Response, field: &str) {
+    let problem = assert_problem(response, 422, "invalid_field").await;
+    assert_eq!(problem.field.as_deref(), Some(field), "{problem:?}");
 }
 
 /// Reads a successful response of `status` as `T`, naming the body when it does not fit.

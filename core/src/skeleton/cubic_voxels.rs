@@ -81,19 +81,8 @@ fn blur(before: f32, here: f32, after: f32) -> f32 {
 pub fn resample(mask: &VoxelMask) -> Option<VoxelMask> {
     let g = &mask.grid;
     let runs = MaskRuns::of(mask);
-    let (lo, hi) = runs.bounding_box()?;
-    let lo = lo.map(|x| x.saturating_sub(1));
-    let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(g.dims[a] - 1));
-    let h = g.spacing.min();
-    let extent = Vector3::from_fn(|a, _| (hi[a] - lo[a]) as f64 * g.spacing[a]);
-    let dims = [0, 1, 2].map(|a| (extent[a] / h).floor() as usize + 1);
-    let origin = g.voxel_to_world(Vector3::new(lo[0] as f64, lo[1] as f64, lo[2] as f64));
-    let grid = VoxelGrid {
-        dims,
-        spacing: Vector3::repeat(h),
-        origin,
-        direction: g.direction,
-    };
+    let (lo, grid) = cubic_grid(g, runs.bounding_box()?);
+    let (h, dims) = (grid.spacing.x, grid.dims);
     let taps = [0, 1, 2].map(|a| Taps::new(dims[a], lo[a], h, g.spacing[a]));
     let [nx, ny, nz] = dims;
     let slice = nx * ny;
@@ -182,6 +171,22 @@ pub fn resample(mask: &VoxelMask) -> Option<VoxelMask> {
             }
         });
     Some(out)
+}
+
+/// The grid of cubes of `g`'s smallest spacing over the box `[lo, hi]` (inclusive) plus a voxel each way, same
+/// origin convention, and the box's first voxel on `g`.
+fn cubic_grid(g: &VoxelGrid, (lo, hi): ([usize; 3], [usize; 3])) -> ([usize; 3], VoxelGrid) {
+    let lo = lo.map(|x| x.saturating_sub(1));
+    let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(g.dims[a] - 1));
+    let h = g.spacing.min();
+    let extent = Vector3::from_fn(|a, _| (hi[a] - lo[a]) as f64 * g.spacing[a]);
+    let grid = VoxelGrid {
+        dims: [0, 1, 2].map(|a| (extent[a] / h).floor() as usize + 1),
+        spacing: Vector3::repeat(h),
+        origin: g.voxel_to_world(Vector3::new(lo[0] as f64, lo[1] as f64, lo[2] as f64)),
+        direction: g.direction,
+    };
+    (lo, grid)
 }
 
 /// The trilinear interpolation of the mask along output row `[j, k]`, written into `row`; returns the span it
@@ -293,19 +298,8 @@ mod tests {
     /// The resampling as it is defined: every voxel of the box, one pass after the other.
     fn dense(mask: &VoxelMask) -> Option<VoxelMask> {
         let g = &mask.grid;
-        let (lo, hi) = mask.bounding_box()?;
-        let lo = lo.map(|x| x.saturating_sub(1));
-        let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(g.dims[a] - 1));
-        let h = g.spacing.min();
-        let extent = Vector3::from_fn(|a, _| (hi[a] - lo[a]) as f64 * g.spacing[a]);
-        let dims = [0, 1, 2].map(|a| (extent[a] / h).floor() as usize + 1);
-        let origin = g.voxel_to_world(Vector3::new(lo[0] as f64, lo[1] as f64, lo[2] as f64));
-        let grid = VoxelGrid {
-            dims,
-            spacing: Vector3::repeat(h),
-            origin,
-            direction: g.direction,
-        };
+        let (lo, grid) = cubic_grid(g, mask.bounding_box()?);
+        let (h, dims) = (grid.spacing.x, grid.dims);
         let at = |i: usize, j: usize, k: usize| -> f64 {
             let i = i.min(g.dims[0] - 1);
             let j = j.min(g.dims[1] - 1);

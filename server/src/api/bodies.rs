@@ -1,8 +1,9 @@
 //! What the API answers with: one body per resource, made from the store's records. The wire format is
 //! decided here and only here, so a column added to a table (an owner, a tombstone) reaches clients only when
-//! a body says so.
+//! a body says so. The bodies read back too, refusing fields they do not know: the end-to-end tests read every
+//! answer through them, so a change of the wire format is a change of these types.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::domain::{
@@ -11,18 +12,35 @@ use crate::domain::{
 };
 use crate::store;
 
-fn ms<S: serde::Serializer>(value: &i64, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(&rfc3339(*value))
-}
+/// A time as the API shows it: RFC 3339, UTC, with milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, ToSchema)]
+#[schema(value_type = String, format = DateTime)]
+pub struct Time(i64);
 
-fn opt_ms<S: serde::Serializer>(value: &Option<i64>, s: S) -> Result<S::Ok, S::Error> {
-    match value {
-        Some(v) => s.serialize_str(&rfc3339(*v)),
-        None => s.serialize_none(),
+impl Time {
+    /// Milliseconds since the Unix epoch.
+    pub fn millis(self) -> i64 {
+        self.0
     }
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+impl Serialize for Time {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&rfc3339(self.0))
+    }
+}
+
+impl<'de> Deserialize<'de> for Time {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        chrono::DateTime::parse_from_rfc3339(&text)
+            .map(|t| Self(t.timestamp_millis()))
+            .map_err(|e| serde::de::Error::custom(format!("{text:?} is not an RFC 3339 time: {e}")))
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Project {
     #[schema(value_type = String)]
     pub id: ProjectId,
@@ -30,12 +48,8 @@ pub struct Project {
     pub name: Name,
     #[schema(value_type = String)]
     pub description: Description,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub created_at: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub updated_at: i64,
+    pub created_at: Time,
+    pub updated_at: Time,
 }
 
 impl From<store::Project> for Project {
@@ -44,13 +58,14 @@ impl From<store::Project> for Project {
             id: p.id,
             name: p.name,
             description: p.description,
-            created_at: p.created_at,
-            updated_at: p.updated_at,
+            created_at: Time(p.created_at),
+            updated_at: Time(p.updated_at),
         }
     }
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Subject {
     #[schema(value_type = String)]
     pub id: SubjectId,
@@ -60,12 +75,8 @@ pub struct Subject {
     pub label: Label,
     #[schema(value_type = String)]
     pub description: Description,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub created_at: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub updated_at: i64,
+    pub created_at: Time,
+    pub updated_at: Time,
 }
 
 impl From<store::Subject> for Subject {
@@ -75,13 +86,14 @@ impl From<store::Subject> for Subject {
             project_id: s.project_id,
             label: s.label,
             description: s.description,
-            created_at: s.created_at,
-            updated_at: s.updated_at,
+            created_at: Time(s.created_at),
+            updated_at: Time(s.updated_at),
         }
     }
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Session {
     #[schema(value_type = String)]
     pub id: SessionId,
@@ -96,12 +108,8 @@ pub struct Session {
     pub acquired_on: Option<chrono::NaiveDate>,
     #[schema(value_type = String)]
     pub description: Description,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub created_at: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub updated_at: i64,
+    pub created_at: Time,
+    pub updated_at: Time,
 }
 
 impl From<store::Session> for Session {
@@ -113,13 +121,14 @@ impl From<store::Session> for Session {
             label: s.label,
             acquired_on: s.acquired_on,
             description: s.description,
-            created_at: s.created_at,
-            updated_at: s.updated_at,
+            created_at: Time(s.created_at),
+            updated_at: Time(s.updated_at),
         }
     }
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Asset {
     #[schema(value_type = String)]
     pub id: AssetId,
@@ -135,9 +144,7 @@ pub struct Asset {
     pub sha256: Sha256,
     #[schema(value_type = String)]
     pub created_by: UserName,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub created_at: i64,
+    pub created_at: Time,
     #[schema(value_type = Object)]
     pub metadata: serde_json::Value,
     /// The job that produced this asset, for results.
@@ -156,14 +163,15 @@ impl From<store::Asset> for Asset {
             size_bytes: a.size_bytes,
             sha256: a.sha256,
             created_by: a.created_by,
-            created_at: a.created_at,
+            created_at: Time(a.created_at),
             metadata: a.metadata,
             produced_by_job: a.produced_by_job,
         }
     }
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Job {
     #[schema(value_type = String)]
     pub id: JobId,
@@ -184,18 +192,10 @@ pub struct Job {
     pub cancel_requested: bool,
     #[schema(value_type = String)]
     pub created_by: UserName,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub created_at: i64,
-    #[serde(serialize_with = "opt_ms")]
-    #[schema(value_type = Option<String>, format = DateTime)]
-    pub started_at: Option<i64>,
-    #[serde(serialize_with = "opt_ms")]
-    #[schema(value_type = Option<String>, format = DateTime)]
-    pub finished_at: Option<i64>,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub updated_at: i64,
+    pub created_at: Time,
+    pub started_at: Option<Time>,
+    pub finished_at: Option<Time>,
+    pub updated_at: Time,
     pub error: Option<String>,
     #[schema(value_type = Option<Object>)]
     pub result: Option<serde_json::Value>,
@@ -219,10 +219,10 @@ impl From<store::Job> for Job {
             max_attempts: j.max_attempts,
             cancel_requested: j.cancel_requested,
             created_by: j.created_by,
-            created_at: j.created_at,
-            started_at: j.started_at,
-            finished_at: j.finished_at,
-            updated_at: j.updated_at,
+            created_at: Time(j.created_at),
+            started_at: j.started_at.map(Time),
+            finished_at: j.finished_at.map(Time),
+            updated_at: Time(j.updated_at),
             error: j.error,
             result: j.result,
             input_asset_ids: j.input_asset_ids,
@@ -231,14 +231,13 @@ impl From<store::Job> for Job {
     }
 }
 
-#[derive(Debug, Clone, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct JobLogEntry {
     /// Increases with every line; pass it as `after` to read on.
     pub seq: i64,
     pub attempt: i64,
-    #[serde(serialize_with = "ms")]
-    #[schema(value_type = String, format = DateTime)]
-    pub at: i64,
+    pub at: Time,
     pub level: String,
     pub message: String,
 }
@@ -248,7 +247,7 @@ impl From<store::JobLogEntry> for JobLogEntry {
         Self {
             seq: e.seq,
             attempt: e.attempt,
-            at: e.at,
+            at: Time(e.at),
             level: e.level,
             message: e.message,
         }

@@ -49,7 +49,8 @@ impl ListQuery {
 }
 
 /// One page of a list.
-#[derive(Debug, Serialize, ToSchema)]
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Listing<T> {
     pub items: Vec<T>,
     /// Pass as `cursor` to get the next page; absent on the last page.

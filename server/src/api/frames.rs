@@ -33,7 +33,10 @@ pub struct FrameQuery {
 pub async fn frame_table(
     state: &AppState,
     asset: &crate::store::Asset,
-) -> ApiResult<(std::path::PathBuf, Arc<Vec<f64>>)> {
+) -> ApiResult<(
+    std::path::PathBuf,
+    Arc<crate::services::decoded_assets::FrameTimes>,
+)> {
     Ok(state.decoded.frame_table(asset).await?)
 }
 

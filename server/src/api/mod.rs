@@ -22,6 +22,7 @@ use axum::Router;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::trace::TraceLayer;
 
+pub use extract::Listing;
 pub use openapi::ApiDoc;
 pub use problem::{ApiError, Problem};
 pub use state::AppState;

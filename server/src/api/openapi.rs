@@ -23,7 +23,7 @@ use super::{
     ),
     components(schemas(
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
-        bodies::JobLogEntry, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
+        bodies::JobLogEntry, bodies::Time, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
         subjects::UpdateSubject, sessions::CreateSession, sessions::UpdateSession, assets::UpdateAsset,
         jobs::SubmitJob, jobs::JobKindInfo, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>,
     )),

@@ -158,6 +158,7 @@ impl fmt::Display for Sha256 {
 }
 
 displayed_as_text!(FileName, MediaType);
+equal_to_text!(AssetKind, Sha256);
 parsed_from_string!(FileName, MediaType, Sha256);
 
 #[cfg(test)]

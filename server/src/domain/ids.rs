@@ -31,6 +31,13 @@ macro_rules! entity_id {
 
         parsed_from_string!($name);
 
+        /// An id equals the text of the same UUID.
+        impl PartialEq<&str> for $name {
+            fn eq(&self, other: &&str) -> bool {
+                Self::parse(other).is_ok_and(|id| id == *self)
+            }
+        }
+
         impl fmt::Display for $name {
             fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
                 self.0.as_hyphenated().fmt(f)

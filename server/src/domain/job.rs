@@ -92,3 +92,4 @@ impl fmt::Display for JobKind {
 }
 
 parsed_from_string!(JobKind);
+equal_to_text!(JobKind, JobState);

@@ -20,12 +20,29 @@ macro_rules! parsed_from_string {
     )*};
 }
 
-/// Text newtypes print as the text they hold.
+/// Text newtypes print as the text they hold, and compare equal to it.
 macro_rules! displayed_as_text {
     ($($name:ident),* $(,)?) => {$(
         impl std::fmt::Display for $name {
             fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
                 f.write_str(&self.0)
+            }
+        }
+
+        impl PartialEq<&str> for $name {
+            fn eq(&self, other: &&str) -> bool {
+                self.0 == *other
+            }
+        }
+    )*};
+}
+
+/// Kinds, states and digests compare equal to their text.
+macro_rules! equal_to_text {
+    ($($name:ident),* $(,)?) => {$(
+        impl PartialEq<&str> for $name {
+            fn eq(&self, other: &&str) -> bool {
+                self.as_str() == *other
             }
         }
     )*};

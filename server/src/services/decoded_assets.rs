@@ -15,21 +15,70 @@ use moka::future::Cache;
 use crate::domain::Sha256;
 use crate::store::{Asset, BlobStore};
 
-/// What the cache holds, by the form it was decoded to.
-#[derive(Clone)]
-enum Decoded {
-    Volume(Arc<CtVolume>),
-    FrameTable(Arc<Vec<f64>>),
-    TrackingLog(Arc<TrackingLog>),
-    Calibration(Arc<CameraCalibration>),
+/// A form an asset is decoded to: how it is decoded (from the blob's bytes, or from its file for ffmpeg), and how
+/// it is kept in [`Decoded`].
+trait Decodable: Sized + Send + Sync + 'static {
+    const FORM: Form;
+    fn decode(name: &str, bytes: &[u8], path: &std::path::Path) -> Result<Self, FormatError>;
+    fn kept(value: Arc<Self>) -> Decoded;
+    fn from_kept(decoded: Decoded) -> Option<Arc<Self>>;
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-enum Form {
-    Volume,
-    FrameTable,
-    TrackingLog,
-    Calibration,
+/// The forms, each with the reader that makes it: the cache's value and key types and the [`Decodable`] impls.
+macro_rules! decoded_forms {
+    ($($form:ident($ty:ty): |$name:ident, $bytes:ident, $path:ident| $decode:expr;)*) => {
+        /// What the cache holds, by the form it was decoded to.
+        #[derive(Clone)]
+        enum Decoded {
+            $($form(Arc<$ty>),)*
+        }
+
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        enum Form {
+            $($form,)*
+        }
+
+        $(impl Decodable for $ty {
+            const FORM: Form = Form::$form;
+            #[allow(unused_variables)]
+            fn decode($name: &str, $bytes: &[u8], $path: &std::path::Path) -> Result<Self, FormatError> {
+                $decode
+            }
+            fn kept(value: Arc<Self>) -> Decoded {
+                Decoded::$form(value)
+            }
+            fn from_kept(decoded: Decoded) -> Option<Arc<Self>> {
+                match decoded {
+                    Decoded::$form(value) => Some(value),
+                    #[allow(unreachable_patterns)]
+                    _ => None,
+                }
+            }
+        })*
+    };
+}
+
+decoded_forms! {
+    Volume(CtVolume): |name, bytes, path| {
+        Ok(carina_core::formats::read_volume_bytes(name, bytes, &Default::default())?.volume)
+    };
+    FrameTable(FrameTimes): |name, bytes, path| {
+        Ok(FrameTimes(carina_core::video::frame_times(path)?))
+    };
+    TrackingLog(TrackingLog): |name, bytes, path| carina_core::em::read_tracking_log_bytes(name, bytes);
+    Calibration(CameraCalibration): |name, bytes, path| {
+        carina_core::camera::read_calibration_bytes(name, bytes)
+    };
+}
+
+/// The time of each frame of a video, in seconds.
+pub struct FrameTimes(pub Vec<f64>);
+
+impl std::ops::Deref for FrameTimes {
+    type Target = [f64];
+    fn deref(&self) -> &[f64] {
+        &self.0
+    }
 }
 
 impl Decoded {
@@ -40,7 +89,7 @@ impl Decoded {
                 carina_core::volume::Voxels::I16(x) => x.len() * 2,
                 carina_core::volume::Voxels::F32(x) => x.len() * 4,
             },
-            Self::FrameTable(t) => t.len() * 8,
+            Self::FrameTable(t) => t.0.len() * 8,
             // A sample is a time, a pose and its status: under 200 bytes.
             Self::TrackingLog(log) => log.tools.iter().map(|t| t.samples.len() * 200).sum(),
             Self::Calibration(_) => 1024,
@@ -84,109 +133,62 @@ impl DecodedAssets {
         (self.cache.entry_count(), self.cache.weighted_size())
     }
 
-    async fn get(
-        &self,
-        asset: &Asset,
-        form: Form,
-        decode: impl FnOnce(String, Vec<u8>, Option<PathBuf>) -> Result<Decoded, FormatError>
-            + Send
-            + 'static,
-    ) -> Result<Decoded, DecodeError> {
-        let key = (asset.sha256.clone(), form);
+    async fn get<T: Decodable>(&self, asset: &Asset) -> Result<Arc<T>, DecodeError> {
         let name = asset.file_name.as_str().to_owned();
         let sha256 = asset.sha256.clone();
         let blobs = self.blobs.clone();
-        self.cache
-            .try_get_with(key, async move {
+        let decoded = self
+            .cache
+            .try_get_with((asset.sha256.clone(), T::FORM), async move {
                 // A video is decoded by ffmpeg from its file; everything else from its bytes.
-                let (bytes, path) = if form == Form::FrameTable {
-                    let path = blobs.local_path(&sha256).ok_or_else(|| {
-                        DecodeError::Storage("video frames need a local blob store".into())
-                    })?;
-                    (Vec::new(), Some(path))
+                let (bytes, path) = if T::FORM == Form::FrameTable {
+                    let path = blobs.local_path(&sha256).ok_or_else(not_local)?;
+                    (Vec::new(), path)
                 } else {
                     let bytes = blobs
                         .read_all(&sha256)
                         .await
                         .map_err(|e| DecodeError::Storage(e.to_string()))?;
-                    (bytes.to_vec(), None)
+                    (bytes.to_vec(), PathBuf::new())
                 };
-                tokio::task::spawn_blocking(move || decode(name, bytes, path))
+                tokio::task::spawn_blocking(move || T::decode(&name, &bytes, &path))
                     .await
                     .map_err(|e| DecodeError::Storage(e.to_string()))?
+                    .map(|value| T::kept(Arc::new(value)))
                     .map_err(DecodeError::Unreadable)
             })
             .await
-            .map_err(|e| (*e).clone())
+            .map_err(|e| (*e).clone())?;
+        T::from_kept(decoded).ok_or_else(mismatched)
     }
 
     /// The CT volume an asset holds.
     pub async fn volume(&self, asset: &Asset) -> Result<Arc<CtVolume>, DecodeError> {
-        match self
-            .get(asset, Form::Volume, |name, bytes, _| {
-                let file =
-                    carina_core::formats::read_volume_bytes(&name, &bytes, &Default::default())?;
-                Ok(Decoded::Volume(Arc::new(file.volume)))
-            })
-            .await?
-        {
-            Decoded::Volume(v) => Ok(v),
-            _ => Err(mismatched()),
-        }
+        self.get(asset).await
     }
 
     /// A video asset's file and the time of each of its frames, in seconds.
     pub async fn frame_table(
         &self,
         asset: &Asset,
-    ) -> Result<(PathBuf, Arc<Vec<f64>>), DecodeError> {
-        let path = self
-            .blobs
-            .local_path(&asset.sha256)
-            .ok_or_else(|| DecodeError::Storage("video frames need a local blob store".into()))?;
-        match self
-            .get(asset, Form::FrameTable, |_, _, path| {
-                let path = path.unwrap_or_default();
-                Ok(Decoded::FrameTable(Arc::new(
-                    carina_core::video::frame_times(&path)?,
-                )))
-            })
-            .await?
-        {
-            Decoded::FrameTable(t) => Ok((path, t)),
-            _ => Err(mismatched()),
-        }
+    ) -> Result<(PathBuf, Arc<FrameTimes>), DecodeError> {
+        let path = self.blobs.local_path(&asset.sha256).ok_or_else(not_local)?;
+        Ok((path, self.get(asset).await?))
     }
 
     /// The EM tracker log an asset holds.
     pub async fn tracking_log(&self, asset: &Asset) -> Result<Arc<TrackingLog>, DecodeError> {
-        match self
-            .get(asset, Form::TrackingLog, |name, bytes, _| {
-                Ok(Decoded::TrackingLog(Arc::new(
-                    carina_core::em::read_tracking_log_bytes(&name, &bytes)?,
-                )))
-            })
-            .await?
-        {
-            Decoded::TrackingLog(log) => Ok(log),
-            _ => Err(mismatched()),
-        }
+        self.get(asset).await
     }
 
     /// The camera calibration an asset holds.
     pub async fn calibration(&self, asset: &Asset) -> Result<Arc<CameraCalibration>, DecodeError> {
-        match self
-            .get(asset, Form::Calibration, |name, bytes, _| {
-                Ok(Decoded::Calibration(Arc::new(
-                    carina_core::camera::read_calibration_bytes(&name, &bytes)?,
-                )))
-            })
-            .await?
-        {
-            Decoded::Calibration(c) => Ok(c),
-            _ => Err(mismatched()),
-        }
+        self.get(asset).await
     }
+}
+
+fn not_local() -> DecodeError {
+    DecodeError::Storage("video frames need a local blob store".into())
 }
 
 #[cfg(test)]
@@ -226,13 +228,19 @@ mod tests {
         }
     }
 
-    #[tokio::test]
-    async fn a_volume_is_decoded_once_and_the_budget_holds() {
+    /// A blob store in a fresh folder (kept while the folder lives) and a decoder of `budget_mib` over it.
+    async fn decoder(budget_mib: u64) -> (tempfile::TempDir, BlobStore, DecodedAssets) {
         let dir = tempfile::tempdir().unwrap();
         let blobs = BlobStore::open_local(dir.path().to_path_buf(), false)
             .await
             .unwrap();
-        let decoded = DecodedAssets::new(blobs.clone(), 1);
+        let decoded = DecodedAssets::new(blobs.clone(), budget_mib);
+        (dir, blobs, decoded)
+    }
+
+    #[tokio::test]
+    async fn a_volume_is_decoded_once_and_the_budget_holds() {
+        let (_dir, blobs, decoded) = decoder(1).await;
         // 300 000 int16 voxels: about 586 KiB each, so a 1 MiB budget holds one of them.
         let first = stored_volume(&blobs, 300_000, 7).await;
         let a = decoded.volume(&first).await.unwrap();
@@ -253,11 +261,7 @@ mod tests {
 
     #[tokio::test]
     async fn unreadable_content_is_an_error_that_names_the_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let blobs = BlobStore::open_local(dir.path().to_path_buf(), false)
-            .await
-            .unwrap();
-        let decoded = DecodedAssets::new(blobs.clone(), 16);
+        let (_dir, blobs, decoded) = decoder(16).await;
         let broken = asset(&blobs, b"not a volume".to_vec(), "broken.nii").await;
         match decoded.volume(&broken).await {
             Err(DecodeError::Unreadable(e)) => {

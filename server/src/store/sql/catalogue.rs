@@ -50,11 +50,7 @@ impl MetadataStore for SqlStore {
 
     async fn get_project(&self, id: ProjectId) -> StoreResult<Project> {
         let sql = format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id = $1");
-        let row = sqlx::query(&sql)
-            .bind(id.to_string())
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| not_found("project", id))?;
+        let row = self.fetch_by_id(&sql, "project", id).await?;
         project_row(&row)
     }
 
@@ -80,25 +76,13 @@ impl MetadataStore for SqlStore {
     }
 
     async fn delete_project(&self, id: ProjectId, cascade: bool) -> StoreResult<()> {
-        let children = self
-            .count(
-                "SELECT COUNT(*) FROM subjects WHERE project_id = $1",
-                &id.to_string(),
-            )
-            .await?;
+        let children = self.rows_of("subjects", "project_id", id).await?;
         if children > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
                 "project {id} still has {children} subject(s); delete them first or pass cascade=true"
             )));
         }
-        let done = sqlx::query("DELETE FROM projects WHERE id = $1")
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await?;
-        if done.rows_affected() == 0 {
-            return Err(not_found("project", id));
-        }
-        Ok(())
+        self.delete_by_id("projects", "project", id).await
     }
 
     async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject> {
@@ -154,11 +138,7 @@ impl MetadataStore for SqlStore {
 
     async fn get_subject(&self, id: SubjectId) -> StoreResult<Subject> {
         let sql = format!("SELECT {SUBJECT_COLUMNS} FROM subjects WHERE id = $1");
-        let row = sqlx::query(&sql)
-            .bind(id.to_string())
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| not_found("subject", id))?;
+        let row = self.fetch_by_id(&sql, "subject", id).await?;
         subject_row(&row)
     }
 
@@ -187,25 +167,13 @@ impl MetadataStore for SqlStore {
     }
 
     async fn delete_subject(&self, id: SubjectId, cascade: bool) -> StoreResult<()> {
-        let children = self
-            .count(
-                "SELECT COUNT(*) FROM sessions WHERE subject_id = $1",
-                &id.to_string(),
-            )
-            .await?;
+        let children = self.rows_of("sessions", "subject_id", id).await?;
         if children > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
                 "subject {id} still has {children} session(s); delete them first or pass cascade=true"
             )));
         }
-        let done = sqlx::query("DELETE FROM subjects WHERE id = $1")
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await?;
-        if done.rows_affected() == 0 {
-            return Err(not_found("subject", id));
-        }
-        Ok(())
+        self.delete_by_id("subjects", "subject", id).await
     }
 
     async fn create_session(&self, new: NewSession) -> StoreResult<Session> {
@@ -258,11 +226,7 @@ impl MetadataStore for SqlStore {
         let sql = format!(
             "SELECT {SESSION_COLUMNS} FROM sessions s JOIN subjects sub ON sub.id = s.subject_id WHERE s.id = $1"
         );
-        let row = sqlx::query(&sql)
-            .bind(id.to_string())
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| not_found("session", id))?;
+        let row = self.fetch_by_id(&sql, "session", id).await?;
         session_row(&row)
     }
 
@@ -286,31 +250,14 @@ impl MetadataStore for SqlStore {
     }
 
     async fn delete_session(&self, id: SessionId, cascade: bool) -> StoreResult<()> {
-        let assets = self
-            .count(
-                "SELECT COUNT(*) FROM assets WHERE session_id = $1",
-                &id.to_string(),
-            )
-            .await?;
-        let jobs = self
-            .count(
-                "SELECT COUNT(*) FROM jobs WHERE session_id = $1",
-                &id.to_string(),
-            )
-            .await?;
+        let assets = self.rows_of("assets", "session_id", id).await?;
+        let jobs = self.rows_of("jobs", "session_id", id).await?;
         if assets + jobs > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
                 "session {id} still has {assets} asset(s) and {jobs} job(s); delete them first or pass cascade=true"
             )));
         }
-        let done = sqlx::query("DELETE FROM sessions WHERE id = $1")
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await?;
-        if done.rows_affected() == 0 {
-            return Err(not_found("session", id));
-        }
-        Ok(())
+        self.delete_by_id("sessions", "session", id).await
     }
 
     async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset> {
@@ -360,11 +307,7 @@ impl MetadataStore for SqlStore {
 
     async fn get_asset(&self, id: AssetId) -> StoreResult<Asset> {
         let sql = format!("SELECT {ASSET_COLUMNS} FROM assets WHERE id = $1");
-        let row = sqlx::query(&sql)
-            .bind(id.to_string())
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| not_found("asset", id))?;
+        let row = self.fetch_by_id(&sql, "asset", id).await?;
         asset_row(&row)
     }
 
@@ -385,14 +328,7 @@ impl MetadataStore for SqlStore {
     }
 
     async fn delete_asset(&self, id: AssetId) -> StoreResult<()> {
-        let done = sqlx::query("DELETE FROM assets WHERE id = $1")
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await?;
-        if done.rows_affected() == 0 {
-            return Err(not_found("asset", id));
-        }
-        Ok(())
+        self.delete_by_id("assets", "asset", id).await
     }
 
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool> {

@@ -67,32 +67,33 @@ impl Backend {
     /// PostgreSQL lets concurrent claimers skip each other's rows; SQLite serialises writers, so the
     /// single UPDATE is already atomic there.
     fn claim_sql(self) -> &'static str {
+        // The oldest runnable job: queued, or running under a lease that expired with attempts left.
+        macro_rules! claim {
+            ($lock:literal, $recheck:literal) => {
+                concat!(
+                    "UPDATE jobs SET state = 'running', attempt = attempt + 1, lease_owner = $1,
+                        lease_expires_at = $2, started_at = COALESCE(started_at, $3), updated_at = $3,
+                        stage = 'started', progress = 0
+                     WHERE id = (SELECT id FROM jobs
+                                 WHERE cancel_requested = 0
+                                   AND (state = 'queued'
+                                        OR (state = 'running' AND lease_expires_at < $3 AND attempt < max_attempts))
+                                 ORDER BY created_at, id LIMIT 1 ",
+                    $lock,
+                    ")",
+                    $recheck,
+                    " RETURNING id, attempt"
+                )
+            };
+        }
         match self {
-            Self::Sqlite => {
-                "UPDATE jobs SET state = 'running', attempt = attempt + 1, lease_owner = $1,
-                    lease_expires_at = $2, started_at = COALESCE(started_at, $3), updated_at = $3,
-                    stage = 'started', progress = 0
-                 WHERE id = (SELECT id FROM jobs
-                             WHERE cancel_requested = 0
-                               AND (state = 'queued'
-                                    OR (state = 'running' AND lease_expires_at < $3 AND attempt < max_attempts))
-                             ORDER BY created_at, id LIMIT 1)
-                 RETURNING id, attempt"
-            }
-            Self::Postgres => {
-                "UPDATE jobs SET state = 'running', attempt = attempt + 1, lease_owner = $1,
-                    lease_expires_at = $2, started_at = COALESCE(started_at, $3), updated_at = $3,
-                    stage = 'started', progress = 0
-                 WHERE id = (SELECT id FROM jobs
-                             WHERE cancel_requested = 0
-                               AND (state = 'queued'
-                                    OR (state = 'running' AND lease_expires_at < $3 AND attempt < max_attempts))
-                             ORDER BY created_at, id LIMIT 1
-                             FOR UPDATE SKIP LOCKED)
-                   AND cancel_requested = 0
-                   AND (state = 'queued' OR (state = 'running' AND lease_expires_at < $3))
-                 RETURNING id, attempt"
-            }
+            Self::Sqlite => claim!("", ""),
+            // Another claimer may have taken the row between the subquery and the lock: check it again.
+            Self::Postgres => claim!(
+                "FOR UPDATE SKIP LOCKED",
+                " AND cancel_requested = 0
+                   AND (state = 'queued' OR (state = 'running' AND lease_expires_at < $3))"
+            ),
         }
     }
 }
@@ -186,6 +187,51 @@ impl SqlStore {
 
     async fn begin_write(&self) -> StoreResult<sqlx::Transaction<'static, sqlx::Any>> {
         Ok(self.pool.begin_with(self.backend.begin_write()).await?)
+    }
+
+    /// The one row `sql` selects by `$1 = id`, or not found as `entity`.
+    async fn fetch_by_id(
+        &self,
+        sql: &str,
+        entity: &'static str,
+        id: impl std::fmt::Display,
+    ) -> StoreResult<sqlx::any::AnyRow> {
+        sqlx::query(sql)
+            .bind(id.to_string())
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| not_found(entity, id))
+    }
+
+    /// Deletes the row of `table` with this id, or says it was not found as `entity`.
+    async fn delete_by_id(
+        &self,
+        table: &'static str,
+        entity: &'static str,
+        id: impl std::fmt::Display,
+    ) -> StoreResult<()> {
+        let done = sqlx::query(&format!("DELETE FROM {table} WHERE id = $1"))
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+        if done.rows_affected() == 0 {
+            return Err(not_found(entity, id));
+        }
+        Ok(())
+    }
+
+    /// How many rows of `table` have `column = id`.
+    async fn rows_of(
+        &self,
+        table: &'static str,
+        column: &'static str,
+        id: impl std::fmt::Display,
+    ) -> StoreResult<i64> {
+        self.count(
+            &format!("SELECT COUNT(*) FROM {table} WHERE {column} = $1"),
+            &id.to_string(),
+        )
+        .await
     }
 
     async fn count(&self, sql: &str, id: &str) -> StoreResult<i64> {

@@ -65,11 +65,7 @@ impl JobQueue for SqlStore {
 
     async fn get_job(&self, id: JobId) -> StoreResult<Job> {
         let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = $1");
-        let row = sqlx::query(&sql)
-            .bind(id.to_string())
-            .fetch_optional(&self.pool)
-            .await?
-            .ok_or_else(|| not_found("job", id))?;
+        let row = self.fetch_by_id(&sql, "job", id).await?;
         self.fill_job_assets(job_row(&row)?).await
     }
 
