@@ -96,18 +96,27 @@ async fn a_model_job_is_cancelled_promptly_in_every_stage() {
     let mut skipped = Vec::new();
     // The last stage stores the model's few small files and ends in the job's success, sooner than a heartbeat
     // can carry a cancellation there: not a target.
-    for target in &stages[..stages.len() - 1] {
-        // A stage about as long as a heartbeat shows in some runs and not in others: up to three runs each.
+    for (at, target) in stages[..stages.len() - 1].iter().enumerate() {
+        // A stage about as long as a heartbeat shows in some runs and not in others: up to three runs each, a
+        // run that is past the stage being cancelled there and then.
         let mut attempt = None;
         for _ in 0..3 {
             let job = submit(&app, &session, &inputs).await;
             let deadline = Instant::now() + Duration::from_secs(300);
             let asked = loop {
                 let r = record(&app, &job).await;
-                if r["stage"].as_str() == Some(target.as_str()) && r["state"] == "running" {
+                let stage = r["stage"].as_str().unwrap_or_default();
+                let past = stages[at + 1..].iter().any(|s| s == stage);
+                if r["state"] == "running" && (stage == target || past) {
                     let cancel = app.cancel(&job).await;
                     assert_eq!(cancel.status(), 202);
-                    break Some(Instant::now());
+                    if !past {
+                        break Some(Instant::now());
+                    }
+                    while record(&app, &job).await["state"] == "running" {
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                    }
+                    break None;
                 }
                 if r["state"] == "succeeded" {
                     break None;

@@ -11,7 +11,7 @@ use tokio::sync::Notify;
 
 use crate::api::{self, AppState};
 use crate::config::{redact_url, Config};
-use crate::jobs::{JobRegistry, WorkerPool, WorkerSettings};
+use crate::jobs::{JobRegistry, JobServices, WorkerPool, WorkerSettings};
 use crate::store::{BlobStore, MetadataStore, SqlStore};
 
 /// Which parts a process runs.
@@ -98,10 +98,12 @@ impl Application {
             .then(|| {
                 WorkerPool::start(
                     tokio::runtime::Handle::current(),
-                    store.clone(),
-                    blobs,
-                    decoded,
-                    registry,
+                    JobServices {
+                        queue: store.clone(),
+                        blobs,
+                        decoded,
+                        registry,
+                    },
                     WorkerSettings {
                         threads,
                         cores_per_worker: config.cores_per_worker(),

@@ -4,6 +4,7 @@ use std::time::Duration;
 
 use crate::common::{
     assert_problem, read_as, sha256_hex, shared, spawn_app, spawn_app_with, test_bytes, Backend,
+    NDI_LOG, OPENCV_CALIBRATION, PLUS_PROBE_LOG, SMALL_CT,
 };
 use carina::api::bodies::Asset;
 use serde_json::json;
@@ -250,40 +251,21 @@ async fn uploads_of_known_kinds_are_read_and_summarised(backend: Backend) {
     // Named .bin on purpose: the format is recognised by content, not by name.
     // Read by its content: the name says nothing.
     let ct: Asset = read_as(
-        app.upload(
-            &session,
-            "ct_volume",
-            "phase1.bin",
-            shared("ct/totalseg_example_ct_sm.nii.gz"),
-        )
-        .await,
+        app.upload(&session, "ct_volume", "phase1.bin", shared(SMALL_CT))
+            .await,
         201,
     )
     .await;
     assert_eq!(ct.metadata["format"]["format"], "nifti-1");
     assert_eq!(ct.metadata["format"]["dims"], json!([122, 101, 30]));
-    let log = app
-        .upload_shared(
-            &session,
-            "tracking_log",
-            "em/ndi/NDIdata_snakeravenTest_2_2_21.csv",
-        )
-        .await;
+    let log = app.upload_shared(&session, "tracking_log", NDI_LOG).await;
     assert_eq!(log.metadata["format"]["tools"].as_array().unwrap().len(), 4);
     let plus = app
-        .upload_shared(
-            &session,
-            "tracking_log",
-            "em/plus/SlidingProbeTrackingData.igs.mha",
-        )
+        .upload_shared(&session, "tracking_log", PLUS_PROBE_LOG)
         .await;
     assert_eq!(plus.metadata["format"]["format"], "plus-sequence");
     let calibration = app
-        .upload_shared(
-            &session,
-            "camera_calibration",
-            "calib/opencv_realsense_gen2_calibration.yml",
-        )
+        .upload_shared(&session, "camera_calibration", OPENCV_CALIBRATION)
         .await;
     assert_eq!(
         calibration.metadata["format"]["image_size"],
@@ -299,7 +281,7 @@ async fn unreadable_uploads_are_refused_and_leave_nothing(backend: Backend) {
         .await;
     let problem = assert_problem(garbage, 422, "unreadable_file").await;
     assert!(problem.detail.starts_with("scan.nii: "), "{problem:?}");
-    let truncated = shared("ct/totalseg_example_ct_sm.nii.gz");
+    let truncated = shared(SMALL_CT);
     let cut = app
         .upload(
             &session,
@@ -310,12 +292,7 @@ async fn unreadable_uploads_are_refused_and_leave_nothing(backend: Backend) {
         .await;
     assert_problem(cut, 422, "unreadable_file").await;
     let wrong_kind = app
-        .upload(
-            &session,
-            "tracking_log",
-            "scan.nii.gz",
-            shared("ct/totalseg_example_ct_sm.nii.gz"),
-        )
+        .upload(&session, "tracking_log", "scan.nii.gz", shared(SMALL_CT))
         .await;
     assert_problem(wrong_kind, 422, "unreadable_file").await;
     let listed = app

@@ -1,6 +1,9 @@
 //! What the viewer reads from assets: CT slices, EM samples at video times, video frames and fields.
 
-use crate::common::{assert_invalid, assert_problem, spawn_app, test_bytes, Backend};
+use crate::common::{
+    assert_invalid, assert_problem, spawn_app, test_bytes, Backend, OPENCV_CALIBRATION,
+    PLUS_BUFFER_LOG, SMALL_CT,
+};
 use serde_json::{json, Value};
 
 crate::on_both_backends!(
@@ -12,9 +15,7 @@ crate::on_both_backends!(
 async fn ct_slices_are_served_as_windowed_png(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
-    let ct = app
-        .upload_shared(&session, "ct_volume", "ct/totalseg_example_ct_sm.nii.gz")
-        .await;
+    let ct = app.upload_shared(&session, "ct_volume", SMALL_CT).await;
     let id = &ct.id.to_string();
     let response = app
         .get(&format!(
@@ -68,11 +69,7 @@ async fn tracking_samples_are_served_and_resampled(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
     let log = app
-        .upload_shared(
-            &session,
-            "tracking_log",
-            "em/plus/SyntheticTrackerBuffer20.igs.mha",
-        )
+        .upload_shared(&session, "tracking_log", PLUS_BUFFER_LOG)
         .await;
     let id = &log.id.to_string();
     let all = app.get_json(&format!("/api/v1/assets/{id}/samples")).await;
@@ -165,11 +162,7 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
     assert_eq!(field.headers()["content-type"], "image/jpeg");
 
     let calibration = app
-        .upload_shared(
-            &session,
-            "camera_calibration",
-            "calib/opencv_realsense_gen2_calibration.yml",
-        )
+        .upload_shared(&session, "camera_calibration", OPENCV_CALIBRATION)
         .await;
     let undistorted = app
         .get(&format!(
@@ -179,11 +172,7 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
         .await;
     assert_eq!(undistorted.status(), 200);
     let log = app
-        .upload_shared(
-            &session,
-            "tracking_log",
-            "em/plus/SyntheticTrackerBuffer20.igs.mha",
-        )
+        .upload_shared(&session, "tracking_log", PLUS_BUFFER_LOG)
         .await;
     // The log's clock starts at 1.0 s; with the offset, frame n (n / 25 s) is looked up at 1 + n / 25.
     let aligned = app

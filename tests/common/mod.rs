@@ -429,6 +429,13 @@ pub async fn read_as<T: serde::de::DeserializeOwned>(
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("unexpected body ({e}): {text}"))
 }
 
+/// Samples of `../shared/data` the tests upload (see its README).
+pub const SMALL_CT: &str = "ct/totalseg_example_ct_sm.nii.gz";
+pub const NDI_LOG: &str = "em/ndi/NDIdata_snakeravenTest_2_2_21.csv";
+pub const PLUS_PROBE_LOG: &str = "em/plus/SlidingProbeTrackingData.igs.mha";
+pub const PLUS_BUFFER_LOG: &str = "em/plus/SyntheticTrackerBuffer20.igs.mha";
+pub const OPENCV_CALIBRATION: &str = "calib/opencv_realsense_gen2_calibration.yml";
+
 pub fn shared(relative: &str) -> Vec<u8> {
     let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/data")

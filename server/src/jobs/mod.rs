@@ -16,7 +16,7 @@ pub mod kinds {
     pub const VERIFY_ASSETS: &str = "verify-assets";
     pub const BUILD_AIRWAY_MODEL: &str = "build-airway-model";
 }
-pub use runner::{WorkerPool, WorkerSettings};
+pub use runner::{JobServices, WorkerPool, WorkerSettings};
 
 use crate::domain::Invalid;
 use crate::store::Asset;

@@ -29,13 +29,19 @@ pub struct WorkerPool {
     wake: Arc<Notify>,
 }
 
+/// What every worker of a pool reaches: the queue, the blobs, the decode service and the kinds it can run.
+#[derive(Clone)]
+pub struct JobServices {
+    pub queue: Arc<dyn JobQueue>,
+    pub blobs: BlobStore,
+    pub decoded: Arc<DecodedAssets>,
+    pub registry: Arc<JobRegistry>,
+}
+
 struct Worker {
     owner: String,
     runtime: Handle,
-    queue: Arc<dyn JobQueue>,
-    blobs: BlobStore,
-    decoded: Arc<DecodedAssets>,
-    registry: Arc<JobRegistry>,
+    services: JobServices,
     settings: WorkerSettings,
     shutdown: Arc<AtomicBool>,
     wake: Arc<Notify>,
@@ -44,10 +50,7 @@ struct Worker {
 impl WorkerPool {
     pub fn start(
         runtime: Handle,
-        queue: Arc<dyn JobQueue>,
-        blobs: BlobStore,
-        decoded: Arc<DecodedAssets>,
-        registry: Arc<JobRegistry>,
+        services: JobServices,
         settings: WorkerSettings,
         wake: Arc<Notify>,
     ) -> std::io::Result<Self> {
@@ -62,10 +65,7 @@ impl WorkerPool {
             let worker = Worker {
                 owner: format!("worker-{process}-{index}"),
                 runtime: runtime.clone(),
-                queue: queue.clone(),
-                blobs: blobs.clone(),
-                decoded: decoded.clone(),
-                registry: registry.clone(),
+                services: services.clone(),
                 settings: settings.clone(),
                 shutdown: shutdown.clone(),
                 wake: wake.clone(),
@@ -131,7 +131,7 @@ impl Worker {
             let notified = self.wake.notified();
             match self
                 .runtime
-                .block_on(self.queue.claim(&self.owner, lease_ms))
+                .block_on(self.services.queue.claim(&self.owner, lease_ms))
             {
                 Ok(Some((lease, job))) => self.run_attempt(lease, job),
                 Ok(None) => {
@@ -150,7 +150,7 @@ impl Worker {
     fn run_attempt(&self, lease: Lease, job: Job) {
         let signals = Arc::new(Signals::default());
         let heartbeat = self.runtime.spawn(heartbeat(
-            self.queue.clone(),
+            self.services.queue.clone(),
             lease.clone(),
             signals.clone(),
             self.settings.clone(),
@@ -171,7 +171,10 @@ impl Worker {
             Finish::Cancelled => "cancelled",
             Finish::Released => "released",
         };
-        match self.runtime.block_on(self.queue.finish(&lease, finish)) {
+        match self
+            .runtime
+            .block_on(self.services.queue.finish(&lease, finish))
+        {
             Ok(true) => {
                 metrics::counter!("carina_jobs_finished_total", "outcome" => outcome).increment(1);
                 tracing::info!(job = %lease.job_id, attempt = lease.attempt, outcome, "job attempt ended");
@@ -187,12 +190,15 @@ impl Worker {
 
     /// Runs the handler; `None` means the attempt was interrupted with nothing to record.
     fn execute(&self, lease: &Lease, job: Job, signals: &Arc<Signals>) -> Option<Finish> {
-        let Some(handler) = self.registry.get(job.kind.as_str()) else {
+        let Some(handler) = self.services.registry.get(job.kind.as_str()) else {
             return Some(Finish::Failed {
                 error: format!("this server cannot run jobs of kind {:?}", job.kind),
             });
         };
-        let inputs = match self.runtime.block_on(self.queue.job_inputs(lease.job_id)) {
+        let inputs = match self
+            .runtime
+            .block_on(self.services.queue.job_inputs(lease.job_id))
+        {
             Ok(inputs) => inputs,
             Err(e) => {
                 return Some(Finish::Failed {
@@ -202,9 +208,9 @@ impl Worker {
         };
         let mut ctx = JobContext {
             runtime: self.runtime.clone(),
-            queue: self.queue.clone(),
-            blobs: self.blobs.clone(),
-            decoded: self.decoded.clone(),
+            queue: self.services.queue.clone(),
+            blobs: self.services.blobs.clone(),
+            decoded: self.services.decoded.clone(),
             lease: lease.clone(),
             signals: signals.clone(),
             shutdown: self.shutdown.clone(),
