@@ -9,15 +9,12 @@ use crate::common::{
 use carina::api::bodies::Asset;
 use serde_json::json;
 
-crate::on_both_backends!(
-    upload_and_download_are_byte_exact_and_deduplicated,
-    range_requests_and_etags_follow_rfc_9110,
-    oversized_uploads_get_413_and_leave_nothing,
-    file_names_with_dot_dot_are_stored_safely,
-    a_client_that_breaks_off_an_upload_leaves_nothing,
-    uploads_of_known_kinds_are_read_and_summarised,
-    unreadable_uploads_are_refused_and_leave_nothing,
-);
+crate::on_both_backends! {
+    upload_and_download_are_byte_exact_and_deduplicated, range_requests_and_etags_follow_rfc_9110,
+    oversized_uploads_get_413_and_leave_nothing, file_names_with_dot_dot_are_stored_safely,
+    a_client_that_breaks_off_an_upload_leaves_nothing, uploads_of_known_kinds_are_read_and_summarised,
+    unreadable_uploads_are_refused_and_leave_nothing
+}
 
 async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     let app = spawn_app(backend).await;
@@ -69,18 +66,9 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
         .upload(&session, "report", "summary.json", b"{}".to_vec())
         .await;
     assert_eq!(report.status(), 201);
-    let listed = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets?kind=other"))
-        .await;
-    assert_eq!(listed["items"].as_array().unwrap().len(), 2);
-    let reports = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets?kind=report"))
-        .await;
-    assert_eq!(reports["items"].as_array().unwrap().len(), 1);
-    let all = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets"))
-        .await;
-    assert_eq!(all["items"].as_array().unwrap().len(), 3);
+    assert_eq!(app.assets(&session, "?kind=other").await.len(), 2);
+    assert_eq!(app.assets(&session, "?kind=report").await.len(), 1);
+    assert_eq!(app.assets(&session, "").await.len(), 3);
 
     let empty = app.upload_ok(&session, "empty.txt", Vec::new()).await;
     assert_eq!(empty.size_bytes, 0);
@@ -162,11 +150,7 @@ async fn oversized_uploads_get_413_and_leave_nothing(backend: Backend) {
     let chunks: Vec<Result<Vec<u8>, std::io::Error>> =
         (0..10).map(|i| Ok(test_bytes(16 * 1024, i))).collect();
     let streamed = app
-        .client
-        .post(app.url(&format!("/api/v1/sessions/{session}/assets")))
-        .query(&[("kind", "other"), ("file_name", "stream.bin")])
-        .body(reqwest::Body::wrap_stream(futures::stream::iter(chunks)))
-        .send()
+        .upload_stream(&session, "other", "stream.bin", chunks)
         .await
         .unwrap();
     assert_problem(streamed, 413, "payload_too_large").await;
@@ -175,10 +159,7 @@ async fn oversized_uploads_get_413_and_leave_nothing(backend: Backend) {
         .upload(&session, "other", "fits.bin", test_bytes(64 * 1024, 2))
         .await;
     assert_eq!(fits.status(), 201);
-    let listed = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets"))
-        .await;
-    assert_eq!(listed["items"].as_array().unwrap().len(), 1);
+    assert_eq!(app.assets(&session, "").await.len(), 1);
     assert_eq!(
         app.blob_files().len(),
         1,
@@ -223,11 +204,7 @@ async fn a_client_that_breaks_off_an_upload_leaves_nothing(backend: Backend) {
         (0..12).map(|i| Ok(test_bytes(1024 * 1024, i))).collect();
     chunks.push(Err(std::io::Error::other("the client's disk went away")));
     let sent = app
-        .client
-        .post(app.url(&format!("/api/v1/sessions/{session}/assets")))
-        .query(&[("kind", "video"), ("file_name", "broken.mp4")])
-        .body(reqwest::Body::wrap_stream(futures::stream::iter(chunks)))
-        .send()
+        .upload_stream(&session, "video", "broken.mp4", chunks)
         .await;
     assert!(sent.is_err() || !sent.unwrap().status().is_success());
     let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
@@ -239,10 +216,7 @@ async fn a_client_that_breaks_off_an_upload_leaves_nothing(backend: Backend) {
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let listed = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets"))
-        .await;
-    assert!(listed["items"].as_array().unwrap().is_empty());
+    assert!(app.assets(&session, "").await.is_empty());
 }
 
 async fn uploads_of_known_kinds_are_read_and_summarised(backend: Backend) {
@@ -295,13 +269,7 @@ async fn unreadable_uploads_are_refused_and_leave_nothing(backend: Backend) {
         .upload(&session, "tracking_log", "scan.nii.gz", shared(SMALL_CT))
         .await;
     assert_problem(wrong_kind, 422, "unreadable_file").await;
-    let listed = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets"))
-        .await;
-    assert!(
-        listed["items"].as_array().unwrap().is_empty(),
-        "nothing stored: {listed}"
-    );
+    assert!(app.assets(&session, "").await.is_empty(), "nothing stored");
     assert!(
         app.blob_files().is_empty(),
         "no blob left: {:?}",

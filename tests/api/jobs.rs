@@ -6,13 +6,11 @@ use crate::common::{assert_invalid, assert_problem, read_as, spawn_app, test_byt
 use carina::api::bodies::{Asset, Job};
 use serde_json::{json, Value};
 
-crate::on_both_backends!(
-    a_job_reports_progress_and_finishes_with_a_result,
-    a_running_job_can_be_cancelled,
-    jobs_are_checked_when_submitted,
-    the_event_stream_follows_a_job_to_its_end,
-    verification_finds_a_damaged_blob,
-);
+crate::on_both_backends! {
+    a_job_reports_progress_and_finishes_with_a_result, a_running_job_can_be_cancelled,
+    jobs_are_checked_when_submitted, the_event_stream_follows_a_job_to_its_end,
+    verification_finds_a_damaged_blob
+}
 
 async fn submit_verify(
     app: &crate::common::TestApp,
@@ -25,6 +23,29 @@ async fn submit_verify(
         json!({ "session_id": session, "kind": carina::jobs::kinds::VERIFY_ASSETS, "inputs": inputs, "parameters": parameters }),
     )
     .await
+}
+
+/// A verify-assets job over one new upload of `bytes`, read at `rate` bytes a second; its id.
+async fn throttled_job(
+    app: &crate::common::TestApp,
+    session: &str,
+    bytes: Vec<u8>,
+    rate: u64,
+) -> String {
+    let a = app.upload_ok(session, "a.bin", bytes).await;
+    let inputs = [a.id.to_string()];
+    let job: Job = read_as(
+        submit_verify(
+            app,
+            session,
+            &inputs,
+            json!({ "max_bytes_per_second": rate }),
+        )
+        .await,
+        202,
+    )
+    .await;
+    job.id.to_string()
 }
 
 async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
@@ -123,20 +144,7 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
 async fn a_running_job_can_be_cancelled(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
-    let a = app
-        .upload_ok(&session, "a.bin", test_bytes(1024 * 1024, 5))
-        .await;
-    let job: Value = submit_verify(
-        &app,
-        &session,
-        &[a.id.to_string()],
-        json!({ "max_bytes_per_second": 65536 }),
-    )
-    .await
-    .json()
-    .await
-    .unwrap();
-    let id = job["id"].as_str().unwrap();
+    let id = &throttled_job(&app, &session, test_bytes(1024 * 1024, 5), 65536).await;
     app.wait_job(id, Duration::from_secs(10), |j| j["state"] == "running")
         .await;
     let cancel = app.cancel(id).await;
@@ -213,20 +221,7 @@ async fn jobs_are_checked_when_submitted(backend: Backend) {
 async fn the_event_stream_follows_a_job_to_its_end(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
-    let a = app
-        .upload_ok(&session, "a.bin", test_bytes(512 * 1024, 9))
-        .await;
-    let job: Value = submit_verify(
-        &app,
-        &session,
-        &[a.id.to_string()],
-        json!({ "max_bytes_per_second": 524288 }),
-    )
-    .await
-    .json()
-    .await
-    .unwrap();
-    let id = job["id"].as_str().unwrap();
+    let id = &throttled_job(&app, &session, test_bytes(512 * 1024, 9), 524288).await;
     let response = app.get(&format!("/api/v1/jobs/{id}/events")).await;
     assert_eq!(response.headers()["content-type"], "text/event-stream");
     let text = tokio::time::timeout(Duration::from_secs(20), response.text())

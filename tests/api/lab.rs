@@ -5,7 +5,7 @@ use carina::api::bodies::{Project, Session, Subject};
 use carina::api::Listing;
 use serde_json::json;
 
-crate::on_both_backends!(lab_records_can_be_created_listed_changed_and_deleted,);
+crate::on_both_backends! { lab_records_can_be_created_listed_changed_and_deleted }
 
 async fn lab_records_can_be_created_listed_changed_and_deleted(backend: Backend) {
     let app = spawn_app(backend).await;

@@ -5,11 +5,10 @@ use std::time::Duration;
 use crate::common::{assert_invalid, assert_problem, spawn_app, Backend};
 use serde_json::json;
 
-crate::on_both_backends!(
-    bad_requests_get_problem_documents,
-    operations_endpoints_answer,
-    shutdown_is_not_held_up_by_open_event_streams,
-);
+crate::on_both_backends! {
+    bad_requests_get_problem_documents, operations_endpoints_answer,
+    shutdown_is_not_held_up_by_open_event_streams
+}
 
 async fn bad_requests_get_problem_documents(backend: Backend) {
     let app = spawn_app(backend).await;
@@ -87,11 +86,8 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
     assert_problem(form, 415, "unsupported_media_type").await;
     let bad_limit = app.get("/api/v1/projects?limit=0").await;
     assert_problem(bad_limit, 422, "invalid_field").await;
-    let listed = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets"))
-        .await;
     assert!(
-        listed["items"].as_array().unwrap().is_empty(),
+        app.assets(&session, "").await.is_empty(),
         "nothing half-stored"
     );
 }

@@ -6,11 +6,10 @@ use crate::common::{
 };
 use serde_json::{json, Value};
 
-crate::on_both_backends!(
-    ct_slices_are_served_as_windowed_png,
-    tracking_samples_are_served_and_resampled,
-    videos_are_probed_on_upload_and_served_frame_by_frame,
-);
+crate::on_both_backends! {
+    ct_slices_are_served_as_windowed_png, tracking_samples_are_served_and_resampled,
+    videos_are_probed_on_upload_and_served_frame_by_frame
+}
 
 async fn ct_slices_are_served_as_windowed_png(backend: Backend) {
     let app = spawn_app(backend).await;
@@ -201,8 +200,5 @@ async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend)
         .await;
     let problem = assert_problem(broken, 422, "unreadable_file").await;
     assert!(problem.detail.starts_with("broken.mp4: "), "{problem:?}");
-    let listed = app
-        .get_json(&format!("/api/v1/sessions/{session}/assets?kind=video"))
-        .await;
-    assert_eq!(listed["items"].as_array().unwrap().len(), 1);
+    assert_eq!(app.assets(&session, "?kind=video").await.len(), 1);
 }

@@ -282,6 +282,30 @@ impl TestApp {
             .unwrap()
     }
 
+    /// Uploads `chunks` as one stream of unknown length (no Content-Length); an `Err` chunk breaks it off.
+    pub async fn upload_stream(
+        &self,
+        session: &str,
+        kind: &str,
+        file_name: &str,
+        chunks: Vec<Result<Vec<u8>, std::io::Error>>,
+    ) -> reqwest::Result<reqwest::Response> {
+        self.client
+            .post(self.url(&format!("/api/v1/sessions/{session}/assets")))
+            .query(&[("kind", kind), ("file_name", file_name)])
+            .body(reqwest::Body::wrap_stream(futures::stream::iter(chunks)))
+            .send()
+            .await
+    }
+
+    /// The assets of a session, `query` (such as `?kind=report`) and all.
+    pub async fn assets(&self, session: &str, query: &str) -> Vec<carina::api::bodies::Asset> {
+        let listing: carina::api::Listing<carina::api::bodies::Asset> = self
+            .get_as(&format!("/api/v1/sessions/{session}/assets{query}"))
+            .await;
+        listing.items
+    }
+
     /// Uploads the sample `relative` of `../shared/data` under its own name as `kind`, expecting it stored.
     pub async fn upload_shared(
         &self,

@@ -100,59 +100,51 @@ pub fn resample(mask: &VoxelMask) -> Option<VoxelMask> {
     let mut field = vec![0f32; grid.len()];
     let mut spans = vec![Span::default(); ny * nz];
     // Interpolation and the blur along x and y, one output slice at a time.
-    field
-        .par_chunks_mut(slice)
-        .zip(spans.par_chunks_mut(ny))
-        .enumerate()
-        .for_each(|(k, (plane, plane_spans))| {
-            let mut scratch = Vec::new();
-            for (j, span) in plane_spans.iter_mut().enumerate() {
-                let row = &mut plane[j * nx..(j + 1) * nx];
-                *span = interpolate_row(mask, &source_spans, &taps, [j, k], row);
-                for _ in 0..2 {
-                    *span = blur_along_row(row, *span, &mut scratch);
-                }
-            }
+    planes(&mut field, &mut spans, slice, ny).for_each(|(k, (plane, plane_spans))| {
+        let mut scratch = Vec::new();
+        for (j, span) in plane_spans.iter_mut().enumerate() {
+            let row = &mut plane[j * nx..(j + 1) * nx];
+            *span = interpolate_row(mask, &source_spans, &taps, [j, k], row);
             for _ in 0..2 {
-                blur_across_rows(plane, plane_spans, nx);
+                *span = blur_along_row(row, *span, &mut scratch);
             }
-        });
+        }
+        for _ in 0..2 {
+            blur_across_rows(plane, plane_spans, nx);
+        }
+    });
 
     // The blur along z, from one buffer to the other and back: a slice needs its neighbours as they were.
     let mut other = vec![0f32; grid.len()];
     for _ in 0..2 {
         let mut widened = vec![Span::default(); ny * nz];
-        other
-            .par_chunks_mut(slice)
-            .zip(widened.par_chunks_mut(ny))
-            .enumerate()
-            .for_each(|(k, (plane, plane_spans))| {
-                for (j, span) in plane_spans.iter_mut().enumerate() {
-                    let at = |kk: usize| spans[j + ny * kk];
-                    let mut s = at(k);
-                    if k > 0 {
-                        s = s.hull(at(k - 1));
-                    }
-                    if k + 1 < nz {
-                        s = s.hull(at(k + 1));
-                    }
-                    *span = s;
-                    for i in s.range() {
-                        let n = i + nx * j;
-                        let before = if k > 0 {
-                            field[n + slice * (k - 1)]
-                        } else {
-                            0.0
-                        };
-                        let after = if k + 1 < nz {
-                            field[n + slice * (k + 1)]
-                        } else {
-                            0.0
-                        };
-                        plane[n] = blur(before, field[n + slice * k], after);
-                    }
+        planes(&mut other, &mut widened, slice, ny).for_each(|(k, (plane, plane_spans))| {
+            for (j, span) in plane_spans.iter_mut().enumerate() {
+                let at = |kk: usize| spans[j + ny * kk];
+                let mut s = at(k);
+                if k > 0 {
+                    s = s.hull(at(k - 1));
                 }
-            });
+                if k + 1 < nz {
+                    s = s.hull(at(k + 1));
+                }
+                *span = s;
+                for i in s.range() {
+                    let n = i + nx * j;
+                    let before = if k > 0 {
+                        field[n + slice * (k - 1)]
+                    } else {
+                        0.0
+                    };
+                    let after = if k + 1 < nz {
+                        field[n + slice * (k + 1)]
+                    } else {
+                        0.0
+                    };
+                    plane[n] = blur(before, field[n + slice * k], after);
+                }
+            }
+        });
         std::mem::swap(&mut field, &mut other);
         spans = widened;
     }
@@ -171,6 +163,19 @@ pub fn resample(mask: &VoxelMask) -> Option<VoxelMask> {
             }
         });
     Some(out)
+}
+
+/// The output slices in parallel, each with its rows' spans.
+fn planes<'a>(
+    field: &'a mut [f32],
+    spans: &'a mut [Span],
+    slice: usize,
+    ny: usize,
+) -> impl IndexedParallelIterator<Item = (usize, (&'a mut [f32], &'a mut [Span]))> {
+    field
+        .par_chunks_mut(slice)
+        .zip(spans.par_chunks_mut(ny))
+        .enumerate()
 }
 
 /// The grid of cubes of `g`'s smallest spacing over the box `[lo, hi]` (inclusive) plus a voxel each way, same

@@ -39,6 +39,47 @@ impl<'de> Deserialize<'de> for Time {
     }
 }
 
+/// A field of a record as its body holds it: as it is, or a time in milliseconds as a [`Time`].
+trait Wire<T> {
+    fn wire(self) -> T;
+}
+
+impl<T> Wire<T> for T {
+    fn wire(self) -> T {
+        self
+    }
+}
+
+impl Wire<Time> for i64 {
+    fn wire(self) -> Time {
+        Time(self)
+    }
+}
+
+impl Wire<Option<Time>> for Option<i64> {
+    fn wire(self) -> Option<Time> {
+        self.map(Time)
+    }
+}
+
+/// `From<store::X> for X`, the named fields moved across through [`Wire`].
+macro_rules! from_record {
+    ($body:ident { $($field:ident),* $(,)? }) => {
+        impl From<store::$body> for $body {
+            fn from(record: store::$body) -> Self {
+                Self { $($field: Wire::wire(record.$field),)* }
+            }
+        }
+    };
+}
+
+from_record! { Project { id, name, description, created_at, updated_at } }
+from_record! { Subject { id, project_id, label, description, created_at, updated_at } }
+from_record! { Session { id, subject_id, project_id, label, acquired_on, description, created_at, updated_at } }
+from_record! { Asset { id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, created_at, metadata, produced_by_job } }
+from_record! { Job { id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, cancel_requested, created_by, created_at, started_at, finished_at, updated_at, error, result, input_asset_ids, result_asset_ids } }
+from_record! { JobLogEntry { seq, attempt, at, level, message } }
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Project {
@@ -50,18 +91,6 @@ pub struct Project {
     pub description: Description,
     pub created_at: Time,
     pub updated_at: Time,
-}
-
-impl From<store::Project> for Project {
-    fn from(p: store::Project) -> Self {
-        Self {
-            id: p.id,
-            name: p.name,
-            description: p.description,
-            created_at: Time(p.created_at),
-            updated_at: Time(p.updated_at),
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -77,19 +106,6 @@ pub struct Subject {
     pub description: Description,
     pub created_at: Time,
     pub updated_at: Time,
-}
-
-impl From<store::Subject> for Subject {
-    fn from(s: store::Subject) -> Self {
-        Self {
-            id: s.id,
-            project_id: s.project_id,
-            label: s.label,
-            description: s.description,
-            created_at: Time(s.created_at),
-            updated_at: Time(s.updated_at),
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -110,21 +126,6 @@ pub struct Session {
     pub description: Description,
     pub created_at: Time,
     pub updated_at: Time,
-}
-
-impl From<store::Session> for Session {
-    fn from(s: store::Session) -> Self {
-        Self {
-            id: s.id,
-            subject_id: s.subject_id,
-            project_id: s.project_id,
-            label: s.label,
-            acquired_on: s.acquired_on,
-            description: s.description,
-            created_at: Time(s.created_at),
-            updated_at: Time(s.updated_at),
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -150,24 +151,6 @@ pub struct Asset {
     /// The job that produced this asset, for results.
     #[schema(value_type = Option<String>)]
     pub produced_by_job: Option<JobId>,
-}
-
-impl From<store::Asset> for Asset {
-    fn from(a: store::Asset) -> Self {
-        Self {
-            id: a.id,
-            session_id: a.session_id,
-            kind: a.kind,
-            file_name: a.file_name,
-            media_type: a.media_type,
-            size_bytes: a.size_bytes,
-            sha256: a.sha256,
-            created_by: a.created_by,
-            created_at: Time(a.created_at),
-            metadata: a.metadata,
-            produced_by_job: a.produced_by_job,
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -205,32 +188,6 @@ pub struct Job {
     pub result_asset_ids: Vec<AssetId>,
 }
 
-impl From<store::Job> for Job {
-    fn from(j: store::Job) -> Self {
-        Self {
-            id: j.id,
-            session_id: j.session_id,
-            kind: j.kind,
-            parameters: j.parameters,
-            state: j.state,
-            progress: j.progress,
-            stage: j.stage,
-            attempt: j.attempt,
-            max_attempts: j.max_attempts,
-            cancel_requested: j.cancel_requested,
-            created_by: j.created_by,
-            created_at: Time(j.created_at),
-            started_at: j.started_at.map(Time),
-            finished_at: j.finished_at.map(Time),
-            updated_at: Time(j.updated_at),
-            error: j.error,
-            result: j.result,
-            input_asset_ids: j.input_asset_ids,
-            result_asset_ids: j.result_asset_ids,
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct JobLogEntry {
@@ -240,16 +197,4 @@ pub struct JobLogEntry {
     pub at: Time,
     pub level: String,
     pub message: String,
-}
-
-impl From<store::JobLogEntry> for JobLogEntry {
-    fn from(e: store::JobLogEntry) -> Self {
-        Self {
-            seq: e.seq,
-            attempt: e.attempt,
-            at: Time(e.at),
-            level: e.level,
-            message: e.message,
-        }
-    }
 }

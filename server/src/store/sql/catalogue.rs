@@ -321,9 +321,7 @@ impl MetadataStore for SqlStore {
             .bind(id.to_string())
             .execute(&self.pool)
             .await?;
-        if done.rows_affected() == 0 {
-            return Err(not_found("asset", id));
-        }
+        one_row(done, "asset", id)?;
         self.get_asset(id).await
     }
 

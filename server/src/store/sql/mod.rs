@@ -120,6 +120,18 @@ fn not_found(entity: &'static str, id: impl ToString) -> StoreError {
     }
 }
 
+/// A statement by id changed its row, or the id names nothing.
+fn one_row(
+    done: sqlx::any::AnyQueryResult,
+    entity: &'static str,
+    id: impl std::fmt::Display,
+) -> StoreResult<()> {
+    if done.rows_affected() == 0 {
+        return Err(not_found(entity, id));
+    }
+    Ok(())
+}
+
 fn is_unique_violation(e: &sqlx::Error) -> bool {
     matches!(e, sqlx::Error::Database(db) if db.is_unique_violation())
 }
@@ -214,10 +226,7 @@ impl SqlStore {
             .bind(id.to_string())
             .execute(&self.pool)
             .await?;
-        if done.rows_affected() == 0 {
-            return Err(not_found(entity, id));
-        }
-        Ok(())
+        one_row(done, entity, id)
     }
 
     /// How many rows of `table` have `column = id`.

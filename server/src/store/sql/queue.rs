@@ -122,9 +122,7 @@ impl JobQueue for SqlStore {
         .bind(id.to_string())
         .execute(&self.pool)
         .await?;
-        if done.rows_affected() == 0 {
-            return Err(not_found("job", id));
-        }
+        one_row(done, "job", id)?;
         self.get_job(id).await
     }
 
