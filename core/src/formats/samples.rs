@@ -69,7 +69,9 @@ impl Rescale {
 }
 
 /// Decodes `count` samples. The result is `i16` when every rescaled value is an integer in i16's range (CT in
-/// HU nearly always is), `f32` otherwise. Two passes, so that no wider intermediate copy is made.
+/// HU nearly always is), `f32` otherwise. Two passes, so that no wider intermediate copy is made, each in parallel;
+/// 8- and 16-bit signed samples and bytes without rescaling are read straight into i16 (a chest mask's 90 MB in a
+/// few tens of milliseconds).
 pub fn decode(
     raw: &[u8],
     ty: ElementType,
@@ -77,17 +79,59 @@ pub fn decode(
     count: usize,
     rescale: Rescale,
 ) -> Voxels {
+    use rayon::prelude::*;
+    if rescale == Rescale::IDENTITY {
+        match ty {
+            ElementType::I16 => {
+                return Voxels::I16(
+                    raw[..2 * count]
+                        .par_chunks_exact(2)
+                        .map(|b| {
+                            let pair = [b[0], b[1]];
+                            if big_endian {
+                                i16::from_be_bytes(pair)
+                            } else {
+                                i16::from_le_bytes(pair)
+                            }
+                        })
+                        .collect(),
+                )
+            }
+            ElementType::U8 => {
+                return Voxels::I16(raw[..count].par_iter().map(|&b| i16::from(b)).collect())
+            }
+            ElementType::I8 => {
+                return Voxels::I16(
+                    raw[..count]
+                        .par_iter()
+                        .map(|&b| i16::from(b as i8))
+                        .collect(),
+                )
+            }
+            _ => {}
+        }
+    }
     let size = ty.size();
     let value =
         |n: usize| rescale.slope * ty.read(&raw[n * size..], big_endian) + rescale.intercept;
-    let fits_i16 = (0..count).all(|n| {
+    let fits_i16 = (0..count).into_par_iter().all(|n| {
         let v = value(n);
         v.fract() == 0.0 && (f64::from(i16::MIN)..=f64::from(i16::MAX)).contains(&v)
     });
     if fits_i16 {
-        Voxels::I16((0..count).map(|n| value(n) as i16).collect())
+        Voxels::I16(
+            (0..count)
+                .into_par_iter()
+                .map(|n| value(n) as i16)
+                .collect(),
+        )
     } else {
-        Voxels::F32((0..count).map(|n| value(n) as f32).collect())
+        Voxels::F32(
+            (0..count)
+                .into_par_iter()
+                .map(|n| value(n) as f32)
+                .collect(),
+        )
     }
 }
 
@@ -133,5 +177,34 @@ mod tests {
             decode(&wide, ElementType::I32, false, 2, Rescale::IDENTITY),
             Voxels::F32(vec![40000.0, -5.0])
         );
+    }
+
+    #[test]
+    fn the_direct_paths_read_what_the_general_one_reads() {
+        // The general path, by hand: each sample read as f64, rescaled (identity) and cut to i16.
+        let general = |raw: &[u8], ty: ElementType, big: bool, count: usize| -> Vec<i16> {
+            (0..count)
+                .map(|n| ty.read(&raw[n * ty.size()..], big) as i16)
+                .collect()
+        };
+        let bytes: Vec<u8> = (0..4001u32)
+            .map(|n| (n.wrapping_mul(2654435761) >> 13) as u8)
+            .collect();
+        for (ty, count) in [
+            (ElementType::I16, 2000),
+            (ElementType::U8, 4001),
+            (ElementType::I8, 4001),
+        ] {
+            for big in [false, true] {
+                let Voxels::I16(got) = decode(&bytes, ty, big, count, Rescale::IDENTITY) else {
+                    panic!("{ty:?} stays i16")
+                };
+                assert_eq!(
+                    got,
+                    general(&bytes, ty, big, count),
+                    "{ty:?} big-endian {big}"
+                );
+            }
+        }
     }
 }
