@@ -107,6 +107,7 @@ async fn operations_endpoints_answer(backend: Backend) {
         "{metrics}"
     );
     assert!(metrics.contains("carina_queue_depth"), "{metrics}");
+    assert!(metrics.contains("carina_decoded_assets_bytes"), "{metrics}");
     assert!(
         metrics.contains("carina_jobs{state=\"running\"}"),
         "{metrics}"
