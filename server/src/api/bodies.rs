@@ -75,9 +75,18 @@ macro_rules! from_record {
 
 from_record! { Project { id, name, description, created_at, updated_at } }
 from_record! { Subject { id, project_id, label, description, created_at, updated_at } }
-from_record! { Session { id, subject_id, project_id, label, acquired_on, description, created_at, updated_at } }
-from_record! { Asset { id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, created_at, metadata, produced_by_job } }
-from_record! { Job { id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, cancel_requested, created_by, created_at, started_at, finished_at, updated_at, error, result, input_asset_ids, result_asset_ids } }
+from_record! { Session {
+    id, subject_id, project_id, label, acquired_on, description, created_at, updated_at
+} }
+from_record! { Asset {
+    id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, created_at, metadata,
+    produced_by_job
+} }
+from_record! { Job {
+    id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, cancel_requested,
+    created_by, created_at, started_at, finished_at, updated_at, error, result, input_asset_ids,
+    result_asset_ids
+} }
 from_record! { JobLogEntry { seq, attempt, at, level, message } }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
