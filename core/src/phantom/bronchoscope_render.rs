@@ -227,7 +227,7 @@ fn capsule_interval(
 }
 
 /// Where the ray from inside the airway first leaves the union of the lumen capsules, and through which one.
-fn exit(
+pub(crate) fn exit(
     geometry: &AirwayGeometry,
     candidates: &[usize],
     o: &Point3<f64>,

@@ -1,0 +1,412 @@
+//! Virtual bronchoscopy: the airway mesh seen from a camera pose, as the image registration compares it with the
+//! video. Per pixel of an undistorted pinhole image: the depth along the view axis, the surface normal in the
+//! camera frame (facing the camera), and the shading a point light at the lens gives (Lambertian, 1/r² falloff),
+//! with a mask of the pixels whose ray meets no surface within reach.
+//!
+//! Rays are cast through a [`SurfaceIndex`] of the mesh, rows in parallel on the caller's pool. Normals are the
+//! mesh's vertex normals interpolated across each triangle, so a smoothed airway shades smoothly rather than
+//! facet by facet.
+
+pub mod surface_index;
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use rayon::prelude::*;
+
+pub use surface_index::{Hit, SurfaceIndex};
+
+use crate::camera::CameraCalibration;
+use crate::mesh::TriangleMesh;
+
+/// An undistorted pinhole camera (OpenCV frame: x right, y down, z along the view), pixel centres at integers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pinhole {
+    pub width: usize,
+    pub height: usize,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl Pinhole {
+    /// The calibrated camera's intrinsics (its lens distortion left out) for an image of `width` × `height`, the
+    /// focal lengths and principal point scaled from the calibration's image size.
+    pub fn of_calibration(calibration: &CameraCalibration, width: usize, height: usize) -> Self {
+        let sx = width as f64 / f64::from(calibration.image_size[0].max(1));
+        let sy = height as f64 / f64::from(calibration.image_size[1].max(1));
+        Self {
+            width,
+            height,
+            fx: calibration.fx * sx,
+            fy: calibration.fy * sy,
+            cx: (calibration.cx + 0.5) * sx - 0.5,
+            cy: (calibration.cy + 0.5) * sy - 0.5,
+        }
+    }
+
+    /// The ray through pixel `(i, j)` in the camera frame, scaled to z = 1.
+    pub fn ray(&self, i: usize, j: usize) -> Vector3<f64> {
+        Vector3::new(
+            (i as f64 - self.cx) / self.fx,
+            (j as f64 - self.cy) / self.fy,
+            1.0,
+        )
+    }
+}
+
+/// A point light at the lens: the radiance of a surface at distance r along the ray, facing the light at angle
+/// θ, is `power · cos θ / r²`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LensLight {
+    pub power: f64,
+}
+
+impl Default for LensLight {
+    /// Full brightness for a wall 10 mm away that faces the lens.
+    fn default() -> Self {
+        Self { power: 100.0 }
+    }
+}
+
+/// What a render gives, row-major. Pixels whose ray meets nothing within reach have `seen` false, depth
+/// infinite, a zero normal and no light.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Render {
+    pub width: usize,
+    pub height: usize,
+    /// Depth along the camera's z axis, mm.
+    pub depth: Vec<f64>,
+    /// Unit surface normal in the camera frame, facing the camera.
+    pub normal: Vec<Vector3<f64>>,
+    pub shading: Vec<f64>,
+    pub seen: Vec<bool>,
+}
+
+/// A mesh ready to be rendered: the mesh, its index and its vertex normals, kept in step when the mesh deforms.
+#[derive(Debug, Clone)]
+pub struct RenderScene {
+    mesh: TriangleMesh,
+    index: SurfaceIndex,
+    vertex_normals: Vec<Vector3<f64>>,
+}
+
+impl RenderScene {
+    pub fn new(mesh: TriangleMesh) -> Self {
+        let index = SurfaceIndex::build(&mesh);
+        let vertex_normals = mesh.vertex_normals();
+        Self {
+            mesh,
+            index,
+            vertex_normals,
+        }
+    }
+
+    pub fn mesh(&self) -> &TriangleMesh {
+        &self.mesh
+    }
+
+    /// Moves the vertices to `positions` (the same mesh deformed, e.g. to a new b), refitting the index rather
+    /// than rebuilding it. Positions of another length are refused.
+    pub fn deform(&mut self, positions: &[Point3<f64>]) -> Result<(), RenderError> {
+        if positions.len() != self.mesh.vertices.len() {
+            return Err(RenderError::VertexCount {
+                expected: self.mesh.vertices.len(),
+                got: positions.len(),
+            });
+        }
+        self.mesh.vertices.copy_from_slice(positions);
+        self.index.refit(&self.mesh);
+        self.vertex_normals = self.mesh.vertex_normals();
+        Ok(())
+    }
+
+    /// The nearest surface along a ray from `origin` in direction `direction` (any length), within `reach` mm.
+    pub fn cast(&self, origin: &Point3<f64>, direction: &Vector3<f64>, reach: f64) -> Option<Hit> {
+        let unit = direction.try_normalize(1e-15)?;
+        self.index.cast(&self.mesh, origin, &unit, reach)
+    }
+
+    /// The normal at a hit, interpolated from the vertex normals, in the mesh's frame (pointing out of the solid).
+    pub fn normal_at(&self, hit: &Hit) -> Vector3<f64> {
+        let [a, b, c] = self.mesh.triangles[hit.triangle].map(|v| self.vertex_normals[v as usize]);
+        let n = a * (1.0 - hit.u - hit.v) + b * hit.u + c * hit.v;
+        n.try_normalize(1e-15)
+            .unwrap_or_else(|| self.mesh.triangle_normal(hit.triangle))
+    }
+
+    /// Renders the scene from `camera_to_ct` (the camera's pose in the mesh's frame, CT LPS mm), seeing no
+    /// further than `reach` mm.
+    pub fn render(
+        &self,
+        camera: &Pinhole,
+        camera_to_ct: &Isometry3<f64>,
+        light: &LensLight,
+        reach: f64,
+    ) -> Render {
+        let n = camera.width * camera.height;
+        let mut out = Render {
+            width: camera.width,
+            height: camera.height,
+            depth: vec![f64::INFINITY; n],
+            normal: vec![Vector3::zeros(); n],
+            shading: vec![0.0; n],
+            seen: vec![false; n],
+        };
+        let origin = Point3::from(camera_to_ct.translation.vector);
+        let rotation = camera_to_ct.rotation;
+        let to_camera = rotation.inverse();
+        let width = camera.width.max(1);
+        out.depth
+            .par_chunks_mut(width)
+            .zip(out.normal.par_chunks_mut(width))
+            .zip(out.shading.par_chunks_mut(width))
+            .zip(out.seen.par_chunks_mut(width))
+            .enumerate()
+            .for_each(|(j, (((depth, normal), shading), seen))| {
+                for i in 0..camera.width {
+                    let ray = camera.ray(i, j);
+                    let length = ray.norm();
+                    let direction = rotation * (ray / length);
+                    let Some(hit) = self.index.cast(&self.mesh, &origin, &direction, reach) else {
+                        continue;
+                    };
+                    // The side facing the camera, in the camera's frame.
+                    let mut facing = to_camera * self.normal_at(&hit);
+                    let unit = ray / length;
+                    if facing.dot(&unit) > 0.0 {
+                        facing = -facing;
+                    }
+                    depth[i] = hit.distance / length;
+                    normal[i] = facing;
+                    shading[i] =
+                        light.power * (-facing.dot(&unit)).max(0.0) / (hit.distance * hit.distance);
+                    seen[i] = true;
+                }
+            });
+        out
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RenderError {
+    #[error("the deformed mesh has {got} vertices, the scene's {expected}")]
+    VertexCount { expected: usize, got: usize },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// A tube of radius `r` along z from 0 to `length`, `segments` around, its normals pointing out.
+    fn tube(r: f64, length: f64, segments: usize, rings: usize) -> TriangleMesh {
+        let mut mesh = TriangleMesh::default();
+        for k in 0..=rings {
+            for s in 0..segments {
+                let a = 2.0 * std::f64::consts::PI * s as f64 / segments as f64;
+                mesh.vertices.push(Point3::new(
+                    r * a.cos(),
+                    r * a.sin(),
+                    length * k as f64 / rings as f64,
+                ));
+            }
+        }
+        for k in 0..rings {
+            for s in 0..segments {
+                let at = |k: usize, s: usize| (k * segments + s % segments) as u32;
+                mesh.triangles
+                    .push([at(k, s), at(k, s + 1), at(k + 1, s + 1)]);
+                mesh.triangles
+                    .push([at(k, s), at(k + 1, s + 1), at(k + 1, s)]);
+            }
+        }
+        mesh
+    }
+
+    #[test]
+    fn a_cylinder_seen_along_its_axis_gives_the_analytic_depth_normal_and_light() {
+        let (r, length) = (8.0, 400.0);
+        let scene = RenderScene::new(tube(r, length, 2048, 40));
+        let camera = Pinhole {
+            width: 64,
+            height: 48,
+            fx: 40.0,
+            fy: 40.0,
+            cx: 31.5,
+            cy: 23.5,
+        };
+        // On the axis, looking down it: the camera's z is the tube's z.
+        let pose =
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.0), UnitQuaternion::identity());
+        let light = LensLight::default();
+        let render = scene.render(&camera, &pose, &light, 1000.0);
+        let mut compared = 0;
+        for j in 0..camera.height {
+            for i in 0..camera.width {
+                let n = j * camera.width + i;
+                let ray = camera.ray(i, j);
+                let radial = ray.x.hypot(ray.y);
+                // The wall at depth r / radial, if that is inside the tube.
+                let expected = r / radial;
+                if expected + 1.0 > length - 1.0 {
+                    continue;
+                }
+                assert!(render.seen[n]);
+                assert!(
+                    (render.depth[n] - expected).abs() < 0.01,
+                    "pixel ({i}, {j}): depth {} for {expected}",
+                    render.depth[n]
+                );
+                let inward = Vector3::new(-ray.x, -ray.y, 0.0) / radial;
+                assert!(
+                    (render.normal[n] - inward).norm() < 1e-3,
+                    "{:?}",
+                    render.normal[n]
+                );
+                let distance = expected * ray.norm();
+                let cos = radial / ray.norm();
+                let want = light.power * cos / (distance * distance);
+                assert!(
+                    (render.shading[n] - want).abs() < 1e-3 * want,
+                    "{} {want}",
+                    render.shading[n]
+                );
+                compared += 1;
+            }
+        }
+        assert!(compared > 2500, "{compared}");
+        // Looking out of the open end: nothing within reach.
+        let out = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 399.0),
+            UnitQuaternion::identity(),
+        );
+        let centre = scene.render(&camera, &out, &light, 1000.0);
+        assert!(!centre.seen[24 * 64 + 32] && centre.depth[24 * 64 + 32].is_infinite());
+    }
+
+    #[test]
+    fn a_deformed_scene_renders_as_one_built_on_the_deformed_mesh() {
+        let mesh = tube(6.0, 80.0, 64, 16);
+        let bent: Vec<Point3<f64>> = mesh
+            .vertices
+            .iter()
+            .map(|p| Point3::new(p.x + 0.002 * p.z * p.z, p.y * 0.9, p.z))
+            .collect();
+        let mut refitted = RenderScene::new(mesh.clone());
+        refitted.deform(&bent).unwrap();
+        let mut rebuilt_mesh = mesh;
+        rebuilt_mesh.vertices = bent;
+        let rebuilt = RenderScene::new(rebuilt_mesh);
+        let camera = Pinhole {
+            width: 32,
+            height: 32,
+            fx: 20.0,
+            fy: 20.0,
+            cx: 15.5,
+            cy: 15.5,
+        };
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.5, -0.3, 5.0),
+            UnitQuaternion::from_euler_angles(0.05, -0.1, 0.3),
+        );
+        let a = refitted.render(&camera, &pose, &LensLight::default(), 500.0);
+        let b = rebuilt.render(&camera, &pose, &LensLight::default(), 500.0);
+        assert_eq!(a.seen, b.seen);
+        for n in 0..a.depth.len() {
+            if a.seen[n] {
+                assert!((a.depth[n] - b.depth[n]).abs() < 1e-9);
+            }
+        }
+        assert!(a.seen.iter().filter(|&&s| s).count() > 900);
+        assert_eq!(
+            refitted.deform(&[Point3::origin()]),
+            Err(RenderError::VertexCount {
+                expected: 64 * 17,
+                got: 1
+            })
+        );
+    }
+
+    #[test]
+    fn the_phantom_trachea_meshed_finely_is_seen_where_the_phantom_renderer_sees_it() {
+        use crate::phantom::{
+            self, airway_geometry::AirwayGeometry, bronchoscope_render, Preset, Spec,
+        };
+        let spec = Spec::of(Preset::Demo);
+        let tree = phantom::airway_tree(3, &spec);
+        let geometry = AirwayGeometry::at(&tree, &phantom::breathing_field(&tree), 0.0);
+        let trachea = &tree.branches[0];
+        let axis = (trachea.end - trachea.start).normalize();
+        let eye = trachea.start + axis * 15.0;
+        // The lumen's signed distance on a 0.25 mm grid over a box around the camera, meshed at 0.
+        let h = 0.25;
+        let lo = eye - Vector3::repeat(14.0);
+        let dims = [113usize, 113, 113];
+        let mut values = vec![0f32; dims[0] * dims[1] * dims[2]];
+        values.par_iter_mut().enumerate().for_each(|(n, v)| {
+            let (i, j, k) = (
+                n % dims[0],
+                (n / dims[0]) % dims[1],
+                n / (dims[0] * dims[1]),
+            );
+            let p = lo + Vector3::new(i as f64, j as f64, k as f64) * h;
+            *v = geometry.lumen_distance(&p) as f32;
+        });
+        let mesh = crate::mesh::marching_cubes::marching_cubes(&values, dims, 0.0, |c| lo + c * h);
+        let scene = RenderScene::new(mesh);
+        let camera = Pinhole {
+            width: 48,
+            height: 48,
+            fx: 24.0,
+            fy: 24.0,
+            cx: 23.5,
+            cy: 23.5,
+        };
+        // The camera looks along the trachea, its x axis anywhere across.
+        let across = axis.cross(&Vector3::x()).normalize();
+        let rotation =
+            nalgebra::Rotation3::from_basis_unchecked(&[across.cross(&axis), across, axis]);
+        let pose = Isometry3::from_parts(
+            Translation3::from(eye.coords),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        );
+        let render = scene.render(&camera, &pose, &LensLight::default(), 100.0);
+        let candidates = bronchoscope_render::visible_capsules(&geometry, &eye);
+        let inside_box =
+            |p: &Point3<f64>| (0..3).all(|a| p[a] > lo[a] + 1.0 && p[a] < lo[a] + 27.0);
+        let mut errors = Vec::new();
+        for j in 0..camera.height {
+            for i in 0..camera.width {
+                let ray = camera.ray(i, j);
+                let direction = rotation * ray.normalize();
+                let Some((t, _)) =
+                    bronchoscope_render::exit(&geometry, &candidates, &eye, &direction)
+                else {
+                    continue;
+                };
+                if !inside_box(&(eye + direction * t)) {
+                    continue;
+                }
+                let n = j * camera.width + i;
+                assert!(render.seen[n], "pixel ({i}, {j}) sees no wall at {t:.2} mm");
+                errors.push((render.depth[n] * ray.norm() - t).abs());
+            }
+        }
+        errors.sort_by(f64::total_cmp);
+        let median = errors[errors.len() / 2];
+        let p95 = errors[errors.len() * 95 / 100];
+        eprintln!(
+            "{} pixels: median {median:.4} mm, 95th percentile {p95:.4} mm, worst {:.4} mm",
+            errors.len(),
+            errors[errors.len() - 1]
+        );
+        assert!(errors.len() > 1000, "{} pixels compared", errors.len());
+        // Measured: median 0.0012 mm, 95th percentile 0.0021 mm, worst 0.0031 mm (the mesh is linear between the
+        // 0.25 mm samples of the distance).
+        assert!(
+            median < 0.0025 && p95 < 0.005,
+            "median {median:.4} mm, 95th percentile {p95:.4} mm"
+        );
+        assert!(errors[errors.len() - 1] < 0.01);
+    }
+}
