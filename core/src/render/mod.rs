@@ -54,6 +54,64 @@ impl Pinhole {
     }
 }
 
+/// Where each pixel of an image looks: a unit direction in the camera frame, or none (outside a wide lens's image
+/// circle).
+pub trait PixelRays: Sync {
+    fn size(&self) -> (usize, usize);
+    fn ray(&self, i: usize, j: usize) -> Option<Vector3<f64>>;
+}
+
+impl PixelRays for Pinhole {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+    fn ray(&self, i: usize, j: usize) -> Option<Vector3<f64>> {
+        Some(Pinhole::ray(self, i, j).normalize())
+    }
+}
+
+/// The calibrated lens itself, distortion included: each pixel's ray through the calibration's undistortion, for
+/// renders that overlay the video (the registration works on undistorted [`Pinhole`] images).
+#[derive(Debug, Clone)]
+pub struct LensRays {
+    width: usize,
+    height: usize,
+    rays: Vec<Option<Vector3<f64>>>,
+}
+
+impl LensRays {
+    /// The lens's rays for an image of `width` × `height` (the calibration's pixels scaled to it), pixel centres
+    /// at integer coordinates as OpenCV has them.
+    pub fn new(calibration: &CameraCalibration, width: usize, height: usize) -> Self {
+        let sx = f64::from(calibration.image_size[0].max(1)) / width.max(1) as f64;
+        let sy = f64::from(calibration.image_size[1].max(1)) / height.max(1) as f64;
+        let rays = (0..width * height)
+            .map(|n| {
+                let (i, j) = (n % width, n / width);
+                let pixel =
+                    nalgebra::Point2::new((i as f64 + 0.5) * sx - 0.5, (j as f64 + 0.5) * sy - 0.5);
+                calibration
+                    .normalise(pixel)
+                    .map(|x| Vector3::new(x.x, x.y, 1.0).normalize())
+            })
+            .collect();
+        Self {
+            width,
+            height,
+            rays,
+        }
+    }
+}
+
+impl PixelRays for LensRays {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+    fn ray(&self, i: usize, j: usize) -> Option<Vector3<f64>> {
+        self.rays[j * self.width + i]
+    }
+}
+
 /// A point light at the lens: the radiance of a surface at distance r along the ray, facing the light at angle
 /// θ, is `power · cos θ / r²`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -134,19 +192,20 @@ impl RenderScene {
             .unwrap_or_else(|| self.mesh.triangle_normal(hit.triangle))
     }
 
-    /// Renders the scene from `camera_to_ct` (the camera's pose in the mesh's frame, CT LPS mm), seeing no
-    /// further than `reach` mm.
+    /// Renders the scene through `camera` (a [`Pinhole`], or the calibrated lens's [`LensRays`]) from
+    /// `camera_to_ct` (the camera's pose in the mesh's frame, CT LPS mm), seeing no further than `reach` mm.
     pub fn render(
         &self,
-        camera: &Pinhole,
+        camera: &impl PixelRays,
         camera_to_ct: &Isometry3<f64>,
         light: &LensLight,
         reach: f64,
     ) -> Render {
-        let n = camera.width * camera.height;
+        let (width, height) = camera.size();
+        let n = width * height;
         let mut out = Render {
-            width: camera.width,
-            height: camera.height,
+            width,
+            height,
             depth: vec![f64::INFINITY; n],
             normal: vec![Vector3::zeros(); n],
             shading: vec![0.0; n],
@@ -155,28 +214,29 @@ impl RenderScene {
         let origin = Point3::from(camera_to_ct.translation.vector);
         let rotation = camera_to_ct.rotation;
         let to_camera = rotation.inverse();
-        let width = camera.width.max(1);
         out.depth
-            .par_chunks_mut(width)
-            .zip(out.normal.par_chunks_mut(width))
-            .zip(out.shading.par_chunks_mut(width))
-            .zip(out.seen.par_chunks_mut(width))
+            .par_chunks_mut(width.max(1))
+            .zip(out.normal.par_chunks_mut(width.max(1)))
+            .zip(out.shading.par_chunks_mut(width.max(1)))
+            .zip(out.seen.par_chunks_mut(width.max(1)))
             .enumerate()
             .for_each(|(j, (((depth, normal), shading), seen))| {
-                for i in 0..camera.width {
-                    let ray = camera.ray(i, j);
-                    let length = ray.norm();
-                    let direction = rotation * (ray / length);
-                    let Some(hit) = self.index.cast(&self.mesh, &origin, &direction, reach) else {
+                for i in 0..width {
+                    let Some(unit) = camera.ray(i, j) else {
+                        continue;
+                    };
+                    let Some(hit) = self
+                        .index
+                        .cast(&self.mesh, &origin, &(rotation * unit), reach)
+                    else {
                         continue;
                     };
                     // The side facing the camera, in the camera's frame.
                     let mut facing = to_camera * self.normal_at(&hit);
-                    let unit = ray / length;
                     if facing.dot(&unit) > 0.0 {
                         facing = -facing;
                     }
-                    depth[i] = hit.distance / length;
+                    depth[i] = hit.distance * unit.z;
                     normal[i] = facing;
                     shading[i] =
                         light.power * (-facing.dot(&unit)).max(0.0) / (hit.distance * hit.distance);
@@ -184,6 +244,18 @@ impl RenderScene {
                 }
             });
         out
+    }
+}
+
+impl Render {
+    /// The surface gradients of pq-space, `p = −n_x / n_z`, `q = −n_y / n_z`, from the normals; `None` where no
+    /// surface is seen or it is seen edge on.
+    pub fn pq(&self) -> Vec<Option<(f64, f64)>> {
+        self.normal
+            .iter()
+            .zip(&self.seen)
+            .map(|(n, &seen)| (seen && n.z.abs() > 1e-6).then(|| (-n.x / n.z, -n.y / n.z)))
+            .collect()
     }
 }
 
@@ -408,5 +480,78 @@ mod tests {
             "median {median:.4} mm, 95th percentile {p95:.4} mm"
         );
         assert!(errors[errors.len() - 1] < 0.01);
+    }
+
+    #[test]
+    fn a_tilted_plane_gives_its_gradients_in_pq_space() {
+        // The plane z = 10 + 0.3 x − 0.2 y in the camera's frame, as two large triangles.
+        let z = |x: f64, y: f64| 10.0 + 0.3 * x - 0.2 * y;
+        let corners = [(-50.0, -50.0), (50.0, -50.0), (50.0, 50.0), (-50.0, 50.0)];
+        let mesh = TriangleMesh {
+            vertices: corners
+                .iter()
+                .map(|&(x, y)| Point3::new(x, y, z(x, y)))
+                .collect(),
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+        };
+        let camera = Pinhole {
+            width: 16,
+            height: 12,
+            fx: 10.0,
+            fy: 10.0,
+            cx: 7.5,
+            cy: 5.5,
+        };
+        let render = RenderScene::new(mesh).render(
+            &camera,
+            &Isometry3::identity(),
+            &LensLight::default(),
+            100.0,
+        );
+        for (n, pq) in render.pq().iter().enumerate() {
+            let (p, q) = pq.expect("every pixel sees the plane");
+            assert!(
+                (p - 0.3).abs() < 1e-9 && (q + 0.2).abs() < 1e-9,
+                "pixel {n}: {p} {q}"
+            );
+            // The depth is the plane's z where the pixel's ray meets it.
+            let ray = camera.ray(n % 16, n / 16);
+            let t = 10.0 / (1.0 - 0.3 * ray.x + 0.2 * ray.y);
+            assert!((render.depth[n] - t).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_lens_rays_of_a_lens_without_distortion_are_the_pinholes() {
+        let calibration = CameraCalibration {
+            image_size: [640, 480],
+            fx: 300.0,
+            fy: 310.0,
+            cx: 319.5,
+            cy: 239.5,
+            skew: 0.0,
+            lens: crate::camera::LensModel::RadialTangential {
+                k: [0.0; 6],
+                p: [0.0; 2],
+            },
+            sensor_to_camera: None,
+        };
+        let pinhole = Pinhole::of_calibration(&calibration, 160, 120);
+        let lens = LensRays::new(&calibration, 160, 120);
+        for (i, j) in [(0, 0), (80, 60), (159, 119), (17, 93)] {
+            let a = PixelRays::ray(&pinhole, i, j).unwrap();
+            let b = lens.ray(i, j).unwrap();
+            assert!((a - b).norm() < 1e-9, "({i}, {j}): {a:?} {b:?}");
+        }
+        // A strong fisheye bends the corner rays further out than the pinhole's.
+        let fisheye = CameraCalibration {
+            lens: crate::camera::LensModel::Fisheye {
+                k: [0.3, 0.0, 0.0, 0.0],
+            },
+            ..calibration
+        };
+        let bent = LensRays::new(&fisheye, 160, 120).ray(0, 0).unwrap();
+        let straight = PixelRays::ray(&pinhole, 0, 0).unwrap();
+        assert!(bent.z < straight.z, "{bent:?} {straight:?}");
     }
 }
