@@ -1,11 +1,12 @@
 //! `carina-bench`: carina's benchmarks, each against a named peer in the same run, printed as JSON. Kept out of
 //! the server's binary: it writes large scratch files, starts servers and installs Python peers with pip.
 //!
-//!     cargo run --release -p carina-bench -- airway|formats|upload|queue [FLAGS]
+//!     cargo run --release -p carina-bench -- airway|render|formats|upload|queue [FLAGS]
 
 mod airway;
 mod formats;
 mod queue;
+mod render;
 mod support;
 mod upload;
 
@@ -58,6 +59,18 @@ enum Command {
         #[arg(long)]
         only: Option<String>,
     },
+    /// Virtual bronchoscopy (depth and normals) on the paper phantom's airway mesh at 128² and 256², against
+    /// Embree through Open3D's RaycastingScene on the same rays (bench/render_peers.py installs open3d-cpu).
+    Render {
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// Best of this many passes over the poses, carina and peer alike.
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Time carina only.
+        #[arg(long)]
+        no_peers: bool,
+    },
     /// Job claim + complete throughput with several worker threads, on the database of CARINA_DATABASE_URL
     /// (default: a SQLite file in a temporary folder).
     Queue {
@@ -90,6 +103,11 @@ fn main() -> anyhow::Result<()> {
                 only,
             },
         ),
+        Command::Render {
+            dir: d,
+            runs,
+            no_peers,
+        } => render::render(&dir(d), runs.max(1), !no_peers),
         Command::Queue { jobs, threads } => {
             let scratch = tempfile::tempdir()?;
             let mut config =

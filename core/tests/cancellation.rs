@@ -29,7 +29,8 @@ fn paper_phase(n: usize) -> CtVolume {
     )
 }
 
-/// Records each stage as it begins, and asks for a stop `delay` after `target` begins, from a thread of its own.
+/// Records each stage as it begins, and asks for a stop `delay` after `target` begins, from a thread of its own
+/// (at once, from the stage's own report, when `delay` is zero).
 struct StopDuring {
     target: Option<String>,
     delay: Duration,
@@ -65,8 +66,10 @@ impl StopDuring {
             }
             let began = began.unwrap();
             std::thread::sleep((began + delay).saturating_duration_since(Instant::now()));
-            *asked_at.lock().unwrap() = Some(Instant::now());
-            stop.store(true, Ordering::SeqCst);
+            if !stop.load(Ordering::SeqCst) {
+                *asked_at.lock().unwrap() = Some(Instant::now());
+                stop.store(true, Ordering::SeqCst);
+            }
         });
         sink
     }
@@ -86,6 +89,12 @@ impl ProgressSink for StopDuring {
         if seen.last().is_none_or(|(s, _)| s != stage) {
             seen.push((stage.to_owned(), Instant::now()));
             if self.target.as_deref() == Some(stage) {
+                // "At its start" is asked here and now: a thread woken for it could come after a short stage's
+                // last check on a loaded machine.
+                if self.delay.is_zero() {
+                    *self.asked_at.lock().unwrap() = Some(Instant::now());
+                    self.stop.store(true, Ordering::SeqCst);
+                }
                 let (lock, ready) = &*self.armed;
                 *lock.lock().unwrap() = Some(Instant::now());
                 ready.notify_all();
