@@ -181,7 +181,7 @@ impl RenderScene {
     /// The nearest surface along a ray from `origin` in direction `direction` (any length), within `reach` mm.
     pub fn cast(&self, origin: &Point3<f64>, direction: &Vector3<f64>, reach: f64) -> Option<Hit> {
         let unit = direction.try_normalize(1e-15)?;
-        self.index.cast(&self.mesh, origin, &unit, reach)
+        self.index.cast(origin, &unit, reach)
     }
 
     /// The normal at a hit, interpolated from the vertex normals, in the mesh's frame (pointing out of the solid).
@@ -225,10 +225,7 @@ impl RenderScene {
                     let Some(unit) = camera.ray(i, j) else {
                         continue;
                     };
-                    let Some(hit) = self
-                        .index
-                        .cast(&self.mesh, &origin, &(rotation * unit), reach)
-                    else {
+                    let Some(hit) = self.index.cast(&origin, &(rotation * unit), reach) else {
                         continue;
                     };
                     // The side facing the camera, in the camera's frame.

@@ -1,7 +1,8 @@
 //! A bounding-volume hierarchy over a triangle mesh, for casting the rays of virtual bronchoscopy.
 //!
-//! Built once on the reference mesh by splitting the triangles at the median of their centroids along the widest
-//! axis (leaves of up to four), stored depth first so that a node's left child follows it. Deforming the mesh to a
+//! Built once on the reference mesh by the surface-area heuristic over 16 bins of the triangles' centroids along the
+//! widest axis (leaves of up to four), stored depth first so that a node's left child follows it, with each
+//! triangle's corner and edges copied in leaf order so that a leaf's triangles are read from one stretch of memory. Deforming the mesh to a
 //! new b moves every vertex a little and changes no triangle, so the hierarchy is kept and only its boxes are
 //! recomputed ([`SurfaceIndex::refit`], children before parents): linear in the triangles, about a tenth of a build.
 //! Written here rather than taken from a crate because the crates at hand either cannot refit without rebuilding
@@ -38,7 +39,21 @@ pub struct SurfaceIndex {
     nodes: Vec<Node>,
     /// Triangle indices, each leaf's a contiguous run.
     order: Vec<u32>,
+    /// In the same order: each triangle's first corner and its two edges from it.
+    corners: Vec<[Vector3<f64>; 3]>,
 }
+
+fn corner_and_edges(mesh: &TriangleMesh, t: usize) -> [Vector3<f64>; 3] {
+    let [a, b, c] = mesh.triangle(t);
+    [a.coords, b - a, c - a]
+}
+
+fn half_area((lo, hi): ([f64; 3], [f64; 3])) -> f64 {
+    let d = [0, 1, 2].map(|k| (hi[k] - lo[k]).max(0.0));
+    d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+}
+
+const BINS: usize = 16;
 
 fn bounds_of(mesh: &TriangleMesh, t: usize) -> ([f64; 3], [f64; 3]) {
     let [a, b, c] = mesh.triangle(t);
@@ -68,11 +83,16 @@ impl SurfaceIndex {
         let mut index = Self {
             nodes: Vec::with_capacity(2 * mesh.triangles.len() / LEAF_TRIANGLES + 1),
             order: Vec::new(),
+            corners: Vec::new(),
         };
         if !order.is_empty() {
             let count = order.len();
             index.split(mesh, &centroids, &mut order, 0, count);
         }
+        index.corners = order
+            .iter()
+            .map(|&t| corner_and_edges(mesh, t as usize))
+            .collect();
         index.order = order;
         index
     }
@@ -107,10 +127,54 @@ impl SurfaceIndex {
         let axis = (0..3)
             .max_by(|&a, &b| (chi[a] - clo[a]).total_cmp(&(chi[b] - clo[b])))
             .unwrap_or(0);
-        let half = count / 2;
-        run.select_nth_unstable_by(half, |&a, &b| {
-            centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis])
-        });
+        let extent = chi[axis] - clo[axis];
+        let bin_of = |t: u32| {
+            let x = (centroids[t as usize][axis] - clo[axis]) / extent * BINS as f64;
+            (x as usize).min(BINS - 1)
+        };
+        // The surface-area heuristic: the split between bins that minimises the boxes' areas weighted by their
+        // triangles; the median when the centroids coincide or the best split leaves a side empty.
+        let mut half = count / 2;
+        if extent > 0.0 {
+            let mut bins = [(EMPTY, 0usize); BINS];
+            for &t in run.iter() {
+                let b = &mut bins[bin_of(t)];
+                b.0 = union(b.0, bounds_of(mesh, t as usize));
+                b.1 += 1;
+            }
+            let mut right = [(0.0f64, 0usize); BINS];
+            let mut acc = (EMPTY, 0usize);
+            for b in (1..BINS).rev() {
+                acc = (union(acc.0, bins[b].0), acc.1 + bins[b].1);
+                right[b] = (half_area(acc.0), acc.1);
+            }
+            let mut left = (EMPTY, 0usize);
+            let mut best = (f64::INFINITY, 0usize);
+            for b in 1..BINS {
+                left = (union(left.0, bins[b - 1].0), left.1 + bins[b - 1].1);
+                let cost = half_area(left.0) * left.1 as f64 + right[b].0 * right[b].1 as f64;
+                if left.1 > 0 && right[b].1 > 0 && cost < best.0 {
+                    best = (cost, b);
+                }
+            }
+            if best.1 > 0 {
+                // Triangles of the bins below the split first.
+                let mut k = 0;
+                for n in 0..run.len() {
+                    if bin_of(run[n]) < best.1 {
+                        run.swap(n, k);
+                        k += 1;
+                    }
+                }
+                half = k;
+            }
+        }
+        if half == 0 || half == count || extent <= 0.0 {
+            half = count / 2;
+            run.select_nth_unstable_by(half, |&a, &b| {
+                centroids[a as usize][axis].total_cmp(&centroids[b as usize][axis])
+            });
+        }
         self.split(mesh, centroids, order, first, half);
         let right = self.split(mesh, centroids, order, first + half, count - half);
         self.nodes[here].first_or_right = right as u32;
@@ -121,6 +185,9 @@ impl SurfaceIndex {
     /// Recomputes every box for `mesh`, which must have the triangles the index was built on (the vertices may
     /// have moved).
     pub fn refit(&mut self, mesh: &TriangleMesh) {
+        for (corners, &t) in self.corners.iter_mut().zip(&self.order) {
+            *corners = corner_and_edges(mesh, t as usize);
+        }
         for n in (0..self.nodes.len()).rev() {
             let node = self.nodes[n];
             let (lo, hi) = if node.count > 0 {
@@ -141,13 +208,7 @@ impl SurfaceIndex {
     }
 
     /// The nearest hit of the ray `origin + t · direction` (unit direction) with `0 < t < reach`.
-    pub fn cast(
-        &self,
-        mesh: &TriangleMesh,
-        origin: &Point3<f64>,
-        direction: &Vector3<f64>,
-        reach: f64,
-    ) -> Option<Hit> {
+    pub fn cast(&self, origin: &Point3<f64>, direction: &Vector3<f64>, reach: f64) -> Option<Hit> {
         if self.nodes.is_empty() {
             return None;
         }
@@ -162,13 +223,13 @@ impl SurfaceIndex {
             let node = &self.nodes[stack[depth] as usize];
             if node.count > 0 {
                 let first = node.first_or_right as usize;
-                for &t in &self.order[first..first + node.count as usize] {
-                    if let Some((d, u, v)) = intersect(mesh, t as usize, origin, direction) {
+                for k in first..first + node.count as usize {
+                    if let Some((d, u, v)) = intersect(&self.corners[k], origin, direction) {
                         if d < nearest {
                             nearest = d;
                             best = Some(Hit {
                                 distance: d,
-                                triangle: t as usize,
+                                triangle: self.order[k] as usize,
                                 u,
                                 v,
                             });
@@ -229,27 +290,25 @@ impl SurfaceIndex {
     }
 }
 
-/// Möller–Trumbore: the distance along the ray and the barycentric (u, v) of the hit, either face.
+/// Möller–Trumbore on a triangle's corner `a` and edges `e1`, `e2`: the distance along the ray and the
+/// barycentric (u, v) of the hit, either face.
 fn intersect(
-    mesh: &TriangleMesh,
-    t: usize,
+    [a, e1, e2]: &[Vector3<f64>; 3],
     origin: &Point3<f64>,
     direction: &Vector3<f64>,
 ) -> Option<(f64, f64, f64)> {
-    let [a, b, c] = mesh.triangle(t);
-    let (e1, e2) = (b - a, c - a);
-    let p = direction.cross(&e2);
+    let p = direction.cross(e2);
     let det = e1.dot(&p);
     if det.abs() < 1e-14 {
         return None;
     }
     let inv = 1.0 / det;
-    let s = origin - a;
+    let s = origin.coords - a;
     let u = s.dot(&p) * inv;
     if !(0.0..=1.0).contains(&u) {
         return None;
     }
-    let q = s.cross(&e1);
+    let q = s.cross(e1);
     let v = direction.dot(&q) * inv;
     if v < 0.0 || u + v > 1.0 {
         return None;
@@ -294,7 +353,9 @@ mod tests {
     /// Every triangle tried, for comparison.
     fn brute(mesh: &TriangleMesh, o: &Point3<f64>, d: &Vector3<f64>) -> Option<(f64, usize)> {
         (0..mesh.triangles.len())
-            .filter_map(|t| intersect(mesh, t, o, d).map(|(dist, _, _)| (dist, t)))
+            .filter_map(|t| {
+                intersect(&corner_and_edges(mesh, t), o, d).map(|(dist, _, _)| (dist, t))
+            })
             .min_by(|a, b| a.0.total_cmp(&b.0))
     }
 
@@ -313,9 +374,7 @@ mod tests {
             for _ in 0..500 {
                 let o = Point3::new(random() * 8.0, random() * 8.0, random() * 8.0);
                 let d = Vector3::new(random(), random(), random()).normalize();
-                let got = index
-                    .cast(&mesh, &o, &d, 100.0)
-                    .map(|h| (h.distance, h.triangle));
+                let got = index.cast(&o, &d, 100.0).map(|h| (h.distance, h.triangle));
                 let want = brute(&mesh, &o, &d);
                 match (got, want) {
                     (Some(g), Some(w)) => assert!((g.0 - w.0).abs() < 1e-12, "{g:?} {w:?}"),
@@ -331,8 +390,8 @@ mod tests {
         }
         // Rays from outside that miss, and a reach shorter than the surface.
         let o = Point3::new(0.0, 0.0, 50.0);
-        assert!(index.cast(&mesh, &o, &Vector3::z(), 100.0).is_none());
-        assert!(index.cast(&mesh, &o, &-Vector3::z(), 10.0).is_none());
-        assert!(index.cast(&mesh, &o, &-Vector3::z(), 100.0).is_some());
+        assert!(index.cast(&o, &Vector3::z(), 100.0).is_none());
+        assert!(index.cast(&o, &-Vector3::z(), 10.0).is_none());
+        assert!(index.cast(&o, &-Vector3::z(), 100.0).is_some());
     }
 }
