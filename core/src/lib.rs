@@ -15,6 +15,7 @@ pub mod model_files;
 pub mod par_chunks;
 pub mod phantom;
 pub mod progress;
+pub mod registration;
 pub mod render;
 pub mod segmentation;
 pub mod shape_model;

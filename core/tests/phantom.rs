@@ -55,6 +55,32 @@ fn the_demo_phantom_holds_its_ground_truth() {
     let camera = carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
     let video = carina_core::video::probe(&at(&manifest.video.path)).unwrap();
     assert_eq!(video.frames, 40);
+    // The fiducials register the field generator onto the CT within a millimetre at the airway's branch points.
+    let registration = carina_core::model_files::FiducialRegistration::read(&at(&manifest
+        .calibration
+        .registration))
+    .unwrap();
+    let truth = registration
+        .true_fg_to_ct()
+        .expect("the phantom knows its transform");
+    let fit = registration.register().unwrap();
+    let tree = phantom::airway_tree(11, &phantom::Spec::of(Preset::Demo));
+    let targets: Vec<Point3<f64>> = tree.branches.iter().map(|b| b.end).collect();
+    let ct_to_fg = truth.inverse();
+    let in_fg: Vec<Point3<f64>> = targets.iter().map(|p| ct_to_fg * p).collect();
+    let tre = carina_core::registration::target_error_rms(&fit.from_to, &truth, &in_fg);
+    eprintln!(
+        "registration: FRE {:.2} mm over {} fiducials, TRE {tre:.2} mm over {} branch ends",
+        fit.fre_rms_mm,
+        registration.fiducials.len(),
+        targets.len()
+    );
+    assert!(tre <= 1.0, "TRE {tre} mm");
+    assert!(
+        fit.fre_rms_mm > 0.2 && fit.fre_rms_mm < 1.2,
+        "FRE {}",
+        fit.fre_rms_mm
+    );
     assert_eq!((video.width, video.height), (360, 288));
     // The lossless frames are the video's frames before compression: one PNG per frame, and the H.264 frame
     // decoded from the MP4 close to it.

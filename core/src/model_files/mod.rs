@@ -1,10 +1,12 @@
 //! Typed writers and readers of the files carina writes for others to read back: the shape model and its
-//! deformation basis, the reports of the airway stages and of the model, the phantom's manifest. Each JSON file
+//! deformation basis, the reports of the airway stages and of the model, the phantom's manifest, the fiducials of
+//! an EM ↔ CT registration. Each JSON file
 //! carries a `format` and a `version`; a reader refuses a file of another format or version with an error that
 //! names both, rather than misreading it.
 
 pub mod airway_report;
 pub mod deformation_file;
+pub mod fiducial_registration;
 pub mod model_report;
 pub mod output_files;
 pub mod phantom_manifest;
@@ -12,6 +14,7 @@ pub mod shape_model_file;
 
 pub use airway_report::{AirwayReport, ControlPointsReport};
 pub use deformation_file::DeformationFile;
+pub use fiducial_registration::{Fiducial, FiducialRegistration};
 pub use model_report::ModelReport;
 pub use output_files::{OutputFile, OutputRole};
 pub use phantom_manifest::PhantomManifest;

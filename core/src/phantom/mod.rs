@@ -30,7 +30,7 @@ use crate::em::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 use crate::model_files::phantom_manifest::{
     CalibrationEntry, CtPhaseEntry, DamagedFrame, EmEntry, GroundTruthEntry, VideoEntry,
 };
-use crate::model_files::{PhantomManifest, VersionedJson};
+use crate::model_files::{Fiducial, FiducialRegistration, PhantomManifest, VersionedJson};
 use crate::par_chunks;
 use crate::progress::{Progress, Stopped};
 use crate::FormatError;
@@ -480,7 +480,8 @@ pub fn generate(
         &out.join("calibration/camera.yml"),
         crate::camera::write_calibration_yaml(&calibration),
     )?;
-    let fiducials: Vec<serde_json::Value> = [
+    let noise = Normal::new(0.0, 0.4).expect("positive");
+    let fiducials: Vec<Fiducial> = [
         ("sternal notch", Point3::new(0.0, -60.0, 60.0)),
         ("xiphoid", Point3::new(0.0, -75.0, -120.0)),
         ("right costal margin", Point3::new(-110.0, -40.0, -110.0)),
@@ -491,17 +492,24 @@ pub fn generate(
     .iter()
     .map(|(name, ct)| {
         let fg = rig.fg_to_ct.inverse() * ct;
-        let noise = Normal::new(0.0, 0.4).expect("positive");
         let measured = fg + Vector3::from_fn(|_, _| noise.sample(&mut rng));
-        json!({"name": name, "ct": [ct.x, ct.y, ct.z], "fg": [measured.x, measured.y, measured.z]})
+        Fiducial {
+            name: (*name).into(),
+            ct: [ct.x, ct.y, ct.z],
+            fg: [measured.x, measured.y, measured.z],
+        }
     })
     .collect();
     let m = rig.fg_to_ct.to_homogeneous();
-    write(&out.join("calibration/registration.json"), serde_json::to_vec_pretty(&json!({
-        "fg_to_ct": (0..4).map(|r| (0..4).map(|c| m[(r, c)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
-        "fiducials": fiducials,
-        "fiducial_localisation_rms_mm": 0.4 * 3f64.sqrt(),
-    })).unwrap_or_default())?;
+    let registration = FiducialRegistration {
+        fg_to_ct: Some(std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))),
+        fiducial_localisation_rms_mm: Some(0.4 * 3f64.sqrt()),
+        fiducials,
+    };
+    write(
+        &out.join("calibration/registration.json"),
+        registration.to_json(),
+    )?;
     let sensor_to_camera = rig.sensor_to_camera.to_homogeneous();
     let sensor_to_camera: Vec<Vec<f64>> = (0..4)
         .map(|r| (0..4).map(|c| sensor_to_camera[(r, c)]).collect())
