@@ -47,14 +47,8 @@ enum Command {
     /// Airway stages (segmentation, skeleton, mesh) on the paper phantom, a 512 × 512 × 400 volume and a mask
     /// shaped like real ones, against scikit-image and VTK (bench/airway_peers.py installs them with pip).
     Airway {
-        #[arg(long)]
-        dir: Option<PathBuf>,
-        /// Each stage is timed this many times, carina and peers alike; the best run counts.
-        #[arg(long, default_value_t = 3)]
-        runs: usize,
-        /// Time carina only (no Python peers).
-        #[arg(long)]
-        no_peers: bool,
+        #[command(flatten)]
+        timing: Timing,
         /// Only the case whose name starts with this (`paper`, `512` or `real`).
         #[arg(long)]
         only: Option<String>,
@@ -62,14 +56,8 @@ enum Command {
     /// Virtual bronchoscopy (depth and normals) on the paper phantom's airway mesh at 128² and 256², against
     /// Embree through Open3D's RaycastingScene on the same rays (bench/render_peers.py installs open3d-cpu).
     Render {
-        #[arg(long)]
-        dir: Option<PathBuf>,
-        /// Best of this many passes over the poses, carina and peer alike.
-        #[arg(long, default_value_t = 3)]
-        runs: usize,
-        /// Time carina only.
-        #[arg(long)]
-        no_peers: bool,
+        #[command(flatten)]
+        timing: Timing,
     },
     /// Job claim + complete throughput with several worker threads, on the database of CARINA_DATABASE_URL
     /// (default: a SQLite file in a temporary folder).
@@ -84,30 +72,36 @@ enum Command {
     Serve,
 }
 
+/// Where scratch files go, how many timed runs count, and whether the peers run too.
+#[derive(Debug, clap::Args)]
+struct Timing {
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    /// Each measure is taken this many times, carina and peers alike; the best run counts.
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
+    /// Time carina only (no Python peers).
+    #[arg(long)]
+    no_peers: bool,
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let dir = |d: Option<PathBuf>| d.unwrap_or_else(std::env::temp_dir);
     match cli.command {
         Command::Upload { size_mib, dir: d } => upload::upload(&dir(d), size_mib),
         Command::Formats { slices, dir: d } => formats::formats(&dir(d), slices),
-        Command::Airway {
-            dir: d,
-            runs,
-            no_peers,
-            only,
-        } => airway::airway(
-            &dir(d),
+        Command::Airway { timing, only } => airway::airway(
+            &dir(timing.dir),
             &airway::AirwayBench {
-                runs: runs.max(1),
-                peers: !no_peers,
+                runs: timing.runs.max(1),
+                peers: !timing.no_peers,
                 only,
             },
         ),
-        Command::Render {
-            dir: d,
-            runs,
-            no_peers,
-        } => render::render(&dir(d), runs.max(1), !no_peers),
+        Command::Render { timing } => {
+            render::render(&dir(timing.dir), timing.runs.max(1), !timing.no_peers)
+        }
         Command::Queue { jobs, threads } => {
             let scratch = tempfile::tempdir()?;
             let mut config =

@@ -95,6 +95,23 @@ pub struct CameraCalibration {
 }
 
 impl CameraCalibration {
+    /// A camera without lens distortion, skew or EM sensor: focal lengths and principal point in pixels.
+    pub fn pinhole(image_size: [u32; 2], [fx, fy]: [f64; 2], [cx, cy]: [f64; 2]) -> Self {
+        Self {
+            image_size,
+            fx,
+            fy,
+            cx,
+            cy,
+            skew: 0.0,
+            lens: LensModel::RadialTangential {
+                k: [0.0; 6],
+                p: [0.0; 2],
+            },
+            sensor_to_camera: None,
+        }
+    }
+
     /// Pixel of a point given in camera coordinates, or `None` behind the camera.
     pub fn project(&self, point: nalgebra::Point3<f64>) -> Option<Point2<f64>> {
         if point.z <= 0.0 {

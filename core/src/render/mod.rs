@@ -267,6 +267,19 @@ mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
 
+    /// A square pinhole image of `size` pixels with focal length `f`, its principal point at the centre.
+    fn centred(size: usize, f: f64) -> Pinhole {
+        let c = (size as f64 - 1.0) / 2.0;
+        Pinhole {
+            width: size,
+            height: size,
+            fx: f,
+            fy: f,
+            cx: c,
+            cy: c,
+        }
+    }
+
     /// A tube of radius `r` along z from 0 to `length`, `segments` around, its normals pointing out.
     fn tube(r: f64, length: f64, segments: usize, rings: usize) -> TriangleMesh {
         let mut mesh = TriangleMesh::default();
@@ -366,14 +379,7 @@ mod tests {
         let mut rebuilt_mesh = mesh;
         rebuilt_mesh.vertices = bent;
         let rebuilt = RenderScene::new(rebuilt_mesh);
-        let camera = Pinhole {
-            width: 32,
-            height: 32,
-            fx: 20.0,
-            fy: 20.0,
-            cx: 15.5,
-            cy: 15.5,
-        };
+        let camera = centred(32, 20.0);
         let pose = Isometry3::from_parts(
             Translation3::new(0.5, -0.3, 5.0),
             UnitQuaternion::from_euler_angles(0.05, -0.1, 0.3),
@@ -423,14 +429,7 @@ mod tests {
         });
         let mesh = crate::mesh::marching_cubes::marching_cubes(&values, dims, 0.0, |c| lo + c * h);
         let scene = RenderScene::new(mesh);
-        let camera = Pinhole {
-            width: 48,
-            height: 48,
-            fx: 24.0,
-            fy: 24.0,
-            cx: 23.5,
-            cy: 23.5,
-        };
+        let camera = centred(48, 24.0);
         // The camera looks along the trachea, its x axis anywhere across.
         let across = axis.cross(&Vector3::x()).normalize();
         let rotation =
@@ -520,19 +519,7 @@ mod tests {
 
     #[test]
     fn the_lens_rays_of_a_lens_without_distortion_are_the_pinholes() {
-        let calibration = CameraCalibration {
-            image_size: [640, 480],
-            fx: 300.0,
-            fy: 310.0,
-            cx: 319.5,
-            cy: 239.5,
-            skew: 0.0,
-            lens: crate::camera::LensModel::RadialTangential {
-                k: [0.0; 6],
-                p: [0.0; 2],
-            },
-            sensor_to_camera: None,
-        };
+        let calibration = CameraCalibration::pinhole([640, 480], [300.0, 310.0], [319.5, 239.5]);
         let pinhole = Pinhole::of_calibration(&calibration, 160, 120);
         let lens = LensRays::new(&calibration, 160, 120);
         for (i, j) in [(0, 0), (80, 60), (159, 119), (17, 93)] {
