@@ -7,6 +7,7 @@
 pub mod airway_report;
 pub mod deformation_file;
 pub mod fiducial_registration;
+pub mod field_truth;
 pub mod model_report;
 pub mod output_files;
 pub mod phantom_manifest;
@@ -15,6 +16,7 @@ pub mod shape_model_file;
 pub use airway_report::{AirwayReport, ControlPointsReport};
 pub use deformation_file::DeformationFile;
 pub use fiducial_registration::{Fiducial, FiducialRegistration};
+pub use field_truth::{read_field_truth, FieldTruth, FIELD_TRUTH_HEADER};
 pub use model_report::ModelReport;
 pub use output_files::{OutputFile, OutputRole};
 pub use phantom_manifest::PhantomManifest;

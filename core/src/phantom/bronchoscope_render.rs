@@ -264,6 +264,41 @@ pub(crate) fn exit(
     reach
 }
 
+/// Where a ray from inside the lumen meets the airway wall: the phantom's exact surface, for the renderer and
+/// for the ground truth that the image registration is measured against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WallHit {
+    /// Along the unit ray, mm.
+    pub distance: f64,
+    /// The capsule (a piece of one branch) whose wall it is.
+    pub capsule: usize,
+    /// How far along that capsule's axis, 0 to 1.
+    pub along: f64,
+    /// The wall's unit normal pointing out of the lumen, into the tissue.
+    pub outward: Vector3<f64>,
+}
+
+/// The wall that the ray `o + t d` (unit d, `o` inside the lumen) meets, among the `candidates` capsules (e.g.
+/// [`visible_capsules`]).
+pub fn wall_hit(
+    geometry: &AirwayGeometry,
+    candidates: &[usize],
+    o: &Point3<f64>,
+    d: &Vector3<f64>,
+) -> Option<WallHit> {
+    let (t, capsule) = exit(geometry, candidates, o, d)?;
+    let p = o + d * t;
+    let c = &geometry.capsules[capsule];
+    let (_, along) = segment_distance(&p, &c.a, &c.b);
+    let axis_point = c.a + (c.b - c.a) * along;
+    Some(WallHit {
+        distance: t,
+        capsule,
+        along,
+        outward: (p - axis_point).normalize(),
+    })
+}
+
 /// The capsules a frame can see: those within reach of the camera.
 pub fn visible_capsules(geometry: &AirwayGeometry, camera: &Point3<f64>) -> Vec<usize> {
     (0..geometry.capsules.len())
@@ -284,14 +319,15 @@ fn shade(
     mucosa: &Mucosa,
     exposure: f64,
 ) -> Vector3<f64> {
-    let Some((t, branch)) = exit(geometry, candidates, origin, dir) else {
+    let Some(hit) = wall_hit(geometry, candidates, origin, dir) else {
         return Vector3::zeros();
     };
-    let p = origin + dir * t;
-    let c = &geometry.capsules[branch];
-    let (_, along) = segment_distance(&p, &c.a, &c.b);
-    let axis_point = c.a + (c.b - c.a) * along;
-    let outward = (p - axis_point).normalize();
+    let (t, c, along, outward) = (
+        hit.distance,
+        &geometry.capsules[hit.capsule],
+        hit.along,
+        hit.outward,
+    );
     let normal = -outward;
     let to_light = -dir;
     let r = t.max(1.0);

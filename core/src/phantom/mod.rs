@@ -30,9 +30,12 @@ use crate::em::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 use crate::model_files::phantom_manifest::{
     CalibrationEntry, CtPhaseEntry, DamagedFrame, EmEntry, GroundTruthEntry, VideoEntry,
 };
-use crate::model_files::{Fiducial, FiducialRegistration, PhantomManifest, VersionedJson};
+use crate::model_files::{
+    Fiducial, FiducialRegistration, FieldTruth, PhantomManifest, VersionedJson, FIELD_TRUTH_HEADER,
+};
 use crate::par_chunks;
 use crate::progress::{Progress, Stopped};
+use crate::registration::FieldParity;
 use crate::FormatError;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -377,7 +380,7 @@ pub fn generate(
     let video_path = out.join("video/bronchoscopy.mp4");
     let mut encoder = crate::video::encoder(&video_path, w as u32, h as u32, FPS)
         .map_err(PhantomError::Ffmpeg)?;
-    let mut truth_rows = String::from("frame,time_s,field,phase,b1,branch,ct_x,ct_y,ct_z,ct_qw,ct_qx,ct_qy,ct_qz,fg_x,fg_y,fg_z,fg_qw,fg_qx,fg_qy,fg_qz,roll_deg,damage\n");
+    let mut truth_rows = format!("{FIELD_TRUTH_HEADER}\n");
     let mut rgb = vec![0u8; w * h * 3];
     for frame in 0..frames {
         progress.enter("video", 0.5 + 0.45 * frame as f64 / frames as f64)?;
@@ -429,17 +432,24 @@ pub fn generate(
         }
         for (field_index, (t, phase, b1, pose)) in field_rows.iter().enumerate() {
             let ct = Isometry3::from_parts(Translation3::from(pose.position.coords), pose.rotation);
-            let fg = rig.fg_to_ct.inverse() * ct;
-            let (cq, fq) = (pose.rotation, fg.rotation);
-            truth_rows.push_str(&format!(
-                "{frame},{t:.4},{},{phase:.5},{b1:.5},{},{:.4},{:.4},{:.4},{:.7},{:.7},{:.7},{:.7},{:.4},{:.4},{:.4},{:.7},{:.7},{:.7},{:.7},{:.3},{}\n",
-                if field_index == 0 { "top" } else { "bottom" },
-                pose.branch,
-                pose.position.x, pose.position.y, pose.position.z, cq.w, cq.i, cq.j, cq.k,
-                fg.translation.x, fg.translation.y, fg.translation.z, fq.w, fq.i, fq.j, fq.k,
-                pose.roll_degrees,
-                damage.map_or(String::new(), |d| serde_json::to_value(d).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()),
-            ));
+            let truth = FieldTruth {
+                frame,
+                time_s: *t,
+                field: if field_index == 0 {
+                    FieldParity::Top
+                } else {
+                    FieldParity::Bottom
+                },
+                phase: *phase,
+                b1: *b1,
+                branch: pose.branch,
+                camera_to_ct: ct,
+                camera_to_fg: rig.fg_to_ct.inverse() * ct,
+                roll_deg: pose.roll_degrees,
+                damage,
+            };
+            truth_rows.push_str(&truth.to_csv_row());
+            truth_rows.push('\n');
         }
     }
     encoder.finish().map_err(PhantomError::Ffmpeg)?;

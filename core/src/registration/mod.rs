@@ -2,5 +2,9 @@
 //! the centre lines, and the video against renders, to come).
 
 pub mod paired_points;
+pub mod pq_space;
+pub mod video_field;
 
 pub use paired_points::{register, target_error_rms, PairedPointRegistration, PairedPointsError};
+pub use pq_space::{normal_of, pq_from_video, PqField, ShadingModel};
+pub use video_field::{FieldParity, SensorResponse, VideoField};
