@@ -78,7 +78,7 @@ fn median(values: &mut [f64]) -> f64 {
 }
 
 #[test]
-fn video_pq_agrees_with_the_true_wall_on_undamaged_fields() {
+fn video_pq_agrees_with_the_true_wall_and_damaged_fields_are_refused() {
     for seed in [5u64, 23] {
         let phantom = phantom_of(seed, 16);
         let at = |p: &str| phantom.root.join(p);
@@ -93,7 +93,8 @@ fn video_pq_agrees_with_the_true_wall_on_undamaged_fields() {
         let tree = phantom::airway_tree(phantom.seed, &spec);
         let breathing = phantom::breathing_field(&tree);
         let mut all = Vec::new();
-        for row in truth.iter().filter(|r| r.damage.is_none()) {
+        let mut damaged = 0;
+        for row in &truth {
             let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
             let field = VideoField::from_frame(
                 &frame,
@@ -102,10 +103,31 @@ fn video_pq_agrees_with_the_true_wall_on_undamaged_fields() {
                 120,
                 &SensorResponse::default(),
             );
-            let pq = pq_from_video(&field, &ShadingModel::default());
+            let shaded = pq_from_video(&field, &ShadingModel::default());
+            let q = shaded.quality;
+            eprintln!(
+                "seed {seed} frame {} {} {:?}: saturated {:.3} specular {:.3} sharpness {:.4} weighted {:.2} score {:.2} refusal {:?}",
+                row.frame, row.field.name(), row.damage, q.saturated, q.specular, q.sharpness, q.weighted, q.score, q.refusal
+            );
+            // Every damaged field is refused, and no undamaged one.
+            assert_eq!(
+                q.refusal.is_some(),
+                row.damage.is_some(),
+                "seed {seed} frame {} {}: {:?} refused for {:?}",
+                row.frame,
+                row.field.name(),
+                row.damage,
+                q.refusal
+            );
+            if row.damage.is_some() {
+                damaged += 1;
+                continue;
+            }
+            let pq = shaded.pq;
             let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
             let mut errors = normal_errors(&pq, &field, row, &geometry, 0.5);
             let m = median(&mut errors);
+            assert!(m <= 15.0, "seed {seed} frame {}: median {m:.1}°", row.frame);
             eprintln!(
                 "seed {seed} frame {} {}: {} weighted pixels, median {m:.1}°, mean weight {:.2}",
                 row.frame,
@@ -116,9 +138,9 @@ fn video_pq_agrees_with_the_true_wall_on_undamaged_fields() {
             assert!(row.field != FieldParity::Whole);
             all.extend(errors);
         }
+        assert!(damaged >= 4, "seed {seed}: {damaged} damaged fields seen");
         let m = median(&mut all);
         eprintln!("seed {seed}: median {m:.1}° over {} pixels", all.len());
         assert!(m <= 15.0, "seed {seed}: median angle {m:.1}°");
     }
 }
-

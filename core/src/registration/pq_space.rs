@@ -18,6 +18,7 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
+use super::field_quality::{FieldQuality, QualityLimits};
 use super::video_field::VideoField;
 use crate::render::Render;
 
@@ -33,6 +34,8 @@ pub struct ShadingModel {
     pub dark_level: f64,
     /// A pixel whiter than the frame's median chroma by this much (in g/r) is taken as specular.
     pub specular_whiteness: f64,
+    /// When the field as a whole is refused.
+    pub limits: QualityLimits,
 }
 
 impl Default for ShadingModel {
@@ -42,6 +45,7 @@ impl Default for ShadingModel {
             smoothing_px: 1.5,
             dark_level: 0.12,
             specular_whiteness: 0.12,
+            limits: QualityLimits::default(),
         }
     }
 }
@@ -105,8 +109,15 @@ pub fn normal_of(p: f64, q: f64) -> Vector3<f64> {
     Vector3::new(p, q, -1.0) / (1.0 + p * p + q * q).sqrt()
 }
 
-/// pq-space of a video field by shape from shading, on the field's own pinhole image.
-pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> PqField {
+/// A video field's pq-space and whether it can be registered.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShadedField {
+    pub pq: PqField,
+    pub quality: FieldQuality,
+}
+
+/// pq-space of a video field by shape from shading, on the field's own pinhole image, with the field's quality.
+pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> ShadedField {
     let (width, height) = (field.width(), field.height());
     let camera = field.camera;
     let n = width * height;
@@ -222,7 +233,43 @@ pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> PqField {
     for (w, halo) in out.weight.iter_mut().zip(&specular_halo) {
         *w *= (1.0 - 4.0 * halo).clamp(0.0, 1.0) as f32;
     }
-    out
+    // The field's quality, over the pixels the lens sees.
+    let seen = field.in_view.iter().filter(|&&v| v).count().max(1) as f64;
+    let fraction = |flag: &dyn Fn(usize) -> bool| {
+        (0..n).filter(|&k| field.in_view[k] && flag(k)).count() as f64 / seen
+    };
+    let saturated = fraction(&|k| field.saturated[k]);
+    let specular = fraction(&|k| {
+        usable[k] && f64::from(chroma[k] - typical_chroma) > model.specular_whiteness
+    });
+    let weighted = out.weight.iter().map(|&w| f64::from(w)).sum::<f64>() / seen;
+    // Fine detail: how far ln E departs from itself smoothed a little more, where the field is lit.
+    let sharpness = {
+        let coarse = {
+            let masked: Vec<f64> = log_e.iter().zip(&mask).map(|(l, m)| l * m).collect();
+            let blurred = gaussian(&masked, width, height, 2.0);
+            let weights = gaussian(&mask, width, height, 2.0);
+            blurred
+                .iter()
+                .zip(&weights)
+                .map(|(b, w)| if *w > 1e-6 { b / w } else { 0.0 })
+                .collect::<Vec<_>>()
+        };
+        let mut detail: Vec<f64> = (0..n)
+            .filter(|&k| usable[k] && smooth_mask[k] > 0.99 && out.weight[k] > 0.5)
+            .map(|k| (log_e[k] - coarse[k]).abs())
+            .collect();
+        if detail.is_empty() {
+            0.0
+        } else {
+            let mid = detail.len() / 2;
+            *detail.select_nth_unstable_by(mid, f64::total_cmp).1
+        }
+    };
+    ShadedField {
+        pq: out,
+        quality: FieldQuality::judge(saturated, specular, sharpness, weighted, &model.limits),
+    }
 }
 
 fn smoothstep(from: f64, to: f64, x: f64) -> f64 {
@@ -311,7 +358,7 @@ mod tests {
     fn a_lit_plane_gives_back_its_gradients() {
         for (p, q) in [(0.0, 0.0), (0.4, -0.2), (-0.7, 0.5)] {
             let field = plane_field(p, q, 12.0, 2.0);
-            let pq = pq_from_video(&field, &ShadingModel::default());
+            let pq = pq_from_video(&field, &ShadingModel::default()).pq;
             let truth = normal_of(p, q);
             let mut angles: Vec<f64> = (0..pq.weight.len())
                 .filter(|&k| pq.weight[k] > 0.5)
@@ -334,9 +381,54 @@ mod tests {
             falloff_exponent: 0.0,
             ..Default::default()
         };
-        let pq = pq_from_video(&field, &model);
+        let pq = pq_from_video(&field, &model).pq;
         let corner = 5 * 64 + 5;
         assert!(pq.normal(corner).dot(&Vector3::new(0.0, 0.0, -1.0)) < 0.995);
+    }
+
+    #[test]
+    fn any_frame_gives_a_field_and_a_verdict_without_failing() {
+        use crate::camera::CameraCalibration;
+        use crate::registration::{FieldParity, SensorResponse};
+        use image::RgbImage;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let noise = RgbImage::from_fn(97, 61, |_, _| image::Rgb(rng.random()));
+        let frames = [
+            RgbImage::new(0, 0),
+            RgbImage::new(1, 1),
+            RgbImage::new(2, 3),
+            RgbImage::new(720, 576),
+            RgbImage::from_pixel(64, 48, image::Rgb([255; 3])),
+            noise,
+        ];
+        // A calibration made for another size, and a degenerate one.
+        let calibrations = [
+            CameraCalibration::pinhole([720, 576], [400.0, 400.0], [359.5, 287.5]),
+            CameraCalibration::pinhole([0, 0], [0.0, 0.0], [0.0, 0.0]),
+        ];
+        for frame in &frames {
+            for calibration in &calibrations {
+                for parity in [FieldParity::Top, FieldParity::Bottom, FieldParity::Whole] {
+                    let field = VideoField::from_frame(
+                        frame,
+                        parity,
+                        calibration,
+                        40,
+                        &SensorResponse::default(),
+                    );
+                    let shaded = pq_from_video(&field, &ShadingModel::default());
+                    assert!(shaded
+                        .pq
+                        .weight
+                        .iter()
+                        .all(|w| w.is_finite() && (0.0..=1.0).contains(w)));
+                    assert!(shaded.pq.normal.iter().flatten().all(|v| v.is_finite()));
+                    // Black, white or noise: nothing to register.
+                    assert!(shaded.quality.refusal.is_some(), "{:?}", shaded.quality);
+                }
+            }
+        }
     }
 
     #[test]
@@ -354,7 +446,7 @@ mod tests {
                 *c = c.map(|v| v * 0.001);
             }
         }
-        let pq = pq_from_video(&field, &ShadingModel::default());
+        let pq = pq_from_video(&field, &ShadingModel::default()).pq;
         assert_eq!(pq.weight[24 * 64 + 32], 0.0);
         assert!(pq.weight[6 * 64 + 6] < 0.05);
         assert!(pq.weight[40 * 64 + 50] > 0.9);

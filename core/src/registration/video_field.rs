@@ -88,7 +88,9 @@ impl VideoField {
     ) -> Self {
         let (fw, fh) = (frame.width() as usize, frame.height() as usize);
         let width = width.max(2);
-        let height = ((width * fh) as f64 / fw.max(1) as f64).round().max(2.0) as usize;
+        let height = ((width * fh) as f64 / fw.max(1) as f64)
+            .round()
+            .clamp(2.0, 4.0 * width as f64) as usize;
         let camera = Pinhole::of_calibration(calibration, width, height);
         let sx = fw as f64 / f64::from(calibration.image_size[0].max(1));
         let sy = fh as f64 / f64::from(calibration.image_size[1].max(1));
@@ -98,6 +100,17 @@ impl VideoField {
             FieldParity::Whole => (0, 1),
         };
         let field_rows = (fh.saturating_sub(first_row)).div_ceil(row_step);
+        let n = width * height;
+        if fw < 2 || field_rows < 2 {
+            // Nothing to interpolate between: a field the lens saw none of.
+            return Self {
+                camera,
+                rgb: vec![[0.0; 3]; n],
+                in_view: vec![false; n],
+                saturated: vec![false; n],
+                gamma: response.gamma,
+            };
+        }
         let linear: Vec<f32> = (0..=255u32)
             .map(|v| (f64::from(v) / 255.0).powf(response.gamma) as f32)
             .collect();
@@ -126,7 +139,6 @@ impl VideoField {
             }
             Some((out, clipped))
         };
-        let n = width * height;
         let mut rgb = vec![[0f32; 3]; n];
         let mut in_view = vec![false; n];
         let mut saturated = vec![false; n];
