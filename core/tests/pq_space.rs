@@ -1,13 +1,16 @@
 //! pq-space from the phantom's video (H.264, interlaced, through its wide-angle lens) against the exact wall of
 //! the phantom at each field's true pose and breathing phase.
 
+use carina_core::mesh::marching_cubes::marching_cubes;
 use carina_core::model_files::{read_field_truth, FieldTruth, PhantomManifest};
 use carina_core::phantom::{self, airway_geometry::AirwayGeometry, bronchoscope_render, Options};
 use carina_core::progress::Progress;
+use carina_core::registration::similarity::{all_measures, Observation};
 use carina_core::registration::{
     pq_from_video, FieldParity, PqField, SensorResponse, ShadingModel, VideoField,
 };
-use nalgebra::Vector3;
+use carina_core::render::{LensLight, RenderScene};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 struct Seeded {
     _dir: tempfile::TempDir,
@@ -143,4 +146,114 @@ fn video_pq_agrees_with_the_true_wall_and_damaged_fields_are_refused() {
         eprintln!("seed {seed}: median {m:.1}° over {} pixels", all.len());
         assert!(m <= 15.0, "seed {seed}: median angle {m:.1}°");
     }
+}
+
+/// The true phase's airway wall around `eye`, meshed from the phantom's exact lumen distance.
+fn true_wall_near(geometry: &AirwayGeometry, eye: &nalgebra::Point3<f64>) -> RenderScene {
+    use rayon::prelude::*;
+    let h = 0.6;
+    let half = 36.0;
+    let dims = [121usize, 121, 121];
+    let lo = eye - Vector3::repeat(half);
+    let mut values = vec![0f32; dims[0] * dims[1] * dims[2]];
+    values.par_iter_mut().enumerate().for_each(|(n, v)| {
+        let (i, j, k) = (
+            n % dims[0],
+            (n / dims[0]) % dims[1],
+            n / (dims[0] * dims[1]),
+        );
+        *v = geometry.lumen_distance(&(lo + Vector3::new(i as f64, j as f64, k as f64) * h)) as f32;
+    });
+    RenderScene::new(marching_cubes(&values, dims, 0.0, |c| lo + c * h))
+}
+
+#[test]
+fn the_true_pose_is_where_the_render_agrees_with_the_video_best() {
+    let phantom = phantom_of(31, 100);
+    let at = |p: &str| phantom.root.join(p);
+    let manifest = &phantom.manifest;
+    let calibration =
+        carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
+    let truth = read_field_truth(&at(&manifest.ground_truth.frames)).unwrap();
+    let video = at(&manifest.video.path);
+    let times = carina_core::video::frame_times(&video).unwrap();
+    let spec = phantom::Spec::of(phantom::Preset::Demo);
+    let tree = phantom::airway_tree(phantom.seed, &spec);
+    let breathing = phantom::breathing_field(&tree);
+    let measures = all_measures();
+    let mut checked = 0;
+    for row in truth.iter().filter(|r| r.damage.is_none()).step_by(14) {
+        let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
+        let field = VideoField::from_frame(
+            &frame,
+            row.field,
+            &calibration,
+            120,
+            &SensorResponse::default(),
+        );
+        let shaded = pq_from_video(&field, &ShadingModel::default());
+        let observed = Observation {
+            video: &field,
+            shaded: &shaded,
+        };
+        let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
+        let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
+        let scene = true_wall_near(&geometry, &eye);
+        let score = |pose: &Isometry3<f64>| {
+            let render = scene.render(&field.camera, pose, &LensLight::default(), 200.0);
+            measures
+                .iter()
+                .map(|m| m.score(&observed, &render))
+                .collect::<Vec<_>>()
+        };
+        let at_truth = score(&row.camera_to_ct);
+        // Two millimetres along each camera axis, five degrees about each.
+        let mut moved = Vec::new();
+        for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+            for sign in [-1.0, 1.0] {
+                let shift = Translation3::from(row.camera_to_ct.rotation * (axis * 2.0 * sign));
+                moved.push(shift * row.camera_to_ct);
+                let turn = UnitQuaternion::from_scaled_axis(axis * (5f64.to_radians() * sign));
+                moved
+                    .push(row.camera_to_ct * Isometry3::from_parts(Translation3::identity(), turn));
+            }
+        }
+        let nearby: Vec<Vec<f64>> = moved.iter().map(score).collect();
+        let to_bifurcation = (tree.branches[row.branch].end - eye).norm();
+        eprintln!(
+            "frame {} {}, {to_bifurcation:.1} mm before the bifurcation: {} at the true pose, {} 2 mm or 5° away",
+            row.frame,
+            row.field.name(),
+            measures
+                .iter()
+                .zip(&at_truth)
+                .map(|(m, s)| format!("{} {s:.4}", m.name()))
+                .collect::<Vec<_>>()
+                .join(", "),
+            nearby
+                .iter()
+                .map(|s| format!("{:+.4}", s[0] - at_truth[0]))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        // pq-space sees every shift across the view and every tilt of it. Down a straight tube a roll or a step
+        // along the axis changes no normal, so those are seen only once the bifurcation ahead breaks the
+        // symmetry: the roll from 30 mm before it.
+        for (n, s) in nearby.iter().enumerate() {
+            let (axis, is_turn) = (n / 4, n % 2 == 1);
+            let along_view = axis == 2;
+            if along_view && (!is_turn || to_bifurcation > 30.0) {
+                continue;
+            }
+            assert!(
+                s[0] < at_truth[0],
+                "frame {}: the true pose scores {:.4}, perturbation {n} {:.4}",
+                row.frame,
+                at_truth[0],
+                s[0]
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked >= 3);
 }

@@ -4,9 +4,11 @@
 pub mod field_quality;
 pub mod paired_points;
 pub mod pq_space;
+pub mod similarity;
 pub mod video_field;
 
 pub use field_quality::{FieldQuality, QualityLimits, Refusal};
 pub use paired_points::{register, target_error_rms, PairedPointRegistration, PairedPointsError};
 pub use pq_space::{normal_of, pq_from_video, PqField, ShadedField, ShadingModel};
+pub use similarity::{Observation, Similarity};
 pub use video_field::{FieldParity, SensorResponse, VideoField};
