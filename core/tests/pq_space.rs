@@ -257,3 +257,84 @@ fn the_true_pose_is_where_the_render_agrees_with_the_video_best() {
     }
     assert!(checked >= 3);
 }
+
+#[test]
+fn the_roll_is_recovered_from_the_image_once_the_bifurcation_is_in_view() {
+    use carina_core::registration::similarity::PqAgreement;
+    use carina_core::registration::{recover_roll, rolled, wrap_degrees, RollSearch, SearchLevel};
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    let mut errors = Vec::new();
+    for seed in [31u64, 8] {
+        let phantom = phantom_of(seed, 100);
+        let at = |p: &str| phantom.root.join(p);
+        let manifest = &phantom.manifest;
+        let calibration =
+            carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
+        let truth = read_field_truth(&at(&manifest.ground_truth.frames)).unwrap();
+        let video = at(&manifest.video.path);
+        let times = carina_core::video::frame_times(&video).unwrap();
+        let spec = phantom::Spec::of(phantom::Preset::Demo);
+        let tree = phantom::airway_tree(phantom.seed, &spec);
+        let breathing = phantom::breathing_field(&tree);
+        let near: Vec<&FieldTruth> = truth
+            .iter()
+            .filter(|r| {
+                let eye = nalgebra::Point3::from(r.camera_to_ct.translation.vector);
+                r.damage.is_none() && (tree.branches[r.branch].end - eye).norm() < 30.0
+            })
+            .collect();
+        for row in near.iter().step_by(near.len().div_ceil(5).max(1)) {
+            let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
+            let response = SensorResponse::default();
+            let field = VideoField::from_frame(&frame, row.field, &calibration, 120, &response);
+            let small = VideoField::from_frame(&frame, row.field, &calibration, 60, &response);
+            let (shaded, shaded_small) = (
+                pq_from_video(&field, &ShadingModel::default()),
+                pq_from_video(&small, &ShadingModel::default()),
+            );
+            let fine = SearchLevel {
+                observed: Observation {
+                    video: &field,
+                    shaded: &shaded,
+                },
+                camera: field.camera,
+            };
+            let coarse = SearchLevel {
+                observed: Observation {
+                    video: &small,
+                    shaded: &shaded_small,
+                },
+                camera: small.camera,
+            };
+            let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
+            let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
+            let scene = true_wall_near(&geometry, &eye);
+            // The EM sensor's pose: position and view direction true, the roll anything.
+            let offset: f64 = rng.random_range(-180.0..180.0);
+            let start = rolled(&row.camera_to_ct, offset);
+            let found = recover_roll(
+                &scene,
+                &start,
+                &coarse,
+                &fine,
+                &PqAgreement,
+                &RollSearch::default(),
+            );
+            let error = wrap_degrees(found.roll_deg + offset);
+            eprintln!(
+                "seed {seed} frame {} {}: turned by {offset:.1}°, recovered {:.1}° ({error:+.1}°), pq {:.4}, {} renders",
+                row.frame,
+                row.field.name(),
+                found.roll_deg,
+                found.similarity,
+                found.renders
+            );
+            errors.push(error);
+        }
+    }
+    let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+    eprintln!("roll error RMS {rms:.2}° over {} fields", errors.len());
+    assert!(errors.len() >= 6);
+    assert!(rms <= 5.0, "roll RMS {rms:.2}°");
+}

@@ -1,0 +1,145 @@
+//! Axial-rotation recovery (the paper's Fig. 2 d): a 5-DoF EM sensor gives the bronchoscope tip's position and
+//! view direction but not its roll about that direction, so the roll is found from the image alone: a 1-D search
+//! of the similarity between the video field and renders turned about the view axis.
+//!
+//! The roll is periodic and a bronchus seen down its lumen is nearly symmetric, so the similarity has several
+//! peaks: a coarse sweep of the whole circle on a small image finds the best one (no start value needed, so no
+//! trap at ±180°), then a golden-section search refines it on the working image.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use super::similarity::{Observation, Similarity};
+use crate::render::{LensLight, Pinhole, RenderScene};
+
+/// One level of the search: an observation and the pinhole its renders are made with.
+#[derive(Debug, Clone, Copy)]
+pub struct SearchLevel<'a> {
+    pub observed: Observation<'a>,
+    pub camera: Pinhole,
+}
+
+/// The settings of the roll search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RollSearch {
+    /// The coarse sweep's step, degrees.
+    pub sweep_step_deg: f64,
+    /// The refinement stops when the bracket is this narrow, degrees.
+    pub tolerance_deg: f64,
+    /// How far renders see, mm.
+    pub reach_mm: f64,
+}
+
+impl Default for RollSearch {
+    fn default() -> Self {
+        Self {
+            sweep_step_deg: 12.0,
+            tolerance_deg: 0.5,
+            reach_mm: 200.0,
+        }
+    }
+}
+
+/// The roll found, as a turn about the camera's view axis applied to the pose searched from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RollEstimate {
+    /// In (−180°, 180°].
+    pub roll_deg: f64,
+    pub pose: Isometry3<f64>,
+    pub similarity: f64,
+    pub renders: usize,
+}
+
+/// The pose `pose` turned by `degrees` about its own view axis (the camera's z).
+pub fn rolled(pose: &Isometry3<f64>, degrees: f64) -> Isometry3<f64> {
+    pose * Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_scaled_axis(Vector3::z() * degrees.to_radians()),
+    )
+}
+
+/// An angle in degrees wrapped into (−180°, 180°].
+pub fn wrap_degrees(degrees: f64) -> f64 {
+    let wrapped = degrees.rem_euclid(360.0);
+    if wrapped > 180.0 {
+        wrapped - 360.0
+    } else {
+        wrapped
+    }
+}
+
+/// Finds the roll about `pose`'s view axis that makes the render most like the video: swept on `coarse`, refined
+/// on `fine` (which may be the same level).
+pub fn recover_roll(
+    scene: &RenderScene,
+    pose: &Isometry3<f64>,
+    coarse: &SearchLevel<'_>,
+    fine: &SearchLevel<'_>,
+    measure: &dyn Similarity,
+    search: &RollSearch,
+) -> RollEstimate {
+    let light = LensLight::default();
+    let mut renders = 0;
+    let mut score = |level: &SearchLevel<'_>, degrees: f64| {
+        renders += 1;
+        let render = scene.render(
+            &level.camera,
+            &rolled(pose, degrees),
+            &light,
+            search.reach_mm,
+        );
+        measure.score(&level.observed, &render)
+    };
+    let steps = (360.0 / search.sweep_step_deg.max(1.0)).ceil() as usize;
+    let step = 360.0 / steps as f64;
+    let (mut best, mut best_score) = (0.0, f64::NEG_INFINITY);
+    for s in 0..steps {
+        let degrees = -180.0 + step * (s as f64 + 1.0);
+        let value = score(coarse, degrees);
+        if value > best_score {
+            (best, best_score) = (degrees, value);
+        }
+    }
+    // Golden-section search over the sweep's bracket on the fine level.
+    let ratio = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut a, mut b) = (best - step, best + step);
+    let mut c = b - ratio * (b - a);
+    let mut d = a + ratio * (b - a);
+    let (mut fc, mut fd) = (score(fine, c), score(fine, d));
+    while b - a > search.tolerance_deg {
+        if fc > fd {
+            (b, d, fd) = (d, c, fc);
+            c = b - ratio * (b - a);
+            fc = score(fine, c);
+        } else {
+            (a, c, fc) = (c, d, fd);
+            d = a + ratio * (b - a);
+            fd = score(fine, d);
+        }
+    }
+    let (roll, similarity) = if fc > fd { (c, fc) } else { (d, fd) };
+    let roll_deg = wrap_degrees(roll);
+    RollEstimate {
+        roll_deg,
+        pose: rolled(pose, roll_deg),
+        similarity,
+        renders,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn angles_wrap_into_one_turn() {
+        assert_eq!(wrap_degrees(190.0), -170.0);
+        assert_eq!(wrap_degrees(-180.0), 180.0);
+        assert_eq!(wrap_degrees(540.0), 180.0);
+        assert!((wrap_degrees(-725.0) - -5.0).abs() < 1e-12);
+        let pose = Isometry3::translation(1.0, 2.0, 3.0);
+        let turned = rolled(&rolled(&pose, 170.0), 20.0);
+        assert!((turned.rotation.angle().to_degrees() - 170.0).abs() < 1e-9);
+        // The view axis does not move.
+        assert!((turned.rotation * Vector3::z() - Vector3::z()).norm() < 1e-12);
+    }
+}
