@@ -338,3 +338,110 @@ fn the_roll_is_recovered_from_the_image_once_the_bifurcation_is_in_view() {
     assert!(errors.len() >= 6);
     assert!(rms <= 5.0, "roll RMS {rms:.2}°");
 }
+
+#[test]
+fn the_six_dof_search_brings_a_disturbed_pose_back_towards_the_truth() {
+    use carina_core::registration::similarity::PqAgreement;
+    use carina_core::registration::{refine_pose, PoseSearch, SearchLevel};
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let phantom = phantom_of(31, 100);
+    let at = |p: &str| phantom.root.join(p);
+    let manifest = &phantom.manifest;
+    let calibration =
+        carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
+    let truth = read_field_truth(&at(&manifest.ground_truth.frames)).unwrap();
+    let video = at(&manifest.video.path);
+    let times = carina_core::video::frame_times(&video).unwrap();
+    let spec = phantom::Spec::of(phantom::Preset::Demo);
+    let tree = phantom::airway_tree(phantom.seed, &spec);
+    let breathing = phantom::breathing_field(&tree);
+    let (mut before, mut after) = ((0.0, 0.0), (0.0, 0.0));
+    let mut fields = 0;
+    for row in truth
+        .iter()
+        .filter(|r| r.damage.is_none())
+        .skip(60)
+        .step_by(24)
+    {
+        let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
+        let response = SensorResponse::default();
+        let field = VideoField::from_frame(&frame, row.field, &calibration, 120, &response);
+        let small = VideoField::from_frame(&frame, row.field, &calibration, 60, &response);
+        let (shaded, shaded_small) = (
+            pq_from_video(&field, &ShadingModel::default()),
+            pq_from_video(&small, &ShadingModel::default()),
+        );
+        let levels = [
+            SearchLevel {
+                observed: Observation {
+                    video: &small,
+                    shaded: &shaded_small,
+                },
+                camera: small.camera,
+            },
+            SearchLevel {
+                observed: Observation {
+                    video: &field,
+                    shaded: &shaded,
+                },
+                camera: field.camera,
+            },
+        ];
+        let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
+        let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
+        let scene = true_wall_near(&geometry, &eye);
+        // The EM sensor's error: 2 mm across the view, 4° of tilt.
+        let across = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            0.0,
+        )
+        .normalize()
+            * 2.0;
+        let tilt = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            0.0,
+        )
+        .normalize()
+            * 4f64.to_radians();
+        let start = row.camera_to_ct
+            * Isometry3::from_parts(
+                Translation3::from(across),
+                UnitQuaternion::from_scaled_axis(tilt),
+            );
+        let found = refine_pose(
+            &scene,
+            &start,
+            &levels,
+            &PqAgreement,
+            &PoseSearch::default(),
+        );
+        let errors = |pose: &Isometry3<f64>| {
+            let shift = pose.translation.vector - row.camera_to_ct.translation.vector;
+            let view = row.camera_to_ct.rotation * Vector3::z();
+            let lateral = (shift - view * shift.dot(&view)).norm();
+            let direction = (pose.rotation * Vector3::z()).angle(&view).to_degrees();
+            (lateral, direction)
+        };
+        let (b, a) = (errors(&start), errors(&found.pose));
+        eprintln!(
+            "frame {} {}: across the view {:.2} → {:.2} mm, view direction {:.2} → {:.2}°, pq {:.4}, {} renders",
+            row.frame, row.field.name(), b.0, a.0, b.1, a.1, found.similarity, found.renders
+        );
+        before = (before.0 + b.0, before.1 + b.1);
+        after = (after.0 + a.0, after.1 + a.1);
+        fields += 1;
+    }
+    assert!(fields >= 3);
+    let n = fields as f64;
+    eprintln!(
+        "mean over {fields} fields: across {:.2} → {:.2} mm, direction {:.2} → {:.2}°",
+        before.0 / n,
+        after.0 / n,
+        before.1 / n,
+        after.1 / n
+    );
+    assert!(after.0 < 0.6 * before.0 && after.1 < 0.6 * before.1);
+}

@@ -3,6 +3,7 @@
 
 pub mod field_quality;
 pub mod paired_points;
+pub mod pose_search;
 pub mod pq_space;
 pub mod roll;
 pub mod similarity;
@@ -10,6 +11,7 @@ pub mod video_field;
 
 pub use field_quality::{FieldQuality, QualityLimits, Refusal};
 pub use paired_points::{register, target_error_rms, PairedPointRegistration, PairedPointsError};
+pub use pose_search::{refine_pose, PoseEstimate, PoseSearch};
 pub use pq_space::{normal_of, pq_from_video, PqField, ShadedField, ShadingModel};
 pub use roll::{recover_roll, rolled, wrap_degrees, RollEstimate, RollSearch, SearchLevel};
 pub use similarity::{Observation, Similarity};
