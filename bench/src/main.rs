@@ -1,11 +1,12 @@
 //! `carina-bench`: carina's benchmarks, each against a named peer in the same run, printed as JSON. Kept out of
 //! the server's binary: it writes large scratch files, starts servers and installs Python peers with pip.
 //!
-//!     cargo run --release -p carina-bench -- airway|render|formats|upload|queue [FLAGS]
+//!     cargo run --release -p carina-bench -- airway|render|register|formats|upload|queue [FLAGS]
 
 mod airway;
 mod formats;
 mod queue;
+mod registration;
 mod render;
 mod support;
 mod upload;
@@ -59,6 +60,15 @@ enum Command {
         #[command(flatten)]
         timing: Timing,
     },
+    /// pq-space registration of single video fields of the demo phantom, stage by stage: field, shading, roll,
+    /// 6-DoF refinement, with the renders each takes.
+    Register {
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// How many fields are registered.
+        #[arg(long, default_value_t = 6)]
+        fields: usize,
+    },
     /// Job claim + complete throughput with several worker threads, on the database of CARINA_DATABASE_URL
     /// (default: a SQLite file in a temporary folder).
     Queue {
@@ -102,6 +112,7 @@ fn main() -> anyhow::Result<()> {
         Command::Render { timing } => {
             render::render(&dir(timing.dir), timing.runs.max(1), !timing.no_peers)
         }
+        Command::Register { dir: d, fields } => registration::register(&dir(d), fields),
         Command::Queue { jobs, threads } => {
             let scratch = tempfile::tempdir()?;
             let mut config =

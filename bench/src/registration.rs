@@ -1,0 +1,169 @@
+//! `register`: pq-space registration of single video fields on the demo phantom, stage by stage: the field taken
+//! out of its frame and undistorted (two pyramid levels), shape from shading, the roll's recovery, the 6-DoF
+//! refinement, with the renders each needs. The mesh is the true phase's wall around the camera, meshed from
+//! the phantom's exact lumen distance at 0.6 mm, so that the timing is the registration's and not a model's
+//! error.
+
+use std::path::Path;
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
+    use carina_core::mesh::marching_cubes::marching_cubes;
+    use carina_core::model_files::read_field_truth;
+    use carina_core::phantom::{self, airway_geometry::AirwayGeometry, Options, Preset, Spec};
+    use carina_core::progress::Progress;
+    use carina_core::registration::similarity::{Observation, PqAgreement};
+    use carina_core::registration::{
+        pq_from_video, recover_roll, refine_pose, rolled, wrap_degrees, PoseSearch, RollSearch,
+        SearchLevel, SensorResponse, ShadingModel, VideoField,
+    };
+    use carina_core::render::RenderScene;
+    use rayon::prelude::*;
+    let work = tempfile::Builder::new()
+        .prefix("carina-bench-register-")
+        .tempdir_in(dir)?;
+    eprintln!("register: the demo phantom, 100 frames");
+    let options = Options {
+        max_frames: Some(100),
+        ..Default::default()
+    };
+    let manifest = phantom::generate(31, Preset::Demo, work.path(), &options, &Progress::none())?;
+    let at = |p: &str| work.path().join(p);
+    let calibration = carina_core::camera::read_calibration(&at(&manifest.calibration.camera))?;
+    let truth = read_field_truth(&at(&manifest.ground_truth.frames))?;
+    let video = at(&manifest.video.path);
+    let times = carina_core::video::frame_times(&video)?;
+    let tree = phantom::airway_tree(31, &Spec::of(Preset::Demo));
+    let breathing = phantom::breathing_field(&tree);
+    let chosen: Vec<_> = truth
+        .iter()
+        .filter(|r| r.damage.is_none() && r.frame >= 40)
+        .step_by(7)
+        .take(fields.max(1))
+        .collect();
+    let mut rows = Vec::new();
+    let mut totals = [0.0f64; 5];
+    let mut renders = [0usize; 2];
+    for row in &chosen {
+        let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None)?;
+        let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
+        let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
+        let h = 0.6;
+        let dims = [121usize, 121, 121];
+        let lo = eye - Vector3::repeat(36.0);
+        let mut values = vec![0f32; dims[0] * dims[1] * dims[2]];
+        values.par_iter_mut().enumerate().for_each(|(n, v)| {
+            let (i, j, k) = (
+                n % dims[0],
+                (n / dims[0]) % dims[1],
+                n / (dims[0] * dims[1]),
+            );
+            *v = geometry.lumen_distance(&(lo + Vector3::new(i as f64, j as f64, k as f64) * h))
+                as f32;
+        });
+        let scene = RenderScene::new(marching_cubes(&values, dims, 0.0, |c| lo + c * h));
+        let response = SensorResponse::default();
+        let model = ShadingModel::default();
+
+        let started = Instant::now();
+        let field = VideoField::from_frame(&frame, row.field, &calibration, 120, &response);
+        let small = VideoField::from_frame(&frame, row.field, &calibration, 60, &response);
+        let field_s = started.elapsed().as_secs_f64();
+        let started = Instant::now();
+        let (shaded, shaded_small) = (pq_from_video(&field, &model), pq_from_video(&small, &model));
+        let shading_s = started.elapsed().as_secs_f64();
+        let fine = SearchLevel {
+            observed: Observation {
+                video: &field,
+                shaded: &shaded,
+            },
+            camera: field.camera,
+        };
+        let coarse = SearchLevel {
+            observed: Observation {
+                video: &small,
+                shaded: &shaded_small,
+            },
+            camera: small.camera,
+        };
+        // The EM sensor's pose: 2 mm and 4° off, its roll unknown.
+        let start = rolled(
+            &(row.camera_to_ct
+                * Isometry3::from_parts(
+                    Translation3::new(1.4, -1.4, 0.0),
+                    UnitQuaternion::from_scaled_axis(Vector3::new(0.05, 0.04, 0.0)),
+                )),
+            90.0,
+        );
+        let started = Instant::now();
+        let roll = recover_roll(
+            &scene,
+            &start,
+            &coarse,
+            &fine,
+            &PqAgreement,
+            &RollSearch::default(),
+        );
+        let roll_s = started.elapsed().as_secs_f64();
+        let started = Instant::now();
+        let pose = refine_pose(
+            &scene,
+            &roll.pose,
+            &[coarse, fine],
+            &PqAgreement,
+            &PoseSearch::default(),
+        );
+        let refine_s = started.elapsed().as_secs_f64();
+        let stages = [
+            field_s,
+            shading_s,
+            roll_s,
+            refine_s,
+            field_s + shading_s + roll_s + refine_s,
+        ];
+        for (t, s) in totals.iter_mut().zip(stages) {
+            *t += s;
+        }
+        renders[0] += roll.renders;
+        renders[1] += pose.renders;
+        let shift = pose.pose.translation.vector - row.camera_to_ct.translation.vector;
+        let view = row.camera_to_ct.rotation * Vector3::z();
+        rows.push(serde_json::json!({
+            "frame": row.frame,
+            "field": row.field.name(),
+            "triangles": scene.mesh().triangles.len(),
+            "ms": {
+                "field": field_s * 1e3, "shading": shading_s * 1e3, "roll": roll_s * 1e3,
+                "refine": refine_s * 1e3, "total": stages[4] * 1e3,
+            },
+            "renders": {"roll": roll.renders, "refine": pose.renders},
+            "roll_error_deg": wrap_degrees(roll.roll_deg + 90.0),
+            "lateral_error_mm": (shift - view * shift.dot(&view)).norm(),
+            "direction_error_deg": (pose.pose.rotation * Vector3::z()).angle(&view).to_degrees(),
+        }));
+    }
+    let n = chosen.len().max(1) as f64;
+    let report = serde_json::json!({
+        "bench": "register",
+        "working_image": [fine_size(&calibration, 120), fine_size(&calibration, 60)],
+        "threads": rayon::current_num_threads(),
+        "mean_ms": {
+            "field": totals[0] / n * 1e3, "shading": totals[1] / n * 1e3, "roll": totals[2] / n * 1e3,
+            "refine": totals[3] / n * 1e3, "total": totals[4] / n * 1e3,
+        },
+        "mean_renders": {"roll": renders[0] as f64 / n, "refine": renders[1] as f64 / n},
+        "fields": rows,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn fine_size(calibration: &carina_core::camera::CameraCalibration, width: usize) -> [usize; 2] {
+    let [w, h] = calibration.image_size;
+    [
+        width,
+        (width as f64 * f64::from(h) / f64::from(w.max(1))).round() as usize,
+    ]
+}
