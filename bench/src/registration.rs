@@ -10,17 +10,15 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
-    use carina_core::mesh::marching_cubes::marching_cubes;
     use carina_core::model_files::read_field_truth;
     use carina_core::phantom::{self, airway_geometry::AirwayGeometry, Options, Preset, Spec};
     use carina_core::progress::Progress;
-    use carina_core::registration::similarity::{Observation, PqAgreement};
+    use carina_core::registration::similarity::PqAgreement;
     use carina_core::registration::{
-        pq_from_video, recover_roll, refine_pose, rolled, wrap_degrees, PoseSearch, RollSearch,
-        SearchLevel, SensorResponse, ShadingModel, VideoField,
+        recover_roll, refine_pose, rolled, wrap_degrees, FieldPyramid, PoseSearch, RollSearch,
+        SensorResponse, ShadingModel,
     };
     use carina_core::render::RenderScene;
-    use rayon::prelude::*;
     let work = tempfile::Builder::new()
         .prefix("carina-bench-register-")
         .tempdir_in(dir)?;
@@ -44,50 +42,25 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         .take(fields.max(1))
         .collect();
     let mut rows = Vec::new();
-    let mut totals = [0.0f64; 5];
+    let mut totals = [0.0f64; 4];
     let mut renders = [0usize; 2];
     for row in &chosen {
         let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None)?;
         let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
         let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
-        let h = 0.6;
-        let dims = [121usize, 121, 121];
-        let lo = eye - Vector3::repeat(36.0);
-        let mut values = vec![0f32; dims[0] * dims[1] * dims[2]];
-        values.par_iter_mut().enumerate().for_each(|(n, v)| {
-            let (i, j, k) = (
-                n % dims[0],
-                (n / dims[0]) % dims[1],
-                n / (dims[0] * dims[1]),
-            );
-            *v = geometry.lumen_distance(&(lo + Vector3::new(i as f64, j as f64, k as f64) * h))
-                as f32;
-        });
-        let scene = RenderScene::new(marching_cubes(&values, dims, 0.0, |c| lo + c * h));
-        let response = SensorResponse::default();
-        let model = ShadingModel::default();
-
+        let scene = RenderScene::new(geometry.wall_mesh_near(&eye, 36.0, 0.6));
         let started = Instant::now();
-        let field = VideoField::from_frame(&frame, row.field, &calibration, 120, &response);
-        let small = VideoField::from_frame(&frame, row.field, &calibration, 60, &response);
+        let pyramid = FieldPyramid::from_frame(
+            &frame,
+            row.field,
+            &calibration,
+            &[60, 120],
+            &SensorResponse::default(),
+            &ShadingModel::default(),
+        );
         let field_s = started.elapsed().as_secs_f64();
-        let started = Instant::now();
-        let (shaded, shaded_small) = (pq_from_video(&field, &model), pq_from_video(&small, &model));
-        let shading_s = started.elapsed().as_secs_f64();
-        let fine = SearchLevel {
-            observed: Observation {
-                video: &field,
-                shaded: &shaded,
-            },
-            camera: field.camera,
-        };
-        let coarse = SearchLevel {
-            observed: Observation {
-                video: &small,
-                shaded: &shaded_small,
-            },
-            camera: small.camera,
-        };
+        let levels = pyramid.search_levels();
+        let (coarse, fine) = (levels[0], levels[1]);
         // The EM sensor's pose: 2 mm and 4° off, its roll unknown.
         let start = rolled(
             &(row.camera_to_ct
@@ -111,18 +84,12 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         let pose = refine_pose(
             &scene,
             &roll.pose,
-            &[coarse, fine],
+            &levels,
             &PqAgreement,
             &PoseSearch::default(),
         );
         let refine_s = started.elapsed().as_secs_f64();
-        let stages = [
-            field_s,
-            shading_s,
-            roll_s,
-            refine_s,
-            field_s + shading_s + roll_s + refine_s,
-        ];
+        let stages = [field_s, roll_s, refine_s, field_s + roll_s + refine_s];
         for (t, s) in totals.iter_mut().zip(stages) {
             *t += s;
         }
@@ -135,8 +102,8 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
             "field": row.field.name(),
             "triangles": scene.mesh().triangles.len(),
             "ms": {
-                "field": field_s * 1e3, "shading": shading_s * 1e3, "roll": roll_s * 1e3,
-                "refine": refine_s * 1e3, "total": stages[4] * 1e3,
+                "field_and_shading": field_s * 1e3, "roll": roll_s * 1e3,
+                "refine": refine_s * 1e3, "total": stages[3] * 1e3,
             },
             "renders": {"roll": roll.renders, "refine": pose.renders},
             "roll_error_deg": wrap_degrees(roll.roll_deg + 90.0),
@@ -150,8 +117,8 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         "working_image": [fine_size(&calibration, 120), fine_size(&calibration, 60)],
         "threads": rayon::current_num_threads(),
         "mean_ms": {
-            "field": totals[0] / n * 1e3, "shading": totals[1] / n * 1e3, "roll": totals[2] / n * 1e3,
-            "refine": totals[3] / n * 1e3, "total": totals[4] / n * 1e3,
+            "field_and_shading": totals[0] / n * 1e3, "roll": totals[1] / n * 1e3,
+            "refine": totals[2] / n * 1e3, "total": totals[3] / n * 1e3,
         },
         "mean_renders": {"roll": renders[0] as f64 / n, "refine": renders[1] as f64 / n},
         "fields": rows,

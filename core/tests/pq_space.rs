@@ -1,22 +1,25 @@
 //! pq-space from the phantom's video (H.264, interlaced, through its wide-angle lens) against the exact wall of
 //! the phantom at each field's true pose and breathing phase.
 
-use carina_core::mesh::marching_cubes::marching_cubes;
 use carina_core::model_files::{read_field_truth, FieldTruth, PhantomManifest};
 use carina_core::phantom::{self, airway_geometry::AirwayGeometry, bronchoscope_render, Options};
 use carina_core::progress::Progress;
-use carina_core::registration::similarity::{all_measures, Observation};
+use carina_core::registration::similarity::all_measures;
 use carina_core::registration::{
-    pq_from_video, FieldParity, PqField, SensorResponse, ShadingModel, VideoField,
+    FieldParity, FieldPyramid, PqField, SensorResponse, ShadingModel, VideoField,
 };
 use carina_core::render::{LensLight, RenderScene};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
+/// A generated demo phantom and what the registration reads of it.
 struct Seeded {
     _dir: tempfile::TempDir,
-    root: std::path::PathBuf,
-    seed: u64,
-    manifest: PhantomManifest,
+    calibration: carina_core::camera::CameraCalibration,
+    truth: Vec<FieldTruth>,
+    video: std::path::PathBuf,
+    times: Vec<f64>,
+    tree: phantom::airway_tree::AirwayTree,
+    breathing: phantom::breathing::BreathingField,
 }
 
 fn phantom_of(seed: u64, frames: usize) -> Seeded {
@@ -25,7 +28,7 @@ fn phantom_of(seed: u64, frames: usize) -> Seeded {
         max_frames: Some(frames),
         ..Default::default()
     };
-    let manifest = phantom::generate(
+    let manifest: PhantomManifest = phantom::generate(
         seed,
         phantom::Preset::Demo,
         dir.path(),
@@ -33,12 +36,55 @@ fn phantom_of(seed: u64, frames: usize) -> Seeded {
         &Progress::none(),
     )
     .unwrap();
+    let at = |p: &str| dir.path().join(p);
+    let video = at(&manifest.video.path);
+    let tree = phantom::airway_tree(seed, &phantom::Spec::of(phantom::Preset::Demo));
     Seeded {
-        root: dir.path().to_path_buf(),
+        calibration: carina_core::camera::read_calibration(&at(&manifest.calibration.camera))
+            .unwrap(),
+        truth: read_field_truth(&at(&manifest.ground_truth.frames)).unwrap(),
+        times: carina_core::video::frame_times(&video).unwrap(),
+        video,
+        breathing: phantom::breathing_field(&tree),
+        tree,
         _dir: dir,
-        seed,
-        manifest,
     }
+}
+
+impl Seeded {
+    fn frame(&self, row: &FieldTruth) -> image::RgbImage {
+        carina_core::video::frame_rgb(&self.video, &self.times, row.frame, None).unwrap()
+    }
+
+    /// The field of `row` at the given widths, coarse first.
+    fn pyramid(&self, row: &FieldTruth, widths: &[usize]) -> FieldPyramid {
+        FieldPyramid::from_frame(
+            &self.frame(row),
+            row.field,
+            &self.calibration,
+            widths,
+            &SensorResponse::default(),
+            &ShadingModel::default(),
+        )
+    }
+
+    fn geometry(&self, row: &FieldTruth) -> AirwayGeometry {
+        AirwayGeometry::at(&self.tree, &self.breathing, row.b1)
+    }
+
+    /// The true phase's wall around the camera, meshed from the phantom's exact lumen distance.
+    fn true_wall(&self, row: &FieldTruth) -> RenderScene {
+        RenderScene::new(self.geometry(row).wall_mesh_near(&eye_of(row), 36.0, 0.6))
+    }
+
+    /// How far the camera is from the end of its branch (the next bifurcation), mm.
+    fn to_bifurcation(&self, row: &FieldTruth) -> f64 {
+        (self.tree.branches[row.branch].end - eye_of(row)).norm()
+    }
+}
+
+fn eye_of(row: &FieldTruth) -> nalgebra::Point3<f64> {
+    nalgebra::Point3::from(row.camera_to_ct.translation.vector)
 }
 
 /// The angle, in degrees, between each weighted pixel's video normal and the phantom's true wall normal.
@@ -84,29 +130,13 @@ fn median(values: &mut [f64]) -> f64 {
 fn video_pq_agrees_with_the_true_wall_and_damaged_fields_are_refused() {
     for seed in [5u64, 23] {
         let phantom = phantom_of(seed, 16);
-        let at = |p: &str| phantom.root.join(p);
-        let manifest = &phantom.manifest;
-        let calibration =
-            carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
-        let truth = read_field_truth(&at(&manifest.ground_truth.frames)).unwrap();
+        let truth = &phantom.truth;
         assert_eq!(truth.len(), 32);
-        let video = at(&manifest.video.path);
-        let times = carina_core::video::frame_times(&video).unwrap();
-        let spec = phantom::Spec::of(phantom::Preset::Demo);
-        let tree = phantom::airway_tree(phantom.seed, &spec);
-        let breathing = phantom::breathing_field(&tree);
         let mut all = Vec::new();
         let mut damaged = 0;
-        for row in &truth {
-            let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
-            let field = VideoField::from_frame(
-                &frame,
-                row.field,
-                &calibration,
-                120,
-                &SensorResponse::default(),
-            );
-            let shaded = pq_from_video(&field, &ShadingModel::default());
+        for row in truth {
+            let pyramid = phantom.pyramid(row, &[120]);
+            let (field, shaded) = pyramid.finest().unwrap();
             let q = shaded.quality;
             eprintln!(
                 "seed {seed} frame {} {} {:?}: saturated {:.3} specular {:.3} sharpness {:.4} weighted {:.2} score {:.2} refusal {:?}",
@@ -126,9 +156,8 @@ fn video_pq_agrees_with_the_true_wall_and_damaged_fields_are_refused() {
                 damaged += 1;
                 continue;
             }
-            let pq = shaded.pq;
-            let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
-            let mut errors = normal_errors(&pq, &field, row, &geometry, 0.5);
+            let pq = &shaded.pq;
+            let mut errors = normal_errors(pq, field, row, &phantom.geometry(row), 0.5);
             let m = median(&mut errors);
             assert!(m <= 15.0, "seed {seed} frame {}: median {m:.1}°", row.frame);
             eprintln!(
@@ -148,57 +177,17 @@ fn video_pq_agrees_with_the_true_wall_and_damaged_fields_are_refused() {
     }
 }
 
-/// The true phase's airway wall around `eye`, meshed from the phantom's exact lumen distance.
-fn true_wall_near(geometry: &AirwayGeometry, eye: &nalgebra::Point3<f64>) -> RenderScene {
-    use rayon::prelude::*;
-    let h = 0.6;
-    let half = 36.0;
-    let dims = [121usize, 121, 121];
-    let lo = eye - Vector3::repeat(half);
-    let mut values = vec![0f32; dims[0] * dims[1] * dims[2]];
-    values.par_iter_mut().enumerate().for_each(|(n, v)| {
-        let (i, j, k) = (
-            n % dims[0],
-            (n / dims[0]) % dims[1],
-            n / (dims[0] * dims[1]),
-        );
-        *v = geometry.lumen_distance(&(lo + Vector3::new(i as f64, j as f64, k as f64) * h)) as f32;
-    });
-    RenderScene::new(marching_cubes(&values, dims, 0.0, |c| lo + c * h))
-}
-
 #[test]
 fn the_true_pose_is_where_the_render_agrees_with_the_video_best() {
     let phantom = phantom_of(31, 100);
-    let at = |p: &str| phantom.root.join(p);
-    let manifest = &phantom.manifest;
-    let calibration =
-        carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
-    let truth = read_field_truth(&at(&manifest.ground_truth.frames)).unwrap();
-    let video = at(&manifest.video.path);
-    let times = carina_core::video::frame_times(&video).unwrap();
-    let spec = phantom::Spec::of(phantom::Preset::Demo);
-    let tree = phantom::airway_tree(phantom.seed, &spec);
-    let breathing = phantom::breathing_field(&tree);
+    let truth = &phantom.truth;
     let measures = all_measures();
     let mut checked = 0;
     for row in truth.iter().filter(|r| r.damage.is_none()).step_by(14) {
-        let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
-        let field = VideoField::from_frame(
-            &frame,
-            row.field,
-            &calibration,
-            120,
-            &SensorResponse::default(),
-        );
-        let shaded = pq_from_video(&field, &ShadingModel::default());
-        let observed = Observation {
-            video: &field,
-            shaded: &shaded,
-        };
-        let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
-        let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
-        let scene = true_wall_near(&geometry, &eye);
+        let pyramid = phantom.pyramid(row, &[120]);
+        let level = pyramid.search_levels()[0];
+        let (field, observed) = (level.observed.video, level.observed);
+        let scene = phantom.true_wall(row);
         let score = |pose: &Isometry3<f64>| {
             let render = scene.render(&field.camera, pose, &LensLight::default(), 200.0);
             measures
@@ -219,7 +208,7 @@ fn the_true_pose_is_where_the_render_agrees_with_the_video_best() {
             }
         }
         let nearby: Vec<Vec<f64>> = moved.iter().map(score).collect();
-        let to_bifurcation = (tree.branches[row.branch].end - eye).norm();
+        let to_bifurcation = phantom.to_bifurcation(row);
         eprintln!(
             "frame {} {}, {to_bifurcation:.1} mm before the bifurcation: {} at the true pose, {} 2 mm or 5° away",
             row.frame,
@@ -261,55 +250,22 @@ fn the_true_pose_is_where_the_render_agrees_with_the_video_best() {
 #[test]
 fn the_roll_is_recovered_from_the_image_once_the_bifurcation_is_in_view() {
     use carina_core::registration::similarity::PqAgreement;
-    use carina_core::registration::{recover_roll, rolled, wrap_degrees, RollSearch, SearchLevel};
+    use carina_core::registration::{recover_roll, rolled, wrap_degrees, RollSearch};
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     let mut errors = Vec::new();
     for seed in [31u64, 8] {
         let phantom = phantom_of(seed, 100);
-        let at = |p: &str| phantom.root.join(p);
-        let manifest = &phantom.manifest;
-        let calibration =
-            carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
-        let truth = read_field_truth(&at(&manifest.ground_truth.frames)).unwrap();
-        let video = at(&manifest.video.path);
-        let times = carina_core::video::frame_times(&video).unwrap();
-        let spec = phantom::Spec::of(phantom::Preset::Demo);
-        let tree = phantom::airway_tree(phantom.seed, &spec);
-        let breathing = phantom::breathing_field(&tree);
+        let truth = &phantom.truth;
         let near: Vec<&FieldTruth> = truth
             .iter()
-            .filter(|r| {
-                let eye = nalgebra::Point3::from(r.camera_to_ct.translation.vector);
-                r.damage.is_none() && (tree.branches[r.branch].end - eye).norm() < 30.0
-            })
+            .filter(|r| r.damage.is_none() && phantom.to_bifurcation(r) < 30.0)
             .collect();
         for row in near.iter().step_by(near.len().div_ceil(5).max(1)) {
-            let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
-            let response = SensorResponse::default();
-            let field = VideoField::from_frame(&frame, row.field, &calibration, 120, &response);
-            let small = VideoField::from_frame(&frame, row.field, &calibration, 60, &response);
-            let (shaded, shaded_small) = (
-                pq_from_video(&field, &ShadingModel::default()),
-                pq_from_video(&small, &ShadingModel::default()),
-            );
-            let fine = SearchLevel {
-                observed: Observation {
-                    video: &field,
-                    shaded: &shaded,
-                },
-                camera: field.camera,
-            };
-            let coarse = SearchLevel {
-                observed: Observation {
-                    video: &small,
-                    shaded: &shaded_small,
-                },
-                camera: small.camera,
-            };
-            let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
-            let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
-            let scene = true_wall_near(&geometry, &eye);
+            let pyramid = phantom.pyramid(row, &[60, 120]);
+            let levels = pyramid.search_levels();
+            let (coarse, fine) = (levels[0], levels[1]);
+            let scene = phantom.true_wall(row);
             // The EM sensor's pose: position and view direction true, the roll anything.
             let offset: f64 = rng.random_range(-180.0..180.0);
             let start = rolled(&row.camera_to_ct, offset);
@@ -342,20 +298,11 @@ fn the_roll_is_recovered_from_the_image_once_the_bifurcation_is_in_view() {
 #[test]
 fn the_six_dof_search_brings_a_disturbed_pose_back_towards_the_truth() {
     use carina_core::registration::similarity::PqAgreement;
-    use carina_core::registration::{refine_pose, PoseSearch, SearchLevel};
+    use carina_core::registration::{refine_pose, PoseSearch};
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let phantom = phantom_of(31, 100);
-    let at = |p: &str| phantom.root.join(p);
-    let manifest = &phantom.manifest;
-    let calibration =
-        carina_core::camera::read_calibration(&at(&manifest.calibration.camera)).unwrap();
-    let truth = read_field_truth(&at(&manifest.ground_truth.frames)).unwrap();
-    let video = at(&manifest.video.path);
-    let times = carina_core::video::frame_times(&video).unwrap();
-    let spec = phantom::Spec::of(phantom::Preset::Demo);
-    let tree = phantom::airway_tree(phantom.seed, &spec);
-    let breathing = phantom::breathing_field(&tree);
+    let truth = &phantom.truth;
     let (mut before, mut after) = ((0.0, 0.0), (0.0, 0.0));
     let mut fields = 0;
     for row in truth
@@ -364,33 +311,9 @@ fn the_six_dof_search_brings_a_disturbed_pose_back_towards_the_truth() {
         .skip(60)
         .step_by(24)
     {
-        let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None).unwrap();
-        let response = SensorResponse::default();
-        let field = VideoField::from_frame(&frame, row.field, &calibration, 120, &response);
-        let small = VideoField::from_frame(&frame, row.field, &calibration, 60, &response);
-        let (shaded, shaded_small) = (
-            pq_from_video(&field, &ShadingModel::default()),
-            pq_from_video(&small, &ShadingModel::default()),
-        );
-        let levels = [
-            SearchLevel {
-                observed: Observation {
-                    video: &small,
-                    shaded: &shaded_small,
-                },
-                camera: small.camera,
-            },
-            SearchLevel {
-                observed: Observation {
-                    video: &field,
-                    shaded: &shaded,
-                },
-                camera: field.camera,
-            },
-        ];
-        let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
-        let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
-        let scene = true_wall_near(&geometry, &eye);
+        let pyramid = phantom.pyramid(row, &[60, 120]);
+        let levels = pyramid.search_levels();
+        let scene = phantom.true_wall(row);
         // The EM sensor's error: 2 mm across the view, 4° of tilt.
         let across = Vector3::new(
             rng.random_range(-1.0..1.0),

@@ -183,4 +183,26 @@ impl AirwayGeometry {
     pub fn lumen_distance(&self, x: &Point3<f64>) -> f64 {
         self.probe(x).lumen
     }
+
+    /// The lumen's wall within a cube of half-side `half_mm` around `centre`, meshed by marching cubes on the exact
+    /// distance sampled every `spacing_mm` (closed where the lumen leaves the cube): the true surface the
+    /// renderer and the registration are measured against.
+    pub fn wall_mesh_near(
+        &self,
+        centre: &Point3<f64>,
+        half_mm: f64,
+        spacing_mm: f64,
+    ) -> crate::mesh::TriangleMesh {
+        use rayon::prelude::*;
+        let side = (2.0 * half_mm / spacing_mm).round().max(1.0) as usize + 1;
+        let dims = [side; 3];
+        let lo = centre - Vector3::repeat(half_mm);
+        let mut values = vec![0f32; side * side * side];
+        values.par_iter_mut().enumerate().for_each(|(n, v)| {
+            let (i, j, k) = (n % side, (n / side) % side, n / (side * side));
+            let p = lo + Vector3::new(i as f64, j as f64, k as f64) * spacing_mm;
+            *v = self.lumen_distance(&p) as f32;
+        });
+        crate::mesh::marching_cubes::marching_cubes(&values, dims, 0.0, |c| lo + c * spacing_mm)
+    }
 }

@@ -1,6 +1,7 @@
 //! Registration: the EM tracker's field generator onto the CT (paired fiducials today; the tracked path against
 //! the centre lines, and the video against renders, to come).
 
+pub mod field_pyramid;
 pub mod field_quality;
 pub mod paired_points;
 pub mod pose_search;
@@ -9,6 +10,7 @@ pub mod roll;
 pub mod similarity;
 pub mod video_field;
 
+pub use field_pyramid::FieldPyramid;
 pub use field_quality::{FieldQuality, QualityLimits, Refusal};
 pub use paired_points::{register, target_error_rms, PairedPointRegistration, PairedPointsError};
 pub use pose_search::{refine_pose, PoseEstimate, PoseSearch};

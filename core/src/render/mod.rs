@@ -414,20 +414,8 @@ mod tests {
         let axis = (trachea.end - trachea.start).normalize();
         let eye = trachea.start + axis * 15.0;
         // The lumen's signed distance on a 0.25 mm grid over a box around the camera, meshed at 0.
-        let h = 0.25;
         let lo = eye - Vector3::repeat(14.0);
-        let dims = [113usize, 113, 113];
-        let mut values = vec![0f32; dims[0] * dims[1] * dims[2]];
-        values.par_iter_mut().enumerate().for_each(|(n, v)| {
-            let (i, j, k) = (
-                n % dims[0],
-                (n / dims[0]) % dims[1],
-                n / (dims[0] * dims[1]),
-            );
-            let p = lo + Vector3::new(i as f64, j as f64, k as f64) * h;
-            *v = geometry.lumen_distance(&p) as f32;
-        });
-        let mesh = crate::mesh::marching_cubes::marching_cubes(&values, dims, 0.0, |c| lo + c * h);
+        let mesh = geometry.wall_mesh_near(&eye, 14.0, 0.25);
         let scene = RenderScene::new(mesh);
         let camera = centred(48, 24.0);
         // The camera looks along the trachea, its x axis anywhere across.
