@@ -60,7 +60,6 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         );
         let field_s = started.elapsed().as_secs_f64();
         let levels = pyramid.search_levels();
-        let (coarse, fine) = (levels[0], levels[1]);
         // The EM sensor's pose: 2 mm and 4° off, its roll unknown.
         let start = rolled(
             &(row.camera_to_ct
@@ -74,8 +73,7 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         let roll = recover_roll(
             &scene,
             &start,
-            &coarse,
-            &fine,
+            &levels,
             &PqAgreement,
             &RollSearch::default(),
         );

@@ -65,14 +65,7 @@ pub fn render(dir: &Path, runs: usize, peers: bool) -> anyhow::Result<()> {
     let mut rays_file = std::fs::File::create(work.path().join("rays.f32"))?;
     let mut carina_hits = std::fs::File::create(work.path().join("carina_hits.f32"))?;
     for size in [128usize, 256] {
-        let camera = Pinhole {
-            width: size,
-            height: size,
-            fx: size as f64 / 2.0,
-            fy: size as f64 / 2.0,
-            cx: (size as f64 - 1.0) / 2.0,
-            cy: (size as f64 - 1.0) / 2.0,
-        };
+        let camera = Pinhole::centred(size, size, size as f64 / 2.0);
         // One untimed pass, then the best of `runs` over all poses.
         let mut renders = Vec::new();
         let mut best = f64::INFINITY;

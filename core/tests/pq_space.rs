@@ -264,7 +264,6 @@ fn the_roll_is_recovered_from_the_image_once_the_bifurcation_is_in_view() {
         for row in near.iter().step_by(near.len().div_ceil(5).max(1)) {
             let pyramid = phantom.pyramid(row, &[60, 120]);
             let levels = pyramid.search_levels();
-            let (coarse, fine) = (levels[0], levels[1]);
             let scene = phantom.true_wall(row);
             // The EM sensor's pose: position and view direction true, the roll anything.
             let offset: f64 = rng.random_range(-180.0..180.0);
@@ -272,8 +271,7 @@ fn the_roll_is_recovered_from_the_image_once_the_bifurcation_is_in_view() {
             let found = recover_roll(
                 &scene,
                 &start,
-                &coarse,
-                &fine,
+                &levels,
                 &PqAgreement,
                 &RollSearch::default(),
             );

@@ -127,9 +127,9 @@ pub fn refine_pose(
         let Ok(outcome) = outcome else {
             break;
         };
-        if let (Some(best), cost) = (outcome.state.best_param.clone(), outcome.state.best_cost) {
+        if let Some(best) = outcome.state.best_param {
             x = best;
-            similarity = -cost;
+            similarity = -outcome.state.best_cost;
         }
     }
     PoseEstimate {

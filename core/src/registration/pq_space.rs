@@ -138,17 +138,21 @@ pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> ShadedField {
             .map(|(r, g)| if *r > 1e-6 { (g / r) as f32 } else { 0.0 })
             .collect()
     };
-    let typical_chroma = {
-        let mut values: Vec<f32> = (0..n).filter(|&k| usable[k]).map(|k| chroma[k]).collect();
-        if values.is_empty() {
-            0.0
-        } else {
-            let mid = values.len() / 2;
-            *values.select_nth_unstable_by(mid, f32::total_cmp).1
-        }
-    };
-    // ln E with the lens's falloff divided out, smoothed over the usable pixels only (a normalised convolution,
-    // so the black outside the image circle and clipped highlights do not bleed in).
+    let typical_chroma = median(
+        (0..n)
+            .filter(|&k| usable[k])
+            .map(|k| f64::from(chroma[k]))
+            .collect(),
+    ) as f32;
+    let whiter: Vec<f64> = chroma
+        .iter()
+        .map(|&c| f64::from(c - typical_chroma))
+        .collect();
+    // Specular light and bubbles: clipped, or whiter than the mucosa.
+    let white_or_clipped: Vec<bool> = (0..n)
+        .map(|k| field.saturated[k] || (usable[k] && whiter[k] > model.specular_whiteness))
+        .collect();
+    // ln E with the lens's falloff divided out, smoothed over the usable pixels only.
     let log_e: Vec<f64> = (0..n)
         .map(|k| {
             if !usable[k] {
@@ -160,17 +164,8 @@ pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> ShadedField {
         })
         .collect();
     let mask: Vec<f64> = usable.iter().map(|&u| f64::from(u8::from(u))).collect();
-    let smooth_mask = gaussian(&mask, width, height, model.smoothing_px);
-    let smooth_log = {
-        let masked: Vec<f64> = log_e.iter().zip(&mask).map(|(l, m)| l * m).collect();
-        let blurred = gaussian(&masked, width, height, model.smoothing_px);
-        blurred
-            .iter()
-            .zip(&smooth_mask)
-            .map(|(b, m)| if *m > 1e-6 { b / m } else { 0.0 })
-            .collect::<Vec<_>>()
-    };
-    let gamma_dark = model.dark_level;
+    let (smooth_log, smooth_mask) =
+        masked_gaussian(&log_e, &mask, width, height, model.smoothing_px);
     let mut out = PqField::empty(width, height);
     out.normal
         .par_chunks_mut(width)
@@ -201,15 +196,14 @@ pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> ShadedField {
                     continue;
                 };
                 // Reliability: bright enough (on the video's encoded scale, where its noise is even), not
-                // specular, and well conditioned.
+                // specular, and inside the usable part of the view.
                 let encoded = f64::from(field.rgb[k][0]).powf(1.0 / field.gamma);
-                let lit = smoothstep(gamma_dark, 2.0 * gamma_dark, encoded);
-                let whiter = f64::from(chroma[k] - typical_chroma);
+                let lit = smoothstep(model.dark_level, 2.0 * model.dark_level, encoded);
                 let diffuse = 1.0
                     - smoothstep(
                         0.5 * model.specular_whiteness,
                         model.specular_whiteness,
-                        whiter,
+                        whiter[k],
                     );
                 let coverage = smoothstep(0.5, 0.9, smooth_mask[k]);
                 n_row[i] = [normal.x as f32, normal.y as f32, normal.z as f32];
@@ -218,13 +212,9 @@ pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> ShadedField {
         });
     // A highlight's neighbourhood is unreliable too: its falloff bends the shading around it.
     let specular_halo = gaussian(
-        &(0..n)
-            .map(|k| {
-                let whiter = f64::from(chroma[k] - typical_chroma);
-                f64::from(u8::from(
-                    field.saturated[k] || (usable[k] && whiter > model.specular_whiteness),
-                ))
-            })
+        &white_or_clipped
+            .iter()
+            .map(|&w| f64::from(u8::from(w)))
             .collect::<Vec<_>>(),
         width,
         height,
@@ -239,37 +229,51 @@ pub fn pq_from_video(field: &VideoField, model: &ShadingModel) -> ShadedField {
         (0..n).filter(|&k| field.in_view[k] && flag(k)).count() as f64 / seen
     };
     let saturated = fraction(&|k| field.saturated[k]);
-    let specular = fraction(&|k| {
-        usable[k] && f64::from(chroma[k] - typical_chroma) > model.specular_whiteness
-    });
+    let specular = fraction(&|k| white_or_clipped[k]);
     let weighted = out.weight.iter().map(|&w| f64::from(w)).sum::<f64>() / seen;
     // Fine detail: how far ln E departs from itself smoothed a little more, where the field is lit.
     let sharpness = {
-        let coarse = {
-            let masked: Vec<f64> = log_e.iter().zip(&mask).map(|(l, m)| l * m).collect();
-            let blurred = gaussian(&masked, width, height, 2.0);
-            let weights = gaussian(&mask, width, height, 2.0);
-            blurred
-                .iter()
-                .zip(&weights)
-                .map(|(b, w)| if *w > 1e-6 { b / w } else { 0.0 })
-                .collect::<Vec<_>>()
-        };
-        let mut detail: Vec<f64> = (0..n)
-            .filter(|&k| usable[k] && smooth_mask[k] > 0.99 && out.weight[k] > 0.5)
-            .map(|k| (log_e[k] - coarse[k]).abs())
-            .collect();
-        if detail.is_empty() {
-            0.0
-        } else {
-            let mid = detail.len() / 2;
-            *detail.select_nth_unstable_by(mid, f64::total_cmp).1
-        }
+        let (coarse, _) = masked_gaussian(&log_e, &mask, width, height, 2.0);
+        median(
+            (0..n)
+                .filter(|&k| usable[k] && smooth_mask[k] > 0.99 && out.weight[k] > 0.5)
+                .map(|k| (log_e[k] - coarse[k]).abs())
+                .collect(),
+        )
     };
     ShadedField {
         pq: out,
         quality: FieldQuality::judge(saturated, specular, sharpness, weighted, &model.limits),
     }
+}
+
+/// The middle value (the upper of the two middle ones), or 0 for none.
+fn median(mut values: Vec<f64>) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
+/// A normalised convolution: `values` smoothed over the pixels where `mask` is 1 only, so that what lies outside
+/// it (the black beyond the image circle, clipped highlights) does not bleed in; with the smoothed mask.
+fn masked_gaussian(
+    values: &[f64],
+    mask: &[f64],
+    width: usize,
+    height: usize,
+    sigma: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    let masked: Vec<f64> = values.iter().zip(mask).map(|(v, m)| v * m).collect();
+    let blurred = gaussian(&masked, width, height, sigma);
+    let weights = gaussian(mask, width, height, sigma);
+    let smoothed = blurred
+        .iter()
+        .zip(&weights)
+        .map(|(b, w)| if *w > 1e-6 { b / w } else { 0.0 })
+        .collect();
+    (smoothed, weights)
 }
 
 fn smoothstep(from: f64, to: f64, x: f64) -> f64 {
@@ -278,7 +282,7 @@ fn smoothstep(from: f64, to: f64, x: f64) -> f64 {
 }
 
 /// A separable Gaussian blur of σ pixels, edges clamped.
-pub(crate) fn gaussian(values: &[f64], width: usize, height: usize, sigma: f64) -> Vec<f64> {
+fn gaussian(values: &[f64], width: usize, height: usize, sigma: f64) -> Vec<f64> {
     if sigma <= 0.0 {
         return values.to_vec();
     }
@@ -322,14 +326,7 @@ mod tests {
     /// A video field of a Lambertian plane `Z = z0 + p X + q Y` under the lens's light, the lens's falloff
     /// included, encoded with gamma 2.2.
     fn plane_field(p: f64, q: f64, z0: f64, falloff: f64) -> VideoField {
-        let camera = Pinhole {
-            width: 64,
-            height: 48,
-            fx: 40.0,
-            fy: 40.0,
-            cx: 31.5,
-            cy: 23.5,
-        };
+        let camera = Pinhole::centred(64, 48, 40.0);
         let n = 64 * 48;
         let mut rgb = vec![[0f32; 3]; n];
         let normal = normal_of(p, q);

@@ -67,16 +67,24 @@ pub fn wrap_degrees(degrees: f64) -> f64 {
     }
 }
 
-/// Finds the roll about `pose`'s view axis that makes the render most like the video: swept on `coarse`, refined
-/// on `fine` (which may be the same level).
+/// Finds the roll about `pose`'s view axis that makes the render most like the video: swept on the first of
+/// `levels` (coarse first, as a [`FieldPyramid`](super::FieldPyramid) gives them), refined on the last (which may be
+/// the same one). With no level there is nothing to search: the pose comes back unturned.
 pub fn recover_roll(
     scene: &RenderScene,
     pose: &Isometry3<f64>,
-    coarse: &SearchLevel<'_>,
-    fine: &SearchLevel<'_>,
+    levels: &[SearchLevel<'_>],
     measure: &dyn Similarity,
     search: &RollSearch,
 ) -> RollEstimate {
+    let (Some(coarse), Some(fine)) = (levels.first(), levels.last()) else {
+        return RollEstimate {
+            roll_deg: 0.0,
+            pose: *pose,
+            similarity: f64::NEG_INFINITY,
+            renders: 0,
+        };
+    };
     let light = LensLight::default();
     let mut renders = 0;
     let mut score = |level: &SearchLevel<'_>, degrees: f64| {

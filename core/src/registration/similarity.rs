@@ -54,12 +54,19 @@ impl Similarity for PqAgreement {
     }
 }
 
-/// The pixels both images can be compared at, with the video's linear red and the render's shading.
-fn paired_intensities(observed: &Observation<'_>, render: &Render) -> Vec<(f64, f64)> {
+/// The pixels both images can be compared at: the logarithms of the video's linear red and of the render's
+/// shading. Logarithms, because the 1/r² falloff spans decades and the bright near wall would otherwise be all
+/// that counts.
+fn paired_log_intensities(observed: &Observation<'_>, render: &Render) -> Vec<(f64, f64)> {
     let video = observed.video;
     (0..video.rgb.len().min(render.shading.len()))
         .filter(|&k| video.in_view[k] && !video.saturated[k])
-        .map(|k| (f64::from(video.rgb[k][0]), render.shading[k]))
+        .map(|k| {
+            (
+                f64::from(video.rgb[k][0]).max(1e-4).ln(),
+                render.shading[k].max(1e-4).ln(),
+            )
+        })
         .collect()
 }
 
@@ -74,12 +81,7 @@ impl Similarity for IntensityNcc {
     }
 
     fn score(&self, observed: &Observation<'_>, render: &Render) -> f64 {
-        // Log intensities: the 1/r² falloff spans decades, and the bright near wall would otherwise be all that
-        // counts.
-        let pairs: Vec<(f64, f64)> = paired_intensities(observed, render)
-            .into_iter()
-            .map(|(a, b)| ((a.max(1e-4)).ln(), (b.max(1e-4)).ln()))
-            .collect();
+        let pairs = paired_log_intensities(observed, render);
         let n = pairs.len() as f64;
         if n < 2.0 {
             return 0.0;
@@ -112,10 +114,7 @@ impl Similarity for MutualInformation {
 
     fn score(&self, observed: &Observation<'_>, render: &Render) -> f64 {
         const BINS: usize = 32;
-        let pairs: Vec<(f64, f64)> = paired_intensities(observed, render)
-            .into_iter()
-            .map(|(a, b)| ((a.max(1e-4)).ln(), (b.max(1e-4)).ln()))
-            .collect();
+        let pairs = paired_log_intensities(observed, render);
         if pairs.len() < 2 {
             return 0.0;
         }

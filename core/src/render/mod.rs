@@ -29,6 +29,18 @@ pub struct Pinhole {
 }
 
 impl Pinhole {
+    /// A `width` × `height` image with square pixels of focal length `f`, its principal point at the centre.
+    pub fn centred(width: usize, height: usize, f: f64) -> Self {
+        Self {
+            width,
+            height,
+            fx: f,
+            fy: f,
+            cx: (width as f64 - 1.0) / 2.0,
+            cy: (height as f64 - 1.0) / 2.0,
+        }
+    }
+
     /// The calibrated camera's intrinsics (its lens distortion left out) for an image of `width` × `height`, the
     /// focal lengths and principal point scaled from the calibration's image size.
     pub fn of_calibration(calibration: &CameraCalibration, width: usize, height: usize) -> Self {
@@ -267,19 +279,6 @@ mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
 
-    /// A square pinhole image of `size` pixels with focal length `f`, its principal point at the centre.
-    fn centred(size: usize, f: f64) -> Pinhole {
-        let c = (size as f64 - 1.0) / 2.0;
-        Pinhole {
-            width: size,
-            height: size,
-            fx: f,
-            fy: f,
-            cx: c,
-            cy: c,
-        }
-    }
-
     /// A tube of radius `r` along z from 0 to `length`, `segments` around, its normals pointing out.
     fn tube(r: f64, length: f64, segments: usize, rings: usize) -> TriangleMesh {
         let mut mesh = TriangleMesh::default();
@@ -309,14 +308,7 @@ mod tests {
     fn a_cylinder_seen_along_its_axis_gives_the_analytic_depth_normal_and_light() {
         let (r, length) = (8.0, 400.0);
         let scene = RenderScene::new(tube(r, length, 2048, 40));
-        let camera = Pinhole {
-            width: 64,
-            height: 48,
-            fx: 40.0,
-            fy: 40.0,
-            cx: 31.5,
-            cy: 23.5,
-        };
+        let camera = Pinhole::centred(64, 48, 40.0);
         // On the axis, looking down it: the camera's z is the tube's z.
         let pose =
             Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.0), UnitQuaternion::identity());
@@ -379,7 +371,7 @@ mod tests {
         let mut rebuilt_mesh = mesh;
         rebuilt_mesh.vertices = bent;
         let rebuilt = RenderScene::new(rebuilt_mesh);
-        let camera = centred(32, 20.0);
+        let camera = Pinhole::centred(32, 32, 20.0);
         let pose = Isometry3::from_parts(
             Translation3::new(0.5, -0.3, 5.0),
             UnitQuaternion::from_euler_angles(0.05, -0.1, 0.3),
@@ -417,7 +409,7 @@ mod tests {
         let lo = eye - Vector3::repeat(14.0);
         let mesh = geometry.wall_mesh_near(&eye, 14.0, 0.25);
         let scene = RenderScene::new(mesh);
-        let camera = centred(48, 24.0);
+        let camera = Pinhole::centred(48, 48, 24.0);
         // The camera looks along the trachea, its x axis anywhere across.
         let across = axis.cross(&Vector3::x()).normalize();
         let rotation =
@@ -478,14 +470,7 @@ mod tests {
                 .collect(),
             triangles: vec![[0, 1, 2], [0, 2, 3]],
         };
-        let camera = Pinhole {
-            width: 16,
-            height: 12,
-            fx: 10.0,
-            fy: 10.0,
-            cx: 7.5,
-            cy: 5.5,
-        };
+        let camera = Pinhole::centred(16, 12, 10.0);
         let render = RenderScene::new(mesh).render(
             &camera,
             &Isometry3::identity(),
