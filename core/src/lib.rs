@@ -9,6 +9,7 @@ pub mod camera;
 pub mod deformation;
 pub mod em;
 pub mod error;
+pub mod evaluation;
 pub mod formats;
 pub mod mesh;
 pub mod model_files;

@@ -11,6 +11,7 @@ pub mod field_truth;
 pub mod model_report;
 pub mod output_files;
 pub mod phantom_manifest;
+pub mod registered_poses;
 pub mod shape_model_file;
 
 pub use airway_report::{AirwayReport, ControlPointsReport};
@@ -20,6 +21,10 @@ pub use field_truth::{read_field_truth, FieldTruth, FIELD_TRUTH_HEADER};
 pub use model_report::ModelReport;
 pub use output_files::{OutputFile, OutputRole};
 pub use phantom_manifest::PhantomManifest;
+pub use registered_poses::{
+    pose_rows, read_poses_csv, registration_files, write_poses_csv, EmToCtReport, RegisteredPose,
+    RegistrationReport,
+};
 pub use shape_model_file::{DeformationLayout, ShapeModelFile};
 
 use serde::de::DeserializeOwned;

@@ -19,6 +19,8 @@ pub enum OutputRole {
     Report,
     /// `shape_model.json` and `deformation.bin`.
     ShapeModel,
+    /// A registration's `poses.csv` and its per-field errors.
+    Poses,
 }
 
 #[derive(Debug, Clone)]

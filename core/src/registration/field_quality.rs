@@ -49,7 +49,7 @@ impl Default for QualityLimits {
     fn default() -> Self {
         Self {
             max_saturated: 0.1,
-            max_specular: 0.01,
+            max_specular: 0.025,
             min_sharpness: 0.021,
             min_weighted: 0.25,
         }

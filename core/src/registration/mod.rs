@@ -1,5 +1,5 @@
-//! Registration: the EM tracker's field generator onto the CT (paired fiducials today; the tracked path against
-//! the centre lines, and the video against renders, to come).
+//! Registration: the EM tracker's field generator onto the CT (paired fiducials, or the tracked path against the
+//! centre lines), and the video against renders of the airway (pq-space), field by field.
 
 pub mod field_pyramid;
 pub mod field_quality;
@@ -8,13 +8,22 @@ pub mod pose_search;
 pub mod pq_space;
 pub mod roll;
 pub mod similarity;
+pub mod tracked_camera;
 pub mod video_field;
+pub mod video_registration;
 
 pub use field_pyramid::FieldPyramid;
 pub use field_quality::{FieldQuality, QualityLimits, Refusal};
 pub use paired_points::{register, target_error_rms, PairedPointRegistration, PairedPointsError};
 pub use pose_search::{refine_pose, PoseEstimate, PoseSearch};
 pub use pq_space::{normal_of, pq_from_video, PqField, ShadedField, ShadingModel};
-pub use roll::{recover_roll, rolled, wrap_degrees, RollEstimate, RollSearch, SearchLevel};
+pub use roll::{
+    recover_roll, recover_roll_about, rolled, wrap_degrees, RollEstimate, RollSearch, SearchLevel,
+};
 pub use similarity::{Observation, Similarity};
+pub use tracked_camera::{roll_between, view_angle_between, TrackerRig};
 pub use video_field::{FieldParity, SensorResponse, VideoField};
+pub use video_registration::{
+    register_video, FieldOrder, FieldRegistration, FrameSource, Mode, ModePose, PoseStatus,
+    RegistrationError, RegistrationInputs, RegistrationOptions, VideoRegistration,
+};

@@ -28,6 +28,12 @@ pub struct PoseSearch {
     /// The farthest it may turn, degrees.
     pub max_turn_deg: f64,
     pub reach_mm: f64,
+    /// The start pose as a prior (the EM sensor's reading): a shift of `prior_shift_mm` or a tilt of the view
+    /// axis of `prior_tilt_deg` costs `prior_weight` of similarity, growing with the square, so that the image
+    /// moves the pose only as far as it has evidence to. The roll about the view axis is free. 0: no prior.
+    pub prior_weight: f64,
+    pub prior_shift_mm: f64,
+    pub prior_tilt_deg: f64,
 }
 
 impl Default for PoseSearch {
@@ -38,6 +44,9 @@ impl Default for PoseSearch {
             max_shift_mm: 8.0,
             max_turn_deg: 20.0,
             reach_mm: 200.0,
+            prior_weight: 0.0,
+            prior_shift_mm: 1.0,
+            prior_tilt_deg: 0.5,
         }
     }
 }
@@ -87,7 +96,16 @@ impl CostFunction for Problem<'_> {
             &LensLight::default(),
             self.search.reach_mm,
         );
-        Ok(-self.measure.score(&self.level.observed, &render))
+        let s = self.search;
+        let prior = if s.prior_weight > 0.0 {
+            let tilt = (x[3] * x[3] + x[4] * x[4]).sqrt();
+            s.prior_weight
+                * ((shift / s.prior_shift_mm.max(1e-9)).powi(2)
+                    + (tilt / s.prior_tilt_deg.max(1e-9)).powi(2))
+        } else {
+            0.0
+        };
+        Ok(prior - self.measure.score(&self.level.observed, &render))
     }
 }
 

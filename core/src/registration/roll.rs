@@ -39,13 +39,16 @@ impl Default for RollSearch {
     }
 }
 
-/// The roll found, as a turn about the camera's view axis applied to the pose searched from.
+/// The roll found, as a turn about the view axis applied to the pose searched from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RollEstimate {
     /// In (−180°, 180°].
     pub roll_deg: f64,
     pub pose: Isometry3<f64>,
     pub similarity: f64,
+    /// How much the best roll of the sweep stands above its median: near 0 where every roll looks alike (down
+    /// a straight bronchus, whose wall is the same all round), so the roll found says nothing.
+    pub contrast: f64,
     pub renders: usize,
 }
 
@@ -77,11 +80,27 @@ pub fn recover_roll(
     measure: &dyn Similarity,
     search: &RollSearch,
 ) -> RollEstimate {
+    recover_roll_about(scene, pose, &Isometry3::identity(), levels, measure, search)
+}
+
+/// [`recover_roll`] about an axis that is not the camera's own: the roll turns `axis` (the EM sensor's frame,
+/// whose z is its coil) and the camera sits at `axis_to_camera` from it, so that a lens off the coil's axis
+/// swings round it as the real tip does.
+pub fn recover_roll_about(
+    scene: &RenderScene,
+    axis: &Isometry3<f64>,
+    axis_to_camera: &Isometry3<f64>,
+    levels: &[SearchLevel<'_>],
+    measure: &dyn Similarity,
+    search: &RollSearch,
+) -> RollEstimate {
+    let camera = |degrees: f64| rolled(axis, degrees) * axis_to_camera;
     let (Some(coarse), Some(fine)) = (levels.first(), levels.last()) else {
         return RollEstimate {
             roll_deg: 0.0,
-            pose: *pose,
+            pose: camera(0.0),
             similarity: f64::NEG_INFINITY,
+            contrast: 0.0,
             renders: 0,
         };
     };
@@ -89,24 +108,23 @@ pub fn recover_roll(
     let mut renders = 0;
     let mut score = |level: &SearchLevel<'_>, degrees: f64| {
         renders += 1;
-        let render = scene.render(
-            &level.camera,
-            &rolled(pose, degrees),
-            &light,
-            search.reach_mm,
-        );
+        let render = scene.render(&level.camera, &camera(degrees), &light, search.reach_mm);
         measure.score(&level.observed, &render)
     };
     let steps = (360.0 / search.sweep_step_deg.max(1.0)).ceil() as usize;
     let step = 360.0 / steps as f64;
     let (mut best, mut best_score) = (0.0, f64::NEG_INFINITY);
+    let mut sweep = Vec::with_capacity(steps);
     for s in 0..steps {
         let degrees = -180.0 + step * (s as f64 + 1.0);
         let value = score(coarse, degrees);
+        sweep.push(value);
         if value > best_score {
             (best, best_score) = (degrees, value);
         }
     }
+    sweep.sort_by(f64::total_cmp);
+    let contrast = best_score - sweep[sweep.len() / 2];
     // Golden-section search over the sweep's bracket on the fine level.
     let ratio = (5f64.sqrt() - 1.0) / 2.0;
     let (mut a, mut b) = (best - step, best + step);
@@ -128,8 +146,9 @@ pub fn recover_roll(
     let roll_deg = wrap_degrees(roll);
     RollEstimate {
         roll_deg,
-        pose: rolled(pose, roll_deg),
+        pose: camera(roll_deg),
         similarity,
+        contrast,
         renders,
     }
 }

@@ -358,3 +358,100 @@ impl Encoder {
         }
     }
 }
+
+/// The frames of a video decoded in order by one ffmpeg process, from a given frame on: the way to read many
+/// frames (a registration over a whole video), where [`frame_rgb`] would start a decoder per frame.
+pub struct FrameStream {
+    child: std::process::Child,
+    stdout: std::process::ChildStdout,
+    file: String,
+    width: u32,
+    height: u32,
+    next: usize,
+    end: usize,
+}
+
+/// Frames `first..end` of the video (`times` from [`frame_times`], `size` its frame size), in order.
+pub fn frame_stream(
+    path: &Path,
+    times: &[f64],
+    first: usize,
+    end: usize,
+    size: (u32, u32),
+) -> Result<FrameStream, FormatError> {
+    let (file, p) = names(path)?;
+    let end = end.min(times.len());
+    let t = times.get(first).copied().unwrap_or(0.0);
+    let tolerance = if times.len() > 1 {
+        (times[1] - times[0]).abs() / 4.0
+    } else {
+        0.001
+    };
+    let start_text = format!("{:.6}", (t - tolerance).max(0.0));
+    let filter = format!("select='gte(t\\,{:.6})'", t - tolerance);
+    let mut child = Command::new("ffmpeg")
+        .args([
+            "-v",
+            "error",
+            "-nostdin",
+            "-copyts",
+            "-ss",
+            &start_text,
+            "-i",
+            p,
+        ])
+        .args(["-vf", &filter, "-fps_mode", "passthrough"])
+        .args(["-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .map_err(|e| {
+            FormatError::of_kind(
+                crate::error::FormatErrorKind::ToolMissing,
+                &file,
+                format!("cannot run ffmpeg (install Debian's ffmpeg): {e}"),
+            )
+        })?;
+    let Some(stdout) = child.stdout.take() else {
+        return Err(FormatError::new(&file, "ffmpeg gave no output to read"));
+    };
+    Ok(FrameStream {
+        child,
+        stdout,
+        file,
+        width: size.0,
+        height: size.1,
+        next: first,
+        end,
+    })
+}
+
+impl FrameStream {
+    /// The next frame and its index, or `None` past the last one asked for.
+    pub fn next_frame(&mut self) -> Result<Option<(usize, RgbImage)>, FormatError> {
+        if self.next >= self.end {
+            return Ok(None);
+        }
+        let mut bytes = vec![0u8; self.width as usize * self.height as usize * 3];
+        std::io::Read::read_exact(&mut self.stdout, &mut bytes).map_err(|e| {
+            FormatError::new(
+                &self.file,
+                format!("ended before frame {} could be decoded: {e}", self.next),
+            )
+        })?;
+        let index = self.next;
+        self.next += 1;
+        let image = RgbImage::from_raw(self.width, self.height, bytes)
+            .ok_or_else(|| FormatError::new(&self.file, "decoded to a frame of the wrong size"))?;
+        Ok(Some((index, image)))
+    }
+}
+
+impl Drop for FrameStream {
+    fn drop(&mut self) {
+        // Stopping early is normal (a range of frames, a cancelled job): the decoder is not left running.
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}

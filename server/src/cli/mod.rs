@@ -4,6 +4,7 @@ mod airway;
 pub mod demo;
 mod phantom;
 mod progress_bar;
+mod register;
 
 use std::path::PathBuf;
 
@@ -107,6 +108,49 @@ pub enum Command {
         #[arg(long, value_delimiter = ',', num_args = 1, allow_hyphen_values = true)]
         seed: Option<Vec<f64>>,
     },
+    /// Register a bronchoscopy video field by field in the evaluation modes of the paper's Fig. 2 (b: EM tip in
+    /// the static CT; c: airway deformed to b1(t); d: roll from the image; e: pq-space 6-DoF refinement):
+    /// poses.csv and report.json, measured against the truth when the inputs are a phantom's.
+    Register {
+        /// A phantom's manifest.json (its video, EM log, calibration, fiducials and truth).
+        #[arg(long, conflicts_with_all = ["video", "em", "calibration", "registration"])]
+        manifest: Option<PathBuf>,
+        /// The video (with --em, --calibration and --registration, instead of --manifest).
+        #[arg(long)]
+        video: Option<PathBuf>,
+        /// The EM tracking log (NDI CSV, PLUS sequence or carina CSV) with the tip and reference tools.
+        #[arg(long)]
+        em: Option<PathBuf>,
+        /// The camera calibration (OpenCV YAML or JSON) with the sensor_to_camera transform.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// The fiducials for the EM ↔ CT registration (carina-fiducial-registration JSON).
+        #[arg(long)]
+        registration: Option<PathBuf>,
+        /// The folder `carina model` wrote (shape_model.json, deformation.bin).
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// The last mode to compute: b, c, d or e (each brings the ones before it).
+        #[arg(long, default_value = "e")]
+        mode: String,
+        /// Frames A..B (B excluded), A.. or one frame N.
+        #[arg(long)]
+        frames: Option<String>,
+        /// Every N-th frame of the range.
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+        /// The tip sensor's tool name (default: the log's only 5-DoF tool).
+        #[arg(long)]
+        tip_tool: Option<String>,
+        /// The reference sensor's tool name (default: the log's only 6-DoF tool).
+        #[arg(long)]
+        reference_tool: Option<String>,
+        /// Tracker clock minus video clock, seconds (default: the log and the video start together).
+        #[arg(long, allow_hyphen_values = true)]
+        clock_offset: Option<f64>,
+    },
     /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
     Inspect { path: PathBuf },
 }
@@ -161,6 +205,38 @@ pub fn run() -> anyhow::Result<()> {
                 airway::seed_point(seed).and_then(|seed| airway::model(cts, out, *reference, seed));
             return exit_on_error("carina model", result);
         }
+        Command::Register {
+            manifest,
+            video,
+            em,
+            calibration,
+            registration,
+            model,
+            out,
+            mode,
+            frames,
+            every,
+            tip_tool,
+            reference_tool,
+            clock_offset,
+        } => {
+            let args = register::RegisterArgs {
+                manifest: manifest.clone(),
+                video: video.clone(),
+                em: em.clone(),
+                calibration: calibration.clone(),
+                registration: registration.clone(),
+                model: model.clone(),
+                out: out.clone(),
+                mode: mode.clone(),
+                frames: frames.clone(),
+                every: *every,
+                tip_tool: tip_tool.clone(),
+                reference_tool: reference_tool.clone(),
+                clock_offset: *clock_offset,
+            };
+            return exit_on_error("carina register", register::register(&args));
+        }
         _ => {}
     }
     let overrides = Overrides {
@@ -185,7 +261,8 @@ pub fn run() -> anyhow::Result<()> {
             Command::Inspect { .. }
             | Command::Phantom { .. }
             | Command::Airway { .. }
-            | Command::Model { .. } => Ok(()),
+            | Command::Model { .. }
+            | Command::Register { .. } => Ok(()),
             Command::Serve => serve(config, false).await,
             Command::Demo => serve(config, true).await,
             Command::Worker => {

@@ -180,6 +180,7 @@ fn asset_kind(role: OutputRole) -> AssetKind {
         OutputRole::Mesh => AssetKind::Mesh,
         OutputRole::Report => AssetKind::Report,
         OutputRole::ShapeModel => AssetKind::ShapeModel,
+        OutputRole::Poses => AssetKind::Annotation,
     }
 }
 

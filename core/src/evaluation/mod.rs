@@ -1,0 +1,5 @@
+//! Estimates against ground truth: the registration's evaluation modes (b)–(e) on the phantom.
+
+pub mod registration_modes;
+
+pub use registration_modes::{field_errors, summarise, FieldError, ModeSummary, PhantomTruth};

@@ -1,0 +1,951 @@
+//! The per-field pipeline of the paper's Fig. 2: every video field gets the camera's pose by each of the
+//! evaluation modes, from the EM sensor alone up to the full pq-space registration.
+//!
+//! - (b) the EM tip's pose mapped into the static reference CT;
+//! - (c) the same pose, with the airway deformed to b₁(t) from the reference sensor (Eq. 4): the pose in the
+//!   scanner's frame does not change, where it sits in the anatomy does;
+//! - (d) (c) with the roll the 5-DoF sensor cannot see recovered from the image;
+//! - (e) (d) refined in all six degrees of freedom against the video.
+//!
+//! Each field is its own instant (PAL fields are 20 ms apart), with the EM samples and b₁ resampled at it. A
+//! field the quality score refuses, or whose roll the image cannot tell (down a straight bronchus every roll
+//! looks alike), keeps the last roll the image could tell, and says so.
+
+use std::collections::BTreeMap;
+
+use image::RgbImage;
+use nalgebra::{Isometry3, Point3};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::field_pyramid::FieldPyramid;
+use super::field_quality::{FieldQuality, Refusal};
+use super::pose_search::{refine_pose, PoseSearch};
+use super::pq_space::ShadingModel;
+use super::roll::{recover_roll_about, RollSearch};
+use super::similarity::PqAgreement;
+use super::tracked_camera::TrackerRig;
+use super::video_field::{FieldParity, SensorResponse};
+use crate::camera::CameraCalibration;
+use crate::em::{resample, Alignment, Sample, TrackingLog};
+use crate::model_files::{DeformationFile, ShapeModelFile};
+use crate::progress::{Progress, Stopped};
+use crate::render::RenderScene;
+use crate::shape_model::active_shape_model::ShapeModel;
+use crate::shape_model::respiratory_phase::PhaseFromSensor;
+use crate::FormatError;
+
+/// The evaluation modes of the paper's Fig. 2, each a pose per field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+pub enum Mode {
+    /// The EM tip in the static reference CT.
+    #[serde(rename = "b")]
+    Em,
+    /// The EM tip with the airway deformed to b₁(t).
+    #[serde(rename = "c")]
+    Breathing,
+    /// (c) with the roll recovered from the image.
+    #[serde(rename = "d")]
+    Roll,
+    /// (d) refined in six degrees of freedom.
+    #[serde(rename = "e")]
+    Refined,
+}
+
+impl Mode {
+    pub const ALL: [Mode; 4] = [Mode::Em, Mode::Breathing, Mode::Roll, Mode::Refined];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Em => "b",
+            Mode::Breathing => "c",
+            Mode::Roll => "d",
+            Mode::Refined => "e",
+        }
+    }
+
+    pub fn parse(text: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == text.trim())
+    }
+
+    /// What the mode is, in words.
+    pub fn description(self) -> &'static str {
+        match self {
+            Mode::Em => "EM tip in the static reference CT",
+            Mode::Breathing => "EM tip, airway deformed to b1(t)",
+            Mode::Roll => "EM tip, airway deformed, roll from the image",
+            Mode::Refined => "pq-space 6-DoF refinement from (d)",
+        }
+    }
+
+    /// Whether the mode's airway moves with breathing.
+    pub fn deforms(self) -> bool {
+        self != Mode::Em
+    }
+
+    /// Whether the mode uses the image.
+    pub fn uses_image(self) -> bool {
+        matches!(self, Mode::Roll | Mode::Refined)
+    }
+}
+
+/// Why a field has no pose of its own in a mode, or has one of lesser standing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseStatus {
+    /// The mode's pose, as the mode makes it.
+    Registered,
+    /// No valid EM tip sample near the field's time: no pose at all.
+    NoTracker,
+    /// The image was refused (its reason beside it): the roll is the last one the image told.
+    Refused,
+    /// Every roll looks alike here (a straight bronchus): the roll is the last one the image told.
+    RollUnobservable,
+}
+
+impl PoseStatus {
+    pub fn name(self) -> &'static str {
+        match self {
+            PoseStatus::Registered => "registered",
+            PoseStatus::NoTracker => "no_tracker",
+            PoseStatus::Refused => "refused",
+            PoseStatus::RollUnobservable => "roll_unobservable",
+        }
+    }
+}
+
+/// One field's pose in one mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModePose {
+    pub mode: Mode,
+    /// The camera's pose in the CT (OpenCV camera axes), absent without an EM sample.
+    pub pose: Option<Isometry3<f64>>,
+    /// The turn of the sensor about its coil from the tracker's own (arbitrary) roll, degrees.
+    pub roll_deg: f64,
+    /// The pq-space similarity of the render at the pose, where the mode measured it.
+    pub similarity: Option<f64>,
+    pub status: PoseStatus,
+}
+
+/// One field and its poses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldRegistration {
+    pub frame: usize,
+    pub field: FieldParity,
+    /// Seconds on the video's clock.
+    pub time_s: f64,
+    /// The model's breathing coefficient at that instant, from the reference sensor.
+    pub b1: f64,
+    /// The EM tip's reported error at that instant, where it reports one.
+    pub em_error: Option<f64>,
+    /// The error is above the options' limit: the tracker says its reading is unreliable.
+    pub em_flagged: bool,
+    /// The image's verdict (absent when no mode used the image).
+    pub quality: Option<FieldQuality>,
+    /// How much the best roll stood above the others (modes d and e).
+    pub roll_contrast: Option<f64>,
+    pub renders: usize,
+    /// Time spent on this field's shading and roll (mode d), and on its 6-DoF refinement (mode e), ms.
+    pub roll_ms: f64,
+    pub refine_ms: f64,
+    pub poses: Vec<ModePose>,
+}
+
+impl FieldRegistration {
+    pub fn pose(&self, mode: Mode) -> Option<&ModePose> {
+        self.poses.iter().find(|p| p.mode == mode)
+    }
+}
+
+/// A video's registration, field by field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoRegistration {
+    pub fields: Vec<FieldRegistration>,
+    pub modes: Vec<Mode>,
+    /// How b₁ was calibrated from the reference sensor.
+    pub b1_calibration: String,
+    /// The wall time of the whole run divided by the fields, ms.
+    pub ms_per_field: f64,
+}
+
+/// What the registration reads.
+pub struct RegistrationInputs<'a> {
+    pub calibration: &'a CameraCalibration,
+    pub fg_to_ct: Isometry3<f64>,
+    pub log: &'a TrackingLog,
+    /// The 5-DoF (or 6-DoF) sensor at the bronchoscope's tip.
+    pub tip_tool: &'a str,
+    /// The 6-DoF reference sensor on the chest (b₁ from it); without it the airway stays at the model's mean.
+    pub reference_tool: Option<&'a str>,
+    /// Tracker clock minus video clock, seconds.
+    pub clock_offset_s: f64,
+    pub shape_model: &'a ShapeModelFile,
+    pub deformation: &'a DeformationFile,
+    /// Every frame's presentation time, seconds.
+    pub frame_times: &'a [f64],
+    /// Interlaced with the top field first (PAL), bottom first, or progressive.
+    pub field_order: FieldOrder,
+}
+
+/// How a frame holds its instants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FieldOrder {
+    TopFirst,
+    BottomFirst,
+    Progressive,
+}
+
+impl FieldOrder {
+    /// From ffprobe's `field_order` (`tt`, `tb`, `bb`, `bt`, `progressive`, `unknown`): unknown interlacing is
+    /// taken as PAL's top field first.
+    pub fn of_probe(field_order: &str, interlaced: bool) -> Self {
+        match field_order {
+            "bb" | "bt" => FieldOrder::BottomFirst,
+            "tt" | "tb" => FieldOrder::TopFirst,
+            "progressive" if !interlaced => FieldOrder::Progressive,
+            _ => FieldOrder::TopFirst,
+        }
+    }
+
+    /// The fields of a frame in time order, each with its delay after the frame's time, s.
+    pub fn fields(self, frame_interval_s: f64) -> Vec<(FieldParity, f64)> {
+        let half = frame_interval_s / 2.0;
+        match self {
+            FieldOrder::TopFirst => vec![(FieldParity::Top, 0.0), (FieldParity::Bottom, half)],
+            FieldOrder::BottomFirst => vec![(FieldParity::Bottom, 0.0), (FieldParity::Top, half)],
+            FieldOrder::Progressive => vec![(FieldParity::Whole, 0.0)],
+        }
+    }
+}
+
+/// How the registration runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegistrationOptions {
+    /// The last mode to compute (every mode before it comes too).
+    pub up_to: Mode,
+    /// Frames `first..end` of the video.
+    pub frames: std::ops::Range<usize>,
+    /// Every `every`-th frame of the range.
+    pub every: usize,
+    /// The pyramid's widths, coarse first (the roll is swept on the first, refined on the last).
+    pub widths: Vec<usize>,
+    pub roll: RollSearch,
+    pub pose: PoseSearch,
+    pub shading: ShadingModel,
+    pub response: SensorResponse,
+    /// Below this sweep contrast the roll is taken as unobservable.
+    pub min_roll_contrast: f64,
+    /// Blur judged against the video itself: a field is blurred when its fine detail falls below this share of
+    /// the median of the fields before it, and not blurred (whatever the fixed limit says) when it stays above
+    /// `1 − (1 − this) / 2` of it. How much detail a sharp field shows depends on the scene (how near the wall,
+    /// how fine the mucosa), so the fixed limit alone refuses whole stretches of soft but sharp video.
+    pub relative_sharpness: f64,
+    /// How many earlier fields that median is over.
+    pub sharpness_history: usize,
+    /// Largest gap between the two EM samples a field's pose is interpolated from, s.
+    pub max_em_gap_s: f64,
+    /// Above this reported error (mm) a field's EM sample is flagged (a distorted field, metal near the coil).
+    pub max_em_error_mm: f64,
+    /// The window b₁ is averaged over, s.
+    pub b1_window_s: f64,
+    /// Frames decoded and registered together (in parallel) between progress reports.
+    pub batch_frames: usize,
+}
+
+impl Default for RegistrationOptions {
+    fn default() -> Self {
+        Self {
+            up_to: Mode::Refined,
+            frames: 0..usize::MAX,
+            every: 1,
+            widths: vec![60, 120],
+            roll: RollSearch::default(),
+            pose: PoseSearch {
+                prior_weight: 0.002,
+                ..PoseSearch::default()
+            },
+            shading: ShadingModel::default(),
+            response: SensorResponse::default(),
+            min_roll_contrast: 0.02,
+            relative_sharpness: 0.8,
+            sharpness_history: 12,
+            max_em_gap_s: 0.1,
+            max_em_error_mm: 2.0,
+            b1_window_s: 0.4,
+            batch_frames: 8,
+        }
+    }
+}
+
+/// Why a registration cannot run. Each names the input at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum RegistrationError {
+    #[error("the camera calibration has no sensor_to_camera (the EM sensor → camera transform): the EM tip's pose cannot be carried onto the lens")]
+    NoHandEye,
+    #[error("the EM log has no tool {wanted:?} (it has {available})")]
+    NoTipTool { wanted: String, available: String },
+    #[error("the EM log's tool {0:?} has no valid samples")]
+    EmptyTool(String),
+    #[error("the EM log covers {log_from:.2}–{log_to:.2} s on the video's clock; the frames asked for are at {video_from:.2}–{video_to:.2} s: no field has a tracker sample (is the clock offset right?)")]
+    NoOverlap {
+        log_from: f64,
+        log_to: f64,
+        video_from: f64,
+        video_to: f64,
+    },
+    #[error("the shape model does not fit this recording: {inside_percent:.0} % of the tracked tip positions lie inside its airway (a model of another subject, or a wrong EM ↔ CT registration?)")]
+    ModelMismatch { inside_percent: f64 },
+    #[error("the video has no frames in {first}..{end}")]
+    NoFrames { first: usize, end: usize },
+    #[error(transparent)]
+    Video(#[from] FormatError),
+    #[error(transparent)]
+    Stopped(#[from] Stopped),
+}
+
+/// Where the frames come from, in order.
+pub trait FrameSource {
+    /// The next frame and its index, or `None` at the end.
+    fn next_frame(&mut self) -> Result<Option<(usize, RgbImage)>, FormatError>;
+}
+
+impl FrameSource for crate::video::FrameStream {
+    fn next_frame(&mut self) -> Result<Option<(usize, RgbImage)>, FormatError> {
+        crate::video::FrameStream::next_frame(self)
+    }
+}
+
+/// The EM tip's and the airway's state at each field, before any image is looked at.
+struct FieldPlan {
+    frame: usize,
+    field: FieldParity,
+    time_s: f64,
+    sensor: Option<Sample>,
+    b1: f64,
+}
+
+/// The airway model as the registration renders it: the mesh at any b₁.
+pub struct AirwayAtBreath<'a> {
+    deformation: &'a DeformationFile,
+    modes: usize,
+}
+
+impl<'a> AirwayAtBreath<'a> {
+    pub fn new(deformation: &'a DeformationFile) -> Self {
+        Self {
+            deformation,
+            modes: deformation.modes.len(),
+        }
+    }
+
+    /// The vertices at breathing coefficient `b1` (the other modes at 0), or the static reference phase.
+    pub fn vertices(&self, b1: Option<f64>) -> Vec<Point3<f64>> {
+        match b1 {
+            Some(b1) => {
+                let mut b = vec![0.0; self.modes.max(1)];
+                b[0] = b1;
+                self.deformation.deform(&b).vertices
+            }
+            None => self
+                .deformation
+                .vertices
+                .iter()
+                .map(|v| Point3::from(v.map(f64::from)))
+                .collect(),
+        }
+    }
+}
+
+/// The reference sensor's b₁ through a recording: Eq. 4 with the recording's mean taken as the model's mean.
+fn breathing(
+    inputs: &RegistrationInputs<'_>,
+    rig: &TrackerRig,
+    window_s: f64,
+) -> Option<(PhaseFromSensor, Vec<(f64, f64)>)> {
+    let tool = inputs.log.tool(inputs.reference_tool?)?;
+    let model = ShapeModel {
+        mean: inputs.shape_model.mean.clone(),
+        modes: inputs.shape_model.modes.clone(),
+        variances: inputs.shape_model.variances.clone(),
+        training_b: inputs
+            .shape_model
+            .phases
+            .iter()
+            .map(|p| p.b.clone())
+            .collect(),
+    };
+    let samples: Vec<(f64, Option<Point3<f64>>)> = tool
+        .samples
+        .iter()
+        .map(|s| {
+            (
+                s.time - inputs.clock_offset_s,
+                s.is_valid().then(|| rig.point_in_ct(&s.position)),
+            )
+        })
+        .collect();
+    let recording: Vec<Point3<f64>> = samples.iter().filter_map(|s| s.1).collect();
+    let typical = recording.first()?;
+    let phase = PhaseFromSensor::new(&model, typical, &[], &recording)?;
+    let series: Vec<(f64, f64)> = phase
+        .series(&samples, window_s)
+        .into_iter()
+        .filter_map(|(t, b)| b.map(|b| (t, b)))
+        .collect();
+    Some((phase, series))
+}
+
+/// Linear interpolation in a time series (held at its ends).
+fn at_time(series: &[(f64, f64)], t: f64) -> Option<f64> {
+    let after = series.partition_point(|s| s.0 < t);
+    match (
+        after.checked_sub(1).and_then(|i| series.get(i)),
+        series.get(after),
+    ) {
+        (Some(a), Some(b)) if b.0 > a.0 => Some(a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0)),
+        (Some(a), _) => Some(a.1),
+        (None, Some(b)) => Some(b.1),
+        (None, None) => None,
+    }
+}
+
+/// Whether `point` is inside the closed mesh of `scene` (its normals pointing out): the nearest wall along each
+/// of six directions faces away from the point, by a majority.
+pub fn inside_mesh(scene: &RenderScene, point: &Point3<f64>) -> bool {
+    let directions = [
+        nalgebra::Vector3::x(),
+        -nalgebra::Vector3::x(),
+        nalgebra::Vector3::y(),
+        -nalgebra::Vector3::y(),
+        nalgebra::Vector3::z(),
+        -nalgebra::Vector3::z(),
+    ];
+    let votes = directions
+        .iter()
+        .filter(|d| {
+            scene
+                .cast(point, d, 400.0)
+                .is_some_and(|hit| scene.normal_at(&hit).dot(d) > 0.0)
+        })
+        .count();
+    votes >= 4
+}
+
+/// Checks what can be checked before any frame is decoded, and plans the fields.
+fn plan(
+    inputs: &RegistrationInputs<'_>,
+    rig: &TrackerRig,
+    options: &RegistrationOptions,
+) -> Result<(Vec<FieldPlan>, String), RegistrationError> {
+    let Some(tip) = inputs.log.tool(inputs.tip_tool) else {
+        let names: Vec<String> = inputs
+            .log
+            .tools
+            .iter()
+            .map(|t| format!("{:?}", t.name))
+            .collect();
+        return Err(RegistrationError::NoTipTool {
+            wanted: inputs.tip_tool.to_owned(),
+            available: if names.is_empty() {
+                "none".into()
+            } else {
+                names.join(", ")
+            },
+        });
+    };
+    if tip.valid_count() == 0 {
+        return Err(RegistrationError::EmptyTool(tip.name.clone()));
+    }
+    let end = options.frames.end.min(inputs.frame_times.len());
+    let first = options.frames.start;
+    if first >= end {
+        return Err(RegistrationError::NoFrames {
+            first,
+            end: options.frames.end,
+        });
+    }
+    let interval = if inputs.frame_times.len() > 1 {
+        (inputs.frame_times[inputs.frame_times.len() - 1] - inputs.frame_times[0])
+            / (inputs.frame_times.len() - 1) as f64
+    } else {
+        0.04
+    };
+    let mut planned: Vec<(usize, FieldParity, f64)> = Vec::new();
+    for frame in (first..end).step_by(options.every.max(1)) {
+        for (field, delay) in inputs.field_order.fields(interval) {
+            planned.push((frame, field, inputs.frame_times[frame] + delay));
+        }
+    }
+    let times: Vec<f64> = planned.iter().map(|p| p.2).collect();
+    let alignment = Alignment {
+        clock_offset: inputs.clock_offset_s,
+        max_gap: options.max_em_gap_s,
+    };
+    let sensors = resample(tip, &times, alignment);
+    if sensors.iter().all(Option::is_none) {
+        let (log_from, log_to) = inputs.log.time_range().unwrap_or((0.0, 0.0));
+        return Err(RegistrationError::NoOverlap {
+            log_from: log_from - inputs.clock_offset_s,
+            log_to: log_to - inputs.clock_offset_s,
+            video_from: times.first().copied().unwrap_or(0.0),
+            video_to: times.last().copied().unwrap_or(0.0),
+        });
+    }
+    let (calibration, series) = match breathing(inputs, rig, options.b1_window_s) {
+        Some((phase, series)) => (phase.calibration.to_owned(), series),
+        None => (
+            "no reference sensor: the airway held at the model's mean".to_owned(),
+            Vec::new(),
+        ),
+    };
+    let fields = planned
+        .into_iter()
+        .zip(sensors)
+        .map(|((frame, field, time_s), sensor)| FieldPlan {
+            frame,
+            field,
+            time_s,
+            sensor,
+            b1: at_time(&series, time_s).unwrap_or(0.0),
+        })
+        .collect();
+    Ok((fields, calibration))
+}
+
+/// The model must hold the tracked tip: most of its positions (in the CT, at b₁ of their instant, sampled along
+/// the recording) lie inside the airway's mesh.
+fn check_model_fits(
+    fields: &[FieldPlan],
+    rig: &TrackerRig,
+    airway: &AirwayAtBreath<'_>,
+) -> Result<(), RegistrationError> {
+    let tracked: Vec<&FieldPlan> = fields.iter().filter(|f| f.sensor.is_some()).collect();
+    let step = (tracked.len() / 40).max(1);
+    let mut scene: Option<RenderScene> = None;
+    let (mut inside, mut checked) = (0usize, 0usize);
+    for f in tracked.iter().step_by(step) {
+        let Some(sensor) = &f.sensor else { continue };
+        let vertices = airway.vertices(Some(f.b1));
+        match scene.as_mut() {
+            Some(s) => {
+                if s.deform(&vertices).is_err() {
+                    continue;
+                }
+            }
+            None => {
+                let mut mesh = airway.deformation.deform(&[]);
+                mesh.vertices = vertices;
+                scene = Some(RenderScene::new(mesh));
+            }
+        }
+        let Some(s) = scene.as_ref() else { continue };
+        let camera = rig.camera_in_ct(&rig.sensor_in_ct(&sensor_pose(sensor)), 0.0);
+        checked += 1;
+        if inside_mesh(s, &Point3::from(camera.translation.vector)) {
+            inside += 1;
+        }
+    }
+    let share = inside as f64 / checked.max(1) as f64;
+    if checked > 0 && share < 0.5 {
+        return Err(RegistrationError::ModelMismatch {
+            inside_percent: 100.0 * share,
+        });
+    }
+    Ok(())
+}
+
+fn sensor_pose(sample: &Sample) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        nalgebra::Translation3::from(sample.position),
+        sample.rotation,
+    )
+}
+
+/// A 6-DoF refinement's pose, similarity, renders and time (ms).
+type Refined = (Isometry3<f64>, f64, usize, f64);
+
+/// The image part of one field: shape from shading, the roll, and (for mode e) nothing yet.
+struct ImageResult {
+    quality: FieldQuality,
+    roll: Option<(f64, f64, f64)>,
+    renders: usize,
+    ms: f64,
+}
+
+/// Registers the video's fields by every mode up to `options.up_to`.
+pub fn register_video(
+    inputs: &RegistrationInputs<'_>,
+    frames: &mut dyn FrameSource,
+    options: &RegistrationOptions,
+    progress: &Progress<'_>,
+) -> Result<VideoRegistration, RegistrationError> {
+    let started = std::time::Instant::now();
+    let sensor_to_camera = inputs
+        .calibration
+        .sensor_to_camera
+        .ok_or(RegistrationError::NoHandEye)?;
+    let rig = TrackerRig {
+        fg_to_ct: inputs.fg_to_ct,
+        sensor_to_camera,
+    };
+    progress.enter("plan", 0.0)?;
+    let (plans, b1_calibration) = plan(inputs, &rig, options)?;
+    let airway = AirwayAtBreath::new(inputs.deformation);
+    check_model_fits(&plans, &rig, &airway)?;
+    let modes: Vec<Mode> = Mode::ALL
+        .into_iter()
+        .filter(|m| *m <= options.up_to)
+        .collect();
+    let image = options.up_to.uses_image();
+    let base_scene = RenderScene::new(inputs.deformation.deform(&[]));
+    let mut fields = Vec::with_capacity(plans.len());
+    let mut last_camera: Option<Isometry3<f64>> = None;
+    let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
+    let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
+    for p in &plans {
+        by_frame.entry(p.frame).or_default().push(p);
+    }
+    let wanted: Vec<usize> = by_frame.keys().copied().collect();
+    let mut next_wanted = 0;
+    let batch = options.batch_frames.max(1);
+    while next_wanted < wanted.len() {
+        progress.enter("fields", next_wanted as f64 / wanted.len() as f64)?;
+        // Decode the next batch of wanted frames (the stream gives every frame; the unwanted are passed over).
+        let mut decoded: Vec<(usize, RgbImage)> = Vec::new();
+        while decoded.len() < batch && next_wanted < wanted.len() {
+            if !image {
+                decoded.push((wanted[next_wanted], RgbImage::new(0, 0)));
+                next_wanted += 1;
+                continue;
+            }
+            match frames.next_frame()? {
+                Some((index, frame)) if index == wanted[next_wanted] => {
+                    decoded.push((index, frame));
+                    next_wanted += 1;
+                }
+                Some((index, _)) if index < wanted[next_wanted] => {}
+                _ => {
+                    return Err(RegistrationError::Video(FormatError::new(
+                        "video",
+                        format!("ended before frame {}", wanted[next_wanted]),
+                    )))
+                }
+            }
+        }
+        let jobs: Vec<(&FieldPlan, &RgbImage)> = decoded
+            .iter()
+            .flat_map(|(index, frame)| by_frame[index].iter().map(move |p| (*p, frame)))
+            .collect();
+        // Stage 1 (parallel): shading, quality and the roll of each field.
+        let results: Vec<Option<ImageResult>> = if image {
+            jobs.par_iter()
+                .map_init(
+                    || base_scene.clone(),
+                    |scene, (plan, frame)| {
+                        image_stage(inputs, &rig, &airway, scene, options, plan, frame)
+                    },
+                )
+                .collect()
+        } else {
+            jobs.iter().map(|_| None).collect()
+        };
+        // Sequential: blur judged against the fields before; a field whose roll the image cannot tell keeps the
+        // last one it could.
+        let mut results = results;
+        for result in results.iter_mut().flatten() {
+            judge_blur(&mut result.quality, &mut sharpness, options);
+        }
+        let mut rolls = Vec::with_capacity(jobs.len());
+        for ((plan, _), result) in jobs.iter().zip(&results) {
+            let sensor = plan
+                .sensor
+                .as_ref()
+                .map(|s| rig.sensor_in_ct(&sensor_pose(s)));
+            // The tracker's own roll reference turns as the coil's axis does, so a roll is carried as the camera's
+            // orientation, not as an angle.
+            let carried = || match (&last_camera, &sensor) {
+                (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
+                _ => None,
+            };
+            let (status, roll) = match result {
+                None => (PoseStatus::Registered, None),
+                Some(r) if r.quality.refusal.is_some() => (PoseStatus::Refused, carried()),
+                Some(ImageResult {
+                    roll: Some((roll, _, contrast)),
+                    ..
+                }) if *contrast >= options.min_roll_contrast => {
+                    if let Some(sensor) = &sensor {
+                        last_camera = Some(rig.camera_in_ct(sensor, *roll));
+                    }
+                    (PoseStatus::Registered, Some(*roll))
+                }
+                Some(_) => (PoseStatus::RollUnobservable, carried()),
+            };
+            rolls.push((status, roll.unwrap_or(0.0)));
+        }
+        // Stage 2 (parallel): the 6-DoF refinement from each field's roll.
+        let refined: Vec<Option<Refined>> = if options.up_to >= Mode::Refined {
+            jobs.par_iter()
+                .zip(&results)
+                .zip(&rolls)
+                .map_init(
+                    || base_scene.clone(),
+                    |scene, (((plan, frame), result), (_, roll))| {
+                        let result = result.as_ref()?;
+                        if result.quality.refusal.is_some() {
+                            return None;
+                        }
+                        refine_stage(inputs, &rig, &airway, scene, options, plan, frame, *roll)
+                    },
+                )
+                .collect()
+        } else {
+            jobs.iter().map(|_| None).collect()
+        };
+        for (((plan, _), result), ((status, roll), refined)) in
+            jobs.iter().zip(results).zip(rolls.into_iter().zip(refined))
+        {
+            fields.push(assemble(
+                &rig,
+                options.max_em_error_mm,
+                &modes,
+                plan,
+                result,
+                status,
+                roll,
+                refined,
+            ));
+        }
+    }
+    progress.report("fields", 1.0);
+    let ms_per_field = 1e3 * started.elapsed().as_secs_f64() / fields.len().max(1) as f64;
+    Ok(VideoRegistration {
+        fields,
+        modes,
+        b1_calibration,
+        ms_per_field,
+    })
+}
+
+/// The roll of the sensor at `sensor` that turns the camera as `previous` was turned about its view axis.
+fn carry_roll(rig: &TrackerRig, sensor: &Isometry3<f64>, previous: &Isometry3<f64>) -> f64 {
+    let at_zero = rig.camera_in_ct(sensor, 0.0);
+    super::roll::wrap_degrees(-super::tracked_camera::roll_between(previous, &at_zero))
+}
+
+/// Re-judges blur against the median sharpness of the fields before (kept in `history`).
+fn judge_blur(
+    quality: &mut FieldQuality,
+    history: &mut std::collections::VecDeque<f64>,
+    options: &RegistrationOptions,
+) {
+    if matches!(
+        quality.refusal,
+        Some(Refusal::Saturated | Refusal::Specular | Refusal::TooLittleSurface)
+    ) {
+        return;
+    }
+    if history.len() >= 3 {
+        let mut sorted: Vec<f64> = history.iter().copied().collect();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let relative = quality.sharpness / median.max(1e-12);
+        let clear = 1.0 - (1.0 - options.relative_sharpness) / 2.0;
+        if relative < options.relative_sharpness {
+            quality.refusal = Some(Refusal::Blurred);
+        } else if relative >= clear && quality.refusal == Some(Refusal::Blurred) {
+            quality.refusal = None;
+        }
+    }
+    // Blurred fields count too: the median follows the video into a soft stretch rather than refusing it all.
+    history.push_back(quality.sharpness);
+    if history.len() > options.sharpness_history.max(3) {
+        history.pop_front();
+    }
+}
+
+fn image_stage(
+    inputs: &RegistrationInputs<'_>,
+    rig: &TrackerRig,
+    airway: &AirwayAtBreath<'_>,
+    scene: &mut RenderScene,
+    options: &RegistrationOptions,
+    plan: &FieldPlan,
+    frame: &RgbImage,
+) -> Option<ImageResult> {
+    let started = std::time::Instant::now();
+    let pyramid = FieldPyramid::from_frame(
+        frame,
+        plan.field,
+        inputs.calibration,
+        &options.widths,
+        &options.response,
+        &options.shading,
+    );
+    let quality = pyramid.finest()?.1.quality;
+    let mut result = ImageResult {
+        quality,
+        roll: None,
+        renders: 0,
+        ms: 0.0,
+    };
+    // A field the fixed blur limit refuses may yet be judged sharp against the video (in `judge_blur`): its roll
+    // is searched too.
+    let usable = matches!(quality.refusal, None | Some(Refusal::Blurred));
+    if let (true, Some(sensor)) = (usable, &plan.sensor) {
+        scene.deform(&airway.vertices(Some(plan.b1))).ok()?;
+        let levels = pyramid.search_levels();
+        let found = recover_roll_about(
+            scene,
+            &rig.sensor_in_ct(&sensor_pose(sensor)),
+            &rig.camera_of_sensor(),
+            &levels,
+            &PqAgreement,
+            &options.roll,
+        );
+        result.roll = Some((found.roll_deg, found.similarity, found.contrast));
+        result.renders = found.renders;
+    }
+    result.ms = 1e3 * started.elapsed().as_secs_f64();
+    Some(result)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn refine_stage(
+    inputs: &RegistrationInputs<'_>,
+    rig: &TrackerRig,
+    airway: &AirwayAtBreath<'_>,
+    scene: &mut RenderScene,
+    options: &RegistrationOptions,
+    plan: &FieldPlan,
+    frame: &RgbImage,
+    roll: f64,
+) -> Option<Refined> {
+    let started = std::time::Instant::now();
+    let sensor = plan.sensor.as_ref()?;
+    let pyramid = FieldPyramid::from_frame(
+        frame,
+        plan.field,
+        inputs.calibration,
+        &options.widths,
+        &options.response,
+        &options.shading,
+    );
+    scene.deform(&airway.vertices(Some(plan.b1))).ok()?;
+    let start = rig.camera_in_ct(&rig.sensor_in_ct(&sensor_pose(sensor)), roll);
+    let found = refine_pose(
+        scene,
+        &start,
+        &pyramid.search_levels(),
+        &PqAgreement,
+        &options.pose,
+    );
+    Some((
+        found.pose,
+        found.similarity,
+        found.renders,
+        1e3 * started.elapsed().as_secs_f64(),
+    ))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn assemble(
+    rig: &TrackerRig,
+    max_em_error_mm: f64,
+    modes: &[Mode],
+    plan: &FieldPlan,
+    image: Option<ImageResult>,
+    status: PoseStatus,
+    roll: f64,
+    refined: Option<Refined>,
+) -> FieldRegistration {
+    let sensor = plan
+        .sensor
+        .as_ref()
+        .map(|s| rig.sensor_in_ct(&sensor_pose(s)));
+    let refusal: Option<Refusal> = image.as_ref().and_then(|i| i.quality.refusal);
+    let poses = modes
+        .iter()
+        .map(|&mode| {
+            let Some(sensor) = sensor else {
+                return ModePose {
+                    mode,
+                    pose: None,
+                    roll_deg: 0.0,
+                    similarity: None,
+                    status: PoseStatus::NoTracker,
+                };
+            };
+            match mode {
+                Mode::Em | Mode::Breathing => ModePose {
+                    mode,
+                    pose: Some(rig.camera_without_roll(&sensor)),
+                    roll_deg: 0.0,
+                    similarity: None,
+                    status: PoseStatus::Registered,
+                },
+                Mode::Roll => ModePose {
+                    mode,
+                    pose: Some(rig.camera_in_ct(&sensor, roll)),
+                    roll_deg: roll,
+                    similarity: image
+                        .as_ref()
+                        .and_then(|i| i.roll)
+                        .filter(|_| status == PoseStatus::Registered)
+                        .map(|r| r.1),
+                    status,
+                },
+                Mode::Refined => match (&refined, refusal) {
+                    (Some((pose, similarity, _, _)), None) => ModePose {
+                        mode,
+                        pose: Some(*pose),
+                        roll_deg: roll,
+                        similarity: Some(*similarity),
+                        status,
+                    },
+                    _ => ModePose {
+                        mode,
+                        pose: Some(rig.camera_in_ct(&sensor, roll)),
+                        roll_deg: roll,
+                        similarity: None,
+                        status: if refusal.is_some() {
+                            PoseStatus::Refused
+                        } else {
+                            status
+                        },
+                    },
+                },
+            }
+        })
+        .collect();
+    FieldRegistration {
+        frame: plan.frame,
+        field: plan.field,
+        time_s: plan.time_s,
+        b1: plan.b1,
+        em_error: plan.sensor.as_ref().and_then(|s| s.error),
+        em_flagged: plan
+            .sensor
+            .as_ref()
+            .and_then(|s| s.error)
+            .is_some_and(|e| e > max_em_error_mm),
+        quality: image.as_ref().map(|i| i.quality),
+        roll_contrast: image.as_ref().and_then(|i| i.roll.map(|r| r.2)),
+        renders: image.as_ref().map_or(0, |i| i.renders) + refined.as_ref().map_or(0, |r| r.2),
+        roll_ms: image.as_ref().map_or(0.0, |i| i.ms),
+        refine_ms: refined.as_ref().map_or(0.0, |r| r.3),
+        poses,
+    }
+}
+
+/// Counts of refused fields by reason.
+pub fn refusals(registration: &VideoRegistration) -> BTreeMap<&'static str, usize> {
+    let mut counts = BTreeMap::new();
+    for f in &registration.fields {
+        if let Some(reason) = f.quality.and_then(|q| q.refusal) {
+            *counts.entry(reason.name()).or_insert(0) += 1;
+        }
+    }
+    counts
+}

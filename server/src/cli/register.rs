@@ -1,0 +1,302 @@
+//! `carina register`: the per-field registration of a bronchoscopy video in every evaluation mode up to the one
+//! asked for, from a phantom's manifest or from plain files, with a progress bar; `poses.csv` and `report.json`
+//! (and, against a phantom's truth, `field_errors.csv`) written into a folder.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use carina_core::camera::{read_calibration, CameraCalibration};
+use carina_core::em::{read_tracking_log, Dof, TrackingLog};
+use carina_core::evaluation::{field_errors, summarise, PhantomTruth};
+use carina_core::model_files::output_files::write_to_folder;
+use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
+use carina_core::model_files::{
+    registration_files, DeformationFile, EmToCtReport, FiducialRegistration, PhantomManifest,
+    RegistrationReport, ShapeModelFile, VersionedJson,
+};
+use carina_core::progress::Progress;
+use carina_core::registration::video_registration::refusals;
+use carina_core::registration::{
+    register_video, target_error_rms, FieldOrder, Mode, RegistrationInputs, RegistrationOptions,
+};
+
+use super::progress_bar::TerminalProgress;
+
+/// Where the inputs come from.
+pub struct RegisterArgs {
+    pub manifest: Option<PathBuf>,
+    pub video: Option<PathBuf>,
+    pub em: Option<PathBuf>,
+    pub calibration: Option<PathBuf>,
+    pub registration: Option<PathBuf>,
+    pub model: PathBuf,
+    pub out: PathBuf,
+    pub mode: String,
+    pub frames: Option<String>,
+    pub every: usize,
+    pub tip_tool: Option<String>,
+    pub reference_tool: Option<String>,
+    pub clock_offset: Option<f64>,
+}
+
+/// `A..B` (B excluded), `A..` or `N` (one frame).
+pub fn frame_range(text: Option<&str>) -> anyhow::Result<std::ops::Range<usize>> {
+    let Some(text) = text else {
+        return Ok(0..usize::MAX);
+    };
+    let number = |s: &str| {
+        s.trim()
+            .parse::<usize>()
+            .with_context(|| format!("--frames {text:?}: {s:?} is not a frame number"))
+    };
+    let range = match text.split_once("..") {
+        Some((a, "")) => number(a)?..usize::MAX,
+        Some((a, b)) => number(a)?..number(b)?,
+        None => {
+            let n = number(text)?;
+            n..n + 1
+        }
+    };
+    if range.start >= range.end {
+        anyhow::bail!("--frames {text:?} holds no frame (write A..B with A < B)");
+    }
+    Ok(range)
+}
+
+struct Inputs {
+    video: PathBuf,
+    calibration: CameraCalibration,
+    log: TrackingLog,
+    fiducials: FiducialRegistration,
+    tip_tool: String,
+    reference_tool: Option<String>,
+    truth_folder: Option<PathBuf>,
+}
+
+/// The one tool of `dof` in the log, for a default.
+fn only_tool(log: &TrackingLog, dof: Dof) -> Option<String> {
+    let mut of_kind = log.tools.iter().filter(|t| t.dof == dof);
+    match (of_kind.next(), of_kind.next()) {
+        (Some(t), None) => Some(t.name.clone()),
+        _ => None,
+    }
+}
+
+/// The log's tool called `name`, or the one whose name differs only in punctuation and spaces (a PLUS sequence
+/// keeps only letters and digits of an NDI tool's name).
+fn resolve_tool(log: &TrackingLog, name: String) -> String {
+    let key = |s: &str| -> String { s.chars().filter(|c| c.is_alphanumeric()).collect() };
+    if log.tool(&name).is_some() {
+        return name;
+    }
+    log.tools
+        .iter()
+        .find(|t| key(&t.name) == key(&name))
+        .map_or(name, |t| t.name.clone())
+}
+
+fn gather(args: &RegisterArgs) -> anyhow::Result<Inputs> {
+    let (video, calibration, em, registration, named, truth_folder) = match &args.manifest {
+        Some(manifest) => {
+            let folder = manifest.parent().unwrap_or(Path::new("."));
+            let m = PhantomManifest::read(manifest)?;
+            // The NDI logs rather than the PLUS sequence: they carry the tracker's error per sample.
+            (
+                folder.join(&m.video.path),
+                folder.join(&m.calibration.camera),
+                vec![folder.join(&m.em.tip), folder.join(&m.em.reference)],
+                folder.join(&m.calibration.registration),
+                Some((m.em.tip_tool.clone(), m.em.reference_tool.clone())),
+                Some(folder.to_owned()),
+            )
+        }
+        None => {
+            let need = |p: &Option<PathBuf>, flag: &str| {
+                p.clone().with_context(|| {
+                    format!("give --manifest, or {flag} with --video, --em, --calibration and --registration")
+                })
+            };
+            (
+                need(&args.video, "--video")?,
+                need(&args.calibration, "--calibration")?,
+                vec![need(&args.em, "--em")?],
+                need(&args.registration, "--registration")?,
+                None,
+                None,
+            )
+        }
+    };
+    let calibration = read_calibration(&calibration)?;
+    let mut log = read_tracking_log(&em[0])?;
+    for more in &em[1..] {
+        log.tools.extend(read_tracking_log(more)?.tools);
+    }
+    let em = &em[0];
+    let fiducials = FiducialRegistration::read(&registration)?;
+    let tip_tool = args
+        .tip_tool
+        .clone()
+        .or_else(|| named.as_ref().map(|n| n.0.clone()))
+        .or_else(|| only_tool(&log, Dof::Five))
+        .map(|name| resolve_tool(&log, name))
+        .with_context(|| {
+            format!(
+                "{}: no tip tool: the log has no single 5-DoF tool; name it with --tip-tool (tools: {})",
+                em.display(),
+                log.tools
+                    .iter()
+                    .map(|t| format!("{:?}", t.name))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })?;
+    let reference_tool = args
+        .reference_tool
+        .clone()
+        .or_else(|| named.as_ref().map(|n| n.1.clone()))
+        .or_else(|| only_tool(&log, Dof::Six))
+        .map(|name| resolve_tool(&log, name));
+    Ok(Inputs {
+        video,
+        calibration,
+        log,
+        fiducials,
+        tip_tool,
+        reference_tool,
+        truth_folder,
+    })
+}
+
+pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let mode = Mode::parse(&args.mode)
+        .with_context(|| format!("--mode {:?} is not b, c, d or e", args.mode))?;
+    let frames = frame_range(args.frames.as_deref())?;
+    let inputs = gather(args)?;
+    let shape_path = args.model.join("shape_model.json");
+    let shape_model = ShapeModelFile::read(&shape_path)?;
+    let deformation_path = args.model.join(DEFORMATION_FILE);
+    let bytes = std::fs::read(&deformation_path)
+        .with_context(|| format!("{}: cannot be read", deformation_path.display()))?;
+    let deformation = DeformationFile::decode(
+        &deformation_path.display().to_string(),
+        &bytes,
+        &shape_model.deformation,
+    )?;
+    let fit = inputs
+        .fiducials
+        .register()
+        .context("the EM ↔ CT registration from the fiducials")?;
+    let truth_transform = inputs.fiducials.true_fg_to_ct();
+    let targets: Vec<nalgebra::Point3<f64>> = shape_model
+        .mean
+        .chunks_exact(3)
+        .map(|c| nalgebra::Point3::new(c[0], c[1], c[2]))
+        .collect();
+    let em_to_ct = EmToCtReport {
+        method: "fiducials".into(),
+        residual_rms_mm: fit.fre_rms_mm,
+        tre_rms_mm: truth_transform.map(|t| target_error_rms(&fit.from_to, &t, &targets)),
+    };
+    let info = carina_core::video::probe(&inputs.video)?;
+    let times = carina_core::video::frame_times(&inputs.video)?;
+    let clock_offset_s = match args.clock_offset {
+        Some(offset) => offset,
+        // Without a stated offset the recordings are taken to start together.
+        None => {
+            inputs.log.time_range().map_or(0.0, |r| r.0) - times.first().copied().unwrap_or(0.0)
+        }
+    };
+    let registration_inputs = RegistrationInputs {
+        calibration: &inputs.calibration,
+        fg_to_ct: fit.from_to,
+        log: &inputs.log,
+        tip_tool: &inputs.tip_tool,
+        reference_tool: inputs.reference_tool.as_deref(),
+        clock_offset_s,
+        shape_model: &shape_model,
+        deformation: &deformation,
+        frame_times: &times,
+        field_order: FieldOrder::of_probe(&info.field_order, info.interlaced),
+    };
+    let options = RegistrationOptions {
+        up_to: mode,
+        frames: frames.clone(),
+        every: args.every.max(1),
+        ..Default::default()
+    };
+    let first = frames.start.min(times.len());
+    let mut stream = carina_core::video::frame_stream(
+        &inputs.video,
+        &times,
+        first,
+        frames.end,
+        (info.width, info.height),
+    )?;
+    let bar = TerminalProgress::new(12);
+    let result = register_video(
+        &registration_inputs,
+        &mut stream,
+        &options,
+        &Progress::new(&bar),
+    );
+    let stages = bar.finish();
+    let registration = result?;
+    let (errors, measured_against) = match &inputs.truth_folder {
+        Some(folder) => {
+            let truth = PhantomTruth::read(folder, &shape_model)?;
+            (
+                field_errors(&registration, &truth, &deformation),
+                Some("phantom ground truth".to_owned()),
+            )
+        }
+        None => (Vec::new(), None),
+    };
+    let report = RegistrationReport {
+        video: inputs.video.display().to_string(),
+        frames: registration
+            .fields
+            .iter()
+            .map(|f| f.frame)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
+        fields: registration.fields.len(),
+        em_to_ct,
+        b1_calibration: registration.b1_calibration.clone(),
+        ms_per_field: registration.ms_per_field,
+        measured_against,
+        modes: summarise(&registration, &errors),
+        refusals: refusals(&registration)
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v))
+            .collect(),
+    };
+    write_to_folder(
+        &args.out,
+        &registration_files(&registration, &report, &errors),
+    )?;
+    eprintln!("{stages}");
+    println!(
+        "registered {} fields of {} frames ({} ms a field, wall) into {} in {:.1} s",
+        report.fields,
+        report.frames,
+        report.ms_per_field.round(),
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    for m in &report.modes {
+        println!(
+            "  ({}) {:<44} position {:.2} mm, airway {:.2} mm, direction {:.2}°, roll {:.1}°{}, inside lumen {:.1} %",
+            m.mode,
+            m.description,
+            m.position_rmse_mm,
+            m.position_rmse_airway_mm,
+            m.direction_rmse_deg,
+            m.roll_rmse_deg,
+            m.roll_rmse_observable_deg
+                .map_or(String::new(), |r| format!(" ({r:.1}° over {} observable)", m.roll_observable_fields)),
+            100.0 * m.inside_lumen_fraction
+        );
+    }
+    Ok(())
+}
