@@ -121,9 +121,49 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         }
         tokio::time::sleep(std::time::Duration::from_millis(200)).await;
     };
+    assert_eq!(job.state.as_str(), "succeeded", "{:?}", job.error);
+    // Then the registration of the video over the model: one job, however often the demo starts.
+    for _ in 0..2 {
+        assert!(demo::ensure_register_job(&store).await.unwrap());
+    }
+    let jobs = store.list_jobs(&filter, &Page::first(10)).await.unwrap();
+    let registrations: Vec<_> = jobs
+        .iter()
+        .filter(|j| j.kind.as_str() == carina::jobs::kinds::REGISTER_VIDEO)
+        .collect();
+    assert_eq!(registrations.len(), 1);
+    assert_eq!(registrations[0].input_asset_ids.len(), 7);
+    let registration_id = registrations[0].id;
+    let registration = loop {
+        let job = store.get_job(registration_id).await.unwrap();
+        if job.state.is_terminal() || std::time::Instant::now() > deadline {
+            break job;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    };
     let _ = stop.send(());
     worker.await.unwrap().unwrap();
-    assert_eq!(job.state.as_str(), "succeeded", "{:?}", job.error);
+    assert_eq!(
+        registration.state.as_str(),
+        "succeeded",
+        "{:?}",
+        registration.error
+    );
+    // Frames 0 and 4 of the eight, two fields each, four modes each: every pose is in the database.
+    let result = registration.result.clone().unwrap();
+    assert_eq!(result["fields"], 4, "{result}");
+    let poses = store
+        .job_poses(registration_id, 0..8, None, 1000)
+        .await
+        .unwrap();
+    assert_eq!(poses.len(), 16);
+    assert!(poses.iter().all(|p| p.camera_to_ct.is_some()));
+    let refined = store
+        .job_poses(registration_id, 4..5, Some("e"), 1000)
+        .await
+        .unwrap();
+    assert_eq!(refined.len(), 2);
+    assert!(refined.iter().all(|p| p.frame == 4));
     let result = job.result.clone().unwrap();
     assert!(
         result["modes"][0]["explained"].as_f64().unwrap() >= 0.9,

@@ -133,7 +133,8 @@ async fn concurrent_workers_never_claim_the_same_job(backend: Backend) {
                         &lease,
                         Finish::Succeeded {
                             result: json!({}),
-                            outputs: vec![]
+                            outputs: vec![],
+                            poses: vec![],
                         }
                     )
                     .await
@@ -184,6 +185,7 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     let stale = Finish::Succeeded {
         result: json!({ "from": "stale" }),
         outputs: vec![q.output("stale.json")],
+        poses: vec![],
     };
     assert!(
         !q.store.finish(&first, stale).await.unwrap(),
@@ -205,6 +207,7 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     let fresh = Finish::Succeeded {
         result: json!({ "from": "fresh" }),
         outputs: vec![q.output("fresh.json")],
+        poses: vec![],
     };
     assert!(q.store.finish(&second, fresh).await.unwrap());
     let done = q.store.get_job(id).await.unwrap();
@@ -219,6 +222,7 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     let again = Finish::Succeeded {
         result: json!({}),
         outputs: vec![q.output("twice.json")],
+        poses: vec![],
     };
     assert!(
         !q.store.finish(&second, again).await.unwrap(),

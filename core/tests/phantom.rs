@@ -66,9 +66,7 @@ fn the_demo_phantom_holds_its_ground_truth() {
     let fit = registration.register().unwrap();
     let tree = phantom::airway_tree(11, &phantom::Spec::of(Preset::Demo));
     let targets: Vec<Point3<f64>> = tree.branches.iter().map(|b| b.end).collect();
-    let ct_to_fg = truth.inverse();
-    let in_fg: Vec<Point3<f64>> = targets.iter().map(|p| ct_to_fg * p).collect();
-    let tre = carina_core::registration::target_error_rms(&fit.from_to, &truth, &in_fg);
+    let tre = carina_core::registration::target_error_rms(&fit.from_to, &truth, &targets);
     eprintln!(
         "registration: FRE {:.2} mm over {} fiducials, TRE {tre:.2} mm over {} branch ends",
         fit.fre_rms_mm,

@@ -84,6 +84,7 @@ impl Application {
             metrics: crate::telemetry::metrics_handle(),
             shutdown: tokio_util::sync::CancellationToken::new(),
             decoded: decoded.clone(),
+            views: Default::default(),
         };
         let listener = match role {
             Role::Server => Some(

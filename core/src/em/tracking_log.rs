@@ -100,6 +100,35 @@ impl TrackingLog {
         self.tools.iter().find(|t| t.name == name)
     }
 
+    /// The tool called `name`, or else the one whose name differs only in punctuation and spaces (a PLUS
+    /// sequence keeps only the letters and digits of an NDI tool's name).
+    pub fn find_tool(&self, name: &str) -> Option<&Tool> {
+        let key = |s: &str| -> String { s.chars().filter(|c| c.is_alphanumeric()).collect() };
+        self.tool(name)
+            .or_else(|| self.tools.iter().find(|t| key(&t.name) == key(name)))
+    }
+
+    /// The log's one tool of `dof` degrees of freedom, if it has exactly one.
+    pub fn only_tool(&self, dof: Dof) -> Option<&Tool> {
+        let mut of_kind = self.tools.iter().filter(|t| t.dof == dof);
+        match (of_kind.next(), of_kind.next()) {
+            (Some(t), None) => Some(t),
+            _ => None,
+        }
+    }
+
+    /// The tools' names, quoted, for messages.
+    pub fn tool_names(&self) -> String {
+        if self.tools.is_empty() {
+            return "none".into();
+        }
+        self.tools
+            .iter()
+            .map(|t| format!("{:?}", t.name))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
     /// Sorts each tool's samples by time (stably), saying so when a file had them out of order (a restarted
     /// recording, rows pasted twice): everything downstream relies on the order.
     pub fn put_in_time_order(&mut self) {

@@ -22,8 +22,8 @@ pub use model_report::ModelReport;
 pub use output_files::{OutputFile, OutputRole};
 pub use phantom_manifest::PhantomManifest;
 pub use registered_poses::{
-    pose_rows, read_poses_csv, registration_files, write_poses_csv, EmToCtReport, RegisteredPose,
-    RegistrationReport,
+    fiducial_registration, parse_poses_csv, pose_rows, read_poses_csv, registration_files,
+    write_poses_csv, EmToCtReport, RegisteredPose, RegistrationReport,
 };
 pub use shape_model_file::{DeformationLayout, ShapeModelFile};
 

@@ -210,6 +210,56 @@ impl VersionedJson for RegistrationReport {
     const VERSION: u32 = 1;
 }
 
+impl RegistrationReport {
+    /// The report of `registration` of `video`, with the fields' errors where there is truth.
+    pub fn of(
+        video: &str,
+        registration: &VideoRegistration,
+        em_to_ct: EmToCtReport,
+        errors: &[FieldError],
+    ) -> Self {
+        Self {
+            video: video.to_owned(),
+            frames: registration
+                .fields
+                .iter()
+                .map(|f| f.frame)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len(),
+            fields: registration.fields.len(),
+            em_to_ct,
+            b1_calibration: registration.b1_calibration.clone(),
+            ms_per_field: registration.ms_per_field,
+            measured_against: (!errors.is_empty()).then(|| "phantom ground truth".to_owned()),
+            modes: crate::evaluation::summarise(registration, errors),
+            refusals: crate::registration::video_registration::refusals(registration)
+                .into_iter()
+                .map(|(k, v)| (k.to_owned(), v))
+                .collect(),
+        }
+    }
+}
+
+/// The EM ↔ CT registration from fiducials, with its target error where the file holds the truth (at
+/// `targets`, e.g. the shape model's points: the airway, where the error matters).
+pub fn fiducial_registration(
+    fiducials: &super::FiducialRegistration,
+    targets: &[nalgebra::Point3<f64>],
+) -> Result<(nalgebra::Isometry3<f64>, EmToCtReport), crate::registration::PairedPointsError> {
+    let fit = fiducials.register()?;
+    let tre = fiducials
+        .true_fg_to_ct()
+        .map(|t| crate::registration::target_error_rms(&fit.from_to, &t, targets));
+    Ok((
+        fit.from_to,
+        EmToCtReport {
+            method: "fiducials".into(),
+            residual_rms_mm: fit.fre_rms_mm,
+            tre_rms_mm: tre,
+        },
+    ))
+}
+
 /// The per-field errors against the truth as CSV (`field_errors.csv`).
 pub fn write_field_errors_csv(errors: &[FieldError]) -> String {
     let mut out = String::from("frame,field,mode,status,damaged,em_flagged,position_mm,position_airway_mm,direction_deg,direction_airway_deg,roll_deg,inside_lumen,similarity,roll_contrast\n");

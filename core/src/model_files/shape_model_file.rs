@@ -61,6 +61,14 @@ pub const DEFORMATION_FILE: &str = "deformation.bin";
 pub const REFERENCE_MESH_FILE: &str = "reference_mesh.ply";
 
 impl ShapeModelFile {
+    /// The mean shape's control points.
+    pub fn mean_points(&self) -> Vec<nalgebra::Point3<f64>> {
+        self.mean
+            .chunks_exact(3)
+            .map(|c| nalgebra::Point3::new(c[0], c[1], c[2]))
+            .collect()
+    }
+
     /// The file of `model`, whose phases came from `sources`.
     pub fn of(model: &MotionModel, sources: &[String]) -> Self {
         let mesh = &model.reference_mesh;

@@ -1,6 +1,7 @@
 //! Registration: the EM tracker's field generator onto the CT (paired fiducials, or the tracked path against the
 //! centre lines), and the video against renders of the airway (pq-space), field by field.
 
+pub mod centre_line_icp;
 pub mod field_pyramid;
 pub mod field_quality;
 pub mod paired_points;
@@ -12,6 +13,7 @@ pub mod tracked_camera;
 pub mod video_field;
 pub mod video_registration;
 
+pub use centre_line_icp::{register_path, CentreLines, IcpOptions, IcpRegistration};
 pub use field_pyramid::FieldPyramid;
 pub use field_quality::{FieldQuality, QualityLimits, Refusal};
 pub use paired_points::{register, target_error_rms, PairedPointRegistration, PairedPointsError};

@@ -84,8 +84,9 @@ pub fn register(
     })
 }
 
-/// The target registration error: the root mean square distance between where `estimate` and `truth` carry
-/// each of `targets`, mm.
+/// The target registration error: the root mean square distance, at each of `targets` (points in the `to`
+/// frame, e.g. the airway in the CT), between the target and where `estimate` carries the point that `truth`
+/// carries onto it, mm.
 pub fn target_error_rms(
     estimate: &Isometry3<f64>,
     truth: &Isometry3<f64>,
@@ -94,9 +95,10 @@ pub fn target_error_rms(
     if targets.is_empty() {
         return 0.0;
     }
+    let back = truth.inverse();
     let sum: f64 = targets
         .iter()
-        .map(|p| (estimate * p - truth * p).norm_squared())
+        .map(|t| (estimate * (back * t) - t).norm_squared())
         .sum();
     (sum / targets.len() as f64).sqrt()
 }

@@ -363,7 +363,7 @@ fn breathing(
     rig: &TrackerRig,
     window_s: f64,
 ) -> Option<(PhaseFromSensor, Vec<(f64, f64)>)> {
-    let tool = inputs.log.tool(inputs.reference_tool?)?;
+    let tool = inputs.log.find_tool(inputs.reference_tool?)?;
     let model = ShapeModel {
         mean: inputs.shape_model.mean.clone(),
         modes: inputs.shape_model.modes.clone(),
@@ -438,20 +438,10 @@ fn plan(
     rig: &TrackerRig,
     options: &RegistrationOptions,
 ) -> Result<(Vec<FieldPlan>, String), RegistrationError> {
-    let Some(tip) = inputs.log.tool(inputs.tip_tool) else {
-        let names: Vec<String> = inputs
-            .log
-            .tools
-            .iter()
-            .map(|t| format!("{:?}", t.name))
-            .collect();
+    let Some(tip) = inputs.log.find_tool(inputs.tip_tool) else {
         return Err(RegistrationError::NoTipTool {
             wanted: inputs.tip_tool.to_owned(),
-            available: if names.is_empty() {
-                "none".into()
-            } else {
-                names.join(", ")
-            },
+            available: inputs.log.tool_names(),
         });
     };
     if tip.valid_count() == 0 {
@@ -547,7 +537,8 @@ fn check_model_fits(
         }
     }
     let share = inside as f64 / checked.max(1) as f64;
-    if checked > 0 && share < 0.5 {
+    // Mode (c) keeps the camera inside the lumen in more than 99 % of fields; EM faults take some out.
+    if checked > 0 && share < 0.8 {
         return Err(RegistrationError::ModelMismatch {
             inside_percent: 100.0 * share,
         });

@@ -11,6 +11,7 @@ mod operations;
 mod pages;
 mod problem;
 mod projects;
+mod registered_poses;
 mod sessions;
 mod slices;
 mod state;
@@ -78,6 +79,8 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}", get(jobs::get))
         .route("/jobs/{id}/cancel", post(jobs::cancel))
         .route("/jobs/{id}/log", get(jobs::log))
+        .route("/jobs/{id}/poses", get(registered_poses::poses))
+        .route("/jobs/{id}/render.png", get(registered_poses::render))
         .route("/jobs/{id}/events", get(jobs::job_events))
         .route("/events/jobs", get(jobs::all_job_events))
         .route("/openapi.json", get(openapi::document))

@@ -237,3 +237,106 @@ pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<
     }
     Ok(())
 }
+
+/// How the demo registers its video: every mode, every fourth frame (a field takes about a second of one core
+/// for all four modes; the whole video would take the demo's first quarter hour).
+pub fn register_parameters() -> serde_json::Value {
+    json!({"mode": "e", "every": 4})
+}
+
+/// Queues `register-video` over the demo session's video once its model job has succeeded, unless one was
+/// already queued. Returns whether the demo's registration is queued (or was before).
+pub async fn ensure_register_job(store: &crate::store::SqlStore) -> anyhow::Result<bool> {
+    use crate::jobs::kinds::{BUILD_AIRWAY_MODEL, REGISTER_VIDEO};
+    use crate::store::{JobFilter, JobQueue, NewJob};
+    let all = || Page::first(Page::MAX_LIMIT);
+    let projects = store.list_projects(&all()).await?;
+    let Some(project) = projects.iter().find(|p| p.name.as_str() == PROJECT) else {
+        return Ok(false);
+    };
+    let mut queued = false;
+    for subject in store.list_subjects(project.id, &all()).await? {
+        for session in store.list_sessions(subject.id, &all()).await? {
+            let filter = JobFilter {
+                session_id: Some(session.id),
+                state: None,
+            };
+            let jobs = store.list_jobs(&filter, &all()).await?;
+            if jobs.iter().any(|j| j.kind.as_str() == REGISTER_VIDEO) {
+                queued = true;
+                continue;
+            }
+            let Some(model) = jobs.iter().find(|j| {
+                j.kind.as_str() == BUILD_AIRWAY_MODEL
+                    && j.state == crate::domain::JobState::Succeeded
+            }) else {
+                continue;
+            };
+            let assets = store.list_assets(session.id, None, &all()).await?;
+            let by_path = |path: &str| {
+                assets
+                    .iter()
+                    .find(|a| a.metadata["phantom_path"].as_str() == Some(path))
+                    .map(|a| a.id)
+            };
+            let from_model = |name: &str| {
+                assets
+                    .iter()
+                    .find(|a| a.produced_by_job == Some(model.id) && a.file_name.as_str() == name)
+                    .map(|a| a.id)
+            };
+            let inputs: Option<Vec<_>> = [
+                by_path("video/bronchoscopy.mp4"),
+                by_path("calibration/camera.yml"),
+                by_path("em/tip.csv"),
+                by_path("em/reference.csv"),
+                by_path("calibration/registration.json"),
+                from_model("shape_model.json"),
+                from_model("deformation.bin"),
+            ]
+            .into_iter()
+            .collect();
+            let Some(inputs) = inputs else {
+                tracing::warn!(
+                    "the demo session lacks an input of the registration; none is queued"
+                );
+                continue;
+            };
+            store
+                .submit(NewJob {
+                    session_id: session.id,
+                    kind: crate::domain::JobKind::parse(REGISTER_VIDEO)?,
+                    parameters: register_parameters(),
+                    inputs,
+                    created_by: UserName::parse("carina-demo")?,
+                    max_attempts: 3,
+                })
+                .await?;
+            queued = true;
+        }
+    }
+    Ok(queued)
+}
+
+/// Waits (in the background) for the demo's model and then queues its registration.
+pub fn register_when_modelled(
+    store: std::sync::Arc<crate::store::SqlStore>,
+    wake: std::sync::Arc<tokio::sync::Notify>,
+) {
+    tokio::spawn(async move {
+        loop {
+            match ensure_register_job(&store).await {
+                Ok(true) => {
+                    wake.notify_one();
+                    return;
+                }
+                Ok(false) => {}
+                Err(e) => {
+                    tracing::warn!("cannot queue the demo's registration: {e:#}");
+                    return;
+                }
+            }
+            tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+        }
+    });
+}

@@ -6,6 +6,8 @@ mod phantom;
 mod progress_bar;
 mod register;
 
+pub use register::frame_range;
+
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -291,13 +293,20 @@ pub fn run() -> anyhow::Result<()> {
 }
 
 async fn serve(config: Config, with_demo: bool) -> anyhow::Result<()> {
-    if with_demo {
+    let demo_store = if with_demo {
         let dir = tokio::task::block_in_place(|| demo::ensure_generated(&config))?;
         let (store, blobs) = open_stores(&config).await?;
         demo::ensure_ingested(&*store, &blobs, &dir).await?;
         demo::ensure_model_job(&store).await?;
-    }
+        Some(store)
+    } else {
+        None
+    };
     let app = Application::build(config, Role::Server).await?;
+    if let Some(store) = demo_store {
+        // The registration needs the model's files: it is queued once the model job has succeeded.
+        demo::register_when_modelled(store, app.state().wake.clone());
+    }
     let addr = app.local_addr().context("no listening address")?;
     let url = format!("http://{addr}/");
     // Tests and scripts read this line to find the port.

@@ -7,17 +7,16 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use carina_core::camera::{read_calibration, CameraCalibration};
 use carina_core::em::{read_tracking_log, Dof, TrackingLog};
-use carina_core::evaluation::{field_errors, summarise, PhantomTruth};
+use carina_core::evaluation::{field_errors, PhantomTruth};
 use carina_core::model_files::output_files::write_to_folder;
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
-    registration_files, DeformationFile, EmToCtReport, FiducialRegistration, PhantomManifest,
-    RegistrationReport, ShapeModelFile, VersionedJson,
+    fiducial_registration, registration_files, DeformationFile, FiducialRegistration,
+    PhantomManifest, RegistrationReport, ShapeModelFile, VersionedJson,
 };
 use carina_core::progress::Progress;
-use carina_core::registration::video_registration::refusals;
 use carina_core::registration::{
-    register_video, target_error_rms, FieldOrder, Mode, RegistrationInputs, RegistrationOptions,
+    register_video, FieldOrder, Mode, RegistrationInputs, RegistrationOptions,
 };
 
 use super::progress_bar::TerminalProgress;
@@ -73,28 +72,6 @@ struct Inputs {
     truth_folder: Option<PathBuf>,
 }
 
-/// The one tool of `dof` in the log, for a default.
-fn only_tool(log: &TrackingLog, dof: Dof) -> Option<String> {
-    let mut of_kind = log.tools.iter().filter(|t| t.dof == dof);
-    match (of_kind.next(), of_kind.next()) {
-        (Some(t), None) => Some(t.name.clone()),
-        _ => None,
-    }
-}
-
-/// The log's tool called `name`, or the one whose name differs only in punctuation and spaces (a PLUS sequence
-/// keeps only letters and digits of an NDI tool's name).
-fn resolve_tool(log: &TrackingLog, name: String) -> String {
-    let key = |s: &str| -> String { s.chars().filter(|c| c.is_alphanumeric()).collect() };
-    if log.tool(&name).is_some() {
-        return name;
-    }
-    log.tools
-        .iter()
-        .find(|t| key(&t.name) == key(&name))
-        .map_or(name, |t| t.name.clone())
-}
-
 fn gather(args: &RegisterArgs) -> anyhow::Result<Inputs> {
     let (video, calibration, em, registration, named, truth_folder) = match &args.manifest {
         Some(manifest) => {
@@ -137,25 +114,19 @@ fn gather(args: &RegisterArgs) -> anyhow::Result<Inputs> {
         .tip_tool
         .clone()
         .or_else(|| named.as_ref().map(|n| n.0.clone()))
-        .or_else(|| only_tool(&log, Dof::Five))
-        .map(|name| resolve_tool(&log, name))
+        .or_else(|| log.only_tool(Dof::Five).map(|t| t.name.clone()))
         .with_context(|| {
             format!(
                 "{}: no tip tool: the log has no single 5-DoF tool; name it with --tip-tool (tools: {})",
                 em.display(),
-                log.tools
-                    .iter()
-                    .map(|t| format!("{:?}", t.name))
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                log.tool_names()
             )
         })?;
     let reference_tool = args
         .reference_tool
         .clone()
         .or_else(|| named.as_ref().map(|n| n.1.clone()))
-        .or_else(|| only_tool(&log, Dof::Six))
-        .map(|name| resolve_tool(&log, name));
+        .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
     Ok(Inputs {
         video,
         calibration,
@@ -183,21 +154,8 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
         &bytes,
         &shape_model.deformation,
     )?;
-    let fit = inputs
-        .fiducials
-        .register()
+    let (fg_to_ct, em_to_ct) = fiducial_registration(&inputs.fiducials, &shape_model.mean_points())
         .context("the EM ↔ CT registration from the fiducials")?;
-    let truth_transform = inputs.fiducials.true_fg_to_ct();
-    let targets: Vec<nalgebra::Point3<f64>> = shape_model
-        .mean
-        .chunks_exact(3)
-        .map(|c| nalgebra::Point3::new(c[0], c[1], c[2]))
-        .collect();
-    let em_to_ct = EmToCtReport {
-        method: "fiducials".into(),
-        residual_rms_mm: fit.fre_rms_mm,
-        tre_rms_mm: truth_transform.map(|t| target_error_rms(&fit.from_to, &t, &targets)),
-    };
     let info = carina_core::video::probe(&inputs.video)?;
     let times = carina_core::video::frame_times(&inputs.video)?;
     let clock_offset_s = match args.clock_offset {
@@ -209,7 +167,7 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
     };
     let registration_inputs = RegistrationInputs {
         calibration: &inputs.calibration,
-        fg_to_ct: fit.from_to,
+        fg_to_ct,
         log: &inputs.log,
         tip_tool: &inputs.tip_tool,
         reference_tool: inputs.reference_tool.as_deref(),
@@ -242,35 +200,19 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
     );
     let stages = bar.finish();
     let registration = result?;
-    let (errors, measured_against) = match &inputs.truth_folder {
+    let errors = match &inputs.truth_folder {
         Some(folder) => {
             let truth = PhantomTruth::read(folder, &shape_model)?;
-            (
-                field_errors(&registration, &truth, &deformation),
-                Some("phantom ground truth".to_owned()),
-            )
+            field_errors(&registration, &truth, &deformation)
         }
-        None => (Vec::new(), None),
+        None => Vec::new(),
     };
-    let report = RegistrationReport {
-        video: inputs.video.display().to_string(),
-        frames: registration
-            .fields
-            .iter()
-            .map(|f| f.frame)
-            .collect::<std::collections::BTreeSet<_>>()
-            .len(),
-        fields: registration.fields.len(),
+    let report = RegistrationReport::of(
+        &inputs.video.display().to_string(),
+        &registration,
         em_to_ct,
-        b1_calibration: registration.b1_calibration.clone(),
-        ms_per_field: registration.ms_per_field,
-        measured_against,
-        modes: summarise(&registration, &errors),
-        refusals: refusals(&registration)
-            .into_iter()
-            .map(|(k, v)| (k.to_owned(), v))
-            .collect(),
-    };
+        &errors,
+    );
     write_to_folder(
         &args.out,
         &registration_files(&registration, &report, &errors),

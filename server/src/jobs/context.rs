@@ -68,6 +68,7 @@ pub struct JobContext {
     pub(crate) signals: Arc<Signals>,
     pub(crate) shutdown: Arc<AtomicBool>,
     pub(crate) outputs: Vec<NewAsset>,
+    pub(crate) poses: Vec<crate::store::RegisteredPose>,
     pub job: Job,
     pub inputs: Vec<Asset>,
 }
@@ -184,6 +185,54 @@ impl JobContext {
             metadata,
         });
         Ok(())
+    }
+}
+
+impl JobContext {
+    /// Stores a registration's poses with the job's success (in the same transaction as its outputs).
+    pub fn add_poses(&mut self, poses: Vec<crate::store::RegisteredPose>) {
+        self.poses.extend(poses);
+    }
+
+    /// A video input's file on this machine and its frame table, through the decode service.
+    pub fn frame_table(
+        &self,
+        asset: &Asset,
+    ) -> Result<
+        (
+            std::path::PathBuf,
+            Arc<crate::services::decoded_assets::FrameTimes>,
+        ),
+        crate::services::decoded_assets::DecodeError,
+    > {
+        self.runtime.block_on(self.decoded.frame_table(asset))
+    }
+
+    pub fn tracking_log(
+        &self,
+        asset: &Asset,
+    ) -> Result<Arc<carina_core::em::TrackingLog>, crate::services::decoded_assets::DecodeError>
+    {
+        self.runtime.block_on(self.decoded.tracking_log(asset))
+    }
+
+    pub fn calibration(
+        &self,
+        asset: &Asset,
+    ) -> Result<
+        Arc<carina_core::camera::CameraCalibration>,
+        crate::services::decoded_assets::DecodeError,
+    > {
+        self.runtime.block_on(self.decoded.calibration(asset))
+    }
+
+    /// An input's bytes, whole.
+    pub fn read_all(&self, asset: &Asset) -> Result<Vec<u8>, JobError> {
+        let mut bytes = Vec::new();
+        self.open_blob(&asset.sha256)?
+            .read_to_end(&mut bytes)
+            .map_err(|e| JobError::failed(anyhow::anyhow!("{}: {e}", asset.file_name)))?;
+        Ok(bytes)
     }
 }
 

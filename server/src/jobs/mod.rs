@@ -3,6 +3,7 @@
 
 mod build_airway_model;
 mod context;
+mod register_video;
 mod runner;
 mod verify_assets;
 
@@ -15,6 +16,7 @@ pub use context::{BlobReader, JobContext, JobError};
 pub mod kinds {
     pub const VERIFY_ASSETS: &str = "verify-assets";
     pub const BUILD_AIRWAY_MODEL: &str = "build-airway-model";
+    pub const REGISTER_VIDEO: &str = "register-video";
 }
 pub use runner::{JobServices, WorkerPool, WorkerSettings};
 
@@ -44,6 +46,7 @@ impl JobRegistry {
         let mut registry = Self::default();
         registry.register(Arc::new(verify_assets::VerifyAssets));
         registry.register(Arc::new(build_airway_model::BuildAirwayModel));
+        registry.register(Arc::new(register_video::RegisterVideo));
         registry
     }
 

@@ -215,6 +215,7 @@ impl Worker {
             signals: signals.clone(),
             shutdown: self.shutdown.clone(),
             outputs: Vec::new(),
+            poses: Vec::new(),
             job,
             inputs,
         };
@@ -229,6 +230,7 @@ impl Worker {
                 Finish::Succeeded {
                     result,
                     outputs: std::mem::take(&mut ctx.outputs),
+                    poses: std::mem::take(&mut ctx.poses),
                 }
             }
             Ok(Err(JobError::Cancelled)) => {

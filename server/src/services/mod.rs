@@ -1,7 +1,8 @@
 //! Work that several handlers, jobs and commands share, each in one place: what a file is
 //! ([`file_summary`]), how a file becomes an asset ([`ingest`]), and how a stored asset is decoded
-//! ([`decoded_assets`]).
+//! ([`decoded_assets`]), and the virtual view at a registered pose ([`virtual_views`]).
 
 pub mod decoded_assets;
 pub mod file_summary;
 pub mod ingest;
+pub mod virtual_views;

@@ -9,6 +9,7 @@ mod sql;
 use async_trait::async_trait;
 
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
+pub use carina_core::model_files::RegisteredPose;
 pub use clock::{Clock, ManualClock, SystemClock};
 pub use records::{Asset, Job, JobLogEntry, Project, Session, Subject};
 pub use sql::{Backend, SqlStore};
@@ -131,6 +132,8 @@ pub enum Finish {
     Succeeded {
         result: serde_json::Value,
         outputs: Vec<NewAsset>,
+        /// The poses a registration found, stored with the success.
+        poses: Vec<RegisteredPose>,
     },
     Failed {
         error: String,
@@ -216,4 +219,12 @@ pub trait JobQueue: Send + Sync {
     async fn job_inputs(&self, job: JobId) -> StoreResult<Vec<Asset>>;
     /// Number of jobs in each state, for metrics.
     async fn count_by_state(&self) -> StoreResult<Vec<(JobState, i64)>>;
+    /// The poses a registration job stored for frames `frames` (in frame, field, mode order), of one mode or all.
+    async fn job_poses(
+        &self,
+        job: JobId,
+        frames: std::ops::Range<i64>,
+        mode: Option<&str>,
+        limit: u32,
+    ) -> StoreResult<Vec<RegisteredPose>>;
 }

@@ -6,7 +6,9 @@ use async_trait::async_trait;
 
 use sqlx::FromRow;
 
-use super::rows::{asset_row, job_row, JobLogRow, ASSET_COLUMNS, JOB_COLUMNS};
+use super::rows::{
+    asset_row, insert_poses, job_row, pose_row, JobLogRow, ASSET_COLUMNS, JOB_COLUMNS, POSE_COLUMNS,
+};
 use super::*;
 
 #[async_trait]
@@ -181,13 +183,29 @@ impl JobQueue for SqlStore {
 
     async fn finish(&self, lease: &Lease, finish: Finish) -> StoreResult<bool> {
         let now = self.clock.now_ms();
-        let (state, progress_sql, error, result, outputs) = match finish {
-            Finish::Succeeded { result, outputs } => {
-                ("succeeded", "1", None, Some(result.to_string()), outputs)
-            }
-            Finish::Failed { error } => ("failed", "progress", Some(error), None, Vec::new()),
-            Finish::Cancelled => ("cancelled", "progress", None, None, Vec::new()),
-            Finish::Released => ("queued", "progress", None, None, Vec::new()),
+        let (state, progress_sql, error, result, outputs, poses) = match finish {
+            Finish::Succeeded {
+                result,
+                outputs,
+                poses,
+            } => (
+                "succeeded",
+                "1",
+                None,
+                Some(result.to_string()),
+                outputs,
+                poses,
+            ),
+            Finish::Failed { error } => (
+                "failed",
+                "progress",
+                Some(error),
+                None,
+                Vec::new(),
+                Vec::new(),
+            ),
+            Finish::Cancelled => ("cancelled", "progress", None, None, Vec::new(), Vec::new()),
+            Finish::Released => ("queued", "progress", None, None, Vec::new(), Vec::new()),
         };
         let finished_at = (state != "queued").then_some(now);
         let sql = format!(
@@ -215,6 +233,7 @@ impl JobQueue for SqlStore {
         for output in &outputs {
             insert_asset_row(&mut tx, output, Some(&job_id), now).await?;
         }
+        insert_poses(&mut tx, &job_id, &poses).await?;
         tx.commit().await?;
         Ok(true)
     }
@@ -267,6 +286,37 @@ impl JobQueue for SqlStore {
             .await?
             .iter()
             .map(asset_row)
+            .collect()
+    }
+
+    async fn job_poses(
+        &self,
+        job: JobId,
+        frames: std::ops::Range<i64>,
+        mode: Option<&str>,
+        limit: u32,
+    ) -> StoreResult<Vec<RegisteredPose>> {
+        self.get_job(job).await?;
+        let mut sql = format!(
+            "SELECT {POSE_COLUMNS} FROM registered_poses WHERE job_id = $1 AND frame >= $2 AND frame < $3"
+        );
+        if mode.is_some() {
+            sql.push_str(" AND mode = $5");
+        }
+        sql.push_str(" ORDER BY frame, CASE field WHEN 'bottom' THEN 1 ELSE 0 END, mode LIMIT $4");
+        let mut query = sqlx::query(&sql)
+            .bind(job.to_string())
+            .bind(frames.start)
+            .bind(frames.end)
+            .bind(i64::from(limit.clamp(1, 100_000)));
+        if let Some(mode) = mode {
+            query = query.bind(mode.to_owned());
+        }
+        query
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(pose_row)
             .collect()
     }
 

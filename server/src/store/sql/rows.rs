@@ -206,3 +206,111 @@ impl From<JobLogRow> for JobLogEntry {
         }
     }
 }
+
+pub const POSE_COLUMNS: &str =
+    "frame, field, time_s, mode, x, y, z, qw, qx, qy, qz, roll_deg, similarity, \
+                                quality, status, refusal, b1";
+
+#[derive(FromRow)]
+struct PoseRow {
+    frame: i64,
+    field: String,
+    time_s: f64,
+    mode: String,
+    x: Option<f64>,
+    y: Option<f64>,
+    z: Option<f64>,
+    qw: Option<f64>,
+    qx: Option<f64>,
+    qy: Option<f64>,
+    qz: Option<f64>,
+    roll_deg: f64,
+    similarity: Option<f64>,
+    quality: Option<f64>,
+    status: String,
+    refusal: Option<String>,
+    b1: f64,
+}
+
+pub fn pose_row(row: &AnyRow) -> StoreResult<carina_core::model_files::RegisteredPose> {
+    use carina_core::registration::{FieldParity, Mode};
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    let r = PoseRow::from_row(row)?;
+    let camera_to_ct = match (r.x, r.y, r.z, r.qw, r.qx, r.qy, r.qz) {
+        (Some(x), Some(y), Some(z), Some(w), Some(i), Some(j), Some(k)) => {
+            Some(Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_quaternion(Quaternion::new(w, i, j, k)),
+            ))
+        }
+        _ => None,
+    };
+    Ok(carina_core::model_files::RegisteredPose {
+        frame: usize::try_from(r.frame).map_err(corrupt)?,
+        field: FieldParity::parse(&r.field)
+            .ok_or_else(|| corrupt(format!("pose field {:?}", r.field)))?,
+        time_s: r.time_s,
+        mode: Mode::parse(&r.mode).ok_or_else(|| corrupt(format!("pose mode {:?}", r.mode)))?,
+        camera_to_ct,
+        roll_deg: r.roll_deg,
+        similarity: r.similarity,
+        quality: r.quality,
+        status: r.status,
+        refusal: r.refusal,
+        b1: r.b1,
+    })
+}
+
+/// Inserts a job's poses in batches (one statement per hundred rows).
+pub async fn insert_poses(
+    tx: &mut sqlx::Transaction<'static, sqlx::Any>,
+    job_id: &str,
+    poses: &[carina_core::model_files::RegisteredPose],
+) -> StoreResult<()> {
+    const COLUMNS: usize = 18;
+    for chunk in poses.chunks(100) {
+        let rows: Vec<String> = (0..chunk.len())
+            .map(|r| {
+                let cells: Vec<String> = (1..=COLUMNS)
+                    .map(|c| format!("${}", r * COLUMNS + c))
+                    .collect();
+                format!("({})", cells.join(", "))
+            })
+            .collect();
+        let sql = format!(
+            "INSERT INTO registered_poses (job_id, {POSE_COLUMNS}) VALUES {}",
+            rows.join(", ")
+        );
+        let mut query = sqlx::query(&sql);
+        for p in chunk {
+            let (t, q) = match &p.camera_to_ct {
+                Some(pose) => (
+                    Some(pose.translation.vector),
+                    Some(pose.rotation.into_inner()),
+                ),
+                None => (None, None),
+            };
+            query = query
+                .bind(job_id.to_owned())
+                .bind(p.frame as i64)
+                .bind(p.field.name().to_owned())
+                .bind(p.time_s)
+                .bind(p.mode.name().to_owned())
+                .bind(t.map(|t| t.x))
+                .bind(t.map(|t| t.y))
+                .bind(t.map(|t| t.z))
+                .bind(q.map(|q| q.w))
+                .bind(q.map(|q| q.i))
+                .bind(q.map(|q| q.j))
+                .bind(q.map(|q| q.k))
+                .bind(p.roll_deg)
+                .bind(p.similarity)
+                .bind(p.quality)
+                .bind(p.status.clone())
+                .bind(p.refusal.clone())
+                .bind(p.b1);
+        }
+        query.execute(&mut **tx).await?;
+    }
+    Ok(())
+}

@@ -1,0 +1,274 @@
+//! EM ↔ CT registration without fiducials: the path the tracked tip swept through the airway, fitted to the
+//! airway's centre lines by ICP (as CustusX's "bronchoscopy registration" does): each tracked sample is paired
+//! with the centre-line point nearest it, counting a direction term (the tip runs along the bronchus, so its
+//! axis should lie along the centre line's), the worst pairs are trimmed away (the tip is rarely on the centre
+//! line, and it leaves it at bifurcations), and the rigid transform of the rest is solved (Umeyama) until the
+//! pairs stop changing.
+//!
+//! ICP is local: it needs a start within some ten millimetres and degrees (a previous registration, or the
+//! field generator's known placement beside the table).
+
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use super::paired_points::{register, PairedPointsError};
+
+/// The airway's centre lines as points with their direction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CentreLines {
+    pub points: Vec<Point3<f64>>,
+    /// Unit, along the branch.
+    pub directions: Vec<Vector3<f64>>,
+    /// How far along its branch each point stands for (half the way to its neighbours), mm.
+    pub reach: Vec<f64>,
+}
+
+impl CentreLines {
+    /// The centre-line control points of a shape model (its mean shape: the airway over the breath), each
+    /// branch's in order of their place along it.
+    pub fn of_shape_model(model: &crate::model_files::ShapeModelFile) -> Self {
+        let mean = model.mean_points();
+        let mut by_branch: std::collections::BTreeMap<usize, Vec<(f64, Point3<f64>)>> =
+            Default::default();
+        for (label, point) in model.labels.iter().zip(&mean) {
+            if label.ring.is_none() {
+                by_branch
+                    .entry(label.branch)
+                    .or_default()
+                    .push((label.fraction, *point));
+            }
+        }
+        let mut lines = Self {
+            points: Vec::new(),
+            directions: Vec::new(),
+            reach: Vec::new(),
+        };
+        for (_, mut samples) in by_branch {
+            samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for k in 0..samples.len() {
+                let (a, b) = (
+                    samples[k.saturating_sub(1)].1,
+                    samples[(k + 1).min(samples.len() - 1)].1,
+                );
+                let Some(direction) = (b - a).try_normalize(1e-9) else {
+                    continue;
+                };
+                lines.points.push(samples[k].1);
+                lines.directions.push(direction);
+                lines.reach.push(
+                    (b - a).norm()
+                        / if k == 0 || k + 1 == samples.len() {
+                            2.0
+                        } else {
+                            4.0
+                        },
+                );
+            }
+        }
+        lines
+    }
+}
+
+/// The settings of the fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IcpOptions {
+    /// The share of pairs kept at each step (the closest).
+    pub keep: f64,
+    /// mm² of distance a right angle between the tip's axis and the centre line costs.
+    pub direction_weight_mm2: f64,
+    pub max_iterations: usize,
+    /// Stop when the transform moves less than this, mm (at the path's points).
+    pub tolerance_mm: f64,
+}
+
+impl Default for IcpOptions {
+    fn default() -> Self {
+        Self {
+            keep: 1.0,
+            direction_weight_mm2: 25.0,
+            max_iterations: 200,
+            tolerance_mm: 0.01,
+        }
+    }
+}
+
+/// The fit and its residual.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IcpRegistration {
+    pub fg_to_ct: Isometry3<f64>,
+    /// RMS distance of the kept pairs at the end, mm.
+    pub residual_rms_mm: f64,
+    pub iterations: usize,
+    pub pairs: usize,
+}
+
+/// Fits the tracked `path` (positions and unit axes in the field generator's frame) to `lines`, from `start`
+/// and from starts a few millimetres and degrees about it (ICP settles in the nearest minimum of its pairing,
+/// and a path of a few straight bronchi has several close together): the fit that leaves the least residual.
+pub fn register_path(
+    path: &[(Point3<f64>, Vector3<f64>)],
+    lines: &CentreLines,
+    start: &Isometry3<f64>,
+    options: &IcpOptions,
+) -> Result<IcpRegistration, PairedPointsError> {
+    let centre = path
+        .iter()
+        .map(|(p, _)| (start * p).coords)
+        .sum::<Vector3<f64>>()
+        / path.len().max(1) as f64;
+    let about_centre = |turn: Vector3<f64>, shift: Vector3<f64>| {
+        let rotation = nalgebra::UnitQuaternion::from_scaled_axis(turn.map(f64::to_radians));
+        let pivot = nalgebra::Translation3::from(centre);
+        nalgebra::Translation3::from(shift) * pivot * rotation * pivot.inverse() * start
+    };
+    let mut starts = vec![*start];
+    for axis in 0..3 {
+        for sign in [-1.0, 1.0] {
+            let mut v = Vector3::zeros();
+            v[axis] = sign * 6.0;
+            starts.push(about_centre(v, Vector3::zeros()));
+            starts.push(about_centre(Vector3::zeros(), v));
+        }
+    }
+    let mut best: Option<IcpRegistration> = None;
+    for s in &starts {
+        let fit = fit_from(path, lines, s, options)?;
+        if best
+            .as_ref()
+            .is_none_or(|b| fit.residual_rms_mm < b.residual_rms_mm)
+        {
+            best = Some(fit);
+        }
+    }
+    best.ok_or(PairedPointsError::TooFew(0))
+}
+
+fn fit_from(
+    path: &[(Point3<f64>, Vector3<f64>)],
+    lines: &CentreLines,
+    start: &Isometry3<f64>,
+    options: &IcpOptions,
+) -> Result<IcpRegistration, PairedPointsError> {
+    if lines.points.len() < 3 {
+        return Err(PairedPointsError::TooFew(lines.points.len()));
+    }
+    let mut transform = *start;
+    let mut residual = f64::INFINITY;
+    let mut iterations = 0;
+    let mut kept = 0;
+    for _ in 0..options.max_iterations {
+        iterations += 1;
+        // Pair each sample with its nearest centre-line point, the direction term counted.
+        let mut pairs: Vec<(f64, Point3<f64>, Point3<f64>)> = path
+            .iter()
+            .filter_map(|(p, axis)| {
+                let (q, a) = (transform * p, transform.rotation * axis);
+                lines
+                    .points
+                    .iter()
+                    .zip(&lines.directions)
+                    .zip(&lines.reach)
+                    .map(|((c, d), reach)| {
+                        let along = a.dot(d).abs().min(1.0);
+                        let cost = (q - c).norm_squared()
+                            + options.direction_weight_mm2 * (1.0 - along * along);
+                        (cost, *c, *d, *reach)
+                    })
+                    .min_by(|x, y| x.0.total_cmp(&y.0))
+                    // Paired with the foot of the perpendicular on the line there, not with the sample: the
+                    // path is free to slide along a bronchus, which plain point-to-point ICP crawls along.
+                    .map(|(cost, c, d, reach)| {
+                        (cost, *p, c + d * (q - c).dot(&d).clamp(-reach, reach))
+                    })
+            })
+            .collect();
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        kept = ((pairs.len() as f64 * options.keep).round() as usize)
+            .max(3)
+            .min(pairs.len());
+        let (from, to): (Vec<Point3<f64>>, Vec<Point3<f64>>) =
+            pairs[..kept].iter().map(|(_, p, c)| (*p, *c)).unzip();
+        let fit = register(&from, &to)?;
+        let moved = from
+            .iter()
+            .map(|p| (fit.from_to * p - transform * p).norm())
+            .fold(0.0, f64::max);
+        transform = fit.from_to;
+        residual = fit.fre_rms_mm;
+        if moved < options.tolerance_mm {
+            break;
+        }
+    }
+    Ok(IcpRegistration {
+        fg_to_ct: transform,
+        residual_rms_mm: residual,
+        iterations,
+        pairs: kept,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// A Y of centre lines: a trachea down z, two bronchi off at ±35°, sampled every mm.
+    fn lines() -> CentreLines {
+        let mut lines = CentreLines {
+            points: vec![],
+            directions: vec![],
+            reach: vec![],
+        };
+        let mut add = |from: Point3<f64>, d: Vector3<f64>, length: usize| {
+            let d = d.normalize();
+            for k in 0..length {
+                lines.points.push(from + d * k as f64);
+                lines.directions.push(d);
+                lines.reach.push(0.5);
+            }
+        };
+        add(Point3::new(0.0, 0.0, 100.0), -Vector3::z(), 100);
+        let (s, c) = 35f64.to_radians().sin_cos();
+        add(Point3::origin(), Vector3::new(s, 0.0, -c), 50);
+        add(Point3::origin(), Vector3::new(-s, 0.3, -c), 50);
+        lines
+    }
+
+    #[test]
+    fn a_path_down_the_tree_is_brought_back_onto_its_centre_lines() {
+        let truth = Isometry3::from_parts(
+            Translation3::new(-10.0, 180.0, -90.0),
+            UnitQuaternion::from_euler_angles(1.5, 0.1, -0.2),
+        );
+        let lines = lines();
+        // The tip runs down the trachea and into the right bronchus, wandering 1.5 mm about the centre line.
+        let mut state = 7u64;
+        let mut noise = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+            ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 1.0
+        };
+        let ct_to_fg = truth.inverse();
+        let mut path = Vec::new();
+        for k in (0..150).step_by(2) {
+            let (c, d) = (lines.points[k], lines.directions[k]);
+            // Off the line by up to 1.5 mm across it, at random.
+            let across = Vector3::new(noise(), noise(), noise());
+            let off = (across - d * across.dot(&d)) * 3.0;
+            let p = c + off;
+            path.push((ct_to_fg * p, ct_to_fg.rotation * d));
+        }
+        let start = Isometry3::from_parts(
+            Translation3::new(6.0, -5.0, 4.0),
+            UnitQuaternion::from_euler_angles(0.08, -0.06, 0.1),
+        ) * truth;
+        let fit = register_path(&path, &lines, &start, &IcpOptions::default()).unwrap();
+        // The airway the tip went through.
+        let targets: Vec<Point3<f64>> = lines.points[..150].iter().step_by(10).copied().collect();
+        let tre = super::super::paired_points::target_error_rms(&fit.fg_to_ct, &truth, &targets);
+        let before = super::super::paired_points::target_error_rms(&start, &truth, &targets);
+        assert!(
+            tre < 2.0 && tre < before / 4.0,
+            "TRE {tre:.2} mm from {before:.2} mm {fit:?}"
+        );
+        assert!(fit.residual_rms_mm < 2.5, "{fit:?}");
+    }
+}

@@ -1,0 +1,311 @@
+//! The per-field registration of the paper's Fig. 2, modes (b)–(e), on demo phantoms against their exact truth:
+//! the phantom's video, EM logs, calibration and fiducials, and a motion model built from its CT phases by the
+//! airway pipeline, as `carina register` runs them.
+
+use std::path::PathBuf;
+
+use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
+use carina_core::camera::CameraCalibration;
+use carina_core::em::TrackingLog;
+use carina_core::evaluation::{field_errors, summarise, ModeSummary, PhantomTruth};
+use carina_core::model_files::airway_report::PhaseSource;
+use carina_core::model_files::output_files::write_to_folder;
+use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
+use carina_core::model_files::{
+    parse_poses_csv, pose_rows, write_poses_csv, DeformationFile, FiducialRegistration,
+    PhantomManifest, ShapeModelFile, VersionedJson,
+};
+use carina_core::phantom::{self, Options, Preset};
+use carina_core::progress::Progress;
+use carina_core::registration::{
+    register_path, register_video, target_error_rms, CentreLines, FieldOrder, IcpOptions, Mode,
+    RegistrationError, RegistrationInputs, RegistrationOptions, VideoRegistration,
+};
+
+/// A generated phantom with its motion model built.
+struct Case {
+    _dir: tempfile::TempDir,
+    folder: PathBuf,
+    manifest: PhantomManifest,
+    calibration: CameraCalibration,
+    log: TrackingLog,
+    fiducials: FiducialRegistration,
+    shape_model: ShapeModelFile,
+    deformation: DeformationFile,
+    times: Vec<f64>,
+    size: (u32, u32),
+}
+
+fn case(seed: u64, frames: usize) -> Case {
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().to_owned();
+    let options = Options {
+        max_frames: Some(frames),
+        ..Default::default()
+    };
+    let manifest =
+        phantom::generate(seed, Preset::Demo, &folder, &options, &Progress::none()).unwrap();
+    let at = |p: &str| folder.join(p);
+    let paths: Vec<PathBuf> = manifest.ct_phases.iter().map(|c| at(&c.path)).collect();
+    let phases = paths
+        .iter()
+        .map(|p| PhaseInput {
+            source: PhaseSource {
+                name: p.display().to_string(),
+                asset: None,
+            },
+            read: Box::new(move || {
+                Ok(carina_core::formats::read_volume(p, &Default::default())?.volume)
+            }),
+        })
+        .collect();
+    let output = airway_model::run(phases, &PipelineOptions::default(), &Progress::none()).unwrap();
+    let model_dir = folder.join("model");
+    write_to_folder(&model_dir, &output.files()).unwrap();
+    let shape_model = ShapeModelFile::read(&model_dir.join("shape_model.json")).unwrap();
+    let deformation = DeformationFile::decode(
+        "deformation.bin",
+        &std::fs::read(model_dir.join(DEFORMATION_FILE)).unwrap(),
+        &shape_model.deformation,
+    )
+    .unwrap();
+    let mut log = carina_core::em::read_tracking_log(&at(&manifest.em.tip)).unwrap();
+    log.tools.extend(
+        carina_core::em::read_tracking_log(&at(&manifest.em.reference))
+            .unwrap()
+            .tools,
+    );
+    let video = at(&manifest.video.path);
+    Case {
+        calibration: carina_core::camera::read_calibration(&at(&manifest.calibration.camera))
+            .unwrap(),
+        fiducials: FiducialRegistration::read(&at(&manifest.calibration.registration)).unwrap(),
+        times: carina_core::video::frame_times(&video).unwrap(),
+        size: (manifest.video.width as u32, manifest.video.height as u32),
+        log,
+        shape_model,
+        deformation,
+        manifest,
+        folder,
+        _dir: dir,
+    }
+}
+
+impl Case {
+    fn video(&self) -> PathBuf {
+        self.folder.join(&self.manifest.video.path)
+    }
+
+    fn inputs<'a>(
+        &'a self,
+        calibration: &'a CameraCalibration,
+        tip: &'a str,
+    ) -> RegistrationInputs<'a> {
+        RegistrationInputs {
+            calibration,
+            fg_to_ct: self.fiducials.register().unwrap().from_to,
+            log: &self.log,
+            tip_tool: tip,
+            reference_tool: Some(&self.manifest.em.reference_tool),
+            clock_offset_s: self.log.time_range().unwrap().0 - self.times[0],
+            shape_model: &self.shape_model,
+            deformation: &self.deformation,
+            frame_times: &self.times,
+            field_order: FieldOrder::TopFirst,
+        }
+    }
+
+    fn register(
+        &self,
+        inputs: &RegistrationInputs<'_>,
+        options: &RegistrationOptions,
+    ) -> Result<VideoRegistration, RegistrationError> {
+        let mut frames = carina_core::video::frame_stream(
+            &self.video(),
+            &self.times,
+            options.frames.start,
+            options.frames.end,
+            self.size,
+        )
+        .unwrap();
+        register_video(inputs, &mut frames, options, &Progress::none())
+    }
+}
+
+fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
+    summary.iter().find(|m| m.mode == name).unwrap()
+}
+
+#[test]
+fn every_mode_improves_on_the_one_before_against_the_truth() {
+    let cases = [(1u64, case(1, 200)), (12, case(12, 200))];
+    for (seed, case) in &cases {
+        let seed = *seed;
+        let inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
+        let options = RegistrationOptions {
+            frames: 40..200,
+            every: 5,
+            ..Default::default()
+        };
+        let registration = case.register(&inputs, &options).unwrap();
+        assert_eq!(registration.fields.len(), 2 * 32);
+        let truth = PhantomTruth::read(&case.folder, &case.shape_model).unwrap();
+        let errors = field_errors(&registration, &truth, &case.deformation);
+        assert_eq!(
+            errors.len(),
+            4 * registration.fields.len()
+                - 4 * registration
+                    .fields
+                    .iter()
+                    .filter(|f| f.poses[0].pose.is_none())
+                    .count()
+        );
+        let summary = summarise(&registration, &errors);
+        for m in &summary {
+            eprintln!("seed {seed}: {m:?}");
+        }
+        let (b, c, d, e) = (
+            mode(&summary, "b"),
+            mode(&summary, "c"),
+            mode(&summary, "d"),
+            mode(&summary, "e"),
+        );
+        // The breathing airway: b's camera drifts against the anatomy, c's follows it.
+        assert!(
+            b.position_rmse_airway_mm > c.position_rmse_airway_mm + 0.3,
+            "seed {seed}: b {:.2} mm, c {:.2} mm relative to the airway",
+            b.position_rmse_airway_mm,
+            c.position_rmse_airway_mm
+        );
+        assert!(
+            c.inside_lumen_fraction >= 0.99,
+            "seed {seed}: c inside {:.3}",
+            c.inside_lumen_fraction
+        );
+        // The roll, from the image, where it can tell it; with it the lens (off the coil's axis) is put on its side.
+        let roll = d.roll_rmse_observable_deg.unwrap();
+        assert!(
+            d.roll_observable_fields >= 20,
+            "seed {seed}: {} fields",
+            d.roll_observable_fields
+        );
+        assert!(roll <= 10.0, "seed {seed}: roll RMS {roll:.1}°");
+        assert!(d.position_rmse_mm < c.position_rmse_mm, "seed {seed}");
+        // The 6-DoF refinement: closer to the airway than the EM sensor, the view axis no worse.
+        assert!(
+            e.position_rmse_airway_mm < c.position_rmse_airway_mm,
+            "seed {seed}: e {:.2} mm, c {:.2} mm",
+            e.position_rmse_airway_mm,
+            c.position_rmse_airway_mm
+        );
+        assert!(
+            e.direction_rmse_deg <= c.direction_rmse_deg + 0.15,
+            "seed {seed}"
+        );
+        // Every damaged field in the range is refused by the image.
+        for f in &registration.fields {
+            let damaged = truth
+                .fields
+                .iter()
+                .any(|t| t.frame == f.frame && t.field == f.field && t.damage.is_some());
+            if damaged {
+                assert!(
+                    f.quality.and_then(|q| q.refusal).is_some(),
+                    "seed {seed}: damaged frame {} accepted",
+                    f.frame
+                );
+            }
+        }
+        // poses.csv reads back: one row per field and mode.
+        let text = write_poses_csv(&pose_rows(&registration));
+        let rows = parse_poses_csv("poses.csv", &text).unwrap();
+        assert_eq!(rows.len(), 4 * registration.fields.len());
+        assert!(rows
+            .iter()
+            .all(|r| r.mode == Mode::parse(r.mode.name()).unwrap()));
+    }
+    // Without fiducials: the tracked path fitted to the model's centre lines (ICP), from a start 8 mm and 6° off.
+    for (seed, case) in &cases {
+        let truth = case.fiducials.true_fg_to_ct().unwrap();
+        let tip = case.log.find_tool(&case.manifest.em.tip_tool).unwrap();
+        let path: Vec<_> = tip
+            .samples
+            .iter()
+            .filter(|s| s.is_valid() && s.error.is_some_and(|e| e < 2.0))
+            .step_by(4)
+            .map(|s| (nalgebra::Point3::from(s.position), s.axis()))
+            .collect();
+        let lines = CentreLines::of_shape_model(&case.shape_model);
+        let start = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(5.0, -4.0, 4.5),
+            nalgebra::UnitQuaternion::from_euler_angles(0.06, -0.05, 0.07),
+        ) * truth;
+        let fit = register_path(&path, &lines, &start, &IcpOptions::default()).unwrap();
+        let targets = case.shape_model.mean_points();
+        let tre = target_error_rms(&fit.fg_to_ct, &truth, &targets);
+        let before = target_error_rms(&start, &truth, &targets);
+        eprintln!(
+            "seed {seed}: centre-line ICP TRE {tre:.2} mm (from {before:.2} mm), residual {:.2} mm, {} iterations",
+            fit.residual_rms_mm, fit.iterations
+        );
+        assert!(tre <= 3.0, "seed {seed}: ICP TRE {tre:.2} mm");
+        let fiducial = target_error_rms(
+            &case.fiducials.register().unwrap().from_to,
+            &truth,
+            &targets,
+        );
+        eprintln!("seed {seed}: fiducial TRE {fiducial:.2} mm");
+        assert!(
+            fiducial <= 1.0,
+            "seed {seed}: fiducial TRE {fiducial:.2} mm"
+        );
+    }
+    // A model of another subject, whose CT put its airway elsewhere in the scanner: the tracked tip lies outside
+    // it. (Two phantom seeds share their trachea where the first 200 frames run, so the other seed's own model
+    // fits them; the check is geometric.)
+    let one = &cases[0].1;
+    let mut elsewhere = one.deformation.clone();
+    for v in &mut elsewhere.vertices {
+        v[0] += 25.0;
+    }
+    let mut inputs = one.inputs(&one.calibration, &one.manifest.em.tip_tool);
+    inputs.deformation = &elsewhere;
+    let options = RegistrationOptions {
+        up_to: Mode::Breathing,
+        ..Default::default()
+    };
+    let e = one.register(&inputs, &options).unwrap_err();
+    assert!(matches!(e, RegistrationError::ModelMismatch { .. }), "{e}");
+    assert!(e.to_string().contains("another subject"), "{e}");
+}
+
+#[test]
+fn bad_inputs_are_refused_before_any_frame_is_registered() {
+    let case = case(3, 60);
+    let options = RegistrationOptions {
+        frames: 0..60,
+        every: 10,
+        up_to: Mode::Roll,
+        ..Default::default()
+    };
+    // A calibration without the hand-eye transform.
+    let mut bare = case.calibration.clone();
+    bare.sensor_to_camera = None;
+    let inputs = case.inputs(&bare, &case.manifest.em.tip_tool);
+    let e = case.register(&inputs, &options).unwrap_err();
+    assert!(matches!(e, RegistrationError::NoHandEye), "{e}");
+    assert!(e.to_string().contains("sensor_to_camera"), "{e}");
+    // An EM log without the tip tool.
+    let inputs = case.inputs(&case.calibration, "Tip 6DOF s/n:OTHER");
+    let e = case.register(&inputs, &options).unwrap_err();
+    assert!(matches!(e, RegistrationError::NoTipTool { .. }), "{e}");
+    assert!(e.to_string().contains("Tip 5DOF s/n:CARINA-T"), "{e}");
+    // A recording whose clock does not meet the video's.
+    let mut inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
+    inputs.clock_offset_s += 3600.0;
+    let e = case.register(&inputs, &options).unwrap_err();
+    assert!(matches!(e, RegistrationError::NoOverlap { .. }), "{e}");
+    // The right inputs register.
+    let inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
+    assert_eq!(case.register(&inputs, &options).unwrap().fields.len(), 12);
+}

@@ -1,0 +1,347 @@
+//! `register-video`: the per-field registration of a session's bronchoscopy video in the evaluation modes of the
+//! paper's Fig. 2 ([`register_video`]), over its EM log(s), camera calibration, fiducials and shape model. Every
+//! pose goes into the database with the job's success (`GET /jobs/{id}/poses` pages through them), and
+//! `poses.csv` and `report.json` become assets of the session.
+
+use bytes::Bytes;
+use carina_core::em::{Dof, TrackingLog};
+use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
+use carina_core::model_files::{
+    fiducial_registration, pose_rows, registration_files, DeformationFile, FiducialRegistration,
+    RegistrationReport, ShapeModelFile, VersionedJson,
+};
+use carina_core::progress::Progress;
+use carina_core::registration::{
+    register_video, FieldOrder, Mode, RegistrationError, RegistrationInputs, RegistrationOptions,
+};
+use serde_json::{json, Value};
+
+use super::{JobContext, JobError, JobHandler};
+use crate::domain::{AssetKind, Invalid};
+use crate::store::Asset;
+
+pub struct RegisterVideo;
+
+/// The job's parameters, checked once.
+struct Parameters {
+    mode: Mode,
+    frames: std::ops::Range<usize>,
+    every: usize,
+    tip_tool: Option<String>,
+    reference_tool: Option<String>,
+    clock_offset_s: Option<f64>,
+}
+
+const KNOWN: [&str; 6] = [
+    "mode",
+    "frames",
+    "every",
+    "tip_tool",
+    "reference_tool",
+    "clock_offset_s",
+];
+
+fn parameters(value: &Value) -> Result<Parameters, Invalid> {
+    let Some(object) = value.as_object() else {
+        return Err(Invalid::new("parameters", "must be a JSON object"));
+    };
+    if let Some(unknown) = object.keys().find(|k| !KNOWN.contains(&k.as_str())) {
+        return Err(Invalid::new(
+            "parameters",
+            format!(
+                "unknown parameter {unknown:?} (known: {})",
+                KNOWN.join(", ")
+            ),
+        ));
+    }
+    let text = |name: &str| -> Result<Option<String>, Invalid> {
+        match object.get(name) {
+            None | Some(Value::Null) => Ok(None),
+            Some(Value::String(s)) => Ok(Some(s.clone())),
+            Some(_) => Err(Invalid::new(
+                "parameters",
+                format!("{name} must be a string"),
+            )),
+        }
+    };
+    let mode = match text("mode")? {
+        None => Mode::Refined,
+        Some(m) => Mode::parse(&m)
+            .ok_or_else(|| Invalid::new("parameters.mode", format!("{m:?} is not b, c, d or e")))?,
+    };
+    let frames = match text("frames")? {
+        None => 0..usize::MAX,
+        Some(f) => crate::cli::frame_range(Some(&f))
+            .map_err(|e| Invalid::new("parameters.frames", e.to_string()))?,
+    };
+    let every = match object.get("every") {
+        None | Some(Value::Null) => 1,
+        Some(v) => match v.as_u64() {
+            Some(n) if (1..=10_000).contains(&n) => n as usize,
+            _ => {
+                return Err(Invalid::new(
+                    "parameters.every",
+                    "must be a whole number from 1 to 10000",
+                ))
+            }
+        },
+    };
+    let clock_offset_s = match object.get("clock_offset_s") {
+        None | Some(Value::Null) => None,
+        Some(v) => Some(v.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+            Invalid::new("parameters.clock_offset_s", "must be a number of seconds")
+        })?),
+    };
+    Ok(Parameters {
+        mode,
+        frames,
+        every,
+        tip_tool: text("tip_tool")?,
+        reference_tool: text("reference_tool")?,
+        clock_offset_s,
+    })
+}
+
+/// The inputs by role.
+struct Roles<'a> {
+    video: &'a Asset,
+    calibration: &'a Asset,
+    logs: Vec<&'a Asset>,
+    shape_model: &'a Asset,
+    deformation: &'a Asset,
+    fiducials: &'a Asset,
+}
+
+fn roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
+    let of = |kind: AssetKind| inputs.iter().filter(move |a| a.kind == kind);
+    let one = |kind: AssetKind, what: &str| -> Result<&Asset, Invalid> {
+        let mut found = of(kind);
+        match (found.next(), found.next()) {
+            (Some(a), None) => Ok(a),
+            (None, _) => Err(Invalid::new(
+                "inputs",
+                format!("list the session's {what} (a {} asset)", kind.as_str()),
+            )),
+            (Some(a), Some(b)) => Err(Invalid::new(
+                "inputs",
+                format!(
+                    "two {} assets ({} and {}): list one {what}",
+                    kind.as_str(),
+                    a.file_name,
+                    b.file_name
+                ),
+            )),
+        }
+    };
+    let video = one(AssetKind::Video, "bronchoscopy video")?;
+    let calibration = one(AssetKind::CameraCalibration, "camera calibration")?;
+    let logs: Vec<&Asset> = of(AssetKind::TrackingLog).collect();
+    if logs.is_empty() {
+        return Err(Invalid::new(
+            "inputs",
+            "list the session's EM tracking log(s) (tracking_log assets with the tip and reference sensors)",
+        ));
+    }
+    let models: Vec<&Asset> = of(AssetKind::ShapeModel).collect();
+    let named = |suffix: &str| {
+        models
+            .iter()
+            .find(|a| a.file_name.as_str().ends_with(suffix))
+            .copied()
+    };
+    let (Some(shape_model), Some(deformation)) =
+        (named("shape_model.json"), named(DEFORMATION_FILE))
+    else {
+        return Err(Invalid::new(
+            "inputs",
+            "list the shape model's shape_model.json and deformation.bin (the build-airway-model job's shape_model outputs)",
+        ));
+    };
+    let fiducials = one(
+        AssetKind::Other,
+        "fiducials of the EM ↔ CT registration (carina-fiducial-registration JSON)",
+    )?;
+    if let Some(extra) = inputs.iter().find(|a| {
+        !matches!(
+            a.kind,
+            AssetKind::Video
+                | AssetKind::CameraCalibration
+                | AssetKind::TrackingLog
+                | AssetKind::ShapeModel
+                | AssetKind::Other
+        )
+    }) {
+        return Err(Invalid::new(
+            "inputs",
+            format!(
+                "{} ({}) is a {}: a registration takes a video, a calibration, EM logs, the shape model and fiducials",
+                extra.id,
+                extra.file_name,
+                extra.kind.as_str()
+            ),
+        ));
+    }
+    Ok(Roles {
+        video,
+        calibration,
+        logs,
+        shape_model,
+        deformation,
+        fiducials,
+    })
+}
+
+fn unreadable(asset: &Asset, e: impl std::fmt::Display) -> JobError {
+    JobError::message(format!("input {} ({}): {e}", asset.id, asset.file_name))
+}
+
+impl JobHandler for RegisterVideo {
+    fn kind(&self) -> &'static str {
+        super::kinds::REGISTER_VIDEO
+    }
+
+    fn description(&self) -> &'static str {
+        "Registers a bronchoscopy video field by field in the evaluation modes of the paper's Fig. 2 (b: EM tip \
+         in the static CT; c: airway deformed to b1(t); d: roll from the image; e: pq-space 6-DoF refinement). \
+         Inputs: the video, its camera calibration (with sensor_to_camera), the EM log(s), the fiducials, and the \
+         shape model's shape_model.json and deformation.bin. Parameters: mode (last mode, default e), frames \
+         (A..B), every (N), tip_tool, reference_tool, clock_offset_s. Poses: GET /jobs/{id}/poses."
+    }
+
+    fn validate(&self, parameters_value: &Value, inputs: &[Asset]) -> Result<(), Invalid> {
+        parameters(parameters_value)?;
+        roles(inputs)?;
+        Ok(())
+    }
+
+    fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
+        let p = parameters(&ctx.job.parameters).map_err(JobError::failed)?;
+        let inputs = ctx.inputs.clone();
+        let r = roles(&inputs).map_err(JobError::failed)?;
+        ctx.set_stage("reading the inputs");
+        let (video_path, times) = ctx
+            .frame_table(r.video)
+            .map_err(|e| unreadable(r.video, e))?;
+        let info = carina_core::video::probe(&video_path).map_err(|e| unreadable(r.video, e))?;
+        let calibration = ctx
+            .calibration(r.calibration)
+            .map_err(|e| unreadable(r.calibration, e))?;
+        let mut log = TrackingLog {
+            format: "merged",
+            tools: Vec::new(),
+            warnings: Vec::new(),
+        };
+        for asset in &r.logs {
+            log.tools.extend(
+                ctx.tracking_log(asset)
+                    .map_err(|e| unreadable(asset, e))?
+                    .tools
+                    .clone(),
+            );
+        }
+        let fiducials = FiducialRegistration::from_json(
+            r.fiducials.file_name.as_str(),
+            &ctx.read_all(r.fiducials)?,
+        )
+        .map_err(|e| unreadable(r.fiducials, e))?;
+        let shape_model = ShapeModelFile::from_json(
+            r.shape_model.file_name.as_str(),
+            &ctx.read_all(r.shape_model)?,
+        )
+        .map_err(|e| unreadable(r.shape_model, e))?;
+        let deformation = DeformationFile::decode(
+            r.deformation.file_name.as_str(),
+            &ctx.read_all(r.deformation)?,
+            &shape_model.deformation,
+        )
+        .map_err(|e| unreadable(r.deformation, e))?;
+        let (fg_to_ct, em_to_ct) = fiducial_registration(&fiducials, &shape_model.mean_points())
+            .map_err(|e| unreadable(r.fiducials, e))?;
+        let tip_tool = p
+            .tip_tool
+            .clone()
+            .or_else(|| log.only_tool(Dof::Five).map(|t| t.name.clone()))
+            .ok_or_else(|| {
+                JobError::message(format!(
+                    "the EM logs have no single 5-DoF tool for the tip: name it with parameters.tip_tool (tools: {})",
+                    log.tool_names()
+                ))
+            })?;
+        let reference_tool = p
+            .reference_tool
+            .clone()
+            .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
+        let clock_offset_s = p.clock_offset_s.unwrap_or_else(|| {
+            log.time_range().map_or(0.0, |t| t.0) - times.first().copied().unwrap_or(0.0)
+        });
+        let registration_inputs = RegistrationInputs {
+            calibration: &calibration,
+            fg_to_ct,
+            log: &log,
+            tip_tool: &tip_tool,
+            reference_tool: reference_tool.as_deref(),
+            clock_offset_s,
+            shape_model: &shape_model,
+            deformation: &deformation,
+            frame_times: &times,
+            field_order: FieldOrder::of_probe(&info.field_order, info.interlaced),
+        };
+        let options = RegistrationOptions {
+            up_to: p.mode,
+            frames: p.frames.clone(),
+            every: p.every,
+            ..Default::default()
+        };
+        let mut stream = carina_core::video::frame_stream(
+            &video_path,
+            &times,
+            p.frames.start.min(times.len()),
+            p.frames.end,
+            (info.width, info.height),
+        )
+        .map_err(|e| unreadable(r.video, e))?;
+        let registration = {
+            let ctx = &*ctx;
+            register_video(
+                &registration_inputs,
+                &mut stream,
+                &options,
+                &Progress::new(ctx),
+            )
+        };
+        let registration = match registration {
+            Ok(registration) => registration,
+            Err(RegistrationError::Stopped(_)) => return Err(ctx.stopped()),
+            Err(e) => return Err(JobError::failed(e)),
+        };
+        ctx.checkpoint()?;
+        ctx.set_stage("storing the poses");
+        let report =
+            RegistrationReport::of(r.video.file_name.as_str(), &registration, em_to_ct, &[]);
+        for file in registration_files(&registration, &report, &[]) {
+            ctx.add_output(
+                if file.name.ends_with(".csv") {
+                    AssetKind::Annotation
+                } else {
+                    AssetKind::Report
+                },
+                &file.name,
+                file.media_type,
+                Bytes::from(file.bytes),
+                json!({"job_kind": self.kind(), "video_asset": r.video.id}),
+            )?;
+        }
+        ctx.add_poses(pose_rows(&registration));
+        Ok(json!({
+            "fields": report.fields,
+            "frames": report.frames,
+            "modes": registration.modes.iter().map(|m| m.name()).collect::<Vec<_>>(),
+            "em_to_ct": report.em_to_ct,
+            "b1_calibration": report.b1_calibration,
+            "ms_per_field": report.ms_per_field,
+            "refusals": report.refusals,
+            "tip_tool": tip_tool,
+            "reference_tool": reference_tool,
+        }))
+    }
+}
