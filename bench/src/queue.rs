@@ -74,6 +74,7 @@ pub async fn queue(
                         Finish::Succeeded {
                             result: json!({}),
                             outputs: vec![],
+                            poses: vec![],
                         },
                     ))?;
                     if !finished {
