@@ -149,21 +149,23 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         "{:?}",
         registration.error
     );
-    // Frames 0 and 4 of the eight, two fields each, four modes each: every pose is in the database.
+    // Frame 0 of the eight (every eighth), two fields, four modes each: every pose is in the database.
     let result = registration.result.clone().unwrap();
-    assert_eq!(result["fields"], 4, "{result}");
+    assert_eq!(result["fields"], 2, "{result}");
     let poses = store
         .job_poses(registration_id, 0..8, None, 1000)
         .await
         .unwrap();
-    assert_eq!(poses.len(), 16);
-    assert!(poses.iter().all(|p| p.camera_to_ct.is_some()));
+    assert_eq!(poses.len(), 8);
+    assert!(poses
+        .iter()
+        .all(|p| p.camera_to_ct.is_some() && p.frame == 0));
     let refined = store
-        .job_poses(registration_id, 4..5, Some("e"), 1000)
+        .job_poses(registration_id, 0..1, Some("e"), 1000)
         .await
         .unwrap();
     assert_eq!(refined.len(), 2);
-    assert!(refined.iter().all(|p| p.frame == 4));
+    assert!(refined.iter().all(|p| p.mode.name() == "e"));
     let result = job.result.clone().unwrap();
     assert!(
         result["modes"][0]["explained"].as_f64().unwrap() >= 0.9,

@@ -10,4 +10,5 @@ mod assets;
 mod jobs;
 mod lab;
 mod operations;
+mod registration;
 mod views;

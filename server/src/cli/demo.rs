@@ -238,10 +238,10 @@ pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<
     Ok(())
 }
 
-/// How the demo registers its video: every mode, every fourth frame (a field takes about a second of one core
-/// for all four modes; the whole video would take the demo's first quarter hour).
+/// How the demo registers its video: every mode, every eighth frame (a field takes a few seconds of one core
+/// for all four modes against the whole model; the whole video would take the demo's first hour).
 pub fn register_parameters() -> serde_json::Value {
-    json!({"mode": "e", "every": 4})
+    json!({"mode": "e", "every": 8})
 }
 
 /// Queues `register-video` over the demo session's video once its model job has succeeded, unless one was

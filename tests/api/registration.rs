@@ -1,0 +1,264 @@
+//! `register-video` over HTTP: a short phantom's video, EM logs, calibration and fiducials, and a motion model
+//! built from its CT phases, uploaded as a session's assets; the job's poses paged from the database and the
+//! virtual view rendered at them; bad inputs refused, or failed with nothing stored.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use crate::common::{assert_invalid, assert_problem, read_as, spawn_app, Backend, TestApp};
+use carina::api::bodies::Job;
+use serde_json::{json, Value};
+
+crate::on_both_backends! { a_video_is_registered_and_its_poses_and_views_are_served }
+
+/// A 12-frame demo phantom and its motion model's files, made once per test.
+fn phantom_with_model(dir: &Path) -> (carina_core::model_files::PhantomManifest, PathBuf) {
+    use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
+    use carina_core::model_files::airway_report::PhaseSource;
+    let options = carina_core::phantom::Options {
+        max_frames: Some(12),
+        ..Default::default()
+    };
+    let progress = carina_core::progress::Progress::none();
+    let manifest = carina_core::phantom::generate(
+        2,
+        carina_core::phantom::Preset::Demo,
+        dir,
+        &options,
+        &progress,
+    )
+    .unwrap();
+    let paths: Vec<PathBuf> = manifest
+        .ct_phases
+        .iter()
+        .map(|c| dir.join(&c.path))
+        .collect();
+    let phases = paths
+        .iter()
+        .map(|p| PhaseInput {
+            source: PhaseSource {
+                name: p.display().to_string(),
+                asset: None,
+            },
+            read: Box::new(move || {
+                Ok(carina_core::formats::read_volume(p, &Default::default())?.volume)
+            }),
+        })
+        .collect();
+    let output = airway_model::run(phases, &PipelineOptions::default(), &progress).unwrap();
+    let model = dir.join("model");
+    carina_core::model_files::output_files::write_to_folder(&model, &output.files()).unwrap();
+    (manifest, model)
+}
+
+async fn upload(app: &TestApp, session: &str, kind: &str, path: &Path) -> String {
+    let name = path.file_name().unwrap().to_str().unwrap();
+    let asset: carina::api::bodies::Asset = read_as(
+        app.upload(session, kind, name, std::fs::read(path).unwrap())
+            .await,
+        201,
+    )
+    .await;
+    asset.id.to_string()
+}
+
+async fn submit(
+    app: &TestApp,
+    session: &str,
+    inputs: &[String],
+    parameters: Value,
+) -> reqwest::Response {
+    app.post_json(
+        "/api/v1/jobs",
+        json!({"session_id": session, "kind": carina::jobs::kinds::REGISTER_VIDEO, "inputs": inputs, "parameters": parameters}),
+    )
+    .await
+}
+
+async fn a_video_is_registered_and_its_poses_and_views_are_served(backend: Backend) {
+    let dir = tempfile::tempdir().unwrap();
+    let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path()));
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    let at = |p: &str| dir.path().join(p);
+    let video = upload(&app, &session, "video", &at(&manifest.video.path)).await;
+    let calibration = upload(
+        &app,
+        &session,
+        "camera_calibration",
+        &at(&manifest.calibration.camera),
+    )
+    .await;
+    let tip = upload(&app, &session, "tracking_log", &at(&manifest.em.tip)).await;
+    let reference = upload(&app, &session, "tracking_log", &at(&manifest.em.reference)).await;
+    let fiducials = upload(
+        &app,
+        &session,
+        "other",
+        &at(&manifest.calibration.registration),
+    )
+    .await;
+    let shape = upload(
+        &app,
+        &session,
+        "shape_model",
+        &model.join("shape_model.json"),
+    )
+    .await;
+    let deformation = upload(
+        &app,
+        &session,
+        "shape_model",
+        &model.join("deformation.bin"),
+    )
+    .await;
+    let all = vec![
+        video.clone(),
+        calibration.clone(),
+        tip.clone(),
+        reference.clone(),
+        fiducials.clone(),
+        shape.clone(),
+        deformation.clone(),
+    ];
+
+    // A video without its calibration is refused when submitted, and so are unknown or bad parameters.
+    let without: Vec<String> = all.iter().filter(|a| **a != calibration).cloned().collect();
+    assert_invalid(submit(&app, &session, &without, json!({})).await, "inputs").await;
+    assert_invalid(
+        submit(&app, &session, &all, json!({"mode": "f"})).await,
+        "parameters.mode",
+    )
+    .await;
+    assert_invalid(
+        submit(&app, &session, &all, json!({"frames": "9..3"})).await,
+        "parameters.frames",
+    )
+    .await;
+    assert_invalid(
+        submit(&app, &session, &all, json!({"speed": 2})).await,
+        "parameters",
+    )
+    .await;
+
+    // An EM log without the tip tool: the job fails, naming the tools it has, and stores nothing.
+    let failed: Job = read_as(
+        submit(
+            &app,
+            &session,
+            &all,
+            json!({"tip_tool": "Tip 5DOF s/n:NONE", "every": 6}),
+        )
+        .await,
+        202,
+    )
+    .await;
+    let record = app
+        .wait_job(&failed.id.to_string(), Duration::from_secs(120), |j| {
+            j["state"] != "queued" && j["state"] != "running"
+        })
+        .await;
+    assert_eq!(record["state"], "failed", "{record}");
+    let error = record["error"].as_str().unwrap();
+    assert!(
+        error.contains("Tip 5DOF s/n:NONE") && error.contains("CARINA-T"),
+        "{error}"
+    );
+    let produced = app
+        .assets(&session, "")
+        .await
+        .into_iter()
+        .filter(|a| a.produced_by_job.map(|j| j.to_string()) == Some(failed.id.to_string()))
+        .count();
+    assert_eq!(produced, 0);
+    assert_problem(
+        app.get(&format!("/api/v1/jobs/{}/poses", failed.id)).await,
+        409,
+        "job_not_finished",
+    )
+    .await;
+
+    // The registration of frames 0 and 6, every mode.
+    let job: Job = read_as(submit(&app, &session, &all, json!({"every": 6})).await, 202).await;
+    let id = job.id.to_string();
+    let record = app
+        .wait_job(&id, Duration::from_secs(600), |j| {
+            j["state"] != "queued" && j["state"] != "running"
+        })
+        .await;
+    assert_eq!(record["state"], "succeeded", "{record}");
+    assert_eq!(record["result"]["fields"], 4, "{record}");
+    let page = app.get_json(&format!("/api/v1/jobs/{id}/poses")).await;
+    let poses = page["poses"].as_array().unwrap();
+    assert_eq!(poses.len(), 16, "{page}");
+    assert_eq!(poses[0]["frame"], 0);
+    assert_eq!(poses[0]["field"], "top");
+    assert!(poses
+        .iter()
+        .all(|p| p["position"].is_array() && p["quaternion"].is_array()));
+    let refined = app
+        .get_json(&format!("/api/v1/jobs/{id}/poses?from=6&to=7&mode=e"))
+        .await;
+    let refined = refined["poses"].as_array().unwrap();
+    assert_eq!(refined.len(), 2);
+    assert!(refined.iter().all(|p| p["mode"] == "e" && p["frame"] == 6));
+    assert_invalid(
+        app.get(&format!("/api/v1/jobs/{id}/poses?from=5&to=2"))
+            .await,
+        "to",
+    )
+    .await;
+    assert_invalid(
+        app.get(&format!("/api/v1/jobs/{id}/poses?mode=x")).await,
+        "mode",
+    )
+    .await;
+    // The files of the run are the session's too.
+    let names: Vec<String> = app
+        .assets(&session, "")
+        .await
+        .into_iter()
+        .filter(|a| a.produced_by_job.map(|j| j.to_string()) == Some(id.clone()))
+        .map(|a| a.file_name.to_string())
+        .collect();
+    assert!(names.contains(&"poses.csv".to_owned()) && names.contains(&"report.json".to_owned()));
+
+    check_views(&app, &id, &failed.id.to_string()).await;
+    app.stop().await;
+}
+
+/// The virtual view at a stored pose, and turned by a roll override: another picture of the same size.
+async fn check_views(app: &TestApp, id: &str, failed: &str) {
+    let view = |query: &str| {
+        let path = format!("/api/v1/jobs/{id}/render.png?{query}");
+        async move { app.get(&path).await }
+    };
+    let straight = view("frame=6").await;
+    assert_eq!(straight.status().as_u16(), 200);
+    let straight = image::load_from_memory(&straight.bytes().await.unwrap()).unwrap();
+    assert_eq!(straight.width(), 256);
+    let turned = view("frame=6&roll=40&field=bottom").await;
+    assert_eq!(turned.status().as_u16(), 200);
+    let turned = image::load_from_memory(&turned.bytes().await.unwrap()).unwrap();
+    assert_eq!(
+        (turned.width(), turned.height()),
+        (straight.width(), straight.height())
+    );
+    assert_ne!(turned.to_luma8().into_raw(), straight.to_luma8().into_raw());
+    // The lit wall fills much of the view.
+    let lit = straight.to_luma8().pixels().filter(|p| p.0[0] > 20).count();
+    assert!(
+        lit * 4 > (straight.width() * straight.height()) as usize,
+        "{lit} lit pixels"
+    );
+    assert_problem(view("frame=3").await, 404, "no_pose").await;
+    assert_invalid(view("frame=6&width=4").await, "width").await;
+    assert_invalid(view("frame=6&roll=NaN").await, "roll").await;
+    assert_problem(
+        app.get(&format!("/api/v1/jobs/{failed}/render.png?frame=0"))
+            .await,
+        409,
+        "job_not_finished",
+    )
+    .await;
+}
