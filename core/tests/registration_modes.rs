@@ -8,7 +8,6 @@ use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
 use carina_core::camera::CameraCalibration;
 use carina_core::em::TrackingLog;
 use carina_core::evaluation::{field_errors, summarise, ModeSummary, PhantomTruth};
-use carina_core::model_files::airway_report::PhaseSource;
 use carina_core::model_files::output_files::write_to_folder;
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
@@ -47,18 +46,7 @@ fn case(seed: u64, frames: usize) -> Case {
         phantom::generate(seed, Preset::Demo, &folder, &options, &Progress::none()).unwrap();
     let at = |p: &str| folder.join(p);
     let paths: Vec<PathBuf> = manifest.ct_phases.iter().map(|c| at(&c.path)).collect();
-    let phases = paths
-        .iter()
-        .map(|p| PhaseInput {
-            source: PhaseSource {
-                name: p.display().to_string(),
-                asset: None,
-            },
-            read: Box::new(move || {
-                Ok(carina_core::formats::read_volume(p, &Default::default())?.volume)
-            }),
-        })
-        .collect();
+    let phases = paths.iter().map(|p| PhaseInput::file(p)).collect();
     let output = airway_model::run(phases, &PipelineOptions::default(), &Progress::none()).unwrap();
     let model_dir = folder.join("model");
     write_to_folder(&model_dir, &output.files()).unwrap();

@@ -14,7 +14,6 @@ crate::on_both_backends! { a_video_is_registered_and_its_poses_and_views_are_ser
 /// A 12-frame demo phantom and its motion model's files, made once per test.
 fn phantom_with_model(dir: &Path) -> (carina_core::model_files::PhantomManifest, PathBuf) {
     use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
-    use carina_core::model_files::airway_report::PhaseSource;
     let options = carina_core::phantom::Options {
         max_frames: Some(12),
         ..Default::default()
@@ -33,18 +32,7 @@ fn phantom_with_model(dir: &Path) -> (carina_core::model_files::PhantomManifest,
         .iter()
         .map(|c| dir.join(&c.path))
         .collect();
-    let phases = paths
-        .iter()
-        .map(|p| PhaseInput {
-            source: PhaseSource {
-                name: p.display().to_string(),
-                asset: None,
-            },
-            read: Box::new(move || {
-                Ok(carina_core::formats::read_volume(p, &Default::default())?.volume)
-            }),
-        })
-        .collect();
+    let phases = paths.iter().map(|p| PhaseInput::file(p)).collect();
     let output = airway_model::run(phases, &PipelineOptions::default(), &progress).unwrap();
     let model = dir.join("model");
     carina_core::model_files::output_files::write_to_folder(&model, &output.files()).unwrap();

@@ -21,6 +21,21 @@ pub struct PhaseInput<'a> {
     pub read: Box<dyn FnOnce() -> Result<CtVolume, FormatError> + 'a>,
 }
 
+impl<'a> PhaseInput<'a> {
+    /// The volume file at `path` (any format carina reads), named by its path.
+    pub fn file(path: &'a std::path::Path) -> Self {
+        Self {
+            source: PhaseSource {
+                name: path.display().to_string(),
+                asset: None,
+            },
+            read: Box::new(move || {
+                Ok(crate::formats::read_volume(path, &Default::default())?.volume)
+            }),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PipelineOptions<'a> {
     pub airway: AirwayOptions,

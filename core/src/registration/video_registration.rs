@@ -236,6 +236,10 @@ pub struct RegistrationOptions {
     pub response: SensorResponse,
     /// Below this sweep contrast the roll is taken as unobservable.
     pub min_roll_contrast: f64,
+    /// A roll more than `max_roll_jump_deg` from the one carried is believed only with a sweep contrast of at
+    /// least this.
+    pub clear_roll_contrast: f64,
+    pub max_roll_jump_deg: f64,
     /// Blur judged against the video itself: a field is blurred when its fine detail falls below this share of
     /// the median of the fields before it, and not blurred (whatever the fixed limit says) when it stays above
     /// `1 − (1 − this) / 2` of it. How much detail a sharp field shows depends on the scene (how near the wall,
@@ -268,6 +272,8 @@ impl Default for RegistrationOptions {
             shading: ShadingModel::default(),
             response: SensorResponse::default(),
             min_roll_contrast: 0.02,
+            clear_roll_contrast: 0.1,
+            max_roll_jump_deg: 90.0,
             relative_sharpness: 0.8,
             sharpness_history: 12,
             max_em_gap_s: 0.1,
@@ -661,7 +667,33 @@ pub fn register_video(
             };
             let (status, roll) = match result {
                 None => (PoseStatus::Registered, None),
+                // Blur takes the fine detail the refinement needs, not the coarse shape the roll is swept on:
+                // a blurred field that tells its roll clearly still tells it.
+                Some(ImageResult {
+                    quality,
+                    roll: Some((roll, _, contrast)),
+                    ..
+                }) if quality.refusal == Some(Refusal::Blurred)
+                    && *contrast >= options.clear_roll_contrast =>
+                {
+                    if let Some(sensor) = &sensor {
+                        last_camera = Some(rig.camera_in_ct(sensor, *roll));
+                    }
+                    (PoseStatus::Registered, Some(*roll))
+                }
                 Some(r) if r.quality.refusal.is_some() => (PoseStatus::Refused, carried()),
+                // A bronchus seen down its lumen is nearly symmetric under half a turn: a roll half a turn from
+                // the one carried, told only faintly, is the mirror peak, not a twist of the scope in 20 ms.
+                Some(ImageResult {
+                    roll: Some((roll, _, contrast)),
+                    ..
+                }) if *contrast < options.clear_roll_contrast
+                    && carried().is_some_and(|c| {
+                        super::roll::wrap_degrees(roll - c).abs() > options.max_roll_jump_deg
+                    }) =>
+                {
+                    (PoseStatus::RollUnobservable, carried())
+                }
                 Some(ImageResult {
                     roll: Some((roll, _, contrast)),
                     ..

@@ -165,6 +165,22 @@ pub enum Deinterlace {
     Yadif,
 }
 
+/// Where ffmpeg seeks to for the frame at time `t`, and the filter that picks it: just before the frame
+/// (ffmpeg decodes from the keyframe before it and drops what precedes the seek point), with the stream's own
+/// timestamps kept (-copyts), the frame picked by its presentation time so that rounding cannot land on a
+/// neighbour.
+fn seek_to(times: &[f64], t: f64) -> (String, String) {
+    let tolerance = if times.len() > 1 {
+        (times[1] - times[0]).abs() / 4.0
+    } else {
+        0.001
+    };
+    (
+        format!("{:.6}", (t - tolerance).max(0.0)),
+        format!("select='gte(t\\,{:.6})'", t - tolerance),
+    )
+}
+
 /// Frame `index` of the video as RGB, given the frame table from [`frame_times`].
 pub fn frame_rgb(
     path: &Path,
@@ -190,16 +206,8 @@ pub fn frame_rgb_sized(
             format!("has {} frames; there is no frame {index}", times.len()),
         )
     })?;
-    // Seek to just before the frame (ffmpeg decodes from the keyframe before it and drops what precedes the
-    // seek point), keep the stream's own timestamps (-copyts), and pick the frame by its presentation time, so
-    // that rounding cannot land on a neighbour.
-    let tolerance = if times.len() > 1 {
-        (times[1] - times[0]).abs() / 4.0
-    } else {
-        0.001
-    };
-    let start = (t - tolerance).max(0.0);
-    let mut filters = vec![format!("select='gte(t\\,{:.6})'", t - tolerance)];
+    let (start_text, select) = seek_to(times, t);
+    let mut filters = vec![select];
     match deinterlace {
         Some(Deinterlace::TopField) => {
             filters.push("field=top,scale=iw:ih*2:flags=neighbor".into())
@@ -211,7 +219,6 @@ pub fn frame_rgb_sized(
         None => {}
     }
     let filter = filters.join(",");
-    let start_text = format!("{start:.6}");
     let out = run(
         &file,
         "ffmpeg",
@@ -382,13 +389,7 @@ pub fn frame_stream(
     let (file, p) = names(path)?;
     let end = end.min(times.len());
     let t = times.get(first).copied().unwrap_or(0.0);
-    let tolerance = if times.len() > 1 {
-        (times[1] - times[0]).abs() / 4.0
-    } else {
-        0.001
-    };
-    let start_text = format!("{:.6}", (t - tolerance).max(0.0));
-    let filter = format!("select='gte(t\\,{:.6})'", t - tolerance);
+    let (start_text, filter) = seek_to(times, t);
     let mut child = Command::new("ffmpeg")
         .args([
             "-v",

@@ -4,7 +4,6 @@
 use std::path::{Path, PathBuf};
 
 use carina_core::airway_model::{self, ModelOptions, PhaseInput, PipelineOptions};
-use carina_core::model_files::airway_report::PhaseSource;
 use carina_core::model_files::output_files::write_to_folder;
 use carina_core::progress::Progress;
 use carina_core::segmentation::MaskLabels;
@@ -25,18 +24,6 @@ pub fn seed_point(seed: &Option<Vec<f64>>) -> anyhow::Result<Option<[f64; 3]>> {
         .transpose()
 }
 
-fn phase(path: &Path) -> PhaseInput<'_> {
-    PhaseInput {
-        source: PhaseSource {
-            name: path.display().to_string(),
-            asset: None,
-        },
-        read: Box::new(move || {
-            Ok(carina_core::formats::read_volume(path, &Default::default())?.volume)
-        }),
-    }
-}
-
 fn run_pipeline(
     paths: &[PathBuf],
     options: &PipelineOptions<'_>,
@@ -44,7 +31,7 @@ fn run_pipeline(
 ) -> anyhow::Result<airway_model::PipelineOutput> {
     let bar = TerminalProgress::new(28);
     let output = airway_model::run(
-        paths.iter().map(|p| phase(p)).collect(),
+        paths.iter().map(|p| PhaseInput::file(p)).collect(),
         options,
         &Progress::new(&bar),
     );
