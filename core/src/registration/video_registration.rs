@@ -597,7 +597,9 @@ pub fn register_video(
     let image = options.up_to.uses_image();
     let base_scene = RenderScene::new(inputs.deformation.deform(&[]));
     let mut fields = Vec::with_capacity(plans.len());
+    // The last camera whose roll the image told, and the last it told clearly.
     let mut last_camera: Option<Isometry3<f64>> = None;
+    let mut last_clear: Option<Isometry3<f64>> = None;
     let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
@@ -665,6 +667,10 @@ pub fn register_video(
                 (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
                 _ => None,
             };
+            let told_clearly = match (&last_clear, &sensor) {
+                (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
+                _ => None,
+            };
             let (status, roll) = match result {
                 None => (PoseStatus::Registered, None),
                 // Blur takes the fine detail the refinement needs, not the coarse shape the roll is swept on:
@@ -678,17 +684,19 @@ pub fn register_video(
                 {
                     if let Some(sensor) = &sensor {
                         last_camera = Some(rig.camera_in_ct(sensor, *roll));
+                        last_clear = last_camera;
                     }
                     (PoseStatus::Registered, Some(*roll))
                 }
                 Some(r) if r.quality.refusal.is_some() => (PoseStatus::Refused, carried()),
                 // A bronchus seen down its lumen is nearly symmetric under half a turn: a roll half a turn from
-                // the one carried, told only faintly, is the mirror peak, not a twist of the scope in 20 ms.
+                // one the image told clearly, told only faintly, is the mirror peak, not a twist of the scope.
+                // (Against a clear one: a faint roll that was itself the mirror must not lock the rest out.)
                 Some(ImageResult {
                     roll: Some((roll, _, contrast)),
                     ..
                 }) if *contrast < options.clear_roll_contrast
-                    && carried().is_some_and(|c| {
+                    && told_clearly.is_some_and(|c| {
                         super::roll::wrap_degrees(roll - c).abs() > options.max_roll_jump_deg
                     }) =>
                 {
@@ -700,6 +708,9 @@ pub fn register_video(
                 }) if *contrast >= options.min_roll_contrast => {
                     if let Some(sensor) = &sensor {
                         last_camera = Some(rig.camera_in_ct(sensor, *roll));
+                        if *contrast >= options.clear_roll_contrast {
+                            last_clear = last_camera;
+                        }
                     }
                     (PoseStatus::Registered, Some(*roll))
                 }
