@@ -236,10 +236,9 @@ pub struct RegistrationOptions {
     pub response: SensorResponse,
     /// Below this sweep contrast the roll is taken as unobservable.
     pub min_roll_contrast: f64,
-    /// A roll more than `max_roll_jump_deg` from the one carried is believed only with a sweep contrast of at
-    /// least this.
+    /// A field refused as blurred still gives its roll when the sweep's contrast is at least this: blur takes
+    /// the fine detail, not the coarse shape the roll is swept on.
     pub clear_roll_contrast: f64,
-    pub max_roll_jump_deg: f64,
     /// Blur judged against the video itself: a field is blurred when its fine detail falls below this share of
     /// the median of the fields before it, and not blurred (whatever the fixed limit says) when it stays above
     /// `1 − (1 − this) / 2` of it. How much detail a sharp field shows depends on the scene (how near the wall,
@@ -273,7 +272,6 @@ impl Default for RegistrationOptions {
             response: SensorResponse::default(),
             min_roll_contrast: 0.02,
             clear_roll_contrast: 0.1,
-            max_roll_jump_deg: 90.0,
             relative_sharpness: 0.8,
             sharpness_history: 12,
             max_em_gap_s: 0.1,
@@ -597,9 +595,8 @@ pub fn register_video(
     let image = options.up_to.uses_image();
     let base_scene = RenderScene::new(inputs.deformation.deform(&[]));
     let mut fields = Vec::with_capacity(plans.len());
-    // The last camera whose roll the image told, and the last it told clearly.
+    // The last camera whose roll the image told.
     let mut last_camera: Option<Isometry3<f64>> = None;
-    let mut last_clear: Option<Isometry3<f64>> = None;
     let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
@@ -667,10 +664,6 @@ pub fn register_video(
                 (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
                 _ => None,
             };
-            let told_clearly = match (&last_clear, &sensor) {
-                (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
-                _ => None,
-            };
             let (status, roll) = match result {
                 None => (PoseStatus::Registered, None),
                 // Blur takes the fine detail the refinement needs, not the coarse shape the roll is swept on:
@@ -684,33 +677,16 @@ pub fn register_video(
                 {
                     if let Some(sensor) = &sensor {
                         last_camera = Some(rig.camera_in_ct(sensor, *roll));
-                        last_clear = last_camera;
                     }
                     (PoseStatus::Registered, Some(*roll))
                 }
                 Some(r) if r.quality.refusal.is_some() => (PoseStatus::Refused, carried()),
-                // A bronchus seen down its lumen is nearly symmetric under half a turn: a roll half a turn from
-                // one the image told clearly, told only faintly, is the mirror peak, not a twist of the scope.
-                // (Against a clear one: a faint roll that was itself the mirror must not lock the rest out.)
-                Some(ImageResult {
-                    roll: Some((roll, _, contrast)),
-                    ..
-                }) if *contrast < options.clear_roll_contrast
-                    && told_clearly.is_some_and(|c| {
-                        super::roll::wrap_degrees(roll - c).abs() > options.max_roll_jump_deg
-                    }) =>
-                {
-                    (PoseStatus::RollUnobservable, carried())
-                }
                 Some(ImageResult {
                     roll: Some((roll, _, contrast)),
                     ..
                 }) if *contrast >= options.min_roll_contrast => {
                     if let Some(sensor) = &sensor {
                         last_camera = Some(rig.camera_in_ct(sensor, *roll));
-                        if *contrast >= options.clear_roll_contrast {
-                            last_clear = last_camera;
-                        }
                     }
                     (PoseStatus::Registered, Some(*roll))
                 }
