@@ -95,7 +95,7 @@ impl Case {
             log: &self.log,
             tip_tool: tip,
             reference_tool: Some(&self.manifest.em.reference_tool),
-            clock_offset_s: self.log.time_range().unwrap().0 - self.times[0],
+            clock_offset_s: carina_core::em::starting_together(&self.log, &self.times),
             shape_model: &self.shape_model,
             deformation: &self.deformation,
             frame_times: &self.times,

@@ -9,7 +9,7 @@ mod tracking_log;
 pub use ndi_csv::{read_ndi_csv, write_ndi_track_csv};
 pub use plain_csv::{read_plain_csv, write_plain_csv};
 pub use plus_sequence::{read_plus_sequence, write_plus_sequence};
-pub use time_alignment::{resample, Alignment};
+pub use time_alignment::{resample, starting_together, Alignment};
 pub use tracking_log::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 
 /// Reads a tracking log of any supported format, recognised by content.

@@ -13,6 +13,12 @@ pub struct Alignment {
     pub max_gap: f64,
 }
 
+/// The clock offset when nothing says otherwise: the tracker's recording and the video taken to start together
+/// (the first sample of any tool at the first frame).
+pub fn starting_together(log: &super::TrackingLog, frame_times: &[f64]) -> f64 {
+    log.time_range().map_or(0.0, |r| r.0) - frame_times.first().copied().unwrap_or(0.0)
+}
+
 /// One entry per frame time, in order; `None` where no valid sample is near enough.
 pub fn resample(tool: &Tool, frame_times: &[f64], alignment: Alignment) -> Vec<Option<Sample>> {
     let valid: Vec<&Sample> = tool.samples.iter().filter(|s| s.is_valid()).collect();

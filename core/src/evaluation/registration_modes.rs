@@ -294,14 +294,14 @@ pub fn summarise(registration: &VideoRegistration, errors: &[FieldError]) -> Vec
                 .filter(|e| e.status == PoseStatus::Registered.name())
                 .map(|e| e.roll_deg)
                 .collect();
-            let mut refused = BTreeMap::new();
-            if mode.uses_image() {
-                for f in &registration.fields {
-                    if let Some(reason) = f.quality.and_then(|q| q.refusal) {
-                        *refused.entry(reason.name().to_owned()).or_insert(0) += 1;
-                    }
-                }
-            }
+            let refused: BTreeMap<String, usize> = if mode.uses_image() {
+                crate::registration::video_registration::refusals(registration)
+                    .into_iter()
+                    .map(|(reason, n)| (reason.to_owned(), n))
+                    .collect()
+            } else {
+                BTreeMap::new()
+            };
             let registered = registration
                 .fields
                 .iter()

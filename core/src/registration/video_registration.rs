@@ -513,30 +513,19 @@ fn check_model_fits(
     fields: &[FieldPlan],
     rig: &TrackerRig,
     airway: &AirwayAtBreath<'_>,
+    mut scene: RenderScene,
 ) -> Result<(), RegistrationError> {
     let tracked: Vec<&FieldPlan> = fields.iter().filter(|f| f.sensor.is_some()).collect();
     let step = (tracked.len() / 40).max(1);
-    let mut scene: Option<RenderScene> = None;
     let (mut inside, mut checked) = (0usize, 0usize);
     for f in tracked.iter().step_by(step) {
         let Some(sensor) = &f.sensor else { continue };
-        let vertices = airway.vertices(Some(f.b1));
-        match scene.as_mut() {
-            Some(s) => {
-                if s.deform(&vertices).is_err() {
-                    continue;
-                }
-            }
-            None => {
-                let mut mesh = airway.deformation.deform(&[]);
-                mesh.vertices = vertices;
-                scene = Some(RenderScene::new(mesh));
-            }
+        if scene.deform(&airway.vertices(Some(f.b1))).is_err() {
+            continue;
         }
-        let Some(s) = scene.as_ref() else { continue };
         let camera = rig.camera_in_ct(&rig.sensor_in_ct(&sensor_pose(sensor)), 0.0);
         checked += 1;
-        if inside_mesh(s, &Point3::from(camera.translation.vector)) {
+        if inside_mesh(&scene, &Point3::from(camera.translation.vector)) {
             inside += 1;
         }
     }
@@ -562,6 +551,8 @@ type Refined = (Isometry3<f64>, f64, usize, f64);
 
 /// The image part of one field: shape from shading, the roll, and (for mode e) nothing yet.
 struct ImageResult {
+    /// The field's undistorted levels and their shading, kept for the refinement.
+    pyramid: FieldPyramid,
     quality: FieldQuality,
     roll: Option<(f64, f64, f64)>,
     renders: usize,
@@ -587,13 +578,13 @@ pub fn register_video(
     progress.enter("plan", 0.0)?;
     let (plans, b1_calibration) = plan(inputs, &rig, options)?;
     let airway = AirwayAtBreath::new(inputs.deformation);
-    check_model_fits(&plans, &rig, &airway)?;
+    let base_scene = RenderScene::new(inputs.deformation.deform(&[]));
+    check_model_fits(&plans, &rig, &airway, base_scene.clone())?;
     let modes: Vec<Mode> = Mode::ALL
         .into_iter()
         .filter(|m| *m <= options.up_to)
         .collect();
     let image = options.up_to.uses_image();
-    let base_scene = RenderScene::new(inputs.deformation.deform(&[]));
     let mut fields = Vec::with_capacity(plans.len());
     // The last camera whose roll the image told.
     let mut last_camera: Option<Isometry3<f64>> = None;
@@ -701,12 +692,12 @@ pub fn register_video(
                 .zip(&rolls)
                 .map_init(
                     || base_scene.clone(),
-                    |scene, (((plan, frame), result), (_, roll))| {
+                    |scene, (((plan, _), result), (_, roll))| {
                         let result = result.as_ref()?;
                         if result.quality.refusal.is_some() {
                             return None;
                         }
-                        refine_stage(inputs, &rig, &airway, scene, options, plan, frame, *roll)
+                        refine_stage(&rig, &airway, scene, options, plan, &result.pyramid, *roll)
                     },
                 )
                 .collect()
@@ -795,6 +786,7 @@ fn image_stage(
     );
     let quality = pyramid.finest()?.1.quality;
     let mut result = ImageResult {
+        pyramid,
         quality,
         roll: None,
         renders: 0,
@@ -805,7 +797,7 @@ fn image_stage(
     let usable = matches!(quality.refusal, None | Some(Refusal::Blurred));
     if let (true, Some(sensor)) = (usable, &plan.sensor) {
         scene.deform(&airway.vertices(Some(plan.b1))).ok()?;
-        let levels = pyramid.search_levels();
+        let levels = result.pyramid.search_levels();
         let found = recover_roll_about(
             scene,
             &rig.sensor_in_ct(&sensor_pose(sensor)),
@@ -821,27 +813,17 @@ fn image_stage(
     Some(result)
 }
 
-#[allow(clippy::too_many_arguments)]
 fn refine_stage(
-    inputs: &RegistrationInputs<'_>,
     rig: &TrackerRig,
     airway: &AirwayAtBreath<'_>,
     scene: &mut RenderScene,
     options: &RegistrationOptions,
     plan: &FieldPlan,
-    frame: &RgbImage,
+    pyramid: &FieldPyramid,
     roll: f64,
 ) -> Option<Refined> {
     let started = std::time::Instant::now();
     let sensor = plan.sensor.as_ref()?;
-    let pyramid = FieldPyramid::from_frame(
-        frame,
-        plan.field,
-        inputs.calibration,
-        &options.widths,
-        &options.response,
-        &options.shading,
-    );
     scene.deform(&airway.vertices(Some(plan.b1))).ok()?;
     let start = rig.camera_in_ct(&rig.sensor_in_ct(&sensor_pose(sensor)), roll);
     let found = refine_pose(

@@ -158,13 +158,9 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
         .context("the EM ↔ CT registration from the fiducials")?;
     let info = carina_core::video::probe(&inputs.video)?;
     let times = carina_core::video::frame_times(&inputs.video)?;
-    let clock_offset_s = match args.clock_offset {
-        Some(offset) => offset,
-        // Without a stated offset the recordings are taken to start together.
-        None => {
-            inputs.log.time_range().map_or(0.0, |r| r.0) - times.first().copied().unwrap_or(0.0)
-        }
-    };
+    let clock_offset_s = args
+        .clock_offset
+        .unwrap_or_else(|| carina_core::em::starting_together(&inputs.log, &times));
     let registration_inputs = RegistrationInputs {
         calibration: &inputs.calibration,
         fg_to_ct,

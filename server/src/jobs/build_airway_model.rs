@@ -7,7 +7,6 @@ use bytes::Bytes;
 use carina_core::airway_model::{self, ModelOptions, PhaseInput, PipelineError, PipelineOptions};
 use carina_core::error::{FormatError, FormatErrorKind};
 use carina_core::model_files::airway_report::PhaseSource;
-use carina_core::model_files::OutputRole;
 use carina_core::progress::Progress;
 use serde_json::{json, Value};
 
@@ -137,7 +136,7 @@ impl JobHandler for BuildAirwayModel {
                     None => json!({"job_kind": self.kind(), "model": true}),
                 };
                 ctx.add_output(
-                    asset_kind(file.role),
+                    super::asset_kind(file.role),
                     &file.name,
                     file.media_type,
                     Bytes::from(file.bytes),
@@ -169,18 +168,6 @@ impl JobHandler for BuildAirwayModel {
                 "branches_dropped": r.correspondence.branches_dropped,
             },
         }))
-    }
-}
-
-/// Where each of the pipeline's files is filed.
-fn asset_kind(role: OutputRole) -> AssetKind {
-    match role {
-        OutputRole::Mask => AssetKind::CtVolume,
-        OutputRole::Skeleton => AssetKind::Other,
-        OutputRole::Mesh => AssetKind::Mesh,
-        OutputRole::Report => AssetKind::Report,
-        OutputRole::ShapeModel => AssetKind::ShapeModel,
-        OutputRole::Poses => AssetKind::Annotation,
     }
 }
 

@@ -20,8 +20,9 @@ pub mod kinds {
 }
 pub use runner::{JobServices, WorkerPool, WorkerSettings};
 
-use crate::domain::Invalid;
+use crate::domain::{AssetKind, Invalid};
 use crate::store::Asset;
+use carina_core::model_files::OutputRole;
 
 /// One kind of job. `run` is called on a worker thread and may block; it must call
 /// [`JobContext::checkpoint`] often enough (well under a second apart) that cancellation is prompt.
@@ -60,5 +61,17 @@ impl JobRegistry {
 
     pub fn kinds(&self) -> impl Iterator<Item = &Arc<dyn JobHandler>> {
         self.handlers.values()
+    }
+}
+
+/// Where each file a core stage writes is filed among a session's assets.
+pub(crate) fn asset_kind(role: OutputRole) -> AssetKind {
+    match role {
+        OutputRole::Mask => AssetKind::CtVolume,
+        OutputRole::Skeleton => AssetKind::Other,
+        OutputRole::Mesh => AssetKind::Mesh,
+        OutputRole::Report => AssetKind::Report,
+        OutputRole::ShapeModel => AssetKind::ShapeModel,
+        OutputRole::Poses => AssetKind::Annotation,
     }
 }

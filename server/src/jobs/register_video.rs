@@ -271,9 +271,9 @@ impl JobHandler for RegisterVideo {
             .reference_tool
             .clone()
             .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
-        let clock_offset_s = p.clock_offset_s.unwrap_or_else(|| {
-            log.time_range().map_or(0.0, |t| t.0) - times.first().copied().unwrap_or(0.0)
-        });
+        let clock_offset_s = p
+            .clock_offset_s
+            .unwrap_or_else(|| carina_core::em::starting_together(&log, &times));
         let registration_inputs = RegistrationInputs {
             calibration: &calibration,
             fg_to_ct,
@@ -320,11 +320,7 @@ impl JobHandler for RegisterVideo {
             RegistrationReport::of(r.video.file_name.as_str(), &registration, em_to_ct, &[]);
         for file in registration_files(&registration, &report, &[]) {
             ctx.add_output(
-                if file.name.ends_with(".csv") {
-                    AssetKind::Annotation
-                } else {
-                    AssetKind::Report
-                },
+                super::asset_kind(file.role),
                 &file.name,
                 file.media_type,
                 Bytes::from(file.bytes),
