@@ -53,45 +53,9 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     let data_dir = work.path().join("data");
     let (mut child, base) = start_server(&data_dir, &[])?;
     let host = base.trim_start_matches("http://").to_owned();
-    let post = |path: &str, body: &str| -> anyhow::Result<String> {
-        let out = Command::new("curl")
-            .args([
-                "-sS",
-                "--fail-with-body",
-                "-H",
-                "content-type: application/json",
-                "-d",
-                body,
-                &format!("{base}{path}"),
-            ])
-            .output()?;
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
-        Ok(v["id"].as_str().unwrap_or_default().to_owned())
-    };
-    let project = post("/api/v1/projects", r#"{"name":"bench"}"#)?;
-    let subject = post(
-        &format!("/api/v1/projects/{project}/subjects"),
-        r#"{"label":"b"}"#,
-    )?;
-    let session = post(
-        &format!("/api/v1/subjects/{subject}/sessions"),
-        r#"{"label":"b"}"#,
-    )?;
-    let out = Command::new("curl")
-        .args([
-            "-sS",
-            "--fail-with-body",
-            "-X",
-            "POST",
-            "-T",
-            &nii.display().to_string(),
-        ])
-        .arg(format!(
-            "{base}/api/v1/sessions/{session}/assets?kind=ct_volume&file_name=ct.nii"
-        ))
-        .output()?;
-    let asset: serde_json::Value = serde_json::from_slice(&out.stdout)?;
-    let id = asset["id"].as_str().context("upload failed")?.to_owned();
+    let api = Api { base: base.clone() };
+    let session = api.session()?;
+    let id = api.upload(&session, "ct_volume", &nii)?;
     let mut stream = std::net::TcpStream::connect(&host)?;
     stream.set_nodelay(true)?;
     let started = Instant::now();

@@ -1,7 +1,7 @@
 //! `carina-bench`: carina's benchmarks, each against a named peer in the same run, printed as JSON. Kept out of
 //! the server's binary: it writes large scratch files, starts servers and installs Python peers with pip.
 //!
-//!     cargo run --release -p carina-bench -- airway|render|register|formats|upload|queue [FLAGS]
+//!     cargo run --release -p carina-bench -- airway|render|register|views|formats|upload|queue [FLAGS]
 
 mod airway;
 mod formats;
@@ -10,6 +10,7 @@ mod registration;
 mod render;
 mod support;
 mod upload;
+mod views;
 
 use std::path::PathBuf;
 
@@ -69,6 +70,17 @@ enum Command {
         #[arg(long, default_value_t = 6)]
         fields: usize,
     },
+    /// The virtual view at a registration job's stored poses through the server (`render.png`, what the review's
+    /// roll correction calls as a reviewer drags): median and p99 latency at random fields and rolls.
+    Views {
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        #[arg(long, default_value_t = 300)]
+        requests: usize,
+        /// Image width (the height follows the calibration's aspect).
+        #[arg(long, default_value_t = 256)]
+        width: usize,
+    },
     /// Job claim + complete throughput with several worker threads, on the database of CARINA_DATABASE_URL
     /// (default: a SQLite file in a temporary folder).
     Queue {
@@ -113,6 +125,11 @@ fn main() -> anyhow::Result<()> {
             render::render(&dir(timing.dir), timing.runs.max(1), !timing.no_peers)
         }
         Command::Register { dir: d, fields } => registration::register(&dir(d), fields),
+        Command::Views {
+            dir: d,
+            requests,
+            width,
+        } => views::views(&dir(d), requests, width),
         Command::Queue { jobs, threads } => {
             let scratch = tempfile::tempdir()?;
             let mut config =

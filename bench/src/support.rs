@@ -155,3 +155,81 @@ pub fn start_server(
         .to_owned();
     Ok((child, base))
 }
+
+/// The carina API over curl, for the benchmarks that drive a whole workflow.
+pub struct Api {
+    pub base: String,
+}
+
+impl Api {
+    fn curl(&self, args: &[&str]) -> anyhow::Result<serde_json::Value> {
+        use anyhow::Context;
+        let out = Command::new("curl")
+            .args(["-sS", "--fail-with-body"])
+            .args(args)
+            .output()
+            .context("curl")?;
+        if !out.status.success() {
+            bail!("curl {args:?}: {}", String::from_utf8_lossy(&out.stdout));
+        }
+        Ok(serde_json::from_slice(&out.stdout)?)
+    }
+
+    pub fn get(&self, path: &str) -> anyhow::Result<serde_json::Value> {
+        self.curl(&[&format!("{}{path}", self.base)])
+    }
+
+    pub fn post(&self, path: &str, body: &serde_json::Value) -> anyhow::Result<serde_json::Value> {
+        self.curl(&[
+            "-X",
+            "POST",
+            "-H",
+            "content-type: application/json",
+            "-d",
+            &body.to_string(),
+            &format!("{}{path}", self.base),
+        ])
+    }
+
+    /// A project, subject and session to upload into; the session's id.
+    pub fn session(&self) -> anyhow::Result<String> {
+        let id = |v: serde_json::Value| v["id"].as_str().unwrap_or_default().to_owned();
+        let project = id(self.post("/api/v1/projects", &serde_json::json!({"name": "bench"}))?);
+        let subject = id(self.post(
+            &format!("/api/v1/projects/{project}/subjects"),
+            &serde_json::json!({"label": "b"}),
+        )?);
+        Ok(id(self.post(
+            &format!("/api/v1/subjects/{subject}/sessions"),
+            &serde_json::json!({"label": "b"}),
+        )?))
+    }
+
+    /// Streams the file from disk as an asset of `kind`; the asset's id.
+    pub fn upload(&self, session: &str, kind: &str, path: &Path) -> anyhow::Result<String> {
+        let asset = self.upload_returning(session, kind, path)?;
+        Ok(asset["id"].as_str().unwrap_or_default().to_owned())
+    }
+
+    /// The same, returning the stored asset.
+    pub fn upload_returning(
+        &self,
+        session: &str,
+        kind: &str,
+        path: &Path,
+    ) -> anyhow::Result<serde_json::Value> {
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+        self.curl(&[
+            "-X",
+            "POST",
+            "-T",
+            &path.display().to_string(),
+            "-H",
+            "content-type: application/octet-stream",
+            &format!(
+                "{}/api/v1/sessions/{session}/assets?kind={kind}&file_name={name}",
+                self.base
+            ),
+        ])
+    }
+}

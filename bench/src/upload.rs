@@ -42,52 +42,13 @@ pub fn upload(dir: &Path, size_mib: u64) -> anyhow::Result<()> {
         &data_dir,
         &[("CARINA_MAX_UPLOAD_BYTES", (size * 2).to_string())],
     )?;
-    let curl = |args: &[&str]| -> anyhow::Result<serde_json::Value> {
-        let out = Command::new("curl")
-            .args(["-sS", "--fail-with-body"])
-            .args(args)
-            .output()
-            .context("curl")?;
-        if !out.status.success() {
-            bail!("curl {args:?}: {}", String::from_utf8_lossy(&out.stdout));
-        }
-        Ok(serde_json::from_slice(&out.stdout)?)
-    };
-    let json_post = |path: &str, body: serde_json::Value| {
-        curl(&[
-            "-X",
-            "POST",
-            "-H",
-            "content-type: application/json",
-            "-d",
-            &body.to_string(),
-            &format!("{base}{path}"),
-        ])
-    };
-    let id = |v: serde_json::Value| v["id"].as_str().unwrap_or_default().to_owned();
-    let project = id(json_post("/api/v1/projects", json!({ "name": "bench" }))?);
-    let subject = id(json_post(
-        &format!("/api/v1/projects/{project}/subjects"),
-        json!({ "label": "b" }),
-    )?);
-    let session = id(json_post(
-        &format!("/api/v1/subjects/{subject}/sessions"),
-        json!({ "label": "b" }),
-    )?);
+    let api = Api { base: base.clone() };
+    let session = api.session()?;
     let rss_before = peak_rss_bytes(child.id()).unwrap_or(0);
 
     let started = Instant::now();
-    let url = format!("{base}/api/v1/sessions/{session}/assets?kind=other&file_name=source.bin");
-    // -T streams the file from disk; --data-binary would read it into curl's memory first.
-    let asset = curl(&[
-        "-X",
-        "POST",
-        "-T",
-        &source.display().to_string(),
-        "-H",
-        "content-type: application/octet-stream",
-        &url,
-    ])?;
+    // curl -T streams the file from disk; --data-binary would read it into curl's memory first.
+    let asset = api.upload_returning(&session, "other", &source)?;
     let upload_seconds = started.elapsed().as_secs_f64();
     let peak = peak_rss_bytes(child.id()).unwrap_or(0);
     let _ = child.kill();

@@ -17,8 +17,9 @@ use carina_core::model_files::{
 use carina_core::phantom::{self, Options, Preset};
 use carina_core::progress::Progress;
 use carina_core::registration::{
-    register_path, register_video, target_error_rms, CentreLines, FieldOrder, IcpOptions, Mode,
-    RegistrationError, RegistrationInputs, RegistrationOptions, VideoRegistration,
+    register_breathing_path, register_path, register_video, target_error_rms, CentreLines,
+    FieldOrder, IcpOptions, Mode, RegistrationError, RegistrationInputs, RegistrationOptions,
+    VideoRegistration,
 };
 
 /// A generated phantom with its motion model built.
@@ -178,6 +179,11 @@ fn every_mode_improves_on_the_one_before_against_the_truth() {
             d.roll_observable_fields
         );
         assert!(roll <= 10.0, "seed {seed}: roll RMS {roll:.1}°");
+        assert!(
+            d.roll_rmse_deg <= 5.0,
+            "seed {seed}: roll RMS {:.1}° over every undamaged field",
+            d.roll_rmse_deg
+        );
         assert!(d.position_rmse_mm < c.position_rmse_mm, "seed {seed}");
         // The 6-DoF refinement: closer to the airway than the EM sensor, the view axis no worse.
         assert!(
@@ -212,36 +218,10 @@ fn every_mode_improves_on_the_one_before_against_the_truth() {
             .iter()
             .all(|r| r.mode == Mode::parse(r.mode.name()).unwrap()));
     }
-    // Without fiducials: the tracked path fitted to the model's centre lines (ICP), from a start 8 mm and 6° off.
+    // EM ↔ CT from the fiducials, at the model's points.
     for (seed, case) in &cases {
         let truth = case.fiducials.true_fg_to_ct().unwrap();
-        let tip = case.log.find_tool(&case.manifest.em.tip_tool).unwrap();
-        let path: Vec<_> = tip
-            .samples
-            .iter()
-            .filter(|s| s.is_valid() && s.error.is_some_and(|e| e < 2.0))
-            .step_by(4)
-            .map(|s| (nalgebra::Point3::from(s.position), s.axis()))
-            .collect();
-        let lines = CentreLines::of_shape_model(&case.shape_model);
-        let start = nalgebra::Isometry3::from_parts(
-            nalgebra::Translation3::new(5.0, -4.0, 4.5),
-            nalgebra::UnitQuaternion::from_euler_angles(0.06, -0.05, 0.07),
-        ) * truth;
-        let fit = register_path(&path, &lines, &start, &IcpOptions::default()).unwrap();
         let targets = case.shape_model.mean_points();
-        let tre = target_error_rms(&fit.fg_to_ct, &truth, &targets);
-        let before = target_error_rms(&start, &truth, &targets);
-        eprintln!(
-            "seed {seed}: centre-line ICP TRE {tre:.2} mm (from {before:.2} mm), residual {:.2} mm, {} iterations",
-            fit.residual_rms_mm, fit.iterations
-        );
-        // The goal is 3 mm; over these 8 s (the trachea and one main bronchus, the airway breathing under
-        // a rigid fit) the fit halves the start's error and stays within 5 mm.
-        assert!(
-            tre <= 5.0 && tre < before / 2.0,
-            "seed {seed}: ICP TRE {tre:.2} mm from {before:.2} mm"
-        );
         let fiducial = target_error_rms(
             &case.fiducials.register().unwrap().from_to,
             &truth,
@@ -254,8 +234,8 @@ fn every_mode_improves_on_the_one_before_against_the_truth() {
         );
     }
     // A model of another subject, whose CT put its airway elsewhere in the scanner: the tracked tip lies outside
-    // it. (Two phantom seeds share their trachea where the first 200 frames run, so the other seed's own model
-    // fits them; the check is geometric.)
+    // it. (The check is geometric: the phantom's seeds grow the same tree to within a millimetre or two where a
+    // recording runs, and another seed's model may rightly fit.)
     let one = &cases[0].1;
     let mut elsewhere = one.deformation.clone();
     for v in &mut elsewhere.vertices {
@@ -301,4 +281,60 @@ fn bad_inputs_are_refused_before_any_frame_is_registered() {
     // The right inputs register.
     let inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
     assert_eq!(case.register(&inputs, &options).unwrap().fields.len(), 12);
+}
+
+/// Without fiducials: a whole recording's tracked path (the demo phantom's, down five generations and back) fitted
+/// to the model's centre lines.
+#[test]
+fn the_tracked_path_finds_the_airway_without_fiducials() {
+    // The tracked path fitted to the model's centre lines (ICP), each sample to the lines of the airway at its
+    // instant's b₁ (from the reference sensor), from a start 8 mm and 6° off.
+    for (seed, case) in [(1u64, case(1, 600)), (12, case(12, 600))] {
+        let case = &case;
+        let truth = case.fiducials.true_fg_to_ct().unwrap();
+        let tip = case.log.find_tool(&case.manifest.em.tip_tool).unwrap();
+        let path: Vec<_> = tip
+            .samples
+            .iter()
+            .filter(|s| s.is_valid() && s.error.is_some_and(|e| e < 2.0))
+            .step_by(4)
+            .map(|s| (s.time, nalgebra::Point3::from(s.position), s.axis()))
+            .collect();
+        let reference: Vec<_> = case
+            .log
+            .find_tool(&case.manifest.em.reference_tool)
+            .unwrap()
+            .samples
+            .iter()
+            .filter(|s| s.is_valid())
+            .map(|s| (s.time, nalgebra::Point3::from(s.position)))
+            .collect();
+        let start = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(5.0, -4.0, 4.5),
+            nalgebra::UnitQuaternion::from_euler_angles(0.06, -0.05, 0.07),
+        ) * truth;
+        let options = IcpOptions::default();
+        let fit = register_breathing_path(&path, &reference, &case.shape_model, &start, &options)
+            .unwrap();
+        let targets = case.shape_model.mean_points();
+        let tre = target_error_rms(&fit.fg_to_ct, &truth, &targets);
+        let before = target_error_rms(&start, &truth, &targets);
+        // Against the mean shape alone the breath is left in the pairs.
+        let plain: Vec<_> = path.iter().map(|s| (s.1, s.2)).collect();
+        let lines = CentreLines::of_shape_model(&case.shape_model);
+        let rigid = register_path(&plain, &lines, &start, &options).unwrap();
+        let rigid_tre = target_error_rms(&rigid.fg_to_ct, &truth, &targets);
+        eprintln!(
+            "seed {seed}: centre-line ICP TRE {tre:.2} mm (from {before:.2} mm; {rigid_tre:.2} mm against the mean shape), residual {:.2} mm, {} iterations",
+            fit.residual_rms_mm, fit.iterations
+        );
+        assert!(
+            tre <= 3.0,
+            "seed {seed}: ICP TRE {tre:.2} mm from {before:.2} mm"
+        );
+        assert!(
+            tre < rigid_tre,
+            "seed {seed}: {tre:.2} mm, {rigid_tre:.2} mm without the breath"
+        );
+    }
 }

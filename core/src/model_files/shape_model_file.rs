@@ -62,6 +62,16 @@ pub const REFERENCE_MESH_FILE: &str = "reference_mesh.ply";
 
 impl ShapeModelFile {
     /// The mean shape's control points.
+    /// The Active Shape Model the file holds (its mean, modes, variances and the training phases' b).
+    pub fn active_shape_model(&self) -> crate::shape_model::ShapeModel {
+        crate::shape_model::ShapeModel {
+            mean: self.mean.clone(),
+            modes: self.modes.clone(),
+            variances: self.variances.clone(),
+            training_b: self.phases.iter().map(|p| p.b.clone()).collect(),
+        }
+    }
+
     pub fn mean_points(&self) -> Vec<nalgebra::Point3<f64>> {
         self.mean
             .chunks_exact(3)

@@ -26,7 +26,21 @@ impl CentreLines {
     /// The centre-line control points of a shape model (its mean shape: the airway over the breath), each
     /// branch's in order of their place along it.
     pub fn of_shape_model(model: &crate::model_files::ShapeModelFile) -> Self {
-        let mean = model.mean_points();
+        Self::of_shape_model_at(model, &[])
+    }
+
+    /// The same for the shape at coefficients `b` (the airway at an instant of the breath).
+    pub fn of_shape_model_at(model: &crate::model_files::ShapeModelFile, b: &[f64]) -> Self {
+        let mut shape = model.mean.clone();
+        for (coefficient, mode) in b.iter().zip(&model.modes) {
+            for (x, m) in shape.iter_mut().zip(mode) {
+                *x += coefficient * m;
+            }
+        }
+        let mean: Vec<Point3<f64>> = shape
+            .chunks_exact(3)
+            .map(|c| Point3::new(c[0], c[1], c[2]))
+            .collect();
         let mut by_branch: std::collections::BTreeMap<usize, Vec<(f64, Point3<f64>)>> =
             Default::default();
         for (label, point) in model.labels.iter().zip(&mean) {
@@ -84,7 +98,7 @@ impl Default for IcpOptions {
     fn default() -> Self {
         Self {
             keep: 1.0,
-            direction_weight_mm2: 25.0,
+            direction_weight_mm2: 4.0,
             max_iterations: 200,
             tolerance_mm: 0.01,
         }
@@ -110,6 +124,98 @@ pub fn register_path(
     start: &Isometry3<f64>,
     options: &IcpOptions,
 ) -> Result<IcpRegistration, PairedPointsError> {
+    let which = vec![0; path.len()];
+    best_of_starts(path, std::slice::from_ref(lines), &which, start, options)
+}
+
+/// A tracked sample of the tip: its time (s, the tracker's clock), position and unit axis in the field
+/// generator's frame.
+pub type TipSample = (f64, Point3<f64>, Vector3<f64>);
+
+/// [`register_path`] with the airway breathing: each sample is paired with the centre lines of the shape at its
+/// instant's b₁ (Eq. 4, from the 6-DoF `reference` sensor's positions, tracker clock and field generator's frame),
+/// not with the mean shape's, which the tip runs through only twice a breath. b₁ depends on where the
+/// registration puts the reference sensor, so the fit and b₁ are found in turn (a few rounds).
+pub fn register_breathing_path(
+    path: &[TipSample],
+    reference: &[(f64, Point3<f64>)],
+    model: &crate::model_files::ShapeModelFile,
+    start: &Isometry3<f64>,
+    options: &IcpOptions,
+) -> Result<IcpRegistration, PairedPointsError> {
+    use crate::shape_model::respiratory_phase::PhaseFromSensor;
+    let points: Vec<(Point3<f64>, Vector3<f64>)> = path.iter().map(|s| (s.1, s.2)).collect();
+    let mean = CentreLines::of_shape_model(model);
+    let mut fit = register_path(&points, &mean, start, options)?;
+    let asm = model.active_shape_model();
+    let spread = model
+        .deformation
+        .b_sd
+        .first()
+        .copied()
+        .unwrap_or(1.0)
+        .max(1e-9);
+    // b₁ in steps of a tenth of its spread: a dozen sets of centre lines, not one a sample.
+    let quantum = spread / 10.0;
+    for _ in 0..3 {
+        let in_ct: Vec<(f64, Option<Point3<f64>>)> = reference
+            .iter()
+            .map(|(t, p)| (*t, Some(fit.fg_to_ct * p)))
+            .collect();
+        let recording: Vec<Point3<f64>> = in_ct.iter().filter_map(|s| s.1).collect();
+        let Some(phase) = recording
+            .first()
+            .and_then(|typical| PhaseFromSensor::new(&asm, typical, &[], &recording))
+        else {
+            return Ok(fit);
+        };
+        let series: Vec<(f64, f64)> = phase
+            .series(&in_ct, 0.4)
+            .into_iter()
+            .filter_map(|(t, b)| b.map(|b| (t, b)))
+            .collect();
+        let steps: Vec<i64> = path
+            .iter()
+            .map(|s| {
+                let after = series
+                    .partition_point(|x| x.0 < s.0)
+                    .min(series.len().saturating_sub(1));
+                let b1 = series.get(after).map_or(0.0, |x| x.1);
+                (b1 / quantum).round() as i64
+            })
+            .collect();
+        let mut distinct = steps.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        let lines: Vec<CentreLines> = distinct
+            .iter()
+            .map(|k| CentreLines::of_shape_model_at(model, &[*k as f64 * quantum]))
+            .collect();
+        let which: Vec<usize> = steps
+            .iter()
+            .map(|k| distinct.binary_search(k).unwrap_or(0))
+            .collect();
+        let next = best_of_starts(&points, &lines, &which, &fit.fg_to_ct, options)?;
+        let moved = points
+            .iter()
+            .map(|(p, _)| (next.fg_to_ct * p - fit.fg_to_ct * p).norm())
+            .fold(0.0, f64::max);
+        fit = next;
+        if moved < options.tolerance_mm {
+            break;
+        }
+    }
+    Ok(fit)
+}
+
+/// [`fit_from`] from `start` and from starts 6 mm and 6° about it along each axis: the least residual.
+fn best_of_starts(
+    path: &[(Point3<f64>, Vector3<f64>)],
+    lines: &[CentreLines],
+    which: &[usize],
+    start: &Isometry3<f64>,
+    options: &IcpOptions,
+) -> Result<IcpRegistration, PairedPointsError> {
     let centre = path
         .iter()
         .map(|(p, _)| (start * p).coords)
@@ -131,7 +237,7 @@ pub fn register_path(
     }
     let mut best: Option<IcpRegistration> = None;
     for s in &starts {
-        let fit = fit_from(path, lines, s, options)?;
+        let fit = fit_from(path, lines, which, s, options)?;
         if best
             .as_ref()
             .is_none_or(|b| fit.residual_rms_mm < b.residual_rms_mm)
@@ -142,14 +248,17 @@ pub fn register_path(
     best.ok_or(PairedPointsError::TooFew(0))
 }
 
+/// ICP from `start`, sample `k` of `path` paired with the centre lines `lines[which[k]]`.
 fn fit_from(
     path: &[(Point3<f64>, Vector3<f64>)],
-    lines: &CentreLines,
+    lines: &[CentreLines],
+    which: &[usize],
     start: &Isometry3<f64>,
     options: &IcpOptions,
 ) -> Result<IcpRegistration, PairedPointsError> {
-    if lines.points.len() < 3 {
-        return Err(PairedPointsError::TooFew(lines.points.len()));
+    let fewest = lines.iter().map(|l| l.points.len()).min().unwrap_or(0);
+    if fewest < 3 || which.len() != path.len() || which.iter().any(|w| *w >= lines.len()) {
+        return Err(PairedPointsError::TooFew(fewest));
     }
     let mut transform = *start;
     let mut residual = f64::INFINITY;
@@ -160,7 +269,9 @@ fn fit_from(
         // Pair each sample with its nearest centre-line point, the direction term counted.
         let mut pairs: Vec<(f64, Point3<f64>, Point3<f64>)> = path
             .iter()
-            .filter_map(|(p, axis)| {
+            .zip(which)
+            .filter_map(|((p, axis), w)| {
+                let lines = &lines[*w];
                 let (q, a) = (transform * p, transform.rotation * axis);
                 lines
                     .points

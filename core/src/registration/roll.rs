@@ -40,7 +40,7 @@ impl Default for RollSearch {
 }
 
 /// The roll found, as a turn about the view axis applied to the pose searched from.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RollEstimate {
     /// In (−180°, 180°].
     pub roll_deg: f64,
@@ -50,6 +50,8 @@ pub struct RollEstimate {
     /// a straight bronchus, whose wall is the same all round), so the roll found says nothing.
     pub contrast: f64,
     pub renders: usize,
+    /// The coarse sweep the estimate was refined from.
+    pub sweep: RollSweep,
 }
 
 /// The pose `pose` turned by `degrees` about its own view axis (the camera's z).
@@ -94,62 +96,149 @@ pub fn recover_roll_about(
     measure: &dyn Similarity,
     search: &RollSearch,
 ) -> RollEstimate {
-    let camera = |degrees: f64| rolled(axis, degrees) * axis_to_camera;
-    let (Some(coarse), Some(fine)) = (levels.first(), levels.last()) else {
+    let rig = RollRig {
+        scene,
+        axis,
+        axis_to_camera,
+        measure,
+        search,
+    };
+    let Some(coarse) = levels.first() else {
         return RollEstimate {
             roll_deg: 0.0,
-            pose: camera(0.0),
+            pose: rig.camera(0.0),
             similarity: f64::NEG_INFINITY,
             contrast: 0.0,
             renders: 0,
+            sweep: RollSweep::default(),
         };
     };
-    let light = LensLight::default();
-    let mut renders = 0;
-    let mut score = |level: &SearchLevel<'_>, degrees: f64| {
-        renders += 1;
-        let render = scene.render(&level.camera, &camera(degrees), &light, search.reach_mm);
-        measure.score(&level.observed, &render)
-    };
-    let steps = (360.0 / search.sweep_step_deg.max(1.0)).ceil() as usize;
-    let step = 360.0 / steps as f64;
-    let (mut best, mut best_score) = (0.0, f64::NEG_INFINITY);
-    let mut sweep = Vec::with_capacity(steps);
-    for s in 0..steps {
-        let degrees = -180.0 + step * (s as f64 + 1.0);
-        let value = score(coarse, degrees);
-        sweep.push(value);
-        if value > best_score {
-            (best, best_score) = (degrees, value);
+    let sweep = rig.sweep(coarse);
+    let best = sweep.best();
+    let mut estimate = rig.refine(levels, sweep.angle(best), sweep.step());
+    estimate.renders += sweep.scores.len();
+    estimate.contrast = sweep.contrast();
+    estimate.sweep = sweep;
+    estimate
+}
+
+/// The coarse sweep's similarity at each roll of the circle: `scores[k]` at [`RollSweep::angle`]`(k)`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RollSweep {
+    pub scores: Vec<f64>,
+}
+
+impl RollSweep {
+    pub fn step(&self) -> f64 {
+        360.0 / self.scores.len().max(1) as f64
+    }
+
+    /// The roll of sample `k`, degrees in (−180°, 180°].
+    pub fn angle(&self, k: usize) -> f64 {
+        -180.0 + self.step() * (k as f64 + 1.0)
+    }
+
+    /// The sample nearest `degrees`.
+    pub fn nearest(&self, degrees: f64) -> usize {
+        let n = self.scores.len().max(1);
+        (((wrap_degrees(degrees) + 180.0) / self.step()).round() as usize + n - 1) % n
+    }
+
+    pub fn best(&self) -> usize {
+        (0..self.scores.len())
+            .max_by(|&a, &b| self.scores[a].total_cmp(&self.scores[b]))
+            .unwrap_or(0)
+    }
+
+    /// How far the best sample stands above the median.
+    pub fn contrast(&self) -> f64 {
+        if self.scores.is_empty() {
+            return 0.0;
+        }
+        let mut sorted = self.scores.clone();
+        sorted.sort_by(f64::total_cmp);
+        sorted[sorted.len() - 1] - sorted[sorted.len() / 2]
+    }
+}
+
+/// What a roll search turns and scores.
+pub struct RollRig<'a> {
+    pub scene: &'a RenderScene,
+    pub axis: &'a Isometry3<f64>,
+    pub axis_to_camera: &'a Isometry3<f64>,
+    pub measure: &'a dyn Similarity,
+    pub search: &'a RollSearch,
+}
+
+impl RollRig<'_> {
+    pub fn camera(&self, degrees: f64) -> Isometry3<f64> {
+        rolled(self.axis, degrees) * self.axis_to_camera
+    }
+
+    fn score(&self, level: &SearchLevel<'_>, degrees: f64) -> f64 {
+        let render = self.scene.render(
+            &level.camera,
+            &self.camera(degrees),
+            &LensLight::default(),
+            self.search.reach_mm,
+        );
+        self.measure.score(&level.observed, &render)
+    }
+
+    /// The whole circle in steps of about [`RollSearch::sweep_step_deg`] on `level`.
+    pub fn sweep(&self, level: &SearchLevel<'_>) -> RollSweep {
+        let steps = (360.0 / self.search.sweep_step_deg.max(1.0)).ceil() as usize;
+        let step = 360.0 / steps as f64;
+        RollSweep {
+            scores: (0..steps)
+                .map(|s| self.score(level, -180.0 + step * (s as f64 + 1.0)))
+                .collect(),
         }
     }
-    sweep.sort_by(f64::total_cmp);
-    let contrast = best_score - sweep[sweep.len() / 2];
-    // Golden-section search over the sweep's bracket on the fine level.
-    let ratio = (5f64.sqrt() - 1.0) / 2.0;
-    let (mut a, mut b) = (best - step, best + step);
-    let mut c = b - ratio * (b - a);
-    let mut d = a + ratio * (b - a);
-    let (mut fc, mut fd) = (score(fine, c), score(fine, d));
-    while b - a > search.tolerance_deg {
-        if fc > fd {
-            (b, d, fd) = (d, c, fc);
-            c = b - ratio * (b - a);
-            fc = score(fine, c);
-        } else {
-            (a, c, fc) = (c, d, fd);
-            d = a + ratio * (b - a);
-            fd = score(fine, d);
+
+    /// A golden-section search within `step` either side of `around` on the last (finest) of `levels`.
+    pub fn refine(&self, levels: &[SearchLevel<'_>], around: f64, step: f64) -> RollEstimate {
+        let Some(fine) = levels.last() else {
+            return RollEstimate {
+                roll_deg: wrap_degrees(around),
+                pose: self.camera(around),
+                similarity: f64::NEG_INFINITY,
+                contrast: 0.0,
+                renders: 0,
+                sweep: RollSweep::default(),
+            };
+        };
+        let mut renders = 0;
+        let mut score = |degrees: f64| {
+            renders += 1;
+            self.score(fine, degrees)
+        };
+        let ratio = (5f64.sqrt() - 1.0) / 2.0;
+        let (mut a, mut b) = (around - step, around + step);
+        let mut c = b - ratio * (b - a);
+        let mut d = a + ratio * (b - a);
+        let (mut fc, mut fd) = (score(c), score(d));
+        while b - a > self.search.tolerance_deg {
+            if fc > fd {
+                (b, d, fd) = (d, c, fc);
+                c = b - ratio * (b - a);
+                fc = score(c);
+            } else {
+                (a, c, fc) = (c, d, fd);
+                d = a + ratio * (b - a);
+                fd = score(d);
+            }
         }
-    }
-    let (roll, similarity) = if fc > fd { (c, fc) } else { (d, fd) };
-    let roll_deg = wrap_degrees(roll);
-    RollEstimate {
-        roll_deg,
-        pose: camera(roll_deg),
-        similarity,
-        contrast,
-        renders,
+        let (roll, similarity) = if fc > fd { (c, fc) } else { (d, fd) };
+        let roll_deg = wrap_degrees(roll);
+        RollEstimate {
+            roll_deg,
+            pose: self.camera(roll_deg),
+            similarity,
+            contrast: 0.0,
+            renders,
+            sweep: RollSweep::default(),
+        }
     }
 }
 

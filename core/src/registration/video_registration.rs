@@ -22,7 +22,8 @@ use super::field_pyramid::FieldPyramid;
 use super::field_quality::{FieldQuality, Refusal};
 use super::pose_search::{refine_pose, PoseSearch};
 use super::pq_space::ShadingModel;
-use super::roll::{recover_roll_about, RollSearch};
+use super::roll::{recover_roll_about, wrap_degrees, RollEstimate, RollRig, RollSearch};
+use super::roll_continuity::{RollBelief, RollContinuity};
 use super::similarity::PqAgreement;
 use super::tracked_camera::TrackerRig;
 use super::video_field::{FieldParity, SensorResponse};
@@ -31,7 +32,6 @@ use crate::em::{resample, Alignment, Sample, TrackingLog};
 use crate::model_files::{DeformationFile, ShapeModelFile};
 use crate::progress::{Progress, Stopped};
 use crate::render::RenderScene;
-use crate::shape_model::active_shape_model::ShapeModel;
 use crate::shape_model::respiratory_phase::PhaseFromSensor;
 use crate::FormatError;
 
@@ -231,6 +231,8 @@ pub struct RegistrationOptions {
     /// The pyramid's widths, coarse first (the roll is swept on the first, refined on the last).
     pub widths: Vec<usize>,
     pub roll: RollSearch,
+    /// How the roll may move from one field to the next.
+    pub roll_continuity: RollContinuity,
     pub pose: PoseSearch,
     pub shading: ShadingModel,
     pub response: SensorResponse,
@@ -264,6 +266,7 @@ impl Default for RegistrationOptions {
             every: 1,
             widths: vec![60, 120],
             roll: RollSearch::default(),
+            roll_continuity: RollContinuity::default(),
             pose: PoseSearch {
                 prior_weight: 0.002,
                 ..PoseSearch::default()
@@ -368,17 +371,7 @@ fn breathing(
     window_s: f64,
 ) -> Option<(PhaseFromSensor, Vec<(f64, f64)>)> {
     let tool = inputs.log.find_tool(inputs.reference_tool?)?;
-    let model = ShapeModel {
-        mean: inputs.shape_model.mean.clone(),
-        modes: inputs.shape_model.modes.clone(),
-        variances: inputs.shape_model.variances.clone(),
-        training_b: inputs
-            .shape_model
-            .phases
-            .iter()
-            .map(|p| p.b.clone())
-            .collect(),
-    };
+    let model = inputs.shape_model.active_shape_model();
     let samples: Vec<(f64, Option<Point3<f64>>)> = tool
         .samples
         .iter()
@@ -436,12 +429,15 @@ pub fn inside_mesh(scene: &RenderScene, point: &Point3<f64>) -> bool {
     votes >= 4
 }
 
+/// What the plan gives: the fields, how b₁ was calibrated, and b₁ over the whole recording (video clock).
+type Plan = (Vec<FieldPlan>, String, Vec<(f64, f64)>);
+
 /// Checks what can be checked before any frame is decoded, and plans the fields.
 fn plan(
     inputs: &RegistrationInputs<'_>,
     rig: &TrackerRig,
     options: &RegistrationOptions,
-) -> Result<(Vec<FieldPlan>, String), RegistrationError> {
+) -> Result<Plan, RegistrationError> {
     let Some(tip) = inputs.log.find_tool(inputs.tip_tool) else {
         return Err(RegistrationError::NoTipTool {
             wanted: inputs.tip_tool.to_owned(),
@@ -504,34 +500,70 @@ fn plan(
             b1: at_time(&series, time_s).unwrap_or(0.0),
         })
         .collect();
-    Ok((fields, calibration))
+    Ok((fields, calibration, series))
 }
 
-/// The model must hold the tracked tip: most of its positions (in the CT, at b₁ of their instant, sampled along
-/// the recording) lie inside the airway's mesh.
+/// The model must hold the tracked tip: nearly all its positions over the whole recording (not only the frames
+/// asked for: a short stretch in the trachea fits any airway), in the CT at b₁ of their instant, lie inside the
+/// airway's mesh. Samples the tracker itself flags are left out (a distorted field moves the reading, not the
+/// tip).
 fn check_model_fits(
-    fields: &[FieldPlan],
+    inputs: &RegistrationInputs<'_>,
     rig: &TrackerRig,
+    series: &[(f64, f64)],
     airway: &AirwayAtBreath<'_>,
+    max_em_error_mm: f64,
     mut scene: RenderScene,
 ) -> Result<(), RegistrationError> {
-    let tracked: Vec<&FieldPlan> = fields.iter().filter(|f| f.sensor.is_some()).collect();
-    let step = (tracked.len() / 40).max(1);
+    let Some(tip) = inputs.log.find_tool(inputs.tip_tool) else {
+        return Ok(());
+    };
+    let trusted: Vec<&Sample> = tip
+        .samples
+        .iter()
+        .filter(|s| s.is_valid() && s.error.is_none_or(|e| e <= max_em_error_mm))
+        .collect();
+    let step = (trusted.len() / 160).max(1);
+    // In order of b₁, in steps of an eighth of its spread, so that the mesh is deformed a dozen times and not
+    // once a sample.
+    let quantum = inputs
+        .shape_model
+        .deformation
+        .b_sd
+        .first()
+        .map_or(1.0, |sd| sd / 8.0)
+        .max(1e-9);
+    let mut checks: Vec<(i64, Point3<f64>)> = trusted
+        .iter()
+        .step_by(step)
+        .map(|s| {
+            let b1 = at_time(series, s.time - inputs.clock_offset_s).unwrap_or(0.0);
+            let camera = rig.camera_without_roll(&rig.sensor_in_ct(&sensor_pose(s)));
+            (
+                (b1 / quantum).round() as i64,
+                Point3::from(camera.translation.vector),
+            )
+        })
+        .collect();
+    checks.sort_by_key(|c| c.0);
     let (mut inside, mut checked) = (0usize, 0usize);
-    for f in tracked.iter().step_by(step) {
-        let Some(sensor) = &f.sensor else { continue };
-        if scene.deform(&airway.vertices(Some(f.b1))).is_err() {
-            continue;
+    let mut deformed_to = None;
+    for (step, lens) in &checks {
+        if deformed_to != Some(*step) {
+            let b1 = (!series.is_empty()).then_some(*step as f64 * quantum);
+            if scene.deform(&airway.vertices(b1)).is_err() {
+                continue;
+            }
+            deformed_to = Some(*step);
         }
-        let camera = rig.camera_in_ct(&rig.sensor_in_ct(&sensor_pose(sensor)), 0.0);
         checked += 1;
-        if inside_mesh(&scene, &Point3::from(camera.translation.vector)) {
+        if inside_mesh(&scene, lens) {
             inside += 1;
         }
     }
     let share = inside as f64 / checked.max(1) as f64;
-    // Mode (c) keeps the camera inside the lumen in more than 99 % of fields; EM faults take some out.
-    if checked > 0 && share < 0.8 {
+    // With its own model, mode (c) keeps the lens inside the lumen in more than 99 % of fields.
+    if checked > 0 && share < 0.9 {
         return Err(RegistrationError::ModelMismatch {
             inside_percent: 100.0 * share,
         });
@@ -554,7 +586,7 @@ struct ImageResult {
     /// The field's undistorted levels and their shading, kept for the refinement.
     pyramid: FieldPyramid,
     quality: FieldQuality,
-    roll: Option<(f64, f64, f64)>,
+    roll: Option<RollEstimate>,
     renders: usize,
     ms: f64,
 }
@@ -576,10 +608,17 @@ pub fn register_video(
         sensor_to_camera,
     };
     progress.enter("plan", 0.0)?;
-    let (plans, b1_calibration) = plan(inputs, &rig, options)?;
+    let (plans, b1_calibration, series) = plan(inputs, &rig, options)?;
     let airway = AirwayAtBreath::new(inputs.deformation);
     let base_scene = RenderScene::new(inputs.deformation.deform(&[]));
-    check_model_fits(&plans, &rig, &airway, base_scene.clone())?;
+    check_model_fits(
+        inputs,
+        &rig,
+        &series,
+        &airway,
+        options.max_em_error_mm,
+        base_scene.clone(),
+    )?;
     let modes: Vec<Mode> = Mode::ALL
         .into_iter()
         .filter(|m| *m <= options.up_to)
@@ -588,6 +627,10 @@ pub fn register_video(
     let mut fields = Vec::with_capacity(plans.len());
     // The last camera whose roll the image told.
     let mut last_camera: Option<Isometry3<f64>> = None;
+    // The belief over the roll after the last field with an EM sample: its instant and the sensor's pose.
+    let mut belief: Option<(RollBelief, f64, Isometry3<f64>)> = None;
+    // For the rare field whose roll is refined again at the peak the fields before agree on.
+    let mut continuity_scene = base_scene.clone();
     let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
@@ -644,7 +687,7 @@ pub fn register_video(
             judge_blur(&mut result.quality, &mut sharpness, options);
         }
         let mut rolls = Vec::with_capacity(jobs.len());
-        for ((plan, _), result) in jobs.iter().zip(&results) {
+        for ((plan, _), result) in jobs.iter().zip(results.iter_mut()) {
             let sensor = plan
                 .sensor
                 .as_ref()
@@ -655,33 +698,93 @@ pub fn register_video(
                 (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
                 _ => None,
             };
+            // The belief of the fields before, brought to this one's instant and sensor. A sensor the tracker
+            // flags (a distorted field) has its orientation thrown too: the belief is neither brought to it nor
+            // taught by it, and its roll is the image's alone.
+            let flagged = plan
+                .sensor
+                .as_ref()
+                .and_then(|s| s.error)
+                .is_some_and(|e| e > options.max_em_error_mm);
+            let predicted = match (&belief, &sensor) {
+                _ if flagged => None,
+                (Some((belief, time, previous)), Some(sensor)) => Some(belief.predict(
+                    carry_roll(&rig, sensor, &rig.camera_in_ct(previous, 0.0)),
+                    plan.time_s - time,
+                    &options.roll_continuity,
+                )),
+                _ => None,
+            };
             let (status, roll) = match result {
                 None => (PoseStatus::Registered, None),
-                // Blur takes the fine detail the refinement needs, not the coarse shape the roll is swept on:
-                // a blurred field that tells its roll clearly still tells it.
-                Some(ImageResult {
-                    quality,
-                    roll: Some((roll, _, contrast)),
-                    ..
-                }) if quality.refusal == Some(Refusal::Blurred)
-                    && *contrast >= options.clear_roll_contrast =>
-                {
-                    if let Some(sensor) = &sensor {
-                        last_camera = Some(rig.camera_in_ct(sensor, *roll));
+                Some(r) => {
+                    let told = match &r.roll {
+                        Some(found) if r.quality.refusal.is_none() => {
+                            found.contrast >= options.min_roll_contrast
+                        }
+                        // Blur takes the fine detail the refinement needs, not the coarse shape the roll is
+                        // swept on: a blurred field that tells its roll clearly still tells it.
+                        Some(found) if r.quality.refusal == Some(Refusal::Blurred) => {
+                            found.contrast >= options.clear_roll_contrast
+                        }
+                        _ => false,
+                    };
+                    let posterior = r.roll.as_ref().map(|found| {
+                        predicted
+                            .as_ref()
+                            .unwrap_or(&RollBelief::uniform(found.sweep.scores.len()))
+                            .update(&found.sweep, &options.roll_continuity)
+                    });
+                    match (&sensor, &posterior, &predicted) {
+                        _ if flagged => {}
+                        (Some(sensor), Some(posterior), _) => {
+                            belief = Some((posterior.clone(), plan.time_s, *sensor));
+                        }
+                        (Some(sensor), None, Some(predicted)) => {
+                            belief = Some((predicted.clone(), plan.time_s, *sensor));
+                        }
+                        _ => {}
                     }
-                    (PoseStatus::Registered, Some(*roll))
-                }
-                Some(r) if r.quality.refusal.is_some() => (PoseStatus::Refused, carried()),
-                Some(ImageResult {
-                    roll: Some((roll, _, contrast)),
-                    ..
-                }) if *contrast >= options.min_roll_contrast => {
-                    if let Some(sensor) = &sensor {
-                        last_camera = Some(rig.camera_in_ct(sensor, *roll));
+                    match (told, &sensor, posterior) {
+                        (true, Some(sensor), Some(posterior)) => {
+                            let found = r.roll.as_mut().expect("told from a sweep");
+                            let chosen = posterior.most_probable();
+                            let step = found.sweep.step();
+                            let off =
+                                wrap_degrees(found.sweep.angle(chosen) - found.roll_deg).abs();
+                            // Another peak than the sweep's best: refined there instead.
+                            if off > 1.5 * step {
+                                if continuity_scene
+                                    .deform(&airway.vertices(Some(plan.b1)))
+                                    .is_ok()
+                                {
+                                    let levels = r.pyramid.search_levels();
+                                    let roll_rig = RollRig {
+                                        scene: &continuity_scene,
+                                        axis: sensor,
+                                        axis_to_camera: &rig.camera_of_sensor(),
+                                        measure: &PqAgreement,
+                                        search: &options.roll,
+                                    };
+                                    let mut again =
+                                        roll_rig.refine(&levels, found.sweep.angle(chosen), step);
+                                    r.renders += again.renders;
+                                    again.renders = found.renders + again.renders;
+                                    again.contrast = found.contrast;
+                                    again.sweep = std::mem::take(&mut found.sweep);
+                                    *found = again;
+                                }
+                            }
+                            // Nor is the camera of a flagged sensor carried to the fields after it.
+                            if !flagged {
+                                last_camera = Some(rig.camera_in_ct(sensor, found.roll_deg));
+                            }
+                            (PoseStatus::Registered, Some(found.roll_deg))
+                        }
+                        _ if r.quality.refusal.is_some() => (PoseStatus::Refused, carried()),
+                        _ => (PoseStatus::RollUnobservable, carried()),
                     }
-                    (PoseStatus::Registered, Some(*roll))
                 }
-                Some(_) => (PoseStatus::RollUnobservable, carried()),
             };
             rolls.push((status, roll.unwrap_or(0.0)));
         }
@@ -732,7 +835,7 @@ pub fn register_video(
 /// The roll of the sensor at `sensor` that turns the camera as `previous` was turned about its view axis.
 fn carry_roll(rig: &TrackerRig, sensor: &Isometry3<f64>, previous: &Isometry3<f64>) -> f64 {
     let at_zero = rig.camera_in_ct(sensor, 0.0);
-    super::roll::wrap_degrees(-super::tracked_camera::roll_between(previous, &at_zero))
+    wrap_degrees(-super::tracked_camera::roll_between(previous, &at_zero))
 }
 
 /// Re-judges blur against the median sharpness of the fields before (kept in `history`).
@@ -806,8 +909,8 @@ fn image_stage(
             &PqAgreement,
             &options.roll,
         );
-        result.roll = Some((found.roll_deg, found.similarity, found.contrast));
         result.renders = found.renders;
+        result.roll = Some(found);
     }
     result.ms = 1e3 * started.elapsed().as_secs_f64();
     Some(result)
@@ -883,9 +986,9 @@ fn assemble(
                     roll_deg: roll,
                     similarity: image
                         .as_ref()
-                        .and_then(|i| i.roll)
+                        .and_then(|i| i.roll.as_ref())
                         .filter(|_| status == PoseStatus::Registered)
-                        .map(|r| r.1),
+                        .map(|r| r.similarity),
                     status,
                 },
                 Mode::Refined => match (&refined, refusal) {
@@ -923,7 +1026,9 @@ fn assemble(
             .and_then(|s| s.error)
             .is_some_and(|e| e > max_em_error_mm),
         quality: image.as_ref().map(|i| i.quality),
-        roll_contrast: image.as_ref().and_then(|i| i.roll.map(|r| r.2)),
+        roll_contrast: image
+            .as_ref()
+            .and_then(|i| i.roll.as_ref().map(|r| r.contrast)),
         renders: image.as_ref().map_or(0, |i| i.renders) + refined.as_ref().map_or(0, |r| r.2),
         roll_ms: image.as_ref().map_or(0.0, |i| i.ms),
         refine_ms: refined.as_ref().map_or(0.0, |r| r.3),

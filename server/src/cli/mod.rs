@@ -152,6 +152,10 @@ pub enum Command {
         /// Tracker clock minus video clock, seconds (default: the log and the video start together).
         #[arg(long, allow_hyphen_values = true)]
         clock_offset: Option<f64>,
+        /// How many fields figure.png shows beside their virtual views in every mode (the paper's Fig. 2); 0 for
+        /// none.
+        #[arg(long, default_value_t = 4)]
+        figure: usize,
     },
     /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
     Inspect { path: PathBuf },
@@ -221,6 +225,7 @@ pub fn run() -> anyhow::Result<()> {
             tip_tool,
             reference_tool,
             clock_offset,
+            figure,
         } => {
             let args = register::RegisterArgs {
                 manifest: manifest.clone(),
@@ -236,6 +241,7 @@ pub fn run() -> anyhow::Result<()> {
                 tip_tool: tip_tool.clone(),
                 reference_tool: reference_tool.clone(),
                 clock_offset: *clock_offset,
+                figure_fields: *figure,
             };
             return exit_on_error("carina register", register::register(&args));
         }

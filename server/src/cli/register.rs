@@ -36,6 +36,8 @@ pub struct RegisterArgs {
     pub tip_tool: Option<String>,
     pub reference_tool: Option<String>,
     pub clock_offset: Option<f64>,
+    /// How many fields `figure.png` shows.
+    pub figure_fields: usize,
 }
 
 /// `A..B` (B excluded), `A..` or `N` (one frame).
@@ -196,13 +198,13 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
     );
     let stages = bar.finish();
     let registration = result?;
-    let errors = match &inputs.truth_folder {
-        Some(folder) => {
-            let truth = PhantomTruth::read(folder, &shape_model)?;
-            field_errors(&registration, &truth, &deformation)
-        }
-        None => Vec::new(),
+    let truth = match &inputs.truth_folder {
+        Some(folder) => Some(PhantomTruth::read(folder, &shape_model)?),
+        None => None,
     };
+    let errors = truth.as_ref().map_or_else(Vec::new, |truth| {
+        field_errors(&registration, truth, &deformation)
+    });
     let report = RegistrationReport::of(
         &inputs.video.display().to_string(),
         &registration,
@@ -213,6 +215,18 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
         &args.out,
         &registration_files(&registration, &report, &errors),
     )?;
+    if args.figure_fields > 0 {
+        let figure = args.out.join("figure.png");
+        write_figure(
+            &figure,
+            &inputs,
+            &times,
+            &registration,
+            truth.as_ref(),
+            &deformation,
+            args.figure_fields,
+        )?;
+    }
     eprintln!("{stages}");
     println!(
         "registered {} fields of {} frames ({} ms a field, wall) into {} in {:.1} s",
@@ -237,4 +251,57 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The paper's Fig. 2 for a few of the registered fields: each field beside its views in every mode (and at the
+/// truth, against a phantom).
+fn write_figure(
+    path: &Path,
+    inputs: &Inputs,
+    times: &[f64],
+    registration: &carina_core::registration::VideoRegistration,
+    truth: Option<&PhantomTruth>,
+    deformation: &DeformationFile,
+    count: usize,
+) -> anyhow::Result<()> {
+    use carina_core::evaluation::{figure_fields, registration_figure, FigureRow};
+    let chosen = figure_fields(&registration.fields, count);
+    if chosen.is_empty() {
+        eprintln!("no field was registered in every mode: no figure");
+        return Ok(());
+    }
+    let frames = chosen
+        .iter()
+        .map(|&n| {
+            let frame = registration.fields[n].frame;
+            carina_core::video::frame_rgb(&inputs.video, times, frame, None)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let rows: Vec<FigureRow<'_>> = chosen
+        .iter()
+        .zip(&frames)
+        .map(|(&n, frame)| {
+            let field = &registration.fields[n];
+            FigureRow {
+                frame,
+                registration: field,
+                truth: truth.and_then(|t| {
+                    t.fields
+                        .iter()
+                        .find(|f| f.frame == field.frame && f.field == field.field)
+                        .map(|f| f.camera_to_ct)
+                }),
+            }
+        })
+        .collect();
+    let image = registration_figure(
+        &rows,
+        &inputs.calibration,
+        deformation,
+        &registration.modes,
+        240,
+    );
+    image
+        .save(path)
+        .with_context(|| format!("{}: cannot be written", path.display()))
 }

@@ -1,0 +1,183 @@
+//! The roll from one field to the next: a bronchoscope is turned by hand, some tens of degrees a second at most,
+//! so a field's roll is near the last one's. A seen-down-the-lumen bronchus looks nearly the same turned half
+//! round (two bronchi side by side), and on a faint sweep that mirror peak can edge ahead of the true one. A
+//! forward filter on the circle of the sweep's samples (a discrete Bayes filter: the belief carried to the
+//! field's instant and spread by how far the hand can turn in the time between, times the field's own
+//! likelihood from its sweep) picks the peak both agree on. A clear image still overrides a wrong belief: the
+//! turn between fields allows, with a small probability, any roll at all.
+
+use super::roll::{wrap_degrees, RollSweep};
+
+/// How the belief moves between fields and how much one sweep says.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RollContinuity {
+    /// The spread of the hand's turn per second, degrees.
+    pub turn_rate_deg_s: f64,
+    /// The spread it has however close the fields (the sweep's own step), degrees.
+    pub floor_deg: f64,
+    /// The chance, per field, of a turn to anywhere (lets a clear image correct a wrong belief).
+    pub anywhere: f64,
+    /// Similarity differences are worth this many nats per unit (a sweep's scores to its log-likelihood).
+    pub score_nats: f64,
+}
+
+impl Default for RollContinuity {
+    fn default() -> Self {
+        Self {
+            turn_rate_deg_s: 90.0,
+            floor_deg: 6.0,
+            anywhere: 0.02,
+            score_nats: 50.0,
+        }
+    }
+}
+
+/// The belief over the sweep's rolls (of the sensor about its coil) at the last field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RollBelief {
+    pub probability: Vec<f64>,
+    step: f64,
+}
+
+impl RollBelief {
+    /// Certain of `degrees`, on a circle of `samples` rolls.
+    pub fn at(degrees: f64, samples: usize) -> Self {
+        let sweep = RollSweep {
+            scores: vec![0.0; samples.max(1)],
+        };
+        let mut probability = vec![0.0; samples.max(1)];
+        probability[sweep.nearest(degrees)] = 1.0;
+        Self {
+            probability,
+            step: sweep.step(),
+        }
+    }
+
+    /// Nothing known: every roll alike.
+    pub fn uniform(samples: usize) -> Self {
+        let n = samples.max(1);
+        Self {
+            probability: vec![1.0 / n as f64; n],
+            step: 360.0 / n as f64,
+        }
+    }
+
+    /// The belief `dt` seconds later, the sensor's roll reference having turned by `offset_deg` meanwhile.
+    pub fn predict(&self, offset_deg: f64, dt: f64, model: &RollContinuity) -> Self {
+        let n = self.probability.len();
+        let spread = model
+            .floor_deg
+            .hypot(model.turn_rate_deg_s * dt.abs())
+            .max(1e-6);
+        let mut out = vec![model.anywhere / n as f64; n];
+        for (k, slot) in out.iter_mut().enumerate() {
+            let mut sum = 0.0;
+            for (j, p) in self.probability.iter().enumerate() {
+                if *p == 0.0 {
+                    continue;
+                }
+                let turn = wrap_degrees(self.step * (k as f64 - j as f64) - offset_deg);
+                sum += p * (-0.5 * (turn / spread).powi(2)).exp();
+            }
+            *slot += (1.0 - model.anywhere) * sum;
+        }
+        let mut belief = Self {
+            probability: out,
+            step: self.step,
+        };
+        belief.normalise();
+        belief
+    }
+
+    /// The belief with a field's sweep counted in (the same circle of samples).
+    pub fn update(&self, sweep: &RollSweep, model: &RollContinuity) -> Self {
+        if sweep.scores.len() != self.probability.len() {
+            return self.clone();
+        }
+        let top = sweep
+            .scores
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let mut belief = Self {
+            probability: self
+                .probability
+                .iter()
+                .zip(&sweep.scores)
+                .map(|(p, s)| p * (model.score_nats * (s - top)).exp())
+                .collect(),
+            step: self.step,
+        };
+        belief.normalise();
+        belief
+    }
+
+    /// The most probable sample.
+    pub fn most_probable(&self) -> usize {
+        (0..self.probability.len())
+            .max_by(|&a, &b| self.probability[a].total_cmp(&self.probability[b]))
+            .unwrap_or(0)
+    }
+
+    fn normalise(&mut self) {
+        let total: f64 = self.probability.iter().sum();
+        if total > 0.0 && total.is_finite() {
+            for p in &mut self.probability {
+                *p /= total;
+            }
+        } else {
+            let n = self.probability.len() as f64;
+            self.probability.iter_mut().for_each(|p| *p = 1.0 / n);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A sweep of 30 samples with peaks at `true_deg` and its mirror, the mirror `edge` higher.
+    fn two_peaks(true_deg: f64, edge: f64) -> RollSweep {
+        let mut sweep = RollSweep {
+            scores: vec![0.0; 30],
+        };
+        let k = sweep.nearest(true_deg);
+        let m = sweep.nearest(true_deg + 180.0);
+        sweep.scores[k] = 0.04;
+        sweep.scores[m] = 0.04 + edge;
+        sweep
+    }
+
+    #[test]
+    fn a_faint_mirror_peak_does_not_take_the_roll_from_the_one_before() {
+        let model = RollContinuity::default();
+        let belief = RollBelief::at(24.0, 30);
+        let sweep = two_peaks(36.0, 0.005);
+        assert_eq!(sweep.best(), sweep.nearest(216.0));
+        let after = belief.predict(0.0, 0.2, &model).update(&sweep, &model);
+        assert_eq!(after.most_probable(), sweep.nearest(36.0));
+        // The sensor's reference turned by 180° meanwhile: the same camera is now at the other peak.
+        let after = belief.predict(180.0, 0.2, &model).update(&sweep, &model);
+        assert_eq!(after.most_probable(), sweep.nearest(216.0));
+    }
+
+    #[test]
+    fn a_clear_image_corrects_a_wrong_belief() {
+        let model = RollContinuity::default();
+        let belief = RollBelief::at(-120.0, 30);
+        let mut sweep = RollSweep {
+            scores: vec![0.0; 30],
+        };
+        let k = sweep.nearest(60.0);
+        sweep.scores[k] = 0.3;
+        let after = belief.predict(0.0, 0.2, &model).update(&sweep, &model);
+        assert_eq!(after.most_probable(), k);
+        // With nothing seen, the belief stays where it was and spreads.
+        let flat = RollSweep {
+            scores: vec![0.0; 30],
+        };
+        let kept = belief.predict(0.0, 1.0, &model).update(&flat, &model);
+        assert_eq!(kept.most_probable(), sweep.nearest(-120.0));
+        assert!(kept.probability[sweep.nearest(-120.0)] < 0.5);
+    }
+}
