@@ -96,31 +96,40 @@ pub fn views(dir: &Path, requests: usize, width: usize) -> anyhow::Result<()> {
         let started = Instant::now();
         http_get(&mut stream, &host, &path(&fields[0], 0.0))?;
         let first = started.elapsed().as_secs_f64();
-        // A reviewer's drag: the same field at rolls a few degrees apart, then the next field.
-        let mut latencies = Vec::with_capacity(requests);
+        // A reviewer's drag (the same field at one roll after another, ten of them, then the next field), and
+        // jumps (a random field each time: the airway deformed anew for every request).
         let mut seed: u64 = 2718;
         let mut bytes = 0usize;
-        for n in 0..requests {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let field = &fields[(n / 10 + (seed >> 60) as usize) % fields.len()];
-            let roll = ((seed >> 33) % 3600) as f64 / 10.0 - 180.0;
-            let started = Instant::now();
-            bytes += http_get(&mut stream, &host, &path(field, roll))?;
-            latencies.push(started.elapsed().as_secs_f64());
-        }
-        let (median, p99) = median_ms(latencies);
+        let mut time = |jump: bool| -> anyhow::Result<(f64, f64)> {
+            let mut latencies = Vec::with_capacity(requests);
+            for n in 0..requests {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let pick = if jump { (seed >> 40) as usize } else { n / 10 };
+                let roll = ((seed >> 33) % 3600) as f64 / 10.0 - 180.0;
+                let started = Instant::now();
+                bytes += http_get(
+                    &mut stream,
+                    &host,
+                    &path(&fields[pick % fields.len()], roll),
+                )?;
+                latencies.push(started.elapsed().as_secs_f64());
+            }
+            Ok(median_ms(latencies))
+        };
+        let (median, p99) = time(false)?;
+        let (jump_median, jump_p99) = time(true)?;
         Ok(json!({
             "benchmark": "views",
             "mesh_triangles": triangles,
             "fields": fields.len(),
-            "width": width,
+            "image": [width, (width as f64 * manifest.video.height as f64 / manifest.video.width.max(1) as f64).round()],
             "requests": requests,
             "first_request_ms (model decoded and indexed)": first * 1e3,
-            "median_ms": median,
-            "p99_ms": p99,
-            "mean_png_bytes": bytes / requests.max(1),
+            "drag (ten rolls a field)": {"median_ms": median, "p99_ms": p99},
+            "jump (a random field each request)": {"median_ms": jump_median, "p99_ms": jump_p99},
+            "mean_png_bytes": bytes / (2 * requests).max(1),
             "p99_target_ms": 50,
             "meets_target": p99 < 50.0,
         }))

@@ -753,27 +753,26 @@ pub fn register_video(
                             let off =
                                 wrap_degrees(found.sweep.angle(chosen) - found.roll_deg).abs();
                             // Another peak than the sweep's best: refined there instead.
-                            if off > 1.5 * step {
-                                if continuity_scene
+                            if off > 1.5 * step
+                                && continuity_scene
                                     .deform(&airway.vertices(Some(plan.b1)))
                                     .is_ok()
-                                {
-                                    let levels = r.pyramid.search_levels();
-                                    let roll_rig = RollRig {
-                                        scene: &continuity_scene,
-                                        axis: sensor,
-                                        axis_to_camera: &rig.camera_of_sensor(),
-                                        measure: &PqAgreement,
-                                        search: &options.roll,
-                                    };
-                                    let mut again =
-                                        roll_rig.refine(&levels, found.sweep.angle(chosen), step);
-                                    r.renders += again.renders;
-                                    again.renders = found.renders + again.renders;
-                                    again.contrast = found.contrast;
-                                    again.sweep = std::mem::take(&mut found.sweep);
-                                    *found = again;
-                                }
+                            {
+                                let levels = r.pyramid.search_levels();
+                                let roll_rig = RollRig {
+                                    scene: &continuity_scene,
+                                    axis: sensor,
+                                    axis_to_camera: &rig.camera_of_sensor(),
+                                    measure: &PqAgreement,
+                                    search: &options.roll,
+                                };
+                                let mut again =
+                                    roll_rig.refine(&levels, found.sweep.angle(chosen), step);
+                                r.renders += again.renders;
+                                again.renders += found.renders;
+                                again.contrast = found.contrast;
+                                again.sweep = std::mem::take(&mut found.sweep);
+                                *found = again;
                             }
                             // Nor is the camera of a flagged sensor carried to the fields after it.
                             if !flagged {

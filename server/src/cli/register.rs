@@ -303,5 +303,22 @@ fn write_figure(
     );
     image
         .save(path)
-        .with_context(|| format!("{}: cannot be written", path.display()))
+        .with_context(|| format!("{}: cannot be written", path.display()))?;
+    let shown: Vec<String> = rows
+        .iter()
+        .map(|r| format!("{} {}", r.registration.frame, r.registration.field.name()))
+        .collect();
+    eprintln!(
+        "{}: fields {} (columns: the field{}, then the modes {})",
+        path.display(),
+        shown.join(", "),
+        if truth.is_some() { ", the truth" } else { "" },
+        registration
+            .modes
+            .iter()
+            .map(|m| m.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
 }
