@@ -821,6 +821,7 @@ pub fn register_video(
             ));
         }
     }
+    carry_roll_back(&mut fields, &plans, &rig);
     progress.report("fields", 1.0);
     let ms_per_field = 1e3 * started.elapsed().as_secs_f64() / fields.len().max(1) as f64;
     Ok(VideoRegistration {
@@ -829,6 +830,52 @@ pub fn register_video(
         b1_calibration,
         ms_per_field,
     })
+}
+
+/// Before the first field whose image told the roll, the roll is unknown rather than the tracker's own (arbitrary)
+/// one: those fields take the orientation of the first camera told, carried back as later fields carry it forward.
+/// The refined pose of such a field is turned with its roll, about the coil as the tip turns.
+fn carry_roll_back(fields: &mut [FieldRegistration], plans: &[FieldPlan], rig: &TrackerRig) {
+    let told = |f: &FieldRegistration| {
+        !f.em_flagged
+            && f.pose(Mode::Roll)
+                .is_some_and(|p| p.status == PoseStatus::Registered && p.pose.is_some())
+    };
+    let Some(first) = fields.iter().position(told) else {
+        return;
+    };
+    let Some(camera) = fields[first].pose(Mode::Roll).and_then(|p| p.pose) else {
+        return;
+    };
+    let sensors: BTreeMap<(usize, &'static str), &Sample> = plans
+        .iter()
+        .filter_map(|p| Some(((p.frame, p.field.name()), p.sensor.as_ref()?)))
+        .collect();
+    for field in &mut fields[..first] {
+        let Some(sample) = sensors.get(&(field.frame, field.field.name())) else {
+            continue;
+        };
+        let sensor = rig.sensor_in_ct(&sensor_pose(sample));
+        let roll = carry_roll(rig, &sensor, &camera);
+        let Some(before) = field.pose(Mode::Roll).and_then(|p| p.pose) else {
+            continue;
+        };
+        let after = rig.camera_in_ct(&sensor, roll);
+        let turn = after * before.inverse();
+        for pose in &mut field.poses {
+            match pose.mode {
+                Mode::Roll => {
+                    pose.pose = Some(after);
+                    pose.roll_deg = roll;
+                }
+                Mode::Refined => {
+                    pose.pose = pose.pose.map(|p| turn * p);
+                    pose.roll_deg = roll;
+                }
+                Mode::Em | Mode::Breathing => {}
+            }
+        }
+    }
 }
 
 /// The roll of the sensor at `sensor` that turns the camera as `previous` was turned about its view axis.
