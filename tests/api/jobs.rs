@@ -67,7 +67,12 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
     )
     .await;
     let job: Job = read_as(response, 202).await;
-    assert_eq!(job.state, "queued");
+    // The job is read back after its insert is committed, and an idle worker may claim it in between.
+    assert!(
+        job.state == "queued" || job.state == "running",
+        "{}",
+        job.state
+    );
     assert_eq!(job.kind, carina::jobs::kinds::VERIFY_ASSETS);
     assert_eq!(job.input_asset_ids, [a.id, b.id]);
     assert!(job.result_asset_ids.is_empty() && !job.cancel_requested);
