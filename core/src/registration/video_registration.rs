@@ -332,6 +332,20 @@ struct FieldPlan {
     b1: f64,
 }
 
+impl FieldPlan {
+    /// The tracker reports an error above `max_em_error_mm` for the field's sample.
+    fn em_flagged(&self, max_em_error_mm: f64) -> bool {
+        self.sensor
+            .as_ref()
+            .is_some_and(|s| em_flagged(s, max_em_error_mm))
+    }
+}
+
+/// The tracker says its reading is unreliable: a reported error above `max_em_error_mm`.
+fn em_flagged(sample: &Sample, max_em_error_mm: f64) -> bool {
+    sample.error.is_some_and(|e| e > max_em_error_mm)
+}
+
 /// The airway model as the registration renders it: the mesh at any b₁.
 pub struct AirwayAtBreath<'a> {
     deformation: &'a DeformationFile,
@@ -521,7 +535,7 @@ fn check_model_fits(
     let trusted: Vec<&Sample> = tip
         .samples
         .iter()
-        .filter(|s| s.is_valid() && s.error.is_none_or(|e| e <= max_em_error_mm))
+        .filter(|s| s.is_valid() && !em_flagged(s, max_em_error_mm))
         .collect();
     let step = (trusted.len() / 160).max(1);
     // In order of b₁, in steps of an eighth of its spread, so that the mesh is deformed a dozen times and not
@@ -701,11 +715,7 @@ pub fn register_video(
             // The belief of the fields before, brought to this one's instant and sensor. A sensor the tracker
             // flags (a distorted field) has its orientation thrown too: the belief is neither brought to it nor
             // taught by it, and its roll is the image's alone.
-            let flagged = plan
-                .sensor
-                .as_ref()
-                .and_then(|s| s.error)
-                .is_some_and(|e| e > options.max_em_error_mm);
+            let flagged = plan.em_flagged(options.max_em_error_mm);
             let predicted = match (&belief, &sensor) {
                 _ if flagged => None,
                 (Some((belief, time, previous)), Some(sensor)) => Some(belief.predict(
@@ -1066,11 +1076,7 @@ fn assemble(
         time_s: plan.time_s,
         b1: plan.b1,
         em_error: plan.sensor.as_ref().and_then(|s| s.error),
-        em_flagged: plan
-            .sensor
-            .as_ref()
-            .and_then(|s| s.error)
-            .is_some_and(|e| e > max_em_error_mm),
+        em_flagged: plan.em_flagged(max_em_error_mm),
         quality: image.as_ref().map(|i| i.quality),
         roll_contrast: image
             .as_ref()
