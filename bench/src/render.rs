@@ -62,8 +62,10 @@ pub fn render(dir: &Path, runs: usize, peers: bool) -> anyhow::Result<()> {
     let refit_s = started.elapsed().as_secs_f64();
     let reach = 200.0;
     let mut sizes = serde_json::Map::new();
-    let mut rays_file = std::fs::File::create(work.path().join("rays.f32"))?;
-    let mut carina_hits = std::fs::File::create(work.path().join("carina_hits.f32"))?;
+    let mut rays_file =
+        std::io::BufWriter::new(std::fs::File::create(work.path().join("rays.f32"))?);
+    let mut carina_hits =
+        std::io::BufWriter::new(std::fs::File::create(work.path().join("carina_hits.f32"))?);
     for size in [128usize, 256] {
         let camera = Pinhole::centred(size, size, size as f64 / 2.0);
         // One untimed pass, then the best of `runs` over all poses.
@@ -110,6 +112,8 @@ pub fn render(dir: &Path, runs: usize, peers: bool) -> anyhow::Result<()> {
             }
         }
     }
+    rays_file.flush()?;
+    carina_hits.flush()?;
     drop((rays_file, carina_hits));
     std::fs::write(
         work.path().join("mesh.ply"),

@@ -3,11 +3,14 @@
 //! camera frame (facing the camera), and the shading a point light at the lens gives (Lambertian, 1/r² falloff),
 //! with a mask of the pixels whose ray meets no surface within reach.
 //!
-//! Rays are cast through a [`SurfaceIndex`] of the mesh, rows in parallel on the caller's pool. Normals are the
-//! mesh's vertex normals interpolated across each triangle, so a smoothed airway shades smoothly rather than
-//! facet by facet.
+//! A pinhole image is rasterised ([`visibility`]): the [`SurfaceIndex`]'s boxes nearest first, culled against the
+//! view and what is already drawn, bands of rows in parallel on the caller's pool; each pixel then meets the
+//! triangle it sees along its own ray, in double precision. Other lenses cast a ray per pixel through the same
+//! index. Normals are the mesh's vertex normals interpolated across each triangle, so a smoothed airway shades
+//! smoothly rather than facet by facet.
 
 pub mod surface_index;
+mod visibility;
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
@@ -71,6 +74,10 @@ impl Pinhole {
 pub trait PixelRays: Sync {
     fn size(&self) -> (usize, usize);
     fn ray(&self, i: usize, j: usize) -> Option<Vector3<f64>>;
+    /// The pinhole these rays are, if they are one's: its images are rasterised rather than cast.
+    fn pinhole(&self) -> Option<&Pinhole> {
+        None
+    }
 }
 
 impl PixelRays for Pinhole {
@@ -79,6 +86,21 @@ impl PixelRays for Pinhole {
     }
     fn ray(&self, i: usize, j: usize) -> Option<Vector3<f64>> {
         Some(Pinhole::ray(self, i, j).normalize())
+    }
+    fn pinhole(&self) -> Option<&Pinhole> {
+        Some(self)
+    }
+}
+
+/// Any camera's rays, cast one by one even for a pinhole: the reference the rasteriser is held to.
+pub struct CastRays<'a, C: PixelRays>(pub &'a C);
+
+impl<C: PixelRays> PixelRays for CastRays<'_, C> {
+    fn size(&self) -> (usize, usize) {
+        self.0.size()
+    }
+    fn ray(&self, i: usize, j: usize) -> Option<Vector3<f64>> {
+        self.0.ray(i, j)
     }
 }
 
@@ -152,22 +174,37 @@ pub struct Render {
     pub seen: Vec<bool>,
 }
 
-/// A mesh ready to be rendered: the mesh, its index and its vertex normals, kept in step when the mesh deforms.
+/// A mesh ready to be rendered: the mesh, its index and the vertex normals at each triangle's corners, kept in
+/// step when the mesh deforms.
 #[derive(Debug, Clone)]
 pub struct RenderScene {
     mesh: TriangleMesh,
     index: SurfaceIndex,
-    vertex_normals: Vec<Vector3<f64>>,
+    /// In the index's order: each triangle's three vertex normals. Stored per triangle (not per vertex) beside
+    /// the index's corners, because a render reads them for every pixel and a gather through the vertex numbers
+    /// costs a cache miss per corner.
+    corner_normals: Vec<[Vector3<f64>; 3]>,
+}
+
+/// Fills `out` (in place, so that a deformation allocates nothing) with each triangle's vertex normals, in the
+/// index's order.
+fn corner_normals(mesh: &TriangleMesh, index: &SurfaceIndex, out: &mut Vec<[Vector3<f64>; 3]>) {
+    let normals = mesh.vertex_normals();
+    out.resize(index.order().len(), [Vector3::zeros(); 3]);
+    for (corners, &t) in out.iter_mut().zip(index.order()) {
+        *corners = mesh.triangles[t as usize].map(|v| normals[v as usize]);
+    }
 }
 
 impl RenderScene {
     pub fn new(mesh: TriangleMesh) -> Self {
         let index = SurfaceIndex::build(&mesh);
-        let vertex_normals = mesh.vertex_normals();
+        let mut normals = Vec::new();
+        corner_normals(&mesh, &index, &mut normals);
         Self {
             mesh,
             index,
-            vertex_normals,
+            corner_normals: normals,
         }
     }
 
@@ -186,7 +223,7 @@ impl RenderScene {
         }
         self.mesh.vertices.copy_from_slice(positions);
         self.index.refit(&self.mesh);
-        self.vertex_normals = self.mesh.vertex_normals();
+        corner_normals(&self.mesh, &self.index, &mut self.corner_normals);
         Ok(())
     }
 
@@ -198,7 +235,7 @@ impl RenderScene {
 
     /// The normal at a hit, interpolated from the vertex normals, in the mesh's frame (pointing out of the solid).
     pub fn normal_at(&self, hit: &Hit) -> Vector3<f64> {
-        let [a, b, c] = self.mesh.triangles[hit.triangle].map(|v| self.vertex_normals[v as usize]);
+        let [a, b, c] = self.corner_normals[hit.slot];
         let n = a * (1.0 - hit.u - hit.v) + b * hit.u + c * hit.v;
         n.try_normalize(1e-15)
             .unwrap_or_else(|| self.mesh.triangle_normal(hit.triangle))
@@ -223,6 +260,38 @@ impl RenderScene {
             shading: vec![0.0; n],
             seen: vec![false; n],
         };
+        if let Some(pinhole) = camera.pinhole() {
+            let rows = visibility::band_rows(height);
+            let chunk = (rows * width).max(1);
+            out.depth
+                .par_chunks_mut(chunk)
+                .zip(out.normal.par_chunks_mut(chunk))
+                .zip(out.shading.par_chunks_mut(chunk))
+                .zip(out.seen.par_chunks_mut(chunk))
+                .enumerate()
+                .for_each(|(band, (((depth, normal), shading), seen))| {
+                    let first = band * rows;
+                    let count = depth.len() / width.max(1);
+                    visibility::render_band(
+                        &self.index,
+                        &self.corner_normals,
+                        &visibility::Shot {
+                            camera: pinhole,
+                            camera_to_ct,
+                            light,
+                            reach,
+                        },
+                        first..first + count,
+                        visibility::BandOut {
+                            depth,
+                            normal,
+                            shading,
+                            seen,
+                        },
+                    );
+                });
+            return out;
+        }
         let origin = Point3::from(camera_to_ct.translation.vector);
         let rotation = camera_to_ct.rotation;
         let to_camera = rotation.inverse();
@@ -356,6 +425,78 @@ mod tests {
         );
         let centre = scene.render(&camera, &out, &light, 1000.0);
         assert!(!centre.seen[24 * 64 + 32] && centre.depth[24 * 64 + 32].is_infinite());
+    }
+
+    #[test]
+    fn a_rasterised_pinhole_sees_what_casting_its_rays_sees() {
+        // A bent, squashed tube: from inside it, near its wall, outside it and across its open end.
+        let mesh = tube(6.0, 80.0, 96, 40);
+        let bent: Vec<Point3<f64>> = mesh
+            .vertices
+            .iter()
+            .map(|p| Point3::new(p.x + 0.003 * p.z * p.z, p.y * 0.8, p.z))
+            .collect();
+        let mut scene = RenderScene::new(mesh);
+        scene.deform(&bent).unwrap();
+        let poses = [
+            ((0.0, 0.0, 3.0), (0.0, 0.0, 0.0)),
+            ((1.0, -0.5, 20.0), (0.1, -0.2, 0.7)),
+            // 0.05 mm from the wall, looking across the tube and along it.
+            ((5.95, 0.0, 30.0), (0.0, -1.2, 0.0)),
+            ((5.95, 0.0, 30.0), (0.0, 0.3, 2.0)),
+            // Outside, looking at the tube's side; beyond its open end, looking back in.
+            ((40.0, 3.0, 40.0), (0.0, -1.5, 0.0)),
+            ((2.0, 1.0, 95.0), (3.1, 0.05, 0.0)),
+        ];
+        let cameras = [
+            Pinhole::centred(64, 48, 30.0),
+            Pinhole::centred(37, 29, 12.0),
+            Pinhole {
+                width: 50,
+                height: 21,
+                fx: 40.0,
+                fy: 35.0,
+                cx: 20.3,
+                cy: 12.9,
+            },
+        ];
+        let (mut compared, mut seams) = (0, 0);
+        for &((x, y, z), (roll, pitch, yaw)) in &poses {
+            let pose = Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+            );
+            for camera in &cameras {
+                for reach in [500.0, 25.0] {
+                    let light = LensLight::default();
+                    let drawn = scene.render(camera, &pose, &light, reach);
+                    let cast = scene.render(&CastRays(camera), &pose, &light, reach);
+                    for n in 0..drawn.depth.len() {
+                        if !cast.seen[n] {
+                            // A ray run exactly along an edge two triangles share can slip between them
+                            // when cast; rasterised, the edge is covered.
+                            seams += usize::from(drawn.seen[n]);
+                            continue;
+                        }
+                        assert!(
+                            drawn.seen[n]
+                                && (drawn.depth[n] - cast.depth[n]).abs() < 1e-9
+                                && (drawn.normal[n] - cast.normal[n]).norm() < 1e-9
+                                && (drawn.shading[n] - cast.shading[n]).abs() < 1e-9,
+                            "pose {x} {y} {z}, reach {reach}, pixel {n}: {} against {}",
+                            drawn.depth[n],
+                            cast.depth[n]
+                        );
+                        compared += 1;
+                    }
+                }
+            }
+        }
+        assert!(compared > 20_000, "{compared}");
+        // Only the rows of the 29-row camera whose rays lie in the tube's seam plane y = 0 (its centre row when
+        // the camera sits at y = 0 and turns about y): a few dozen pixels.
+        eprintln!("{compared} pixels agree; {seams} seen only rasterised");
+        assert!(seams < 200, "{seams}");
     }
 
     #[test]

@@ -15,13 +15,13 @@ use crate::mesh::TriangleMesh;
 const LEAF_TRIANGLES: usize = 4;
 
 #[derive(Debug, Clone, Copy)]
-struct Node {
-    lo: [f64; 3],
-    hi: [f64; 3],
+pub(super) struct Node {
+    pub(super) lo: [f64; 3],
+    pub(super) hi: [f64; 3],
     /// Leaves: the first of `count` triangles in `order`. Interior nodes: the right child (the left is next).
-    first_or_right: u32,
+    pub(super) first_or_right: u32,
     /// 0 for interior nodes.
-    count: u32,
+    pub(super) count: u32,
 }
 
 /// Where a ray meets the surface: its distance along the (unit) ray, the triangle and the barycentric weights
@@ -32,15 +32,17 @@ pub struct Hit {
     pub triangle: usize,
     pub u: f64,
     pub v: f64,
+    /// The triangle's position in the index's order, where what is stored per triangle is read from.
+    pub(super) slot: usize,
 }
 
 #[derive(Debug, Clone)]
 pub struct SurfaceIndex {
-    nodes: Vec<Node>,
+    pub(super) nodes: Vec<Node>,
     /// Triangle indices, each leaf's a contiguous run.
-    order: Vec<u32>,
+    pub(super) order: Vec<u32>,
     /// In the same order: each triangle's first corner and its two edges from it.
-    corners: Vec<[Vector3<f64>; 3]>,
+    pub(super) corners: Vec<[Vector3<f64>; 3]>,
 }
 
 fn corner_and_edges(mesh: &TriangleMesh, t: usize) -> [Vector3<f64>; 3] {
@@ -182,6 +184,12 @@ impl SurfaceIndex {
         here
     }
 
+    /// The mesh's triangles in the index's order, so that what is kept per triangle for rendering is read from
+    /// one stretch of memory for neighbouring triangles as their corners are.
+    pub fn order(&self) -> &[u32] {
+        &self.order
+    }
+
     /// Recomputes every box for `mesh`, which must have the triangles the index was built on (the vertices may
     /// have moved).
     pub fn refit(&mut self, mesh: &TriangleMesh) {
@@ -232,6 +240,7 @@ impl SurfaceIndex {
                                 triangle: self.order[k] as usize,
                                 u,
                                 v,
+                                slot: k,
                             });
                         }
                     }
