@@ -309,10 +309,15 @@ impl<'a> Canvas<'a> {
         y1: f64,
     ) -> Option<(usize, usize, usize, usize)> {
         let slack = 1e-6;
-        let i0 = (x0 - slack).ceil().max(0.0);
-        let i1 = (x1 + slack).floor().min(self.width as f64 - 1.0);
-        let j0 = (y0 - slack).ceil().max(self.rows.start as f64);
-        let j1 = (y1 + slack).floor().min(self.rows.end as f64 - 1.0);
+        let (w, top, bottom) = (
+            self.width as f64,
+            self.rows.start as f64,
+            self.rows.end as f64,
+        );
+        let i0 = ceil((x0 - slack).clamp(-1.0, w)).max(0.0);
+        let i1 = floor((x1 + slack).clamp(-1.0, w)).min(w - 1.0);
+        let j0 = ceil((y0 - slack).clamp(top - 1.0, bottom)).max(top);
+        let j1 = floor((y1 + slack).clamp(top - 1.0, bottom)).min(bottom - 1.0);
         (i0 <= i1 && j0 <= j1).then_some((i0 as usize, i1 as usize, j0 as usize, j1 as usize))
     }
 
@@ -532,6 +537,26 @@ impl Terms {
                 .try_normalize(1e-300)
                 .unwrap_or_else(Vector3::z),
         }
+    }
+}
+
+/// `f64::floor` and `ceil` for values within the range of `i64`, by truncation: without SSE 4.1 (which a
+/// portable x86-64 build may not assume) they are library calls, four per triangle and per box.
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+fn ceil(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t < x {
+        t + 1.0
+    } else {
+        t
     }
 }
 
