@@ -67,12 +67,8 @@ async fn a_job_reports_progress_and_finishes_with_a_result(backend: Backend) {
     )
     .await;
     let job: Job = read_as(response, 202).await;
-    // The job is read back after its insert is committed, and an idle worker may claim it in between.
-    assert!(
-        job.state == "queued" || job.state == "running",
-        "{}",
-        job.state
-    );
+    // The job as submitted, even where an idle worker claims it at once.
+    assert_eq!(job.state, "queued");
     assert_eq!(job.kind, carina::jobs::kinds::VERIFY_ASSETS);
     assert_eq!(job.input_asset_ids, [a.id, b.id]);
     assert!(job.result_asset_ids.is_empty() && !job.cancel_requested);

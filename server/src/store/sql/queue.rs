@@ -61,8 +61,18 @@ impl JobQueue for SqlStore {
                     })
                 })?;
         }
+        // Read inside the transaction: once it commits, an idle worker may claim the job before a read after it.
+        // The answer is the job as submitted: queued, with the inputs just written and no results yet.
+        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = $1");
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_one(&mut *tx)
+            .await?;
+        let mut job = job_row(&row)?;
         tx.commit().await?;
-        self.get_job(id).await
+        job.input_asset_ids = new.inputs;
+        job.result_asset_ids = Vec::new();
+        Ok(job)
     }
 
     async fn get_job(&self, id: JobId) -> StoreResult<Job> {
