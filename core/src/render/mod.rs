@@ -190,8 +190,8 @@ pub struct RenderScene {
 /// index's order.
 fn corner_normals(mesh: &TriangleMesh, index: &SurfaceIndex, out: &mut Vec<[Vector3<f64>; 3]>) {
     let normals = mesh.vertex_normals();
-    out.resize(index.order().len(), [Vector3::zeros(); 3]);
-    for (corners, &t) in out.iter_mut().zip(index.order()) {
+    out.resize(index.order.len(), [Vector3::zeros(); 3]);
+    for (corners, &t) in out.iter_mut().zip(&index.order) {
         *corners = mesh.triangles[t as usize].map(|v| normals[v as usize]);
     }
 }

@@ -184,12 +184,6 @@ impl SurfaceIndex {
         here
     }
 
-    /// The mesh's triangles in the index's order, so that what is kept per triangle for rendering is read from
-    /// one stretch of memory for neighbouring triangles as their corners are.
-    pub fn order(&self) -> &[u32] {
-        &self.order
-    }
-
     /// Recomputes every box for `mesh`, which must have the triangles the index was built on (the vertices may
     /// have moved).
     pub fn refit(&mut self, mesh: &TriangleMesh) {

@@ -144,6 +144,7 @@ struct Canvas<'a> {
 }
 
 impl<'a> Canvas<'a> {
+    /// A canvas for the band `rows`, drawing into `seen`, which comes filled with [`NOTHING`].
     fn new(
         camera: &Pinhole,
         camera_to_ct: &Isometry3<f64>,
@@ -153,7 +154,6 @@ impl<'a> Canvas<'a> {
     ) -> Self {
         let width = camera.width;
         let band = rows.len();
-        seen.fill(NOTHING);
         let mut ray_length = Vec::with_capacity(width * band);
         for j in rows.clone() {
             for i in 0..width {
