@@ -366,3 +366,62 @@ fn the_six_dof_search_brings_a_disturbed_pose_back_towards_the_truth() {
     );
     assert!(after.0 < 0.6 * before.0 && after.1 < 0.6 * before.1);
 }
+
+#[test]
+fn the_pq_linearisation_has_the_slope_of_the_score() {
+    use carina_core::registration::pose_search::moved;
+    use carina_core::registration::similarity::{PqAgreement, Similarity};
+    let phantom = phantom_of(31, 100);
+    let mut fields = 0;
+    for row in phantom
+        .truth
+        .iter()
+        .filter(|r| r.damage.is_none())
+        .skip(40)
+        .step_by(31)
+        .take(3)
+    {
+        let pyramid = phantom.pyramid(row, &[120]);
+        let levels = pyramid.search_levels();
+        let level = &levels[0];
+        let scene = phantom.true_wall(row);
+        let render_at =
+            |pose: &Isometry3<f64>| scene.render(&level.camera, pose, &LensLight::default(), 200.0);
+        // Away from the truth, where the score has a slope worth comparing.
+        let pose = moved(&row.camera_to_ct, &[0.8, -0.6, 0.5, 1.5, -1.0, 3.0]);
+        let linear = PqAgreement
+            .linearise(&level.observed, &render_at(&pose), &level.camera)
+            .unwrap();
+        // The score's own slope by central differences of renders, 0.3 mm and 0.3° each way, against the
+        // linearisation's (its turns per radian, the differences' per degree).
+        let h = 0.3;
+        let mut analytic = Vec::new();
+        let mut differences = Vec::new();
+        for axis in 0..5 {
+            let mut step = [0.0; 6];
+            step[axis] = h;
+            let ahead = PqAgreement.score(&level.observed, &render_at(&moved(&pose, &step)));
+            step[axis] = -h;
+            let behind = PqAgreement.score(&level.observed, &render_at(&moved(&pose, &step)));
+            let per_unit = if axis < 3 { 1.0 } else { 1f64.to_radians() };
+            analytic.push(linear.gradient[axis] * per_unit);
+            differences.push((behind - ahead) / (2.0 * h));
+        }
+        let dot: f64 = analytic.iter().zip(&differences).map(|(a, d)| a * d).sum();
+        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let cosine = dot / (norm(&analytic) * norm(&differences));
+        let ratio = norm(&analytic) / norm(&differences);
+        eprintln!(
+            "frame {} {}: linearised {analytic:?}, differences {differences:?}: cosine {cosine:.3}, size ratio {ratio:.2}",
+            row.frame,
+            row.field.name()
+        );
+        assert!(cosine > 0.9, "cosine {cosine}");
+        assert!((0.6..1.6).contains(&ratio), "ratio {ratio}");
+        assert!(
+            (linear.score - PqAgreement.score(&level.observed, &render_at(&pose))).abs() < 1e-9
+        );
+        fields += 1;
+    }
+    assert_eq!(fields, 3);
+}

@@ -5,9 +5,12 @@
 //! wall where the video shows one (or the reverse) scores lower for it, so that a pose outside the airway cannot
 //! look good by seeing nothing.
 
+use nalgebra::{Matrix2x3, Matrix3x6, Matrix6, Vector3, Vector6};
+use rayon::prelude::*;
+
 use super::pq_space::ShadedField;
 use super::video_field::VideoField;
-use crate::render::Render;
+use crate::render::{Pinhole, Render};
 
 /// One video field, ready to be compared with renders from the same pinhole camera.
 #[derive(Debug, Clone, Copy)]
@@ -21,6 +24,32 @@ pub trait Similarity: Sync {
     fn name(&self) -> &'static str;
     /// Higher is more alike, at most 1; 0 or below when nothing agrees.
     fn score(&self, observed: &Observation<'_>, render: &Render) -> f64;
+    /// Whether [`Similarity::linearise`] gives anything.
+    fn linearises(&self) -> bool {
+        false
+    }
+    /// `1 − score` near the render's pose to second order, where the measure is a sum of squares whose change
+    /// with the camera's motion a render can tell: what a Gauss–Newton step needs. `None` for a measure that
+    /// cannot (the intensity measures: their statistics are global), which is then searched without gradients.
+    fn linearise(
+        &self,
+        _observed: &Observation<'_>,
+        _render: &Render,
+        _camera: &Pinhole,
+    ) -> Option<Linearisation> {
+        None
+    }
+}
+
+/// A cost and its Gauss–Newton gradient and Hessian in a small motion δ = (shift in mm, turn in radians) of the
+/// camera in its own frame (the pose `pose · exp δ`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Linearisation {
+    /// `1 − score` at the render's pose.
+    pub cost: f64,
+    pub score: f64,
+    pub gradient: Vector6<f64>,
+    pub hessian: Matrix6<f64>,
 }
 
 /// The paper's measure: the reliability-weighted mean cosine between the video's and the render's normals. A
@@ -31,6 +60,10 @@ pub struct PqAgreement;
 impl Similarity for PqAgreement {
     fn name(&self) -> &'static str {
         "pq"
+    }
+
+    fn linearises(&self) -> bool {
+        true
     }
 
     fn score(&self, observed: &Observation<'_>, render: &Render) -> f64 {
@@ -52,6 +85,166 @@ impl Similarity for PqAgreement {
             0.0
         }
     }
+
+    /// For unit normals `1 − n_v · n_r = |n_r − n_v|² / 2`, so `1 − score` is a weighted sum of squares of the
+    /// residuals `n_r − n_v`. Each pixel's render normal changes with the camera's motion in two ways: the
+    /// surface point it sees slides across the image (the render's own image gradient of its normals, times the
+    /// flow the pixel's depth gives, as in direct visual odometry), and the normal's coordinates turn with the
+    /// camera. A pixel the video trusts where the render sees nothing costs its whole weight and has no
+    /// gradient.
+    fn linearise(
+        &self,
+        observed: &Observation<'_>,
+        render: &Render,
+        camera: &Pinhole,
+    ) -> Option<Linearisation> {
+        let pq = &observed.shaded.pq;
+        let (width, height) = (render.width, render.height);
+        if pq.weight.len() != width * height || render.seen.len() != width * height {
+            return None;
+        }
+        // Row by row on every core: each row's sums of weight, cost, gradient and Hessian.
+        let row = |j: usize| {
+            let mut sums = Sums::default();
+            for i in 0..width {
+                let k = j * width + i;
+                let w = f64::from(pq.weight[k]);
+                if w <= 0.0 {
+                    continue;
+                }
+                sums.total += w;
+                if !render.seen[k] {
+                    sums.cost += w;
+                    continue;
+                }
+                let n = render.normal[k];
+                let residual = n - pq.normal(k);
+                sums.cost += w * residual.norm_squared() / 2.0;
+                let (Some(along_i), Some(along_j)) = (
+                    normal_slope(render, k, i, width, 1),
+                    normal_slope(render, k, j, height, width),
+                ) else {
+                    continue;
+                };
+                let z = nearest_depth(render, i, j);
+                let point = Vector3::new(
+                    (i as f64 - camera.cx) / camera.fx * z,
+                    (j as f64 - camera.cy) / camera.fy * z,
+                    z,
+                );
+                // The pixel's motion with the surface point's motion in the camera frame.
+                let projection = Matrix2x3::new(
+                    camera.fx / z,
+                    0.0,
+                    -camera.fx * point.x / (z * z),
+                    0.0,
+                    camera.fy / z,
+                    -camera.fy * point.y / (z * z),
+                );
+                let slope = nalgebra::Matrix3x2::from_columns(&[along_i, along_j]) * projection;
+                // Moving the camera by (v, ω) moves the point by −v − ω × p in its frame, and the point's
+                // normal N(u) is seen at u + flow: at a fixed pixel the render's normal loses slope · flow
+                // and turns by −ω × n.
+                let turn = -slope * point.cross_matrix() + n.cross_matrix();
+                let mut jacobian = Matrix3x6::zeros();
+                jacobian.fixed_view_mut::<3, 3>(0, 0).copy_from(&slope);
+                jacobian.fixed_view_mut::<3, 3>(0, 3).copy_from(&turn);
+                sums.gradient += w * jacobian.transpose() * residual;
+                sums.hessian += w * jacobian.transpose() * jacobian;
+            }
+            sums
+        };
+        let Sums {
+            total,
+            cost,
+            gradient,
+            hessian,
+        } = (0..height)
+            .into_par_iter()
+            .map(row)
+            .reduce(Sums::default, Sums::add);
+        if total <= 0.0 {
+            return None;
+        }
+        let cost = cost / total;
+        Some(Linearisation {
+            cost,
+            score: 1.0 - cost,
+            gradient: gradient / total,
+            hessian: hessian / total,
+        })
+    }
+}
+
+/// A linearisation's sums over pixels, before they are divided by the total weight.
+#[derive(Debug, Clone, Copy)]
+struct Sums {
+    total: f64,
+    cost: f64,
+    gradient: Vector6<f64>,
+    hessian: Matrix6<f64>,
+}
+
+impl Default for Sums {
+    fn default() -> Self {
+        Self {
+            total: 0.0,
+            cost: 0.0,
+            gradient: Vector6::zeros(),
+            hessian: Matrix6::zeros(),
+        }
+    }
+}
+
+impl Sums {
+    fn add(self, other: Self) -> Self {
+        Self {
+            total: self.total + other.total,
+            cost: self.cost + other.cost,
+            gradient: self.gradient + other.gradient,
+            hessian: self.hessian + other.hessian,
+        }
+    }
+}
+
+/// The render's normal's rate of change per pixel at `k` along one image axis (`at` its coordinate on that axis
+/// of `len`, neighbours `stride` apart): central where both neighbours see a surface, one-sided where one does.
+/// Across an occluding edge it is the jump from one surface to the other, which is how the edge's motion
+/// changes the image, as an intensity edge does in Lucas–Kanade.
+fn normal_slope(
+    render: &Render,
+    k: usize,
+    at: usize,
+    len: usize,
+    stride: usize,
+) -> Option<Vector3<f64>> {
+    let before = (at > 0 && render.seen[k - stride]).then(|| k - stride);
+    let after = (at + 1 < len && render.seen[k + stride]).then(|| k + stride);
+    match (before, after) {
+        (Some(b), Some(a)) => Some((render.normal[a] - render.normal[b]) / 2.0),
+        (Some(b), None) => Some(render.normal[k] - render.normal[b]),
+        (None, Some(a)) => Some(render.normal[a] - render.normal[k]),
+        (None, None) => None,
+    }
+}
+
+/// The nearest depth seen at `(i, j)` and its four neighbours: an occluding edge moves with its nearer side.
+fn nearest_depth(render: &Render, i: usize, j: usize) -> f64 {
+    let (width, height) = (render.width, render.height);
+    let k = j * width + i;
+    let mut z = render.depth[k];
+    let neighbours = [
+        (i > 0).then(|| k - 1),
+        (i + 1 < width).then(|| k + 1),
+        (j > 0).then(|| k - width),
+        (j + 1 < height).then(|| k + width),
+    ];
+    for m in neighbours.into_iter().flatten() {
+        if render.seen[m] {
+            z = z.min(render.depth[m]);
+        }
+    }
+    z
 }
 
 /// The pixels both images can be compared at: the logarithms of the video's linear red and of the render's
