@@ -4,9 +4,12 @@
 //!
 //! The roll is periodic and a bronchus seen down its lumen is nearly symmetric, so the similarity has several
 //! peaks: a coarse sweep of the whole circle on a small image finds the best one (no start value needed, so no
-//! trap at ±180°), then a golden-section search refines it on the working image.
+//! trap at ±180°), then a golden-section search refines it on the working image. The sweep renders once and
+//! sees that render's surface points from each roll's camera; the refinement renders each roll it scores.
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use rayon::prelude::*;
 
 use super::similarity::{Observation, Similarity};
 use crate::render::{LensLight, Pinhole, RenderScene};
@@ -113,10 +116,10 @@ pub fn recover_roll_about(
             sweep: RollSweep::default(),
         };
     };
-    let sweep = rig.sweep(coarse);
+    let (sweep, sweep_renders) = rig.sweep(coarse);
     let best = sweep.best();
     let mut estimate = rig.refine(levels, sweep.angle(best), sweep.step());
-    estimate.renders += sweep.scores.len();
+    estimate.renders += sweep_renders;
     estimate.contrast = sweep.contrast();
     estimate.sweep = sweep;
     estimate
@@ -185,15 +188,95 @@ impl RollRig<'_> {
         self.measure.score(&level.observed, &render)
     }
 
-    /// The whole circle in steps of about [`RollSearch::sweep_step_deg`] on `level`.
-    pub fn sweep(&self, level: &SearchLevel<'_>) -> RollSweep {
+    /// The whole circle in steps of about [`RollSearch::sweep_step_deg`] on `level`, and the renders it took.
+    /// Every roll is scored on one render, made from the middle of the circle the lens swings round and wide
+    /// enough for every roll's view, carried to that roll's camera
+    /// ([`SurfacePoints::seen_from`](crate::render::SurfacePoints::seen_from)): one render for thirty. Where no
+    /// one pinhole can hold every roll's view (a lens looking far off the coil's axis), each roll is rendered.
+    pub fn sweep(&self, level: &SearchLevel<'_>) -> (RollSweep, usize) {
         let steps = (360.0 / self.search.sweep_step_deg.max(1.0)).ceil() as usize;
         let step = 360.0 / steps as f64;
-        RollSweep {
-            scores: (0..steps)
-                .map(|s| self.score(level, -180.0 + step * (s as f64 + 1.0)))
-                .collect(),
+        let angles: Vec<f64> = (0..steps)
+            .map(|s| -180.0 + step * (s as f64 + 1.0))
+            .collect();
+        let Some((camera, pose)) = self.sweep_source(&level.camera, &angles) else {
+            let scores = angles.iter().map(|&a| self.score(level, a)).collect();
+            return (RollSweep { scores }, steps);
+        };
+        let light = LensLight::default();
+        let source = self
+            .scene
+            .render(&camera, &pose, &light, self.search.reach_mm);
+        let points = source.surface_points(&camera);
+        let scores = angles
+            .par_iter()
+            .map(|&a| {
+                let carried =
+                    points.seen_from(&(self.camera(a).inverse() * pose), &level.camera, &light);
+                self.measure.score(&level.observed, &carried)
+            })
+            .collect();
+        (RollSweep { scores }, 1)
+    }
+
+    /// The camera the sweep renders once: at the centre of the circle the lens swings round (on the coil's axis
+    /// at the lens's distance along it), turned as the lens is at roll 0, its pinhole twice as fine as `target`
+    /// and wide enough for every roll's view with a margin for the lens's swing. `None` where some roll's view
+    /// reaches 70° off the source's axis.
+    fn sweep_source(&self, target: &Pinhole, angles: &[f64]) -> Option<(Pinhole, Isometry3<f64>)> {
+        const FINER: f64 = 2.0;
+        let along = self.axis_to_camera.translation.vector.z;
+        let centre = self.axis * nalgebra::Point3::new(0.0, 0.0, along);
+        let pose =
+            Isometry3::from_parts(Translation3::from(centre.coords), self.camera(0.0).rotation);
+        let (w, h) = (target.width as f64 - 0.5, target.height as f64 - 0.5);
+        let edge = [
+            (-0.5, -0.5),
+            (w, -0.5),
+            (-0.5, h),
+            (w, h),
+            (w / 2.0, -0.5),
+            (w / 2.0, h),
+            (-0.5, h / 2.0),
+            (w, h / 2.0),
+        ];
+        let (mut low, mut high) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
+        let limit = 70f64.to_radians().tan();
+        for &a in angles {
+            let turn = pose.rotation.inverse() * self.camera(a).rotation;
+            for (u, v) in edge {
+                let ray = turn
+                    * Vector3::new(
+                        (u - target.cx) / target.fx,
+                        (v - target.cy) / target.fy,
+                        1.0,
+                    );
+                if ray.z <= 0.0 {
+                    return None;
+                }
+                let at = ray / ray.z;
+                if at.x.abs() > limit || at.y.abs() > limit {
+                    return None;
+                }
+                low = low.inf(&at);
+                high = high.sup(&at);
+            }
         }
+        let margin = (high - low) * 0.05;
+        let (low, high) = (low - margin, high + margin);
+        let f = FINER * target.fx.max(target.fy);
+        let camera = Pinhole {
+            width: ((high.x - low.x) * f).ceil() as usize + 1,
+            height: ((high.y - low.y) * f).ceil() as usize + 1,
+            fx: f,
+            fy: f,
+            cx: -low.x * f,
+            cy: -low.y * f,
+        };
+        Some((camera, pose))
     }
 
     /// A golden-section search within `step` either side of `around` on the last (finest) of `levels`.

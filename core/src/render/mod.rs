@@ -9,12 +9,14 @@
 //! index. Normals are the mesh's vertex normals interpolated across each triangle, so a smoothed airway shades
 //! smoothly rather than facet by facet.
 
+mod reprojection;
 pub mod surface_index;
 mod visibility;
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 
+pub use reprojection::SurfacePoints;
 pub use surface_index::{Hit, SurfaceIndex};
 
 use crate::camera::CameraCalibration;

@@ -1,0 +1,199 @@
+//! A render seen again from a camera close by: each pixel's surface point, with its depth and normal, carried into
+//! the other camera and splatted to the pixel it falls in, the nearest kept. It sees what a render from there
+//! would, except surface the first camera did not see (behind a fold) and pixels its points were too sparse to
+//! reach; a source sampled more finely than the target, from near the target's position, leaves few of either.
+//! The roll's sweep scores every roll of the circle from one render this way.
+
+use nalgebra::{Isometry3, Vector3};
+
+use super::{LensLight, Pinhole, Render};
+
+/// The surface points a render saw, in its camera's frame, with their normals: ready to be seen from elsewhere,
+/// as many times as wanted.
+#[derive(Debug, Clone, Default)]
+pub struct SurfacePoints {
+    points: Vec<Vector3<f64>>,
+    normals: Vec<Vector3<f64>>,
+}
+
+impl Render {
+    /// Every pixel's surface point, this render having been made through `camera`.
+    pub fn surface_points(&self, camera: &Pinhole) -> SurfacePoints {
+        let mut out = SurfacePoints::default();
+        for j in 0..self.height {
+            for i in 0..self.width {
+                let k = j * self.width + i;
+                if !self.seen[k] {
+                    continue;
+                }
+                let z = self.depth[k];
+                out.points.push(Vector3::new(
+                    (i as f64 - camera.cx) / camera.fx * z,
+                    (j as f64 - camera.cy) / camera.fy * z,
+                    z,
+                ));
+                out.normals.push(self.normal[k]);
+            }
+        }
+        out
+    }
+
+    /// This render, made through `camera`, as `target` sees it from a pose whose frame holds the source camera at
+    /// `target_from_source`.
+    pub fn reprojected(
+        &self,
+        camera: &Pinhole,
+        target_from_source: &Isometry3<f64>,
+        target: &Pinhole,
+        light: &LensLight,
+    ) -> Render {
+        self.surface_points(camera)
+            .seen_from(target_from_source, target, light)
+    }
+}
+
+impl SurfacePoints {
+    /// The points as `target` sees them from a pose whose frame holds their camera at `target_from_source`: each
+    /// splatted to the pixel it falls in, with its own depth, normal (facing the target) and light.
+    pub fn seen_from(
+        &self,
+        target_from_source: &Isometry3<f64>,
+        target: &Pinhole,
+        light: &LensLight,
+    ) -> Render {
+        let n = target.width * target.height;
+        let mut out = Render {
+            width: target.width,
+            height: target.height,
+            depth: vec![f64::INFINITY; n],
+            normal: vec![Vector3::zeros(); n],
+            shading: vec![0.0; n],
+            seen: vec![false; n],
+        };
+        let mut offset = vec![f64::INFINITY; n];
+        let rotation = target_from_source.rotation.to_rotation_matrix();
+        let rotation = rotation.matrix();
+        let shift = target_from_source.translation.vector;
+        let (width, height) = (target.width as f64, target.height as f64);
+        for (point, normal) in self.points.iter().zip(&self.normals) {
+            let seen_from = rotation * point + shift;
+            if seen_from.z <= 1e-9 {
+                continue;
+            }
+            let x = target.fx * seen_from.x / seen_from.z + target.cx;
+            let y = target.fy * seen_from.y / seen_from.z + target.cy;
+            // Rounded by truncation (the library's round is a call on a portable build): in the image, x + ½ ≥ 0.
+            if !(-0.5..width - 0.5).contains(&x) || !(-0.5..height - 0.5).contains(&y) {
+                continue;
+            }
+            let (u, v) = ((x + 0.5) as usize, (y + 0.5) as usize);
+            let m = v * target.width + u;
+            // Of the points on one surface (depths within a tenth), the one nearest the pixel's centre; of points
+            // on different surfaces, the nearer surface.
+            let off_centre = (x - u as f64).powi(2) + (y - v as f64).powi(2);
+            let stored = out.depth[m];
+            let same_surface = (seen_from.z - stored).abs() <= stored * 0.1;
+            if (same_surface && off_centre >= offset[m]) || (!same_surface && seen_from.z >= stored)
+            {
+                continue;
+            }
+            offset[m] = off_centre;
+            let mut normal = rotation * normal;
+            if normal.dot(&seen_from) > 0.0 {
+                normal = -normal;
+            }
+            let distance = seen_from.norm();
+            out.depth[m] = seen_from.z;
+            out.normal[m] = normal;
+            out.shading[m] =
+                light.power * (-normal.dot(&seen_from) / distance).max(0.0) / (distance * distance);
+            out.seen[m] = true;
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::RenderScene;
+    use super::*;
+    use crate::mesh::TriangleMesh;
+    use nalgebra::{Point3, Translation3, UnitQuaternion};
+
+    /// A closed tube of radius `r` along z from 0 to `length`, `around` facets round.
+    fn tube(r: f64, length: f64, around: usize, along: usize) -> TriangleMesh {
+        let mut vertices = Vec::new();
+        for s in 0..=along {
+            let z = length * s as f64 / along as f64;
+            for a in 0..around {
+                let angle = std::f64::consts::TAU * a as f64 / around as f64;
+                // A bend, so that no roll looks like another.
+                let bend = 0.002 * z * z;
+                vertices.push(Point3::new(r * angle.cos() + bend, r * angle.sin(), z));
+            }
+        }
+        let mut triangles = Vec::new();
+        for s in 0..along {
+            for a in 0..around {
+                let (p, q) = (s * around + a, s * around + (a + 1) % around);
+                let (pp, qq) = (p + around, q + around);
+                triangles.push([p as u32, q as u32, qq as u32]);
+                triangles.push([p as u32, qq as u32, pp as u32]);
+            }
+        }
+        TriangleMesh {
+            vertices,
+            triangles,
+        }
+    }
+
+    #[test]
+    fn a_render_carried_to_a_turned_and_shifted_camera_sees_what_a_render_from_there_sees() {
+        let scene = RenderScene::new(tube(6.0, 80.0, 96, 160));
+        let light = LensLight::default();
+        let target = Pinhole::centred(60, 48, 30.0);
+        let source_camera = Pinhole::centred(161, 161, 60.0);
+        let source = Isometry3::translation(0.5, -0.3, 5.0);
+        let source_render = scene.render(&source_camera, &source, &light, 200.0);
+        for (roll, lever) in [(0.0, 0.0), (40.0, 1.2), (-135.0, 1.2), (170.0, 0.6)] {
+            let turn = UnitQuaternion::from_scaled_axis(Vector3::z() * f64::to_radians(roll));
+            let swing = turn * Vector3::new(lever, 0.0, 0.0);
+            let pose = source * Isometry3::from_parts(Translation3::from(swing), turn);
+            let direct = scene.render(&target, &pose, &light, 200.0);
+            let carried = source_render.reprojected(
+                &source_camera,
+                &(pose.inverse() * source),
+                &target,
+                &light,
+            );
+            let (mut both, mut only_one) = (0, 0);
+            let (mut angles, mut depths) = (Vec::new(), Vec::new());
+            for k in 0..direct.seen.len() {
+                match (direct.seen[k], carried.seen[k]) {
+                    (true, true) => {
+                        both += 1;
+                        angles.push(direct.normal[k].angle(&carried.normal[k]).to_degrees());
+                        depths.push((direct.depth[k] - carried.depth[k]).abs() / direct.depth[k]);
+                    }
+                    (false, false) => {}
+                    _ => only_one += 1,
+                }
+            }
+            // A point lands on the pixel nearest it with its own depth and normal, not the pixel centre's: down
+            // the tube, where the wall is seen edge on, that is a tenth of the depth; elsewhere far less.
+            angles.sort_by(f64::total_cmp);
+            depths.sort_by(f64::total_cmp);
+            let median = angles[angles.len() / 2];
+            let depth_median = depths[depths.len() / 2];
+            let depth_p95 = depths[depths.len() * 95 / 100];
+            eprintln!("roll {roll}: {both} pixels, {only_one} seen by one only, normals {median:.2}° apart (median), depth {depth_median:.4} / {depth_p95:.4} (median / p95)");
+            assert!(
+                depth_median < 0.01 && depth_p95 < 0.05,
+                "roll {roll}: depth {depth_median} / {depth_p95}"
+            );
+            assert!(both > 2000, "roll {roll}: {both}");
+            assert!(only_one * 50 <= both, "roll {roll}: {only_one} of {both}");
+            assert!(median < 1.0, "roll {roll}: normals {median}° apart");
+        }
+    }
+}
