@@ -419,7 +419,7 @@ fn the_pq_linearisation_has_the_slope_of_the_score() {
         assert!(cosine > 0.9, "cosine {cosine}");
         assert!((0.6..1.6).contains(&ratio), "ratio {ratio}");
         assert!(
-            (linear.score - PqAgreement.score(&level.observed, &render_at(&pose))).abs() < 1e-9
+            (linear.score() - PqAgreement.score(&level.observed, &render_at(&pose))).abs() < 1e-9
         );
         fields += 1;
     }

@@ -176,7 +176,6 @@ impl GaussNewton<'_> {
                     .linearise(&level.level.observed, &render, &level.level.camera)
                     .unwrap_or(Linearisation {
                         cost: 1.0,
-                        score: 0.0,
                         gradient: Vector6::zeros(),
                         hessian: Matrix6::zeros(),
                     }),
@@ -209,7 +208,7 @@ impl GaussNewton<'_> {
                 Evaluated {
                     x: x.to_vec(),
                     cost: linear.cost + prior_cost,
-                    score: linear.score,
+                    score: linear.score(),
                     gradient: gradient.iter().copied().collect(),
                     hessian: (0..6)
                         .map(|r| (0..6).map(|c| hessian[(r, c)]).collect())

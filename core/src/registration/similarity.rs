@@ -47,9 +47,15 @@ pub trait Similarity: Sync {
 pub struct Linearisation {
     /// `1 − score` at the render's pose.
     pub cost: f64,
-    pub score: f64,
     pub gradient: Vector6<f64>,
     pub hessian: Matrix6<f64>,
+}
+
+impl Linearisation {
+    /// The measure's score at the render's pose.
+    pub fn score(&self) -> f64 {
+        1.0 - self.cost
+    }
 }
 
 /// The paper's measure: the reliability-weighted mean cosine between the video's and the render's normals. A
@@ -127,11 +133,7 @@ impl Similarity for PqAgreement {
                     continue;
                 };
                 let z = nearest_depth(render, i, j);
-                let point = Vector3::new(
-                    (i as f64 - camera.cx) / camera.fx * z,
-                    (j as f64 - camera.cy) / camera.fy * z,
-                    z,
-                );
+                let point = camera.ray(i, j) * z;
                 // The pixel's motion with the surface point's motion in the camera frame.
                 let projection = Matrix2x3::new(
                     camera.fx / z,
@@ -166,10 +168,8 @@ impl Similarity for PqAgreement {
         if total <= 0.0 {
             return None;
         }
-        let cost = cost / total;
         Some(Linearisation {
-            cost,
-            score: 1.0 - cost,
+            cost: cost / total,
             gradient: gradient / total,
             hessian: hessian / total,
         })

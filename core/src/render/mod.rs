@@ -155,6 +155,14 @@ pub struct LensLight {
     pub power: f64,
 }
 
+impl LensLight {
+    /// The radiance of a surface `distance` mm along the ray whose normal makes `cosine` with the way back to the
+    /// lens (none where it faces away).
+    pub fn radiance(&self, cosine: f64, distance: f64) -> f64 {
+        self.power * cosine.max(0.0) / (distance * distance)
+    }
+}
+
 impl Default for LensLight {
     /// Full brightness for a wall 10 mm away that faces the lens.
     fn default() -> Self {
@@ -318,8 +326,7 @@ impl RenderScene {
                     }
                     depth[i] = hit.distance * unit.z;
                     normal[i] = facing;
-                    shading[i] =
-                        light.power * (-facing.dot(&unit)).max(0.0) / (hit.distance * hit.distance);
+                    shading[i] = light.radiance(-facing.dot(&unit), hit.distance);
                     seen[i] = true;
                 }
             });
@@ -351,7 +358,7 @@ mod tests {
     use nalgebra::{Translation3, UnitQuaternion};
 
     /// A tube of radius `r` along z from 0 to `length`, `segments` around, its normals pointing out.
-    fn tube(r: f64, length: f64, segments: usize, rings: usize) -> TriangleMesh {
+    pub(super) fn tube(r: f64, length: f64, segments: usize, rings: usize) -> TriangleMesh {
         let mut mesh = TriangleMesh::default();
         for k in 0..=rings {
             for s in 0..segments {

@@ -26,29 +26,11 @@ impl Render {
                 if !self.seen[k] {
                     continue;
                 }
-                let z = self.depth[k];
-                out.points.push(Vector3::new(
-                    (i as f64 - camera.cx) / camera.fx * z,
-                    (j as f64 - camera.cy) / camera.fy * z,
-                    z,
-                ));
+                out.points.push(camera.ray(i, j) * self.depth[k]);
                 out.normals.push(self.normal[k]);
             }
         }
         out
-    }
-
-    /// This render, made through `camera`, as `target` sees it from a pose whose frame holds the source camera at
-    /// `target_from_source`.
-    pub fn reprojected(
-        &self,
-        camera: &Pinhole,
-        target_from_source: &Isometry3<f64>,
-        target: &Pinhole,
-        light: &LensLight,
-    ) -> Render {
-        self.surface_points(camera)
-            .seen_from(target_from_source, target, light)
     }
 }
 
@@ -105,8 +87,7 @@ impl SurfacePoints {
             let distance = seen_from.norm();
             out.depth[m] = seen_from.z;
             out.normal[m] = normal;
-            out.shading[m] =
-                light.power * (-normal.dot(&seen_from) / distance).max(0.0) / (distance * distance);
+            out.shading[m] = light.radiance(-normal.dot(&seen_from) / distance, distance);
             out.seen[m] = true;
         }
         out
@@ -115,41 +96,19 @@ impl SurfacePoints {
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::tube;
     use super::super::RenderScene;
     use super::*;
-    use crate::mesh::TriangleMesh;
-    use nalgebra::{Point3, Translation3, UnitQuaternion};
-
-    /// A closed tube of radius `r` along z from 0 to `length`, `around` facets round.
-    fn tube(r: f64, length: f64, around: usize, along: usize) -> TriangleMesh {
-        let mut vertices = Vec::new();
-        for s in 0..=along {
-            let z = length * s as f64 / along as f64;
-            for a in 0..around {
-                let angle = std::f64::consts::TAU * a as f64 / around as f64;
-                // A bend, so that no roll looks like another.
-                let bend = 0.002 * z * z;
-                vertices.push(Point3::new(r * angle.cos() + bend, r * angle.sin(), z));
-            }
-        }
-        let mut triangles = Vec::new();
-        for s in 0..along {
-            for a in 0..around {
-                let (p, q) = (s * around + a, s * around + (a + 1) % around);
-                let (pp, qq) = (p + around, q + around);
-                triangles.push([p as u32, q as u32, qq as u32]);
-                triangles.push([p as u32, qq as u32, pp as u32]);
-            }
-        }
-        TriangleMesh {
-            vertices,
-            triangles,
-        }
-    }
+    use nalgebra::{Translation3, UnitQuaternion};
 
     #[test]
     fn a_render_carried_to_a_turned_and_shifted_camera_sees_what_a_render_from_there_sees() {
-        let scene = RenderScene::new(tube(6.0, 80.0, 96, 160));
+        // A bend, so that no roll looks like another.
+        let mut mesh = tube(6.0, 80.0, 96, 160);
+        for v in &mut mesh.vertices {
+            v.x += 0.002 * v.z * v.z;
+        }
+        let scene = RenderScene::new(mesh);
         let light = LensLight::default();
         let target = Pinhole::centred(60, 48, 30.0);
         let source_camera = Pinhole::centred(161, 161, 60.0);
@@ -160,8 +119,7 @@ mod tests {
             let swing = turn * Vector3::new(lever, 0.0, 0.0);
             let pose = source * Isometry3::from_parts(Translation3::from(swing), turn);
             let direct = scene.render(&target, &pose, &light, 200.0);
-            let carried = source_render.reprojected(
-                &source_camera,
+            let carried = source_render.surface_points(&source_camera).seen_from(
                 &(pose.inverse() * source),
                 &target,
                 &light,

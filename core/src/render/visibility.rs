@@ -495,8 +495,7 @@ impl Canvas<'_> {
             let distance = depth * length;
             out.depth[p] = depth;
             out.normal[p] = facing;
-            out.shading[p] =
-                light.power * (-facing.dot(&ray) / length).max(0.0) / (distance * distance);
+            out.shading[p] = light.radiance(-facing.dot(&ray) / length, distance);
             out.seen[p] = true;
         }
     }
