@@ -15,8 +15,8 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
     use carina_core::progress::Progress;
     use carina_core::registration::similarity::PqAgreement;
     use carina_core::registration::{
-        recover_roll, refine_pose, rolled, wrap_degrees, FieldPyramid, PoseSearch, RollSearch,
-        SensorResponse, ShadingModel,
+        recover_roll, refine_pose, rolled, wrap_degrees, FieldPyramid, PoseSearch,
+        RegistrationOptions, RollSearch, SensorResponse, ShadingModel,
     };
     use carina_core::render::RenderScene;
     let work = tempfile::Builder::new()
@@ -48,7 +48,10 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None)?;
         let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
         let eye = nalgebra::Point3::from(row.camera_to_ct.translation.vector);
-        let scene = RenderScene::new(geometry.wall_mesh_near(&eye, 36.0, 0.6));
+        let wall = geometry.wall_mesh_near(&eye, 36.0, 0.6);
+        // As the registration renders it.
+        let scene =
+            RenderScene::new(wall.simplified(RegistrationOptions::default().mesh_tolerance_mm));
         let started = Instant::now();
         let pyramid = FieldPyramid::from_frame(
             &frame,
@@ -98,7 +101,8 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         rows.push(serde_json::json!({
             "frame": row.frame,
             "field": row.field.name(),
-            "triangles": scene.mesh().triangles.len(),
+            "triangles": wall.triangles.len(),
+            "triangles_rendered": scene.mesh().triangles.len(),
             "ms": {
                 "field_and_shading": field_s * 1e3, "roll": roll_s * 1e3,
                 "refine": refine_s * 1e3, "total": stages[3] * 1e3,

@@ -4,6 +4,7 @@
 pub mod export;
 pub mod lumen_field;
 pub mod marching_cubes;
+mod simplification;
 pub mod taubin;
 pub mod triangle_grid;
 mod triangle_mesh;

@@ -4,15 +4,15 @@
 //!
 //! The roll is periodic and a bronchus seen down its lumen is nearly symmetric, so the similarity has several
 //! peaks: a coarse sweep of the whole circle on a small image finds the best one (no start value needed, so no
-//! trap at ±180°), then a golden-section search refines it on the working image. The sweep renders once and
-//! sees that render's surface points from each roll's camera; the refinement renders each roll it scores.
+//! trap at ±180°), then a golden-section search refines it on the working image. Each of the two renders once,
+//! wide enough for every roll it scores, and sees that render's surface points from each roll's camera.
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use rayon::prelude::*;
 
 use super::similarity::{Observation, Similarity};
-use crate::render::{LensLight, Pinhole, RenderScene};
+use crate::render::{LensLight, Pinhole, RenderScene, SurfacePoints};
 
 /// One level of the search: an observation and the pinhole its renders are made with.
 #[derive(Debug, Clone, Copy)]
@@ -189,46 +189,55 @@ impl RollRig<'_> {
     }
 
     /// The whole circle in steps of about [`RollSearch::sweep_step_deg`] on `level`, and the renders it took.
-    /// Every roll is scored on one render, made from the middle of the circle the lens swings round and wide
-    /// enough for every roll's view, carried to that roll's camera
-    /// ([`SurfacePoints::seen_from`](crate::render::SurfacePoints::seen_from)): one render for thirty. Where no
-    /// one pinhole can hold every roll's view (a lens looking far off the coil's axis), each roll is rendered.
+    /// Every roll is scored on one render carried to that roll's camera ([`RollRig::carrier`]): one render for
+    /// thirty. Where no one pinhole can hold every roll's view (a lens looking far off the coil's axis), each
+    /// roll is rendered.
     pub fn sweep(&self, level: &SearchLevel<'_>) -> (RollSweep, usize) {
         let steps = (360.0 / self.search.sweep_step_deg.max(1.0)).ceil() as usize;
         let step = 360.0 / steps as f64;
         let angles: Vec<f64> = (0..steps)
             .map(|s| -180.0 + step * (s as f64 + 1.0))
             .collect();
-        let Some((camera, pose)) = self.sweep_source(&level.camera, &angles) else {
+        let Some(carrier) = self.carrier(&level.camera, &angles) else {
             let scores = angles.iter().map(|&a| self.score(level, a)).collect();
             return (RollSweep { scores }, steps);
         };
-        let light = LensLight::default();
-        let source = self
-            .scene
-            .render(&camera, &pose, &light, self.search.reach_mm);
-        let points = source.surface_points(&camera);
         let scores = angles
             .par_iter()
-            .map(|&a| {
-                let carried =
-                    points.seen_from(&(self.camera(a).inverse() * pose), &level.camera, &light);
-                self.measure.score(&level.observed, &carried)
-            })
+            .map(|&a| carrier.score(self, level, a))
             .collect();
         (RollSweep { scores }, 1)
     }
 
-    /// The camera the sweep renders once: at the centre of the circle the lens swings round (on the coil's axis
-    /// at the lens's distance along it), turned as the lens is at roll 0, its pinhole twice as fine as `target`
-    /// and wide enough for every roll's view with a margin for the lens's swing. `None` where some roll's view
-    /// reaches 70° off the source's axis.
+    /// One render from which every roll of `angles` (and the rolls between them) can be seen through `target`:
+    /// made from the middle of the circle the lens swings round, its surface points carried to each roll's camera
+    /// ([`SurfacePoints::seen_from`](crate::render::SurfacePoints::seen_from)). `None` where no one pinhole
+    /// holds every roll's view.
+    fn carrier(&self, target: &Pinhole, angles: &[f64]) -> Option<Carrier> {
+        let (camera, pose) = self.sweep_source(target, angles)?;
+        let render = self
+            .scene
+            .render(&camera, &pose, &LensLight::default(), self.search.reach_mm);
+        Some(Carrier {
+            points: render.surface_points(&camera),
+            pose,
+        })
+    }
+
+    /// The camera a [`Carrier`] renders from: at the centre of the circle the lens swings round (on the coil's axis
+    /// at the lens's distance along it), turned as the lens is at the middle one of `angles`, its pinhole half as
+    /// fine again as `target` (so that a carried view has few holes) and wide enough for every roll's view with a
+    /// margin for the lens's swing. `None` where some roll's view reaches 70° off the source's axis.
     fn sweep_source(&self, target: &Pinhole, angles: &[f64]) -> Option<(Pinhole, Isometry3<f64>)> {
-        const FINER: f64 = 2.0;
+        const FINER: f64 = 1.5;
         let along = self.axis_to_camera.translation.vector.z;
         let centre = self.axis * nalgebra::Point3::new(0.0, 0.0, along);
-        let pose =
-            Isometry3::from_parts(Translation3::from(centre.coords), self.camera(0.0).rotation);
+        // Turned as the lens is at the middle of the rolls, so that a narrow bracket's views stay near its axis.
+        let middle = angles.get(angles.len() / 2).copied().unwrap_or(0.0);
+        let pose = Isometry3::from_parts(
+            Translation3::from(centre.coords),
+            self.camera(middle).rotation,
+        );
         let (w, h) = (target.width as f64 - 0.5, target.height as f64 - 0.5);
         let edge = [
             (-0.5, -0.5),
@@ -291,10 +300,18 @@ impl RollRig<'_> {
                 sweep: RollSweep::default(),
             };
         };
-        let mut renders = 0;
-        let mut score = |degrees: f64| {
-            renders += 1;
-            self.score(fine, degrees)
+        // The bracket is one sweep step either side, so one render a little wider than the image holds it all.
+        let bracket: Vec<f64> = (0..=8)
+            .map(|k| around - step + step * k as f64 / 4.0)
+            .collect();
+        let carrier = self.carrier(&fine.camera, &bracket);
+        let mut renders = usize::from(carrier.is_some());
+        let mut score = |degrees: f64| match &carrier {
+            Some(carrier) => carrier.score(self, fine, degrees),
+            None => {
+                renders += 1;
+                self.score(fine, degrees)
+            }
         };
         let ratio = (5f64.sqrt() - 1.0) / 2.0;
         let (mut a, mut b) = (around - step, around + step);
@@ -322,6 +339,24 @@ impl RollRig<'_> {
             renders,
             sweep: RollSweep::default(),
         }
+    }
+}
+
+/// One render's surface points, kept to be seen from each roll's camera in turn.
+struct Carrier {
+    points: SurfacePoints,
+    /// The pose it was rendered from.
+    pose: Isometry3<f64>,
+}
+
+impl Carrier {
+    fn score(&self, rig: &RollRig<'_>, level: &SearchLevel<'_>, degrees: f64) -> f64 {
+        let carried = self.points.seen_from(
+            &(rig.camera(degrees).inverse() * self.pose),
+            &level.camera,
+            &LensLight::default(),
+        );
+        rig.measure.score(&level.observed, &carried)
     }
 }
 

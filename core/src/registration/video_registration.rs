@@ -256,6 +256,11 @@ pub struct RegistrationOptions {
     pub b1_window_s: f64,
     /// Frames decoded and registered together (in parallel) between progress reports.
     pub batch_frames: usize,
+    /// The airway's mesh is rendered simplified to within this distance of its surface, mm (0: as it is). Its
+    /// triangles are far finer than the pixels of the images registration renders, whose cost is their
+    /// triangles: at 0.02 mm (the surface within some 0.06 mm, a tenth of a fine CT voxel) a quarter of them are
+    /// left.
+    pub mesh_tolerance_mm: f64,
 }
 
 impl Default for RegistrationOptions {
@@ -281,6 +286,7 @@ impl Default for RegistrationOptions {
             max_em_error_mm: 2.0,
             b1_window_s: 0.4,
             batch_frames: 8,
+            mesh_tolerance_mm: 0.02,
         }
     }
 }
@@ -624,7 +630,12 @@ pub fn register_video(
     progress.enter("plan", 0.0)?;
     let (plans, b1_calibration, series) = plan(inputs, &rig, options)?;
     let airway = AirwayAtBreath::new(inputs.deformation);
-    let base_scene = RenderScene::new(inputs.deformation.deform(&[]));
+    let base_scene = RenderScene::new(
+        inputs
+            .deformation
+            .deform(&[])
+            .simplified(options.mesh_tolerance_mm),
+    );
     check_model_fits(
         inputs,
         &rig,

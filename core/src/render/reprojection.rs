@@ -5,6 +5,7 @@
 //! The roll's sweep scores every roll of the circle from one render this way.
 
 use nalgebra::{Isometry3, Vector3};
+use rayon::prelude::*;
 
 use super::{LensLight, Pinhole, Render};
 
@@ -36,28 +37,79 @@ impl Render {
 
 impl SurfacePoints {
     /// The points as `target` sees them from a pose whose frame holds their camera at `target_from_source`: each
-    /// splatted to the pixel it falls in, with its own depth, normal (facing the target) and light.
+    /// splatted to the pixel it falls in, with its own depth, normal (facing the target) and light. The points are
+    /// splatted in parallel chunks, each into its own image, and the images merged by the same rule.
     pub fn seen_from(
         &self,
         target_from_source: &Isometry3<f64>,
         target: &Pinhole,
         light: &LensLight,
     ) -> Render {
-        let n = target.width * target.height;
-        let mut out = Render {
-            width: target.width,
-            height: target.height,
-            depth: vec![f64::INFINITY; n],
-            normal: vec![Vector3::zeros(); n],
-            shading: vec![0.0; n],
-            seen: vec![false; n],
-        };
-        let mut offset = vec![f64::INFINITY; n];
+        // Below this a chunk's own image costs more to clear and merge than its points take to splat.
+        const LEAST_CHUNK: usize = 8192;
+        let pixels = target.width * target.height;
+        let chunk = self
+            .points
+            .len()
+            .div_ceil(rayon::current_num_threads())
+            .max(LEAST_CHUNK);
+        self.points
+            .par_chunks(chunk)
+            .zip(self.normals.par_chunks(chunk))
+            .map(|(points, normals)| {
+                let mut splat = Splat::new(pixels);
+                splat.points(points, normals, target_from_source, target, light);
+                splat
+            })
+            .reduce_with(Splat::merge)
+            .unwrap_or_else(|| Splat::new(pixels))
+            .into_render(target)
+    }
+}
+
+/// Points splatted so far: per pixel the one kept, with its distance from the pixel's centre (squared, pixels).
+struct Splat {
+    depth: Vec<f64>,
+    offset: Vec<f64>,
+    normal: Vec<Vector3<f64>>,
+    shading: Vec<f64>,
+}
+
+impl Splat {
+    fn new(pixels: usize) -> Self {
+        Self {
+            depth: vec![f64::INFINITY; pixels],
+            offset: vec![f64::INFINITY; pixels],
+            normal: vec![Vector3::zeros(); pixels],
+            shading: vec![0.0; pixels],
+        }
+    }
+
+    /// Whether a point at `depth`, `offset` from pixel `m`'s centre, is kept there over what is: of the points on
+    /// one surface (depths within a tenth), the one nearest the pixel's centre; of points on different surfaces,
+    /// the nearer surface.
+    fn keeps(&self, m: usize, depth: f64, offset: f64) -> bool {
+        let stored = self.depth[m];
+        if (depth - stored).abs() <= stored * 0.1 {
+            offset < self.offset[m]
+        } else {
+            depth < stored
+        }
+    }
+
+    fn points(
+        &mut self,
+        points: &[Vector3<f64>],
+        normals: &[Vector3<f64>],
+        target_from_source: &Isometry3<f64>,
+        target: &Pinhole,
+        light: &LensLight,
+    ) {
         let rotation = target_from_source.rotation.to_rotation_matrix();
         let rotation = rotation.matrix();
         let shift = target_from_source.translation.vector;
         let (width, height) = (target.width as f64, target.height as f64);
-        for (point, normal) in self.points.iter().zip(&self.normals) {
+        for (point, normal) in points.iter().zip(normals) {
             let seen_from = rotation * point + shift;
             if seen_from.z <= 1e-9 {
                 continue;
@@ -70,27 +122,43 @@ impl SurfacePoints {
             }
             let (u, v) = ((x + 0.5) as usize, (y + 0.5) as usize);
             let m = v * target.width + u;
-            // Of the points on one surface (depths within a tenth), the one nearest the pixel's centre; of points
-            // on different surfaces, the nearer surface.
-            let off_centre = (x - u as f64).powi(2) + (y - v as f64).powi(2);
-            let stored = out.depth[m];
-            let same_surface = (seen_from.z - stored).abs() <= stored * 0.1;
-            if (same_surface && off_centre >= offset[m]) || (!same_surface && seen_from.z >= stored)
-            {
+            let offset = (x - u as f64).powi(2) + (y - v as f64).powi(2);
+            if !self.keeps(m, seen_from.z, offset) {
                 continue;
             }
-            offset[m] = off_centre;
             let mut normal = rotation * normal;
             if normal.dot(&seen_from) > 0.0 {
                 normal = -normal;
             }
             let distance = seen_from.norm();
-            out.depth[m] = seen_from.z;
-            out.normal[m] = normal;
-            out.shading[m] = light.radiance(-normal.dot(&seen_from) / distance, distance);
-            out.seen[m] = true;
+            self.depth[m] = seen_from.z;
+            self.offset[m] = offset;
+            self.normal[m] = normal;
+            self.shading[m] = light.radiance(-normal.dot(&seen_from) / distance, distance);
         }
-        out
+    }
+
+    fn merge(mut self, other: Self) -> Self {
+        for m in 0..other.depth.len() {
+            if other.depth[m].is_finite() && self.keeps(m, other.depth[m], other.offset[m]) {
+                self.depth[m] = other.depth[m];
+                self.offset[m] = other.offset[m];
+                self.normal[m] = other.normal[m];
+                self.shading[m] = other.shading[m];
+            }
+        }
+        self
+    }
+
+    fn into_render(self, target: &Pinhole) -> Render {
+        Render {
+            width: target.width,
+            height: target.height,
+            seen: self.depth.iter().map(|d| d.is_finite()).collect(),
+            depth: self.depth,
+            normal: self.normal,
+            shading: self.shading,
+        }
     }
 }
 
