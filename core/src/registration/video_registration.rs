@@ -256,10 +256,10 @@ pub struct RegistrationOptions {
     pub b1_window_s: f64,
     /// Frames decoded and registered together (in parallel) between progress reports.
     pub batch_frames: usize,
-    /// The airway's mesh is rendered simplified to within this distance of its surface, mm (0: as it is). Its
-    /// triangles are far finer than the pixels of the images registration renders, whose cost is their
-    /// triangles: at 0.02 mm (the surface within some 0.06 mm, a tenth of a fine CT voxel) a quarter of them are
-    /// left.
+    /// The airway's mesh is rendered simplified to within this distance of its surface, mm (0: as it is). A
+    /// finely meshed wall has triangles far smaller than the pixels of the images registration renders, whose
+    /// cost is then their triangles: at 0.01 mm (the surface within some 0.03 mm, a twentieth of a fine CT
+    /// voxel) a quarter of the phantom's wall is left.
     pub mesh_tolerance_mm: f64,
 }
 
@@ -286,7 +286,7 @@ impl Default for RegistrationOptions {
             max_em_error_mm: 2.0,
             b1_window_s: 0.4,
             batch_frames: 8,
-            mesh_tolerance_mm: 0.02,
+            mesh_tolerance_mm: 0.01,
         }
     }
 }
