@@ -30,6 +30,13 @@ pub struct RollSearch {
     pub tolerance_deg: f64,
     /// How far renders see, mm.
     pub reach_mm: f64,
+    /// How much finer than its level the pinhole of the render the sweep's rolls are carried from is. A sparser
+    /// carrier leaves a carried view less like a render from the roll's own camera; the sweep picks the peak, and
+    /// its renders are small.
+    pub sweep_fineness: f64,
+    /// The same for the golden section's carrier, whose bracket is one peak and whose level is four times the
+    /// size.
+    pub refine_fineness: f64,
 }
 
 impl Default for RollSearch {
@@ -38,6 +45,8 @@ impl Default for RollSearch {
             sweep_step_deg: 12.0,
             tolerance_deg: 0.5,
             reach_mm: 200.0,
+            sweep_fineness: 2.0,
+            refine_fineness: 1.5,
         }
     }
 }
@@ -198,7 +207,7 @@ impl RollRig<'_> {
         let angles: Vec<f64> = (0..steps)
             .map(|s| -180.0 + step * (s as f64 + 1.0))
             .collect();
-        let Some(carrier) = self.carrier(&level.camera, &angles) else {
+        let Some(carrier) = self.carrier(&level.camera, &angles, self.search.sweep_fineness) else {
             let scores = angles.iter().map(|&a| self.score(level, a)).collect();
             return (RollSweep { scores }, steps);
         };
@@ -213,8 +222,8 @@ impl RollRig<'_> {
     /// made from the middle of the circle the lens swings round, its surface points carried to each roll's camera
     /// ([`SurfacePoints::seen_from`](crate::render::SurfacePoints::seen_from)). `None` where no one pinhole
     /// holds every roll's view.
-    fn carrier(&self, target: &Pinhole, angles: &[f64]) -> Option<Carrier> {
-        let (camera, pose) = self.sweep_source(target, angles)?;
+    fn carrier(&self, target: &Pinhole, angles: &[f64], finer: f64) -> Option<Carrier> {
+        let (camera, pose) = self.sweep_source(target, angles, finer)?;
         let render = self
             .scene
             .render(&camera, &pose, &LensLight::default(), self.search.reach_mm);
@@ -225,11 +234,14 @@ impl RollRig<'_> {
     }
 
     /// The camera a [`Carrier`] renders from: at the centre of the circle the lens swings round (on the coil's axis
-    /// at the lens's distance along it), turned as the lens is at the middle one of `angles`, its pinhole half as
-    /// fine again as `target` (so that a carried view has few holes) and wide enough for every roll's view with a
-    /// margin for the lens's swing. `None` where some roll's view reaches 70° off the source's axis.
-    fn sweep_source(&self, target: &Pinhole, angles: &[f64]) -> Option<(Pinhole, Isometry3<f64>)> {
-        const FINER: f64 = 1.5;
+    /// at the lens's distance along it), turned as the lens is at the middle one of `angles`, its pinhole `finer`
+    /// times as fine as `target` and wide enough for every roll's view with a margin for the lens's swing. `None` where some roll's view reaches 70° off the source's axis.
+    fn sweep_source(
+        &self,
+        target: &Pinhole,
+        angles: &[f64],
+        finer: f64,
+    ) -> Option<(Pinhole, Isometry3<f64>)> {
         let along = self.axis_to_camera.translation.vector.z;
         let centre = self.axis * nalgebra::Point3::new(0.0, 0.0, along);
         // Turned as the lens is at the middle of the rolls, so that a narrow bracket's views stay near its axis.
@@ -276,7 +288,7 @@ impl RollRig<'_> {
         }
         let margin = (high - low) * 0.05;
         let (low, high) = (low - margin, high + margin);
-        let f = FINER * target.fx.max(target.fy);
+        let f = finer * target.fx.max(target.fy);
         let camera = Pinhole {
             width: ((high.x - low.x) * f).ceil() as usize + 1,
             height: ((high.y - low.y) * f).ceil() as usize + 1,
@@ -304,7 +316,7 @@ impl RollRig<'_> {
         let bracket: Vec<f64> = (0..=8)
             .map(|k| around - step + step * k as f64 / 4.0)
             .collect();
-        let carrier = self.carrier(&fine.camera, &bracket);
+        let carrier = self.carrier(&fine.camera, &bracket, self.search.refine_fineness);
         let mut renders = usize::from(carrier.is_some());
         let mut score = |degrees: f64| match &carrier {
             Some(carrier) => carrier.score(self, fine, degrees),

@@ -258,8 +258,9 @@ pub struct RegistrationOptions {
     pub batch_frames: usize,
     /// The airway's mesh is rendered simplified to within this distance of its surface, mm (0: as it is). A
     /// finely meshed wall has triangles far smaller than the pixels of the images registration renders, whose
-    /// cost is then their triangles: at 0.01 mm (the surface within some 0.03 mm, a twentieth of a fine CT
-    /// voxel) a quarter of the phantom's wall is left.
+    /// cost is then their triangles. At 0.01 mm (the surface within some 0.03 mm, a twentieth of a fine CT
+    /// voxel) a wall meshed at 0.6 mm keeps a quarter of its triangles; a model meshed at its CT's voxels, whose
+    /// triangles are already as large as its curvature allows, keeps nine tenths.
     pub mesh_tolerance_mm: f64,
 }
 
