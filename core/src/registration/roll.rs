@@ -198,7 +198,7 @@ impl RollRig<'_> {
     }
 
     /// The whole circle in steps of about [`RollSearch::sweep_step_deg`] on `level`, and the renders it took.
-    /// Every roll is scored on one render carried to that roll's camera ([`RollRig::carrier`]): one render for
+    /// Every roll is scored on one render carried to that roll's camera: one render for
     /// thirty. Where no one pinhole can hold every roll's view (a lens looking far off the coil's axis), each
     /// roll is rendered.
     pub fn sweep(&self, level: &SearchLevel<'_>) -> (RollSweep, usize) {
@@ -233,7 +233,7 @@ impl RollRig<'_> {
         })
     }
 
-    /// The camera a [`Carrier`] renders from: at the centre of the circle the lens swings round (on the coil's axis
+    /// The camera a carrier renders from: at the centre of the circle the lens swings round (on the coil's axis
     /// at the lens's distance along it), turned as the lens is at the middle one of `angles`, its pinhole `finer`
     /// times as fine as `target` and wide enough for every roll's view with a margin for the lens's swing. `None` where some roll's view reaches 70° off the source's axis.
     fn sweep_source(
