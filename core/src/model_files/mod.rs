@@ -1,11 +1,12 @@
 //! Typed writers and readers of the files carina writes for others to read back: the shape model and its
 //! deformation basis, the reports of the airway stages and of the model, the phantom's manifest, the fiducials of
-//! an EM ↔ CT registration. Each JSON file
+//! an EM ↔ CT registration, learned dynamics. Each JSON file
 //! carries a `format` and a `version`; a reader refuses a file of another format or version with an error that
 //! names both, rather than misreading it.
 
 pub mod airway_report;
 pub mod deformation_file;
+pub mod dynamics_file;
 pub mod fiducial_registration;
 pub mod field_truth;
 pub mod model_report;
@@ -16,6 +17,7 @@ pub mod shape_model_file;
 
 pub use airway_report::{AirwayReport, ControlPointsReport};
 pub use deformation_file::DeformationFile;
+pub use dynamics_file::{DynamicsFile, HeldOut, OscillatorReading, TrainingSummary};
 pub use fiducial_registration::{Fiducial, FiducialRegistration};
 pub use field_truth::{read_field_truth, FieldTruth, FIELD_TRUTH_HEADER};
 pub use model_report::ModelReport;
