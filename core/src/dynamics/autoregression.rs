@@ -35,6 +35,33 @@ pub enum DynamicsError {
     Degenerate(&'static str),
     #[error("the time step must be a positive number of seconds, not {0}")]
     TimeStep(f64),
+    #[error("sequence {sequence} is sampled every {step_s} s and the first every {first_step_s} s: one set of dynamics needs one rate")]
+    Rates {
+        sequence: usize,
+        step_s: f64,
+        first_step_s: f64,
+    },
+}
+
+impl DynamicsError {
+    /// The same error, said of the sequence numbered `sequence` among the caller's.
+    pub fn in_sequence(self, sequence: usize) -> Self {
+        match self {
+            Self::Dimension {
+                step,
+                expected,
+                found,
+                ..
+            } => Self::Dimension {
+                sequence,
+                step,
+                expected,
+                found,
+            },
+            Self::NotFinite { step, .. } => Self::NotFinite { sequence, step },
+            other => other,
+        }
+    }
 }
 
 /// The sums over every step of some sequences that the maximum-likelihood solve needs.
