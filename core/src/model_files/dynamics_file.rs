@@ -92,6 +92,16 @@ impl DynamicsFile {
         }
     }
 
+    /// The file as [`write_to_folder`](super::output_files::write_to_folder) writes it, named `name`.
+    pub fn output(&self, name: &str) -> super::OutputFile {
+        super::OutputFile {
+            name: name.to_owned(),
+            role: super::OutputRole::Dynamics,
+            media_type: "application/json",
+            bytes: self.to_json(),
+        }
+    }
+
     /// Reads and checks the file at `path`.
     pub fn read(path: &std::path::Path) -> Result<Self, FormatError> {
         let file = path.display().to_string();

@@ -21,6 +21,8 @@ pub enum OutputRole {
     ShapeModel,
     /// A registration's `poses.csv` and its per-field errors.
     Poses,
+    /// Learned dynamics (`dynamics.json`).
+    Dynamics,
 }
 
 #[derive(Debug, Clone)]

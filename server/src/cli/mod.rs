@@ -2,6 +2,7 @@
 
 mod airway;
 pub mod demo;
+mod dynamics;
 mod phantom;
 mod progress_bar;
 mod register;
@@ -157,8 +158,32 @@ pub enum Command {
         #[arg(long, default_value_t = 4)]
         figure: usize,
     },
+    /// The camera's dynamics (the paper's Eq. 3).
+    Dynamics {
+        #[command(subcommand)]
+        action: DynamicsCommand,
+    },
     /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
     Inspect { path: PathBuf },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DynamicsCommand {
+    /// Learn AR(2) dynamics of the camera's 5 DoF by maximum likelihood from trajectories, each a phantom's
+    /// manifest.json (its ground truth), a ground-truth frames.csv, or a registration's poses.csv: dynamics.json.
+    Train {
+        /// The training trajectories (their moments are summed: modular training).
+        #[arg(required = true, num_args = 1..)]
+        sequences: Vec<PathBuf>,
+        /// Trajectories held out of training, on which the learned dynamics' likelihood is measured.
+        #[arg(long, num_args = 1..)]
+        held_out: Vec<PathBuf>,
+        /// Which mode's poses to take from a registration's poses.csv.
+        #[arg(long, default_value = "e")]
+        mode: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 pub fn run() -> anyhow::Result<()> {
@@ -245,6 +270,20 @@ pub fn run() -> anyhow::Result<()> {
             };
             return exit_on_error("carina register", register::register(&args));
         }
+        Command::Dynamics {
+            action:
+                DynamicsCommand::Train {
+                    sequences,
+                    held_out,
+                    mode,
+                    out,
+                },
+        } => {
+            return exit_on_error(
+                "carina dynamics train",
+                dynamics::train(sequences, held_out, mode, out),
+            );
+        }
         _ => {}
     }
     let overrides = Overrides {
@@ -270,7 +309,8 @@ pub fn run() -> anyhow::Result<()> {
             | Command::Phantom { .. }
             | Command::Airway { .. }
             | Command::Model { .. }
-            | Command::Register { .. } => Ok(()),
+            | Command::Register { .. }
+            | Command::Dynamics { .. } => Ok(()),
             Command::Serve => serve(config, false).await,
             Command::Demo => serve(config, true).await,
             Command::Worker => {

@@ -73,5 +73,6 @@ pub(crate) fn asset_kind(role: OutputRole) -> AssetKind {
         OutputRole::Report => AssetKind::Report,
         OutputRole::ShapeModel => AssetKind::ShapeModel,
         OutputRole::Poses => AssetKind::Annotation,
+        OutputRole::Dynamics => AssetKind::Other,
     }
 }

@@ -1,0 +1,105 @@
+//! `carina dynamics train`: the camera's AR(2) dynamics learned from trajectories (a phantom's ground truth, or a
+//! registration's poses in one mode), written as `dynamics.json`.
+
+use std::path::Path;
+
+use anyhow::Context;
+use carina_core::dynamics::{train_camera_dynamics, Trajectory};
+use carina_core::model_files::output_files::write_to_folder;
+use carina_core::model_files::{
+    read_field_truth, read_poses_csv, PhantomManifest, VersionedJson, FIELD_TRUTH_HEADER,
+};
+use carina_core::registration::Mode;
+
+/// Trains on `sequences`, measures on `held_out`, and writes the file `out`.
+pub fn train(
+    sequences: &[std::path::PathBuf],
+    held_out: &[std::path::PathBuf],
+    mode: &str,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let mode = Mode::parse(mode).with_context(|| {
+        format!("--mode {mode:?}: give b, c, d or e (the poses of a registration to learn from)")
+    })?;
+    let read = |paths: &[std::path::PathBuf]| -> anyhow::Result<Vec<Trajectory>> {
+        paths.iter().map(|p| trajectory(p, mode)).collect()
+    };
+    let (training, held) = (read(sequences)?, read(held_out)?);
+    let file = train_camera_dynamics(&training, &held).context("the dynamics cannot be learned")?;
+    let name = out
+        .file_name()
+        .and_then(|n| n.to_str())
+        .with_context(|| format!("--out {}: not a file name", out.display()))?;
+    let folder = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    write_to_folder(folder, &[file.output(name)])?;
+    println!(
+        "{}: AR(2) over {} steps of {:.4} s from {} sequence(s){}",
+        out.display(),
+        file.training.steps,
+        file.time_step_s,
+        file.training.sources.len(),
+        file.held_out.as_ref().map_or(String::new(), |h| format!(
+            "; held out: {:.3} nats a step over {} steps",
+            h.log_likelihood_per_step, h.steps
+        ))
+    );
+    for o in &file.oscillators {
+        println!(
+            "  {:<16} {:>7.3} Hz, damped {:>7.3}/s",
+            o.component, o.frequency_hz, o.damping_per_s
+        );
+    }
+    Ok(())
+}
+
+/// The camera's trajectory in the file at `path`: a phantom's `manifest.json` (its ground truth), a ground-truth
+/// `frames.csv`, or a registration's `poses.csv` (the fields of `mode` that have a pose).
+fn trajectory(path: &Path, mode: Mode) -> anyhow::Result<Trajectory> {
+    let source = path.display().to_string();
+    let first_line = std::fs::read_to_string(path)
+        .with_context(|| format!("{source}: cannot be read"))?
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .trim()
+        .to_owned();
+    let mut poses: Vec<(f64, nalgebra::Isometry3<f64>)> = if first_line.starts_with('{') {
+        let manifest = PhantomManifest::read(path)?;
+        let folder = path.parent().unwrap_or(Path::new("."));
+        read_field_truth(&folder.join(&manifest.ground_truth.frames))?
+            .into_iter()
+            .map(|f| (f.time_s, f.camera_to_ct))
+            .collect()
+    } else if first_line == FIELD_TRUTH_HEADER {
+        read_field_truth(path)?
+            .into_iter()
+            .map(|f| (f.time_s, f.camera_to_ct))
+            .collect()
+    } else if first_line.starts_with("frame,field,time_s,mode,") {
+        read_poses_csv(path)?
+            .into_iter()
+            .filter(|p| p.mode == mode && p.status != "no_tracker")
+            .filter_map(|p| p.camera_to_ct.map(|pose| (p.time_s, pose)))
+            .collect()
+    } else {
+        anyhow::bail!(
+            "{source}: neither a phantom's manifest.json, a ground-truth frames.csv nor a registration's poses.csv"
+        );
+    };
+    if poses.len() < 3 {
+        anyhow::bail!(
+            "{source}: {} camera pose(s){}; a trajectory needs at least three",
+            poses.len(),
+            if first_line.starts_with("frame,field,time_s,mode,") {
+                format!(" in mode {}", mode.name())
+            } else {
+                String::new()
+            }
+        );
+    }
+    poses.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(Trajectory { source, poses })
+}
