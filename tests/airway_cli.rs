@@ -2,22 +2,13 @@
 //! on a ready-made mask, and on a real CT that is not a chest.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use carina_core::phantom::{self, airway_geometry::AirwayGeometry, ct_phase, Preset, Spec};
 use serde_json::Value;
 
-fn carina(args: &[&std::ffi::OsStr]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_carina"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+
+use common::run_carina as carina;
 
 /// Phase `n` of the demo phantom (seed 5), written as NIfTI.
 fn ct_phase_file(dir: &Path, n: usize) -> PathBuf {

@@ -3,23 +3,14 @@
 //! shorter runs leave a component that never moves), and on files that are not trajectories.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use carina_core::model_files::DynamicsFile;
 use carina_core::phantom::{self, Options, Preset};
 use carina_core::progress::Progress;
 
-fn carina(args: &[&std::ffi::OsStr]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_carina"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+
+use common::run_carina as carina;
 
 /// A demo phantom of `frames` frames: its manifest.
 fn phantom(dir: &Path, seed: u64, frames: usize) -> PathBuf {

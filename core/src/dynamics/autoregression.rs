@@ -384,7 +384,7 @@ impl Likelihood {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_distr::{Distribution, StandardNormal};
@@ -404,7 +404,9 @@ mod tests {
         states.split_off(502)
     }
 
-    fn breathing_and_nodding() -> Ar2Model {
+    /// A 0.25 Hz oscillator damped at 0.5/s (a breath) and a 1 Hz one at 2/s, about (5, −3), with coupled noise, at
+    /// 25 Hz.
+    pub(crate) fn breathing_and_nodding() -> Ar2Model {
         Ar2Model::of_oscillators(
             0.04,
             &[

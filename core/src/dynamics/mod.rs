@@ -9,3 +9,6 @@ mod direction_chart;
 pub use autoregression::{Ar2Model, Ar2Moments, DynamicsError, Likelihood, Oscillator};
 pub use camera_dynamics::{camera_state, train_camera_dynamics, Trajectory, CAMERA_STATE};
 pub use direction_chart::DirectionChart;
+
+#[cfg(test)]
+pub(crate) use autoregression::tests::breathing_and_nodding;

@@ -163,24 +163,9 @@ impl DynamicsFile {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dynamics::Oscillator;
 
     fn model() -> Ar2Model {
-        Ar2Model::of_oscillators(
-            0.04,
-            &[
-                Oscillator {
-                    frequency_hz: 0.25,
-                    damping_per_s: 0.5,
-                },
-                Oscillator {
-                    frequency_hz: 1.0,
-                    damping_per_s: 2.0,
-                },
-            ],
-            &DVector::from_vec(vec![5.0, -3.0]),
-            DMatrix::from_row_slice(2, 2, &[0.3, 0.0, 0.1, 0.2]),
-        )
+        crate::dynamics::breathing_and_nodding()
     }
 
     fn file() -> DynamicsFile {
