@@ -12,6 +12,7 @@ pub mod em;
 pub mod error;
 pub mod evaluation;
 pub mod formats;
+pub mod localisation;
 pub mod mesh;
 pub mod model_files;
 pub mod par_chunks;
