@@ -258,16 +258,21 @@ impl<'a> Prepared<'a> {
     }
 }
 
+/// ln Σ e^l, without overflow; −∞ for nothing, or for nothing but −∞.
+fn log_sum_exp(logs: &[f64]) -> f64 {
+    let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !top.is_finite() {
+        return top;
+    }
+    top + logs.iter().map(|l| (l - top).exp()).sum::<f64>().ln()
+}
+
 /// The highest the combined density can be: every measurement met exactly.
 fn peak_log_density(prepared: &[Prepared<'_>], fusion: Fusion) -> f64 {
     let constants = prepared.iter().map(|p| p.log_constant);
     match fusion {
         Fusion::Product => constants.sum(),
-        Fusion::Sum => {
-            let constants: Vec<f64> = constants.collect();
-            let top = constants.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            top + constants.iter().map(|c| (c - top).exp()).sum::<f64>().ln()
-        }
+        Fusion::Sum => log_sum_exp(&constants.collect::<Vec<_>>()),
     }
 }
 
@@ -279,14 +284,7 @@ fn log_density(prepared: &[Prepared<'_>], x: &DVector<f64>, fusion: Fusion) -> f
     let logs = prepared.iter().map(|p| p.log_density(x));
     match fusion {
         Fusion::Product => logs.sum(),
-        Fusion::Sum => {
-            let logs: Vec<f64> = logs.collect();
-            let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            if !top.is_finite() {
-                return f64::NEG_INFINITY;
-            }
-            top + logs.iter().map(|l| (l - top).exp()).sum::<f64>().ln()
-        }
+        Fusion::Sum => log_sum_exp(&logs.collect::<Vec<_>>()),
     }
 }
 
