@@ -107,9 +107,7 @@ pub fn train_camera_dynamics(
     let mut moments = Ar2Moments::new(CAMERA_STATE.len());
     for (k, trajectory) in training.iter().enumerate() {
         for run in trajectory.runs(time_step) {
-            let mut one = Ar2Moments::new(CAMERA_STATE.len());
-            one.add_sequence(&run).map_err(|e| e.in_sequence(k))?;
-            moments.merge(&one)?;
+            moments.add_sequence(&run).map_err(|e| e.in_sequence(k))?;
         }
     }
     let model = moments.solve(time_step)?;

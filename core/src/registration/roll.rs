@@ -198,9 +198,8 @@ impl RollRig<'_> {
     }
 
     /// The whole circle in steps of about [`RollSearch::sweep_step_deg`] on `level`, and the renders it took.
-    /// Every roll is scored on one render carried to that roll's camera: one render for
-    /// thirty. Where no one pinhole can hold every roll's view (a lens looking far off the coil's axis), each
-    /// roll is rendered.
+    /// Every roll is scored on one render carried to that roll's camera: one render for thirty. Where no one
+    /// pinhole can hold every roll's view (a lens looking far off the coil's axis), each roll is rendered.
     pub fn sweep(&self, level: &SearchLevel<'_>) -> (RollSweep, usize) {
         let steps = (360.0 / self.search.sweep_step_deg.max(1.0)).ceil() as usize;
         let step = 360.0 / steps as f64;
@@ -223,7 +222,7 @@ impl RollRig<'_> {
     /// ([`SurfacePoints::seen_from`](crate::render::SurfacePoints::seen_from)). `None` where no one pinhole
     /// holds every roll's view.
     fn carrier(&self, target: &Pinhole, angles: &[f64], finer: f64) -> Option<Carrier> {
-        let (camera, pose) = self.sweep_source(target, angles, finer)?;
+        let (camera, pose) = self.carrier_camera(target, angles, finer)?;
         let render = self
             .scene
             .render(&camera, &pose, &LensLight::default(), self.search.reach_mm);
@@ -235,8 +234,9 @@ impl RollRig<'_> {
 
     /// The camera a carrier renders from: at the centre of the circle the lens swings round (on the coil's axis
     /// at the lens's distance along it), turned as the lens is at the middle one of `angles`, its pinhole `finer`
-    /// times as fine as `target` and wide enough for every roll's view with a margin for the lens's swing. `None` where some roll's view reaches 70° off the source's axis.
-    fn sweep_source(
+    /// times as fine as `target` and wide enough for every roll's view with a margin for the lens's swing. `None`
+    /// where some roll's view reaches 70° off the carrier's axis.
+    fn carrier_camera(
         &self,
         target: &Pinhole,
         angles: &[f64],

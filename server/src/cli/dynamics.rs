@@ -59,22 +59,25 @@ pub fn train(
 /// `frames.csv`, or a registration's `poses.csv` (the fields of `mode` that have a pose).
 fn trajectory(path: &Path, mode: Mode) -> anyhow::Result<Trajectory> {
     let source = path.display().to_string();
-    let first_line = std::fs::read_to_string(path)
-        .with_context(|| format!("{source}: cannot be read"))?
-        .lines()
-        .next()
-        .unwrap_or_default()
-        .trim()
-        .to_owned();
-    let mut poses: Vec<(f64, nalgebra::Isometry3<f64>)> = if first_line.starts_with('{') {
+    // The first line says which kind of file it is; the reader then reads it whole.
+    let mut first_line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(
+            std::fs::File::open(path).with_context(|| format!("{source}: cannot be read"))?,
+        ),
+        &mut first_line,
+    )
+    .with_context(|| format!("{source}: cannot be read"))?;
+    let first_line = first_line.trim();
+    let truth = if first_line.starts_with('{') {
         let manifest = PhantomManifest::read(path)?;
         let folder = path.parent().unwrap_or(Path::new("."));
-        read_field_truth(&folder.join(&manifest.ground_truth.frames))?
-            .into_iter()
-            .map(|f| (f.time_s, f.camera_to_ct))
-            .collect()
-    } else if first_line == FIELD_TRUTH_HEADER {
-        read_field_truth(path)?
+        Some(folder.join(&manifest.ground_truth.frames))
+    } else {
+        (first_line == FIELD_TRUTH_HEADER).then(|| path.to_owned())
+    };
+    let mut poses: Vec<(f64, nalgebra::Isometry3<f64>)> = if let Some(truth) = truth {
+        read_field_truth(&truth)?
             .into_iter()
             .map(|f| (f.time_s, f.camera_to_ct))
             .collect()
