@@ -2,124 +2,16 @@
 //! the phantom's video, EM logs, calibration and fiducials, and a motion model built from its CT phases by the
 //! airway pipeline, as `carina register` runs them.
 
-use std::path::PathBuf;
-
-use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
-use carina_core::camera::CameraCalibration;
-use carina_core::em::TrackingLog;
 use carina_core::evaluation::{field_errors, summarise, ModeSummary, PhantomTruth};
-use carina_core::model_files::output_files::write_to_folder;
-use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
-use carina_core::model_files::{
-    parse_poses_csv, pose_rows, write_poses_csv, DeformationFile, FiducialRegistration,
-    PhantomManifest, ShapeModelFile, VersionedJson,
-};
-use carina_core::phantom::{self, Options, Preset};
-use carina_core::progress::Progress;
+use carina_core::model_files::{parse_poses_csv, pose_rows, write_poses_csv};
 use carina_core::registration::{
-    register_breathing_path, register_path, register_video, target_error_rms, CentreLines,
-    FieldOrder, IcpOptions, Mode, RegistrationError, RegistrationInputs, RegistrationOptions,
-    VideoRegistration,
+    register_breathing_path, register_path, target_error_rms, CentreLines, IcpOptions, Mode,
+    RegistrationError, RegistrationOptions,
 };
 
-/// A generated phantom with its motion model built.
-struct Case {
-    _dir: tempfile::TempDir,
-    folder: PathBuf,
-    manifest: PhantomManifest,
-    calibration: CameraCalibration,
-    log: TrackingLog,
-    fiducials: FiducialRegistration,
-    shape_model: ShapeModelFile,
-    deformation: DeformationFile,
-    times: Vec<f64>,
-    size: (u32, u32),
-}
+mod common;
 
-fn case(seed: u64, frames: usize) -> Case {
-    let dir = tempfile::tempdir().unwrap();
-    let folder = dir.path().to_owned();
-    let options = Options {
-        max_frames: Some(frames),
-        ..Default::default()
-    };
-    let manifest =
-        phantom::generate(seed, Preset::Demo, &folder, &options, &Progress::none()).unwrap();
-    let at = |p: &str| folder.join(p);
-    let paths: Vec<PathBuf> = manifest.ct_phases.iter().map(|c| at(&c.path)).collect();
-    let phases = paths.iter().map(|p| PhaseInput::file(p)).collect();
-    let output = airway_model::run(phases, &PipelineOptions::default(), &Progress::none()).unwrap();
-    let model_dir = folder.join("model");
-    write_to_folder(&model_dir, &output.files()).unwrap();
-    let shape_model = ShapeModelFile::read(&model_dir.join("shape_model.json")).unwrap();
-    let deformation = DeformationFile::decode(
-        "deformation.bin",
-        &std::fs::read(model_dir.join(DEFORMATION_FILE)).unwrap(),
-        &shape_model.deformation,
-    )
-    .unwrap();
-    let mut log = carina_core::em::read_tracking_log(&at(&manifest.em.tip)).unwrap();
-    log.tools.extend(
-        carina_core::em::read_tracking_log(&at(&manifest.em.reference))
-            .unwrap()
-            .tools,
-    );
-    let video = at(&manifest.video.path);
-    Case {
-        calibration: carina_core::camera::read_calibration(&at(&manifest.calibration.camera))
-            .unwrap(),
-        fiducials: FiducialRegistration::read(&at(&manifest.calibration.registration)).unwrap(),
-        times: carina_core::video::frame_times(&video).unwrap(),
-        size: (manifest.video.width as u32, manifest.video.height as u32),
-        log,
-        shape_model,
-        deformation,
-        manifest,
-        folder,
-        _dir: dir,
-    }
-}
-
-impl Case {
-    fn video(&self) -> PathBuf {
-        self.folder.join(&self.manifest.video.path)
-    }
-
-    fn inputs<'a>(
-        &'a self,
-        calibration: &'a CameraCalibration,
-        tip: &'a str,
-    ) -> RegistrationInputs<'a> {
-        RegistrationInputs {
-            calibration,
-            fg_to_ct: self.fiducials.register().unwrap().from_to,
-            log: &self.log,
-            tip_tool: tip,
-            reference_tool: Some(&self.manifest.em.reference_tool),
-            clock_offset_s: carina_core::em::starting_together(&self.log, &self.times),
-            shape_model: &self.shape_model,
-            deformation: &self.deformation,
-            frame_times: &self.times,
-            field_order: FieldOrder::TopFirst,
-        }
-    }
-
-    fn register(
-        &self,
-        inputs: &RegistrationInputs<'_>,
-        options: &RegistrationOptions,
-    ) -> Result<VideoRegistration, RegistrationError> {
-        let mut frames = carina_core::video::frame_stream(
-            &self.video(),
-            &self.times,
-            options.frames.start,
-            options.frames.end,
-            self.size,
-        )
-        .unwrap();
-        register_video(inputs, &mut frames, options, &Progress::none())
-    }
-}
+use common::case;
 
 fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
     summary.iter().find(|m| m.mode == name).unwrap()

@@ -227,7 +227,7 @@ fn carried(
     (e, (a - e).try_normalize(1e-12).unwrap_or_else(Vector3::z))
 }
 
-/// One mode's figures over the fields with an undamaged image and an unflagged EM reading (refusals counted over
+/// One mode's figures over the fields every mode has a pose of, with an undamaged image and an unflagged EM reading (refusals counted over
 /// every field).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModeSummary {
@@ -280,6 +280,17 @@ pub fn summarise(registration: &VideoRegistration, errors: &[FieldError]) -> Vec
         .max(1);
     let roll_ms: f64 = registration.fields.iter().map(|f| f.roll_ms).sum();
     let refine_ms: f64 = registration.fields.iter().map(|f| f.refine_ms).sum();
+    // Every mode is judged on the same fields: those each has a pose of (a tracker also predicts across an EM
+    // dropout, where the registration has nothing; how it does there is the fault recovery's to say).
+    let mut counts: BTreeMap<(usize, &str), usize> = BTreeMap::new();
+    for e in errors {
+        *counts.entry((e.frame, e.field.as_str())).or_insert(0) += 1;
+    }
+    let common = |e: &FieldError| {
+        counts.get(&(e.frame, e.field.as_str())) == Some(&registration.modes.len())
+    };
+    let errors: Vec<FieldError> = errors.iter().filter(|e| common(e)).cloned().collect();
+    let errors = &errors[..];
     registration
         .modes
         .iter()
@@ -313,9 +324,12 @@ pub fn summarise(registration: &VideoRegistration, errors: &[FieldError]) -> Vec
             let similarities: Vec<f64> = mine.iter().filter_map(|e| e.similarity).collect();
             // One core's time per frame: (e) builds on (d)'s roll.
             let ms = match mode {
-                Mode::Em | Mode::Breathing => 0.0,
+                Mode::Em | Mode::Breathing | Mode::EmSmoothed => 0.0,
                 Mode::Roll => roll_ms / frames as f64,
-                Mode::Refined => (roll_ms + refine_ms) / frames as f64,
+                // The filter's own time is some microseconds a field: the image is what costs.
+                Mode::Refined | Mode::Fused | Mode::FusedProduct => {
+                    (roll_ms + refine_ms) / frames as f64
+                }
             };
             ModeSummary {
                 mode: mode.name().into(),

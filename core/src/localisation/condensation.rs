@@ -87,21 +87,21 @@ impl Condensation {
     ) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let count = count.max(1);
-        let particles = (0..count)
-            .map(|_| {
-                let x = start
-                    + DVector::from_fn(start.len(), |i, _| {
-                        spread[i] * Distribution::<f64>::sample(&StandardNormal, &mut rng)
-                    });
-                (x.clone(), x)
-            })
-            .collect();
+        let particles = scatter(&mut rng, start, spread, count);
         Self {
             dynamics,
             particles,
             weights: vec![1.0 / count as f64; count],
             rng,
         }
+    }
+
+    /// Starts again about `start`, as [`new`](Self::new) does, keeping the dynamics, the number of particles and
+    /// the random stream: for a filter that has lost what it follows and is given a reading to follow again.
+    pub fn restart(&mut self, start: &DVector<f64>, spread: &DVector<f64>) {
+        let count = self.particles.len().max(1);
+        self.particles = scatter(&mut self.rng, start, spread, count);
+        self.weights = vec![1.0 / count as f64; count];
     }
 
     pub fn len(&self) -> usize {
@@ -184,6 +184,24 @@ impl Condensation {
         self.particles = chosen.iter().map(|&k| self.particles[k].clone()).collect();
         self.weights = vec![1.0 / n as f64; n];
     }
+}
+
+/// `count` particles about `start`, each at rest (its previous state the same).
+fn scatter(
+    rng: &mut ChaCha8Rng,
+    start: &DVector<f64>,
+    spread: &DVector<f64>,
+    count: usize,
+) -> Vec<(DVector<f64>, DVector<f64>)> {
+    (0..count)
+        .map(|_| {
+            let x = start
+                + DVector::from_fn(start.len(), |i, _| {
+                    spread[i] * Distribution::<f64>::sample(&StandardNormal, rng)
+                });
+            (x.clone(), x)
+        })
+        .collect()
 }
 
 /// The indices systematic resampling takes from `weights` (summing to 1) with offset `u` in [0, 1).

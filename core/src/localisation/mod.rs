@@ -1,6 +1,16 @@
 //! Localisation over time (the paper's section 2.2): the camera followed from field to field by Condensation,
-//! fusing the EM tip and the image registration through learned dynamics.
+//! fusing the EM tip and the image registration through learned dynamics, the roll followed on its own, and the
+//! EM-only baseline a user without images would have.
 
+mod camera_tracking;
 mod condensation;
+mod em_smoother;
+mod roll_track;
 
+pub use camera_tracking::{
+    add_smoothed, constant_velocity_dynamics, smooth_em, track_camera, CameraTrack, EmUse,
+    ImageUse, RollUse, TrackedField, TrackingError, TrackingOptions,
+};
 pub use condensation::{Condensation, Estimate, Fusion, Measurement, MeasurementError};
+pub use em_smoother::ConstantVelocity;
+pub use roll_track::{RollReading, RollTrack, RollTracking};

@@ -265,6 +265,64 @@ pub fn reference_sensor_point(tree: &AirwayTree) -> Point3<f64> {
 }
 
 /// Writes the phantom into `out` and returns its manifest.
+/// The phantom's anatomy and motion, drawn first from its seed: everything its ground truth's poses follow from.
+struct Motion {
+    /// The seed's stream, at what the rest of the phantom draws next.
+    rng: ChaCha8Rng,
+    tree: AirwayTree,
+    field: BreathingField,
+    path: CameraPath,
+    frames: usize,
+    duration: f64,
+    cycle: BreathingCycle,
+}
+
+impl Motion {
+    fn plan(seed: u64, spec: &Spec, max_frames: Option<usize>) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let tree = AirwayTree::grow(&mut rng, &spec.tree);
+        let field = breathing_field(&tree);
+        let path = CameraPath::plan(&tree, &mut rng, spec.speed, spec.start_above_carina);
+        let frames = ((path.duration * FPS) as usize)
+            .min(spec.max_frames)
+            .min(max_frames.unwrap_or(usize::MAX))
+            .max(1);
+        let duration = frames as f64 / FPS;
+        let cycle =
+            BreathingCycle::irregular(&mut rng, duration + 2.0, spec.period, spec.amplitude);
+        Self {
+            rng,
+            tree,
+            field,
+            path,
+            frames,
+            duration,
+            cycle,
+        }
+    }
+}
+
+/// The true camera pose (camera → CT) of every field the phantom of `seed` would have, with its time, s: its
+/// ground truth's poses without rendering a frame, for training dynamics on seeds whose video is not needed.
+pub fn camera_trajectory(
+    seed: u64,
+    preset: Preset,
+    max_frames: Option<usize>,
+) -> Vec<(f64, Isometry3<f64>)> {
+    let motion = Motion::plan(seed, &Spec::of(preset), max_frames);
+    (0..motion.frames)
+        .flat_map(|frame| (0..2).map(move |k| frame as f64 / FPS + k as f64 * FIELD_INTERVAL))
+        .map(|t| {
+            let (_, b1) = motion.cycle.at(t);
+            let pose = motion.path.pose(&motion.tree, &motion.field, b1, t);
+            (
+                t,
+                Isometry3::from_parts(Translation3::from(pose.position.coords), pose.rotation),
+            )
+        })
+        .collect()
+}
+
 pub fn generate(
     seed: u64,
     preset: Preset,
@@ -273,20 +331,19 @@ pub fn generate(
     progress: &Progress<'_>,
 ) -> Result<PhantomManifest, PhantomError> {
     let spec = Spec::of(preset);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     std::fs::create_dir_all(out).map_err(io(out))?;
 
     // Tree and breathing.
     progress.enter("airway tree", 0.0)?;
-    let tree = AirwayTree::grow(&mut rng, &spec.tree);
-    let field = breathing_field(&tree);
-    let path = CameraPath::plan(&tree, &mut rng, spec.speed, spec.start_above_carina);
-    let frames = ((path.duration * FPS) as usize)
-        .min(spec.max_frames)
-        .min(options.max_frames.unwrap_or(usize::MAX))
-        .max(1);
-    let duration = frames as f64 / FPS;
-    let cycle = BreathingCycle::irregular(&mut rng, duration + 2.0, spec.period, spec.amplitude);
+    let Motion {
+        mut rng,
+        tree,
+        field,
+        path,
+        frames,
+        duration,
+        cycle,
+    } = Motion::plan(seed, &spec, options.max_frames);
     let rig = rig(&mut rng);
     let calibration = calibration(&spec, &rig);
     let bifurcation_ids: Vec<usize> = tree.bifurcations().map(|b| b.id).collect();

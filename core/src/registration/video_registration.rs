@@ -35,7 +35,8 @@ use crate::render::RenderScene;
 use crate::shape_model::respiratory_phase::PhaseFromSensor;
 use crate::FormatError;
 
-/// The evaluation modes of the paper's Fig. 2, each a pose per field.
+/// The evaluation modes of the paper's Fig. 2, each a pose per field: (b)–(e) the registration's, (f) and its
+/// baselines the tracker's (`localisation`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
 pub enum Mode {
     /// The EM tip in the static reference CT.
@@ -50,10 +51,22 @@ pub enum Mode {
     /// (d) refined in six degrees of freedom.
     #[serde(rename = "e")]
     Refined,
+    /// Condensation fusion of the EM tip and (e), the densities summed (the paper's Eq. 2).
+    #[serde(rename = "f")]
+    Fused,
+    /// The same filter with the densities multiplied, for comparison.
+    #[serde(rename = "f_product")]
+    FusedProduct,
+    /// The EM-only baseline: the tip's readings smoothed forward and back (no image).
+    #[serde(rename = "em_smoother")]
+    EmSmoothed,
 }
 
 impl Mode {
+    /// The registration's modes.
     pub const ALL: [Mode; 4] = [Mode::Em, Mode::Breathing, Mode::Roll, Mode::Refined];
+    /// The tracker's modes, which build on the registration's.
+    pub const TRACKING: [Mode; 3] = [Mode::Fused, Mode::FusedProduct, Mode::EmSmoothed];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -61,11 +74,17 @@ impl Mode {
             Mode::Breathing => "c",
             Mode::Roll => "d",
             Mode::Refined => "e",
+            Mode::Fused => "f",
+            Mode::FusedProduct => "f_product",
+            Mode::EmSmoothed => "em_smoother",
         }
     }
 
     pub fn parse(text: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == text.trim())
+        Self::ALL
+            .into_iter()
+            .chain(Self::TRACKING)
+            .find(|m| m.name() == text.trim())
     }
 
     /// What the mode is, in words.
@@ -75,6 +94,9 @@ impl Mode {
             Mode::Breathing => "EM tip, airway deformed to b1(t)",
             Mode::Roll => "EM tip, airway deformed, roll from the image",
             Mode::Refined => "pq-space 6-DoF refinement from (d)",
+            Mode::Fused => "Condensation fusion of the EM tip and (e), densities summed",
+            Mode::FusedProduct => "Condensation fusion of the EM tip and (e), densities multiplied",
+            Mode::EmSmoothed => "EM tip smoothed forward and back (constant velocity), no image",
         }
     }
 
@@ -85,7 +107,10 @@ impl Mode {
 
     /// Whether the mode uses the image.
     pub fn uses_image(self) -> bool {
-        matches!(self, Mode::Roll | Mode::Refined)
+        matches!(
+            self,
+            Mode::Roll | Mode::Refined | Mode::Fused | Mode::FusedProduct
+        )
     }
 }
 
@@ -140,6 +165,8 @@ pub struct FieldRegistration {
     pub em_error: Option<f64>,
     /// The error is above the options' limit: the tracker says its reading is unreliable.
     pub em_flagged: bool,
+    /// The EM tip sensor's pose in the CT (the tracker's own roll), where the field has a sample.
+    pub sensor_in_ct: Option<Isometry3<f64>>,
     /// The image's verdict (absent when no mode used the image).
     pub quality: Option<FieldQuality>,
     /// How much the best roll stood above the others (modes d and e).
@@ -162,6 +189,8 @@ impl FieldRegistration {
 pub struct VideoRegistration {
     pub fields: Vec<FieldRegistration>,
     pub modes: Vec<Mode>,
+    /// The transforms the sensor's poses were carried onto the lens by.
+    pub rig: TrackerRig,
     /// How b₁ was calibrated from the reference sensor.
     pub b1_calibration: String,
     /// The wall time of the whole run divided by the fields, ms.
@@ -849,6 +878,7 @@ pub fn register_video(
     Ok(VideoRegistration {
         fields,
         modes,
+        rig,
         b1_calibration,
         ms_per_field,
     })
@@ -894,7 +924,7 @@ fn carry_roll_back(fields: &mut [FieldRegistration], plans: &[FieldPlan], rig: &
                     pose.pose = pose.pose.map(|p| turn * p);
                     pose.roll_deg = roll;
                 }
-                Mode::Em | Mode::Breathing => {}
+                _ => {}
             }
         }
     }
@@ -1079,6 +1109,14 @@ fn assemble(
                         },
                     },
                 },
+                // The tracker's modes are the tracker's to give.
+                Mode::Fused | Mode::FusedProduct | Mode::EmSmoothed => ModePose {
+                    mode,
+                    pose: None,
+                    roll_deg: 0.0,
+                    similarity: None,
+                    status: PoseStatus::NoTracker,
+                },
             }
         })
         .collect();
@@ -1089,6 +1127,7 @@ fn assemble(
         b1: plan.b1,
         em_error: plan.sensor.as_ref().and_then(|s| s.error),
         em_flagged: plan.em_flagged(max_em_error_mm),
+        sensor_in_ct: sensor,
         quality: image.as_ref().map(|i| i.quality),
         roll_contrast: image
             .as_ref()

@@ -1,0 +1,704 @@
+//! The camera followed through a registered video (the paper's section 2.2): Condensation over the camera's 5 DoF
+//! (its position, and its view direction in a chart), moved by AR(2) dynamics and weighted, field by field, by
+//! the two sensors the registration read: the EM tip carried onto the lens, and the pq-space registration's pose
+//! (mode e). Each says how far it is to be trusted at that instant: the EM tip by its reported error (a reading
+//! the tracker flags is widened or left out), the registration by its field's quality score (a refused field
+//! gives nothing). The roll, which only the image tells, is followed on its own ([`RollTrack`]).
+//!
+//! Faults are data: every field says which measurements it used and why not the others, and a field with none
+//! is the prediction alone, its spread growing. When nothing the particles hold explains the measurements the
+//! filter is lost, and starts again about the most trusted one.
+
+use nalgebra::{DMatrix, DVector, Isometry3, Translation3, Unit, Vector2, Vector3};
+use serde::Serialize;
+
+use super::condensation::{Condensation, Fusion, Measurement, MeasurementError};
+use super::em_smoother::ConstantVelocity;
+use super::roll_track::{RollReading, RollTrack, RollTracking};
+use crate::dynamics::{Ar2Model, DirectionChart, CAMERA_STATE};
+use crate::registration::video_registration::{
+    FieldRegistration, Mode, ModePose, PoseStatus, VideoRegistration,
+};
+use crate::registration::wrap_degrees;
+
+/// How the tracker weighs its sensors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackingOptions {
+    /// Particles (N).
+    pub particles: usize,
+    pub seed: u64,
+    pub fusion: Fusion,
+    /// The EM tip's position spread per axis, mm, where it reports no larger error (the Aurora's 1 mm RMS).
+    pub em_sd_mm: f64,
+    /// The EM tip's view-direction spread per axis, degrees.
+    pub em_direction_sd_deg: f64,
+    /// A reading the tracker flags (its reported error above the registration's limit) is widened by this
+    /// factor, or left out where `None`.
+    pub flagged_em_widening: Option<f64>,
+    /// The registration's position and view-direction spread per axis, mm and degrees, at a quality score of 1;
+    /// a lower score widens them as 1/√score.
+    pub image_sd_mm: f64,
+    pub image_direction_sd_deg: f64,
+    /// Below this quality score the registration's pose is not used.
+    pub min_image_score: f64,
+    /// The registration's pose of a field whose EM reading is flagged or missing is not used: the registration
+    /// searched from the EM pose, and a distorted start draws it along.
+    pub image_needs_em: bool,
+    /// The particles' spread at the start and at a restart, mm and degrees.
+    pub start_sd_mm: f64,
+    pub start_sd_deg: f64,
+    pub roll: RollTracking,
+    /// The dynamics' noise (B) is widened by this factor for the particles.
+    pub process_noise_scale: f64,
+    /// An estimate further than this (standard deviations, its spread and the measurement's together) from the
+    /// most trusted measurement starts the particles again about it: a prediction that ran on alone across a gap
+    /// and was caught out.
+    pub restart_sd: f64,
+}
+
+impl Default for TrackingOptions {
+    fn default() -> Self {
+        Self {
+            particles: 5000,
+            seed: 1,
+            fusion: Fusion::Sum,
+            em_sd_mm: 0.6,
+            em_direction_sd_deg: 0.3,
+            flagged_em_widening: Some(3.0),
+            image_sd_mm: 0.2,
+            image_direction_sd_deg: 0.2,
+            min_image_score: 0.2,
+            image_needs_em: false,
+            start_sd_mm: 1.5,
+            start_sd_deg: 2.0,
+            roll: RollTracking::default(),
+            process_noise_scale: 3.0,
+            restart_sd: 6.0,
+        }
+    }
+}
+
+/// What the EM tip gave a field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EmUse {
+    Used,
+    /// Flagged by the tracker and used, widened.
+    Widened,
+    /// Flagged by the tracker and left out.
+    Flagged,
+    /// No reading near the field's time (a dropout).
+    Missing,
+}
+
+/// What the registration gave a field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageUse {
+    Used,
+    /// The quality score refused the field (its reason is the registration's).
+    Refused,
+    /// Below the tracker's own least score.
+    LowScore,
+    /// Left out because the EM start it was searched from is flagged or missing.
+    NoEmStart,
+    /// The registration made no 6-DoF pose of this field.
+    NotRegistered,
+}
+
+/// What the roll's reading did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RollUse {
+    Used,
+    Refused,
+    Started,
+    /// The image told no roll (refused, or every roll alike).
+    None,
+}
+
+macro_rules! names {
+    ($t:ty { $($v:ident => $n:literal),* $(,)? }) => {
+        impl $t {
+            pub fn name(self) -> &'static str {
+                match self { $(Self::$v => $n),* }
+            }
+            pub fn parse(text: &str) -> Option<Self> {
+                match text { $($n => Some(Self::$v),)* _ => None }
+            }
+        }
+    };
+}
+names!(EmUse { Used => "used", Widened => "widened", Flagged => "flagged", Missing => "missing" });
+names!(ImageUse { Used => "used", Refused => "refused", LowScore => "low_score", NoEmStart => "no_em_start", NotRegistered => "not_registered" });
+names!(RollUse { Used => "used", Refused => "refused", Started => "started", None => "none" });
+
+/// One field's tracked pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackedField {
+    pub frame: usize,
+    pub field: crate::registration::FieldParity,
+    pub time_s: f64,
+    /// The camera's pose in the CT (OpenCV camera axes).
+    pub pose: Isometry3<f64>,
+    /// The particles' RMS distance from their mean, mm.
+    pub position_spread_mm: f64,
+    /// Their view directions' RMS angle from the mean's, degrees.
+    pub direction_spread_deg: f64,
+    /// The roll (about the view, from the chart's unrolled orientation), degrees, and its standard deviation;
+    /// before the image first tells it, the registration's roll carried back, with a spread of a uniform angle.
+    pub roll_deg: f64,
+    pub roll_sd_deg: f64,
+    pub em: EmUse,
+    pub image: ImageUse,
+    pub roll: RollUse,
+    pub effective_particles: f64,
+    /// Nothing the particles held explained the measurements.
+    pub lost: bool,
+    /// The particles were started again about a measurement.
+    pub restarted: bool,
+}
+
+/// A video tracked field by field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraTrack {
+    pub fields: Vec<TrackedField>,
+    pub fusion: Fusion,
+    /// The filter's own time per field (the registration's not counted), ms.
+    pub ms_per_field: f64,
+}
+
+/// Why tracking cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackingError {
+    #[error("the dynamics have {found} components; the camera's state has {expected} ({names})")]
+    Dimension {
+        found: usize,
+        expected: usize,
+        names: String,
+    },
+    #[error("the dynamics step {dynamics_s} s; this video's fields are {fields_s} s apart (train them at the video's field rate)")]
+    TimeStep { dynamics_s: f64, fields_s: f64 },
+    #[error("the registration has no field with an EM reading to start from")]
+    NoStart,
+    #[error(transparent)]
+    Measurement(#[from] MeasurementError),
+}
+
+/// Dynamics for a camera when none were learned: every component keeps its velocity, and its acceleration is
+/// white noise of `position_sd_mm` and `direction_sd_deg` a step.
+pub fn constant_velocity_dynamics(
+    time_step_s: f64,
+    position_sd_mm: f64,
+    direction_sd_deg: f64,
+) -> Ar2Model {
+    let d = CAMERA_STATE.len();
+    let sd = DVector::from_fn(d, |i, _| {
+        if i < 3 {
+            position_sd_mm
+        } else {
+            direction_sd_deg.to_radians()
+        }
+    });
+    Ar2Model::new(
+        time_step_s,
+        DMatrix::identity(d, d) * 2.0,
+        -DMatrix::identity(d, d),
+        DVector::zeros(d),
+        DMatrix::from_diagonal(&sd),
+    )
+}
+
+/// The state's components of position and of view direction.
+const POSITION: [usize; 3] = [0, 1, 2];
+const DIRECTION: [usize; 2] = [3, 4];
+
+fn view(pose: &Isometry3<f64>) -> Unit<Vector3<f64>> {
+    Unit::new_normalize(pose.rotation * Vector3::z())
+}
+
+/// A reading of the state from a camera pose with per-axis spreads.
+fn reading(
+    pose: &Isometry3<f64>,
+    chart: &DirectionChart,
+    sd_mm: f64,
+    sd_rad: f64,
+    extra_mm2: f64,
+) -> Measurement {
+    let p = pose.translation.vector;
+    let c = chart.coordinates(&view(pose));
+    let position = sd_mm * sd_mm + extra_mm2;
+    Measurement {
+        components: vec![0, 1, 2, 3, 4],
+        value: DVector::from_vec(vec![p.x, p.y, p.z, c.x, c.y]),
+        covariance: DMatrix::from_diagonal(&DVector::from_vec(vec![
+            position,
+            position,
+            position,
+            sd_rad * sd_rad,
+            sd_rad * sd_rad,
+        ])),
+    }
+}
+
+/// The time between successive fields (their median), s.
+fn field_step(fields: &[FieldRegistration]) -> Option<f64> {
+    let mut steps: Vec<f64> = fields
+        .windows(2)
+        .map(|w| w[1].time_s - w[0].time_s)
+        .filter(|d| *d > 0.0)
+        .collect();
+    steps.sort_by(f64::total_cmp);
+    steps.get(steps.len() / 2).copied()
+}
+
+/// The chart the track's directions are written in: about the EM tip's mean view over the recording, so that
+/// every view the scope takes is far from the chart's one blind direction.
+fn chart_of(registration: &VideoRegistration) -> DirectionChart {
+    let sum = registration
+        .fields
+        .iter()
+        .filter_map(|f| f.pose(Mode::Breathing)?.pose)
+        .fold(Vector3::zeros(), |s, p| s + view(&p).into_inner());
+    DirectionChart::new(&Unit::try_new(sum, 1e-9).unwrap_or(Vector3::z_axis()))
+}
+
+/// The learned dynamics carried to this recording. The position's block is kept as it was learned (the CT's LPS
+/// axes are the same anatomical axes in every subject), the view direction's is made isotropic (its chart's axes
+/// were the training trajectories', not this one's: their mean diagonal is what carries over), and the coupling
+/// between the two, which was written in the training charts, is dropped. The mean, which is where the training
+/// subjects' airways were, is taken as this recording's start, so that only the motion, not the place, is learned
+/// from elsewhere. The noise is scaled by `noise_scale`: a finite particle set follows a trajectory only if its
+/// prediction spreads at least as far as the trajectory can surprise it.
+fn carried_dynamics(dynamics: &Ar2Model, start: &DVector<f64>, noise_scale: f64) -> Ar2Model {
+    let d = dynamics.dimension();
+    let carry = |m: &DMatrix<f64>, isotropic: bool| {
+        let mut out = DMatrix::zeros(d, d);
+        for i in POSITION {
+            for j in POSITION {
+                out[(i, j)] = m[(i, j)];
+            }
+        }
+        let mean = DIRECTION.iter().map(|&i| m[(i, i)]).sum::<f64>() / DIRECTION.len() as f64;
+        for i in DIRECTION {
+            out[(i, i)] = if isotropic { mean } else { m[(i, i)] };
+        }
+        out
+    };
+    let (a1, a2) = (carry(&dynamics.a1, true), carry(&dynamics.a2, true));
+    // B's direction block: the root of the mean variance.
+    let mut b = carry(&dynamics.b, false);
+    let c = dynamics.covariance();
+    let variance = DIRECTION.iter().map(|&i| c[(i, i)]).sum::<f64>() / DIRECTION.len() as f64;
+    for i in DIRECTION {
+        b[(i, i)] = variance.sqrt();
+    }
+    let offset = (DMatrix::identity(d, d) - &a1 - &a2) * start;
+    Ar2Model::new(dynamics.time_step_s, a1, a2, offset, b * noise_scale)
+}
+
+/// The sensor roll (about the coil, degrees, as the registration turns it) that puts the camera at `roll_rad` in
+/// `chart`: the coil lies along the view, so turning it turns the camera's roll by as much; two corrections take
+/// up what the lens's tilt off the coil leaves.
+fn sensor_roll_for(
+    registration: &VideoRegistration,
+    sensor: &Isometry3<f64>,
+    chart: &DirectionChart,
+    roll_rad: f64,
+) -> f64 {
+    let mut r = 0.0;
+    for _ in 0..3 {
+        let camera = registration.rig.camera_in_ct(sensor, r);
+        r = wrap_degrees(r + (roll_rad - chart.roll(&camera.rotation)).to_degrees());
+    }
+    r
+}
+
+/// Tracks the registered video with `dynamics` (a dynamics file's model, or [`constant_velocity_dynamics`]).
+pub fn track_camera(
+    registration: &VideoRegistration,
+    dynamics: &Ar2Model,
+    options: &TrackingOptions,
+) -> Result<CameraTrack, TrackingError> {
+    let started = std::time::Instant::now();
+    if dynamics.dimension() != CAMERA_STATE.len() {
+        return Err(TrackingError::Dimension {
+            found: dynamics.dimension(),
+            expected: CAMERA_STATE.len(),
+            names: CAMERA_STATE.join(", "),
+        });
+    }
+    let fields = &registration.fields;
+    let step = field_step(fields).unwrap_or(dynamics.time_step_s);
+    // Fields further apart than the dynamics' step (every n-th frame) take whole steps of prediction between them.
+    let steps_per_field = (step / dynamics.time_step_s).round();
+    if steps_per_field < 1.0 || (step / (steps_per_field * dynamics.time_step_s) - 1.0).abs() > 0.02
+    {
+        return Err(TrackingError::TimeStep {
+            dynamics_s: dynamics.time_step_s,
+            fields_s: step,
+        });
+    }
+    let chart = chart_of(registration);
+    let lens_offset2 = registration
+        .rig
+        .camera_of_sensor()
+        .translation
+        .vector
+        .xy()
+        .norm_squared();
+    let em_rad = options.em_direction_sd_deg.to_radians();
+    let image_rad = options.image_direction_sd_deg.to_radians();
+    let start_spread = DVector::from_fn(CAMERA_STATE.len(), |i, _| {
+        if i < 3 {
+            options.start_sd_mm
+        } else {
+            options.start_sd_deg.to_radians()
+        }
+    });
+    let mut filter: Option<Condensation> = None;
+    let mut roll = RollTrack::new(options.roll);
+    let mut tracked = Vec::with_capacity(fields.len());
+    let mut last_time: Option<f64> = None;
+    for field in fields {
+        let dt = last_time.map_or(0.0, |t| field.time_s - t);
+        last_time = Some(field.time_s);
+        roll.predict(dt);
+        // The roll first: the EM tip is carried onto the lens at it.
+        let roll_reading = roll_reading(field, &chart);
+        let roll_use = match roll_reading {
+            None => RollUse::None,
+            Some(degrees) => match roll.read(degrees, options.roll.reading_sd_deg) {
+                RollReading::Used => RollUse::Used,
+                RollReading::Refused => RollUse::Refused,
+                RollReading::Started => RollUse::Started,
+            },
+        };
+        let roll_now = roll.estimate();
+        let mut measurements = Vec::new();
+        let em = match (&field.sensor_in_ct, field.em_flagged) {
+            (None, _) => EmUse::Missing,
+            (Some(_), true) if options.flagged_em_widening.is_none() => EmUse::Flagged,
+            (Some(sensor), flagged) => {
+                let widen = if flagged {
+                    options.flagged_em_widening.unwrap_or(1.0)
+                } else {
+                    1.0
+                };
+                let sd = options
+                    .em_sd_mm
+                    .max(field.em_error.unwrap_or(0.0) / 3f64.sqrt())
+                    * widen;
+                let (camera, extra) = match roll_now {
+                    Some((degrees, _)) => {
+                        let r = sensor_roll_for(registration, sensor, &chart, degrees.to_radians());
+                        (registration.rig.camera_in_ct(sensor, r), 0.0)
+                    }
+                    // The roll unknown: the lens on the coil's axis, as far off it as the lens sits.
+                    None => (
+                        registration.rig.camera_without_roll(sensor),
+                        lens_offset2 / 2.0,
+                    ),
+                };
+                measurements.push(reading(&camera, &chart, sd, em_rad * widen, extra));
+                if flagged {
+                    EmUse::Widened
+                } else {
+                    EmUse::Used
+                }
+            }
+        };
+        let image = image_use(field, options, em);
+        if image == ImageUse::Used {
+            if let Some(pose) = field.pose(Mode::Refined).and_then(|p| p.pose) {
+                let score = field.quality.map_or(1.0, |q| q.score).clamp(0.05, 1.0);
+                let widen = 1.0 / score.sqrt();
+                measurements.push(reading(
+                    &pose,
+                    &chart,
+                    options.image_sd_mm * widen,
+                    image_rad * widen,
+                    0.0,
+                ));
+            }
+        }
+        let mut restarted = false;
+        let estimate = match &mut filter {
+            None => {
+                // The first field with a measurement starts the particles about it.
+                let Some(first) = measurements.last() else {
+                    continue;
+                };
+                let model = carried_dynamics(dynamics, &first.value, options.process_noise_scale);
+                let mut f = Condensation::new(
+                    model,
+                    options.particles,
+                    &first.value,
+                    &start_spread,
+                    options.seed,
+                );
+                let e = f.step(&measurements, options.fusion)?;
+                filter = Some(f);
+                restarted = true;
+                e
+            }
+            Some(f) => {
+                for _ in 1..steps_per_field as usize {
+                    f.step(&[], options.fusion)?;
+                }
+                let mut e = f.step(&measurements, options.fusion)?;
+                // Lost, or (after a gap, where the prediction ran on alone) further from the most trusted
+                // measurement than the two spreads together allow: the particles are put where it says.
+                let far = measurements
+                    .last()
+                    .is_some_and(|best| distance_sd(&e, best) > options.restart_sd);
+                if e.lost || far {
+                    if let Some(best) = measurements.last() {
+                        f.restart(&best.value, &start_spread);
+                        let lost = e.lost;
+                        e = f.step(&measurements, options.fusion)?;
+                        e.lost = lost;
+                        restarted = true;
+                    }
+                }
+                e
+            }
+        };
+        let mean = &estimate.mean;
+        let coordinates = Vector2::new(mean[DIRECTION[0]], mean[DIRECTION[1]]);
+        let (roll_deg, roll_sd_deg) = match roll_now {
+            Some(r) => r,
+            None => (
+                field
+                    .pose(Mode::Roll)
+                    .and_then(|p| p.pose)
+                    .map_or(0.0, |p| chart.roll(&p.rotation).to_degrees()),
+                180.0 / 3f64.sqrt(),
+            ),
+        };
+        let pose = Isometry3::from_parts(
+            Translation3::new(mean[POSITION[0]], mean[POSITION[1]], mean[POSITION[2]]),
+            chart.oriented(&coordinates, roll_deg.to_radians()),
+        );
+        let c = &estimate.covariance;
+        tracked.push(TrackedField {
+            frame: field.frame,
+            field: field.field,
+            time_s: field.time_s,
+            pose,
+            position_spread_mm: POSITION.iter().map(|&i| c[(i, i)]).sum::<f64>().sqrt(),
+            direction_spread_deg: DIRECTION
+                .iter()
+                .map(|&i| c[(i, i)])
+                .sum::<f64>()
+                .sqrt()
+                .to_degrees(),
+            roll_deg,
+            roll_sd_deg,
+            em,
+            image,
+            roll: roll_use,
+            effective_particles: estimate.effective_particles,
+            lost: estimate.lost,
+            restarted,
+        });
+    }
+    if tracked.is_empty() && !fields.is_empty() {
+        return Err(TrackingError::NoStart);
+    }
+    let ms_per_field = 1e3 * started.elapsed().as_secs_f64() / fields.len().max(1) as f64;
+    Ok(CameraTrack {
+        fields: tracked,
+        fusion: options.fusion,
+        ms_per_field,
+    })
+}
+
+/// How many standard deviations the estimate is from a measurement, their covariances summed (Mahalanobis).
+fn distance_sd(estimate: &super::Estimate, measurement: &Measurement) -> f64 {
+    let k = measurement.components.len();
+    let residual = DVector::from_fn(k, |i, _| {
+        measurement.value[i] - estimate.mean[measurement.components[i]]
+    });
+    let covariance = DMatrix::from_fn(k, k, |i, j| {
+        estimate.covariance[(measurement.components[i], measurement.components[j])]
+            + measurement.covariance[(i, j)]
+    });
+    covariance.cholesky().map_or(f64::INFINITY, |c| {
+        c.solve(&residual).dot(&residual).max(0.0).sqrt()
+    })
+}
+
+/// The roll the image told in a field, in `chart`'s terms, degrees: the registration's refined pose where it made
+/// one, else its roll's.
+fn roll_reading(field: &FieldRegistration, chart: &DirectionChart) -> Option<f64> {
+    let told = |p: &&ModePose| p.status == PoseStatus::Registered;
+    let pose = field
+        .pose(Mode::Refined)
+        .filter(told)
+        .filter(|p| p.similarity.is_some())
+        .or_else(|| field.pose(Mode::Roll).filter(told))?
+        .pose?;
+    Some(chart.roll(&pose.rotation).to_degrees())
+}
+
+fn image_use(field: &FieldRegistration, options: &TrackingOptions, em: EmUse) -> ImageUse {
+    let Some(refined) = field.pose(Mode::Refined) else {
+        return ImageUse::NotRegistered;
+    };
+    if field.quality.is_some_and(|q| q.refusal.is_some()) || refined.status == PoseStatus::Refused {
+        return ImageUse::Refused;
+    }
+    if refined.similarity.is_none() || refined.pose.is_none() {
+        return ImageUse::NotRegistered;
+    }
+    if options.image_needs_em && !matches!(em, EmUse::Used) {
+        return ImageUse::NoEmStart;
+    }
+    if field
+        .quality
+        .is_some_and(|q| q.score < options.min_image_score)
+    {
+        return ImageUse::LowScore;
+    }
+    ImageUse::Used
+}
+
+/// The EM-only baseline's poses: the tip's camera position and view direction smoothed forward and back, the
+/// roll the tracker's own (the camera as mode c puts it, turned onto the smoothed view). `None` where the whole
+/// recording has no reading.
+pub fn smooth_em(
+    registration: &VideoRegistration,
+    position: ConstantVelocity,
+    direction: ConstantVelocity,
+    options: &TrackingOptions,
+) -> Vec<Option<Isometry3<f64>>> {
+    let fields = &registration.fields;
+    let chart = chart_of(registration);
+    let times: Vec<f64> = fields.iter().map(|f| f.time_s).collect();
+    let cameras: Vec<Option<Isometry3<f64>>> = fields
+        .iter()
+        .map(|f| {
+            f.pose(Mode::Breathing)
+                .and_then(|p| p.pose)
+                .filter(|_| !f.em_flagged)
+        })
+        .collect();
+    let sd = |f: &FieldRegistration| {
+        options
+            .em_sd_mm
+            .max(f.em_error.unwrap_or(0.0) / 3f64.sqrt())
+    };
+    let component = |k: usize| -> Vec<(f64, f64)> {
+        let readings: Vec<Option<(f64, f64)>> = cameras
+            .iter()
+            .zip(fields)
+            .map(|(c, f)| {
+                c.map(|c| {
+                    if k < 3 {
+                        (c.translation.vector[k], sd(f))
+                    } else {
+                        (
+                            chart.coordinates(&view(&c))[k - 3],
+                            options.em_direction_sd_deg.to_radians(),
+                        )
+                    }
+                })
+            })
+            .collect();
+        let model = if k < 3 { position } else { direction };
+        model.smooth(&times, &readings)
+    };
+    let smoothed: Vec<Vec<(f64, f64)>> = (0..CAMERA_STATE.len()).map(component).collect();
+    // The orientation of the nearest reading, for its roll.
+    let mut nearest: Option<Isometry3<f64>> = None;
+    let mut out = Vec::with_capacity(fields.len());
+    for (k, field) in fields.iter().enumerate() {
+        if let Some(c) = field.pose(Mode::Breathing).and_then(|p| p.pose) {
+            nearest = Some(c);
+        }
+        let Some(reference) = nearest.or_else(|| cameras.iter().flatten().next().copied()) else {
+            out.push(None);
+            continue;
+        };
+        let value = |i: usize| smoothed[i][k].0;
+        if !(0..CAMERA_STATE.len()).all(|i| value(i).is_finite()) {
+            out.push(None);
+            continue;
+        }
+        let direction = chart.direction(&Vector2::new(value(3), value(4)));
+        let turn = nalgebra::UnitQuaternion::rotation_between(&view(&reference), &direction)
+            .unwrap_or_else(nalgebra::UnitQuaternion::identity);
+        out.push(Some(Isometry3::from_parts(
+            Translation3::new(value(0), value(1), value(2)),
+            turn * reference.rotation,
+        )));
+    }
+    out
+}
+
+impl CameraTrack {
+    /// The track's poses as `mode`'s beside the registration's, field by field (a field the track has no pose of,
+    /// before any measurement, gets none).
+    pub fn add_to(&self, registration: &mut VideoRegistration, mode: Mode) {
+        let by_field: std::collections::BTreeMap<(usize, &str), &TrackedField> = self
+            .fields
+            .iter()
+            .map(|t| ((t.frame, t.field.name()), t))
+            .collect();
+        for field in &mut registration.fields {
+            let tracked = by_field.get(&(field.frame, field.field.name()));
+            let similarity = field
+                .pose(Mode::Refined)
+                .and_then(|p| p.similarity)
+                .filter(|_| tracked.is_some_and(|t| t.image == ImageUse::Used));
+            let pose = match tracked {
+                None => ModePose {
+                    mode,
+                    pose: None,
+                    roll_deg: 0.0,
+                    similarity: None,
+                    status: PoseStatus::NoTracker,
+                },
+                Some(t) => ModePose {
+                    mode,
+                    pose: Some(t.pose),
+                    roll_deg: t.roll_deg,
+                    similarity,
+                    status: match t.roll {
+                        RollUse::Used | RollUse::Started => PoseStatus::Registered,
+                        _ if t.image == ImageUse::Refused => PoseStatus::Refused,
+                        _ => PoseStatus::RollUnobservable,
+                    },
+                },
+            };
+            field.poses.retain(|p| p.mode != mode);
+            field.poses.push(pose);
+        }
+        if !registration.modes.contains(&mode) {
+            registration.modes.push(mode);
+        }
+    }
+}
+
+/// The EM-only baseline's poses (from [`smooth_em`]) as its mode's beside the registration's.
+pub fn add_smoothed(registration: &mut VideoRegistration, poses: &[Option<Isometry3<f64>>]) {
+    let mode = Mode::EmSmoothed;
+    for (field, pose) in registration.fields.iter_mut().zip(poses) {
+        field.poses.retain(|p| p.mode != mode);
+        field.poses.push(ModePose {
+            mode,
+            pose: *pose,
+            roll_deg: 0.0,
+            similarity: None,
+            status: if pose.is_some() {
+                PoseStatus::Registered
+            } else {
+                PoseStatus::NoTracker
+            },
+        });
+    }
+    if !registration.modes.contains(&mode) {
+        registration.modes.push(mode);
+    }
+}

@@ -1,0 +1,206 @@
+//! The camera's roll followed on its own, as the paper does: only the image tells it (a 5-DoF coil cannot), and
+//! its errors are of another kind than the position's: a view that looks alike at two rolls gives a reading half
+//! a turn off, and down a straight bronchus none at all. A Kalman filter of the angle and its rate, on an
+//! unwrapped angle whose innovations are wrapped into (−180°, 180°], so that a roll crossing ±180° moves on without
+//! a jump; a reading too far from the prediction for its spread is refused, and a run of refusals (the track
+//! itself gone wrong) restarts it at the reading.
+
+use nalgebra::{Matrix2, Vector2};
+
+use crate::registration::wrap_degrees;
+
+/// How the roll moves and how far its readings are trusted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RollTracking {
+    /// The rate's random walk, degrees per second per √s: how quickly a hand turns the scope.
+    pub rate_noise_deg: f64,
+    /// A reading's standard deviation, degrees, where the image tells the roll clearly.
+    pub reading_sd_deg: f64,
+    /// A reading further than this many standard deviations of its innovation is refused.
+    pub gate_sd: f64,
+    /// After this many readings refused in a row, the track restarts at the next.
+    pub restart_after: usize,
+    /// The spread a restarted track starts with, degrees, and its rate's, degrees per second.
+    pub start_sd_deg: f64,
+    pub start_rate_sd_deg: f64,
+}
+
+impl Default for RollTracking {
+    fn default() -> Self {
+        Self {
+            rate_noise_deg: 40.0,
+            reading_sd_deg: 3.0,
+            gate_sd: 4.0,
+            restart_after: 8,
+            start_sd_deg: 10.0,
+            start_rate_sd_deg: 20.0,
+        }
+    }
+}
+
+/// What a reading did to the track.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RollReading {
+    /// Taken into the track.
+    Used,
+    /// Too far from the prediction: left out.
+    Refused,
+    /// The track (re)started at it.
+    Started,
+}
+
+/// The roll's track: an unwrapped angle and its rate, degrees and degrees per second, with their covariance.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RollTrack {
+    options: RollTracking,
+    state: Option<(Vector2<f64>, Matrix2<f64>)>,
+    refused_in_a_row: usize,
+}
+
+impl RollTrack {
+    pub fn new(options: RollTracking) -> Self {
+        Self {
+            options,
+            state: None,
+            refused_in_a_row: 0,
+        }
+    }
+
+    /// Moves the track on by `dt` seconds: the angle by its rate, the spread by the rate's random walk.
+    pub fn predict(&mut self, dt: f64) {
+        let q = self.options.rate_noise_deg.powi(2);
+        if let Some((x, p)) = &mut self.state {
+            let f = Matrix2::new(1.0, dt, 0.0, 1.0);
+            *x = f * *x;
+            // The white-noise-acceleration model's process covariance.
+            let noise = Matrix2::new(dt.powi(3) / 3.0, dt.powi(2) / 2.0, dt.powi(2) / 2.0, dt) * q;
+            *p = f * *p * f.transpose() + noise;
+        }
+    }
+
+    /// Takes a reading of the roll, degrees, with its standard deviation.
+    pub fn read(&mut self, degrees: f64, sd_deg: f64) -> RollReading {
+        let r = sd_deg * sd_deg;
+        let Some((x, p)) = &mut self.state else {
+            self.start(degrees);
+            return RollReading::Started;
+        };
+        let innovation = wrap_degrees(degrees - x[0]);
+        let s = p[(0, 0)] + r;
+        if innovation.abs() > self.options.gate_sd * s.sqrt() {
+            self.refused_in_a_row += 1;
+            if self.refused_in_a_row > self.options.restart_after {
+                self.start(degrees);
+                return RollReading::Started;
+            }
+            return RollReading::Refused;
+        }
+        self.refused_in_a_row = 0;
+        let gain = Vector2::new(p[(0, 0)], p[(1, 0)]) / s;
+        *x += gain * innovation;
+        *p = (Matrix2::identity() - gain * Vector2::new(1.0, 0.0).transpose()) * *p;
+        // Symmetric against rounding.
+        *p = (*p + p.transpose()) / 2.0;
+        RollReading::Used
+    }
+
+    fn start(&mut self, degrees: f64) {
+        let o = &self.options;
+        self.state = Some((
+            Vector2::new(wrap_degrees(degrees), 0.0),
+            Matrix2::new(
+                o.start_sd_deg.powi(2),
+                0.0,
+                0.0,
+                o.start_rate_sd_deg.powi(2),
+            ),
+        ));
+        self.refused_in_a_row = 0;
+    }
+
+    /// The roll, degrees in (−180°, 180°], and its standard deviation; `None` before any reading.
+    pub fn estimate(&self) -> Option<(f64, f64)> {
+        self.state
+            .as_ref()
+            .map(|(x, p)| (wrap_degrees(x[0]), p[(0, 0)].sqrt()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn a_turning_roll_is_followed_across_the_wrap_and_its_false_readings_refused() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let noise = Normal::new(0.0, 3.0).unwrap();
+        let mut track = RollTrack::new(RollTracking::default());
+        let dt = 0.02;
+        let (mut sum, mut n, mut raw) = (0.0, 0usize, 0.0);
+        let mut refused = 0;
+        for k in 0..1500 {
+            let t = k as f64 * dt;
+            // 150° → past 180° → −150°: a steady turn of 20°/s with a slow wobble.
+            let truth = wrap_degrees(150.0 + 20.0 * t + 10.0 * (0.5 * t).sin());
+            track.predict(dt);
+            if k % 3 == 2 {
+                // Every third field the view has no roll to tell.
+                continue;
+            }
+            let mut reading = truth + noise.sample(&mut rng);
+            let flipped = k % 50 == 7;
+            if flipped {
+                // A view alike at two rolls, half a turn apart.
+                reading += 180.0;
+            }
+            let outcome = track.read(wrap_degrees(reading), 3.0);
+            if flipped && k > 10 {
+                assert_eq!(outcome, RollReading::Refused, "field {k}");
+                refused += 1;
+            }
+            let (estimate, sd) = track.estimate().unwrap();
+            let error = wrap_degrees(estimate - truth);
+            assert!(error.abs() < 180.0);
+            if k > 50 {
+                sum += error * error;
+                raw += wrap_degrees(reading - truth).powi(2) * f64::from(!flipped);
+                n += 1;
+                assert!(sd < 3.0, "field {k}: sd {sd}");
+            }
+        }
+        let rms = (sum / n as f64).sqrt();
+        let raw = (raw / n as f64).sqrt();
+        assert!(refused >= 18, "{refused}");
+        // Smoothed below the readings' own 3°, and never jumping at ±180°.
+        assert!(rms < 0.6 * raw, "{rms:.2}° against {raw:.2}°");
+    }
+
+    #[test]
+    fn a_track_gone_wrong_restarts_at_the_readings_and_a_silent_one_widens() {
+        let mut track = RollTrack::new(RollTracking::default());
+        for _ in 0..20 {
+            track.predict(0.02);
+            track.read(10.0, 3.0);
+        }
+        // The scope is turned by 90° between two fields (a reset of the tracker's frame, say): every reading now
+        // disagrees, and after a run of them the track follows.
+        let mut outcomes = Vec::new();
+        for _ in 0..12 {
+            track.predict(0.02);
+            outcomes.push(track.read(100.0, 3.0));
+        }
+        assert_eq!(outcomes[0], RollReading::Refused);
+        assert!(outcomes.contains(&RollReading::Started));
+        let (roll, _) = track.estimate().unwrap();
+        assert!((roll - 100.0).abs() < 3.0, "{roll}");
+        let (_, before) = track.estimate().unwrap();
+        for _ in 0..25 {
+            track.predict(0.02);
+        }
+        let (_, after) = track.estimate().unwrap();
+        assert!(after > 2.0 * before, "{before} → {after}");
+    }
+}

@@ -1,0 +1,202 @@
+//! Camera tracking by Condensation (mode f) on demo phantoms against their exact truth: every field of a stretch
+//! of video registered (modes b–e), then tracked with dynamics learned from other seeds' true trajectories, beside
+//! the product of the densities and the EM-only smoother, through the phantom's EM dropouts, its distortion burst
+//! and its damaged frames.
+
+mod common;
+
+use carina_core::dynamics::{train_camera_dynamics, Trajectory};
+use carina_core::evaluation::{
+    fault_recoveries, field_errors, summarise, Fault, ModeSummary, PhantomTruth,
+};
+use carina_core::localisation::{
+    add_smoothed, smooth_em, track_camera, ConstantVelocity, EmUse, Fusion, TrackingOptions,
+};
+use carina_core::phantom::{self, Preset};
+use carina_core::registration::{Mode, RegistrationOptions};
+use common::case;
+
+fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
+    summary.iter().find(|m| m.mode == name).unwrap()
+}
+
+#[test]
+fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
+    let seeds: Vec<u64> = std::env::var("CARINA_TRACK_SEEDS").map_or(vec![1, 12], |s| {
+        s.split(',').map(|x| x.parse().unwrap()).collect()
+    });
+    for seed in seeds {
+        let case = case(seed, 240);
+        // The true trajectory without rendering is the ground truth the phantom writes.
+        let trajectory = phantom::camera_trajectory(seed, Preset::Demo, Some(240));
+        let truth = PhantomTruth::read(&case.folder, &case.shape_model).unwrap();
+        assert_eq!(trajectory.len(), truth.fields.len());
+        for (t, f) in trajectory.iter().zip(&truth.fields) {
+            assert!((t.0 - f.time_s).abs() < 1e-6);
+            assert!((t.1.translation.vector - f.camera_to_ct.translation.vector).norm() < 1e-3);
+        }
+        let inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
+        let options = RegistrationOptions {
+            frames: 40..240,
+            ..Default::default()
+        };
+        let mut registration = case.register(&inputs, &options).unwrap();
+        let training: Vec<Trajectory> = [seed + 100, seed + 200]
+            .into_iter()
+            .map(|s| Trajectory {
+                source: format!("phantom seed {s}"),
+                poses: phantom::camera_trajectory(s, Preset::Demo, None),
+            })
+            .collect();
+        let dynamics = train_camera_dynamics(&training, &[])
+            .unwrap()
+            .model("dynamics.json")
+            .unwrap();
+        eprintln!(
+            "dynamics: a1 {:?} a2 {:?} b {:?} offset {:?}",
+            dynamics.a1.diagonal().as_slice(),
+            dynamics.a2.diagonal().as_slice(),
+            dynamics.b.diagonal().as_slice(),
+            dynamics.offset.as_slice()
+        );
+        let defaults = TrackingOptions::default();
+        let sum = track_camera(&registration, &dynamics, &defaults).unwrap();
+        let product = track_camera(
+            &registration,
+            &dynamics,
+            &TrackingOptions {
+                fusion: Fusion::Product,
+                ..defaults.clone()
+            },
+        )
+        .unwrap();
+        // Same seed, same poses.
+        let again = track_camera(&registration, &dynamics, &defaults).unwrap();
+        assert_eq!(again.fields, sum.fields);
+        sum.add_to(&mut registration, Mode::Fused);
+        product.add_to(&mut registration, Mode::FusedProduct);
+        let smoothed = smooth_em(
+            &registration,
+            ConstantVelocity {
+                acceleration_density: 30.0,
+            },
+            ConstantVelocity {
+                acceleration_density: 0.01,
+            },
+            &TrackingOptions::default(),
+        );
+        add_smoothed(&mut registration, &smoothed);
+        let errors = field_errors(&registration, &truth, &case.deformation);
+        let summary = summarise(&registration, &errors);
+        for m in &summary {
+            eprintln!(
+                "seed {seed} ({}): position {:.2} mm, airway {:.2} mm, direction {:.2}° (airway {:.2}°), roll {:.2}° ({:?} observable over {}), inside {:.3}, fields {}",
+                m.mode,
+                m.position_rmse_mm,
+                m.position_rmse_airway_mm,
+                m.direction_rmse_deg,
+                m.direction_rmse_airway_deg,
+                m.roll_rmse_deg,
+                m.roll_rmse_observable_deg,
+                m.roll_observable_fields,
+                m.inside_lumen_fraction,
+                m.fields
+            );
+        }
+        let recoveries = fault_recoveries(&registration, &errors);
+        for r in recoveries.iter().filter(|r| r.mode == "f" || r.mode == "e") {
+            eprintln!(
+                "seed {seed} recovery ({}): {} at field {} ({} fields): steady {:.2} mm, worst {:?} mm, back in {:?}",
+                r.mode, r.fault.name(), r.first_field, r.fields, r.steady_mm, r.worst_mm.map(|w| (w * 100.0).round() / 100.0), r.fields_to_recover
+            );
+        }
+        eprintln!(
+            "seed {seed}: filter {:.2} ms a field, {} restarts",
+            sum.ms_per_field,
+            sum.fields.iter().filter(|f| f.restarted).count()
+        );
+        let spread = |pick: &dyn Fn(&carina_core::localisation::TrackedField) -> bool| {
+            let v: Vec<f64> = sum
+                .fields
+                .iter()
+                .filter(|f| pick(f))
+                .map(|f| f.position_spread_mm)
+                .collect();
+            v.iter().sum::<f64>() / v.len().max(1) as f64
+        };
+        eprintln!(
+            "seed {seed}: spread {:.3} mm with the EM tip, {:.3} mm without",
+            spread(&|f| f.em == EmUse::Used),
+            spread(&|f| f.em != EmUse::Used)
+        );
+        let (b, c, d, e) = (
+            mode(&summary, "b"),
+            mode(&summary, "c"),
+            mode(&summary, "d"),
+            mode(&summary, "e"),
+        );
+        let smoother = mode(&summary, "em_smoother");
+        for name in ["f", "f_product"] {
+            let f = mode(&summary, name);
+            assert!(f.fields >= 250, "seed {seed} ({name}): {} fields", f.fields);
+            // Below the EM tool's own 1 mm, and better than the EM tip (raw or smoothed) and the roll alone;
+            // level with or better than the refinement it fuses (whose errors are mostly the model's, which no
+            // filter removes).
+            let airway = f.position_rmse_airway_mm;
+            assert!(airway <= 1.0, "seed {seed} ({name}): {airway:.2} mm");
+            for other in [b, c, d, smoother] {
+                assert!(
+                    airway < other.position_rmse_airway_mm,
+                    "seed {seed} ({name}): {airway:.2} mm against ({}) {:.2} mm",
+                    other.mode,
+                    other.position_rmse_airway_mm
+                );
+            }
+            assert!(
+                airway <= e.position_rmse_airway_mm + 0.02,
+                "seed {seed} ({name}): {airway:.2} mm against (e) {:.2} mm",
+                e.position_rmse_airway_mm
+            );
+            assert!(f.direction_rmse_deg <= 2.0, "seed {seed} ({name})");
+            assert!(
+                f.direction_rmse_deg <= c.direction_rmse_deg + 0.05
+                    && f.direction_rmse_deg < smoother.direction_rmse_deg,
+                "seed {seed} ({name}): {:.2}°",
+                f.direction_rmse_deg
+            );
+            assert!(
+                f.inside_lumen_fraction >= 1.0,
+                "seed {seed} ({name}): inside {:.3}",
+                f.inside_lumen_fraction
+            );
+            let roll = f.roll_rmse_observable_deg.unwrap();
+            assert!(roll <= 3.0, "seed {seed} ({name}): roll {roll:.2}°");
+            // Back within twice the steady error within 5 fields of every fault.
+            let mine: Vec<_> = recoveries.iter().filter(|r| r.mode == name).collect();
+            assert!(mine
+                .iter()
+                .any(|r| r.fault == Fault::EmFlagged && r.fields > 50));
+            assert!(mine.iter().any(|r| r.fault == Fault::EmDropout));
+            for r in &mine {
+                if let Some(n) = r.fields_to_recover {
+                    assert!(n <= 5, "seed {seed} ({name}): {r:?}");
+                }
+            }
+            assert!(
+                mine.iter()
+                    .filter(|r| r.fields_to_recover.is_some())
+                    .count()
+                    >= 5
+            );
+        }
+        // The filter knows what it does not know: without the EM tip its spread grows.
+        let (with_em, without) = (
+            spread(&|f| f.em == EmUse::Used),
+            spread(&|f| f.em != EmUse::Used),
+        );
+        assert!(
+            without > 1.5 * with_em,
+            "seed {seed}: {with_em:.2} → {without:.2} mm"
+        );
+    }
+}
