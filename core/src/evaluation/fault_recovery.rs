@@ -74,12 +74,8 @@ fn faults_of(registration: &VideoRegistration, errors: &[FieldError]) -> Vec<Opt
         .collect()
 }
 
-/// Every mode of `registration` through every run of faults.
-pub fn fault_recoveries(
-    registration: &VideoRegistration,
-    errors: &[FieldError],
-) -> Vec<FaultRecovery> {
-    let faults = faults_of(registration, errors);
+/// The runs of one fault: `(fault, first field, end)`, fields by their index in the registration.
+fn fault_runs(faults: &[Option<Fault>]) -> Vec<(Fault, usize, usize)> {
     let mut runs: Vec<(Fault, usize, usize)> = Vec::new();
     for (k, fault) in faults.iter().enumerate() {
         match (fault, runs.last_mut()) {
@@ -88,6 +84,25 @@ pub fn fault_recoveries(
             (None, _) => {}
         }
     }
+    runs
+}
+
+/// The recording's runs of faults, from the registration (and, where there is truth, the phantom's damage in
+/// `errors`): `(fault, first field, end)`.
+pub fn faults_in(
+    registration: &VideoRegistration,
+    errors: &[FieldError],
+) -> Vec<(Fault, usize, usize)> {
+    fault_runs(&faults_of(registration, errors))
+}
+
+/// Every mode of `registration` through every run of faults.
+pub fn fault_recoveries(
+    registration: &VideoRegistration,
+    errors: &[FieldError],
+) -> Vec<FaultRecovery> {
+    let faults = faults_of(registration, errors);
+    let runs = fault_runs(&faults);
     let mut out = Vec::new();
     for mode in &registration.modes {
         let by_field: std::collections::BTreeMap<(usize, &str), f64> = errors

@@ -2,9 +2,12 @@
 //! faults.
 
 pub mod fault_recovery;
+pub mod line_chart;
 pub mod registration_figure;
 pub mod registration_modes;
+pub mod tracking_figures;
 
-pub use fault_recovery::{fault_recoveries, Fault, FaultRecovery};
+pub use fault_recovery::{fault_recoveries, faults_in, Fault, FaultRecovery};
 pub use registration_figure::{figure_fields, registration_figure, FigureRow};
 pub use registration_modes::{field_errors, summarise, FieldError, ModeSummary, PhantomTruth};
+pub use tracking_figures::{distance_figure, error_figure};

@@ -241,15 +241,13 @@ fn reading(
     }
 }
 
-/// The time between successive fields (their median), s.
+/// The shortest time between successive fields, s.
 fn field_step(fields: &[FieldRegistration]) -> Option<f64> {
-    let mut steps: Vec<f64> = fields
+    fields
         .windows(2)
         .map(|w| w[1].time_s - w[0].time_s)
-        .filter(|d| *d > 0.0)
-        .collect();
-    steps.sort_by(f64::total_cmp);
-    steps.get(steps.len() / 2).copied()
+        .filter(|d| *d > 1e-6)
+        .min_by(f64::total_cmp)
 }
 
 /// The chart the track's directions are written in: about the EM tip's mean view over the recording, so that
@@ -330,7 +328,8 @@ pub fn track_camera(
     }
     let fields = &registration.fields;
     let step = field_step(fields).unwrap_or(dynamics.time_step_s);
-    // Fields further apart than the dynamics' step (every n-th frame) take whole steps of prediction between them.
+    // The fields must lie whole steps of the dynamics apart (further apart, every n-th frame, they are predicted
+    // across).
     let steps_per_field = (step / dynamics.time_step_s).round();
     if steps_per_field < 1.0 || (step / (steps_per_field * dynamics.time_step_s) - 1.0).abs() > 0.02
     {
@@ -443,7 +442,9 @@ pub fn track_camera(
                 e
             }
             Some(f) => {
-                for _ in 1..steps_per_field as usize {
+                // A gap of several steps (every n-th frame, a field left out) is predicted across.
+                let steps = (dt / dynamics.time_step_s).round().max(1.0) as usize;
+                for _ in 1..steps {
                     f.step(&[], options.fusion)?;
                 }
                 let mut e = f.step(&measurements, options.fusion)?;
@@ -701,4 +702,64 @@ pub fn add_smoothed(registration: &mut VideoRegistration, poses: &[Option<Isomet
     if !registration.modes.contains(&mode) {
         registration.modes.push(mode);
     }
+}
+
+/// How the EM-only baseline smooths: each component's acceleration density, mm²/s³ for the position and rad²/s³
+/// for the view direction's chart coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmootherOptions {
+    pub position_density: f64,
+    pub direction_density: f64,
+}
+
+impl Default for SmootherOptions {
+    fn default() -> Self {
+        Self {
+            position_density: 30.0,
+            direction_density: 0.05,
+        }
+    }
+}
+
+/// Tracks a registered video with both fusions and smooths its EM tip, adding their poses to `registration` as
+/// modes (f), f_product and em_smoother; gives back the track of `options.fusion`.
+pub fn track_registration(
+    registration: &mut VideoRegistration,
+    dynamics: &Ar2Model,
+    options: &TrackingOptions,
+    smoother: &SmootherOptions,
+) -> Result<CameraTrack, TrackingError> {
+    let sum = track_camera(
+        registration,
+        dynamics,
+        &TrackingOptions {
+            fusion: Fusion::Sum,
+            ..options.clone()
+        },
+    )?;
+    let product = track_camera(
+        registration,
+        dynamics,
+        &TrackingOptions {
+            fusion: Fusion::Product,
+            ..options.clone()
+        },
+    )?;
+    let smoothed = smooth_em(
+        registration,
+        ConstantVelocity {
+            acceleration_density: smoother.position_density,
+        },
+        ConstantVelocity {
+            acceleration_density: smoother.direction_density,
+        },
+        options,
+    );
+    sum.add_to(registration, Mode::Fused);
+    product.add_to(registration, Mode::FusedProduct);
+    add_smoothed(registration, &smoothed);
+    Ok(match options.fusion {
+        Fusion::Sum => sum,
+        Fusion::Product => product,
+    })
 }

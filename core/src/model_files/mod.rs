@@ -14,6 +14,7 @@ pub mod output_files;
 pub mod phantom_manifest;
 pub mod registered_poses;
 pub mod shape_model_file;
+pub mod tracked_poses;
 
 pub use airway_report::{AirwayReport, ControlPointsReport};
 pub use deformation_file::DeformationFile;
@@ -28,6 +29,10 @@ pub use registered_poses::{
     write_poses_csv, EmToCtReport, RegisteredPose, RegistrationReport,
 };
 pub use shape_model_file::{DeformationLayout, ShapeModelFile};
+pub use tracked_poses::{
+    parse_track_csv, read_track_csv, tracking_files, write_track_csv, TrackSummary,
+    TrackerSettings, TrackingReport, TRACK_HEADER,
+};
 
 use serde::de::DeserializeOwned;
 use serde::Serialize;

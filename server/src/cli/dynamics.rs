@@ -55,10 +55,31 @@ pub fn train(
     Ok(())
 }
 
-/// The camera's trajectory in the file at `path`: a phantom's `manifest.json` (its ground truth), a ground-truth
+/// `SEED` or `SEED:PRESET`: the true camera trajectory of the phantom `carina phantom --seed SEED` would make,
+/// computed without rendering it.
+fn phantom_trajectory(text: &str) -> anyhow::Result<Trajectory> {
+    let (seed, preset) = text.split_once(':').unwrap_or((text, "demo"));
+    let seed: u64 = seed.trim().parse().with_context(|| {
+        format!(
+            "phantom:{text}: {seed:?} is not a seed (write phantom:SEED or phantom:SEED:PRESET)"
+        )
+    })?;
+    let preset = carina_core::phantom::Preset::parse(preset.trim()).with_context(|| {
+        format!("phantom:{text}: {preset:?} is not a phantom preset (demo or paper)")
+    })?;
+    Ok(Trajectory {
+        source: format!("phantom seed {seed} ({})", preset.name()),
+        poses: carina_core::phantom::camera_trajectory(seed, preset, None),
+    })
+}
+
+/// The camera's trajectory in the file at `path` (or `phantom:SEED`, a phantom's truth without its files): a phantom's `manifest.json` (its ground truth), a ground-truth
 /// `frames.csv`, or a registration's `poses.csv` (the fields of `mode` that have a pose).
 fn trajectory(path: &Path, mode: Mode) -> anyhow::Result<Trajectory> {
     let source = path.display().to_string();
+    if let Some(phantom) = source.strip_prefix("phantom:") {
+        return phantom_trajectory(phantom);
+    }
     // The first line says which kind of file it is; the reader then reads it whole.
     let mut first_line = String::new();
     std::io::BufRead::read_line(

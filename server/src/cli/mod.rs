@@ -6,6 +6,7 @@ mod dynamics;
 mod phantom;
 mod progress_bar;
 mod register;
+mod track;
 
 pub use register::frame_range;
 
@@ -115,48 +116,35 @@ pub enum Command {
     /// the static CT; c: airway deformed to b1(t); d: roll from the image; e: pq-space 6-DoF refinement):
     /// poses.csv and report.json, measured against the truth when the inputs are a phantom's.
     Register {
-        /// A phantom's manifest.json (its video, EM log, calibration, fiducials and truth).
-        #[arg(long, conflicts_with_all = ["video", "em", "calibration", "registration"])]
-        manifest: Option<PathBuf>,
-        /// The video (with --em, --calibration and --registration, instead of --manifest).
-        #[arg(long)]
-        video: Option<PathBuf>,
-        /// The EM tracking log (NDI CSV, PLUS sequence or carina CSV) with the tip and reference tools.
-        #[arg(long)]
-        em: Option<PathBuf>,
-        /// The camera calibration (OpenCV YAML or JSON) with the sensor_to_camera transform.
-        #[arg(long)]
-        calibration: Option<PathBuf>,
-        /// The fiducials for the EM ↔ CT registration (carina-fiducial-registration JSON).
-        #[arg(long)]
-        registration: Option<PathBuf>,
-        /// The folder `carina model` wrote (shape_model.json, deformation.bin).
-        #[arg(long)]
-        model: PathBuf,
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        recording: RecordingArgs,
         /// The last mode to compute: b, c, d or e (each brings the ones before it).
         #[arg(long, default_value = "e")]
         mode: String,
-        /// Frames A..B (B excluded), A.. or one frame N.
-        #[arg(long)]
-        frames: Option<String>,
-        /// Every N-th frame of the range.
-        #[arg(long, default_value_t = 1)]
-        every: usize,
-        /// The tip sensor's tool name (default: the log's only 5-DoF tool).
-        #[arg(long)]
-        tip_tool: Option<String>,
-        /// The reference sensor's tool name (default: the log's only 6-DoF tool).
-        #[arg(long)]
-        reference_tool: Option<String>,
-        /// Tracker clock minus video clock, seconds (default: the log and the video start together).
-        #[arg(long, allow_hyphen_values = true)]
-        clock_offset: Option<f64>,
         /// How many fields figure.png shows beside their virtual views in every mode (the paper's Fig. 2); 0 for
         /// none.
         #[arg(long, default_value_t = 4)]
         figure: usize,
+    },
+    /// Track the bronchoscope's camera through a video by Condensation (the paper's section 2.2): the video
+    /// registered as `carina register` does (modes b–e), then fused with the EM tip through AR(2) dynamics (mode
+    /// f, beside the product of the densities and an EM-only smoother): poses.csv with each field's spread and
+    /// measurements used, modes.csv, report.json and the figures, measured against the truth for a phantom.
+    Track {
+        #[command(flatten)]
+        recording: RecordingArgs,
+        /// Learned dynamics (`carina dynamics train`); without them the camera keeps its velocity.
+        #[arg(long)]
+        dynamics: Option<PathBuf>,
+        /// Particles.
+        #[arg(long, default_value_t = 5000)]
+        particles: usize,
+        /// The filter's random seed (the same seed gives the same poses).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// How the sensors' densities combine: sum (the paper's Eq. 2) or product.
+        #[arg(long, default_value = "sum")]
+        fusion: String,
     },
     /// The camera's dynamics (the paper's Eq. 3).
     Dynamics {
@@ -167,10 +155,51 @@ pub enum Command {
     Inspect { path: PathBuf },
 }
 
+/// Where a recording's inputs come from, and which frames to take.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecordingArgs {
+    /// A phantom's manifest.json (its video, EM log, calibration, fiducials and truth).
+    #[arg(long, conflicts_with_all = ["video", "em", "calibration", "registration"])]
+    pub manifest: Option<PathBuf>,
+    /// The video (with --em, --calibration and --registration, instead of --manifest).
+    #[arg(long)]
+    pub video: Option<PathBuf>,
+    /// The EM tracking log (NDI CSV, PLUS sequence or carina CSV) with the tip and reference tools.
+    #[arg(long)]
+    pub em: Option<PathBuf>,
+    /// The camera calibration (OpenCV YAML or JSON) with the sensor_to_camera transform.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// The fiducials for the EM ↔ CT registration (carina-fiducial-registration JSON).
+    #[arg(long)]
+    pub registration: Option<PathBuf>,
+    /// The folder `carina model` wrote (shape_model.json, deformation.bin).
+    #[arg(long)]
+    pub model: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames A..B (B excluded), A.. or one frame N.
+    #[arg(long)]
+    pub frames: Option<String>,
+    /// Every N-th frame of the range.
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
+    /// The tip sensor's tool name (default: the log's only 5-DoF tool).
+    #[arg(long)]
+    pub tip_tool: Option<String>,
+    /// The reference sensor's tool name (default: the log's only 6-DoF tool).
+    #[arg(long)]
+    pub reference_tool: Option<String>,
+    /// Tracker clock minus video clock, seconds (default: the log and the video start together).
+    #[arg(long, allow_hyphen_values = true)]
+    pub clock_offset: Option<f64>,
+}
+
 #[derive(Debug, Subcommand)]
 pub enum DynamicsCommand {
     /// Learn AR(2) dynamics of the camera's 5 DoF by maximum likelihood from trajectories, each a phantom's
-    /// manifest.json (its ground truth), a ground-truth frames.csv, or a registration's poses.csv: dynamics.json.
+    /// manifest.json (its ground truth), a ground-truth frames.csv, a registration's poses.csv, or
+    /// phantom:SEED[:PRESET] (the true trajectory of that phantom, computed without rendering it): dynamics.json.
     Train {
         /// The training trajectories (their moments are summed: modular training).
         #[arg(required = true, num_args = 1..)]
@@ -237,38 +266,32 @@ pub fn run() -> anyhow::Result<()> {
             return exit_on_error("carina model", result);
         }
         Command::Register {
-            manifest,
-            video,
-            em,
-            calibration,
-            registration,
-            model,
-            out,
+            recording,
             mode,
-            frames,
-            every,
-            tip_tool,
-            reference_tool,
-            clock_offset,
             figure,
         } => {
             let args = register::RegisterArgs {
-                manifest: manifest.clone(),
-                video: video.clone(),
-                em: em.clone(),
-                calibration: calibration.clone(),
-                registration: registration.clone(),
-                model: model.clone(),
-                out: out.clone(),
+                recording: recording.clone(),
                 mode: mode.clone(),
-                frames: frames.clone(),
-                every: *every,
-                tip_tool: tip_tool.clone(),
-                reference_tool: reference_tool.clone(),
-                clock_offset: *clock_offset,
                 figure_fields: *figure,
             };
             return exit_on_error("carina register", register::register(&args));
+        }
+        Command::Track {
+            recording,
+            dynamics,
+            particles,
+            seed,
+            fusion,
+        } => {
+            let args = track::TrackArgs {
+                recording: recording.clone(),
+                dynamics: dynamics.clone(),
+                particles: *particles,
+                seed: *seed,
+                fusion: fusion.clone(),
+            };
+            return exit_on_error("carina track", track::track(&args));
         }
         Command::Dynamics {
             action:
@@ -310,6 +333,7 @@ pub fn run() -> anyhow::Result<()> {
             | Command::Airway { .. }
             | Command::Model { .. }
             | Command::Register { .. }
+            | Command::Track { .. }
             | Command::Dynamics { .. } => Ok(()),
             Command::Serve => serve(config, false).await,
             Command::Demo => serve(config, true).await,

@@ -11,7 +11,7 @@ use carina_core::evaluation::{field_errors, PhantomTruth};
 use carina_core::model_files::output_files::write_to_folder;
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
-    fiducial_registration, registration_files, DeformationFile, FiducialRegistration,
+    fiducial_registration, registration_files, DeformationFile, EmToCtReport, FiducialRegistration,
     PhantomManifest, RegistrationReport, ShapeModelFile, VersionedJson,
 };
 use carina_core::progress::Progress;
@@ -21,21 +21,10 @@ use carina_core::registration::{
 
 use super::progress_bar::TerminalProgress;
 
-/// Where the inputs come from.
+/// What `carina register` is asked.
 pub struct RegisterArgs {
-    pub manifest: Option<PathBuf>,
-    pub video: Option<PathBuf>,
-    pub em: Option<PathBuf>,
-    pub calibration: Option<PathBuf>,
-    pub registration: Option<PathBuf>,
-    pub model: PathBuf,
-    pub out: PathBuf,
+    pub recording: super::RecordingArgs,
     pub mode: String,
-    pub frames: Option<String>,
-    pub every: usize,
-    pub tip_tool: Option<String>,
-    pub reference_tool: Option<String>,
-    pub clock_offset: Option<f64>,
     /// How many fields `figure.png` shows.
     pub figure_fields: usize,
 }
@@ -64,8 +53,8 @@ pub fn frame_range(text: Option<&str>) -> anyhow::Result<std::ops::Range<usize>>
     Ok(range)
 }
 
-struct Inputs {
-    video: PathBuf,
+pub struct Inputs {
+    pub video: PathBuf,
     calibration: CameraCalibration,
     log: TrackingLog,
     fiducials: FiducialRegistration,
@@ -74,7 +63,7 @@ struct Inputs {
     truth_folder: Option<PathBuf>,
 }
 
-fn gather(args: &RegisterArgs) -> anyhow::Result<Inputs> {
+fn gather(args: &super::RecordingArgs) -> anyhow::Result<Inputs> {
     let (video, calibration, em, registration, named, truth_folder) = match &args.manifest {
         Some(manifest) => {
             let folder = manifest.parent().unwrap_or(Path::new("."));
@@ -140,10 +129,21 @@ fn gather(args: &RegisterArgs) -> anyhow::Result<Inputs> {
     })
 }
 
-pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
-    let started = std::time::Instant::now();
-    let mode = Mode::parse(&args.mode)
-        .with_context(|| format!("--mode {:?} is not b, c, d or e", args.mode))?;
+/// A recording read and checked, ready to register: its inputs, the model and the EM ↔ CT registration.
+pub struct Prepared {
+    pub inputs: Inputs,
+    pub shape_model: ShapeModelFile,
+    pub deformation: DeformationFile,
+    pub fg_to_ct: nalgebra::Isometry3<f64>,
+    pub em_to_ct: EmToCtReport,
+    pub info: carina_core::video::VideoInfo,
+    pub times: Vec<f64>,
+    pub clock_offset_s: f64,
+    pub frames: std::ops::Range<usize>,
+}
+
+/// Reads every input of a recording and the model, and registers EM to CT from the fiducials.
+pub fn prepare(args: &super::RecordingArgs) -> anyhow::Result<Prepared> {
     let frames = frame_range(args.frames.as_deref())?;
     let inputs = gather(args)?;
     let shape_path = args.model.join("shape_model.json");
@@ -163,67 +163,108 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
     let clock_offset_s = args
         .clock_offset
         .unwrap_or_else(|| carina_core::em::starting_together(&inputs.log, &times));
-    let registration_inputs = RegistrationInputs {
-        calibration: &inputs.calibration,
+    Ok(Prepared {
+        inputs,
+        shape_model,
+        deformation,
         fg_to_ct,
-        log: &inputs.log,
-        tip_tool: &inputs.tip_tool,
-        reference_tool: inputs.reference_tool.as_deref(),
+        em_to_ct,
+        info,
+        times,
         clock_offset_s,
-        shape_model: &shape_model,
-        deformation: &deformation,
-        frame_times: &times,
-        field_order: FieldOrder::of_probe(&info.field_order, info.interlaced),
-    };
-    let options = RegistrationOptions {
-        up_to: mode,
-        frames: frames.clone(),
-        every: args.every.max(1),
-        ..Default::default()
-    };
-    let first = frames.start.min(times.len());
-    let mut stream = carina_core::video::frame_stream(
-        &inputs.video,
-        &times,
-        first,
-        frames.end,
-        (info.width, info.height),
-    )?;
-    let bar = TerminalProgress::new(12);
-    let result = register_video(
-        &registration_inputs,
-        &mut stream,
-        &options,
-        &Progress::new(&bar),
-    );
-    let stages = bar.finish();
-    let registration = result?;
-    let truth = match &inputs.truth_folder {
-        Some(folder) => Some(PhantomTruth::read(folder, &shape_model)?),
-        None => None,
-    };
+        frames,
+    })
+}
+
+impl Prepared {
+    /// Registers the recording's frames up to `mode`, every `every`-th, with a progress bar; gives the
+    /// registration and the bar's record of its stages.
+    pub fn register(
+        &self,
+        mode: Mode,
+        every: usize,
+    ) -> anyhow::Result<(carina_core::registration::VideoRegistration, String)> {
+        let registration_inputs = RegistrationInputs {
+            calibration: &self.inputs.calibration,
+            fg_to_ct: self.fg_to_ct,
+            log: &self.inputs.log,
+            tip_tool: &self.inputs.tip_tool,
+            reference_tool: self.inputs.reference_tool.as_deref(),
+            clock_offset_s: self.clock_offset_s,
+            shape_model: &self.shape_model,
+            deformation: &self.deformation,
+            frame_times: &self.times,
+            field_order: FieldOrder::of_probe(&self.info.field_order, self.info.interlaced),
+        };
+        let options = RegistrationOptions {
+            up_to: mode,
+            frames: self.frames.clone(),
+            every: every.max(1),
+            ..Default::default()
+        };
+        let first = self.frames.start.min(self.times.len());
+        let mut stream = carina_core::video::frame_stream(
+            &self.inputs.video,
+            &self.times,
+            first,
+            self.frames.end,
+            (self.info.width, self.info.height),
+        )?;
+        let bar = TerminalProgress::new(12);
+        let result = register_video(
+            &registration_inputs,
+            &mut stream,
+            &options,
+            &Progress::new(&bar),
+        );
+        let stages = bar.finish();
+        Ok((result?, stages))
+    }
+
+    /// The phantom's truth, where the inputs are a phantom's.
+    pub fn truth(&self) -> anyhow::Result<Option<PhantomTruth>> {
+        Ok(match &self.inputs.truth_folder {
+            Some(folder) => Some(PhantomTruth::read(folder, &self.shape_model)?),
+            None => None,
+        })
+    }
+}
+
+pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let mode = Mode::parse(&args.mode)
+        .filter(|m| Mode::ALL.contains(m))
+        .with_context(|| format!("--mode {:?} is not b, c, d or e", args.mode))?;
+    let prepared = prepare(&args.recording)?;
+    let (registration, stages) = prepared.register(mode, args.recording.every)?;
+    let Prepared {
+        inputs,
+        deformation,
+        em_to_ct,
+        times,
+        ..
+    } = &prepared;
+    let truth = prepared.truth()?;
     let errors = truth.as_ref().map_or_else(Vec::new, |truth| {
-        field_errors(&registration, truth, &deformation)
+        field_errors(&registration, truth, deformation)
     });
     let report = RegistrationReport::of(
         &inputs.video.display().to_string(),
         &registration,
-        em_to_ct,
+        em_to_ct.clone(),
         &errors,
     );
-    write_to_folder(
-        &args.out,
-        &registration_files(&registration, &report, &errors),
-    )?;
+    let out = &args.recording.out;
+    write_to_folder(out, &registration_files(&registration, &report, &errors))?;
     if args.figure_fields > 0 {
-        let figure = args.out.join("figure.png");
+        let figure = out.join("figure.png");
         write_figure(
             &figure,
-            &inputs,
-            &times,
+            inputs,
+            times,
             &registration,
             truth.as_ref(),
-            &deformation,
+            deformation,
             args.figure_fields,
         )?;
     }
@@ -233,7 +274,7 @@ pub fn register(args: &RegisterArgs) -> anyhow::Result<()> {
         report.fields,
         report.frames,
         report.ms_per_field.round(),
-        args.out.display(),
+        out.display(),
         started.elapsed().as_secs_f64()
     );
     for m in &report.modes {
