@@ -122,20 +122,21 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         tokio::time::sleep(std::time::Duration::from_millis(200)).await;
     };
     assert_eq!(job.state.as_str(), "succeeded", "{:?}", job.error);
-    // Then the registration of the video over the model: one job, however often the demo starts.
+    // Then the video tracked over the model (registered in modes b–e, fused in f): one job, however often the
+    // demo starts.
     for _ in 0..2 {
-        assert!(demo::ensure_register_job(&store).await.unwrap());
+        assert!(demo::ensure_track_job(&store).await.unwrap());
     }
     let jobs = store.list_jobs(&filter, &Page::first(10)).await.unwrap();
-    let registrations: Vec<_> = jobs
+    let tracks: Vec<_> = jobs
         .iter()
-        .filter(|j| j.kind.as_str() == carina::jobs::kinds::REGISTER_VIDEO)
+        .filter(|j| j.kind.as_str() == carina::jobs::kinds::TRACK_VIDEO)
         .collect();
-    assert_eq!(registrations.len(), 1);
-    assert_eq!(registrations[0].input_asset_ids.len(), 7);
-    let registration_id = registrations[0].id;
-    let registration = loop {
-        let job = store.get_job(registration_id).await.unwrap();
+    assert_eq!(tracks.len(), 1);
+    assert_eq!(tracks[0].input_asset_ids.len(), 7);
+    let track_id = tracks[0].id;
+    let track = loop {
+        let job = store.get_job(track_id).await.unwrap();
         if job.state.is_terminal() || std::time::Instant::now() > deadline {
             break job;
         }
@@ -143,29 +144,24 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
     };
     let _ = stop.send(());
     worker.await.unwrap().unwrap();
-    assert_eq!(
-        registration.state.as_str(),
-        "succeeded",
-        "{:?}",
-        registration.error
-    );
-    // Frame 0 of the eight (every eighth), two fields, four modes each: every pose is in the database.
-    let result = registration.result.clone().unwrap();
-    assert_eq!(result["fields"], 2, "{result}");
+    assert_eq!(track.state.as_str(), "succeeded", "{:?}", track.error);
+    // Every field of the demo's frames, each with the registration's four modes and the tracker's three: every
+    // pose is in the database, the track's with its spread.
+    let result = track.result.clone().unwrap();
+    let fields = result["fields"].as_u64().unwrap() as usize;
+    assert!(fields >= 2, "{result}");
     let poses = store
-        .job_poses(registration_id, 0..8, None, 1000)
+        .job_poses(track_id, 0..100_000, None, 100_000)
         .await
         .unwrap();
-    assert_eq!(poses.len(), 8);
-    assert!(poses
-        .iter()
-        .all(|p| p.camera_to_ct.is_some() && p.frame == 0));
-    let refined = store
-        .job_poses(registration_id, 0..1, Some("e"), 1000)
-        .await
-        .unwrap();
-    assert_eq!(refined.len(), 2);
-    assert!(refined.iter().all(|p| p.mode.name() == "e"));
+    let of = |mode: &str| poses.iter().filter(|p| p.mode.name() == mode).count();
+    for mode in ["b", "c", "d", "e", "f_product", "em_smoother"] {
+        assert_eq!(of(mode), fields, "{mode}");
+    }
+    let fused: Vec<_> = poses.iter().filter(|p| p.mode.name() == "f").collect();
+    assert!(!fused.is_empty() && fused.len() <= fields);
+    assert!(fused.iter().all(|p| p.camera_to_ct.is_some()
+        && p.spread.as_ref().is_some_and(|s| s.position_mm.is_finite())));
     let result = job.result.clone().unwrap();
     assert!(
         result["modes"][0]["explained"].as_f64().unwrap() >= 0.9,

@@ -10,6 +10,7 @@ use carina::api::bodies::Job;
 use serde_json::{json, Value};
 
 crate::on_both_backends! { a_video_is_registered_and_its_poses_and_views_are_served }
+crate::on_both_backends! { a_video_is_tracked_and_its_poses_served_with_their_spread }
 
 /// A 12-frame demo phantom and its motion model's files, made once per test.
 fn phantom_with_model(dir: &Path) -> (carina_core::model_files::PhantomManifest, PathBuf) {
@@ -56,11 +57,173 @@ async fn submit(
     inputs: &[String],
     parameters: Value,
 ) -> reqwest::Response {
-    app.post_json(
-        "/api/v1/jobs",
-        json!({"session_id": session, "kind": carina::jobs::kinds::REGISTER_VIDEO, "inputs": inputs, "parameters": parameters}),
+    submit_kind(
+        app,
+        session,
+        carina::jobs::kinds::REGISTER_VIDEO,
+        inputs,
+        parameters,
     )
     .await
+}
+
+async fn submit_kind(
+    app: &TestApp,
+    session: &str,
+    kind: &str,
+    inputs: &[String],
+    parameters: Value,
+) -> reqwest::Response {
+    app.post_json(
+        "/api/v1/jobs",
+        json!({"session_id": session, "kind": kind, "inputs": inputs, "parameters": parameters}),
+    )
+    .await
+}
+
+/// The phantom's files as a session's assets: video, calibration, both EM logs, fiducials, shape model.
+async fn upload_session(
+    app: &TestApp,
+    session: &str,
+    dir: &Path,
+    manifest: &carina_core::model_files::PhantomManifest,
+    model: &Path,
+) -> Vec<String> {
+    let at = |p: &str| dir.join(p);
+    vec![
+        upload(app, session, "video", &at(&manifest.video.path)).await,
+        upload(
+            app,
+            session,
+            "camera_calibration",
+            &at(&manifest.calibration.camera),
+        )
+        .await,
+        upload(app, session, "tracking_log", &at(&manifest.em.tip)).await,
+        upload(app, session, "tracking_log", &at(&manifest.em.reference)).await,
+        upload(
+            app,
+            session,
+            "other",
+            &at(&manifest.calibration.registration),
+        )
+        .await,
+        upload(app, session, "shape_model", &model.join("shape_model.json")).await,
+        upload(app, session, "shape_model", &model.join("deformation.bin")).await,
+    ]
+}
+
+async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Backend) {
+    use carina_core::model_files::VersionedJson;
+    let dir = tempfile::tempdir().unwrap();
+    let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path()));
+    let app = spawn_app(backend).await;
+    let session = app.session().await;
+    let all = upload_session(&app, &session, dir.path(), &manifest, &model).await;
+    let track = carina::jobs::kinds::TRACK_VIDEO;
+    // Bad tracker parameters are refused when submitted.
+    assert_invalid(
+        submit_kind(&app, &session, track, &all, json!({"fusion": "max"})).await,
+        "parameters.fusion",
+    )
+    .await;
+    assert_invalid(
+        submit_kind(&app, &session, track, &all, json!({"particles": 0})).await,
+        "parameters.particles",
+    )
+    .await;
+    // Dynamics of another dimension: the job fails naming the file, before a frame is registered, and stores
+    // nothing.
+    let two = carina_core::dynamics::Ar2Model::new(
+        0.02,
+        nalgebra::DMatrix::identity(2, 2) * 1.9,
+        nalgebra::DMatrix::identity(2, 2) * -0.91,
+        nalgebra::DVector::zeros(2),
+        nalgebra::DMatrix::identity(2, 2) * 0.1,
+    );
+    let flat = carina_core::model_files::DynamicsFile::of_model(
+        &two,
+        vec!["a".into(), "b".into()],
+        carina_core::model_files::TrainingSummary {
+            sources: vec!["made up".into()],
+            steps: 100,
+        },
+        None,
+    );
+    let path = dir.path().join("flat-dynamics.json");
+    std::fs::write(&path, flat.to_json()).unwrap();
+    let dynamics = upload(&app, &session, "other", &path).await;
+    let mut with_flat = all.clone();
+    with_flat.push(dynamics);
+    let failed: Job = read_as(
+        submit_kind(&app, &session, track, &with_flat, json!({})).await,
+        202,
+    )
+    .await;
+    let record = app
+        .wait_job(&failed.id.to_string(), Duration::from_secs(120), |j| {
+            j["state"] != "queued" && j["state"] != "running"
+        })
+        .await;
+    assert_eq!(record["state"], "failed", "{record}");
+    let error = record["error"].as_str().unwrap();
+    assert!(
+        error.contains("flat-dynamics.json") && error.contains("2 components"),
+        "{error}"
+    );
+    // Every field of the twelve frames tracked with the built-in dynamics.
+    let job: Job = read_as(
+        submit_kind(&app, &session, track, &all, json!({"particles": 500})).await,
+        202,
+    )
+    .await;
+    let id = job.id.to_string();
+    let record = app
+        .wait_job(&id, Duration::from_secs(600), |j| {
+            j["state"] != "queued" && j["state"] != "running"
+        })
+        .await;
+    assert_eq!(record["state"], "succeeded", "{record}");
+    assert_eq!(record["result"]["fields"], 24, "{record}");
+    let fused = app
+        .get_json(&format!("/api/v1/jobs/{id}/poses?mode=f&to=12"))
+        .await;
+    let fused = fused["poses"].as_array().unwrap();
+    assert!(fused.len() >= 20, "{}", fused.len());
+    for p in fused {
+        let spread = &p["spread"];
+        assert!(spread["position_mm"].as_f64().unwrap() >= 0.0, "{p}");
+        assert!(
+            spread["measurements_used"]
+                .as_str()
+                .unwrap()
+                .starts_with("em="),
+            "{p}"
+        );
+    }
+    // The registration's modes sit beside it, without a spread.
+    let refined = app
+        .get_json(&format!("/api/v1/jobs/{id}/poses?mode=e&to=12"))
+        .await;
+    let refined = refined["poses"].as_array().unwrap();
+    assert_eq!(refined.len(), 24);
+    assert!(refined.iter().all(|p| p["spread"].is_null()));
+    // The virtual view at the tracked pose.
+    let view = app
+        .get(&format!("/api/v1/jobs/{id}/render.png?frame=6"))
+        .await;
+    assert_eq!(view.status().as_u16(), 200);
+    let names: Vec<String> = app
+        .assets(&session, "")
+        .await
+        .into_iter()
+        .filter(|a| a.produced_by_job.map(|j| j.to_string()) == Some(id.clone()))
+        .map(|a| a.file_name.to_string())
+        .collect();
+    for name in ["poses.csv", "modes.csv", "report.json", "distance.svg"] {
+        assert!(names.contains(&name.to_owned()), "{name} not in {names:?}");
+    }
+    app.stop().await;
 }
 
 async fn a_video_is_registered_and_its_poses_and_views_are_served(backend: Backend) {

@@ -26,12 +26,12 @@ pub use output_files::{OutputFile, OutputRole};
 pub use phantom_manifest::PhantomManifest;
 pub use registered_poses::{
     fiducial_registration, parse_poses_csv, pose_rows, read_poses_csv, registration_files,
-    write_poses_csv, EmToCtReport, RegisteredPose, RegistrationReport,
+    write_poses_csv, EmToCtReport, PoseSpread, RegisteredPose, RegistrationReport,
 };
 pub use shape_model_file::{DeformationLayout, ShapeModelFile};
 pub use tracked_poses::{
-    parse_track_csv, read_track_csv, tracking_files, write_track_csv, TrackSummary,
-    TrackerSettings, TrackingReport, TRACK_HEADER,
+    parse_track_csv, read_track_csv, tracked_pose_rows, tracking_files, write_track_csv,
+    TrackSummary, TrackerSettings, TrackingReport, TRACK_HEADER,
 };
 
 use serde::de::DeserializeOwned;

@@ -35,6 +35,19 @@ pub struct RegisteredPose {
     pub status: String,
     pub refusal: Option<String>,
     pub b1: f64,
+    /// A tracker's spread and what it used (mode f), where a tracker made the pose; `poses.csv` of a
+    /// registration has none (a track's own `poses.csv` carries them).
+    pub spread: Option<PoseSpread>,
+}
+
+/// How sure a tracker is of a pose, and which measurements it used.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseSpread {
+    pub position_mm: f64,
+    pub direction_deg: f64,
+    pub roll_sd_deg: f64,
+    /// `em=…;image=…;roll=…`.
+    pub used: String,
 }
 
 fn optional(value: Option<f64>, precision: usize) -> String {
@@ -62,6 +75,7 @@ pub fn pose_rows(registration: &VideoRegistration) -> Vec<RegisteredPose> {
                     .and_then(|q| q.refusal)
                     .map(|r| r.name().to_owned()),
                 b1: f.b1,
+                spread: None,
             })
         })
         .collect()
@@ -161,8 +175,12 @@ pub fn parse_poses_csv(file: &str, text: &str) -> Result<Vec<RegisteredPose>, Fo
             field: FieldParity::parse(cells[1])
                 .ok_or_else(|| bad(&format!("field {:?} is not top, bottom or whole", cells[1])))?,
             time_s: number(2, "time_s")?,
-            mode: Mode::parse(cells[3])
-                .ok_or_else(|| bad(&format!("mode {:?} is not b, c, d or e", cells[3])))?,
+            mode: Mode::parse(cells[3]).ok_or_else(|| {
+                bad(&format!(
+                    "mode {:?} is not a mode (b, c, d, e, f, f_product, em_smoother)",
+                    cells[3]
+                ))
+            })?,
             camera_to_ct: pose,
             roll_deg: number(11, "roll_deg")?,
             similarity: maybe(12, "similarity")?,
@@ -170,6 +188,7 @@ pub fn parse_poses_csv(file: &str, text: &str) -> Result<Vec<RegisteredPose>, Fo
             status: cells[14].to_owned(),
             refusal: (!cells[15].is_empty()).then(|| cells[15].to_owned()),
             b1: number(16, "b1")?,
+            spread: None,
         });
     }
     Ok(rows)
@@ -338,6 +357,7 @@ mod tests {
                 status: "registered".into(),
                 refusal: None,
                 b1: -0.5,
+                spread: None,
             },
             RegisteredPose {
                 frame: 4,
@@ -351,6 +371,7 @@ mod tests {
                 status: "no_tracker".into(),
                 refusal: Some("blurred".into()),
                 b1: 0.0,
+                spread: None,
             },
         ];
         let text = write_poses_csv(&rows);

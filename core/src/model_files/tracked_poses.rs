@@ -259,3 +259,53 @@ pub fn tracking_files(
     }
     files
 }
+
+/// The track's fields as rows of mode f beside the registration's (with their spread and what they used), for
+/// the store.
+pub fn tracked_pose_rows(
+    track: &CameraTrack,
+    registration: &VideoRegistration,
+) -> Vec<super::RegisteredPose> {
+    let by_field: std::collections::BTreeMap<
+        (usize, &str),
+        &crate::registration::FieldRegistration,
+    > = registration
+        .fields
+        .iter()
+        .map(|f| ((f.frame, f.field.name()), f))
+        .collect();
+    track
+        .fields
+        .iter()
+        .map(|t| {
+            let field = by_field.get(&(t.frame, t.field.name()));
+            let fused = field.and_then(|f| f.pose(crate::registration::Mode::Fused));
+            super::RegisteredPose {
+                frame: t.frame,
+                field: t.field,
+                time_s: t.time_s,
+                mode: crate::registration::Mode::Fused,
+                camera_to_ct: Some(t.pose),
+                roll_deg: t.roll_deg,
+                similarity: fused.and_then(|p| p.similarity),
+                quality: field.and_then(|f| f.quality.map(|q| q.score)),
+                status: fused.map_or("registered", |p| p.status.name()).to_owned(),
+                refusal: field
+                    .and_then(|f| f.quality.and_then(|q| q.refusal))
+                    .map(|r| r.name().to_owned()),
+                b1: field.map_or(0.0, |f| f.b1),
+                spread: Some(super::PoseSpread {
+                    position_mm: t.position_spread_mm,
+                    direction_deg: t.direction_spread_deg,
+                    roll_sd_deg: t.roll_sd_deg,
+                    used: format!(
+                        "em={};image={};roll={}",
+                        t.em.name(),
+                        t.image.name(),
+                        t.roll.name()
+                    ),
+                }),
+            }
+        })
+        .collect()
+}

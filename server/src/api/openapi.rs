@@ -25,7 +25,7 @@ use super::{
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
         bodies::JobLogEntry, bodies::Time, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
         subjects::UpdateSubject, sessions::CreateSession, sessions::UpdateSession, assets::UpdateAsset,
-        jobs::SubmitJob, jobs::JobKindInfo, registered_poses::PosesPage, registered_poses::PoseView, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>,
+        jobs::SubmitJob, jobs::JobKindInfo, registered_poses::PosesPage, registered_poses::PoseView, registered_poses::SpreadView, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),

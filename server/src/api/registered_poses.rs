@@ -21,7 +21,7 @@ pub struct PosesQuery {
     pub from: Option<i64>,
     /// Past the last frame (default `from` + 250, at most `from` + 2000).
     pub to: Option<i64>,
-    /// One mode only: b, c, d or e.
+    /// One mode only: b, c, d or e (a registration's), f, f_product or em_smoother (a track's).
     pub mode: Option<String>,
 }
 
@@ -43,6 +43,20 @@ pub struct PoseView {
     pub status: String,
     pub refusal: Option<String>,
     pub b1: f64,
+    /// The tracker's spread and the measurements it used (mode f of a track-video job).
+    pub spread: Option<SpreadView>,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SpreadView {
+    /// The RMS distance of the particles from their mean, mm.
+    pub position_mm: f64,
+    /// The RMS angle of their view directions from the mean's, degrees.
+    pub direction_deg: f64,
+    /// The roll's standard deviation, degrees.
+    pub roll_sd_deg: f64,
+    /// What the field used: `em=used|widened|flagged|missing;image=used|refused|…;roll=used|refused|started|none`.
+    pub measurements_used: String,
 }
 
 impl From<&RegisteredPose> for PoseView {
@@ -63,6 +77,12 @@ impl From<&RegisteredPose> for PoseView {
             status: p.status.clone(),
             refusal: p.refusal.clone(),
             b1: p.b1,
+            spread: p.spread.as_ref().map(|s| SpreadView {
+                position_mm: s.position_mm,
+                direction_deg: s.direction_deg,
+                roll_sd_deg: s.roll_sd_deg,
+                measurements_used: s.used.clone(),
+            }),
         }
     }
 }
@@ -79,7 +99,11 @@ fn mode_of(raw: Option<&str>) -> ApiResult<Option<&str>> {
     match raw {
         None => Ok(None),
         Some(m) if carina_core::registration::Mode::parse(m).is_some() => Ok(Some(m)),
-        Some(m) => Err(Invalid::new("mode", format!("{m:?} is not b, c, d or e")).into()),
+        Some(m) => Err(Invalid::new(
+            "mode",
+            format!("{m:?} is not b, c, d, e, f, f_product or em_smoother"),
+        )
+        .into()),
     }
 }
 
@@ -87,12 +111,14 @@ fn mode_of(raw: Option<&str>) -> ApiResult<Option<&str>> {
 async fn registered_job(state: &AppState, raw: &str) -> ApiResult<JobId> {
     let id = JobId::parse(raw)?;
     let job = state.queue.get_job(id).await?;
-    if job.kind.as_str() != crate::jobs::kinds::REGISTER_VIDEO {
+    if job.kind.as_str() != crate::jobs::kinds::REGISTER_VIDEO
+        && job.kind.as_str() != crate::jobs::kinds::TRACK_VIDEO
+    {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             "not_a_registration",
             format!(
-                "job {id} is a {} job; poses come from register-video jobs",
+                "job {id} is a {} job; poses come from register-video and track-video jobs",
                 job.kind.as_str()
             ),
         ));
@@ -110,7 +136,8 @@ async fn registered_job(state: &AppState, raw: &str) -> ApiResult<JobId> {
     Ok(id)
 }
 
-/// The poses of a register-video job, frame by frame (each field, each mode).
+/// The poses of a register-video or track-video job, frame by frame (each field, each mode; a track's mode f
+/// with its spread).
 #[utoipa::path(get, path = "/api/v1/jobs/{id}/poses", tag = "jobs", params(PosesQuery),
     responses((status = 200, body = PosesPage), (status = 404, body = Problem), (status = 409, body = Problem),
               (status = 422, body = Problem)))]
@@ -145,7 +172,7 @@ pub struct RenderQuery {
     pub frame: i64,
     /// top (default) or bottom, or whole for progressive video.
     pub field: Option<String>,
-    /// The pose of this mode (default: the last mode the job ran).
+    /// The pose of this mode (default: a track's f, else the last mode the registration ran).
     pub mode: Option<String>,
     /// Turn the view about its axis by this much more than the stored pose, degrees (default 0).
     pub roll: Option<f64>,
@@ -183,10 +210,16 @@ pub async fn render(
         .queue
         .job_poses(job, query.frame..query.frame + 1, mode, 16)
         .await?;
-    let pose = poses
-        .iter()
-        .rev()
-        .find(|p| p.field.name() == field)
+    // Without a mode: a track's pose (f), else the last mode the registration ran.
+    let of_field = || poses.iter().filter(|p| p.field.name() == field);
+    let pose = of_field()
+        .find(|p| mode.is_none() && p.mode == carina_core::registration::Mode::Fused)
+        .or_else(|| {
+            of_field()
+                .filter(|p| carina_core::registration::Mode::ALL.contains(&p.mode))
+                .max_by_key(|p| p.mode)
+        })
+        .or_else(|| of_field().last())
         .ok_or_else(|| {
             ApiError::new(
                 StatusCode::NOT_FOUND,

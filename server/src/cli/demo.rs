@@ -238,16 +238,16 @@ pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<
     Ok(())
 }
 
-/// How the demo registers its video: every mode, every eighth frame (a field takes a few seconds of one core
-/// for all four modes against the whole model; the whole video would take the demo's first hour).
-pub fn register_parameters() -> serde_json::Value {
-    json!({"mode": "e", "every": 8})
+/// How the demo tracks its video: every field (registration and tracking take some 50 ms a field on two cores,
+/// so the demo's 24 s of video are tracked a minute after its model is built), the tracker's defaults.
+pub fn track_parameters() -> serde_json::Value {
+    json!({"every": 1})
 }
 
-/// Queues `register-video` over the demo session's video once its model job has succeeded, unless one was
-/// already queued. Returns whether the demo's registration is queued (or was before).
-pub async fn ensure_register_job(store: &crate::store::SqlStore) -> anyhow::Result<bool> {
-    use crate::jobs::kinds::{BUILD_AIRWAY_MODEL, REGISTER_VIDEO};
+/// Queues `track-video` over the demo session's video once its model job has succeeded, unless one was already
+/// queued. Returns whether the demo's tracking is queued (or was before).
+pub async fn ensure_track_job(store: &crate::store::SqlStore) -> anyhow::Result<bool> {
+    use crate::jobs::kinds::{BUILD_AIRWAY_MODEL, TRACK_VIDEO};
     use crate::store::{JobFilter, JobQueue, NewJob};
     let all = || Page::first(Page::MAX_LIMIT);
     let projects = store.list_projects(&all()).await?;
@@ -262,7 +262,7 @@ pub async fn ensure_register_job(store: &crate::store::SqlStore) -> anyhow::Resu
                 state: None,
             };
             let jobs = store.list_jobs(&filter, &all()).await?;
-            if jobs.iter().any(|j| j.kind.as_str() == REGISTER_VIDEO) {
+            if jobs.iter().any(|j| j.kind.as_str() == TRACK_VIDEO) {
                 queued = true;
                 continue;
             }
@@ -297,16 +297,14 @@ pub async fn ensure_register_job(store: &crate::store::SqlStore) -> anyhow::Resu
             .into_iter()
             .collect();
             let Some(inputs) = inputs else {
-                tracing::warn!(
-                    "the demo session lacks an input of the registration; none is queued"
-                );
+                tracing::warn!("the demo session lacks an input of the tracking; none is queued");
                 continue;
             };
             store
                 .submit(NewJob {
                     session_id: session.id,
-                    kind: crate::domain::JobKind::parse(REGISTER_VIDEO)?,
-                    parameters: register_parameters(),
+                    kind: crate::domain::JobKind::parse(TRACK_VIDEO)?,
+                    parameters: track_parameters(),
                     inputs,
                     created_by: UserName::parse("carina-demo")?,
                     max_attempts: 3,
@@ -318,21 +316,21 @@ pub async fn ensure_register_job(store: &crate::store::SqlStore) -> anyhow::Resu
     Ok(queued)
 }
 
-/// Waits (in the background) for the demo's model and then queues its registration.
-pub fn register_when_modelled(
+/// Waits (in the background) for the demo's model and then queues its tracking.
+pub fn track_when_modelled(
     store: std::sync::Arc<crate::store::SqlStore>,
     wake: std::sync::Arc<tokio::sync::Notify>,
 ) {
     tokio::spawn(async move {
         loop {
-            match ensure_register_job(&store).await {
+            match ensure_track_job(&store).await {
                 Ok(true) => {
                     wake.notify_one();
                     return;
                 }
                 Ok(false) => {}
                 Err(e) => {
-                    tracing::warn!("cannot queue the demo's registration: {e:#}");
+                    tracing::warn!("cannot queue the demo's tracking: {e:#}");
                     return;
                 }
             }

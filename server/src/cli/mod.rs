@@ -375,7 +375,7 @@ async fn serve(config: Config, with_demo: bool) -> anyhow::Result<()> {
     let app = Application::build(config, Role::Server).await?;
     if let Some(store) = demo_store {
         // The registration needs the model's files: it is queued once the model job has succeeded.
-        demo::register_when_modelled(store, app.state().wake.clone());
+        demo::track_when_modelled(store, app.state().wake.clone());
     }
     let addr = app.local_addr().context("no listening address")?;
     let url = format!("http://{addr}/");

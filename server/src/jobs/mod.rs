@@ -5,6 +5,7 @@ mod build_airway_model;
 mod context;
 mod register_video;
 mod runner;
+mod track_video;
 mod verify_assets;
 
 use std::collections::BTreeMap;
@@ -17,6 +18,7 @@ pub mod kinds {
     pub const VERIFY_ASSETS: &str = "verify-assets";
     pub const BUILD_AIRWAY_MODEL: &str = "build-airway-model";
     pub const REGISTER_VIDEO: &str = "register-video";
+    pub const TRACK_VIDEO: &str = "track-video";
 }
 pub use runner::{JobServices, WorkerPool, WorkerSettings};
 
@@ -48,6 +50,7 @@ impl JobRegistry {
         registry.register(Arc::new(verify_assets::VerifyAssets));
         registry.register(Arc::new(build_airway_model::BuildAirwayModel));
         registry.register(Arc::new(register_video::RegisterVideo));
+        registry.register(Arc::new(track_video::TrackVideo));
         registry
     }
 

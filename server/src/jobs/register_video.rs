@@ -23,8 +23,8 @@ use crate::store::Asset;
 pub struct RegisterVideo;
 
 /// The job's parameters, checked once.
-struct Parameters {
-    mode: Mode,
+pub(super) struct Parameters {
+    pub mode: Mode,
     frames: std::ops::Range<usize>,
     every: usize,
     tip_tool: Option<String>,
@@ -42,15 +42,26 @@ const KNOWN: [&str; 6] = [
 ];
 
 fn parameters(value: &Value) -> Result<Parameters, Invalid> {
+    registration_parameters(value, &[])
+}
+
+/// The registration's parameters of a job that also takes `also` (which its own kind checks).
+pub(super) fn registration_parameters(value: &Value, also: &[&str]) -> Result<Parameters, Invalid> {
     let Some(object) = value.as_object() else {
         return Err(Invalid::new("parameters", "must be a JSON object"));
     };
-    if let Some(unknown) = object.keys().find(|k| !KNOWN.contains(&k.as_str())) {
+    let known: Vec<&str> = KNOWN
+        .iter()
+        .copied()
+        .filter(|k| also.is_empty() || *k != "mode")
+        .chain(also.iter().copied())
+        .collect();
+    if let Some(unknown) = object.keys().find(|k| !known.contains(&k.as_str())) {
         return Err(Invalid::new(
             "parameters",
             format!(
                 "unknown parameter {unknown:?} (known: {})",
-                KNOWN.join(", ")
+                known.join(", ")
             ),
         ));
     }
@@ -67,6 +78,7 @@ fn parameters(value: &Value) -> Result<Parameters, Invalid> {
     let mode = match text("mode")? {
         None => Mode::Refined,
         Some(m) => Mode::parse(&m)
+            .filter(|m| Mode::ALL.contains(m))
             .ok_or_else(|| Invalid::new("parameters.mode", format!("{m:?} is not b, c, d or e")))?,
     };
     let frames = match text("frames")? {
@@ -103,17 +115,42 @@ fn parameters(value: &Value) -> Result<Parameters, Invalid> {
 }
 
 /// The inputs by role.
-struct Roles<'a> {
-    video: &'a Asset,
+pub(super) struct Roles<'a> {
+    pub video: &'a Asset,
     calibration: &'a Asset,
     logs: Vec<&'a Asset>,
     shape_model: &'a Asset,
     deformation: &'a Asset,
     fiducials: &'a Asset,
+    /// Learned dynamics (`carina-dynamics`, named `…dynamics.json`), for a track.
+    pub dynamics: Option<&'a Asset>,
+}
+
+fn is_dynamics(asset: &Asset) -> bool {
+    asset.kind == AssetKind::Other && asset.file_name.as_str().ends_with("dynamics.json")
 }
 
 fn roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
-    let of = |kind: AssetKind| inputs.iter().filter(move |a| a.kind == kind);
+    let roles = session_roles(inputs)?;
+    if let Some(d) = roles.dynamics {
+        return Err(Invalid::new(
+            "inputs",
+            format!(
+                "{} ({}) is learned dynamics: a registration does not take them (a track-video job does)",
+                d.id, d.file_name
+            ),
+        ));
+    }
+    Ok(roles)
+}
+
+/// The inputs of a registration or a track, by role.
+pub(super) fn session_roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
+    let of = |kind: AssetKind| {
+        inputs
+            .iter()
+            .filter(move |a| a.kind == kind && !is_dynamics(a))
+    };
     let one = |kind: AssetKind, what: &str| -> Result<&Asset, Invalid> {
         let mut found = of(kind);
         match (found.next(), found.next()) {
@@ -181,6 +218,18 @@ fn roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
             ),
         ));
     }
+    let mut dynamics = inputs.iter().filter(|a| is_dynamics(a));
+    let (dynamics, extra) = (dynamics.next(), dynamics.next());
+    if let Some(extra) = extra {
+        return Err(Invalid::new(
+            "inputs",
+            format!(
+                "two dynamics files ({} and {}): list one",
+                dynamics.map_or("", |d| d.file_name.as_str()),
+                extra.file_name
+            ),
+        ));
+    }
     Ok(Roles {
         video,
         calibration,
@@ -188,6 +237,7 @@ fn roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
         shape_model,
         deformation,
         fiducials,
+        dynamics,
     })
 }
 
@@ -218,102 +268,12 @@ impl JobHandler for RegisterVideo {
         let p = parameters(&ctx.job.parameters).map_err(JobError::failed)?;
         let inputs = ctx.inputs.clone();
         let r = roles(&inputs).map_err(JobError::failed)?;
-        ctx.set_stage("reading the inputs");
-        let (video_path, times) = ctx
-            .frame_table(r.video)
-            .map_err(|e| unreadable(r.video, e))?;
-        let info = carina_core::video::probe(&video_path).map_err(|e| unreadable(r.video, e))?;
-        let calibration = ctx
-            .calibration(r.calibration)
-            .map_err(|e| unreadable(r.calibration, e))?;
-        let mut log = TrackingLog {
-            format: "merged",
-            tools: Vec::new(),
-            warnings: Vec::new(),
-        };
-        for asset in &r.logs {
-            log.tools.extend(
-                ctx.tracking_log(asset)
-                    .map_err(|e| unreadable(asset, e))?
-                    .tools
-                    .clone(),
-            );
-        }
-        let fiducials = FiducialRegistration::from_json(
-            r.fiducials.file_name.as_str(),
-            &ctx.read_all(r.fiducials)?,
-        )
-        .map_err(|e| unreadable(r.fiducials, e))?;
-        let shape_model = ShapeModelFile::from_json(
-            r.shape_model.file_name.as_str(),
-            &ctx.read_all(r.shape_model)?,
-        )
-        .map_err(|e| unreadable(r.shape_model, e))?;
-        let deformation = DeformationFile::decode(
-            r.deformation.file_name.as_str(),
-            &ctx.read_all(r.deformation)?,
-            &shape_model.deformation,
-        )
-        .map_err(|e| unreadable(r.deformation, e))?;
-        let (fg_to_ct, em_to_ct) = fiducial_registration(&fiducials, &shape_model.mean_points())
-            .map_err(|e| unreadable(r.fiducials, e))?;
-        let tip_tool = p
-            .tip_tool
-            .clone()
-            .or_else(|| log.only_tool(Dof::Five).map(|t| t.name.clone()))
-            .ok_or_else(|| {
-                JobError::message(format!(
-                    "the EM logs have no single 5-DoF tool for the tip: name it with parameters.tip_tool (tools: {})",
-                    log.tool_names()
-                ))
-            })?;
-        let reference_tool = p
-            .reference_tool
-            .clone()
-            .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
-        let clock_offset_s = p
-            .clock_offset_s
-            .unwrap_or_else(|| carina_core::em::starting_together(&log, &times));
-        let registration_inputs = RegistrationInputs {
-            calibration: &calibration,
-            fg_to_ct,
-            log: &log,
-            tip_tool: &tip_tool,
-            reference_tool: reference_tool.as_deref(),
-            clock_offset_s,
-            shape_model: &shape_model,
-            deformation: &deformation,
-            frame_times: &times,
-            field_order: FieldOrder::of_probe(&info.field_order, info.interlaced),
-        };
-        let options = RegistrationOptions {
-            up_to: p.mode,
-            frames: p.frames.clone(),
-            every: p.every,
-            ..Default::default()
-        };
-        let mut stream = carina_core::video::frame_stream(
-            &video_path,
-            &times,
-            p.frames.start.min(times.len()),
-            p.frames.end,
-            (info.width, info.height),
-        )
-        .map_err(|e| unreadable(r.video, e))?;
-        let registration = {
-            let ctx = &*ctx;
-            register_video(
-                &registration_inputs,
-                &mut stream,
-                &options,
-                &Progress::new(ctx),
-            )
-        };
-        let registration = match registration {
-            Ok(registration) => registration,
-            Err(RegistrationError::Stopped(_)) => return Err(ctx.stopped()),
-            Err(e) => return Err(JobError::failed(e)),
-        };
+        let Registered {
+            registration,
+            em_to_ct,
+            tip_tool,
+            reference_tool,
+        } = register_session(ctx, &p, &r)?;
         ctx.checkpoint()?;
         ctx.set_stage("storing the poses");
         let report =
@@ -340,4 +300,122 @@ impl JobHandler for RegisterVideo {
             "reference_tool": reference_tool,
         }))
     }
+}
+
+/// A session's video registered, with how EM was put onto the CT and the tools it read.
+pub(super) struct Registered {
+    pub registration: carina_core::registration::VideoRegistration,
+    pub em_to_ct: carina_core::model_files::EmToCtReport,
+    pub tip_tool: String,
+    pub reference_tool: Option<String>,
+}
+
+/// Reads a session's inputs and registers its video up to `p.mode`, reporting progress through `ctx`.
+pub(super) fn register_session(
+    ctx: &mut JobContext,
+    p: &Parameters,
+    r: &Roles<'_>,
+) -> Result<Registered, JobError> {
+    ctx.set_stage("reading the inputs");
+    let (video_path, times) = ctx
+        .frame_table(r.video)
+        .map_err(|e| unreadable(r.video, e))?;
+    let info = carina_core::video::probe(&video_path).map_err(|e| unreadable(r.video, e))?;
+    let calibration = ctx
+        .calibration(r.calibration)
+        .map_err(|e| unreadable(r.calibration, e))?;
+    let mut log = TrackingLog {
+        format: "merged",
+        tools: Vec::new(),
+        warnings: Vec::new(),
+    };
+    for asset in &r.logs {
+        log.tools.extend(
+            ctx.tracking_log(asset)
+                .map_err(|e| unreadable(asset, e))?
+                .tools
+                .clone(),
+        );
+    }
+    let fiducials = FiducialRegistration::from_json(
+        r.fiducials.file_name.as_str(),
+        &ctx.read_all(r.fiducials)?,
+    )
+    .map_err(|e| unreadable(r.fiducials, e))?;
+    let shape_model = ShapeModelFile::from_json(
+        r.shape_model.file_name.as_str(),
+        &ctx.read_all(r.shape_model)?,
+    )
+    .map_err(|e| unreadable(r.shape_model, e))?;
+    let deformation = DeformationFile::decode(
+        r.deformation.file_name.as_str(),
+        &ctx.read_all(r.deformation)?,
+        &shape_model.deformation,
+    )
+    .map_err(|e| unreadable(r.deformation, e))?;
+    let (fg_to_ct, em_to_ct) = fiducial_registration(&fiducials, &shape_model.mean_points())
+        .map_err(|e| unreadable(r.fiducials, e))?;
+    let tip_tool = p
+        .tip_tool
+        .clone()
+        .or_else(|| log.only_tool(Dof::Five).map(|t| t.name.clone()))
+        .ok_or_else(|| {
+            JobError::message(format!(
+                "the EM logs have no single 5-DoF tool for the tip: name it with parameters.tip_tool (tools: {})",
+                log.tool_names()
+            ))
+        })?;
+    let reference_tool = p
+        .reference_tool
+        .clone()
+        .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
+    let clock_offset_s = p
+        .clock_offset_s
+        .unwrap_or_else(|| carina_core::em::starting_together(&log, &times));
+    let registration_inputs = RegistrationInputs {
+        calibration: &calibration,
+        fg_to_ct,
+        log: &log,
+        tip_tool: &tip_tool,
+        reference_tool: reference_tool.as_deref(),
+        clock_offset_s,
+        shape_model: &shape_model,
+        deformation: &deformation,
+        frame_times: &times,
+        field_order: FieldOrder::of_probe(&info.field_order, info.interlaced),
+    };
+    let options = RegistrationOptions {
+        up_to: p.mode,
+        frames: p.frames.clone(),
+        every: p.every,
+        ..Default::default()
+    };
+    let mut stream = carina_core::video::frame_stream(
+        &video_path,
+        &times,
+        p.frames.start.min(times.len()),
+        p.frames.end,
+        (info.width, info.height),
+    )
+    .map_err(|e| unreadable(r.video, e))?;
+    let registration = {
+        let ctx = &*ctx;
+        register_video(
+            &registration_inputs,
+            &mut stream,
+            &options,
+            &Progress::new(ctx),
+        )
+    };
+    let registration = match registration {
+        Ok(registration) => registration,
+        Err(RegistrationError::Stopped(_)) => return Err(ctx.stopped()),
+        Err(e) => return Err(JobError::failed(e)),
+    };
+    Ok(Registered {
+        registration,
+        em_to_ct,
+        tip_tool,
+        reference_tool,
+    })
 }

@@ -209,7 +209,8 @@ impl From<JobLogRow> for JobLogEntry {
 
 pub const POSE_COLUMNS: &str =
     "frame, field, time_s, mode, x, y, z, qw, qx, qy, qz, roll_deg, similarity, \
-                                quality, status, refusal, b1";
+                                quality, status, refusal, b1, position_spread_mm, direction_spread_deg, \
+                                roll_sd_deg, measurements_used";
 
 #[derive(FromRow)]
 struct PoseRow {
@@ -230,6 +231,10 @@ struct PoseRow {
     status: String,
     refusal: Option<String>,
     b1: f64,
+    position_spread_mm: Option<f64>,
+    direction_spread_deg: Option<f64>,
+    roll_sd_deg: Option<f64>,
+    measurements_used: Option<String>,
 }
 
 pub fn pose_row(row: &AnyRow) -> StoreResult<carina_core::model_files::RegisteredPose> {
@@ -258,6 +263,22 @@ pub fn pose_row(row: &AnyRow) -> StoreResult<carina_core::model_files::Registere
         status: r.status,
         refusal: r.refusal,
         b1: r.b1,
+        spread: match (
+            r.position_spread_mm,
+            r.direction_spread_deg,
+            r.roll_sd_deg,
+            r.measurements_used,
+        ) {
+            (Some(position_mm), Some(direction_deg), Some(roll_sd_deg), Some(used)) => {
+                Some(carina_core::model_files::PoseSpread {
+                    position_mm,
+                    direction_deg,
+                    roll_sd_deg,
+                    used,
+                })
+            }
+            _ => None,
+        },
     })
 }
 
@@ -267,7 +288,7 @@ pub async fn insert_poses(
     job_id: &str,
     poses: &[carina_core::model_files::RegisteredPose],
 ) -> StoreResult<()> {
-    const COLUMNS: usize = 18;
+    const COLUMNS: usize = 22;
     for chunk in poses.chunks(100) {
         let rows: Vec<String> = (0..chunk.len())
             .map(|r| {
@@ -308,7 +329,11 @@ pub async fn insert_poses(
                 .bind(p.quality)
                 .bind(p.status.clone())
                 .bind(p.refusal.clone())
-                .bind(p.b1);
+                .bind(p.b1)
+                .bind(p.spread.as_ref().map(|s| s.position_mm))
+                .bind(p.spread.as_ref().map(|s| s.direction_deg))
+                .bind(p.spread.as_ref().map(|s| s.roll_sd_deg))
+                .bind(p.spread.as_ref().map(|s| s.used.clone()));
         }
         query.execute(&mut **tx).await?;
     }

@@ -1,0 +1,235 @@
+//! `track-video`: a session's video registered as `register-video` does (modes b–e) and the camera followed by
+//! Condensation ([`track_registration`]: mode f, the product of the densities, the EM-only smoother), with learned
+//! dynamics when the inputs list a `dynamics.json`. Every pose goes into the database with the job's success, the
+//! track's with its spread and the measurements it used (`GET /jobs/{id}/poses` serves them beside the
+//! registration's), and the track's files become assets of the session.
+
+use bytes::Bytes;
+use carina_core::dynamics::CAMERA_STATE;
+use carina_core::evaluation::distance_figure;
+use carina_core::localisation::{
+    constant_velocity_dynamics, track_registration, Fusion, SmootherOptions, TrackingOptions,
+};
+use carina_core::model_files::{
+    pose_rows, tracked_pose_rows, tracking_files, DynamicsFile, TrackSummary, TrackerSettings,
+    TrackingReport, VersionedJson,
+};
+use carina_core::registration::Mode;
+use serde_json::{json, Value};
+
+use super::register_video::{register_session, registration_parameters, session_roles, Registered};
+use super::{JobContext, JobError, JobHandler};
+use crate::domain::Invalid;
+use crate::store::Asset;
+
+pub struct TrackVideo;
+
+const TRACKING: [&str; 3] = ["particles", "seed", "fusion"];
+
+/// The tracker's own parameters.
+struct Tracker {
+    particles: usize,
+    seed: u64,
+    fusion: Fusion,
+}
+
+fn tracker(value: &Value) -> Result<Tracker, Invalid> {
+    let object = value.as_object();
+    let get = |name: &str| object.and_then(|o| o.get(name)).filter(|v| !v.is_null());
+    let particles = match get("particles") {
+        None => TrackingOptions::default().particles,
+        Some(v) => match v.as_u64() {
+            Some(n) if (10..=100_000).contains(&n) => n as usize,
+            _ => {
+                return Err(Invalid::new(
+                    "parameters.particles",
+                    "must be a whole number from 10 to 100000",
+                ))
+            }
+        },
+    };
+    let seed = match get("seed") {
+        None => 1,
+        Some(v) => v
+            .as_u64()
+            .ok_or_else(|| Invalid::new("parameters.seed", "must be a whole number, 0 or more"))?,
+    };
+    let fusion = match get("fusion").map(|v| v.as_str()) {
+        None => Fusion::Sum,
+        Some(Some("sum")) => Fusion::Sum,
+        Some(Some("product")) => Fusion::Product,
+        Some(_) => {
+            return Err(Invalid::new(
+                "parameters.fusion",
+                "must be \"sum\" (the paper's Eq. 2) or \"product\"",
+            ))
+        }
+    };
+    Ok(Tracker {
+        particles,
+        seed,
+        fusion,
+    })
+}
+
+/// The built-in dynamics' noise a step (see `carina track`).
+const DEFAULT_POSITION_SD_MM: f64 = 0.015;
+const DEFAULT_DIRECTION_SD_DEG: f64 = 0.12;
+
+fn unreadable(asset: &Asset, e: impl std::fmt::Display) -> JobError {
+    JobError::message(format!("input {} ({}): {e}", asset.id, asset.file_name))
+}
+
+impl JobHandler for TrackVideo {
+    fn kind(&self) -> &'static str {
+        super::kinds::TRACK_VIDEO
+    }
+
+    fn description(&self) -> &'static str {
+        "Tracks the bronchoscope's camera through a video by Condensation (the paper's section 2.2): the video \
+         registered as register-video does (b–e), then fused with the EM tip through AR(2) dynamics (f; beside \
+         it the product of the densities, f_product, and an EM-only smoother). Inputs: register-video's, and \
+         optionally learned dynamics (a dynamics.json from carina dynamics train). Parameters: frames (A..B), \
+         every (N), tip_tool, reference_tool, clock_offset_s, particles (default 5000), seed, fusion (sum or \
+         product). Poses with their spread: GET /jobs/{id}/poses."
+    }
+
+    fn validate(&self, parameters: &Value, inputs: &[Asset]) -> Result<(), Invalid> {
+        registration_parameters(parameters, &TRACKING)?;
+        tracker(parameters)?;
+        session_roles(inputs)?;
+        Ok(())
+    }
+
+    fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
+        let started = std::time::Instant::now();
+        let mut p =
+            registration_parameters(&ctx.job.parameters, &TRACKING).map_err(JobError::failed)?;
+        p.mode = Mode::Refined;
+        let t = tracker(&ctx.job.parameters).map_err(JobError::failed)?;
+        let inputs = ctx.inputs.clone();
+        let r = session_roles(&inputs).map_err(JobError::failed)?;
+        // The dynamics are read and checked before any frame is registered.
+        let learned = match r.dynamics {
+            None => None,
+            Some(asset) => {
+                let file = DynamicsFile::from_json(asset.file_name.as_str(), &ctx.read_all(asset)?)
+                    .map_err(|e| unreadable(asset, e))?;
+                let model = file
+                    .model(asset.file_name.as_str())
+                    .map_err(|e| unreadable(asset, e))?;
+                if model.dimension() != CAMERA_STATE.len() {
+                    return Err(unreadable(
+                        asset,
+                        format!(
+                            "the dynamics have {} components ({}); a camera's have {} ({})",
+                            model.dimension(),
+                            file.components.join(", "),
+                            CAMERA_STATE.len(),
+                            CAMERA_STATE.join(", ")
+                        ),
+                    ));
+                }
+                Some((model, format!("{} ({})", asset.file_name, asset.id)))
+            }
+        };
+        let Registered {
+            mut registration,
+            em_to_ct,
+            tip_tool,
+            reference_tool,
+        } = register_session(ctx, &p, &r)?;
+        ctx.checkpoint()?;
+        ctx.set_stage("tracking");
+        let (dynamics, source) = learned.unwrap_or_else(|| {
+            let step = registration
+                .fields
+                .windows(2)
+                .map(|w| w[1].time_s - w[0].time_s)
+                .filter(|d| *d > 1e-6)
+                .fold(f64::INFINITY, f64::min);
+            (
+                constant_velocity_dynamics(
+                    if step.is_finite() { step } else { 0.02 },
+                    DEFAULT_POSITION_SD_MM,
+                    DEFAULT_DIRECTION_SD_DEG,
+                ),
+                "constant velocity (built in)".to_owned(),
+            )
+        });
+        let options = TrackingOptions {
+            particles: t.particles,
+            seed: t.seed,
+            fusion: t.fusion,
+            ..Default::default()
+        };
+        let track = track_registration(
+            &mut registration,
+            &dynamics,
+            &options,
+            &SmootherOptions::default(),
+        )
+        .map_err(JobError::failed)?;
+        ctx.checkpoint()?;
+        ctx.set_stage("storing the poses");
+        let fusion = match t.fusion {
+            Fusion::Sum => "sum",
+            Fusion::Product => "product",
+        };
+        let report = TrackingReport {
+            video: r.video.file_name.to_string(),
+            frames: registration
+                .fields
+                .iter()
+                .map(|f| f.frame)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len(),
+            fields: registration.fields.len(),
+            em_to_ct,
+            b1_calibration: registration.b1_calibration.clone(),
+            tracker: TrackerSettings {
+                dynamics: source,
+                particles: t.particles,
+                seed: t.seed,
+                fusion: fusion.into(),
+            },
+            track: TrackSummary::of(&track),
+            ms_per_field: 1e3 * started.elapsed().as_secs_f64()
+                / registration.fields.len().max(1) as f64,
+            measured_against: None,
+            modes: carina_core::evaluation::summarise(&registration, &[]),
+            recoveries: Vec::new(),
+        };
+        let figures = vec![(
+            "distance.svg".to_owned(),
+            distance_figure(&registration, None, &[]),
+        )];
+        for file in tracking_files(&track, &registration, &report, &[], figures) {
+            ctx.add_output(
+                super::asset_kind(file.role),
+                &file.name,
+                file.media_type,
+                Bytes::from(file.bytes),
+                json!({"job_kind": self.kind(), "video_asset": r.video.id}),
+            )?;
+        }
+        // The registration's modes and the tracker's baselines as they are, mode f with its spread.
+        let mut rows: Vec<_> = pose_rows(&registration)
+            .into_iter()
+            .filter(|row| row.mode != Mode::Fused)
+            .collect();
+        rows.extend(tracked_pose_rows(&track, &registration));
+        ctx.add_poses(rows);
+        Ok(json!({
+            "fields": report.fields,
+            "frames": report.frames,
+            "modes": registration.modes.iter().map(|m| m.name()).collect::<Vec<_>>(),
+            "em_to_ct": report.em_to_ct,
+            "tracker": report.tracker,
+            "track": report.track,
+            "ms_per_field": report.ms_per_field,
+            "tip_tool": tip_tool,
+            "reference_tool": reference_tool,
+        }))
+    }
+}
