@@ -219,7 +219,7 @@ pub async fn render(
                 .filter(|p| carina_core::registration::Mode::ALL.contains(&p.mode))
                 .max_by_key(|p| p.mode)
         })
-        .or_else(|| of_field().last())
+        .or_else(|| of_field().next_back())
         .ok_or_else(|| {
             ApiError::new(
                 StatusCode::NOT_FOUND,
