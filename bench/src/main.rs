@@ -9,6 +9,7 @@ mod queue;
 mod registration;
 mod render;
 mod support;
+mod tracking;
 mod upload;
 mod views;
 
@@ -70,6 +71,15 @@ enum Command {
         #[arg(long, default_value_t = 6)]
         fields: usize,
     },
+    /// Camera tracking end to end on the demo phantom (registration and Condensation, every field): fields per
+    /// second and each stage's time; the filter's step at 100, 1 000 and 10 000 particles.
+    Track {
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// The phantom's length in frames (the first 40 are not tracked).
+        #[arg(long, default_value_t = 240)]
+        frames: usize,
+    },
     /// The virtual view at a registration job's stored poses through the server (`render.png`, what the review's
     /// roll correction calls as a reviewer drags): median and p99 latency at random fields and rolls.
     Views {
@@ -125,6 +135,7 @@ fn main() -> anyhow::Result<()> {
             render::render(&dir(timing.dir), timing.runs.max(1), !timing.no_peers)
         }
         Command::Register { dir: d, fields } => registration::register(&dir(d), fields),
+        Command::Track { dir: d, frames } => tracking::track(&dir(d), frames),
         Command::Views {
             dir: d,
             requests,

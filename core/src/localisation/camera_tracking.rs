@@ -729,22 +729,19 @@ pub fn track_registration(
     options: &TrackingOptions,
     smoother: &SmootherOptions,
 ) -> Result<CameraTrack, TrackingError> {
-    let sum = track_camera(
-        registration,
-        dynamics,
-        &TrackingOptions {
-            fusion: Fusion::Sum,
-            ..options.clone()
-        },
-    )?;
-    let product = track_camera(
-        registration,
-        dynamics,
-        &TrackingOptions {
-            fusion: Fusion::Product,
-            ..options.clone()
-        },
-    )?;
+    let with = |fusion: Fusion| {
+        track_camera(
+            registration,
+            dynamics,
+            &TrackingOptions {
+                fusion,
+                ..options.clone()
+            },
+        )
+    };
+    // The two fusions are independent: one on each core.
+    let (sum, product) = rayon::join(|| with(Fusion::Sum), || with(Fusion::Product));
+    let (sum, product) = (sum?, product?);
     let smoothed = smooth_em(
         registration,
         ConstantVelocity {
