@@ -69,8 +69,12 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
     eprintln!("track: frames {first}..{frames}, every field");
     let started = Instant::now();
     let mut stream = carina_core::video::frame_stream(&video, &times, first, frames, size)?;
-    let mut registration =
-        register_video(&inputs, &mut stream, &registration_options, &Progress::none())?;
+    let mut registration = register_video(
+        &inputs,
+        &mut stream,
+        &registration_options,
+        &Progress::none(),
+    )?;
     let registration_s = started.elapsed().as_secs_f64();
     let dynamics = constant_velocity_dynamics(0.02, 0.015, 0.12);
     let started = Instant::now();

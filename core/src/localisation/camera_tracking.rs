@@ -261,14 +261,17 @@ fn chart_of(registration: &VideoRegistration) -> DirectionChart {
     DirectionChart::new(&Unit::try_new(sum, 1e-9).unwrap_or(Vector3::z_axis()))
 }
 
-/// The learned dynamics carried to this recording. The position's block is kept as it was learned (the CT's LPS
-/// axes are the same anatomical axes in every subject), the view direction's is made isotropic (its chart's axes
-/// were the training trajectories', not this one's: their mean diagonal is what carries over), and the coupling
-/// between the two, which was written in the training charts, is dropped. The mean, which is where the training
-/// subjects' airways were, is taken as this recording's start, so that only the motion, not the place, is learned
-/// from elsewhere. The noise is scaled by `noise_scale`: a finite particle set follows a trajectory only if its
+/// The learned dynamics carried to this recording. What carries over from other subjects is how the camera moves,
+/// not where: the learned mean is where the training airways were, and even within one recording a pull back to
+/// a mean (its start, say) drags the particles back up the tree as the scope goes deeper. So the velocity's
+/// persistence and the noise are kept, about wherever the camera is: A₂ as learned, A₁ = I − A₂ (so that
+/// x_t − x_{t−1} = −A₂ (x_{t−1} − x_{t−2}) + B w_t: the velocity decays as the training's did) and no offset.
+/// The position's block is kept as it was learned (the CT's LPS axes are the same anatomical axes in every
+/// subject), the view direction's made isotropic (its chart's axes were the training trajectories', not this
+/// one's: their mean diagonal carries over), and the coupling between the two, written in the training charts,
+/// dropped. The noise is scaled by `noise_scale`: a finite particle set follows a trajectory only if its
 /// prediction spreads at least as far as the trajectory can surprise it.
-fn carried_dynamics(dynamics: &Ar2Model, start: &DVector<f64>, noise_scale: f64) -> Ar2Model {
+fn carried_dynamics(dynamics: &Ar2Model, noise_scale: f64) -> Ar2Model {
     let d = dynamics.dimension();
     let carry = |m: &DMatrix<f64>, isotropic: bool| {
         let mut out = DMatrix::zeros(d, d);
@@ -283,7 +286,8 @@ fn carried_dynamics(dynamics: &Ar2Model, start: &DVector<f64>, noise_scale: f64)
         }
         out
     };
-    let (a1, a2) = (carry(&dynamics.a1, true), carry(&dynamics.a2, true));
+    let a2 = carry(&dynamics.a2, true);
+    let a1 = DMatrix::identity(d, d) - &a2;
     // B's direction block: the root of the mean variance.
     let mut b = carry(&dynamics.b, false);
     let c = dynamics.covariance();
@@ -291,7 +295,7 @@ fn carried_dynamics(dynamics: &Ar2Model, start: &DVector<f64>, noise_scale: f64)
     for i in DIRECTION {
         b[(i, i)] = variance.sqrt();
     }
-    let offset = (DMatrix::identity(d, d) - &a1 - &a2) * start;
+    let offset = DVector::zeros(d);
     Ar2Model::new(dynamics.time_step_s, a1, a2, offset, b * noise_scale)
 }
 
@@ -428,7 +432,7 @@ pub fn track_camera(
                 let Some(first) = measurements.last() else {
                     continue;
                 };
-                let model = carried_dynamics(dynamics, &first.value, options.process_noise_scale);
+                let model = carried_dynamics(dynamics, options.process_noise_scale);
                 let mut f = Condensation::new(
                     model,
                     options.particles,
