@@ -10,7 +10,7 @@ use nalgebra::{DMatrix, DVector};
 pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
     use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
     use carina_core::localisation::{
-        constant_velocity_dynamics, track_registration, Condensation, Fusion, Measurement,
+        default_camera_dynamics, track_registration, Condensation, Fusion, Measurement,
         SmootherOptions, TrackingOptions,
     };
     use carina_core::model_files::{FiducialRegistration, ShapeModelFile, VersionedJson};
@@ -76,7 +76,7 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
         &Progress::none(),
     )?;
     let registration_s = started.elapsed().as_secs_f64();
-    let dynamics = constant_velocity_dynamics(0.02, 0.015, 0.12);
+    let dynamics = default_camera_dynamics(0.02);
     let started = Instant::now();
     let track = track_registration(
         &mut registration,

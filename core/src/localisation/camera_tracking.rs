@@ -209,6 +209,12 @@ pub fn constant_velocity_dynamics(
     )
 }
 
+/// The dynamics a tracker uses when none were learned: [`constant_velocity_dynamics`] with the noise that
+/// dynamics learned on the phantom's trajectories have (0.01–0.02 mm and some 0.12° a step of 0.02 s).
+pub fn default_camera_dynamics(time_step_s: f64) -> Ar2Model {
+    constant_velocity_dynamics(time_step_s, 0.015, 0.12)
+}
+
 /// The state's components of position and of view direction.
 const POSITION: [usize; 3] = [0, 1, 2];
 const DIRECTION: [usize; 2] = [3, 4];

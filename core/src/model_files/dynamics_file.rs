@@ -92,6 +92,26 @@ impl DynamicsFile {
         }
     }
 
+    /// The model of a camera's dynamics (the 5 components of [`CAMERA_STATE`](crate::dynamics::CAMERA_STATE)),
+    /// `file` named in what is wrong.
+    pub fn camera_model(&self, file: &str) -> Result<Ar2Model, FormatError> {
+        use crate::dynamics::CAMERA_STATE;
+        let model = self.model(file)?;
+        if model.dimension() != CAMERA_STATE.len() {
+            return Err(FormatError::new(
+                file,
+                format!(
+                    "the dynamics have {} components ({}); a camera's have {} ({})",
+                    model.dimension(),
+                    self.components.join(", "),
+                    CAMERA_STATE.len(),
+                    CAMERA_STATE.join(", ")
+                ),
+            ));
+        }
+        Ok(model)
+    }
+
     /// The file as [`write_to_folder`](super::output_files::write_to_folder) writes it, named `name`.
     pub fn output(&self, name: &str) -> super::OutputFile {
         super::OutputFile {

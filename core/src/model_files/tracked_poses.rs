@@ -208,6 +208,40 @@ pub struct TrackingReport {
     pub recoveries: Vec<FaultRecovery>,
 }
 
+impl TrackingReport {
+    /// The report of `track` through `registration` of `video`, with the fields' errors where there is truth;
+    /// `started` is when the whole run (registration included) began.
+    pub fn of(
+        video: &str,
+        registration: &VideoRegistration,
+        track: &CameraTrack,
+        em_to_ct: EmToCtReport,
+        tracker: TrackerSettings,
+        started: std::time::Instant,
+        errors: &[FieldError],
+    ) -> Self {
+        let fields = registration.fields.len();
+        Self {
+            video: video.to_owned(),
+            frames: registration
+                .fields
+                .iter()
+                .map(|f| f.frame)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len(),
+            fields,
+            em_to_ct,
+            b1_calibration: registration.b1_calibration.clone(),
+            tracker,
+            track: TrackSummary::of(track),
+            ms_per_field: 1e3 * started.elapsed().as_secs_f64() / fields.max(1) as f64,
+            measured_against: (!errors.is_empty()).then(|| "phantom ground truth".to_owned()),
+            modes: crate::evaluation::summarise(registration, errors),
+            recoveries: crate::evaluation::fault_recoveries(registration, errors),
+        }
+    }
+}
+
 impl VersionedJson for TrackingReport {
     const FORMAT: &'static str = "carina-tracking-report";
     const VERSION: u32 = 1;

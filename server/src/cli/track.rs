@@ -6,15 +6,12 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use carina_core::dynamics::CAMERA_STATE;
-use carina_core::evaluation::{distance_figure, error_figure, fault_recoveries, field_errors};
+use carina_core::evaluation::{distance_figure, error_figure, field_errors};
 use carina_core::localisation::{
-    constant_velocity_dynamics, track_registration, Fusion, SmootherOptions, TrackingOptions,
+    default_camera_dynamics, track_registration, Fusion, SmootherOptions, TrackingOptions,
 };
 use carina_core::model_files::output_files::write_to_folder;
-use carina_core::model_files::{
-    tracking_files, DynamicsFile, TrackSummary, TrackerSettings, TrackingReport,
-};
+use carina_core::model_files::{tracking_files, DynamicsFile, TrackerSettings, TrackingReport};
 use carina_core::registration::{FieldOrder, Mode};
 
 use super::register::{prepare, Prepared};
@@ -27,11 +24,6 @@ pub struct TrackArgs {
     pub seed: u64,
     pub fusion: String,
 }
-
-/// The built-in dynamics' noise a step (0.02 s): the size of what dynamics learned on the phantom's trajectories
-/// give (0.01–0.02 mm and some 0.12° a step).
-const DEFAULT_POSITION_SD_MM: f64 = 0.015;
-const DEFAULT_DIRECTION_SD_DEG: f64 = 0.12;
 
 /// The time between the video's successive fields, s.
 fn field_interval(prepared: &Prepared) -> f64 {
@@ -61,17 +53,7 @@ pub fn track(args: &TrackArgs) -> anyhow::Result<()> {
     let (dynamics, source) = match &args.dynamics {
         Some(path) => {
             let name = path.display().to_string();
-            let file = DynamicsFile::read(path)?;
-            let model = file.model(&name)?;
-            if model.dimension() != CAMERA_STATE.len() {
-                anyhow::bail!(
-                    "{name}: the dynamics have {} components ({}); a camera's have {} ({})",
-                    model.dimension(),
-                    file.components.join(", "),
-                    CAMERA_STATE.len(),
-                    CAMERA_STATE.join(", ")
-                );
-            }
+            let model = DynamicsFile::read(path)?.camera_model(&name)?;
             let steps = interval * args.recording.every.max(1) as f64 / model.time_step_s;
             if (interval / model.time_step_s - 1.0).abs() > 0.02
                 && (steps.round() < 1.0 || (steps / steps.round() - 1.0).abs() > 0.02)
@@ -84,7 +66,7 @@ pub fn track(args: &TrackArgs) -> anyhow::Result<()> {
             (model, name)
         }
         None => (
-            constant_velocity_dynamics(interval, DEFAULT_POSITION_SD_MM, DEFAULT_DIRECTION_SD_DEG),
+            default_camera_dynamics(interval),
             "constant velocity (built in)".to_owned(),
         ),
     };
@@ -106,30 +88,20 @@ pub fn track(args: &TrackArgs) -> anyhow::Result<()> {
     let errors = truth.as_ref().map_or_else(Vec::new, |truth| {
         field_errors(&registration, truth, &prepared.deformation)
     });
-    let report = TrackingReport {
-        video: prepared.inputs.video.display().to_string(),
-        frames: registration
-            .fields
-            .iter()
-            .map(|f| f.frame)
-            .collect::<std::collections::BTreeSet<_>>()
-            .len(),
-        fields: registration.fields.len(),
-        em_to_ct: prepared.em_to_ct.clone(),
-        b1_calibration: registration.b1_calibration.clone(),
-        tracker: TrackerSettings {
+    let report = TrackingReport::of(
+        &prepared.inputs.video.display().to_string(),
+        &registration,
+        &track,
+        prepared.em_to_ct.clone(),
+        TrackerSettings {
             dynamics: source,
             particles: args.particles,
             seed: args.seed,
             fusion: args.fusion.trim().to_owned(),
         },
-        track: TrackSummary::of(&track),
-        ms_per_field: 1e3 * started.elapsed().as_secs_f64()
-            / registration.fields.len().max(1) as f64,
-        measured_against: (!errors.is_empty()).then(|| "phantom ground truth".to_owned()),
-        modes: carina_core::evaluation::summarise(&registration, &errors),
-        recoveries: fault_recoveries(&registration, &errors),
-    };
+        started,
+        &errors,
+    );
     let mut figures = vec![(
         "distance.svg".to_owned(),
         distance_figure(&registration, truth.as_ref(), &errors),

@@ -5,14 +5,13 @@
 //! registration's), and the track's files become assets of the session.
 
 use bytes::Bytes;
-use carina_core::dynamics::CAMERA_STATE;
 use carina_core::evaluation::distance_figure;
 use carina_core::localisation::{
-    constant_velocity_dynamics, track_registration, Fusion, SmootherOptions, TrackingOptions,
+    default_camera_dynamics, track_registration, Fusion, SmootherOptions, TrackingOptions,
 };
 use carina_core::model_files::{
-    pose_rows, tracked_pose_rows, tracking_files, DynamicsFile, TrackSummary, TrackerSettings,
-    TrackingReport, VersionedJson,
+    pose_rows, tracked_pose_rows, tracking_files, DynamicsFile, TrackerSettings, TrackingReport,
+    VersionedJson,
 };
 use carina_core::registration::Mode;
 use serde_json::{json, Value};
@@ -72,10 +71,6 @@ fn tracker(value: &Value) -> Result<Tracker, Invalid> {
     })
 }
 
-/// The built-in dynamics' noise a step (see `carina track`).
-const DEFAULT_POSITION_SD_MM: f64 = 0.015;
-const DEFAULT_DIRECTION_SD_DEG: f64 = 0.12;
-
 fn unreadable(asset: &Asset, e: impl std::fmt::Display) -> JobError {
     JobError::message(format!("input {} ({}): {e}", asset.id, asset.file_name))
 }
@@ -113,23 +108,10 @@ impl JobHandler for TrackVideo {
         let learned = match r.dynamics {
             None => None,
             Some(asset) => {
-                let file = DynamicsFile::from_json(asset.file_name.as_str(), &ctx.read_all(asset)?)
+                let name = asset.file_name.as_str();
+                let model = DynamicsFile::from_json(name, &ctx.read_all(asset)?)
+                    .and_then(|file| file.camera_model(name))
                     .map_err(|e| unreadable(asset, e))?;
-                let model = file
-                    .model(asset.file_name.as_str())
-                    .map_err(|e| unreadable(asset, e))?;
-                if model.dimension() != CAMERA_STATE.len() {
-                    return Err(unreadable(
-                        asset,
-                        format!(
-                            "the dynamics have {} components ({}); a camera's have {} ({})",
-                            model.dimension(),
-                            file.components.join(", "),
-                            CAMERA_STATE.len(),
-                            CAMERA_STATE.join(", ")
-                        ),
-                    ));
-                }
                 Some((model, format!("{} ({})", asset.file_name, asset.id)))
             }
         };
@@ -149,11 +131,7 @@ impl JobHandler for TrackVideo {
                 .filter(|d| *d > 1e-6)
                 .fold(f64::INFINITY, f64::min);
             (
-                constant_velocity_dynamics(
-                    if step.is_finite() { step } else { 0.02 },
-                    DEFAULT_POSITION_SD_MM,
-                    DEFAULT_DIRECTION_SD_DEG,
-                ),
+                default_camera_dynamics(if step.is_finite() { step } else { 0.02 }),
                 "constant velocity (built in)".to_owned(),
             )
         });
@@ -176,30 +154,20 @@ impl JobHandler for TrackVideo {
             Fusion::Sum => "sum",
             Fusion::Product => "product",
         };
-        let report = TrackingReport {
-            video: r.video.file_name.to_string(),
-            frames: registration
-                .fields
-                .iter()
-                .map(|f| f.frame)
-                .collect::<std::collections::BTreeSet<_>>()
-                .len(),
-            fields: registration.fields.len(),
+        let report = TrackingReport::of(
+            r.video.file_name.as_str(),
+            &registration,
+            &track,
             em_to_ct,
-            b1_calibration: registration.b1_calibration.clone(),
-            tracker: TrackerSettings {
+            TrackerSettings {
                 dynamics: source,
                 particles: t.particles,
                 seed: t.seed,
                 fusion: fusion.into(),
             },
-            track: TrackSummary::of(&track),
-            ms_per_field: 1e3 * started.elapsed().as_secs_f64()
-                / registration.fields.len().max(1) as f64,
-            measured_against: None,
-            modes: carina_core::evaluation::summarise(&registration, &[]),
-            recoveries: Vec::new(),
-        };
+            started,
+            &[],
+        );
         let figures = vec![(
             "distance.svg".to_owned(),
             distance_figure(&registration, None, &[]),
