@@ -231,48 +231,8 @@ async fn a_video_is_registered_and_its_poses_and_views_are_served(backend: Backe
     let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path()));
     let app = spawn_app(backend).await;
     let session = app.session().await;
-    let at = |p: &str| dir.path().join(p);
-    let video = upload(&app, &session, "video", &at(&manifest.video.path)).await;
-    let calibration = upload(
-        &app,
-        &session,
-        "camera_calibration",
-        &at(&manifest.calibration.camera),
-    )
-    .await;
-    let tip = upload(&app, &session, "tracking_log", &at(&manifest.em.tip)).await;
-    let reference = upload(&app, &session, "tracking_log", &at(&manifest.em.reference)).await;
-    let fiducials = upload(
-        &app,
-        &session,
-        "other",
-        &at(&manifest.calibration.registration),
-    )
-    .await;
-    let shape = upload(
-        &app,
-        &session,
-        "shape_model",
-        &model.join("shape_model.json"),
-    )
-    .await;
-    let deformation = upload(
-        &app,
-        &session,
-        "shape_model",
-        &model.join("deformation.bin"),
-    )
-    .await;
-    let all = vec![
-        video.clone(),
-        calibration.clone(),
-        tip.clone(),
-        reference.clone(),
-        fiducials.clone(),
-        shape.clone(),
-        deformation.clone(),
-    ];
-
+    let all = upload_session(&app, &session, dir.path(), &manifest, &model).await;
+    let calibration = all[1].clone();
     // A video without its calibration is refused when submitted, and so are unknown or bad parameters.
     let without: Vec<String> = all.iter().filter(|a| **a != calibration).cloned().collect();
     assert_invalid(submit(&app, &session, &without, json!({})).await, "inputs").await;

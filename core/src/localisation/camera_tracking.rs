@@ -247,8 +247,8 @@ fn reading(
     }
 }
 
-/// The shortest time between successive fields, s.
-fn field_step(fields: &[FieldRegistration]) -> Option<f64> {
+/// The shortest time between successive fields of a registration, s.
+pub fn field_step(fields: &[FieldRegistration]) -> Option<f64> {
     fields
         .windows(2)
         .map(|w| w[1].time_s - w[0].time_s)

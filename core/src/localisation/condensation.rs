@@ -30,6 +30,21 @@ pub enum Fusion {
     Product,
 }
 
+impl Fusion {
+    pub fn name(self) -> &'static str {
+        match self {
+            Fusion::Sum => "sum",
+            Fusion::Product => "product",
+        }
+    }
+
+    pub fn parse(text: &str) -> Option<Self> {
+        [Fusion::Sum, Fusion::Product]
+            .into_iter()
+            .find(|f| f.name() == text.trim())
+    }
+}
+
 /// Why a measurement cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MeasurementError {

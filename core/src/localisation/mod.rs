@@ -8,9 +8,9 @@ mod em_smoother;
 mod roll_track;
 
 pub use camera_tracking::{
-    add_smoothed, constant_velocity_dynamics, default_camera_dynamics, smooth_em, track_camera,
-    track_registration, CameraTrack, EmUse, ImageUse, RollUse, SmootherOptions, TrackedField,
-    TrackingError, TrackingOptions,
+    add_smoothed, constant_velocity_dynamics, default_camera_dynamics, field_step, smooth_em,
+    track_camera, track_registration, CameraTrack, EmUse, ImageUse, RollUse, SmootherOptions,
+    TrackedField, TrackingError, TrackingOptions,
 };
 pub use condensation::{Condensation, Estimate, Fusion, Measurement, MeasurementError};
 pub use em_smoother::ConstantVelocity;

@@ -39,11 +39,8 @@ fn field_interval(prepared: &Prepared) -> f64 {
 
 pub fn track(args: &TrackArgs) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
-    let fusion = match args.fusion.trim() {
-        "sum" => Fusion::Sum,
-        "product" => Fusion::Product,
-        other => anyhow::bail!("--fusion {other:?} is not sum or product"),
-    };
+    let fusion = Fusion::parse(&args.fusion)
+        .with_context(|| format!("--fusion {:?} is not sum or product", args.fusion))?;
     if args.particles == 0 {
         anyhow::bail!("--particles 0: the filter needs at least one particle");
     }
@@ -97,7 +94,7 @@ pub fn track(args: &TrackArgs) -> anyhow::Result<()> {
             dynamics: source,
             particles: args.particles,
             seed: args.seed,
-            fusion: args.fusion.trim().to_owned(),
+            fusion: fusion.name().to_owned(),
         },
         started,
         &errors,

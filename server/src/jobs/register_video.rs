@@ -241,7 +241,7 @@ pub(super) fn session_roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
     })
 }
 
-fn unreadable(asset: &Asset, e: impl std::fmt::Display) -> JobError {
+pub(super) fn unreadable(asset: &Asset, e: impl std::fmt::Display) -> JobError {
     JobError::message(format!("input {} ({}): {e}", asset.id, asset.file_name))
 }
 

@@ -7,7 +7,8 @@
 use bytes::Bytes;
 use carina_core::evaluation::distance_figure;
 use carina_core::localisation::{
-    default_camera_dynamics, track_registration, Fusion, SmootherOptions, TrackingOptions,
+    default_camera_dynamics, field_step, track_registration, Fusion, SmootherOptions,
+    TrackingOptions,
 };
 use carina_core::model_files::{
     pose_rows, tracked_pose_rows, tracking_files, DynamicsFile, TrackerSettings, TrackingReport,
@@ -16,7 +17,9 @@ use carina_core::model_files::{
 use carina_core::registration::Mode;
 use serde_json::{json, Value};
 
-use super::register_video::{register_session, registration_parameters, session_roles, Registered};
+use super::register_video::{
+    register_session, registration_parameters, session_roles, unreadable, Registered,
+};
 use super::{JobContext, JobError, JobHandler};
 use crate::domain::Invalid;
 use crate::store::Asset;
@@ -53,26 +56,20 @@ fn tracker(value: &Value) -> Result<Tracker, Invalid> {
             .as_u64()
             .ok_or_else(|| Invalid::new("parameters.seed", "must be a whole number, 0 or more"))?,
     };
-    let fusion = match get("fusion").map(|v| v.as_str()) {
+    let fusion = match get("fusion") {
         None => Fusion::Sum,
-        Some(Some("sum")) => Fusion::Sum,
-        Some(Some("product")) => Fusion::Product,
-        Some(_) => {
-            return Err(Invalid::new(
+        Some(v) => v.as_str().and_then(Fusion::parse).ok_or_else(|| {
+            Invalid::new(
                 "parameters.fusion",
                 "must be \"sum\" (the paper's Eq. 2) or \"product\"",
-            ))
-        }
+            )
+        })?,
     };
     Ok(Tracker {
         particles,
         seed,
         fusion,
     })
-}
-
-fn unreadable(asset: &Asset, e: impl std::fmt::Display) -> JobError {
-    JobError::message(format!("input {} ({}): {e}", asset.id, asset.file_name))
 }
 
 impl JobHandler for TrackVideo {
@@ -124,14 +121,8 @@ impl JobHandler for TrackVideo {
         ctx.checkpoint()?;
         ctx.set_stage("tracking");
         let (dynamics, source) = learned.unwrap_or_else(|| {
-            let step = registration
-                .fields
-                .windows(2)
-                .map(|w| w[1].time_s - w[0].time_s)
-                .filter(|d| *d > 1e-6)
-                .fold(f64::INFINITY, f64::min);
             (
-                default_camera_dynamics(if step.is_finite() { step } else { 0.02 }),
+                default_camera_dynamics(field_step(&registration.fields).unwrap_or(0.02)),
                 "constant velocity (built in)".to_owned(),
             )
         });
@@ -150,10 +141,6 @@ impl JobHandler for TrackVideo {
         .map_err(JobError::failed)?;
         ctx.checkpoint()?;
         ctx.set_stage("storing the poses");
-        let fusion = match t.fusion {
-            Fusion::Sum => "sum",
-            Fusion::Product => "product",
-        };
         let report = TrackingReport::of(
             r.video.file_name.as_str(),
             &registration,
@@ -163,7 +150,7 @@ impl JobHandler for TrackVideo {
                 dynamics: source,
                 particles: t.particles,
                 seed: t.seed,
-                fusion: fusion.into(),
+                fusion: t.fusion.name().into(),
             },
             started,
             &[],
