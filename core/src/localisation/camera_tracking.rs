@@ -458,8 +458,9 @@ pub fn track_camera(
                     f.step(&[], options.fusion)?;
                 }
                 let mut e = f.step(&measurements, options.fusion)?;
-                // Lost, or (after a gap, where the prediction ran on alone) further from the most trusted
-                // measurement than the two spreads together allow: the particles are put where it says.
+                // Lost, or further from the most trusted measurement than the two spreads together allow (as a
+                // prediction that ran on alone across a gap is when it is caught out): the particles are put where
+                // that measurement says.
                 let far = measurements
                     .last()
                     .is_some_and(|best| distance_sd(&e, best) > options.restart_sd);
