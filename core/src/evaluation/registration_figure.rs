@@ -112,7 +112,7 @@ pub fn registration_figure(
                 paste(out, x0, y0, width, &vec![NO_POSE.0; width * height]);
                 return;
             };
-            if scene_b1 != Some(b1) && scene.deform(&airway.vertices(b1)).is_ok() {
+            if scene_b1 != Some(b1) && airway.deform(&mut scene, b1).is_ok() {
                 scene_b1 = Some(b1);
             }
             let render = scene.render(&camera, &pose, &LensLight::default(), 200.0);

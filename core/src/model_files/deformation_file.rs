@@ -130,19 +130,24 @@ impl DeformationFile {
 
     /// The reference mesh deformed to shape coefficients `b` (missing ones are 0).
     pub fn deform(&self, b: &[f64]) -> TriangleMesh {
-        let vertices = (0..self.vertices.len())
-            .map(|i| {
-                let mut p = Point3::from(self.vertices[i].map(f64::from))
-                    + nalgebra::Vector3::from(self.offset[i].map(f64::from));
-                for (field, &bk) in self.modes.iter().zip(b) {
-                    p += nalgebra::Vector3::from(field[i].map(f64::from)) * bk;
-                }
-                p
-            })
-            .collect();
+        let mut vertices = vec![Point3::origin(); self.vertices.len()];
+        self.deform_vertices(b, &mut vertices);
         TriangleMesh {
             vertices,
             triangles: self.triangles.clone(),
+        }
+    }
+
+    /// The vertices alone of [`Self::deform`], written over `out` (one per vertex): a tracker deforms the airway
+    /// for every field, and neither the triangles nor a new buffer change from one to the next.
+    pub fn deform_vertices(&self, b: &[f64], out: &mut [Point3<f64>]) {
+        for (i, p) in out.iter_mut().enumerate().take(self.vertices.len()) {
+            let mut at = Point3::from(self.vertices[i].map(f64::from))
+                + nalgebra::Vector3::from(self.offset[i].map(f64::from));
+            for (field, &bk) in self.modes.iter().zip(b) {
+                at += nalgebra::Vector3::from(field[i].map(f64::from)) * bk;
+            }
+            *p = at;
         }
     }
 }

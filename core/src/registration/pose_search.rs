@@ -53,7 +53,7 @@ impl Default for PoseSearch {
             trust_radius: 1.0,
             max_shift_mm: 8.0,
             max_turn_deg: 20.0,
-            reach_mm: 200.0,
+            reach_mm: 60.0,
             prior_weight: 0.0,
             prior_shift_mm: 1.0,
             prior_tilt_deg: 0.5,

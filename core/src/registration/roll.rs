@@ -44,7 +44,7 @@ impl Default for RollSearch {
         Self {
             sweep_step_deg: 12.0,
             tolerance_deg: 0.5,
-            reach_mm: 200.0,
+            reach_mm: 60.0,
             sweep_fineness: 2.0,
             refine_fineness: 1.5,
         }

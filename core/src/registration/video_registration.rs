@@ -31,7 +31,7 @@ use crate::camera::CameraCalibration;
 use crate::em::{resample, Alignment, Sample, TrackingLog};
 use crate::model_files::{DeformationFile, ShapeModelFile};
 use crate::progress::{Progress, Stopped};
-use crate::render::RenderScene;
+use crate::render::{RenderError, RenderScene};
 use crate::shape_model::respiratory_phase::PhaseFromSensor;
 use crate::FormatError;
 
@@ -398,18 +398,37 @@ impl<'a> AirwayAtBreath<'a> {
 
     /// The vertices at breathing coefficient `b1` (the other modes at 0), or the static reference phase.
     pub fn vertices(&self, b1: Option<f64>) -> Vec<Point3<f64>> {
+        let mut out = vec![Point3::origin(); self.deformation.vertices.len()];
+        self.write_vertices(b1, &mut out);
+        out
+    }
+
+    /// Deforms `scene` (a mesh of the model's vertices, its triangles any subset of the model's) to `b1` in
+    /// place. A scene of another mesh is refused.
+    pub fn deform(&self, scene: &mut RenderScene, b1: Option<f64>) -> Result<(), RenderError> {
+        let expected = self.deformation.vertices.len();
+        if scene.mesh().vertices.len() != expected {
+            return Err(RenderError::VertexCount {
+                expected,
+                got: scene.mesh().vertices.len(),
+            });
+        }
+        scene.deform_with(|vertices| self.write_vertices(b1, vertices));
+        Ok(())
+    }
+
+    fn write_vertices(&self, b1: Option<f64>, out: &mut [Point3<f64>]) {
         match b1 {
             Some(b1) => {
                 let mut b = vec![0.0; self.modes.max(1)];
                 b[0] = b1;
-                self.deformation.deform(&b).vertices
+                self.deformation.deform_vertices(&b, out);
             }
-            None => self
-                .deformation
-                .vertices
-                .iter()
-                .map(|v| Point3::from(v.map(f64::from)))
-                .collect(),
+            None => {
+                for (p, v) in out.iter_mut().zip(&self.deformation.vertices) {
+                    *p = Point3::from(v.map(f64::from));
+                }
+            }
         }
     }
 }
@@ -601,7 +620,7 @@ fn check_model_fits(
     for (step, lens) in &checks {
         if deformed_to != Some(*step) {
             let b1 = (!series.is_empty()).then_some(*step as f64 * quantum);
-            if scene.deform(&airway.vertices(b1)).is_err() {
+            if airway.deform(&mut scene, b1).is_err() {
                 continue;
             }
             deformed_to = Some(*step);
@@ -686,6 +705,7 @@ pub fn register_video(
     let mut belief: Option<(RollBelief, f64, Isometry3<f64>)> = None;
     // For the rare field whose roll is refined again at the peak the fields before agree on.
     let mut continuity_scene = base_scene.clone();
+    let scenes = ScenePool::new(&base_scene);
     let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
@@ -725,12 +745,11 @@ pub fn register_video(
         // Stage 1 (parallel): shading, quality and the roll of each field.
         let results: Vec<Option<ImageResult>> = if image {
             jobs.par_iter()
-                .map_init(
-                    || base_scene.clone(),
-                    |scene, (plan, frame)| {
+                .map(|(plan, frame)| {
+                    scenes.with(|scene| {
                         image_stage(inputs, &rig, &airway, scene, options, plan, frame)
-                    },
-                )
+                    })
+                })
                 .collect()
         } else {
             jobs.iter().map(|_| None).collect()
@@ -805,9 +824,7 @@ pub fn register_video(
                                 wrap_degrees(found.sweep.angle(chosen) - found.roll_deg).abs();
                             // Another peak than the sweep's best: refined there instead.
                             if off > 1.5 * step
-                                && continuity_scene
-                                    .deform(&airway.vertices(Some(plan.b1)))
-                                    .is_ok()
+                                && airway.deform(&mut continuity_scene, Some(plan.b1)).is_ok()
                             {
                                 let levels = r.pyramid.search_levels();
                                 let roll_rig = RollRig {
@@ -843,16 +860,15 @@ pub fn register_video(
             jobs.par_iter()
                 .zip(&results)
                 .zip(&rolls)
-                .map_init(
-                    || base_scene.clone(),
-                    |scene, (((plan, _), result), (_, roll))| {
-                        let result = result.as_ref()?;
-                        if result.quality.refusal.is_some() {
-                            return None;
-                        }
+                .map(|(((plan, _), result), (_, roll))| {
+                    let result = result.as_ref()?;
+                    if result.quality.refusal.is_some() {
+                        return None;
+                    }
+                    scenes.with(|scene| {
                         refine_stage(&rig, &airway, scene, options, plan, &result.pyramid, *roll)
-                    },
-                )
+                    })
+                })
                 .collect()
         } else {
             jobs.iter().map(|_| None).collect()
@@ -882,6 +898,32 @@ pub fn register_video(
         b1_calibration,
         ms_per_field,
     })
+}
+
+/// Scenes to deform, one per task at a time. Rayon splits a batch into more tasks than it has threads and
+/// `map_init` would copy the whole airway (some 12 MB) for each; a scene handed back is handed out again.
+struct ScenePool<'a> {
+    base: &'a RenderScene,
+    free: std::sync::Mutex<Vec<RenderScene>>,
+}
+
+impl<'a> ScenePool<'a> {
+    fn new(base: &'a RenderScene) -> Self {
+        Self {
+            base,
+            free: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    fn with<R>(&self, work: impl FnOnce(&mut RenderScene) -> R) -> R {
+        let taken = self.free.lock().ok().and_then(|mut free| free.pop());
+        let mut scene = taken.unwrap_or_else(|| self.base.clone());
+        let out = work(&mut scene);
+        if let Ok(mut free) = self.free.lock() {
+            free.push(scene);
+        }
+        out
+    }
 }
 
 /// Before the first field whose image told the roll, the roll is unknown rather than the tracker's own (arbitrary)
@@ -997,7 +1039,7 @@ fn image_stage(
     // is searched too.
     let usable = matches!(quality.refusal, None | Some(Refusal::Blurred));
     if let (true, Some(sensor)) = (usable, &plan.sensor) {
-        scene.deform(&airway.vertices(Some(plan.b1))).ok()?;
+        airway.deform(scene, Some(plan.b1)).ok()?;
         let levels = result.pyramid.search_levels();
         let found = recover_roll_about(
             scene,
@@ -1025,7 +1067,7 @@ fn refine_stage(
 ) -> Option<Refined> {
     let started = std::time::Instant::now();
     let sensor = plan.sensor.as_ref()?;
-    scene.deform(&airway.vertices(Some(plan.b1))).ok()?;
+    airway.deform(scene, Some(plan.b1)).ok()?;
     let start = rig.camera_in_ct(&rig.sensor_in_ct(&sensor_pose(sensor)), roll);
     let found = refine_pose(
         scene,

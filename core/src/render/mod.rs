@@ -231,10 +231,16 @@ impl RenderScene {
                 got: positions.len(),
             });
         }
-        self.mesh.vertices.copy_from_slice(positions);
+        self.deform_with(|vertices| vertices.copy_from_slice(positions));
+        Ok(())
+    }
+
+    /// Moves the vertices in place by `write` (given every vertex, to overwrite), then refits the index: the
+    /// deformation of [`Self::deform`] without a buffer of positions between the model and the scene.
+    pub fn deform_with(&mut self, write: impl FnOnce(&mut [Point3<f64>])) {
+        write(&mut self.mesh.vertices);
         self.index.refit(&self.mesh);
         corner_normals(&self.mesh, &self.index, &mut self.corner_normals);
-        Ok(())
     }
 
     /// The nearest surface along a ray from `origin` in direction `direction` (any length), within `reach` mm.

@@ -53,26 +53,68 @@ impl SurfacePoints {
             .len()
             .div_ceil(rayon::current_num_threads())
             .max(LEAST_CHUNK);
-        self.points
+        let kept = self
+            .points
             .par_chunks(chunk)
-            .zip(self.normals.par_chunks(chunk))
-            .map(|(points, normals)| {
+            .enumerate()
+            .map(|(c, points)| {
                 let mut splat = Splat::new(pixels);
-                splat.points(points, normals, target_from_source, target, light);
+                splat.points(c * chunk, points, target_from_source, target);
                 splat
             })
             .reduce_with(Splat::merge)
-            .unwrap_or_else(|| Splat::new(pixels))
-            .into_render(target)
+            .unwrap_or_else(|| Splat::new(pixels));
+        self.render_kept(kept, target_from_source, target, light)
+    }
+
+    /// The render of the points `splat` kept: each pixel's normal and light worked out once, for the point that
+    /// stayed, rather than for every point that passed through it (a carrier holds some ten a pixel).
+    fn render_kept(
+        &self,
+        splat: Splat,
+        target_from_source: &Isometry3<f64>,
+        target: &Pinhole,
+        light: &LensLight,
+    ) -> Render {
+        let rotation = target_from_source.rotation.to_rotation_matrix();
+        let rotation = rotation.matrix();
+        let shift = target_from_source.translation.vector;
+        let pixels = splat.depth.len();
+        let mut normal = vec![Vector3::zeros(); pixels];
+        let mut shading = vec![0.0; pixels];
+        for (m, &p) in splat.point.iter().enumerate() {
+            if p == NONE {
+                continue;
+            }
+            let seen_from = rotation * self.points[p as usize] + shift;
+            let mut n = rotation * self.normals[p as usize];
+            if n.dot(&seen_from) > 0.0 {
+                n = -n;
+            }
+            let distance = seen_from.norm();
+            normal[m] = n;
+            shading[m] = light.radiance(-n.dot(&seen_from) / distance, distance);
+        }
+        Render {
+            width: target.width,
+            height: target.height,
+            seen: splat.point.iter().map(|&p| p != NONE).collect(),
+            depth: splat.depth,
+            normal,
+            shading,
+        }
     }
 }
 
-/// Points splatted so far: per pixel the one kept, with its distance from the pixel's centre (squared, pixels).
+/// No point kept at a pixel.
+const NONE: u32 = u32::MAX;
+
+/// Points splatted so far: per pixel the one kept (its number among the points), its depth and its distance from
+/// the pixel's centre (squared, pixels).
 struct Splat {
     depth: Vec<f64>,
     offset: Vec<f64>,
-    normal: Vec<Vector3<f64>>,
-    shading: Vec<f64>,
+    point: Vec<u32>,
 }
 
 impl Splat {
@@ -80,8 +122,7 @@ impl Splat {
         Self {
             depth: vec![f64::INFINITY; pixels],
             offset: vec![f64::INFINITY; pixels],
-            normal: vec![Vector3::zeros(); pixels],
-            shading: vec![0.0; pixels],
+            point: vec![NONE; pixels],
         }
     }
 
@@ -97,19 +138,19 @@ impl Splat {
         }
     }
 
+    /// Splats `points`, numbered from `first`.
     fn points(
         &mut self,
+        first: usize,
         points: &[Vector3<f64>],
-        normals: &[Vector3<f64>],
         target_from_source: &Isometry3<f64>,
         target: &Pinhole,
-        light: &LensLight,
     ) {
         let rotation = target_from_source.rotation.to_rotation_matrix();
         let rotation = rotation.matrix();
         let shift = target_from_source.translation.vector;
         let (width, height) = (target.width as f64, target.height as f64);
-        for (point, normal) in points.iter().zip(normals) {
+        for (n, point) in points.iter().enumerate() {
             let seen_from = rotation * point + shift;
             if seen_from.z <= 1e-9 {
                 continue;
@@ -126,15 +167,9 @@ impl Splat {
             if !self.keeps(m, seen_from.z, offset) {
                 continue;
             }
-            let mut normal = rotation * normal;
-            if normal.dot(&seen_from) > 0.0 {
-                normal = -normal;
-            }
-            let distance = seen_from.norm();
             self.depth[m] = seen_from.z;
             self.offset[m] = offset;
-            self.normal[m] = normal;
-            self.shading[m] = light.radiance(-normal.dot(&seen_from) / distance, distance);
+            self.point[m] = (first + n) as u32;
         }
     }
 
@@ -143,22 +178,10 @@ impl Splat {
             if other.depth[m].is_finite() && self.keeps(m, other.depth[m], other.offset[m]) {
                 self.depth[m] = other.depth[m];
                 self.offset[m] = other.offset[m];
-                self.normal[m] = other.normal[m];
-                self.shading[m] = other.shading[m];
+                self.point[m] = other.point[m];
             }
         }
         self
-    }
-
-    fn into_render(self, target: &Pinhole) -> Render {
-        Render {
-            width: target.width,
-            height: target.height,
-            seen: self.depth.iter().map(|d| d.is_finite()).collect(),
-            depth: self.depth,
-            normal: self.normal,
-            shading: self.shading,
-        }
     }
 }
 

@@ -157,8 +157,8 @@ fn render(
         .map_err(|_| ViewError::Storage("a render panicked".into()))?;
     let (at, scene) = &mut *guard;
     if *at != Some(b1) {
-        scene
-            .deform(&AirwayAtBreath::new(&job.deformation).vertices(Some(b1)))
+        AirwayAtBreath::new(&job.deformation)
+            .deform(scene, Some(b1))
             .map_err(|e| ViewError::Inputs(e.to_string()))?;
         *at = Some(b1);
     }
