@@ -10,8 +10,8 @@ use nalgebra::{DMatrix, DVector};
 pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
     use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
     use carina_core::localisation::{
-        default_camera_dynamics, track_registration, Condensation, Fusion, Measurement,
-        SmootherOptions, TrackingOptions,
+        default_camera_dynamics, track_camera_within, track_registration, AirwayLumen,
+        Condensation, Fusion, LumenOptions, Measurement, SmootherOptions, TrackingOptions,
     };
     use carina_core::model_files::{FiducialRegistration, ShapeModelFile, VersionedJson};
     use carina_core::phantom::{self, Options, Preset};
@@ -83,8 +83,22 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
         &dynamics,
         &TrackingOptions::default(),
         &SmootherOptions::default(),
+        None,
     )?;
     let tracking_s = started.elapsed().as_secs_f64();
+    // The lumen option (mode f_lumen) apart: filling the model's wall once, then its own filter run.
+    let started = Instant::now();
+    let lumen = AirwayLumen::along(&registration, &deformation, &LumenOptions::default())
+        .ok_or_else(|| anyhow::anyhow!("no field has an EM pose"))?;
+    let lumen_build_s = started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    track_camera_within(
+        &registration,
+        &dynamics,
+        &TrackingOptions::default(),
+        Some(&lumen),
+    )?;
+    let lumen_filter_s = started.elapsed().as_secs_f64();
     let fields = registration.fields.len().max(1) as f64;
     let roll_ms: f64 = registration.fields.iter().map(|f| f.roll_ms).sum();
     let refine_ms: f64 = registration.fields.iter().map(|f| f.refine_ms).sum();
@@ -129,6 +143,12 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
             "shading_and_roll": roll_ms / fields,
             "refinement": refine_ms / fields,
             "filter (one fusion)": track.ms_per_field,
+        },
+        "lumen": {
+            "levels": lumen.levels().len(),
+            "voxel_mm": lumen.voxel_mm(),
+            "build_s": lumen_build_s,
+            "filter_ms_per_field (one core)": lumen_filter_s * 1e3 / fields,
         },
         "particles": TrackingOptions::default().particles,
         "filter_step": steps,

@@ -10,7 +10,8 @@ use carina_core::evaluation::{
     fault_recoveries, field_errors, summarise, Fault, ModeSummary, PhantomTruth,
 };
 use carina_core::localisation::{
-    add_smoothed, smooth_em, track_camera, ConstantVelocity, EmUse, Fusion, TrackingOptions,
+    add_smoothed, smooth_em, track_camera, track_camera_within, AirwayLumen, ConstantVelocity,
+    EmUse, Fusion, LumenOptions, TrackingOptions,
 };
 use carina_core::phantom::{self, Preset};
 use carina_core::registration::{Mode, RegistrationOptions};
@@ -86,11 +87,38 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
             &TrackingOptions::default(),
         );
         add_smoothed(&mut registration, &smoothed);
+        // The model's lumen (beyond the paper) holds the true camera at the model's b₁ of each field.
+        let lumen =
+            AirwayLumen::along(&registration, &case.deformation, &LumenOptions::default()).unwrap();
+        let depths: Vec<f64> = registration
+            .fields
+            .iter()
+            .filter_map(|r| {
+                let t = truth
+                    .fields
+                    .iter()
+                    .find(|t| t.frame == r.frame && t.field == r.field)?;
+                let at = nalgebra::Point3::from(t.camera_to_ct.translation.vector);
+                lumen.signed_distance(&at, r.b1)
+            })
+            .collect();
+        let held = depths.iter().filter(|d| **d < 0.0).count() as f64 / depths.len() as f64;
+        eprintln!(
+            "seed {seed}: lumen of {} levels at {:.2} mm holds the true camera in {:.3} of {} fields",
+            lumen.levels().len(),
+            lumen.voxel_mm(),
+            held,
+            depths.len()
+        );
+        assert!(depths.len() >= 250 && held >= 0.99, "seed {seed}: {held}");
+        let within =
+            track_camera_within(&registration, &dynamics, &defaults, Some(&lumen)).unwrap();
+        within.add_to(&mut registration, Mode::FusedInLumen);
         let errors = field_errors(&registration, &truth, &case.deformation);
         let summary = summarise(&registration, &errors);
         for m in &summary {
             eprintln!(
-                "seed {seed} ({}): position {:.2} mm, airway {:.2} mm, direction {:.2}° (airway {:.2}°), roll {:.2}° ({:?} observable over {}), inside {:.3}, fields {}",
+                "seed {seed} ({}): position {:.3} mm, airway {:.3} mm, direction {:.3}° (airway {:.3}°), roll {:.2}° ({:?} observable over {}), inside {:.3}, fields {}",
                 m.mode,
                 m.position_rmse_mm,
                 m.position_rmse_airway_mm,
@@ -104,7 +132,10 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
             );
         }
         let recoveries = fault_recoveries(&registration, &errors);
-        for r in recoveries.iter().filter(|r| r.mode == "f" || r.mode == "e") {
+        for r in recoveries
+            .iter()
+            .filter(|r| r.mode == "f" || r.mode == "e" || r.mode == "f_lumen")
+        {
             eprintln!(
                 "seed {seed} recovery ({}): {} at field {} ({} fields): steady {:.2} mm, worst {:?} mm, back in {:?}",
                 r.mode, r.fault.name(), r.first_field, r.fields, r.steady_mm, r.worst_mm.map(|w| (w * 100.0).round() / 100.0), r.fields_to_recover
@@ -136,12 +167,11 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
             mode(&summary, "e"),
         );
         let smoother = mode(&summary, "em_smoother");
-        for name in ["f", "f_product"] {
+        for name in ["f", "f_product", "f_lumen"] {
             let f = mode(&summary, name);
             assert!(f.fields >= 250, "seed {seed} ({name}): {} fields", f.fields);
-            // Below the EM tool's own 1 mm, and better than the EM tip (raw or smoothed) and the roll alone;
-            // level with the refinement it fuses within 0.05 mm over these 8 s (whose errors are mostly the
-            // model's, which no filter removes; over a whole recording it is the better, docs/tracking.md).
+            // Below the EM tool's own 1 mm, and better than the EM tip (raw or smoothed), the roll alone and the
+            // refinement it fuses.
             let airway = f.position_rmse_airway_mm;
             assert!(airway <= 1.0, "seed {seed} ({name}): {airway:.2} mm");
             for other in [b, c, d, smoother] {
@@ -153,8 +183,8 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                 );
             }
             assert!(
-                airway <= e.position_rmse_airway_mm + 0.05,
-                "seed {seed} ({name}): {airway:.2} mm against (e) {:.2} mm",
+                airway < e.position_rmse_airway_mm,
+                "seed {seed} ({name}): {airway:.3} mm against (e) {:.3} mm",
                 e.position_rmse_airway_mm
             );
             assert!(f.direction_rmse_deg <= 2.0, "seed {seed} ({name})");

@@ -132,6 +132,11 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
         "parameters.particles",
     )
     .await;
+    assert_invalid(
+        submit_kind(&app, &session, track, &all, json!({"lumen": "yes"})).await,
+        "parameters.lumen",
+    )
+    .await;
     // Dynamics of another dimension: the job fails naming the file, before a frame is registered, and stores
     // nothing.
     let two = carina_core::dynamics::Ar2Model::new(
@@ -171,9 +176,16 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
         error.contains("flat-dynamics.json") && error.contains("2 components"),
         "{error}"
     );
-    // Every field of the twelve frames tracked with the built-in dynamics.
+    // Every field of the twelve frames tracked with the built-in dynamics, the lumen option too.
     let job: Job = read_as(
-        submit_kind(&app, &session, track, &all, json!({"particles": 500})).await,
+        submit_kind(
+            &app,
+            &session,
+            track,
+            &all,
+            json!({"particles": 500, "lumen": true}),
+        )
+        .await,
         202,
     )
     .await;
@@ -208,6 +220,10 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
     let refined = refined["poses"].as_array().unwrap();
     assert_eq!(refined.len(), 24);
     assert!(refined.iter().all(|p| p["spread"].is_null()));
+    let within = app
+        .get_json(&format!("/api/v1/jobs/{id}/poses?mode=f_lumen&to=12"))
+        .await;
+    assert!(within["poses"].as_array().unwrap().len() >= 20, "{within}");
     // The virtual view at the tracked pose.
     let view = app
         .get(&format!("/api/v1/jobs/{id}/render.png?frame=6"))

@@ -327,7 +327,7 @@ pub fn summarise(registration: &VideoRegistration, errors: &[FieldError]) -> Vec
                 Mode::Em | Mode::Breathing | Mode::EmSmoothed => 0.0,
                 Mode::Roll => roll_ms / frames as f64,
                 // The filter's own time is some microseconds a field: the image is what costs.
-                Mode::Refined | Mode::Fused | Mode::FusedProduct => {
+                Mode::Refined | Mode::Fused | Mode::FusedProduct | Mode::FusedInLumen => {
                     (roll_ms + refine_ms) / frames as f64
                 }
             };

@@ -19,6 +19,7 @@ fn colour(mode: Mode) -> &'static str {
         Mode::Fused => "#0072b2",
         Mode::FusedProduct => "#cc79a7",
         Mode::EmSmoothed => "#d55e00",
+        Mode::FusedInLumen => "#000000",
     }
 }
 
@@ -161,5 +162,6 @@ fn short(mode: Mode) -> &'static str {
         Mode::Fused => "fused",
         Mode::FusedProduct => "fused, product",
         Mode::EmSmoothed => "EM smoother",
+        Mode::FusedInLumen => "fused, in the lumen",
     }
 }

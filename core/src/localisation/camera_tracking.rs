@@ -12,6 +12,7 @@
 use nalgebra::{DMatrix, DVector, Isometry3, Translation3, Unit, Vector2, Vector3};
 use serde::Serialize;
 
+use super::airway_lumen::AirwayLumen;
 use super::condensation::{Condensation, Fusion, Measurement, MeasurementError};
 use super::em_smoother::ConstantVelocity;
 use super::roll_track::{RollReading, RollTrack, RollTracking};
@@ -328,6 +329,17 @@ pub fn track_camera(
     dynamics: &Ar2Model,
     options: &TrackingOptions,
 ) -> Result<CameraTrack, TrackingError> {
+    track_camera_within(registration, dynamics, options, None)
+}
+
+/// [`track_camera`], the particles the model's `lumen` puts outside the airway at their field's b₁ weighted down
+/// (beyond the paper).
+pub fn track_camera_within(
+    registration: &VideoRegistration,
+    dynamics: &Ar2Model,
+    options: &TrackingOptions,
+    lumen: Option<&AirwayLumen>,
+) -> Result<CameraTrack, TrackingError> {
     let started = std::time::Instant::now();
     if dynamics.dimension() != CAMERA_STATE.len() {
         return Err(TrackingError::Dimension {
@@ -432,6 +444,12 @@ pub fn track_camera(
             }
         }
         let mut restarted = false;
+        let b1 = field.b1;
+        let within = |x: &DVector<f64>| {
+            lumen.map_or(0.0, |l| {
+                l.log_weight(&nalgebra::Point3::new(x[0], x[1], x[2]), b1)
+            })
+        };
         let estimate = match &mut filter {
             None => {
                 // The first field with a measurement starts the particles about it.
@@ -446,7 +464,7 @@ pub fn track_camera(
                     &start_spread,
                     options.seed,
                 );
-                let e = f.step(&measurements, options.fusion)?;
+                let e = f.step_within(&measurements, options.fusion, &within)?;
                 filter = Some(f);
                 restarted = true;
                 e
@@ -455,9 +473,9 @@ pub fn track_camera(
                 // A gap of several steps (every n-th frame, a field left out) is predicted across.
                 let steps = (dt / dynamics.time_step_s).round().max(1.0) as usize;
                 for _ in 1..steps {
-                    f.step(&[], options.fusion)?;
+                    f.step_within(&[], options.fusion, &within)?;
                 }
-                let mut e = f.step(&measurements, options.fusion)?;
+                let mut e = f.step_within(&measurements, options.fusion, &within)?;
                 // Lost, or further from the most trusted measurement than the two spreads together allow (as a
                 // prediction that ran on alone across a gap is when it is caught out): the particles are put where
                 // that measurement says.
@@ -468,7 +486,7 @@ pub fn track_camera(
                     if let Some(best) = measurements.last() {
                         f.restart(&best.value, &start_spread);
                         let lost = e.lost;
-                        e = f.step(&measurements, options.fusion)?;
+                        e = f.step_within(&measurements, options.fusion, &within)?;
                         e.lost = lost;
                         restarted = true;
                     }
@@ -739,20 +757,25 @@ pub fn track_registration(
     dynamics: &Ar2Model,
     options: &TrackingOptions,
     smoother: &SmootherOptions,
+    lumen: Option<&AirwayLumen>,
 ) -> Result<CameraTrack, TrackingError> {
-    let with = |fusion: Fusion| {
-        track_camera(
+    let with = |fusion: Fusion, lumen: Option<&AirwayLumen>| {
+        track_camera_within(
             registration,
             dynamics,
             &TrackingOptions {
                 fusion,
                 ..options.clone()
             },
+            lumen,
         )
     };
-    // The two fusions are independent: one on each core.
-    let (sum, product) = rayon::join(|| with(Fusion::Sum), || with(Fusion::Product));
-    let (sum, product) = (sum?, product?);
+    // The fusions are independent: one on each core.
+    let ((sum, product), within) = rayon::join(
+        || rayon::join(|| with(Fusion::Sum, None), || with(Fusion::Product, None)),
+        || lumen.map(|l| with(options.fusion, Some(l))),
+    );
+    let (sum, product, within) = (sum?, product?, within.transpose()?);
     let smoothed = smooth_em(
         registration,
         ConstantVelocity {
@@ -765,6 +788,9 @@ pub fn track_registration(
     );
     sum.add_to(registration, Mode::Fused);
     product.add_to(registration, Mode::FusedProduct);
+    if let Some(within) = &within {
+        within.add_to(registration, Mode::FusedInLumen);
+    }
     add_smoothed(registration, &smoothed);
     Ok(match options.fusion {
         Fusion::Sum => sum,

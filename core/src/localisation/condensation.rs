@@ -134,6 +134,18 @@ impl Condensation {
         measurements: &[Measurement],
         fusion: Fusion,
     ) -> Result<Estimate, MeasurementError> {
+        self.step_within(measurements, fusion, |_| 0.0)
+    }
+
+    /// [`step`](Self::step) with each particle's weight also multiplied by `exp(prior(x))`: what is known of
+    /// where the state can be apart from the measurements (the airway's lumen). Whether the filter is lost is
+    /// judged on the measurements alone.
+    pub fn step_within(
+        &mut self,
+        measurements: &[Measurement],
+        fusion: Fusion,
+        prior: impl Fn(&DVector<f64>) -> f64,
+    ) -> Result<Estimate, MeasurementError> {
         let d = self.dynamics.dimension();
         let prepared = measurements
             .iter()
@@ -147,19 +159,26 @@ impl Condensation {
             let next = model.step(x, before, &w);
             *before = std::mem::replace(x, next);
         }
-        let log_weights: Vec<f64> = self
+        let measured: Vec<f64> = self
             .particles
             .iter()
             .map(|(x, _)| log_density(&prepared, x, fusion))
+            .collect();
+        // Lost: no particle within some ten standard deviations of what the measurements say (50 nats below the
+        // density's peak). Weighting then would pick one stray particle; the weights are left even instead.
+        let best = measured.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let explained = best >= peak_log_density(&prepared, fusion) - 50.0;
+        let lost = !prepared.is_empty() && !explained;
+        let log_weights: Vec<f64> = self
+            .particles
+            .iter()
+            .zip(measured)
+            .map(|((x, _), l)| l + prior(x))
             .collect();
         let top = log_weights
             .iter()
             .copied()
             .fold(f64::NEG_INFINITY, f64::max);
-        // Lost: no particle within some ten standard deviations of what the measurements say (50 nats below the
-        // density's peak). Weighting then would pick one stray particle; the weights are left even instead.
-        let explained = top >= peak_log_density(&prepared, fusion) - 50.0;
-        let lost = !prepared.is_empty() && !explained;
         let n = self.particles.len();
         if lost {
             self.weights = vec![1.0 / n as f64; n];

@@ -137,6 +137,9 @@ pub struct TrackerSettings {
     pub seed: u64,
     /// `sum` (the paper's Eq. 2) or `product`.
     pub fusion: String,
+    /// Whether mode f_lumen was tracked too (the particles outside the model's lumen weighted down).
+    #[serde(default)]
+    pub lumen: bool,
 }
 
 /// What the filter did over the recording.

@@ -60,13 +60,21 @@ pub enum Mode {
     /// The EM-only baseline: the tip's readings smoothed forward and back (no image).
     #[serde(rename = "em_smoother")]
     EmSmoothed,
+    /// (f) with the particles the model puts outside its lumen weighted down (beyond the paper).
+    #[serde(rename = "f_lumen")]
+    FusedInLumen,
 }
 
 impl Mode {
     /// The registration's modes.
     pub const ALL: [Mode; 4] = [Mode::Em, Mode::Breathing, Mode::Roll, Mode::Refined];
     /// The tracker's modes, which build on the registration's.
-    pub const TRACKING: [Mode; 3] = [Mode::Fused, Mode::FusedProduct, Mode::EmSmoothed];
+    pub const TRACKING: [Mode; 4] = [
+        Mode::Fused,
+        Mode::FusedProduct,
+        Mode::EmSmoothed,
+        Mode::FusedInLumen,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -77,6 +85,7 @@ impl Mode {
             Mode::Fused => "f",
             Mode::FusedProduct => "f_product",
             Mode::EmSmoothed => "em_smoother",
+            Mode::FusedInLumen => "f_lumen",
         }
     }
 
@@ -97,6 +106,9 @@ impl Mode {
             Mode::Fused => "Condensation fusion of the EM tip and (e), densities summed",
             Mode::FusedProduct => "Condensation fusion of the EM tip and (e), densities multiplied",
             Mode::EmSmoothed => "EM tip smoothed forward and back (constant velocity), no image",
+            Mode::FusedInLumen => {
+                "(f) with particles outside the model's lumen weighted down (beyond the paper)"
+            }
         }
     }
 
@@ -109,7 +121,7 @@ impl Mode {
     pub fn uses_image(self) -> bool {
         matches!(
             self,
-            Mode::Roll | Mode::Refined | Mode::Fused | Mode::FusedProduct
+            Mode::Roll | Mode::Refined | Mode::Fused | Mode::FusedProduct | Mode::FusedInLumen
         )
     }
 }
@@ -1152,13 +1164,15 @@ fn assemble(
                     },
                 },
                 // The tracker's modes are the tracker's to give.
-                Mode::Fused | Mode::FusedProduct | Mode::EmSmoothed => ModePose {
-                    mode,
-                    pose: None,
-                    roll_deg: 0.0,
-                    similarity: None,
-                    status: PoseStatus::NoTracker,
-                },
+                Mode::Fused | Mode::FusedProduct | Mode::EmSmoothed | Mode::FusedInLumen => {
+                    ModePose {
+                        mode,
+                        pose: None,
+                        roll_deg: 0.0,
+                        similarity: None,
+                        status: PoseStatus::NoTracker,
+                    }
+                }
             }
         })
         .collect();

@@ -21,7 +21,7 @@ pub struct PosesQuery {
     pub from: Option<i64>,
     /// Past the last frame (default `from` + 250, at most `from` + 2000).
     pub to: Option<i64>,
-    /// One mode only: b, c, d or e (a registration's), f, f_product or em_smoother (a track's).
+    /// One mode only: b, c, d or e (a registration's), f, f_product, em_smoother or f_lumen (a track's).
     pub mode: Option<String>,
 }
 
@@ -101,7 +101,7 @@ fn mode_of(raw: Option<&str>) -> ApiResult<Option<&str>> {
         Some(m) if carina_core::registration::Mode::parse(m).is_some() => Ok(Some(m)),
         Some(m) => Err(Invalid::new(
             "mode",
-            format!("{m:?} is not b, c, d, e, f, f_product or em_smoother"),
+            format!("{m:?} is not b, c, d, e, f, f_product, em_smoother or f_lumen"),
         )
         .into()),
     }

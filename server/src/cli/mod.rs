@@ -145,6 +145,10 @@ pub enum Command {
         /// How the sensors' densities combine: sum (the paper's Eq. 2) or product.
         #[arg(long, default_value = "sum")]
         fusion: String,
+        /// Also track with the particles outside the model's lumen weighted down (mode f_lumen, beyond the
+        /// paper).
+        #[arg(long)]
+        lumen: bool,
     },
     /// The camera's dynamics (the paper's Eq. 3).
     Dynamics {
@@ -283,6 +287,7 @@ pub fn run() -> anyhow::Result<()> {
             particles,
             seed,
             fusion,
+            lumen,
         } => {
             let args = track::TrackArgs {
                 recording: recording.clone(),
@@ -290,6 +295,7 @@ pub fn run() -> anyhow::Result<()> {
                 particles: *particles,
                 seed: *seed,
                 fusion: fusion.clone(),
+                lumen: *lumen,
             };
             return exit_on_error("carina track", track::track(&args));
         }

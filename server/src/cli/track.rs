@@ -8,7 +8,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use carina_core::evaluation::{distance_figure, error_figure, field_errors};
 use carina_core::localisation::{
-    default_camera_dynamics, track_registration, Fusion, SmootherOptions, TrackingOptions,
+    default_camera_dynamics, track_registration, AirwayLumen, Fusion, LumenOptions,
+    SmootherOptions, TrackingOptions,
 };
 use carina_core::model_files::output_files::write_to_folder;
 use carina_core::model_files::{tracking_files, DynamicsFile, TrackerSettings, TrackingReport};
@@ -23,6 +24,7 @@ pub struct TrackArgs {
     pub particles: usize,
     pub seed: u64,
     pub fusion: String,
+    pub lumen: bool,
 }
 
 /// The time between the video's successive fields, s.
@@ -74,11 +76,28 @@ pub fn track(args: &TrackArgs) -> anyhow::Result<()> {
         fusion,
         ..Default::default()
     };
+    let lumen = if args.lumen {
+        let lumen = AirwayLumen::along(
+            &registration,
+            &prepared.deformation,
+            &LumenOptions::default(),
+        )
+        .context("--lumen: no field has an EM pose to place the airway's box about")?;
+        eprintln!(
+            "lumen: the model's wall filled at {} levels of b1, {:.2} mm voxels",
+            lumen.levels().len(),
+            lumen.voxel_mm()
+        );
+        Some(lumen)
+    } else {
+        None
+    };
     let track = track_registration(
         &mut registration,
         &dynamics,
         &options,
         &SmootherOptions::default(),
+        lumen.as_ref(),
     )
     .context("tracking")?;
     let truth = prepared.truth()?;
@@ -95,6 +114,7 @@ pub fn track(args: &TrackArgs) -> anyhow::Result<()> {
             particles: args.particles,
             seed: args.seed,
             fusion: fusion.name().to_owned(),
+            lumen: args.lumen,
         },
         started,
         &errors,

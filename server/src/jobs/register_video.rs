@@ -273,6 +273,7 @@ impl JobHandler for RegisterVideo {
             em_to_ct,
             tip_tool,
             reference_tool,
+            ..
         } = register_session(ctx, &p, &r)?;
         ctx.checkpoint()?;
         ctx.set_stage("storing the poses");
@@ -308,6 +309,8 @@ pub(super) struct Registered {
     pub em_to_ct: carina_core::model_files::EmToCtReport,
     pub tip_tool: String,
     pub reference_tool: Option<String>,
+    /// The model's deformation the registration deformed the airway by.
+    pub deformation: carina_core::model_files::DeformationFile,
 }
 
 /// Reads a session's inputs and registers its video up to `p.mode`, reporting progress through `ctx`.
@@ -417,5 +420,6 @@ pub(super) fn register_session(
         em_to_ct,
         tip_tool,
         reference_tool,
+        deformation,
     })
 }

@@ -7,8 +7,8 @@
 use bytes::Bytes;
 use carina_core::evaluation::distance_figure;
 use carina_core::localisation::{
-    default_camera_dynamics, field_step, track_registration, Fusion, SmootherOptions,
-    TrackingOptions,
+    default_camera_dynamics, field_step, track_registration, AirwayLumen, Fusion, LumenOptions,
+    SmootherOptions, TrackingOptions,
 };
 use carina_core::model_files::{
     pose_rows, tracked_pose_rows, tracking_files, DynamicsFile, TrackerSettings, TrackingReport,
@@ -26,13 +26,14 @@ use crate::store::Asset;
 
 pub struct TrackVideo;
 
-const TRACKING: [&str; 3] = ["particles", "seed", "fusion"];
+const TRACKING: [&str; 4] = ["particles", "seed", "fusion", "lumen"];
 
 /// The tracker's own parameters.
 struct Tracker {
     particles: usize,
     seed: u64,
     fusion: Fusion,
+    lumen: bool,
 }
 
 fn tracker(value: &Value) -> Result<Tracker, Invalid> {
@@ -65,10 +66,20 @@ fn tracker(value: &Value) -> Result<Tracker, Invalid> {
             )
         })?,
     };
+    let lumen = match get("lumen") {
+        None => false,
+        Some(v) => v.as_bool().ok_or_else(|| {
+            Invalid::new(
+                "parameters.lumen",
+                "must be true (also track with the particles outside the model's lumen weighted down, mode f_lumen) or false",
+            )
+        })?,
+    };
     Ok(Tracker {
         particles,
         seed,
         fusion,
+        lumen,
     })
 }
 
@@ -83,7 +94,7 @@ impl JobHandler for TrackVideo {
          it the product of the densities, f_product, and an EM-only smoother). Inputs: register-video's, and \
          optionally learned dynamics (a dynamics.json from carina dynamics train). Parameters: frames (A..B), \
          every (N), tip_tool, reference_tool, clock_offset_s, particles (default 5000), seed, fusion (sum or \
-         product). Poses with their spread: GET /jobs/{id}/poses."
+         product), lumen (true: also f_lumen, the particles outside the model's lumen weighted down). Poses with their spread: GET /jobs/{id}/poses."
     }
 
     fn validate(&self, parameters: &Value, inputs: &[Asset]) -> Result<(), Invalid> {
@@ -117,6 +128,7 @@ impl JobHandler for TrackVideo {
             em_to_ct,
             tip_tool,
             reference_tool,
+            deformation,
         } = register_session(ctx, &p, &r)?;
         ctx.checkpoint()?;
         ctx.set_stage("tracking");
@@ -132,11 +144,27 @@ impl JobHandler for TrackVideo {
             fusion: t.fusion,
             ..Default::default()
         };
+        let lumen = if t.lumen {
+            ctx.set_stage("filling the model's lumen");
+            Some(
+                AirwayLumen::along(&registration, &deformation, &LumenOptions::default())
+                    .ok_or_else(|| {
+                        JobError::failed(Invalid::new(
+                            "parameters.lumen",
+                            "no field has an EM pose to place the airway's box about",
+                        ))
+                    })?,
+            )
+        } else {
+            None
+        };
+        ctx.set_stage("tracking");
         let track = track_registration(
             &mut registration,
             &dynamics,
             &options,
             &SmootherOptions::default(),
+            lumen.as_ref(),
         )
         .map_err(JobError::failed)?;
         ctx.checkpoint()?;
@@ -151,6 +179,7 @@ impl JobHandler for TrackVideo {
                 particles: t.particles,
                 seed: t.seed,
                 fusion: t.fusion.name().into(),
+                lumen: t.lumen,
             },
             started,
             &[],
