@@ -111,6 +111,86 @@ fn a_video_is_tracked_with_learned_dynamics_and_bad_inputs_are_refused() {
         std::fs::read(out.join("poses.csv")).unwrap(),
         std::fs::read(again.join("poses.csv")).unwrap()
     );
+    // Without fiducials: EM ↔ CT by the tracked path against the model's centre lines, from a placement 5 mm
+    // and 4° off the true one; and the lumen option, reported as its own mode.
+    let truth = carina_core::model_files::FiducialRegistration::read(
+        &folder.join(&manifest.calibration.registration),
+    )
+    .unwrap()
+    .true_fg_to_ct()
+    .unwrap();
+    let start = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(3.0, -3.0, 2.8),
+        nalgebra::UnitQuaternion::from_euler_angles(0.04, -0.03, 0.05),
+    ) * truth;
+    let rows: Vec<Vec<f64>> = (0..4)
+        .map(|r| (0..4).map(|c| start.to_homogeneous()[(r, c)]).collect())
+        .collect();
+    let placement = dir.path().join("placement.json");
+    std::fs::write(
+        &placement,
+        serde_json::json!({ "fg_to_ct": rows }).to_string(),
+    )
+    .unwrap();
+    let icp = dir.path().join("icp");
+    let (code, _, err) = track(
+        &icp,
+        &[
+            "--centre-lines-from".as_ref(),
+            placement.as_os_str(),
+            "--lumen".as_ref(),
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    let report = TrackingReport::read(&icp.join("report.json")).unwrap();
+    assert_eq!(report.em_to_ct.method, "centre_lines");
+    let tre = report.em_to_ct.tre_rms_mm.unwrap();
+    let shape_model =
+        carina_core::model_files::ShapeModelFile::read(&model.join("shape_model.json")).unwrap();
+    let before =
+        carina_core::registration::target_error_rms(&start, &truth, &shape_model.mean_points());
+    // 8 s down the trachea and one main bronchus, nearly collinear, leave the fit ill-posed (the 3 mm of the
+    // issue hold over whole recordings: core/tests/registration_modes.rs); it must still come closer.
+    assert!(
+        tre < 0.8 * before && tre <= 6.0,
+        "centre-line ICP TRE {tre:.2} mm from {before:.2} mm"
+    );
+    assert!(report.tracker.lumen);
+    let of = |name: &str| report.modes.iter().find(|m| m.mode == name).unwrap();
+    let (c, fused, within) = (of("c"), of("f"), of("f_lumen"));
+    eprintln!(
+        "centre lines: TRE {tre:.2} mm from {before:.2} mm; relative to the airway c {:.2}, f {:.2}, f_lumen {:.2} mm, inside the lumen c {:.3}, f {:.3}, f_lumen {:.3}",
+        c.position_rmse_airway_mm,
+        fused.position_rmse_airway_mm,
+        within.position_rmse_airway_mm,
+        c.inside_lumen_fraction,
+        fused.inside_lumen_fraction,
+        within.inside_lumen_fraction
+    );
+    assert!(
+        within.position_rmse_airway_mm < c.position_rmse_airway_mm,
+        "f_lumen {:.2} mm, c {:.2} mm",
+        within.position_rmse_airway_mm,
+        c.position_rmse_airway_mm
+    );
+    // A placement that is not rigid is refused, naming the file.
+    std::fs::write(
+        &placement,
+        serde_json::json!({ "fg_to_ct": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]] })
+            .to_string(),
+    )
+    .unwrap();
+    let refused = dir.path().join("refused");
+    let (code, _, err) = track(
+        &refused,
+        &["--centre-lines-from".as_ref(), placement.as_os_str()],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("placement.json") && err.contains("rigid"),
+        "{err}"
+    );
+    assert!(!refused.exists());
     // Dynamics of another dimension: refused, naming the file, before a frame is registered.
     let two = Ar2Model::new(
         0.02,

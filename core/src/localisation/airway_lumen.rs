@@ -398,7 +398,7 @@ mod tests {
         let found = mask.inside.iter().filter(|v| **v).count();
         assert_eq!(found, expected);
         let sd = signed_distance(&mask);
-        for n in 0..grid.len() {
+        for (n, &found) in sd.iter().enumerate() {
             let p = grid.position(n);
             // Inside, the nearest wall of the duct; outside, the distance to the duct's box.
             let truth = if mask.inside[n] {
@@ -415,9 +415,8 @@ mod tests {
                 q.norm()
             };
             assert!(
-                (f64::from(sd[n]) - truth).abs() <= cell * 0.51 + 1e-9,
-                "voxel at {p:?}: {} against {truth}",
-                sd[n]
+                (f64::from(found) - truth).abs() <= cell * 0.51 + 1e-9,
+                "voxel at {p:?}: {found} against {truth}"
             );
         }
     }

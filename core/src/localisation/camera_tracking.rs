@@ -464,7 +464,7 @@ pub fn track_camera_within(
                     &start_spread,
                     options.seed,
                 );
-                let e = f.step_within(&measurements, options.fusion, &within)?;
+                let e = f.step_within(&measurements, options.fusion, within)?;
                 filter = Some(f);
                 restarted = true;
                 e
@@ -473,9 +473,9 @@ pub fn track_camera_within(
                 // A gap of several steps (every n-th frame, a field left out) is predicted across.
                 let steps = (dt / dynamics.time_step_s).round().max(1.0) as usize;
                 for _ in 1..steps {
-                    f.step_within(&[], options.fusion, &within)?;
+                    f.step_within(&[], options.fusion, within)?;
                 }
-                let mut e = f.step_within(&measurements, options.fusion, &within)?;
+                let mut e = f.step_within(&measurements, options.fusion, within)?;
                 // Lost, or further from the most trusted measurement than the two spreads together allow (as a
                 // prediction that ran on alone across a gap is when it is caught out): the particles are put where
                 // that measurement says.
@@ -486,7 +486,7 @@ pub fn track_camera_within(
                     if let Some(best) = measurements.last() {
                         f.restart(&best.value, &start_spread);
                         let lost = e.lost;
-                        e = f.step_within(&measurements, options.fusion, &within)?;
+                        e = f.step_within(&measurements, options.fusion, within)?;
                         e.lost = lost;
                         restarted = true;
                     }

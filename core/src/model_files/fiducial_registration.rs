@@ -17,6 +17,21 @@ pub struct Fiducial {
     pub fg: [f64; 3],
 }
 
+/// A 4 × 4 matrix (row by row) as a rigid transform; `None` unless it is one (to 1e-6).
+pub fn rigid_transform(rows: &[[f64; 4]; 4]) -> Option<Isometry3<f64>> {
+    let m = Matrix4::from_fn(|r, c| rows[r][c]);
+    let rotation = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let rigid = (rotation.transpose() * rotation - nalgebra::Matrix3::identity()).norm() < 1e-6
+        && rotation.determinant() > 0.0
+        && (m.row(3) - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0)).norm() < 1e-9;
+    rigid.then(|| {
+        Isometry3::from_parts(
+            nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+            nalgebra::UnitQuaternion::from_matrix(&rotation),
+        )
+    })
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FiducialRegistration {
     /// The true field generator → CT transform (4 × 4, row by row), where it is known (the phantom).
@@ -40,18 +55,7 @@ impl FiducialRegistration {
 
     /// The true transform, if the file has one and it is rigid (to 1e-6).
     pub fn true_fg_to_ct(&self) -> Option<Isometry3<f64>> {
-        let rows = self.fg_to_ct?;
-        let m = Matrix4::from_fn(|r, c| rows[r][c]);
-        let rotation = m.fixed_view::<3, 3>(0, 0).into_owned();
-        let rigid = (rotation.transpose() * rotation - nalgebra::Matrix3::identity()).norm() < 1e-6
-            && rotation.determinant() > 0.0
-            && (m.row(3) - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0)).norm() < 1e-9;
-        rigid.then(|| {
-            Isometry3::from_parts(
-                nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
-                nalgebra::UnitQuaternion::from_matrix(&rotation),
-            )
-        })
+        rigid_transform(&self.fg_to_ct?)
     }
 
     /// The field generator → CT transform fitted to the fiducials.

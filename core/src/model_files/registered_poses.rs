@@ -279,6 +279,40 @@ pub fn fiducial_registration(
     ))
 }
 
+/// The EM ↔ CT registration of a recording without fiducials ([`register_tracked_path`]
+/// (crate::registration::register_tracked_path), from `start`) with its report: against `truth` where it is
+/// known, the error at `targets`.
+#[allow(clippy::too_many_arguments)]
+pub fn centre_line_registration(
+    log: &crate::em::TrackingLog,
+    tip: &str,
+    reference: Option<&str>,
+    model: &super::ShapeModelFile,
+    start: &nalgebra::Isometry3<f64>,
+    max_error_mm: f64,
+    truth: Option<&nalgebra::Isometry3<f64>>,
+    targets: &[nalgebra::Point3<f64>],
+) -> Result<(nalgebra::Isometry3<f64>, EmToCtReport), crate::registration::PathRegistrationError> {
+    let fit = crate::registration::register_tracked_path(
+        log,
+        tip,
+        reference,
+        model,
+        start,
+        max_error_mm,
+        &crate::registration::IcpOptions::default(),
+    )?;
+    let tre = truth.map(|t| crate::registration::target_error_rms(&fit.fg_to_ct, t, targets));
+    Ok((
+        fit.fg_to_ct,
+        EmToCtReport {
+            method: "centre_lines".into(),
+            residual_rms_mm: fit.residual_rms_mm,
+            tre_rms_mm: tre,
+        },
+    ))
+}
+
 /// The per-field errors against the truth as CSV (`field_errors.csv`).
 pub fn write_field_errors_csv(errors: &[FieldError]) -> String {
     let mut out = String::from("frame,field,mode,status,damaged,em_flagged,position_mm,position_airway_mm,direction_deg,direction_airway_deg,roll_deg,inside_lumen,similarity,roll_contrast\n");

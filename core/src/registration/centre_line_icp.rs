@@ -208,6 +208,86 @@ pub fn register_breathing_path(
     Ok(fit)
 }
 
+/// Why a recording's tracked path cannot be fitted to the centre lines.
+#[derive(Debug, thiserror::Error)]
+pub enum PathRegistrationError {
+    #[error("the EM log has no tool {tool:?} (tools: {tools})")]
+    NoTool { tool: String, tools: String },
+    #[error("the tip tool {tool:?} has {samples} valid samples with a reported error under {max_error_mm} mm: a path needs at least {least}")]
+    TooFewSamples {
+        tool: String,
+        samples: usize,
+        max_error_mm: f64,
+        least: usize,
+    },
+    #[error(transparent)]
+    Fit(#[from] PairedPointsError),
+}
+
+/// The most samples of a recording the fit pairs (every n-th, evenly): a minute at the Aurora's 40 Hz is 2 400,
+/// and a few hundred along the same bronchi say as much.
+const PATH_SAMPLES: usize = 400;
+
+/// A recording's EM ↔ CT registration without fiducials: the `tip` tool's valid samples whose reported error is
+/// under `max_error_mm` (a distorted reading is off the airway), fitted to `model`'s centre lines from `start`,
+/// each to the airway at its instant's b₁ where the log has the 6-DoF `reference` tool, else to the mean shape.
+pub fn register_tracked_path(
+    log: &crate::em::TrackingLog,
+    tip: &str,
+    reference: Option<&str>,
+    model: &crate::model_files::ShapeModelFile,
+    start: &Isometry3<f64>,
+    max_error_mm: f64,
+    options: &IcpOptions,
+) -> Result<IcpRegistration, PathRegistrationError> {
+    const LEAST: usize = 20;
+    let tool = |name: &str| {
+        log.find_tool(name)
+            .ok_or_else(|| PathRegistrationError::NoTool {
+                tool: name.to_owned(),
+                tools: log.tool_names(),
+            })
+    };
+    let samples: Vec<TipSample> = tool(tip)?
+        .samples
+        .iter()
+        .filter(|s| s.is_valid() && s.error.is_none_or(|e| e < max_error_mm))
+        .map(|s| (s.time, Point3::from(s.position), s.axis()))
+        .collect();
+    if samples.len() < LEAST {
+        return Err(PathRegistrationError::TooFewSamples {
+            tool: tip.to_owned(),
+            samples: samples.len(),
+            max_error_mm,
+            least: LEAST,
+        });
+    }
+    let step = samples.len().div_ceil(PATH_SAMPLES).max(1);
+    let path: Vec<TipSample> = samples.into_iter().step_by(step).collect();
+    match reference {
+        Some(name) => {
+            let breath: Vec<(f64, Point3<f64>)> = tool(name)?
+                .samples
+                .iter()
+                .filter(|s| s.is_valid())
+                .map(|s| (s.time, Point3::from(s.position)))
+                .collect();
+            Ok(register_breathing_path(
+                &path, &breath, model, start, options,
+            )?)
+        }
+        None => {
+            let plain: Vec<(Point3<f64>, Vector3<f64>)> = path.iter().map(|s| (s.1, s.2)).collect();
+            Ok(register_path(
+                &plain,
+                &CentreLines::of_shape_model(model),
+                start,
+                options,
+            )?)
+        }
+    }
+}
+
 /// [`fit_from`] from `start` and from starts 6 mm and 6° about it along each axis: the least residual.
 fn best_of_starts(
     path: &[(Point3<f64>, Vector3<f64>)],

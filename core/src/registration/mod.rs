@@ -15,7 +15,8 @@ pub mod video_field;
 pub mod video_registration;
 
 pub use centre_line_icp::{
-    register_breathing_path, register_path, CentreLines, IcpOptions, IcpRegistration, TipSample,
+    register_breathing_path, register_path, register_tracked_path, CentreLines, IcpOptions,
+    IcpRegistration, PathRegistrationError, TipSample,
 };
 pub use field_pyramid::FieldPyramid;
 pub use field_quality::{FieldQuality, QualityLimits, Refusal};

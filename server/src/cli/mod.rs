@@ -177,6 +177,12 @@ pub struct RecordingArgs {
     /// The fiducials for the EM ↔ CT registration (carina-fiducial-registration JSON).
     #[arg(long)]
     pub registration: Option<PathBuf>,
+    /// Register EM to CT without fiducials: the tip's tracked path fitted to the model's centre lines (ICP,
+    /// the airway breathing), started from the field generator → CT placement in this JSON file
+    /// (`{"fg_to_ct": [[…4], [..], [..], [0, 0, 0, 1]]}`, row by row: a previous registration, or the
+    /// generator's known place by the table, within some ten millimetres and degrees).
+    #[arg(long)]
+    pub centre_lines_from: Option<PathBuf>,
     /// The folder `carina model` wrote (shape_model.json, deformation.bin).
     #[arg(long)]
     pub model: PathBuf,

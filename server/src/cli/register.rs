@@ -11,8 +11,9 @@ use carina_core::evaluation::{field_errors, PhantomTruth};
 use carina_core::model_files::output_files::write_to_folder;
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
-    fiducial_registration, registration_files, DeformationFile, EmToCtReport, FiducialRegistration,
-    PhantomManifest, RegistrationReport, ShapeModelFile, VersionedJson,
+    centre_line_registration, fiducial_registration, registration_files, DeformationFile,
+    EmToCtReport, FiducialRegistration, PhantomManifest, RegistrationReport, ShapeModelFile,
+    VersionedJson,
 };
 use carina_core::progress::Progress;
 use carina_core::registration::{
@@ -57,7 +58,8 @@ pub struct Inputs {
     pub video: PathBuf,
     calibration: CameraCalibration,
     log: TrackingLog,
-    fiducials: FiducialRegistration,
+    /// Absent where the registration is by the centre lines and no fiducials file was given.
+    fiducials: Option<FiducialRegistration>,
     tip_tool: String,
     reference_tool: Option<String>,
     truth_folder: Option<PathBuf>,
@@ -73,7 +75,7 @@ fn gather(args: &super::RecordingArgs) -> anyhow::Result<Inputs> {
                 folder.join(&m.video.path),
                 folder.join(&m.calibration.camera),
                 vec![folder.join(&m.em.tip), folder.join(&m.em.reference)],
-                folder.join(&m.calibration.registration),
+                Some(folder.join(&m.calibration.registration)),
                 Some((m.em.tip_tool.clone(), m.em.reference_tool.clone())),
                 Some(folder.to_owned()),
             )
@@ -81,14 +83,18 @@ fn gather(args: &super::RecordingArgs) -> anyhow::Result<Inputs> {
         None => {
             let need = |p: &Option<PathBuf>, flag: &str| {
                 p.clone().with_context(|| {
-                    format!("give --manifest, or {flag} with --video, --em, --calibration and --registration")
+                    format!("give --manifest, or {flag} with --video, --em, --calibration and --registration (or --centre-lines-from)")
                 })
+            };
+            let registration = match &args.centre_lines_from {
+                Some(_) => args.registration.clone(),
+                None => Some(need(&args.registration, "--registration")?),
             };
             (
                 need(&args.video, "--video")?,
                 need(&args.calibration, "--calibration")?,
                 vec![need(&args.em, "--em")?],
-                need(&args.registration, "--registration")?,
+                registration,
                 None,
                 None,
             )
@@ -100,7 +106,9 @@ fn gather(args: &super::RecordingArgs) -> anyhow::Result<Inputs> {
         log.tools.extend(read_tracking_log(more)?.tools);
     }
     let em = &em[0];
-    let fiducials = FiducialRegistration::read(&registration)?;
+    let fiducials = registration
+        .map(|path| FiducialRegistration::read(&path))
+        .transpose()?;
     let tip_tool = args
         .tip_tool
         .clone()
@@ -126,6 +134,24 @@ fn gather(args: &super::RecordingArgs) -> anyhow::Result<Inputs> {
         tip_tool,
         reference_tool,
         truth_folder,
+    })
+}
+
+/// The field generator → CT placement an ICP registration starts from: `{"fg_to_ct": [[…], …]}`, 4 × 4, rigid.
+fn read_placement(path: &Path) -> anyhow::Result<nalgebra::Isometry3<f64>> {
+    #[derive(serde::Deserialize)]
+    struct Placement {
+        fg_to_ct: [[f64; 4]; 4],
+    }
+    let name = path.display();
+    let bytes = std::fs::read(path).with_context(|| format!("{name}: cannot be read"))?;
+    let placement: Placement = serde_json::from_slice(&bytes).with_context(|| {
+        format!("{name}: not a placement (a JSON object with fg_to_ct, a 4 × 4 matrix row by row)")
+    })?;
+    carina_core::model_files::rigid_transform(&placement.fg_to_ct).with_context(|| {
+        format!(
+            "{name}: fg_to_ct is not a rigid transform (a rotation, a shift and the row 0 0 0 1)"
+        )
     })
 }
 
@@ -156,8 +182,37 @@ pub fn prepare(args: &super::RecordingArgs) -> anyhow::Result<Prepared> {
         &bytes,
         &shape_model.deformation,
     )?;
-    let (fg_to_ct, em_to_ct) = fiducial_registration(&inputs.fiducials, &shape_model.mean_points())
-        .context("the EM ↔ CT registration from the fiducials")?;
+    let targets = shape_model.mean_points();
+    let (fg_to_ct, em_to_ct) = match &args.centre_lines_from {
+        None => {
+            let fiducials = inputs
+                .fiducials
+                .as_ref()
+                .context("no fiducials: give --registration, or --centre-lines-from")?;
+            fiducial_registration(fiducials, &targets)
+                .context("the EM ↔ CT registration from the fiducials")?
+        }
+        Some(path) => {
+            let start = read_placement(path)?;
+            let truth = inputs.fiducials.as_ref().and_then(|f| f.true_fg_to_ct());
+            centre_line_registration(
+                &inputs.log,
+                &inputs.tip_tool,
+                inputs.reference_tool.as_deref(),
+                &shape_model,
+                &start,
+                carina_core::registration::RegistrationOptions::default().max_em_error_mm,
+                truth.as_ref(),
+                &targets,
+            )
+            .with_context(|| {
+                format!(
+                    "the EM ↔ CT registration by the centre lines from {}",
+                    path.display()
+                )
+            })?
+        }
+    };
     let info = carina_core::video::probe(&inputs.video)?;
     let times = carina_core::video::frame_times(&inputs.video)?;
     let clock_offset_s = args
