@@ -49,7 +49,7 @@ impl Default for PoseSearch {
         Self {
             initial_step: 1.5,
             iterations_per_level: 60,
-            steps_per_level: 4,
+            steps_per_level: 3,
             trust_radius: 1.0,
             max_shift_mm: 8.0,
             max_turn_deg: 20.0,
