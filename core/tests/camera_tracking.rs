@@ -188,8 +188,8 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                 e.position_rmse_airway_mm
             );
             assert!(f.direction_rmse_deg <= 2.0, "seed {seed} ({name})");
-            // In view direction too the fusion is the best; the product ties with (e) on seed 12 (0.274° and
-            // 0.275°).
+            // In view direction too the fusion is the best; the product comes within a few thousandths of a
+            // degree of (e) on seed 12.
             let slack = if name == "f_product" { 0.01 } else { 0.0 };
             assert!(
                 f.direction_rmse_deg < e.direction_rmse_deg + slack,
