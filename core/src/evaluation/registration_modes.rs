@@ -271,13 +271,7 @@ fn rms(values: impl Iterator<Item = f64>) -> f64 {
 
 /// Each mode's figures from the fields' errors.
 pub fn summarise(registration: &VideoRegistration, errors: &[FieldError]) -> Vec<ModeSummary> {
-    let frames = registration
-        .fields
-        .iter()
-        .map(|f| f.frame)
-        .collect::<std::collections::BTreeSet<_>>()
-        .len()
-        .max(1);
+    let frames = registration.frame_count().max(1);
     let roll_ms: f64 = registration.fields.iter().map(|f| f.roll_ms).sum();
     let refine_ms: f64 = registration.fields.iter().map(|f| f.refine_ms).sum();
     // Every mode is judged on the same fields: those each has a pose of (a tracker also predicts across an EM

@@ -239,12 +239,7 @@ impl RegistrationReport {
     ) -> Self {
         Self {
             video: video.to_owned(),
-            frames: registration
-                .fields
-                .iter()
-                .map(|f| f.frame)
-                .collect::<std::collections::BTreeSet<_>>()
-                .len(),
+            frames: registration.frame_count(),
             fields: registration.fields.len(),
             em_to_ct,
             b1_calibration: registration.b1_calibration.clone(),

@@ -226,12 +226,7 @@ impl TrackingReport {
         let fields = registration.fields.len();
         Self {
             video: video.to_owned(),
-            frames: registration
-                .fields
-                .iter()
-                .map(|f| f.frame)
-                .collect::<std::collections::BTreeSet<_>>()
-                .len(),
+            frames: registration.frame_count(),
             fields,
             em_to_ct,
             b1_calibration: registration.b1_calibration.clone(),

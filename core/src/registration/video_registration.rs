@@ -209,6 +209,17 @@ pub struct VideoRegistration {
     pub ms_per_field: f64,
 }
 
+impl VideoRegistration {
+    /// How many video frames its fields come from.
+    pub fn frame_count(&self) -> usize {
+        self.fields
+            .iter()
+            .map(|f| f.frame)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+    }
+}
+
 /// What the registration reads.
 pub struct RegistrationInputs<'a> {
     pub calibration: &'a CameraCalibration,

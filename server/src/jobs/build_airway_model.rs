@@ -3,7 +3,6 @@
 //! measures and the deformation basis. Every file is stored as an asset of the session; with one CT only the
 //! per-volume stages run.
 
-use bytes::Bytes;
 use carina_core::airway_model::{self, ModelOptions, PhaseInput, PipelineError, PipelineOptions};
 use carina_core::error::{FormatError, FormatErrorKind};
 use carina_core::model_files::airway_report::PhaseSource;
@@ -135,13 +134,7 @@ impl JobHandler for BuildAirwayModel {
                     }
                     None => json!({"job_kind": self.kind(), "model": true}),
                 };
-                ctx.add_output(
-                    super::asset_kind(file.role),
-                    &file.name,
-                    file.media_type,
-                    Bytes::from(file.bytes),
-                    metadata,
-                )?;
+                ctx.add_output_file(file, metadata)?;
             }
         }
         let Some(model) = &output.model else {

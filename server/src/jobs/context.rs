@@ -157,6 +157,21 @@ impl JobContext {
         })
     }
 
+    /// Stores one of the files a core stage wrote as an output asset, of the kind its role gives.
+    pub fn add_output_file(
+        &mut self,
+        file: carina_core::model_files::output_files::OutputFile,
+        metadata: serde_json::Value,
+    ) -> Result<(), JobError> {
+        self.add_output(
+            super::asset_kind(file.role),
+            &file.name,
+            file.media_type,
+            Bytes::from(file.bytes),
+            metadata,
+        )
+    }
+
     /// Stores a result file. It becomes an asset of the job's session only if the job succeeds, in the
     /// same transaction that records the success.
     pub fn add_output(

@@ -3,7 +3,6 @@
 //! pose goes into the database with the job's success (`GET /jobs/{id}/poses` pages through them), and
 //! `poses.csv` and `report.json` become assets of the session.
 
-use bytes::Bytes;
 use carina_core::em::{Dof, TrackingLog};
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
@@ -280,11 +279,8 @@ impl JobHandler for RegisterVideo {
         let report =
             RegistrationReport::of(r.video.file_name.as_str(), &registration, em_to_ct, &[]);
         for file in registration_files(&registration, &report, &[]) {
-            ctx.add_output(
-                super::asset_kind(file.role),
-                &file.name,
-                file.media_type,
-                Bytes::from(file.bytes),
+            ctx.add_output_file(
+                file,
                 json!({"job_kind": self.kind(), "video_asset": r.video.id}),
             )?;
         }

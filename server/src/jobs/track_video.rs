@@ -4,7 +4,6 @@
 //! track's with its spread and the measurements it used (`GET /jobs/{id}/poses` serves them beside the
 //! registration's), and the track's files become assets of the session.
 
-use bytes::Bytes;
 use carina_core::evaluation::distance_figure;
 use carina_core::localisation::{
     default_camera_dynamics, field_step, track_registration, AirwayLumen, Fusion, LumenOptions,
@@ -189,11 +188,8 @@ impl JobHandler for TrackVideo {
             distance_figure(&registration, None, &[]),
         )];
         for file in tracking_files(&track, &registration, &report, &[], figures) {
-            ctx.add_output(
-                super::asset_kind(file.role),
-                &file.name,
-                file.media_type,
-                Bytes::from(file.bytes),
+            ctx.add_output_file(
+                file,
                 json!({"job_kind": self.kind(), "video_asset": r.video.id}),
             )?;
         }
