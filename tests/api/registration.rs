@@ -12,11 +12,14 @@ use serde_json::{json, Value};
 crate::on_both_backends! { a_video_is_registered_and_its_poses_and_views_are_served }
 crate::on_both_backends! { a_video_is_tracked_and_its_poses_served_with_their_spread }
 
-/// A 12-frame demo phantom and its motion model's files, made once per test.
-fn phantom_with_model(dir: &Path) -> (carina_core::model_files::PhantomManifest, PathBuf) {
+/// A demo phantom of `frames` frames and its motion model's files, made once per test.
+fn phantom_with_model(
+    dir: &Path,
+    frames: usize,
+) -> (carina_core::model_files::PhantomManifest, PathBuf) {
     use carina_core::airway_model::{self, PhaseInput, PipelineOptions};
     let options = carina_core::phantom::Options {
-        max_frames: Some(12),
+        max_frames: Some(frames),
         ..Default::default()
     };
     let progress = carina_core::progress::Progress::none();
@@ -116,7 +119,7 @@ async fn upload_session(
 async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Backend) {
     use carina_core::model_files::VersionedJson;
     let dir = tempfile::tempdir().unwrap();
-    let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path()));
+    let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path(), 12));
     let app = spawn_app(backend).await;
     let session = app.session().await;
     let all = upload_session(&app, &session, dir.path(), &manifest, &model).await;
@@ -244,7 +247,7 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
 
 async fn a_video_is_registered_and_its_poses_and_views_are_served(backend: Backend) {
     let dir = tempfile::tempdir().unwrap();
-    let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path()));
+    let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path(), 12));
     let app = spawn_app(backend).await;
     let session = app.session().await;
     let all = upload_session(&app, &session, dir.path(), &manifest, &model).await;
@@ -388,4 +391,100 @@ async fn check_views(app: &TestApp, id: &str, failed: &str) {
         "job_not_finished",
     )
     .await;
+}
+
+/// EM ↔ CT without fiducials: the tip's tracked path fitted to the model's centre lines from a placement given as
+/// a parameter, 5 mm and 4° off the truth. The fiducials, where listed, measure the fit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_video_is_registered_by_the_centre_lines_without_fiducials() {
+    use carina_core::model_files::VersionedJson;
+    let dir = tempfile::tempdir().unwrap();
+    let (manifest, model) = tokio::task::block_in_place(|| phantom_with_model(dir.path(), 200));
+    let app = spawn_app(Backend::Sqlite).await;
+    let session = app.session().await;
+    let all = upload_session(&app, &session, dir.path(), &manifest, &model).await;
+    let fiducials = all[4].clone();
+    let without: Vec<String> = all.iter().filter(|a| **a != fiducials).cloned().collect();
+    let truth = carina_core::model_files::FiducialRegistration::read(
+        &dir.path().join(&manifest.calibration.registration),
+    )
+    .unwrap()
+    .true_fg_to_ct()
+    .unwrap();
+    let start = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(3.0, -3.0, 2.8),
+        nalgebra::UnitQuaternion::from_euler_angles(0.04, -0.03, 0.05),
+    ) * truth;
+    let rows: Vec<Vec<f64>> = (0..4)
+        .map(|r| (0..4).map(|c| start.to_homogeneous()[(r, c)]).collect())
+        .collect();
+    // Without fiducials and without a placement, or with a placement that is not rigid or not a 4 × 4 matrix:
+    // refused when submitted, naming what to give.
+    let problem = assert_problem(
+        submit(&app, &session, &without, json!({})).await,
+        422,
+        "invalid_field",
+    )
+    .await;
+    assert!(
+        problem.field.as_deref() == Some("inputs")
+            && problem.detail.contains("fiducials")
+            && problem.detail.contains("centre_lines_from"),
+        "{problem:?}"
+    );
+    for bad in [
+        json!([[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+        json!([[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
+        json!("identity"),
+    ] {
+        assert_invalid(
+            submit(&app, &session, &without, json!({"centre_lines_from": bad})).await,
+            "parameters.centre_lines_from",
+        )
+        .await;
+    }
+    let targets = carina_core::model_files::ShapeModelFile::read(&model.join("shape_model.json"))
+        .unwrap()
+        .mean_points();
+    let before = carina_core::registration::target_error_rms(&start, &truth, &targets);
+    for (inputs, measured) in [(&without, false), (&all, true)] {
+        let job: Job = read_as(
+            submit(
+                &app,
+                &session,
+                inputs,
+                json!({"centre_lines_from": rows, "mode": "c", "every": 40}),
+            )
+            .await,
+            202,
+        )
+        .await;
+        let record = app
+            .wait_job(&job.id.to_string(), Duration::from_secs(600), |j| {
+                j["state"] != "queued" && j["state"] != "running"
+            })
+            .await;
+        assert_eq!(record["state"], "succeeded", "{record}");
+        let em_to_ct = &record["result"]["em_to_ct"];
+        assert_eq!(em_to_ct["method"], "centre_lines", "{record}");
+        assert!(
+            em_to_ct["residual_rms_mm"].as_f64().unwrap() < 3.0,
+            "{record}"
+        );
+        match em_to_ct["tre_rms_mm"].as_f64() {
+            None => assert!(!measured, "{record}"),
+            Some(tre) => {
+                assert!(measured, "{record}");
+                eprintln!("centre-line job: TRE {tre:.2} mm from {before:.2} mm");
+                // As in tests/track_cli.rs: 8 s along nearly collinear bronchi leave the fit ill-posed; it
+                // must still come closer than it started.
+                assert!(
+                    tre < 0.8 * before,
+                    "centre-line TRE {tre:.2} mm from {before:.2} mm"
+                );
+            }
+        }
+        assert_eq!(record["result"]["fields"], 10, "{record}");
+    }
+    app.stop().await;
 }

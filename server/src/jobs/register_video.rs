@@ -6,8 +6,8 @@
 use carina_core::em::{Dof, TrackingLog};
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
-    fiducial_registration, pose_rows, registration_files, DeformationFile, FiducialRegistration,
-    RegistrationReport, ShapeModelFile, VersionedJson,
+    centre_line_registration, fiducial_registration, pose_rows, registration_files,
+    DeformationFile, FiducialRegistration, RegistrationReport, ShapeModelFile, VersionedJson,
 };
 use carina_core::progress::Progress;
 use carina_core::registration::{
@@ -29,15 +29,19 @@ pub(super) struct Parameters {
     tip_tool: Option<String>,
     reference_tool: Option<String>,
     clock_offset_s: Option<f64>,
+    /// Where EM is registered to CT without fiducials: the field generator → CT placement the tracked path's
+    /// fit to the centre lines starts from.
+    pub centre_lines_from: Option<nalgebra::Isometry3<f64>>,
 }
 
-const KNOWN: [&str; 6] = [
+const KNOWN: [&str; 7] = [
     "mode",
     "frames",
     "every",
     "tip_tool",
     "reference_tool",
     "clock_offset_s",
+    "centre_lines_from",
 ];
 
 fn parameters(value: &Value) -> Result<Parameters, Invalid> {
@@ -103,6 +107,10 @@ pub(super) fn registration_parameters(value: &Value, also: &[&str]) -> Result<Pa
             Invalid::new("parameters.clock_offset_s", "must be a number of seconds")
         })?),
     };
+    let centre_lines_from = match object.get("centre_lines_from") {
+        None | Some(Value::Null) => None,
+        Some(v) => Some(placement(v)?),
+    };
     Ok(Parameters {
         mode,
         frames,
@@ -110,6 +118,28 @@ pub(super) fn registration_parameters(value: &Value, also: &[&str]) -> Result<Pa
         tip_tool: text("tip_tool")?,
         reference_tool: text("reference_tool")?,
         clock_offset_s,
+        centre_lines_from,
+    })
+}
+
+/// `centre_lines_from`: a rigid 4 × 4 field generator → CT transform, row by row, as `carina register
+/// --centre-lines-from` reads it from a file's `fg_to_ct`.
+fn placement(value: &Value) -> Result<nalgebra::Isometry3<f64>, Invalid> {
+    let field = "parameters.centre_lines_from";
+    let rows: [[f64; 4]; 4] = serde_json::from_value(value.clone()).map_err(|_| {
+        Invalid::new(
+            field,
+            "must be a 4 × 4 matrix row by row (the field generator → CT placement the fit starts from)",
+        )
+    })?;
+    if rows.iter().flatten().any(|x| !x.is_finite()) {
+        return Err(Invalid::new(field, "every entry must be a finite number"));
+    }
+    carina_core::model_files::rigid_transform(&rows).ok_or_else(|| {
+        Invalid::new(
+            field,
+            "is not a rigid transform (a rotation, a shift in mm and the row 0 0 0 1)",
+        )
     })
 }
 
@@ -120,7 +150,9 @@ pub(super) struct Roles<'a> {
     logs: Vec<&'a Asset>,
     shape_model: &'a Asset,
     deformation: &'a Asset,
-    fiducials: &'a Asset,
+    /// The fiducials; absent only where EM is registered to CT by the centre lines (where they are given they
+    /// measure that fit against their true placement, if they know it).
+    fiducials: Option<&'a Asset>,
     /// Learned dynamics (`carina-dynamics`, named `…dynamics.json`), for a track.
     pub dynamics: Option<&'a Asset>,
 }
@@ -129,8 +161,8 @@ fn is_dynamics(asset: &Asset) -> bool {
     asset.kind == AssetKind::Other && asset.file_name.as_str().ends_with("dynamics.json")
 }
 
-fn roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
-    let roles = session_roles(inputs)?;
+fn roles<'a>(inputs: &'a [Asset], p: &Parameters) -> Result<Roles<'a>, Invalid> {
+    let roles = session_roles(inputs, p)?;
     if let Some(d) = roles.dynamics {
         return Err(Invalid::new(
             "inputs",
@@ -143,21 +175,17 @@ fn roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
     Ok(roles)
 }
 
-/// The inputs of a registration or a track, by role.
-pub(super) fn session_roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
+/// The inputs of a registration or a track, by role; the fiducials may be left out where `p` registers EM to CT
+/// by the centre lines.
+pub(super) fn session_roles<'a>(inputs: &'a [Asset], p: &Parameters) -> Result<Roles<'a>, Invalid> {
     let of = |kind: AssetKind| {
         inputs
             .iter()
             .filter(move |a| a.kind == kind && !is_dynamics(a))
     };
-    let one = |kind: AssetKind, what: &str| -> Result<&Asset, Invalid> {
+    let at_most_one = |kind: AssetKind, what: &str| -> Result<Option<&Asset>, Invalid> {
         let mut found = of(kind);
         match (found.next(), found.next()) {
-            (Some(a), None) => Ok(a),
-            (None, _) => Err(Invalid::new(
-                "inputs",
-                format!("list the session's {what} (a {} asset)", kind.as_str()),
-            )),
             (Some(a), Some(b)) => Err(Invalid::new(
                 "inputs",
                 format!(
@@ -167,7 +195,16 @@ pub(super) fn session_roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
                     b.file_name
                 ),
             )),
+            (a, _) => Ok(a),
         }
+    };
+    let one = |kind: AssetKind, what: &str| -> Result<&Asset, Invalid> {
+        at_most_one(kind, what)?.ok_or_else(|| {
+            Invalid::new(
+                "inputs",
+                format!("list the session's {what} (a {} asset)", kind.as_str()),
+            )
+        })
     };
     let video = one(AssetKind::Video, "bronchoscopy video")?;
     let calibration = one(AssetKind::CameraCalibration, "camera calibration")?;
@@ -193,10 +230,19 @@ pub(super) fn session_roles(inputs: &[Asset]) -> Result<Roles<'_>, Invalid> {
             "list the shape model's shape_model.json and deformation.bin (the build-airway-model job's shape_model outputs)",
         ));
     };
-    let fiducials = one(
-        AssetKind::Other,
-        "fiducials of the EM ↔ CT registration (carina-fiducial-registration JSON)",
-    )?;
+    let what = "fiducials of the EM ↔ CT registration (carina-fiducial-registration JSON)";
+    let fiducials = match p.centre_lines_from {
+        None => Some(at_most_one(AssetKind::Other, what)?.ok_or_else(|| {
+            Invalid::new(
+                "inputs",
+                format!(
+                    "list the session's {what} (an other asset), or register EM to CT without them by the \
+                     centre lines (parameters.centre_lines_from)"
+                ),
+            )
+        })?),
+        Some(_) => at_most_one(AssetKind::Other, what)?,
+    };
     if let Some(extra) = inputs.iter().find(|a| {
         !matches!(
             a.kind,
@@ -254,19 +300,20 @@ impl JobHandler for RegisterVideo {
          in the static CT; c: airway deformed to b1(t); d: roll from the image; e: pq-space 6-DoF refinement). \
          Inputs: the video, its camera calibration (with sensor_to_camera), the EM log(s), the fiducials, and the \
          shape model's shape_model.json and deformation.bin. Parameters: mode (last mode, default e), frames \
-         (A..B), every (N), tip_tool, reference_tool, clock_offset_s. Poses: GET /jobs/{id}/poses."
+         (A..B), every (N), tip_tool, reference_tool, clock_offset_s, centre_lines_from (a 4x4 field generator \
+         to CT placement, row by row: EM registered to CT by the tracked path against the centre lines, from \
+         there; the fiducials are then optional and, where given, measure the fit). Poses: GET /jobs/{id}/poses."
     }
 
     fn validate(&self, parameters_value: &Value, inputs: &[Asset]) -> Result<(), Invalid> {
-        parameters(parameters_value)?;
-        roles(inputs)?;
+        roles(inputs, &parameters(parameters_value)?)?;
         Ok(())
     }
 
     fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
         let p = parameters(&ctx.job.parameters).map_err(JobError::failed)?;
         let inputs = ctx.inputs.clone();
-        let r = roles(&inputs).map_err(JobError::failed)?;
+        let r = roles(&inputs, &p).map_err(JobError::failed)?;
         let Registered {
             registration,
             em_to_ct,
@@ -336,11 +383,13 @@ pub(super) fn register_session(
                 .clone(),
         );
     }
-    let fiducials = FiducialRegistration::from_json(
-        r.fiducials.file_name.as_str(),
-        &ctx.read_all(r.fiducials)?,
-    )
-    .map_err(|e| unreadable(r.fiducials, e))?;
+    let fiducials = match r.fiducials {
+        None => None,
+        Some(asset) => Some(
+            FiducialRegistration::from_json(asset.file_name.as_str(), &ctx.read_all(asset)?)
+                .map_err(|e| unreadable(asset, e))?,
+        ),
+    };
     let shape_model = ShapeModelFile::from_json(
         r.shape_model.file_name.as_str(),
         &ctx.read_all(r.shape_model)?,
@@ -352,8 +401,6 @@ pub(super) fn register_session(
         &shape_model.deformation,
     )
     .map_err(|e| unreadable(r.deformation, e))?;
-    let (fg_to_ct, em_to_ct) = fiducial_registration(&fiducials, &shape_model.mean_points())
-        .map_err(|e| unreadable(r.fiducials, e))?;
     let tip_tool = p
         .tip_tool
         .clone()
@@ -368,6 +415,36 @@ pub(super) fn register_session(
         .reference_tool
         .clone()
         .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
+    let targets = shape_model.mean_points();
+    let (fg_to_ct, em_to_ct) = match (&p.centre_lines_from, &fiducials, r.fiducials) {
+        (Some(start), _, _) => {
+            ctx.set_stage("registering EM to CT by the centre lines");
+            let truth = fiducials.as_ref().and_then(|f| f.true_fg_to_ct());
+            centre_line_registration(
+                &log,
+                &tip_tool,
+                reference_tool.as_deref(),
+                &shape_model,
+                start,
+                RegistrationOptions::default().max_em_error_mm,
+                truth.as_ref(),
+                &targets,
+            )
+            .map_err(|e| {
+                JobError::message(format!(
+                    "the EM ↔ CT registration by the centre lines (parameters.centre_lines_from): {e}"
+                ))
+            })?
+        }
+        (None, Some(f), Some(asset)) => {
+            fiducial_registration(f, &targets).map_err(|e| unreadable(asset, e))?
+        }
+        (None, _, _) => {
+            return Err(JobError::message(
+                "no fiducials and no parameters.centre_lines_from: EM cannot be put onto the CT",
+            ))
+        }
+    };
     let clock_offset_s = p
         .clock_offset_s
         .unwrap_or_else(|| carina_core::em::starting_together(&log, &times));

@@ -92,14 +92,15 @@ impl JobHandler for TrackVideo {
          registered as register-video does (b–e), then fused with the EM tip through AR(2) dynamics (f; beside \
          it the product of the densities, f_product, and an EM-only smoother). Inputs: register-video's, and \
          optionally learned dynamics (a dynamics.json from carina dynamics train). Parameters: frames (A..B), \
-         every (N), tip_tool, reference_tool, clock_offset_s, particles (default 5000), seed, fusion (sum or \
+         every (N), tip_tool, reference_tool, clock_offset_s, centre_lines_from (a 4x4 field generator to CT \
+         placement: EM registered to CT by the centre lines, without fiducials), particles (default 5000), seed, fusion (sum or \
          product), lumen (true: also f_lumen, the particles outside the model's lumen weighted down). Poses with their spread: GET /jobs/{id}/poses."
     }
 
     fn validate(&self, parameters: &Value, inputs: &[Asset]) -> Result<(), Invalid> {
-        registration_parameters(parameters, &TRACKING)?;
+        let p = registration_parameters(parameters, &TRACKING)?;
         tracker(parameters)?;
-        session_roles(inputs)?;
+        session_roles(inputs, &p)?;
         Ok(())
     }
 
@@ -110,7 +111,7 @@ impl JobHandler for TrackVideo {
         p.mode = Mode::Refined;
         let t = tracker(&ctx.job.parameters).map_err(JobError::failed)?;
         let inputs = ctx.inputs.clone();
-        let r = session_roles(&inputs).map_err(JobError::failed)?;
+        let r = session_roles(&inputs, &p).map_err(JobError::failed)?;
         // The dynamics are read and checked before any frame is registered.
         let learned = match r.dynamics {
             None => None,
