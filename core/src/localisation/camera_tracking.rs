@@ -384,7 +384,14 @@ pub fn track_camera_within(
     for field in fields {
         let dt = last_time.map_or(0.0, |t| field.time_s - t);
         last_time = Some(field.time_s);
-        roll.predict(dt);
+        match (field.image_turn, tracked.last()) {
+            (Some(turn), Some(last)) => roll.predict_turned(
+                dt,
+                chart_turn(&chart, &registration.rig, last, field, turn.degrees),
+                turn.correlation,
+            ),
+            _ => roll.predict(dt),
+        }
         // The roll first: the EM tip is carried onto the lens at it.
         let roll_reading = roll_reading(field, &chart);
         let roll_use = match roll_reading {
@@ -557,6 +564,31 @@ fn distance_sd(estimate: &super::Estimate, measurement: &Measurement) -> f64 {
     covariance.cholesky().map_or(f64::INFINITY, |c| {
         c.solve(&residual).dot(&residual).max(0.0).sqrt()
     })
+}
+
+/// A turn of the camera about its view by `turn` degrees since the `last` tracked field, as a change of `chart`'s
+/// roll: the chart's own roll reference turns a little as the view swings (to the EM tip's view, where the field
+/// has it).
+fn chart_turn(
+    chart: &DirectionChart,
+    rig: &crate::registration::TrackerRig,
+    last: &TrackedField,
+    field: &FieldRegistration,
+    turn: f64,
+) -> f64 {
+    let before = last.pose.rotation;
+    let turned = crate::registration::rolled(&last.pose, turn).rotation;
+    let swung = match field.sensor_in_ct.as_ref().filter(|_| !field.em_flagged) {
+        Some(sensor) => {
+            let view = rig.camera_without_roll(sensor).rotation * Vector3::z();
+            let from = turned * Vector3::z();
+            nalgebra::UnitQuaternion::rotation_between(&from, &view)
+                .unwrap_or_else(nalgebra::UnitQuaternion::identity)
+                * turned
+        }
+        None => turned,
+    };
+    crate::registration::wrap_degrees((chart.roll(&swung) - chart.roll(&before)).to_degrees())
 }
 
 /// The roll the image told in a field, in `chart`'s terms, degrees: the registration's refined pose where it made

@@ -20,6 +20,9 @@ pub struct RollTracking {
     pub gate_sd: f64,
     /// After this many readings refused in a row, the track restarts at the next.
     pub restart_after: usize,
+    /// The standard deviation of a turn read from the video between two fields whose textures agree perfectly,
+    /// degrees ([`crate::registration::image_turn`]); a turn read at correlation c is taken at this over c².
+    pub turn_sd_deg: f64,
     /// The spread a restarted track starts with, degrees, and its rate's, degrees per second.
     pub start_sd_deg: f64,
     pub start_rate_sd_deg: f64,
@@ -32,6 +35,7 @@ impl Default for RollTracking {
             reading_sd_deg: 3.0,
             gate_sd: 4.0,
             restart_after: 8,
+            turn_sd_deg: 0.15,
             start_sd_deg: 10.0,
             start_rate_sd_deg: 20.0,
         }
@@ -75,6 +79,21 @@ impl RollTrack {
             // The white-noise-acceleration model's process covariance.
             let noise = Matrix2::new(dt.powi(3) / 3.0, dt.powi(2) / 2.0, dt.powi(2) / 2.0, dt) * q;
             *p = f * *p * f.transpose() + noise;
+        }
+    }
+
+    /// Moves the track on by a turn of `degrees` the video showed over the `dt` seconds since the last field, its
+    /// two fields' textures agreeing at `correlation`: the angle by the turn, its spread by the turn's, and the
+    /// rate to the turn's (what the hand did, not what a steady rate would have).
+    pub fn predict_turned(&mut self, dt: f64, degrees: f64, correlation: f64) {
+        let sd = self.options.turn_sd_deg / correlation.clamp(0.05, 1.0).powi(2);
+        if let Some((x, p)) = &mut self.state {
+            x[0] += degrees;
+            let rate_sd = if dt > 0.0 { 2.0 * sd / dt } else { 0.0 };
+            if dt > 0.0 {
+                x[1] = degrees / dt;
+            }
+            *p = Matrix2::new(p[(0, 0)] + sd * sd, 0.0, 0.0, rate_sd * rate_sd);
         }
     }
 
@@ -176,6 +195,47 @@ mod tests {
         assert!(refused >= 18, "{refused}");
         // Smoothed below the readings' own 3°, and never jumping at ±180°.
         assert!(rms < 0.6 * raw, "{rms:.2}° against {raw:.2}°");
+    }
+
+    #[test]
+    fn the_videos_turn_carries_the_roll_where_the_image_tells_none() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (reading, turn_noise) = (
+            Normal::new(0.0, 3.0).unwrap(),
+            Normal::new(0.0, 0.1).unwrap(),
+        );
+        let dt = 0.02;
+        let truth = |t: f64| 40.0 * (0.7 * t).sin() + 25.0 * (1.9 * t).sin();
+        let (mut with_turns, mut without) = (
+            RollTrack::new(RollTracking::default()),
+            RollTrack::new(RollTracking::default()),
+        );
+        let (mut worst_with, mut worst_without) = (0f64, 0f64);
+        for k in 0..1500 {
+            let t = k as f64 * dt;
+            if k > 0 {
+                let turn = truth(t) - truth(t - dt) + turn_noise.sample(&mut rng);
+                with_turns.predict_turned(dt, turn, 0.8);
+                without.predict(dt);
+            }
+            // Readings only in the first and the last second: 28 s between down a bronchus that tells none.
+            if !(50..1450).contains(&k) {
+                let z = wrap_degrees(truth(t) + reading.sample(&mut rng));
+                with_turns.read(z, 3.0);
+                without.read(z, 3.0);
+            } else {
+                let error =
+                    |track: &RollTrack| wrap_degrees(track.estimate().unwrap().0 - truth(t)).abs();
+                worst_with = worst_with.max(error(&with_turns));
+                worst_without = worst_without.max(error(&without));
+            }
+        }
+        // The turns' noise adds up as a random walk (0.1° a field over 1 400 fields: some 4°); without them the
+        // track keeps its last rate while the hand turns back and forth.
+        assert!(worst_with < 12.0, "{worst_with:.1}°");
+        assert!(worst_without > 30.0, "{worst_without:.1}°");
+        let (_, sd) = with_turns.estimate().unwrap();
+        assert!(sd < 3.0, "{sd}");
     }
 
     #[test]

@@ -4,6 +4,7 @@
 pub mod centre_line_icp;
 pub mod field_pyramid;
 pub mod field_quality;
+pub mod image_turn;
 pub mod paired_points;
 pub mod pose_search;
 pub mod pq_space;

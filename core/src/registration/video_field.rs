@@ -61,6 +61,90 @@ impl Default for SensorResponse {
     }
 }
 
+/// Samples of one field of a frame at undistorted image-plane points (x/z, y/z of the ray): through the lens's
+/// distortion onto the frame, bilinear between the field's own rows, in linear light.
+pub struct FieldSampler<'a> {
+    raw: &'a [u8],
+    calibration: &'a CameraCalibration,
+    response: &'a SensorResponse,
+    linear: Vec<f32>,
+    size: (usize, usize),
+    /// The calibration's image to the frame's, per axis.
+    scale: (f64, f64),
+    first_row: usize,
+    row_step: usize,
+    field_rows: usize,
+}
+
+impl<'a> FieldSampler<'a> {
+    /// `None` where the field has fewer than two rows or columns to interpolate between.
+    pub fn new(
+        frame: &'a RgbImage,
+        parity: FieldParity,
+        calibration: &'a CameraCalibration,
+        response: &'a SensorResponse,
+    ) -> Option<Self> {
+        let (fw, fh) = (frame.width() as usize, frame.height() as usize);
+        let (first_row, row_step) = match parity {
+            FieldParity::Top => (0usize, 2usize),
+            FieldParity::Bottom => (1, 2),
+            FieldParity::Whole => (0, 1),
+        };
+        let field_rows = (fh.saturating_sub(first_row)).div_ceil(row_step);
+        if fw < 2 || field_rows < 2 {
+            return None;
+        }
+        Some(Self {
+            raw: frame.as_raw(),
+            calibration,
+            response,
+            linear: (0..=255u32)
+                .map(|v| (f64::from(v) / 255.0).powf(response.gamma) as f32)
+                .collect(),
+            size: (fw, fh),
+            scale: (
+                fw as f64 / f64::from(calibration.image_size[0].max(1)),
+                fh as f64 / f64::from(calibration.image_size[1].max(1)),
+            ),
+            first_row,
+            row_step,
+            field_rows,
+        })
+    }
+
+    /// The linear RGB the lens saw along the ray through `ideal`, and whether the sensor clipped any of it;
+    /// `None` outside the frame.
+    pub fn at(&self, ideal: Vector2<f64>) -> Option<([f32; 3], bool)> {
+        let c = self.calibration;
+        let (sx, sy) = self.scale;
+        let d = c.lens.distort(ideal);
+        let x = (c.fx * d.x + c.skew * d.y + c.cx) * sx + 0.5 * (sx - 1.0);
+        let y = (c.fy * d.y + c.cy) * sy + 0.5 * (sy - 1.0);
+        let fw = self.size.0;
+        let k = (y - self.first_row as f64) / self.row_step as f64;
+        if !(x >= 0.0 && k >= 0.0 && x <= (fw - 1) as f64 && k <= (self.field_rows - 1) as f64) {
+            return None;
+        }
+        let (x0, k0) = (x.floor() as usize, k.floor() as usize);
+        let (x1, k1) = ((x0 + 1).min(fw - 1), (k0 + 1).min(self.field_rows - 1));
+        let (ax, ak) = ((x - x0 as f64) as f32, (k - k0 as f64) as f32);
+        let mut out = [0f32; 3];
+        let mut clipped = false;
+        for (kk, wk) in [(k0, 1.0 - ak), (k1, ak)] {
+            let row = self.first_row + kk * self.row_step;
+            for (xx, wx) in [(x0, 1.0 - ax), (x1, ax)] {
+                let at = 3 * (row * fw + xx);
+                for (c, o) in out.iter_mut().enumerate() {
+                    let v = self.raw[at + c];
+                    clipped |= v >= self.response.saturation && wk * wx > 0.0;
+                    *o += wk * wx * self.linear[usize::from(v)];
+                }
+            }
+        }
+        Some((out, clipped))
+    }
+}
+
 /// An undistorted, linear-light image of one field.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VideoField {
@@ -92,16 +176,8 @@ impl VideoField {
             .round()
             .clamp(2.0, 4.0 * width as f64) as usize;
         let camera = Pinhole::of_calibration(calibration, width, height);
-        let sx = fw as f64 / f64::from(calibration.image_size[0].max(1));
-        let sy = fh as f64 / f64::from(calibration.image_size[1].max(1));
-        let (first_row, row_step) = match parity {
-            FieldParity::Top => (0usize, 2usize),
-            FieldParity::Bottom => (1, 2),
-            FieldParity::Whole => (0, 1),
-        };
-        let field_rows = (fh.saturating_sub(first_row)).div_ceil(row_step);
         let n = width * height;
-        if fw < 2 || field_rows < 2 {
+        let Some(sampler) = FieldSampler::new(frame, parity, calibration, response) else {
             // Nothing to interpolate between: a field the lens saw none of.
             return Self {
                 camera,
@@ -110,34 +186,6 @@ impl VideoField {
                 saturated: vec![false; n],
                 gamma: response.gamma,
             };
-        }
-        let linear: Vec<f32> = (0..=255u32)
-            .map(|v| (f64::from(v) / 255.0).powf(response.gamma) as f32)
-            .collect();
-        let raw = frame.as_raw();
-        // One sample of the field at frame coordinates (x, y): bilinear between the field's own rows.
-        let sample = |x: f64, y: f64| -> Option<([f32; 3], bool)> {
-            let k = (y - first_row as f64) / row_step as f64;
-            if !(x >= 0.0 && k >= 0.0 && x <= (fw - 1) as f64 && k <= (field_rows - 1) as f64) {
-                return None;
-            }
-            let (x0, k0) = (x.floor() as usize, k.floor() as usize);
-            let (x1, k1) = ((x0 + 1).min(fw - 1), (k0 + 1).min(field_rows - 1));
-            let (ax, ak) = ((x - x0 as f64) as f32, (k - k0 as f64) as f32);
-            let mut out = [0f32; 3];
-            let mut clipped = false;
-            for (kk, wk) in [(k0, 1.0 - ak), (k1, ak)] {
-                let row = first_row + kk * row_step;
-                for (xx, wx) in [(x0, 1.0 - ax), (x1, ax)] {
-                    let at = 3 * (row * fw + xx);
-                    for c in 0..3 {
-                        let v = raw[at + c];
-                        clipped |= v >= response.saturation && wk * wx > 0.0;
-                        out[c] += wk * wx * linear[usize::from(v)];
-                    }
-                }
-            }
-            Some((out, clipped))
         };
         let mut rgb = vec![[0f32; 3]; n];
         let mut in_view = vec![false; n];
@@ -156,12 +204,7 @@ impl VideoField {
                             (i as f64 + di - camera.cx) / camera.fx,
                             (j as f64 + dj - camera.cy) / camera.fy,
                         );
-                        let d = calibration.lens.distort(ideal);
-                        let x = (calibration.fx * d.x + calibration.skew * d.y + calibration.cx)
-                            * sx
-                            + 0.5 * (sx - 1.0);
-                        let y = (calibration.fy * d.y + calibration.cy) * sy + 0.5 * (sy - 1.0);
-                        if let Some((value, clip)) = sample(x, y) {
+                        if let Some((value, clip)) = sampler.at(ideal) {
                             for c in 0..3 {
                                 sum[c] += value[c];
                             }

@@ -20,9 +20,10 @@ use serde::Serialize;
 
 use super::field_pyramid::FieldPyramid;
 use super::field_quality::{FieldQuality, Refusal};
+use super::image_turn::{image_turn, ImageTurn, RingTexture, TurnOptions};
 use super::pose_search::{refine_pose, PoseSearch};
 use super::pq_space::ShadingModel;
-use super::roll::{recover_roll_about, wrap_degrees, RollEstimate, RollRig, RollSearch};
+use super::roll::{recover_roll_about, rolled, wrap_degrees, RollEstimate, RollRig, RollSearch};
 use super::roll_continuity::{RollBelief, RollContinuity};
 use super::similarity::PqAgreement;
 use super::tracked_camera::TrackerRig;
@@ -187,6 +188,9 @@ pub struct FieldRegistration {
     /// Time spent on this field's shading and roll (mode d), and on its 6-DoF refinement (mode e), ms.
     pub roll_ms: f64,
     pub refine_ms: f64,
+    /// The camera's turn about its view axis since the field before, read from the video's texture
+    /// ([`super::image_turn`]); absent for the first field, after a gap, or where the two fields do not agree.
+    pub image_turn: Option<ImageTurn>,
     pub poses: Vec<ModePose>,
 }
 
@@ -314,6 +318,9 @@ pub struct RegistrationOptions {
     /// voxel) a wall meshed at 0.6 mm keeps a quarter of its triangles; a model meshed at its CT's voxels, whose
     /// triangles are already as large as its curvature allows, keeps nine tenths.
     pub mesh_tolerance_mm: f64,
+    /// How the turn between consecutive fields is read from the video; `None`: not read, and a roll the image
+    /// cannot tell is carried unturned.
+    pub image_turn: Option<TurnOptions>,
 }
 
 impl Default for RegistrationOptions {
@@ -340,6 +347,7 @@ impl Default for RegistrationOptions {
             b1_window_s: 0.4,
             batch_frames: 8,
             mesh_tolerance_mm: 0.01,
+            image_turn: Some(TurnOptions::default()),
         }
     }
 }
@@ -730,6 +738,8 @@ pub fn register_video(
     let mut continuity_scene = base_scene.clone();
     let scenes = ScenePool::new(&base_scene);
     let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
+    // The last field's texture, with its instant, for the turn to the first field of the next batch.
+    let mut previous_texture: Option<(f64, RingTexture)> = None;
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
         by_frame.entry(p.frame).or_default().push(p);
@@ -766,16 +776,48 @@ pub fn register_video(
             .flat_map(|(index, frame)| by_frame[index].iter().map(move |p| (*p, frame)))
             .collect();
         // Stage 1 (parallel): shading, quality and the roll of each field.
-        let results: Vec<Option<ImageResult>> = if image {
+        let (results, textures): (Vec<Option<ImageResult>>, Vec<Option<RingTexture>>) = if image {
             jobs.par_iter()
                 .map(|(plan, frame)| {
-                    scenes.with(|scene| {
+                    let texture = options.image_turn.as_ref().and_then(|t| {
+                        RingTexture::of_field(
+                            frame,
+                            plan.field,
+                            inputs.calibration,
+                            &options.response,
+                            t,
+                        )
+                    });
+                    let result = scenes.with(|scene| {
                         image_stage(inputs, &rig, &airway, scene, options, plan, frame)
-                    })
+                    });
+                    (result, texture)
                 })
-                .collect()
+                .unzip()
         } else {
-            jobs.iter().map(|_| None).collect()
+            jobs.iter().map(|_| (None, None)).unzip()
+        };
+        // The turn from each field's predecessor (the field just before it in time, in this batch or the last).
+        let turns: Vec<Option<ImageTurn>> = match &options.image_turn {
+            None => jobs.iter().map(|_| None).collect(),
+            Some(t) => (0..jobs.len())
+                .into_par_iter()
+                .map(|i| {
+                    let earlier = match i {
+                        0 => previous_texture.as_ref().map(|(t, x)| (*t, x)),
+                        _ => textures[i - 1].as_ref().map(|x| (jobs[i - 1].0.time_s, x)),
+                    }?;
+                    let gap = jobs[i].0.time_s - earlier.0;
+                    if !(gap > 0.0 && gap <= MAX_TURN_GAP_S) {
+                        return None;
+                    }
+                    image_turn(earlier.1, textures[i].as_ref()?, t)
+                })
+                .collect(),
+        };
+        previous_texture = match (jobs.last(), textures.into_iter().last().flatten()) {
+            (Some((plan, _)), Some(texture)) => Some((plan.time_s, texture)),
+            _ => None,
         };
         // Sequential: blur judged against the fields before; a field whose roll the image cannot tell keeps the
         // last one it could.
@@ -784,7 +826,12 @@ pub fn register_video(
             judge_blur(&mut result.quality, &mut sharpness, options);
         }
         let mut rolls = Vec::with_capacity(jobs.len());
-        for ((plan, _), result) in jobs.iter().zip(results.iter_mut()) {
+        for (((plan, _), result), turn) in jobs.iter().zip(results.iter_mut()).zip(&turns) {
+            // The camera the roll is carried from turns as the video shows the scope turned; with no turn read
+            // (a gap, a field that does not agree with the last) it is carried as it was.
+            if let (Some(camera), Some(turn)) = (&mut last_camera, turn) {
+                *camera = rolled(camera, turn.degrees);
+            }
             let sensor = plan
                 .sensor
                 .as_ref()
@@ -896,10 +943,13 @@ pub fn register_video(
         } else {
             jobs.iter().map(|_| None).collect()
         };
-        for (((plan, _), result), ((status, roll), refined)) in
-            jobs.iter().zip(results).zip(rolls.into_iter().zip(refined))
+        for ((((plan, _), result), ((status, roll), refined)), turn) in jobs
+            .iter()
+            .zip(results)
+            .zip(rolls.into_iter().zip(refined))
+            .zip(turns)
         {
-            fields.push(assemble(
+            let mut field = assemble(
                 &rig,
                 options.max_em_error_mm,
                 &modes,
@@ -908,7 +958,9 @@ pub fn register_video(
                 status,
                 roll,
                 refined,
-            ));
+            );
+            field.image_turn = turn;
+            fields.push(field);
         }
     }
     carry_roll_back(&mut fields, &plans, &rig);
@@ -961,14 +1013,21 @@ fn carry_roll_back(fields: &mut [FieldRegistration], plans: &[FieldPlan], rig: &
     let Some(first) = fields.iter().position(told) else {
         return;
     };
-    let Some(camera) = fields[first].pose(Mode::Roll).and_then(|p| p.pose) else {
+    let Some(mut camera) = fields[first].pose(Mode::Roll).and_then(|p| p.pose) else {
         return;
     };
+    // Back from the first field that told its roll, each field's camera turned back by the turn the video showed
+    // into the field after it.
+    let mut turn_after = fields[first].image_turn.map(|t| t.degrees);
     let sensors: BTreeMap<(usize, &'static str), &Sample> = plans
         .iter()
         .filter_map(|p| Some(((p.frame, p.field.name()), p.sensor.as_ref()?)))
         .collect();
-    for field in &mut fields[..first] {
+    for field in fields[..first].iter_mut().rev() {
+        if let Some(turn) = turn_after {
+            camera = rolled(&camera, -turn);
+        }
+        turn_after = field.image_turn.map(|t| t.degrees);
         let Some(sample) = sensors.get(&(field.frame, field.field.name())) else {
             continue;
         };
@@ -1202,9 +1261,14 @@ fn assemble(
         renders: image.as_ref().map_or(0, |i| i.renders) + refined.as_ref().map_or(0, |r| r.2),
         roll_ms: image.as_ref().map_or(0.0, |i| i.ms),
         refine_ms: refined.as_ref().map_or(0.0, |r| r.3),
+        image_turn: None,
         poses,
     }
 }
+
+/// Two fields further apart than this are not compared for the turn between them (a gap in the frames asked
+/// for, `every` above 1): a hand turns a scope too far in that time to follow.
+const MAX_TURN_GAP_S: f64 = 0.05;
 
 /// Counts of refused fields by reason.
 pub fn refusals(registration: &VideoRegistration) -> BTreeMap<&'static str, usize> {
