@@ -99,6 +99,19 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
         Some(&lumen),
     )?;
     let lumen_filter_s = started.elapsed().as_secs_f64();
+    // The same registration without the turn between fields read from the video, for what that reading costs.
+    let started = Instant::now();
+    let mut stream = carina_core::video::frame_stream(&video, &times, first, frames, size)?;
+    register_video(
+        &inputs,
+        &mut stream,
+        &RegistrationOptions {
+            image_turn: None,
+            ..registration_options.clone()
+        },
+        &Progress::none(),
+    )?;
+    let unturned_s = started.elapsed().as_secs_f64();
     let fields = registration.fields.len().max(1) as f64;
     let roll_ms: f64 = registration.fields.iter().map(|f| f.roll_ms).sum();
     let refine_ms: f64 = registration.fields.iter().map(|f| f.refine_ms).sum();
@@ -138,6 +151,7 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
             "registration": registration_s * 1e3 / fields,
             "tracking": tracking_s * 1e3 / fields,
             "total": total_s * 1e3 / fields,
+            "registration without the turn between fields": unturned_s * 1e3 / fields,
         },
         "one_core_ms_per_field": {
             "shading_and_roll": roll_ms / fields,

@@ -60,6 +60,9 @@ pub struct RingTexture {
     ratio: f64,
     values: Vec<f32>,
     valid: Vec<bool>,
+    /// The values where valid, else 0, and the validity as 0 or 1: the correlation's sums without a branch.
+    masked: Vec<f32>,
+    mask: Vec<f32>,
 }
 
 /// The turn between two fields: degrees of the camera's own turn about its view axis, positive as the roll of
@@ -68,6 +71,74 @@ pub struct RingTexture {
 pub struct ImageTurn {
     pub degrees: f64,
     pub correlation: f64,
+}
+
+/// Where each ring sample's 2 × 2 points fall in the frames of one video (one size, one field, one lens): the
+/// lens's distortion worked out once, not for every field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RingLayout {
+    parity: FieldParity,
+    size: (u32, u32),
+    rings: usize,
+    angles: usize,
+    inner: f64,
+    ratio: f64,
+    /// Four per sample, ring by ring; `None` outside the frame.
+    points: Vec<Option<(f64, f64)>>,
+}
+
+impl RingLayout {
+    /// The rings of `options` on frames like `frame` (its size; any frame of the video will do), field `parity`,
+    /// through `calibration`, turned by `turn` radians (a field as a camera turned so about its axis would sample
+    /// it, parallax aside: for tests); `None` where the frame has no field or too little of the lens's view.
+    pub fn new(
+        frame: &RgbImage,
+        parity: FieldParity,
+        calibration: &CameraCalibration,
+        options: &TurnOptions,
+        turn: f64,
+    ) -> Option<Self> {
+        let response = SensorResponse::default();
+        let sampler = FieldSampler::new(frame, parity, calibration, &response)?;
+        let outer = widest_circle(&sampler)?;
+        let (rings, angles) = (options.rings.max(2), options.angles.max(8));
+        if outer <= options.inner * 1.5 {
+            return None;
+        }
+        let ratio = (outer / options.inner).ln() / (rings - 1) as f64;
+        // Each sample the mean over its own cell of the ring (2 × 2 points across its angle and radius): the
+        // frame's texture is finer than the outer rings' samples, and sampled at points it would alias, which
+        // draws a fraction of a sample's turn off its true value.
+        let cell = std::f64::consts::TAU / angles as f64;
+        let mut points = Vec::with_capacity(rings * angles * 4);
+        for k in 0..rings {
+            for a in 0..angles {
+                for dk in [-0.25, 0.25] {
+                    let radius = options.inner * (ratio * (k as f64 + dk)).exp();
+                    for da in [-0.25, 0.25] {
+                        let theta = cell * (a as f64 + da) + turn;
+                        points.push(
+                            sampler.position(Vector2::new(radius * theta.cos(), radius * theta.sin())),
+                        );
+                    }
+                }
+            }
+        }
+        Some(Self {
+            parity,
+            size: frame.dimensions(),
+            rings,
+            angles,
+            inner: options.inner,
+            ratio,
+            points,
+        })
+    }
+
+    /// Whether `frame`'s field `parity` is laid out so.
+    pub fn fits(&self, frame: &RgbImage, parity: FieldParity) -> bool {
+        self.parity == parity && self.size == frame.dimensions()
+    }
 }
 
 impl RingTexture {
@@ -80,65 +151,58 @@ impl RingTexture {
         response: &SensorResponse,
         options: &TurnOptions,
     ) -> Option<Self> {
-        Self::of_field_turned(frame, parity, calibration, response, options, 0.0)
+        let layout = RingLayout::new(frame, parity, calibration, options, 0.0)?;
+        Self::of_frame(&layout, frame, calibration, response, options)
     }
 
-    /// As [`Self::of_field`], the rings turned by `turn` radians (a field as a camera turned so about its axis
-    /// would sample it, parallax aside).
-    #[doc(hidden)]
-    pub fn of_field_turned(
+    /// `frame`'s field on the rings of `layout` (made for frames of its size and field order).
+    pub fn of_frame(
+        layout: &RingLayout,
         frame: &RgbImage,
-        parity: FieldParity,
         calibration: &CameraCalibration,
         response: &SensorResponse,
         options: &TurnOptions,
-        turn: f64,
     ) -> Option<Self> {
-        let sampler = FieldSampler::new(frame, parity, calibration, response)?;
-        let outer = widest_circle(&sampler)?;
-        let (rings, angles) = (options.rings.max(2), options.angles.max(8));
-        if outer <= options.inner * 1.5 {
+        if !layout.fits(frame, layout.parity) {
             return None;
         }
-        let ratio = (outer / options.inner).ln() / (rings - 1) as f64;
+        let sampler = FieldSampler::new(frame, layout.parity, calibration, response)?;
+        let (rings, angles) = (layout.rings, layout.angles);
         let mut values = vec![0f32; rings * angles];
         let mut valid = vec![false; rings * angles];
-        // Each sample the mean over its own cell of the ring (2 × 2 points across its angle and radius): the
-        // frame's texture is finer than the outer rings' samples, and sampled at points it would alias, which
-        // draws a fraction of a sample's turn off its true value.
-        let cell = std::f64::consts::TAU / angles as f64;
-        for k in 0..rings {
-            for a in 0..angles {
-                let (mut sum, mut seen, mut clipped) = (0f32, 0u32, false);
-                for dk in [-0.25, 0.25] {
-                    let radius = options.inner * (ratio * (k as f64 + dk)).exp();
-                    for da in [-0.25, 0.25] {
-                        let theta = cell * (a as f64 + da) + turn;
-                        let ideal = Vector2::new(radius * theta.cos(), radius * theta.sin());
-                        if let Some((rgb, clip)) = sampler.at(ideal) {
-                            sum += (rgb[0] + rgb[1] + rgb[2]) / 3.0;
-                            seen += 1;
-                            clipped |= clip;
-                        }
-                    }
-                }
-                let light = sum / seen.max(1) as f32;
-                if seen == 4 && !clipped && light > options.dark {
-                    values[k * angles + a] = light.ln();
-                    valid[k * angles + a] = true;
-                }
+        for (i, cell) in layout.points.chunks_exact(4).enumerate() {
+            let (mut sum, mut seen, mut clipped) = (0f32, 0u32, false);
+            for at in cell.iter().flatten() {
+                let (rgb, clip) = sampler.at_position(*at);
+                sum += (rgb[0] + rgb[1] + rgb[2]) / 3.0;
+                seen += 1;
+                clipped |= clip;
+            }
+            let light = sum / seen.max(1) as f32;
+            if seen == 4 && !clipped && light > options.dark {
+                values[i] = light.ln();
+                valid[i] = true;
             }
         }
         let mut texture = Self {
             rings,
             angles,
-            inner: options.inner,
-            ratio,
+            inner: layout.inner,
+            ratio: layout.ratio,
             values,
             valid,
+            masked: Vec::new(),
+            mask: Vec::new(),
         };
         texture.smooth_along(3);
         texture.high_pass(options.smooth_deg);
+        texture.mask = texture.valid.iter().map(|&v| f32::from(u8::from(v))).collect();
+        texture.masked = texture
+            .values
+            .iter()
+            .zip(&texture.mask)
+            .map(|(v, m)| v * m)
+            .collect();
         Some(texture)
     }
 
@@ -195,29 +259,31 @@ impl RingTexture {
     /// of `ring_offset` (this field's ring k against the earlier's ring k − offset): normalised over the pairs
     /// both saw.
     fn correlation(&self, earlier: &RingTexture, shift: isize, ring_offset: isize) -> f64 {
-        let n = self.angles as isize;
-        let (mut ab, mut aa, mut bb) = (0f64, 0f64, 0f64);
+        let n = self.angles;
+        let shift = shift.rem_euclid(n as isize) as usize;
+        let (mut ab, mut aa, mut bb) = (0f32, 0f32, 0f32);
         for k in 0..self.rings as isize {
             let e = k - ring_offset;
             if e < 0 || e >= earlier.rings as isize {
                 continue;
             }
-            let (row, erow) = ((k * n) as usize, (e * n) as usize);
-            for a in 0..n {
-                let b = (a - shift).rem_euclid(n);
-                let (i, j) = (row + a as usize, erow + b as usize);
-                if self.valid[i] && earlier.valid[j] {
-                    let (x, y) = (f64::from(self.values[i]), f64::from(earlier.values[j]));
-                    ab += x * y;
-                    aa += x * x;
-                    bb += y * y;
+            let (row, erow) = (k as usize * n, e as usize * n);
+            let (x, mx) = (&self.masked[row..row + n], &self.mask[row..row + n]);
+            let (y, my) = (&earlier.masked[erow..erow + n], &earlier.mask[erow..erow + n]);
+            // The later's sample a against the earlier's a − shift: two runs, either side of the wrap.
+            for (a0, b0, len) in [(shift, 0, n - shift), (0, n - shift, shift)] {
+                for t in 0..len {
+                    let (i, j) = (a0 + t, b0 + t);
+                    ab += x[i] * y[j];
+                    aa += x[i] * x[i] * my[j];
+                    bb += y[j] * y[j] * mx[i];
                 }
             }
         }
         if aa <= 0.0 || bb <= 0.0 {
             return 0.0;
         }
-        ab / (aa * bb).sqrt()
+        f64::from(ab) / (f64::from(aa) * f64::from(bb)).sqrt()
     }
 }
 
@@ -322,16 +388,39 @@ impl RingTexture {
                 return None;
             }
             let gain = ab / bb;
+            // The normal equations by blocks: the three shared unknowns, each ring's spread against them, and the
+            // spreads' own diagonal (no ring's spread meets another's).
+            let mut shared = [[0f64; 3]; 3];
+            let mut cross = vec![[0f64; 3]; rings];
+            let mut own = vec![0f64; rings];
+            let mut shared_rhs = [0f64; 3];
+            let mut own_rhs = vec![0f64; rings];
             for pair in &pairs {
                 let residual = pair.later - gain * pair.earlier;
                 let j: [f64; 4] =
                     std::array::from_fn(|m| pair.later_slope[m] - gain * pair.earlier_slope[m]);
-                let index = [0, 1, 2, 3 + pair.ring];
-                for (m, &im) in index.iter().enumerate() {
-                    rhs[im] -= j[m] * residual;
-                    for (l, &il) in index.iter().enumerate() {
-                        normal[(im, il)] += j[m] * j[l];
+                for m in 0..3 {
+                    shared_rhs[m] -= j[m] * residual;
+                    for l in 0..3 {
+                        shared[m][l] += j[m] * j[l];
                     }
+                    cross[pair.ring][m] += j[m] * j[3];
+                }
+                own[pair.ring] += j[3] * j[3];
+                own_rhs[pair.ring] -= j[3] * residual;
+            }
+            for m in 0..3 {
+                rhs[m] = shared_rhs[m];
+                for l in 0..3 {
+                    normal[(m, l)] = shared[m][l];
+                }
+            }
+            for k in 0..rings {
+                rhs[3 + k] = own_rhs[k];
+                normal[(3 + k, 3 + k)] = own[k];
+                for m in 0..3 {
+                    normal[(m, 3 + k)] = cross[k][m];
+                    normal[(3 + k, m)] = cross[k][m];
                 }
             }
             // A little damping keeps a ring that saw little from swinging its spread.
@@ -340,7 +429,7 @@ impl RingTexture {
             }
             let delta = normal.clone().lu().solve(&rhs)?;
             x += &delta;
-            if delta[0].abs() < 1e-7 {
+            if delta[0].abs() < 2e-5 {
                 break;
             }
         }

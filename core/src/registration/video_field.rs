@@ -115,16 +115,27 @@ impl<'a> FieldSampler<'a> {
     /// The linear RGB the lens saw along the ray through `ideal`, and whether the sensor clipped any of it;
     /// `None` outside the frame.
     pub fn at(&self, ideal: Vector2<f64>) -> Option<([f32; 3], bool)> {
+        self.position(ideal).map(|at| self.at_position(at))
+    }
+
+    /// Where the ray through `ideal` meets the frame: its column and its row within the field; `None` outside.
+    /// The same for every frame of a video's size and field order, so it can be looked up once.
+    pub fn position(&self, ideal: Vector2<f64>) -> Option<(f64, f64)> {
         let c = self.calibration;
         let (sx, sy) = self.scale;
         let d = c.lens.distort(ideal);
         let x = (c.fx * d.x + c.skew * d.y + c.cx) * sx + 0.5 * (sx - 1.0);
         let y = (c.fy * d.y + c.cy) * sy + 0.5 * (sy - 1.0);
-        let fw = self.size.0;
         let k = (y - self.first_row as f64) / self.row_step as f64;
-        if !(x >= 0.0 && k >= 0.0 && x <= (fw - 1) as f64 && k <= (self.field_rows - 1) as f64) {
-            return None;
-        }
+        let fw = self.size.0;
+        (x >= 0.0 && k >= 0.0 && x <= (fw - 1) as f64 && k <= (self.field_rows - 1) as f64)
+            .then_some((x, k))
+    }
+
+    /// The field's linear RGB at a `position` in it, bilinear between the field's own rows, and whether the
+    /// sensor clipped any of it.
+    pub fn at_position(&self, (x, k): (f64, f64)) -> ([f32; 3], bool) {
+        let fw = self.size.0;
         let (x0, k0) = (x.floor() as usize, k.floor() as usize);
         let (x1, k1) = ((x0 + 1).min(fw - 1), (k0 + 1).min(self.field_rows - 1));
         let (ax, ak) = ((x - x0 as f64) as f32, (k - k0 as f64) as f32);
@@ -141,7 +152,7 @@ impl<'a> FieldSampler<'a> {
                 }
             }
         }
-        Some((out, clipped))
+        (out, clipped)
     }
 }
 

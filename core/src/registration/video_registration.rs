@@ -20,7 +20,7 @@ use serde::Serialize;
 
 use super::field_pyramid::FieldPyramid;
 use super::field_quality::{FieldQuality, Refusal};
-use super::image_turn::{image_turn, ImageTurn, RingTexture, TurnOptions};
+use super::image_turn::{image_turn, ImageTurn, RingLayout, RingTexture, TurnOptions};
 use super::pose_search::{refine_pose, PoseSearch};
 use super::pq_space::ShadingModel;
 use super::roll::{recover_roll_about, rolled, wrap_degrees, RollEstimate, RollRig, RollSearch};
@@ -740,6 +740,8 @@ pub fn register_video(
     let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     // The last field's texture, with its instant, for the turn to the first field of the next batch.
     let mut previous_texture: Option<(f64, RingTexture)> = None;
+    // The rings' places in the frames, per field order, worked out on the first frame of each.
+    let mut layouts: Vec<RingLayout> = Vec::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
         by_frame.entry(p.frame).or_default().push(p);
@@ -776,13 +778,27 @@ pub fn register_video(
             .flat_map(|(index, frame)| by_frame[index].iter().map(move |p| (*p, frame)))
             .collect();
         // Stage 1 (parallel): shading, quality and the roll of each field.
+        if let Some(t) = &options.image_turn {
+            for (plan, frame) in &jobs {
+                if !layouts.iter().any(|l| l.fits(frame, plan.field)) {
+                    layouts.extend(RingLayout::new(
+                        frame,
+                        plan.field,
+                        inputs.calibration,
+                        t,
+                        0.0,
+                    ));
+                }
+            }
+        }
         let (results, textures): (Vec<Option<ImageResult>>, Vec<Option<RingTexture>>) = if image {
             jobs.par_iter()
                 .map(|(plan, frame)| {
                     let texture = options.image_turn.as_ref().and_then(|t| {
-                        RingTexture::of_field(
+                        let layout = layouts.iter().find(|l| l.fits(frame, plan.field))?;
+                        RingTexture::of_frame(
+                            layout,
                             frame,
-                            plan.field,
                             inputs.calibration,
                             &options.response,
                             t,
