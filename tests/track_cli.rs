@@ -119,13 +119,7 @@ fn a_video_is_tracked_with_learned_dynamics_and_bad_inputs_are_refused() {
     .unwrap()
     .true_fg_to_ct()
     .unwrap();
-    let start = nalgebra::Isometry3::from_parts(
-        nalgebra::Translation3::new(3.0, -3.0, 2.8),
-        nalgebra::UnitQuaternion::from_euler_angles(0.04, -0.03, 0.05),
-    ) * truth;
-    let rows: Vec<Vec<f64>> = (0..4)
-        .map(|r| (0..4).map(|c| start.to_homogeneous()[(r, c)]).collect())
-        .collect();
+    let (start, rows) = common::placement_off(&truth);
     let placement = dir.path().join("placement.json");
     std::fs::write(
         &placement,

@@ -43,6 +43,14 @@ fn phantom_with_model(
     (manifest, model)
 }
 
+/// The job's record once it has finished (succeeded, failed or cancelled), waiting up to `seconds`.
+async fn finished(app: &TestApp, id: &str, seconds: u64) -> Value {
+    app.wait_job(id, Duration::from_secs(seconds), |j| {
+        j["state"] != "queued" && j["state"] != "running"
+    })
+    .await
+}
+
 async fn upload(app: &TestApp, session: &str, kind: &str, path: &Path) -> String {
     let name = path.file_name().unwrap().to_str().unwrap();
     let asset: carina::api::bodies::Asset = read_as(
@@ -168,11 +176,7 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
         202,
     )
     .await;
-    let record = app
-        .wait_job(&failed.id.to_string(), Duration::from_secs(120), |j| {
-            j["state"] != "queued" && j["state"] != "running"
-        })
-        .await;
+    let record = finished(&app, &failed.id.to_string(), 120).await;
     assert_eq!(record["state"], "failed", "{record}");
     let error = record["error"].as_str().unwrap();
     assert!(
@@ -193,11 +197,7 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
     )
     .await;
     let id = job.id.to_string();
-    let record = app
-        .wait_job(&id, Duration::from_secs(600), |j| {
-            j["state"] != "queued" && j["state"] != "running"
-        })
-        .await;
+    let record = finished(&app, &id, 600).await;
     assert_eq!(record["state"], "succeeded", "{record}");
     assert_eq!(record["result"]["fields"], 24, "{record}");
     let fused = app
@@ -283,11 +283,7 @@ async fn a_video_is_registered_and_its_poses_and_views_are_served(backend: Backe
         202,
     )
     .await;
-    let record = app
-        .wait_job(&failed.id.to_string(), Duration::from_secs(120), |j| {
-            j["state"] != "queued" && j["state"] != "running"
-        })
-        .await;
+    let record = finished(&app, &failed.id.to_string(), 120).await;
     assert_eq!(record["state"], "failed", "{record}");
     let error = record["error"].as_str().unwrap();
     assert!(
@@ -311,11 +307,7 @@ async fn a_video_is_registered_and_its_poses_and_views_are_served(backend: Backe
     // The registration of frames 0 and 6, every mode.
     let job: Job = read_as(submit(&app, &session, &all, json!({"every": 6})).await, 202).await;
     let id = job.id.to_string();
-    let record = app
-        .wait_job(&id, Duration::from_secs(600), |j| {
-            j["state"] != "queued" && j["state"] != "running"
-        })
-        .await;
+    let record = finished(&app, &id, 600).await;
     assert_eq!(record["state"], "succeeded", "{record}");
     assert_eq!(record["result"]["fields"], 4, "{record}");
     let page = app.get_json(&format!("/api/v1/jobs/{id}/poses")).await;
@@ -411,13 +403,7 @@ async fn a_video_is_registered_by_the_centre_lines_without_fiducials() {
     .unwrap()
     .true_fg_to_ct()
     .unwrap();
-    let start = nalgebra::Isometry3::from_parts(
-        nalgebra::Translation3::new(3.0, -3.0, 2.8),
-        nalgebra::UnitQuaternion::from_euler_angles(0.04, -0.03, 0.05),
-    ) * truth;
-    let rows: Vec<Vec<f64>> = (0..4)
-        .map(|r| (0..4).map(|c| start.to_homogeneous()[(r, c)]).collect())
-        .collect();
+    let (start, rows) = crate::common::placement_off(&truth);
     // Without fiducials and without a placement, or with a placement that is not rigid or not a 4 × 4 matrix:
     // refused when submitted, naming what to give.
     let problem = assert_problem(
@@ -459,11 +445,7 @@ async fn a_video_is_registered_by_the_centre_lines_without_fiducials() {
             202,
         )
         .await;
-        let record = app
-            .wait_job(&job.id.to_string(), Duration::from_secs(600), |j| {
-                j["state"] != "queued" && j["state"] != "running"
-            })
-            .await;
+        let record = finished(&app, &job.id.to_string(), 600).await;
         assert_eq!(record["state"], "succeeded", "{record}");
         let em_to_ct = &record["result"]["em_to_ct"];
         assert_eq!(em_to_ct["method"], "centre_lines", "{record}");

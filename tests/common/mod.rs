@@ -479,3 +479,18 @@ pub fn shared(relative: &str) -> Vec<u8> {
         .join(relative);
     std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
+
+/// A field generator → CT placement 5 mm and 4° off `truth`, as a user would start the centre-line fit from (a
+/// previous registration, the generator's known place by the table), and its 4 × 4 rows as `fg_to_ct` takes them.
+pub fn placement_off(
+    truth: &nalgebra::Isometry3<f64>,
+) -> (nalgebra::Isometry3<f64>, Vec<Vec<f64>>) {
+    let start = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(3.0, -3.0, 2.8),
+        nalgebra::UnitQuaternion::from_euler_angles(0.04, -0.03, 0.05),
+    ) * truth;
+    let rows = (0..4)
+        .map(|r| (0..4).map(|c| start.to_homogeneous()[(r, c)]).collect())
+        .collect();
+    (start, rows)
+}

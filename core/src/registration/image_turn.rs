@@ -118,7 +118,8 @@ impl RingLayout {
                     for da in [-0.25, 0.25] {
                         let theta = cell * (a as f64 + da) + turn;
                         points.push(
-                            sampler.position(Vector2::new(radius * theta.cos(), radius * theta.sin())),
+                            sampler
+                                .position(Vector2::new(radius * theta.cos(), radius * theta.sin())),
                         );
                     }
                 }
@@ -196,7 +197,11 @@ impl RingTexture {
         };
         texture.smooth_along(3);
         texture.high_pass(options.smooth_deg);
-        texture.mask = texture.valid.iter().map(|&v| f32::from(u8::from(v))).collect();
+        texture.mask = texture
+            .valid
+            .iter()
+            .map(|&v| f32::from(u8::from(v)))
+            .collect();
         texture.masked = texture
             .values
             .iter()
@@ -269,7 +274,10 @@ impl RingTexture {
             }
             let (row, erow) = (k as usize * n, e as usize * n);
             let (x, mx) = (&self.masked[row..row + n], &self.mask[row..row + n]);
-            let (y, my) = (&earlier.masked[erow..erow + n], &earlier.mask[erow..erow + n]);
+            let (y, my) = (
+                &earlier.masked[erow..erow + n],
+                &earlier.mask[erow..erow + n],
+            );
             // The later's sample a against the earlier's a − shift: two runs, either side of the wrap.
             for (a0, b0, len) in [(shift, 0, n - shift), (0, n - shift, shift)] {
                 for t in 0..len {
