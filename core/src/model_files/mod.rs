@@ -7,6 +7,7 @@
 pub mod airway_report;
 pub mod deformation_file;
 pub mod dynamics_file;
+pub mod em_to_ct;
 pub mod fiducial_registration;
 pub mod field_truth;
 pub mod model_report;
@@ -19,15 +20,15 @@ pub mod tracked_poses;
 pub use airway_report::{AirwayReport, ControlPointsReport};
 pub use deformation_file::DeformationFile;
 pub use dynamics_file::{DynamicsFile, HeldOut, OscillatorReading, TrainingSummary};
+pub use em_to_ct::{register_em_to_ct, EmToCt, EmToCtError, EmToCtReport, TrackedTip};
 pub use fiducial_registration::{rigid_transform, Fiducial, FiducialRegistration};
 pub use field_truth::{read_field_truth, FieldTruth, FIELD_TRUTH_HEADER};
 pub use model_report::ModelReport;
 pub use output_files::{OutputFile, OutputRole};
 pub use phantom_manifest::PhantomManifest;
 pub use registered_poses::{
-    centre_line_registration, fiducial_registration, parse_poses_csv, pose_rows, read_poses_csv,
-    registration_files, write_poses_csv, EmToCtReport, PoseSpread, RegisteredPose,
-    RegistrationReport,
+    parse_poses_csv, pose_rows, read_poses_csv, registration_files, write_poses_csv, PoseSpread,
+    RegisteredPose, RegistrationReport,
 };
 pub use shape_model_file::{DeformationLayout, ShapeModelFile};
 pub use tracked_poses::{

@@ -8,6 +8,7 @@ use std::path::Path;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
+use super::EmToCtReport;
 use super::VersionedJson;
 use super::{OutputFile, OutputRole};
 use crate::error::FormatError;
@@ -194,17 +195,6 @@ pub fn parse_poses_csv(file: &str, text: &str) -> Result<Vec<RegisteredPose>, Fo
     Ok(rows)
 }
 
-/// How the EM tracker's frame was put onto the CT.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EmToCtReport {
-    /// `fiducials` (paired points) or `centre_lines` (the tracked path against the airway).
-    pub method: String,
-    /// The fit's own residual, mm.
-    pub residual_rms_mm: f64,
-    /// Against the true transform, where it is known (the phantom): at the airway's points, mm.
-    pub tre_rms_mm: Option<f64>,
-}
-
 /// `report.json` of a registration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RegistrationReport {
@@ -252,60 +242,6 @@ impl RegistrationReport {
                 .collect(),
         }
     }
-}
-
-/// The EM ↔ CT registration from fiducials, with its target error where the file holds the truth (at
-/// `targets`, e.g. the shape model's points: the airway, where the error matters).
-pub fn fiducial_registration(
-    fiducials: &super::FiducialRegistration,
-    targets: &[nalgebra::Point3<f64>],
-) -> Result<(nalgebra::Isometry3<f64>, EmToCtReport), crate::registration::PairedPointsError> {
-    let fit = fiducials.register()?;
-    let tre = fiducials
-        .true_fg_to_ct()
-        .map(|t| crate::registration::target_error_rms(&fit.from_to, &t, targets));
-    Ok((
-        fit.from_to,
-        EmToCtReport {
-            method: "fiducials".into(),
-            residual_rms_mm: fit.fre_rms_mm,
-            tre_rms_mm: tre,
-        },
-    ))
-}
-
-/// The EM ↔ CT registration of a recording without fiducials ([`register_tracked_path`]
-/// (crate::registration::register_tracked_path), from `start`) with its report: against `truth` where it is
-/// known, the error at `targets`.
-#[allow(clippy::too_many_arguments)]
-pub fn centre_line_registration(
-    log: &crate::em::TrackingLog,
-    tip: &str,
-    reference: Option<&str>,
-    model: &super::ShapeModelFile,
-    start: &nalgebra::Isometry3<f64>,
-    max_error_mm: f64,
-    truth: Option<&nalgebra::Isometry3<f64>>,
-    targets: &[nalgebra::Point3<f64>],
-) -> Result<(nalgebra::Isometry3<f64>, EmToCtReport), crate::registration::PathRegistrationError> {
-    let fit = crate::registration::register_tracked_path(
-        log,
-        tip,
-        reference,
-        model,
-        start,
-        max_error_mm,
-        &crate::registration::IcpOptions::default(),
-    )?;
-    let tre = truth.map(|t| crate::registration::target_error_rms(&fit.fg_to_ct, t, targets));
-    Ok((
-        fit.fg_to_ct,
-        EmToCtReport {
-            method: "centre_lines".into(),
-            residual_rms_mm: fit.residual_rms_mm,
-            tre_rms_mm: tre,
-        },
-    ))
 }
 
 /// The per-field errors against the truth as CSV (`field_errors.csv`).

@@ -8,7 +8,8 @@ use std::path::Path;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use super::registered_poses::{pose_rows, write_field_errors_csv, write_poses_csv, EmToCtReport};
+use super::registered_poses::{pose_rows, write_field_errors_csv, write_poses_csv};
+use super::EmToCtReport;
 use super::{OutputFile, OutputRole, VersionedJson};
 use crate::error::FormatError;
 use crate::evaluation::{FaultRecovery, FieldError, ModeSummary};

@@ -59,10 +59,9 @@ pub struct RingTexture {
     inner: f64,
     ratio: f64,
     values: Vec<f32>,
-    valid: Vec<bool>,
-    /// The values where valid, else 0, and the validity as 0 or 1: the correlation's sums without a branch.
-    masked: Vec<f32>,
+    /// 1 where the sample saw texture, else 0; and the values times it: the correlation's sums without a branch.
     mask: Vec<f32>,
+    masked: Vec<f32>,
 }
 
 /// The turn between two fields: degrees of the camera's own turn about its view axis, positive as the roll of
@@ -164,13 +163,13 @@ impl RingTexture {
         response: &SensorResponse,
         options: &TurnOptions,
     ) -> Option<Self> {
-        if !layout.fits(frame, layout.parity) {
+        if layout.size != frame.dimensions() {
             return None;
         }
         let sampler = FieldSampler::new(frame, layout.parity, calibration, response)?;
         let (rings, angles) = (layout.rings, layout.angles);
         let mut values = vec![0f32; rings * angles];
-        let mut valid = vec![false; rings * angles];
+        let mut mask = vec![0f32; rings * angles];
         for (i, cell) in layout.points.chunks_exact(4).enumerate() {
             let (mut sum, mut seen, mut clipped) = (0f32, 0u32, false);
             for at in cell.iter().flatten() {
@@ -182,7 +181,7 @@ impl RingTexture {
             let light = sum / seen.max(1) as f32;
             if seen == 4 && !clipped && light > options.dark {
                 values[i] = light.ln();
-                valid[i] = true;
+                mask[i] = 1.0;
             }
         }
         let mut texture = Self {
@@ -191,17 +190,11 @@ impl RingTexture {
             inner: layout.inner,
             ratio: layout.ratio,
             values,
-            valid,
+            mask,
             masked: Vec::new(),
-            mask: Vec::new(),
         };
         texture.smooth_along(3);
         texture.high_pass(options.smooth_deg);
-        texture.mask = texture
-            .valid
-            .iter()
-            .map(|&v| f32::from(u8::from(v)))
-            .collect();
         texture.masked = texture
             .values
             .iter()
@@ -209,6 +202,11 @@ impl RingTexture {
             .map(|(v, m)| v * m)
             .collect();
         Some(texture)
+    }
+
+    /// Whether sample `i` saw texture.
+    fn saw(&self, i: usize) -> bool {
+        self.mask[i] > 0.0
     }
 
     /// Each ring smoothed `times` by 1-2-1 along its angle (where a sample and both neighbours saw texture): what
@@ -222,7 +220,7 @@ impl RingTexture {
                 let before: Vec<f32> = self.values[row..row + n].to_vec();
                 for j in 0..n {
                     let (l, r) = (row + (j + n - 1) % n, row + (j + 1) % n);
-                    if self.valid[row + j] && self.valid[l] && self.valid[r] {
+                    if self.saw(row + j) && self.saw(l) && self.saw(r) {
                         self.values[row + j] = 0.25
                             * (before[(j + n - 1) % n] + 2.0 * before[j] + before[(j + 1) % n]);
                     }
@@ -237,18 +235,18 @@ impl RingTexture {
         let half = ((window_deg / 360.0 * n as f64) / 2.0).round().max(1.0) as isize;
         for k in 0..self.rings {
             let row = k * n;
-            let (values, valid) = (&self.values[row..row + n], &self.valid[row..row + n]);
+            let (values, mask) = (&self.values[row..row + n], &self.mask[row..row + n]);
             // Circular running sums, as prefix sums over the ring laid out three times.
             let mut sum = vec![0f64; 3 * n + 1];
             let mut count = vec![0f64; 3 * n + 1];
             for i in 0..3 * n {
                 let j = i % n;
-                sum[i + 1] = sum[i] + if valid[j] { f64::from(values[j]) } else { 0.0 };
-                count[i + 1] = count[i] + f64::from(u8::from(valid[j]));
+                sum[i + 1] = sum[i] + f64::from(values[j] * mask[j]);
+                count[i + 1] = count[i] + f64::from(mask[j]);
             }
             let mut out = vec![0f32; n];
             for (j, o) in out.iter_mut().enumerate() {
-                if !valid[j] {
+                if mask[j] == 0.0 {
                     continue;
                 }
                 let lo = (n as isize + j as isize - half) as usize;
@@ -307,7 +305,7 @@ impl RingTexture {
         let n = self.angles as isize;
         let at = |k: f64, j: f64| {
             let i = k as usize * self.angles + (j as isize).rem_euclid(n) as usize;
-            self.valid[i].then(|| f64::from(self.values[i]))
+            self.saw(i).then(|| f64::from(self.values[i]))
         };
         let (a, b, c, d) = (
             at(k0, j0)?,

@@ -11,8 +11,8 @@ use carina_core::evaluation::{field_errors, PhantomTruth};
 use carina_core::model_files::output_files::write_to_folder;
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
-    centre_line_registration, fiducial_registration, registration_files, DeformationFile,
-    EmToCtReport, FiducialRegistration, PhantomManifest, RegistrationReport, ShapeModelFile,
+    register_em_to_ct, registration_files, DeformationFile, EmToCt, EmToCtError, EmToCtReport,
+    FiducialRegistration, PhantomManifest, RegistrationReport, ShapeModelFile, TrackedTip,
     VersionedJson,
 };
 use carina_core::progress::Progress;
@@ -182,37 +182,29 @@ pub fn prepare(args: &super::RecordingArgs) -> anyhow::Result<Prepared> {
         &bytes,
         &shape_model.deformation,
     )?;
-    let targets = shape_model.mean_points();
-    let (fg_to_ct, em_to_ct) = match &args.centre_lines_from {
-        None => {
-            let fiducials = inputs
-                .fiducials
-                .as_ref()
-                .context("no fiducials: give --registration, or --centre-lines-from")?;
-            fiducial_registration(fiducials, &targets)
-                .context("the EM ↔ CT registration from the fiducials")?
+    let start = args
+        .centre_lines_from
+        .as_deref()
+        .map(read_placement)
+        .transpose()?;
+    let way = EmToCt::choose(start.as_ref(), inputs.fiducials.as_ref()).map_err(|e| match e {
+        EmToCtError::NoWay => {
+            anyhow::anyhow!("no fiducials: give --registration, or --centre-lines-from")
         }
-        Some(path) => {
-            let start = read_placement(path)?;
-            let truth = inputs.fiducials.as_ref().and_then(|f| f.true_fg_to_ct());
-            centre_line_registration(
-                &inputs.log,
-                &inputs.tip_tool,
-                inputs.reference_tool.as_deref(),
-                &shape_model,
-                &start,
-                carina_core::registration::RegistrationOptions::default().max_em_error_mm,
-                truth.as_ref(),
-                &targets,
-            )
-            .with_context(|| {
-                format!(
-                    "the EM ↔ CT registration by the centre lines from {}",
-                    path.display()
-                )
-            })?
-        }
+        e => e.into(),
+    })?;
+    let tip = TrackedTip {
+        log: &inputs.log,
+        tip: &inputs.tip_tool,
+        reference: inputs.reference_tool.as_deref(),
+        max_error_mm: carina_core::registration::RegistrationOptions::default().max_em_error_mm,
     };
+    let (fg_to_ct, em_to_ct) = register_em_to_ct(way, tip, &shape_model).with_context(|| {
+        match &args.centre_lines_from {
+            Some(path) => format!("EM ↔ CT by the centre lines from {}", path.display()),
+            None => "EM ↔ CT from the fiducials".to_owned(),
+        }
+    })?;
     let info = carina_core::video::probe(&inputs.video)?;
     let times = carina_core::video::frame_times(&inputs.video)?;
     let clock_offset_s = args

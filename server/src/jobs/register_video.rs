@@ -6,8 +6,8 @@
 use carina_core::em::{Dof, TrackingLog};
 use carina_core::model_files::shape_model_file::DEFORMATION_FILE;
 use carina_core::model_files::{
-    centre_line_registration, fiducial_registration, pose_rows, registration_files,
-    DeformationFile, FiducialRegistration, RegistrationReport, ShapeModelFile, VersionedJson,
+    pose_rows, register_em_to_ct, registration_files, DeformationFile, EmToCt, EmToCtError,
+    FiducialRegistration, RegistrationReport, ShapeModelFile, TrackedTip, VersionedJson,
 };
 use carina_core::progress::Progress;
 use carina_core::registration::{
@@ -415,36 +415,23 @@ pub(super) fn register_session(
         .reference_tool
         .clone()
         .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
-    let targets = shape_model.mean_points();
-    let (fg_to_ct, em_to_ct) = match (&p.centre_lines_from, &fiducials, r.fiducials) {
-        (Some(start), _, _) => {
-            ctx.set_stage("registering EM to CT by the centre lines");
-            let truth = fiducials.as_ref().and_then(|f| f.true_fg_to_ct());
-            centre_line_registration(
-                &log,
-                &tip_tool,
-                reference_tool.as_deref(),
-                &shape_model,
-                start,
-                RegistrationOptions::default().max_em_error_mm,
-                truth.as_ref(),
-                &targets,
-            )
-            .map_err(|e| {
-                JobError::message(format!(
-                    "the EM ↔ CT registration by the centre lines (parameters.centre_lines_from): {e}"
-                ))
-            })?
-        }
-        (None, Some(f), Some(asset)) => {
-            fiducial_registration(f, &targets).map_err(|e| unreadable(asset, e))?
-        }
-        (None, _, _) => {
-            return Err(JobError::message(
-                "no fiducials and no parameters.centre_lines_from: EM cannot be put onto the CT",
-            ))
-        }
+    // The roles were checked at submission: fiducials are missing only beside a placement.
+    let way = EmToCt::choose(p.centre_lines_from.as_ref(), fiducials.as_ref())
+        .map_err(|e| JobError::message(format!("{e} (parameters.centre_lines_from)")))?;
+    if matches!(way, EmToCt::CentreLines { .. }) {
+        ctx.set_stage("registering EM to CT by the centre lines");
+    }
+    let tip = TrackedTip {
+        log: &log,
+        tip: &tip_tool,
+        reference: reference_tool.as_deref(),
+        max_error_mm: RegistrationOptions::default().max_em_error_mm,
     };
+    let (fg_to_ct, em_to_ct) =
+        register_em_to_ct(way, tip, &shape_model).map_err(|e| match (e, r.fiducials) {
+            (EmToCtError::Fiducials(e), Some(asset)) => unreadable(asset, e),
+            (e, _) => JobError::message(format!("{e} (parameters.centre_lines_from)")),
+        })?;
     let clock_offset_s = p
         .clock_offset_s
         .unwrap_or_else(|| carina_core::em::starting_together(&log, &times));
