@@ -416,8 +416,11 @@ pub(super) fn register_session(
         .clone()
         .or_else(|| log.only_tool(Dof::Six).map(|t| t.name.clone()));
     // The roles were checked at submission: fiducials are missing only beside a placement.
-    let way = EmToCt::choose(p.centre_lines_from.as_ref(), fiducials.as_ref())
-        .map_err(|e| JobError::message(format!("{e} (parameters.centre_lines_from)")))?;
+    let failed = |e: EmToCtError| match (e, r.fiducials) {
+        (EmToCtError::Fiducials(e), Some(asset)) => unreadable(asset, e),
+        (e, _) => JobError::message(format!("{e} (parameters.centre_lines_from)")),
+    };
+    let way = EmToCt::choose(p.centre_lines_from.as_ref(), fiducials.as_ref()).map_err(failed)?;
     if matches!(way, EmToCt::CentreLines { .. }) {
         ctx.set_stage("registering EM to CT by the centre lines");
     }
@@ -427,11 +430,7 @@ pub(super) fn register_session(
         reference: reference_tool.as_deref(),
         max_error_mm: RegistrationOptions::default().max_em_error_mm,
     };
-    let (fg_to_ct, em_to_ct) =
-        register_em_to_ct(way, tip, &shape_model).map_err(|e| match (e, r.fiducials) {
-            (EmToCtError::Fiducials(e), Some(asset)) => unreadable(asset, e),
-            (e, _) => JobError::message(format!("{e} (parameters.centre_lines_from)")),
-        })?;
+    let (fg_to_ct, em_to_ct) = register_em_to_ct(way, tip, &shape_model).map_err(failed)?;
     let clock_offset_s = p
         .clock_offset_s
         .unwrap_or_else(|| carina_core::em::starting_together(&log, &times));
