@@ -594,6 +594,11 @@ fn chart_turn(
 /// The roll the image told in a field, in `chart`'s terms, degrees: the registration's refined pose where it made
 /// one, else its roll's.
 fn roll_reading(field: &FieldRegistration, chart: &DirectionChart) -> Option<f64> {
+    // The roll was searched about the coil's axis as the tracker gave it, and where the tracker flagged its
+    // sample that axis is wrong: the views it compared were not the camera's, and their best roll can be any.
+    if field.em_flagged {
+        return None;
+    }
     let told = |p: &&ModePose| p.status == PoseStatus::Registered;
     let pose = field
         .pose(Mode::Refined)

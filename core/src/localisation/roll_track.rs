@@ -18,8 +18,14 @@ pub struct RollTracking {
     pub reading_sd_deg: f64,
     /// A reading further than this many standard deviations of its innovation is refused.
     pub gate_sd: f64,
-    /// After this many readings refused in a row, the track restarts at the next.
+    /// After this many readings refused in a row, the track restarts at the next; once it has taken
+    /// `confirmed_after` readings since it started, after `restart_after_confirmed`. A track the readings have
+    /// borne out for a while, carried between them by the video's turns, is not given up for a stretch of
+    /// readings that agree with each other but not with it: a view alike at two rolls, or a bronchus whose
+    /// shape the mesh does not match, gives such stretches, some tens of fields long.
     pub restart_after: usize,
+    pub confirmed_after: usize,
+    pub restart_after_confirmed: usize,
     /// The standard deviation of a turn read from the video between two fields whose textures agree perfectly,
     /// degrees ([`crate::registration::image_turn`]); a turn read at correlation c is taken at this over c².
     pub turn_sd_deg: f64,
@@ -35,6 +41,8 @@ impl Default for RollTracking {
             reading_sd_deg: 3.0,
             gate_sd: 4.0,
             restart_after: 8,
+            confirmed_after: 25,
+            restart_after_confirmed: 25,
             turn_sd_deg: 0.15,
             start_sd_deg: 10.0,
             start_rate_sd_deg: 20.0,
@@ -59,6 +67,8 @@ pub struct RollTrack {
     options: RollTracking,
     state: Option<(Vector2<f64>, Matrix2<f64>)>,
     refused_in_a_row: usize,
+    /// Readings taken since the track (re)started.
+    taken: usize,
 }
 
 impl RollTrack {
@@ -67,6 +77,7 @@ impl RollTrack {
             options,
             state: None,
             refused_in_a_row: 0,
+            taken: 0,
         }
     }
 
@@ -108,13 +119,20 @@ impl RollTrack {
         let s = p[(0, 0)] + r;
         if innovation.abs() > self.options.gate_sd * s.sqrt() {
             self.refused_in_a_row += 1;
-            if self.refused_in_a_row > self.options.restart_after {
+            let o = &self.options;
+            let patience = if self.taken >= o.confirmed_after {
+                o.restart_after_confirmed
+            } else {
+                o.restart_after
+            };
+            if self.refused_in_a_row > patience {
                 self.start(degrees);
                 return RollReading::Started;
             }
             return RollReading::Refused;
         }
         self.refused_in_a_row = 0;
+        self.taken += 1;
         let gain = Vector2::new(p[(0, 0)], p[(1, 0)]) / s;
         *x += gain * innovation;
         *p = (Matrix2::identity() - gain * Vector2::new(1.0, 0.0).transpose()) * *p;
@@ -135,6 +153,7 @@ impl RollTrack {
             ),
         ));
         self.refused_in_a_row = 0;
+        self.taken = 0;
     }
 
     /// The roll, degrees in (−180°, 180°], and its standard deviation; `None` before any reading.

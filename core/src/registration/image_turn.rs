@@ -34,6 +34,12 @@ pub struct TurnOptions {
     pub dark: f32,
     /// A turn whose correlation is below this is not told (a damaged field, a field all lumen or all blur).
     pub min_correlation: f64,
+    /// Where two fields do not agree as they are, the view may have swung between them (a hand swings a scope
+    /// by up to a few degrees a field as it turns it, and the rings, about the axis, then no longer meet the
+    /// same wall): swings up to this far (degrees) are looked for, `swing_steps` sizes of it in 12 directions.
+    /// 0 looks for none.
+    pub max_swing_deg: f64,
+    pub swing_steps: usize,
 }
 
 impl Default for TurnOptions {
@@ -46,6 +52,8 @@ impl Default for TurnOptions {
             smooth_deg: 20.0,
             dark: 0.004,
             min_correlation: 0.35,
+            max_swing_deg: 3.0,
+            swing_steps: 3,
         }
     }
 }
@@ -326,8 +334,14 @@ impl RingTexture {
     /// rings are dark, leaves a turn of some hundredths of a degree a field that a steady motion adds up; and
     /// carrying only one field, interpolated, against the other, sampled, draws the turn to whole samples. The
     /// turn moves a point along its ring exactly; the shift and the spread, small between two fields, are taken to
-    /// first order in the rings' coordinates.
-    fn refine_turn(&self, earlier: &RingTexture, start_deg: f64, start_spread: f64) -> Option<f64> {
+    /// first order in the rings' coordinates. Returns the turn and the shift, the later field's content against
+    /// the earlier's, in the image plane.
+    fn refine_turn(
+        &self,
+        earlier: &RingTexture,
+        start_deg: f64,
+        start_spread: f64,
+    ) -> Option<(f64, Vector2<f64>)> {
         let rings = self.rings;
         let unknowns = 3 + rings;
         let mut x = nalgebra::DVector::<f64>::zeros(unknowns);
@@ -440,7 +454,54 @@ impl RingTexture {
             }
         }
         let degrees = -x[0].to_degrees();
-        degrees.is_finite().then_some(degrees)
+        let shift = Vector2::new(x[1], x[2]);
+        (degrees.is_finite() && shift.iter().all(|v| v.is_finite())).then_some((degrees, shift))
+    }
+}
+
+/// The directions a swing of the view is looked for in, evenly round the axis.
+const SWING_DIRECTIONS: usize = 12;
+/// A shift left by the refinement below this (in the image plane: 0.1° of swing) is not carried further, and a
+/// swing is carried at most this many times.
+const SMALL_SHIFT: f64 = 0.0017;
+const MAX_SWING_STEPS: usize = 3;
+
+impl RingTexture {
+    /// The texture a camera swung by `swing` (a rotation vector across its view, radians, in its own x and y)
+    /// would have seen on the same rings, from this one: the rings' points carried by the swing into this field's
+    /// view and sampled there. A swing, unlike a turn, moves the wall across the rings, and the parallax of a wall
+    /// some millimetres away over the lens's travel in 20 ms is left to the refinement's shift.
+    fn swung(&self, swing: Vector2<f64>) -> RingTexture {
+        let rotation =
+            nalgebra::Rotation3::from_scaled_axis(nalgebra::Vector3::new(swing.x, swing.y, 0.0));
+        let step = std::f64::consts::TAU / self.angles as f64;
+        let mut values = vec![0f32; self.values.len()];
+        let mut mask = vec![0f32; self.values.len()];
+        for k in 0..self.rings {
+            let radius = self.inner * (self.ratio * k as f64).exp();
+            for a in 0..self.angles {
+                let (s, c) = (step * a as f64).sin_cos();
+                let ray = rotation * nalgebra::Vector3::new(radius * c, radius * s, 1.0);
+                if ray.z <= 0.0 {
+                    continue;
+                }
+                let (x, y) = (ray.x / ray.z, ray.y / ray.z);
+                let u = ((x * x + y * y).sqrt() / self.inner).ln() / self.ratio;
+                let v = y.atan2(x).rem_euclid(std::f64::consts::TAU) / step;
+                if let Some((value, _, _)) = self.sample(u, v) {
+                    let i = k * self.angles + a;
+                    values[i] = value as f32;
+                    mask[i] = 1.0;
+                }
+            }
+        }
+        let masked = values.iter().zip(&mask).map(|(v, m)| v * m).collect();
+        RingTexture {
+            values,
+            mask,
+            masked,
+            ..self.clone()
+        }
     }
 }
 
@@ -500,29 +561,81 @@ pub fn image_turn(
     let n = later.angles;
     let step = 360.0 / n as f64;
     let reach = (options.max_turn_deg / step).ceil() as isize;
-    let mut best: Option<(f64, isize, isize)> = None;
-    for ring_offset in -1..=1 {
-        for shift in -reach..=reach {
-            let c = later.correlation(earlier, shift, ring_offset);
-            if best.is_none_or(|(b, _, _)| c > b) {
-                best = Some((c, shift, ring_offset));
+    let peak_of = |earlier: &RingTexture| {
+        let mut best: Option<(f64, isize, isize)> = None;
+        for ring_offset in -1..=1 {
+            for shift in -reach..=reach {
+                let c = later.correlation(earlier, shift, ring_offset);
+                if best.is_none_or(|(b, _, _)| c > b) {
+                    best = Some((c, shift, ring_offset));
+                }
+            }
+        }
+        best
+    };
+    let (mut peak, mut shift, mut ring_offset) = peak_of(earlier)?;
+    // The swing (a rotation vector across the view, radians) that carries the earlier field to the later one's
+    // view, where the view swung between them; and the earlier field as seen so.
+    let mut swing = Vector2::zeros();
+    let mut swung: Option<RingTexture> = None;
+    if peak < options.min_correlation && options.max_swing_deg > 0.0 {
+        let steps = options.swing_steps.max(1);
+        for size in 1..=steps {
+            let magnitude = (options.max_swing_deg * size as f64 / steps as f64).to_radians();
+            for direction in 0..SWING_DIRECTIONS {
+                let (s, c) =
+                    (std::f64::consts::TAU * direction as f64 / SWING_DIRECTIONS as f64).sin_cos();
+                let candidate_swing = Vector2::new(c, s) * magnitude;
+                let candidate = earlier.swung(candidate_swing);
+                if let Some(found) = peak_of(&candidate).filter(|found| found.0 > peak) {
+                    (peak, shift, ring_offset) = found;
+                    (swing, swung) = (candidate_swing, Some(candidate));
+                }
             }
         }
     }
-    let (peak, shift, ring_offset) = best?;
     if peak < options.min_correlation || shift.abs() == reach {
         return None;
     }
     let coarse = -(shift as f64) * step;
-    let degrees = later.refine_turn(earlier, coarse, ring_offset as f64 * later.ratio)?;
-    if (degrees - coarse).abs() > 2.0 * step {
+    let spread = ring_offset as f64 * later.ratio;
+    let (mut degrees, mut moved) =
+        later.refine_turn(swung.as_ref().unwrap_or(earlier), coarse, spread)?;
+    // The refinement's shift is the swing's first order only, and a swing of a degree or more, the rings'
+    // outer parts moving further than their middle, draws the turn: the earlier field is carried through the
+    // swing the shift says and the turn refined again, until what is left of the shift is small.
+    if options.max_swing_deg > 0.0 {
+        for _ in 0..MAX_SWING_STEPS {
+            if moved.norm() < SMALL_SHIFT {
+                break;
+            }
+            // A swing about the camera's x moves the content along y, about y along −x.
+            swing += Vector2::new(moved.y, -moved.x);
+            if swing.norm() > 2.0 * options.max_swing_deg.to_radians() {
+                return None;
+            }
+            let carried = earlier.swung(swing);
+            (degrees, moved) = later.refine_turn(&carried, degrees, spread)?;
+            swung = Some(carried);
+        }
+    }
+    if (degrees - coarse).abs() > 4.0 * step {
+        return None;
+    }
+    let correlation = match &swung {
+        Some(carried) => {
+            later.correlation(carried, -(degrees / step).round() as isize, ring_offset)
+        }
+        None => peak,
+    };
+    if correlation < options.min_correlation {
         return None;
     }
     // The content at angle θ in the later field was at θ − shift in the earlier: it turned by +shift in the image,
     // which the camera's turn about its view axis does the other way.
     Some(ImageTurn {
         degrees,
-        correlation: peak,
+        correlation,
     })
 }
 
@@ -604,6 +717,38 @@ mod tests {
         });
         let turn = image_turn(&earlier, &later, &TurnOptions::default()).unwrap();
         assert!((turn.degrees - 0.6).abs() < 0.03, "{turn:?}");
+    }
+
+    /// Where the later camera's pixel at `p` looks in the earlier camera's image, the later camera swung by
+    /// `swing_deg` about the axis across its view at `across_deg` from x, and turned by `turn_deg` about its view.
+    fn swung(p: Vector2<f64>, across_deg: f64, swing_deg: f64, turn_deg: f64) -> Vector2<f64> {
+        let (s, c) = across_deg.to_radians().sin_cos();
+        let swing = nalgebra::Rotation3::from_scaled_axis(
+            nalgebra::Vector3::new(c, s, 0.0) * swing_deg.to_radians(),
+        );
+        let turn =
+            nalgebra::Rotation3::from_scaled_axis(nalgebra::Vector3::z() * turn_deg.to_radians());
+        let ray = swing * turn * nalgebra::Vector3::new(p.x, p.y, 1.0);
+        Vector2::new(ray.x / ray.z, ray.y / ray.z)
+    }
+
+    #[test]
+    fn a_turn_is_read_through_a_swing_of_the_view() {
+        let calibration = CameraCalibration::pinhole([360, 288], [160.0, 160.0], [179.5, 143.5]);
+        let without = TurnOptions {
+            max_swing_deg: 0.0,
+            ..TurnOptions::default()
+        };
+        for (across, swing, turn) in [(20.0, 2.0, 1.2), (-100.0, 2.6, -0.7), (170.0, 1.4, 2.5)] {
+            let (earlier, later) = textures(&calibration, |p| swung(p, across, swing, turn));
+            let plain = image_turn(&earlier, &later, &without);
+            let read = image_turn(&earlier, &later, &TurnOptions::default()).unwrap();
+            eprintln!("{across} {swing} {turn}: {plain:?} {read:?}");
+            assert!(
+                (read.degrees - turn).abs() < 0.05,
+                "{turn}° swung {swing}° read as {read:?}"
+            );
+        }
     }
 
     #[test]

@@ -738,8 +738,9 @@ pub fn register_video(
     let mut continuity_scene = base_scene.clone();
     let scenes = ScenePool::new(&base_scene);
     let mut sharpness: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
-    // The last field's texture, with its instant, for the turn to the first field of the next batch.
-    let mut previous_texture: Option<(f64, RingTexture)> = None;
+    // The last two fields' textures, latest first, with their instants and field orders, for the turns into the
+    // first fields of the next batch.
+    let mut previous_textures: Vec<Option<(f64, FieldParity, RingTexture)>> = Vec::new();
     // The rings' places in the frames, per field order, worked out on the first frame of each.
     let mut layouts: Vec<RingLayout> = Vec::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
@@ -813,28 +814,32 @@ pub fn register_video(
         } else {
             jobs.iter().map(|_| (None, None)).unzip()
         };
-        // The turn from each field's predecessor (the field just before it in time, in this batch or the last).
+        // The turn into each field from the fields just before it in time (in this batch or the last).
         let turns: Vec<Option<ImageTurn>> = match &options.image_turn {
             None => jobs.iter().map(|_| None).collect(),
             Some(t) => (0..jobs.len())
                 .into_par_iter()
                 .map(|i| {
-                    let earlier = match i {
-                        0 => previous_texture.as_ref().map(|(t, x)| (*t, x)),
-                        _ => textures[i - 1].as_ref().map(|x| (jobs[i - 1].0.time_s, x)),
-                    }?;
-                    let gap = jobs[i].0.time_s - earlier.0;
-                    if !(gap > 0.0 && gap <= MAX_TURN_GAP_S) {
-                        return None;
-                    }
-                    image_turn(earlier.1, textures[i].as_ref()?, t)
+                    let earlier = |back: usize| {
+                        if back <= i {
+                            let (plan, _) = jobs[i - back];
+                            return textures[i - back]
+                                .as_ref()
+                                .map(|x| (plan.time_s, plan.field, x));
+                        }
+                        let (time, parity, x) = previous_textures.get(back - i - 1)?.as_ref()?;
+                        Some((*time, *parity, x))
+                    };
+                    let plan = jobs[i].0;
+                    turn_into(plan.time_s, plan.field, textures[i].as_ref()?, earlier, t)
                 })
                 .collect(),
         };
-        previous_texture = match (jobs.last(), textures.into_iter().last().flatten()) {
-            (Some((plan, _)), Some(texture)) => Some((plan.time_s, texture)),
-            _ => None,
-        };
+        // The last two fields' textures, latest first, for the turns into the next batch.
+        for ((plan, _), texture) in jobs.iter().zip(textures) {
+            previous_textures.insert(0, texture.map(|x| (plan.time_s, plan.field, x)));
+        }
+        previous_textures.truncate(2);
         // Sequential: blur judged against the fields before; a field whose roll the image cannot tell keeps the
         // last one it could.
         let mut results = results;
@@ -1285,6 +1290,43 @@ fn assemble(
 /// Two fields further apart than this are not compared for the turn between them (a gap in the frames asked
 /// for, `every` above 1): a hand turns a scope too far in that time to follow.
 const MAX_TURN_GAP_S: f64 = 0.05;
+
+/// The turn of the camera about its view into a field (at `time_s`, of field order `parity`, with `texture`) from
+/// the fields before it (`earlier(1)` the one just before, `earlier(2)` the one before that: instant, field order,
+/// texture). An interlaced video's two fields sample the frame on rows one apart, and the wall's finest texture
+/// aliases differently on each: a turn read between fields of the two orders is biased by some tenths of its
+/// size, and the bias adds up field after field. So the turn is read between fields of one order, two apart, and
+/// half of it given to each field: a field's share lags by half a field, but their sum over a stretch telescopes
+/// to the turn between its ends, read without that bias. Where the field two back is missing or does not agree,
+/// the turn from the field just before.
+fn turn_into<'a>(
+    time_s: f64,
+    parity: FieldParity,
+    texture: &RingTexture,
+    earlier: impl Fn(usize) -> Option<(f64, FieldParity, &'a RingTexture)>,
+    options: &TurnOptions,
+) -> Option<ImageTurn> {
+    let within = |back: usize, (time, _, _): &(f64, FieldParity, &RingTexture)| {
+        let gap = time_s - time;
+        gap > 0.0 && gap <= back as f64 * MAX_TURN_GAP_S
+    };
+    if parity != FieldParity::Whole {
+        let two_back = earlier(2).filter(|e| e.1 == parity && within(2, e));
+        let wider = TurnOptions {
+            max_turn_deg: 2.0 * options.max_turn_deg,
+            max_swing_deg: 2.0 * options.max_swing_deg,
+            ..*options
+        };
+        if let Some(turn) = two_back.and_then(|(_, _, x)| image_turn(x, texture, &wider)) {
+            return Some(ImageTurn {
+                degrees: turn.degrees / 2.0,
+                correlation: turn.correlation,
+            });
+        }
+    }
+    let (_, _, x) = earlier(1).filter(|e| within(1, e))?;
+    image_turn(x, texture, options)
+}
 
 /// Counts of refused fields by reason.
 pub fn refusals(registration: &VideoRegistration) -> BTreeMap<&'static str, usize> {
