@@ -42,6 +42,38 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
             ..Default::default()
         };
         let mut registration = case.register(&inputs, &options).unwrap();
+        // The video's turns, summed over each second, against the camera's true turns about its view. Read
+        // between an interlaced video's fields of the two orders, a second's turns on seed 1 came 15° off; read
+        // between fields of one order, 4.5°, and 6.7° on seed 12, where the view swings 1.2° a field as the hand
+        // turns the scope (a turn read at a swing's onset agrees poorly, and the roll filter weighs it so).
+        let true_at = |f: &carina_core::registration::FieldRegistration| {
+            truth
+                .fields
+                .iter()
+                .find(|t| t.frame == f.frame && t.field == f.field)
+                .map(|t| t.camera_to_ct)
+        };
+        let (mut read, mut turned, mut worst, mut count) = (0.0, 0.0, 0f64, 0usize);
+        for pair in registration.fields.windows(2) {
+            let (Some(turn), Some(a), Some(b)) =
+                (pair[1].image_turn, true_at(&pair[0]), true_at(&pair[1]))
+            else {
+                continue;
+            };
+            read += turn.degrees;
+            turned += carina_core::registration::roll_between(&a, &b);
+            count += 1;
+            if count % 50 == 0 {
+                worst = worst.max((read - turned).abs());
+                (read, turned) = (0.0, 0.0);
+            }
+        }
+        eprintln!("seed {seed}: turns over {count} fields, worst second {worst:.2}° off");
+        assert!(count >= 350, "seed {seed}: {count} turns");
+        assert!(
+            worst <= 8.0,
+            "seed {seed}: a second's turns {worst:.2}° off"
+        );
         let training: Vec<Trajectory> = [seed + 100, seed + 200]
             .into_iter()
             .map(|s| Trajectory {

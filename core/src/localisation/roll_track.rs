@@ -258,6 +258,41 @@ mod tests {
     }
 
     #[test]
+    fn a_confirmed_track_outlasts_a_stretch_of_agreeing_false_readings() {
+        let options = RollTracking::default();
+        let mut track = RollTrack::new(options);
+        let dt = 0.02;
+        for _ in 0..40 {
+            track.predict_turned(dt, 0.5, 0.8);
+            let (roll, _) = track.estimate().unwrap_or((0.0, 0.0));
+            track.read(roll, 3.0);
+        }
+        let (before, _) = track.estimate().unwrap();
+        // A bronchus whose shape reads 60° off for 20 fields, every reading agreeing with the last.
+        for _ in 0..20 {
+            track.predict_turned(dt, 0.5, 0.8);
+            let (roll, _) = track.estimate().unwrap();
+            assert_eq!(
+                track.read(wrap_degrees(roll + 60.0), 3.0),
+                RollReading::Refused
+            );
+        }
+        let (after, _) = track.estimate().unwrap();
+        assert!(
+            (wrap_degrees(after - before) - 10.0).abs() < 0.5,
+            "{before} → {after}"
+        );
+        // Longer than a confirmed track's patience, and it follows them.
+        let outcomes: Vec<RollReading> = (0..options.restart_after_confirmed)
+            .map(|_| {
+                track.predict_turned(dt, 0.5, 0.8);
+                track.read(wrap_degrees(after + 60.0), 3.0)
+            })
+            .collect();
+        assert!(outcomes.contains(&RollReading::Started), "{outcomes:?}");
+    }
+
+    #[test]
     fn a_track_gone_wrong_restarts_at_the_readings_and_a_silent_one_widens() {
         let mut track = RollTrack::new(RollTracking::default());
         for _ in 0..20 {
