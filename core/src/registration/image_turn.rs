@@ -743,11 +743,16 @@ mod tests {
             let (earlier, later) = textures(&calibration, |p| swung(p, across, swing, turn));
             let plain = image_turn(&earlier, &later, &without);
             let read = image_turn(&earlier, &later, &TurnOptions::default()).unwrap();
-            eprintln!("{across} {swing} {turn}: {plain:?} {read:?}");
             assert!(
                 (read.degrees - turn).abs() < 0.05,
                 "{turn}° swung {swing}° read as {read:?}"
             );
+            // Without the swings the two larger go unread, and the smaller is read less well.
+            assert!(
+                plain.is_none_or(|p| (p.degrees - turn).abs() > (read.degrees - turn).abs()),
+                "{plain:?} against {read:?}"
+            );
+            assert_eq!(plain.is_none(), swing >= 2.0, "{plain:?}");
         }
     }
 

@@ -189,7 +189,9 @@ pub struct FieldRegistration {
     pub roll_ms: f64,
     pub refine_ms: f64,
     /// The camera's turn about its view axis since the field before, read from the video's texture
-    /// ([`super::image_turn`]); absent for the first field, after a gap, or where the two fields do not agree.
+    /// ([`super::image_turn`]): in an interlaced video, half the turn since the field of this one's order two
+    /// back where that reads, so that the turns summed over a stretch are the turn between its ends; absent for
+    /// the first field, after a gap, or where no field before agrees.
     pub image_turn: Option<ImageTurn>,
     pub poses: Vec<ModePose>,
 }
