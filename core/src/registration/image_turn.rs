@@ -212,6 +212,11 @@ impl RingTexture {
         Some(texture)
     }
 
+    /// Ring `k`'s radius in the image plane.
+    fn ring_radius(&self, k: usize) -> f64 {
+        self.inner * (self.ratio * k as f64).exp()
+    }
+
     /// Whether sample `i` saw texture.
     fn saw(&self, i: usize) -> bool {
         self.mask[i] > 0.0
@@ -351,9 +356,7 @@ impl RingTexture {
             x[3 + k] = start_spread;
         }
         let step = std::f64::consts::TAU / self.angles as f64;
-        let radii: Vec<f64> = (0..rings)
-            .map(|k| self.inner * (self.ratio * k as f64).exp())
-            .collect();
+        let radii: Vec<f64> = (0..rings).map(|k| self.ring_radius(k)).collect();
         let directions: Vec<(f64, f64)> = (0..self.angles)
             .map(|a| (step * a as f64).sin_cos())
             .map(|(s, c)| (c, s))
@@ -478,7 +481,7 @@ impl RingTexture {
         let mut values = vec![0f32; self.values.len()];
         let mut mask = vec![0f32; self.values.len()];
         for k in 0..self.rings {
-            let radius = self.inner * (self.ratio * k as f64).exp();
+            let radius = self.ring_radius(k);
             for a in 0..self.angles {
                 let (s, c) = (step * a as f64).sin_cos();
                 let ray = rotation * nalgebra::Vector3::new(radius * c, radius * s, 1.0);
