@@ -393,10 +393,10 @@ pub fn track_camera_within(
             _ => roll.predict(dt),
         }
         // The roll first: the EM tip is carried onto the lens at it.
-        let roll_reading = roll_reading(field, &chart);
+        let roll_reading = roll_reading(field, &chart, &roll);
         let roll_use = match roll_reading {
             None => RollUse::None,
-            Some(degrees) => match roll.read(degrees, options.roll.reading_sd_deg) {
+            Some((degrees, sd)) => match roll.read(degrees, sd) {
                 RollReading::Used => RollUse::Used,
                 RollReading::Refused => RollUse::Refused,
                 RollReading::Started => RollUse::Started,
@@ -593,20 +593,27 @@ fn chart_turn(
 
 /// The roll the image told in a field, in `chart`'s terms, degrees: the registration's refined pose where it made
 /// one, else its roll's.
-fn roll_reading(field: &FieldRegistration, chart: &DirectionChart) -> Option<f64> {
+/// The roll a field's image tells, degrees, and its standard deviation.
+fn roll_reading(
+    field: &FieldRegistration,
+    chart: &DirectionChart,
+    track: &RollTrack,
+) -> Option<(f64, f64)> {
     // The roll was searched about the coil's axis as the tracker gave it, and where the tracker flagged its
     // sample that axis is wrong: the views it compared were not the camera's, and their best roll can be any.
     if field.em_flagged {
         return None;
     }
     let told = |p: &&ModePose| p.status == PoseStatus::Registered;
-    let pose = field
+    let refined = field
         .pose(Mode::Refined)
         .filter(told)
-        .filter(|p| p.similarity.is_some())
+        .filter(|p| p.similarity.is_some());
+    let pose = refined
         .or_else(|| field.pose(Mode::Roll).filter(told))?
         .pose?;
-    Some(chart.roll(&pose.rotation).to_degrees())
+    let sd = track.reading_sd(field.roll_contrast.unwrap_or(0.0), refined.is_some());
+    Some((chart.roll(&pose.rotation).to_degrees(), sd))
 }
 
 fn image_use(field: &FieldRegistration, options: &TrackingOptions, em: EmUse) -> ImageUse {

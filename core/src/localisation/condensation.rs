@@ -183,11 +183,7 @@ impl Condensation {
         if lost {
             self.weights = vec![1.0 / n as f64; n];
         } else {
-            self.weights = log_weights.iter().map(|l| (l - top).exp()).collect();
-            let total: f64 = self.weights.iter().sum();
-            for w in &mut self.weights {
-                *w /= total;
-            }
+            self.weights = tempered(&log_weights, top, MIN_EFFECTIVE_FRACTION * n as f64);
         }
         Ok(self.estimate(lost))
     }
@@ -236,6 +232,42 @@ fn scatter(
             (x.clone(), x)
         })
         .collect()
+}
+
+/// Where the measurements are far sharper than the particles' spread (the first fields after an EM dropout,
+/// the cloud grown by seconds of prediction), all their weight would fall on a particle or two, the estimate
+/// would be that particle and the cloud its copies for fields after. Below this fraction of effective particles
+/// the likelihood is tempered (raised to the power that leaves that many: a progressive correction, Oudjane &
+/// Musso 2000); the fields after bring in the rest of what the measurements say.
+const MIN_EFFECTIVE_FRACTION: f64 = 0.01;
+
+/// Normalised weights from log-weights whose greatest is `top`, tempered where fewer than `least` would be
+/// effective.
+fn tempered(log_weights: &[f64], top: f64, least: f64) -> Vec<f64> {
+    let weights = |power: f64| -> Vec<f64> {
+        let w: Vec<f64> = log_weights
+            .iter()
+            .map(|l| (power * (l - top)).exp())
+            .collect();
+        let total: f64 = w.iter().sum();
+        w.into_iter().map(|x| x / total).collect()
+    };
+    let effective = |w: &[f64]| 1.0 / w.iter().map(|x| x * x).sum::<f64>();
+    let full = weights(1.0);
+    if effective(&full) >= least {
+        return full;
+    }
+    // The effective count falls as the power grows: bisect for the greatest power that leaves `least`.
+    let (mut low, mut high) = (0.0, 1.0);
+    for _ in 0..30 {
+        let mid = 0.5 * (low + high);
+        if effective(&weights(mid)) >= least {
+            low = mid;
+        } else {
+            high = mid;
+        }
+    }
+    weights(low)
 }
 
 /// The indices systematic resampling takes from `weights` (summing to 1) with offset `u` in [0, 1).
@@ -467,6 +499,33 @@ mod tests {
         );
         // Same seed, same estimates.
         assert_eq!(run(Fusion::Sum, 5)[..50], sum[..50]);
+    }
+
+    #[test]
+    fn a_reading_far_sharper_than_the_cloud_does_not_leave_it_one_particle() {
+        let (model, _) = swaying(4, 10);
+        let mut filter = Condensation::new(
+            model,
+            2000,
+            &DVector::from_element(1, 0.0),
+            &DVector::from_element(1, 5.0),
+            3,
+        );
+        // Untempered, about 2000 × 0.001 / (5 √(2π)) ≈ 0.16 particles would be effective.
+        let sharp = filter.step(&[reading(1.0, 0.001)], Fusion::Sum).unwrap();
+        assert!(!sharp.lost);
+        assert!(
+            sharp.effective_particles >= 0.01 * 2000.0 - 1e-6,
+            "{}",
+            sharp.effective_particles
+        );
+        assert!((sharp.mean[0] - 1.0).abs() < 1.0, "{}", sharp.mean[0]);
+        // The fields after bring it the rest of the way.
+        let mut last = sharp;
+        for _ in 0..5 {
+            last = filter.step(&[reading(1.0, 0.001)], Fusion::Sum).unwrap();
+        }
+        assert!((last.mean[0] - 1.0).abs() < 0.05, "{}", last.mean[0]);
     }
 
     #[test]

@@ -14,8 +14,19 @@ use crate::registration::wrap_degrees;
 pub struct RollTracking {
     /// The rate's random walk, degrees per second per √s: how quickly a hand turns the scope.
     pub rate_noise_deg: f64,
-    /// A reading's standard deviation, degrees, where the image tells the roll clearly.
+    /// A reading's standard deviation, degrees, where the image tells the roll clearly: the registration's
+    /// refined pose, its roll sweep's best standing at least `clear_contrast` above the sweep's median.
     pub reading_sd_deg: f64,
+    /// Below this contrast a reading's spread grows as one over the contrast: a fainter peak is a flatter
+    /// likelihood (on the demo phantom's whole recordings, readings at contrast 0.02–0.03 scatter some 8–10°
+    /// robust SD, at 0.04–0.06 some 3–5°, above 0.3 some 1.5–2°). Only readings as clear as this, or from the
+    /// roll search alone as clear, count towards a restart: a track carried by the video's turns is not given up
+    /// for faint readings.
+    pub clear_contrast: f64,
+    /// A reading from the roll search alone (mode d: the EM tip's position and view held), where the 6-DoF
+    /// refinement did not register, is this many times as wide: the tip's millimetre of error is taken up by a
+    /// wrong roll (its readings scatter some 2.4 times as widely as the refined pose's on the same fields).
+    pub unrefined_widening: f64,
     /// A reading further than this many standard deviations of its innovation is refused.
     pub gate_sd: f64,
     /// After this many readings refused in a row, the track restarts at the next; once it has taken
@@ -39,6 +50,8 @@ impl Default for RollTracking {
         Self {
             rate_noise_deg: 40.0,
             reading_sd_deg: 3.0,
+            clear_contrast: 0.05,
+            unrefined_widening: 2.5,
             gate_sd: 4.0,
             restart_after: 8,
             confirmed_after: 25,
@@ -108,25 +121,37 @@ impl RollTrack {
         }
     }
 
+    /// A reading's standard deviation, degrees: its sweep's `contrast`, and whether it comes from the refined
+    /// pose.
+    pub fn reading_sd(&self, contrast: f64, refined: bool) -> f64 {
+        let o = &self.options;
+        let faint = (o.clear_contrast / contrast.max(1e-3)).max(1.0);
+        let widening = if refined { 1.0 } else { o.unrefined_widening };
+        o.reading_sd_deg * faint * widening
+    }
+
     /// Takes a reading of the roll, degrees, with its standard deviation.
     pub fn read(&mut self, degrees: f64, sd_deg: f64) -> RollReading {
         let r = sd_deg * sd_deg;
         let Some((x, p)) = &mut self.state else {
-            self.start(degrees);
+            self.start(degrees, sd_deg);
             return RollReading::Started;
         };
         let innovation = wrap_degrees(degrees - x[0]);
         let s = p[(0, 0)] + r;
         if innovation.abs() > self.options.gate_sd * s.sqrt() {
-            self.refused_in_a_row += 1;
             let o = &self.options;
+            if sd_deg > o.reading_sd_deg * o.unrefined_widening {
+                return RollReading::Refused;
+            }
+            self.refused_in_a_row += 1;
             let patience = if self.taken >= o.confirmed_after {
                 o.restart_after_confirmed
             } else {
                 o.restart_after
             };
             if self.refused_in_a_row > patience {
-                self.start(degrees);
+                self.start(degrees, sd_deg);
                 return RollReading::Started;
             }
             return RollReading::Refused;
@@ -141,12 +166,13 @@ impl RollTrack {
         RollReading::Used
     }
 
-    fn start(&mut self, degrees: f64) {
+    /// Starts at a reading: at least as uncertain as the reading itself.
+    fn start(&mut self, degrees: f64, sd_deg: f64) {
         let o = &self.options;
         self.state = Some((
             Vector2::new(wrap_degrees(degrees), 0.0),
             Matrix2::new(
-                o.start_sd_deg.powi(2),
+                o.start_sd_deg.max(sd_deg).powi(2),
                 0.0,
                 0.0,
                 o.start_rate_sd_deg.powi(2),
@@ -290,6 +316,35 @@ mod tests {
             })
             .collect();
         assert!(outcomes.contains(&RollReading::Started), "{outcomes:?}");
+    }
+
+    #[test]
+    fn faint_readings_barely_move_a_track_and_never_restart_it() {
+        let options = RollTracking::default();
+        let mut track = RollTrack::new(options);
+        for _ in 0..40 {
+            track.predict_turned(0.02, 0.0, 0.9);
+            track.read(0.0, track.reading_sd(0.3, true));
+        }
+        let clear = track.reading_sd(0.3, true);
+        let faint = track.reading_sd(0.01, true);
+        assert!((clear - options.reading_sd_deg).abs() < 1e-12);
+        assert!(faint > 3.0 * clear, "{faint} against {clear}");
+        assert!(track.reading_sd(0.3, false) > 2.0 * clear);
+        // A stretch of faint readings agreeing on a roll 12° off pulls the track a little way, and a stretch of
+        // faint readings 90° off, however long, neither moves nor restarts it.
+        for _ in 0..30 {
+            track.predict_turned(0.02, 0.0, 0.9);
+            track.read(12.0, faint);
+        }
+        let (pulled, _) = track.estimate().unwrap();
+        assert!(pulled > 0.0 && pulled < 6.0, "{pulled}");
+        for _ in 0..100 {
+            track.predict_turned(0.02, 0.0, 0.9);
+            assert_eq!(track.read(pulled + 90.0, faint), RollReading::Refused);
+        }
+        let (kept, _) = track.estimate().unwrap();
+        assert!((kept - pulled).abs() < 1e-9, "{pulled} → {kept}");
     }
 
     #[test]

@@ -37,6 +37,14 @@ pub struct RollSearch {
     /// The same for the golden section's carrier, whose bracket is one peak and whose level is four times the
     /// size.
     pub refine_fineness: f64,
+    /// Each roll scored at the best of the lens's places on a 3 × 3 grid this far apart across the view, mm
+    /// (0: at the EM tip's place alone). A roll about the coil swings a lens that sits off the coil's axis round
+    /// a circle; in a narrow bronchus where the view itself tells little roll, a sweep at the tip's place finds
+    /// the roll whose lens's place best makes up for the tip's own millimetre of error, and stands out clearly at
+    /// a roll some tens of degrees wrong. Scored at the best place, such a roll no longer stands out, and a roll
+    /// that does is told by the view ([registration](../../docs/registration.md) gives what it changes and
+    /// costs: nine times the sweep's scoring, so off by default).
+    pub lateral_mm: f64,
 }
 
 impl Default for RollSearch {
@@ -47,6 +55,7 @@ impl Default for RollSearch {
             reach_mm: 60.0,
             sweep_fineness: 2.0,
             refine_fineness: 1.5,
+            lateral_mm: 0.0,
         }
     }
 }
@@ -187,6 +196,22 @@ impl RollRig<'_> {
         rolled(self.axis, degrees) * self.axis_to_camera
     }
 
+    /// The lens's places a roll is scored at ([`RollSearch::lateral_mm`]): across its view, about the tip's.
+    fn lateral_places(&self) -> Vec<Vector3<f64>> {
+        let d = self.search.lateral_mm;
+        if d <= 0.0 {
+            return vec![Vector3::zeros()];
+        }
+        (-1..=1)
+            .flat_map(|i| (-1..=1).map(move |j| Vector3::new(i as f64 * d, j as f64 * d, 0.0)))
+            .collect()
+    }
+
+    /// The camera at roll `degrees`, its lens moved by `place` across its view.
+    fn camera_at(&self, degrees: f64, place: &Vector3<f64>) -> Isometry3<f64> {
+        self.camera(degrees) * Translation3::from(*place)
+    }
+
     fn score(&self, level: &SearchLevel<'_>, degrees: f64) -> f64 {
         let render = self.scene.render(
             &level.camera,
@@ -210,9 +235,15 @@ impl RollRig<'_> {
             let scores = angles.iter().map(|&a| self.score(level, a)).collect();
             return (RollSweep { scores }, steps);
         };
+        let places = self.lateral_places();
         let scores = angles
             .par_iter()
-            .map(|&a| carrier.score(self, level, a))
+            .map(|&a| {
+                places
+                    .iter()
+                    .map(|place| carrier.score(self, level, &self.camera_at(a, place)))
+                    .fold(f64::NEG_INFINITY, f64::max)
+            })
             .collect();
         (RollSweep { scores }, 1)
     }
@@ -318,8 +349,19 @@ impl RollRig<'_> {
             .collect();
         let carrier = self.carrier(&fine.camera, &bracket, self.search.refine_fineness);
         let mut renders = usize::from(carrier.is_some());
+        // The lens's place that suits the bracket's middle best, held through the search (each roll rendered
+        // where no carrier holds the bracket: there at the tip's place).
+        let places = self.lateral_places();
+        let place = match &carrier {
+            Some(carrier) if places.len() > 1 => places
+                .into_iter()
+                .map(|p| (carrier.score(self, fine, &self.camera_at(around, &p)), p))
+                .max_by(|a, b| a.0.total_cmp(&b.0))
+                .map_or_else(Vector3::zeros, |(_, p)| p),
+            _ => Vector3::zeros(),
+        };
         let mut score = |degrees: f64| match &carrier {
-            Some(carrier) => carrier.score(self, fine, degrees),
+            Some(carrier) => carrier.score(self, fine, &self.camera_at(degrees, &place)),
             None => {
                 renders += 1;
                 self.score(fine, degrees)
@@ -362,9 +404,10 @@ struct Carrier {
 }
 
 impl Carrier {
-    fn score(&self, rig: &RollRig<'_>, level: &SearchLevel<'_>, degrees: f64) -> f64 {
+    /// The level's observation against the render seen from `camera`.
+    fn score(&self, rig: &RollRig<'_>, level: &SearchLevel<'_>, camera: &Isometry3<f64>) -> f64 {
         let carried = self.points.seen_from(
-            &(rig.camera(degrees).inverse() * self.pose),
+            &(camera.inverse() * self.pose),
             &level.camera,
             &LensLight::default(),
         );

@@ -736,6 +736,8 @@ pub fn register_video(
     let mut last_camera: Option<Isometry3<f64>> = None;
     // The belief over the roll after the last field with an EM sample: its instant and the sensor's pose.
     let mut belief: Option<(RollBelief, f64, Isometry3<f64>)> = None;
+    // The video's turn of the camera since that field, degrees (a field with no turn read adds none).
+    let mut turned_since_belief = 0.0;
     // For the rare field whose roll is refined again at the peak the fields before agree on.
     let mut continuity_scene = base_scene.clone();
     let scenes = ScenePool::new(&base_scene);
@@ -855,6 +857,7 @@ pub fn register_video(
             if let (Some(camera), Some(turn)) = (&mut last_camera, turn) {
                 *camera = rolled(camera, turn.degrees);
             }
+            turned_since_belief += turn.map_or(0.0, |t| t.degrees);
             let sensor = plan
                 .sensor
                 .as_ref()
@@ -865,14 +868,20 @@ pub fn register_video(
                 (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
                 _ => None,
             };
-            // The belief of the fields before, brought to this one's instant and sensor. A sensor the tracker
+            // The belief of the fields before, brought to this one's instant and sensor, and turned as the video
+            // showed the camera turned meanwhile (a hand turning the scope fast would otherwise leave the belief
+            // a sweep step or two behind, and the roll refined at a neighbouring peak). A sensor the tracker
             // flags (a distorted field) has its orientation thrown too: the belief is neither brought to it nor
             // taught by it, and its roll is the image's alone.
             let flagged = plan.em_flagged(options.max_em_error_mm);
             let predicted = match (&belief, &sensor) {
                 _ if flagged => None,
                 (Some((belief, time, previous)), Some(sensor)) => Some(belief.predict(
-                    carry_roll(&rig, sensor, &rig.camera_in_ct(previous, 0.0)),
+                    carry_roll(
+                        &rig,
+                        sensor,
+                        &rolled(&rig.camera_in_ct(previous, 0.0), turned_since_belief),
+                    ),
                     plan.time_s - time,
                     &options.roll_continuity,
                 )),
@@ -902,9 +911,11 @@ pub fn register_video(
                         _ if flagged => {}
                         (Some(sensor), Some(posterior), _) => {
                             belief = Some((posterior.clone(), plan.time_s, *sensor));
+                            turned_since_belief = 0.0;
                         }
                         (Some(sensor), None, Some(predicted)) => {
                             belief = Some((predicted.clone(), plan.time_s, *sensor));
+                            turned_since_belief = 0.0;
                         }
                         _ => {}
                     }
