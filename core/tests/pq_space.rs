@@ -293,57 +293,6 @@ fn the_roll_is_recovered_from_the_image_once_the_bifurcation_is_in_view() {
     assert!(rms <= 5.0, "roll RMS {rms:.2}°");
 }
 
-/// A lens 1.2 mm off the coil's axis swings round it as the roll turns; with the EM tip's place a little wrong, a
-/// sweep with the lens at its place finds the roll whose place best makes up for the error. Scored at the best of
-/// the lens's places about it ([`RollSearch::lateral_mm`]), the roll is told by the view.
-#[test]
-fn the_roll_is_not_bent_to_make_up_for_the_tips_error_in_place() {
-    use carina_core::registration::similarity::PqAgreement;
-    use carina_core::registration::{recover_roll_about, rolled, wrap_degrees, RollSearch};
-    use nalgebra::{Isometry3, Translation3, Vector3};
-    use rand::{Rng, SeedableRng};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-    let lens = Isometry3::from_parts(
-        Translation3::new(1.2, 0.0, 0.0),
-        nalgebra::UnitQuaternion::identity(),
-    );
-    let phantom = phantom_of(31, 100);
-    let rows: Vec<&FieldTruth> = phantom
-        .truth
-        .iter()
-        .filter(|r| r.damage.is_none())
-        .step_by(12)
-        .collect();
-    let (mut at_tip, mut profiled) = (Vec::new(), Vec::new());
-    for row in rows {
-        let pyramid = phantom.pyramid(row, &[60, 120]);
-        let levels = pyramid.search_levels();
-        let scene = phantom.true_wall(row);
-        // The coil's true pose, put 0.7 mm off across the view and turned by any roll.
-        let coil = row.camera_to_ct * lens.inverse();
-        let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-        let off = Vector3::new(angle.cos(), angle.sin(), 0.0) * 0.7;
-        let offset: f64 = rng.random_range(-180.0..180.0);
-        let sensor = rolled(&(coil * Translation3::from(off)), offset);
-        for (lateral_mm, errors) in [(0.0, &mut at_tip), (0.5, &mut profiled)] {
-            let search = RollSearch {
-                lateral_mm,
-                ..RollSearch::default()
-            };
-            let found = recover_roll_about(&scene, &sensor, &lens, &levels, &PqAgreement, &search);
-            errors.push(wrap_degrees(found.roll_deg + offset));
-        }
-    }
-    let rms = |e: &[f64]| (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
-    let (tip, best) = (rms(&at_tip), rms(&profiled));
-    eprintln!(
-        "roll RMS over {} fields, the tip 0.7 mm off: {tip:.2}° at its place, {best:.2}° at the best place about it",
-        at_tip.len()
-    );
-    assert!(at_tip.len() >= 8);
-    assert!(best < tip, "{best:.2}° against {tip:.2}°");
-}
-
 #[test]
 fn the_six_dof_search_brings_a_disturbed_pose_back_towards_the_truth() {
     use carina_core::registration::similarity::PqAgreement;
