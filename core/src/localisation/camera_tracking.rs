@@ -592,8 +592,7 @@ fn chart_turn(
 }
 
 /// The roll the image told in a field, in `chart`'s terms, degrees: the registration's refined pose where it made
-/// one, else its roll's.
-/// The roll a field's image tells, degrees, and its standard deviation.
+/// one, else its roll's; with the reading's standard deviation from its sweep's contrast.
 fn roll_reading(
     field: &FieldRegistration,
     chart: &DirectionChart,
