@@ -215,13 +215,9 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                     other.position_rmse_airway_mm
                 );
             }
-            // Over these 8 s the fusion and (e) are level in position relative to the airway: on seed 1, 0.484
-            // against 0.476 mm on one processor and below it on another, as the rounding of the linear algebra's
-            // kernels steers the particles' resampling apart. Over whole recordings (f) is the lower by some
-            // hundredths of a millimetre (docs/tracking.md); here it is held within 0.02 mm of (e).
-            let slack = 0.02;
+            // Below (e) too: on seed 1 by 0.02–0.04 mm, on seed 12 by 0.04–0.06 mm.
             assert!(
-                airway < e.position_rmse_airway_mm + slack,
+                airway < e.position_rmse_airway_mm,
                 "seed {seed} ({name}): {airway:.3} mm against (e) {:.3} mm",
                 e.position_rmse_airway_mm
             );

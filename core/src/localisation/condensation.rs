@@ -169,23 +169,70 @@ impl Condensation {
         let best = measured.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let explained = best >= peak_log_density(&prepared, fusion) - 50.0;
         let lost = !prepared.is_empty() && !explained;
-        let log_weights: Vec<f64> = self
-            .particles
-            .iter()
-            .zip(measured)
-            .map(|((x, _), l)| l + prior(x))
-            .collect();
-        let top = log_weights
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max);
         let n = self.particles.len();
         if lost {
             self.weights = vec![1.0 / n as f64; n];
         } else {
-            self.weights = tempered(&log_weights, top, MIN_EFFECTIVE_FRACTION * n as f64);
+            let log_weights: Vec<f64> = self
+                .particles
+                .iter()
+                .zip(measured)
+                .map(|((x, _), l)| l + prior(x))
+                .collect();
+            self.correct(log_weights, |x| {
+                log_density(&prepared, x, fusion) + prior(x)
+            });
         }
         Ok(self.estimate(lost))
+    }
+
+    /// Weights the particles by `log_weight` (already evaluated as `first`), in stages where it is far sharper
+    /// than their spread: a progressive correction (Oudjane & Musso 2000). Each stage takes the greatest power of
+    /// the likelihood that leaves `MIN_EFFECTIVE_FRACTION` of the particles effective, then resamples and moves
+    /// them by a regularising kernel (Musso, Oudjane & Le Gland 2001) so that the next stage has distinct particles
+    /// to tell apart; the powers sum to one, so the whole measurement is used within the instant.
+    fn correct(&mut self, first: Vec<f64>, log_weight: impl Fn(&DVector<f64>) -> f64) {
+        let n = self.particles.len();
+        let least = MIN_EFFECTIVE_FRACTION * n as f64;
+        let mut logs = first;
+        let mut remaining = 1.0;
+        for stage in 0..MAX_CORRECTION_STAGES {
+            let power = if stage + 1 == MAX_CORRECTION_STAGES {
+                remaining
+            } else {
+                greatest_power(&logs, remaining, least)
+            };
+            self.weights = powered(&logs, power);
+            remaining -= power;
+            if remaining <= 1e-9 {
+                return;
+            }
+            let kernel = self.kernel();
+            self.resample();
+            if let Some(kernel) = kernel {
+                for (x, before) in &mut self.particles {
+                    let z = DVector::from_fn(kernel.nrows(), |_, _| {
+                        StandardNormal.sample(&mut self.rng)
+                    });
+                    let shift = &kernel * z;
+                    // Both states moved alike: the particle keeps its velocity.
+                    *x += &shift;
+                    *before += &shift;
+                }
+            }
+            logs = self.particles.iter().map(|(x, _)| log_weight(x)).collect();
+        }
+    }
+
+    /// The regularising kernel's factor: the weighted covariance's Cholesky factor scaled by the bandwidth that is
+    /// optimal for a Gaussian (Silverman's rule, (4 / (N (d + 2)))^(1 / (d + 4))); none where the particles have
+    /// collapsed to a point in some direction.
+    fn kernel(&self) -> Option<DMatrix<f64>> {
+        let spread = self.estimate(false).covariance;
+        let d = spread.nrows() as f64;
+        let n = self.particles.len() as f64;
+        let bandwidth = (4.0 / (n * (d + 2.0))).powf(1.0 / (d + 4.0));
+        spread.cholesky().map(|c| c.l() * bandwidth)
     }
 
     fn estimate(&self, lost: bool) -> Estimate {
@@ -235,39 +282,53 @@ fn scatter(
 }
 
 /// Where the measurements are far sharper than the particles' spread (the first fields after an EM dropout,
-/// the cloud grown by seconds of prediction), all their weight would fall on a particle or two, the estimate
-/// would be that particle and the cloud its copies for fields after. Below this fraction of effective particles
-/// the likelihood is tempered (raised to the power that leaves that many: a progressive correction, Oudjane &
-/// Musso 2000); the fields after bring in the rest of what the measurements say.
+/// the cloud grown by seconds of prediction; the first after a distortion burst, the cloud millimetres off), all
+/// their weight would fall on a particle or two, the estimate would be that particle and the cloud its copies for
+/// fields after. No stage of the correction leaves fewer than this fraction effective.
 const MIN_EFFECTIVE_FRACTION: f64 = 0.01;
 
-/// Normalised weights from log-weights whose greatest is `top`, tempered where fewer than `least` would be
-/// effective.
-fn tempered(log_weights: &[f64], top: f64, least: f64) -> Vec<f64> {
-    let weights = |power: f64| -> Vec<f64> {
-        let w: Vec<f64> = log_weights
-            .iter()
-            .map(|l| (power * (l - top)).exp())
-            .collect();
-        let total: f64 = w.iter().sum();
-        w.into_iter().map(|x| x / total).collect()
-    };
+/// At most this many stages of the correction; the last takes whatever power is left. Each stage narrows the cloud
+/// by a factor of some ten in each direction the measurement pins, so a few reach from seconds of prediction to a
+/// tenth of a millimetre.
+const MAX_CORRECTION_STAGES: usize = 8;
+
+/// Normalised weights from log-weights raised to `power`.
+fn powered(log_weights: &[f64], power: f64) -> Vec<f64> {
+    let top = log_weights
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let w: Vec<f64> = log_weights
+        .iter()
+        .map(|l| {
+            if top.is_finite() {
+                (power * (l - top)).exp()
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let total: f64 = w.iter().sum();
+    w.into_iter().map(|x| x / total).collect()
+}
+
+/// The greatest power up to `most` of the likelihood whose weights leave at least `least` particles effective.
+fn greatest_power(log_weights: &[f64], most: f64, least: f64) -> f64 {
     let effective = |w: &[f64]| 1.0 / w.iter().map(|x| x * x).sum::<f64>();
-    let full = weights(1.0);
-    if effective(&full) >= least {
-        return full;
+    if effective(&powered(log_weights, most)) >= least {
+        return most;
     }
-    // The effective count falls as the power grows: bisect for the greatest power that leaves `least`.
-    let (mut low, mut high) = (0.0, 1.0);
+    // The effective count falls as the power grows: bisect.
+    let (mut low, mut high) = (0.0, most);
     for _ in 0..30 {
         let mid = 0.5 * (low + high);
-        if effective(&weights(mid)) >= least {
+        if effective(&powered(log_weights, mid)) >= least {
             low = mid;
         } else {
             high = mid;
         }
     }
-    weights(low)
+    low
 }
 
 /// The indices systematic resampling takes from `weights` (summing to 1) with offset `u` in [0, 1).
@@ -511,7 +572,8 @@ mod tests {
             &DVector::from_element(1, 5.0),
             3,
         );
-        // Untempered, about 2000 × 0.001 / (5 √(2π)) ≈ 0.16 particles would be effective.
+        // Weighted at once, about 2000 × 0.001 / (5 √(2π)) ≈ 0.16 particles would be effective: the estimate would
+        // be the one particle nearest the reading, some 2.5 mm from it on average.
         let sharp = filter.step(&[reading(1.0, 0.001)], Fusion::Sum).unwrap();
         assert!(!sharp.lost);
         assert!(
@@ -519,13 +581,15 @@ mod tests {
             "{}",
             sharp.effective_particles
         );
-        assert!((sharp.mean[0] - 1.0).abs() < 1.0, "{}", sharp.mean[0]);
-        // The fields after bring it the rest of the way.
+        // In stages, the whole reading is used within the instant: the cloud is where it says, as narrow as it.
+        assert!((sharp.mean[0] - 1.0).abs() < 0.005, "{}", sharp.mean[0]);
+        let spread = sharp.covariance[(0, 0)].sqrt();
+        assert!(spread < 0.005, "{spread}");
         let mut last = sharp;
         for _ in 0..5 {
             last = filter.step(&[reading(1.0, 0.001)], Fusion::Sum).unwrap();
         }
-        assert!((last.mean[0] - 1.0).abs() < 0.05, "{}", last.mean[0]);
+        assert!((last.mean[0] - 1.0).abs() < 0.002, "{}", last.mean[0]);
     }
 
     #[test]
