@@ -11,6 +11,7 @@
 
 use image::RgbImage;
 use nalgebra::Vector2;
+use rayon::prelude::*;
 
 use super::video_field::{FieldParity, FieldSampler, SensorResponse};
 use crate::camera::CameraCalibration;
@@ -291,12 +292,15 @@ impl RingTexture {
             );
             // The later's sample a against the earlier's a − shift: two runs, either side of the wrap.
             for (a0, b0, len) in [(shift, 0, n - shift), (0, n - shift, shift)] {
-                for t in 0..len {
-                    let (i, j) = (a0 + t, b0 + t);
-                    ab += x[i] * y[j];
-                    aa += x[i] * x[i] * my[j];
-                    bb += y[j] * y[j] * mx[i];
-                }
+                let (p, q, r) = masked_products(
+                    &x[a0..a0 + len],
+                    &mx[a0..a0 + len],
+                    &y[b0..b0 + len],
+                    &my[b0..b0 + len],
+                );
+                ab += p;
+                aa += q;
+                bb += r;
             }
         }
         if aa <= 0.0 || bb <= 0.0 {
@@ -304,6 +308,33 @@ impl RingTexture {
         }
         f64::from(ab) / (f64::from(aa) * f64::from(bb)).sqrt()
     }
+}
+
+/// Σ x·y, Σ x²·my and Σ y²·mx over runs of equal length. Summed in lanes of eight, so that the compiler can keep
+/// them in vector registers (one running sum each would be a chain of dependent additions it may not reorder):
+/// the turn's search spends most of its time here.
+fn masked_products(x: &[f32], mx: &[f32], y: &[f32], my: &[f32]) -> (f32, f32, f32) {
+    const LANES: usize = 8;
+    let (mut ab, mut aa, mut bb) = ([0f32; LANES], [0f32; LANES], [0f32; LANES]);
+    let chunks = x
+        .chunks_exact(LANES)
+        .zip(mx.chunks_exact(LANES))
+        .zip(y.chunks_exact(LANES).zip(my.chunks_exact(LANES)));
+    for ((x, mx), (y, my)) in chunks {
+        for l in 0..LANES {
+            ab[l] += x[l] * y[l];
+            aa[l] += x[l] * x[l] * my[l];
+            bb[l] += y[l] * y[l] * mx[l];
+        }
+    }
+    let (mut p, mut q, mut r) = (ab.iter().sum(), aa.iter().sum(), bb.iter().sum::<f32>());
+    let tail = x.len() - x.len() % LANES;
+    for i in tail..x.len() {
+        p += x[i] * y[i];
+        q += x[i] * x[i] * my[i];
+        r += y[i] * y[i] * mx[i];
+    }
+    (p, q, r)
 }
 
 impl RingTexture {
@@ -480,10 +511,12 @@ impl RingTexture {
         let step = std::f64::consts::TAU / self.angles as f64;
         let mut values = vec![0f32; self.values.len()];
         let mut mask = vec![0f32; self.values.len()];
+        let round: Vec<(f64, f64)> = (0..self.angles)
+            .map(|a| (step * a as f64).sin_cos())
+            .collect();
         for k in 0..self.rings {
             let radius = self.ring_radius(k);
-            for a in 0..self.angles {
-                let (s, c) = (step * a as f64).sin_cos();
+            for (a, &(s, c)) in round.iter().enumerate() {
                 let ray = rotation * nalgebra::Vector3::new(radius * c, radius * s, 1.0);
                 if ray.z <= 0.0 {
                     continue;
@@ -582,18 +615,32 @@ pub fn image_turn(
     let mut swing = Vector2::zeros();
     let mut swung: Option<RingTexture> = None;
     if peak < options.min_correlation && options.max_swing_deg > 0.0 {
+        // Smallest swings first, the 12 directions of one size side by side; the first size that brings the
+        // fields to agree is taken (the refinement below carries the swing on from there). A field the swing
+        // search runs for costs some fifty times one that agrees as it is.
         let steps = options.swing_steps.max(1);
         for size in 1..=steps {
             let magnitude = (options.max_swing_deg * size as f64 / steps as f64).to_radians();
-            for direction in 0..SWING_DIRECTIONS {
-                let (s, c) =
-                    (std::f64::consts::TAU * direction as f64 / SWING_DIRECTIONS as f64).sin_cos();
-                let candidate_swing = Vector2::new(c, s) * magnitude;
-                let candidate = earlier.swung(candidate_swing);
-                if let Some(found) = peak_of(&candidate).filter(|found| found.0 > peak) {
+            let candidates: Vec<_> = (0..SWING_DIRECTIONS)
+                .into_par_iter()
+                .map(|direction| {
+                    let (s, c) = (std::f64::consts::TAU * direction as f64
+                        / SWING_DIRECTIONS as f64)
+                        .sin_cos();
+                    let candidate_swing = Vector2::new(c, s) * magnitude;
+                    let candidate = earlier.swung(candidate_swing);
+                    let found = peak_of(&candidate);
+                    (candidate_swing, candidate, found)
+                })
+                .collect();
+            for (candidate_swing, candidate, found) in candidates {
+                if let Some(found) = found.filter(|found| found.0 > peak) {
                     (peak, shift, ring_offset) = found;
                     (swing, swung) = (candidate_swing, Some(candidate));
                 }
+            }
+            if peak >= options.min_correlation {
+                break;
             }
         }
     }
