@@ -301,10 +301,13 @@ fn powered(log_weights: &[f64], power: f64) -> Vec<f64> {
     let w: Vec<f64> = log_weights
         .iter()
         .map(|l| {
-            if top.is_finite() {
+            if !top.is_finite() {
+                1.0
+            } else if l.is_finite() {
                 (power * (l - top)).exp()
             } else {
-                1.0
+                // A particle no measurement can explain: nothing, even at a power of 0.
+                0.0
             }
         })
         .collect();
