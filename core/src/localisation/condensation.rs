@@ -197,12 +197,12 @@ impl Condensation {
         let mut logs = first;
         let mut remaining = 1.0;
         for stage in 0..MAX_CORRECTION_STAGES {
-            let power = if stage + 1 == MAX_CORRECTION_STAGES {
-                remaining
+            let (power, weights) = if stage + 1 == MAX_CORRECTION_STAGES {
+                (remaining, powered(&logs, remaining))
             } else {
                 greatest_power(&logs, remaining, least)
             };
-            self.weights = powered(&logs, power);
+            self.weights = weights;
             remaining -= power;
             if remaining <= 1e-9 {
                 return;
@@ -315,11 +315,13 @@ fn powered(log_weights: &[f64], power: f64) -> Vec<f64> {
     w.into_iter().map(|x| x / total).collect()
 }
 
-/// The greatest power up to `most` of the likelihood whose weights leave at least `least` particles effective.
-fn greatest_power(log_weights: &[f64], most: f64, least: f64) -> f64 {
+/// The greatest power up to `most` of the likelihood whose weights leave at least `least` particles effective,
+/// and those weights.
+fn greatest_power(log_weights: &[f64], most: f64, least: f64) -> (f64, Vec<f64>) {
     let effective = |w: &[f64]| 1.0 / w.iter().map(|x| x * x).sum::<f64>();
-    if effective(&powered(log_weights, most)) >= least {
-        return most;
+    let full = powered(log_weights, most);
+    if effective(&full) >= least {
+        return (most, full);
     }
     // The effective count falls as the power grows: bisect.
     let (mut low, mut high) = (0.0, most);
@@ -331,7 +333,7 @@ fn greatest_power(log_weights: &[f64], most: f64, least: f64) -> f64 {
             high = mid;
         }
     }
-    low
+    (low, powered(log_weights, low))
 }
 
 /// The indices systematic resampling takes from `weights` (summing to 1) with offset `u` in [0, 1).

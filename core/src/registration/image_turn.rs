@@ -312,7 +312,7 @@ impl RingTexture {
 
 /// Σ x·y, Σ x²·my and Σ y²·mx over runs of equal length. Summed in lanes of eight, so that the compiler can keep
 /// them in vector registers (one running sum each would be a chain of dependent additions it may not reorder):
-/// the turn's search spends most of its time here.
+/// of the turn's own work, this is the largest part in a profile of the tracking benchmark (some two fifths).
 fn masked_products(x: &[f32], mx: &[f32], y: &[f32], my: &[f32]) -> (f32, f32, f32) {
     const LANES: usize = 8;
     let (mut ab, mut aa, mut bb) = ([0f32; LANES], [0f32; LANES], [0f32; LANES]);
