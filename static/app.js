@@ -363,7 +363,10 @@ function upload(form) {
   // XMLHttpRequest, not fetch, because only it reports upload progress; the file streams from disk.
   const xhr = new XMLHttpRequest();
   xhr.open("POST", `${api}/sessions/${state.session.id}/assets?${query}`);
-  xhr.setRequestHeader("content-type", file.type || "application/octet-stream");
+  // carina refuses the types any page may post without asking (plain text, forms): those go as bytes.
+  const declared = (file.type || "").split(";")[0].trim().toLowerCase();
+  const safelisted = ["", "text/plain", "application/x-www-form-urlencoded", "multipart/form-data"];
+  xhr.setRequestHeader("content-type", safelisted.includes(declared) ? "application/octet-stream" : file.type);
   xhr.upload.onprogress = (e) => { if (e.lengthComputable) bar.value = e.loaded / e.total; };
   xhr.onload = () => {
     bar.hidden = true;

@@ -153,6 +153,7 @@ async fn a_job_killed_mid_run_completes_once_on_restart(backend: Backend) {
         .post(format!(
             "{base}/api/v1/sessions/{session}/assets?kind=other&file_name=big.bin"
         ))
+        .header("content-type", "application/octet-stream")
         .body(test_bytes(3 * 1024 * 1024, 4))
         .send()
         .await
@@ -239,7 +240,14 @@ async fn an_upload_killed_halfway_leaves_nothing(backend: Backend) {
     let upload = tokio::spawn({
         let client = client.clone();
         let url = format!("{base}/api/v1/sessions/{session}/assets?kind=video&file_name=half.mp4");
-        async move { client.post(url).body(body).send().await }
+        async move {
+            client
+                .post(url)
+                .header("content-type", "application/octet-stream")
+                .body(body)
+                .send()
+                .await
+        }
     });
     for i in 0..12 {
         tx.send(Ok(test_bytes(1024 * 1024, i))).await.unwrap();
@@ -299,6 +307,7 @@ async fn a_separate_worker_process_shares_the_queue(backend: Backend) {
         .post(format!(
             "{base}/api/v1/sessions/{session}/assets?kind=other&file_name=a.bin"
         ))
+        .header("content-type", "application/octet-stream")
         .body(test_bytes(1024 * 1024, 8))
         .send()
         .await
@@ -334,8 +343,9 @@ async fn a_separate_worker_process_shares_the_queue(backend: Backend) {
             .await
             .unwrap();
         let first = log[0]["message"].as_str().unwrap().to_owned();
-        // "attempt 1 started on worker-<pid>-…": the process that ran it.
-        owners.insert(first.split('-').nth(1).unwrap().to_owned());
+        // "attempt 1 started on carina@<host>:<pid>:<instance>:worker-<n>": the process that ran it.
+        let owner = first.rsplit(' ').next().unwrap();
+        owners.insert(owner.split(':').nth(1).unwrap().to_owned());
     }
     assert_eq!(
         owners.len(),

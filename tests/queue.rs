@@ -113,6 +113,7 @@ on_both_backends!(
     a_job_that_loses_its_last_attempt_fails,
     cancellation_reaches_queued_and_running_jobs,
     a_released_job_runs_again,
+    a_crashed_process_on_this_machine_gives_its_job_back_at_once,
 );
 
 async fn concurrent_workers_never_claim_the_same_job(backend: Backend) {
@@ -174,6 +175,14 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     assert_eq!(second.job_id, id);
     assert_eq!(second.attempt, 2);
     assert_eq!(job.attempt, 2);
+    let log = q.store.read_log(id, 0, 10).await.unwrap();
+    assert!(
+        log.iter().any(|l| l.attempt == 1
+            && l.level == "warn"
+            && l.message.contains("dead-worker")
+            && l.message.contains("stopped answering")),
+        "the lost lease is in the job's log: {log:?}"
+    );
 
     assert_eq!(
         q.store
@@ -231,6 +240,44 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     assert_eq!(q.store.get_job(id).await.unwrap().result_asset_ids.len(), 1);
 }
 
+async fn a_crashed_process_on_this_machine_gives_its_job_back_at_once(backend: Backend) {
+    let q = queue(backend).await;
+    let id = q.submit(3).await;
+    let me = carina::jobs::WorkerIdentity::of_this_process();
+    // A process of this machine that is gone: no process has the largest ids.
+    let mine = me.owner(0);
+    let host = mine.split(':').next().unwrap();
+    let gone = format!("{host}:{}:gone:worker-0", u32::MAX - 1);
+    let (lease, _) = q.store.claim(&gone, 60_000).await.unwrap().unwrap();
+    let alive = q.submit(3).await;
+    let (held, _) = q
+        .store
+        .claim("carina@elsewhere:1:x:worker-0", 60_000)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(held.job_id, alive);
+    carina::jobs::reclaim_outlived_leases(q.store.as_ref(), &me).await;
+    let (again, _) = q
+        .store
+        .claim(&me.owner(0), 60_000)
+        .await
+        .unwrap()
+        .expect("the dead process's job is claimable before its lease would end");
+    assert_eq!((again.job_id, again.attempt), (id, 2));
+    assert_eq!(lease.attempt, 1);
+    assert!(
+        q.store.claim(&me.owner(1), 60_000).await.unwrap().is_none(),
+        "another machine's live lease is left alone"
+    );
+    let log = q.store.read_log(id, 0, 10).await.unwrap();
+    assert!(
+        log.iter()
+            .any(|l| l.message.contains("is gone from this machine")),
+        "{log:?}"
+    );
+}
+
 async fn a_job_that_loses_its_last_attempt_fails(backend: Backend) {
     let q = queue(backend).await;
     let id = q.submit(1).await;
@@ -281,8 +328,14 @@ async fn a_released_job_runs_again(backend: Backend) {
         .unwrap();
     assert!(q.store.finish(&lease, Finish::Released).await.unwrap());
     assert_eq!(q.store.get_job(id).await.unwrap().state, JobState::Queued);
+    // Graceful restarts, one after another, never use up the job's attempts.
+    for _ in 0..5 {
+        let (lease, _) = q.store.claim("w", 60_000).await.unwrap().unwrap();
+        assert_eq!(lease.attempt, 1);
+        assert!(q.store.finish(&lease, Finish::Released).await.unwrap());
+    }
     let (again, _) = q.store.claim("w", 60_000).await.unwrap().unwrap();
-    assert_eq!(again.attempt, 2);
+    assert_eq!(again.attempt, 1, "a release gives its attempt back");
     assert!(q
         .store
         .finish(

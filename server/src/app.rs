@@ -11,7 +11,9 @@ use tokio::sync::Notify;
 
 use crate::api::{self, AppState};
 use crate::config::{redact_url, Config};
-use crate::jobs::{JobRegistry, JobServices, WorkerPool, WorkerSettings};
+use crate::jobs::{
+    reclaim_outlived_leases, JobRegistry, JobServices, WorkerIdentity, WorkerPool, WorkerSettings,
+};
 use crate::store::{BlobStore, MetadataStore, SqlStore};
 
 /// Which parts a process runs.
@@ -95,6 +97,10 @@ impl Application {
             Role::Worker => None,
         };
         let threads = config.worker_threads();
+        let identity = WorkerIdentity::of_this_process();
+        if threads > 0 {
+            reclaim_outlived_leases(store.as_ref(), &identity).await;
+        }
         let workers = (threads > 0)
             .then(|| {
                 WorkerPool::start(
@@ -112,6 +118,7 @@ impl Application {
                         heartbeat: config.heartbeat(),
                         poll: config.poll(),
                     },
+                    &identity,
                     wake,
                 )
             })
@@ -152,10 +159,8 @@ impl Application {
         };
         match listener {
             Some(listener) => {
-                axum::serve(listener, api::router(state))
-                    .with_graceful_shutdown(shutdown)
-                    .await
-                    .context("the HTTP server failed")?;
+                let limits = api::connections::ConnectionLimits::of(&state.config);
+                api::connections::serve(listener, api::router(state), limits, shutdown).await;
             }
             None => shutdown.await,
         }

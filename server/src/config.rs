@@ -49,6 +49,18 @@ pub struct Config {
     pub static_dir: Option<PathBuf>,
     /// Call `fsync` on blobs before an upload is acknowledged, so that a power cut loses nothing acknowledged.
     pub fsync: bool,
+    /// The host names carina answers to (the `Host` header, port aside). A request naming any other host is
+    /// refused, so that a page whose name was rebound to this machine's address cannot read through it.
+    pub allowed_hosts: Vec<String>,
+    /// Origins besides carina's own (`scheme://host[:port]`) whose pages may change data, e.g. the address a
+    /// reverse proxy serves carina under.
+    pub allowed_origins: Vec<String>,
+    /// How long a client has to send a request's headers, and how long an idle kept-alive connection stays open.
+    pub header_read_timeout_seconds: f64,
+    /// How long a request body may go without sending anything (an upload stalled this long is dropped).
+    pub body_idle_timeout_seconds: f64,
+    /// Connections served at once; past this, new ones wait in the listen queue.
+    pub max_connections: usize,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -77,6 +89,11 @@ impl Default for Config {
             log_filter: "info".into(),
             static_dir: None,
             fsync: true,
+            allowed_hosts: vec!["localhost".into(), "127.0.0.1".into(), "::1".into()],
+            allowed_origins: Vec::new(),
+            header_read_timeout_seconds: 10.0,
+            body_idle_timeout_seconds: 60.0,
+            max_connections: 512,
         }
     }
 }
@@ -103,7 +120,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 16] = [
+    const KEYS: [&'static str; 21] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -120,6 +137,11 @@ impl Config {
         "log_filter",
         "static_dir",
         "fsync",
+        "allowed_hosts",
+        "allowed_origins",
+        "header_read_timeout_seconds",
+        "body_idle_timeout_seconds",
+        "max_connections",
     ];
 
     /// `CARINA_*` variables in the environment that name no setting, so that a typo can be reported.
@@ -184,6 +206,45 @@ impl Config {
         if self.max_attempts == 0 {
             return invalid("max_attempts", "must be at least 1");
         }
+        for (field, seconds) in [
+            (
+                "header_read_timeout_seconds",
+                self.header_read_timeout_seconds,
+            ),
+            ("body_idle_timeout_seconds", self.body_idle_timeout_seconds),
+        ] {
+            if !(seconds > 0.0 && seconds.is_finite()) {
+                return invalid(field, "must be a positive number");
+            }
+        }
+        if self.max_connections == 0 {
+            return invalid("max_connections", "must be at least 1");
+        }
+        if self.allowed_hosts.is_empty() {
+            return invalid("allowed_hosts", "must name at least one host");
+        }
+        for host in &self.allowed_hosts {
+            if host.is_empty()
+                || host.contains([':', '/']) && host.parse::<std::net::Ipv6Addr>().is_err()
+            {
+                return Err(ConfigError::Invalid {
+                    field: "allowed_hosts",
+                    reason: format!(
+                        "{host:?} is not a host name (give names without scheme or port)"
+                    ),
+                });
+            }
+        }
+        for origin in &self.allowed_origins {
+            if crate::api::origin::Origin::parse(origin).is_none() {
+                return Err(ConfigError::Invalid {
+                    field: "allowed_origins",
+                    reason: format!(
+                        "{origin:?} is not an origin such as https://carina.lab.example"
+                    ),
+                });
+            }
+        }
         let url = self.database_url();
         if !(url.starts_with("sqlite:")
             || url.starts_with("postgres:")
@@ -239,6 +300,12 @@ impl Config {
     }
     pub fn poll(&self) -> Duration {
         Duration::from_secs_f64(self.poll_seconds)
+    }
+    pub fn header_read_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.header_read_timeout_seconds)
+    }
+    pub fn body_idle_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.body_idle_timeout_seconds)
     }
 }
 

@@ -48,6 +48,8 @@ test("a person curates a session and verifies an upload, following the job live"
   const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
   const errors = [];
   page.on("pageerror", (e) => errors.push(e.message));
+  // A page the Content-Security-Policy blocks logs the refusal as a console error.
+  page.on("console", (m) => { if (m.type() === "error" && /Content Security Policy|Refused to/.test(m.text())) errors.push(m.text()); });
   await page.goto(`${base}/`);
   await page.getByText("ready", { exact: true }).waitFor();
 
@@ -168,13 +170,15 @@ test("the airway model opens in 3-D and its breathing slider deforms the mesh", 
   const session = await post(`/subjects/${subject.id}/sessions`, { label: "phases" });
   for (const [name, body] of [["deformation.bin", bin], ["shape_model.json", Buffer.from(JSON.stringify(model))]]) {
     const query = new URLSearchParams({ kind: "shape_model", file_name: name });
-    const response = await fetch(`${base}/api/v1/sessions/${session.id}/assets?${query}`, { method: "POST", body });
+    const response = await fetch(`${base}/api/v1/sessions/${session.id}/assets?${query}`, { method: "POST", headers: { "content-type": "application/octet-stream" }, body });
     assert.ok(response.ok, `${name}: ${response.status}`);
   }
 
   const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
   const errors = [];
   page.on("pageerror", (e) => errors.push(e.message));
+  // A page the Content-Security-Policy blocks logs the refusal as a console error.
+  page.on("console", (m) => { if (m.type() === "error" && /Content Security Policy|Refused to/.test(m.text())) errors.push(m.text()); });
   await page.goto(`${base}/`);
   await page.getByText("Model study", { exact: true }).click();
   await page.getByText("M-01", { exact: true }).click();

@@ -293,6 +293,7 @@ impl TestApp {
         self.client
             .post(self.url(&format!("/api/v1/sessions/{session}/assets")))
             .query(&[("kind", kind), ("file_name", file_name)])
+            .header("content-type", "application/octet-stream")
             .body(reqwest::Body::wrap_stream(futures::stream::iter(chunks)))
             .send()
             .await

@@ -42,7 +42,8 @@ pub struct AssetListQuery {
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct UpdateAsset {
-    /// Replaces the asset's metadata object.
+    /// Replaces the asset's metadata object, except `format` (the reader's summary) and `client_file_name`,
+    /// which carina wrote on upload: they are kept, and a different value for either is refused.
     #[schema(value_type = Object)]
     pub metadata: serde_json::Value,
 }
@@ -51,23 +52,74 @@ pub fn asset_id(raw: &str) -> ApiResult<AssetId> {
     Ok(AssetId::parse(raw)?)
 }
 
-/// `filename` from a Content-Disposition header, quoted or not (RFC 6266; `filename*` is preferred).
+/// `filename` from a Content-Disposition header (RFC 6266; `filename*`, RFC 8187, is preferred). Parameter
+/// values may be quoted strings with backslash escapes, so `;` and `"` inside quotes belong to the name.
 fn disposition_file_name(headers: &HeaderMap) -> Option<String> {
     let value = headers.get(header::CONTENT_DISPOSITION)?.to_str().ok()?;
     let mut plain = None;
-    for part in value.split(';').map(str::trim) {
-        if let Some(encoded) = part.strip_prefix("filename*=") {
-            let encoded = encoded.trim_matches('"');
-            if let Some((_, rest)) = encoded.split_once("''") {
-                if let Ok(decoded) = percent_encoding::percent_decode_str(rest).decode_utf8() {
-                    return Some(decoded.into_owned());
+    for (name, value) in disposition_parameters(value) {
+        match name.as_str() {
+            "filename*" => {
+                if let Some((_, rest)) = value.split_once("''") {
+                    if let Ok(decoded) = percent_encoding::percent_decode_str(rest).decode_utf8() {
+                        return Some(decoded.into_owned());
+                    }
                 }
             }
-        } else if let Some(name) = part.strip_prefix("filename=") {
-            plain = Some(name.trim_matches('"').to_owned());
+            "filename" => plain = Some(value),
+            _ => {}
         }
     }
     plain
+}
+
+/// The `name=value` parameters after a Content-Disposition's type, names lower-cased, quoted values unquoted.
+fn disposition_parameters(header: &str) -> Vec<(String, String)> {
+    let mut parameters = Vec::new();
+    let mut chars = header.chars().peekable();
+    // The disposition type itself.
+    for c in chars.by_ref() {
+        if c == ';' {
+            break;
+        }
+    }
+    loop {
+        let name: String = chars
+            .by_ref()
+            .take_while(|&c| c != '=')
+            .collect::<String>()
+            .trim()
+            .to_ascii_lowercase();
+        if name.is_empty() {
+            break;
+        }
+        while chars.next_if(|c| c.is_whitespace()).is_some() {}
+        let mut value = String::new();
+        if chars.next_if_eq(&'"').is_some() {
+            while let Some(c) = chars.next() {
+                match c {
+                    '\\' => value.extend(chars.next()),
+                    '"' => break,
+                    _ => value.push(c),
+                }
+            }
+            for c in chars.by_ref() {
+                if c == ';' {
+                    break;
+                }
+            }
+        } else {
+            for c in chars.by_ref() {
+                if c == ';' {
+                    break;
+                }
+                value.push(c);
+            }
+            value = value.trim().to_owned();
+        }
+        parameters.push((name, value));
+    }
+    parameters
 }
 
 /// Upload a file into a session. The body is the file's bytes, streamed; it is hashed on the way and stored
@@ -96,22 +148,7 @@ pub async fn upload(
             )
         })?;
     let file_name = FileName::parse(&raw_name)?;
-    let media_type = match headers.get(header::CONTENT_TYPE) {
-        None => MediaType::octet_stream(),
-        Some(v) => {
-            let text = v
-                .to_str()
-                .map_err(|_| Invalid::new("content-type", "must be ASCII"))?;
-            if text.starts_with("multipart/form-data") {
-                return Err(ApiError::new(
-                    StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                    "unsupported_media_type",
-                    "send the file's bytes as the request body, not as a multipart form",
-                ));
-            }
-            MediaType::parse(text)?
-        }
-    };
+    let media_type = upload_media_type(&headers)?;
     let limit = state.config.max_upload_bytes;
     if let Some(length) = headers
         .get(header::CONTENT_LENGTH)
@@ -119,8 +156,11 @@ pub async fn upload(
         .and_then(|v| v.parse::<u64>().ok())
     {
         if length > limit {
-            drain(body.into_data_stream()).await;
-            return Err(crate::store::BlobError::TooLarge { limit }.into());
+            // Refused from the declared length, before a byte of the body is read: a client that sent
+            // `Expect: 100-continue` gets the 413 instead of the go-ahead, and none of the body is staged.
+            return Err(ApiError::from(crate::store::BlobError::TooLarge { limit })
+                .with_field("content-length")
+                .with_header(header::CONNECTION, HeaderValue::from_static("close")));
         }
     }
     let mut metadata = json!({});
@@ -151,6 +191,45 @@ pub async fn upload(
     };
     metrics::counter!("carina_upload_bytes_total").increment(asset.size_bytes as u64);
     Ok((StatusCode::CREATED, Json(asset.into())))
+}
+
+/// The media type an upload declares. It must be declared, and not as one of the types a web page may send to
+/// any site without asking (a form's or plain text, the Fetch standard's CORS-safelisted request types): a
+/// file sent from a page elsewhere then needs the browser's preflight, which carina does not grant.
+fn upload_media_type(headers: &HeaderMap) -> ApiResult<MediaType> {
+    let unsupported = |detail: &str| {
+        ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            detail.to_owned(),
+        )
+        .with_field("content-type")
+    };
+    let Some(value) = headers.get(header::CONTENT_TYPE) else {
+        return Err(unsupported(
+            "send the file's bytes with Content-Type: application/octet-stream (or the file's own media type)",
+        ));
+    };
+    let text = value
+        .to_str()
+        .map_err(|_| Invalid::new("content-type", "must be ASCII"))?;
+    let media_type = MediaType::parse(text)?;
+    let essence = media_type
+        .as_str()
+        .split(';')
+        .next()
+        .unwrap_or_default()
+        .trim();
+    match essence {
+        "multipart/form-data" => Err(unsupported(
+            "send the file's bytes as the request body, not as a multipart form",
+        )),
+        "application/x-www-form-urlencoded" | "text/plain" => Err(unsupported(
+            "a form's or plain text's media type is not taken for uploads: send the file with \
+             Content-Type: application/octet-stream (or the file's own media type, such as text/csv)",
+        )),
+        _ => Ok(media_type),
+    }
 }
 
 /// How much of a refused body is read and thrown away before answering. Closing a socket with unread data
@@ -220,26 +299,51 @@ pub async fn update(
     ApiPath(id): ApiPath<String>,
     ApiJson(body): ApiJson<UpdateAsset>,
 ) -> ApiResult<Json<Asset>> {
-    if !body.metadata.is_object() {
+    let serde_json::Value::Object(mut metadata) = body.metadata else {
         return Err(Invalid::new("metadata", "must be a JSON object").into());
+    };
+    let id = asset_id(&id)?;
+    let stored = state.meta.get_asset(id).await?;
+    for key in MEASURED_METADATA {
+        let kept = stored.metadata.get(key);
+        match (metadata.get(key), kept) {
+            (None, Some(value)) => {
+                metadata.insert(key.to_owned(), value.clone());
+            }
+            (Some(given), _) if Some(given) != kept => {
+                return Err(ApiError::from(Invalid::new(
+                    "metadata",
+                    format!("metadata.{key} is what carina found on upload and cannot be changed"),
+                ))
+                .with_field(format!("metadata.{key}")));
+            }
+            _ => {}
+        }
     }
     Ok(Json(
         state
             .meta
-            .update_asset_metadata(asset_id(&id)?, body.metadata)
+            .update_asset_metadata(id, serde_json::Value::Object(metadata))
             .await?
             .into(),
     ))
 }
 
-/// Delete an asset. Its content is removed by garbage collection once no asset refers to it.
+/// Metadata carina wrote itself on upload: the reader's summary of the file and the name as the client sent
+/// it. An update keeps them as they are; the rest of the object is the users'.
+const MEASURED_METADATA: [&str; 2] = ["format", "client_file_name"];
+
+/// Delete an asset. Its content is removed by garbage collection once no asset refers to it. An asset that
+/// finished jobs used stays as a tombstone, so that those jobs still name their inputs (reads of it answer
+/// 410); one that a queued or running job is to read is not deleted (409 naming the jobs).
 #[utoipa::path(delete, path = "/api/v1/assets/{id}", tag = "assets",
-    responses((status = 204), (status = 404, body = Problem)))]
+    responses((status = 204), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn delete(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    Actor(user): Actor,
 ) -> ApiResult<StatusCode> {
-    state.meta.delete_asset(asset_id(&id)?).await?;
+    state.meta.delete_asset(asset_id(&id)?, &user).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -282,7 +386,37 @@ fn parse_range(header: Option<&str>, size: u64) -> RangeRequest {
     }
 }
 
+/// The media type a download is served with: the uploader's, unless a browser could run it (a page, a script,
+/// an SVG image), which is served as plain bytes whatever the uploader said it was.
+fn download_media_type(declared: &MediaType) -> HeaderValue {
+    let essence = declared
+        .as_str()
+        .split(';')
+        .next()
+        .unwrap_or_default()
+        .trim()
+        .to_ascii_lowercase();
+    let active = essence.contains("html")
+        || essence.contains("xml")
+        || essence.contains("javascript")
+        || essence.contains("ecmascript")
+        || essence == "text/css"
+        || essence == "application/pdf"
+        || essence.starts_with("multipart/");
+    if active {
+        return HeaderValue::from_static("application/octet-stream");
+    }
+    HeaderValue::from_str(declared.as_str())
+        .unwrap_or_else(|_| HeaderValue::from_static("application/octet-stream"))
+}
+
 fn content_disposition(file_name: &str) -> HeaderValue {
+    // Names stored before bidirectional controls were refused still lose them here.
+    let file_name: String = file_name
+        .chars()
+        .filter(|&c| !crate::domain::is_bidi_control(c))
+        .collect();
+    let file_name = file_name.as_str();
     let ascii: String = file_name
         .chars()
         .map(|c| {
@@ -348,9 +482,11 @@ pub async fn content(
         RangeRequest::Whole
     };
 
-    let media_type = HeaderValue::from_str(asset.media_type.as_str())
-        .unwrap_or_else(|_| HeaderValue::from_static("application/octet-stream"));
-    response_headers.insert(header::CONTENT_TYPE, media_type);
+    response_headers.insert(header::CONTENT_TYPE, download_media_type(&asset.media_type));
+    response_headers.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(super::security_headers::DOWNLOAD_POLICY),
+    );
     response_headers.insert(
         header::CONTENT_DISPOSITION,
         content_disposition(asset.file_name.as_str()),
@@ -445,5 +581,31 @@ mod tests {
             HeaderValue::from_static("attachment; filename=x; filename*=UTF-8''%C3%BC.nii"),
         );
         assert_eq!(disposition_file_name(&h).as_deref(), Some("ü.nii"));
+        h.insert(
+            header::CONTENT_DISPOSITION,
+            HeaderValue::from_static(r#"form-data; name="file"; filename="say \"hi\"; now.csv""#),
+        );
+        assert_eq!(
+            disposition_file_name(&h).as_deref(),
+            Some(r#"say "hi"; now.csv"#)
+        );
+        h.insert(
+            header::CONTENT_DISPOSITION,
+            HeaderValue::from_static("attachment; FileName = plain.txt ; size=3"),
+        );
+        assert_eq!(disposition_file_name(&h).as_deref(), Some("plain.txt"));
+    }
+
+    #[test]
+    fn pages_and_scripts_download_as_bytes() {
+        let served = |t: &str| download_media_type(&MediaType::parse(t).unwrap());
+        assert_eq!(
+            served("text/html; charset=utf-8"),
+            "application/octet-stream"
+        );
+        assert_eq!(served("image/svg+xml"), "application/octet-stream");
+        assert_eq!(served("application/javascript"), "application/octet-stream");
+        assert_eq!(served("application/dicom"), "application/dicom");
+        assert_eq!(served("video/mp4"), "video/mp4");
     }
 }

@@ -100,7 +100,9 @@ pub async fn samples(
                 .collect::<Option<_>>()
                 .ok_or_else(|| Invalid::new("at", "must be comma-separated seconds"))?,
         ),
-        (None, Some(frames), Some(fps), None) if fps > 0.0 && frames <= 1_000_000 => {
+        (None, Some(frames), Some(fps), None)
+            if fps > 0.0 && fps.is_finite() && frames <= 1_000_000 =>
+        {
             Some((0..frames).map(|n| n as f64 / fps).collect())
         }
         (None, None, None, Some(video)) => {
@@ -122,8 +124,11 @@ pub async fn samples(
         }
     };
     let max_gap = query.max_gap.unwrap_or(0.1);
-    if !(max_gap > 0.0 && query.clock_offset.is_finite()) {
-        return Err(Invalid::new("max_gap", "must be positive").into());
+    if !(max_gap > 0.0 && max_gap.is_finite()) {
+        return Err(Invalid::new("max_gap", "must be a positive, finite number of seconds").into());
+    }
+    if !query.clock_offset.is_finite() {
+        return Err(Invalid::new("clock_offset", "must be a finite number of seconds").into());
     }
     let log = state.decoded.tracking_log(&asset).await?;
     let alignment = Alignment {

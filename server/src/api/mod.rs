@@ -2,16 +2,19 @@
 
 mod assets;
 pub mod bodies;
+pub mod connections;
 mod em_samples;
 mod extract;
 mod frames;
 mod jobs;
 mod openapi;
 mod operations;
+pub mod origin;
 mod pages;
 mod problem;
 mod projects;
 mod registered_poses;
+mod security_headers;
 mod sessions;
 mod slices;
 mod state;
@@ -107,6 +110,11 @@ pub fn router(state: AppState) -> Router {
         .route("/metrics", get(operations::metrics))
         .route_layer(axum::middleware::from_fn(operations::record_request))
         .fallback(pages::serve)
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            origin::same_origin,
+        ))
+        .layer(axum::middleware::from_fn(security_headers::add))
         .layer(TraceLayer::new_for_http())
         .layer(CatchPanicLayer::custom(|_| {
             axum::response::IntoResponse::into_response(ApiError::internal(

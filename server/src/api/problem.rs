@@ -117,6 +117,8 @@ impl From<StoreError> for ApiError {
         match e {
             StoreError::NotFound { .. } => Self::not_found(e.to_string()),
             StoreError::Conflict(detail) => Self::new(StatusCode::CONFLICT, "conflict", detail),
+            StoreError::Deleted { .. } => Self::new(StatusCode::GONE, "deleted", e.to_string()),
+            StoreError::InUse(detail) => Self::new(StatusCode::CONFLICT, "in_use", detail),
             StoreError::Database(sqlx::Error::PoolTimedOut) => Self::new(
                 StatusCode::SERVICE_UNAVAILABLE,
                 "database_unavailable",

@@ -77,9 +77,12 @@ pub async fn slice_png(
         )
     })?;
     let (centre, width) = match (query.center, query.width, query.window.as_deref()) {
-        (Some(c), Some(w), None) if w > 0.0 && c.is_finite() && w.is_finite() => (c, w),
+        (Some(c), Some(_), None) if !c.is_finite() => {
+            return Err(Invalid::new("center", "must be a finite number of HU").into())
+        }
+        (Some(c), Some(w), None) if w > 0.0 && w.is_finite() => (c, w),
         (Some(_), Some(_), None) => {
-            return Err(Invalid::new("width", "must be a positive number").into())
+            return Err(Invalid::new("width", "must be a positive, finite number of HU").into())
         }
         (None, None, name) => {
             let name = name.unwrap_or("soft_tissue");
@@ -106,13 +109,22 @@ pub async fn slice_png(
         }
         (Some(i), None) => i,
         (None, Some(world)) => {
+            let not_a_point = || {
+                Invalid::new(
+                    "world",
+                    format!(
+                        "{} is not x,y,z in mm (three finite numbers)",
+                        crate::domain::quoted(world)
+                    ),
+                )
+            };
             let p: Vec<f64> = world
                 .split(',')
-                .map(|n| n.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .map_err(|_| Invalid::new("world", format!("{world:?} is not x,y,z in mm")))?;
+                .map(|n| n.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+                .collect::<Option<_>>()
+                .ok_or_else(not_a_point)?;
             if p.len() != 3 {
-                return Err(Invalid::new("world", format!("{world:?} is not x,y,z in mm")).into());
+                return Err(not_a_point().into());
             }
             index_at(&volume, plane, nalgebra::Vector3::new(p[0], p[1], p[2]))
         }

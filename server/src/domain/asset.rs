@@ -78,12 +78,13 @@ pub struct FileName(String);
 impl FileName {
     pub fn parse(raw: &str) -> Result<Self, Invalid> {
         let base = raw.rsplit(['/', '\\']).next().unwrap_or_default();
+        let base = super::text::normalised("file_name", base)?;
         let cleaned: String = base.chars().filter(|c| !c.is_control()).collect();
         let cleaned = cleaned.trim();
         if cleaned.is_empty() || cleaned == "." || cleaned == ".." {
             return Err(Invalid::new(
                 "file_name",
-                format!("{raw:?} has no usable base name"),
+                format!("{} has no usable base name", super::text::quoted(raw)),
             ));
         }
         if cleaned.len() > 255 {
@@ -179,6 +180,11 @@ mod tests {
         assert!(FileName::parse("../").is_err());
         assert!(FileName::parse("..").is_err());
         assert!(FileName::parse("").is_err());
+        assert!(FileName::parse("report\u{202E}txt.exe").is_err());
+        assert_eq!(
+            FileName::parse("cafe\u{301}.nii").unwrap().as_str(),
+            "caf\u{e9}.nii"
+        );
     }
 
     #[test]

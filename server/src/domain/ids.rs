@@ -21,7 +21,7 @@ macro_rules! entity_id {
             pub fn parse(s: &str) -> Result<Self, Invalid> {
                 Uuid::try_parse(s)
                     .map(Self)
-                    .map_err(|_| Invalid::new($field, format!("{s:?} is not a UUID")))
+                    .map_err(|_| Invalid::new($field, format!("{} is not a UUID", super::text::quoted(s))))
             }
 
             pub fn as_uuid(&self) -> Uuid {

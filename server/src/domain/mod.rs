@@ -56,7 +56,7 @@ mod text;
 pub use asset::{AssetKind, FileName, MediaType, Sha256};
 pub use ids::{AssetId, JobId, ProjectId, SessionId, SubjectId};
 pub use job::{JobKind, JobState};
-pub use text::{Description, Label, Name, UserName};
+pub use text::{is_bidi_control, quoted, Description, Label, Name, UserName};
 
 /// Why a value was refused; `field` names what the client sent.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -1,9 +1,40 @@
 use serde::{Deserialize, Serialize};
+use unicode_normalization::UnicodeNormalization;
 
 use super::Invalid;
 
+/// Unicode's bidirectional formatting characters (UAX #9): invisible, they reorder what follows, so that
+/// `invoice\u{202E}txt.exe` shows as `invoiceexe.txt`. No name carina stores needs them.
+pub fn is_bidi_control(c: char) -> bool {
+    matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}')
+}
+
+/// Text as carina stores it: in Unicode's composed form (NFC), so that "café" typed composed and decomposed
+/// is one name, and without bidirectional controls.
+pub fn normalised(field: &'static str, raw: &str) -> Result<String, Invalid> {
+    if raw.chars().any(is_bidi_control) {
+        return Err(Invalid::new(
+            field,
+            "must not contain bidirectional control characters (they make text show other than it is)",
+        ));
+    }
+    Ok(raw.nfc().collect())
+}
+
+/// The start of a value a client sent, fit to quote in an error: a refused value may be any length.
+pub fn quoted(raw: &str) -> String {
+    const SHOWN: usize = 64;
+    if raw.chars().count() <= SHOWN {
+        format!("{raw:?}")
+    } else {
+        let start: String = raw.chars().take(SHOWN).collect();
+        format!("{start:?}… ({} characters)", raw.chars().count())
+    }
+}
+
 fn checked(field: &'static str, raw: &str, max_chars: usize) -> Result<String, Invalid> {
-    let value = raw.trim();
+    let value = normalised(field, raw)?;
+    let value = value.trim();
     if value.is_empty() {
         return Err(Invalid::new(field, "must not be empty"));
     }
@@ -76,7 +107,7 @@ impl Description {
                 "must not contain control characters",
             ));
         }
-        Ok(Self(raw.to_owned()))
+        normalised("description", raw).map(Self)
     }
     pub fn as_str(&self) -> &str {
         &self.0
@@ -124,6 +155,29 @@ mod tests {
         assert!(Label::parse("../S1").is_err());
         assert!(Label::parse("..").is_err());
         assert!(Label::parse("a\\b").is_err());
+    }
+
+    #[test]
+    fn names_are_composed_and_shown_as_they_are() {
+        let composed = Name::parse("caf\u{e9}").unwrap();
+        let decomposed = Name::parse("cafe\u{301}").unwrap();
+        assert_eq!(composed, decomposed);
+        assert_eq!(
+            Name::parse("scan\u{202E}gpj.exe").unwrap_err().field,
+            "name"
+        );
+        assert!(Label::parse("S\u{2067}1").is_err());
+        assert!(Description::parse("a\u{200F}b").is_err());
+    }
+
+    #[test]
+    fn long_values_are_quoted_in_part() {
+        assert_eq!(quoted("abc"), "\"abc\"");
+        let long = quoted(&"x".repeat(5000));
+        assert!(
+            long.len() < 100 && long.ends_with("(5000 characters)"),
+            "{long}"
+        );
     }
 
     #[test]

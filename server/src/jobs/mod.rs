@@ -7,6 +7,7 @@ mod register_video;
 mod runner;
 mod track_video;
 mod verify_assets;
+mod worker_identity;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -20,7 +21,8 @@ pub mod kinds {
     pub const REGISTER_VIDEO: &str = "register-video";
     pub const TRACK_VIDEO: &str = "track-video";
 }
-pub use runner::{JobServices, WorkerPool, WorkerSettings};
+pub use runner::{reclaim_outlived_leases, JobServices, WorkerPool, WorkerSettings};
+pub use worker_identity::WorkerIdentity;
 
 use crate::domain::{AssetKind, Invalid};
 use crate::store::Asset;

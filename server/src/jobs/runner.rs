@@ -1,3 +1,4 @@
+use super::worker_identity::WorkerIdentity;
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -52,18 +53,14 @@ impl WorkerPool {
         runtime: Handle,
         services: JobServices,
         settings: WorkerSettings,
+        identity: &WorkerIdentity,
         wake: Arc<Notify>,
     ) -> std::io::Result<Self> {
         let shutdown = Arc::new(AtomicBool::new(false));
-        let process = format!(
-            "{}-{}",
-            std::process::id(),
-            &uuid::Uuid::now_v7().simple().to_string()[20..]
-        );
         let mut threads = Vec::with_capacity(settings.threads);
         for index in 0..settings.threads {
             let worker = Worker {
-                owner: format!("worker-{process}-{index}"),
+                owner: identity.owner(index),
                 runtime: runtime.clone(),
                 services: services.clone(),
                 settings: settings.clone(),
@@ -243,7 +240,7 @@ impl Worker {
                 }
                 ctx.log(
                     "warn",
-                    "interrupted by shutdown; the job goes back to the queue",
+                    "interrupted by shutdown; the job goes back to the queue, and this attempt is not counted",
                 );
                 Finish::Released
             }
@@ -263,6 +260,39 @@ impl Worker {
                 Finish::Failed { error }
             }
         })
+    }
+}
+
+/// Ends at once the leases that processes of this machine which are no longer running still hold, so that
+/// after a crash their jobs run again now rather than once the lease runs out.
+pub async fn reclaim_outlived_leases(queue: &dyn JobQueue, identity: &WorkerIdentity) {
+    let leases = match queue.running_leases().await {
+        Ok(leases) => leases,
+        Err(e) => {
+            tracing::warn!("cannot look for jobs left running by a crashed process: {e}");
+            return;
+        }
+    };
+    for lease in leases.iter().filter(|l| identity.outlived(&l.owner)) {
+        match queue.expire_lease(lease).await {
+            Ok(true) => {
+                tracing::warn!(job = %lease.job_id, attempt = lease.attempt, owner = %lease.owner,
+                    "the process that ran this job is gone; taking the job back");
+                let _ = queue
+                    .append_log(
+                        lease.job_id,
+                        lease.attempt,
+                        "warn",
+                        &format!(
+                            "the process running attempt {} ({}) is gone from this machine; its lease is ended",
+                            lease.attempt, lease.owner
+                        ),
+                    )
+                    .await;
+            }
+            Ok(false) => {}
+            Err(e) => tracing::warn!(job = %lease.job_id, "cannot end a dead process's lease: {e}"),
+        }
     }
 }
 

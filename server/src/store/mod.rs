@@ -25,6 +25,17 @@ pub enum StoreError {
     NotFound { entity: &'static str, id: String },
     #[error("{0}")]
     Conflict(String),
+    /// An asset deleted while jobs still name it among their inputs: its record stays as a tombstone.
+    #[error("{entity} {id} was deleted by {by} at {at}")]
+    Deleted {
+        entity: &'static str,
+        id: String,
+        by: String,
+        at: String,
+    },
+    /// A record others depend on right now (an asset a queued or running job reads).
+    #[error("{0}")]
+    InUse(String),
     #[error("database: {0}")]
     Database(#[from] sqlx::Error),
     #[error("migration: {0}")]
@@ -179,7 +190,9 @@ pub trait MetadataStore: Send + Sync {
         id: AssetId,
         metadata: serde_json::Value,
     ) -> StoreResult<Asset>;
-    async fn delete_asset(&self, id: AssetId) -> StoreResult<()>;
+    /// Deletes an asset no job has used; keeps one a finished job used as a tombstone (listings and reads then
+    /// say it is gone); refuses while a queued or running job is to read it.
+    async fn delete_asset(&self, id: AssetId, by: &UserName) -> StoreResult<()>;
     /// Whether any asset still points at this blob; unreferenced blobs are collected.
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool>;
 }
@@ -197,6 +210,10 @@ pub trait JobQueue: Send + Sync {
     /// Takes the oldest runnable job: queued, or running under a lease that expired (its worker died),
     /// which starts a new attempt. Jobs whose lease expired on their last allowed attempt are failed first.
     async fn claim(&self, owner: &str, lease_ms: i64) -> StoreResult<Option<(Lease, Job)>>;
+    /// The leases of running jobs.
+    async fn running_leases(&self) -> StoreResult<Vec<Lease>>;
+    /// Ends a lease now, as if its time had run out: its holder is known to be gone.
+    async fn expire_lease(&self, lease: &Lease) -> StoreResult<bool>;
     /// Renews the lease and persists progress; tells the worker if cancellation was asked or the lease lost.
     async fn heartbeat(
         &self,

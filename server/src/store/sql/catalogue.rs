@@ -280,6 +280,7 @@ impl MetadataStore for SqlStore {
             Some(kind) => {
                 let sql = format!(
                     "SELECT {ASSET_COLUMNS} FROM assets WHERE session_id = $1 AND kind = $2 AND id > $3
+                       AND deleted_at IS NULL
                      ORDER BY id LIMIT $4"
                 );
                 sqlx::query(&sql)
@@ -292,7 +293,8 @@ impl MetadataStore for SqlStore {
             }
             None => {
                 let sql = format!(
-                    "SELECT {ASSET_COLUMNS} FROM assets WHERE session_id = $1 AND id > $2 ORDER BY id LIMIT $3"
+                    "SELECT {ASSET_COLUMNS} FROM assets WHERE session_id = $1 AND id > $2 AND deleted_at IS NULL
+                     ORDER BY id LIMIT $3"
                 );
                 sqlx::query(&sql)
                     .bind(session.to_string())
@@ -306,8 +308,19 @@ impl MetadataStore for SqlStore {
     }
 
     async fn get_asset(&self, id: AssetId) -> StoreResult<Asset> {
-        let sql = format!("SELECT {ASSET_COLUMNS} FROM assets WHERE id = $1");
+        let sql =
+            format!("SELECT {ASSET_COLUMNS}, deleted_at, deleted_by FROM assets WHERE id = $1");
         let row = self.fetch_by_id(&sql, "asset", id).await?;
+        let deleted_at: Option<i64> = row.try_get("deleted_at")?;
+        if let Some(at) = deleted_at {
+            let by: Option<String> = row.try_get("deleted_by")?;
+            return Err(StoreError::Deleted {
+                entity: "asset",
+                id: id.to_string(),
+                by: by.unwrap_or_default(),
+                at: time_text(at),
+            });
+        }
         asset_row(&row)
     }
 
@@ -316,26 +329,89 @@ impl MetadataStore for SqlStore {
         id: AssetId,
         metadata: serde_json::Value,
     ) -> StoreResult<Asset> {
-        let done = sqlx::query("UPDATE assets SET metadata = $1 WHERE id = $2")
-            .bind(metadata.to_string())
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await?;
+        let done =
+            sqlx::query("UPDATE assets SET metadata = $1 WHERE id = $2 AND deleted_at IS NULL")
+                .bind(metadata.to_string())
+                .bind(id.to_string())
+                .execute(&self.pool)
+                .await?;
         one_row(done, "asset", id)?;
         self.get_asset(id).await
     }
 
-    async fn delete_asset(&self, id: AssetId) -> StoreResult<()> {
-        self.delete_by_id("assets", "asset", id).await
+    async fn delete_asset(&self, id: AssetId, by: &UserName) -> StoreResult<()> {
+        let mut tx = self.begin_write().await?;
+        let deleted: Option<Option<i64>> =
+            sqlx::query("SELECT deleted_at FROM assets WHERE id = $1")
+                .bind(id.to_string())
+                .fetch_optional(&mut *tx)
+                .await?
+                .map(|r| r.try_get(0))
+                .transpose()?;
+        match deleted {
+            None | Some(Some(_)) => return Err(not_found("asset", id)),
+            Some(None) => {}
+        }
+        let users: Vec<(String, String)> = sqlx::query_as(
+            "SELECT j.id, j.state FROM jobs j JOIN job_inputs i ON i.job_id = j.id
+             WHERE i.asset_id = $1 ORDER BY j.id",
+        )
+        .bind(id.to_string())
+        .fetch_all(&mut *tx)
+        .await?;
+        let waiting: Vec<&str> = users
+            .iter()
+            .filter(|(_, state)| state == "queued" || state == "running")
+            .map(|(job, _)| job.as_str())
+            .collect();
+        if !waiting.is_empty() {
+            return Err(StoreError::InUse(format!(
+                "asset {id} is an input of {} job(s) not yet finished ({}); cancel them or wait for them to end",
+                waiting.len(),
+                listed(&waiting)
+            )));
+        }
+        if users.is_empty() {
+            sqlx::query("DELETE FROM assets WHERE id = $1")
+                .bind(id.to_string())
+                .execute(&mut *tx)
+                .await?;
+        } else {
+            sqlx::query("UPDATE assets SET deleted_at = $1, deleted_by = $2 WHERE id = $3")
+                .bind(self.clock.now_ms())
+                .bind(by.as_str().to_owned())
+                .bind(id.to_string())
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        Ok(())
     }
 
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool> {
         Ok(self
             .count(
-                "SELECT COUNT(*) FROM assets WHERE sha256 = $1",
+                "SELECT COUNT(*) FROM assets WHERE sha256 = $1 AND deleted_at IS NULL",
                 sha256.as_str(),
             )
             .await?
             > 0)
     }
+}
+
+/// A few ids for a message, and how many more there are.
+fn listed(ids: &[&str]) -> String {
+    const SHOWN: usize = 5;
+    let mut text = ids[..ids.len().min(SHOWN)].join(", ");
+    if ids.len() > SHOWN {
+        text.push_str(&format!(" and {} more", ids.len() - SHOWN));
+    }
+    text
+}
+
+/// A stored time (Unix milliseconds) as RFC 3339, for messages.
+fn time_text(ms: i64) -> String {
+    chrono::DateTime::<chrono::Utc>::from_timestamp_millis(ms)
+        .map(|t| t.to_rfc3339_opts(chrono::SecondsFormat::Secs, true))
+        .unwrap_or_else(|| ms.to_string())
 }

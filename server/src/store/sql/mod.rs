@@ -275,24 +275,71 @@ impl SqlStore {
         Ok(job)
     }
 
+    /// Settles the running jobs whose lease ran out: cancelled if that was asked, failed if no attempt is left,
+    /// otherwise queued again. Each says so in its log, so that a job that lost its worker shows why it ran twice.
     async fn reap_expired(&self, now: i64) -> StoreResult<()> {
-        sqlx::query(
-            "UPDATE jobs SET state = 'cancelled', finished_at = $1, updated_at = $1, lease_owner = NULL,
-                 lease_expires_at = NULL, stage = 'cancelled'
-             WHERE state = 'running' AND lease_expires_at < $1 AND cancel_requested = 1",
+        let expired: Vec<(String, i64, i64, i64, Option<String>)> = sqlx::query_as(
+            "SELECT id, attempt, max_attempts, cancel_requested, lease_owner FROM jobs
+             WHERE state = 'running' AND lease_expires_at < $1",
         )
         .bind(now)
-        .execute(&self.pool)
+        .fetch_all(&self.pool)
         .await?;
-        sqlx::query(
-            "UPDATE jobs SET state = 'failed', finished_at = $1, updated_at = $1, lease_owner = NULL,
-                 lease_expires_at = NULL, stage = 'failed',
-                 error = 'the worker running attempt ' || attempt || ' stopped answering and no attempts are left'
-             WHERE state = 'running' AND lease_expires_at < $1 AND attempt >= max_attempts",
-        )
-        .bind(now)
-        .execute(&self.pool)
-        .await?;
+        for (id, attempt, max_attempts, cancel_requested, owner) in expired {
+            let owner = owner.unwrap_or_default();
+            let (state, error, message) = if cancel_requested != 0 {
+                (
+                    "cancelled",
+                    None,
+                    format!("the worker running attempt {attempt} ({owner}) stopped answering; the job was being cancelled"),
+                )
+            } else if attempt >= max_attempts {
+                (
+                    "failed",
+                    Some(format!(
+                        "the worker running attempt {attempt} stopped answering and no attempts are left"
+                    )),
+                    format!("the worker running attempt {attempt} ({owner}) stopped answering; {max_attempts} attempt(s) used, the job fails"),
+                )
+            } else {
+                (
+                    "queued",
+                    None,
+                    format!("the worker running attempt {attempt} ({owner}) stopped answering; the job is queued for attempt {}", attempt + 1),
+                )
+            };
+            let finished_at = (state != "queued").then_some(now);
+            let mut tx = self.begin_write().await?;
+            // Guarded by the attempt and the expiry, so that of several processes reaping at once one settles it.
+            let done = sqlx::query(
+                "UPDATE jobs SET state = $1, stage = $1, finished_at = $2, updated_at = $3, lease_owner = NULL,
+                     lease_expires_at = NULL, error = COALESCE($4, error)
+                 WHERE id = $5 AND attempt = $6 AND state = 'running' AND lease_expires_at < $3",
+            )
+            .bind(state)
+            .bind(finished_at)
+            .bind(now)
+            .bind(error)
+            .bind(id.clone())
+            .bind(attempt)
+            .execute(&mut *tx)
+            .await?;
+            if done.rows_affected() != 1 {
+                tx.rollback().await?;
+                continue;
+            }
+            sqlx::query(
+                "INSERT INTO job_logs (job_id, attempt, at, level, message) VALUES ($1, $2, $3, 'warn', $4)",
+            )
+            .bind(id.clone())
+            .bind(attempt)
+            .bind(now)
+            .bind(message.clone())
+            .execute(&mut *tx)
+            .await?;
+            tx.commit().await?;
+            tracing::warn!(job = %id, attempt, "lease lost: {message}");
+        }
         Ok(())
     }
 }

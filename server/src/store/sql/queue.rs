@@ -33,12 +33,13 @@ impl JobQueue for SqlStore {
         .execute(&mut *tx)
         .await?;
         for (position, asset) in new.inputs.iter().enumerate() {
-            let owner: Option<String> = sqlx::query("SELECT session_id FROM assets WHERE id = $1")
-                .bind(asset.to_string())
-                .fetch_optional(&mut *tx)
-                .await?
-                .map(|r| r.try_get(0))
-                .transpose()?;
+            let owner: Option<String> =
+                sqlx::query("SELECT session_id FROM assets WHERE id = $1 AND deleted_at IS NULL")
+                    .bind(asset.to_string())
+                    .fetch_optional(&mut *tx)
+                    .await?
+                    .map(|r| r.try_get(0))
+                    .transpose()?;
             match owner {
                 None => return Err(not_found("asset", asset)),
                 Some(s) if s != new.session_id.to_string() => {
@@ -159,6 +160,36 @@ impl JobQueue for SqlStore {
         Ok(Some((lease, self.get_job(job_id).await?)))
     }
 
+    async fn running_leases(&self) -> StoreResult<Vec<Lease>> {
+        let rows: Vec<(String, i64, Option<String>)> = sqlx::query_as(
+            "SELECT id, attempt, lease_owner FROM jobs WHERE state = 'running' ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        rows.into_iter()
+            .map(|(id, attempt, owner)| {
+                Ok(Lease {
+                    job_id: JobId::parse(&id).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                    attempt,
+                    owner: owner.unwrap_or_default(),
+                })
+            })
+            .collect()
+    }
+
+    async fn expire_lease(&self, lease: &Lease) -> StoreResult<bool> {
+        let done = sqlx::query(
+            "UPDATE jobs SET lease_expires_at = 0
+             WHERE id = $1 AND attempt = $2 AND lease_owner = $3 AND state = 'running'",
+        )
+        .bind(lease.job_id.to_string())
+        .bind(lease.attempt)
+        .bind(lease.owner.clone())
+        .execute(&self.pool)
+        .await?;
+        Ok(done.rows_affected() == 1)
+    }
+
     async fn heartbeat(
         &self,
         lease: &Lease,
@@ -218,9 +249,16 @@ impl JobQueue for SqlStore {
             Finish::Released => ("queued", "progress", None, None, Vec::new(), Vec::new()),
         };
         let finished_at = (state != "queued").then_some(now);
+        // A job released by a shutdown did not fail: the attempt it was on is given back, so that restarts
+        // never use up its attempts.
+        let attempt_sql = if state == "queued" {
+            "attempt - 1"
+        } else {
+            "attempt"
+        };
         let sql = format!(
             "UPDATE jobs SET state = $1, progress = {progress_sql}, stage = $1, finished_at = $2, updated_at = $3,
-                 error = $4, result = $5, lease_owner = NULL, lease_expires_at = NULL
+                 error = $4, result = $5, lease_owner = NULL, lease_expires_at = NULL, attempt = {attempt_sql}
              WHERE id = $6 AND attempt = $7 AND lease_owner = $8 AND state = 'running'"
         );
         let mut tx = self.begin_write().await?;
