@@ -16,7 +16,7 @@ crate::on_both_backends! {
     a_jobs_inputs_are_never_forgotten, what_carina_measured_is_read_only,
     oversize_uploads_are_refused_before_the_body, slow_clients_are_cut_off,
     non_finite_numbers_are_refused_by_name, answers_carry_security_headers,
-    names_show_as_they_are
+    names_show_as_they_are, error_documents_name_what_is_wrong
 }
 
 fn port_of(app: &crate::common::TestApp) -> u16 {
@@ -616,4 +616,88 @@ async fn names_show_as_they_are(backend: Backend) {
         .await;
     let problem = assert_problem(long, 422, "invalid_field").await;
     assert!(problem.detail.len() < 300, "{}", problem.detail.len());
+}
+
+async fn error_documents_name_what_is_wrong(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let post = |body: &'static str| app.post_raw("/api/v1/projects", "application/json", body);
+    assert_invalid(post(r#"{"name": 5}"#).await, "name").await;
+    assert_invalid(post("{}").await, "name").await;
+    assert_invalid(post(r#"{"nmae": "x"}"#).await, "nmae").await;
+    assert_problem(
+        post(r#"{"name": "x"} trailing"#).await,
+        400,
+        "malformed_json",
+    )
+    .await;
+    let session = app.session().await;
+    let asset = app
+        .upload_shared(&session, "tracking_log", PLUS_BUFFER_LOG)
+        .await;
+    let nested = app
+        .client
+        .patch(app.url(&format!("/api/v1/assets/{}", asset.id)))
+        .json(&json!({ "metadata": 5 }))
+        .send()
+        .await
+        .unwrap();
+    assert_invalid(nested, "metadata").await;
+
+    // Every wrong limit is the same answer, naming the parameter.
+    for limit in ["-1", "0", "501", "many"] {
+        let page = app.get(&format!("/api/v1/projects?limit={limit}")).await;
+        assert_invalid(page, "limit").await;
+    }
+    // A cursor carina did not give is refused, not answered with an empty page.
+    for cursor in ["garbage", "01938A6E-0000-7000-8000-000000000000"] {
+        let page = app.get(&format!("/api/v1/projects?cursor={cursor}")).await;
+        assert_invalid(page, "cursor").await;
+    }
+    for name in ["a", "b", "c"] {
+        app.post_json("/api/v1/projects", json!({ "name": name }))
+            .await;
+    }
+    let first = app.get_json("/api/v1/projects?limit=2").await;
+    let cursor = first["next_cursor"].as_str().unwrap().to_owned();
+    let second = app
+        .get_json(&format!("/api/v1/projects?limit=2&cursor={cursor}"))
+        .await;
+    let all = app.get_json("/api/v1/projects?limit=500").await;
+    let ids = |page: &Value| -> Vec<String> {
+        page["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["id"].as_str().unwrap().to_owned())
+            .collect()
+    };
+    assert_eq!(
+        [ids(&first), ids(&second)].concat(),
+        ids(&all)[..4].to_vec(),
+        "a real cursor still pages"
+    );
+
+    // A long bad id is quoted short.
+    let long = "x".repeat(5000);
+    let problem = assert_problem(
+        app.get(&format!("/api/v1/projects/{long}")).await,
+        422,
+        "invalid_field",
+    )
+    .await;
+    assert!(problem.detail.len() < 200, "{}", problem.detail);
+
+    // A broken video is named by its file name, never by where carina staged it.
+    let video = app
+        .upload(&session, "video", "scope.mp4", test_bytes(4096, 3))
+        .await;
+    let problem = assert_problem(video, 422, "unreadable_file").await;
+    let root = app.data_dir.path().to_string_lossy().into_owned();
+    assert!(
+        problem.detail.contains("scope.mp4")
+            && !problem.detail.contains(&root)
+            && !problem.detail.contains("staging"),
+        "{}",
+        problem.detail
+    );
 }

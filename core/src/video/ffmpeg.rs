@@ -43,9 +43,17 @@ fn run(file: &str, program: &str, args: &[&str]) -> Result<Vec<u8>, FormatError>
             .rev()
             .find(|l| !l.trim().is_empty())
             .unwrap_or("no message");
+        // ffmpeg names the file by its path, which is where carina keeps it (a staging or blob folder): the
+        // message is about the file, which the error names already.
+        let first = first.trim();
+        let first = first
+            .strip_prefix(file)
+            .map(|rest| rest.trim_start_matches(':').trim_start())
+            .unwrap_or(first)
+            .replace(file, "the file");
         return Err(FormatError::new(
             file,
-            format!("is not a video {program} can read: {}", first.trim()),
+            format!("is not a video {program} can read: {first}"),
         ));
     }
     Ok(output.stdout)

@@ -13,7 +13,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use super::bodies::Asset;
 use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, ListQuery, Listing};
-use super::problem::{ApiError, ApiResult, Problem};
+use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::sessions::session_id;
 use super::AppState;
 use crate::domain::{AssetId, AssetKind, FileName, Invalid, MediaType};
@@ -200,7 +200,7 @@ fn upload_media_type(headers: &HeaderMap) -> ApiResult<MediaType> {
     let unsupported = |detail: &str| {
         ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
+            Code::UnsupportedMediaType,
             detail.to_owned(),
         )
         .with_field("content-type")
@@ -496,7 +496,7 @@ pub async fn content(
         RangeRequest::Unsatisfiable => {
             return Err(ApiError::new(
                 StatusCode::RANGE_NOT_SATISFIABLE,
-                "range_not_satisfiable",
+                Code::RangeNotSatisfiable,
                 format!(
                     "the range {:?} lies outside the {size} bytes of the asset",
                     range_header.unwrap_or("")

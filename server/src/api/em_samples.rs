@@ -9,7 +9,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use super::assets::asset_id;
 use super::extract::{ApiPath, ApiQuery};
-use super::problem::{ApiError, ApiResult, Problem};
+use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
 use crate::domain::{AssetKind, Invalid};
 
@@ -89,7 +89,7 @@ pub async fn samples(
     if asset.kind != AssetKind::TrackingLog {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "not_a_tracking_log",
+            Code::NotATrackingLog,
             format!("asset {} is a {}, not a tracking_log", asset.id, asset.kind),
         ));
     }
@@ -160,6 +160,6 @@ pub async fn samples(
     })
     .await
     .map_err(ApiError::internal)?
-    .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "unreadable_file", e))?;
+    .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, Code::UnreadableFile, e))?;
     Ok(Json(view))
 }

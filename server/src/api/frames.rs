@@ -13,7 +13,7 @@ use utoipa::IntoParams;
 
 use super::assets::asset_id;
 use super::extract::{ApiPath, ApiQuery};
-use super::problem::{ApiError, ApiResult, Problem};
+use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
 use crate::domain::{AssetKind, Invalid};
 
@@ -77,7 +77,7 @@ pub async fn frame(
     if asset.kind != AssetKind::Video {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "not_a_video",
+            Code::NotAVideo,
             format!("asset {} is a {}, not a video", asset.id, asset.kind),
         ));
     }
@@ -146,7 +146,7 @@ pub async fn frame(
     })
     .await
     .map_err(ApiError::internal)?
-    .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "unreadable_file", e))?;
+    .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, Code::UnreadableFile, e))?;
     let mut response = (
         StatusCode::OK,
         [(

@@ -28,7 +28,7 @@ use tower_http::trace::TraceLayer;
 
 pub use extract::Listing;
 pub use openapi::ApiDoc;
-pub use problem::{ApiError, Problem};
+pub use problem::{ApiError, Code, Problem};
 pub use state::AppState;
 
 /// JSON bodies are small; files go through the streaming upload, which has its own limit.
@@ -90,14 +90,14 @@ pub fn router(state: AppState) -> Router {
         .fallback(|uri: axum::http::Uri| async move {
             ApiError::new(
                 axum::http::StatusCode::NOT_FOUND,
-                "route_not_found",
+                Code::RouteNotFound,
                 format!("no API route at {}", uri.path()),
             )
         })
         .method_not_allowed_fallback(|| async {
             ApiError::new(
                 axum::http::StatusCode::METHOD_NOT_ALLOWED,
-                "method_not_allowed",
+                Code::MethodNotAllowed,
                 "this route does not take that method",
             )
         })

@@ -15,7 +15,7 @@ use axum::http::{header, HeaderMap, Method, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
-use super::problem::ApiError;
+use super::problem::{ApiError, Code};
 use super::AppState;
 
 /// A web origin: scheme, host and port, as RFC 6454 compares them.
@@ -132,7 +132,7 @@ pub async fn same_origin(State(state): State<AppState>, request: Request, next: 
         // The name is not echoed: it is whatever the client chose to send.
         return ApiError::new(
             StatusCode::MISDIRECTED_REQUEST,
-            "host_not_allowed",
+            Code::HostNotAllowed,
             "this server does not answer for the host the request names (Host header); \
              the configuration's allowed_hosts lists those it does",
         )
@@ -156,7 +156,7 @@ fn check_sender(
     let refuse = |detail: &str| {
         Err(ApiError::new(
             StatusCode::FORBIDDEN,
-            "cross_origin_request",
+            Code::CrossOriginRequest,
             detail.to_owned(),
         )
         .with_field("origin"))

@@ -2,7 +2,7 @@
 //! `code` that clients may match on. Errors from the store, the blob store, validation and axum's extractors
 //! are mapped here, once.
 
-use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::extract::rejection::PathRejection;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
@@ -27,17 +27,68 @@ pub struct Problem {
     pub field: Option<String>,
 }
 
+/// Declares [`Code`]: every `code` a problem document can carry, so that none escapes the documented table
+/// (`docs/api.md`, checked by a test).
+macro_rules! problem_codes {
+    ($($variant:ident => $text:literal,)*) => {
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum Code {
+            $($variant,)*
+        }
+
+        impl Code {
+            pub const ALL: &'static [Code] = &[$(Code::$variant,)*];
+
+            pub fn as_str(self) -> &'static str {
+                match self {
+                    $(Code::$variant => $text,)*
+                }
+            }
+        }
+    };
+}
+
+problem_codes! {
+    InvalidField => "invalid_field",
+    InvalidQuery => "invalid_query",
+    InvalidPath => "invalid_path",
+    MalformedJson => "malformed_json",
+    UnreadableBody => "unreadable_body",
+    UnsupportedMediaType => "unsupported_media_type",
+    NotFound => "not_found",
+    RouteNotFound => "route_not_found",
+    MethodNotAllowed => "method_not_allowed",
+    Deleted => "deleted",
+    Conflict => "conflict",
+    InUse => "in_use",
+    PayloadTooLarge => "payload_too_large",
+    UploadInterrupted => "upload_interrupted",
+    RangeNotSatisfiable => "range_not_satisfiable",
+    UnreadableFile => "unreadable_file",
+    NotAVolume => "not_a_volume",
+    NotAVideo => "not_a_video",
+    NotATrackingLog => "not_a_tracking_log",
+    NotARegistration => "not_a_registration",
+    JobNotFinished => "job_not_finished",
+    NoPose => "no_pose",
+    UnusableInputs => "unusable_inputs",
+    HostNotAllowed => "host_not_allowed",
+    CrossOriginRequest => "cross_origin_request",
+    Internal => "internal",
+    DatabaseUnavailable => "database_unavailable",
+}
+
 #[derive(Debug)]
 pub struct ApiError {
     pub status: StatusCode,
-    pub code: &'static str,
+    pub code: Code,
     pub detail: String,
     pub field: Option<String>,
     headers: Vec<(header::HeaderName, HeaderValue)>,
 }
 
 impl ApiError {
-    pub fn new(status: StatusCode, code: &'static str, detail: impl Into<String>) -> Self {
+    pub fn new(status: StatusCode, code: Code, detail: impl Into<String>) -> Self {
         Self {
             status,
             code,
@@ -58,25 +109,25 @@ impl ApiError {
     }
 
     pub fn not_found(detail: impl Into<String>) -> Self {
-        Self::new(StatusCode::NOT_FOUND, "not_found", detail)
+        Self::new(StatusCode::NOT_FOUND, Code::NotFound, detail)
     }
 
     pub fn internal(detail: impl std::fmt::Display) -> Self {
         tracing::error!("internal error: {detail}");
         Self::new(
             StatusCode::INTERNAL_SERVER_ERROR,
-            "internal",
+            Code::Internal,
             "the server failed to handle the request; the error is in its log",
         )
     }
 
     pub fn problem(&self) -> Problem {
         Problem {
-            problem_type: format!("/problems/{}", self.code),
+            problem_type: format!("/problems/{}", self.code.as_str()),
             title: self.status.canonical_reason().unwrap_or("Error").to_owned(),
             status: self.status.as_u16(),
             detail: self.detail.clone(),
-            code: self.code.to_owned(),
+            code: self.code.as_str().to_owned(),
             field: self.field.clone(),
         }
     }
@@ -105,7 +156,7 @@ impl From<Invalid> for ApiError {
     fn from(e: Invalid) -> Self {
         Self::new(
             StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_field",
+            Code::InvalidField,
             e.to_string(),
         )
         .with_field(e.field)
@@ -116,12 +167,12 @@ impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
             StoreError::NotFound { .. } => Self::not_found(e.to_string()),
-            StoreError::Conflict(detail) => Self::new(StatusCode::CONFLICT, "conflict", detail),
-            StoreError::Deleted { .. } => Self::new(StatusCode::GONE, "deleted", e.to_string()),
-            StoreError::InUse(detail) => Self::new(StatusCode::CONFLICT, "in_use", detail),
+            StoreError::Conflict(detail) => Self::new(StatusCode::CONFLICT, Code::Conflict, detail),
+            StoreError::Deleted { .. } => Self::new(StatusCode::GONE, Code::Deleted, e.to_string()),
+            StoreError::InUse(detail) => Self::new(StatusCode::CONFLICT, Code::InUse, detail),
             StoreError::Database(sqlx::Error::PoolTimedOut) => Self::new(
                 StatusCode::SERVICE_UNAVAILABLE,
-                "database_unavailable",
+                Code::DatabaseUnavailable,
                 "the database did not answer in time",
             ),
             other => Self::internal(other),
@@ -134,12 +185,14 @@ impl From<BlobError> for ApiError {
         match e {
             BlobError::TooLarge { .. } => Self::new(
                 StatusCode::PAYLOAD_TOO_LARGE,
-                "payload_too_large",
+                Code::PayloadTooLarge,
                 e.to_string(),
             ),
-            BlobError::Interrupted(_) => {
-                Self::new(StatusCode::BAD_REQUEST, "upload_interrupted", e.to_string())
-            }
+            BlobError::Interrupted(_) => Self::new(
+                StatusCode::BAD_REQUEST,
+                Code::UploadInterrupted,
+                e.to_string(),
+            ),
             BlobError::Missing(_) => Self::internal(e),
             other => Self::internal(other),
         }
@@ -154,7 +207,7 @@ impl From<crate::services::ingest::IngestError> for ApiError {
             IngestError::Store(e) => e.into(),
             IngestError::Unreadable(e) => Self::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
-                "unreadable_file",
+                Code::UnreadableFile,
                 e.to_string(),
             )
             .with_field("body"),
@@ -169,7 +222,7 @@ impl From<crate::services::decoded_assets::DecodeError> for ApiError {
         match e {
             DecodeError::Unreadable(e) => Self::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
-                "unreadable_file",
+                Code::UnreadableFile,
                 e.to_string(),
             ),
             DecodeError::Storage(e) => Self::internal(e),
@@ -177,40 +230,51 @@ impl From<crate::services::decoded_assets::DecodeError> for ApiError {
     }
 }
 
-impl From<JsonRejection> for ApiError {
-    fn from(e: JsonRejection) -> Self {
-        match e {
-            JsonRejection::MissingJsonContentType(_) => Self::new(
-                StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                "unsupported_media_type",
-                "the request body must be JSON, sent with Content-Type: application/json",
-            ),
-            JsonRejection::JsonSyntaxError(e) => {
-                Self::new(StatusCode::BAD_REQUEST, "malformed_json", e.body_text())
-            }
-            JsonRejection::JsonDataError(e) => Self::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "invalid_field",
-                e.body_text(),
-            ),
-            JsonRejection::BytesRejection(e) => {
-                Self::new(e.status(), "unreadable_body", e.body_text())
-            }
-            other => Self::new(other.status(), "bad_request", other.body_text()),
-        }
-    }
-}
-
-impl From<QueryRejection> for ApiError {
-    fn from(e: QueryRejection) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text())
-    }
-}
-
 impl From<PathRejection> for ApiError {
     fn from(e: PathRejection) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "invalid_path", e.body_text())
+        Self::new(StatusCode::BAD_REQUEST, Code::InvalidPath, e.body_text())
     }
 }
 
 pub type ApiResult<T> = Result<T, ApiError>;
+
+#[cfg(test)]
+mod tests {
+    use super::Code;
+    use std::collections::BTreeSet;
+
+    /// The codes in `docs/api.md`'s table: the first cell of each row after the `| code |` header.
+    fn documented() -> BTreeSet<String> {
+        let page = include_str!("../../../docs/api.md");
+        let table = page
+            .split_once("| code | status | when |")
+            .expect("docs/api.md has the table of problem codes")
+            .1;
+        table
+            .lines()
+            .skip(2)
+            .take_while(|line| line.starts_with('|'))
+            .flat_map(|line| {
+                let first = line.split('|').nth(1).unwrap_or("");
+                first
+                    .split('`')
+                    .skip(1)
+                    .step_by(2)
+                    .map(str::to_owned)
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_code_is_documented_and_every_documented_code_exists() {
+        let codes: BTreeSet<String> = Code::ALL.iter().map(|c| c.as_str().to_owned()).collect();
+        let documented = documented();
+        let undocumented: Vec<_> = codes.difference(&documented).collect();
+        let stale: Vec<_> = documented.difference(&codes).collect();
+        assert!(
+            undocumented.is_empty() && stale.is_empty(),
+            "codes missing from docs/api.md: {undocumented:?}; documented codes carina never sends: {stale:?}"
+        );
+    }
+}

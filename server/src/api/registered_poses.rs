@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::extract::{ApiPath, ApiQuery};
-use super::problem::{ApiError, ApiResult, Problem};
+use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
 use crate::domain::{Invalid, JobId, JobState};
 use crate::store::RegisteredPose;
@@ -116,7 +116,7 @@ async fn registered_job(state: &AppState, raw: &str) -> ApiResult<JobId> {
     {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "not_a_registration",
+            Code::NotARegistration,
             format!(
                 "job {id} is a {} job; poses come from register-video and track-video jobs",
                 job.kind.as_str()
@@ -126,7 +126,7 @@ async fn registered_job(state: &AppState, raw: &str) -> ApiResult<JobId> {
     if job.state != JobState::Succeeded {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "job_not_finished",
+            Code::JobNotFinished,
             format!(
                 "job {id} is {}: its poses are stored when it succeeds",
                 job.state.as_str()
@@ -223,7 +223,7 @@ pub async fn render(
         .ok_or_else(|| {
             ApiError::new(
                 StatusCode::NOT_FOUND,
-                "no_pose",
+                Code::NoPose,
                 format!(
                     "job {job} registered no {field} field of frame {}",
                     query.frame
@@ -233,7 +233,7 @@ pub async fn render(
     let Some(camera) = pose.camera_to_ct else {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "no_pose",
+            Code::NoPose,
             format!(
                 "frame {} ({field}) has no pose: {} (no EM sample near its time)",
                 query.frame, pose.status
@@ -255,7 +255,7 @@ pub async fn render(
         .await
         .map_err(|e| match e {
             crate::services::virtual_views::ViewError::Inputs(m) => {
-                ApiError::new(StatusCode::CONFLICT, "unusable_inputs", m)
+                ApiError::new(StatusCode::CONFLICT, Code::UnusableInputs, m)
             }
             crate::services::virtual_views::ViewError::Storage(m) => ApiError::internal(m),
         })?;

@@ -86,7 +86,10 @@ mod tests {
         let api_page = include_str!("../../../static/api.html");
         assert!(
             !api_page.contains("<style")
-                && api_page.split("<script").skip(1).all(|s| s.contains("src=")),
+                && api_page
+                    .split("<script")
+                    .skip(1)
+                    .all(|s| s.contains("src=")),
             "api.html has inline script or style, which the pages' policy refuses"
         );
     }

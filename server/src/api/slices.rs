@@ -14,7 +14,7 @@ use utoipa::IntoParams;
 
 use super::assets::asset_id;
 use super::extract::{ApiPath, ApiQuery};
-use super::problem::{ApiError, ApiResult, Problem};
+use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
 use crate::domain::{AssetKind, Invalid};
 
@@ -52,7 +52,7 @@ pub async fn load_volume(
     if asset.kind != AssetKind::CtVolume {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "not_a_volume",
+            Code::NotAVolume,
             format!("asset {} is a {}, not a ct_volume", asset.id, asset.kind),
         ));
     }
