@@ -4,7 +4,7 @@
 const api = "/api/v1";
 const $ = (selector) => document.querySelector(selector);
 
-const state = { project: null, subject: null, session: null, events: null, jobs: new Map(), logJob: null };
+const state = { project: null, subject: null, session: null, events: null, jobs: new Map(), logJob: null, notesTag: null };
 
 async function call(path, options = {}) {
   const response = await fetch(api + path, options);
@@ -120,6 +120,7 @@ async function showSession(session) {
   $("#session-view").hidden = false;
   $("#session-title").textContent = `Session ${session.label}`;
   $("#session-meta").textContent = session.acquired_on ? `acquired on ${session.acquired_on}` : "";
+  await loadNotes(session.id);
   $("#job-log").hidden = true;
   showOnly(null);
   await Promise.all([loadAssets(session), loadJobs(session)]);
@@ -131,6 +132,41 @@ async function showSession(session) {
     if (job.state === "succeeded" && job.result_asset_ids.length) loadAssets(session);
     if (state.logJob === job.id) showLog(job.id);
   });
+}
+
+// The session's notes are edited against the version they were read at (If-Match), so that of two people
+// editing them at once the second is told of the first's edit instead of overwriting it.
+async function loadNotes(sessionId) {
+  const response = await fetch(`${api}/sessions/${sessionId}`);
+  if (!response.ok) throw new Error(`session: ${response.status}`);
+  const session = await response.json();
+  state.notesTag = response.headers.get("etag");
+  $("#session-notes [name=description]").value = session.description;
+  $("#notes-status").textContent = "";
+  return session;
+}
+
+async function saveNotes(event) {
+  event.preventDefault();
+  const description = $("#session-notes [name=description]").value;
+  const response = await fetch(`${api}/sessions/${state.session.id}`, {
+    method: "PATCH",
+    headers: { "content-type": "application/json", "if-match": state.notesTag },
+    body: JSON.stringify({ description }),
+  });
+  const body = await response.json();
+  if (response.status === 412) {
+    // Keep what this person typed; show what the other wrote, and let a second save replace it knowingly.
+    const current = await fetch(`${api}/sessions/${state.session.id}`);
+    const theirs = await current.json();
+    state.notesTag = current.headers.get("etag");
+    $("#notes-status").textContent =
+      `Someone changed these notes meanwhile, to “${theirs.description}”. Save again to replace them with yours.`;
+    return;
+  }
+  if (!response.ok) throw new Error(`${body.detail} (${body.code})`);
+  state.notesTag = response.headers.get("etag");
+  $("#notes-status").textContent = "saved";
 }
 
 async function loadAssets(session) {
@@ -417,6 +453,7 @@ async function init() {
     } catch (error) { showError(error); }
   };
   $("#upload").onsubmit = (e) => { e.preventDefault(); upload(e.target); };
+  $("#session-notes").onsubmit = (e) => saveNotes(e).catch(showError);
   $("#ct-controls").oninput = (e) => drawSlice(e.target.name !== "index").catch(showError);
   $("#video-controls").oninput = () => drawFrame().catch(showError);
   $("#select-all").onchange = (e) => {

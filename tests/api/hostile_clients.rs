@@ -16,7 +16,7 @@ crate::on_both_backends! {
     a_jobs_inputs_are_never_forgotten, what_carina_measured_is_read_only,
     oversize_uploads_are_refused_before_the_body, slow_clients_are_cut_off,
     non_finite_numbers_are_refused_by_name, answers_carry_security_headers,
-    names_show_as_they_are, error_documents_name_what_is_wrong
+    names_show_as_they_are, error_documents_name_what_is_wrong, two_editors_do_not_lose_an_edit
 }
 
 fn port_of(app: &crate::common::TestApp) -> u16 {
@@ -700,4 +700,103 @@ async fn error_documents_name_what_is_wrong(backend: Backend) {
         "{}",
         problem.detail
     );
+}
+
+async fn two_editors_do_not_lose_an_edit(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let created = app
+        .post_json("/api/v1/projects", json!({ "name": "Versions" }))
+        .await;
+    assert_eq!(created.status().as_u16(), 201);
+    assert_eq!(created.headers()["etag"], "\"v1\"");
+    let project: Value = created.json().await.unwrap();
+    let path = format!("/api/v1/projects/{}", project["id"].as_str().unwrap());
+    let read = app.get(&path).await;
+    let tag = read.headers()["etag"].to_str().unwrap().to_owned();
+    assert_eq!(tag, "\"v1\"");
+    let edit = |description: &'static str, tag: Option<&str>| {
+        let mut request = app
+            .client
+            .patch(app.url(&path))
+            .json(&json!({ "description": description }));
+        if let Some(tag) = tag {
+            request = request.header("if-match", tag);
+        }
+        request.send()
+    };
+    // Both read version 1; the first edit lands, the second is refused with the version it would overwrite.
+    let first = edit("first", Some(&tag)).await.unwrap();
+    assert_eq!(first.headers()["etag"], "\"v2\"");
+    let second = edit("second", Some(&tag)).await.unwrap();
+    assert_eq!(
+        second.headers()["etag"],
+        "\"v2\"",
+        "412 names the current version"
+    );
+    let problem = assert_problem(second, 412, "precondition_failed").await;
+    assert_eq!(problem.field.as_deref(), Some("if-match"));
+    let now: Value = app.get_json(&path).await;
+    assert_eq!(now["description"], "first", "the first edit is kept");
+    assert_eq!(now["version"], 2);
+    // Redone against the current version it lands; `*` and no If-Match apply to any version.
+    let redone = edit("second", Some("\"v2\"")).await.unwrap();
+    assert_eq!(redone.status().as_u16(), 200);
+    assert_eq!(
+        edit("third", Some("*")).await.unwrap().headers()["etag"],
+        "\"v4\""
+    );
+    assert_eq!(
+        edit("fourth", None).await.unwrap().headers()["etag"],
+        "\"v5\""
+    );
+    assert_invalid(edit("x", Some("v5")).await.unwrap(), "if-match").await;
+
+    // A delete against an old version is refused too, and the record stays.
+    let stale = app
+        .client
+        .delete(app.url(&path))
+        .header("if-match", "\"v4\"")
+        .send()
+        .await
+        .unwrap();
+    assert_problem(stale, 412, "precondition_failed").await;
+    assert_eq!(app.get(&path).await.status().as_u16(), 200);
+
+    // Subjects, sessions and assets carry versions the same way, lists included.
+    let session = app.session().await;
+    let asset = app
+        .upload_shared(&session, "tracking_log", PLUS_BUFFER_LOG)
+        .await;
+    assert_eq!(asset.version, 1);
+    let asset_path = format!("/api/v1/assets/{}", asset.id);
+    let patch = |tag: &'static str| {
+        app.client
+            .patch(app.url(&asset_path))
+            .header("if-match", tag)
+            .json(&json!({ "metadata": { "note": tag } }))
+            .send()
+    };
+    assert_eq!(patch("\"v1\"").await.unwrap().status().as_u16(), 200);
+    assert_problem(patch("\"v1\"").await.unwrap(), 412, "precondition_failed").await;
+    let listed = app.assets(&session, "").await;
+    assert_eq!(listed[0].version, 2);
+    let session_path = format!("/api/v1/sessions/{session}");
+    let session_read = app.get(&session_path).await;
+    assert_eq!(session_read.headers()["etag"], "\"v1\"");
+    let gone = app
+        .client
+        .delete(app.url(&asset_path))
+        .header("if-match", "\"v1\"")
+        .send()
+        .await
+        .unwrap();
+    assert_problem(gone, 412, "precondition_failed").await;
+    let deleted = app
+        .client
+        .delete(app.url(&asset_path))
+        .header("if-match", "\"v2\"")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(deleted.status().as_u16(), 204);
 }

@@ -203,3 +203,40 @@ test("the airway model opens in 3-D and its breathing slider deforms the mesh", 
   assert.ok(drawn > 500, `only ${drawn} pixels drawn`);
   assert.deepEqual(errors, []);
 });
+
+test("two people editing a session's notes: the second is told of the first's edit, not silently overwritten", async () => {
+  const post = async (path, body) => {
+    const response = await fetch(`${base}/api/v1${path}`, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+    assert.ok(response.ok, `${path}: ${response.status}`);
+    return response.json();
+  };
+  const project = await post("/projects", { name: "Notes study" });
+  const subject = await post(`/projects/${project.id}/subjects`, { label: "N-01" });
+  const session = await post(`/subjects/${subject.id}/sessions`, { label: "notes" });
+  const open = async () => {
+    const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
+    await page.goto(`${base}/`);
+    await page.getByText("Notes study", { exact: true }).click();
+    await page.getByText("N-01", { exact: true }).click();
+    await page.getByText("notes", { exact: true }).click();
+    await page.locator("#session-notes input").waitFor();
+    return page;
+  };
+  const first = await open();
+  const second = await open();
+  await first.fill("#session-notes input", "airway bleeding at RB2");
+  await first.click("#session-notes button");
+  await first.getByText("saved", { exact: true }).waitFor();
+  await second.fill("#session-notes input", "no complications");
+  await second.click("#session-notes button");
+  await second.getByText(/Someone changed these notes meanwhile/).waitFor();
+  const kept = await (await fetch(`${base}/api/v1/sessions/${session.id}`)).json();
+  assert.equal(kept.description, "airway bleeding at RB2", "the first edit is not lost");
+  assert.equal(await second.inputValue("#session-notes input"), "no complications", "the second person's text is kept");
+  await second.click("#session-notes button");
+  await second.getByText("saved", { exact: true }).waitFor();
+  const replaced = await (await fetch(`${base}/api/v1/sessions/${session.id}`)).json();
+  assert.equal(replaced.description, "no complications");
+  await first.close();
+  await second.close();
+});

@@ -13,6 +13,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use super::bodies::Asset;
 use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, ListQuery, Listing};
+use super::preconditions::{IfMatch, Tagged};
 use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::sessions::session_id;
 use super::AppState;
@@ -135,7 +136,7 @@ pub async fn upload(
     Actor(user): Actor,
     headers: HeaderMap,
     body: Body,
-) -> ApiResult<(StatusCode, Json<Asset>)> {
+) -> ApiResult<(StatusCode, Tagged<Asset>)> {
     let session_id = session_id(&session)?;
     let kind: AssetKind = query.kind.parse()?;
     let raw_name = query
@@ -190,7 +191,7 @@ pub async fn upload(
         Err(e) => return Err(e.into()),
     };
     metrics::counter!("carina_upload_bytes_total").increment(asset.size_bytes as u64);
-    Ok((StatusCode::CREATED, Json(asset.into())))
+    Ok((StatusCode::CREATED, Tagged(asset.into())))
 }
 
 /// The media type an upload declares. It must be declared, and not as one of the types a web page may send to
@@ -287,8 +288,8 @@ pub async fn list(
 pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
-) -> ApiResult<Json<Asset>> {
-    Ok(Json(state.meta.get_asset(asset_id(&id)?).await?.into()))
+) -> ApiResult<Tagged<Asset>> {
+    Ok(Tagged(state.meta.get_asset(asset_id(&id)?).await?.into()))
 }
 
 /// Replace an asset's metadata.
@@ -297,8 +298,9 @@ pub async fn get(
 pub async fn update(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateAsset>,
-) -> ApiResult<Json<Asset>> {
+) -> ApiResult<Tagged<Asset>> {
     let serde_json::Value::Object(mut metadata) = body.metadata else {
         return Err(Invalid::new("metadata", "must be a JSON object").into());
     };
@@ -320,10 +322,10 @@ pub async fn update(
             _ => {}
         }
     }
-    Ok(Json(
+    Ok(Tagged(
         state
             .meta
-            .update_asset_metadata(id, serde_json::Value::Object(metadata))
+            .update_asset_metadata(id, serde_json::Value::Object(metadata), expected)
             .await?
             .into(),
     ))
@@ -342,8 +344,12 @@ pub async fn delete(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
     Actor(user): Actor,
+    IfMatch(expected): IfMatch,
 ) -> ApiResult<StatusCode> {
-    state.meta.delete_asset(asset_id(&id)?, &user).await?;
+    state
+        .meta
+        .delete_asset(asset_id(&id)?, &user, expected)
+        .await?;
     Ok(StatusCode::NO_CONTENT)
 }
 

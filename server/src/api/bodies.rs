@@ -73,14 +73,14 @@ macro_rules! from_record {
     };
 }
 
-from_record! { Project { id, name, description, created_at, updated_at } }
-from_record! { Subject { id, project_id, label, description, created_at, updated_at } }
+from_record! { Project { id, name, description, created_at, updated_at, version } }
+from_record! { Subject { id, project_id, label, description, created_at, updated_at, version } }
 from_record! { Session {
-    id, subject_id, project_id, label, acquired_on, description, created_at, updated_at
+    id, subject_id, project_id, label, acquired_on, description, created_at, updated_at, version
 } }
 from_record! { Asset {
     id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, created_at, metadata,
-    produced_by_job
+    produced_by_job, version
 } }
 from_record! { Job {
     id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, cancel_requested,
@@ -100,6 +100,8 @@ pub struct Project {
     pub description: Description,
     pub created_at: Time,
     pub updated_at: Time,
+    /// Raised by one on every change; the record's `ETag` is `"v<version>"`.
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -115,6 +117,8 @@ pub struct Subject {
     pub description: Description,
     pub created_at: Time,
     pub updated_at: Time,
+    /// Raised by one on every change; the record's `ETag` is `"v<version>"`.
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -135,6 +139,8 @@ pub struct Session {
     pub description: Description,
     pub created_at: Time,
     pub updated_at: Time,
+    /// Raised by one on every change; the record's `ETag` is `"v<version>"`.
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -160,6 +166,8 @@ pub struct Asset {
     /// The job that produced this asset, for results.
     #[schema(value_type = Option<String>)]
     pub produced_by_job: Option<JobId>,
+    /// Raised by one on every change of the metadata; the record's `ETag` is `"v<version>"`.
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]

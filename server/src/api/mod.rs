@@ -11,6 +11,7 @@ mod openapi;
 mod operations;
 pub mod origin;
 mod pages;
+mod preconditions;
 mod problem;
 mod projects;
 mod registered_poses;

@@ -61,6 +61,7 @@ problem_codes! {
     Deleted => "deleted",
     Conflict => "conflict",
     InUse => "in_use",
+    PreconditionFailed => "precondition_failed",
     PayloadTooLarge => "payload_too_large",
     UploadInterrupted => "upload_interrupted",
     RangeNotSatisfiable => "range_not_satisfiable",
@@ -170,6 +171,16 @@ impl From<StoreError> for ApiError {
             StoreError::Conflict(detail) => Self::new(StatusCode::CONFLICT, Code::Conflict, detail),
             StoreError::Deleted { .. } => Self::new(StatusCode::GONE, Code::Deleted, e.to_string()),
             StoreError::InUse(detail) => Self::new(StatusCode::CONFLICT, Code::InUse, detail),
+            StoreError::Stale { current, .. } => {
+                let tag = super::preconditions::etag(current);
+                Self::new(
+                    StatusCode::PRECONDITION_FAILED,
+                    Code::PreconditionFailed,
+                    e.to_string(),
+                )
+                .with_field("if-match")
+                .with_header(header::ETAG, tag)
+            }
             StoreError::Database(sqlx::Error::PoolTimedOut) => Self::new(
                 StatusCode::SERVICE_UNAVAILABLE,
                 Code::DatabaseUnavailable,

@@ -6,6 +6,7 @@ use utoipa::ToSchema;
 
 use super::bodies::Project;
 use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::preconditions::{IfMatch, Tagged};
 use super::problem::{ApiResult, Problem};
 use super::AppState;
 use crate::domain::{Description, Name, ProjectId};
@@ -36,14 +37,14 @@ pub fn project_id(raw: &str) -> ApiResult<ProjectId> {
 pub async fn create(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<CreateProject>,
-) -> ApiResult<(StatusCode, Json<Project>)> {
+) -> ApiResult<(StatusCode, Tagged<Project>)> {
     let new = NewProject {
         name: Name::parse(&body.name)?,
         description: Description::parse(&body.description)?,
     };
     Ok((
         StatusCode::CREATED,
-        Json(state.meta.create_project(new).await?.into()),
+        Tagged(state.meta.create_project(new).await?.into()),
     ))
 }
 
@@ -65,8 +66,10 @@ pub async fn list(
 pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
-) -> ApiResult<Json<Project>> {
-    Ok(Json(state.meta.get_project(project_id(&id)?).await?.into()))
+) -> ApiResult<Tagged<Project>> {
+    Ok(Tagged(
+        state.meta.get_project(project_id(&id)?).await?.into(),
+    ))
 }
 
 /// Rename or re-describe a project.
@@ -75,8 +78,9 @@ pub async fn get(
 pub async fn update(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateProject>,
-) -> ApiResult<Json<Project>> {
+) -> ApiResult<Tagged<Project>> {
     let patch = ProjectPatch {
         name: body.name.as_deref().map(Name::parse).transpose()?,
         description: body
@@ -85,10 +89,10 @@ pub async fn update(
             .map(Description::parse)
             .transpose()?,
     };
-    Ok(Json(
+    Ok(Tagged(
         state
             .meta
-            .update_project(project_id(&id)?, patch)
+            .update_project(project_id(&id)?, patch, expected)
             .await?
             .into(),
     ))
@@ -100,11 +104,12 @@ pub async fn update(
 pub async fn delete(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    IfMatch(expected): IfMatch,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
     state
         .meta
-        .delete_project(project_id(&id)?, query.cascade)
+        .delete_project(project_id(&id)?, query.cascade, expected)
         .await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -6,6 +6,7 @@ use utoipa::ToSchema;
 
 use super::bodies::Session;
 use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::preconditions::{IfMatch, Tagged};
 use super::problem::{ApiResult, Problem};
 use super::subjects::subject_id;
 use super::AppState;
@@ -55,7 +56,7 @@ pub async fn create(
     State(state): State<AppState>,
     ApiPath(subject): ApiPath<String>,
     ApiJson(body): ApiJson<CreateSession>,
-) -> ApiResult<(StatusCode, Json<Session>)> {
+) -> ApiResult<(StatusCode, Tagged<Session>)> {
     let new = NewSession {
         subject_id: subject_id(&subject)?,
         label: Label::parse(&body.label)?,
@@ -64,7 +65,7 @@ pub async fn create(
     };
     Ok((
         StatusCode::CREATED,
-        Json(state.meta.create_session(new).await?.into()),
+        Tagged(state.meta.create_session(new).await?.into()),
     ))
 }
 
@@ -90,8 +91,10 @@ pub async fn list(
 pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
-) -> ApiResult<Json<Session>> {
-    Ok(Json(state.meta.get_session(session_id(&id)?).await?.into()))
+) -> ApiResult<Tagged<Session>> {
+    Ok(Tagged(
+        state.meta.get_session(session_id(&id)?).await?.into(),
+    ))
 }
 
 /// Change a session's label, date or description.
@@ -100,8 +103,9 @@ pub async fn get(
 pub async fn update(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateSession>,
-) -> ApiResult<Json<Session>> {
+) -> ApiResult<Tagged<Session>> {
     let patch = SessionPatch {
         label: body.label.as_deref().map(Label::parse).transpose()?,
         acquired_on: body
@@ -114,10 +118,10 @@ pub async fn update(
             .map(Description::parse)
             .transpose()?,
     };
-    Ok(Json(
+    Ok(Tagged(
         state
             .meta
-            .update_session(session_id(&id)?, patch)
+            .update_session(session_id(&id)?, patch, expected)
             .await?
             .into(),
     ))
@@ -129,11 +133,12 @@ pub async fn update(
 pub async fn delete(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    IfMatch(expected): IfMatch,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
     state
         .meta
-        .delete_session(session_id(&id)?, query.cascade)
+        .delete_session(session_id(&id)?, query.cascade, expected)
         .await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -6,6 +6,7 @@ use utoipa::ToSchema;
 
 use super::bodies::Subject;
 use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::preconditions::{IfMatch, Tagged};
 use super::problem::{ApiResult, Problem};
 use super::projects::project_id;
 use super::AppState;
@@ -39,7 +40,7 @@ pub async fn create(
     State(state): State<AppState>,
     ApiPath(project): ApiPath<String>,
     ApiJson(body): ApiJson<CreateSubject>,
-) -> ApiResult<(StatusCode, Json<Subject>)> {
+) -> ApiResult<(StatusCode, Tagged<Subject>)> {
     let new = NewSubject {
         project_id: project_id(&project)?,
         label: Label::parse(&body.label)?,
@@ -47,7 +48,7 @@ pub async fn create(
     };
     Ok((
         StatusCode::CREATED,
-        Json(state.meta.create_subject(new).await?.into()),
+        Tagged(state.meta.create_subject(new).await?.into()),
     ))
 }
 
@@ -73,8 +74,10 @@ pub async fn list(
 pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
-) -> ApiResult<Json<Subject>> {
-    Ok(Json(state.meta.get_subject(subject_id(&id)?).await?.into()))
+) -> ApiResult<Tagged<Subject>> {
+    Ok(Tagged(
+        state.meta.get_subject(subject_id(&id)?).await?.into(),
+    ))
 }
 
 /// Relabel or re-describe a subject.
@@ -83,8 +86,9 @@ pub async fn get(
 pub async fn update(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateSubject>,
-) -> ApiResult<Json<Subject>> {
+) -> ApiResult<Tagged<Subject>> {
     let patch = SubjectPatch {
         label: body.label.as_deref().map(Label::parse).transpose()?,
         description: body
@@ -93,10 +97,10 @@ pub async fn update(
             .map(Description::parse)
             .transpose()?,
     };
-    Ok(Json(
+    Ok(Tagged(
         state
             .meta
-            .update_subject(subject_id(&id)?, patch)
+            .update_subject(subject_id(&id)?, patch, expected)
             .await?
             .into(),
     ))
@@ -108,11 +112,12 @@ pub async fn update(
 pub async fn delete(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
+    IfMatch(expected): IfMatch,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
     state
         .meta
-        .delete_subject(subject_id(&id)?, query.cascade)
+        .delete_subject(subject_id(&id)?, query.cascade, expected)
         .await?;
     Ok(StatusCode::NO_CONTENT)
 }

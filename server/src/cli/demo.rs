@@ -112,7 +112,7 @@ pub async fn ensure_ingested(
         if ingested_files(store, project.id).await? == wanted {
             return Ok(());
         }
-        store.delete_project(project.id, true).await?;
+        store.delete_project(project.id, true, None).await?;
     }
     let project = store
         .create_project(NewProject {

@@ -225,6 +225,7 @@ mod tests {
             created_at: 0,
             metadata: serde_json::json!({}),
             produced_by_job: None,
+            version: 1,
         }
     }
 

@@ -33,6 +33,14 @@ pub enum StoreError {
         by: String,
         at: String,
     },
+    /// An edit or delete made against a version of a record that is no longer its latest (`If-Match`).
+    #[error("{entity} {id} has changed since version {expected}: it is at version {current} now; read it again and redo the change")]
+    Stale {
+        entity: &'static str,
+        id: String,
+        expected: i64,
+        current: i64,
+    },
     /// A record others depend on right now (an asset a queued or running job reads).
     #[error("{0}")]
     InUse(String),
@@ -161,21 +169,53 @@ pub trait MetadataStore: Send + Sync {
     async fn create_project(&self, new: NewProject) -> StoreResult<Project>;
     async fn list_projects(&self, page: &Page) -> StoreResult<Vec<Project>>;
     async fn get_project(&self, id: ProjectId) -> StoreResult<Project>;
-    async fn update_project(&self, id: ProjectId, patch: ProjectPatch) -> StoreResult<Project>;
+    /// `expected`, when given, is the version the change was made against (`If-Match`): another is
+    /// [`StoreError::Stale`]. The check and the change are one statement, so two writers cannot both pass it.
+    async fn update_project(
+        &self,
+        id: ProjectId,
+        patch: ProjectPatch,
+        expected: Option<i64>,
+    ) -> StoreResult<Project>;
     /// Without `cascade`, refuses a project that still has subjects.
-    async fn delete_project(&self, id: ProjectId, cascade: bool) -> StoreResult<()>;
+    async fn delete_project(
+        &self,
+        id: ProjectId,
+        cascade: bool,
+        expected: Option<i64>,
+    ) -> StoreResult<()>;
 
     async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject>;
     async fn list_subjects(&self, project: ProjectId, page: &Page) -> StoreResult<Vec<Subject>>;
     async fn get_subject(&self, id: SubjectId) -> StoreResult<Subject>;
-    async fn update_subject(&self, id: SubjectId, patch: SubjectPatch) -> StoreResult<Subject>;
-    async fn delete_subject(&self, id: SubjectId, cascade: bool) -> StoreResult<()>;
+    async fn update_subject(
+        &self,
+        id: SubjectId,
+        patch: SubjectPatch,
+        expected: Option<i64>,
+    ) -> StoreResult<Subject>;
+    async fn delete_subject(
+        &self,
+        id: SubjectId,
+        cascade: bool,
+        expected: Option<i64>,
+    ) -> StoreResult<()>;
 
     async fn create_session(&self, new: NewSession) -> StoreResult<Session>;
     async fn list_sessions(&self, subject: SubjectId, page: &Page) -> StoreResult<Vec<Session>>;
     async fn get_session(&self, id: SessionId) -> StoreResult<Session>;
-    async fn update_session(&self, id: SessionId, patch: SessionPatch) -> StoreResult<Session>;
-    async fn delete_session(&self, id: SessionId, cascade: bool) -> StoreResult<()>;
+    async fn update_session(
+        &self,
+        id: SessionId,
+        patch: SessionPatch,
+        expected: Option<i64>,
+    ) -> StoreResult<Session>;
+    async fn delete_session(
+        &self,
+        id: SessionId,
+        cascade: bool,
+        expected: Option<i64>,
+    ) -> StoreResult<()>;
 
     async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset>;
     async fn list_assets(
@@ -189,10 +229,16 @@ pub trait MetadataStore: Send + Sync {
         &self,
         id: AssetId,
         metadata: serde_json::Value,
+        expected: Option<i64>,
     ) -> StoreResult<Asset>;
     /// Deletes an asset no job has used; keeps one a finished job used as a tombstone (listings and reads then
     /// say it is gone); refuses while a queued or running job is to read it.
-    async fn delete_asset(&self, id: AssetId, by: &UserName) -> StoreResult<()>;
+    async fn delete_asset(
+        &self,
+        id: AssetId,
+        by: &UserName,
+        expected: Option<i64>,
+    ) -> StoreResult<()>;
     /// Whether any asset still points at this blob; unreferenced blobs are collected.
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool>;
 }

@@ -15,6 +15,8 @@ pub struct Project {
     pub description: Description,
     pub created_at: i64,
     pub updated_at: i64,
+    /// Raised by one on every change; the record's ETag.
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -25,6 +27,7 @@ pub struct Subject {
     pub description: Description,
     pub created_at: i64,
     pub updated_at: i64,
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -37,6 +40,7 @@ pub struct Session {
     pub description: Description,
     pub created_at: i64,
     pub updated_at: i64,
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -53,6 +57,7 @@ pub struct Asset {
     pub metadata: serde_json::Value,
     /// The job that produced this asset, for results.
     pub produced_by_job: Option<JobId>,
+    pub version: i64,
 }
 
 #[derive(Debug, Clone, PartialEq)]

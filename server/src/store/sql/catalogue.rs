@@ -23,6 +23,7 @@ impl MetadataStore for SqlStore {
             description: new.description,
             created_at: now,
             updated_at: now,
+            version: 1,
         };
         sqlx::query("INSERT INTO projects (id, name, description, created_at, updated_at) VALUES ($1, $2, $3, $4, $4)")
             .bind(project.id.to_string())
@@ -54,17 +55,25 @@ impl MetadataStore for SqlStore {
         project_row(&row)
     }
 
-    async fn update_project(&self, id: ProjectId, patch: ProjectPatch) -> StoreResult<Project> {
+    async fn update_project(
+        &self,
+        id: ProjectId,
+        patch: ProjectPatch,
+        expected: Option<i64>,
+    ) -> StoreResult<Project> {
         let current = self.get_project(id).await?;
+        Self::check_version("project", &id, current.version, expected)?;
         let name = patch.name.unwrap_or(current.name);
         let description = patch.description.unwrap_or(current.description);
-        sqlx::query(
-            "UPDATE projects SET name = $1, description = $2, updated_at = $3 WHERE id = $4",
+        let done = sqlx::query(
+            "UPDATE projects SET name = $1, description = $2, updated_at = $3, version = version + 1
+             WHERE id = $4 AND version = $5",
         )
         .bind(name.as_str().to_owned())
         .bind(description.as_str().to_owned())
         .bind(self.clock.now_ms())
         .bind(id.to_string())
+        .bind(current.version)
         .execute(&self.pool)
         .await
         .map_err(|e| {
@@ -72,17 +81,27 @@ impl MetadataStore for SqlStore {
                 format!("a project named {:?} already exists", name.as_str())
             })
         })?;
+        if done.rows_affected() == 0 {
+            return Err(self
+                .why_unchanged("projects", "project", &id, expected)
+                .await);
+        }
         self.get_project(id).await
     }
 
-    async fn delete_project(&self, id: ProjectId, cascade: bool) -> StoreResult<()> {
+    async fn delete_project(
+        &self,
+        id: ProjectId,
+        cascade: bool,
+        expected: Option<i64>,
+    ) -> StoreResult<()> {
         let children = self.rows_of("subjects", "project_id", id).await?;
         if children > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
                 "project {id} still has {children} subject(s); delete them first or pass cascade=true"
             )));
         }
-        self.delete_by_id("projects", "project", id).await
+        self.delete_by_id("projects", "project", id, expected).await
     }
 
     async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject> {
@@ -95,6 +114,7 @@ impl MetadataStore for SqlStore {
             description: new.description,
             created_at: now,
             updated_at: now,
+            version: 1,
         };
         sqlx::query(
             "INSERT INTO subjects (id, project_id, label, description, created_at, updated_at)
@@ -142,17 +162,25 @@ impl MetadataStore for SqlStore {
         subject_row(&row)
     }
 
-    async fn update_subject(&self, id: SubjectId, patch: SubjectPatch) -> StoreResult<Subject> {
+    async fn update_subject(
+        &self,
+        id: SubjectId,
+        patch: SubjectPatch,
+        expected: Option<i64>,
+    ) -> StoreResult<Subject> {
         let current = self.get_subject(id).await?;
+        Self::check_version("subject", &id, current.version, expected)?;
         let label = patch.label.unwrap_or(current.label);
         let description = patch.description.unwrap_or(current.description);
-        sqlx::query(
-            "UPDATE subjects SET label = $1, description = $2, updated_at = $3 WHERE id = $4",
+        let done = sqlx::query(
+            "UPDATE subjects SET label = $1, description = $2, updated_at = $3, version = version + 1
+             WHERE id = $4 AND version = $5",
         )
         .bind(label.as_str().to_owned())
         .bind(description.as_str().to_owned())
         .bind(self.clock.now_ms())
         .bind(id.to_string())
+        .bind(current.version)
         .execute(&self.pool)
         .await
         .map_err(|e| {
@@ -163,17 +191,27 @@ impl MetadataStore for SqlStore {
                 )
             })
         })?;
+        if done.rows_affected() == 0 {
+            return Err(self
+                .why_unchanged("subjects", "subject", &id, expected)
+                .await);
+        }
         self.get_subject(id).await
     }
 
-    async fn delete_subject(&self, id: SubjectId, cascade: bool) -> StoreResult<()> {
+    async fn delete_subject(
+        &self,
+        id: SubjectId,
+        cascade: bool,
+        expected: Option<i64>,
+    ) -> StoreResult<()> {
         let children = self.rows_of("sessions", "subject_id", id).await?;
         if children > 0 && !cascade {
             return Err(StoreError::Conflict(format!(
                 "subject {id} still has {children} session(s); delete them first or pass cascade=true"
             )));
         }
-        self.delete_by_id("subjects", "subject", id).await
+        self.delete_by_id("subjects", "subject", id, expected).await
     }
 
     async fn create_session(&self, new: NewSession) -> StoreResult<Session> {
@@ -230,26 +268,51 @@ impl MetadataStore for SqlStore {
         session_row(&row)
     }
 
-    async fn update_session(&self, id: SessionId, patch: SessionPatch) -> StoreResult<Session> {
+    async fn update_session(
+        &self,
+        id: SessionId,
+        patch: SessionPatch,
+        expected: Option<i64>,
+    ) -> StoreResult<Session> {
         let current = self.get_session(id).await?;
+        Self::check_version("session", &id, current.version, expected)?;
         let label = patch.label.unwrap_or(current.label);
         let acquired_on = patch.acquired_on.unwrap_or(current.acquired_on);
         let description = patch.description.unwrap_or(current.description);
-        sqlx::query(
-            "UPDATE sessions SET label = $1, acquired_on = $2, description = $3, updated_at = $4 WHERE id = $5",
+        let done = sqlx::query(
+            "UPDATE sessions SET label = $1, acquired_on = $2, description = $3, updated_at = $4,
+             version = version + 1 WHERE id = $5 AND version = $6",
         )
         .bind(label.as_str().to_owned())
         .bind(acquired_on.map(|d| d.to_string()))
         .bind(description.as_str().to_owned())
         .bind(self.clock.now_ms())
         .bind(id.to_string())
+        .bind(current.version)
         .execute(&self.pool)
         .await
-        .map_err(|e| unique_conflict(e, || format!("the subject already has a session labelled {:?}", label.as_str())))?;
+        .map_err(|e| {
+            unique_conflict(e, || {
+                format!(
+                    "the subject already has a session labelled {:?}",
+                    label.as_str()
+                )
+            })
+        })?;
+        if done.rows_affected() == 0 {
+            return Err(self
+                .why_unchanged("sessions", "session", &id, expected)
+                .await);
+        }
         self.get_session(id).await
     }
 
-    async fn delete_session(&self, id: SessionId, cascade: bool) -> StoreResult<()> {
+    async fn delete_session(
+        &self,
+        id: SessionId,
+        cascade: bool,
+        expected: Option<i64>,
+    ) -> StoreResult<()> {
         let assets = self.rows_of("assets", "session_id", id).await?;
         let jobs = self.rows_of("jobs", "session_id", id).await?;
         if assets + jobs > 0 && !cascade {
@@ -257,7 +320,7 @@ impl MetadataStore for SqlStore {
                 "session {id} still has {assets} asset(s) and {jobs} job(s); delete them first or pass cascade=true"
             )));
         }
-        self.delete_by_id("sessions", "session", id).await
+        self.delete_by_id("sessions", "session", id, expected).await
     }
 
     async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset> {
@@ -328,29 +391,40 @@ impl MetadataStore for SqlStore {
         &self,
         id: AssetId,
         metadata: serde_json::Value,
+        expected: Option<i64>,
     ) -> StoreResult<Asset> {
-        let done =
-            sqlx::query("UPDATE assets SET metadata = $1 WHERE id = $2 AND deleted_at IS NULL")
-                .bind(metadata.to_string())
-                .bind(id.to_string())
-                .execute(&self.pool)
-                .await?;
-        one_row(done, "asset", id)?;
+        let current = self.get_asset(id).await?;
+        Self::check_version("asset", &id, current.version, expected)?;
+        let done = sqlx::query(
+            "UPDATE assets SET metadata = $1, version = version + 1
+             WHERE id = $2 AND version = $3 AND deleted_at IS NULL",
+        )
+        .bind(metadata.to_string())
+        .bind(id.to_string())
+        .bind(current.version)
+        .execute(&self.pool)
+        .await?;
+        if done.rows_affected() == 0 {
+            return Err(self.why_unchanged("assets", "asset", &id, expected).await);
+        }
         self.get_asset(id).await
     }
 
-    async fn delete_asset(&self, id: AssetId, by: &UserName) -> StoreResult<()> {
+    async fn delete_asset(
+        &self,
+        id: AssetId,
+        by: &UserName,
+        expected: Option<i64>,
+    ) -> StoreResult<()> {
         let mut tx = self.begin_write().await?;
-        let deleted: Option<Option<i64>> =
-            sqlx::query("SELECT deleted_at FROM assets WHERE id = $1")
+        let found: Option<(Option<i64>, i64)> =
+            sqlx::query_as("SELECT deleted_at, version FROM assets WHERE id = $1")
                 .bind(id.to_string())
                 .fetch_optional(&mut *tx)
-                .await?
-                .map(|r| r.try_get(0))
-                .transpose()?;
-        match deleted {
-            None | Some(Some(_)) => return Err(not_found("asset", id)),
-            Some(None) => {}
+                .await?;
+        match found {
+            None | Some((Some(_), _)) => return Err(not_found("asset", id)),
+            Some((None, version)) => Self::check_version("asset", &id, version, expected)?,
         }
         let users: Vec<(String, String)> = sqlx::query_as(
             "SELECT j.id, j.state FROM jobs j JOIN job_inputs i ON i.job_id = j.id

@@ -220,13 +220,78 @@ impl SqlStore {
         &self,
         table: &'static str,
         entity: &'static str,
-        id: impl std::fmt::Display,
+        id: impl std::fmt::Display + Sync,
+        expected: Option<i64>,
     ) -> StoreResult<()> {
-        let done = sqlx::query(&format!("DELETE FROM {table} WHERE id = $1"))
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await?;
-        one_row(done, entity, id)
+        let done = match expected {
+            None => {
+                sqlx::query(&format!("DELETE FROM {table} WHERE id = $1"))
+                    .bind(id.to_string())
+                    .execute(&self.pool)
+                    .await?
+            }
+            Some(version) => {
+                sqlx::query(&format!(
+                    "DELETE FROM {table} WHERE id = $1 AND version = $2"
+                ))
+                .bind(id.to_string())
+                .bind(version)
+                .execute(&self.pool)
+                .await?
+            }
+        };
+        if done.rows_affected() == 0 {
+            return Err(self.why_unchanged(table, entity, &id, expected).await);
+        }
+        Ok(())
+    }
+
+    /// Refuses an edit made against another version than the record's `current` one.
+    fn check_version(
+        entity: &'static str,
+        id: &dyn std::fmt::Display,
+        current: i64,
+        expected: Option<i64>,
+    ) -> StoreResult<()> {
+        match expected {
+            Some(expected) if expected != current => Err(StoreError::Stale {
+                entity,
+                id: id.to_string(),
+                expected,
+                current,
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// Why a change guarded by `WHERE id = … AND version = …` touched no row: the record is gone, or it has
+    /// moved past the version the change was made against.
+    async fn why_unchanged(
+        &self,
+        table: &'static str,
+        entity: &'static str,
+        id: &(dyn std::fmt::Display + Sync),
+        expected: Option<i64>,
+    ) -> StoreError {
+        let current: Result<Option<i64>, sqlx::Error> =
+            sqlx::query_scalar(&format!("SELECT version FROM {table} WHERE id = $1"))
+                .bind(id.to_string())
+                .fetch_optional(&self.pool)
+                .await;
+        match (current, expected) {
+            (Err(e), _) => e.into(),
+            (Ok(None), _) => not_found(entity, id),
+            (Ok(Some(current)), Some(expected)) => StoreError::Stale {
+                entity,
+                id: id.to_string(),
+                expected,
+                current,
+            },
+            // Changed between this edit's read and its write, by another writer; this one named no version.
+            (Ok(Some(_)), None) => StoreError::Conflict(format!(
+                "{entity} {id} changed while this edit was made; send it again"
+            )),
+        }
     }
 
     /// How many rows of `table` have `column = id`.

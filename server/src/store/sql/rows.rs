@@ -9,13 +9,14 @@ use sqlx::FromRow;
 use super::super::{Asset, Job, JobLogEntry, Project, Session, StoreError, StoreResult, Subject};
 use crate::domain::{AssetKind, Invalid, JobState};
 
-pub const PROJECT_COLUMNS: &str = "id, name, description, created_at, updated_at";
-pub const SUBJECT_COLUMNS: &str = "id, project_id, label, description, created_at, updated_at";
+pub const PROJECT_COLUMNS: &str = "id, name, description, created_at, updated_at, version";
+pub const SUBJECT_COLUMNS: &str =
+    "id, project_id, label, description, created_at, updated_at, version";
 pub const SESSION_COLUMNS: &str =
-    "s.id, s.subject_id, sub.project_id, s.label, s.acquired_on, s.description, s.created_at, s.updated_at";
+    "s.id, s.subject_id, sub.project_id, s.label, s.acquired_on, s.description, s.created_at, s.updated_at, s.version";
 pub const ASSET_COLUMNS: &str =
     "id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, \
-                                 created_at, metadata, produced_by_job";
+                                 created_at, metadata, produced_by_job, version";
 pub const JOB_COLUMNS: &str = "id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, \
                                cancel_requested, lease_owner, created_by, created_at, started_at, finished_at, \
                                updated_at, error, result";
@@ -40,6 +41,7 @@ struct ProjectRow {
     description: String,
     created_at: i64,
     updated_at: i64,
+    version: i64,
 }
 
 pub fn project_row(row: &AnyRow) -> StoreResult<Project> {
@@ -50,6 +52,7 @@ pub fn project_row(row: &AnyRow) -> StoreResult<Project> {
         description: parsed(r.description)?,
         created_at: r.created_at,
         updated_at: r.updated_at,
+        version: r.version,
     })
 }
 
@@ -61,6 +64,7 @@ struct SubjectRow {
     description: String,
     created_at: i64,
     updated_at: i64,
+    version: i64,
 }
 
 pub fn subject_row(row: &AnyRow) -> StoreResult<Subject> {
@@ -72,6 +76,7 @@ pub fn subject_row(row: &AnyRow) -> StoreResult<Subject> {
         description: parsed(r.description)?,
         created_at: r.created_at,
         updated_at: r.updated_at,
+        version: r.version,
     })
 }
 
@@ -85,6 +90,7 @@ struct SessionRow {
     description: String,
     created_at: i64,
     updated_at: i64,
+    version: i64,
 }
 
 pub fn session_row(row: &AnyRow) -> StoreResult<Session> {
@@ -102,6 +108,7 @@ pub fn session_row(row: &AnyRow) -> StoreResult<Session> {
         description: parsed(r.description)?,
         created_at: r.created_at,
         updated_at: r.updated_at,
+        version: r.version,
     })
 }
 
@@ -118,6 +125,7 @@ struct AssetRow {
     created_at: i64,
     metadata: String,
     produced_by_job: Option<String>,
+    version: i64,
 }
 
 pub fn asset_row(row: &AnyRow) -> StoreResult<Asset> {
@@ -134,6 +142,7 @@ pub fn asset_row(row: &AnyRow) -> StoreResult<Asset> {
         created_at: r.created_at,
         metadata: json("metadata", &r.metadata)?,
         produced_by_job: r.produced_by_job.map(parsed).transpose()?,
+        version: r.version,
     })
 }
 
