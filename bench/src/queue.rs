@@ -93,7 +93,7 @@ pub async fn queue(
     }
     let run_seconds = started.elapsed().as_secs_f64();
     let completed = done.load(Ordering::Relaxed);
-    store.delete_project(project.id, true).await?;
+    store.delete_project(project.id, true, None).await?;
     let report = json!({
         "benchmark": "queue",
         "backend": store.backend().name(),
