@@ -40,6 +40,7 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         .create_project(carina::store::NewProject {
             name: carina::domain::Name::parse("Phantom").unwrap(),
             description: carina::domain::Description::parse("(ingesting)").unwrap(),
+            created_by: carina::domain::UserName::anonymous(),
         })
         .await
         .unwrap();

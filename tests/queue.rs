@@ -44,6 +44,7 @@ async fn queue(backend: Backend) -> Queue {
         .create_project(NewProject {
             name: Name::parse("Q").unwrap(),
             description: Description::default(),
+            created_by: UserName::anonymous(),
         })
         .await
         .unwrap();
@@ -52,6 +53,7 @@ async fn queue(backend: Backend) -> Queue {
             project_id: project.id,
             label: Label::parse("S").unwrap(),
             description: Description::default(),
+            created_by: UserName::anonymous(),
         })
         .await
         .unwrap();
@@ -61,6 +63,7 @@ async fn queue(backend: Backend) -> Queue {
             label: Label::parse("1").unwrap(),
             acquired_on: None,
             description: Description::default(),
+            created_by: UserName::anonymous(),
         })
         .await
         .unwrap();
@@ -292,7 +295,11 @@ async fn a_job_that_loses_its_last_attempt_fails(backend: Backend) {
 async fn cancellation_reaches_queued_and_running_jobs(backend: Backend) {
     let q = queue(backend).await;
     let queued = q.submit(3).await;
-    let job = q.store.request_cancel(queued).await.unwrap();
+    let job = q
+        .store
+        .request_cancel(queued, &UserName::anonymous())
+        .await
+        .unwrap();
     assert_eq!(job.state, JobState::Cancelled);
     assert!(
         q.store.claim("w", 60_000).await.unwrap().is_none(),
@@ -302,7 +309,11 @@ async fn cancellation_reaches_queued_and_running_jobs(backend: Backend) {
     let running = q.submit(3).await;
     let (lease, _) = q.store.claim("w", 60_000).await.unwrap().unwrap();
     assert_eq!(
-        q.store.request_cancel(running).await.unwrap().state,
+        q.store
+            .request_cancel(running, &UserName::anonymous())
+            .await
+            .unwrap()
+            .state,
         JobState::Running
     );
     assert_eq!(

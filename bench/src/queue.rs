@@ -22,6 +22,7 @@ pub async fn queue(
         .create_project(NewProject {
             name: Name::parse(&name)?,
             description: Description::default(),
+            created_by: UserName::parse("carina-bench")?,
         })
         .await?;
     let subject = store
@@ -29,6 +30,7 @@ pub async fn queue(
             project_id: project.id,
             label: Label::parse("bench")?,
             description: Description::default(),
+            created_by: UserName::parse("carina-bench")?,
         })
         .await?;
     let session = store
@@ -37,6 +39,7 @@ pub async fn queue(
             label: Label::parse("bench")?,
             acquired_on: None,
             description: Description::default(),
+            created_by: UserName::parse("carina-bench")?,
         })
         .await?;
     let session_id = session.id;
@@ -93,7 +96,9 @@ pub async fn queue(
     }
     let run_seconds = started.elapsed().as_secs_f64();
     let completed = done.load(Ordering::Relaxed);
-    store.delete_project(project.id, true, None).await?;
+    store
+        .delete_project(project.id, true, None, &UserName::parse("carina-bench")?)
+        .await?;
     let report = json!({
         "benchmark": "queue",
         "backend": store.backend().name(),

@@ -275,7 +275,7 @@ async fn a_jobs_inputs_are_never_forgotten(backend: Backend) {
         "a deleted input is not listed"
     );
     let again = app.delete(&format!("/api/v1/assets/{id}")).await;
-    assert_problem(again, 404, "not_found").await;
+    assert_problem(again, 410, "deleted").await;
     let reuse = app
         .post_json(
             "/api/v1/jobs",

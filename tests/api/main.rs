@@ -7,6 +7,7 @@ mod common;
 mod static_digest;
 
 mod assets;
+mod audit;
 mod hostile_clients;
 mod jobs;
 mod lab;

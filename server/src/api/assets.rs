@@ -297,6 +297,7 @@ pub async fn get(
     responses((status = 200, body = Asset), (status = 404, body = Problem), (status = 422, body = Problem)))]
 pub async fn update(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
     IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateAsset>,
@@ -325,7 +326,7 @@ pub async fn update(
     Ok(Tagged(
         state
             .meta
-            .update_asset_metadata(id, serde_json::Value::Object(metadata), expected)
+            .update_asset_metadata(id, serde_json::Value::Object(metadata), expected, &user)
             .await?
             .into(),
     ))

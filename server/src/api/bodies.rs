@@ -73,14 +73,17 @@ macro_rules! from_record {
     };
 }
 
-from_record! { Project { id, name, description, created_at, updated_at, version } }
-from_record! { Subject { id, project_id, label, description, created_at, updated_at, version } }
+from_record! { Project { id, name, description, created_at, updated_at, version, created_by, updated_by } }
+from_record! { Subject {
+    id, project_id, label, description, created_at, updated_at, version, created_by, updated_by
+} }
 from_record! { Session {
-    id, subject_id, project_id, label, acquired_on, description, created_at, updated_at, version
+    id, subject_id, project_id, label, acquired_on, description, created_at, updated_at, version,
+    created_by, updated_by
 } }
 from_record! { Asset {
     id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, created_at, metadata,
-    produced_by_job, version
+    produced_by_job, version, updated_by
 } }
 from_record! { Job {
     id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, cancel_requested,
@@ -102,6 +105,11 @@ pub struct Project {
     pub updated_at: Time,
     /// Raised by one on every change; the record's `ETag` is `"v<version>"`.
     pub version: i64,
+    /// Who made the record, and who changed it last.
+    #[schema(value_type = String)]
+    pub created_by: UserName,
+    #[schema(value_type = String)]
+    pub updated_by: UserName,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -119,6 +127,11 @@ pub struct Subject {
     pub updated_at: Time,
     /// Raised by one on every change; the record's `ETag` is `"v<version>"`.
     pub version: i64,
+    /// Who made the record, and who changed it last.
+    #[schema(value_type = String)]
+    pub created_by: UserName,
+    #[schema(value_type = String)]
+    pub updated_by: UserName,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -141,6 +154,11 @@ pub struct Session {
     pub updated_at: Time,
     /// Raised by one on every change; the record's `ETag` is `"v<version>"`.
     pub version: i64,
+    /// Who made the record, and who changed it last.
+    #[schema(value_type = String)]
+    pub created_by: UserName,
+    #[schema(value_type = String)]
+    pub updated_by: UserName,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -168,6 +186,9 @@ pub struct Asset {
     pub produced_by_job: Option<JobId>,
     /// Raised by one on every change of the metadata; the record's `ETag` is `"v<version>"`.
     pub version: i64,
+    /// Who changed the metadata last (the uploader until someone does).
+    #[schema(value_type = String)]
+    pub updated_by: UserName,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -215,3 +236,29 @@ pub struct JobLogEntry {
     pub level: String,
     pub message: String,
 }
+
+/// One change in the audit log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AuditEntry {
+    pub id: String,
+    pub at: Time,
+    /// Who made the change.
+    #[schema(value_type = String)]
+    pub actor: UserName,
+    /// `create`, `update`, `delete`, `delete with contents` (a cascade) or `tombstone` (an asset deleted
+    /// after jobs used it).
+    pub action: String,
+    /// `project`, `subject`, `session` or `asset`.
+    pub entity: String,
+    pub entity_id: String,
+    #[schema(value_type = Option<String>)]
+    pub project_id: Option<ProjectId>,
+    /// The record before the change (absent for a creation) and after it (absent for a deletion).
+    #[schema(value_type = Option<Object>)]
+    pub before: Option<serde_json::Value>,
+    #[schema(value_type = Option<Object>)]
+    pub after: Option<serde_json::Value>,
+}
+
+from_record! { AuditEntry { id, at, actor, action, entity, entity_id, project_id, before, after } }

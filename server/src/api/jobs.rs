@@ -175,6 +175,7 @@ pub async fn get(
     responses((status = 202, body = Job), (status = 404, body = Problem)))]
 pub async fn cancel(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<(StatusCode, Json<Job>)> {
     let id = job_id(&id)?;
@@ -184,7 +185,7 @@ pub async fn cancel(
     }
     Ok((
         StatusCode::ACCEPTED,
-        Json(state.queue.request_cancel(id).await?.into()),
+        Json(state.queue.request_cancel(id, &user).await?.into()),
     ))
 }
 

@@ -1,6 +1,7 @@
 //! The HTTP API under `/api/v1`, the operations endpoints and the pages.
 
 mod assets;
+mod audit;
 pub mod bodies;
 pub mod connections;
 mod em_samples;
@@ -44,6 +45,7 @@ pub fn router(state: AppState) -> Router {
                 .patch(projects::update)
                 .delete(projects::delete),
         )
+        .route("/projects/{id}/audit", get(audit::project))
         .route(
             "/projects/{id}/subjects",
             get(subjects::list).post(subjects::create),
@@ -64,6 +66,7 @@ pub fn router(state: AppState) -> Router {
                 .patch(sessions::update)
                 .delete(sessions::delete),
         )
+        .route("/assets/{id}/audit", get(audit::asset))
         .route(
             "/sessions/{id}/assets",
             get(assets::list).post(assets::upload),

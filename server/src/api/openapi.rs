@@ -2,7 +2,7 @@ use axum::Json;
 use utoipa::OpenApi;
 
 use super::{
-    assets, bodies, em_samples, extract, frames, jobs, problem, projects, registered_poses,
+    assets, audit, bodies, em_samples, extract, frames, jobs, problem, projects, registered_poses,
     sessions, slices, subjects,
 };
 
@@ -19,13 +19,13 @@ use super::{
         sessions::create, sessions::list, sessions::get, sessions::update, sessions::delete,
         assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content, slices::slice_png, em_samples::samples, frames::frame,
         jobs::kinds, jobs::submit, jobs::list, jobs::get, jobs::cancel, jobs::log, jobs::job_events,
-        jobs::all_job_events, registered_poses::poses, registered_poses::render,
+        jobs::all_job_events, registered_poses::poses, registered_poses::render, audit::project, audit::asset,
     ),
     components(schemas(
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
         bodies::JobLogEntry, bodies::Time, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
         subjects::UpdateSubject, sessions::CreateSession, sessions::UpdateSession, assets::UpdateAsset,
-        jobs::SubmitJob, jobs::JobKindInfo, registered_poses::PosesPage, registered_poses::PoseView, registered_poses::SpreadView, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>,
+        jobs::SubmitJob, jobs::JobKindInfo, registered_poses::PosesPage, registered_poses::PoseView, registered_poses::SpreadView, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>, bodies::AuditEntry, extract::Listing<bodies::AuditEntry>,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),

@@ -5,7 +5,7 @@ use serde::Deserialize;
 use utoipa::ToSchema;
 
 use super::bodies::Project;
-use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
 use super::preconditions::{IfMatch, Tagged};
 use super::problem::{ApiResult, Problem};
 use super::AppState;
@@ -36,11 +36,13 @@ pub fn project_id(raw: &str) -> ApiResult<ProjectId> {
     responses((status = 201, body = Project), (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn create(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiJson(body): ApiJson<CreateProject>,
 ) -> ApiResult<(StatusCode, Tagged<Project>)> {
     let new = NewProject {
         name: Name::parse(&body.name)?,
         description: Description::parse(&body.description)?,
+        created_by: user,
     };
     Ok((
         StatusCode::CREATED,
@@ -77,6 +79,7 @@ pub async fn get(
     responses((status = 200, body = Project), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn update(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
     IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateProject>,
@@ -92,7 +95,7 @@ pub async fn update(
     Ok(Tagged(
         state
             .meta
-            .update_project(project_id(&id)?, patch, expected)
+            .update_project(project_id(&id)?, patch, expected, &user)
             .await?
             .into(),
     ))
@@ -103,13 +106,14 @@ pub async fn update(
     responses((status = 204), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn delete(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
     IfMatch(expected): IfMatch,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
     state
         .meta
-        .delete_project(project_id(&id)?, query.cascade, expected)
+        .delete_project(project_id(&id)?, query.cascade, expected, &user)
         .await?;
     Ok(StatusCode::NO_CONTENT)
 }

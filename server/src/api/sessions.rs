@@ -5,7 +5,7 @@ use serde::{Deserialize, Deserializer};
 use utoipa::ToSchema;
 
 use super::bodies::Session;
-use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
 use super::preconditions::{IfMatch, Tagged};
 use super::problem::{ApiResult, Problem};
 use super::subjects::subject_id;
@@ -54,6 +54,7 @@ pub fn session_id(raw: &str) -> ApiResult<SessionId> {
     responses((status = 201, body = Session), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn create(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(subject): ApiPath<String>,
     ApiJson(body): ApiJson<CreateSession>,
 ) -> ApiResult<(StatusCode, Tagged<Session>)> {
@@ -62,6 +63,7 @@ pub async fn create(
         label: Label::parse(&body.label)?,
         acquired_on: body.acquired_on.as_deref().map(date).transpose()?,
         description: Description::parse(&body.description)?,
+        created_by: user,
     };
     Ok((
         StatusCode::CREATED,
@@ -102,6 +104,7 @@ pub async fn get(
     responses((status = 200, body = Session), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn update(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
     IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateSession>,
@@ -121,7 +124,7 @@ pub async fn update(
     Ok(Tagged(
         state
             .meta
-            .update_session(session_id(&id)?, patch, expected)
+            .update_session(session_id(&id)?, patch, expected, &user)
             .await?
             .into(),
     ))
@@ -132,13 +135,14 @@ pub async fn update(
     responses((status = 204), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn delete(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
     IfMatch(expected): IfMatch,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
     state
         .meta
-        .delete_session(session_id(&id)?, query.cascade, expected)
+        .delete_session(session_id(&id)?, query.cascade, expected, &user)
         .await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -5,7 +5,7 @@ use serde::Deserialize;
 use utoipa::ToSchema;
 
 use super::bodies::Subject;
-use super::extract::{ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
+use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
 use super::preconditions::{IfMatch, Tagged};
 use super::problem::{ApiResult, Problem};
 use super::projects::project_id;
@@ -38,6 +38,7 @@ pub fn subject_id(raw: &str) -> ApiResult<SubjectId> {
     responses((status = 201, body = Subject), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn create(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(project): ApiPath<String>,
     ApiJson(body): ApiJson<CreateSubject>,
 ) -> ApiResult<(StatusCode, Tagged<Subject>)> {
@@ -45,6 +46,7 @@ pub async fn create(
         project_id: project_id(&project)?,
         label: Label::parse(&body.label)?,
         description: Description::parse(&body.description)?,
+        created_by: user,
     };
     Ok((
         StatusCode::CREATED,
@@ -85,6 +87,7 @@ pub async fn get(
     responses((status = 200, body = Subject), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn update(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
     IfMatch(expected): IfMatch,
     ApiJson(body): ApiJson<UpdateSubject>,
@@ -100,7 +103,7 @@ pub async fn update(
     Ok(Tagged(
         state
             .meta
-            .update_subject(subject_id(&id)?, patch, expected)
+            .update_subject(subject_id(&id)?, patch, expected, &user)
             .await?
             .into(),
     ))
@@ -111,13 +114,14 @@ pub async fn update(
     responses((status = 204), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn delete(
     State(state): State<AppState>,
+    Actor(user): Actor,
     ApiPath(id): ApiPath<String>,
     IfMatch(expected): IfMatch,
     ApiQuery(query): ApiQuery<DeleteQuery>,
 ) -> ApiResult<StatusCode> {
     state
         .meta
-        .delete_subject(subject_id(&id)?, query.cascade, expected)
+        .delete_subject(subject_id(&id)?, query.cascade, expected, &user)
         .await?;
     Ok(StatusCode::NO_CONTENT)
 }

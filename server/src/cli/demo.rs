@@ -106,18 +106,20 @@ pub async fn ensure_ingested(
         .into_iter()
         .map(|(path, _, _)| path)
         .collect();
+    let demo = UserName::parse("carina-demo")?;
     let projects = store.list_projects(&Page::first(Page::MAX_LIMIT)).await?;
     for project in projects.iter().filter(|p| p.name.as_str() == PROJECT) {
         // Complete when the project holds every file of the phantom: a crash part-way leaves fewer.
         if ingested_files(store, project.id).await? == wanted {
             return Ok(());
         }
-        store.delete_project(project.id, true, None).await?;
+        store.delete_project(project.id, true, None, &demo).await?;
     }
     let project = store
         .create_project(NewProject {
             name: Name::parse(PROJECT)?,
             description: Description::parse("carina's deformable airway phantom")?,
+            created_by: demo.clone(),
         })
         .await?;
     let subject = store
@@ -127,6 +129,7 @@ pub async fn ensure_ingested(
             description: Description::parse(
                 "digital twin of the paper's silicone airway phantom, with ground truth",
             )?,
+            created_by: demo.clone(),
         })
         .await?;
     let session = store
@@ -137,6 +140,7 @@ pub async fn ensure_ingested(
             description: Description::parse(
                 "six CT phases, bronchoscope video, EM logs, calibration, ground truth",
             )?,
+            created_by: demo.clone(),
         })
         .await?;
     let session_id = session.id;

@@ -226,6 +226,7 @@ mod tests {
             metadata: serde_json::json!({}),
             produced_by_job: None,
             version: 1,
+            updated_by: UserName::anonymous(),
         }
     }
 

@@ -11,7 +11,7 @@ use async_trait::async_trait;
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
 pub use carina_core::model_files::RegisteredPose;
 pub use clock::{Clock, ManualClock, SystemClock};
-pub use records::{Asset, Job, JobLogEntry, Project, Session, Subject};
+pub use records::{Asset, AuditEntry, Job, JobLogEntry, Project, Session, Subject};
 pub use sql::{Backend, SqlStore};
 
 use crate::domain::{
@@ -71,6 +71,13 @@ impl Page {
 pub struct NewProject {
     pub name: Name,
     pub description: Description,
+    pub created_by: UserName,
+}
+
+/// Which entries of the audit log to list.
+pub enum AuditFilter {
+    Project(ProjectId),
+    Entity(String),
 }
 
 #[derive(Default)]
@@ -83,6 +90,7 @@ pub struct NewSubject {
     pub project_id: ProjectId,
     pub label: Label,
     pub description: Description,
+    pub created_by: UserName,
 }
 
 #[derive(Default)]
@@ -96,6 +104,7 @@ pub struct NewSession {
     pub label: Label,
     pub acquired_on: Option<chrono::NaiveDate>,
     pub description: Description,
+    pub created_by: UserName,
 }
 
 #[derive(Default)]
@@ -176,6 +185,7 @@ pub trait MetadataStore: Send + Sync {
         id: ProjectId,
         patch: ProjectPatch,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<Project>;
     /// Without `cascade`, refuses a project that still has subjects.
     async fn delete_project(
@@ -183,6 +193,7 @@ pub trait MetadataStore: Send + Sync {
         id: ProjectId,
         cascade: bool,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<()>;
 
     async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject>;
@@ -193,12 +204,14 @@ pub trait MetadataStore: Send + Sync {
         id: SubjectId,
         patch: SubjectPatch,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<Subject>;
     async fn delete_subject(
         &self,
         id: SubjectId,
         cascade: bool,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<()>;
 
     async fn create_session(&self, new: NewSession) -> StoreResult<Session>;
@@ -209,12 +222,14 @@ pub trait MetadataStore: Send + Sync {
         id: SessionId,
         patch: SessionPatch,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<Session>;
     async fn delete_session(
         &self,
         id: SessionId,
         cascade: bool,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<()>;
 
     async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset>;
@@ -230,6 +245,7 @@ pub trait MetadataStore: Send + Sync {
         id: AssetId,
         metadata: serde_json::Value,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<Asset>;
     /// Deletes an asset no job has used; keeps one a finished job used as a tombstone (listings and reads then
     /// say it is gone); refuses while a queued or running job is to read it.
@@ -239,6 +255,8 @@ pub trait MetadataStore: Send + Sync {
         by: &UserName,
         expected: Option<i64>,
     ) -> StoreResult<()>;
+    /// The audit log, newest change first: a project's (everything in it), or one record's (`entity_id`).
+    async fn audit_log(&self, filter: &AuditFilter, page: &Page) -> StoreResult<Vec<AuditEntry>>;
     /// Whether any asset still points at this blob; unreferenced blobs are collected.
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool>;
 }
@@ -251,7 +269,7 @@ pub trait JobQueue: Send + Sync {
     /// Jobs changed after `since` (ms), oldest change first: what progress streams send.
     async fn jobs_changed_since(&self, since: i64, limit: u32) -> StoreResult<Vec<Job>>;
     /// A queued job is cancelled at once; a running one is asked to stop at its next checkpoint.
-    async fn request_cancel(&self, id: JobId) -> StoreResult<Job>;
+    async fn request_cancel(&self, id: JobId, by: &UserName) -> StoreResult<Job>;
 
     /// Takes the oldest runnable job: queued, or running under a lease that expired (its worker died),
     /// which starts a new attempt. Jobs whose lease expired on their last allowed attempt are failed first.

@@ -8,7 +8,7 @@ use crate::domain::{
 };
 
 /// Times are milliseconds since the Unix epoch, UTC, as both databases keep them.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Project {
     pub id: ProjectId,
     pub name: Name,
@@ -17,9 +17,11 @@ pub struct Project {
     pub updated_at: i64,
     /// Raised by one on every change; the record's ETag.
     pub version: i64,
+    pub created_by: UserName,
+    pub updated_by: UserName,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Subject {
     pub id: SubjectId,
     pub project_id: ProjectId,
@@ -28,9 +30,11 @@ pub struct Subject {
     pub created_at: i64,
     pub updated_at: i64,
     pub version: i64,
+    pub created_by: UserName,
+    pub updated_by: UserName,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Session {
     pub id: SessionId,
     pub subject_id: SubjectId,
@@ -41,9 +45,11 @@ pub struct Session {
     pub created_at: i64,
     pub updated_at: i64,
     pub version: i64,
+    pub created_by: UserName,
+    pub updated_by: UserName,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Asset {
     pub id: AssetId,
     pub session_id: SessionId,
@@ -58,9 +64,10 @@ pub struct Asset {
     /// The job that produced this asset, for results.
     pub produced_by_job: Option<JobId>,
     pub version: i64,
+    pub updated_by: UserName,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Job {
     pub id: JobId,
     pub session_id: SessionId,
@@ -95,4 +102,18 @@ pub struct JobLogEntry {
     pub at: i64,
     pub level: String,
     pub message: String,
+}
+
+/// One change in the audit log: who did what to which record, and the record before and after.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AuditEntry {
+    pub id: String,
+    pub at: i64,
+    pub actor: UserName,
+    pub action: String,
+    pub entity: String,
+    pub entity_id: String,
+    pub project_id: Option<ProjectId>,
+    pub before: Option<serde_json::Value>,
+    pub after: Option<serde_json::Value>,
 }

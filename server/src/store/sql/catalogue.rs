@@ -2,9 +2,10 @@
 
 use async_trait::async_trait;
 
+use super::audit;
 use super::rows::{
-    asset_row, project_row, session_row, subject_row, ASSET_COLUMNS, PROJECT_COLUMNS,
-    SESSION_COLUMNS, SUBJECT_COLUMNS,
+    asset_row, audit_row, project_row, session_row, subject_row, ASSET_COLUMNS, AUDIT_COLUMNS,
+    PROJECT_COLUMNS, SESSION_COLUMNS, SUBJECT_COLUMNS,
 };
 use super::*;
 
@@ -24,16 +25,359 @@ impl MetadataStore for SqlStore {
             created_at: now,
             updated_at: now,
             version: 1,
+            created_by: new.created_by.clone(),
+            updated_by: new.created_by,
         };
-        sqlx::query("INSERT INTO projects (id, name, description, created_at, updated_at) VALUES ($1, $2, $3, $4, $4)")
-            .bind(project.id.to_string())
-            .bind(project.name.as_str().to_owned())
-            .bind(project.description.as_str().to_owned())
-            .bind(now)
-            .execute(&self.pool)
-            .await
-            .map_err(|e| unique_conflict(e, || format!("a project named {:?} already exists", project.name.as_str())))?;
+        let mut tx = self.begin_write().await?;
+        sqlx::query(
+            "INSERT INTO projects (id, name, description, created_at, updated_at, created_by, updated_by)
+             VALUES ($1, $2, $3, $4, $4, $5, $5)",
+        )
+        .bind(project.id.to_string())
+        .bind(project.name.as_str().to_owned())
+        .bind(project.description.as_str().to_owned())
+        .bind(now)
+        .bind(project.created_by.as_str().to_owned())
+        .execute(&mut *tx)
+        .await
+        .map_err(|e| {
+            unique_conflict(e, || {
+                format!("a project named {:?} already exists", project.name.as_str())
+            })
+        })?;
+        let change = created(&project.created_by, "project", &project, Some(project.id));
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
         Ok(project)
+    }
+
+    async fn update_project(
+        &self,
+        id: ProjectId,
+        patch: ProjectPatch,
+        expected: Option<i64>,
+        by: &UserName,
+    ) -> StoreResult<Project> {
+        let current = self.get_project(id).await?;
+        Self::check_version("project", &id, current.version, expected)?;
+        let name = patch.name.unwrap_or_else(|| current.name.clone());
+        let description = patch
+            .description
+            .unwrap_or_else(|| current.description.clone());
+        let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
+        let done = sqlx::query(
+            "UPDATE projects SET name = $1, description = $2, updated_at = $3, updated_by = $4,
+             version = version + 1 WHERE id = $5 AND version = $6",
+        )
+        .bind(name.as_str().to_owned())
+        .bind(description.as_str().to_owned())
+        .bind(now)
+        .bind(by.as_str().to_owned())
+        .bind(id.to_string())
+        .bind(current.version)
+        .execute(&mut *tx)
+        .await
+        .map_err(|e| {
+            unique_conflict(e, || {
+                format!("a project named {:?} already exists", name.as_str())
+            })
+        })?;
+        if done.rows_affected() == 0 {
+            drop(tx);
+            return Err(self
+                .why_unchanged("projects", "project", &id, expected)
+                .await);
+        }
+        let sql = format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id = $1");
+        let after = project_row(&fetch_in(&mut tx, &sql, "project", &id).await?)?;
+        let change = updated(by, "project", &current, &after, Some(id));
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
+        Ok(after)
+    }
+
+    async fn delete_project(
+        &self,
+        id: ProjectId,
+        cascade: bool,
+        expected: Option<i64>,
+        by: &UserName,
+    ) -> StoreResult<()> {
+        let current = self.get_project(id).await?;
+        Self::check_version("project", &id, current.version, expected)?;
+        let children = self.rows_of("subjects", "project_id", id).await?;
+        if children > 0 && !cascade {
+            return Err(StoreError::Conflict(format!(
+                "project {id} still has {children} subject(s); delete them first or pass cascade=true"
+            )));
+        }
+        let change = deleted(by, "project", &current, cascade, Some(id));
+        self.delete_guarded(
+            "projects",
+            "project",
+            &id,
+            current.version,
+            expected,
+            change,
+        )
+        .await
+    }
+
+    async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject> {
+        self.get_project(new.project_id).await?;
+        let now = self.clock.now_ms();
+        let subject = Subject {
+            id: SubjectId::generate(),
+            project_id: new.project_id,
+            label: new.label,
+            description: new.description,
+            created_at: now,
+            updated_at: now,
+            version: 1,
+            created_by: new.created_by.clone(),
+            updated_by: new.created_by,
+        };
+        let mut tx = self.begin_write().await?;
+        sqlx::query(
+            "INSERT INTO subjects (id, project_id, label, description, created_at, updated_at, created_by,
+                                   updated_by)
+             VALUES ($1, $2, $3, $4, $5, $5, $6, $6)",
+        )
+        .bind(subject.id.to_string())
+        .bind(subject.project_id.to_string())
+        .bind(subject.label.as_str().to_owned())
+        .bind(subject.description.as_str().to_owned())
+        .bind(now)
+        .bind(subject.created_by.as_str().to_owned())
+        .execute(&mut *tx)
+        .await
+        .map_err(|e| match &e {
+            _ if is_unique_violation(&e) => StoreError::Conflict(format!(
+                "the project already has a subject labelled {:?}",
+                subject.label.as_str()
+            )),
+            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
+                not_found("project", new.project_id)
+            }
+            _ => e.into(),
+        })?;
+        let change = created(
+            &subject.created_by,
+            "subject",
+            &subject,
+            Some(subject.project_id),
+        );
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
+        Ok(subject)
+    }
+
+    async fn update_subject(
+        &self,
+        id: SubjectId,
+        patch: SubjectPatch,
+        expected: Option<i64>,
+        by: &UserName,
+    ) -> StoreResult<Subject> {
+        let current = self.get_subject(id).await?;
+        Self::check_version("subject", &id, current.version, expected)?;
+        let label = patch.label.unwrap_or_else(|| current.label.clone());
+        let description = patch
+            .description
+            .unwrap_or_else(|| current.description.clone());
+        let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
+        let done = sqlx::query(
+            "UPDATE subjects SET label = $1, description = $2, updated_at = $3, updated_by = $4,
+             version = version + 1 WHERE id = $5 AND version = $6",
+        )
+        .bind(label.as_str().to_owned())
+        .bind(description.as_str().to_owned())
+        .bind(now)
+        .bind(by.as_str().to_owned())
+        .bind(id.to_string())
+        .bind(current.version)
+        .execute(&mut *tx)
+        .await
+        .map_err(|e| {
+            unique_conflict(e, || {
+                format!(
+                    "the project already has a subject labelled {:?}",
+                    label.as_str()
+                )
+            })
+        })?;
+        if done.rows_affected() == 0 {
+            drop(tx);
+            return Err(self
+                .why_unchanged("subjects", "subject", &id, expected)
+                .await);
+        }
+        let sql = format!("SELECT {SUBJECT_COLUMNS} FROM subjects WHERE id = $1");
+        let after = subject_row(&fetch_in(&mut tx, &sql, "subject", &id).await?)?;
+        let change = updated(by, "subject", &current, &after, Some(current.project_id));
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
+        Ok(after)
+    }
+
+    async fn delete_subject(
+        &self,
+        id: SubjectId,
+        cascade: bool,
+        expected: Option<i64>,
+        by: &UserName,
+    ) -> StoreResult<()> {
+        let current = self.get_subject(id).await?;
+        Self::check_version("subject", &id, current.version, expected)?;
+        let children = self.rows_of("sessions", "subject_id", id).await?;
+        if children > 0 && !cascade {
+            return Err(StoreError::Conflict(format!(
+                "subject {id} still has {children} session(s); delete them first or pass cascade=true"
+            )));
+        }
+        let change = deleted(by, "subject", &current, cascade, Some(current.project_id));
+        self.delete_guarded(
+            "subjects",
+            "subject",
+            &id,
+            current.version,
+            expected,
+            change,
+        )
+        .await
+    }
+
+    async fn create_session(&self, new: NewSession) -> StoreResult<Session> {
+        let subject = self.get_subject(new.subject_id).await?;
+        let id = SessionId::generate();
+        let now = self.clock.now_ms();
+        let label = new.label.as_str().to_owned();
+        let mut tx = self.begin_write().await?;
+        sqlx::query(
+            "INSERT INTO sessions (id, subject_id, label, acquired_on, description, created_at, updated_at,
+                                   created_by, updated_by)
+             VALUES ($1, $2, $3, $4, $5, $6, $6, $7, $7)",
+        )
+        .bind(id.to_string())
+        .bind(new.subject_id.to_string())
+        .bind(label.clone())
+        .bind(new.acquired_on.map(|d| d.to_string()))
+        .bind(new.description.as_str().to_owned())
+        .bind(now)
+        .bind(new.created_by.as_str().to_owned())
+        .execute(&mut *tx)
+        .await
+        .map_err(|e| match &e {
+            _ if is_unique_violation(&e) => {
+                StoreError::Conflict(format!("the subject already has a session labelled {label:?}"))
+            }
+            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
+                not_found("subject", new.subject_id)
+            }
+            _ => e.into(),
+        })?;
+        let session = session_row(&fetch_in(&mut tx, &session_by_id(), "session", &id).await?)?;
+        let change = created(
+            &new.created_by,
+            "session",
+            &session,
+            Some(subject.project_id),
+        );
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
+        Ok(session)
+    }
+
+    async fn update_session(
+        &self,
+        id: SessionId,
+        patch: SessionPatch,
+        expected: Option<i64>,
+        by: &UserName,
+    ) -> StoreResult<Session> {
+        let current = self.get_session(id).await?;
+        Self::check_version("session", &id, current.version, expected)?;
+        let label = patch.label.unwrap_or_else(|| current.label.clone());
+        let acquired_on = patch.acquired_on.unwrap_or(current.acquired_on);
+        let description = patch
+            .description
+            .unwrap_or_else(|| current.description.clone());
+        let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
+        let done = sqlx::query(
+            "UPDATE sessions SET label = $1, acquired_on = $2, description = $3, updated_at = $4,
+             updated_by = $5, version = version + 1 WHERE id = $6 AND version = $7",
+        )
+        .bind(label.as_str().to_owned())
+        .bind(acquired_on.map(|d| d.to_string()))
+        .bind(description.as_str().to_owned())
+        .bind(now)
+        .bind(by.as_str().to_owned())
+        .bind(id.to_string())
+        .bind(current.version)
+        .execute(&mut *tx)
+        .await
+        .map_err(|e| {
+            unique_conflict(e, || {
+                format!(
+                    "the subject already has a session labelled {:?}",
+                    label.as_str()
+                )
+            })
+        })?;
+        if done.rows_affected() == 0 {
+            drop(tx);
+            return Err(self
+                .why_unchanged("sessions", "session", &id, expected)
+                .await);
+        }
+        let after = session_row(&fetch_in(&mut tx, &session_by_id(), "session", &id).await?)?;
+        let change = updated(by, "session", &current, &after, Some(current.project_id));
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
+        Ok(after)
+    }
+
+    async fn delete_session(
+        &self,
+        id: SessionId,
+        cascade: bool,
+        expected: Option<i64>,
+        by: &UserName,
+    ) -> StoreResult<()> {
+        let current = self.get_session(id).await?;
+        Self::check_version("session", &id, current.version, expected)?;
+        let assets = self.rows_of("assets", "session_id", id).await?;
+        let jobs = self.rows_of("jobs", "session_id", id).await?;
+        if assets + jobs > 0 && !cascade {
+            return Err(StoreError::Conflict(format!(
+                "session {id} still has {assets} asset(s) and {jobs} job(s); delete them first or pass cascade=true"
+            )));
+        }
+        let change = deleted(by, "session", &current, cascade, Some(current.project_id));
+        self.delete_guarded(
+            "sessions",
+            "session",
+            &id,
+            current.version,
+            expected,
+            change,
+        )
+        .await
+    }
+
+    async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset> {
+        let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
+        insert_asset_row(&mut tx, &new, None, now).await?;
+        let asset = asset_row(&fetch_in(&mut tx, &asset_by_id(), "asset", &new.id).await?)?;
+        let project = project_of_session(&mut tx, asset.session_id).await?;
+        let change = created(&new.created_by, "asset", &asset, project);
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
+        Ok(asset)
     }
 
     async fn list_projects(&self, page: &Page) -> StoreResult<Vec<Project>> {
@@ -53,91 +397,6 @@ impl MetadataStore for SqlStore {
         let sql = format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id = $1");
         let row = self.fetch_by_id(&sql, "project", id).await?;
         project_row(&row)
-    }
-
-    async fn update_project(
-        &self,
-        id: ProjectId,
-        patch: ProjectPatch,
-        expected: Option<i64>,
-    ) -> StoreResult<Project> {
-        let current = self.get_project(id).await?;
-        Self::check_version("project", &id, current.version, expected)?;
-        let name = patch.name.unwrap_or(current.name);
-        let description = patch.description.unwrap_or(current.description);
-        let done = sqlx::query(
-            "UPDATE projects SET name = $1, description = $2, updated_at = $3, version = version + 1
-             WHERE id = $4 AND version = $5",
-        )
-        .bind(name.as_str().to_owned())
-        .bind(description.as_str().to_owned())
-        .bind(self.clock.now_ms())
-        .bind(id.to_string())
-        .bind(current.version)
-        .execute(&self.pool)
-        .await
-        .map_err(|e| {
-            unique_conflict(e, || {
-                format!("a project named {:?} already exists", name.as_str())
-            })
-        })?;
-        if done.rows_affected() == 0 {
-            return Err(self
-                .why_unchanged("projects", "project", &id, expected)
-                .await);
-        }
-        self.get_project(id).await
-    }
-
-    async fn delete_project(
-        &self,
-        id: ProjectId,
-        cascade: bool,
-        expected: Option<i64>,
-    ) -> StoreResult<()> {
-        let children = self.rows_of("subjects", "project_id", id).await?;
-        if children > 0 && !cascade {
-            return Err(StoreError::Conflict(format!(
-                "project {id} still has {children} subject(s); delete them first or pass cascade=true"
-            )));
-        }
-        self.delete_by_id("projects", "project", id, expected).await
-    }
-
-    async fn create_subject(&self, new: NewSubject) -> StoreResult<Subject> {
-        self.get_project(new.project_id).await?;
-        let now = self.clock.now_ms();
-        let subject = Subject {
-            id: SubjectId::generate(),
-            project_id: new.project_id,
-            label: new.label,
-            description: new.description,
-            created_at: now,
-            updated_at: now,
-            version: 1,
-        };
-        sqlx::query(
-            "INSERT INTO subjects (id, project_id, label, description, created_at, updated_at)
-             VALUES ($1, $2, $3, $4, $5, $5)",
-        )
-        .bind(subject.id.to_string())
-        .bind(subject.project_id.to_string())
-        .bind(subject.label.as_str().to_owned())
-        .bind(subject.description.as_str().to_owned())
-        .bind(now)
-        .execute(&self.pool)
-        .await
-        .map_err(|e| match &e {
-            _ if is_unique_violation(&e) => StoreError::Conflict(format!(
-                "the project already has a subject labelled {:?}",
-                subject.label.as_str()
-            )),
-            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
-                not_found("project", new.project_id)
-            }
-            _ => e.into(),
-        })?;
-        Ok(subject)
     }
 
     async fn list_subjects(&self, project: ProjectId, page: &Page) -> StoreResult<Vec<Subject>> {
@@ -160,87 +419,6 @@ impl MetadataStore for SqlStore {
         let sql = format!("SELECT {SUBJECT_COLUMNS} FROM subjects WHERE id = $1");
         let row = self.fetch_by_id(&sql, "subject", id).await?;
         subject_row(&row)
-    }
-
-    async fn update_subject(
-        &self,
-        id: SubjectId,
-        patch: SubjectPatch,
-        expected: Option<i64>,
-    ) -> StoreResult<Subject> {
-        let current = self.get_subject(id).await?;
-        Self::check_version("subject", &id, current.version, expected)?;
-        let label = patch.label.unwrap_or(current.label);
-        let description = patch.description.unwrap_or(current.description);
-        let done = sqlx::query(
-            "UPDATE subjects SET label = $1, description = $2, updated_at = $3, version = version + 1
-             WHERE id = $4 AND version = $5",
-        )
-        .bind(label.as_str().to_owned())
-        .bind(description.as_str().to_owned())
-        .bind(self.clock.now_ms())
-        .bind(id.to_string())
-        .bind(current.version)
-        .execute(&self.pool)
-        .await
-        .map_err(|e| {
-            unique_conflict(e, || {
-                format!(
-                    "the project already has a subject labelled {:?}",
-                    label.as_str()
-                )
-            })
-        })?;
-        if done.rows_affected() == 0 {
-            return Err(self
-                .why_unchanged("subjects", "subject", &id, expected)
-                .await);
-        }
-        self.get_subject(id).await
-    }
-
-    async fn delete_subject(
-        &self,
-        id: SubjectId,
-        cascade: bool,
-        expected: Option<i64>,
-    ) -> StoreResult<()> {
-        let children = self.rows_of("sessions", "subject_id", id).await?;
-        if children > 0 && !cascade {
-            return Err(StoreError::Conflict(format!(
-                "subject {id} still has {children} session(s); delete them first or pass cascade=true"
-            )));
-        }
-        self.delete_by_id("subjects", "subject", id, expected).await
-    }
-
-    async fn create_session(&self, new: NewSession) -> StoreResult<Session> {
-        self.get_subject(new.subject_id).await?;
-        let id = SessionId::generate();
-        let now = self.clock.now_ms();
-        let label = new.label.as_str().to_owned();
-        sqlx::query(
-            "INSERT INTO sessions (id, subject_id, label, acquired_on, description, created_at, updated_at)
-             VALUES ($1, $2, $3, $4, $5, $6, $6)",
-        )
-        .bind(id.to_string())
-        .bind(new.subject_id.to_string())
-        .bind(label.clone())
-        .bind(new.acquired_on.map(|d| d.to_string()))
-        .bind(new.description.as_str().to_owned())
-        .bind(now)
-        .execute(&self.pool)
-        .await
-        .map_err(|e| match &e {
-            _ if is_unique_violation(&e) => {
-                StoreError::Conflict(format!("the subject already has a session labelled {label:?}"))
-            }
-            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
-                not_found("subject", new.subject_id)
-            }
-            _ => e.into(),
-        })?;
-        self.get_session(id).await
     }
 
     async fn list_sessions(&self, subject: SubjectId, page: &Page) -> StoreResult<Vec<Session>> {
@@ -266,69 +444,6 @@ impl MetadataStore for SqlStore {
         );
         let row = self.fetch_by_id(&sql, "session", id).await?;
         session_row(&row)
-    }
-
-    async fn update_session(
-        &self,
-        id: SessionId,
-        patch: SessionPatch,
-        expected: Option<i64>,
-    ) -> StoreResult<Session> {
-        let current = self.get_session(id).await?;
-        Self::check_version("session", &id, current.version, expected)?;
-        let label = patch.label.unwrap_or(current.label);
-        let acquired_on = patch.acquired_on.unwrap_or(current.acquired_on);
-        let description = patch.description.unwrap_or(current.description);
-        let done = sqlx::query(
-            "UPDATE sessions SET label = $1, acquired_on = $2, description = $3, updated_at = $4,
-             version = version + 1 WHERE id = $5 AND version = $6",
-        )
-        .bind(label.as_str().to_owned())
-        .bind(acquired_on.map(|d| d.to_string()))
-        .bind(description.as_str().to_owned())
-        .bind(self.clock.now_ms())
-        .bind(id.to_string())
-        .bind(current.version)
-        .execute(&self.pool)
-        .await
-        .map_err(|e| {
-            unique_conflict(e, || {
-                format!(
-                    "the subject already has a session labelled {:?}",
-                    label.as_str()
-                )
-            })
-        })?;
-        if done.rows_affected() == 0 {
-            return Err(self
-                .why_unchanged("sessions", "session", &id, expected)
-                .await);
-        }
-        self.get_session(id).await
-    }
-
-    async fn delete_session(
-        &self,
-        id: SessionId,
-        cascade: bool,
-        expected: Option<i64>,
-    ) -> StoreResult<()> {
-        let assets = self.rows_of("assets", "session_id", id).await?;
-        let jobs = self.rows_of("jobs", "session_id", id).await?;
-        if assets + jobs > 0 && !cascade {
-            return Err(StoreError::Conflict(format!(
-                "session {id} still has {assets} asset(s) and {jobs} job(s); delete them first or pass cascade=true"
-            )));
-        }
-        self.delete_by_id("sessions", "session", id, expected).await
-    }
-
-    async fn insert_asset(&self, new: NewAsset) -> StoreResult<Asset> {
-        let now = self.clock.now_ms();
-        let mut conn = self.pool.acquire().await?;
-        insert_asset_row(&mut conn, &new, None, now).await?;
-        drop(conn);
-        self.get_asset(new.id).await
     }
 
     async fn list_assets(
@@ -392,22 +507,36 @@ impl MetadataStore for SqlStore {
         id: AssetId,
         metadata: serde_json::Value,
         expected: Option<i64>,
+        by: &UserName,
     ) -> StoreResult<Asset> {
         let current = self.get_asset(id).await?;
         Self::check_version("asset", &id, current.version, expected)?;
+        let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
         let done = sqlx::query(
-            "UPDATE assets SET metadata = $1, version = version + 1
-             WHERE id = $2 AND version = $3 AND deleted_at IS NULL",
+            "UPDATE assets SET metadata = $1, updated_by = $2, version = version + 1
+             WHERE id = $3 AND version = $4 AND deleted_at IS NULL",
         )
         .bind(metadata.to_string())
+        .bind(by.as_str().to_owned())
         .bind(id.to_string())
         .bind(current.version)
-        .execute(&self.pool)
+        .execute(&mut *tx)
         .await?;
         if done.rows_affected() == 0 {
+            drop(tx);
             return Err(self.why_unchanged("assets", "asset", &id, expected).await);
         }
-        self.get_asset(id).await
+        let after = asset_row(&fetch_in(&mut tx, &asset_by_id(), "asset", &id).await?)?;
+        let project = project_of_session(&mut tx, current.session_id).await?;
+        audit::record(
+            &mut tx,
+            now,
+            updated(by, "asset", &current, &after, project),
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(after)
     }
 
     async fn delete_asset(
@@ -416,6 +545,7 @@ impl MetadataStore for SqlStore {
         by: &UserName,
         expected: Option<i64>,
     ) -> StoreResult<()> {
+        let current = self.get_asset(id).await?;
         let mut tx = self.begin_write().await?;
         let found: Option<(Option<i64>, i64)> =
             sqlx::query_as("SELECT deleted_at, version FROM assets WHERE id = $1")
@@ -445,21 +575,68 @@ impl MetadataStore for SqlStore {
                 listed(&waiting)
             )));
         }
-        if users.is_empty() {
+        let now = self.clock.now_ms();
+        let action = if users.is_empty() {
             sqlx::query("DELETE FROM assets WHERE id = $1")
                 .bind(id.to_string())
                 .execute(&mut *tx)
                 .await?;
+            "delete"
         } else {
             sqlx::query("UPDATE assets SET deleted_at = $1, deleted_by = $2 WHERE id = $3")
-                .bind(self.clock.now_ms())
+                .bind(now)
                 .bind(by.as_str().to_owned())
                 .bind(id.to_string())
                 .execute(&mut *tx)
                 .await?;
-        }
+            "tombstone"
+        };
+        let project = project_of_session(&mut tx, current.session_id).await?;
+        let change = audit::Change {
+            by,
+            action,
+            entity: "asset",
+            entity_id: id.to_string(),
+            project_id: project.map(|p| p.to_string()),
+            before: audit::snapshot(&current),
+            after: None,
+        };
+        audit::record(&mut tx, now, change).await?;
         tx.commit().await?;
         Ok(())
+    }
+
+    async fn audit_log(&self, filter: &AuditFilter, page: &Page) -> StoreResult<Vec<AuditEntry>> {
+        let (column, key) = match filter {
+            AuditFilter::Project(project) => ("project_id", project.to_string()),
+            AuditFilter::Entity(id) => ("entity_id", id.clone()),
+        };
+        // Newest first: a page continues below its cursor.
+        let rows = match &page.after {
+            Some(after) => {
+                let sql = format!(
+                    "SELECT {AUDIT_COLUMNS} FROM audit_log WHERE {column} = $1 AND id < $2
+                     ORDER BY id DESC LIMIT $3"
+                );
+                sqlx::query(&sql)
+                    .bind(key)
+                    .bind(after.clone())
+                    .bind(limit(page))
+                    .fetch_all(&self.pool)
+                    .await?
+            }
+            None => {
+                let sql = format!(
+                    "SELECT {AUDIT_COLUMNS} FROM audit_log WHERE {column} = $1 ORDER BY id DESC LIMIT $2"
+                );
+                sqlx::query(&sql)
+                    .bind(key)
+                    .bind(limit(page))
+                    .fetch_all(&self.pool)
+                    .await?
+            }
+        };
+        rows.iter().map(audit_row).collect()
     }
 
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool> {
@@ -489,3 +666,115 @@ fn time_text(ms: i64) -> String {
         .map(|t| t.to_rfc3339_opts(chrono::SecondsFormat::Secs, true))
         .unwrap_or_else(|| ms.to_string())
 }
+
+fn session_by_id() -> String {
+    format!(
+        "SELECT {SESSION_COLUMNS} FROM sessions s JOIN subjects sub ON sub.id = s.subject_id WHERE s.id = $1"
+    )
+}
+
+fn asset_by_id() -> String {
+    format!("SELECT {ASSET_COLUMNS} FROM assets WHERE id = $1")
+}
+
+/// The one row `sql` selects by `$1 = id`, read inside a transaction.
+async fn fetch_in(
+    conn: &mut sqlx::AnyConnection,
+    sql: &str,
+    entity: &'static str,
+    id: &(dyn std::fmt::Display + Sync),
+) -> StoreResult<sqlx::any::AnyRow> {
+    sqlx::query(sql)
+        .bind(id.to_string())
+        .fetch_optional(conn)
+        .await?
+        .ok_or_else(|| not_found(entity, id))
+}
+
+async fn project_of_session(
+    conn: &mut sqlx::AnyConnection,
+    session: SessionId,
+) -> StoreResult<Option<ProjectId>> {
+    let project: Option<String> = sqlx::query_scalar(
+        "SELECT sub.project_id FROM sessions s JOIN subjects sub ON sub.id = s.subject_id WHERE s.id = $1",
+    )
+    .bind(session.to_string())
+    .fetch_optional(conn)
+    .await?;
+    project
+        .map(|p| ProjectId::parse(&p).map_err(|e| StoreError::Corrupt(e.to_string())))
+        .transpose()
+}
+
+fn created<'a>(
+    by: &'a UserName,
+    entity: &'static str,
+    record: &(impl serde::Serialize + Identified),
+    project: Option<ProjectId>,
+) -> audit::Change<'a> {
+    audit::Change {
+        by,
+        action: "create",
+        entity,
+        entity_id: record.id_text(),
+        project_id: project.map(|p| p.to_string()),
+        before: None,
+        after: audit::snapshot(record),
+    }
+}
+
+fn updated<'a, R: serde::Serialize + Identified>(
+    by: &'a UserName,
+    entity: &'static str,
+    before: &R,
+    after: &R,
+    project: Option<ProjectId>,
+) -> audit::Change<'a> {
+    audit::Change {
+        by,
+        action: "update",
+        entity,
+        entity_id: after.id_text(),
+        project_id: project.map(|p| p.to_string()),
+        before: audit::snapshot(before),
+        after: audit::snapshot(after),
+    }
+}
+
+fn deleted<'a>(
+    by: &'a UserName,
+    entity: &'static str,
+    record: &(impl serde::Serialize + Identified),
+    cascade: bool,
+    project: Option<ProjectId>,
+) -> audit::Change<'a> {
+    audit::Change {
+        by,
+        action: if cascade {
+            "delete with contents"
+        } else {
+            "delete"
+        },
+        entity,
+        entity_id: record.id_text(),
+        project_id: project.map(|p| p.to_string()),
+        before: audit::snapshot(record),
+        after: None,
+    }
+}
+
+/// A record's id as the log names it.
+trait Identified {
+    fn id_text(&self) -> String;
+}
+
+macro_rules! identified {
+    ($($record:ty),*) => {
+        $(impl Identified for $record {
+            fn id_text(&self) -> String {
+                self.id.to_string()
+            }
+        })*
+    };
+}
+identified!(Project, Subject, Session, Asset);

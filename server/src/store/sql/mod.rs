@@ -7,6 +7,7 @@
 //! assets) and the queue (jobs, their inputs and logs) are implemented apart; rows are read by sqlx
 //! ([`rows`]) and turned into the store's records through the domain's constructors.
 
+mod audit;
 mod catalogue;
 mod queue;
 mod rows;
@@ -216,33 +217,32 @@ impl SqlStore {
     }
 
     /// Deletes the row of `table` with this id, or says it was not found as `entity`.
-    async fn delete_by_id(
+    /// Deletes the record at `version` and records `change`, in one transaction; a record that has moved on
+    /// meanwhile is left as it is.
+    async fn delete_guarded(
         &self,
         table: &'static str,
         entity: &'static str,
-        id: impl std::fmt::Display + Sync,
+        id: &(dyn std::fmt::Display + Sync),
+        version: i64,
         expected: Option<i64>,
+        change: audit::Change<'_>,
     ) -> StoreResult<()> {
-        let done = match expected {
-            None => {
-                sqlx::query(&format!("DELETE FROM {table} WHERE id = $1"))
-                    .bind(id.to_string())
-                    .execute(&self.pool)
-                    .await?
-            }
-            Some(version) => {
-                sqlx::query(&format!(
-                    "DELETE FROM {table} WHERE id = $1 AND version = $2"
-                ))
-                .bind(id.to_string())
-                .bind(version)
-                .execute(&self.pool)
-                .await?
-            }
-        };
+        let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
+        let done = sqlx::query(&format!(
+            "DELETE FROM {table} WHERE id = $1 AND version = $2"
+        ))
+        .bind(id.to_string())
+        .bind(version)
+        .execute(&mut *tx)
+        .await?;
         if done.rows_affected() == 0 {
-            return Err(self.why_unchanged(table, entity, &id, expected).await);
+            drop(tx);
+            return Err(self.why_unchanged(table, entity, id, expected).await);
         }
+        audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
         Ok(())
     }
 

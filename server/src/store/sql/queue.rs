@@ -14,7 +14,7 @@ use super::*;
 #[async_trait]
 impl JobQueue for SqlStore {
     async fn submit(&self, new: NewJob) -> StoreResult<Job> {
-        self.get_session(new.session_id).await?;
+        let session = self.get_session(new.session_id).await?;
         let id = JobId::generate();
         let now = self.clock.now_ms();
         let mut tx = self.begin_write().await?;
@@ -70,9 +70,19 @@ impl JobQueue for SqlStore {
             .fetch_one(&mut *tx)
             .await?;
         let mut job = job_row(&row)?;
-        tx.commit().await?;
         job.input_asset_ids = new.inputs;
         job.result_asset_ids = Vec::new();
+        let change = super::audit::Change {
+            by: &new.created_by,
+            action: "submit",
+            entity: "job",
+            entity_id: id.to_string(),
+            project_id: Some(session.project_id.to_string()),
+            before: None,
+            after: super::audit::snapshot(&job),
+        };
+        super::audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
         Ok(job)
     }
 
@@ -122,8 +132,11 @@ impl JobQueue for SqlStore {
         Ok(jobs)
     }
 
-    async fn request_cancel(&self, id: JobId) -> StoreResult<Job> {
+    async fn request_cancel(&self, id: JobId, by: &UserName) -> StoreResult<Job> {
+        let before = self.get_job(id).await?;
+        let project = self.get_session(before.session_id).await?.project_id;
         let now = self.clock.now_ms();
+        let mut tx = self.begin_write().await?;
         let done = sqlx::query(
             "UPDATE jobs SET cancel_requested = 1, updated_at = $1,
                  state = CASE WHEN state = 'queued' THEN 'cancelled' ELSE state END,
@@ -133,10 +146,29 @@ impl JobQueue for SqlStore {
         )
         .bind(now)
         .bind(id.to_string())
-        .execute(&self.pool)
+        .execute(&mut *tx)
         .await?;
         one_row(done, "job", id)?;
-        self.get_job(id).await
+        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = $1");
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_one(&mut *tx)
+            .await?;
+        let mut after = job_row(&row)?;
+        after.input_asset_ids = before.input_asset_ids.clone();
+        after.result_asset_ids = before.result_asset_ids.clone();
+        let change = super::audit::Change {
+            by,
+            action: "cancel",
+            entity: "job",
+            entity_id: id.to_string(),
+            project_id: Some(project.to_string()),
+            before: super::audit::snapshot(&before),
+            after: super::audit::snapshot(&after),
+        };
+        super::audit::record(&mut tx, now, change).await?;
+        tx.commit().await?;
+        Ok(after)
     }
 
     async fn claim(&self, owner: &str, lease_ms: i64) -> StoreResult<Option<(Lease, Job)>> {

@@ -6,17 +6,21 @@ use std::str::FromStr;
 use sqlx::any::AnyRow;
 use sqlx::FromRow;
 
-use super::super::{Asset, Job, JobLogEntry, Project, Session, StoreError, StoreResult, Subject};
+use super::super::{
+    Asset, AuditEntry, Job, JobLogEntry, Project, Session, StoreError, StoreResult, Subject,
+};
 use crate::domain::{AssetKind, Invalid, JobState};
 
-pub const PROJECT_COLUMNS: &str = "id, name, description, created_at, updated_at, version";
+pub const PROJECT_COLUMNS: &str =
+    "id, name, description, created_at, updated_at, version, created_by, updated_by";
 pub const SUBJECT_COLUMNS: &str =
-    "id, project_id, label, description, created_at, updated_at, version";
+    "id, project_id, label, description, created_at, updated_at, version, created_by, updated_by";
 pub const SESSION_COLUMNS: &str =
-    "s.id, s.subject_id, sub.project_id, s.label, s.acquired_on, s.description, s.created_at, s.updated_at, s.version";
+    "s.id, s.subject_id, sub.project_id, s.label, s.acquired_on, s.description, s.created_at, s.updated_at, s.version, \
+                                   s.created_by, s.updated_by";
 pub const ASSET_COLUMNS: &str =
     "id, session_id, kind, file_name, media_type, size_bytes, sha256, created_by, \
-                                 created_at, metadata, produced_by_job, version";
+                                 created_at, metadata, produced_by_job, version, updated_by";
 pub const JOB_COLUMNS: &str = "id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, \
                                cancel_requested, lease_owner, created_by, created_at, started_at, finished_at, \
                                updated_at, error, result";
@@ -42,6 +46,8 @@ struct ProjectRow {
     created_at: i64,
     updated_at: i64,
     version: i64,
+    created_by: String,
+    updated_by: String,
 }
 
 pub fn project_row(row: &AnyRow) -> StoreResult<Project> {
@@ -53,6 +59,8 @@ pub fn project_row(row: &AnyRow) -> StoreResult<Project> {
         created_at: r.created_at,
         updated_at: r.updated_at,
         version: r.version,
+        created_by: parsed(r.created_by)?,
+        updated_by: parsed(r.updated_by)?,
     })
 }
 
@@ -65,6 +73,8 @@ struct SubjectRow {
     created_at: i64,
     updated_at: i64,
     version: i64,
+    created_by: String,
+    updated_by: String,
 }
 
 pub fn subject_row(row: &AnyRow) -> StoreResult<Subject> {
@@ -77,6 +87,8 @@ pub fn subject_row(row: &AnyRow) -> StoreResult<Subject> {
         created_at: r.created_at,
         updated_at: r.updated_at,
         version: r.version,
+        created_by: parsed(r.created_by)?,
+        updated_by: parsed(r.updated_by)?,
     })
 }
 
@@ -91,6 +103,8 @@ struct SessionRow {
     created_at: i64,
     updated_at: i64,
     version: i64,
+    created_by: String,
+    updated_by: String,
 }
 
 pub fn session_row(row: &AnyRow) -> StoreResult<Session> {
@@ -109,6 +123,8 @@ pub fn session_row(row: &AnyRow) -> StoreResult<Session> {
         created_at: r.created_at,
         updated_at: r.updated_at,
         version: r.version,
+        created_by: parsed(r.created_by)?,
+        updated_by: parsed(r.updated_by)?,
     })
 }
 
@@ -126,6 +142,7 @@ struct AssetRow {
     metadata: String,
     produced_by_job: Option<String>,
     version: i64,
+    updated_by: Option<String>,
 }
 
 pub fn asset_row(row: &AnyRow) -> StoreResult<Asset> {
@@ -138,11 +155,12 @@ pub fn asset_row(row: &AnyRow) -> StoreResult<Asset> {
         media_type: parsed(r.media_type)?,
         size_bytes: u64::try_from(r.size_bytes).map_err(corrupt)?,
         sha256: parsed(r.sha256)?,
-        created_by: parsed(r.created_by)?,
         created_at: r.created_at,
         metadata: json("metadata", &r.metadata)?,
         produced_by_job: r.produced_by_job.map(parsed).transpose()?,
         version: r.version,
+        updated_by: parsed(r.updated_by.unwrap_or_else(|| r.created_by.clone()))?,
+        created_by: parsed(r.created_by)?,
     })
 }
 
@@ -347,4 +365,35 @@ pub async fn insert_poses(
         query.execute(&mut **tx).await?;
     }
     Ok(())
+}
+
+pub const AUDIT_COLUMNS: &str =
+    "id, at, actor, action, entity, entity_id, project_id, before, after";
+
+#[derive(FromRow)]
+struct AuditRow {
+    id: String,
+    at: i64,
+    actor: String,
+    action: String,
+    entity: String,
+    entity_id: String,
+    project_id: Option<String>,
+    before: Option<String>,
+    after: Option<String>,
+}
+
+pub fn audit_row(row: &AnyRow) -> StoreResult<AuditEntry> {
+    let r = AuditRow::from_row(row)?;
+    Ok(AuditEntry {
+        id: r.id,
+        at: r.at,
+        actor: parsed(r.actor)?,
+        action: r.action,
+        entity: r.entity,
+        entity_id: r.entity_id,
+        project_id: r.project_id.map(parsed).transpose()?,
+        before: r.before.map(|t| json("before", &t)).transpose()?,
+        after: r.after.map(|t| json("after", &t)).transpose()?,
+    })
 }
