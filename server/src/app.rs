@@ -79,6 +79,7 @@ impl Application {
         let state = AppState {
             meta: store.clone(),
             queue: store.clone(),
+            accounts: store.clone(),
             blobs: blobs.clone(),
             registry: registry.clone(),
             config: Arc::new(config.clone()),

@@ -61,6 +61,10 @@ pub struct Config {
     pub body_idle_timeout_seconds: f64,
     /// Connections served at once; past this, new ones wait in the listen queue.
     pub max_connections: usize,
+    /// How long a log-in lasts.
+    pub session_hours: f64,
+    /// Mark the session cookie `Secure` (sent over HTTPS only): set it when carina is served behind TLS.
+    pub secure_cookies: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -94,6 +98,8 @@ impl Default for Config {
             header_read_timeout_seconds: 10.0,
             body_idle_timeout_seconds: 60.0,
             max_connections: 512,
+            session_hours: 12.0,
+            secure_cookies: false,
         }
     }
 }
@@ -120,7 +126,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 21] = [
+    const KEYS: [&'static str; 23] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -142,6 +148,8 @@ impl Config {
         "header_read_timeout_seconds",
         "body_idle_timeout_seconds",
         "max_connections",
+        "session_hours",
+        "secure_cookies",
     ];
 
     /// `CARINA_*` variables in the environment that name no setting, so that a typo can be reported.
@@ -212,6 +220,7 @@ impl Config {
                 self.header_read_timeout_seconds,
             ),
             ("body_idle_timeout_seconds", self.body_idle_timeout_seconds),
+            ("session_hours", self.session_hours),
         ] {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 return invalid(field, "must be a positive number");
@@ -303,6 +312,9 @@ impl Config {
     }
     pub fn header_read_timeout(&self) -> Duration {
         Duration::from_secs_f64(self.header_read_timeout_seconds)
+    }
+    pub fn session_ms(&self) -> i64 {
+        (self.session_hours * 3_600_000.0) as i64
     }
     pub fn body_idle_timeout(&self) -> Duration {
         Duration::from_secs_f64(self.body_idle_timeout_seconds)

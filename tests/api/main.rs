@@ -12,5 +12,6 @@ mod hostile_clients;
 mod jobs;
 mod lab;
 mod operations;
+mod people;
 mod registration;
 mod views;

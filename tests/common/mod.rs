@@ -133,6 +133,8 @@ pub struct TestApp {
     pub client: reqwest::Client,
     pub data_dir: tempfile::TempDir,
     pub backend: Backend,
+    /// The app's accounts, to make people and tokens as `carina user add` and `carina token add` do.
+    pub accounts: std::sync::Arc<dyn carina::store::AccountStore>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
     _database: Option<TestDatabase>,
@@ -151,6 +153,7 @@ pub async fn spawn_app_with(backend: Backend, adjust: impl FnOnce(&mut Config)) 
         .await
         .expect("server starts");
     let addr = app.local_addr().unwrap();
+    let accounts = app.state().accounts.clone();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(app.run_until(async {
         let _ = stopped.await;
@@ -160,6 +163,7 @@ pub async fn spawn_app_with(backend: Backend, adjust: impl FnOnce(&mut Config)) 
         client: reqwest::Client::new(),
         data_dir,
         backend,
+        accounts,
         stop: Some(stop),
         server: Some(server),
         _database: database,

@@ -7,7 +7,9 @@ pub mod connections;
 mod em_samples;
 mod extract;
 mod frames;
+mod identity;
 mod jobs;
+mod login;
 mod openapi;
 mod operations;
 pub mod origin;
@@ -91,6 +93,9 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}/events", get(jobs::job_events))
         .route("/events/jobs", get(jobs::all_job_events))
         .route("/openapi.json", get(openapi::document))
+        .route("/login", post(login::login))
+        .route("/logout", post(login::logout))
+        .route("/me", get(login::me))
         .fallback(|uri: axum::http::Uri| async move {
             ApiError::new(
                 axum::http::StatusCode::NOT_FOUND,

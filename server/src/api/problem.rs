@@ -73,6 +73,9 @@ problem_codes! {
     JobNotFinished => "job_not_finished",
     NoPose => "no_pose",
     UnusableInputs => "unusable_inputs",
+    Unauthenticated => "unauthenticated",
+    LoginFailed => "login_failed",
+    TooManyAttempts => "too_many_attempts",
     HostNotAllowed => "host_not_allowed",
     CrossOriginRequest => "cross_origin_request",
     Internal => "internal",
@@ -161,6 +164,32 @@ impl From<Invalid> for ApiError {
             e.to_string(),
         )
         .with_field(e.field)
+    }
+}
+
+impl From<crate::services::accounts::AccountError> for ApiError {
+    fn from(e: crate::services::accounts::AccountError) -> Self {
+        use crate::services::accounts::AccountError;
+        match e {
+            AccountError::Invalid(e) => e.into(),
+            AccountError::Store(e) => e.into(),
+            AccountError::LoginFailed => {
+                Self::new(StatusCode::UNAUTHORIZED, Code::LoginFailed, e.to_string())
+            }
+            AccountError::LockedOut { retry_after_ms } => {
+                let seconds = (retry_after_ms + 999) / 1000;
+                Self::new(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    Code::TooManyAttempts,
+                    e.to_string(),
+                )
+                .with_header(
+                    header::RETRY_AFTER,
+                    HeaderValue::from_str(&seconds.to_string()).expect("digits"),
+                )
+            }
+            AccountError::Hashing(_) => Self::internal(e),
+        }
     }
 }
 

@@ -5,13 +5,14 @@ use tokio::sync::Notify;
 
 use crate::config::Config;
 use crate::jobs::JobRegistry;
-use crate::store::{BlobStore, JobQueue, MetadataStore};
+use crate::store::{AccountStore, BlobStore, JobQueue, MetadataStore};
 
 /// What every handler can reach.
 #[derive(Clone)]
 pub struct AppState {
     pub meta: Arc<dyn MetadataStore>,
     pub queue: Arc<dyn JobQueue>,
+    pub accounts: Arc<dyn AccountStore>,
     pub blobs: BlobStore,
     pub registry: Arc<JobRegistry>,
     pub config: Arc<Config>,

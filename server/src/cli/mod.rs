@@ -3,6 +3,7 @@
 mod airway;
 pub mod demo;
 mod dynamics;
+mod people;
 mod phantom;
 mod progress_bar;
 mod register;
@@ -157,6 +158,16 @@ pub enum Command {
     },
     /// Say what a file is (CT volume formats today) as one JSON object; exit 2 if it cannot be read.
     Inspect { path: PathBuf },
+    /// People who can log in.
+    User {
+        #[command(subcommand)]
+        action: people::UserCommand,
+    },
+    /// API tokens for scripts.
+    Token {
+        #[command(subcommand)]
+        action: people::TokenCommand,
+    },
 }
 
 /// Where a recording's inputs come from, and which frames to take.
@@ -362,6 +373,18 @@ pub fn run() -> anyhow::Result<()> {
                 );
                 store.close().await;
                 Ok(())
+            }
+            Command::User { action } => {
+                let (store, _) = open_stores(&config).await?;
+                let done = people::user(store.as_ref(), &action).await;
+                store.close().await;
+                done
+            }
+            Command::Token { action } => {
+                let (store, _) = open_stores(&config).await?;
+                let done = people::token(store.as_ref(), &action).await;
+                store.close().await;
+                done
             }
             Command::Gc { grace_hours } => {
                 let (store, blobs) = open_stores(&config).await?;

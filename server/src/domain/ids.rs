@@ -51,6 +51,8 @@ entity_id!(SubjectId, "subject_id");
 entity_id!(SessionId, "session_id");
 entity_id!(AssetId, "asset_id");
 entity_id!(JobId, "job_id");
+entity_id!(UserId, "user_id");
+entity_id!(TokenId, "token_id");
 
 #[cfg(test)]
 mod tests {

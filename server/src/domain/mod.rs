@@ -54,7 +54,7 @@ mod job;
 mod text;
 
 pub use asset::{AssetKind, FileName, MediaType, Sha256};
-pub use ids::{AssetId, JobId, ProjectId, SessionId, SubjectId};
+pub use ids::{AssetId, JobId, ProjectId, SessionId, SubjectId, TokenId, UserId};
 pub use job::{JobKind, JobState};
 pub use text::{is_bidi_control, quoted, Description, Label, Name, UserName};
 

@@ -2,6 +2,7 @@
 //! ([`file_summary`]), how a file becomes an asset ([`ingest`]), and how a stored asset is decoded
 //! ([`decoded_assets`]), and the virtual view at a registered pose ([`virtual_views`]).
 
+pub mod accounts;
 pub mod decoded_assets;
 pub mod file_summary;
 pub mod ingest;

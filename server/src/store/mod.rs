@@ -1,6 +1,7 @@
 //! The store: metadata in SQL (SQLite embedded, or PostgreSQL), file content in a content-addressed blob store.
 //! Handlers and workers see the metadata only through the [`MetadataStore`] and [`JobQueue`] traits.
 
+pub mod accounts;
 mod blob;
 mod clock;
 mod records;
@@ -8,6 +9,7 @@ mod sql;
 
 use async_trait::async_trait;
 
+pub use accounts::AccountStore;
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
 pub use carina_core::model_files::RegisteredPose;
 pub use clock::{Clock, ManualClock, SystemClock};

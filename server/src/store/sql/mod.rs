@@ -7,6 +7,7 @@
 //! assets) and the queue (jobs, their inputs and logs) are implemented apart; rows are read by sqlx
 //! ([`rows`]) and turned into the store's records through the domain's constructors.
 
+mod accounts;
 mod audit;
 mod catalogue;
 mod queue;

@@ -1,0 +1,255 @@
+//! Logging in and out, back-off after failures, and API tokens, on both backends.
+
+use std::time::Duration;
+
+use crate::common::{assert_problem, read_as, spawn_app, Backend};
+use carina::domain::UserName;
+use carina::services::accounts::{add_user, issue_token};
+use serde_json::{json, Value};
+
+crate::on_both_backends! { people_log_in_and_out, failed_log_ins_back_off, api_tokens_are_scoped_and_expire }
+
+const PASSWORD: &str = "correct horse battery";
+
+async fn people_log_in_and_out(backend: Backend) {
+    let app = spawn_app(backend).await;
+    add_user(
+        app.accounts.as_ref(),
+        "dr.lee",
+        PASSWORD,
+        false,
+        &UserName::anonymous(),
+    )
+    .await
+    .unwrap();
+    let login = |name: &'static str, password: &'static str| {
+        app.client
+            .post(app.url("/api/v1/login"))
+            .json(&json!({ "name": name, "password": password }))
+            .send()
+    };
+    let wrong = assert_problem(
+        login("dr.lee", "wrong password!").await.unwrap(),
+        401,
+        "login_failed",
+    )
+    .await;
+    let unknown = assert_problem(
+        login("dr.nobody", PASSWORD).await.unwrap(),
+        401,
+        "login_failed",
+    )
+    .await;
+    assert_eq!(
+        wrong.detail, unknown.detail,
+        "a wrong name and a wrong password read the same"
+    );
+
+    let ok = login("dr.lee", PASSWORD).await.unwrap();
+    assert_eq!(ok.status().as_u16(), 200);
+    let cookie = ok.headers()["set-cookie"].to_str().unwrap().to_owned();
+    for flag in ["HttpOnly", "SameSite=Strict", "Path=/", "Max-Age=43200"] {
+        assert!(cookie.contains(flag), "{cookie}");
+    }
+    assert!(
+        !cookie.contains("Secure"),
+        "plain HTTP on loopback: {cookie}"
+    );
+    let session = cookie.split(';').next().unwrap().to_owned();
+    let me: Value = ok.json().await.unwrap();
+    let csrf = me["csrf_token"].as_str().unwrap().to_owned();
+    assert_eq!(csrf.len(), 43);
+
+    let who = |cookie: String| {
+        app.client
+            .get(app.url("/api/v1/me"))
+            .header("cookie", cookie)
+            .send()
+    };
+    let me: Value = read_as(who(session.clone()).await.unwrap(), 200).await;
+    assert_eq!(
+        (me["name"].as_str(), me["via"].as_str()),
+        (Some("dr.lee"), Some("session"))
+    );
+    assert_eq!(me["csrf_token"], csrf);
+    assert_problem(app.get("/api/v1/me").await, 401, "unauthenticated").await;
+    assert_problem(
+        who("carina_session=made-up".into()).await.unwrap(),
+        401,
+        "unauthenticated",
+    )
+    .await;
+
+    let out = app
+        .client
+        .post(app.url("/api/v1/logout"))
+        .header("cookie", session.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(out.status().as_u16(), 204);
+    assert!(out.headers()["set-cookie"]
+        .to_str()
+        .unwrap()
+        .contains("Max-Age=0"));
+    assert_problem(who(session).await.unwrap(), 401, "unauthenticated").await;
+}
+
+async fn failed_log_ins_back_off(backend: Backend) {
+    let app = spawn_app(backend).await;
+    add_user(
+        app.accounts.as_ref(),
+        "guessed",
+        PASSWORD,
+        false,
+        &UserName::anonymous(),
+    )
+    .await
+    .unwrap();
+    let login = |password: &'static str| {
+        app.client
+            .post(app.url("/api/v1/login"))
+            .json(&json!({ "name": "guessed", "password": password }))
+            .send()
+    };
+    for _ in 0..5 {
+        assert_problem(
+            login("not the password").await.unwrap(),
+            401,
+            "login_failed",
+        )
+        .await;
+    }
+    // The fifth failure starts a wait: even the right password is not checked until it passes.
+    let locked = login(PASSWORD).await.unwrap();
+    let retry: u64 = locked.headers()["retry-after"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((25..=30).contains(&retry), "{retry}");
+    assert_problem(locked, 429, "too_many_attempts").await;
+    // Another person is not held up by it.
+    add_user(
+        app.accounts.as_ref(),
+        "other",
+        PASSWORD,
+        false,
+        &UserName::anonymous(),
+    )
+    .await
+    .unwrap();
+    let other = app
+        .client
+        .post(app.url("/api/v1/login"))
+        .json(&json!({ "name": "other", "password": PASSWORD }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(other.status().as_u16(), 200);
+}
+
+async fn api_tokens_are_scoped_and_expire(backend: Backend) {
+    let app = spawn_app(backend).await;
+    add_user(
+        app.accounts.as_ref(),
+        "script-owner",
+        PASSWORD,
+        false,
+        &UserName::anonymous(),
+    )
+    .await
+    .unwrap();
+    let now = chrono::Utc::now().timestamp_millis();
+    let (secret, token) = issue_token(
+        app.accounts.as_ref(),
+        "script-owner",
+        "nightly export",
+        false,
+        None,
+        now + 86_400_000,
+    )
+    .await
+    .unwrap();
+    assert!(secret.starts_with("carina_"));
+    let me = |secret: String| {
+        app.client
+            .get(app.url("/api/v1/me"))
+            .bearer_auth(secret)
+            .send()
+    };
+    let seen: Value = read_as(me(secret.clone()).await.unwrap(), 200).await;
+    assert_eq!(seen["via"], "token");
+    assert_eq!(seen["token_name"], "nightly export");
+    assert_eq!(seen["can_write"], false);
+    assert!(seen["csrf_token"].is_null());
+    let again = issue_token(
+        app.accounts.as_ref(),
+        "script-owner",
+        "nightly export",
+        true,
+        None,
+        now + 1000,
+    )
+    .await;
+    assert!(again.is_err(), "token names are unique per user");
+
+    app.accounts
+        .revoke_api_token(token.user_id, token.id)
+        .await
+        .unwrap();
+    assert_problem(me(secret).await.unwrap(), 401, "unauthenticated").await;
+
+    let (short, _) = issue_token(
+        app.accounts.as_ref(),
+        "script-owner",
+        "short",
+        true,
+        None,
+        now + 300,
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert_problem(me(short).await.unwrap(), 401, "unauthenticated").await;
+    assert_problem(
+        me("carina_guess".into()).await.unwrap(),
+        401,
+        "unauthenticated",
+    )
+    .await;
+}
+
+/// `carina user add` makes up a password and prints it once; `carina token add` prints the token once; both
+/// name what is wrong.
+#[test]
+fn people_and_tokens_are_added_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let mut all: Vec<&std::ffi::OsStr> = vec!["--data-dir".as_ref(), dir.path().as_os_str()];
+        all.extend(args.iter().map(|a| std::ffi::OsStr::new(*a)));
+        crate::common::run_carina(&all)
+    };
+    let (code, out, err) = run(&["user", "add", "dr.lee", "--admin"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("added user dr.lee (admin)"), "{out}");
+    let password = out
+        .lines()
+        .find_map(|l| l.strip_prefix("password: "))
+        .expect("the made-up password is printed");
+    assert_eq!(password.len(), 43);
+    let (code, _, err) = run(&["user", "add", "dr.lee"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("already exists"), "{err}");
+    let (code, out, err) = run(&["token", "add", "dr.lee", "export", "--write", "--days", "7"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("read and write"), "{out}");
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("carina_") && l.len() == 50),
+        "{out}"
+    );
+    let (code, _, err) = run(&["token", "add", "nobody", "export"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("user nobody does not exist"), "{err}");
+}
