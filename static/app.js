@@ -424,6 +424,26 @@ function upload(form) {
   xhr.send(file);
 }
 
+// Who is logged in, with a way out; or a way in.
+async function showWho() {
+  const who = $("#who");
+  who.replaceChildren();
+  const response = await fetch(`${api}/me`);
+  if (!response.ok) {
+    const login = text("a", "log in");
+    login.href = "/login.html";
+    who.append(login);
+    return;
+  }
+  const me = await response.json();
+  const logout = text("button", "log out", "link");
+  logout.onclick = async () => {
+    await fetch(`${api}/logout`, { method: "POST" });
+    location.assign("/login.html");
+  };
+  who.append(text("span", me.name, "muted"), logout);
+}
+
 async function init() {
   const kinds = ["ct_volume", "video", "tracking_log", "camera_calibration", "mesh", "shape_model", "report", "annotation", "other"];
   const kindSelect = $("#upload select[name=kind]");
@@ -473,7 +493,7 @@ async function init() {
     const ready = await fetch("/readyz").then((r) => r.json());
     $("#health").textContent = ready.status;
   } catch (_) { $("#health").textContent = "unreachable"; }
-  await loadTree();
+  await Promise.all([loadTree(), showWho().catch(showError)]);
 }
 
 init().catch(showError);

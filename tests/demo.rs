@@ -91,6 +91,19 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         }
     }
 
+    // The demo makes its account once and says how to log in; a later start cannot show the password again.
+    let first = demo::ensure_demo_user(store.as_ref()).await.unwrap();
+    let password = first
+        .strip_prefix("Log in as demo with the password ")
+        .and_then(|rest| rest.split(' ').next())
+        .unwrap_or_else(|| panic!("{first}"));
+    let again = demo::ensure_demo_user(store.as_ref()).await.unwrap();
+    assert!(!again.contains(password), "{again}");
+    let started = carina::services::accounts::log_in(store.as_ref(), "demo", password, 0, 1000)
+        .await
+        .unwrap();
+    assert!(started.user.is_admin);
+
     // The demo builds the airway motion model over the six phases: one job, however often it starts.
     for _ in 0..2 {
         demo::ensure_model_job(&store).await.unwrap();

@@ -95,6 +95,9 @@ async fn bad_requests_get_problem_documents(backend: Backend) {
 async fn operations_endpoints_answer(backend: Backend) {
     let app = spawn_app(backend).await;
     assert_eq!(app.get_json("/healthz").await["status"], "ok");
+    // Found by fuzzing: the probes answered other methods with an empty 405.
+    let posted = app.post_raw("/readyz", "application/json", "{}").await;
+    assert_problem(posted, 405, "method_not_allowed").await;
     let ready = app.get_json("/readyz").await;
     assert_eq!(ready["database"], "ok");
     assert_eq!(ready["blob_store"], "ok");

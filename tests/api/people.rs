@@ -80,6 +80,21 @@ async fn people_log_in_and_out(backend: Backend) {
     )
     .await;
 
+    // Changes made under a log-in are the logged-in person's, whatever X-Carina-User claims.
+    let made: Value = read_as(
+        app.client
+            .post(app.url("/api/v1/projects"))
+            .header("cookie", session.clone())
+            .header("x-carina-user", "someone-else")
+            .json(&json!({ "name": "Logged-in study" }))
+            .send()
+            .await
+            .unwrap(),
+        201,
+    )
+    .await;
+    assert_eq!(made["created_by"], "dr.lee");
+
     let out = app
         .client
         .post(app.url("/api/v1/logout"))

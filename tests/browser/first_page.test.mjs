@@ -240,3 +240,36 @@ test("two people editing a session's notes: the second is told of the first's ed
   await first.close();
   await second.close();
 });
+
+test("a person logs in on the log-in page, sees their name, and logs out", async () => {
+  execFileSync(carinaBin, ["user", "add", "dr.lee", "--password-stdin"], {
+    input: "correct horse battery\n",
+    env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_LOG_FILTER: "warn" },
+  });
+  const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
+  const errors = [];
+  page.on("pageerror", (e) => errors.push(e.message));
+  page.on("console", (m) => { if (m.type() === "error" && /Content Security Policy|Refused to/.test(m.text())) errors.push(m.text()); });
+  await page.goto(`${base}/`);
+  await page.locator("#who a", { hasText: "log in" }).click();
+  await page.waitForURL(/login\.html/);
+  await page.fill("#login input[name=name]", "dr.lee");
+  await page.fill("#login input[name=password]", "not the password");
+  await page.click("#login button");
+  await page.getByText("the name or the password is wrong").waitFor();
+  assert.equal(await page.inputValue("#login input[name=password]"), "", "a wrong password is cleared");
+  await page.fill("#login input[name=password]", "correct horse battery");
+  await page.click("#login button");
+  await page.waitForURL(`${base}/`);
+  await page.locator("#who", { hasText: "dr.lee" }).waitFor();
+  const cookies = await page.context().cookies();
+  const session = cookies.find((c) => c.name === "carina_session");
+  assert.ok(session && session.httpOnly && session.sameSite === "Strict", JSON.stringify(cookies));
+  await page.screenshot({ path: join(tmpdir(), "carina-logged-in.png") });
+  await page.getByRole("button", { name: "log out" }).click();
+  await page.waitForURL(/login\.html/);
+  await page.goto(`${base}/`);
+  await page.locator("#who a", { hasText: "log in" }).waitFor();
+  assert.deepEqual(errors, []);
+  await page.close();
+});

@@ -203,12 +203,19 @@ impl<T> Listing<T> {
     }
 }
 
-/// Who is acting, from `X-Carina-User`; `anonymous` when absent.
+/// Who is acting: the logged-in person (session cookie or API token) when the request proves one; otherwise
+/// the name `X-Carina-User` gives, or `anonymous`.
 pub struct Actor(pub UserName);
 
-impl<S: Send + Sync> FromRequestParts<S> for Actor {
+impl FromRequestParts<super::AppState> for Actor {
     type Rejection = ApiError;
-    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, ApiError> {
+    async fn from_request_parts(
+        parts: &mut Parts,
+        state: &super::AppState,
+    ) -> Result<Self, ApiError> {
+        if let Some(identity) = super::identity::identify(state, &parts.headers).await? {
+            return Ok(Self(identity.user.name));
+        }
         match parts.headers.get("x-carina-user") {
             None => Ok(Self(UserName::anonymous())),
             Some(value) => {

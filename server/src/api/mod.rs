@@ -38,6 +38,14 @@ pub use state::AppState;
 /// JSON bodies are small; files go through the streaming upload, which has its own limit.
 const JSON_BODY_LIMIT: usize = 1024 * 1024;
 
+async fn method_not_allowed() -> ApiError {
+    ApiError::new(
+        axum::http::StatusCode::METHOD_NOT_ALLOWED,
+        Code::MethodNotAllowed,
+        "this route does not take that method",
+    )
+}
+
 pub fn router(state: AppState) -> Router {
     let api = Router::new()
         .route("/projects", get(projects::list).post(projects::create))
@@ -103,13 +111,7 @@ pub fn router(state: AppState) -> Router {
                 format!("no API route at {}", uri.path()),
             )
         })
-        .method_not_allowed_fallback(|| async {
-            ApiError::new(
-                axum::http::StatusCode::METHOD_NOT_ALLOWED,
-                Code::MethodNotAllowed,
-                "this route does not take that method",
-            )
-        })
+        .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(JSON_BODY_LIMIT));
 
     Router::new()
@@ -117,6 +119,7 @@ pub fn router(state: AppState) -> Router {
         .route("/healthz", get(operations::healthz))
         .route("/readyz", get(operations::readyz))
         .route("/metrics", get(operations::metrics))
+        .method_not_allowed_fallback(method_not_allowed)
         .route_layer(axum::middleware::from_fn(operations::record_request))
         .fallback(pages::serve)
         .layer(axum::middleware::from_fn_with_state(

@@ -342,3 +342,21 @@ pub fn track_when_modelled(
         }
     });
 }
+
+/// The demo's account, made on the first run with a made-up password (only its hash is kept): how to log in,
+/// to print once the server listens.
+pub async fn ensure_demo_user(store: &dyn crate::store::AccountStore) -> anyhow::Result<String> {
+    let name = UserName::parse(DEMO_USER)?;
+    if store.credentials(&name).await?.is_some() {
+        return Ok(format!(
+            "Log in as {DEMO_USER} with the password printed when it was made, or add someone: carina user add NAME"
+        ));
+    }
+    let password = crate::services::accounts::random_text();
+    crate::services::accounts::add_user(store, DEMO_USER, &password, true, &name).await?;
+    Ok(format!(
+        "Log in as {DEMO_USER} with the password {password} (shown once)."
+    ))
+}
+
+const DEMO_USER: &str = "demo";

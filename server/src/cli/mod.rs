@@ -403,21 +403,24 @@ async fn serve(config: Config, with_demo: bool) -> anyhow::Result<()> {
         let (store, blobs) = open_stores(&config).await?;
         demo::ensure_ingested(&*store, &blobs, &dir).await?;
         demo::ensure_model_job(&store).await?;
-        Some(store)
+        let login = demo::ensure_demo_user(store.as_ref()).await?;
+        Some((store, login))
     } else {
         None
     };
     let app = Application::build(config, Role::Server).await?;
-    if let Some(store) = demo_store {
+    let login = demo_store.map(|(store, login)| {
         // The registration needs the model's files: it is queued once the model job has succeeded.
         demo::track_when_modelled(store, app.state().wake.clone());
-    }
+        login
+    });
     let addr = app.local_addr().context("no listening address")?;
     let url = format!("http://{addr}/");
     // Tests and scripts read this line to find the port.
     println!("carina listening on {url}");
-    if with_demo {
+    if let Some(login) = login {
         println!("Open {url} in a browser; the API is described at {url}api.html. Ctrl-C to stop.");
+        println!("{login}");
     }
     app.run_until(shutdown_signal()).await
 }
