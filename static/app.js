@@ -4,10 +4,18 @@
 const api = "/api/v1";
 const $ = (selector) => document.querySelector(selector);
 
-const state = { project: null, subject: null, session: null, events: null, jobs: new Map(), logJob: null, notesTag: null };
+const state = { project: null, subject: null, session: null, events: null, jobs: new Map(), logJob: null, notesTag: null, csrf: null };
+
+// A change made under a log-in carries the session's CSRF token: the cookie alone does not make a request the
+// page's own.
+function withCsrf(options) {
+  const method = (options.method || "GET").toUpperCase();
+  if (!state.csrf || method === "GET" || method === "HEAD") return options;
+  return { ...options, headers: { ...(options.headers || {}), "x-csrf-token": state.csrf } };
+}
 
 async function call(path, options = {}) {
-  const response = await fetch(api + path, options);
+  const response = await fetch(api + path, withCsrf(options));
   if (response.status === 204) return null;
   const type = response.headers.get("content-type") || "";
   const body = type.includes("json") ? await response.json() : await response.text();
@@ -149,11 +157,11 @@ async function loadNotes(sessionId) {
 async function saveNotes(event) {
   event.preventDefault();
   const description = $("#session-notes [name=description]").value;
-  const response = await fetch(`${api}/sessions/${state.session.id}`, {
+  const response = await fetch(`${api}/sessions/${state.session.id}`, withCsrf({
     method: "PATCH",
     headers: { "content-type": "application/json", "if-match": state.notesTag },
     body: JSON.stringify({ description }),
-  });
+  }));
   const body = await response.json();
   if (response.status === 412) {
     // Keep what this person typed; show what the other wrote, and let a second save replace it knowingly.
@@ -403,6 +411,7 @@ function upload(form) {
   const declared = (file.type || "").split(";")[0].trim().toLowerCase();
   const safelisted = ["", "text/plain", "application/x-www-form-urlencoded", "multipart/form-data"];
   xhr.setRequestHeader("content-type", safelisted.includes(declared) ? "application/octet-stream" : file.type);
+  if (state.csrf) xhr.setRequestHeader("x-csrf-token", state.csrf);
   xhr.upload.onprogress = (e) => { if (e.lengthComputable) bar.value = e.loaded / e.total; };
   xhr.onload = () => {
     bar.hidden = true;
@@ -436,9 +445,10 @@ async function showWho() {
     return;
   }
   const me = await response.json();
+  state.csrf = me.csrf_token;
   const logout = text("button", "log out", "link");
   logout.onclick = async () => {
-    await fetch(`${api}/logout`, { method: "POST" });
+    await fetch(`${api}/logout`, withCsrf({ method: "POST" }));
     location.assign("/login.html");
   };
   who.append(text("span", me.name, "muted"), logout);

@@ -80,20 +80,52 @@ async fn people_log_in_and_out(backend: Backend) {
     )
     .await;
 
-    // Changes made under a log-in are the logged-in person's, whatever X-Carina-User claims.
-    let made: Value = read_as(
-        app.client
+    // A change under the cookie needs the session's CSRF token: another site's page could send the cookie,
+    // not the token.
+    let create = |csrf: Option<&str>| {
+        let name = format!("Logged-in study {}", csrf.map_or(0, str::len));
+        let mut request = app
+            .client
             .post(app.url("/api/v1/projects"))
             .header("cookie", session.clone())
             .header("x-carina-user", "someone-else")
-            .json(&json!({ "name": "Logged-in study" }))
-            .send()
-            .await
-            .unwrap(),
-        201,
-    )
-    .await;
+            .json(&json!({ "name": name }));
+        if let Some(csrf) = csrf {
+            request = request.header("x-csrf-token", csrf);
+        }
+        request.send()
+    };
+    let forged = assert_problem(create(None).await.unwrap(), 403, "csrf_failed").await;
+    assert_eq!(forged.field.as_deref(), Some("x-csrf-token"));
+    assert_problem(create(Some("guess")).await.unwrap(), 403, "csrf_failed").await;
+    // Changes made under a log-in are the logged-in person's, whatever X-Carina-User claims.
+    let made: Value = read_as(create(Some(&csrf)).await.unwrap(), 201).await;
     assert_eq!(made["created_by"], "dr.lee");
+    // Reading needs no CSRF token; a cookie carina does not know is refused, not read as no one.
+    let get_with = |cookie: &'static str, path: &'static str| {
+        app.client
+            .get(app.url(path))
+            .header("cookie", cookie)
+            .send()
+    };
+    let stale = get_with("carina_session=made-up", "/api/v1/projects")
+        .await
+        .unwrap();
+    assert_problem(stale, 401, "unauthenticated").await;
+    let page = get_with("carina_session=made-up", "/").await.unwrap();
+    assert_eq!(
+        page.status().as_u16(),
+        200,
+        "pages open whatever cookie is left"
+    );
+    let listed = app
+        .client
+        .get(app.url("/api/v1/projects"))
+        .header("cookie", session.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(listed.status().as_u16(), 200);
 
     let out = app
         .client
@@ -209,11 +241,49 @@ async fn api_tokens_are_scoped_and_expire(backend: Backend) {
     .await;
     assert!(again.is_err(), "token names are unique per user");
 
+    // A read-only token reads and changes nothing; a write token changes, as its user.
+    let post = |secret: String| {
+        app.client
+            .post(app.url("/api/v1/projects"))
+            .bearer_auth(secret)
+            .json(&json!({ "name": "Scripted" }))
+            .send()
+    };
+    let read = app
+        .client
+        .get(app.url("/api/v1/projects"))
+        .bearer_auth(&secret)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(read.status().as_u16(), 200);
+    assert_problem(post(secret.clone()).await.unwrap(), 403, "read_only_token").await;
+    let (writer, _) = issue_token(
+        app.accounts.as_ref(),
+        "script-owner",
+        "import",
+        true,
+        None,
+        now + 86_400_000,
+    )
+    .await
+    .unwrap();
+    let made: Value = read_as(post(writer).await.unwrap(), 201).await;
+    assert_eq!(made["created_by"], "script-owner");
+
     app.accounts
         .revoke_api_token(token.user_id, token.id)
         .await
         .unwrap();
-    assert_problem(me(secret).await.unwrap(), 401, "unauthenticated").await;
+    assert_problem(me(secret.clone()).await.unwrap(), 401, "unauthenticated").await;
+    let revoked = app
+        .client
+        .get(app.url("/api/v1/projects"))
+        .bearer_auth(&secret)
+        .send()
+        .await
+        .unwrap();
+    assert_problem(revoked, 401, "unauthenticated").await;
 
     let (short, _) = issue_token(
         app.accounts.as_ref(),

@@ -265,6 +265,12 @@ test("a person logs in on the log-in page, sees their name, and logs out", async
   const cookies = await page.context().cookies();
   const session = cookies.find((c) => c.name === "carina_session");
   assert.ok(session && session.httpOnly && session.sameSite === "Strict", JSON.stringify(cookies));
+  // The page sends the session's CSRF token with its changes: without it this would be refused.
+  await page.fill("#new-project input[name=name]", "Logged-in study");
+  await page.click("#new-project button");
+  await page.getByText("Logged-in study", { exact: true }).waitFor();
+  const listed = await (await fetch(`${base}/api/v1/projects?limit=500`)).json();
+  assert.equal(listed.items.find((p) => p.name === "Logged-in study").created_by, "dr.lee");
   await page.screenshot({ path: join(tmpdir(), "carina-logged-in.png") });
   await page.getByRole("button", { name: "log out" }).click();
   await page.waitForURL(/login\.html/);

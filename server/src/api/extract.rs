@@ -213,6 +213,10 @@ impl FromRequestParts<super::AppState> for Actor {
         parts: &mut Parts,
         state: &super::AppState,
     ) -> Result<Self, ApiError> {
+        // Checked and attached by `credentials::check`; looked up here only where that layer is absent.
+        if let Some(identity) = parts.extensions.get::<super::identity::Identity>() {
+            return Ok(Self(identity.user.name.clone()));
+        }
         if let Some(identity) = super::identity::identify(state, &parts.headers).await? {
             return Ok(Self(identity.user.name));
         }

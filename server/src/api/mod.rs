@@ -4,6 +4,7 @@ mod assets;
 mod audit;
 pub mod bodies;
 pub mod connections;
+mod credentials;
 mod em_samples;
 mod extract;
 mod frames;
@@ -122,6 +123,10 @@ pub fn router(state: AppState) -> Router {
         .method_not_allowed_fallback(method_not_allowed)
         .route_layer(axum::middleware::from_fn(operations::record_request))
         .fallback(pages::serve)
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            credentials::check,
+        ))
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             origin::same_origin,

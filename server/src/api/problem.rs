@@ -76,6 +76,8 @@ problem_codes! {
     Unauthenticated => "unauthenticated",
     LoginFailed => "login_failed",
     TooManyAttempts => "too_many_attempts",
+    CsrfFailed => "csrf_failed",
+    ReadOnlyToken => "read_only_token",
     HostNotAllowed => "host_not_allowed",
     CrossOriginRequest => "cross_origin_request",
     Internal => "internal",
