@@ -207,18 +207,12 @@ impl<T> Listing<T> {
 /// the name `X-Carina-User` gives, or `anonymous`.
 pub struct Actor(pub UserName);
 
-impl FromRequestParts<super::AppState> for Actor {
+impl<S: Send + Sync> FromRequestParts<S> for Actor {
     type Rejection = ApiError;
-    async fn from_request_parts(
-        parts: &mut Parts,
-        state: &super::AppState,
-    ) -> Result<Self, ApiError> {
-        // Checked and attached by `credentials::check`; looked up here only where that layer is absent.
+    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, ApiError> {
+        // `credentials::check` has identified the caller of every API route and attached them.
         if let Some(identity) = parts.extensions.get::<super::identity::Identity>() {
             return Ok(Self(identity.user.name.clone()));
-        }
-        if let Some(identity) = super::identity::identify(state, &parts.headers).await? {
-            return Ok(Self(identity.user.name));
         }
         match parts.headers.get("x-carina-user") {
             None => Ok(Self(UserName::anonymous())),

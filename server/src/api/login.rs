@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::extract::ApiJson;
-use super::identity::{identify, Credential, SESSION_COOKIE};
+use super::identity::{identify, Credential, Identity, SESSION_COOKIE};
 use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
 use crate::services::accounts::{digest, log_in};
@@ -37,6 +37,33 @@ pub struct Me {
     pub can_write: bool,
     #[schema(value_type = Option<Vec<String>>)]
     pub token_projects: Option<Vec<crate::domain::ProjectId>>,
+}
+
+impl Me {
+    fn of(identity: Identity) -> Self {
+        let name = identity.user.name.as_str().to_owned();
+        let is_admin = identity.user.is_admin;
+        match identity.credential {
+            Credential::Session { csrf_token, .. } => Self {
+                name,
+                is_admin,
+                csrf_token: Some(csrf_token),
+                via: "session".into(),
+                token_name: None,
+                can_write: true,
+                token_projects: None,
+            },
+            Credential::Token(token) => Self {
+                name,
+                is_admin,
+                csrf_token: None,
+                via: "token".into(),
+                token_name: Some(token.name),
+                can_write: token.can_write,
+                token_projects: token.projects,
+            },
+        }
+    }
 }
 
 fn session_cookie(state: &AppState, value: &str, max_age_s: i64) -> HeaderValue {
@@ -69,15 +96,13 @@ pub async fn login(State(state): State<AppState>, ApiJson(body): ApiJson<LogIn>)
     {
         Ok(started) => {
             let cookie = session_cookie(&state, &started.session_secret, session_ms / 1000);
-            let me = Me {
-                name: started.user.name.as_str().to_owned(),
-                is_admin: started.user.is_admin,
-                csrf_token: Some(started.csrf_token),
-                via: "session".into(),
-                token_name: None,
-                can_write: true,
-                token_projects: None,
-            };
+            let me = Me::of(Identity {
+                user: started.user,
+                credential: Credential::Session {
+                    csrf_token: started.csrf_token,
+                    secret: started.session_secret,
+                },
+            });
             ([(header::SET_COOKIE, cookie)], Json(me)).into_response()
         }
         Err(e) => ApiError::from(e).into_response(),
@@ -108,26 +133,5 @@ pub async fn me(State(state): State<AppState>, headers: HeaderMap) -> ApiResult<
             "log in first, or send an API token as Authorization: Bearer",
         )
     })?;
-    let name = identity.user.name.as_str().to_owned();
-    let is_admin = identity.user.is_admin;
-    Ok(Json(match identity.credential {
-        Credential::Session { csrf_token, .. } => Me {
-            name,
-            is_admin,
-            csrf_token: Some(csrf_token),
-            via: "session".into(),
-            token_name: None,
-            can_write: true,
-            token_projects: None,
-        },
-        Credential::Token(token) => Me {
-            name,
-            is_admin,
-            csrf_token: None,
-            via: "token".into(),
-            token_name: Some(token.name),
-            can_write: token.can_write,
-            token_projects: token.projects,
-        },
-    }))
+    Ok(Json(Me::of(identity)))
 }

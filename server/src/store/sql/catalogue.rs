@@ -83,18 +83,24 @@ impl MetadataStore for SqlStore {
                 format!("a project named {:?} already exists", name.as_str())
             })
         })?;
-        if done.rows_affected() == 0 {
-            drop(tx);
-            return Err(self
-                .why_unchanged("projects", "project", &id, expected)
-                .await);
-        }
         let sql = format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id = $1");
-        let after = project_row(&fetch_in(&mut tx, &sql, "project", &id).await?)?;
-        let change = updated(by, "project", &current, &after, Some(id));
-        audit::record(&mut tx, now, change).await?;
-        tx.commit().await?;
-        Ok(after)
+        let read = Reread {
+            sql: &sql,
+            row: project_row,
+        };
+        self.finish_update(
+            tx,
+            done,
+            ("projects", "project"),
+            &id,
+            expected,
+            read,
+            by,
+            &current,
+            Some(id),
+            now,
+        )
+        .await
     }
 
     async fn delete_project(
@@ -208,18 +214,25 @@ impl MetadataStore for SqlStore {
                 )
             })
         })?;
-        if done.rows_affected() == 0 {
-            drop(tx);
-            return Err(self
-                .why_unchanged("subjects", "subject", &id, expected)
-                .await);
-        }
         let sql = format!("SELECT {SUBJECT_COLUMNS} FROM subjects WHERE id = $1");
-        let after = subject_row(&fetch_in(&mut tx, &sql, "subject", &id).await?)?;
-        let change = updated(by, "subject", &current, &after, Some(current.project_id));
-        audit::record(&mut tx, now, change).await?;
-        tx.commit().await?;
-        Ok(after)
+        let read = Reread {
+            sql: &sql,
+            row: subject_row,
+        };
+        let project = Some(current.project_id);
+        self.finish_update(
+            tx,
+            done,
+            ("subjects", "subject"),
+            &id,
+            expected,
+            read,
+            by,
+            &current,
+            project,
+            now,
+        )
+        .await
     }
 
     async fn delete_subject(
@@ -327,17 +340,25 @@ impl MetadataStore for SqlStore {
                 )
             })
         })?;
-        if done.rows_affected() == 0 {
-            drop(tx);
-            return Err(self
-                .why_unchanged("sessions", "session", &id, expected)
-                .await);
-        }
-        let after = session_row(&fetch_in(&mut tx, &session_by_id(), "session", &id).await?)?;
-        let change = updated(by, "session", &current, &after, Some(current.project_id));
-        audit::record(&mut tx, now, change).await?;
-        tx.commit().await?;
-        Ok(after)
+        let sql = session_by_id();
+        let read = Reread {
+            sql: &sql,
+            row: session_row,
+        };
+        let project = Some(current.project_id);
+        self.finish_update(
+            tx,
+            done,
+            ("sessions", "session"),
+            &id,
+            expected,
+            read,
+            by,
+            &current,
+            project,
+            now,
+        )
+        .await
     }
 
     async fn delete_session(
@@ -523,20 +544,25 @@ impl MetadataStore for SqlStore {
         .bind(current.version)
         .execute(&mut *tx)
         .await?;
-        if done.rows_affected() == 0 {
-            drop(tx);
-            return Err(self.why_unchanged("assets", "asset", &id, expected).await);
-        }
-        let after = asset_row(&fetch_in(&mut tx, &asset_by_id(), "asset", &id).await?)?;
         let project = project_of_session(&mut tx, current.session_id).await?;
-        audit::record(
-            &mut tx,
+        let sql = asset_by_id();
+        let read = Reread {
+            sql: &sql,
+            row: asset_row,
+        };
+        self.finish_update(
+            tx,
+            done,
+            ("assets", "asset"),
+            &id,
+            expected,
+            read,
+            by,
+            &current,
+            project,
             now,
-            updated(by, "asset", &current, &after, project),
         )
-        .await?;
-        tx.commit().await?;
-        Ok(after)
+        .await
     }
 
     async fn delete_asset(
@@ -760,6 +786,40 @@ fn deleted<'a>(
         project_id: project.map(|p| p.to_string()),
         before: audit::snapshot(record),
         after: None,
+    }
+}
+
+/// How to read a record back inside the transaction that changed it.
+struct Reread<'a, R> {
+    sql: &'a str,
+    row: fn(&sqlx::any::AnyRow) -> StoreResult<R>,
+}
+
+impl SqlStore {
+    /// Ends an edit guarded by `WHERE id = … AND version = …`: if it touched no row, says why (gone, or moved
+    /// past `expected`); otherwise reads the record back, logs the change from `before` and commits.
+    #[allow(clippy::too_many_arguments)]
+    async fn finish_update<R: serde::Serialize + Identified>(
+        &self,
+        mut tx: sqlx::Transaction<'static, sqlx::Any>,
+        done: sqlx::any::AnyQueryResult,
+        (table, entity): (&'static str, &'static str),
+        id: &(dyn std::fmt::Display + Sync),
+        expected: Option<i64>,
+        read: Reread<'_, R>,
+        by: &UserName,
+        before: &R,
+        project: Option<ProjectId>,
+        now: i64,
+    ) -> StoreResult<R> {
+        if done.rows_affected() == 0 {
+            drop(tx);
+            return Err(self.why_unchanged(table, entity, id, expected).await);
+        }
+        let after = (read.row)(&fetch_in(&mut tx, read.sql, entity, id).await?)?;
+        audit::record(&mut tx, now, updated(by, entity, before, &after, project)).await?;
+        tx.commit().await?;
+        Ok(after)
     }
 }
 
