@@ -4,20 +4,17 @@
 //! caller found here travels with the request, so handlers need not look it up again.
 
 use axum::extract::{Request, State};
-use axum::http::{HeaderMap, Method, StatusCode};
+use axum::http::{HeaderMap, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
 use super::identity::{identify, Credential, SESSION_COOKIE};
+use super::origin::changes_state;
 use super::problem::{ApiError, Code};
 use super::AppState;
 
 /// The header the pages send the session's CSRF token in.
 pub const CSRF_HEADER: &str = "x-csrf-token";
-
-fn changes_state(method: &Method) -> bool {
-    !matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS)
-}
 
 fn presents_credential(headers: &HeaderMap) -> bool {
     headers.contains_key(axum::http::header::AUTHORIZATION)

@@ -110,7 +110,7 @@ fn is_probe(path: &str) -> bool {
 }
 
 /// Whether the method may change something (RFC 9110 §9.2.1: all but the safe ones).
-fn changes_state(method: &Method) -> bool {
+pub(super) fn changes_state(method: &Method) -> bool {
     !matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS)
 }
 
