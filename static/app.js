@@ -439,10 +439,9 @@ async function showWho() {
   who.replaceChildren();
   const response = await fetch(`${api}/me`);
   if (!response.ok) {
-    const login = text("a", "log in");
-    login.href = "/login.html";
-    who.append(login);
-    return;
+    // Everything here needs a log-in: go and get one, and come back to this page.
+    location.assign(`/login.html?next=${encodeURIComponent(location.pathname + location.search)}`);
+    return false;
   }
   const me = await response.json();
   state.csrf = me.csrf_token;
@@ -452,6 +451,7 @@ async function showWho() {
     location.assign("/login.html");
   };
   who.append(text("span", me.name, "muted"), logout);
+  return true;
 }
 
 async function init() {
@@ -503,7 +503,7 @@ async function init() {
     const ready = await fetch("/readyz").then((r) => r.json());
     $("#health").textContent = ready.status;
   } catch (_) { $("#health").textContent = "unreachable"; }
-  await Promise.all([loadTree(), showWho().catch(showError)]);
+  if (await showWho()) await loadTree();
 }
 
 init().catch(showError);

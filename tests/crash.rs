@@ -145,7 +145,7 @@ async fn a_job_killed_mid_run_completes_once_on_restart(backend: Backend) {
     let dir = tempfile::tempdir().unwrap();
     let db = TestDatabase::for_backend(backend).await;
     let url = db.as_ref().map(|d| d.url.as_str());
-    let client = reqwest::Client::new();
+    let client = common::cli_admin_client(dir.path(), url);
     let server = start(dir.path(), url);
     let base = server.base.clone();
     let session = session(&client, &base).await;
@@ -229,7 +229,7 @@ async fn an_upload_killed_halfway_leaves_nothing(backend: Backend) {
     let dir = tempfile::tempdir().unwrap();
     let db = TestDatabase::for_backend(backend).await;
     let url = db.as_ref().map(|d| d.url.as_str());
-    let client = reqwest::Client::new();
+    let client = common::cli_admin_client(dir.path(), url);
     let server = start(dir.path(), url);
     let base = server.base.clone();
     let session = session(&client, &base).await;
@@ -298,7 +298,7 @@ async fn a_separate_worker_process_shares_the_queue(backend: Backend) {
     let dir = tempfile::tempdir().unwrap();
     let db = TestDatabase::for_backend(backend).await;
     let url = db.as_ref().map(|d| d.url.as_str());
-    let client = reqwest::Client::new();
+    let client = common::cli_admin_client(dir.path(), url);
     let server = start(dir.path(), url);
     let worker = start_as("worker", dir.path(), url);
     let base = server.base.clone();

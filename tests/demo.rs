@@ -41,13 +41,17 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
             name: carina::domain::Name::parse("Phantom").unwrap(),
             description: carina::domain::Description::parse("(ingesting)").unwrap(),
             created_by: carina::domain::UserName::anonymous(),
+            owner: None,
         })
         .await
         .unwrap();
     for _ in 0..2 {
         demo::ensure_ingested(&*store, &blobs, &dir).await.unwrap();
     }
-    let projects = store.list_projects(&Page::first(100)).await.unwrap();
+    let projects = store
+        .list_projects(&carina::store::Reach::All, &Page::first(100))
+        .await
+        .unwrap();
     let phantom: Vec<_> = projects
         .iter()
         .filter(|p| p.name.as_str() == "Phantom")
@@ -91,18 +95,61 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         }
     }
 
-    // The demo makes its account once and says how to log in; a later start cannot show the password again.
-    let first = demo::ensure_demo_user(store.as_ref()).await.unwrap();
+    // The demo makes its account once and says how to log in: a one-time link each start, and the password
+    // on the first only.
+    let url = "http://127.0.0.1:8080/";
+    let first = demo::ensure_demo_user(store.as_ref(), url).await.unwrap();
     let password = first
-        .strip_prefix("Log in as demo with the password ")
+        .split("with the password ")
+        .nth(1)
         .and_then(|rest| rest.split(' ').next())
         .unwrap_or_else(|| panic!("{first}"));
-    let again = demo::ensure_demo_user(store.as_ref()).await.unwrap();
+    let ticket = |said: &str| {
+        said.split("login.html#ticket=")
+            .nth(1)
+            .and_then(|rest| rest.split(' ').next())
+            .unwrap_or_else(|| panic!("no one-time link in {said}"))
+            .to_owned()
+    };
+    assert!(
+        first.contains(&format!("opening {url}login.html#ticket=")),
+        "{first}"
+    );
+    let again = demo::ensure_demo_user(store.as_ref(), url).await.unwrap();
     assert!(!again.contains(password), "{again}");
+    assert_ne!(
+        ticket(&first),
+        ticket(&again),
+        "each start has its own link"
+    );
     let started = carina::services::accounts::log_in(store.as_ref(), "demo", password, 0, 1000)
         .await
         .unwrap();
     assert!(started.user.is_admin);
+    let now = chrono::Utc::now().timestamp_millis();
+    let by_link =
+        carina::services::accounts::log_in_with_ticket(store.as_ref(), &ticket(&again), now, 1000)
+            .await
+            .unwrap();
+    assert_eq!(by_link.user.name.as_str(), "demo");
+    assert!(
+        carina::services::accounts::log_in_with_ticket(store.as_ref(), &ticket(&again), now, 1000)
+            .await
+            .is_err(),
+        "a one-time link works once"
+    );
+    let later = now + carina::services::accounts::TICKET_MS + 1;
+    assert!(
+        carina::services::accounts::log_in_with_ticket(
+            store.as_ref(),
+            &ticket(&first),
+            later,
+            1000
+        )
+        .await
+        .is_err(),
+        "a one-time link expires"
+    );
 
     // The demo builds the airway motion model over the six phases: one job, however often it starts.
     for _ in 0..2 {
@@ -112,6 +159,7 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
     let filter = JobFilter {
         session_id: Some(session),
         state: None,
+        reach: carina::store::Reach::All,
     };
     let jobs = store.list_jobs(&filter, &Page::first(10)).await.unwrap();
     assert_eq!(jobs.len(), 1);

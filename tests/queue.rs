@@ -45,6 +45,7 @@ async fn queue(backend: Backend) -> Queue {
             name: Name::parse("Q").unwrap(),
             description: Description::default(),
             created_by: UserName::anonymous(),
+            owner: None,
         })
         .await
         .unwrap();

@@ -80,6 +80,7 @@ impl Application {
             meta: store.clone(),
             queue: store.clone(),
             accounts: store.clone(),
+            memberships: store.clone(),
             blobs: blobs.clone(),
             registry: registry.clone(),
             config: Arc::new(config.clone()),

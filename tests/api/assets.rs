@@ -20,8 +20,8 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
     let bytes = test_bytes(3 * 1024 * 1024 + 17, 7);
-    let response = app
-        .client
+    let dr_lee = app.client_as_admin("dr.lee").await;
+    let response = dr_lee
         .post(app.url(&format!("/api/v1/sessions/{session}/assets")))
         .query(&[("kind", "other")])
         .header("content-type", "application/gzip")
@@ -29,7 +29,6 @@ async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {
             "content-disposition",
             "attachment; filename=\"thorax phase 1.nii.gz\"",
         )
-        .header("x-carina-user", "dr.lee")
         .body(bytes.clone())
         .send()
         .await

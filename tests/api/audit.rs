@@ -8,11 +8,12 @@ crate::on_both_backends! { every_change_is_logged_with_who_made_it }
 
 async fn every_change_is_logged_with_who_made_it(backend: Backend) {
     let app = spawn_app(backend).await;
+    let mut people = std::collections::HashMap::new();
+    for name in ["ana", "ben", "cleo", "dan", "eve", "fay", "gus", "hal"] {
+        people.insert(name, app.client_as_admin(name).await);
+    }
     let send = |method: reqwest::Method, path: String, user: &'static str, body: Option<Value>| {
-        let mut request = app
-            .client
-            .request(method, app.url(&path))
-            .header("x-carina-user", user);
+        let mut request = people[user].request(method, app.url(&path));
         if let Some(body) = body {
             request = request.json(&body);
         }
@@ -78,12 +79,11 @@ async fn every_change_is_logged_with_who_made_it(backend: Backend) {
     );
     let bytes = crate::common::shared(PLUS_BUFFER_LOG);
     let asset: Asset = read_as(
-        app.client
+        people["dan"]
             .post(app.url(&format!(
                 "/api/v1/sessions/{}/assets?kind=tracking_log&file_name=tip.mha",
                 session.id
             )))
-            .header("x-carina-user", "dan")
             .header("content-type", "application/octet-stream")
             .body(bytes)
             .send()

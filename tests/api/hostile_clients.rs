@@ -252,9 +252,9 @@ async fn a_jobs_inputs_are_never_forgotten(backend: Backend) {
     assert_eq!(done["input_asset_ids"], json!([id]));
 
     let deleted = app
-        .client
+        .client_as_admin("curator-1")
+        .await
         .delete(app.url(&format!("/api/v1/assets/{id}")))
-        .header("x-carina-user", "curator-1")
         .send()
         .await
         .unwrap();
@@ -357,13 +357,14 @@ async fn oversize_uploads_are_refused_before_the_body(backend: Backend) {
     let app = spawn_app_with(backend, |c| c.max_upload_bytes = 1024 * 1024).await;
     let session = app.session().await;
     let port = port_of(&app);
+    let token = &app.token;
     // 70 GiB declared, a client waiting for the go-ahead: the answer is the refusal, not `100 Continue`.
     let answer = raw_exchange(
         &app,
         &format!(
             "POST /api/v1/sessions/{session}/assets?kind=video&file_name=big.mp4 HTTP/1.1\r\n\
              Host: 127.0.0.1:{port}\r\nContent-Type: application/octet-stream\r\n\
-             Content-Length: 75161927680\r\nExpect: 100-continue\r\n\r\n"
+             Authorization: Bearer {token}\r\nContent-Length: 75161927680\r\nExpect: 100-continue\r\n\r\n"
         ),
         Duration::from_secs(5),
     )
@@ -380,7 +381,7 @@ async fn oversize_uploads_are_refused_before_the_body(backend: Backend) {
         &format!(
             "POST /api/v1/sessions/{session}/assets?kind=video&file_name=big.mp4 HTTP/1.1\r\n\
              Host: 127.0.0.1:{port}\r\nContent-Type: application/octet-stream\r\n\
-             Content-Length: 2000000\r\n\r\n"
+             Authorization: Bearer {token}\r\nContent-Length: 2000000\r\n\r\n"
         ),
         Duration::from_secs(5),
     )

@@ -13,6 +13,8 @@ const PASSWORD: &str = "correct horse battery";
 
 async fn people_log_in_and_out(backend: Backend) {
     let app = spawn_app(backend).await;
+    // No credential of its own: each request here brings the one it is about.
+    let plain = reqwest::Client::new();
     add_user(
         app.accounts.as_ref(),
         "dr.lee",
@@ -23,7 +25,7 @@ async fn people_log_in_and_out(backend: Backend) {
     .await
     .unwrap();
     let login = |name: &'static str, password: &'static str| {
-        app.client
+        plain
             .post(app.url("/api/v1/login"))
             .json(&json!({ "name": name, "password": password }))
             .send()
@@ -61,7 +63,7 @@ async fn people_log_in_and_out(backend: Backend) {
     assert_eq!(csrf.len(), 43);
 
     let who = |cookie: String| {
-        app.client
+        plain
             .get(app.url("/api/v1/me"))
             .header("cookie", cookie)
             .send()
@@ -72,7 +74,12 @@ async fn people_log_in_and_out(backend: Backend) {
         (Some("dr.lee"), Some("session"))
     );
     assert_eq!(me["csrf_token"], csrf);
-    assert_problem(app.get("/api/v1/me").await, 401, "unauthenticated").await;
+    assert_problem(
+        plain.get(app.url("/api/v1/me")).send().await.unwrap(),
+        401,
+        "unauthenticated",
+    )
+    .await;
     assert_problem(
         who("carina_session=made-up".into()).await.unwrap(),
         401,
@@ -84,8 +91,7 @@ async fn people_log_in_and_out(backend: Backend) {
     // not the token.
     let create = |csrf: Option<&str>| {
         let name = format!("Logged-in study {}", csrf.map_or(0, str::len));
-        let mut request = app
-            .client
+        let mut request = plain
             .post(app.url("/api/v1/projects"))
             .header("cookie", session.clone())
             .header("x-carina-user", "someone-else")
@@ -103,10 +109,7 @@ async fn people_log_in_and_out(backend: Backend) {
     assert_eq!(made["created_by"], "dr.lee");
     // Reading needs no CSRF token; a cookie carina does not know is refused, not read as no one.
     let get_with = |cookie: &'static str, path: &'static str| {
-        app.client
-            .get(app.url(path))
-            .header("cookie", cookie)
-            .send()
+        plain.get(app.url(path)).header("cookie", cookie).send()
     };
     let stale = get_with("carina_session=made-up", "/api/v1/projects")
         .await
@@ -118,8 +121,7 @@ async fn people_log_in_and_out(backend: Backend) {
         200,
         "pages open whatever cookie is left"
     );
-    let listed = app
-        .client
+    let listed = plain
         .get(app.url("/api/v1/projects"))
         .header("cookie", session.clone())
         .send()
@@ -127,8 +129,7 @@ async fn people_log_in_and_out(backend: Backend) {
         .unwrap();
     assert_eq!(listed.status().as_u16(), 200);
 
-    let out = app
-        .client
+    let out = plain
         .post(app.url("/api/v1/logout"))
         .header("cookie", session.clone())
         .send()
@@ -144,6 +145,8 @@ async fn people_log_in_and_out(backend: Backend) {
 
 async fn failed_log_ins_back_off(backend: Backend) {
     let app = spawn_app(backend).await;
+    // No credential of its own: each request here brings the one it is about.
+    let plain = reqwest::Client::new();
     add_user(
         app.accounts.as_ref(),
         "guessed",
@@ -154,7 +157,7 @@ async fn failed_log_ins_back_off(backend: Backend) {
     .await
     .unwrap();
     let login = |password: &'static str| {
-        app.client
+        plain
             .post(app.url("/api/v1/login"))
             .json(&json!({ "name": "guessed", "password": password }))
             .send()
@@ -186,8 +189,7 @@ async fn failed_log_ins_back_off(backend: Backend) {
     )
     .await
     .unwrap();
-    let other = app
-        .client
+    let other = plain
         .post(app.url("/api/v1/login"))
         .json(&json!({ "name": "other", "password": PASSWORD }))
         .send()
@@ -198,6 +200,8 @@ async fn failed_log_ins_back_off(backend: Backend) {
 
 async fn api_tokens_are_scoped_and_expire(backend: Backend) {
     let app = spawn_app(backend).await;
+    // No credential of its own: each request here brings the one it is about.
+    let plain = reqwest::Client::new();
     add_user(
         app.accounts.as_ref(),
         "script-owner",
@@ -219,12 +223,7 @@ async fn api_tokens_are_scoped_and_expire(backend: Backend) {
     .await
     .unwrap();
     assert!(secret.starts_with("carina_"));
-    let me = |secret: String| {
-        app.client
-            .get(app.url("/api/v1/me"))
-            .bearer_auth(secret)
-            .send()
-    };
+    let me = |secret: String| plain.get(app.url("/api/v1/me")).bearer_auth(secret).send();
     let seen: Value = read_as(me(secret.clone()).await.unwrap(), 200).await;
     assert_eq!(seen["via"], "token");
     assert_eq!(seen["token_name"], "nightly export");
@@ -243,14 +242,13 @@ async fn api_tokens_are_scoped_and_expire(backend: Backend) {
 
     // A read-only token reads and changes nothing; a write token changes, as its user.
     let post = |secret: String| {
-        app.client
+        plain
             .post(app.url("/api/v1/projects"))
             .bearer_auth(secret)
             .json(&json!({ "name": "Scripted" }))
             .send()
     };
-    let read = app
-        .client
+    let read = plain
         .get(app.url("/api/v1/projects"))
         .bearer_auth(&secret)
         .send()
@@ -276,8 +274,7 @@ async fn api_tokens_are_scoped_and_expire(backend: Backend) {
         .await
         .unwrap();
     assert_problem(me(secret.clone()).await.unwrap(), 401, "unauthenticated").await;
-    let revoked = app
-        .client
+    let revoked = plain
         .get(app.url("/api/v1/projects"))
         .bearer_auth(&secret)
         .send()

@@ -130,7 +130,9 @@ pub fn test_config(data_dir: &Path, database_url: Option<&str>) -> Config {
 
 pub struct TestApp {
     pub base: String,
+    /// Acts as the administrator [`ADMIN`], with the read-write API token `token`.
     pub client: reqwest::Client,
+    pub token: String,
     pub data_dir: tempfile::TempDir,
     pub backend: Backend,
     /// The app's accounts, to make people and tokens as `carina user add` and `carina token add` do.
@@ -138,6 +140,58 @@ pub struct TestApp {
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
     _database: Option<TestDatabase>,
+}
+
+/// The administrator every test app has; `TestApp::client` acts as them with a read-write API token.
+pub const ADMIN: &str = "tester";
+
+/// Makes a person who logs in with API tokens only, and issues them one: the token's secret.
+pub async fn bearer_for(
+    accounts: &dyn carina::store::AccountStore,
+    name: &str,
+    is_admin: bool,
+    can_write: bool,
+    projects: Option<Vec<carina::domain::ProjectId>>,
+) -> String {
+    let user_name = carina::domain::UserName::parse(name).unwrap();
+    if accounts.credentials(&user_name).await.unwrap().is_none() {
+        accounts
+            .create_user(carina::store::accounts::NewUser {
+                name: user_name,
+                // No password hashes to this: the person has API tokens only.
+                password_hash: "!".into(),
+                is_admin,
+                created_by: carina::domain::UserName::parse(ADMIN).unwrap(),
+            })
+            .await
+            .unwrap();
+    }
+    let token_name = format!("test {}", uuid::Uuid::new_v4());
+    let expires = chrono::Utc::now().timestamp_millis() + 86_400_000;
+    let (secret, _) = carina::services::accounts::issue_token(
+        accounts,
+        name,
+        &token_name,
+        can_write,
+        projects,
+        expires,
+    )
+    .await
+    .unwrap();
+    secret
+}
+
+/// An HTTP client that sends this API token with every request.
+pub fn client_with_token(secret: &str) -> reqwest::Client {
+    let mut headers = reqwest::header::HeaderMap::new();
+    headers.insert(
+        reqwest::header::AUTHORIZATION,
+        format!("Bearer {secret}").parse().unwrap(),
+    );
+    reqwest::Client::builder()
+        .default_headers(headers)
+        .build()
+        .unwrap()
 }
 
 pub async fn spawn_app(backend: Backend) -> TestApp {
@@ -154,13 +208,16 @@ pub async fn spawn_app_with(backend: Backend, adjust: impl FnOnce(&mut Config)) 
         .expect("server starts");
     let addr = app.local_addr().unwrap();
     let accounts = app.state().accounts.clone();
+    let token = bearer_for(accounts.as_ref(), ADMIN, true, true, None).await;
+    let client = client_with_token(&token);
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(app.run_until(async {
         let _ = stopped.await;
     }));
     TestApp {
         base: format!("http://{addr}"),
-        client: reqwest::Client::new(),
+        client,
+        token,
         data_dir,
         backend,
         accounts,
@@ -171,6 +228,23 @@ pub async fn spawn_app_with(backend: Backend, adjust: impl FnOnce(&mut Config)) 
 }
 
 impl TestApp {
+    /// A client acting as `name` (made on first use) with a new token: how the tests play other people.
+    pub async fn client_as(
+        &self,
+        name: &str,
+        can_write: bool,
+        projects: Option<Vec<carina::domain::ProjectId>>,
+    ) -> reqwest::Client {
+        client_with_token(
+            &bearer_for(self.accounts.as_ref(), name, false, can_write, projects).await,
+        )
+    }
+
+    /// A client acting as the administrator `name` (made on first use): for tests about who did what.
+    pub async fn client_as_admin(&self, name: &str) -> reqwest::Client {
+        client_with_token(&bearer_for(self.accounts.as_ref(), name, true, true, None).await)
+    }
+
     pub fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
     }
@@ -498,4 +572,35 @@ pub fn placement_off(
         .map(|r| (0..4).map(|c| start.to_homogeneous()[(r, c)]).collect())
         .collect();
     (start, rows)
+}
+
+/// Makes an administrator and a read-write API token with the real `carina user add` and `carina token add`
+/// against this data directory and database, as a lab would before its first script: a client using it.
+pub fn cli_admin_client(data_dir: &Path, database_url: Option<&str>) -> reqwest::Client {
+    let run = |args: &[&str]| {
+        let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_carina"));
+        command
+            .args(args)
+            .env("CARINA_DATA_DIR", data_dir)
+            .env("CARINA_LOG_FILTER", "warn")
+            .env_remove("CARINA_CONFIG")
+            .env_remove("CARINA_DATABASE_URL");
+        if let Some(url) = database_url {
+            command.env("CARINA_DATABASE_URL", url);
+        }
+        let out = command.output().unwrap();
+        assert!(
+            out.status.success(),
+            "carina {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    run(&["user", "add", ADMIN, "--admin"]);
+    let printed = run(&["token", "add", ADMIN, "tests", "--write"]);
+    let secret = printed
+        .lines()
+        .find(|line| line.starts_with("carina_"))
+        .unwrap_or_else(|| panic!("no token in {printed:?}"));
+    client_with_token(secret)
 }

@@ -262,3 +262,95 @@ pub struct AuditEntry {
 }
 
 from_record! { AuditEntry { id, at, actor, action, entity, entity_id, project_id, before, after } }
+
+/// A person who can log in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct User {
+    #[schema(value_type = String)]
+    pub id: crate::domain::UserId,
+    #[schema(value_type = String)]
+    pub name: UserName,
+    /// May do everything in every project, and manage people.
+    pub is_admin: bool,
+    pub created_at: Time,
+    #[schema(value_type = String)]
+    pub created_by: UserName,
+}
+
+impl From<store::accounts::User> for User {
+    fn from(user: store::accounts::User) -> Self {
+        Self {
+            id: user.id,
+            name: user.name,
+            is_admin: user.is_admin,
+            created_at: Time(user.created_at),
+            created_by: user.created_by,
+        }
+    }
+}
+
+/// Someone's role in a project.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Member {
+    #[schema(value_type = String)]
+    pub user_id: crate::domain::UserId,
+    #[schema(value_type = String)]
+    pub user: UserName,
+    pub role: crate::domain::ProjectRole,
+    pub granted_at: Time,
+    #[schema(value_type = String)]
+    pub granted_by: UserName,
+}
+
+impl From<store::Member> for Member {
+    fn from(member: store::Member) -> Self {
+        Self {
+            user_id: member.user.id,
+            user: member.user.name,
+            role: member.role,
+            granted_at: Time(member.granted_at),
+            granted_by: member.granted_by,
+        }
+    }
+}
+
+/// An API token as its owner sees it; the secret itself is shown once, when it is issued.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Token {
+    #[schema(value_type = String)]
+    pub id: crate::domain::TokenId,
+    pub name: String,
+    pub can_write: bool,
+    /// The projects it is limited to; absent for every project its user may reach.
+    #[schema(value_type = Option<Vec<String>>)]
+    pub projects: Option<Vec<ProjectId>>,
+    pub created_at: Time,
+    pub expires_at: Time,
+    pub revoked_at: Option<Time>,
+}
+
+impl From<store::accounts::ApiToken> for Token {
+    fn from(token: store::accounts::ApiToken) -> Self {
+        Self {
+            id: token.id,
+            name: token.name,
+            can_write: token.can_write,
+            projects: token.projects,
+            created_at: Time(token.created_at),
+            expires_at: Time(token.expires_at),
+            revoked_at: token.revoked_at.map(Time),
+        }
+    }
+}
+
+/// A token just issued: its record and its secret, which carina does not keep and cannot show again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct IssuedToken {
+    pub token: Token,
+    /// Send as `Authorization: Bearer <secret>`.
+    pub secret: String,
+}

@@ -37,8 +37,8 @@ fn same_secret(a: &str, b: &str) -> bool {
 
 pub async fn check(State(state): State<AppState>, mut request: Request, next: Next) -> Response {
     let path = request.uri().path().to_owned();
-    // Pages and probes answer whoever asks; only the API acts on a credential.
-    if !path.starts_with("/api/")
+    // Pages and the health probes answer whoever asks; the API and the metrics act on a credential.
+    if !(path.starts_with("/api/") || path == "/metrics")
         || takes_any_cookie(&path)
         || !presents_credential(request.headers())
     {

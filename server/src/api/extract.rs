@@ -203,32 +203,20 @@ impl<T> Listing<T> {
     }
 }
 
-/// Who is acting: the logged-in person (session cookie or API token) when the request proves one; otherwise
-/// the name `X-Carina-User` gives, or `anonymous`.
+/// Who is acting: the logged-in person (session cookie or API token). Every route that changes anything
+/// requires one, so `anonymous` is only what a public route would record.
 pub struct Actor(pub UserName);
 
 impl<S: Send + Sync> FromRequestParts<S> for Actor {
     type Rejection = ApiError;
     async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, ApiError> {
         // `credentials::check` has identified the caller of every API route and attached them.
-        if let Some(identity) = parts.extensions.get::<super::identity::Identity>() {
-            return Ok(Self(identity.user.name.clone()));
-        }
-        match parts.headers.get("x-carina-user") {
-            None => Ok(Self(UserName::anonymous())),
-            Some(value) => {
-                let text = value.to_str().map_err(|_| {
-                    ApiError::from(crate::domain::Invalid::new(
-                        "x-carina-user",
-                        "must be visible ASCII",
-                    ))
-                })?;
-                Ok(Self(UserName::parse(text).map_err(|mut e| {
-                    e.field = "x-carina-user";
-                    ApiError::from(e)
-                })?))
-            }
-        }
+        Ok(Self(
+            parts
+                .extensions
+                .get::<super::identity::Identity>()
+                .map_or_else(UserName::anonymous, |identity| identity.user.name.clone()),
+        ))
     }
 }
 

@@ -9,13 +9,14 @@ use futures::{Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
+use super::access::Caller;
 use super::assets::asset_id;
 use super::bodies::{Job, JobLogEntry};
 use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, ListQuery, Listing};
 use super::problem::{ApiError, ApiResult, Problem};
 use super::sessions::session_id;
 use super::AppState;
-use crate::domain::{Invalid, JobId, JobKind, JobState};
+use crate::domain::{Invalid, JobId, JobKind, JobState, SessionId};
 use crate::store::{self, JobFilter, NewJob};
 
 /// How often progress streams look at the database; workers may live in other processes.
@@ -136,11 +137,12 @@ pub async fn submit(
     Ok((StatusCode::ACCEPTED, Json(job.into())))
 }
 
-/// List jobs, optionally of one session or in one state.
+/// List jobs of the projects the caller reaches, optionally of one session or in one state.
 #[utoipa::path(get, path = "/api/v1/jobs", tag = "jobs", params(JobListQuery),
     responses((status = 200, body = Listing<Job>)))]
 pub async fn list(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(query): ApiQuery<JobListQuery>,
 ) -> ApiResult<Json<Listing<Job>>> {
     let page = ListQuery {
@@ -155,6 +157,7 @@ pub async fn list(
             .as_deref()
             .map(str::parse::<JobState>)
             .transpose()?,
+        reach: caller.reach,
     };
     let items = state.queue.list_jobs(&filter, &page).await?;
     Ok(Json(Listing::from_page(items, &page, |j| j.id.to_string())))
@@ -256,9 +259,11 @@ pub async fn job_events(
     responses((status = 200, content_type = "text/event-stream")))]
 pub async fn all_job_events(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(query): ApiQuery<EventsQuery>,
 ) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
     let session = query.session_id.as_deref().map(session_id).transpose()?;
+    let visible = Visible::new(caller.reach);
     let stop = state.shutdown.clone().cancelled_owned();
     let cursor = Cursor {
         at: crate::domain::now_ms(),
@@ -269,11 +274,12 @@ pub async fn all_job_events(
             state,
             cursor,
             std::collections::VecDeque::<store::Job>::new(),
+            visible,
         ),
-        move |(state, mut cursor, mut ready)| async move {
+        move |(state, mut cursor, mut ready, mut visible)| async move {
             loop {
                 if let Some(job) = ready.pop_front() {
-                    return Some((Ok(job_event(&job)), (state, cursor, ready)));
+                    return Some((Ok(job_event(&job)), (state, cursor, ready, visible)));
                 }
                 tokio::time::sleep(STREAM_POLL).await;
                 let Ok(changed) = state.queue.jobs_changed_since(cursor.at - 1, 500).await else {
@@ -283,7 +289,9 @@ pub async fn all_job_events(
                     if !cursor.advance(&job) {
                         continue;
                     }
-                    if session.is_none_or(|s| s == job.session_id) {
+                    if session.is_none_or(|s| s == job.session_id)
+                        && visible.shows(&state, job.session_id).await
+                    {
                         ready.push_back(job);
                     }
                 }
@@ -291,6 +299,37 @@ pub async fn all_job_events(
         },
     );
     Ok(Sse::new(stream.take_until(stop)).keep_alive(KeepAlive::default()))
+}
+
+/// Which sessions' jobs a stream may show its caller: those of projects they reach, each session's project
+/// looked up once.
+struct Visible {
+    reach: store::Reach,
+    known: std::collections::HashMap<SessionId, bool>,
+}
+
+impl Visible {
+    fn new(reach: store::Reach) -> Self {
+        Self {
+            reach,
+            known: Default::default(),
+        }
+    }
+
+    async fn shows(&mut self, state: &AppState, session: SessionId) -> bool {
+        if self.reach == store::Reach::All {
+            return true;
+        }
+        if let Some(known) = self.known.get(&session) {
+            return *known;
+        }
+        let shown = matches!(
+            state.meta.project_of(store::InProject::Session(session)).await,
+            Ok(Some(project)) if self.reach.includes(project)
+        );
+        self.known.insert(session, shown);
+        shown
+    }
 }
 
 /// Position in the stream of job changes. Changes are read from `at` inclusive, because another change may

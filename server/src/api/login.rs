@@ -12,13 +12,16 @@ use super::extract::ApiJson;
 use super::identity::{identify, Credential, Identity, SESSION_COOKIE};
 use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
-use crate::services::accounts::{digest, log_in};
+use crate::domain::Invalid;
+use crate::services::accounts::{digest, log_in, log_in_with_ticket};
 
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LogIn {
-    pub name: String,
-    pub password: String,
+    pub name: Option<String>,
+    pub password: Option<String>,
+    /// Instead of a name and a password: the secret of a one-time log-in link (what `carina demo` prints).
+    pub ticket: Option<String>,
 }
 
 /// The person logged in.
@@ -78,22 +81,31 @@ fn session_cookie(state: &AppState, value: &str, max_age_s: i64) -> HeaderValue 
     .expect("a cookie of URL-safe text is a header value")
 }
 
-/// Log in with a name and a password. Wrong names and wrong passwords get the same answer; after five
+/// Log in with a name and a password, or with a one-time link's ticket. Wrong names and wrong passwords get the same answer; after five
 /// failures in a row each further attempt on that name waits (429 with `Retry-After`), doubling to 15 minutes.
 #[utoipa::path(post, path = "/api/v1/login", tag = "people", request_body = LogIn,
     responses((status = 200, body = Me), (status = 401, body = Problem), (status = 429, body = Problem)))]
 pub async fn login(State(state): State<AppState>, ApiJson(body): ApiJson<LogIn>) -> Response {
     let now = chrono::Utc::now().timestamp_millis();
     let session_ms = state.config.session_ms();
-    match log_in(
-        state.accounts.as_ref(),
-        &body.name,
-        &body.password,
-        now,
-        session_ms,
-    )
-    .await
-    {
+    let accounts = state.accounts.as_ref();
+    let started = match (&body.ticket, &body.name, &body.password) {
+        (Some(ticket), None, None) => log_in_with_ticket(accounts, ticket, now, session_ms).await,
+        (None, Some(name), Some(password)) => {
+            log_in(accounts, name, password, now, session_ms).await
+        }
+        (None, None, _) | (Some(_), _, _) => {
+            return ApiError::from(Invalid::new(
+                "name",
+                "send a name and a password, or a ticket alone",
+            ))
+            .into_response()
+        }
+        (None, Some(_), None) => {
+            return ApiError::from(Invalid::new("password", "is missing")).into_response()
+        }
+    };
+    match started {
         Ok(started) => {
             let cookie = session_cookie(&state, &started.session_secret, session_ms / 1000);
             let me = Me::of(Identity {

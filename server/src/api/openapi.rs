@@ -2,8 +2,8 @@ use axum::Json;
 use utoipa::OpenApi;
 
 use super::{
-    assets, audit, bodies, em_samples, extract, frames, jobs, login, problem, projects,
-    registered_poses, sessions, slices, subjects,
+    assets, audit, bodies, em_samples, extract, frames, jobs, login, members, problem, projects,
+    registered_poses, sessions, slices, subjects, tokens, users,
 };
 
 #[derive(OpenApi)]
@@ -20,18 +20,22 @@ use super::{
         assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content, slices::slice_png, em_samples::samples, frames::frame,
         jobs::kinds, jobs::submit, jobs::list, jobs::get, jobs::cancel, jobs::log, jobs::job_events,
         jobs::all_job_events, registered_poses::poses, registered_poses::render, audit::project, audit::asset, login::login, login::logout, login::me,
+        members::list, members::set, members::remove, users::list, users::create, users::update,
+        tokens::list, tokens::create, tokens::revoke,
     ),
     components(schemas(
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
         bodies::JobLogEntry, bodies::Time, projects::CreateProject, projects::UpdateProject, subjects::CreateSubject,
         subjects::UpdateSubject, sessions::CreateSession, sessions::UpdateSession, assets::UpdateAsset,
         jobs::SubmitJob, jobs::JobKindInfo, registered_poses::PosesPage, registered_poses::PoseView, registered_poses::SpreadView, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>, bodies::AuditEntry, extract::Listing<bodies::AuditEntry>, login::LogIn, login::Me,
+        bodies::User, bodies::Member, bodies::Token, bodies::IssuedToken, members::SetRole, users::CreateUser,
+        users::UpdateUser, tokens::CreateToken, crate::domain::ProjectRole,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),
         (name = "assets", description = "Files of a session: CT volumes, videos, EM logs, calibrations, results."),
         (name = "jobs", description = "Work done by the workers: submit, follow, cancel, read the log."),
-        (name = "people", description = "Logging in and out, and who the caller is."),
+        (name = "people", description = "Logging in and out, who the caller is, their API tokens, people and their roles in projects."),
     )
 )]
 pub struct ApiDoc;

@@ -78,6 +78,8 @@ problem_codes! {
     TooManyAttempts => "too_many_attempts",
     CsrfFailed => "csrf_failed",
     ReadOnlyToken => "read_only_token",
+    Forbidden => "forbidden",
+    TokenOutOfScope => "token_out_of_scope",
     HostNotAllowed => "host_not_allowed",
     CrossOriginRequest => "cross_origin_request",
     Internal => "internal",

@@ -4,6 +4,7 @@ use axum::Json;
 use serde::Deserialize;
 use utoipa::ToSchema;
 
+use super::access::Caller;
 use super::bodies::Project;
 use super::extract::{Actor, ApiJson, ApiPath, ApiQuery, DeleteQuery, ListQuery, Listing};
 use super::preconditions::{IfMatch, Tagged};
@@ -31,18 +32,19 @@ pub fn project_id(raw: &str) -> ApiResult<ProjectId> {
     Ok(ProjectId::parse(raw)?)
 }
 
-/// Create a project.
+/// Create a project; its creator becomes its owner.
 #[utoipa::path(post, path = "/api/v1/projects", tag = "lab", request_body = CreateProject,
     responses((status = 201, body = Project), (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn create(
     State(state): State<AppState>,
-    Actor(user): Actor,
+    caller: Caller,
     ApiJson(body): ApiJson<CreateProject>,
 ) -> ApiResult<(StatusCode, Tagged<Project>)> {
     let new = NewProject {
         name: Name::parse(&body.name)?,
         description: Description::parse(&body.description)?,
-        created_by: user,
+        created_by: caller.name,
+        owner: Some(caller.id),
     };
     Ok((
         StatusCode::CREATED,
@@ -50,15 +52,16 @@ pub async fn create(
     ))
 }
 
-/// List projects.
+/// List the projects the caller has a role in (every project, for an administrator).
 #[utoipa::path(get, path = "/api/v1/projects", tag = "lab", params(ListQuery),
     responses((status = 200, body = Listing<Project>)))]
 pub async fn list(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(query): ApiQuery<ListQuery>,
 ) -> ApiResult<Json<Listing<Project>>> {
     let page = query.page()?;
-    let items = state.meta.list_projects(&page).await?;
+    let items = state.meta.list_projects(&caller.reach, &page).await?;
     Ok(Json(Listing::from_page(items, &page, |p| p.id.to_string())))
 }
 

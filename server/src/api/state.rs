@@ -5,7 +5,7 @@ use tokio::sync::Notify;
 
 use crate::config::Config;
 use crate::jobs::JobRegistry;
-use crate::store::{AccountStore, BlobStore, JobQueue, MetadataStore};
+use crate::store::{AccountStore, BlobStore, JobQueue, MembershipStore, MetadataStore};
 
 /// What every handler can reach.
 #[derive(Clone)]
@@ -13,6 +13,7 @@ pub struct AppState {
     pub meta: Arc<dyn MetadataStore>,
     pub queue: Arc<dyn JobQueue>,
     pub accounts: Arc<dyn AccountStore>,
+    pub memberships: Arc<dyn MembershipStore>,
     pub blobs: BlobStore,
     pub registry: Arc<JobRegistry>,
     pub config: Arc<Config>,

@@ -14,7 +14,7 @@ use crate::config::Config;
 use crate::domain::{AssetKind, Description, FileName, Label, MediaType, Name, UserName};
 use crate::services::ingest::{ingest_file, Incoming};
 use crate::store::BlobStore;
-use crate::store::{MetadataStore, NewProject, NewSession, NewSubject, Page};
+use crate::store::{MetadataStore, NewProject, NewSession, NewSubject, Page, Reach};
 
 pub const SEED: u64 = 1;
 const PROJECT: &str = "Phantom";
@@ -107,7 +107,9 @@ pub async fn ensure_ingested(
         .map(|(path, _, _)| path)
         .collect();
     let demo = UserName::parse("carina-demo")?;
-    let projects = store.list_projects(&Page::first(Page::MAX_LIMIT)).await?;
+    let projects = store
+        .list_projects(&Reach::All, &Page::first(Page::MAX_LIMIT))
+        .await?;
     for project in projects.iter().filter(|p| p.name.as_str() == PROJECT) {
         // Complete when the project holds every file of the phantom: a crash part-way leaves fewer.
         if ingested_files(store, project.id).await? == wanted {
@@ -120,6 +122,8 @@ pub async fn ensure_ingested(
             name: Name::parse(PROJECT)?,
             description: Description::parse("carina's deformable airway phantom")?,
             created_by: demo.clone(),
+            // The demo's account is an administrator, who reaches every project.
+            owner: None,
         })
         .await?;
     let subject = store
@@ -185,7 +189,9 @@ async fn ingested_files(
 /// session (whatever became of it: a finished model is kept, a failed one is there to be read).
 pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<()> {
     use crate::store::{JobFilter, JobQueue, NewJob};
-    let projects = store.list_projects(&Page::first(Page::MAX_LIMIT)).await?;
+    let projects = store
+        .list_projects(&Reach::All, &Page::first(Page::MAX_LIMIT))
+        .await?;
     let Some(project) = projects.iter().find(|p| p.name.as_str() == PROJECT) else {
         return Ok(());
     };
@@ -203,6 +209,7 @@ pub async fn ensure_model_job(store: &crate::store::SqlStore) -> anyhow::Result<
             let filter = JobFilter {
                 session_id: Some(session_id),
                 state: None,
+                reach: Reach::All,
             };
             let jobs = store
                 .list_jobs(&filter, &Page::first(Page::MAX_LIMIT))
@@ -254,7 +261,7 @@ pub async fn ensure_track_job(store: &crate::store::SqlStore) -> anyhow::Result<
     use crate::jobs::kinds::{BUILD_AIRWAY_MODEL, TRACK_VIDEO};
     use crate::store::{JobFilter, JobQueue, NewJob};
     let all = || Page::first(Page::MAX_LIMIT);
-    let projects = store.list_projects(&all()).await?;
+    let projects = store.list_projects(&Reach::All, &all()).await?;
     let Some(project) = projects.iter().find(|p| p.name.as_str() == PROJECT) else {
         return Ok(false);
     };
@@ -264,6 +271,7 @@ pub async fn ensure_track_job(store: &crate::store::SqlStore) -> anyhow::Result<
             let filter = JobFilter {
                 session_id: Some(session.id),
                 state: None,
+                reach: Reach::All,
             };
             let jobs = store.list_jobs(&filter, &all()).await?;
             if jobs.iter().any(|j| j.kind.as_str() == TRACK_VIDEO) {
@@ -343,19 +351,27 @@ pub fn track_when_modelled(
     });
 }
 
-/// The demo's account, made on the first run with a made-up password (only its hash is kept): how to log in,
-/// to print once the server listens.
-pub async fn ensure_demo_user(store: &dyn crate::store::AccountStore) -> anyhow::Result<String> {
+/// The demo's account, made on the first run with a made-up password (only its hash is kept), and how to log
+/// in, to print once the server listens at `url`: a one-time link good for ten minutes, so that the demo's
+/// first page opens in one step, and the password for later.
+pub async fn ensure_demo_user(
+    store: &dyn crate::store::AccountStore,
+    url: &str,
+) -> anyhow::Result<String> {
+    use crate::services::accounts::{add_user, issue_login_ticket, random_text, TICKET_MS};
     let name = UserName::parse(DEMO_USER)?;
-    if store.credentials(&name).await?.is_some() {
-        return Ok(format!(
-            "Log in as {DEMO_USER} with the password printed when it was made, or add someone: carina user add NAME"
-        ));
-    }
-    let password = crate::services::accounts::random_text();
-    crate::services::accounts::add_user(store, DEMO_USER, &password, true, &name).await?;
+    let password = if store.credentials(&name).await?.is_some() {
+        "printed when it was made".to_owned()
+    } else {
+        let password = random_text();
+        add_user(store, DEMO_USER, &password, true, &name).await?;
+        format!("{password} (shown once)")
+    };
+    let ticket = issue_login_ticket(store, &name, chrono::Utc::now().timestamp_millis()).await?;
     Ok(format!(
-        "Log in as {DEMO_USER} with the password {password} (shown once)."
+        "Log in by opening {url}login.html#ticket={ticket} (works once, for {} minutes).\n\
+         Later, log in as {DEMO_USER} with the password {password}, or add someone: carina user add NAME",
+        TICKET_MS / 60_000
     ))
 }
 

@@ -403,19 +403,21 @@ async fn serve(config: Config, with_demo: bool) -> anyhow::Result<()> {
         let (store, blobs) = open_stores(&config).await?;
         demo::ensure_ingested(&*store, &blobs, &dir).await?;
         demo::ensure_model_job(&store).await?;
-        let login = demo::ensure_demo_user(store.as_ref()).await?;
-        Some((store, login))
+        Some(store)
     } else {
         None
     };
     let app = Application::build(config, Role::Server).await?;
-    let login = demo_store.map(|(store, login)| {
-        // The registration needs the model's files: it is queued once the model job has succeeded.
-        demo::track_when_modelled(store, app.state().wake.clone());
-        login
-    });
     let addr = app.local_addr().context("no listening address")?;
     let url = format!("http://{addr}/");
+    let login = match demo_store {
+        Some(store) => {
+            // The registration needs the model's files: it is queued once the model job has succeeded.
+            demo::track_when_modelled(store.clone(), app.state().wake.clone());
+            Some(demo::ensure_demo_user(store.as_ref(), &url).await?)
+        }
+        None => None,
+    };
     // Tests and scripts read this line to find the port.
     println!("carina listening on {url}");
     if let Some(login) = login {

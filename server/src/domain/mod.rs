@@ -51,11 +51,13 @@ macro_rules! equal_to_text {
 mod asset;
 mod ids;
 mod job;
+mod role;
 mod text;
 
 pub use asset::{AssetKind, FileName, MediaType, Sha256};
 pub use ids::{AssetId, JobId, ProjectId, SessionId, SubjectId, TokenId, UserId};
 pub use job::{JobKind, JobState};
+pub use role::ProjectRole;
 pub use text::{is_bidi_control, quoted, Description, Label, Name, UserName};
 
 /// Why a value was refused; `field` names what the client sent.

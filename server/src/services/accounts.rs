@@ -75,7 +75,7 @@ pub fn digest(secret: &str) -> String {
     hex::encode(sha2::Sha256::digest(secret.as_bytes()))
 }
 
-fn checked_password(password: &str) -> Result<(), Invalid> {
+pub fn checked_password(password: &str) -> Result<(), Invalid> {
     if password.chars().count() < MIN_PASSWORD_CHARS {
         return Err(Invalid::new(
             "password",
@@ -163,6 +163,51 @@ pub async fn log_in(
         return Err(AccountError::LoginFailed);
     }
     store.record_login(user.id).await?;
+    start_session(store, user, now, session_ms).await
+}
+
+/// How long a one-time log-in link works.
+pub const TICKET_MS: i64 = 10 * 60 * 1000;
+
+/// A one-time log-in link's secret for the named user, good for [`TICKET_MS`].
+pub async fn issue_login_ticket(
+    store: &dyn AccountStore,
+    user: &UserName,
+    now: i64,
+) -> Result<String, AccountError> {
+    let credentials = store.credentials(user).await?.ok_or_else(|| {
+        AccountError::Store(StoreError::NotFound {
+            entity: "user",
+            id: user.as_str().to_owned(),
+        })
+    })?;
+    let secret = random_text();
+    store
+        .create_login_ticket(credentials.user.id, &digest(&secret), now + TICKET_MS)
+        .await?;
+    Ok(secret)
+}
+
+/// Logs in with a one-time link's secret; a used, expired or unknown one fails as a wrong password does.
+pub async fn log_in_with_ticket(
+    store: &dyn AccountStore,
+    ticket: &str,
+    now: i64,
+    session_ms: i64,
+) -> Result<Started, AccountError> {
+    let user = store
+        .redeem_login_ticket(&digest(ticket), now)
+        .await?
+        .ok_or(AccountError::LoginFailed)?;
+    start_session(store, user, now, session_ms).await
+}
+
+async fn start_session(
+    store: &dyn AccountStore,
+    user: User,
+    now: i64,
+    session_ms: i64,
+) -> Result<Started, AccountError> {
     let session_secret = random_text();
     let csrf_token = random_text();
     let expires_at = now + session_ms;

@@ -53,6 +53,14 @@ pub struct ApiToken {
     pub revoked_at: Option<i64>,
 }
 
+/// What an administrator may change about a user; `None` leaves it as it is.
+#[derive(Default)]
+pub struct UserPatch {
+    pub is_admin: Option<bool>,
+    /// A new password's hash; setting one ends the user's log-in sessions.
+    pub password_hash: Option<String>,
+}
+
 pub struct NewApiToken {
     pub user_id: UserId,
     pub name: String,
@@ -67,6 +75,9 @@ pub trait AccountStore: Send + Sync {
     /// A name already taken is a conflict.
     async fn create_user(&self, new: NewUser) -> StoreResult<User>;
     async fn credentials(&self, name: &UserName) -> StoreResult<Option<Credentials>>;
+    async fn list_users(&self) -> StoreResult<Vec<User>>;
+    async fn get_user(&self, id: UserId) -> StoreResult<User>;
+    async fn update_user(&self, id: UserId, patch: UserPatch) -> StoreResult<User>;
     /// Counts one more consecutive failure, refusing attempts until `locked_until`.
     async fn record_failed_login(&self, id: UserId, locked_until: Option<i64>) -> StoreResult<()>;
     async fn record_login(&self, id: UserId) -> StoreResult<()>;
@@ -85,6 +96,15 @@ pub trait AccountStore: Send + Sync {
         now: i64,
     ) -> StoreResult<Option<LoginSession>>;
     async fn end_login_session(&self, token_sha256: &str) -> StoreResult<()>;
+    /// A one-time log-in link's secret (as its digest), good until `expires_at`.
+    async fn create_login_ticket(
+        &self,
+        user: UserId,
+        token_sha256: &str,
+        expires_at: i64,
+    ) -> StoreResult<()>;
+    /// The ticket's user if it is unused and unexpired at `now`; the ticket is gone afterwards either way.
+    async fn redeem_login_ticket(&self, token_sha256: &str, now: i64) -> StoreResult<Option<User>>;
 
     async fn create_api_token(&self, new: NewApiToken) -> StoreResult<ApiToken>;
     /// The token of this digest with its user, if it is neither revoked nor expired at `now`.

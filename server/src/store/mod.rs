@@ -4,6 +4,7 @@
 pub mod accounts;
 mod blob;
 mod clock;
+pub mod memberships;
 mod records;
 mod sql;
 
@@ -13,12 +14,13 @@ pub use accounts::AccountStore;
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
 pub use carina_core::model_files::RegisteredPose;
 pub use clock::{Clock, ManualClock, SystemClock};
+pub use memberships::{Member, MembershipStore};
 pub use records::{Asset, AuditEntry, Job, JobLogEntry, Project, Session, Subject};
 pub use sql::{Backend, SqlStore};
 
 use crate::domain::{
     AssetId, AssetKind, Description, FileName, JobId, JobKind, JobState, Label, MediaType, Name,
-    ProjectId, SessionId, Sha256, SubjectId, UserName,
+    ProjectId, SessionId, Sha256, SubjectId, UserId, UserName,
 };
 
 #[derive(Debug, thiserror::Error)]
@@ -74,6 +76,35 @@ pub struct NewProject {
     pub name: Name,
     pub description: Description,
     pub created_by: UserName,
+    /// Who becomes the project's first owner, in the same transaction; `None` for a project no one owns yet
+    /// (the demo's, made before any account).
+    pub owner: Option<UserId>,
+}
+
+/// Which projects a listing may show: every one (an administrator, the CLI) or only these.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reach {
+    All,
+    Only(Vec<ProjectId>),
+}
+
+impl Reach {
+    pub fn includes(&self, project: ProjectId) -> bool {
+        match self {
+            Self::All => true,
+            Self::Only(ids) => ids.contains(&project),
+        }
+    }
+}
+
+/// A record whose project is asked for: access is decided per project.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InProject {
+    Project(ProjectId),
+    Subject(SubjectId),
+    Session(SessionId),
+    Asset(AssetId),
+    Job(JobId),
 }
 
 /// Which entries of the audit log to list.
@@ -137,10 +168,12 @@ pub struct NewJob {
     pub max_attempts: u32,
 }
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct JobFilter {
     pub session_id: Option<SessionId>,
     pub state: Option<JobState>,
+    /// Only jobs of sessions in these projects.
+    pub reach: Reach,
 }
 
 /// A job a worker holds: the fence (`id`, `attempt`, `owner`) guards every write it makes.
@@ -178,7 +211,10 @@ pub trait MetadataStore: Send + Sync {
     async fn ping(&self) -> StoreResult<()>;
 
     async fn create_project(&self, new: NewProject) -> StoreResult<Project>;
-    async fn list_projects(&self, page: &Page) -> StoreResult<Vec<Project>>;
+    async fn list_projects(&self, reach: &Reach, page: &Page) -> StoreResult<Vec<Project>>;
+    /// The project a record belongs to, or belonged to before it was deleted (its audit log says); `None`
+    /// when carina never held it.
+    async fn project_of(&self, record: InProject) -> StoreResult<Option<ProjectId>>;
     async fn get_project(&self, id: ProjectId) -> StoreResult<Project>;
     /// `expected`, when given, is the version the change was made against (`If-Match`): another is
     /// [`StoreError::Stale`]. The check and the change are one statement, so two writers cannot both pass it.

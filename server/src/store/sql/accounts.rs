@@ -7,10 +7,10 @@ use sqlx::FromRow;
 use super::*;
 use crate::domain::{TokenId, UserId};
 use crate::store::accounts::{
-    AccountStore, ApiToken, Credentials, LoginSession, NewApiToken, NewUser, User,
+    AccountStore, ApiToken, Credentials, LoginSession, NewApiToken, NewUser, User, UserPatch,
 };
 
-const USER_COLUMNS: &str = "u.id, u.name, u.is_admin, u.created_at, u.created_by";
+pub(super) const USER_COLUMNS: &str = "u.id, u.name, u.is_admin, u.created_at, u.created_by";
 const TOKEN_COLUMNS: &str =
     "t.id, t.user_id, t.name, t.can_write, t.projects, t.created_at, t.expires_at, t.revoked_at";
 
@@ -27,7 +27,7 @@ fn corrupt(e: impl std::fmt::Display) -> StoreError {
     StoreError::Corrupt(e.to_string())
 }
 
-fn user_row(row: &AnyRow) -> StoreResult<User> {
+pub(super) fn user_row(row: &AnyRow) -> StoreResult<User> {
     let r = UserRow::from_row(row)?;
     Ok(User {
         id: UserId::parse(&r.id).map_err(corrupt)?,
@@ -123,6 +123,51 @@ impl AccountStore for SqlStore {
         }))
     }
 
+    async fn list_users(&self) -> StoreResult<Vec<User>> {
+        let sql = format!("SELECT {USER_COLUMNS} FROM users u ORDER BY u.name");
+        sqlx::query(&sql)
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(user_row)
+            .collect()
+    }
+
+    async fn get_user(&self, id: UserId) -> StoreResult<User> {
+        let sql = format!("SELECT {USER_COLUMNS} FROM users u WHERE u.id = $1");
+        user_row(&self.fetch_by_id(&sql, "user", id).await?)
+    }
+
+    async fn update_user(&self, id: UserId, patch: UserPatch) -> StoreResult<User> {
+        let mut tx = self.begin_write().await?;
+        if let Some(is_admin) = patch.is_admin {
+            let done = sqlx::query("UPDATE users SET is_admin = $1 WHERE id = $2")
+                .bind(i64::from(is_admin))
+                .bind(id.to_string())
+                .execute(&mut *tx)
+                .await?;
+            one_row(done, "user", id)?;
+        }
+        if let Some(hash) = patch.password_hash {
+            let done = sqlx::query(
+                "UPDATE users SET password_hash = $1, failed_logins = 0, locked_until = NULL
+                 WHERE id = $2",
+            )
+            .bind(hash)
+            .bind(id.to_string())
+            .execute(&mut *tx)
+            .await?;
+            one_row(done, "user", id)?;
+            // Whoever knew the old password is logged out with it.
+            sqlx::query("DELETE FROM login_sessions WHERE user_id = $1")
+                .bind(id.to_string())
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        self.get_user(id).await
+    }
+
     async fn record_failed_login(&self, id: UserId, locked_until: Option<i64>) -> StoreResult<()> {
         sqlx::query(
             "UPDATE users SET failed_logins = failed_logins + 1, locked_until = $1 WHERE id = $2",
@@ -199,6 +244,42 @@ impl AccountStore for SqlStore {
             .execute(&self.pool)
             .await?;
         Ok(())
+    }
+
+    async fn create_login_ticket(
+        &self,
+        user: UserId,
+        token_sha256: &str,
+        expires_at: i64,
+    ) -> StoreResult<()> {
+        sqlx::query(
+            "INSERT INTO login_tickets (token_sha256, user_id, created_at, expires_at)
+             VALUES ($1, $2, $3, $4)",
+        )
+        .bind(token_sha256.to_owned())
+        .bind(user.to_string())
+        .bind(self.clock.now_ms())
+        .bind(expires_at)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    async fn redeem_login_ticket(&self, token_sha256: &str, now: i64) -> StoreResult<Option<User>> {
+        // Deleting first makes the ticket single-use even when two requests bring it at once.
+        let user: Option<(String, i64)> = sqlx::query_as(
+            "DELETE FROM login_tickets WHERE token_sha256 = $1 RETURNING user_id, expires_at",
+        )
+        .bind(token_sha256.to_owned())
+        .fetch_optional(&self.pool)
+        .await?;
+        match user {
+            Some((user, expires_at)) if expires_at > now => Ok(Some(
+                self.get_user(UserId::parse(&user).map_err(corrupt)?)
+                    .await?,
+            )),
+            _ => Ok(None),
+        }
     }
 
     async fn create_api_token(&self, new: NewApiToken) -> StoreResult<ApiToken> {

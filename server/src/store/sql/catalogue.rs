@@ -45,6 +45,18 @@ impl MetadataStore for SqlStore {
                 format!("a project named {:?} already exists", project.name.as_str())
             })
         })?;
+        if let Some(owner) = new.owner {
+            sqlx::query(
+                "INSERT INTO memberships (project_id, user_id, role, granted_at, granted_by)
+                 VALUES ($1, $2, 'owner', $3, $4)",
+            )
+            .bind(project.id.to_string())
+            .bind(owner.to_string())
+            .bind(now)
+            .bind(project.created_by.as_str().to_owned())
+            .execute(&mut *tx)
+            .await?;
+        }
         let change = created(&project.created_by, "project", &project, Some(project.id));
         audit::record(&mut tx, now, change).await?;
         tx.commit().await?;
@@ -401,17 +413,65 @@ impl MetadataStore for SqlStore {
         Ok(asset)
     }
 
-    async fn list_projects(&self, page: &Page) -> StoreResult<Vec<Project>> {
-        let sql =
-            format!("SELECT {PROJECT_COLUMNS} FROM projects WHERE id > $1 ORDER BY id LIMIT $2");
-        sqlx::query(&sql)
+    async fn list_projects(&self, reach: &Reach, page: &Page) -> StoreResult<Vec<Project>> {
+        let within = reach_clause(reach, "id", 3);
+        let sql = format!(
+            "SELECT {PROJECT_COLUMNS} FROM projects WHERE id > $1{within} ORDER BY id LIMIT $2"
+        );
+        let mut query = sqlx::query(&sql)
             .bind(page.after.clone().unwrap_or_default())
-            .bind(limit(page))
+            .bind(limit(page));
+        for id in reach_ids(reach) {
+            query = query.bind(id);
+        }
+        query
             .fetch_all(&self.pool)
             .await?
             .iter()
             .map(project_row)
             .collect()
+    }
+
+    async fn project_of(&self, record: InProject) -> StoreResult<Option<ProjectId>> {
+        const OF_SESSION: &str =
+            "JOIN sessions s ON s.id = r.session_id JOIN subjects b ON b.id = s.subject_id";
+        let (sql, id) = match record {
+            InProject::Project(id) => ("SELECT id FROM projects WHERE id = $1".to_owned(), id.to_string()),
+            InProject::Subject(id) => (
+                "SELECT project_id FROM subjects WHERE id = $1".to_owned(),
+                id.to_string(),
+            ),
+            InProject::Session(id) => (
+                "SELECT b.project_id FROM sessions s JOIN subjects b ON b.id = s.subject_id WHERE s.id = $1"
+                    .to_owned(),
+                id.to_string(),
+            ),
+            InProject::Asset(id) => (
+                format!("SELECT b.project_id FROM assets r {OF_SESSION} WHERE r.id = $1"),
+                id.to_string(),
+            ),
+            InProject::Job(id) => (
+                format!("SELECT b.project_id FROM jobs r {OF_SESSION} WHERE r.id = $1"),
+                id.to_string(),
+            ),
+        };
+        let mut project: Option<String> = sqlx::query_scalar(&sql)
+            .bind(id.clone())
+            .fetch_optional(&self.pool)
+            .await?;
+        if project.is_none() {
+            // A deleted record's history stays readable to the project it was in.
+            project = sqlx::query_scalar(
+                "SELECT project_id FROM audit_log WHERE entity_id = $1 AND project_id IS NOT NULL
+                 ORDER BY at DESC LIMIT 1",
+            )
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        }
+        project
+            .map(|p| ProjectId::parse(&p).map_err(|e| StoreError::Corrupt(e.to_string())))
+            .transpose()
     }
 
     async fn get_project(&self, id: ProjectId) -> StoreResult<Project> {

@@ -10,6 +10,7 @@
 mod accounts;
 mod audit;
 mod catalogue;
+mod memberships;
 mod queue;
 mod rows;
 
@@ -144,6 +145,26 @@ fn unique_conflict(e: sqlx::Error, message: impl FnOnce() -> String) -> StoreErr
         StoreError::Conflict(message())
     } else {
         e.into()
+    }
+}
+
+/// ` AND column IN ($first, …)` for a reach of some projects (nothing for all of them, and a clause no row
+/// meets for none); [`reach_ids`] gives the values to bind, in order.
+fn reach_clause(reach: &Reach, column: &str, first: usize) -> String {
+    match reach {
+        Reach::All => String::new(),
+        Reach::Only(ids) if ids.is_empty() => " AND 1 = 0".to_owned(),
+        Reach::Only(ids) => {
+            let places: Vec<String> = (0..ids.len()).map(|i| format!("${}", first + i)).collect();
+            format!(" AND {column} IN ({})", places.join(", "))
+        }
+    }
+}
+
+fn reach_ids(reach: &Reach) -> Vec<String> {
+    match reach {
+        Reach::All => Vec::new(),
+        Reach::Only(ids) => ids.iter().map(ProjectId::to_string).collect(),
     }
 }
 

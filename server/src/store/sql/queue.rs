@@ -103,6 +103,14 @@ impl JobQueue for SqlStore {
             binds.push(state.as_str().to_owned());
             sql.push_str(&format!(" AND state = ${}", binds.len()));
         }
+        if filter.reach != Reach::All {
+            let within = reach_clause(&filter.reach, "b.project_id", binds.len() + 1);
+            sql.push_str(&format!(
+                " AND session_id IN (SELECT s.id FROM sessions s JOIN subjects b ON b.id = s.subject_id
+                                     WHERE 1 = 1{within})"
+            ));
+            binds.extend(reach_ids(&filter.reach));
+        }
         sql.push_str(&format!(" ORDER BY id LIMIT ${}", binds.len() + 1));
         let mut query = sqlx::query(&sql);
         for b in binds {

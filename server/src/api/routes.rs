@@ -1,0 +1,390 @@
+//! Every route carina answers, with who may call it. The router is built from this table and nothing else,
+//! so a route cannot exist without its [`Access`]; the role × route test walks the same table.
+
+use axum::http::Method;
+use axum::routing::{delete, get, patch, post, put, MethodRouter};
+
+use super::access::{Access, Locate};
+use super::state::AppState;
+use super::{
+    assets, audit, em_samples, frames, jobs, login, members, openapi, operations, registered_poses,
+    sessions, slices, subjects, tokens, users,
+};
+use crate::domain::ProjectRole::{Curator, Owner, Viewer};
+
+/// One route: its method, its full path (axum's `{name}` captures) and who may call it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Route {
+    pub method: Method,
+    pub path: &'static str,
+    pub access: Access,
+}
+
+pub(super) struct Endpoint {
+    pub route: Route,
+    pub handler: MethodRouter<AppState>,
+}
+
+/// Where the versioned API is mounted.
+pub const API_PREFIX: &str = "/api/v1";
+
+fn at(
+    method: Method,
+    path: &'static str,
+    access: Access,
+    handler: MethodRouter<AppState>,
+) -> Endpoint {
+    Endpoint {
+        route: Route {
+            method,
+            path,
+            access,
+        },
+        handler,
+    }
+}
+
+const fn in_project(role: crate::domain::ProjectRole, locate: Locate) -> Access {
+    Access::Project(role, locate)
+}
+
+pub(super) fn endpoints() -> Vec<Endpoint> {
+    use super::projects;
+    use Access::{Admin, Public, SignedIn, SignedInUnscoped};
+    use Locate::{Asset, Job, Project, Session, SessionInBody, SessionInQuery, Subject};
+    vec![
+        // Probes and the API's own description answer anyone.
+        at(Method::GET, "/healthz", Public, get(operations::healthz)),
+        at(Method::GET, "/readyz", Public, get(operations::readyz)),
+        at(Method::GET, "/metrics", SignedIn, get(operations::metrics)),
+        at(
+            Method::GET,
+            "/api/v1/openapi.json",
+            Public,
+            get(openapi::document),
+        ),
+        // People.
+        at(Method::POST, "/api/v1/login", Public, post(login::login)),
+        at(Method::POST, "/api/v1/logout", Public, post(login::logout)),
+        at(Method::GET, "/api/v1/me", Public, get(login::me)),
+        at(
+            Method::GET,
+            "/api/v1/me/tokens",
+            SignedIn,
+            get(tokens::list),
+        ),
+        at(
+            Method::POST,
+            "/api/v1/me/tokens",
+            SignedInUnscoped,
+            post(tokens::create),
+        ),
+        at(
+            Method::DELETE,
+            "/api/v1/me/tokens/{id}",
+            SignedIn,
+            delete(tokens::revoke),
+        ),
+        at(Method::GET, "/api/v1/users", SignedIn, get(users::list)),
+        at(Method::POST, "/api/v1/users", Admin, post(users::create)),
+        at(
+            Method::PATCH,
+            "/api/v1/users/{id}",
+            Admin,
+            patch(users::update),
+        ),
+        // The lab: projects, their members, subjects and sessions.
+        at(
+            Method::GET,
+            "/api/v1/projects",
+            SignedIn,
+            get(projects::list),
+        ),
+        at(
+            Method::POST,
+            "/api/v1/projects",
+            SignedInUnscoped,
+            post(projects::create),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/projects/{id}",
+            in_project(Viewer, Project),
+            get(projects::get),
+        ),
+        at(
+            Method::PATCH,
+            "/api/v1/projects/{id}",
+            in_project(Owner, Project),
+            patch(projects::update),
+        ),
+        at(
+            Method::DELETE,
+            "/api/v1/projects/{id}",
+            in_project(Owner, Project),
+            delete(projects::delete),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/projects/{id}/audit",
+            in_project(Viewer, Project),
+            get(audit::project),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/projects/{id}/members",
+            in_project(Viewer, Project),
+            get(members::list),
+        ),
+        at(
+            Method::PUT,
+            "/api/v1/projects/{id}/members/{user_id}",
+            in_project(Owner, Project),
+            put(members::set),
+        ),
+        at(
+            Method::DELETE,
+            "/api/v1/projects/{id}/members/{user_id}",
+            in_project(Owner, Project),
+            delete(members::remove),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/projects/{id}/subjects",
+            in_project(Viewer, Project),
+            get(subjects::list),
+        ),
+        at(
+            Method::POST,
+            "/api/v1/projects/{id}/subjects",
+            in_project(Curator, Project),
+            post(subjects::create),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/subjects/{id}",
+            in_project(Viewer, Subject),
+            get(subjects::get),
+        ),
+        at(
+            Method::PATCH,
+            "/api/v1/subjects/{id}",
+            in_project(Curator, Subject),
+            patch(subjects::update),
+        ),
+        at(
+            Method::DELETE,
+            "/api/v1/subjects/{id}",
+            in_project(Curator, Subject),
+            delete(subjects::delete),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/subjects/{id}/sessions",
+            in_project(Viewer, Subject),
+            get(sessions::list),
+        ),
+        at(
+            Method::POST,
+            "/api/v1/subjects/{id}/sessions",
+            in_project(Curator, Subject),
+            post(sessions::create),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/sessions/{id}",
+            in_project(Viewer, Session),
+            get(sessions::get),
+        ),
+        at(
+            Method::PATCH,
+            "/api/v1/sessions/{id}",
+            in_project(Curator, Session),
+            patch(sessions::update),
+        ),
+        at(
+            Method::DELETE,
+            "/api/v1/sessions/{id}",
+            in_project(Curator, Session),
+            delete(sessions::delete),
+        ),
+        // Assets.
+        at(
+            Method::GET,
+            "/api/v1/sessions/{id}/assets",
+            in_project(Viewer, Session),
+            get(assets::list),
+        ),
+        at(
+            Method::POST,
+            "/api/v1/sessions/{id}/assets",
+            in_project(Curator, Session),
+            post(assets::upload),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/assets/{id}",
+            in_project(Viewer, Asset),
+            get(assets::get),
+        ),
+        at(
+            Method::PATCH,
+            "/api/v1/assets/{id}",
+            in_project(Curator, Asset),
+            patch(assets::update),
+        ),
+        at(
+            Method::DELETE,
+            "/api/v1/assets/{id}",
+            in_project(Curator, Asset),
+            delete(assets::delete),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/assets/{id}/audit",
+            in_project(Viewer, Asset),
+            get(audit::asset),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/assets/{id}/content",
+            in_project(Viewer, Asset),
+            get(assets::content),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/assets/{id}/slice.png",
+            in_project(Viewer, Asset),
+            get(slices::slice_png),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/assets/{id}/samples",
+            in_project(Viewer, Asset),
+            get(em_samples::samples),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/assets/{id}/frames/{n}",
+            in_project(Viewer, Asset),
+            get(frames::frame),
+        ),
+        // Jobs.
+        at(Method::GET, "/api/v1/job-kinds", SignedIn, get(jobs::kinds)),
+        at(
+            Method::GET,
+            "/api/v1/jobs",
+            in_project(Viewer, SessionInQuery),
+            get(jobs::list),
+        ),
+        at(
+            Method::POST,
+            "/api/v1/jobs",
+            in_project(Curator, SessionInBody),
+            post(jobs::submit),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/jobs/{id}",
+            in_project(Viewer, Job),
+            get(jobs::get),
+        ),
+        at(
+            Method::POST,
+            "/api/v1/jobs/{id}/cancel",
+            in_project(Curator, Job),
+            post(jobs::cancel),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/jobs/{id}/log",
+            in_project(Viewer, Job),
+            get(jobs::log),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/jobs/{id}/poses",
+            in_project(Viewer, Job),
+            get(registered_poses::poses),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/jobs/{id}/render.png",
+            in_project(Viewer, Job),
+            get(registered_poses::render),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/jobs/{id}/events",
+            in_project(Viewer, Job),
+            get(jobs::job_events),
+        ),
+        at(
+            Method::GET,
+            "/api/v1/events/jobs",
+            in_project(Viewer, SessionInQuery),
+            get(jobs::all_job_events),
+        ),
+    ]
+}
+
+/// The table, without the handlers: what the docs and the role × route test read.
+pub fn table() -> Vec<Route> {
+    endpoints().into_iter().map(|e| e.route).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+
+    use utoipa::OpenApi;
+
+    use super::*;
+
+    #[test]
+    fn every_route_is_listed_once() {
+        let routes = table();
+        let unique: BTreeSet<_> = routes.iter().map(|r| (r.method.as_str(), r.path)).collect();
+        assert_eq!(unique.len(), routes.len(), "a route is listed twice");
+    }
+
+    /// The API's description and the table list the same routes: a handler documented but left out of the
+    /// table (so unreachable) or routed but undocumented fails here.
+    #[test]
+    fn the_table_is_the_documented_api() {
+        let documented: BTreeSet<(String, String)> = super::super::ApiDoc::openapi()
+            .paths
+            .paths
+            .iter()
+            .flat_map(|(path, item)| {
+                let methods = [
+                    ("GET", item.get.is_some()),
+                    ("POST", item.post.is_some()),
+                    ("PUT", item.put.is_some()),
+                    ("PATCH", item.patch.is_some()),
+                    ("DELETE", item.delete.is_some()),
+                ];
+                methods
+                    .into_iter()
+                    .filter(|(_, present)| *present)
+                    .map(|(method, _)| (method.to_owned(), path.clone()))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let routed: BTreeSet<(String, String)> = table()
+            .iter()
+            .filter(|r| r.path.starts_with(API_PREFIX) && r.path != "/api/v1/openapi.json")
+            .map(|r| (r.method.as_str().to_owned(), r.path.to_owned()))
+            .collect();
+        assert_eq!(
+            documented.difference(&routed).collect::<Vec<_>>(),
+            Vec::<&(String, String)>::new(),
+            "documented but not routed"
+        );
+        assert_eq!(
+            routed.difference(&documented).collect::<Vec<_>>(),
+            Vec::<&(String, String)>::new(),
+            "routed but not documented"
+        );
+    }
+}
