@@ -13,5 +13,6 @@ mod jobs;
 mod lab;
 mod operations;
 mod people;
+mod permissions;
 mod registration;
 mod views;

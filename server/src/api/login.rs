@@ -10,7 +10,7 @@ use utoipa::ToSchema;
 
 use super::extract::ApiJson;
 use super::identity::{identify, Credential, Identity, SESSION_COOKIE};
-use super::problem::{ApiError, ApiResult, Code, Problem};
+use super::problem::{ApiError, ApiResult, Problem};
 use super::AppState;
 use crate::domain::Invalid;
 use crate::services::accounts::{digest, log_in, log_in_with_ticket};
@@ -137,13 +137,7 @@ pub async fn logout(State(state): State<AppState>, headers: HeaderMap) -> ApiRes
 /// Who the caller is.
 #[utoipa::path(get, path = "/api/v1/me", tag = "people",
     responses((status = 200, body = Me), (status = 401, body = Problem)))]
-pub async fn me(State(state): State<AppState>, headers: HeaderMap) -> ApiResult<Json<Me>> {
-    let identity = identify(&state, &headers).await?.ok_or_else(|| {
-        ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            Code::Unauthenticated,
-            "log in first, or send an API token as Authorization: Bearer",
-        )
-    })?;
-    Ok(Json(Me::of(identity)))
+pub async fn me(axum::Extension(identity): axum::Extension<Identity>) -> Json<Me> {
+    // The route is for the logged in only: the credentials layer has attached who they are.
+    Json(Me::of(identity))
 }
