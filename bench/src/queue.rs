@@ -23,6 +23,7 @@ pub async fn queue(
             name: Name::parse(&name)?,
             description: Description::default(),
             created_by: UserName::parse("carina-bench")?,
+            owner: None,
         })
         .await?;
     let subject = store
