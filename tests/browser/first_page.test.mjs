@@ -17,6 +17,34 @@ let server;
 let base;
 let browser;
 let dataDir;
+// The administrator the tests act as: logged in on the pages, with an API token for setting up through the API.
+const ADMIN = "tester";
+const PASSWORD = "correct horse battery staple";
+let token;
+
+const cli = (args, input) =>
+  execFileSync(carinaBin, args, {
+    input,
+    env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_LOG_FILTER: "warn" },
+  }).toString();
+
+// The API as a script sees it: with the administrator's token.
+const api = (path, options = {}) =>
+  fetch(`${base}/api/v1${path}`, { ...options, headers: { ...(options.headers || {}), authorization: `Bearer ${token}` } });
+
+const post = async (path, body) => {
+  const response = await api(path, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+  assert.ok(response.ok, `${path}: ${response.status}`);
+  return response.json();
+};
+
+// A page in a browser of its own, logged in as the administrator through the log-in route.
+async function loggedInPage(options = { viewport: { width: 1300, height: 850 } }) {
+  const context = await browser.newContext(options);
+  const response = await context.request.post(`${base}/api/v1/login`, { data: { name: ADMIN, password: PASSWORD } });
+  assert.ok(response.ok(), `log-in: ${response.status()}`);
+  return context.newPage();
+}
 
 before(async () => {
   assert.ok(existsSync(carinaBin), `no carina binary at ${carinaBin}: run cargo build first`);
@@ -31,6 +59,8 @@ before(async () => {
     server.once("exit", (code) => reject(new Error(`carina exited with ${code}`)));
     lines.once("line", (line) => resolve(line.replace("carina listening on ", "").replace(/\/$/, "")));
   });
+  cli(["user", "add", ADMIN, "--admin", "--password-stdin"], `${PASSWORD}\n`);
+  token = cli(["token", "add", ADMIN, "browser tests", "--write"]).split("\n").find((l) => l.startsWith("carina_"));
   browser = await chromium.launch({
     executablePath: chromiumPath,
     args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
@@ -45,7 +75,7 @@ after(async () => {
 });
 
 test("a person curates a session and verifies an upload, following the job live", async () => {
-  const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
+  const page = await loggedInPage();
   const errors = [];
   page.on("pageerror", (e) => errors.push(e.message));
   // A page the Content-Security-Policy blocks logs the refusal as a console error.
@@ -139,7 +169,7 @@ test("the API page renders the OpenAPI document", async () => {
 });
 
 test("a bad request shows the server's problem detail to the person", async () => {
-  const page = await browser.newPage();
+  const page = await loggedInPage();
   await page.goto(`${base}/`);
   await page.fill("#new-project input[name=name]", "Browser study");
   await page.click("#new-project button");
@@ -160,21 +190,16 @@ test("the airway model opens in 3-D and its breathing slider deforms the mesh", 
     format: "carina-shape-model", version: 1, phases: [{}, {}], points: 6, explained: [0.97, 0.03],
     deformation: { file: "deformation.bin", vertices: 6, triangles: 8, modes: 1, b_sd: [2.0] },
   };
-  const post = async (path, body) => {
-    const response = await fetch(`${base}/api/v1${path}`, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
-    assert.ok(response.ok, `${path}: ${response.status}`);
-    return response.json();
-  };
   const project = await post("/projects", { name: "Model study" });
   const subject = await post(`/projects/${project.id}/subjects`, { label: "M-01" });
   const session = await post(`/subjects/${subject.id}/sessions`, { label: "phases" });
   for (const [name, body] of [["deformation.bin", bin], ["shape_model.json", Buffer.from(JSON.stringify(model))]]) {
     const query = new URLSearchParams({ kind: "shape_model", file_name: name });
-    const response = await fetch(`${base}/api/v1/sessions/${session.id}/assets?${query}`, { method: "POST", headers: { "content-type": "application/octet-stream" }, body });
+    const response = await api(`/sessions/${session.id}/assets?${query}`, { method: "POST", headers: { "content-type": "application/octet-stream" }, body });
     assert.ok(response.ok, `${name}: ${response.status}`);
   }
 
-  const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
+  const page = await loggedInPage();
   const errors = [];
   page.on("pageerror", (e) => errors.push(e.message));
   // A page the Content-Security-Policy blocks logs the refusal as a console error.
@@ -205,16 +230,11 @@ test("the airway model opens in 3-D and its breathing slider deforms the mesh", 
 });
 
 test("two people editing a session's notes: the second is told of the first's edit, not silently overwritten", async () => {
-  const post = async (path, body) => {
-    const response = await fetch(`${base}/api/v1${path}`, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
-    assert.ok(response.ok, `${path}: ${response.status}`);
-    return response.json();
-  };
   const project = await post("/projects", { name: "Notes study" });
   const subject = await post(`/projects/${project.id}/subjects`, { label: "N-01" });
   const session = await post(`/subjects/${subject.id}/sessions`, { label: "notes" });
   const open = async () => {
-    const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
+    const page = await loggedInPage();
     await page.goto(`${base}/`);
     await page.getByText("Notes study", { exact: true }).click();
     await page.getByText("N-01", { exact: true }).click();
@@ -230,29 +250,26 @@ test("two people editing a session's notes: the second is told of the first's ed
   await second.fill("#session-notes input", "no complications");
   await second.click("#session-notes button");
   await second.getByText(/Someone changed these notes meanwhile/).waitFor();
-  const kept = await (await fetch(`${base}/api/v1/sessions/${session.id}`)).json();
+  const kept = await (await api(`/sessions/${session.id}`)).json();
   assert.equal(kept.description, "airway bleeding at RB2", "the first edit is not lost");
   assert.equal(await second.inputValue("#session-notes input"), "no complications", "the second person's text is kept");
   await second.click("#session-notes button");
   await second.getByText("saved", { exact: true }).waitFor();
-  const replaced = await (await fetch(`${base}/api/v1/sessions/${session.id}`)).json();
+  const replaced = await (await api(`/sessions/${session.id}`)).json();
   assert.equal(replaced.description, "no complications");
   await first.close();
   await second.close();
 });
 
 test("a person logs in on the log-in page, sees their name, and logs out", async () => {
-  execFileSync(carinaBin, ["user", "add", "dr.lee", "--password-stdin"], {
-    input: "correct horse battery\n",
-    env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_LOG_FILTER: "warn" },
-  });
+  cli(["user", "add", "dr.lee", "--password-stdin"], "correct horse battery\n");
   const page = await browser.newPage({ viewport: { width: 1300, height: 850 } });
   const errors = [];
   page.on("pageerror", (e) => errors.push(e.message));
   page.on("console", (m) => { if (m.type() === "error" && /Content Security Policy|Refused to/.test(m.text())) errors.push(m.text()); });
+  // Nothing shows before a log-in: the first page sends the person to the log-in page, and back after it.
   await page.goto(`${base}/`);
-  await page.locator("#who a", { hasText: "log in" }).click();
-  await page.waitForURL(/login\.html/);
+  await page.waitForURL(/login\.html\?next=/);
   await page.fill("#login input[name=name]", "dr.lee");
   await page.fill("#login input[name=password]", "not the password");
   await page.click("#login button");
@@ -269,13 +286,32 @@ test("a person logs in on the log-in page, sees their name, and logs out", async
   await page.fill("#new-project input[name=name]", "Logged-in study");
   await page.click("#new-project button");
   await page.getByText("Logged-in study", { exact: true }).waitFor();
-  const listed = await (await fetch(`${base}/api/v1/projects?limit=500`)).json();
+  const listed = await (await api("/projects?limit=500")).json();
   assert.equal(listed.items.find((p) => p.name === "Logged-in study").created_by, "dr.lee");
   await page.screenshot({ path: join(tmpdir(), "carina-logged-in.png") });
   await page.getByRole("button", { name: "log out" }).click();
   await page.waitForURL(/login\.html/);
   await page.goto(`${base}/`);
-  await page.locator("#who a", { hasText: "log in" }).waitFor();
+  await page.waitForURL(/login\.html/);
   assert.deepEqual(errors, []);
   await page.close();
+});
+
+test("a one-time log-in link opens the first page in one step, and only once", async () => {
+  const printed = cli(["user", "link", ADMIN]);
+  const ticket = printed.match(/login\.html#ticket=([A-Za-z0-9_-]+)/);
+  assert.ok(ticket, printed);
+  const link = `${base}/login.html#ticket=${ticket[1]}`;
+  const context = await browser.newContext({ viewport: { width: 1300, height: 850 } });
+  const page = await context.newPage();
+  await page.goto(link);
+  await page.waitForURL(`${base}/`);
+  await page.locator("#who", { hasText: ADMIN }).waitFor();
+  await page.getByText("ready", { exact: true }).waitFor();
+  // The ticket is spent: in another browser the same link only explains itself.
+  const other = await (await browser.newContext()).newPage();
+  await other.goto(link);
+  await other.getByText(/works once and for ten minutes/).waitFor();
+  assert.match(other.url(), /login\.html$/, "the ticket is taken out of the address");
+  await context.close();
 });

@@ -376,7 +376,8 @@ pub fn run() -> anyhow::Result<()> {
             }
             Command::User { action } => {
                 let (store, _) = open_stores(&config).await?;
-                let done = people::user(store.as_ref(), &action).await;
+                let base = format!("http://{}/", config.bind);
+                let done = people::user(store.as_ref(), &action, &base).await;
                 store.close().await;
                 done
             }

@@ -4,7 +4,9 @@
 use std::io::BufRead;
 
 use crate::domain::{ProjectId, UserName};
-use crate::services::accounts::{add_user, issue_token, random_text};
+use crate::services::accounts::{
+    add_user, issue_login_ticket, issue_token, random_text, TICKET_MS,
+};
 use crate::store::AccountStore;
 
 #[derive(Debug, clap::Subcommand)]
@@ -19,6 +21,9 @@ pub enum UserCommand {
         #[arg(long)]
         password_stdin: bool,
     },
+    /// Print a one-time log-in link for someone (it works once, within ten minutes): a way in without
+    /// telling a password, or after one is forgotten.
+    Link { name: String },
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -41,12 +46,30 @@ pub enum TokenCommand {
     },
 }
 
-pub async fn user(store: &dyn AccountStore, command: &UserCommand) -> anyhow::Result<()> {
-    let UserCommand::Add {
-        name,
-        admin,
-        password_stdin,
-    } = command;
+/// `base` is where carina serves its pages, for the links printed.
+pub async fn user(
+    store: &dyn AccountStore,
+    command: &UserCommand,
+    base: &str,
+) -> anyhow::Result<()> {
+    let (name, admin, password_stdin) = match command {
+        UserCommand::Add {
+            name,
+            admin,
+            password_stdin,
+        } => (name, admin, password_stdin),
+        UserCommand::Link { name } => {
+            let name = UserName::parse(name)?;
+            let now = chrono::Utc::now().timestamp_millis();
+            let ticket = issue_login_ticket(store, &name, now).await?;
+            println!(
+                "one-time log-in link for {name} (works once, for {} minutes):",
+                TICKET_MS / 60_000
+            );
+            println!("{base}login.html#ticket={ticket}");
+            return Ok(());
+        }
+    };
     let (password, made_up) = if *password_stdin {
         let mut line = String::new();
         std::io::stdin().lock().read_line(&mut line)?;
