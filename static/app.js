@@ -1,10 +1,12 @@
 // The first page: browse projects → subjects → sessions, upload assets, run and follow jobs.
 // Plain ES modules, no build step; everything goes through the public REST API.
 
+import { showMembers } from "./members_panel.js";
+
 const api = "/api/v1";
 const $ = (selector) => document.querySelector(selector);
 
-const state = { project: null, subject: null, session: null, events: null, jobs: new Map(), logJob: null, notesTag: null, csrf: null };
+const state = { project: null, subject: null, session: null, events: null, jobs: new Map(), logJob: null, notesTag: null, csrf: null, me: null };
 
 // A change made under a log-in carries the session's CSRF token: the cookie alone does not make a request the
 // page's own.
@@ -117,6 +119,7 @@ function showProject(project) {
   $("#project-view").hidden = false;
   $("#project-title").textContent = project.name;
   $("#project-description").textContent = project.description || "";
+  showMembers(project, state.me, call, showError).catch(showError);
 }
 
 function showSubject(subject) {
@@ -444,6 +447,7 @@ async function showWho() {
     return false;
   }
   const me = await response.json();
+  state.me = me;
   state.csrf = me.csrf_token;
   const logout = text("button", "log out", "link");
   logout.onclick = async () => {

@@ -7,7 +7,12 @@ use carina::domain::UserName;
 use carina::services::accounts::{add_user, issue_token};
 use serde_json::{json, Value};
 
-crate::on_both_backends! { people_log_in_and_out, failed_log_ins_back_off, api_tokens_are_scoped_and_expire }
+crate::on_both_backends! {
+    people_log_in_and_out,
+    failed_log_ins_back_off,
+    api_tokens_are_scoped_and_expire,
+    people_and_tokens_are_managed_over_the_api
+}
 
 const PASSWORD: &str = "correct horse battery";
 
@@ -300,6 +305,169 @@ async fn api_tokens_are_scoped_and_expire(backend: Backend) {
         "unauthenticated",
     )
     .await;
+}
+
+async fn people_and_tokens_are_managed_over_the_api(backend: Backend) {
+    let app = spawn_app(backend).await;
+    let plain = reqwest::Client::new();
+    // An administrator adds a person; the person logs in with the password given.
+    let added: Value = app
+        .post_as(
+            "/api/v1/users",
+            json!({ "name": "dr.park", "password": PASSWORD }),
+            201,
+        )
+        .await;
+    assert_eq!(
+        (added["is_admin"].as_bool(), added["created_by"].as_str()),
+        (Some(false), Some("tester"))
+    );
+    let short = app
+        .post_json(
+            "/api/v1/users",
+            json!({ "name": "dr.short", "password": "short" }),
+        )
+        .await;
+    assert_eq!(
+        assert_problem(short, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("password")
+    );
+    let again = app
+        .post_json(
+            "/api/v1/users",
+            json!({ "name": "dr.park", "password": PASSWORD }),
+        )
+        .await;
+    assert_problem(again, 409, "conflict").await;
+    let login = |password: &'static str| {
+        plain
+            .post(app.url("/api/v1/login"))
+            .json(&json!({ "name": "dr.park", "password": password }))
+            .send()
+    };
+    let started = login(PASSWORD).await.unwrap();
+    assert_eq!(started.status(), 200);
+    let cookie = started.headers()["set-cookie"]
+        .to_str()
+        .unwrap()
+        .split(';')
+        .next()
+        .unwrap()
+        .to_owned();
+    let me = |cookie: String| {
+        plain
+            .get(app.url("/api/v1/me"))
+            .header("cookie", cookie)
+            .send()
+    };
+    assert_eq!(me(cookie.clone()).await.unwrap().status(), 200);
+
+    // A new password ends the sessions opened with the old one.
+    let id = added["id"].as_str().unwrap();
+    let patched = app
+        .client
+        .patch(app.url(&format!("/api/v1/users/{id}")))
+        .json(&json!({ "password": "an entirely new one" }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(patched.status(), 200);
+    assert_problem(me(cookie).await.unwrap(), 401, "unauthenticated").await;
+    assert_problem(login(PASSWORD).await.unwrap(), 401, "login_failed").await;
+
+    // Their own tokens: issued over the API with the secret once, listed without it, revoked.
+    let park = crate::common::client_with_token(
+        &crate::common::bearer_for(app.accounts.as_ref(), "dr.park", false, true, None).await,
+    );
+    let issued: Value = read_as(
+        park.post(app.url("/api/v1/me/tokens"))
+            .json(&json!({ "name": "export", "days": 7 }))
+            .send()
+            .await
+            .unwrap(),
+        201,
+    )
+    .await;
+    let secret = issued["secret"].as_str().unwrap().to_owned();
+    assert!(secret.starts_with("carina_"));
+    assert_eq!(issued["token"]["can_write"], false);
+    let listed: Vec<Value> = read_as(
+        park.get(app.url("/api/v1/me/tokens")).send().await.unwrap(),
+        200,
+    )
+    .await;
+    assert!(listed.iter().any(|t| t["name"] == "export"));
+    assert!(
+        !serde_json::to_string(&listed).unwrap().contains(&secret),
+        "a secret is shown once"
+    );
+    let scripted = plain
+        .get(app.url("/api/v1/me"))
+        .bearer_auth(&secret)
+        .send()
+        .await
+        .unwrap();
+    let seen: Value = read_as(scripted, 200).await;
+    assert_eq!(
+        (seen["name"].as_str(), seen["token_name"].as_str()),
+        (Some("dr.park"), Some("export"))
+    );
+    let too_long = park
+        .post(app.url("/api/v1/me/tokens"))
+        .json(&json!({ "name": "forever", "days": 5000 }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        assert_problem(too_long, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("days")
+    );
+    let token_id = issued["token"]["id"].as_str().unwrap();
+    let revoked = park
+        .delete(app.url(&format!("/api/v1/me/tokens/{token_id}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(revoked.status(), 204);
+    let after = plain
+        .get(app.url("/api/v1/me"))
+        .bearer_auth(&secret)
+        .send()
+        .await
+        .unwrap();
+    assert_problem(after, 401, "unauthenticated").await;
+
+    // Administrators come and go, but one stays.
+    let users: Vec<Value> = app.get_as("/api/v1/users").await;
+    let tester = users.iter().find(|u| u["name"] == "tester").unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let alone = app
+        .client
+        .patch(app.url(&format!("/api/v1/users/{tester}")))
+        .json(&json!({ "is_admin": false }))
+        .send()
+        .await
+        .unwrap();
+    assert_problem(alone, 409, "conflict").await;
+    let promoted: Value = read_as(
+        app.client
+            .patch(app.url(&format!("/api/v1/users/{id}")))
+            .json(&json!({ "is_admin": true }))
+            .send()
+            .await
+            .unwrap(),
+        200,
+    )
+    .await;
+    assert_eq!(promoted["is_admin"], true);
 }
 
 /// `carina user add` makes up a password and prints it once; `carina token add` prints the token once; both

@@ -315,3 +315,52 @@ test("a one-time log-in link opens the first page in one step, and only once", a
   assert.match(other.url(), /login\.html$/, "the ticket is taken out of the address");
   await context.close();
 });
+
+test("an administrator adds a person and gives them a role; the viewer sees the project and may not change it", async () => {
+  const page = await loggedInPage();
+  const errors = [];
+  page.on("pageerror", (e) => errors.push(e.message));
+  page.on("console", (m) => { if (m.type() === "error" && /Content Security Policy|Refused to/.test(m.text())) errors.push(m.text()); });
+  await page.goto(`${base}/people.html`);
+  await page.fill("#new-person input[name=name]", "dr.kim");
+  await page.fill("#new-person input[name=password]", "a long enough secret");
+  await page.click("#new-person button");
+  await page.locator("#people tbody tr[data-name='dr.kim']").waitFor();
+  // Their own token, shown once, then revoked.
+  await page.fill("#new-token input[name=name]", "export script");
+  await page.click("#new-token button");
+  assert.match(await page.locator("#issued-secret").innerText(), /^carina_[A-Za-z0-9_-]{43}$/);
+  const tokenRow = page.locator("#tokens tbody tr[data-name='export script']");
+  assert.match(await tokenRow.innerText(), /read only/);
+  await page.screenshot({ path: join(tmpdir(), "carina-people.png"), fullPage: true });
+  await tokenRow.getByRole("button", { name: "revoke" }).click();
+  await tokenRow.getByText(/revoked/).waitFor();
+
+  await post("/projects", { name: "Shared study" });
+  await page.goto(`${base}/`);
+  await page.getByText("Shared study", { exact: true }).click();
+  await page.locator("#members tbody tr[data-user='tester']").waitFor();
+  await page.selectOption("#add-member select[name=user]", { label: "dr.kim" });
+  await page.selectOption("#add-member select[name=role]", "viewer");
+  await page.click("#add-member button");
+  await page.locator("#members tbody tr[data-user='dr.kim']").waitFor();
+  await page.screenshot({ path: join(tmpdir(), "carina-members.png"), fullPage: true });
+
+  const kim = await (await browser.newContext({ viewport: { width: 1300, height: 850 } })).newPage();
+  await kim.goto(`${base}/`);
+  await kim.waitForURL(/login\.html/);
+  await kim.fill("#login input[name=name]", "dr.kim");
+  await kim.fill("#login input[name=password]", "a long enough secret");
+  await kim.click("#login button");
+  await kim.waitForURL(`${base}/`);
+  await kim.getByText("Shared study", { exact: true }).click();
+  await kim.getByText("Your role here: viewer.").waitFor();
+  assert.equal(await kim.locator("#add-member").isHidden(), true, "a viewer is not offered to manage members");
+  assert.equal(await kim.locator("#members select").count(), 0);
+  await kim.fill("#new-subject input[name=label]", "K-01");
+  await kim.click("#new-subject button");
+  await kim.locator("#error", { hasText: "needs the role curator" }).waitFor();
+  // Projects they are not in are not listed to them.
+  assert.equal(await kim.getByText("Model study", { exact: true }).count(), 0);
+  assert.deepEqual(errors, []);
+});

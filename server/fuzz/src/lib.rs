@@ -1,8 +1,9 @@
-//! Drives carina's whole HTTP surface with one fuzzed request at a time: a method, a route of the API with ids
+//! Drives carina's whole HTTP surface with one fuzzed request at a time: a credential (none, an
+//! administrator's token, a viewer's read-only one, or a made-up one), a method, a route of the API with ids
 //! that exist or do not, a query string, headers (content types, dispositions, ranges, preconditions, host and
 //! origin) and a body (JSON-shaped or raw bytes). Every parser of what a client sends sits on that path: query
 //! strings, JSON bodies, path ids, `Content-Disposition` (carina's multipart-style file names), `Range`,
-//! `If-Match`, `Host` and `Origin`.
+//! `If-Match`, `Host`, `Origin` and `Authorization`.
 //!
 //! What must hold for every input: no 500 (a panic is caught and answered 500, so it counts too), and every
 //! refusal is a problem document whose `code` is one carina documents.
@@ -14,9 +15,13 @@ use axum::http::{Method, Request, StatusCode};
 use libfuzzer_sys::arbitrary::{self, Arbitrary};
 use tower::ServiceExt;
 
-/// The records a request may name by a real id, made once.
+/// The records a request may name by a real id, and the credentials it may bring, made once.
 struct Known {
     router: axum::Router,
+    /// An administrator's write token and a viewer's read-only one (the viewer of the known project).
+    admin: String,
+    viewer: String,
+    viewer_id: String,
     runtime: tokio::runtime::Runtime,
     project: String,
     subject: String,
@@ -41,17 +46,47 @@ fn known() -> &'static Known {
         config.bind = "127.0.0.1:0".parse().unwrap();
         config.workers = 1;
         config.fsync = false;
-        let router = runtime.block_on(async {
+        let (router, state) = runtime.block_on(async {
             let app = carina::app::Application::build(config, carina::app::Role::Server)
                 .await
                 .unwrap();
-            carina::api::router(app.state().clone())
+            (carina::api::router(app.state().clone()), app.state().clone())
         });
+        let token = |name: &str, admin: bool, write: bool| {
+            runtime.block_on(async {
+                let by = carina::domain::UserName::parse("fuzz").unwrap();
+                let user = state
+                    .accounts
+                    .create_user(carina::store::accounts::NewUser {
+                        name: carina::domain::UserName::parse(name).unwrap(),
+                        password_hash: "!".into(),
+                        is_admin: admin,
+                        created_by: by,
+                    })
+                    .await
+                    .unwrap();
+                let far = chrono::Utc::now().timestamp_millis() + 86_400_000 * 365;
+                let (secret, _) = carina::services::accounts::issue_token(
+                    state.accounts.as_ref(),
+                    name,
+                    "fuzz",
+                    write,
+                    None,
+                    far,
+                )
+                .await
+                .unwrap();
+                (secret, user.id.to_string())
+            })
+        };
+        let (admin, _) = token("fuzz-admin", true, true);
+        let (viewer, viewer_id) = token("fuzz-viewer", false, false);
         let call = |method: Method, path: String, content_type: &str, body: Vec<u8>| {
             let request = Request::builder()
                 .method(method)
                 .uri(path)
                 .header("host", "localhost")
+                .header("authorization", format!("Bearer {admin}"))
                 .header("content-type", content_type)
                 .body(Body::from(body))
                 .unwrap();
@@ -95,8 +130,21 @@ fn known() -> &'static Known {
                 "session_id": session, "kind": "verify-assets", "inputs": [asset]
             })),
         );
+        let grant = Request::builder()
+            .method(Method::PUT)
+            .uri(format!("/api/v1/projects/{project}/members/{viewer_id}"))
+            .header("host", "localhost")
+            .header("authorization", format!("Bearer {admin}"))
+            .header("content-type", "application/json")
+            .body(Body::from(r#"{"role":"viewer"}"#))
+            .unwrap();
+        let granted = runtime.block_on(router.clone().oneshot(grant)).unwrap();
+        assert_eq!(granted.status(), StatusCode::OK);
         Known {
             router,
+            admin,
+            viewer,
+            viewer_id,
             runtime,
             project,
             subject,
@@ -118,7 +166,14 @@ const METHODS: [Method; 6] = [
 ];
 
 /// The API's routes; `{project}` and the like take a known id or the fuzzed text.
-const ROUTES: [&str; 27] = [
+const ROUTES: [&str; 34] = [
+    "/api/v1/login",
+    "/api/v1/me",
+    "/api/v1/me/tokens",
+    "/api/v1/me/tokens/{text}",
+    "/api/v1/users",
+    "/api/v1/users/{user}",
+    "/api/v1/projects/{project}/members/{user}",
     "/api/v1/projects",
     "/api/v1/projects/{project}",
     "/api/v1/projects/{project}/audit",
@@ -144,8 +199,10 @@ const ROUTES: [&str; 27] = [
     "/api/v1/{text}",
     "/healthz",
     "/readyz",
+    "/metrics",
     "/{text}",
     "/api/v1/projects/{text}",
+    "/api/v1/events/jobs",
 ];
 
 const HEADERS: [&str; 13] = [
@@ -205,6 +262,8 @@ impl Value {
 #[derive(Arbitrary, Debug)]
 pub struct Exchange {
     method: u8,
+    /// None, the administrator's token, the viewer's read-only token, or a made-up one.
+    credential: u8,
     route: u8,
     /// Use the fuzzed text instead of the known id.
     foreign_id: bool,
@@ -231,6 +290,7 @@ pub fn exchange(input: &Exchange) {
         .replace("{session}", &id(&known.session))
         .replace("{asset}", &id(&known.asset))
         .replace("{job}", &id(&known.job))
+        .replace("{user}", &id(&known.viewer_id))
         .replace("{text}", &text);
     let uri = if input.query.is_empty() {
         path
@@ -251,6 +311,15 @@ pub fn exchange(input: &Exchange) {
     }
     if !has_host {
         builder = builder.header("host", "localhost");
+    }
+    let bearer = match input.credential % 4 {
+        0 => None,
+        1 => Some(known.admin.as_str()),
+        2 => Some(known.viewer.as_str()),
+        _ => Some("carina_made-up"),
+    };
+    if let Some(secret) = bearer {
+        builder = builder.header("authorization", format!("Bearer {secret}"));
     }
     let body = match &input.body {
         Payload::Empty => Vec::new(),

@@ -147,6 +147,14 @@ impl AccountStore for SqlStore {
                 .execute(&mut *tx)
                 .await?;
             one_row(done, "user", id)?;
+            let admins: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM users WHERE is_admin = 1")
+                .fetch_one(&mut *tx)
+                .await?;
+            if admins == 0 {
+                return Err(StoreError::Conflict(
+                    "carina keeps at least one administrator: make someone else one first".into(),
+                ));
+            }
         }
         if let Some(hash) = patch.password_hash {
             let done = sqlx::query(
