@@ -51,9 +51,8 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     let nii = work.path().join("ct.nii");
     carina_core::formats::nifti::write(&nii, &volume)?;
     let data_dir = work.path().join("data");
-    let (mut child, base) = start_server(&data_dir, &[])?;
-    let host = base.trim_start_matches("http://").to_owned();
-    let api = Api { base: base.clone() };
+    let (mut child, api) = start_server(&data_dir, &[])?;
+    let host = api.base.trim_start_matches("http://").to_owned();
     let session = api.session()?;
     let id = api.upload(&session, "ct_volume", &nii)?;
     let mut stream = std::net::TcpStream::connect(&host)?;
@@ -61,7 +60,7 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     let started = Instant::now();
     http_get(
         &mut stream,
-        &host,
+        &api,
         &format!("/api/v1/assets/{id}/slice.png?index=0"),
     )?;
     let first = started.elapsed().as_secs_f64();
@@ -76,7 +75,7 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
         let started = Instant::now();
         http_get(
             &mut stream,
-            &host,
+            &api,
             &format!("/api/v1/assets/{id}/slice.png?plane=axial&index={index}&window={window}"),
         )?;
         latencies.push(started.elapsed().as_secs_f64());

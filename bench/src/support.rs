@@ -100,10 +100,15 @@ pub fn synthetic_ct(nx: usize, ny: usize, nz: usize) -> anyhow::Result<carina_co
     )?)
 }
 
-/// One HTTP/1.1 GET on a kept-alive connection; returns the body length.
-pub fn http_get(stream: &mut std::net::TcpStream, host: &str, path: &str) -> anyhow::Result<usize> {
+/// One HTTP/1.1 GET on a kept-alive connection, as the API's administrator; returns the body length.
+pub fn http_get(stream: &mut std::net::TcpStream, api: &Api, path: &str) -> anyhow::Result<usize> {
     use std::io::{BufRead, Read, Write};
-    write!(stream, "GET {path} HTTP/1.1\r\nHost: {host}\r\n\r\n")?;
+    let host = api.base.trim_start_matches("http://");
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: {host}\r\nAuthorization: Bearer {}\r\n\r\n",
+        api.token
+    )?;
     let mut reader = std::io::BufReader::new(stream.try_clone()?);
     let mut status = String::new();
     reader.read_line(&mut status)?;
@@ -126,13 +131,54 @@ pub fn http_get(stream: &mut std::net::TcpStream, host: &str, path: &str) -> any
     Ok(length)
 }
 
+/// An administrator and their API token in the store at `data_dir`, made before the server starts: what the
+/// benchmarks call the API as.
+fn admin_token(data_dir: &Path) -> anyhow::Result<String> {
+    let config = carina::config::Config {
+        data_dir: data_dir.to_path_buf(),
+        ..carina::config::Config::default()
+    };
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let (store, _) = carina::app::open_stores(&config).await?;
+        let by = carina::domain::UserName::parse("carina-bench")?;
+        carina::services::accounts::add_user(
+            store.as_ref(),
+            "bench",
+            &carina::services::accounts::random_text(),
+            true,
+            &by,
+        )
+        .await?;
+        let now_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)?
+            .as_millis() as i64;
+        let year = now_ms + 365 * 86_400_000;
+        let (secret, _) = carina::services::accounts::issue_token(
+            store.as_ref(),
+            "bench",
+            "bench",
+            true,
+            None,
+            year,
+        )
+        .await?;
+        store.close().await;
+        Ok(secret)
+    })
+}
+
 /// Starts the carina server (this binary's hidden `serve`) on a free port with its data in `data_dir` and
-/// `extra` settings; returns the process and its base URL.
+/// `extra` settings; returns the process and the API, as an administrator.
 pub fn start_server(
     data_dir: &Path,
     extra: &[(&str, String)],
-) -> anyhow::Result<(std::process::Child, String)> {
+) -> anyhow::Result<(std::process::Child, Api)> {
     use anyhow::Context;
+    std::fs::create_dir_all(data_dir)?;
+    let token = admin_token(data_dir)?;
     let mut child = Command::new(std::env::current_exe()?)
         .arg("serve")
         .env("CARINA_DATA_DIR", data_dir)
@@ -153,12 +199,14 @@ pub fn start_server(
         .context("the carina server did not print its address")?
         .trim_end_matches('/')
         .to_owned();
-    Ok((child, base))
+    Ok((child, Api { base, token }))
 }
 
 /// The carina API over curl, for the benchmarks that drive a whole workflow.
 pub struct Api {
     pub base: String,
+    /// An administrator's API token.
+    pub token: String,
 }
 
 impl Api {
@@ -166,6 +214,7 @@ impl Api {
         use anyhow::Context;
         let out = Command::new("curl")
             .args(["-sS", "--fail-with-body"])
+            .args(["-H", &format!("authorization: Bearer {}", self.token)])
             .args(args)
             .output()
             .context("curl")?;

@@ -38,11 +38,10 @@ pub fn upload(dir: &Path, size_mib: u64) -> anyhow::Result<()> {
     std::fs::remove_file(&copy_target)?;
 
     let data_dir = work.path().join("data");
-    let (mut child, base) = start_server(
+    let (mut child, api) = start_server(
         &data_dir,
         &[("CARINA_MAX_UPLOAD_BYTES", (size * 2).to_string())],
     )?;
-    let api = Api { base: base.clone() };
     let session = api.session()?;
     let rss_before = peak_rss_bytes(child.id()).unwrap_or(0);
 

@@ -36,8 +36,7 @@ pub fn views(dir: &Path, requests: usize, width: usize) -> anyhow::Result<()> {
         .as_ref()
         .map_or(0, |m| m.shape_model.deformation.triangles);
 
-    let (mut child, base) = start_server(&work.path().join("data"), &[])?;
-    let api = Api { base: base.clone() };
+    let (mut child, api) = start_server(&work.path().join("data"), &[])?;
     let outcome = (|| -> anyhow::Result<serde_json::Value> {
         let session = api.session()?;
         let inputs = [
@@ -87,14 +86,14 @@ pub fn views(dir: &Path, requests: usize, width: usize) -> anyhow::Result<()> {
         if fields.is_empty() {
             bail!("the job stored no pose");
         }
-        let host = base.trim_start_matches("http://").to_owned();
+        let host = api.base.trim_start_matches("http://").to_owned();
         let mut stream = std::net::TcpStream::connect(&host)?;
         stream.set_nodelay(true)?;
         let path = |(frame, field): &(i64, String), roll: f64| {
             format!("/api/v1/jobs/{id}/render.png?frame={frame}&field={field}&mode=c&roll={roll:.1}&width={width}")
         };
         let started = Instant::now();
-        http_get(&mut stream, &host, &path(&fields[0], 0.0))?;
+        http_get(&mut stream, &api, &path(&fields[0], 0.0))?;
         let first = started.elapsed().as_secs_f64();
         // A reviewer's drag (the same field at one roll after another, ten of them, then the next field), and
         // jumps (a random field each time: the airway deformed anew for every request).
@@ -109,11 +108,7 @@ pub fn views(dir: &Path, requests: usize, width: usize) -> anyhow::Result<()> {
                 let pick = if jump { (seed >> 40) as usize } else { n / 10 };
                 let roll = ((seed >> 33) % 3600) as f64 / 10.0 - 180.0;
                 let started = Instant::now();
-                bytes += http_get(
-                    &mut stream,
-                    &host,
-                    &path(&fields[pick % fields.len()], roll),
-                )?;
+                bytes += http_get(&mut stream, &api, &path(&fields[pick % fields.len()], roll))?;
                 latencies.push(started.elapsed().as_secs_f64());
             }
             Ok(median_ms(latencies))

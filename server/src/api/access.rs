@@ -57,7 +57,8 @@ pub enum Access {
 pub struct Caller {
     pub id: UserId,
     pub name: UserName,
-    /// The projects listings may show this caller.
+    /// The projects this request may show: the one it is about, or for a listing every project the caller
+    /// reaches.
     pub reach: Reach,
 }
 
@@ -255,14 +256,20 @@ async fn admit(state: &AppState, access: Access, request: Request) -> ApiResult<
             (Request::from_parts(parts, body), Some((role, record)))
         }
     };
-    if let Some((role, record)) = project {
-        let project = project_of(state, record).await?;
-        require_role(state, &identity, project, role).await?;
-    }
+    // A request about one project shows that project only; one about none (listings) every project the
+    // caller reaches.
+    let reach = match project {
+        Some((role, record)) => {
+            let project = project_of(state, record).await?;
+            require_role(state, &identity, project, role).await?;
+            Reach::Only(vec![project])
+        }
+        None => reach_of(state, &identity).await?,
+    };
     let caller = Caller {
         id: identity.user.id,
         name: identity.user.name.clone(),
-        reach: reach_of(state, &identity).await?,
+        reach,
     };
     request.extensions_mut().insert(caller);
     Ok(request)
