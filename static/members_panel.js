@@ -53,6 +53,13 @@ export async function showMembers(project, me, call, onError) {
       el("td", `${new Date(member.granted_at).toLocaleDateString()} by ${member.granted_by}`, "muted"), actions);
     table.append(row);
   }
+  if (!members.length) {
+    const row = document.createElement("tr");
+    const none = el("td", "No one has a role in this project yet: administrators reach it all the same.", "muted");
+    none.colSpan = 4;
+    row.append(none);
+    table.append(row);
+  }
   form.hidden = !manages;
   if (!manages) return;
   const people = await call("/users");

@@ -116,6 +116,18 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         "{first}"
     );
     let again = demo::ensure_demo_user(store.as_ref(), url).await.unwrap();
+    // The account owns the demo's project, once however often the demo starts.
+    for _ in 0..2 {
+        demo::ensure_demo_owner(&store).await.unwrap();
+    }
+    let members = carina::store::MembershipStore::members(store.as_ref(), project)
+        .await
+        .unwrap();
+    assert_eq!(members.len(), 1);
+    assert_eq!(
+        (members[0].user.name.as_str(), members[0].role),
+        ("demo", carina::domain::ProjectRole::Owner)
+    );
     assert!(!again.contains(password), "{again}");
     assert_ne!(
         ticket(&first),

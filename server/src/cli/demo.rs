@@ -376,3 +376,32 @@ pub async fn ensure_demo_user(
 }
 
 const DEMO_USER: &str = "demo";
+
+/// Makes the demo's account the owner of the project "Phantom", as if it had made it.
+pub async fn ensure_demo_owner(store: &crate::store::SqlStore) -> anyhow::Result<()> {
+    use crate::store::{AccountStore, MembershipStore};
+    let name = UserName::parse(DEMO_USER)?;
+    let Some(credentials) = store.credentials(&name).await? else {
+        return Ok(());
+    };
+    let projects = store
+        .list_projects(&Reach::All, &Page::first(Page::MAX_LIMIT))
+        .await?;
+    for project in projects.iter().filter(|p| p.name.as_str() == PROJECT) {
+        if store
+            .role_in(credentials.user.id, project.id)
+            .await?
+            .is_none()
+        {
+            store
+                .set_role(
+                    project.id,
+                    credentials.user.id,
+                    crate::domain::ProjectRole::Owner,
+                    &name,
+                )
+                .await?;
+        }
+    }
+    Ok(())
+}

@@ -415,7 +415,9 @@ async fn serve(config: Config, with_demo: bool) -> anyhow::Result<()> {
         Some(store) => {
             // The registration needs the model's files: it is queued once the model job has succeeded.
             demo::track_when_modelled(store.clone(), app.state().wake.clone());
-            Some(demo::ensure_demo_user(store.as_ref(), &url).await?)
+            let login = demo::ensure_demo_user(store.as_ref(), &url).await?;
+            demo::ensure_demo_owner(&store).await?;
+            Some(login)
         }
         None => None,
     };
