@@ -166,7 +166,7 @@ const METHODS: [Method; 6] = [
 ];
 
 /// The API's routes; `{project}` and the like take a known id or the fuzzed text.
-const ROUTES: [&str; 34] = [
+const ROUTES: [&str; 36] = [
     "/api/v1/login",
     "/api/v1/me",
     "/api/v1/me/tokens",
@@ -205,7 +205,7 @@ const ROUTES: [&str; 34] = [
     "/api/v1/events/jobs",
 ];
 
-const HEADERS: [&str; 13] = [
+const HEADERS: [&str; 14] = [
     "content-type",
     "content-disposition",
     "range",
@@ -215,7 +215,8 @@ const HEADERS: [&str; 13] = [
     "host",
     "origin",
     "sec-fetch-site",
-    "x-carina-user",
+    "authorization",
+    "cookie",
     "expect",
     "accept",
     "content-length",
