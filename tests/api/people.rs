@@ -379,11 +379,12 @@ async fn people_and_tokens_are_managed_over_the_api(backend: Backend) {
     assert_problem(login(PASSWORD).await.unwrap(), 401, "login_failed").await;
 
     // Their own tokens: issued over the API with the secret once, listed without it, revoked.
-    let park = crate::common::client_with_token(
+    let park_client = crate::common::client_with_token(
         &crate::common::bearer_for(app.accounts.as_ref(), "dr.park", false, true, None).await,
     );
     let issued: Value = read_as(
-        park.post(app.url("/api/v1/me/tokens"))
+        park_client
+            .post(app.url("/api/v1/me/tokens"))
             .json(&json!({ "name": "export", "days": 7 }))
             .send()
             .await
@@ -395,7 +396,11 @@ async fn people_and_tokens_are_managed_over_the_api(backend: Backend) {
     assert!(secret.starts_with("carina_"));
     assert_eq!(issued["token"]["can_write"], false);
     let listed: Vec<Value> = read_as(
-        park.get(app.url("/api/v1/me/tokens")).send().await.unwrap(),
+        park_client
+            .get(app.url("/api/v1/me/tokens"))
+            .send()
+            .await
+            .unwrap(),
         200,
     )
     .await;
@@ -415,7 +420,7 @@ async fn people_and_tokens_are_managed_over_the_api(backend: Backend) {
         (seen["name"].as_str(), seen["token_name"].as_str()),
         (Some("dr.park"), Some("export"))
     );
-    let too_long = park
+    let too_long = park_client
         .post(app.url("/api/v1/me/tokens"))
         .json(&json!({ "name": "forever", "days": 5000 }))
         .send()
@@ -429,7 +434,7 @@ async fn people_and_tokens_are_managed_over_the_api(backend: Backend) {
         Some("days")
     );
     let token_id = issued["token"]["id"].as_str().unwrap();
-    let revoked = park
+    let revoked = park_client
         .delete(app.url(&format!("/api/v1/me/tokens/{token_id}")))
         .send()
         .await
@@ -468,6 +473,42 @@ async fn people_and_tokens_are_managed_over_the_api(backend: Backend) {
     )
     .await;
     assert_eq!(promoted["is_admin"], true);
+
+    // Changes to people's accounts are in the server-wide audit log, with who made them, never a password.
+    let log: Value = app.get_as("/api/v1/audit?limit=500").await;
+    let park: Vec<&Value> = log["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["entity"] == "user" && e["entity_id"] == id)
+        .collect();
+    let actions: Vec<(&str, &str)> = park
+        .iter()
+        .map(|e| (e["action"].as_str().unwrap(), e["actor"].as_str().unwrap()))
+        .collect();
+    assert_eq!(
+        actions,
+        [
+            ("update", "tester"),
+            ("update", "tester"),
+            ("create", "tester")
+        ]
+    );
+    assert_eq!(park[1]["after"]["password_changed"], true);
+    assert_eq!(park[0]["after"]["is_admin"], true);
+    let text = log.to_string();
+    assert!(
+        !text.contains("argon2") && !text.contains("an entirely new one"),
+        "{text}"
+    );
+    let refused = app
+        .client_as("dr.nobody", false, None)
+        .await
+        .get(app.url("/api/v1/audit"))
+        .send()
+        .await
+        .unwrap();
+    assert_problem(refused, 403, "forbidden").await;
 }
 
 /// `carina user add` makes up a password and prints it once; `carina token add` prints the token once; both

@@ -78,6 +78,7 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("GET", "/api/v1/users", "signed-in"),
     ("POST", "/api/v1/users", "admin"),
     ("PATCH", "/api/v1/users/{id}", "admin"),
+    ("GET", "/api/v1/audit", "admin"),
     ("GET", "/api/v1/projects", "signed-in"),
     ("POST", "/api/v1/projects", "unscoped"),
     ("GET", "/api/v1/projects/{id}", "viewer"),

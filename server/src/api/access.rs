@@ -224,7 +224,6 @@ async fn admit(state: &AppState, access: Access, request: Request) -> ApiResult<
         .cloned()
         .ok_or_else(unauthenticated)?;
     let (mut request, project) = match access {
-        Access::Public => unreachable!("answered above"),
         Access::Admin if !identity.user.is_admin => {
             return Err(forbidden(format!(
                 "only an administrator may do this; {} is not one",
@@ -238,7 +237,9 @@ async fn admit(state: &AppState, access: Access, request: Request) -> ApiResult<
                 "an API token limited to some projects cannot do this; log in or use an unlimited token",
             ))
         }
-        Access::Admin | Access::SignedIn | Access::SignedInUnscoped => (request, None),
+        Access::Public | Access::Admin | Access::SignedIn | Access::SignedInUnscoped => {
+            (request, None)
+        }
         Access::Project(role, Locate::SessionInQuery) => {
             let session = session_in_query(request.uri().query())?;
             (request, session.map(|s| (role, InProject::Session(s))))

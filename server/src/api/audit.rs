@@ -36,6 +36,16 @@ pub async fn asset(
     listed(&state, filter, &query).await
 }
 
+/// Every change on the server, newest first: all projects' and people's accounts (administrators only).
+#[utoipa::path(get, path = "/api/v1/audit", tag = "people", params(ListQuery),
+    responses((status = 200, body = Listing<AuditEntry>), (status = 403, body = Problem), (status = 422, body = Problem)))]
+pub async fn everything(
+    State(state): State<AppState>,
+    ApiQuery(query): ApiQuery<ListQuery>,
+) -> ApiResult<Json<Listing<AuditEntry>>> {
+    listed(&state, AuditFilter::All, &query).await
+}
+
 async fn listed(
     state: &AppState,
     filter: AuditFilter,

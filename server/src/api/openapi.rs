@@ -50,7 +50,7 @@ impl utoipa::Modify for Credentials {
         sessions::create, sessions::list, sessions::get, sessions::update, sessions::delete,
         assets::upload, assets::list, assets::get, assets::update, assets::delete, assets::content, slices::slice_png, em_samples::samples, frames::frame,
         jobs::kinds, jobs::submit, jobs::list, jobs::get, jobs::cancel, jobs::log, jobs::job_events,
-        jobs::all_job_events, registered_poses::poses, registered_poses::render, audit::project, audit::asset, login::login, login::logout, login::me,
+        jobs::all_job_events, registered_poses::poses, registered_poses::render, audit::project, audit::asset, audit::everything, login::login, login::logout, login::me,
         members::list, members::set, members::remove, users::list, users::create, users::update,
         tokens::list, tokens::create, tokens::revoke,
     ),

@@ -70,6 +70,7 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         at(Method::GET, "/api/v1/users", SignedIn, get(users::list)),
         at(Method::POST, "/api/v1/users", Admin, post(users::create)),
         at(Method::PATCH, "/api/v1/users/{id}", Admin, patch(users::update)),
+        at(Method::GET, "/api/v1/audit", Admin, get(audit::everything)),
         // The lab: projects, their members, subjects and sessions.
         at(Method::GET, "/api/v1/projects", SignedIn, get(projects::list)),
         at(Method::POST, "/api/v1/projects", SignedInUnscoped, post(projects::create)),

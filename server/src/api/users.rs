@@ -68,6 +68,7 @@ pub async fn create(
               (status = 422, body = Problem)))]
 pub async fn update(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
     ApiJson(body): ApiJson<UpdateUser>,
 ) -> ApiResult<Json<User>> {
@@ -92,6 +93,7 @@ pub async fn update(
                 is_admin: body.is_admin,
                 password_hash,
             },
+            &caller.name,
         )
         .await?;
     Ok(Json(user.into()))

@@ -72,12 +72,13 @@ pub struct NewApiToken {
 
 #[async_trait]
 pub trait AccountStore: Send + Sync {
-    /// A name already taken is a conflict.
+    /// A name already taken is a conflict. Recorded in the audit log as `new.created_by`'s change.
     async fn create_user(&self, new: NewUser) -> StoreResult<User>;
     async fn credentials(&self, name: &UserName) -> StoreResult<Option<Credentials>>;
     async fn list_users(&self) -> StoreResult<Vec<User>>;
     async fn get_user(&self, id: UserId) -> StoreResult<User>;
-    async fn update_user(&self, id: UserId, patch: UserPatch) -> StoreResult<User>;
+    /// Recorded in the audit log as `by`'s change.
+    async fn update_user(&self, id: UserId, patch: UserPatch, by: &UserName) -> StoreResult<User>;
     /// Counts one more consecutive failure, refusing attempts until `locked_until`.
     async fn record_failed_login(&self, id: UserId, locked_until: Option<i64>) -> StoreResult<()>;
     async fn record_login(&self, id: UserId) -> StoreResult<()>;

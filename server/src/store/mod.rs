@@ -111,6 +111,8 @@ pub enum InProject {
 pub enum AuditFilter {
     Project(ProjectId),
     Entity(String),
+    /// Everything, people's accounts included: the administrators' view.
+    All,
 }
 
 #[derive(Default)]

@@ -73,6 +73,32 @@ fn token_row(row: &AnyRow) -> StoreResult<ApiToken> {
     })
 }
 
+/// A change to someone's account as the audit log keeps it: never a password or its hash, only that one was set.
+fn account_change<'a>(
+    by: &'a UserName,
+    action: &'static str,
+    user: &User,
+    before: Option<&User>,
+    after: Option<&User>,
+    password_changed: bool,
+) -> audit::Change<'a> {
+    let snapshot =
+        |u: &User| serde_json::json!({ "name": u.name.as_str(), "is_admin": u.is_admin });
+    let mut after = after.map(snapshot);
+    if let (Some(after), true) = (after.as_mut(), password_changed) {
+        after["password_changed"] = serde_json::Value::Bool(true);
+    }
+    audit::Change {
+        by,
+        action,
+        entity: "user",
+        entity_id: user.id.to_string(),
+        project_id: None,
+        before: before.map(snapshot),
+        after,
+    }
+}
+
 #[async_trait]
 impl AccountStore for SqlStore {
     async fn create_user(&self, new: NewUser) -> StoreResult<User> {
@@ -83,6 +109,7 @@ impl AccountStore for SqlStore {
             created_at: self.clock.now_ms(),
             created_by: new.created_by,
         };
+        let mut tx = self.begin_write().await?;
         sqlx::query(
             "INSERT INTO users (id, name, password_hash, is_admin, created_at, created_by)
              VALUES ($1, $2, $3, $4, $5, $6)",
@@ -93,13 +120,16 @@ impl AccountStore for SqlStore {
         .bind(i64::from(user.is_admin))
         .bind(user.created_at)
         .bind(user.created_by.as_str().to_owned())
-        .execute(&self.pool)
+        .execute(&mut *tx)
         .await
         .map_err(|e| {
             unique_conflict(e, || {
                 format!("a user named {:?} already exists", user.name.as_str())
             })
         })?;
+        let change = account_change(&user.created_by, "create", &user, None, Some(&user), false);
+        audit::record(&mut tx, user.created_at, change).await?;
+        tx.commit().await?;
         Ok(user)
     }
 
@@ -138,7 +168,9 @@ impl AccountStore for SqlStore {
         user_row(&self.fetch_by_id(&sql, "user", id).await?)
     }
 
-    async fn update_user(&self, id: UserId, patch: UserPatch) -> StoreResult<User> {
+    async fn update_user(&self, id: UserId, patch: UserPatch, by: &UserName) -> StoreResult<User> {
+        let before = self.get_user(id).await?;
+        let password_changed = patch.password_hash.is_some();
         let mut tx = self.begin_write().await?;
         if let Some(is_admin) = patch.is_admin {
             let done = sqlx::query("UPDATE users SET is_admin = $1 WHERE id = $2")
@@ -172,8 +204,23 @@ impl AccountStore for SqlStore {
                 .execute(&mut *tx)
                 .await?;
         }
+        let sql = format!("SELECT {USER_COLUMNS} FROM users u WHERE u.id = $1");
+        let row = sqlx::query(&sql)
+            .bind(id.to_string())
+            .fetch_one(&mut *tx)
+            .await?;
+        let after = user_row(&row)?;
+        let change = account_change(
+            by,
+            "update",
+            &after,
+            Some(&before),
+            Some(&after),
+            password_changed,
+        );
+        audit::record(&mut tx, self.clock.now_ms(), change).await?;
         tx.commit().await?;
-        self.get_user(id).await
+        Ok(after)
     }
 
     async fn record_failed_login(&self, id: UserId, locked_until: Option<i64>) -> StoreResult<()> {

@@ -693,35 +693,32 @@ impl MetadataStore for SqlStore {
     }
 
     async fn audit_log(&self, filter: &AuditFilter, page: &Page) -> StoreResult<Vec<AuditEntry>> {
-        let (column, key) = match filter {
-            AuditFilter::Project(project) => ("project_id", project.to_string()),
-            AuditFilter::Entity(id) => ("entity_id", id.clone()),
+        let (mut conditions, mut binds) = match filter {
+            AuditFilter::Project(project) => (vec!["project_id = $1"], vec![project.to_string()]),
+            AuditFilter::Entity(id) => (vec!["entity_id = $1"], vec![id.clone()]),
+            AuditFilter::All => (Vec::new(), Vec::new()),
         };
         // Newest first: a page continues below its cursor.
-        let rows = match &page.after {
-            Some(after) => {
-                let sql = format!(
-                    "SELECT {AUDIT_COLUMNS} FROM audit_log WHERE {column} = $1 AND id < $2
-                     ORDER BY id DESC LIMIT $3"
-                );
-                sqlx::query(&sql)
-                    .bind(key)
-                    .bind(after.clone())
-                    .bind(limit(page))
-                    .fetch_all(&self.pool)
-                    .await?
-            }
-            None => {
-                let sql = format!(
-                    "SELECT {AUDIT_COLUMNS} FROM audit_log WHERE {column} = $1 ORDER BY id DESC LIMIT $2"
-                );
-                sqlx::query(&sql)
-                    .bind(key)
-                    .bind(limit(page))
-                    .fetch_all(&self.pool)
-                    .await?
-            }
+        let after;
+        if let Some(cursor) = &page.after {
+            binds.push(cursor.clone());
+            after = format!("id < ${}", binds.len());
+            conditions.push(&after);
+        }
+        let within = if conditions.is_empty() {
+            String::new()
+        } else {
+            format!("WHERE {}", conditions.join(" AND "))
         };
+        let sql = format!(
+            "SELECT {AUDIT_COLUMNS} FROM audit_log {within} ORDER BY id DESC LIMIT ${}",
+            binds.len() + 1
+        );
+        let mut query = sqlx::query(&sql);
+        for bind in binds {
+            query = query.bind(bind);
+        }
+        let rows = query.bind(limit(page)).fetch_all(&self.pool).await?;
         rows.iter().map(audit_row).collect()
     }
 
