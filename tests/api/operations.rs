@@ -98,6 +98,19 @@ async fn operations_endpoints_answer(backend: Backend) {
     // Found by fuzzing: the probes answered other methods with an empty 405.
     let posted = app.post_raw("/readyz", "application/json", "{}").await;
     assert_problem(posted, 405, "method_not_allowed").await;
+    // Pages are read, never written.
+    for path in ["/", "/index.html", "/no-such-page"] {
+        let posted = app.post_raw(path, "application/json", "{}").await;
+        assert_eq!(posted.headers()["allow"], "GET, HEAD");
+        assert_problem(posted, 405, "method_not_allowed").await;
+    }
+    let page = app
+        .client
+        .head(app.url("/index.html"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(page.status(), 200);
     let ready = app.get_json("/readyz").await;
     assert_eq!(ready["database"], "ok");
     assert_eq!(ready["blob_store"], "ok");

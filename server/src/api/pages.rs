@@ -2,10 +2,10 @@
 //! `static_dir` set they are read from disk instead, for development.
 
 use axum::extract::{Request, State};
-use axum::http::{header, StatusCode, Uri};
+use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 
-use super::problem::ApiError;
+use super::problem::{ApiError, Code};
 use super::AppState;
 
 /// The digest of `static/` as it was when the binary was built (see `build.rs`).
@@ -15,7 +15,17 @@ pub const EMBEDDED_DIGEST: &str = env!("PAGES_DIGEST");
 #[folder = "../static"]
 struct Pages;
 
-pub async fn serve(State(state): State<AppState>, uri: Uri, _request: Request) -> Response {
+pub async fn serve(State(state): State<AppState>, uri: Uri, request: Request) -> Response {
+    // Pages are only read.
+    if !matches!(*request.method(), Method::GET | Method::HEAD) {
+        return ApiError::new(
+            StatusCode::METHOD_NOT_ALLOWED,
+            Code::MethodNotAllowed,
+            format!("{} serves pages to GET only", uri.path()),
+        )
+        .with_header(header::ALLOW, HeaderValue::from_static("GET, HEAD"))
+        .into_response();
+    }
     let path = uri.path().trim_start_matches('/');
     let path = if path.is_empty() || path.ends_with('/') {
         format!("{path}index.html")
