@@ -81,6 +81,7 @@ impl Application {
             queue: store.clone(),
             accounts: store.clone(),
             memberships: store.clone(),
+            labels: store.clone(),
             blobs: blobs.clone(),
             registry: registry.clone(),
             config: Arc::new(config.clone()),

@@ -15,4 +15,5 @@ mod operations;
 mod people;
 mod permissions;
 mod registration;
+mod review;
 mod views;

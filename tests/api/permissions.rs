@@ -117,6 +117,18 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("GET", "/api/v1/jobs/{id}/poses", "viewer"),
     ("GET", "/api/v1/jobs/{id}/render.png", "viewer"),
     ("GET", "/api/v1/jobs/{id}/events", "viewer"),
+    ("GET", "/api/v1/jobs/{id}/labels", "viewer"),
+    (
+        "PUT",
+        "/api/v1/jobs/{id}/labels/{frame}/{field}",
+        "reviewer",
+    ),
+    (
+        "GET",
+        "/api/v1/jobs/{id}/labels/{frame}/{field}/history",
+        "viewer",
+    ),
+    ("GET", "/api/v1/jobs/{id}/agreement", "viewer"),
     ("GET", "/api/v1/events/jobs", "viewer"),
 ];
 
@@ -201,7 +213,9 @@ fn probe(
         .path
         .replace("{id}", id)
         .replace("{user_id}", &f.outsider_id)
-        .replace("{n}", "0");
+        .replace("{n}", "0")
+        .replace("{frame}", "0")
+        .replace("{field}", "top");
     let request = client.request(route.method.clone(), app.url(&path));
     let with_session = |r: reqwest::RequestBuilder| r.query(&[("session_id", &f.session)]);
     match (route.method.as_str(), route.path) {
@@ -215,6 +229,9 @@ fn probe(
         ("DELETE", _) => request.header(stale.0, stale.1),
         ("PUT", "/api/v1/projects/{id}/members/{user_id}") => {
             request.json(&json!({ "role": "emperor" }))
+        }
+        ("PUT", "/api/v1/jobs/{id}/labels/{frame}/{field}") => {
+            request.json(&json!({ "mode": "f", "verdict": "maybe" }))
         }
         ("POST", "/api/v1/sessions/{id}/assets") => request
             .query(&[("kind", "not-a-kind"), ("file_name", "x.bin")])

@@ -242,6 +242,8 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
     for name in ["poses.csv", "modes.csv", "report.json", "distance.svg"] {
         assert!(names.contains(&name.to_owned()), "{name} not in {names:?}");
     }
+    // Reviewers label its fields.
+    crate::review::reviewers_label_the_fields(&app, &session, &id).await;
     app.stop().await;
 }
 

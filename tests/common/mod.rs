@@ -540,8 +540,9 @@ pub async fn read_as<T: serde::de::DeserializeOwned>(
     response: reqwest::Response,
     status: u16,
 ) -> T {
-    assert_eq!(response.status().as_u16(), status, "status");
+    let got = response.status().as_u16();
     let text = response.text().await.unwrap();
+    assert_eq!(got, status, "status, with the body {text}");
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("unexpected body ({e}): {text}"))
 }
 

@@ -354,3 +354,48 @@ pub struct IssuedToken {
     /// Send as `Authorization: Bearer <secret>`.
     pub secret: String,
 }
+
+/// One rater's current label of one field of a tracked video, at its version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FrameLabel {
+    pub frame: i64,
+    /// top, bottom or whole.
+    pub field: String,
+    #[schema(value_type = String)]
+    pub rater: UserName,
+    /// 1 for the rater's first label of the field, one more with each edit; the `ETag` is `"v<version>"`.
+    pub version: i64,
+    /// The job's pose reviewed (b to f).
+    pub mode: String,
+    /// accept, correct, reject or clear.
+    pub verdict: String,
+    /// The corrected roll (correct only), degrees in (−180, 180].
+    pub roll_deg: Option<f64>,
+    /// Why it was rejected: blur, bubbles, specular, outside_airway, wrong_branch, other.
+    pub reasons: Vec<String>,
+    pub note: String,
+    pub at: Time,
+}
+
+impl From<store::FrameLabel> for FrameLabel {
+    fn from(label: store::FrameLabel) -> Self {
+        Self {
+            frame: label.frame,
+            field: label.field.name().to_owned(),
+            rater: label.rater,
+            version: label.version,
+            mode: label.mode.name().to_owned(),
+            verdict: label.judgement.verdict.as_str().to_owned(),
+            roll_deg: label.judgement.roll_deg,
+            reasons: label
+                .judgement
+                .reasons
+                .iter()
+                .map(|r| r.as_str().to_owned())
+                .collect(),
+            note: label.judgement.note,
+            at: Time(label.at),
+        }
+    }
+}

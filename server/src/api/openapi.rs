@@ -2,8 +2,9 @@ use axum::Json;
 use utoipa::OpenApi;
 
 use super::{
-    assets, audit, bodies, em_samples, extract, frames, jobs, login, members, problem, projects,
-    registered_poses, sessions, slices, subjects, tokens, users,
+    assets, audit, bodies, em_samples, extract, frame_labels, frames, jobs, login, members,
+    problem, projects, rater_agreement, registered_poses, sessions, slices, subjects, tokens,
+    users,
 };
 
 /// How a caller proves who they are: an API token, or the session cookie of a log-in (whose changes also carry
@@ -53,6 +54,7 @@ impl utoipa::Modify for Credentials {
         jobs::all_job_events, registered_poses::poses, registered_poses::render, audit::project, audit::asset, audit::everything, login::login, login::logout, login::me,
         members::list, members::set, members::remove, users::list, users::create, users::update,
         tokens::list, tokens::create, tokens::revoke,
+        frame_labels::list, frame_labels::put, frame_labels::history, rater_agreement::agreement_of,
     ),
     components(schemas(
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
@@ -61,11 +63,14 @@ impl utoipa::Modify for Credentials {
         jobs::SubmitJob, jobs::JobKindInfo, registered_poses::PosesPage, registered_poses::PoseView, registered_poses::SpreadView, em_samples::SamplesView, em_samples::ToolView, em_samples::SampleView, extract::Listing<bodies::Project>, bodies::AuditEntry, extract::Listing<bodies::AuditEntry>, login::LogIn, login::Me,
         bodies::User, bodies::Member, bodies::Token, bodies::IssuedToken, members::SetRole, users::CreateUser,
         users::UpdateUser, tokens::CreateToken, crate::domain::ProjectRole,
+        bodies::FrameLabel, frame_labels::LabelField, rater_agreement::AgreementView, rater_agreement::RaterView,
+        rater_agreement::PairView, rater_agreement::FleissView, rater_agreement::RollLimits,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),
         (name = "assets", description = "Files of a session: CT volumes, videos, EM logs, calibrations, results."),
         (name = "jobs", description = "Work done by the workers: submit, follow, cancel, read the log."),
+        (name = "review", description = "Reviewers' labels of a tracked video's fields, and how far they agree."),
         (name = "people", description = "Logging in and out, who the caller is, their API tokens, people and their roles in projects."),
     )
 )]

@@ -10,7 +10,7 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::Serialize;
 
-use super::bodies::{Asset, Project, Session, Subject};
+use super::bodies::{Asset, FrameLabel, Project, Session, Subject};
 use super::problem::ApiError;
 
 /// The `ETag` of a record at `version`: strong, since one version has one representation.
@@ -32,7 +32,7 @@ macro_rules! versioned {
         })*
     };
 }
-versioned!(Project, Subject, Session, Asset);
+versioned!(Project, Subject, Session, Asset, FrameLabel);
 
 /// A record as JSON with its `ETag`.
 pub struct Tagged<T>(pub T);

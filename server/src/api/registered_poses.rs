@@ -95,7 +95,7 @@ pub struct PosesPage {
     pub poses: Vec<PoseView>,
 }
 
-fn mode_of(raw: Option<&str>) -> ApiResult<Option<&str>> {
+pub(super) fn mode_of(raw: Option<&str>) -> ApiResult<Option<&str>> {
     match raw {
         None => Ok(None),
         Some(m) if carina_core::registration::Mode::parse(m).is_some() => Ok(Some(m)),
@@ -108,7 +108,7 @@ fn mode_of(raw: Option<&str>) -> ApiResult<Option<&str>> {
 }
 
 /// A registered job, or why there are no poses to read.
-async fn registered_job(state: &AppState, raw: &str) -> ApiResult<JobId> {
+pub(super) async fn registered_job(state: &AppState, raw: &str) -> ApiResult<JobId> {
     let id = JobId::parse(raw)?;
     let job = state.queue.get_job(id).await?;
     if job.kind.as_str() != crate::jobs::kinds::REGISTER_VIDEO

@@ -7,10 +7,10 @@ use axum::routing::{delete, get, patch, post, put, MethodRouter};
 use super::access::{Access, Locate};
 use super::state::AppState;
 use super::{
-    assets, audit, em_samples, frames, jobs, login, members, openapi, operations, registered_poses,
-    sessions, slices, subjects, tokens, users,
+    assets, audit, em_samples, frame_labels, frames, jobs, login, members, openapi, operations,
+    rater_agreement, registered_poses, sessions, slices, subjects, tokens, users,
 };
-use crate::domain::ProjectRole::{Curator, Owner, Viewer};
+use crate::domain::ProjectRole::{Curator, Owner, Reviewer, Viewer};
 
 /// One route: its method, its full path (axum's `{name}` captures) and who may call it.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -112,6 +112,11 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         at(Method::GET, "/api/v1/jobs/{id}/poses", in_project(Viewer, Job), get(registered_poses::poses)),
         at(Method::GET, "/api/v1/jobs/{id}/render.png", in_project(Viewer, Job), get(registered_poses::render)),
         at(Method::GET, "/api/v1/jobs/{id}/events", in_project(Viewer, Job), get(jobs::job_events)),
+        // Review: labels of a tracked video's fields, and how far raters agree.
+        at(Method::GET, "/api/v1/jobs/{id}/labels", in_project(Viewer, Job), get(frame_labels::list)),
+        at(Method::PUT, "/api/v1/jobs/{id}/labels/{frame}/{field}", in_project(Reviewer, Job), put(frame_labels::put)),
+        at(Method::GET, "/api/v1/jobs/{id}/labels/{frame}/{field}/history", in_project(Viewer, Job), get(frame_labels::history)),
+        at(Method::GET, "/api/v1/jobs/{id}/agreement", in_project(Viewer, Job), get(rater_agreement::agreement_of)),
         at(Method::GET, "/api/v1/events/jobs", in_project(Viewer, SessionInQuery), get(jobs::all_job_events)),
     ]
 }

@@ -5,7 +5,9 @@ use tokio::sync::Notify;
 
 use crate::config::Config;
 use crate::jobs::JobRegistry;
-use crate::store::{AccountStore, BlobStore, JobQueue, MembershipStore, MetadataStore};
+use crate::store::{
+    AccountStore, BlobStore, FrameLabelStore, JobQueue, MembershipStore, MetadataStore,
+};
 
 /// What every handler can reach.
 #[derive(Clone)]
@@ -14,6 +16,7 @@ pub struct AppState {
     pub queue: Arc<dyn JobQueue>,
     pub accounts: Arc<dyn AccountStore>,
     pub memberships: Arc<dyn MembershipStore>,
+    pub labels: Arc<dyn FrameLabelStore>,
     pub blobs: BlobStore,
     pub registry: Arc<JobRegistry>,
     pub config: Arc<Config>,

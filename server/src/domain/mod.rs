@@ -49,12 +49,14 @@ macro_rules! equal_to_text {
 }
 
 mod asset;
+mod frame_label;
 mod ids;
 mod job;
 mod role;
 mod text;
 
 pub use asset::{AssetKind, FileName, MediaType, Sha256};
+pub use frame_label::{Judgement, RejectReason, Verdict};
 pub use ids::{AssetId, JobId, ProjectId, SessionId, SubjectId, TokenId, UserId};
 pub use job::{JobKind, JobState};
 pub use role::ProjectRole;

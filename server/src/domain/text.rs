@@ -32,7 +32,7 @@ pub fn quoted(raw: &str) -> String {
     }
 }
 
-fn checked(field: &'static str, raw: &str, max_chars: usize) -> Result<String, Invalid> {
+pub(super) fn checked(field: &'static str, raw: &str, max_chars: usize) -> Result<String, Invalid> {
     let value = normalised(field, raw)?;
     let value = value.trim();
     if value.is_empty() {

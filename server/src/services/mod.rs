@@ -6,4 +6,5 @@ pub mod accounts;
 pub mod decoded_assets;
 pub mod file_summary;
 pub mod ingest;
+pub mod rater_agreement;
 pub mod virtual_views;

@@ -4,6 +4,7 @@
 pub mod accounts;
 mod blob;
 mod clock;
+pub mod frame_labels;
 pub mod memberships;
 mod records;
 mod sql;
@@ -14,6 +15,7 @@ pub use accounts::AccountStore;
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
 pub use carina_core::model_files::RegisteredPose;
 pub use clock::{Clock, ManualClock, SystemClock};
+pub use frame_labels::{FrameLabel, FrameLabelStore, NewFrameLabel};
 pub use memberships::{Member, MembershipStore};
 pub use records::{Asset, AuditEntry, Job, JobLogEntry, Project, Session, Subject};
 pub use sql::{Backend, SqlStore};

@@ -1,0 +1,298 @@
+//! Reviewers label a tracked video's fields: versions appended, never overwritten, each edit made against the
+//! version its rater saw; several raters, and how far they agree with each other and with the tracker.
+
+use crate::common::{assert_problem, read_as, TestApp};
+use serde_json::{json, Value};
+
+/// Labels the fields of the succeeded track or registration `job` of `session` as two reviewers and checks
+/// what is stored and what the agreement says.
+pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str) {
+    let record: Value = app.get_json(&format!("/api/v1/sessions/{session}")).await;
+    let project = record["project_id"].as_str().unwrap();
+    let users = |name: &'static str| async move {
+        let client = app.client_as(name, true, None).await;
+        let people: Vec<Value> = app.get_as("/api/v1/users").await;
+        let id = people.iter().find(|p| p["name"] == name).unwrap()["id"]
+            .as_str()
+            .unwrap()
+            .to_owned();
+        (client, id)
+    };
+    let (ana, ana_id) = users("rev-ana").await;
+    let (ben, ben_id) = users("rev-ben").await;
+    let (vic, vic_id) = users("rev-vic").await;
+    for (id, role) in [
+        (&ana_id, "reviewer"),
+        (&ben_id, "reviewer"),
+        (&vic_id, "viewer"),
+    ] {
+        let granted = app
+            .client
+            .put(app.url(&format!("/api/v1/projects/{project}/members/{id}")))
+            .json(&json!({ "role": role }))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(granted.status(), 200);
+    }
+    let poses = app
+        .get_json(&format!("/api/v1/jobs/{job}/poses?mode=f&to=12"))
+        .await;
+    let tracked_roll = |frame: i64| {
+        poses["poses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["frame"] == frame && p["field"] == "top")
+            .unwrap_or_else(|| panic!("no mode f pose of frame {frame}, top"))["roll_deg"]
+            .as_f64()
+            .unwrap()
+    };
+    let put = |client: &reqwest::Client, frame: i64, body: Value, precondition: (&str, String)| {
+        client
+            .put(app.url(&format!("/api/v1/jobs/{job}/labels/{frame}/top")))
+            .header(precondition.0, precondition.1)
+            .json(&body)
+            .send()
+    };
+    let first = || ("if-none-match", "*".to_owned());
+    let at = |version: i64| ("if-match", format!("\"v{version}\""));
+
+    // A first label, then the same "first" again from another tab: the second learns of the first.
+    let accepted = put(
+        &ana,
+        3,
+        json!({ "mode": "f", "verdict": "accept" }),
+        first(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(accepted.headers()["etag"], "\"v1\"");
+    let label: Value = read_as(accepted, 200).await;
+    assert_eq!(
+        (label["rater"].as_str(), label["version"].as_i64()),
+        (Some("rev-ana"), Some(1))
+    );
+    let again = put(
+        &ana,
+        3,
+        json!({ "mode": "f", "verdict": "reject", "reasons": ["blur"] }),
+        first(),
+    )
+    .await
+    .unwrap();
+    let stale = assert_problem(again, 412, "precondition_failed").await;
+    assert!(stale.detail.contains("version 1"), "{stale:?}");
+    // A correction, wrapped into (−180°, 180°]; an edit against the old version is refused with the current ETag.
+    let corrected: Value = read_as(
+        put(
+            &ana,
+            3,
+            json!({ "mode": "f", "verdict": "correct", "roll_deg": 190.0 }),
+            at(1),
+        )
+        .await
+        .unwrap(),
+        200,
+    )
+    .await;
+    assert_eq!(
+        (
+            corrected["version"].as_i64(),
+            corrected["roll_deg"].as_f64()
+        ),
+        (Some(2), Some(-170.0))
+    );
+    let late = put(&ana, 3, json!({ "mode": "f", "verdict": "accept" }), at(1))
+        .await
+        .unwrap();
+    assert_eq!(late.headers()["etag"], "\"v2\"");
+    assert_problem(late, 412, "precondition_failed").await;
+    // What a label must hold, by field.
+    let bad = |body: Value| put(&ana, 4, body, first());
+    for (body, field) in [
+        (json!({ "mode": "f", "verdict": "reject" }), "reasons"),
+        (
+            json!({ "mode": "f", "verdict": "reject", "reasons": ["other"] }),
+            "note",
+        ),
+        (json!({ "mode": "f", "verdict": "correct" }), "roll_deg"),
+        (json!({ "mode": "q", "verdict": "accept" }), "mode"),
+        (json!({ "mode": "f", "verdict": "perhaps" }), "verdict"),
+    ] {
+        let refused = assert_problem(bad(body).await.unwrap(), 422, "invalid_field").await;
+        assert_eq!(refused.field.as_deref(), Some(field));
+    }
+    let nowhere = put(
+        &ana,
+        4000,
+        json!({ "mode": "f", "verdict": "accept" }),
+        first(),
+    )
+    .await
+    .unwrap();
+    assert_eq!(
+        assert_problem(nowhere, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("frame")
+    );
+    // A viewer looks but does not label.
+    let looked = put(
+        &vic,
+        3,
+        json!({ "mode": "f", "verdict": "accept" }),
+        first(),
+    )
+    .await
+    .unwrap();
+    assert_problem(looked, 403, "forbidden").await;
+
+    // Two raters over frames 2 to 5: ana accepts 2 and 5, corrects 3 by +10°, rejects 4; ben accepts 2 and 4,
+    // corrects 3 by +4° and 5 by −2°.
+    let t = tracked_roll;
+    let ana_says = [
+        (2, json!({ "mode": "f", "verdict": "accept" }), first()),
+        (
+            3,
+            json!({ "mode": "f", "verdict": "correct", "roll_deg": t(3) + 10.0 }),
+            at(2),
+        ),
+        (
+            4,
+            json!({ "mode": "f", "verdict": "reject", "reasons": ["specular", "bubbles"] }),
+            first(),
+        ),
+        (5, json!({ "mode": "f", "verdict": "accept" }), first()),
+    ];
+    for (frame, body, precondition) in ana_says {
+        read_as::<Value>(put(&ana, frame, body, precondition).await.unwrap(), 200).await;
+    }
+    let ben_says = [
+        (2, json!({ "mode": "f", "verdict": "accept" })),
+        (
+            3,
+            json!({ "mode": "f", "verdict": "correct", "roll_deg": t(3) + 4.0 }),
+        ),
+        (4, json!({ "mode": "f", "verdict": "accept" })),
+        (
+            5,
+            json!({ "mode": "f", "verdict": "correct", "roll_deg": t(5) - 2.0 }),
+        ),
+    ];
+    for (frame, body) in ben_says {
+        read_as::<Value>(put(&ben, frame, body, first()).await.unwrap(), 200).await;
+    }
+    // Each sees their own by default, everyone's on request.
+    let own: Vec<Value> = read_as(
+        ana.get(app.url(&format!("/api/v1/jobs/{job}/labels")))
+            .send()
+            .await
+            .unwrap(),
+        200,
+    )
+    .await;
+    assert_eq!(own.len(), 4);
+    assert!(own.iter().all(|l| l["rater"] == "rev-ana"));
+    let rejected = own.iter().find(|l| l["frame"] == 4).unwrap();
+    assert_eq!(rejected["reasons"], json!(["bubbles", "specular"]));
+    let everyone: Vec<Value> = app
+        .get_as(&format!("/api/v1/jobs/{job}/labels?rater=all"))
+        .await;
+    assert_eq!(everyone.len(), 8);
+    let bens: Vec<Value> = app
+        .get_as(&format!("/api/v1/jobs/{job}/labels?rater=rev-ben"))
+        .await;
+    assert_eq!(bens.len(), 4);
+    // Nothing was overwritten: frame 3's history holds every version.
+    let history: Vec<Value> = app
+        .get_as(&format!("/api/v1/jobs/{job}/labels/3/top/history"))
+        .await;
+    let versions: Vec<(String, i64, String)> = history
+        .iter()
+        .map(|l| {
+            (
+                l["rater"].as_str().unwrap().to_owned(),
+                l["version"].as_i64().unwrap(),
+                l["verdict"].as_str().unwrap().to_owned(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        versions,
+        [
+            ("rev-ana".to_owned(), 1, "accept".to_owned()),
+            ("rev-ana".to_owned(), 2, "correct".to_owned()),
+            ("rev-ana".to_owned(), 3, "correct".to_owned()),
+            ("rev-ben".to_owned(), 1, "correct".to_owned()),
+        ]
+    );
+
+    // Agreement: roll differences ana − ben over 2, 3, 5 are 0, 6 and 2 (mean 8/3, sd √(28/3)); on accept or
+    // reject ben always accepted, so κ is 0; ana against the tracker: 0, 10 and 0.
+    let agreement: Value = app.get_as(&format!("/api/v1/jobs/{job}/agreement")).await;
+    let pair = &agreement["pairs"][0];
+    assert_eq!(
+        (
+            pair["a"].as_str(),
+            pair["b"].as_str(),
+            pair["fields"].as_u64()
+        ),
+        (Some("rev-ana"), Some("rev-ben"), Some(4))
+    );
+    let close = |value: &Value, want: f64| (value.as_f64().unwrap() - want).abs() < 1e-6;
+    assert!(close(&pair["roll"]["mean_deg"], 8.0 / 3.0), "{pair}");
+    assert!(
+        close(&pair["roll"]["sd_deg"], (28.0f64 / 3.0).sqrt()),
+        "{pair}"
+    );
+    assert!(close(&pair["kappa"], 0.0), "{pair}");
+    let ana_row = agreement["raters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["rater"] == "rev-ana")
+        .unwrap();
+    assert_eq!(
+        (
+            ana_row["accepted"].as_u64(),
+            ana_row["corrected"].as_u64(),
+            ana_row["rejected"].as_u64()
+        ),
+        (Some(2), Some(1), Some(1))
+    );
+    assert!(
+        close(&ana_row["against_tracker"]["mean_deg"], 10.0 / 3.0),
+        "{ana_row}"
+    );
+    assert!(agreement["fleiss"].is_null(), "two raters: Cohen's κ only");
+
+    // Taking a label back leaves its history, and it no longer counts.
+    let cleared: Value = read_as(
+        put(&ana, 4, json!({ "mode": "f", "verdict": "clear" }), at(1))
+            .await
+            .unwrap(),
+        200,
+    )
+    .await;
+    assert_eq!(cleared["version"], 2);
+    let agreement: Value = app.get_as(&format!("/api/v1/jobs/{job}/agreement")).await;
+    assert_eq!(agreement["pairs"][0]["fields"], 3);
+    assert!(
+        agreement["pairs"][0]["kappa"].is_null(),
+        "both accepted every field left: κ undefined"
+    );
+
+    // Every label change is in the project's audit log, as its rater's.
+    let audit: Value = app
+        .get_as(&format!("/api/v1/projects/{project}/audit?limit=500"))
+        .await;
+    let label_changes = audit["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["entity"] == "frame_label")
+        .count();
+    assert_eq!(label_changes, 11);
+}
