@@ -355,3 +355,217 @@ async fn a_separate_worker_process_shares_the_queue(backend: Backend) {
     drop(worker);
     drop(server);
 }
+
+on_both_backends!(labels_survive_a_kill_mid_edit);
+
+/// A succeeded tracking job with a fused pose for each top field of `frames` frames, made in the store before
+/// the server starts (its worker must not run it): what reviewers label.
+async fn tracked_job(
+    data_dir: &std::path::Path,
+    database_url: Option<&str>,
+    frames: usize,
+) -> (String, String) {
+    use carina::domain::{Description, JobKind, Label, Name, UserName};
+    use carina::store::{
+        Finish, JobQueue, MetadataStore, NewJob, NewProject, NewSession, NewSubject, RegisteredPose,
+    };
+    use carina_core::registration::{FieldParity, Mode};
+    let config = carina::config::Config {
+        data_dir: data_dir.to_path_buf(),
+        database_url: database_url.unwrap_or_default().to_owned(),
+        ..carina::config::Config::default()
+    };
+    let (store, _) = carina::app::open_stores(&config).await.unwrap();
+    let by = UserName::parse(common::ADMIN).unwrap();
+    let project = store
+        .create_project(NewProject {
+            name: Name::parse("Reviewed").unwrap(),
+            description: Description::default(),
+            created_by: by.clone(),
+            owner: None,
+        })
+        .await
+        .unwrap();
+    let subject = store
+        .create_subject(NewSubject {
+            project_id: project.id,
+            label: Label::parse("R-1").unwrap(),
+            description: Description::default(),
+            created_by: by.clone(),
+        })
+        .await
+        .unwrap();
+    let session = store
+        .create_session(NewSession {
+            subject_id: subject.id,
+            label: Label::parse("tracked").unwrap(),
+            acquired_on: None,
+            description: Description::default(),
+            created_by: by.clone(),
+        })
+        .await
+        .unwrap();
+    let job = store
+        .submit(NewJob {
+            session_id: session.id,
+            kind: JobKind::parse(carina::jobs::kinds::TRACK_VIDEO).unwrap(),
+            parameters: json!({}),
+            inputs: Vec::new(),
+            created_by: by,
+            max_attempts: 1,
+        })
+        .await
+        .unwrap();
+    let (lease, _) = store.claim("crash-test", 60_000).await.unwrap().unwrap();
+    let poses = (0..frames)
+        .map(|frame| RegisteredPose {
+            frame,
+            field: FieldParity::Top,
+            time_s: frame as f64 * 0.04,
+            mode: Mode::Fused,
+            camera_to_ct: Some(nalgebra::Isometry3::identity()),
+            roll_deg: frame as f64,
+            similarity: None,
+            quality: None,
+            status: "registered".into(),
+            refusal: None,
+            b1: 0.0,
+            spread: None,
+        })
+        .collect();
+    let finished = store
+        .finish(
+            &lease,
+            Finish::Succeeded {
+                result: json!({}),
+                outputs: Vec::new(),
+                poses,
+            },
+        )
+        .await
+        .unwrap();
+    assert!(finished);
+    store.close().await;
+    (project.id.to_string(), job.id.to_string())
+}
+
+/// A reviewer labels field after field while the server is killed with SIGKILL: every label it was told was
+/// saved is there after the restart, each field's versions run 1, 2, 3… without a gap, and the audit log holds
+/// one entry per version.
+async fn labels_survive_a_kill_mid_edit(backend: Backend) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = TestDatabase::for_backend(backend).await;
+    let url = db.as_ref().map(|d| d.url.as_str());
+    let client = common::cli_admin_client(dir.path(), url);
+    let frames = 20;
+    let (project, job) = tracked_job(dir.path(), url, frames).await;
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let acknowledged = std::sync::Arc::new(std::sync::Mutex::new(vec![0i64; frames]));
+    let editor = {
+        let (client, base, job, acknowledged) = (
+            client.clone(),
+            base.clone(),
+            job.clone(),
+            acknowledged.clone(),
+        );
+        tokio::spawn(async move {
+            for round in 0.. {
+                for frame in 0..frames {
+                    let seen = acknowledged.lock().unwrap()[frame];
+                    let body = if round % 2 == 0 {
+                        json!({ "mode": "f", "verdict": "correct", "roll_deg": round as f64 })
+                    } else {
+                        json!({ "mode": "f", "verdict": "reject", "reasons": ["blur"] })
+                    };
+                    let request = client
+                        .put(format!("{base}/api/v1/jobs/{job}/labels/{frame}/top"))
+                        .json(&body);
+                    let request = if seen == 0 {
+                        request.header("if-none-match", "*")
+                    } else {
+                        request.header("if-match", format!("\"v{seen}\""))
+                    };
+                    let Ok(response) = request.send().await else {
+                        return;
+                    };
+                    if response.status() != 200 {
+                        return;
+                    }
+                    let Ok(label) = response.json::<Value>().await else {
+                        return;
+                    };
+                    acknowledged.lock().unwrap()[frame] = label["version"].as_i64().unwrap();
+                }
+            }
+        })
+    };
+    // Let it run a while, then kill the server under it.
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while acknowledged.lock().unwrap().iter().sum::<i64>() < 60 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the reviewer got nowhere"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    server.kill_9();
+    let _ = editor.await;
+    let saved = acknowledged.lock().unwrap().clone();
+
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let labels: Vec<Value> = client
+        .get(format!("{base}/api/v1/jobs/{job}/labels"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let mut versions_total = 0;
+    for frame in 0..frames {
+        let current = labels
+            .iter()
+            .find(|l| l["frame"] == frame)
+            .map_or(0, |l| l["version"].as_i64().unwrap());
+        // One more than acknowledged is a save whose answer the kill cut off; fewer would be a loss.
+        assert!(
+            current == saved[frame] || current == saved[frame] + 1,
+            "frame {frame}: {current} stored, {} acknowledged",
+            saved[frame]
+        );
+        let history: Vec<Value> = client
+            .get(format!(
+                "{base}/api/v1/jobs/{job}/labels/{frame}/top/history"
+            ))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let versions: Vec<i64> = history
+            .iter()
+            .map(|l| l["version"].as_i64().unwrap())
+            .collect();
+        assert_eq!(versions, (1..=current).collect::<Vec<_>>(), "frame {frame}");
+        versions_total += current;
+    }
+    let audit: Value = client
+        .get(format!("{base}/api/v1/projects/{project}/audit?limit=500"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let logged = audit["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["entity"] == "frame_label")
+        .count() as i64;
+    assert_eq!(logged, versions_total, "one audit entry per version");
+    drop(server);
+}
