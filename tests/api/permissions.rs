@@ -129,6 +129,7 @@ const POLICY: &[(&str, &str, &str)] = &[
         "viewer",
     ),
     ("GET", "/api/v1/jobs/{id}/agreement", "viewer"),
+    ("GET", "/api/v1/jobs/{id}/review-queue", "viewer"),
     ("GET", "/api/v1/events/jobs", "viewer"),
 ];
 

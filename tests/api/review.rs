@@ -284,6 +284,44 @@ pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str)
         "both accepted every field left: κ undefined"
     );
 
+    // The review queue: ana's unlabelled fields, the tracker's least sure first; every other frame on request.
+    let queue_of = |every: i64| {
+        let url = app.url(&format!(
+            "/api/v1/jobs/{job}/review-queue?every={every}&limit=500"
+        ));
+        let ana = ana.clone();
+        async move { read_as::<Value>(ana.get(url).send().await.unwrap(), 200).await }
+    };
+    let queue = queue_of(1).await;
+    let total = queue["total"].as_u64().unwrap();
+    assert_eq!(total as usize, poses["poses"].as_array().unwrap().len());
+    assert_eq!(queue["labelled"], 3, "frames 2, 3 and 5; 4 was taken back");
+    let next = queue["next"].as_array().unwrap();
+    assert_eq!(next.len() as u64, total - 3);
+    let uncertainties: Vec<f64> = next
+        .iter()
+        .map(|f| f["uncertainty"].as_f64().unwrap())
+        .collect();
+    assert!(
+        uncertainties.windows(2).all(|w| w[0] >= w[1]),
+        "{uncertainties:?}"
+    );
+    assert!(!next.iter().any(|f| f["frame"] == 3 && f["field"] == "top"));
+    assert!(
+        next.iter().any(|f| f["frame"] == 4 && f["field"] == "top"),
+        "a cleared label is to do again"
+    );
+    let sampled = queue_of(2).await;
+    assert!(sampled["next"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|f| f["frame"].as_i64().unwrap() % 2 == 0));
+    assert_eq!(
+        sampled["labelled"], 1,
+        "of the even frames only 2 is labelled"
+    );
+
     // Every label change is in the project's audit log, as its rater's.
     let audit: Value = app
         .get_as(&format!("/api/v1/projects/{project}/audit?limit=500"))

@@ -23,6 +23,7 @@ mod problem;
 mod projects;
 mod rater_agreement;
 mod registered_poses;
+mod review_queue;
 pub mod routes;
 mod security_headers;
 mod sessions;

@@ -3,8 +3,8 @@ use utoipa::OpenApi;
 
 use super::{
     assets, audit, bodies, em_samples, extract, frame_labels, frames, jobs, login, members,
-    problem, projects, rater_agreement, registered_poses, sessions, slices, subjects, tokens,
-    users,
+    problem, projects, rater_agreement, registered_poses, review_queue, sessions, slices, subjects,
+    tokens, users,
 };
 
 /// How a caller proves who they are: an API token, or the session cookie of a log-in (whose changes also carry
@@ -55,6 +55,7 @@ impl utoipa::Modify for Credentials {
         members::list, members::set, members::remove, users::list, users::create, users::update,
         tokens::list, tokens::create, tokens::revoke,
         frame_labels::list, frame_labels::put, frame_labels::history, rater_agreement::agreement_of,
+        review_queue::queue,
     ),
     components(schemas(
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
@@ -65,6 +66,7 @@ impl utoipa::Modify for Credentials {
         users::UpdateUser, tokens::CreateToken, crate::domain::ProjectRole,
         bodies::FrameLabel, frame_labels::LabelField, rater_agreement::AgreementView, rater_agreement::RaterView,
         rater_agreement::PairView, rater_agreement::FleissView, rater_agreement::RollLimits,
+        review_queue::ReviewQueue, review_queue::QueuedField,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),
