@@ -524,16 +524,15 @@ async fn labels_survive_a_kill_mid_edit(backend: Backend) {
         .await
         .unwrap();
     let mut versions_total = 0;
-    for frame in 0..frames {
+    for (frame, &acknowledged) in saved.iter().enumerate() {
         let current = labels
             .iter()
             .find(|l| l["frame"] == frame)
             .map_or(0, |l| l["version"].as_i64().unwrap());
         // One more than acknowledged is a save whose answer the kill cut off; fewer would be a loss.
         assert!(
-            current == saved[frame] || current == saved[frame] + 1,
-            "frame {frame}: {current} stored, {} acknowledged",
-            saved[frame]
+            current == acknowledged || current == acknowledged + 1,
+            "frame {frame}: {current} stored, {acknowledged} acknowledged"
         );
         let history: Vec<Value> = client
             .get(format!(
