@@ -125,14 +125,11 @@ async fn submit_verify(
 }
 
 async fn job(client: &reqwest::Client, base: &str, id: &str) -> Value {
-    client
-        .get(format!("{base}/api/v1/jobs/{id}"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
+    read_json(client, format!("{base}/api/v1/jobs/{id}")).await
+}
+
+async fn read_json<T: serde::de::DeserializeOwned>(client: &reqwest::Client, url: String) -> T {
+    client.get(url).send().await.unwrap().json().await.unwrap()
 }
 
 on_both_backends!(
@@ -365,10 +362,8 @@ async fn tracked_job(
     database_url: Option<&str>,
     frames: usize,
 ) -> (String, String) {
-    use carina::domain::{Description, JobKind, Label, Name, UserName};
-    use carina::store::{
-        Finish, JobQueue, MetadataStore, NewJob, NewProject, NewSession, NewSubject, RegisteredPose,
-    };
+    use carina::domain::{JobKind, UserName};
+    use carina::store::{Finish, JobQueue, NewJob, RegisteredPose};
     use carina_core::registration::{FieldParity, Mode};
     let config = carina::config::Config {
         data_dir: data_dir.to_path_buf(),
@@ -377,37 +372,10 @@ async fn tracked_job(
     };
     let (store, _) = carina::app::open_stores(&config).await.unwrap();
     let by = UserName::parse(common::ADMIN).unwrap();
-    let project = store
-        .create_project(NewProject {
-            name: Name::parse("Reviewed").unwrap(),
-            description: Description::default(),
-            created_by: by.clone(),
-            owner: None,
-        })
-        .await
-        .unwrap();
-    let subject = store
-        .create_subject(NewSubject {
-            project_id: project.id,
-            label: Label::parse("R-1").unwrap(),
-            description: Description::default(),
-            created_by: by.clone(),
-        })
-        .await
-        .unwrap();
-    let session = store
-        .create_session(NewSession {
-            subject_id: subject.id,
-            label: Label::parse("tracked").unwrap(),
-            acquired_on: None,
-            description: Description::default(),
-            created_by: by.clone(),
-        })
-        .await
-        .unwrap();
+    let (project, session) = common::store_session(store.as_ref(), "Reviewed", &by).await;
     let job = store
         .submit(NewJob {
-            session_id: session.id,
+            session_id: session,
             kind: JobKind::parse(carina::jobs::kinds::TRACK_VIDEO).unwrap(),
             parameters: json!({}),
             inputs: Vec::new(),
@@ -446,7 +414,7 @@ async fn tracked_job(
         .unwrap();
     assert!(finished);
     store.close().await;
-    (project.id.to_string(), job.id.to_string())
+    (project.to_string(), job.id.to_string())
 }
 
 /// A reviewer labels field after field while the server is killed with SIGKILL: every label it was told was
@@ -515,14 +483,7 @@ async fn labels_survive_a_kill_mid_edit(backend: Backend) {
 
     let server = start(dir.path(), url);
     let base = server.base.clone();
-    let labels: Vec<Value> = client
-        .get(format!("{base}/api/v1/jobs/{job}/labels"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let labels: Vec<Value> = read_json(&client, format!("{base}/api/v1/jobs/{job}/labels")).await;
     let mut versions_total = 0;
     for (frame, &acknowledged) in saved.iter().enumerate() {
         let current = labels
@@ -534,16 +495,11 @@ async fn labels_survive_a_kill_mid_edit(backend: Backend) {
             current == acknowledged || current == acknowledged + 1,
             "frame {frame}: {current} stored, {acknowledged} acknowledged"
         );
-        let history: Vec<Value> = client
-            .get(format!(
-                "{base}/api/v1/jobs/{job}/labels/{frame}/top/history"
-            ))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let history: Vec<Value> = read_json(
+            &client,
+            format!("{base}/api/v1/jobs/{job}/labels/{frame}/top/history"),
+        )
+        .await;
         let versions: Vec<i64> = history
             .iter()
             .map(|l| l["version"].as_i64().unwrap())
@@ -551,14 +507,11 @@ async fn labels_survive_a_kill_mid_edit(backend: Backend) {
         assert_eq!(versions, (1..=current).collect::<Vec<_>>(), "frame {frame}");
         versions_total += current;
     }
-    let audit: Value = client
-        .get(format!("{base}/api/v1/projects/{project}/audit?limit=500"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let audit: Value = read_json(
+        &client,
+        format!("{base}/api/v1/projects/{project}/audit?limit=500"),
+    )
+    .await;
     let logged = audit["items"]
         .as_array()
         .unwrap()

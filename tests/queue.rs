@@ -7,12 +7,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use carina::domain::{
-    AssetId, AssetKind, Description, FileName, JobKind, JobState, Label, MediaType, Name, Sha256,
-    UserName,
+    AssetId, AssetKind, FileName, JobKind, JobState, MediaType, Sha256, UserName,
 };
 use carina::store::{
-    Finish, Heartbeat, JobQueue, ManualClock, MetadataStore, NewAsset, NewJob, NewProject,
-    NewSession, NewSubject, SqlStore, StoredBlob,
+    Finish, Heartbeat, JobQueue, ManualClock, NewAsset, NewJob, SqlStore, StoredBlob,
 };
 use common::{Backend, TestDatabase};
 use serde_json::json;
@@ -40,38 +38,11 @@ async fn queue(backend: Backend) -> Queue {
             .unwrap()
             .with_clock(clock.clone()),
     );
-    let project = store
-        .create_project(NewProject {
-            name: Name::parse("Q").unwrap(),
-            description: Description::default(),
-            created_by: UserName::anonymous(),
-            owner: None,
-        })
-        .await
-        .unwrap();
-    let subject = store
-        .create_subject(NewSubject {
-            project_id: project.id,
-            label: Label::parse("S").unwrap(),
-            description: Description::default(),
-            created_by: UserName::anonymous(),
-        })
-        .await
-        .unwrap();
-    let session = store
-        .create_session(NewSession {
-            subject_id: subject.id,
-            label: Label::parse("1").unwrap(),
-            acquired_on: None,
-            description: Description::default(),
-            created_by: UserName::anonymous(),
-        })
-        .await
-        .unwrap();
+    let (_, session) = common::store_session(store.as_ref(), "Q", &UserName::anonymous()).await;
     Queue {
         store,
         clock,
-        session: session.id,
+        session,
         _dir: dir,
         _db: db,
     }

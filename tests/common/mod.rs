@@ -605,3 +605,43 @@ pub fn cli_admin_client(data_dir: &Path, database_url: Option<&str>) -> reqwest:
         .unwrap_or_else(|| panic!("no token in {printed:?}"));
     client_with_token(secret)
 }
+
+/// A project `name` with one subject and one session, made straight in the store as `by`: the project's and
+/// the session's ids.
+pub async fn store_session(
+    store: &dyn carina::store::MetadataStore,
+    name: &str,
+    by: &carina::domain::UserName,
+) -> (carina::domain::ProjectId, carina::domain::SessionId) {
+    use carina::domain::{Description, Label, Name};
+    use carina::store::{NewProject, NewSession, NewSubject};
+    let project = store
+        .create_project(NewProject {
+            name: Name::parse(name).unwrap(),
+            description: Description::default(),
+            created_by: by.clone(),
+            owner: None,
+        })
+        .await
+        .unwrap();
+    let subject = store
+        .create_subject(NewSubject {
+            project_id: project.id,
+            label: Label::parse("S-1").unwrap(),
+            description: Description::default(),
+            created_by: by.clone(),
+        })
+        .await
+        .unwrap();
+    let session = store
+        .create_session(NewSession {
+            subject_id: subject.id,
+            label: Label::parse("1").unwrap(),
+            acquired_on: None,
+            description: Description::default(),
+            created_by: by.clone(),
+        })
+        .await
+        .unwrap();
+    (project.id, session.id)
+}
