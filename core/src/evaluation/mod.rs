@@ -9,7 +9,7 @@ pub mod registration_modes;
 pub mod tracking_figures;
 
 pub use fault_recovery::{fault_recoveries, faults_in, Fault, FaultRecovery};
-pub use rater_agreement::{cohen_kappa, fleiss_kappa, roll_agreement, wrap_deg, RollAgreement};
+pub use rater_agreement::{cohen_kappa, fleiss_kappa, roll_agreement, RollAgreement};
 pub use registration_figure::{figure_fields, registration_figure, FigureRow};
 pub use registration_modes::{field_errors, summarise, FieldError, ModeSummary, PhantomTruth};
 pub use tracking_figures::{distance_figure, error_figure};

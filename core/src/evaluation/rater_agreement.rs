@@ -3,6 +3,8 @@
 //! accepting or rejecting a field (Cohen's κ for two raters, Fleiss' κ for more). Each κ is chance-corrected
 //! agreement: 1 when raters always agree, 0 when they agree as often as their own base rates would by chance.
 
+use crate::registration::wrap_degrees;
+
 /// The spread of paired roll differences a − b.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RollAgreement {
@@ -14,22 +16,12 @@ pub struct RollAgreement {
     pub upper_deg: f64,
 }
 
-/// An angle in degrees brought into (−180°, 180°].
-pub fn wrap_deg(angle: f64) -> f64 {
-    let wrapped = angle.rem_euclid(360.0);
-    if wrapped > 180.0 {
-        wrapped - 360.0
-    } else {
-        wrapped
-    }
-}
-
 /// Bland–Altman agreement of the pairs (a, b); `None` for fewer than two pairs or any non-finite angle.
 pub fn roll_agreement(pairs: &[(f64, f64)]) -> Option<RollAgreement> {
     if pairs.len() < 2 || pairs.iter().any(|(a, b)| !a.is_finite() || !b.is_finite()) {
         return None;
     }
-    let differences: Vec<f64> = pairs.iter().map(|(a, b)| wrap_deg(a - b)).collect();
+    let differences: Vec<f64> = pairs.iter().map(|(a, b)| wrap_degrees(a - b)).collect();
     let n = differences.len() as f64;
     let mean = differences.iter().sum::<f64>() / n;
     let variance = differences.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0);
@@ -96,15 +88,6 @@ pub fn fleiss_kappa(counts: &[Vec<usize>]) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn angles_wrap_without_a_jump() {
-        assert_eq!(wrap_deg(190.0), -170.0);
-        assert_eq!(wrap_deg(-190.0), 170.0);
-        assert_eq!(wrap_deg(180.0), 180.0);
-        assert_eq!(wrap_deg(-180.0), 180.0);
-        assert_eq!(wrap_deg(359.0 - 1.0), -2.0);
-    }
 
     #[test]
     fn roll_limits_are_bland_and_altmans() {

@@ -422,7 +422,10 @@ mod tests {
     #[test]
     fn angles_wrap_into_one_turn() {
         assert_eq!(wrap_degrees(190.0), -170.0);
+        assert_eq!(wrap_degrees(-190.0), 170.0);
+        assert_eq!(wrap_degrees(180.0), 180.0);
         assert_eq!(wrap_degrees(-180.0), 180.0);
+        assert_eq!(wrap_degrees(358.0), -2.0);
         assert_eq!(wrap_degrees(540.0), 180.0);
         assert!((wrap_degrees(-725.0) - -5.0).abs() < 1e-12);
         let pose = Isometry3::translation(1.0, 2.0, 3.0);

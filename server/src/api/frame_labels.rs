@@ -68,8 +68,16 @@ pub async fn list(
                 e.field = "rater";
                 e
             })?;
-            let all = state.labels.current_labels(job, None).await?;
-            all.into_iter().filter(|l| l.rater == name).collect()
+            // Someone carina does not know has labelled nothing.
+            match state.accounts.credentials(&name).await? {
+                Some(rater) => {
+                    state
+                        .labels
+                        .current_labels(job, Some(rater.user.id))
+                        .await?
+                }
+                None => Vec::new(),
+            }
         }
     };
     Ok(Json(labels.into_iter().map(FrameLabel::from).collect()))

@@ -88,14 +88,15 @@ pub async fn queue(
         .queue
         .job_poses(job, 0..i64::MAX, Some(mode), 100_000)
         .await?;
-    let mine = state.labels.current_labels(job, Some(caller.id)).await?;
-    let labelled = |pose: &RegisteredPose| {
-        mine.iter().any(|l| {
-            l.frame == pose.frame as i64
-                && l.field == pose.field
-                && l.judgement.verdict != Verdict::Clear
-        })
-    };
+    let mine: std::collections::HashSet<(i64, &'static str)> = state
+        .labels
+        .current_labels(job, Some(caller.id))
+        .await?
+        .into_iter()
+        .filter(|l| l.judgement.verdict != Verdict::Clear)
+        .map(|l| (l.frame, l.field.name()))
+        .collect();
+    let labelled = |pose: &RegisteredPose| mine.contains(&(pose.frame as i64, pose.field.name()));
     let sample: Vec<&RegisteredPose> = poses
         .iter()
         .filter(|p| p.frame as i64 % every == 0)

@@ -150,7 +150,7 @@ impl Judgement {
         }
         Ok(Self {
             verdict,
-            roll_deg: roll_deg.map(carina_core::evaluation::wrap_deg),
+            roll_deg: roll_deg.map(carina_core::registration::wrap_degrees),
             reasons,
             note,
         })
