@@ -77,15 +77,14 @@ fn token_row(row: &AnyRow) -> StoreResult<ApiToken> {
 fn account_change<'a>(
     by: &'a UserName,
     action: &'static str,
-    user: &User,
     before: Option<&User>,
-    after: Option<&User>,
+    user: &User,
     password_changed: bool,
 ) -> audit::Change<'a> {
     let snapshot =
         |u: &User| serde_json::json!({ "name": u.name.as_str(), "is_admin": u.is_admin });
-    let mut after = after.map(snapshot);
-    if let (Some(after), true) = (after.as_mut(), password_changed) {
+    let mut after = snapshot(user);
+    if password_changed {
         after["password_changed"] = serde_json::Value::Bool(true);
     }
     audit::Change {
@@ -95,7 +94,7 @@ fn account_change<'a>(
         entity_id: user.id.to_string(),
         project_id: None,
         before: before.map(snapshot),
-        after,
+        after: Some(after),
     }
 }
 
@@ -127,7 +126,7 @@ impl AccountStore for SqlStore {
                 format!("a user named {:?} already exists", user.name.as_str())
             })
         })?;
-        let change = account_change(&user.created_by, "create", &user, None, Some(&user), false);
+        let change = account_change(&user.created_by, "create", None, &user, false);
         audit::record(&mut tx, user.created_at, change).await?;
         tx.commit().await?;
         Ok(user)
@@ -210,14 +209,7 @@ impl AccountStore for SqlStore {
             .fetch_one(&mut *tx)
             .await?;
         let after = user_row(&row)?;
-        let change = account_change(
-            by,
-            "update",
-            &after,
-            Some(&before),
-            Some(&after),
-            password_changed,
-        );
+        let change = account_change(by, "update", Some(&before), &after, password_changed);
         audit::record(&mut tx, self.clock.now_ms(), change).await?;
         tx.commit().await?;
         Ok(after)
