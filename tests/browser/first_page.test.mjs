@@ -329,6 +329,8 @@ test("an administrator adds a person and gives them a role; the viewer sees the 
   // Their own token, shown once, then revoked.
   await page.fill("#new-token input[name=name]", "export script");
   await page.click("#new-token button");
+  // The secret shows once the server has answered.
+  await page.locator("#issued-secret", { hasText: "carina_" }).waitFor();
   assert.match(await page.locator("#issued-secret").innerText(), /^carina_[A-Za-z0-9_-]{43}$/);
   const tokenRow = page.locator("#tokens tbody tr[data-name='export script']");
   assert.match(await tokenRow.innerText(), /read only/);
