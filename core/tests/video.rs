@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use carina_core::video::{frame_rgb, frame_times, probe, Deinterlace};
+use carina_core::video::{frame_rgb, frame_times, frames_rgb_run, probe, Deinterlace};
 
 fn make(dir: &Path, name: &str, args: &[&str]) -> PathBuf {
     let path = dir.join(name);
@@ -68,6 +68,18 @@ fn h264_mp4_probe_frame_table_and_random_access() {
     }
     let err = frame_rgb(&video, &times, 60, None).unwrap_err();
     assert!(err.problem.contains("there is no frame 60"), "{err}");
+    // A run from one decoder is the same frames, and stops where the video does.
+    for (first, count, expected) in [(0, 25, 25), (25, 25, 25), (50, 25, 10), (59, 4, 1)] {
+        let run = frames_rgb_run(&video, &times, first, count, None, Some((320, 240))).unwrap();
+        assert_eq!(run.len(), expected, "frames from {first}");
+        for (k, frame) in run.iter().enumerate() {
+            assert!(
+                frame.as_raw() == &reference[first + k],
+                "frame {k} of the run from {first} is frame {}",
+                first + k
+            );
+        }
+    }
 }
 
 #[test]

@@ -89,6 +89,7 @@ impl Application {
             metrics: crate::telemetry::metrics_handle(),
             shutdown: tokio_util::sync::CancellationToken::new(),
             decoded: decoded.clone(),
+            frames: crate::services::video_frames::VideoFrames::new(config.frame_cache_mib),
             views: Default::default(),
         };
         let listener = match role {

@@ -32,6 +32,9 @@ pub struct Config {
     /// Memory for decoded assets kept between requests (CT volumes for slices, frame tables, EM logs), in MiB;
     /// the least used go first once it is full.
     pub decode_cache_mib: u64,
+    /// Memory for decoded video frames kept between requests, in MiB: frames are decoded a second's run at a
+    /// time, so that a reviewer stepping through a video is served from memory; the least used runs go first.
+    pub frame_cache_mib: u64,
     /// How long a claimed job stays a worker's without a heartbeat.
     pub lease_seconds: f64,
     /// How often a running job renews its lease, persists its progress and looks for a cancellation (a
@@ -85,6 +88,7 @@ impl Default for Config {
             cores: 0,
             max_upload_bytes: 64 * 1024 * 1024 * 1024,
             decode_cache_mib: 2048,
+            frame_cache_mib: 512,
             lease_seconds: 30.0,
             heartbeat_seconds: 0.5,
             poll_seconds: 1.0,
@@ -126,7 +130,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 23] = [
+    const KEYS: [&'static str; 24] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -135,6 +139,7 @@ impl Config {
         "cores",
         "max_upload_bytes",
         "decode_cache_mib",
+        "frame_cache_mib",
         "lease_seconds",
         "heartbeat_seconds",
         "poll_seconds",
@@ -344,6 +349,7 @@ impl fmt::Debug for Config {
             .field("cores_per_worker", &self.cores_per_worker())
             .field("max_upload_bytes", &self.max_upload_bytes)
             .field("decode_cache_mib", &self.decode_cache_mib)
+            .field("frame_cache_mib", &self.frame_cache_mib)
             .field("lease_seconds", &self.lease_seconds)
             .field("heartbeat_seconds", &self.heartbeat_seconds)
             .field("log_format", &self.log_format)

@@ -130,6 +130,8 @@ const POLICY: &[(&str, &str, &str)] = &[
     ),
     ("GET", "/api/v1/jobs/{id}/agreement", "viewer"),
     ("GET", "/api/v1/jobs/{id}/review-queue", "viewer"),
+    ("GET", "/api/v1/jobs/{id}/labels.csv", "viewer"),
+    ("GET", "/api/v1/jobs/{id}/labels.seq.mha", "viewer"),
     ("GET", "/api/v1/events/jobs", "viewer"),
 ];
 

@@ -284,6 +284,61 @@ pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str)
         "both accepted every field left: κ undefined"
     );
 
+    // The export: ana's labels as CSV (frame 4 taken back: three rows), ben's accepted poses as a PLUS
+    // sequence whose frame 3 is the tracked pose turned by +4° about its view axis.
+    let csv = ana
+        .get(app.url(&format!("/api/v1/jobs/{job}/labels.csv")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(csv.status(), 200);
+    assert!(csv.headers()["content-disposition"]
+        .to_str()
+        .unwrap()
+        .contains("labels.csv"));
+    let csv = csv.text().await.unwrap();
+    let rows = carina_core::model_files::parse_labels_csv("labels.csv", &csv).unwrap();
+    let verdicts: Vec<(usize, &str)> = rows.iter().map(|r| (r.frame, r.verdict.name())).collect();
+    assert_eq!(verdicts, [(2, "accept"), (3, "correct"), (5, "accept")]);
+    assert!(rows.iter().all(|r| r.rater == "rev-ana"));
+    let plus = app
+        .client
+        .get(app.url(&format!("/api/v1/jobs/{job}/labels.seq.mha?rater=rev-ben")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(plus.status(), 200);
+    let plus = plus.bytes().await.unwrap();
+    let log = carina_core::em::read_plus_sequence("labels.seq.mha", &plus).unwrap();
+    let camera = log.find_tool("CameraToCT").expect("the camera's poses");
+    assert_eq!(camera.samples.len(), 4, "ben accepted or corrected 2 to 5");
+    let pose_of = |frame: i64| {
+        let p = poses["poses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["frame"] == frame && p["field"] == "top")
+            .unwrap();
+        let q: Vec<f64> = serde_json::from_value(p["quaternion"].clone()).unwrap();
+        (
+            p["time_s"].as_f64().unwrap(),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                q[0], q[1], q[2], q[3],
+            )),
+        )
+    };
+    let (time_3, tracked_3) = pose_of(3);
+    let exported_3 = camera
+        .samples
+        .iter()
+        .find(|s| (s.time - time_3).abs() < 1e-6)
+        .expect("frame 3 in the sequence");
+    let turn = (tracked_3.inverse() * exported_3.rotation).scaled_axis();
+    assert!(
+        (turn - nalgebra::Vector3::z() * 4f64.to_radians()).norm() < 1e-5,
+        "frame 3 turned by {turn:?}"
+    );
+
     // The review queue: ana's unlabelled fields, the tracker's least sure first; every other frame on request.
     let queue_of = |every: i64| {
         let url = app.url(&format!(

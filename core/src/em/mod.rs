@@ -8,7 +8,9 @@ mod tracking_log;
 
 pub use ndi_csv::{read_ndi_csv, write_ndi_track_csv};
 pub use plain_csv::{read_plain_csv, write_plain_csv};
-pub use plus_sequence::{read_plus_sequence, write_plus_sequence};
+pub use plus_sequence::{
+    plus_matrix, read_plus_sequence, write_plus_frames, write_plus_sequence, PlusFrame,
+};
 pub use time_alignment::{resample, starting_together, Alignment};
 pub use tracking_log::{Dof, Sample, SampleStatus, Tool, TrackingLog};
 

@@ -284,6 +284,48 @@ pub fn read_plus_sequence(file: &str, bytes: &[u8]) -> Result<TrackingLog, Forma
     })
 }
 
+/// One frame of a PLUS sequence to write: its time stamp and its fields (`Seq_FrameNNNN_<name> = <value>`), in
+/// the order given.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlusFrame {
+    pub timestamp: f64,
+    pub fields: Vec<(String, String)>,
+}
+
+/// A 4 × 4 transform as PLUS writes it: sixteen numbers, row by row.
+pub fn plus_matrix(rotation: &UnitQuaternion<f64>, position: &Vector3<f64>) -> String {
+    let mut m = Matrix4::identity();
+    m.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(rotation.to_rotation_matrix().matrix());
+    m.fixed_view_mut::<3, 1>(0, 3).copy_from(position);
+    let numbers: Vec<String> = (0..4)
+        .flat_map(|r| (0..4).map(move |c| m[(r, c)]))
+        .map(|v| format!("{v}"))
+        .collect();
+    numbers.join(" ")
+}
+
+/// Writes a tracker-only PLUS sequence (no image data, `DimSize = 0 0 N`) of the frames given.
+pub fn write_plus_frames(frames: &[PlusFrame]) -> Vec<u8> {
+    let mut out = String::new();
+    let _ = write!(
+        out,
+        "ObjectType = Image\nNDims = 3\nAnatomicalOrientation = RAI\nBinaryData = True\n\
+         BinaryDataByteOrderMSB = False\nCenterOfRotation = 0 0 0\nCompressedData = False\n\
+         DimSize = 0 0 {}\nElementNumberOfChannels = 1\nElementSpacing = 1 1 1\nElementType = MET_UCHAR\n\
+         Offset = 0 0 0\nTransformMatrix = 1 0 0 0 1 0 0 0 1\nUltrasoundImageOrientation = ??\n",
+        frames.len()
+    );
+    for (n, frame) in frames.iter().enumerate() {
+        let _ = writeln!(out, "Seq_Frame{n:04}_Timestamp = {}", frame.timestamp);
+        for (name, value) in &frame.fields {
+            let _ = writeln!(out, "Seq_Frame{n:04}_{name} = {value}");
+        }
+    }
+    out.push_str("ElementDataFile = LOCAL\n");
+    out.into_bytes()
+}
+
 /// Writes a tracker-only PLUS sequence: one frame per distinct sample time; a tool without a sample at a
 /// frame's time is written as an identity transform with status INVALID, as PLUS does.
 pub fn write_plus_sequence(log: &TrackingLog) -> Vec<u8> {
@@ -294,51 +336,46 @@ pub fn write_plus_sequence(log: &TrackingLog) -> Vec<u8> {
         .collect();
     times.sort_by(f64::total_cmp);
     times.dedup();
-    let mut out = String::new();
-    let _ = write!(
-        out,
-        "ObjectType = Image\nNDims = 3\nAnatomicalOrientation = RAI\nBinaryData = True\n\
-         BinaryDataByteOrderMSB = False\nCenterOfRotation = 0 0 0\nCompressedData = False\n\
-         DimSize = 0 0 {}\nElementNumberOfChannels = 1\nElementSpacing = 1 1 1\nElementType = MET_UCHAR\n\
-         Offset = 0 0 0\nTransformMatrix = 1 0 0 0 1 0 0 0 1\nUltrasoundImageOrientation = ??\n",
-        times.len()
-    );
     let mut cursor = vec![0usize; log.tools.len()];
-    for (frame, &time) in times.iter().enumerate() {
-        let _ = writeln!(out, "Seq_Frame{frame:04}_Timestamp = {time}");
-        for (n, tool) in log.tools.iter().enumerate() {
-            // PLUS field names are identifiers: "sensor a" becomes "sensora".
-            let name: String = tool
-                .name
-                .chars()
-                .filter(char::is_ascii_alphanumeric)
-                .collect();
-            let field = format!(
-                "{}ToTrackerTransform",
-                if name.is_empty() { "Tool" } else { &name }
-            );
-            let sample = tool.samples.get(cursor[n]).filter(|s| s.time == time);
-            let (m, status) = match sample {
-                Some(s) => {
-                    cursor[n] += 1;
-                    let mut m = Matrix4::identity();
-                    m.fixed_view_mut::<3, 3>(0, 0)
-                        .copy_from(s.rotation.to_rotation_matrix().matrix());
-                    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&s.position);
-                    (m, if s.is_valid() { "OK" } else { "INVALID" })
-                }
-                None => (Matrix4::identity(), "INVALID"),
-            };
-            let numbers: Vec<String> = (0..4)
-                .flat_map(|r| (0..4).map(move |c| m[(r, c)]))
-                .map(|v| format!("{v}"))
-                .collect();
-            let _ = writeln!(out, "Seq_Frame{frame:04}_{field} = {}", numbers.join(" "));
-            let _ = writeln!(out, "Seq_Frame{frame:04}_{field}Status = {status}");
-        }
-    }
-    out.push_str("ElementDataFile = LOCAL\n");
-    out.into_bytes()
+    let frames: Vec<PlusFrame> = times
+        .iter()
+        .map(|&time| {
+            let mut fields = Vec::new();
+            for (n, tool) in log.tools.iter().enumerate() {
+                // PLUS field names are identifiers: "sensor a" becomes "sensora".
+                let name: String = tool
+                    .name
+                    .chars()
+                    .filter(char::is_ascii_alphanumeric)
+                    .collect();
+                let field = format!(
+                    "{}ToTrackerTransform",
+                    if name.is_empty() { "Tool" } else { &name }
+                );
+                let sample = tool.samples.get(cursor[n]).filter(|s| s.time == time);
+                let (m, status) = match sample {
+                    Some(s) => {
+                        cursor[n] += 1;
+                        (
+                            plus_matrix(&s.rotation, &s.position),
+                            if s.is_valid() { "OK" } else { "INVALID" },
+                        )
+                    }
+                    None => (
+                        plus_matrix(&UnitQuaternion::identity(), &Vector3::zeros()),
+                        "INVALID",
+                    ),
+                };
+                fields.push((field.clone(), m));
+                fields.push((format!("{field}Status"), status.to_owned()));
+            }
+            PlusFrame {
+                timestamp: time,
+                fields,
+            }
+        })
+        .collect();
+    write_plus_frames(&frames)
 }
 
 #[cfg(test)]

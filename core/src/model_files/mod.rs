@@ -1,6 +1,6 @@
 //! Typed writers and readers of the files carina writes for others to read back: the shape model and its
 //! deformation basis, the reports of the airway stages and of the model, the phantom's manifest, the fiducials of
-//! an EM ↔ CT registration, learned dynamics. Each JSON file
+//! an EM ↔ CT registration, learned dynamics, the reviewers' labels. Each JSON file
 //! carries a `format` and a `version`; a reader refuses a file of another format or version with an error that
 //! names both, rather than misreading it.
 
@@ -10,6 +10,7 @@ pub mod dynamics_file;
 pub mod em_to_ct;
 pub mod fiducial_registration;
 pub mod field_truth;
+pub mod labelled_poses;
 pub mod model_report;
 pub mod output_files;
 pub mod phantom_manifest;
@@ -23,6 +24,10 @@ pub use dynamics_file::{DynamicsFile, HeldOut, OscillatorReading, TrainingSummar
 pub use em_to_ct::{register_em_to_ct, EmToCt, EmToCtError, EmToCtReport, TrackedTip};
 pub use fiducial_registration::{rigid_transform, Fiducial, FiducialRegistration};
 pub use field_truth::{read_field_truth, FieldTruth, FIELD_TRUTH_HEADER};
+pub use labelled_poses::{
+    parse_labels_csv, write_labels_csv, write_labels_plus_sequence, LabelVerdict, LabelledPose,
+    LABELS_HEADER,
+};
 pub use model_report::ModelReport;
 pub use output_files::{OutputFile, OutputRole};
 pub use phantom_manifest::PhantomManifest;

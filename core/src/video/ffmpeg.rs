@@ -207,13 +207,33 @@ pub fn frame_rgb_sized(
     deinterlace: Option<Deinterlace>,
     size: Option<(u32, u32)>,
 ) -> Result<RgbImage, FormatError> {
+    let mut run = frames_rgb_run(path, times, index, 1, deinterlace, size)?;
+    run.pop().ok_or_else(|| {
+        FormatError::new(
+            path.display().to_string(),
+            format!("frame {index} did not decode"),
+        )
+    })
+}
+
+/// Frames `first .. first + count` of the video as RGB (fewer where the video ends), from one ffmpeg run: a
+/// reviewer steps through neighbouring frames, and one seek and one decoder start serve a run of them.
+pub fn frames_rgb_run(
+    path: &Path,
+    times: &[f64],
+    first: usize,
+    count: usize,
+    deinterlace: Option<Deinterlace>,
+    size: Option<(u32, u32)>,
+) -> Result<Vec<RgbImage>, FormatError> {
     let (file, p) = names(path)?;
-    let t = *times.get(index).ok_or_else(|| {
+    let t = *times.get(first).ok_or_else(|| {
         FormatError::new(
             &file,
-            format!("has {} frames; there is no frame {index}", times.len()),
+            format!("has {} frames; there is no frame {first}", times.len()),
         )
     })?;
+    let count = count.clamp(1, times.len() - first);
     let (start_text, select) = seek_to(times, t);
     let mut filters = vec![select];
     match deinterlace {
@@ -227,6 +247,7 @@ pub fn frame_rgb_sized(
         None => {}
     }
     let filter = filters.join(",");
+    let frames = count.to_string();
     let out = run(
         &file,
         "ffmpeg",
@@ -241,8 +262,11 @@ pub fn frame_rgb_sized(
             p,
             "-vf",
             &filter,
+            // Frames in, frames out: no duplicates or drops to meet a rate.
+            "-fps_mode",
+            "passthrough",
             "-frames:v",
-            "1",
+            &frames,
             "-f",
             "rawvideo",
             "-pix_fmt",
@@ -250,19 +274,24 @@ pub fn frame_rgb_sized(
             "pipe:1",
         ],
     )?;
-    let info = match size {
+    let (w, h) = match size {
         Some(size) => size,
         None => probe_size(&file, p)?,
     };
-    RgbImage::from_raw(info.0, info.1, out).ok_or_else(|| {
-        FormatError::new(
+    let frame_bytes = w as usize * h as usize * 3;
+    if frame_bytes == 0 || out.len() < frame_bytes || out.len() % frame_bytes != 0 {
+        return Err(FormatError::new(
             &file,
             format!(
-                "frame {index} did not decode to a {}×{} picture",
-                info.0, info.1
+                "frames from {first} did not decode to whole {w}×{h} pictures ({} bytes)",
+                out.len()
             ),
-        )
-    })
+        ));
+    }
+    Ok(out
+        .chunks_exact(frame_bytes)
+        .filter_map(|bytes| RgbImage::from_raw(w, h, bytes.to_vec()))
+        .collect())
 }
 
 fn probe_size(file: &str, p: &str) -> Result<(u32, u32), FormatError> {

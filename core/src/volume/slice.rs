@@ -124,6 +124,28 @@ pub fn display_slice(volume: &CtVolume, plane: Plane, index: usize) -> DisplaySl
     }
 }
 
+/// Where a point in LPS mm falls in [`display_slice`]'s picture of `plane`: (column, row) in pixels, unclamped
+/// (a point off the slice's plane is projected along its normal).
+pub fn pixel_at(volume: &CtVolume, plane: Plane, lps: Vector3<f64>) -> (f64, f64) {
+    let (x_dir, y_dir, _) = plane.axes();
+    let (u_axis, u_sign) = voxel_axis_along(volume, x_dir);
+    let (v_axis, v_sign) = voxel_axis_along(volume, y_dir);
+    let dims = volume.dims();
+    let spacing = volume.spacing();
+    let pixel_mm = spacing[u_axis].min(spacing[v_axis]);
+    let voxel = volume.world_to_voxel(lps);
+    let along = |axis: usize, sign: f64| {
+        let c = voxel[axis];
+        let c = if sign < 0.0 {
+            (dims[axis] - 1) as f64 - c
+        } else {
+            c
+        };
+        c * spacing[axis] / pixel_mm
+    };
+    (along(u_axis, u_sign), along(v_axis, v_sign))
+}
+
 /// Voxel index along the axis nearest the plane's normal for a point in LPS mm (rounded, unclamped).
 pub fn index_at(volume: &CtVolume, plane: Plane, lps: Vector3<f64>) -> i64 {
     let (_, _, normal) = plane.axes();
@@ -201,6 +223,31 @@ mod tests {
         assert_eq!(coronal.values[0], 21.0);
         assert_eq!(coronal.values[(coronal.height - 1) * coronal.width], 20.0);
         assert_eq!(coronal.height, 4);
+    }
+
+    #[test]
+    fn a_point_lands_on_the_pixel_that_shows_it() {
+        // Each voxel centre, in each plane and with flipped axes, is the pixel whose value is that voxel's.
+        for direction in [
+            Matrix3::identity(),
+            Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0)),
+        ] {
+            let v = volume(direction);
+            for plane in [Plane::Axial, Plane::Coronal, Plane::Sagittal] {
+                for (i, j, k) in [(0, 0, 0), (3, 1, 1), (2, 2, 0), (1, 0, 1)] {
+                    let lps = v.voxel_to_world(Vector3::new(i as f64, j as f64, k as f64));
+                    let slice = display_slice(&v, plane, index_at(&v, plane, lps) as usize);
+                    let (column, row) = pixel_at(&v, plane, lps);
+                    let (c, r) = (column.round() as usize, row.round() as usize);
+                    assert!((column - c as f64).abs() < 1e-9 && (row - r as f64).abs() < 1e-9);
+                    assert_eq!(
+                        slice.values[r * slice.width + c],
+                        (100 * i + 10 * j + k) as f32,
+                        "voxel ({i}, {j}, {k}) in the {plane:?} plane"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -60,7 +60,18 @@ pub async fn list(
     ApiQuery(query): ApiQuery<LabelsQuery>,
 ) -> ApiResult<Json<Vec<FrameLabel>>> {
     let job = registered_job(&state, &id).await?;
-    let labels = match query.rater.as_deref() {
+    let labels = raters_labels(&state, &caller, job, query.rater.as_deref()).await?;
+    Ok(Json(labels.into_iter().map(FrameLabel::from).collect()))
+}
+
+/// The current labels of `rater` (a name, `all`, or the caller's own without one).
+pub(super) async fn raters_labels(
+    state: &AppState,
+    caller: &Caller,
+    job: JobId,
+    rater: Option<&str>,
+) -> ApiResult<Vec<crate::store::FrameLabel>> {
+    Ok(match rater {
         Some("all") => state.labels.current_labels(job, None).await?,
         None => state.labels.current_labels(job, Some(caller.id)).await?,
         Some(name) => {
@@ -79,8 +90,24 @@ pub async fn list(
                 None => Vec::new(),
             }
         }
-    };
-    Ok(Json(labels.into_iter().map(FrameLabel::from).collect()))
+    })
+}
+
+/// The job's poses over the frames `labels` label (every mode).
+pub(super) async fn poses_of_labelled(
+    state: &AppState,
+    job: JobId,
+    labels: &[crate::store::FrameLabel],
+) -> ApiResult<Vec<crate::store::RegisteredPose>> {
+    let frames = labels.iter().map(|l| l.frame);
+    let (from, to) = (
+        frames.clone().min().unwrap_or(0),
+        frames.max().map_or(0, |f| f + 1),
+    );
+    Ok(state
+        .queue
+        .job_poses(job, from..to, None, 1_000_000)
+        .await?)
 }
 
 /// Label one field as the caller: the next version of their label of it.

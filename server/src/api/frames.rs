@@ -1,5 +1,6 @@
 //! Video frames as PNG or JPEG by index: raw, deinterlaced (field separation or yadif), or undistorted with a
-//! calibration asset. Each video's frame table is decoded once, through the decode service.
+//! calibration asset. Each video's frame table is decoded once, through the decode service; its frames are
+//! decoded a run at a time and kept, through the video frame service.
 
 use std::io::Cursor;
 use std::sync::Arc;
@@ -7,7 +8,8 @@ use std::sync::Arc;
 use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use carina_core::video::{frame_rgb_sized, undistort, Deinterlace};
+use carina_core::video::{undistort, Deinterlace};
+use image::ImageEncoder;
 use serde::Deserialize;
 use utoipa::IntoParams;
 
@@ -16,6 +18,7 @@ use super::extract::{ApiPath, ApiQuery};
 use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
 use crate::domain::{AssetKind, Invalid};
+use crate::services::video_frames::VideoSource;
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -127,26 +130,58 @@ pub async fn frame(
     }
     let pts = times[index];
     let count = times.len();
+    let video = VideoSource {
+        sha256: asset.sha256.clone(),
+        path,
+        times,
+        size,
+    };
+    let decoded = state
+        .frames
+        .frame(&video, index, deinterlace)
+        .await
+        .map_err(|e| {
+            ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                Code::UnreadableFile,
+                e.to_string(),
+            )
+        })?;
     let encoded = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, String> {
-        let mut picture =
-            frame_rgb_sized(&path, &times, index, deinterlace, size).map_err(|e| e.to_string())?;
-        if let Some(c) = &calibration {
-            picture = undistort(&picture, c);
-        }
-        let mut out = Cursor::new(Vec::new());
-        let format = if jpeg {
-            image::ImageFormat::Jpeg
-        } else {
-            image::ImageFormat::Png
+        let undistorted;
+        let picture = match &calibration {
+            Some(c) => {
+                undistorted = undistort(decoded.image(), c);
+                &undistorted
+            }
+            None => decoded.image(),
         };
-        picture
-            .write_to(&mut out, format)
+        let mut out = Cursor::new(Vec::new());
+        if jpeg {
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+                .encode_image(picture)
+                .map_err(|e| e.to_string())?;
+        } else {
+            // Fast filtering and compression: a frame is looked at, not archived, and the default level
+            // costs several times longer for a few per cent.
+            image::codecs::png::PngEncoder::new_with_quality(
+                &mut out,
+                image::codecs::png::CompressionType::Fast,
+                image::codecs::png::FilterType::Sub,
+            )
+            .write_image(
+                picture.as_raw(),
+                picture.width(),
+                picture.height(),
+                image::ExtendedColorType::Rgb8,
+            )
             .map_err(|e| e.to_string())?;
+        }
         Ok(out.into_inner())
     })
     .await
     .map_err(ApiError::internal)?
-    .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, Code::UnreadableFile, e))?;
+    .map_err(ApiError::internal)?;
     let mut response = (
         StatusCode::OK,
         [(

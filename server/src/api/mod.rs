@@ -12,6 +12,7 @@ mod frame_labels;
 mod frames;
 mod identity;
 mod jobs;
+mod label_export;
 mod login;
 mod members;
 mod openapi;

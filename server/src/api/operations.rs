@@ -49,6 +49,9 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
     let (entries, kib) = state.decoded.usage().await;
     metrics::gauge!("carina_decoded_assets").set(entries as f64);
     metrics::gauge!("carina_decoded_assets_bytes").set((kib * 1024) as f64);
+    let (runs, kib) = state.frames.usage().await;
+    metrics::gauge!("carina_decoded_frame_runs").set(runs as f64);
+    metrics::gauge!("carina_decoded_frame_runs_bytes").set((kib * 1024) as f64);
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
         state.metrics.render(),

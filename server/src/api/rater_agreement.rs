@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::extract::ApiPath;
+use super::frame_labels::poses_of_labelled;
 use super::problem::{ApiResult, Problem};
 use super::registered_poses::registered_job;
 use super::AppState;
@@ -85,15 +86,7 @@ pub async fn agreement_of(
 ) -> ApiResult<Json<AgreementView>> {
     let job = registered_job(&state, &id).await?;
     let labels = state.labels.current_labels(job, None).await?;
-    let frames = labels.iter().map(|l| l.frame);
-    let (from, to) = (
-        frames.clone().min().unwrap_or(0),
-        frames.max().map_or(0, |f| f + 1),
-    );
-    let poses = state
-        .queue
-        .job_poses(job, from..to, None, 1_000_000)
-        .await?;
+    let poses = poses_of_labelled(&state, job, &labels).await?;
     let found = agreement(&labels, &poses);
     Ok(Json(AgreementView {
         raters: found

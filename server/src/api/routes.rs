@@ -7,8 +7,9 @@ use axum::routing::{delete, get, patch, post, put, MethodRouter};
 use super::access::{Access, Locate};
 use super::state::AppState;
 use super::{
-    assets, audit, em_samples, frame_labels, frames, jobs, login, members, openapi, operations,
-    rater_agreement, registered_poses, review_queue, sessions, slices, subjects, tokens, users,
+    assets, audit, em_samples, frame_labels, frames, jobs, label_export, login, members, openapi,
+    operations, rater_agreement, registered_poses, review_queue, sessions, slices, subjects,
+    tokens, users,
 };
 use crate::domain::ProjectRole::{Curator, Owner, Reviewer, Viewer};
 
@@ -116,6 +117,8 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         at(Method::GET, "/api/v1/jobs/{id}/labels", in_project(Viewer, Job), get(frame_labels::list)),
         at(Method::PUT, "/api/v1/jobs/{id}/labels/{frame}/{field}", in_project(Reviewer, Job), put(frame_labels::put)),
         at(Method::GET, "/api/v1/jobs/{id}/labels/{frame}/{field}/history", in_project(Viewer, Job), get(frame_labels::history)),
+        at(Method::GET, "/api/v1/jobs/{id}/labels.csv", in_project(Viewer, Job), get(label_export::csv)),
+        at(Method::GET, "/api/v1/jobs/{id}/labels.seq.mha", in_project(Viewer, Job), get(label_export::plus_sequence)),
         at(Method::GET, "/api/v1/jobs/{id}/review-queue", in_project(Viewer, Job), get(review_queue::queue)),
         at(Method::GET, "/api/v1/jobs/{id}/agreement", in_project(Viewer, Job), get(rater_agreement::agreement_of)),
         at(Method::GET, "/api/v1/events/jobs", in_project(Viewer, SessionInQuery), get(jobs::all_job_events)),

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use carina_core::volume::slice::{display_slice, index_at, slice_count, window, Plane};
+use carina_core::volume::slice::{display_slice, index_at, pixel_at, slice_count, window, Plane};
 use carina_core::CtVolume;
 use serde::Deserialize;
 use utoipa::IntoParams;
@@ -33,6 +33,31 @@ pub struct SliceQuery {
     /// Explicit window centre (HU), with `width`.
     pub center: Option<f64>,
     pub width: Option<f64>,
+    /// Points (LPS mm, `x,y,z;x,y,z;…`, at most 16) to find in the picture: the answer's `X-Mark-Pixels` gives
+    /// each one's column and row (`c,r;c,r;…`), so that a viewer can mark the camera and its view direction.
+    pub mark: Option<String>,
+}
+
+/// `x,y,z` in mm.
+fn point(field: &'static str, text: &str) -> Result<nalgebra::Vector3<f64>, Invalid> {
+    let not_a_point = || {
+        Invalid::new(
+            field,
+            format!(
+                "{} is not x,y,z in mm (three finite numbers)",
+                crate::domain::quoted(text)
+            ),
+        )
+    };
+    let p: Vec<f64> = text
+        .split(',')
+        .map(|n| n.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+        .collect::<Option<_>>()
+        .ok_or_else(not_a_point)?;
+    match p[..] {
+        [x, y, z] => Ok(nalgebra::Vector3::new(x, y, z)),
+        _ => Err(not_a_point()),
+    }
 }
 
 fn preset(name: &str) -> Option<(f64, f64)> {
@@ -108,26 +133,7 @@ pub async fn slice_png(
             return Err(Invalid::new("index", "give index or world, not both").into())
         }
         (Some(i), None) => i,
-        (None, Some(world)) => {
-            let not_a_point = || {
-                Invalid::new(
-                    "world",
-                    format!(
-                        "{} is not x,y,z in mm (three finite numbers)",
-                        crate::domain::quoted(world)
-                    ),
-                )
-            };
-            let p: Vec<f64> = world
-                .split(',')
-                .map(|n| n.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
-                .collect::<Option<_>>()
-                .ok_or_else(not_a_point)?;
-            if p.len() != 3 {
-                return Err(not_a_point().into());
-            }
-            index_at(&volume, plane, nalgebra::Vector3::new(p[0], p[1], p[2]))
-        }
+        (None, Some(world)) => index_at(&volume, plane, point("world", world)?),
         (None, None) => (count / 2) as i64,
     };
     if index < 0 || index as usize >= count {
@@ -137,6 +143,26 @@ pub async fn slice_png(
         )
         .into());
     }
+    let marks: Vec<nalgebra::Vector3<f64>> = match query.mark.as_deref() {
+        None => Vec::new(),
+        Some(text) => {
+            let points = text
+                .split(';')
+                .map(|p| point("mark", p))
+                .collect::<Result<Vec<_>, _>>()?;
+            if points.len() > 16 {
+                return Err(Invalid::new("mark", "at most 16 points").into());
+            }
+            points
+        }
+    };
+    let mark_pixels: Vec<String> = marks
+        .iter()
+        .map(|&p| {
+            let (c, r) = pixel_at(&volume, plane, p);
+            format!("{c:.2},{r:.2}")
+        })
+        .collect();
     let png =
         tokio::task::spawn_blocking(move || -> Result<(Vec<u8>, usize, usize, f64), String> {
             let slice = display_slice(&volume, plane, index as usize);
@@ -163,6 +189,9 @@ pub async fn slice_png(
     put(headers, "x-slice-index", index.to_string());
     put(headers, "x-slice-count", count.to_string());
     put(headers, "x-pixel-mm", format!("{pixel_mm}"));
+    if !mark_pixels.is_empty() {
+        put(headers, "x-mark-pixels", mark_pixels.join(";"));
+    }
     headers.insert(
         header::CACHE_CONTROL,
         HeaderValue::from_static("private, max-age=3600"),

@@ -25,6 +25,8 @@ pub struct AppState {
     pub metrics: PrometheusHandle,
     /// Stored assets decoded once and kept within the memory budget (slices, frames, samples, jobs).
     pub decoded: Arc<crate::services::decoded_assets::DecodedAssets>,
+    /// Video frames decoded a run at a time and kept within their own budget (the frame endpoint).
+    pub frames: crate::services::video_frames::VideoFrames,
     /// Registration jobs' models kept ready to render the virtual view.
     pub views: Arc<crate::services::virtual_views::VirtualViews>,
     /// Cancelled when the server begins to shut down, so that endless event streams end and let it stop.

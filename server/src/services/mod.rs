@@ -6,5 +6,7 @@ pub mod accounts;
 pub mod decoded_assets;
 pub mod file_summary;
 pub mod ingest;
+pub mod label_export;
 pub mod rater_agreement;
+pub mod video_frames;
 pub mod virtual_views;
