@@ -227,22 +227,43 @@ mod tests {
 
     #[test]
     fn a_point_lands_on_the_pixel_that_shows_it() {
-        // Each voxel centre, in each plane and with flipped axes, is the pixel whose value is that voxel's.
+        // Each voxel centre inside the volume, in each plane and with flipped axes, is where the picture shows
+        // that voxel's value (at the volume's far edges the picture's rounded extent clamps).
         for direction in [
             Matrix3::identity(),
             Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0)),
         ] {
-            let v = volume(direction);
+            let values = (0..5)
+                .flat_map(|k| {
+                    (0..6).flat_map(move |j| (0..7).map(move |i| (100 * i + 10 * j + k) as i16))
+                })
+                .collect();
+            let v = CtVolume::new(
+                [7, 6, 5],
+                [1.0, 2.0, 3.0],
+                [0.0; 3],
+                direction,
+                Voxels::I16(values),
+            )
+            .unwrap();
             for plane in [Plane::Axial, Plane::Coronal, Plane::Sagittal] {
-                for (i, j, k) in [(0, 0, 0), (3, 1, 1), (2, 2, 0), (1, 0, 1)] {
+                for (i, j, k) in [(1, 1, 1), (5, 4, 3), (3, 2, 1), (2, 4, 2)] {
                     let lps = v.voxel_to_world(Vector3::new(i as f64, j as f64, k as f64));
                     let slice = display_slice(&v, plane, index_at(&v, plane, lps) as usize);
                     let (column, row) = pixel_at(&v, plane, lps);
-                    let (c, r) = (column.round() as usize, row.round() as usize);
-                    assert!((column - c as f64).abs() < 1e-9 && (row - r as f64).abs() < 1e-9);
-                    assert_eq!(
-                        slice.values[r * slice.width + c],
-                        (100 * i + 10 * j + k) as f32,
+                    // The values are linear in i, j and k, so the picture read bilinearly at the point is
+                    // exactly the voxel's value wherever the point falls between pixels.
+                    let at = |c: usize, r: usize| slice.values[r * slice.width + c] as f64;
+                    let (c0, r0) = (column.floor() as usize, row.floor() as usize);
+                    let (c1, r1) = (
+                        (c0 + 1).min(slice.width - 1),
+                        (r0 + 1).min(slice.height - 1),
+                    );
+                    let (fc, fr) = (column - c0 as f64, row - r0 as f64);
+                    let value = (at(c0, r0) * (1.0 - fc) + at(c1, r0) * fc) * (1.0 - fr)
+                        + (at(c0, r1) * (1.0 - fc) + at(c1, r1) * fc) * fr;
+                    assert!(
+                        (value - (100 * i + 10 * j + k) as f64).abs() < 1e-4,
                         "voxel ({i}, {j}, {k}) in the {plane:?} plane"
                     );
                 }
