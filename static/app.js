@@ -374,6 +374,11 @@ function renderJobs() {
     const log = text("button", "log", "secondary");
     log.onclick = () => showLog(job.id).catch(showError);
     actions.append(log);
+    if (job.state === "succeeded" && (job.kind === "track-video" || job.kind === "register-video")) {
+      const review = text("a", "review", "review-link");
+      review.href = `review.html?job=${job.id}`;
+      actions.append(" ", review);
+    }
     if (job.state === "queued" || job.state === "running") {
       const cancel = text("button", job.cancel_requested ? "cancelling…" : "cancel", "secondary");
       cancel.disabled = job.cancel_requested;

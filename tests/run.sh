@@ -15,9 +15,10 @@ if [ -z "${CARINA_TEST_DATABASE_URL:-}" ]; then
   echo "tests/run.sh: CARINA_TEST_DATABASE_URL is not set, so the PostgreSQL runs are skipped" >&2
 fi
 
-# three.js for the 3-D airway view, from npm into static/vendor/ (not committed), before the binary that embeds
-# it is built.
-(cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build)
+# The front end, before the binary that embeds it is built: the review page's TypeScript type-checked (tsc) and
+# linted (eslint), then bundled by esbuild into static/build/; three.js from npm into static/vendor/ (neither is
+# committed).
+(cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent check && npm run --silent build)
 cargo test --workspace --all-targets
 
 (cd tests && npm ci --no-audit --no-fund --loglevel=error)

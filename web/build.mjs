@@ -1,6 +1,8 @@
-// Puts the npm build of three.js beside the pages (static/vendor/, not committed): the pages are plain ES modules
-// and load it through an import map, so no bundler is needed.
+// The front end's build: the review page's TypeScript (src/review/) bundled by esbuild into static/build/, and
+// the npm build of three.js placed beside the plain-module pages (static/vendor/), which load it through an
+// import map. Neither output is committed; the server embeds static/ when it is built.
 import { copyFileSync, mkdirSync, existsSync } from "node:fs";
+import { build } from "esbuild";
 import { dirname, join } from "node:path";
 import { fileURLToPath } from "node:url";
 
@@ -22,3 +24,15 @@ for (const [from, to] of files) {
   copyFileSync(path, join(out, to));
 }
 console.log(`three.js copied to ${out}`);
+
+await build({
+  entryPoints: [join(here, "src", "review", "main.ts")],
+  bundle: true,
+  format: "esm",
+  target: "es2022",
+  minify: true,
+  sourcemap: "linked",
+  outfile: join(here, "..", "static", "build", "review.js"),
+  logLevel: "warning",
+});
+console.log("review page bundled into static/build/review.js");

@@ -75,6 +75,9 @@ pub enum Command {
         /// Also write the video frames as lossless PNG.
         #[arg(long)]
         png_frames: bool,
+        /// At most this many video frames (and EM samples over them): a short recording for a quick look.
+        #[arg(long)]
+        frames: Option<usize>,
     },
     /// Airway stages 1–4 on one CT (or a ready-made mask): mask, skeleton, mesh, control points, report.json.
     Airway {
@@ -256,7 +259,8 @@ pub fn run() -> anyhow::Result<()> {
             preset,
             dicom,
             png_frames,
-        } => phantom::run(*seed, preset, out, *dicom, *png_frames),
+            frames,
+        } => phantom::run(*seed, preset, out, *dicom, *png_frames, *frames),
         Command::Airway {
             ct,
             mask,

@@ -22,7 +22,14 @@ pub fn generate(
 }
 
 /// The command: exit 2 with the problem on a bad preset or a failed run.
-pub fn run(seed: u64, preset: &str, out: &Path, dicom: bool, png_frames: bool) -> ! {
+pub fn run(
+    seed: u64,
+    preset: &str,
+    out: &Path,
+    dicom: bool,
+    png_frames: bool,
+    frames: Option<usize>,
+) -> ! {
     let Some(preset) = Preset::parse(preset) else {
         eprintln!("carina phantom: --preset {preset:?} is not `demo` or `paper`");
         std::process::exit(2);
@@ -30,7 +37,7 @@ pub fn run(seed: u64, preset: &str, out: &Path, dicom: bool, png_frames: bool) -
     let options = Options {
         dicom,
         png_frames,
-        max_frames: None,
+        max_frames: frames,
     };
     let started = std::time::Instant::now();
     match generate(seed, preset, out, &options) {
