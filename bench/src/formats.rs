@@ -1,5 +1,5 @@
 //! `formats`: DICOM series ingest against SimpleITK, CT slice PNG latency through the server, video random
-//! frame access.
+//! frame access (one ffmpeg run per frame), and video fields served as the review page steps through them.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -80,8 +80,6 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
         )?;
         latencies.push(started.elapsed().as_secs_f64());
     }
-    let _ = child.kill();
-    let _ = child.wait();
     let (slice_median, slice_p99) = median_ms(latencies);
 
     // Video random access: an interlaced PAL H.264 clip of 10 s, 40 frames chosen at random.
@@ -127,6 +125,57 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     }
     let (frame_median, frame_p99) = median_ms(frame_latencies);
 
+    // The same clip through the server, as the review page asks for it: JPEG fields, stepping field by field
+    // (top, bottom, next frame's top, …) through the whole clip from a start with nothing decoded; then jumps
+    // to random frames on a server started afresh, each request decoding the run it lands in.
+    let video = api.upload(&session, "video", &clip)?;
+    let field = |stream: &mut std::net::TcpStream, frame: usize, parity: &str| {
+        let started = Instant::now();
+        http_get(
+            stream,
+            &api,
+            &format!("/api/v1/assets/{video}/frames/{frame}?mode={parity}_field&format=jpeg"),
+        )
+        .map(|_| started.elapsed().as_secs_f64())
+    };
+    let mut steps = Vec::new();
+    let mut cold = Vec::new();
+    let started = Instant::now();
+    for frame in 0..times.len() {
+        for parity in ["top", "bottom"] {
+            let seconds = field(&mut stream, frame, parity)?;
+            if frame == 0 && parity == "top" {
+                cold.push(seconds);
+            } else {
+                steps.push(seconds);
+            }
+        }
+    }
+    let stepped_seconds = started.elapsed().as_secs_f64();
+    let _ = child.kill();
+    let _ = child.wait();
+    // Cold jumps: a fresh server (nothing decoded), one connection, a request at a random frame each.
+    let (mut child, api) = start_server(&data_dir, &[])?;
+    let mut stream = std::net::TcpStream::connect(api.base.trim_start_matches("http://"))?;
+    for _ in 0..10 {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let frame = (seed >> 33) as usize % times.len();
+        let started = Instant::now();
+        http_get(
+            &mut stream,
+            &api,
+            &format!("/api/v1/assets/{video}/frames/{frame}?mode=top_field&format=jpeg"),
+        )?;
+        cold.push(started.elapsed().as_secs_f64());
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let step_count = steps.len();
+    let (step_median, step_p99) = median_ms(steps);
+    let (cold_median, cold_p99) = median_ms(cold);
+
     let report = json!({
         "benchmark": "formats",
         "dicom_series": { "slices": slices, "rows": 512, "columns": 512,
@@ -138,6 +187,10 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
             "requests": 300, "median_ms": slice_median, "p99_ms": slice_p99 },
         "video_random_access": { "size": [720, 576], "frames": times.len(), "gop": 25,
             "frame_table_seconds": table_seconds, "samples": 40, "median_ms": frame_median, "p99_ms": frame_p99 },
+        "video_fields_served": { "size": [720, 576], "format": "jpeg", "steps": step_count,
+            "step_median_ms": step_median, "step_p99_ms": step_p99,
+            "fields_per_second_stepping_through": (2 * times.len()) as f64 / stepped_seconds,
+            "jumps": 11, "jump_median_ms": cold_median, "jump_p99_ms": cold_p99 },
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())

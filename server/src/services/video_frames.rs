@@ -1,7 +1,9 @@
 //! Decoded video frames, kept between requests so that a reviewer stepping through a video is served from
 //! memory. Starting ffmpeg, seeking and decoding up to the frame costs about a tenth of a second per request;
 //! here a request decodes the whole run of [`RUN`] frames its frame falls in with one ffmpeg process, and the
-//! run beside it is decoded ahead (in the background) once the reviewer is halfway towards it. Runs are kept
+//! run beside it is decoded ahead (in the background) once the reviewer is halfway towards it, and so is the
+//! other field's run of the same frames, since a reviewer steps from a frame's top field to its bottom one
+//! (ffmpeg separates fields before its conversion to RGB, so a field is decoded as such). Runs are kept
 //! in a moka cache weighed by their pixels, bounded by `frame_cache_mib`; the least used go first. A request
 //! that finds its run being decoded waits for that decode rather than starting a second one.
 
@@ -122,16 +124,25 @@ impl VideoFrames {
         } else {
             None
         };
-        if let Some(ahead) = ahead {
+        let other_field = match mode {
+            Some(DeinterlaceKey::TopField) => Some(DeinterlaceKey::BottomField),
+            Some(DeinterlaceKey::BottomField) => Some(DeinterlaceKey::TopField),
+            _ => None,
+        };
+        let wanted = ahead
+            .map(|ahead| (mode, ahead))
+            .into_iter()
+            .chain(other_field.map(|other| (Some(other), run_index)));
+        for (mode, run_index) in wanted {
             if !self
                 .cache
-                .contains_key(&(video.sha256.clone(), mode, ahead))
+                .contains_key(&(video.sha256.clone(), mode, run_index))
             {
                 let this = self.clone();
                 let video = video.clone();
                 tokio::spawn(async move {
                     // A failure here is met again, and reported, by the request that needs the run.
-                    let _ = this.run(&video, mode, ahead).await;
+                    let _ = this.run(&video, mode, run_index).await;
                 });
             }
         }
@@ -225,6 +236,49 @@ mod tests {
         let (runs, kib) = frames.usage().await;
         assert_eq!(runs, 3);
         assert_eq!(kib, (60 * 64 * 48 * 3 / 1024) as u64);
+    }
+
+    #[tokio::test]
+    async fn a_field_brings_the_other_field_of_its_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let video = test_video(dir.path());
+        let frames = VideoFrames::new(64);
+        let top = frames
+            .frame(&video, 3, Some(Deinterlace::TopField))
+            .await
+            .unwrap();
+        let alone = carina_core::video::frame_rgb(
+            &video.path,
+            &video.times,
+            3,
+            Some(Deinterlace::TopField),
+        )
+        .unwrap();
+        assert!(top.image() == &alone);
+        // The bottom field's run is decoded in the background, without a request for it.
+        let key = (video.sha256.clone(), Some(DeinterlaceKey::BottomField), 0);
+        for _ in 0..200 {
+            if frames.cache.contains_key(&key) {
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+        assert!(
+            frames.cache.contains_key(&key),
+            "the bottom field's run was not decoded ahead"
+        );
+        let bottom = frames
+            .frame(&video, 3, Some(Deinterlace::BottomField))
+            .await
+            .unwrap();
+        let alone = carina_core::video::frame_rgb(
+            &video.path,
+            &video.times,
+            3,
+            Some(Deinterlace::BottomField),
+        )
+        .unwrap();
+        assert!(bottom.image() == &alone);
     }
 
     #[tokio::test]
