@@ -374,7 +374,7 @@ function renderJobs() {
     const log = text("button", "log", "secondary");
     log.onclick = () => showLog(job.id).catch(showError);
     actions.append(log);
-    if (job.state === "succeeded" && (job.kind === "track-video" || job.kind === "register-video")) {
+    if (job.state === "succeeded" && ["track-video", "re-track", "register-video"].includes(job.kind)) {
       const review = text("a", "review", "review-link");
       review.href = `review.html?job=${job.id}`;
       actions.append(" ", review);

@@ -10,8 +10,8 @@ use carina_core::evaluation::{
     fault_recoveries, field_errors, summarise, Fault, ModeSummary, PhantomTruth,
 };
 use carina_core::localisation::{
-    add_smoothed, smooth_em, track_camera, track_camera_within, AirwayLumen, ConstantVelocity,
-    EmUse, Fusion, LumenOptions, TrackingOptions,
+    add_smoothed, smooth_em, track_camera, track_camera_within, AirwayLumen, Anchor,
+    ConstantVelocity, EmUse, Fusion, LumenOptions, RollUse, TrackingOptions,
 };
 use carina_core::phantom::{self, Preset};
 use carina_core::registration::{Mode, RegistrationOptions};
@@ -146,6 +146,71 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
         let within =
             track_camera_within(&registration, &dynamics, &defaults, Some(&lumen)).unwrap();
         within.add_to(&mut registration, Mode::FusedInLumen);
+        // A reviewer's anchors (the true pose of every 25th field): the track holds the roll there, and its
+        // roll between them is better than without.
+        let anchors: Vec<Anchor> = registration
+            .fields
+            .iter()
+            .step_by(25)
+            .filter_map(|f| {
+                true_at(f).map(|camera_to_ct| Anchor {
+                    frame: f.frame,
+                    field: f.field,
+                    camera_to_ct,
+                })
+            })
+            .collect();
+        let anchored = track_camera(
+            &registration,
+            &dynamics,
+            &TrackingOptions {
+                anchors: anchors.clone(),
+                ..defaults.clone()
+            },
+        )
+        .unwrap();
+        let roll_rms = |track: &carina_core::localisation::CameraTrack| {
+            let errors: Vec<f64> = track
+                .fields
+                .iter()
+                .filter_map(|f| {
+                    let t = truth
+                        .fields
+                        .iter()
+                        .find(|t| t.frame == f.frame && t.field == f.field)?;
+                    Some(carina_core::registration::roll_between(
+                        &f.pose,
+                        &t.camera_to_ct,
+                    ))
+                })
+                .collect();
+            (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
+        };
+        let (free, held) = (roll_rms(&sum), roll_rms(&anchored));
+        eprintln!(
+            "seed {seed}: roll RMS {free:.2}° tracked, {held:.2}° with {} anchors",
+            anchors.len()
+        );
+        for a in &anchors {
+            let f = anchored
+                .fields
+                .iter()
+                .find(|f| f.frame == a.frame && f.field == a.field)
+                .unwrap();
+            assert_eq!(f.roll, RollUse::Anchored);
+            let off = carina_core::registration::roll_between(&f.pose, &a.camera_to_ct).abs();
+            assert!(
+                off < 1.0,
+                "seed {seed}: anchored field {} {:?} {off:.2}° off",
+                a.frame,
+                a.field
+            );
+            assert!((f.pose.translation.vector - a.camera_to_ct.translation.vector).norm() < 0.5);
+        }
+        assert!(
+            held < free,
+            "seed {seed}: anchors left the roll at {held:.2}° RMS, {free:.2}° without"
+        );
         let errors = field_errors(&registration, &truth, &case.deformation);
         let summary = summarise(&registration, &errors);
         for m in &summary {

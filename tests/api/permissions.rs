@@ -131,6 +131,7 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("GET", "/api/v1/jobs/{id}/agreement", "viewer"),
     ("GET", "/api/v1/jobs/{id}/review-queue", "viewer"),
     ("GET", "/api/v1/jobs/{id}/labels.csv", "viewer"),
+    ("POST", "/api/v1/jobs/{id}/re-track", "curator"),
     ("GET", "/api/v1/jobs/{id}/labels.seq.mha", "viewer"),
     ("GET", "/api/v1/events/jobs", "viewer"),
 ];

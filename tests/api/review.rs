@@ -339,6 +339,79 @@ pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str)
         "frame 3 turned by {turn:?}"
     );
 
+    // Re-tracking through ben's accepted labels: a curator's job (a reviewer may not run one), of the same
+    // session and inputs, whose mode f holds each anchored field at ben's labelled pose.
+    let refused = ben
+        .post(app.url(&format!("/api/v1/jobs/{job}/re-track")))
+        .send()
+        .await
+        .unwrap();
+    assert_problem(refused, 403, "forbidden").await;
+    let nobody = app
+        .client
+        .post(app.url(&format!("/api/v1/jobs/{job}/re-track")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        assert_problem(nobody, 422, "invalid_field")
+            .await
+            .field
+            .as_deref(),
+        Some("rater"),
+        "the administrator labelled nothing"
+    );
+    let queued = app
+        .client
+        .post(app.url(&format!("/api/v1/jobs/{job}/re-track?rater=rev-ben")))
+        .send()
+        .await
+        .unwrap();
+    let queued: Value = read_as(queued, 202).await;
+    assert_eq!(queued["kind"], "re-track");
+    assert_eq!(queued["parameters"]["rater"], "rev-ben");
+    assert_eq!(queued["parameters"]["anchors"].as_array().unwrap().len(), 4);
+    let retracked = app
+        .wait_job(
+            queued["id"].as_str().unwrap(),
+            std::time::Duration::from_secs(300),
+            |j| j["state"] != "queued" && j["state"] != "running",
+        )
+        .await;
+    assert_eq!(retracked["state"], "succeeded", "{retracked}");
+    assert_eq!(retracked["result"]["anchors"], 4);
+    let new_poses = app
+        .get_json(&format!(
+            "/api/v1/jobs/{}/poses?mode=f&to=12",
+            queued["id"].as_str().unwrap()
+        ))
+        .await;
+    let new_pose = |frame: i64| {
+        new_poses["poses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["frame"] == frame && p["field"] == "top")
+            .unwrap()
+            .clone()
+    };
+    // Frame 3: ben corrected the roll by +4°; the re-track's pose there is ben's, within the anchor's spread.
+    let (_, tracked_3) = pose_of(3);
+    let retracked_3 = new_pose(3);
+    assert!(retracked_3["spread"]["measurements_used"]
+        .as_str()
+        .unwrap()
+        .contains("roll=anchored"));
+    let q: Vec<f64> = serde_json::from_value(retracked_3["quaternion"].clone()).unwrap();
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        q[0], q[1], q[2], q[3],
+    ));
+    let turn = (tracked_3.inverse() * q).scaled_axis();
+    assert!(
+        (turn.z.to_degrees() - 4.0).abs() < 2.0 && turn.xy().norm().to_degrees() < 0.5,
+        "frame 3 re-tracked turned by {turn:?} from the track"
+    );
+
     // The review queue: ana's unlabelled fields, the tracker's least sure first; every other frame on request.
     let queue_of = |every: i64| {
         let url = app.url(&format!(

@@ -55,6 +55,22 @@ pub struct TrackingOptions {
     /// most trusted measurement starts the particles again about it: a prediction that ran on alone across a gap
     /// and was caught out.
     pub restart_sd: f64,
+    /// Poses a reviewer accepted (or corrected): each is the most trusted measurement of its field, and sets the
+    /// roll outright.
+    pub anchors: Vec<Anchor>,
+    /// An anchor's spread: position per axis (mm), view direction per axis and roll (degrees).
+    pub anchor_sd_mm: f64,
+    pub anchor_direction_sd_deg: f64,
+    pub anchor_roll_sd_deg: f64,
+}
+
+/// A field's pose as a reviewer labelled it: ground truth to track through.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Anchor {
+    pub frame: usize,
+    pub field: crate::registration::FieldParity,
+    /// The camera (OpenCV axes) in the CT.
+    pub camera_to_ct: Isometry3<f64>,
 }
 
 impl Default for TrackingOptions {
@@ -75,6 +91,10 @@ impl Default for TrackingOptions {
             roll: RollTracking::default(),
             process_noise_scale: 3.0,
             restart_sd: 6.0,
+            anchors: Vec::new(),
+            anchor_sd_mm: 0.1,
+            anchor_direction_sd_deg: 0.1,
+            anchor_roll_sd_deg: 1.0,
         }
     }
 }
@@ -114,6 +134,8 @@ pub enum RollUse {
     Used,
     Refused,
     Started,
+    /// Set by a reviewer's anchor.
+    Anchored,
     /// The image told no roll (refused, or every roll alike).
     None,
 }
@@ -132,7 +154,7 @@ macro_rules! names {
 }
 names!(EmUse { Used => "used", Widened => "widened", Flagged => "flagged", Missing => "missing" });
 names!(ImageUse { Used => "used", Refused => "refused", LowScore => "low_score", NoEmStart => "no_em_start", NotRegistered => "not_registered" });
-names!(RollUse { Used => "used", Refused => "refused", Started => "started", None => "none" });
+names!(RollUse { Used => "used", Refused => "refused", Started => "started", Anchored => "anchored", None => "none" });
 
 /// One field's tracked pose.
 #[derive(Debug, Clone, PartialEq)]
@@ -377,6 +399,12 @@ pub fn track_camera_within(
             options.start_sd_deg.to_radians()
         }
     });
+    let anchors: std::collections::HashMap<_, _> = options
+        .anchors
+        .iter()
+        .map(|a| ((a.frame, a.field), a.camera_to_ct))
+        .collect();
+    let anchor_rad = options.anchor_direction_sd_deg.to_radians();
     let mut filter: Option<Condensation> = None;
     let mut roll = RollTrack::new(options.roll);
     let mut tracked = Vec::with_capacity(fields.len());
@@ -394,9 +422,17 @@ pub fn track_camera_within(
         }
         // The roll first: the EM tip is carried onto the lens at it.
         let roll_reading = roll_reading(field, &chart, &roll);
-        let roll_use = match roll_reading {
-            None => RollUse::None,
-            Some((degrees, sd)) => match roll.read(degrees, sd) {
+        let anchor = anchors.get(&(field.frame, field.field));
+        let roll_use = match (anchor, roll_reading) {
+            (Some(pose), _) => {
+                roll.anchor(
+                    chart.roll(&pose.rotation).to_degrees(),
+                    options.anchor_roll_sd_deg,
+                );
+                RollUse::Anchored
+            }
+            (None, None) => RollUse::None,
+            (None, Some((degrees, sd))) => match roll.read(degrees, sd) {
                 RollReading::Used => RollUse::Used,
                 RollReading::Refused => RollUse::Refused,
                 RollReading::Started => RollUse::Started,
@@ -450,6 +486,9 @@ pub fn track_camera_within(
                 ));
             }
         }
+        // The reviewer's pose: the field's state is known, so the particles start again about it at its spread.
+        let anchor_reading =
+            anchor.map(|pose| reading(pose, &chart, options.anchor_sd_mm, anchor_rad, 0.0));
         let mut restarted = false;
         let b1 = field.b1;
         let within = |x: &DVector<f64>| {
@@ -457,48 +496,70 @@ pub fn track_camera_within(
                 l.log_weight(&nalgebra::Point3::new(x[0], x[1], x[2]), b1)
             })
         };
-        let estimate = match &mut filter {
-            None => {
-                // The first field with a measurement starts the particles about it.
-                let Some(first) = measurements.last() else {
-                    continue;
-                };
-                let model = carried_dynamics(dynamics, options.process_noise_scale);
-                let mut f = Condensation::new(
-                    model,
+        let estimate = if let Some(known) = &anchor_reading {
+            let spread = DVector::from_fn(CAMERA_STATE.len(), |i, _| {
+                if i < 3 {
+                    options.anchor_sd_mm
+                } else {
+                    anchor_rad
+                }
+            });
+            let f = filter.get_or_insert_with(|| {
+                Condensation::new(
+                    carried_dynamics(dynamics, options.process_noise_scale),
                     options.particles,
-                    &first.value,
-                    &start_spread,
+                    &known.value,
+                    &spread,
                     options.seed,
-                );
-                let e = f.step_within(&measurements, options.fusion, within)?;
-                filter = Some(f);
-                restarted = true;
-                e
-            }
-            Some(f) => {
-                // A gap of several steps (every n-th frame, a field left out) is predicted across.
-                let steps = (dt / dynamics.time_step_s).round().max(1.0) as usize;
-                for _ in 1..steps {
-                    f.step_within(&[], options.fusion, within)?;
+                )
+            });
+            f.restart(&known.value, &spread);
+            restarted = true;
+            f.step_within(std::slice::from_ref(known), options.fusion, within)?
+        } else {
+            match &mut filter {
+                None => {
+                    // The first field with a measurement starts the particles about it.
+                    let Some(first) = measurements.last() else {
+                        continue;
+                    };
+                    let model = carried_dynamics(dynamics, options.process_noise_scale);
+                    let mut f = Condensation::new(
+                        model,
+                        options.particles,
+                        &first.value,
+                        &start_spread,
+                        options.seed,
+                    );
+                    let e = f.step_within(&measurements, options.fusion, within)?;
+                    filter = Some(f);
+                    restarted = true;
+                    e
                 }
-                let mut e = f.step_within(&measurements, options.fusion, within)?;
-                // Lost, or further from the most trusted measurement than the two spreads together allow (as a
-                // prediction that ran on alone across a gap is when it is caught out): the particles are put where
-                // that measurement says.
-                let far = measurements
-                    .last()
-                    .is_some_and(|best| distance_sd(&e, best) > options.restart_sd);
-                if e.lost || far {
-                    if let Some(best) = measurements.last() {
-                        f.restart(&best.value, &start_spread);
-                        let lost = e.lost;
-                        e = f.step_within(&measurements, options.fusion, within)?;
-                        e.lost = lost;
-                        restarted = true;
+                Some(f) => {
+                    // A gap of several steps (every n-th frame, a field left out) is predicted across.
+                    let steps = (dt / dynamics.time_step_s).round().max(1.0) as usize;
+                    for _ in 1..steps {
+                        f.step_within(&[], options.fusion, within)?;
                     }
+                    let mut e = f.step_within(&measurements, options.fusion, within)?;
+                    // Lost, or further from the most trusted measurement than the two spreads together allow (as a
+                    // prediction that ran on alone across a gap is when it is caught out): the particles are put where
+                    // that measurement says.
+                    let far = measurements
+                        .last()
+                        .is_some_and(|best| distance_sd(&e, best) > options.restart_sd);
+                    if e.lost || far {
+                        if let Some(best) = measurements.last() {
+                            f.restart(&best.value, &start_spread);
+                            let lost = e.lost;
+                            e = f.step_within(&measurements, options.fusion, within)?;
+                            e.lost = lost;
+                            restarted = true;
+                        }
+                    }
+                    e
                 }
-                e
             }
         };
         let mean = &estimate.mean;

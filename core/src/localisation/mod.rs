@@ -11,8 +11,8 @@ mod roll_track;
 pub use airway_lumen::{AirwayLumen, LumenOptions};
 pub use camera_tracking::{
     add_smoothed, constant_velocity_dynamics, default_camera_dynamics, field_step, smooth_em,
-    track_camera, track_camera_within, track_registration, CameraTrack, EmUse, ImageUse, RollUse,
-    SmootherOptions, TrackedField, TrackingError, TrackingOptions,
+    track_camera, track_camera_within, track_registration, Anchor, CameraTrack, EmUse, ImageUse,
+    RollUse, SmootherOptions, TrackedField, TrackingError, TrackingOptions,
 };
 pub use condensation::{Condensation, Estimate, Fusion, Measurement, MeasurementError};
 pub use em_smoother::ConstantVelocity;

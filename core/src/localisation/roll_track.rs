@@ -166,6 +166,19 @@ impl RollTrack {
         RollReading::Used
     }
 
+    /// Sets the roll to a reading that is known to be right (a reviewer's): never refused, it replaces the angle
+    /// and keeps the rate, and counts as confirmed.
+    pub fn anchor(&mut self, degrees: f64, sd_deg: f64) {
+        let rate = self.state.as_ref().map(|(x, p)| (x[1], p[(1, 1)]));
+        let (rate, rate_variance) = rate.unwrap_or((0.0, self.options.start_rate_sd_deg.powi(2)));
+        self.state = Some((
+            Vector2::new(wrap_degrees(degrees), rate),
+            Matrix2::new(sd_deg * sd_deg, 0.0, 0.0, rate_variance),
+        ));
+        self.refused_in_a_row = 0;
+        self.taken = self.taken.max(self.options.confirmed_after);
+    }
+
     /// Starts at a reading: at least as uncertain as the reading itself.
     fn start(&mut self, degrees: f64, sd_deg: f64) {
         let o = &self.options;

@@ -114,27 +114,53 @@ pub async fn submit(
             ),
         ))
     })?;
-    let mut inputs = Vec::with_capacity(body.inputs.len());
-    let mut input_assets = Vec::with_capacity(body.inputs.len());
-    for raw in &body.inputs {
-        let id = asset_id(raw)?;
+    let inputs = body
+        .inputs
+        .iter()
+        .map(|raw| asset_id(raw))
+        .collect::<Result<Vec<_>, _>>()?;
+    let job = queue_job(
+        &state,
+        handler,
+        session,
+        kind,
+        body.parameters,
+        inputs,
+        user,
+    )
+    .await?;
+    Ok((StatusCode::ACCEPTED, Json(job)))
+}
+
+/// Checks a job against its handler and queues it: what `POST /jobs` and the routes that make a job for the
+/// caller (a re-track) share.
+pub(super) async fn queue_job(
+    state: &AppState,
+    handler: std::sync::Arc<dyn crate::jobs::JobHandler>,
+    session: SessionId,
+    kind: JobKind,
+    parameters: serde_json::Value,
+    inputs: Vec<crate::domain::AssetId>,
+    user: crate::domain::UserName,
+) -> ApiResult<Job> {
+    let mut input_assets = Vec::with_capacity(inputs.len());
+    for &id in &inputs {
         input_assets.push(state.meta.get_asset(id).await?);
-        inputs.push(id);
     }
-    handler.validate(&body.parameters, &input_assets)?;
+    handler.validate(&parameters, &input_assets)?;
     let job = state
         .queue
         .submit(NewJob {
             session_id: session,
             kind,
-            parameters: body.parameters,
+            parameters,
             inputs,
             created_by: user,
             max_attempts: state.config.max_attempts,
         })
         .await?;
     state.wake.notify_one();
-    Ok((StatusCode::ACCEPTED, Json(job.into())))
+    Ok(job.into())
 }
 
 /// List jobs of the projects the caller reaches, optionally of one session or in one state.

@@ -23,6 +23,7 @@ mod preconditions;
 mod problem;
 mod projects;
 mod rater_agreement;
+mod re_track;
 mod registered_poses;
 mod review_queue;
 pub mod routes;

@@ -111,14 +111,18 @@ pub(super) fn mode_of(raw: Option<&str>) -> ApiResult<Option<&str>> {
 pub(super) async fn registered_job(state: &AppState, raw: &str) -> ApiResult<JobId> {
     let id = JobId::parse(raw)?;
     let job = state.queue.get_job(id).await?;
-    if job.kind.as_str() != crate::jobs::kinds::REGISTER_VIDEO
-        && job.kind.as_str() != crate::jobs::kinds::TRACK_VIDEO
+    if ![
+        crate::jobs::kinds::REGISTER_VIDEO,
+        crate::jobs::kinds::TRACK_VIDEO,
+        crate::jobs::kinds::RE_TRACK,
+    ]
+    .contains(&job.kind.as_str())
     {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             Code::NotARegistration,
             format!(
-                "job {id} is a {} job; poses come from register-video and track-video jobs",
+                "job {id} is a {} job; poses come from register-video, track-video and re-track jobs",
                 job.kind.as_str()
             ),
         ));

@@ -8,8 +8,8 @@ use super::access::{Access, Locate};
 use super::state::AppState;
 use super::{
     assets, audit, em_samples, frame_labels, frames, jobs, label_export, login, members, openapi,
-    operations, rater_agreement, registered_poses, review_queue, sessions, slices, subjects,
-    tokens, users,
+    operations, rater_agreement, re_track, registered_poses, review_queue, sessions, slices,
+    subjects, tokens, users,
 };
 use crate::domain::ProjectRole::{Curator, Owner, Reviewer, Viewer};
 
@@ -119,6 +119,7 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         at(Method::GET, "/api/v1/jobs/{id}/labels/{frame}/{field}/history", in_project(Viewer, Job), get(frame_labels::history)),
         at(Method::GET, "/api/v1/jobs/{id}/labels.csv", in_project(Viewer, Job), get(label_export::csv)),
         at(Method::GET, "/api/v1/jobs/{id}/labels.seq.mha", in_project(Viewer, Job), get(label_export::plus_sequence)),
+        at(Method::POST, "/api/v1/jobs/{id}/re-track", in_project(Curator, Job), post(re_track::re_track)),
         at(Method::GET, "/api/v1/jobs/{id}/review-queue", in_project(Viewer, Job), get(review_queue::queue)),
         at(Method::GET, "/api/v1/jobs/{id}/agreement", in_project(Viewer, Job), get(rater_agreement::agreement_of)),
         at(Method::GET, "/api/v1/events/jobs", in_project(Viewer, SessionInQuery), get(jobs::all_job_events)),

@@ -20,6 +20,7 @@ pub mod kinds {
     pub const BUILD_AIRWAY_MODEL: &str = "build-airway-model";
     pub const REGISTER_VIDEO: &str = "register-video";
     pub const TRACK_VIDEO: &str = "track-video";
+    pub const RE_TRACK: &str = "re-track";
 }
 pub use runner::{reclaim_outlived_leases, JobServices, WorkerPool, WorkerSettings};
 pub use worker_identity::WorkerIdentity;
@@ -53,6 +54,7 @@ impl JobRegistry {
         registry.register(Arc::new(build_airway_model::BuildAirwayModel));
         registry.register(Arc::new(register_video::RegisterVideo));
         registry.register(Arc::new(track_video::TrackVideo));
+        registry.register(Arc::new(track_video::ReTrack));
         registry
     }
 

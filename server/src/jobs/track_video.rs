@@ -6,14 +6,16 @@
 
 use carina_core::evaluation::distance_figure;
 use carina_core::localisation::{
-    default_camera_dynamics, field_step, track_registration, AirwayLumen, Fusion, LumenOptions,
-    SmootherOptions, TrackingOptions,
+    default_camera_dynamics, field_step, track_registration, AirwayLumen, Anchor, Fusion,
+    LumenOptions, SmootherOptions, TrackingOptions,
 };
 use carina_core::model_files::{
     pose_rows, tracked_pose_rows, tracking_files, DynamicsFile, TrackerSettings, TrackingReport,
     VersionedJson,
 };
+use carina_core::registration::FieldParity;
 use carina_core::registration::Mode;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde_json::{json, Value};
 
 use super::register_video::{
@@ -25,7 +27,77 @@ use crate::store::Asset;
 
 pub struct TrackVideo;
 
+/// `re-track`: a tracked video tracked again through the poses reviewers accepted (anchors), each the most
+/// trusted measurement of its field; the API's `POST /jobs/{id}/re-track` submits one from a rater's labels.
+pub struct ReTrack;
+
 const TRACKING: [&str; 4] = ["particles", "seed", "fusion", "lumen"];
+const RETRACKING: [&str; 7] = [
+    "particles",
+    "seed",
+    "fusion",
+    "lumen",
+    "anchors",
+    "from_job",
+    "rater",
+];
+
+/// The anchors of a `re-track` job: `[{"frame", "field", "position": [x, y, z], "quaternion": [w, x, y, z]}, …]`,
+/// the camera (OpenCV axes) in the CT, LPS mm.
+pub fn anchors(value: &Value) -> Result<Vec<Anchor>, Invalid> {
+    let field = "parameters.anchors";
+    let list = value
+        .get("anchors")
+        .and_then(Value::as_array)
+        .filter(|a| !a.is_empty())
+        .ok_or_else(|| Invalid::new(field, "must be a list of at least one accepted pose"))?;
+    list.iter()
+        .enumerate()
+        .map(|(n, a)| {
+            let bad = |what: &str| Invalid::new(field, format!("anchor {n}: {what}"));
+            let numbers = |name: &str, count: usize| -> Result<Vec<f64>, Invalid> {
+                let values: Vec<f64> = a
+                    .get(name)
+                    .and_then(Value::as_array)
+                    .map(|v| {
+                        v.iter()
+                            .filter_map(Value::as_f64)
+                            .filter(|x| x.is_finite())
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                if values.len() == count {
+                    Ok(values)
+                } else {
+                    Err(bad(&format!("{name} must be {count} finite numbers")))
+                }
+            };
+            let frame =
+                a.get("frame")
+                    .and_then(Value::as_u64)
+                    .ok_or_else(|| bad("frame must be a frame number"))? as usize;
+            let parity = a
+                .get("field")
+                .and_then(Value::as_str)
+                .and_then(FieldParity::parse)
+                .ok_or_else(|| bad("field must be top, bottom or whole"))?;
+            let p = numbers("position", 3)?;
+            let q = numbers("quaternion", 4)?;
+            let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if (norm - 1.0).abs() > 1e-3 {
+                return Err(bad("quaternion must be of unit length"));
+            }
+            Ok(Anchor {
+                frame,
+                field: parity,
+                camera_to_ct: Isometry3::from_parts(
+                    Translation3::new(p[0], p[1], p[2]),
+                    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+                ),
+            })
+        })
+        .collect()
+}
 
 /// The tracker's own parameters.
 struct Tracker {
@@ -105,112 +177,149 @@ impl JobHandler for TrackVideo {
     }
 
     fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
-        let started = std::time::Instant::now();
-        let mut p =
-            registration_parameters(&ctx.job.parameters, &TRACKING).map_err(JobError::failed)?;
-        p.mode = Mode::Refined;
-        let t = tracker(&ctx.job.parameters).map_err(JobError::failed)?;
-        let inputs = ctx.inputs.clone();
-        let r = session_roles(&inputs, &p).map_err(JobError::failed)?;
-        // The dynamics are read and checked before any frame is registered.
-        let learned = match r.dynamics {
-            None => None,
-            Some(asset) => {
-                let name = asset.file_name.as_str();
-                let model = DynamicsFile::from_json(name, &ctx.read_all(asset)?)
-                    .and_then(|file| file.camera_model(name))
-                    .map_err(|e| unreadable(asset, e))?;
-                Some((model, format!("{} ({})", asset.file_name, asset.id)))
-            }
-        };
-        let Registered {
-            mut registration,
-            em_to_ct,
-            tip_tool,
-            reference_tool,
-            deformation,
-        } = register_session(ctx, &p, &r)?;
-        ctx.checkpoint()?;
-        ctx.set_stage("tracking");
-        let (dynamics, source) = learned.unwrap_or_else(|| {
-            (
-                default_camera_dynamics(field_step(&registration.fields).unwrap_or(0.02)),
-                "constant velocity (built in)".to_owned(),
-            )
-        });
-        let options = TrackingOptions {
+        track(self.kind(), ctx, &TRACKING, Vec::new())
+    }
+}
+
+impl JobHandler for ReTrack {
+    fn kind(&self) -> &'static str {
+        super::kinds::RE_TRACK
+    }
+
+    fn description(&self) -> &'static str {
+        "Tracks a video again as track-video does, through the poses reviewers accepted or corrected (anchors: \
+         each the most trusted measurement of its field, setting the roll outright). POST /jobs/{id}/re-track \
+         submits one for a tracked video from a rater's labels; or give track-video's inputs and parameters with \
+         anchors ([{frame, field, position [x,y,z], quaternion [w,x,y,z]}], camera to CT) and optionally \
+         from_job and rater, which are recorded."
+    }
+
+    fn validate(&self, parameters: &Value, inputs: &[Asset]) -> Result<(), Invalid> {
+        let p = registration_parameters(parameters, &RETRACKING)?;
+        tracker(parameters)?;
+        anchors(parameters)?;
+        session_roles(inputs, &p)?;
+        Ok(())
+    }
+
+    fn run(&self, ctx: &mut JobContext) -> Result<Value, JobError> {
+        let anchors = anchors(&ctx.job.parameters).map_err(JobError::failed)?;
+        track(self.kind(), ctx, &RETRACKING, anchors)
+    }
+}
+
+/// track-video's work, through `anchors` where a re-track gives them.
+fn track(
+    kind: &'static str,
+    ctx: &mut JobContext,
+    known: &[&str],
+    anchors: Vec<Anchor>,
+) -> Result<Value, JobError> {
+    let started = std::time::Instant::now();
+    let anchor_count = anchors.len();
+    let mut p = registration_parameters(&ctx.job.parameters, known).map_err(JobError::failed)?;
+    p.mode = Mode::Refined;
+    let t = tracker(&ctx.job.parameters).map_err(JobError::failed)?;
+    let inputs = ctx.inputs.clone();
+    let r = session_roles(&inputs, &p).map_err(JobError::failed)?;
+    // The dynamics are read and checked before any frame is registered.
+    let learned = match r.dynamics {
+        None => None,
+        Some(asset) => {
+            let name = asset.file_name.as_str();
+            let model = DynamicsFile::from_json(name, &ctx.read_all(asset)?)
+                .and_then(|file| file.camera_model(name))
+                .map_err(|e| unreadable(asset, e))?;
+            Some((model, format!("{} ({})", asset.file_name, asset.id)))
+        }
+    };
+    let Registered {
+        mut registration,
+        em_to_ct,
+        tip_tool,
+        reference_tool,
+        deformation,
+    } = register_session(ctx, &p, &r)?;
+    ctx.checkpoint()?;
+    ctx.set_stage("tracking");
+    let (dynamics, source) = learned.unwrap_or_else(|| {
+        (
+            default_camera_dynamics(field_step(&registration.fields).unwrap_or(0.02)),
+            "constant velocity (built in)".to_owned(),
+        )
+    });
+    let options = TrackingOptions {
+        particles: t.particles,
+        seed: t.seed,
+        fusion: t.fusion,
+        anchors,
+        ..Default::default()
+    };
+    let lumen = if t.lumen {
+        ctx.set_stage("filling the model's lumen");
+        Some(
+            AirwayLumen::along(&registration, &deformation, &LumenOptions::default()).ok_or_else(
+                || {
+                    JobError::failed(Invalid::new(
+                        "parameters.lumen",
+                        "no field has an EM pose to place the airway's box about",
+                    ))
+                },
+            )?,
+        )
+    } else {
+        None
+    };
+    ctx.set_stage("tracking");
+    let track = track_registration(
+        &mut registration,
+        &dynamics,
+        &options,
+        &SmootherOptions::default(),
+        lumen.as_ref(),
+    )
+    .map_err(JobError::failed)?;
+    ctx.checkpoint()?;
+    ctx.set_stage("storing the poses");
+    let report = TrackingReport::of(
+        r.video.file_name.as_str(),
+        &registration,
+        &track,
+        em_to_ct,
+        TrackerSettings {
+            dynamics: source,
             particles: t.particles,
             seed: t.seed,
-            fusion: t.fusion,
-            ..Default::default()
-        };
-        let lumen = if t.lumen {
-            ctx.set_stage("filling the model's lumen");
-            Some(
-                AirwayLumen::along(&registration, &deformation, &LumenOptions::default())
-                    .ok_or_else(|| {
-                        JobError::failed(Invalid::new(
-                            "parameters.lumen",
-                            "no field has an EM pose to place the airway's box about",
-                        ))
-                    })?,
-            )
-        } else {
-            None
-        };
-        ctx.set_stage("tracking");
-        let track = track_registration(
-            &mut registration,
-            &dynamics,
-            &options,
-            &SmootherOptions::default(),
-            lumen.as_ref(),
-        )
-        .map_err(JobError::failed)?;
-        ctx.checkpoint()?;
-        ctx.set_stage("storing the poses");
-        let report = TrackingReport::of(
-            r.video.file_name.as_str(),
-            &registration,
-            &track,
-            em_to_ct,
-            TrackerSettings {
-                dynamics: source,
-                particles: t.particles,
-                seed: t.seed,
-                fusion: t.fusion.name().into(),
-                lumen: t.lumen,
-            },
-            started,
-            &[],
-        );
-        let figures = vec![(
-            "distance.svg".to_owned(),
-            distance_figure(&registration, None, &[]),
-        )];
-        for file in tracking_files(&track, &registration, &report, &[], figures) {
-            ctx.add_output_file(
-                file,
-                json!({"job_kind": self.kind(), "video_asset": r.video.id}),
-            )?;
-        }
-        // The registration's modes and the tracker's baselines as they are, mode f with its spread.
-        let mut rows: Vec<_> = pose_rows(&registration)
-            .into_iter()
-            .filter(|row| row.mode != Mode::Fused)
-            .collect();
-        rows.extend(tracked_pose_rows(&track, &registration));
-        ctx.add_poses(rows);
-        Ok(json!({
-            "fields": report.fields,
-            "frames": report.frames,
-            "modes": registration.modes.iter().map(|m| m.name()).collect::<Vec<_>>(),
-            "em_to_ct": report.em_to_ct,
-            "tracker": report.tracker,
-            "track": report.track,
-            "ms_per_field": report.ms_per_field,
-            "tip_tool": tip_tool,
-            "reference_tool": reference_tool,
-        }))
+            fusion: t.fusion.name().into(),
+            lumen: t.lumen,
+        },
+        started,
+        &[],
+    );
+    let figures = vec![(
+        "distance.svg".to_owned(),
+        distance_figure(&registration, None, &[]),
+    )];
+    for file in tracking_files(&track, &registration, &report, &[], figures) {
+        ctx.add_output_file(file, json!({"job_kind": kind, "video_asset": r.video.id}))?;
     }
+    // The registration's modes and the tracker's baselines as they are, mode f with its spread.
+    let mut rows: Vec<_> = pose_rows(&registration)
+        .into_iter()
+        .filter(|row| row.mode != Mode::Fused)
+        .collect();
+    rows.extend(tracked_pose_rows(&track, &registration));
+    ctx.add_poses(rows);
+    Ok(json!({
+        "fields": report.fields,
+        "frames": report.frames,
+        "modes": registration.modes.iter().map(|m| m.name()).collect::<Vec<_>>(),
+        "em_to_ct": report.em_to_ct,
+        "tracker": report.tracker,
+        "track": report.track,
+        "ms_per_field": report.ms_per_field,
+        "tip_tool": tip_tool,
+        "reference_tool": reference_tool,
+        "anchors": anchor_count,
+    }))
 }

@@ -66,7 +66,7 @@ async function start(): Promise<void> {
   useCsrf(me.csrf_token);
   $("#rater").textContent = me.name;
   const job = await getJson<Job>(`/jobs/${jobId}`);
-  const mode = job.kind === "track-video" ? "f" : "e";
+  const mode = job.kind === "register-video" ? "e" : "f";
   const [poses, { inputs, session }] = await Promise.all([allPoses(jobId, mode), assetsOf(job)]);
   if (poses.length === 0) throw new Error(`job ${jobId} stored no poses of mode ${mode}`);
   const video = inputs.find((a) => a.kind === "video");
@@ -323,6 +323,19 @@ async function start(): Promise<void> {
   $("#redo").addEventListener("click", () => void undoRedo("redo"));
   $("#next-needed").addEventListener("click", () => void nextNeeded());
   $("#play").addEventListener("click", play);
+  $("#re-track").addEventListener("click", () => {
+    void request(`/jobs/${jobId}/re-track`, { method: "POST" })
+      .then((r) => r.json() as Promise<Job>)
+      .then((queued) => {
+        status.replaceChildren(`re-track queued through your accepted fields: its review page is `);
+        const link = document.createElement("a");
+        link.href = `review.html?job=${queued.id}`;
+        link.textContent = `job ${queued.id.slice(0, 8)}`;
+        status.append(link, " once it has succeeded");
+        status.dataset.kind = "ok";
+      })
+      .catch((e: unknown) => say(`no re-track: ${e instanceof Error ? e.message : String(e)}`, "error"));
+  });
   $("#every").addEventListener("change", () => void refreshProgress());
   $<HTMLSelectElement>("#overlay-kind").addEventListener("change", (e) => {
     views.overlay = (e.target as HTMLSelectElement).value === "edges" ? "edges" : "blend";
