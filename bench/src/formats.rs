@@ -144,29 +144,60 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
     for frame in 0..times.len() {
         for parity in ["top", "bottom"] {
             let seconds = field(&mut stream, frame, parity)?;
-            if frame == 0 && parity == "top" {
-                cold.push(seconds);
-            } else {
+            // The clip's first request reads its frame table; the jumps below time that apart.
+            if frame > 0 || parity != "top" {
                 steps.push(seconds);
             }
         }
     }
     let stepped_seconds = started.elapsed().as_secs_f64();
-    let _ = child.kill();
-    let _ = child.wait();
-    // Cold jumps: a fresh server (nothing decoded), one connection, a request at a random frame each.
-    let (mut child, api) = start_server(&data_dir, &[])?;
-    let mut stream = std::net::TcpStream::connect(api.base.trim_start_matches("http://"))?;
-    for _ in 0..10 {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let frame = (seed >> 33) as usize % times.len();
+    // Jumps: a second clip of 40 s (other content, so nothing of it is decoded), a request each at frames 90
+    // apart: more than three runs apart, so that no jump finds its run decoded ahead by the one before.
+    let far = work.path().join("pal-long.mp4");
+    let status = Command::new("ffmpeg")
+        .args([
+            "-v",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=720x576:rate=25",
+        ])
+        .args([
+            "-frames:v",
+            "1000",
+            "-c:v",
+            "libx264",
+            "-g",
+            "25",
+            "-flags",
+            "+ildct+ilme",
+        ])
+        .args(["-x264-params", "tff=1", "-pix_fmt", "yuv420p"])
+        .arg(&far)
+        .status()?;
+    if !status.success() {
+        bail!("ffmpeg could not make the long test clip");
+    }
+    let far_video = api.upload(&session, "video", &far)?;
+    // Its first request reads the frame table (ffprobe over the whole clip), once per video.
+    let started = Instant::now();
+    http_get(
+        &mut stream,
+        &api,
+        &format!("/api/v1/assets/{far_video}/frames/0?mode=top_field&format=jpeg"),
+    )?;
+    let first_of_video = started.elapsed().as_secs_f64();
+    for k in 1..11 {
+        // A reviewer clicks the timeline now and then, not back to back: the runs the last jump started
+        // decoding ahead are done by the next.
+        std::thread::sleep(std::time::Duration::from_millis(1500));
+        let frame = 90 * k + 37;
         let started = Instant::now();
         http_get(
             &mut stream,
             &api,
-            &format!("/api/v1/assets/{video}/frames/{frame}?mode=top_field&format=jpeg"),
+            &format!("/api/v1/assets/{far_video}/frames/{frame}?mode=top_field&format=jpeg"),
         )?;
         cold.push(started.elapsed().as_secs_f64());
     }
@@ -190,7 +221,8 @@ pub fn formats(dir: &Path, slices: usize) -> anyhow::Result<()> {
         "video_fields_served": { "size": [720, 576], "format": "jpeg", "steps": step_count,
             "step_median_ms": step_median, "step_p99_ms": step_p99,
             "fields_per_second_stepping_through": (2 * times.len()) as f64 / stepped_seconds,
-            "jumps": 11, "jump_median_ms": cold_median, "jump_p99_ms": cold_p99 },
+            "jumps": 10, "jump_median_ms": cold_median, "jump_p99_ms": cold_p99,
+            "first_request_of_a_video_ms": first_of_video * 1e3 },
     });
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())

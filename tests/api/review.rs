@@ -4,6 +4,12 @@
 use crate::common::{assert_problem, read_as, TestApp};
 use serde_json::{json, Value};
 
+/// A served pose's rotation (its `quaternion`, w x y z).
+fn rotation(pose: &Value) -> nalgebra::UnitQuaternion<f64> {
+    let q: Vec<f64> = serde_json::from_value(pose["quaternion"].clone()).unwrap();
+    nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
 /// Labels the fields of the succeeded track or registration `job` of `session` as two reviewers and checks
 /// what is stored and what the agreement says.
 pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str) {
@@ -319,13 +325,7 @@ pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str)
             .iter()
             .find(|p| p["frame"] == frame && p["field"] == "top")
             .unwrap();
-        let q: Vec<f64> = serde_json::from_value(p["quaternion"].clone()).unwrap();
-        (
-            p["time_s"].as_f64().unwrap(),
-            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                q[0], q[1], q[2], q[3],
-            )),
-        )
+        (p["time_s"].as_f64().unwrap(), rotation(p))
     };
     let (time_3, tracked_3) = pose_of(3);
     let exported_3 = camera

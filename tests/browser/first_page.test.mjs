@@ -3,15 +3,11 @@
 
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
-import { spawn, execFileSync } from "node:child_process";
-import { mkdtempSync, rmSync, existsSync, readFileSync } from "node:fs";
+import { execFileSync } from "node:child_process";
+import { mkdtempSync, existsSync, readFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { createInterface } from "node:readline";
-import { chromium } from "playwright-core";
-
-const carinaBin = process.env.CARINA_BIN || new URL("../../target/debug/carina", import.meta.url).pathname;
-const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
+import { carinaBin, chromiumPath, launchChromium, startCarina, tearDown } from "./harness.mjs";
 
 let server;
 let base;
@@ -50,29 +46,13 @@ before(async () => {
   assert.ok(existsSync(carinaBin), `no carina binary at ${carinaBin}: run cargo build first`);
   assert.ok(existsSync(chromiumPath), `no Chromium at ${chromiumPath}: apt-get install chromium`);
   dataDir = mkdtempSync(join(tmpdir(), "carina-browser-"));
-  server = spawn(carinaBin, ["serve"], {
-    env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_BIND: "127.0.0.1:0", CARINA_LOG_FILTER: "warn", CARINA_HEARTBEAT_SECONDS: "0.2" },
-    stdio: ["ignore", "pipe", "inherit"],
-  });
-  const lines = createInterface({ input: server.stdout });
-  base = await new Promise((resolve, reject) => {
-    server.once("exit", (code) => reject(new Error(`carina exited with ${code}`)));
-    lines.once("line", (line) => resolve(line.replace("carina listening on ", "").replace(/\/$/, "")));
-  });
+  ({ server, base } = await startCarina("serve", dataDir));
   cli(["user", "add", ADMIN, "--admin", "--password-stdin"], `${PASSWORD}\n`);
   token = cli(["token", "add", ADMIN, "browser tests", "--write"]).split("\n").find((l) => l.startsWith("carina_"));
-  browser = await chromium.launch({
-    executablePath: chromiumPath,
-    args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-      "--disable-component-update", "--disable-sync"],
-  });
+  browser = await launchChromium();
 });
 
-after(async () => {
-  if (browser) await browser.close();
-  if (server) server.kill("SIGKILL");
-  if (dataDir) rmSync(dataDir, { recursive: true, force: true });
-});
+after(() => tearDown({ browser, server, dataDir }));
 
 test("a person curates a session and verifies an upload, following the job live", async () => {
   const page = await loggedInPage();

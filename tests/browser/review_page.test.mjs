@@ -6,15 +6,11 @@
 
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
-import { spawn, execFileSync } from "node:child_process";
-import { mkdtempSync, rmSync, existsSync } from "node:fs";
+import { execFileSync } from "node:child_process";
+import { mkdtempSync, existsSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { createInterface } from "node:readline";
-import { chromium } from "playwright-core";
-
-const carinaBin = process.env.CARINA_BIN || new URL("../../target/debug/carina", import.meta.url).pathname;
-const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
+import { carinaBin, launchChromium, startCarina, tearDown } from "./harness.mjs";
 const shots = process.env.SCREENSHOTS_DIR || tmpdir();
 
 let server;
@@ -72,15 +68,7 @@ before(async () => {
   dataDir = mkdtempSync(join(tmpdir(), "carina-review-"));
   // The demo's phantom, short: `carina demo` finds it in its place and uses it.
   cli(["phantom", "--seed", "1", "--frames", "16", "--out", join(dataDir, "phantom", "demo-seed-1")]);
-  server = spawn(carinaBin, ["demo"], {
-    env: { ...env(), CARINA_BIND: "127.0.0.1:0", CARINA_HEARTBEAT_SECONDS: "0.2" },
-    stdio: ["ignore", "pipe", "inherit"],
-  });
-  const lines = createInterface({ input: server.stdout });
-  base = await new Promise((resolve, reject) => {
-    server.once("exit", (code) => reject(new Error(`carina demo exited with ${code}`)));
-    lines.once("line", (line) => resolve(line.replace("carina listening on ", "").replace(/\/$/, "")));
-  });
+  ({ server, base } = await startCarina("demo", dataDir));
   token = cli(["token", "add", "demo", "review tests", "--write"]).split("\n").find((l) => l.startsWith("carina_"));
   // The demo builds the model, then tracks the video.
   const [project] = (await json("/projects")).items.filter((p) => p.name === "Phantom");
@@ -97,18 +85,10 @@ before(async () => {
     assert.ok(waited < 600, "the demo did not track its video within 10 minutes");
     await sleep(1000);
   }
-  browser = await chromium.launch({
-    executablePath: chromiumPath,
-    args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-      "--disable-component-update", "--disable-sync"],
-  });
+  browser = await launchChromium();
 });
 
-after(async () => {
-  if (browser) await browser.close();
-  if (server) server.kill("SIGKILL");
-  if (dataDir) rmSync(dataDir, { recursive: true, force: true });
-});
+after(() => tearDown({ browser, server, dataDir }));
 
 test("a reviewer corrects a roll, rejects a field, undoes and redoes, and finds it all after a reload", async () => {
   const { page, errors } = await demoPage();

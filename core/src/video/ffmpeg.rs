@@ -189,6 +189,18 @@ fn seek_to(times: &[f64], t: f64) -> (String, String) {
     )
 }
 
+/// The frame-picking filter followed by `deinterlace`'s: a field has its lines doubled back to the frame's
+/// height (nearest neighbour, so that no line of the other field's instant is mixed in).
+fn with_deinterlacing(select: String, deinterlace: Option<Deinterlace>) -> String {
+    let then = match deinterlace {
+        Some(Deinterlace::TopField) => "field=top,scale=iw:ih*2:flags=neighbor",
+        Some(Deinterlace::BottomField) => "field=bottom,scale=iw:ih*2:flags=neighbor",
+        Some(Deinterlace::Yadif) => "yadif=mode=send_frame",
+        None => return select,
+    };
+    format!("{select},{then}")
+}
+
 /// Frame `index` of the video as RGB, given the frame table from [`frame_times`].
 pub fn frame_rgb(
     path: &Path,
@@ -234,19 +246,8 @@ pub fn frames_rgb_run(
         )
     })?;
     let count = count.clamp(1, times.len() - first);
-    let (start_text, select) = seek_to(times, t);
-    let mut filters = vec![select];
-    match deinterlace {
-        Some(Deinterlace::TopField) => {
-            filters.push("field=top,scale=iw:ih*2:flags=neighbor".into())
-        }
-        Some(Deinterlace::BottomField) => {
-            filters.push("field=bottom,scale=iw:ih*2:flags=neighbor".into())
-        }
-        Some(Deinterlace::Yadif) => filters.push("yadif=mode=send_frame".into()),
-        None => {}
-    }
-    let filter = filters.join(",");
+    let (start_text, filter) = seek_to(times, t);
+    let filter = with_deinterlacing(filter, deinterlace);
     let frames = count.to_string();
     let out = run(
         &file,
@@ -423,10 +424,23 @@ pub fn frame_stream(
     end: usize,
     size: (u32, u32),
 ) -> Result<FrameStream, FormatError> {
+    frame_stream_deinterlaced(path, times, first, end, size, None)
+}
+
+/// [`frame_stream`] of fields, or of frames through yadif: each frame as soon as it is decoded.
+pub fn frame_stream_deinterlaced(
+    path: &Path,
+    times: &[f64],
+    first: usize,
+    end: usize,
+    size: (u32, u32),
+    deinterlace: Option<Deinterlace>,
+) -> Result<FrameStream, FormatError> {
     let (file, p) = names(path)?;
     let end = end.min(times.len());
     let t = times.get(first).copied().unwrap_or(0.0);
     let (start_text, filter) = seek_to(times, t);
+    let filter = with_deinterlacing(filter, deinterlace);
     let mut child = Command::new("ffmpeg")
         .args([
             "-v",

@@ -9,8 +9,8 @@ mod image_sequence;
 mod undistort;
 
 pub use ffmpeg::{
-    encoder, frame_rgb, frame_rgb_sized, frame_stream, frame_times, frames_rgb_run, probe,
-    Deinterlace, Encoder, FrameStream, VideoInfo,
+    encoder, frame_rgb, frame_rgb_sized, frame_stream, frame_stream_deinterlaced, frame_times,
+    frames_rgb_run, probe, Deinterlace, Encoder, FrameStream, VideoInfo,
 };
 pub use image_sequence::ImageSequence;
 pub use undistort::undistort;

@@ -109,13 +109,26 @@ pub async fn frame(
         _ => None,
     };
     let (path, times) = frame_table(&state, &asset).await?;
-    // The size probed at upload saves an ffprobe run per frame.
+    // The size probed at upload saves an ffprobe run.
     let size = match (
         asset.metadata["format"]["width"].as_u64(),
         asset.metadata["format"]["height"].as_u64(),
     ) {
-        (Some(w), Some(h)) => Some((w as u32, h as u32)),
-        _ => None,
+        (Some(w), Some(h)) => (w as u32, h as u32),
+        _ => {
+            let probed = path.clone();
+            let info = tokio::task::spawn_blocking(move || carina_core::video::probe(&probed))
+                .await
+                .map_err(ApiError::internal)?
+                .map_err(|e| {
+                    ApiError::new(
+                        StatusCode::UNPROCESSABLE_ENTITY,
+                        Code::UnreadableFile,
+                        e.to_string(),
+                    )
+                })?;
+            (info.width, info.height)
+        }
     };
     if index >= times.len() {
         return Err(Invalid::new(

@@ -1,19 +1,21 @@
 //! Decoded video frames, kept between requests so that a reviewer stepping through a video is served from
-//! memory. Starting ffmpeg, seeking and decoding up to the frame costs about a tenth of a second per request;
-//! here a request decodes the whole run of [`RUN`] frames its frame falls in with one ffmpeg process, and the
-//! run beside it is decoded ahead (in the background) once the reviewer is halfway towards it, and so is the
-//! other field's run of the same frames, since a reviewer steps from a frame's top field to its bottom one
-//! (ffmpeg separates fields before its conversion to RGB, so a field is decoded as such). Runs are kept
-//! in a moka cache weighed by their pixels, bounded by `frame_cache_mib`; the least used go first. A request
-//! that finds its run being decoded waits for that decode rather than starting a second one.
+//! memory. Starting ffmpeg, seeking and decoding up to a frame costs about a tenth of a second; here the first
+//! request for a frame starts one ffmpeg on the whole run of [`RUN`] frames it falls in and is answered as soon as
+//! its own frame is out of the decoder, while the rest of the run goes on decoding into memory. The run the
+//! reviewer is heading for is started ahead once they are halfway towards it, and so is the other field's run of
+//! the same frames, since a reviewer steps from a frame's top field to its bottom one (ffmpeg separates fields
+//! before its conversion to RGB, so a field is decoded as such). A request for a frame still being decoded waits
+//! for that frame only. Runs are kept in a moka cache weighed by their pixels, bounded by `frame_cache_mib`; the
+//! least used go first.
 
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 
-use carina_core::video::{frames_rgb_run, Deinterlace};
+use carina_core::video::{frame_stream_deinterlaced, Deinterlace};
 use carina_core::FormatError;
 use image::RgbImage;
 use moka::future::Cache;
+use tokio::sync::watch;
 
 use super::decoded_assets::FrameTimes;
 use crate::domain::Sha256;
@@ -58,35 +60,74 @@ pub struct VideoSource {
     pub sha256: Sha256,
     pub path: PathBuf,
     pub times: Arc<FrameTimes>,
-    /// The picture size probed at upload, which saves an ffprobe run per decode.
-    pub size: Option<(u32, u32)>,
+    /// The picture size probed at upload.
+    pub size: (u32, u32),
 }
 
-/// A decoded frame: its run, kept alive while the frame is used, and where in it the frame is.
-pub struct DecodedFrame {
-    run: Arc<Vec<RgbImage>>,
-    at: usize,
+/// How far a run's decoding has come.
+#[derive(Debug, Clone, PartialEq)]
+enum Decoding {
+    /// This many frames are out.
+    Under(usize),
+    Done,
+    Failed(FormatError),
 }
+
+/// A run of frames, filled while its decoder runs.
+struct Run {
+    frames: RwLock<Vec<Arc<RgbImage>>>,
+    progress: watch::Sender<Decoding>,
+}
+
+impl Run {
+    fn bytes(&self) -> usize {
+        self.frames
+            .read()
+            .map(|f| f.iter().map(|i| i.as_raw().len()).sum())
+            .unwrap_or(0)
+    }
+
+    /// Frame `at` of the run once it is decoded.
+    async fn frame(&self, at: usize, file: &str) -> Result<Arc<RgbImage>, FormatError> {
+        let mut progress = self.progress.subscribe();
+        let reached = progress
+            .wait_for(|d| !matches!(d, Decoding::Under(n) if *n <= at))
+            .await
+            .map(|d| d.clone())
+            .unwrap_or(Decoding::Done);
+        if let Decoding::Failed(e) = reached {
+            return Err(e);
+        }
+        let frames = self
+            .frames
+            .read()
+            .map_err(|_| FormatError::new(file, "a decoder stopped while holding its frames"))?;
+        frames
+            .get(at)
+            .cloned()
+            .ok_or_else(|| FormatError::new(file, format!("has no frame {at} in this run")))
+    }
+}
+
+/// A decoded frame.
+pub struct DecodedFrame(Arc<RgbImage>);
 
 impl DecodedFrame {
     pub fn image(&self) -> &RgbImage {
-        &self.run[self.at]
+        &self.0
     }
 }
 
 #[derive(Clone)]
 pub struct VideoFrames {
-    cache: Cache<RunKey, Arc<Vec<RgbImage>>>,
+    cache: Cache<RunKey, Arc<Run>>,
 }
 
 impl VideoFrames {
     pub fn new(budget_mib: u64) -> Self {
         let cache = Cache::builder()
             .max_capacity(budget_mib.saturating_mul(1024))
-            .weigher(|_, run: &Arc<Vec<RgbImage>>| {
-                let bytes: usize = run.iter().map(|f| f.as_raw().len()).sum();
-                (bytes / 1024).clamp(1, u32::MAX as usize) as u32
-            })
+            .weigher(|_, run: &Arc<Run>| (run.bytes() / 1024).clamp(1, u32::MAX as usize) as u32)
             .build();
         Self { cache }
     }
@@ -106,77 +147,110 @@ impl VideoFrames {
     ) -> Result<DecodedFrame, FormatError> {
         let mode = deinterlace.map(DeinterlaceKey::from);
         let run_index = index / RUN;
-        let run = self.run(video, mode, run_index).await?;
         let at = index % RUN;
-        if at >= run.len() {
-            return Err(FormatError::new(
-                video.path.display().to_string(),
-                format!("frame {index} did not decode"),
-            ));
-        }
-        // Decode ahead in the direction the reviewer is going: forward past the middle of a run, backward in
-        // its first quarter.
+        let run = self.run(video, mode, run_index).await;
+        let file = video.path.display().to_string();
+        let frame = run.frame(at, &file).await.map(DecodedFrame)?;
+        // Then start ahead in the direction the reviewer is going (forward past the middle of a run, backward in
+        // its first quarter), and the other field of these frames: after this frame is out, so that their
+        // decoders do not compete with its own.
         let runs = video.times.len().div_ceil(RUN);
-        let ahead = if at >= RUN / 2 && run_index + 1 < runs {
-            Some(run_index + 1)
+        if at >= RUN / 2 && run_index + 1 < runs {
+            self.run(video, mode, run_index + 1).await;
         } else if at < RUN / 4 && run_index > 0 {
-            Some(run_index - 1)
-        } else {
-            None
-        };
-        let other_field = match mode {
-            Some(DeinterlaceKey::TopField) => Some(DeinterlaceKey::BottomField),
-            Some(DeinterlaceKey::BottomField) => Some(DeinterlaceKey::TopField),
-            _ => None,
-        };
-        let wanted = ahead
-            .map(|ahead| (mode, ahead))
-            .into_iter()
-            .chain(other_field.map(|other| (Some(other), run_index)));
-        for (mode, run_index) in wanted {
-            if !self
-                .cache
-                .contains_key(&(video.sha256.clone(), mode, run_index))
-            {
-                let this = self.clone();
-                let video = video.clone();
-                tokio::spawn(async move {
-                    // A failure here is met again, and reported, by the request that needs the run.
-                    let _ = this.run(&video, mode, run_index).await;
-                });
-            }
+            self.run(video, mode, run_index - 1).await;
         }
-        Ok(DecodedFrame { run, at })
+        match mode {
+            Some(DeinterlaceKey::TopField) => {
+                self.run(video, Some(DeinterlaceKey::BottomField), run_index)
+                    .await;
+            }
+            Some(DeinterlaceKey::BottomField) => {
+                self.run(video, Some(DeinterlaceKey::TopField), run_index)
+                    .await;
+            }
+            _ => {}
+        }
+        Ok(frame)
     }
 
+    /// The run, its decoder started if it is neither kept nor being decoded.
     async fn run(
         &self,
         video: &VideoSource,
         mode: Option<DeinterlaceKey>,
         run_index: usize,
-    ) -> Result<Arc<Vec<RgbImage>>, FormatError> {
+    ) -> Arc<Run> {
         let key = (video.sha256.clone(), mode, run_index);
         let video = video.clone();
+        let cache = self.cache.clone();
         self.cache
-            .try_get_with(key, async move {
-                let file = video.path.display().to_string();
-                tokio::task::spawn_blocking(move || {
-                    frames_rgb_run(
-                        &video.path,
-                        &video.times,
-                        run_index * RUN,
-                        RUN,
-                        mode.map(Deinterlace::from),
-                        video.size,
-                    )
-                })
-                .await
-                .map_err(|e| FormatError::new(file, format!("the decoder stopped: {e}")))?
-                .map(Arc::new)
+            .get_with(key.clone(), async move {
+                let (progress, _) = watch::channel(Decoding::Under(0));
+                let run = Arc::new(Run {
+                    frames: RwLock::new(Vec::with_capacity(RUN)),
+                    progress,
+                });
+                let filling = run.clone();
+                tokio::spawn(async move {
+                    let decoded = filling.clone();
+                    let outcome = tokio::task::spawn_blocking(move || {
+                        decode(&video, mode, run_index, &decoded)
+                    })
+                    .await
+                    .unwrap_or_else(|e| {
+                        Err(FormatError::new(
+                            "a video",
+                            format!("the decoder stopped: {e}"),
+                        ))
+                    });
+                    match outcome {
+                        // Put back, so that the cache weighs the run as it now is.
+                        Ok(()) => {
+                            cache.insert(key, filling.clone()).await;
+                            filling.progress.send_replace(Decoding::Done);
+                        }
+                        // Not kept: a later request tries again and meets the error itself.
+                        Err(e) => {
+                            filling.progress.send_replace(Decoding::Failed(e));
+                            cache.invalidate(&key).await;
+                        }
+                    }
+                });
+                run
             })
             .await
-            .map_err(|e| (*e).clone())
     }
+}
+
+/// Decodes a run into `run`, saying after each frame how far it has come (its caller says when it is done).
+fn decode(
+    video: &VideoSource,
+    mode: Option<DeinterlaceKey>,
+    run_index: usize,
+    run: &Run,
+) -> Result<(), FormatError> {
+    let first = run_index * RUN;
+    let end = (first + RUN).min(video.times.len());
+    let mut stream = frame_stream_deinterlaced(
+        &video.path,
+        &video.times,
+        first,
+        end,
+        video.size,
+        mode.map(Deinterlace::from),
+    )?;
+    while let Some((_, frame)) = stream.next_frame()? {
+        let count = match run.frames.write() {
+            Ok(mut frames) => {
+                frames.push(Arc::new(frame));
+                frames.len()
+            }
+            Err(_) => break,
+        };
+        run.progress.send_replace(Decoding::Under(count));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -214,8 +288,20 @@ mod tests {
             sha256: Sha256::parse(&"ab".repeat(32)).unwrap(),
             path,
             times: Arc::new(FrameTimes(times)),
-            size: Some((64, 48)),
+            size: (64, 48),
         }
+    }
+
+    /// What the decoders have finished, once they have.
+    async fn settled(frames: &VideoFrames) -> (u64, u64) {
+        for _ in 0..300 {
+            let runs: Vec<_> = frames.cache.iter().map(|(_, run)| run).collect();
+            if runs.iter().all(|r| *r.progress.borrow() == Decoding::Done) {
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+        frames.usage().await
     }
 
     #[tokio::test]
@@ -232,8 +318,8 @@ mod tests {
                 "frame {n} of its run is not frame {n}"
             );
         }
-        // Three runs (0–24, 25–49, 50–59), each decoded once whatever was asked and decoded ahead.
-        let (runs, kib) = frames.usage().await;
+        // Three runs (0–24, 25–49, 50–59), each decoded once whatever was asked and started ahead.
+        let (runs, kib) = settled(&frames).await;
         assert_eq!(runs, 3);
         assert_eq!(kib, (60 * 64 * 48 * 3 / 1024) as u64);
     }
@@ -243,56 +329,45 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let video = test_video(dir.path());
         let frames = VideoFrames::new(64);
-        let top = frames
-            .frame(&video, 3, Some(Deinterlace::TopField))
-            .await
-            .unwrap();
-        let alone = carina_core::video::frame_rgb(
-            &video.path,
-            &video.times,
-            3,
-            Some(Deinterlace::TopField),
-        )
-        .unwrap();
-        assert!(top.image() == &alone);
-        // The bottom field's run is decoded in the background, without a request for it.
-        let key = (video.sha256.clone(), Some(DeinterlaceKey::BottomField), 0);
-        for _ in 0..200 {
-            if frames.cache.contains_key(&key) {
-                break;
-            }
-            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        for (n, mode) in [
+            (3, Deinterlace::TopField),
+            (3, Deinterlace::BottomField),
+            (40, Deinterlace::BottomField),
+        ] {
+            let field = frames.frame(&video, n, Some(mode)).await.unwrap();
+            let alone =
+                carina_core::video::frame_rgb(&video.path, &video.times, n, Some(mode)).unwrap();
+            assert!(field.image() == &alone, "{mode:?} of frame {n}");
         }
-        assert!(
-            frames.cache.contains_key(&key),
-            "the bottom field's run was not decoded ahead"
-        );
-        let bottom = frames
-            .frame(&video, 3, Some(Deinterlace::BottomField))
-            .await
-            .unwrap();
-        let alone = carina_core::video::frame_rgb(
-            &video.path,
-            &video.times,
-            3,
-            Some(Deinterlace::BottomField),
-        )
-        .unwrap();
-        assert!(bottom.image() == &alone);
+        // Frame 3's top field started its bottom field's run; frame 40's bottom field its top field's and,
+        // past the middle of its run, the next run's bottom field: five runs, and no more.
+        assert_eq!(settled(&frames).await.0, 5);
+    }
+
+    #[tokio::test]
+    async fn a_missing_file_is_an_error_and_is_not_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut video = test_video(dir.path());
+        video.path = dir.path().join("gone.mp4");
+        let frames = VideoFrames::new(64);
+        for _ in 0..2 {
+            assert!(frames.frame(&video, 5, None).await.is_err());
+        }
+        assert_eq!(settled(&frames).await.0, 0);
     }
 
     #[tokio::test]
     async fn the_budget_holds() {
         let dir = tempfile::tempdir().unwrap();
         let video = test_video(dir.path());
-        // A run of 25 frames of 64×48 is 225 KiB: a budget of 1 MiB holds four of them, not all six kinds.
+        // A run of 25 frames of 64×48 is 225 KiB: a budget of 1 MiB holds four of them, not all eight.
         let frames = VideoFrames::new(1);
         for mode in [None, Some(Deinterlace::TopField), Some(Deinterlace::Yadif)] {
             for n in [0usize, 30] {
                 frames.frame(&video, n, mode).await.unwrap();
             }
         }
-        let (_, kib) = frames.usage().await;
+        let (_, kib) = settled(&frames).await;
         assert!(kib <= 1024, "{kib} KiB kept");
     }
 }
