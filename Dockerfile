@@ -1,17 +1,19 @@
-# carina: the web step on Node (three.js into static/vendor/), the binary on the Rust 1.95 image (it embeds
-# static/, vendor included), run on slim Debian as a non-root user with data in a volume. ffmpeg reads the
+# carina: the web step on Node (the review page's TypeScript checked and bundled into static/build/, three.js
+# into static/vendor/), the binary on the Rust 1.95 image (it embeds static/, both included), run on slim Debian as a non-root user with data in a volume. ffmpeg reads the
 # bronchoscope videos (as a subprocess). The same steps as scripts/demo.sh and .ci/run; no Docker engine runs
 # where carina is developed, so keep them in step.
 FROM node:20-bookworm-slim AS web
 WORKDIR /src
-COPY web/package.json web/package-lock.json web/build.mjs web/
+COPY web/package.json web/package-lock.json web/build.mjs web/tsconfig.json web/eslint.config.mjs web/
+COPY web/src web/src
 COPY static static
-RUN npm --prefix web ci --no-audit --no-fund && npm --prefix web run build
+RUN npm --prefix web ci --no-audit --no-fund && npm --prefix web run check && npm --prefix web run build
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
 COPY --from=web /src/static/vendor static/vendor
+COPY --from=web /src/static/build static/build
 RUN cargo build --release --locked --bin carina
 
 FROM debian:bookworm-slim

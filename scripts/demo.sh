@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The README's first command: installs what the demo needs and is missing (Debian's ffmpeg, three.js from npm
-# into static/vendor/), builds carina and runs `carina demo`, which prints the URL to open. Extra arguments go
-# to `carina demo` (say, --bind 127.0.0.1:9000).
+# The README's first command: installs what the demo needs and is missing (Debian's ffmpeg; from npm, three.js
+# into static/vendor/ and the review page bundled into static/build/), builds carina and runs `carina demo`,
+# which prints the URL to open. Extra arguments go to `carina demo` (say, --bind 127.0.0.1:9000).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
