@@ -101,6 +101,11 @@ async function start(): Promise<void> {
     () => {
       document.body.dataset.settled = `${state.index}:${state.rollDelta.toFixed(2)}`;
     },
+    (which, detail) => {
+      const box = $(which === "video" ? "#video-problem" : "#virtual-problem");
+      box.textContent = detail ?? "";
+      box.hidden = detail === null;
+    },
   );
   const ct = session.find((a) => a.kind === "ct_volume" && !("source_asset" in a.metadata));
   const planes = ct ? new CtPlanes(ct.id, [$("#plane-axial"), $("#plane-coronal"), $("#plane-sagittal")]) : null;

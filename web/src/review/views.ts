@@ -18,6 +18,7 @@ class LatestPicture {
   constructor(
     private readonly img: HTMLImageElement,
     private readonly onShown: () => void,
+    private readonly onProblem: (detail: string | null) => void,
   ) {}
 
   show(url: string): void {
@@ -44,13 +45,13 @@ class LatestPicture {
         this.shownUrl = URL.createObjectURL(blob);
         this.img.src = this.shownUrl;
         this.img.dataset.source = url;
-        this.img.title = "";
+        this.onProblem(null);
       } else {
         const problem = (await response.json().catch(() => ({}))) as { detail?: string };
         this.bitmap.current = null;
         this.img.removeAttribute("src");
         this.img.dataset.source = url;
-        this.img.title = problem.detail ?? `${response.status}`;
+        this.onProblem(problem.detail ?? `${response.status} ${response.statusText}`);
       }
     } finally {
       this.inFlight = false;
@@ -74,13 +75,15 @@ export class FieldViews {
     virtualImg: HTMLImageElement,
     private readonly overlayCanvas: HTMLCanvasElement,
     private readonly onSettled: () => void,
+    /// What the server said when a picture could not be made (null once one could), per picture.
+    onProblem: (which: "video" | "virtual", detail: string | null) => void,
   ) {
     const shown = () => {
       this.drawOverlay();
       if (this.settled()) this.onSettled();
     };
-    this.video = new LatestPicture(videoImg, shown);
-    this.virtual = new LatestPicture(virtualImg, shown);
+    this.video = new LatestPicture(videoImg, shown, (d) => onProblem("video", d));
+    this.virtual = new LatestPicture(virtualImg, shown, (d) => onProblem("virtual", d));
   }
 
   settled(): boolean {
