@@ -9,6 +9,7 @@ for package in "$@"; do
   case "$package" in
     ffmpeg) command -v ffmpeg >/dev/null && command -v ffprobe >/dev/null || missing+=(ffmpeg) ;;
     chromium) [ -x "${CHROMIUM:-/usr/bin/chromium}" ] || missing+=(chromium) ;;
+    python3-venv) python3 -c "import ensurepip, venv" 2>/dev/null || missing+=(python3-venv) ;;
     *) command -v "$package" >/dev/null || missing+=("$package") ;;
   esac
 done

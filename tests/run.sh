@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # The whole test suite: Rust unit and end-to-end tests (SQLite always; PostgreSQL too when
 # CARINA_TEST_DATABASE_URL is set), then the browser tests in Debian's headless Chromium.
-# Installs what it needs first: Chromium and ffmpeg from Debian's packages, playwright-core and three.js from npm.
+# Installs what it needs first: Chromium and ffmpeg from Debian's packages, playwright-core and the front end's
+# tools from npm, rerun-sdk from PyPI.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 chromium="${CHROMIUM:-/usr/bin/chromium}"
-CHROMIUM="$chromium" bash scripts/system_packages.sh chromium ffmpeg
+CHROMIUM="$chromium" bash scripts/system_packages.sh chromium ffmpeg python3-venv
 if [ -z "${CARINA_TEST_DATABASE_URL:-}" ]; then
   if [ -n "${CI:-}" ]; then
     echo "tests/run.sh: CI is set but CARINA_TEST_DATABASE_URL is not: CI runs every test on PostgreSQL too" >&2
@@ -19,6 +20,17 @@ fi
 # linted (eslint), then bundled by esbuild into static/build/; three.js from npm into static/vendor/ (neither is
 # committed).
 (cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent check && npm run --silent build)
+# Rerun's own reader (pip's rerun-sdk, the SDK's version) to verify the recordings the tracking jobs write.
+if python3 -m venv tests/.venv >/dev/null 2>&1 \
+  && tests/.venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk==0.36.3; then
+  tests/.venv/bin/rerun analytics disable >/dev/null 2>&1 || true
+  export RERUN_BIN="$PWD/tests/.venv/bin/rerun"
+elif [ -n "${CI:-}" ]; then
+  echo "tests/run.sh: cannot install rerun-sdk 0.36.3 from PyPI to verify the recordings" >&2
+  exit 1
+else
+  echo "tests/run.sh: rerun-sdk could not be installed, so the recordings are not verified" >&2
+fi
 cargo test --workspace --all-targets
 
 (cd tests && npm ci --no-audit --no-fund --loglevel=error)

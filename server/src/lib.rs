@@ -7,6 +7,7 @@ pub mod cli;
 pub mod config;
 pub mod domain;
 pub mod jobs;
+pub mod rerun_output;
 pub mod services;
 pub mod store;
 pub mod telemetry;

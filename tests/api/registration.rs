@@ -239,8 +239,52 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
         .filter(|a| a.produced_by_job.map(|j| j.to_string()) == Some(id.clone()))
         .map(|a| a.file_name.to_string())
         .collect();
-    for name in ["poses.csv", "modes.csv", "report.json", "distance.svg"] {
+    for name in [
+        "poses.csv",
+        "modes.csv",
+        "report.json",
+        "distance.svg",
+        "recording.rrd",
+    ] {
         assert!(names.contains(&name.to_owned()), "{name} not in {names:?}");
+    }
+    // The Rerun recording is one Rerun 0.36.3 reads: `rerun rrd verify` from pip's rerun-sdk, where the test
+    // command has installed it (RERUN_BIN).
+    let recording = app
+        .assets(&session, "")
+        .await
+        .into_iter()
+        .find(|a| {
+            a.produced_by_job.map(|j| j.to_string()) == Some(id.clone())
+                && a.file_name.as_str() == "recording.rrd"
+        })
+        .unwrap();
+    let bytes = app
+        .get(&format!("/api/v1/assets/{}/content", recording.id))
+        .await
+        .bytes()
+        .await
+        .unwrap();
+    assert!(
+        bytes.starts_with(b"RRF"),
+        "not a Rerun file: {:?}",
+        &bytes[..8.min(bytes.len())]
+    );
+    if let Ok(rerun) = std::env::var("RERUN_BIN") {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("recording.rrd");
+        std::fs::write(&path, &bytes).unwrap();
+        let verified = std::process::Command::new(&rerun)
+            .args(["rrd", "verify"])
+            .arg(&path)
+            .output()
+            .expect("RERUN_BIN runs");
+        assert!(
+            verified.status.success(),
+            "rerun rrd verify: {}{}",
+            String::from_utf8_lossy(&verified.stdout),
+            String::from_utf8_lossy(&verified.stderr)
+        );
     }
     // Reviewers label its fields.
     crate::review::reviewers_label_the_fields(&app, &session, &id).await;

@@ -70,6 +70,7 @@ problem_codes! {
     NotAVideo => "not_a_video",
     NotATrackingLog => "not_a_tracking_log",
     NotARegistration => "not_a_registration",
+    NotATrack => "not_a_track",
     JobNotFinished => "job_not_finished",
     NoPose => "no_pose",
     UnusableInputs => "unusable_inputs",

@@ -35,7 +35,7 @@ pub async fn re_track(
     if tracked.kind.as_str() != TRACK_VIDEO && tracked.kind.as_str() != RE_TRACK {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            Code::NotARegistration,
+            Code::NotATrack,
             format!(
                 "job {job} is a {} job: anchors steer a tracker, so re-track needs a track-video or re-track job",
                 tracked.kind.as_str()

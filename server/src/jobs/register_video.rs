@@ -146,7 +146,7 @@ fn placement(value: &Value) -> Result<nalgebra::Isometry3<f64>, Invalid> {
 /// The inputs by role.
 pub(super) struct Roles<'a> {
     pub video: &'a Asset,
-    calibration: &'a Asset,
+    pub calibration: &'a Asset,
     logs: Vec<&'a Asset>,
     shape_model: &'a Asset,
     deformation: &'a Asset,

@@ -22,7 +22,8 @@ use super::register_video::{
     register_session, registration_parameters, session_roles, unreadable, Registered,
 };
 use super::{JobContext, JobError, JobHandler};
-use crate::domain::Invalid;
+use crate::domain::{AssetKind, Invalid};
+use crate::rerun_output::{write_track_recording, TrackRecording};
 use crate::store::Asset;
 
 pub struct TrackVideo;
@@ -303,6 +304,29 @@ fn track(
     for file in tracking_files(&track, &registration, &report, &[], figures) {
         ctx.add_output_file(file, json!({"job_kind": kind, "video_asset": r.video.id}))?;
     }
+    // The recording for the Rerun viewer: written to a file of the job's own, then stored like the others.
+    ctx.set_stage("writing the Rerun recording");
+    let calibration = ctx
+        .calibration(r.calibration)
+        .map_err(|e| unreadable(r.calibration, e))?;
+    let recording = TrackRecording {
+        video: ctx.read_all(r.video)?,
+        calibration: &calibration,
+        registration: &registration,
+        track: &track,
+        deformation: &deformation,
+    };
+    let scratch = tempfile::tempdir().map_err(JobError::failed)?;
+    let rrd = scratch.path().join("recording.rrd");
+    write_track_recording(&rrd, &recording).map_err(JobError::message)?;
+    let bytes = std::fs::read(&rrd).map_err(JobError::failed)?;
+    ctx.add_output(
+        AssetKind::Other,
+        "recording.rrd",
+        "application/octet-stream",
+        bytes.into(),
+        json!({"job_kind": kind, "video_asset": r.video.id, "rerun": "0.36.3"}),
+    )?;
     // The registration's modes and the tracker's baselines as they are, mode f with its spread.
     let mut rows: Vec<_> = pose_rows(&registration)
         .into_iter()

@@ -10,7 +10,7 @@ use carina_core::registration::{FieldParity, Mode};
 use crate::domain::Verdict;
 use crate::store::{FrameLabel, RegisteredPose};
 
-/// The labels (ordered by frame, field and rater) with their poses.
+/// The labels, in time order and by rater, with their poses.
 pub fn labelled_poses(labels: &[FrameLabel], poses: &[RegisteredPose]) -> Vec<LabelledPose> {
     let tracked: HashMap<(i64, FieldParity, Mode), &RegisteredPose> = poses
         .iter()
@@ -52,8 +52,11 @@ pub fn labelled_poses(labels: &[FrameLabel], poses: &[RegisteredPose]) -> Vec<La
             })
         })
         .collect();
+    // In the video's time order (a frame's top field before its bottom one), raters by name.
     rows.sort_by(|a, b| {
-        (a.frame, a.field.name(), &a.rater).cmp(&(b.frame, b.field.name(), &b.rater))
+        a.time_s
+            .total_cmp(&b.time_s)
+            .then_with(|| a.rater.cmp(&b.rater))
     });
     rows
 }
