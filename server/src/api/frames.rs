@@ -43,6 +43,15 @@ pub async fn frame_table(
     Ok(state.decoded.frame_table(asset).await?)
 }
 
+/// A video ffmpeg could not read, as the answer says it.
+fn unreadable(e: carina_core::FormatError) -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        Code::UnreadableFile,
+        e.to_string(),
+    )
+}
+
 /// Frame `n` of a video asset.
 #[utoipa::path(get, path = "/api/v1/assets/{id}/frames/{n}", tag = "assets", params(FrameQuery),
     responses((status = 200, content_type = "image/png"), (status = 404, body = Problem),
@@ -120,13 +129,7 @@ pub async fn frame(
             let info = tokio::task::spawn_blocking(move || carina_core::video::probe(&probed))
                 .await
                 .map_err(ApiError::internal)?
-                .map_err(|e| {
-                    ApiError::new(
-                        StatusCode::UNPROCESSABLE_ENTITY,
-                        Code::UnreadableFile,
-                        e.to_string(),
-                    )
-                })?;
+                .map_err(unreadable)?;
             (info.width, info.height)
         }
     };
@@ -153,13 +156,7 @@ pub async fn frame(
         .frames
         .frame(&video, index, deinterlace)
         .await
-        .map_err(|e| {
-            ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                Code::UnreadableFile,
-                e.to_string(),
-            )
-        })?;
+        .map_err(unreadable)?;
     let encoded = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, String> {
         let undistorted;
         let picture = match &calibration {
