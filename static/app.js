@@ -379,6 +379,13 @@ function renderJobs() {
       review.href = `review.html?job=${job.id}`;
       actions.append(" ", review);
     }
+    // A tracking job's recording in the Rerun viewer: live while it runs, stored once it has succeeded.
+    const live = job.state === "running" && job.live_port;
+    if (["track-video", "re-track"].includes(job.kind) && (live || job.state === "succeeded")) {
+      const rerun = text("a", live ? "watch live in Rerun" : "Rerun", "rerun-link");
+      rerun.href = `rerun.html?job=${job.id}`;
+      actions.append(" ", rerun);
+    }
     if (job.state === "queued" || job.state === "running") {
       const cancel = text("button", job.cancel_requested ? "cancelling…" : "cancel", "secondary");
       cancel.disabled = job.cancel_requested;

@@ -161,7 +161,7 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
 
     assert_eq!(
         q.store
-            .heartbeat(&first, 60_000, 0.5, "late")
+            .heartbeat(&first, 60_000, 0.5, "late", None)
             .await
             .unwrap(),
         Heartbeat::Lost
@@ -177,7 +177,7 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     );
     assert_eq!(
         q.store
-            .heartbeat(&second, 60_000, 0.5, "halfway")
+            .heartbeat(&second, 60_000, 0.5, "halfway", Some(9877))
             .await
             .unwrap(),
         Heartbeat::Held {
@@ -187,6 +187,11 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     let running = q.store.get_job(id).await.unwrap();
     assert_eq!(running.progress, 0.5);
     assert_eq!(running.stage, "halfway");
+    assert_eq!(
+        running.live_port,
+        Some(9877),
+        "the live stream's port is kept"
+    );
 
     let fresh = Finish::Succeeded {
         result: json!({ "from": "fresh" }),
@@ -197,6 +202,7 @@ async fn an_expired_lease_is_claimed_again_and_the_stale_worker_is_fenced_off(ba
     let done = q.store.get_job(id).await.unwrap();
     assert_eq!(done.state, JobState::Succeeded);
     assert_eq!(done.attempt, 2);
+    assert_eq!(done.live_port, None, "a finished job streams nothing");
     assert_eq!(done.result, Some(json!({ "from": "fresh" })));
     assert_eq!(
         done.result_asset_ids.len(),
@@ -289,7 +295,10 @@ async fn cancellation_reaches_queued_and_running_jobs(backend: Backend) {
         JobState::Running
     );
     assert_eq!(
-        q.store.heartbeat(&lease, 60_000, 0.2, "x").await.unwrap(),
+        q.store
+            .heartbeat(&lease, 60_000, 0.2, "x", None)
+            .await
+            .unwrap(),
         Heartbeat::Held {
             cancel_requested: true
         }

@@ -1,4 +1,4 @@
-// The front end's build: the review page's TypeScript (src/review/) bundled by esbuild into static/build/, and
+// The front end's build: the review page's and the Rerun page's TypeScript (src/review/, src/rerun/) bundled by esbuild into static/build/, and
 // the npm build of three.js placed beside the plain-module pages (static/vendor/), which load it through an
 // import map. Neither output is committed; the server embeds static/ when it is built.
 import { copyFileSync, mkdirSync, existsSync } from "node:fs";
@@ -25,14 +25,20 @@ for (const [from, to] of files) {
 }
 console.log(`three.js copied to ${out}`);
 
-await build({
-  entryPoints: [join(here, "src", "review", "main.ts")],
-  bundle: true,
-  format: "esm",
-  target: "es2022",
-  minify: true,
-  sourcemap: "linked",
-  outfile: join(here, "..", "static", "build", "review.js"),
-  logLevel: "warning",
-});
-console.log("review page bundled into static/build/review.js");
+// The review page, and the page-wide Rerun viewer of a job.
+for (const [entry, bundle] of [
+  [join("review", "main.ts"), "review.js"],
+  [join("rerun", "main.ts"), "rerun.js"],
+]) {
+  await build({
+    entryPoints: [join(here, "src", entry)],
+    bundle: true,
+    format: "esm",
+    target: "es2022",
+    minify: true,
+    sourcemap: "linked",
+    outfile: join(here, "..", "static", "build", bundle),
+    logLevel: "warning",
+  });
+  console.log(`${entry} bundled into static/build/${bundle}`);
+}

@@ -10,12 +10,36 @@ use carina_core::evaluation::{
     fault_recoveries, field_errors, summarise, Fault, ModeSummary, PhantomTruth,
 };
 use carina_core::localisation::{
-    add_smoothed, smooth_em, track_camera, track_camera_within, AirwayLumen, Anchor,
-    ConstantVelocity, EmUse, Fusion, LumenOptions, RollUse, TrackingOptions,
+    add_smoothed, smooth_em, track_camera, track_camera_watched, track_camera_within, AirwayLumen,
+    Anchor, ConstantVelocity, EmUse, FieldWatch, Fusion, LumenOptions, ParticleCloud, RollUse,
+    TrackedField, TrackingOptions,
 };
 use carina_core::phantom::{self, Preset};
 use carina_core::registration::{Mode, RegistrationOptions};
 use common::case;
+
+/// A field a watch was shown: the field, its particles' weighted mean position, their count and total weight.
+type Seen = (TrackedField, nalgebra::Vector3<f64>, usize, f64);
+
+#[derive(Default)]
+struct Watch {
+    seen: std::sync::Mutex<Vec<Seen>>,
+}
+
+impl FieldWatch for Watch {
+    fn field(&self, tracked: &TrackedField, particles: &ParticleCloud) {
+        let (mut mean, mut count, mut total) = (nalgebra::Vector3::zeros(), 0, 0.0);
+        for (p, w) in particles.positions() {
+            mean += p.coords * w;
+            count += 1;
+            total += w;
+        }
+        self.seen
+            .lock()
+            .unwrap()
+            .push((tracked.clone(), mean, count, total));
+    }
+}
 
 fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
     summary.iter().find(|m| m.mode == name).unwrap()
@@ -103,9 +127,29 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
             },
         )
         .unwrap();
-        // Same seed, same poses.
-        let again = track_camera(&registration, &dynamics, &defaults).unwrap();
+        // Same seed, same poses; a watch sees each field as it is settled, in order, its particles about it.
+        let watch = Watch::default();
+        let again =
+            track_camera_watched(&registration, &dynamics, &defaults, None, Some(&watch)).unwrap();
         assert_eq!(again.fields, sum.fields);
+        let seen = watch.seen.into_inner().unwrap();
+        assert_eq!(seen.len(), sum.fields.len());
+        let mut compared = 0;
+        for ((tracked, mean, count, total), field) in seen.iter().zip(&sum.fields) {
+            assert_eq!(tracked, field);
+            assert_eq!(*count, defaults.particles);
+            assert!((total - 1.0).abs() < 1e-9, "weights sum to {total}");
+            // The settled pose is the particles' weighted mean, unless the filter started again after it.
+            if !field.restarted && !field.lost {
+                let gap = (mean - field.pose.translation.vector).norm();
+                assert!(gap < 1e-6, "field {}: mean {gap} mm off", field.frame);
+                compared += 1;
+            }
+        }
+        assert!(
+            compared > sum.fields.len() / 2,
+            "{compared} fields compared"
+        );
         sum.add_to(&mut registration, Mode::Fused);
         product.add_to(&mut registration, Mode::FusedProduct);
         let smoothed = smooth_em(

@@ -100,6 +100,12 @@ impl Application {
             ),
             Role::Worker => None,
         };
+        // carina's own port (the one it listens on, where the configuration leaves it to the system), which
+        // the live streams let pages of read them.
+        let served_port = listener
+            .as_ref()
+            .and_then(|l| l.local_addr().ok())
+            .map_or(config.bind.port(), |a| a.port());
         let threads = config.worker_threads();
         let identity = WorkerIdentity::of_this_process();
         if threads > 0 {
@@ -114,6 +120,7 @@ impl Application {
                         blobs,
                         decoded,
                         registry,
+                        live: crate::rerun_output::LiveStreams::of_config(&config, served_port),
                     },
                     WorkerSettings {
                         threads,

@@ -68,6 +68,16 @@ pub struct Config {
     pub session_hours: f64,
     /// Mark the session cookie `Secure` (sent over HTTPS only): set it when carina is served behind TLS.
     pub secure_cookies: bool,
+    /// The first port a running tracking job streams its Rerun recording on (gRPC, on `bind`'s address);
+    /// 0 turns live streams off.
+    pub rerun_live_port: u16,
+    /// How many ports from `rerun_live_port` on: as many tracking jobs stream at once.
+    pub rerun_live_ports: u16,
+    /// How much of a live stream each job's server keeps for viewers that connect late (MiB).
+    pub rerun_live_memory_mib: u64,
+    /// How long a job's live stream is still served once the job has finished with it, for viewers that connect
+    /// as it ends (s).
+    pub rerun_live_linger_seconds: f64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -104,6 +114,10 @@ impl Default for Config {
             max_connections: 512,
             session_hours: 12.0,
             secure_cookies: false,
+            rerun_live_port: 9877,
+            rerun_live_ports: 8,
+            rerun_live_memory_mib: 256,
+            rerun_live_linger_seconds: 30.0,
         }
     }
 }
@@ -130,7 +144,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 24] = [
+    const KEYS: [&'static str; 28] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -155,6 +169,10 @@ impl Config {
         "max_connections",
         "session_hours",
         "secure_cookies",
+        "rerun_live_port",
+        "rerun_live_ports",
+        "rerun_live_memory_mib",
+        "rerun_live_linger_seconds",
     ];
 
     /// `CARINA_*` variables in the environment that name no setting, so that a typo can be reported.
@@ -230,6 +248,15 @@ impl Config {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 return invalid(field, "must be a positive number");
             }
+        }
+        if !(self.rerun_live_linger_seconds >= 0.0 && self.rerun_live_linger_seconds.is_finite()) {
+            return invalid(
+                "rerun_live_linger_seconds",
+                "must be a number of seconds, 0 or more",
+            );
+        }
+        if u32::from(self.rerun_live_port) + u32::from(self.rerun_live_ports) > 65536 {
+            return invalid("rerun_live_ports", "runs past port 65535");
         }
         if self.max_connections == 0 {
             return invalid("max_connections", "must be at least 1");

@@ -197,9 +197,12 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
     )
     .await;
     let id = job.id.to_string();
+    // While it runs, the job streams its recording (the job's log names the port as it opens it).
+    watch_live_stream(&app, &id).await;
     let record = finished(&app, &id, 600).await;
     assert_eq!(record["state"], "succeeded", "{record}");
     assert_eq!(record["result"]["fields"], 24, "{record}");
+    assert!(record["live_port"].is_null(), "{record}");
     let fused = app
         .get_json(&format!("/api/v1/jobs/{id}/poses?mode=f&to=12"))
         .await;
@@ -270,25 +273,148 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
         "not a Rerun file: {:?}",
         &bytes[..8.min(bytes.len())]
     );
+    // The job's own route serves the same file, for the web viewer.
+    let served = app
+        .get(&format!("/api/v1/jobs/{id}/recording.rrd"))
+        .await
+        .bytes()
+        .await
+        .unwrap();
+    assert!(served == bytes, "recording.rrd is the stored recording");
     if let Ok(rerun) = std::env::var("RERUN_BIN") {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("recording.rrd");
         std::fs::write(&path, &bytes).unwrap();
-        let verified = std::process::Command::new(&rerun)
-            .args(["rrd", "verify"])
-            .arg(&path)
-            .output()
-            .expect("RERUN_BIN runs");
+        let verified = rerun_command(&rerun, &["rrd", "verify"], &[&path]);
         assert!(
             verified.status.success(),
-            "rerun rrd verify: {}{}",
-            String::from_utf8_lossy(&verified.stdout),
-            String::from_utf8_lossy(&verified.stderr)
+            "rerun rrd verify: {}",
+            said(&verified)
         );
+        // What it holds: each kind of thing the recording shows, on the field timeline.
+        let stats = rerun_command(&rerun, &["rrd", "print", "--verbose"], &[&path]);
+        let printed = said(&stats);
+        for entity in [
+            "/world/airway",
+            "/world/camera",
+            "/world/camera/image/video",
+            "/world/particles",
+            "/world/trajectory",
+            "/virtual_view",
+            "/tracker/position_spread_mm",
+            "/registration/similarity",
+        ] {
+            assert!(printed.contains(entity), "{entity} not in the recording");
+        }
     }
     // Reviewers label its fields.
     crate::review::reviewers_label_the_fields(&app, &session, &id).await;
     app.stop().await;
+}
+
+fn rerun_command(rerun: &str, args: &[&str], paths: &[&std::path::Path]) -> std::process::Output {
+    std::process::Command::new(rerun)
+        .args(args)
+        .args(paths)
+        .output()
+        .expect("RERUN_BIN runs")
+}
+
+fn said(output: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    )
+}
+
+/// Waits for the job to say which port it streams its recording on, and reads the stream as the web viewer
+/// does (gRPC-web: `ReadMessages` of Rerun's message proxy) while the job runs: the job's record names the
+/// port, the stream carries the recording (its id is the job's), and a page of another origin may not read it.
+async fn watch_live_stream(app: &TestApp, id: &str) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(600);
+    let port = loop {
+        let log = app.get_json(&format!("/api/v1/jobs/{id}/log")).await;
+        let line = log.as_array().unwrap().iter().find_map(|l| {
+            let m = l["message"].as_str()?;
+            m.split_once("rerun+http://HOST:")
+                .and_then(|(_, rest)| rest.split_once('/'))
+                .map(|(port, _)| port.parse::<u16>().unwrap())
+        });
+        if let Some(port) = line {
+            break port;
+        }
+        let job = app.get_json(&format!("/api/v1/jobs/{id}")).await;
+        assert!(
+            ["queued", "running"].contains(&job["state"].as_str().unwrap()),
+            "the job ended without streaming: {job}"
+        );
+        assert!(std::time::Instant::now() < deadline, "no live stream");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    };
+    let client = reqwest::Client::new();
+    let read = format!(
+        "http://127.0.0.1:{port}/rerun.sdk_comms.v1alpha1.MessageProxyService/ReadMessages"
+    );
+    let own = app.base.trim_end_matches('/').to_owned();
+    let mut stream = client
+        .post(&read)
+        .header("content-type", "application/grpc-web+proto")
+        .header("x-grpc-web", "1")
+        .header("origin", &own)
+        // An empty ReadMessagesRequest, in gRPC's framing: not compressed, 0 bytes long.
+        .body(vec![0u8; 5])
+        .send()
+        .await
+        .expect("the live stream answers");
+    assert_eq!(stream.status().as_u16(), 200);
+    assert_eq!(
+        stream.headers()["access-control-allow-origin"]
+            .to_str()
+            .unwrap(),
+        own,
+        "carina's own pages may read it"
+    );
+    let mut seen = Vec::new();
+    while !seen.windows(id.len()).any(|w| w == id.as_bytes()) {
+        let chunk = tokio::time::timeout(std::time::Duration::from_secs(120), stream.chunk())
+            .await
+            .expect("the stream goes on")
+            .expect("the stream reads");
+        let Some(chunk) = chunk else {
+            panic!("the stream ended before it named the recording {id}")
+        };
+        seen.extend_from_slice(&chunk);
+    }
+    // The heartbeat tells the job's record the port, until the job ends.
+    loop {
+        let job = app.get_json(&format!("/api/v1/jobs/{id}")).await;
+        if job["live_port"] == json!(port) {
+            break;
+        }
+        assert!(
+            job["state"] == "running" && std::time::Instant::now() < deadline,
+            "{job}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    // Another site's page is not let read it: its preflight is not allowed its origin.
+    let foreign = client
+        .request(reqwest::Method::OPTIONS, &read)
+        .header("origin", "http://evil.example")
+        .header("access-control-request-method", "POST")
+        .header("access-control-request-headers", "content-type,x-grpc-web")
+        .send()
+        .await
+        .unwrap();
+    assert!(
+        foreign
+            .headers()
+            .get("access-control-allow-origin")
+            .is_none(),
+        "{:?}",
+        foreign.headers()
+    );
 }
 
 async fn a_video_is_registered_and_its_poses_and_views_are_served(backend: Backend) {

@@ -9,7 +9,7 @@
 //! is the prediction alone, its spread growing. When nothing the particles hold explains the measurements the
 //! filter is lost, and starts again about the most trusted one.
 
-use nalgebra::{DMatrix, DVector, Isometry3, Translation3, Unit, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, Translation3, Unit, Vector2, Vector3};
 use serde::Serialize;
 
 use super::airway_lumen::AirwayLumen;
@@ -362,6 +362,42 @@ pub fn track_camera_within(
     options: &TrackingOptions,
     lumen: Option<&AirwayLumen>,
 ) -> Result<CameraTrack, TrackingError> {
+    track_camera_watched(registration, dynamics, options, lumen, None)
+}
+
+/// What a field's particles were once it was settled: positions in the CT (mm) with their weights.
+pub struct ParticleCloud<'a> {
+    filter: Option<&'a Condensation>,
+}
+
+impl ParticleCloud<'_> {
+    /// Each particle's position and weight (none before the first field with a measurement).
+    pub fn positions(&self) -> impl Iterator<Item = (Point3<f64>, f64)> + '_ {
+        self.filter.into_iter().flat_map(|f| {
+            f.particles().map(|(x, w)| {
+                (
+                    Point3::new(x[POSITION[0]], x[POSITION[1]], x[POSITION[2]]),
+                    w,
+                )
+            })
+        })
+    }
+}
+
+/// Sees each field as soon as the tracker has settled it, before the next is read: what a live view of a running
+/// job shows. Called from the thread that tracks, in the fields' order.
+pub trait FieldWatch: Sync {
+    fn field(&self, tracked: &TrackedField, particles: &ParticleCloud);
+}
+
+/// [`track_camera_within`], each field shown to `watch` as it is settled.
+pub fn track_camera_watched(
+    registration: &VideoRegistration,
+    dynamics: &Ar2Model,
+    options: &TrackingOptions,
+    lumen: Option<&AirwayLumen>,
+    watch: Option<&dyn FieldWatch>,
+) -> Result<CameraTrack, TrackingError> {
     let started = std::time::Instant::now();
     if dynamics.dimension() != CAMERA_STATE.len() {
         return Err(TrackingError::Dimension {
@@ -600,6 +636,14 @@ pub fn track_camera_within(
             lost: estimate.lost,
             restarted,
         });
+        if let (Some(watch), Some(last)) = (watch, tracked.last()) {
+            watch.field(
+                last,
+                &ParticleCloud {
+                    filter: filter.as_ref(),
+                },
+            );
+        }
     }
     if tracked.is_empty() && !fields.is_empty() {
         return Err(TrackingError::NoStart);
@@ -863,8 +907,22 @@ pub fn track_registration(
     smoother: &SmootherOptions,
     lumen: Option<&AirwayLumen>,
 ) -> Result<CameraTrack, TrackingError> {
+    track_registration_watched(registration, dynamics, options, smoother, lumen, None)
+}
+
+/// [`track_registration`], each field of the track it gives back (`options.fusion`) shown to `watch` as it is
+/// settled.
+pub fn track_registration_watched(
+    registration: &mut VideoRegistration,
+    dynamics: &Ar2Model,
+    options: &TrackingOptions,
+    smoother: &SmootherOptions,
+    lumen: Option<&AirwayLumen>,
+    watch: Option<&dyn FieldWatch>,
+) -> Result<CameraTrack, TrackingError> {
     let with = |fusion: Fusion, lumen: Option<&AirwayLumen>| {
-        track_camera_within(
+        let watch = watch.filter(|_| fusion == options.fusion && lumen.is_none());
+        track_camera_watched(
             registration,
             dynamics,
             &TrackingOptions {
@@ -872,6 +930,7 @@ pub fn track_registration(
                 ..options.clone()
             },
             lumen,
+            watch,
         )
     };
     // The fusions are independent: one on each core.

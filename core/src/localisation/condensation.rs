@@ -119,6 +119,14 @@ impl Condensation {
         self.weights = vec![1.0 / count as f64; count];
     }
 
+    /// Each particle's state and weight, as the last step left them.
+    pub fn particles(&self) -> impl Iterator<Item = (&DVector<f64>, f64)> {
+        self.particles
+            .iter()
+            .map(|(x, _)| x)
+            .zip(self.weights.iter().copied())
+    }
+
     pub fn len(&self) -> usize {
         self.particles.len()
     }

@@ -452,8 +452,17 @@ pub async fn content(
     headers: HeaderMap,
 ) -> ApiResult<Response> {
     let asset = state.meta.get_asset(asset_id(&id)?).await?;
+    asset_content(&state, asset, &headers).await
+}
+
+/// [`content`] of an asset already found.
+pub(super) async fn asset_content(
+    state: &AppState,
+    asset: crate::store::Asset,
+    headers: &HeaderMap,
+) -> ApiResult<Response> {
     let sha256 = asset.sha256.clone();
-    let size = asset.size_bytes as u64;
+    let size = asset.size_bytes;
     let etag = format!("\"{}\"", asset.sha256);
     let etag_matches = |value: &str| {
         value

@@ -87,8 +87,8 @@ from_record! { Asset {
 } }
 from_record! { Job {
     id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, cancel_requested,
-    created_by, created_at, started_at, finished_at, updated_at, error, result, input_asset_ids,
-    result_asset_ids
+    created_by, created_at, started_at, finished_at, updated_at, error, result, live_port,
+    input_asset_ids, result_asset_ids
 } }
 from_record! { JobLogEntry { seq, attempt, at, level, message } }
 
@@ -220,6 +220,9 @@ pub struct Job {
     pub error: Option<String>,
     #[schema(value_type = Option<Object>)]
     pub result: Option<serde_json::Value>,
+    /// While a tracking job runs: the port on carina's host where the Rerun viewer reads its recording live
+    /// (`rerun+http://HOST:PORT/proxy`, gRPC).
+    pub live_port: Option<u16>,
     #[schema(value_type = Vec<String>)]
     pub input_asset_ids: Vec<AssetId>,
     #[schema(value_type = Vec<String>)]

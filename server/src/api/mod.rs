@@ -25,6 +25,7 @@ mod projects;
 mod rater_agreement;
 mod re_track;
 mod registered_poses;
+mod rerun_viewer;
 mod review_queue;
 pub mod routes;
 mod security_headers;
@@ -94,7 +95,10 @@ pub fn router(state: AppState) -> Router {
             state.clone(),
             origin::same_origin,
         ))
-        .layer(axum::middleware::from_fn(security_headers::add))
+        .layer(axum::middleware::from_fn_with_state(
+            security_headers::page_policy(&state.config),
+            security_headers::add,
+        ))
         .layer(TraceLayer::new_for_http())
         .layer(CatchPanicLayer::custom(|_| {
             axum::response::IntoResponse::into_response(ApiError::internal(

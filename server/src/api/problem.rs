@@ -73,6 +73,7 @@ problem_codes! {
     NotATrack => "not_a_track",
     JobNotFinished => "job_not_finished",
     NoPose => "no_pose",
+    NoRecording => "no_recording",
     UnusableInputs => "unusable_inputs",
     Unauthenticated => "unauthenticated",
     LoginFailed => "login_failed",

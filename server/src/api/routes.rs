@@ -8,8 +8,8 @@ use super::access::{Access, Locate};
 use super::state::AppState;
 use super::{
     assets, audit, em_samples, frame_labels, frames, jobs, label_export, login, members, openapi,
-    operations, rater_agreement, re_track, registered_poses, review_queue, sessions, slices,
-    subjects, tokens, users,
+    operations, rater_agreement, re_track, registered_poses, rerun_viewer, review_queue, sessions,
+    slices, subjects, tokens, users,
 };
 use crate::domain::ProjectRole::{Curator, Owner, Reviewer, Viewer};
 
@@ -58,6 +58,8 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
     vec![
         // Probes and the API's own description answer anyone.
         at(Method::GET, "/healthz", Public, get(operations::healthz)),
+        // The Rerun viewer's own files are no one's data.
+        at(Method::GET, "/rerun/{version}/{file}", Public, get(rerun_viewer::file)),
         at(Method::GET, "/readyz", Public, get(operations::readyz)),
         at(Method::GET, "/metrics", SignedIn, get(operations::metrics)),
         at(Method::GET, "/api/v1/openapi.json", Public, get(openapi::document)),
@@ -117,6 +119,7 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         at(Method::GET, "/api/v1/jobs/{id}/labels", in_project(Viewer, Job), get(frame_labels::list)),
         at(Method::PUT, "/api/v1/jobs/{id}/labels/{frame}/{field}", in_project(Reviewer, Job), put(frame_labels::put)),
         at(Method::GET, "/api/v1/jobs/{id}/labels/{frame}/{field}/history", in_project(Viewer, Job), get(frame_labels::history)),
+        at(Method::GET, "/api/v1/jobs/{id}/recording.rrd", in_project(Viewer, Job), get(rerun_viewer::recording)),
         at(Method::GET, "/api/v1/jobs/{id}/labels.csv", in_project(Viewer, Job), get(label_export::csv)),
         at(Method::GET, "/api/v1/jobs/{id}/labels.seq.mha", in_project(Viewer, Job), get(label_export::plus_sequence)),
         at(Method::POST, "/api/v1/jobs/{id}/re-track", in_project(Curator, Job), post(re_track::re_track)),

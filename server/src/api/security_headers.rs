@@ -2,7 +2,7 @@
 //! carina did not mean: pages load only carina's own scripts, nothing is framed, nothing is read by another
 //! site's page, and a patient's scan is never taken for HTML.
 
-use axum::extract::Request;
+use axum::extract::{Request, State};
 use axum::http::{header, HeaderName, HeaderValue};
 use axum::middleware::Next;
 use axum::response::Response;
@@ -11,20 +11,28 @@ use axum::response::Response;
 /// only inline script, allowed by its hash so that no other inline script runs. The test below keeps it true.
 const IMPORT_MAP_SHA256: &str = "sha256-+mly31C+QQSAeXrtrKLIXFjPzAin+3Nu2O5/lqJcZv8=";
 
-/// What the pages may load: their own scripts, styles and API, images carina draws (canvas blobs, data URLs).
-fn page_policy() -> String {
-    format!(
-        "default-src 'self'; script-src 'self' '{IMPORT_MAP_SHA256}'; style-src 'self'; \
-         img-src 'self' data: blob:; connect-src 'self'; object-src 'none'; base-uri 'none'; \
+/// What the pages may load: their own scripts, styles and API, images carina draws (canvas blobs, data URLs),
+/// the Rerun viewer's Wasm (compiled by the page: `'wasm-unsafe-eval'`, which lets no script be evaluated) and
+/// the tracking jobs' live streams on their ports of carina's host.
+pub fn page_policy(config: &crate::config::Config) -> HeaderValue {
+    let live: String = (0..config.rerun_live_ports)
+        .filter(|_| config.rerun_live_port != 0)
+        .filter_map(|i| config.rerun_live_port.checked_add(i))
+        .map(|port| format!(" http://*:{port} https://*:{port}"))
+        .collect();
+    let policy = format!(
+        "default-src 'self'; script-src 'self' '{IMPORT_MAP_SHA256}' 'wasm-unsafe-eval'; style-src 'self'; \
+         img-src 'self' data: blob:; connect-src 'self'{live}; object-src 'none'; base-uri 'none'; \
          form-action 'self'; frame-ancestors 'none'"
-    )
+    );
+    HeaderValue::from_str(&policy).unwrap_or(HeaderValue::from_static("default-src 'self'"))
 }
 
 /// A downloaded file is never a page: no script, no plug-in, its own opaque origin if a browser shows it.
 pub const DOWNLOAD_POLICY: &str = "default-src 'none'; sandbox; frame-ancestors 'none'";
 
-/// Adds the headers a handler did not set itself.
-pub async fn add(request: Request, next: Next) -> Response {
+/// Adds the headers a handler did not set itself; `policy` is the pages' ([`page_policy`]).
+pub async fn add(State(policy): State<HeaderValue>, request: Request, next: Next) -> Response {
     let mut response = next.run(request).await;
     let headers = response.headers_mut();
     let fixed: [(HeaderName, &str); 5] = [
@@ -46,9 +54,7 @@ pub async fn add(request: Request, next: Next) -> Response {
             .or_insert(HeaderValue::from_static(value));
     }
     if !headers.contains_key(header::CONTENT_SECURITY_POLICY) {
-        if let Ok(value) = HeaderValue::from_str(&page_policy()) {
-            headers.insert(header::CONTENT_SECURITY_POLICY, value);
-        }
+        headers.insert(header::CONTENT_SECURITY_POLICY, policy);
     }
     response
 }

@@ -44,6 +44,8 @@ impl From<BlobError> for JobError {
 pub(crate) struct Signals {
     progress_bits: AtomicU64,
     pub(crate) stage: Mutex<String>,
+    /// The port the job's recording is streamed on, 0 for none.
+    live_port: std::sync::atomic::AtomicU16,
     pub(crate) cancel_requested: AtomicBool,
     pub(crate) lease_lost: AtomicBool,
 }
@@ -55,6 +57,9 @@ impl Signals {
     pub(crate) fn stage(&self) -> String {
         self.stage.lock().map(|s| s.clone()).unwrap_or_default()
     }
+    pub(crate) fn live_port(&self) -> Option<u16> {
+        Some(self.live_port.load(Ordering::Relaxed)).filter(|&p| p != 0)
+    }
 }
 
 /// What a job sees while it runs: its record and inputs, progress reporting, its log, cancellation, and
@@ -64,6 +69,7 @@ pub struct JobContext {
     pub(crate) queue: Arc<dyn JobQueue>,
     pub(crate) blobs: BlobStore,
     pub(crate) decoded: Arc<crate::services::decoded_assets::DecodedAssets>,
+    pub(crate) live: Option<Arc<crate::rerun_output::LiveStreams>>,
     pub(crate) lease: Lease,
     pub(crate) signals: Arc<Signals>,
     pub(crate) shutdown: Arc<AtomicBool>,
@@ -88,6 +94,19 @@ impl JobContext {
         self.signals
             .progress_bits
             .store(clamped.to_bits(), Ordering::Relaxed);
+    }
+
+    /// A live stream for the job's recording on a free port of the configured range, if live streams are on
+    /// and a port is free.
+    pub fn open_live_stream(&self) -> Option<crate::rerun_output::LivePort> {
+        self.live.as_ref()?.open()
+    }
+
+    /// Says (through the heartbeat) that the job's recording is streamed live on `port`, or no longer.
+    pub fn set_live_port(&self, port: Option<u16>) {
+        self.signals
+            .live_port
+            .store(port.unwrap_or(0), Ordering::Relaxed);
     }
 
     pub fn set_stage(&self, stage: impl Into<String>) {

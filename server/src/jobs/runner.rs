@@ -37,6 +37,8 @@ pub struct JobServices {
     pub blobs: BlobStore,
     pub decoded: Arc<DecodedAssets>,
     pub registry: Arc<JobRegistry>,
+    /// The ports tracking jobs stream their recordings on; none when live streams are off.
+    pub live: Option<Arc<crate::rerun_output::LiveStreams>>,
 }
 
 struct Worker {
@@ -208,6 +210,7 @@ impl Worker {
             queue: self.services.queue.clone(),
             blobs: self.services.blobs.clone(),
             decoded: self.services.decoded.clone(),
+            live: self.services.live.clone(),
             lease: lease.clone(),
             signals: signals.clone(),
             shutdown: self.shutdown.clone(),
@@ -312,7 +315,13 @@ async fn heartbeat(
     loop {
         ticker.tick().await;
         match queue
-            .heartbeat(&lease, lease_ms, signals.progress(), &signals.stage())
+            .heartbeat(
+                &lease,
+                lease_ms,
+                signals.progress(),
+                &signals.stage(),
+                signals.live_port(),
+            )
             .await
         {
             Ok(Heartbeat::Held { cancel_requested }) => {

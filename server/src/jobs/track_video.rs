@@ -6,7 +6,7 @@
 
 use carina_core::evaluation::distance_figure;
 use carina_core::localisation::{
-    default_camera_dynamics, field_step, track_registration, AirwayLumen, Anchor, Fusion,
+    default_camera_dynamics, field_step, track_registration_watched, AirwayLumen, Anchor, Fusion,
     LumenOptions, SmootherOptions, TrackingOptions,
 };
 use carina_core::model_files::{
@@ -23,7 +23,7 @@ use super::register_video::{
 };
 use super::{JobContext, JobError, JobHandler};
 use crate::domain::{AssetKind, Invalid};
-use crate::rerun_output::{write_track_recording, TrackRecording};
+use crate::rerun_output::{TrackRecording, TrackScene, RECORDING_FILE};
 use crate::store::Asset;
 
 pub struct TrackVideo;
@@ -234,6 +234,27 @@ fn track(
             Some((model, format!("{} ({})", asset.file_name, asset.id)))
         }
     };
+    // The recording for the Rerun viewer is written as the job goes, to a file of the job's own (stored with the
+    // others at the end) and, where a port is free, to a live stream a viewer can watch meanwhile.
+    let scratch = tempfile::tempdir().map_err(JobError::failed)?;
+    let rrd = scratch.path().join(RECORDING_FILE);
+    let live_port = ctx.open_live_stream();
+    let recording = TrackRecording::open(
+        &rrd,
+        live_port.as_ref().map(|l| l.sink()),
+        &ctx.job.id.to_string(),
+    )
+    .map_err(JobError::message)?;
+    if let Some(port) = &live_port {
+        ctx.set_live_port(Some(port.port()));
+        ctx.log(
+            "info",
+            format!(
+                "streaming the recording live: rerun+http://HOST:{}/proxy",
+                port.port()
+            ),
+        );
+    }
     let Registered {
         mut registration,
         em_to_ct,
@@ -271,15 +292,33 @@ fn track(
     } else {
         None
     };
+    let calibration = ctx
+        .calibration(r.calibration)
+        .map_err(|e| unreadable(r.calibration, e))?;
+    let recorder = recording
+        .begin_track(
+            TrackScene {
+                video: ctx.read_all(r.video)?,
+                calibration: &calibration,
+                deformation: &deformation,
+            },
+            &registration,
+        )
+        .map_err(JobError::message)?;
     ctx.set_stage("tracking");
-    let track = track_registration(
+    let track = track_registration_watched(
         &mut registration,
         &dynamics,
         &options,
         &SmootherOptions::default(),
         lumen.as_ref(),
+        Some(&recorder),
     )
     .map_err(JobError::failed)?;
+    ctx.set_stage("writing the Rerun recording");
+    recorder.finish(&track).map_err(JobError::message)?;
+    ctx.set_live_port(None);
+    drop(live_port);
     ctx.checkpoint()?;
     ctx.set_stage("storing the poses");
     let report = TrackingReport::of(
@@ -304,25 +343,10 @@ fn track(
     for file in tracking_files(&track, &registration, &report, &[], figures) {
         ctx.add_output_file(file, json!({"job_kind": kind, "video_asset": r.video.id}))?;
     }
-    // The recording for the Rerun viewer: written to a file of the job's own, then stored like the others.
-    ctx.set_stage("writing the Rerun recording");
-    let calibration = ctx
-        .calibration(r.calibration)
-        .map_err(|e| unreadable(r.calibration, e))?;
-    let recording = TrackRecording {
-        video: ctx.read_all(r.video)?,
-        calibration: &calibration,
-        registration: &registration,
-        track: &track,
-        deformation: &deformation,
-    };
-    let scratch = tempfile::tempdir().map_err(JobError::failed)?;
-    let rrd = scratch.path().join("recording.rrd");
-    write_track_recording(&rrd, &recording).map_err(JobError::message)?;
     let bytes = std::fs::read(&rrd).map_err(JobError::failed)?;
     ctx.add_output(
         AssetKind::Other,
-        "recording.rrd",
+        RECORDING_FILE,
         "application/octet-stream",
         bytes.into(),
         json!({"job_kind": kind, "video_asset": r.video.id, "rerun": "0.36.3"}),

@@ -1,30 +1,74 @@
-//! A tracking job's recording for the Rerun viewer, on the video's timeline (`video`, seconds) and by field
-//! (`field`): the airway mesh deforming with the model's b₁, the camera's trajectory, the camera at the fused
-//! pose (mode f) with its pinhole and the video itself (the file, and the frame each field shows), and the
-//! tracker's spread and the registration's similarity as scalars. Coordinates are the CT's (LPS mm); the camera's
-//! axes are OpenCV's (x right, y down, z along the view).
+//! A tracking job's recording for the Rerun viewer, logged field by field as the tracker settles each one (so
+//! that a viewer connected to the job's live stream watches it track), on the video's timeline (`video`,
+//! seconds) and by field (`field`: 2 × frame, plus 1 for a bottom field): the airway mesh deforming with the
+//! model's b₁, the camera at the fused pose (mode f) with its pinhole and the video itself (the file, and the
+//! frame each field shows), the particles as points, the virtual bronchoscope's view at the tracked pose, the
+//! tracker's spread and the registration's similarity as scalars, and at the end the whole trajectory.
+//! Coordinates are the CT's (LPS mm); the camera's axes are OpenCV's (x right, y down, z along the view).
 
+use std::collections::HashMap;
 use std::path::Path;
+use std::sync::Mutex;
 
 use carina_core::camera::CameraCalibration;
-use carina_core::localisation::CameraTrack;
+use carina_core::localisation::{CameraTrack, FieldWatch, ParticleCloud, TrackedField};
 use carina_core::model_files::DeformationFile;
-use carina_core::registration::VideoRegistration;
+use carina_core::registration::{FieldParity, Mode, VideoRegistration};
+use carina_core::render::RenderScene;
+use rerun::sink::LogSink;
 use rerun::{
-    AssetVideo, LineStrips3D, Mesh3D, Pinhole, RecordingStreamBuilder, Scalars, Transform3D,
-    VideoFrameReference, ViewCoordinates,
+    AssetVideo, EncodedImage, LineStrips3D, Mesh3D, Pinhole, Points3D, RecordingStream,
+    RecordingStreamBuilder, Scalars, Transform3D, VideoFrameReference, ViewCoordinates,
 };
+
+use crate::services::virtual_views::{shaded_view, DeformedScene};
 
 /// The mesh is logged again when the video has moved on this far (s): a breath is some four seconds.
 const MESH_EVERY_S: f64 = 0.5;
+/// The virtual view is rendered this often (s): five a second show the airway turn, at a few kB each.
+const VIEW_EVERY_S: f64 = 0.2;
+/// The particles are logged this often (s), at most `MAX_PARTICLES` of them, heaviest first.
+const PARTICLES_EVERY_S: f64 = 0.1;
+const MAX_PARTICLES: usize = 300;
+/// The virtual view's width in the recording (pixels).
+const VIEW_WIDTH: usize = 192;
 
-pub struct TrackRecording<'a> {
+/// The timeline value of a field: 2 × frame, plus 1 for a bottom field (what the review page moves the
+/// viewer's time to).
+pub fn field_number(frame: usize, field: FieldParity) -> i64 {
+    2 * frame as i64 + i64::from(field == FieldParity::Bottom)
+}
+
+/// What the recording shows besides the track.
+pub struct TrackScene<'a> {
     /// The video file's bytes (MP4), which the viewer decodes itself.
     pub video: Vec<u8>,
     pub calibration: &'a CameraCalibration,
-    pub registration: &'a VideoRegistration,
-    pub track: &'a CameraTrack,
     pub deformation: &'a DeformationFile,
+}
+
+/// The name every tracking job gives its recording.
+pub const RECORDING_FILE: &str = "recording.rrd";
+
+/// Per field, what the registration found: b₁ and the refined pose's similarity.
+type Registered = HashMap<(usize, FieldParity), (f64, Option<f64>)>;
+
+struct Logged {
+    mesh_at: Option<f64>,
+    view_at: Option<f64>,
+    particles_at: Option<f64>,
+    scene: DeformedScene,
+    /// The first failure to log, reported when the recording is finished.
+    error: Option<String>,
+}
+
+/// The recording being written (to its file and, where the job has one, its live stream) while the tracker runs.
+pub struct TrackRecorder<'a> {
+    rec: RecordingStream,
+    deformation: &'a DeformationFile,
+    calibration: &'a CameraCalibration,
+    registered: Registered,
+    logged: Mutex<Logged>,
 }
 
 fn vertices(mesh: &carina_core::mesh::TriangleMesh) -> Vec<[f32; 3]> {
@@ -34,70 +78,116 @@ fn vertices(mesh: &carina_core::mesh::TriangleMesh) -> Vec<[f32; 3]> {
         .collect()
 }
 
-/// Writes the recording to `path`.
-pub fn write_track_recording(path: &Path, r: &TrackRecording) -> Result<(), String> {
-    let rec = RecordingStreamBuilder::new("carina_track")
-        .save(path)
-        .map_err(|e| e.to_string())?;
-    let fail = |e: rerun::RecordingStreamError| e.to_string();
-    rec.log_static("world", &ViewCoordinates::LBU())
-        .map_err(fail)?;
-    let reference = r.deformation.deform(&[]);
-    rec.log_static(
-        "world/airway",
-        &Mesh3D::new(vertices(&reference))
-            .with_triangle_indices(reference.triangles.iter().copied())
-            .with_albedo_factor(0xd98c8cff),
-    )
-    .map_err(fail)?;
-    let trajectory: Vec<[f32; 3]> = r
-        .track
-        .fields
-        .iter()
-        .map(|f| {
-            let t = f.pose.translation.vector;
-            [t.x as f32, t.y as f32, t.z as f32]
-        })
-        .collect();
-    rec.log_static("world/trajectory", &LineStrips3D::new([trajectory]))
-        .map_err(fail)?;
-    let c = r.calibration;
-    rec.log_static(
-        "world/camera/image",
-        &Pinhole::new([
-            [c.fx as f32, 0.0, 0.0],
-            [0.0, c.fy as f32, 0.0],
-            [c.cx as f32, c.cy as f32, 1.0],
-        ])
-        .with_resolution([c.image_size[0] as f32, c.image_size[1] as f32])
-        .with_camera_xyz(rerun::components::ViewCoordinates::RDF),
-    )
-    .map_err(fail)?;
-    rec.log_static(
-        "world/camera/image/video",
-        &AssetVideo::from_file_contents(r.video.clone(), Some(rerun::MediaType::mp4())),
-    )
-    .map_err(fail)?;
-    let mut mesh_at: Option<f64> = None;
-    for (n, field) in r.track.fields.iter().enumerate() {
-        rec.set_duration_secs("video", field.time_s);
-        rec.set_time_sequence("field", n as i64);
-        let registered = r
-            .registration
+fn failed(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+/// A tracking job's recording, opened when the job starts (so that a viewer of its live stream is connected
+/// before the first field is tracked), before its scene is known.
+pub struct TrackRecording {
+    rec: RecordingStream,
+}
+
+impl TrackRecording {
+    /// Opens the recording `recording_id` (the job's, so that a page can name it to the viewer) on its file
+    /// `path` and on `live` (a job's gRPC server).
+    pub fn open(
+        path: &Path,
+        live: Option<Box<dyn LogSink>>,
+        recording_id: &str,
+    ) -> Result<Self, String> {
+        let mut sinks: Vec<Box<dyn LogSink>> =
+            vec![Box::new(rerun::sink::FileSink::new(path).map_err(failed)?)];
+        sinks.extend(live);
+        let rec = RecordingStreamBuilder::new("carina_track")
+            .recording_id(recording_id)
+            .set_sinks(sinks)
+            .map_err(failed)?;
+        rec.log_static("world", &ViewCoordinates::LBU())
+            .map_err(failed)?;
+        Ok(Self { rec })
+    }
+
+    /// Logs what does not change as the video plays, once the registration is done: the recorder that the
+    /// tracker then shows each field to. `registration` gives each field's b₁ and similarity.
+    pub fn begin_track<'a>(
+        self,
+        scene: TrackScene<'a>,
+        registration: &VideoRegistration,
+    ) -> Result<TrackRecorder<'a>, String> {
+        let rec = self.rec;
+        let reference = scene.deformation.deform(&[]);
+        rec.log_static(
+            "world/airway",
+            &Mesh3D::new(vertices(&reference))
+                .with_triangle_indices(reference.triangles.iter().copied())
+                .with_albedo_factor(0xd98c8cff),
+        )
+        .map_err(failed)?;
+        let c = scene.calibration;
+        rec.log_static(
+            "world/camera/image",
+            &Pinhole::new([
+                [c.fx as f32, 0.0, 0.0],
+                [0.0, c.fy as f32, 0.0],
+                [c.cx as f32, c.cy as f32, 1.0],
+            ])
+            .with_resolution([c.image_size[0] as f32, c.image_size[1] as f32])
+            .with_camera_xyz(rerun::components::ViewCoordinates::RDF),
+        )
+        .map_err(failed)?;
+        rec.log_static(
+            "world/camera/image/video",
+            &AssetVideo::from_file_contents(scene.video, Some(rerun::MediaType::mp4())),
+        )
+        .map_err(failed)?;
+        let registered = registration
             .fields
             .iter()
-            .find(|f| f.frame == field.frame && f.field == field.field);
-        if let Some(b1) = registered.map(|f| f.b1) {
-            if mesh_at.is_none_or(|t| field.time_s - t >= MESH_EVERY_S) {
-                let deformed = r.deformation.deform(&[b1]);
-                rec.log(
-                    "world/airway",
-                    &Mesh3D::update_fields().with_vertex_positions(vertices(&deformed)),
-                )
-                .map_err(fail)?;
-                rec.log("tracker/b1", &Scalars::single(b1)).map_err(fail)?;
-                mesh_at = Some(field.time_s);
-            }
+            .map(|f| {
+                let similarity = f.pose(Mode::Refined).and_then(|p| p.similarity);
+                ((f.frame, f.field), (f.b1, similarity))
+            })
+            .collect();
+        Ok(TrackRecorder {
+            rec,
+            deformation: scene.deformation,
+            calibration: scene.calibration,
+            registered,
+            logged: Mutex::new(Logged {
+                mesh_at: None,
+                view_at: None,
+                particles_at: None,
+                scene: (None, RenderScene::new(reference)),
+                error: None,
+            }),
+        })
+    }
+}
+
+impl TrackRecorder<'_> {
+    fn log_field(
+        &self,
+        logged: &mut Logged,
+        field: &TrackedField,
+        particles: &ParticleCloud,
+    ) -> Result<(), String> {
+        let rec = &self.rec;
+        let due = |at: Option<f64>, every: f64| at.is_none_or(|t| field.time_s - t >= every);
+        rec.set_duration_secs("video", field.time_s);
+        rec.set_time_sequence("field", field_number(field.frame, field.field));
+        let registered = self.registered.get(&(field.frame, field.field)).copied();
+        let b1 = registered.map(|(b1, _)| b1);
+        if let Some(b1) = b1.filter(|_| due(logged.mesh_at, MESH_EVERY_S)) {
+            let deformed = self.deformation.deform(&[b1]);
+            rec.log(
+                "world/airway",
+                &Mesh3D::update_fields().with_vertex_positions(vertices(&deformed)),
+            )
+            .map_err(failed)?;
+            rec.log("tracker/b1", &Scalars::single(b1))
+                .map_err(failed)?;
+            logged.mesh_at = Some(field.time_s);
         }
         let (t, q) = (field.pose.translation.vector, field.pose.rotation);
         rec.log(
@@ -107,27 +197,103 @@ pub fn write_track_recording(path: &Path, r: &TrackRecording) -> Result<(), Stri
                 rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
             ),
         )
-        .map_err(fail)?;
+        .map_err(failed)?;
         rec.log(
             "world/camera/image/video",
             &VideoFrameReference::new(rerun::components::VideoTimestamp::from_secs(field.time_s)),
         )
-        .map_err(fail)?;
+        .map_err(failed)?;
+        if due(logged.particles_at, PARTICLES_EVERY_S) {
+            let mut cloud: Vec<_> = particles.positions().collect();
+            cloud.sort_by(|a, b| b.1.total_cmp(&a.1));
+            cloud.truncate(MAX_PARTICLES);
+            if !cloud.is_empty() {
+                let heaviest = cloud[0].1.max(f64::MIN_POSITIVE);
+                rec.log(
+                    "world/particles",
+                    &Points3D::new(
+                        cloud
+                            .iter()
+                            .map(|(p, _)| [p.x as f32, p.y as f32, p.z as f32]),
+                    )
+                    .with_radii([0.15f32])
+                    .with_colors(cloud.iter().map(|(_, w)| {
+                        // The heavier the particle, the brighter its yellow.
+                        let v = (255.0 * (0.25 + 0.75 * (w / heaviest).sqrt())) as u8;
+                        rerun::Color::from_rgb(v, v, 0)
+                    })),
+                )
+                .map_err(failed)?;
+            }
+            logged.particles_at = Some(field.time_s);
+        }
+        if let Some(b1) = b1.filter(|_| due(logged.view_at, VIEW_EVERY_S)) {
+            let view = shaded_view(
+                &mut logged.scene,
+                self.deformation,
+                self.calibration,
+                &field.pose,
+                b1,
+                0.0,
+                VIEW_WIDTH,
+            )
+            .map_err(failed)?;
+            let mut jpeg = std::io::Cursor::new(Vec::new());
+            view.write_to(&mut jpeg, image::ImageFormat::Jpeg)
+                .map_err(failed)?;
+            rec.log(
+                "virtual_view",
+                &EncodedImage::from_file_contents(jpeg.into_inner())
+                    .with_media_type(rerun::MediaType::JPEG),
+            )
+            .map_err(failed)?;
+            logged.view_at = Some(field.time_s);
+        }
         rec.log(
             "tracker/position_spread_mm",
             &Scalars::single(field.position_spread_mm),
         )
-        .map_err(fail)?;
+        .map_err(failed)?;
         rec.log("tracker/roll_sd_deg", &Scalars::single(field.roll_sd_deg))
-            .map_err(fail)?;
-        let similarity = registered
-            .and_then(|f| f.pose(carina_core::registration::Mode::Refined))
-            .and_then(|p| p.similarity);
-        if let Some(s) = similarity {
+            .map_err(failed)?;
+        if let Some(s) = registered.and_then(|(_, s)| s) {
             rec.log("registration/similarity", &Scalars::single(s))
-                .map_err(fail)?;
+                .map_err(failed)?;
+        }
+        Ok(())
+    }
+
+    /// Logs the whole trajectory and writes out what is still buffered; the live stream, if any, ends here.
+    pub fn finish(self, track: &CameraTrack) -> Result<(), String> {
+        if let Some(error) = self.logged.into_inner().ok().and_then(|l| l.error) {
+            return Err(error);
+        }
+        let trajectory: Vec<[f32; 3]> = track
+            .fields
+            .iter()
+            .map(|f| {
+                let t = f.pose.translation.vector;
+                [t.x as f32, t.y as f32, t.z as f32]
+            })
+            .collect();
+        self.rec
+            .log_static("world/trajectory", &LineStrips3D::new([trajectory]))
+            .map_err(failed)?;
+        self.rec.flush_blocking().map_err(failed)?;
+        Ok(())
+    }
+}
+
+impl FieldWatch for TrackRecorder<'_> {
+    fn field(&self, tracked: &TrackedField, particles: &ParticleCloud) {
+        let Ok(mut logged) = self.logged.lock() else {
+            return;
+        };
+        if logged.error.is_some() {
+            return;
+        }
+        if let Err(e) = self.log_field(&mut logged, tracked, particles) {
+            logged.error = Some(e);
         }
     }
-    rec.flush_blocking().map_err(|e| e.to_string())?;
-    Ok(())
 }

@@ -23,7 +23,7 @@ struct JobScene {
     deformation: DeformationFile,
     calibration: CameraCalibration,
     /// The scene at the b₁ it was last deformed to; renders of one job take turns.
-    scene: Mutex<(Option<f64>, RenderScene)>,
+    scene: Mutex<DeformedScene>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -139,6 +139,48 @@ impl VirtualViews {
     }
 }
 
+/// A scene of the airway, deformed to the b₁ it was last asked for (None: not yet deformed).
+pub type DeformedScene = (Option<f64>, RenderScene);
+
+/// The shaded view (8-bit grey with display gamma, `width` wide, the calibration's aspect) at `pose` turned by
+/// `roll_deg` about the view axis, the airway of `scene` deformed to `b1` first if it is not there already.
+pub fn shaded_view(
+    scene: &mut DeformedScene,
+    deformation: &DeformationFile,
+    calibration: &CameraCalibration,
+    pose: &Isometry3<f64>,
+    b1: f64,
+    roll_deg: f64,
+    width: usize,
+) -> Result<image::GrayImage, ViewError> {
+    let [w, h] = calibration.image_size;
+    let height = ((width as f64) * f64::from(h) / f64::from(w.max(1)))
+        .round()
+        .max(1.0) as usize;
+    let camera = Pinhole::of_calibration(calibration, width, height);
+    let (at, scene) = scene;
+    if *at != Some(b1) {
+        AirwayAtBreath::new(deformation)
+            .deform(scene, Some(b1))
+            .map_err(|e| ViewError::Inputs(e.to_string()))?;
+        *at = Some(b1);
+    }
+    let render = scene.render(
+        &camera,
+        &rolled(pose, roll_deg),
+        &LensLight::default(),
+        200.0,
+    );
+    // Display gamma, as a video processor applies it.
+    let grey: Vec<u8> = render
+        .shading
+        .iter()
+        .map(|&s| (255.0 * s.clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as u8)
+        .collect();
+    image::GrayImage::from_raw(width as u32, height as u32, grey)
+        .ok_or_else(|| ViewError::Storage("render size".into()))
+}
+
 fn render(
     job: &JobScene,
     pose: Isometry3<f64>,
@@ -146,37 +188,21 @@ fn render(
     roll_deg: f64,
     width: usize,
 ) -> Result<Vec<u8>, ViewError> {
-    let [w, h] = job.calibration.image_size;
-    let height = ((width as f64) * f64::from(h) / f64::from(w.max(1)))
-        .round()
-        .max(1.0) as usize;
-    let camera = Pinhole::of_calibration(&job.calibration, width, height);
-    let mut guard = job
-        .scene
-        .lock()
-        .map_err(|_| ViewError::Storage("a render panicked".into()))?;
-    let (at, scene) = &mut *guard;
-    if *at != Some(b1) {
-        AirwayAtBreath::new(&job.deformation)
-            .deform(scene, Some(b1))
-            .map_err(|e| ViewError::Inputs(e.to_string()))?;
-        *at = Some(b1);
-    }
-    let render = scene.render(
-        &camera,
-        &rolled(&pose, roll_deg),
-        &LensLight::default(),
-        200.0,
-    );
-    drop(guard);
-    // Display gamma, as a video processor applies it.
-    let grey: Vec<u8> = render
-        .shading
-        .iter()
-        .map(|&s| (255.0 * s.clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as u8)
-        .collect();
-    let image = image::GrayImage::from_raw(width as u32, height as u32, grey)
-        .ok_or_else(|| ViewError::Storage("render size".into()))?;
+    let image = {
+        let mut guard = job
+            .scene
+            .lock()
+            .map_err(|_| ViewError::Storage("a render panicked".into()))?;
+        shaded_view(
+            &mut guard,
+            &job.deformation,
+            &job.calibration,
+            &pose,
+            b1,
+            roll_deg,
+            width,
+        )?
+    };
     let mut out = std::io::Cursor::new(Vec::new());
     image
         .write_to(&mut out, image::ImageFormat::Png)

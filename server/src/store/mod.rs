@@ -327,6 +327,7 @@ pub trait JobQueue: Send + Sync {
         lease_ms: i64,
         progress: f64,
         stage: &str,
+        live_port: Option<u16>,
     ) -> StoreResult<Heartbeat>;
     /// Ends the attempt. Returns false, and changes nothing, if the lease is no longer this worker's.
     async fn finish(&self, lease: &Lease, finish: Finish) -> StoreResult<bool>;

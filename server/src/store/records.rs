@@ -89,6 +89,8 @@ pub struct Job {
     pub updated_at: i64,
     pub error: Option<String>,
     pub result: Option<serde_json::Value>,
+    /// The port its Rerun recording is streamed on (gRPC) while it runs.
+    pub live_port: Option<u16>,
     pub input_asset_ids: Vec<AssetId>,
     pub result_asset_ids: Vec<AssetId>,
     pub lease_owner: Option<String>,

@@ -84,6 +84,8 @@ export interface Job {
   parameters: Record<string, unknown>;
   input_asset_ids: string[];
   result_asset_ids: string[];
+  /// While a tracking job runs: the port its recording streams on (Rerun gRPC).
+  live_port?: number | null;
 }
 
 export interface Asset {

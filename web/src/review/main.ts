@@ -13,6 +13,7 @@ import type { SaveOutcome } from "./labels";
 import { actionOf, listShortcuts } from "./shortcuts";
 import { Timeline, VERDICT_COLOURS, emStatus } from "./timeline";
 import { FieldViews } from "./views";
+import { RerunViewer, sourceOf } from "../rerun/viewer";
 
 const $ = <T extends HTMLElement>(selector: string): T => {
   const element = document.querySelector<T>(selector);
@@ -124,6 +125,20 @@ async function start(): Promise<void> {
     (window as unknown as { carinaReview: unknown }).carinaReview = { airway };
   }
 
+  let rerun: RerunViewer | null = null;
+  $("#rerun-open").addEventListener("click", () => {
+    if (rerun) return;
+    const canvas = $<HTMLCanvasElement>("#rerun-canvas");
+    canvas.hidden = false;
+    $<HTMLButtonElement>("#rerun-open").disabled = true;
+    rerun = new RerunViewer(canvas, sourceOf(state.job), $("#rerun-status"));
+    rerun.showField(pose().frame, pose().field);
+    rerun.start().catch((e: unknown) => {
+      $("#rerun-status").dataset.state = "failed";
+      $("#rerun-status").textContent = `the Rerun viewer did not start: ${e instanceof Error ? e.message : String(e)}`;
+    });
+  });
+
   const timeline = new Timeline($<HTMLCanvasElement>("#timeline"), (i) => go(i));
   const drawTimeline = () =>
     timeline.draw({
@@ -185,6 +200,7 @@ async function start(): Promise<void> {
     drawTimeline();
     airway?.show(p.b1, p.position, p.quaternion);
     void planes?.show(p);
+    rerun?.showField(p.frame, p.field);
   };
 
   const go = (index: number) => {

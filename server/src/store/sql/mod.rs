@@ -77,7 +77,7 @@ impl Backend {
                 concat!(
                     "UPDATE jobs SET state = 'running', attempt = attempt + 1, lease_owner = $1,
                         lease_expires_at = $2, started_at = COALESCE(started_at, $3), updated_at = $3,
-                        stage = 'started', progress = 0
+                        stage = 'started', progress = 0, live_port = NULL
                      WHERE id = (SELECT id FROM jobs
                                  WHERE cancel_requested = 0
                                    AND (state = 'queued'

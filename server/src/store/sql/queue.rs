@@ -236,12 +236,15 @@ impl JobQueue for SqlStore {
         lease_ms: i64,
         progress: f64,
         stage: &str,
+        live_port: Option<u16>,
     ) -> StoreResult<Heartbeat> {
         let now = self.clock.now_ms();
+        // A port of -1 stands for none: `IS DISTINCT FROM` is PostgreSQL's and `IS NOT` SQLite's.
         let row = sqlx::query(
             "UPDATE jobs SET lease_expires_at = $1,
-                 updated_at = CASE WHEN progress <> $2 OR stage <> $3 THEN $4 ELSE updated_at END,
-                 progress = $2, stage = $3
+                 updated_at = CASE WHEN progress <> $2 OR stage <> $3 OR COALESCE(live_port, -1) <> $8
+                     THEN $4 ELSE updated_at END,
+                 progress = $2, stage = $3, live_port = NULLIF($8, -1)
              WHERE id = $5 AND attempt = $6 AND lease_owner = $7 AND state = 'running'
              RETURNING cancel_requested",
         )
@@ -252,6 +255,7 @@ impl JobQueue for SqlStore {
         .bind(lease.job_id.to_string())
         .bind(lease.attempt)
         .bind(lease.owner.clone())
+        .bind(live_port.map_or(-1, i64::from))
         .fetch_optional(&self.pool)
         .await?;
         Ok(match row {
@@ -298,7 +302,8 @@ impl JobQueue for SqlStore {
         };
         let sql = format!(
             "UPDATE jobs SET state = $1, progress = {progress_sql}, stage = $1, finished_at = $2, updated_at = $3,
-                 error = $4, result = $5, lease_owner = NULL, lease_expires_at = NULL, attempt = {attempt_sql}
+                 error = $4, result = $5, lease_owner = NULL, lease_expires_at = NULL, live_port = NULL,
+                 attempt = {attempt_sql}
              WHERE id = $6 AND attempt = $7 AND lease_owner = $8 AND state = 'running'"
         );
         let mut tx = self.begin_write().await?;

@@ -23,7 +23,7 @@ pub const ASSET_COLUMNS: &str =
                                  created_at, metadata, produced_by_job, version, updated_by";
 pub const JOB_COLUMNS: &str = "id, session_id, kind, parameters, state, progress, stage, attempt, max_attempts, \
                                cancel_requested, lease_owner, created_by, created_at, started_at, finished_at, \
-                               updated_at, error, result";
+                               updated_at, error, result, live_port";
 
 fn corrupt(e: impl std::fmt::Display) -> StoreError {
     StoreError::Corrupt(e.to_string())
@@ -184,6 +184,7 @@ struct JobRow {
     updated_at: i64,
     error: Option<String>,
     result: Option<String>,
+    live_port: Option<i64>,
 }
 
 /// A job without its input and result assets, which come from their own tables.
@@ -208,6 +209,7 @@ pub fn job_row(row: &AnyRow) -> StoreResult<Job> {
         updated_at: r.updated_at,
         error: r.error,
         result: r.result.map(|t| json("result", &t)).transpose()?,
+        live_port: r.live_port.and_then(|p| u16::try_from(p).ok()),
         input_asset_ids: Vec::new(),
         result_asset_ids: Vec::new(),
     })
