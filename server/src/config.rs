@@ -68,9 +68,12 @@ pub struct Config {
     pub session_hours: f64,
     /// Mark the session cookie `Secure` (sent over HTTPS only): set it when carina is served behind TLS.
     pub secure_cookies: bool,
-    /// The first port a running tracking job streams its Rerun recording on (gRPC, on `bind`'s address);
+    /// The first port a running tracking job streams its Rerun recording on (gRPC, on `rerun_live_bind`);
     /// 0 turns live streams off.
     pub rerun_live_port: u16,
+    /// The address the live streams listen on. Rerun's stream has no log-in of its own, so it is the loopback
+    /// address unless a lab chooses to let other machines watch (and shields the ports itself).
+    pub rerun_live_bind: std::net::IpAddr,
     /// How many ports from `rerun_live_port` on: as many tracking jobs stream at once.
     pub rerun_live_ports: u16,
     /// How much of a live stream each job's server keeps for viewers that connect late (MiB).
@@ -115,6 +118,7 @@ impl Default for Config {
             session_hours: 12.0,
             secure_cookies: false,
             rerun_live_port: 9877,
+            rerun_live_bind: std::net::IpAddr::from([127, 0, 0, 1]),
             rerun_live_ports: 8,
             rerun_live_memory_mib: 256,
             rerun_live_linger_seconds: 30.0,
@@ -144,7 +148,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 28] = [
+    const KEYS: [&'static str; 29] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -170,6 +174,7 @@ impl Config {
         "session_hours",
         "secure_cookies",
         "rerun_live_port",
+        "rerun_live_bind",
         "rerun_live_ports",
         "rerun_live_memory_mib",
         "rerun_live_linger_seconds",

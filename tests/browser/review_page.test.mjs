@@ -217,22 +217,30 @@ test("an edit from a second browser meets the first one's, and the agreement fol
 
 test("the Rerun viewer loads the job's recording on the review page and its time follows the page's field", async () => {
   const { page, errors } = await demoPage();
+  // What the viewer says, shown if it does not load.
+  const said = [];
+  page.on("console", (m) => said.push(`${m.type()}: ${m.text()}`));
   await openReview(page, "#4/top");
   await page.click("#rerun-open");
   const status = page.locator("#rerun-status");
   await page
     .waitForFunction(() => ["ready", "failed"].includes(document.querySelector("#rerun-status")?.dataset.state ?? ""), null, {
-      timeout: 180000,
+      timeout: 90000,
     })
     .catch(async (e) => {
       await page.screenshot({ path: join(shots, "carina-review-rerun-failed.png"), fullPage: true });
-      throw new Error(`${e.message}: ${await status.textContent()}`);
+      throw new Error(`${e.message}: ${await status.textContent()}\n${said.slice(-40).join("\n")}`);
     });
   assert.equal(await status.getAttribute("data-state"), "ready", await status.textContent());
-  assert.match(await status.textContent(), new RegExp(`recording ${job.slice(0, 8)} from .*/api/v1/jobs/${job}/recording\\.rrd`));
+  assert.match(await status.textContent(), new RegExp(`recording ${job.slice(0, 8)} from /api/v1/jobs/${job}/recording\\.rrd`));
   // The viewer's time is the page's field: frame 4's top field, then the next one (its bottom).
   const timeIs = (value) =>
-    page.waitForFunction((v) => document.querySelector("#rerun-status")?.dataset.time === String(v), value, { timeout: 30000 });
+    page
+      .waitForFunction((v) => document.querySelector("#rerun-status")?.dataset.time === String(v), value, { timeout: 30000 })
+      .catch(async (e) => {
+        await page.screenshot({ path: join(shots, "carina-review-rerun-failed.png"), fullPage: true });
+        throw new Error(`${e.message}: the viewer's time is ${await status.getAttribute("data-time")}, not ${value}\n${said.slice(-15).join("\n")}`);
+      });
   await timeIs(8);
   await page.keyboard.press("ArrowRight");
   await timeIs(9);
@@ -241,5 +249,6 @@ test("the Rerun viewer loads the job's recording on the review page and its time
   // Let it draw, then keep a picture of it.
   await sleep(1500);
   await page.screenshot({ path: join(shots, "carina-review-rerun.png"), fullPage: true });
-  assert.deepEqual(errors, []);
+  // The viewer's usage telemetry (to tel.rerun.io) is refused by carina's pages' policy, as meant.
+  assert.deepEqual(errors.filter((e) => !e.includes("tel.rerun.io")), []);
 });

@@ -126,7 +126,7 @@ impl LiveStreams {
         }
         let last = first.saturating_add(config.rerun_live_ports - 1);
         Some(Arc::new(Self {
-            bind: config.bind.ip(),
+            bind: config.rerun_live_bind,
             ports: first..=last,
             memory_limit_bytes: config.rerun_live_memory_mib.saturating_mul(1024 * 1024),
             origins: own_origins(config, served_port),

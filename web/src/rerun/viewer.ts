@@ -10,6 +10,9 @@ const BASE = `/rerun/${VIEWER_VERSION}`;
 interface WebHandle {
   start(canvas: HTMLCanvasElement): Promise<void>;
   add_receiver(url: string): void;
+  open_channel(id: string, name: string): void;
+  send_rrd_to_channel(id: string, data: Uint8Array): void;
+  close_channel(id: string): void;
   has_panicked(): boolean;
   panic_message(): string | undefined;
   get_active_recording_id(): string | undefined;
@@ -50,9 +53,11 @@ function loadViewer(): Promise<WasmBindgen> {
   return loaded;
 }
 
-/// What a page shows the viewer: a recording over HTTP (`…/recording.rrd`) or a live stream (`rerun+http://…`).
+/// What a page shows the viewer: a stored recording (`/api/v1/jobs/ID/recording.rrd`, which the page fetches
+/// with its own log-in and hands to the viewer) or a live stream (`rerun+http://…`, which the viewer reads).
 export interface ViewerSource {
   url: string;
+  live: boolean;
   /// The recording's id: the job's.
   recording: string;
 }
@@ -60,9 +65,9 @@ export interface ViewerSource {
 /// The live stream of a running job on carina's host, or its stored recording.
 export function sourceOf(job: { id: string; state: string; live_port?: number | null }): ViewerSource {
   if (job.state === "running" && job.live_port) {
-    return { url: `rerun+http://${location.hostname}:${job.live_port}/proxy`, recording: job.id };
+    return { url: `rerun+http://${location.hostname}:${job.live_port}/proxy`, live: true, recording: job.id };
   }
-  return { url: `${location.origin}/api/v1/jobs/${job.id}/recording.rrd`, recording: job.id };
+  return { url: `/api/v1/jobs/${job.id}/recording.rrd`, live: false, recording: job.id };
 }
 
 /// The viewer in `canvas`, reading `source`; `status` is told how it goes (and keeps it in data-state for tests).
@@ -84,8 +89,15 @@ export class RerunViewer {
   async start(): Promise<void> {
     this.say("loading", `loading the Rerun viewer ${VIEWER_VERSION}…`);
     const bindgen = await loadViewer();
+    // A stored recording is fetched here, with the page's session, which the viewer's own fetch would not send.
+    const stored = this.source.live
+      ? null
+      : fetch(this.source.url, { credentials: "same-origin" }).then(async (r) => {
+          if (!r.ok) throw new Error(`${this.source.url}: ${r.status} ${await r.text()}`);
+          return new Uint8Array(await r.arrayBuffer());
+        });
     const handle = new bindgen.WebHandle({
-      url: [this.source.url],
+      url: this.source.live ? [this.source.url] : [],
       hide_welcome_screen: true,
       enable_history: false,
       persist: false,
@@ -93,6 +105,12 @@ export class RerunViewer {
     });
     await handle.start(this.canvas);
     this.handle = handle;
+    if (stored) {
+      const bytes = await stored;
+      handle.open_channel(this.source.recording, "recording.rrd");
+      handle.send_rrd_to_channel(this.source.recording, bytes);
+      handle.close_channel(this.source.recording);
+    }
     this.say("started", `Rerun ${VIEWER_VERSION}: reading ${this.source.url}`);
     this.watch();
   }

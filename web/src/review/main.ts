@@ -383,7 +383,9 @@ async function start(): Promise<void> {
   );
   listShortcuts($("#shortcuts"));
 
-  document.addEventListener("keydown", (event) => {
+  // Caught on the way down, before the Rerun viewer's canvas (which takes the focus and keeps its keys to
+  // itself) can: the page's keys move the page, and the viewer's time follows.
+  window.addEventListener("keydown", (event) => {
     if (event.target instanceof HTMLInputElement && event.target.type === "text") {
       if (event.key === "Enter") void reject();
       if (event.key === "Escape") event.target.blur();
@@ -392,6 +394,7 @@ async function start(): Promise<void> {
     const found = actionOf(event);
     if (!found) return;
     event.preventDefault();
+    event.stopPropagation();
     const { action, step } = found;
     switch (action) {
       case "previous":
@@ -453,7 +456,7 @@ async function start(): Promise<void> {
         break;
       }
     }
-  });
+  }, { capture: true });
   window.addEventListener("resize", drawTimeline);
 
   // The page opens on the field the address names (#frame/field), else the first.
