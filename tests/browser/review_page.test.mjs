@@ -252,3 +252,51 @@ test("the Rerun viewer loads the job's recording on the review page and its time
   // The viewer's usage telemetry (to tel.rerun.io) is refused by carina's pages' policy, as meant.
   assert.deepEqual(errors.filter((e) => !e.includes("tel.rerun.io")), []);
 });
+
+test("a running tracking job is watched live in the Rerun viewer, from its own gRPC stream", async () => {
+  // The demo's video tracked again: while the job runs, its record names the port it streams on.
+  const tracked = await json(`/jobs/${job}`);
+  const again = await json("/jobs", {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify({
+      session_id: tracked.session_id,
+      kind: "track-video",
+      parameters: tracked.parameters,
+      inputs: tracked.input_asset_ids,
+    }),
+  });
+  let port = null;
+  for (let waited = 0; !port; waited += 1) {
+    const now = await json(`/jobs/${again.id}`);
+    assert.ok(["queued", "running"].includes(now.state), `the job ended without streaming: ${JSON.stringify(now)}`);
+    assert.ok(waited < 1200, "the job did not stream within 2 minutes");
+    port = now.live_port;
+    if (!port) await sleep(100);
+  }
+  const { page, errors } = await demoPage();
+  // From the session's job list, as a reviewer finds it.
+  await page.getByText("Phantom", { exact: true }).click();
+  await page.getByText("phantom-01", { exact: true }).click();
+  await page.getByText("demo-seed-1", { exact: true }).click();
+  const link = page.locator(`#jobs tr[data-job="${again.id}"] a.rerun-link`);
+  await link.waitFor({ timeout: 30000 });
+  assert.match(await link.getAttribute("href"), new RegExp(`rerun\\.html\\?job=${again.id}`));
+  await page.goto(`${base}/rerun.html?job=${again.id}`);
+  const status = page.locator("#rerun-status");
+  await page.waitForFunction(() => ["ready", "failed"].includes(document.querySelector("#rerun-status")?.dataset.state ?? ""), null, {
+    timeout: 120000,
+  });
+  assert.equal(await status.getAttribute("data-state"), "ready", await status.textContent());
+  const hostname = new URL(base).hostname;
+  assert.match(await status.textContent(), new RegExp(`recording ${again.id.slice(0, 8)} from rerun\\+http://${hostname}:${port}/proxy`));
+  await sleep(1500);
+  await page.screenshot({ path: join(shots, "carina-rerun-live.png"), fullPage: true });
+  for (let waited = 0; ; waited += 1) {
+    const now = await json(`/jobs/${again.id}`);
+    if (now.state === "succeeded") break;
+    assert.ok(now.state === "running" && waited < 600, JSON.stringify(now));
+    await sleep(1000);
+  }
+  assert.deepEqual(errors.filter((e) => !e.includes("tel.rerun.io")), []);
+});
