@@ -183,13 +183,23 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
         error.contains("flat-dynamics.json") && error.contains("2 components"),
         "{error}"
     );
-    // Every field of the twelve frames tracked with the built-in dynamics, the lumen option too.
+    // Every field of the twelve frames tracked with the built-in dynamics, the lumen option too; with a CT, whose
+    // planes the recording shows.
+    let ct = upload(
+        &app,
+        &session,
+        "ct_volume",
+        &dir.path().join(&manifest.ct_phases[0].path),
+    )
+    .await;
+    let mut with_ct = all.clone();
+    with_ct.push(ct);
     let job: Job = read_as(
         submit_kind(
             &app,
             &session,
             track,
-            &all,
+            &with_ct,
             json!({"particles": 500, "lumen": true}),
         )
         .await,
@@ -301,6 +311,8 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
             "/world/particles",
             "/world/trajectory",
             "/virtual_view",
+            "/ct/axial",
+            "/ct/sagittal/camera",
             "/tracker/position_spread_mm",
             "/registration/similarity",
         ] {

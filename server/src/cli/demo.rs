@@ -305,6 +305,8 @@ pub async fn ensure_track_job(store: &crate::store::SqlStore) -> anyhow::Result<
                 by_path("calibration/registration.json"),
                 from_model("shape_model.json"),
                 from_model("deformation.bin"),
+                // The first phase's CT, whose planes the recording shows through the camera.
+                by_path("ct/phase-0.nii.gz"),
             ]
             .into_iter()
             .collect();

@@ -155,6 +155,8 @@ pub(super) struct Roles<'a> {
     fiducials: Option<&'a Asset>,
     /// Learned dynamics (`carina-dynamics`, named `…dynamics.json`), for a track.
     pub dynamics: Option<&'a Asset>,
+    /// A CT volume of the session, whose planes through the camera a track's recording shows.
+    pub ct: Option<&'a Asset>,
 }
 
 fn is_dynamics(asset: &Asset) -> bool {
@@ -250,13 +252,14 @@ pub(super) fn session_roles<'a>(inputs: &'a [Asset], p: &Parameters) -> Result<R
                 | AssetKind::CameraCalibration
                 | AssetKind::TrackingLog
                 | AssetKind::ShapeModel
+                | AssetKind::CtVolume
                 | AssetKind::Other
         )
     }) {
         return Err(Invalid::new(
             "inputs",
             format!(
-                "{} ({}) is a {}: a registration takes a video, a calibration, EM logs, the shape model and fiducials",
+                "{} ({}) is a {}: a registration takes a video, a calibration, EM logs, the shape model, fiducials and a CT volume",
                 extra.id,
                 extra.file_name,
                 extra.kind.as_str()
@@ -275,6 +278,10 @@ pub(super) fn session_roles<'a>(inputs: &'a [Asset], p: &Parameters) -> Result<R
             ),
         ));
     }
+    let ct = at_most_one(
+        AssetKind::CtVolume,
+        "CT volume (whose planes a track's recording shows)",
+    )?;
     Ok(Roles {
         video,
         calibration,
@@ -283,6 +290,7 @@ pub(super) fn session_roles<'a>(inputs: &'a [Asset], p: &Parameters) -> Result<R
         deformation,
         fiducials,
         dynamics,
+        ct,
     })
 }
 

@@ -164,7 +164,8 @@ impl JobHandler for TrackVideo {
         "Tracks the bronchoscope's camera through a video by Condensation (the paper's section 2.2): the video \
          registered as register-video does (b–e), then fused with the EM tip through AR(2) dynamics (f; beside \
          it the product of the densities, f_product, and an EM-only smoother). Inputs: register-video's, and \
-         optionally learned dynamics (a dynamics.json from carina dynamics train). Parameters: frames (A..B), \
+         optionally learned dynamics (a dynamics.json from carina dynamics train) and a CT volume (its planes \
+         through the camera in the Rerun recording). Parameters: frames (A..B), \
          every (N), tip_tool, reference_tool, clock_offset_s, centre_lines_from (a 4x4 field generator to CT \
          placement: EM registered to CT by the centre lines, without fiducials), particles (default 5000), seed, fusion (sum or \
          product), lumen (true: also f_lumen, the particles outside the model's lumen weighted down). Poses with their spread: GET /jobs/{id}/poses."
@@ -295,12 +296,17 @@ fn track(
     let calibration = ctx
         .calibration(r.calibration)
         .map_err(|e| unreadable(r.calibration, e))?;
+    let ct = match r.ct {
+        Some(asset) => Some(ctx.volume(asset).map_err(|e| unreadable(asset, e))?),
+        None => None,
+    };
     let recorder = recording
         .begin_track(
             TrackScene {
                 video: ctx.read_all(r.video)?,
                 calibration: &calibration,
                 deformation: &deformation,
+                ct: ct.as_deref(),
             },
             &registration,
         )

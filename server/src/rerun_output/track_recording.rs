@@ -3,7 +3,7 @@
 //! seconds) and by field (`field`: 2 × frame, plus 1 for a bottom field): the airway mesh deforming with the
 //! model's b₁, the camera at the fused pose (mode f) with its pinhole and the video itself (the file, and the
 //! frame each field shows), the particles as points, the virtual bronchoscope's view at the tracked pose, the
-//! tracker's spread and the registration's similarity as scalars, and at the end the whole trajectory.
+//! CT's three planes through the camera (where the job was given a CT), the tracker's spread and the registration's similarity as scalars, and at the end the whole trajectory.
 //! Coordinates are the CT's (LPS mm); the camera's axes are OpenCV's (x right, y down, z along the view).
 
 use std::collections::HashMap;
@@ -15,9 +15,12 @@ use carina_core::localisation::{CameraTrack, FieldWatch, ParticleCloud, TrackedF
 use carina_core::model_files::DeformationFile;
 use carina_core::registration::{FieldParity, Mode, VideoRegistration};
 use carina_core::render::RenderScene;
+use carina_core::volume::slice::{display_slice, index_at, pixel_at, slice_count, window, Plane};
+use carina_core::CtVolume;
+use nalgebra::Vector3;
 use rerun::sink::LogSink;
 use rerun::{
-    AssetVideo, EncodedImage, LineStrips3D, Mesh3D, Pinhole, Points3D, RecordingStream,
+    AssetVideo, EncodedImage, LineStrips3D, Mesh3D, Pinhole, Points2D, Points3D, RecordingStream,
     RecordingStreamBuilder, Scalars, Transform3D, VideoFrameReference, ViewCoordinates,
 };
 
@@ -32,6 +35,47 @@ const PARTICLES_EVERY_S: f64 = 0.1;
 const MAX_PARTICLES: usize = 300;
 /// The virtual view's width in the recording (pixels).
 const VIEW_WIDTH: usize = 192;
+/// The CT's planes through the camera are logged this often (s), in the lung window.
+const PLANES_EVERY_S: f64 = 0.5;
+const LUNG_WINDOW: (f64, f64) = (-600.0, 1500.0);
+
+fn jpeg(image: &image::GrayImage) -> Result<EncodedImage, String> {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    image
+        .write_to(&mut bytes, image::ImageFormat::Jpeg)
+        .map_err(failed)?;
+    Ok(
+        EncodedImage::from_file_contents(bytes.into_inner())
+            .with_media_type(rerun::MediaType::JPEG),
+    )
+}
+
+/// The CT's axial, coronal and sagittal planes through `at` (LPS mm), each with the camera's place on it, as the
+/// review page shows them (`ct/axial`, `ct/coronal`, `ct/sagittal`).
+fn log_planes(rec: &RecordingStream, ct: &CtVolume, at: Vector3<f64>) -> Result<(), String> {
+    for (plane, name) in [
+        (Plane::Axial, "axial"),
+        (Plane::Coronal, "coronal"),
+        (Plane::Sagittal, "sagittal"),
+    ] {
+        let index = index_at(ct, plane, at).clamp(0, slice_count(ct, plane) as i64 - 1);
+        let slice = display_slice(ct, plane, index as usize);
+        let grey = window(&slice.values, LUNG_WINDOW.0, LUNG_WINDOW.1);
+        let image = image::GrayImage::from_raw(slice.width as u32, slice.height as u32, grey)
+            .ok_or_else(|| format!("the {name} slice is not {}×{}", slice.width, slice.height))?;
+        rec.log(format!("ct/{name}"), &jpeg(&image)?)
+            .map_err(failed)?;
+        let (x, y) = pixel_at(ct, plane, at);
+        rec.log(
+            format!("ct/{name}/camera"),
+            &Points2D::new([[x as f32, y as f32]])
+                .with_radii([3.0f32])
+                .with_colors([rerun::Color::from_rgb(255, 200, 0)]),
+        )
+        .map_err(failed)?;
+    }
+    Ok(())
+}
 
 /// The timeline value of a field: 2 × frame, plus 1 for a bottom field (what the review page moves the
 /// viewer's time to).
@@ -45,6 +89,8 @@ pub struct TrackScene<'a> {
     pub video: Vec<u8>,
     pub calibration: &'a CameraCalibration,
     pub deformation: &'a DeformationFile,
+    /// A CT of the session, whose three planes through the camera are shown as it moves.
+    pub ct: Option<&'a CtVolume>,
 }
 
 /// The name every tracking job gives its recording.
@@ -55,6 +101,7 @@ type Registered = HashMap<(usize, FieldParity), (f64, Option<f64>)>;
 
 struct Logged {
     mesh_at: Option<f64>,
+    planes_at: Option<f64>,
     view_at: Option<f64>,
     particles_at: Option<f64>,
     scene: DeformedScene,
@@ -67,6 +114,7 @@ pub struct TrackRecorder<'a> {
     rec: RecordingStream,
     deformation: &'a DeformationFile,
     calibration: &'a CameraCalibration,
+    ct: Option<&'a CtVolume>,
     registered: Registered,
     logged: Mutex<Logged>,
 }
@@ -153,9 +201,11 @@ impl TrackRecording {
             rec,
             deformation: scene.deformation,
             calibration: scene.calibration,
+            ct: scene.ct,
             registered,
             logged: Mutex::new(Logged {
                 mesh_at: None,
+                planes_at: None,
                 view_at: None,
                 particles_at: None,
                 scene: (None, RenderScene::new(reference)),
@@ -203,6 +253,10 @@ impl TrackRecorder<'_> {
             &VideoFrameReference::new(rerun::components::VideoTimestamp::from_secs(field.time_s)),
         )
         .map_err(failed)?;
+        if let Some(ct) = self.ct.filter(|_| due(logged.planes_at, PLANES_EVERY_S)) {
+            log_planes(rec, ct, field.pose.translation.vector)?;
+            logged.planes_at = Some(field.time_s);
+        }
         if due(logged.particles_at, PARTICLES_EVERY_S) {
             let mut cloud: Vec<_> = particles.positions().collect();
             cloud.sort_by(|a, b| b.1.total_cmp(&a.1));
@@ -238,15 +292,7 @@ impl TrackRecorder<'_> {
                 VIEW_WIDTH,
             )
             .map_err(failed)?;
-            let mut jpeg = std::io::Cursor::new(Vec::new());
-            view.write_to(&mut jpeg, image::ImageFormat::Jpeg)
-                .map_err(failed)?;
-            rec.log(
-                "virtual_view",
-                &EncodedImage::from_file_contents(jpeg.into_inner())
-                    .with_media_type(rerun::MediaType::JPEG),
-            )
-            .map_err(failed)?;
+            rec.log("virtual_view", &jpeg(&view)?).map_err(failed)?;
             logged.view_at = Some(field.time_s);
         }
         rec.log(
