@@ -310,7 +310,7 @@ async fn a_video_is_tracked_and_its_poses_served_with_their_spread(backend: Back
             "/world/camera/image/video",
             "/world/particles",
             "/world/trajectory",
-            "/virtual_view",
+            "/world/camera/virtual",
             "/ct/axial",
             "/ct/sagittal/camera",
             "/tracker/position_spread_mm",

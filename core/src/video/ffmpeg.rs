@@ -164,7 +164,7 @@ pub fn frame_times(path: &Path) -> Result<Vec<f64>, FormatError> {
 }
 
 /// How to turn an interlaced frame into a progressive one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Deinterlace {
     /// One field, its lines doubled: no mixing of the two instants 20 ms apart.
     TopField,

@@ -173,17 +173,32 @@ impl TrackRecording {
         )
         .map_err(failed)?;
         let c = scene.calibration;
-        rec.log_static(
-            "world/camera/image",
-            &Pinhole::new([
-                [c.fx as f32, 0.0, 0.0],
-                [0.0, c.fy as f32, 0.0],
-                [c.cx as f32, c.cy as f32, 1.0],
-            ])
-            .with_resolution([c.image_size[0] as f32, c.image_size[1] as f32])
-            .with_camera_xyz(rerun::components::ViewCoordinates::RDF),
-        )
-        .map_err(failed)?;
+        // The video's pinhole, and the virtual view's: the same camera at the view's smaller size.
+        let [w, h] = c.image_size;
+        let scale = VIEW_WIDTH as f64 / f64::from(w.max(1));
+        for (path, s, size) in [
+            ("world/camera/image", 1.0, [w as f32, h as f32]),
+            (
+                "world/camera/virtual",
+                scale,
+                [
+                    VIEW_WIDTH as f32,
+                    (f64::from(h) * scale).round().max(1.0) as f32,
+                ],
+            ),
+        ] {
+            rec.log_static(
+                path,
+                &Pinhole::new([
+                    [(c.fx * s) as f32, 0.0, 0.0],
+                    [0.0, (c.fy * s) as f32, 0.0],
+                    [(c.cx * s) as f32, (c.cy * s) as f32, 1.0],
+                ])
+                .with_resolution(size)
+                .with_camera_xyz(rerun::components::ViewCoordinates::RDF),
+            )
+            .map_err(failed)?;
+        }
         rec.log_static(
             "world/camera/image/video",
             &AssetVideo::from_file_contents(scene.video, Some(rerun::MediaType::mp4())),
@@ -292,7 +307,8 @@ impl TrackRecorder<'_> {
                 VIEW_WIDTH,
             )
             .map_err(failed)?;
-            rec.log("virtual_view", &jpeg(&view)?).map_err(failed)?;
+            rec.log("world/camera/virtual", &jpeg(&view)?)
+                .map_err(failed)?;
             logged.view_at = Some(field.time_s);
         }
         rec.log(

@@ -24,35 +24,7 @@ use crate::domain::Sha256;
 pub const RUN: usize = 25;
 
 /// A run: the video's content, how its frames are deinterlaced, and which run of [`RUN`] frames.
-type RunKey = (Sha256, Option<DeinterlaceKey>, usize);
-
-/// [`Deinterlace`] as a cache key (it is not `Hash`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-enum DeinterlaceKey {
-    TopField,
-    BottomField,
-    Yadif,
-}
-
-impl From<Deinterlace> for DeinterlaceKey {
-    fn from(d: Deinterlace) -> Self {
-        match d {
-            Deinterlace::TopField => Self::TopField,
-            Deinterlace::BottomField => Self::BottomField,
-            Deinterlace::Yadif => Self::Yadif,
-        }
-    }
-}
-
-impl From<DeinterlaceKey> for Deinterlace {
-    fn from(d: DeinterlaceKey) -> Self {
-        match d {
-            DeinterlaceKey::TopField => Self::TopField,
-            DeinterlaceKey::BottomField => Self::BottomField,
-            DeinterlaceKey::Yadif => Self::Yadif,
-        }
-    }
-}
+type RunKey = (Sha256, Option<Deinterlace>, usize);
 
 /// One video's file and what is known of it before decoding.
 #[derive(Clone)]
@@ -143,9 +115,8 @@ impl VideoFrames {
         &self,
         video: &VideoSource,
         index: usize,
-        deinterlace: Option<Deinterlace>,
+        mode: Option<Deinterlace>,
     ) -> Result<DecodedFrame, FormatError> {
-        let mode = deinterlace.map(DeinterlaceKey::from);
         let run_index = index / RUN;
         let at = index % RUN;
         let run = self.run(video, mode, run_index).await;
@@ -161,12 +132,12 @@ impl VideoFrames {
             self.run(video, mode, run_index - 1).await;
         }
         match mode {
-            Some(DeinterlaceKey::TopField) => {
-                self.run(video, Some(DeinterlaceKey::BottomField), run_index)
+            Some(Deinterlace::TopField) => {
+                self.run(video, Some(Deinterlace::BottomField), run_index)
                     .await;
             }
-            Some(DeinterlaceKey::BottomField) => {
-                self.run(video, Some(DeinterlaceKey::TopField), run_index)
+            Some(Deinterlace::BottomField) => {
+                self.run(video, Some(Deinterlace::TopField), run_index)
                     .await;
             }
             _ => {}
@@ -178,7 +149,7 @@ impl VideoFrames {
     async fn run(
         &self,
         video: &VideoSource,
-        mode: Option<DeinterlaceKey>,
+        mode: Option<Deinterlace>,
         run_index: usize,
     ) -> Arc<Run> {
         let key = (video.sha256.clone(), mode, run_index);
@@ -226,20 +197,14 @@ impl VideoFrames {
 /// Decodes a run into `run`, saying after each frame how far it has come (its caller says when it is done).
 fn decode(
     video: &VideoSource,
-    mode: Option<DeinterlaceKey>,
+    mode: Option<Deinterlace>,
     run_index: usize,
     run: &Run,
 ) -> Result<(), FormatError> {
     let first = run_index * RUN;
     let end = (first + RUN).min(video.times.len());
-    let mut stream = frame_stream_deinterlaced(
-        &video.path,
-        &video.times,
-        first,
-        end,
-        video.size,
-        mode.map(Deinterlace::from),
-    )?;
+    let mut stream =
+        frame_stream_deinterlaced(&video.path, &video.times, first, end, video.size, mode)?;
     while let Some((_, frame)) = stream.next_frame()? {
         let count = match run.frames.write() {
             Ok(mut frames) => {

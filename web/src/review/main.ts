@@ -126,6 +126,8 @@ async function start(): Promise<void> {
   }
 
   let rerun: RerunViewer | null = null;
+  // Only a track writes a recording for Rerun.
+  $("#rerun").hidden = job.kind === "register-video";
   $("#rerun-open").addEventListener("click", () => {
     if (rerun) return;
     const canvas = $<HTMLCanvasElement>("#rerun-canvas");
