@@ -164,6 +164,16 @@ impl Application {
             workers,
         } = self;
         let streams = state.shutdown.clone();
+        // The API's server collects the blobs deleted assets left, on a schedule of its own.
+        if listener.is_some() && state.config.gc_interval_hours > 0.0 {
+            tokio::spawn(scheduled_gc(
+                state.meta.clone(),
+                state.blobs.clone(),
+                std::time::Duration::from_secs_f64(state.config.gc_interval_hours * 3600.0),
+                std::time::Duration::from_secs_f64(state.config.gc_grace_hours * 3600.0),
+                state.shutdown.clone(),
+            ));
+        }
         let shutdown = async move {
             shutdown.await;
             streams.cancel();
@@ -205,6 +215,34 @@ pub async fn shutdown_signal() {
         _ = terminate => {},
     }
     tracing::info!("shutting down");
+}
+
+/// [`collect_garbage`] every `interval` until `stop`, the first time soon after start, so that a server restarted
+/// more often than `interval` still collects.
+async fn scheduled_gc(
+    meta: Arc<dyn MetadataStore>,
+    blobs: BlobStore,
+    interval: std::time::Duration,
+    grace: std::time::Duration,
+    stop: tokio_util::sync::CancellationToken,
+) {
+    let mut wait = interval.min(std::time::Duration::from_secs(600));
+    loop {
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = tokio::time::sleep(wait) => {}
+        }
+        match collect_garbage(meta.as_ref(), &blobs, grace).await {
+            Ok(removed) => {
+                metrics::counter!("carina_gc_blobs_removed_total").increment(removed as u64);
+                if removed > 0 {
+                    tracing::info!(removed, "deleted blobs no asset refers to");
+                }
+            }
+            Err(e) => tracing::warn!("could not collect unreferenced blobs: {e:#}"),
+        }
+        wait = interval;
+    }
 }
 
 /// Deletes blobs that no asset refers to and that are older than `grace`; the grace period covers an upload

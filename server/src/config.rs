@@ -78,6 +78,11 @@ pub struct Config {
     pub rerun_live_ports: u16,
     /// How much of a live stream each job's server keeps for viewers that connect late (MiB).
     pub rerun_live_memory_mib: u64,
+    /// How often the server deletes the blobs no asset refers to (hours; 0: never, leaving it to `carina gc`).
+    pub gc_interval_hours: f64,
+    /// How old an unreferenced blob must be before it is deleted (hours): an upload's blob is stored a moment
+    /// before its asset is.
+    pub gc_grace_hours: f64,
     /// How long a job's live stream is still served once the job has finished with it, for viewers that connect
     /// as it ends (s).
     pub rerun_live_linger_seconds: f64,
@@ -122,6 +127,8 @@ impl Default for Config {
             rerun_live_ports: 8,
             rerun_live_memory_mib: 256,
             rerun_live_linger_seconds: 30.0,
+            gc_interval_hours: 24.0,
+            gc_grace_hours: 1.0,
         }
     }
 }
@@ -148,7 +155,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 29] = [
+    const KEYS: [&'static str; 31] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -178,6 +185,8 @@ impl Config {
         "rerun_live_ports",
         "rerun_live_memory_mib",
         "rerun_live_linger_seconds",
+        "gc_interval_hours",
+        "gc_grace_hours",
     ];
 
     /// `CARINA_*` variables in the environment that name no setting, so that a typo can be reported.
@@ -252,6 +261,14 @@ impl Config {
         ] {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 return invalid(field, "must be a positive number");
+            }
+        }
+        for (field, hours) in [
+            ("gc_interval_hours", self.gc_interval_hours),
+            ("gc_grace_hours", self.gc_grace_hours),
+        ] {
+            if !(hours >= 0.0 && hours.is_finite()) {
+                return invalid(field, "must be a number of hours, 0 or more");
             }
         }
         if !(self.rerun_live_linger_seconds >= 0.0 && self.rerun_live_linger_seconds.is_finite()) {

@@ -13,7 +13,62 @@ crate::on_both_backends! {
     upload_and_download_are_byte_exact_and_deduplicated, range_requests_and_etags_follow_rfc_9110,
     oversized_uploads_get_413_and_leave_nothing, file_names_with_dot_dot_are_stored_safely,
     a_client_that_breaks_off_an_upload_leaves_nothing, uploads_of_known_kinds_are_read_and_summarised,
-    unreadable_uploads_are_refused_and_leave_nothing
+    unreadable_uploads_are_refused_and_leave_nothing, the_server_collects_unreferenced_blobs_on_its_schedule
+}
+
+/// The server deletes, every half second here, the blobs no asset refers to any more; a deleted file uploaded
+/// again keeps its content.
+async fn the_server_collects_unreferenced_blobs_on_its_schedule(backend: Backend) {
+    let app = spawn_app_with(backend, |c| {
+        c.gc_interval_hours = 0.5 / 3600.0;
+        c.gc_grace_hours = 0.0;
+    })
+    .await;
+    let session = app.session().await;
+    let kept = app
+        .upload_ok(&session, "kept.bin", test_bytes(4096, 1))
+        .await;
+    let gone = app
+        .upload_ok(&session, "gone.bin", test_bytes(4096, 2))
+        .await;
+    let blob = |a: &Asset| {
+        let hex = a.sha256.as_str().to_owned();
+        app.data_dir
+            .path()
+            .join("blobs")
+            .join("sha256")
+            .join(&hex[..2])
+            .join(&hex)
+    };
+    assert!(blob(&kept).exists() && blob(&gone).exists());
+    let deleted = app.delete(&format!("/api/v1/assets/{}", gone.id)).await;
+    assert!(deleted.status().is_success(), "{}", deleted.status());
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while blob(&gone).exists() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the blob of a deleted asset is still there"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(blob(&kept).exists(), "a blob an asset refers to is kept");
+    // Uploaded again, the same content is stored again and served whole.
+    let again = app
+        .upload_ok(&session, "again.bin", test_bytes(4096, 2))
+        .await;
+    assert_eq!(again.sha256, gone.sha256);
+    let served = app
+        .get(&format!("/api/v1/assets/{}/content", again.id))
+        .await
+        .bytes()
+        .await
+        .unwrap();
+    assert!(served.as_ref() == test_bytes(4096, 2).as_slice());
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert!(
+        blob(&again).exists(),
+        "a blob an asset refers to again is kept"
+    );
 }
 
 async fn upload_and_download_are_byte_exact_and_deduplicated(backend: Backend) {

@@ -3,8 +3,8 @@ use utoipa::OpenApi;
 
 use super::{
     assets, audit, bodies, em_samples, extract, frame_labels, frames, jobs, label_export, login,
-    members, problem, projects, rater_agreement, re_track, registered_poses, review_queue,
-    sessions, slices, subjects, tokens, users,
+    members, problem, projects, rater_agreement, re_track, registered_poses, rerun_viewer,
+    review_queue, sessions, slices, subjects, tokens, users,
 };
 
 /// How a caller proves who they are: an API token, or the session cookie of a log-in (whose changes also carry
@@ -55,7 +55,7 @@ impl utoipa::Modify for Credentials {
         members::list, members::set, members::remove, users::list, users::create, users::update,
         tokens::list, tokens::create, tokens::revoke,
         frame_labels::list, frame_labels::put, frame_labels::history, rater_agreement::agreement_of,
-        label_export::csv, label_export::plus_sequence, re_track::re_track,
+        label_export::csv, label_export::plus_sequence, re_track::re_track, rerun_viewer::recording,
         review_queue::queue,
     ),
     components(schemas(

@@ -62,7 +62,10 @@ pub async fn file(Path((version, name)): Path<(String, String)>, headers: Header
     response
 }
 
-/// `GET /api/v1/jobs/{id}/recording.rrd`: the tracking job's Rerun recording, as its asset's content.
+/// A tracking job's Rerun recording (Rerun 0.36.3's `.rrd`), as its asset's content: what the web viewer reads.
+#[utoipa::path(get, path = "/api/v1/jobs/{id}/recording.rrd", tag = "review",
+    responses((status = 200, content_type = "application/octet-stream"),
+              (status = 404, body = super::problem::Problem, description = "no such job, or `no_recording`")))]
 pub async fn recording(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,

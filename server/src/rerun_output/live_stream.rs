@@ -167,10 +167,20 @@ impl LiveStreams {
 mod tests {
     use super::*;
 
+    fn bindable(port: u16) -> bool {
+        std::net::TcpListener::bind(("127.0.0.1", port)).is_ok()
+    }
+
     #[test]
     fn jobs_take_distinct_ports_and_give_them_back() {
-        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-        let busy = listener.local_addr().unwrap().port();
+        // Three ports in a row that no one holds, the first then taken by "another program" (this listener).
+        let (listener, busy) = (20000..60000u16)
+            .step_by(101)
+            .find_map(|p| {
+                let held = std::net::TcpListener::bind(("127.0.0.1", p)).ok()?;
+                (bindable(p + 1) && bindable(p + 2)).then_some((held, p))
+            })
+            .unwrap();
         let config = Config {
             rerun_live_port: busy,
             rerun_live_ports: 3,
@@ -186,6 +196,15 @@ mod tests {
         let held = a.port();
         drop(a);
         assert!(!pool.taken.lock().unwrap().contains(&held));
+        // Its server lets the port go as its thread ends.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while !bindable(held) {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "port {held} is still bound"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
         // All three taken (one by another program): no stream, rather than a clash.
         let _c = pool.open().unwrap();
         assert!(pool.open().is_none());
@@ -194,6 +213,7 @@ mod tests {
             ..Config::default()
         };
         assert!(LiveStreams::of_config(&off, 8080).is_none());
+        drop(listener);
     }
 
     #[test]

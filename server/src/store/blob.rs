@@ -191,8 +191,14 @@ impl BlobStore {
         let target = blob_path(sha256);
         match self.store.rename_if_not_exists(staging, &target).await {
             Ok(()) => Ok(()),
+            // The same content is stored already. It may be a blob no asset refers to any more, which the garbage
+            // collector deletes once it is older than its grace: written again, it is young, and the asset about
+            // to refer to it is committed well within the grace.
             Err(object_store::Error::AlreadyExists { .. }) => {
-                self.store.delete(staging).await?;
+                if let Err(e) = self.store.rename(staging, &target).await {
+                    let _ = self.store.delete(staging).await;
+                    return Err(e.into());
+                }
                 Ok(())
             }
             Err(e) => {
