@@ -69,6 +69,7 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("GET", "/readyz", "public"),
     ("GET", "/metrics", "signed-in"),
     ("GET", "/api/v1/openapi.json", "public"),
+    ("GET", "/rerun/{version}/{file}", "public"),
     ("POST", "/api/v1/login", "public"),
     ("POST", "/api/v1/logout", "public"),
     ("GET", "/api/v1/me", "signed-in"),
@@ -133,6 +134,7 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("GET", "/api/v1/jobs/{id}/labels.csv", "viewer"),
     ("POST", "/api/v1/jobs/{id}/re-track", "curator"),
     ("GET", "/api/v1/jobs/{id}/labels.seq.mha", "viewer"),
+    ("GET", "/api/v1/jobs/{id}/recording.rrd", "viewer"),
     ("GET", "/api/v1/events/jobs", "viewer"),
 ];
 
@@ -219,7 +221,9 @@ fn probe(
         .replace("{user_id}", &f.outsider_id)
         .replace("{n}", "0")
         .replace("{frame}", "0")
-        .replace("{field}", "top");
+        .replace("{field}", "top")
+        .replace("{version}", "0.36.3")
+        .replace("{file}", "re_viewer.js");
     let request = client.request(route.method.clone(), app.url(&path));
     let with_session = |r: reqwest::RequestBuilder| r.query(&[("session_id", &f.session)]);
     match (route.method.as_str(), route.path) {
