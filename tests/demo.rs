@@ -207,7 +207,8 @@ async fn the_demo_phantom_is_ingested_once_and_completely(backend: Backend) {
         .filter(|j| j.kind.as_str() == carina::jobs::kinds::TRACK_VIDEO)
         .collect();
     assert_eq!(tracks.len(), 1);
-    assert_eq!(tracks[0].input_asset_ids.len(), 7);
+    // The video, its calibration, the two EM logs, the fiducials, the shape model (two files) and a CT phase.
+    assert_eq!(tracks[0].input_asset_ids.len(), 8);
     let track_id = tracks[0].id;
     let track = loop {
         let job = store.get_job(track_id).await.unwrap();
