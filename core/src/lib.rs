@@ -7,6 +7,7 @@ pub mod airway_model;
 pub mod allocation_cap;
 pub mod camera;
 pub mod deformation;
+pub mod deidentification;
 pub mod dynamics;
 pub mod em;
 pub mod error;

@@ -78,7 +78,7 @@ fn in_groups<'a>(
 
 /// A file that does not parse as DICOM is skipped (and counted), as a folder may hold other files too; one
 /// whose headers claim more bytes than it holds is an error naming the element.
-fn open_bytes(
+pub(crate) fn open_bytes(
     label: &str,
     bytes: &[u8],
     limits: &ReadLimits,
@@ -240,7 +240,7 @@ fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Ve
 }
 
 /// Feeds `consider` the files inside a zip, or the file itself.
-fn unpack(
+pub(crate) fn unpack(
     label: &str,
     bytes: Vec<u8>,
     limits: &ReadLimits,
