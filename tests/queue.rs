@@ -78,6 +78,7 @@ impl Queue {
             },
             created_by: UserName::anonymous(),
             metadata: json!({}),
+            original: None,
         }
     }
 }

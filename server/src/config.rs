@@ -86,6 +86,14 @@ pub struct Config {
     /// How long a job's live stream is still served once the job has finished with it, for viewers that connect
     /// as it ends (s).
     pub rerun_live_linger_seconds: f64,
+    /// De-identify DICOM CT on ingest (the PS3.15 basic profile with the options below). Off only where every
+    /// scan has been de-identified before it reaches carina.
+    pub deidentify_dicom: bool,
+    /// What the profile keeps: `retain_uids`, `retain_device_identity`, `retain_institution_identity`,
+    /// `retain_patient_characteristics` (true or false) and `dates` (`remove`, `shift` or `keep`).
+    pub deidentification: carina_core::deidentification::ProfileOptions,
+    /// Keep the file as it was uploaded beside its de-identified asset (for administrators only).
+    pub keep_dicom_originals: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -129,6 +137,9 @@ impl Default for Config {
             rerun_live_linger_seconds: 30.0,
             gc_interval_hours: 24.0,
             gc_grace_hours: 1.0,
+            deidentify_dicom: true,
+            deidentification: Default::default(),
+            keep_dicom_originals: false,
         }
     }
 }
@@ -155,7 +166,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 31] = [
+    const KEYS: [&'static str; 34] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -187,6 +198,9 @@ impl Config {
         "rerun_live_linger_seconds",
         "gc_interval_hours",
         "gc_grace_hours",
+        "deidentify_dicom",
+        "deidentification",
+        "keep_dicom_originals",
     ];
 
     /// `CARINA_*` variables in the environment that name no setting, so that a typo can be reported.

@@ -66,6 +66,8 @@ problem_codes! {
     UploadInterrupted => "upload_interrupted",
     RangeNotSatisfiable => "range_not_satisfiable",
     UnreadableFile => "unreadable_file",
+    BurnedInAnnotation => "burned_in_annotation",
+    IdentifyingLabel => "identifying_label",
     NotAVolume => "not_a_volume",
     NotAVideo => "not_a_video",
     NotATrackingLog => "not_a_tracking_log",
@@ -257,6 +259,15 @@ impl From<crate::services::ingest::IngestError> for ApiError {
                 e.to_string(),
             )
             .with_field("body"),
+            IngestError::Deidentification(e) => {
+                use carina_core::deidentification::DeidentificationError as D;
+                let code = match &e {
+                    D::Format(_) => Code::UnreadableFile,
+                    D::BurnedInAnnotation { .. } => Code::BurnedInAnnotation,
+                    D::LabelIdentifies { .. } => Code::IdentifyingLabel,
+                };
+                Self::new(StatusCode::UNPROCESSABLE_ENTITY, code, e.to_string()).with_field("body")
+            }
             IngestError::Internal(e) => Self::internal(e),
         }
     }

@@ -12,6 +12,7 @@ use carina_core::model_files::PhantomManifest;
 
 use crate::config::Config;
 use crate::domain::{AssetKind, Description, FileName, Label, MediaType, Name, UserName};
+use crate::services::dicom_deidentification::DicomPolicy;
 use crate::services::ingest::{ingest_file, Incoming};
 use crate::store::BlobStore;
 use crate::store::{MetadataStore, NewProject, NewSession, NewSubject, Page, Reach};
@@ -159,7 +160,8 @@ pub async fn ensure_ingested(
             created_by: UserName::parse("carina-demo")?,
             metadata: json!({ "phantom_path": relative, "client_file_name": relative }),
         };
-        ingest_file(store, blobs, incoming, &path)
+        // The phantom's files are NIfTI and carina's own: no DICOM to de-identify.
+        ingest_file(store, blobs, &DicomPolicy::default(), incoming, &path)
             .await
             .with_context(|| format!("cannot ingest {}", path.display()))?;
     }

@@ -217,6 +217,7 @@ impl JobContext {
             blob,
             created_by: UserName::parse(&format!("job:{}", self.job.kind)).map_err(bad)?,
             metadata,
+            original: None,
         });
         Ok(())
     }

@@ -1,15 +1,19 @@
 //! The one way a file becomes an asset: stage its bytes, read it as the kind it was declared (refusing it if
 //! it is not one), commit the blob, then write the asset's row. An upload, the demo's phantom and the imports to
 //! come all go through [`ingest`], so a file is checked the same way whoever brings it, and a refusal or a crash
-//! at any step leaves no asset and no committed blob behind.
+//! at any step leaves no asset and no committed blob behind. DICOM is de-identified first
+//! ([`dicom_deidentification`]), so what is checked and stored is the de-identified file.
 
 use bytes::Bytes;
 use futures::Stream;
 use serde_json::Value;
 
 use crate::domain::{AssetId, AssetKind, FileName, MediaType, SessionId, UserName};
+use crate::services::dicom_deidentification::{self, DicomPolicy, Outcome};
 use crate::services::file_summary;
-use crate::store::{Asset, BlobError, BlobStore, MetadataStore, NewAsset, StoreError};
+use crate::store::{
+    Asset, BlobError, BlobStore, MetadataStore, NewAsset, OriginalFile, StoreError,
+};
 
 /// What is known of a file before its bytes arrive.
 #[derive(Debug, Clone)]
@@ -31,6 +35,10 @@ pub enum IngestError {
     /// The file is not a readable file of its declared kind.
     #[error(transparent)]
     Unreadable(carina_core::FormatError),
+    /// DICOM that the de-identification refuses (burned-in text, a label that names the patient) or cannot
+    /// read.
+    #[error(transparent)]
+    Deidentification(carina_core::deidentification::DeidentificationError),
     #[error(transparent)]
     Store(#[from] StoreError),
     #[error("{0}")]
@@ -41,6 +49,7 @@ pub enum IngestError {
 pub async fn ingest<S, E>(
     meta: &dyn MetadataStore,
     blobs: &BlobStore,
+    dicom: &DicomPolicy,
     incoming: Incoming,
     body: &mut S,
     limit: u64,
@@ -50,33 +59,65 @@ where
     E: std::fmt::Display,
 {
     // Refuse before reading a byte if the session is gone.
-    meta.get_session(incoming.session_id).await?;
+    let session = meta.get_session(incoming.session_id).await?;
     let mut metadata = incoming.metadata;
     if !metadata.is_object() {
         metadata = serde_json::json!({});
     }
-    let staged = blobs.stage(body, limit).await?;
+    let mut file_name = incoming.file_name;
+    let mut staged = blobs.stage(body, limit).await?;
+    let mut original = None;
+    if incoming.kind == AssetKind::CtVolume {
+        match dicom_deidentification::deidentify_staged(meta, blobs, dicom, &session, staged)
+            .await?
+        {
+            Outcome::Rewritten(rewritten) => {
+                staged = rewritten.staged;
+                original = rewritten
+                    .original
+                    .map(|o| (o, file_name.as_str().to_owned()));
+                file_name = rewritten.file_name;
+                // The name the client gave may be the patient's; it stays with the original only.
+                if let Some(fields) = metadata.as_object_mut() {
+                    fields.remove("client_file_name");
+                }
+                metadata["deidentification"] = rewritten.report;
+            }
+            Outcome::NotDicom(same) => staged = same,
+        }
+    }
     if file_summary::is_validated(incoming.kind) {
-        match check(blobs, &staged, incoming.kind, &incoming.file_name).await {
+        match check(blobs, &staged, incoming.kind, &file_name).await {
             Ok(Some(summary)) => metadata["format"] = summary,
             Ok(None) => {}
             Err(e) => {
                 blobs.discard(staged).await;
+                if let Some((o, _)) = original {
+                    blobs.discard(o).await;
+                }
                 return Err(e);
             }
         }
     }
+    let original = match original {
+        Some((o, name)) => Some(OriginalFile {
+            blob: blobs.commit(o).await?,
+            file_name: name,
+        }),
+        None => None,
+    };
     let blob = blobs.commit(staged).await?;
     Ok(meta
         .insert_asset(NewAsset {
             id: AssetId::generate(),
             session_id: incoming.session_id,
             kind: incoming.kind,
-            file_name: incoming.file_name,
+            file_name,
             media_type: incoming.media_type,
             blob,
             created_by: incoming.created_by,
             metadata,
+            original,
         })
         .await?)
 }
@@ -110,6 +151,7 @@ async fn check(
 pub async fn ingest_file(
     meta: &dyn MetadataStore,
     blobs: &BlobStore,
+    dicom: &DicomPolicy,
     incoming: Incoming,
     path: &std::path::Path,
 ) -> Result<Asset, IngestError> {
@@ -117,5 +159,5 @@ pub async fn ingest_file(
         IngestError::Unreadable(carina_core::FormatError::io(path.display().to_string(), e))
     })?;
     let mut stream = tokio_util::io::ReaderStream::new(file);
-    ingest(meta, blobs, incoming, &mut stream, u64::MAX).await
+    ingest(meta, blobs, dicom, incoming, &mut stream, u64::MAX).await
 }

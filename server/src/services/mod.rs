@@ -4,6 +4,7 @@
 
 pub mod accounts;
 pub mod decoded_assets;
+pub mod dicom_deidentification;
 pub mod file_summary;
 pub mod ingest;
 pub mod label_export;

@@ -161,6 +161,15 @@ pub struct NewAsset {
     pub blob: StoredBlob,
     pub created_by: UserName,
     pub metadata: serde_json::Value,
+    /// The file as uploaded, kept beside a de-identified asset where the lab's configuration says so.
+    pub original: Option<OriginalFile>,
+}
+
+/// An upload's bytes before de-identification, and the name it came under.
+#[derive(Debug, Clone)]
+pub struct OriginalFile {
+    pub blob: StoredBlob,
+    pub file_name: String,
 }
 
 pub struct NewJob {
@@ -299,8 +308,14 @@ pub trait MetadataStore: Send + Sync {
     ) -> StoreResult<()>;
     /// The audit log, newest change first: a project's (everything in it), or one record's (`entity_id`).
     async fn audit_log(&self, filter: &AuditFilter, page: &Page) -> StoreResult<Vec<AuditEntry>>;
-    /// Whether any asset still points at this blob; unreferenced blobs are collected.
+    /// Whether any asset still points at this blob (as its content or its kept original); unreferenced blobs
+    /// are collected.
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool>;
+    /// The project's de-identification key (64 hex digits): the one stored, or else `fresh`, stored now. Two
+    /// servers asking at once get the same key.
+    async fn project_key(&self, project: ProjectId, fresh: &str) -> StoreResult<String>;
+    /// The original kept for a de-identified asset, if any.
+    async fn asset_original(&self, asset: AssetId) -> StoreResult<Option<OriginalFile>>;
 }
 
 #[async_trait]

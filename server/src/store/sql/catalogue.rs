@@ -725,11 +725,60 @@ impl MetadataStore for SqlStore {
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool> {
         Ok(self
             .count(
-                "SELECT COUNT(*) FROM assets WHERE sha256 = $1 AND deleted_at IS NULL",
+                "SELECT (SELECT COUNT(*) FROM assets WHERE sha256 = $1 AND deleted_at IS NULL)
+                      + (SELECT COUNT(*) FROM asset_originals o JOIN assets a ON a.id = o.asset_id
+                          WHERE o.sha256 = $1 AND a.deleted_at IS NULL)",
                 sha256.as_str(),
             )
             .await?
             > 0)
+    }
+
+    async fn project_key(&self, project: ProjectId, fresh: &str) -> StoreResult<String> {
+        sqlx::query(
+            "INSERT INTO project_keys (project_id, deidentification, created_at) VALUES ($1, $2, $3)
+             ON CONFLICT (project_id) DO NOTHING",
+        )
+        .bind(project.to_string())
+        .bind(fresh.to_owned())
+        .bind(self.clock.now_ms())
+        .execute(&self.pool)
+        .await
+        .map_err(|e| match &e {
+            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
+                not_found("project", project)
+            }
+            _ => StoreError::Database(e),
+        })?;
+        Ok(
+            sqlx::query("SELECT deidentification FROM project_keys WHERE project_id = $1")
+                .bind(project.to_string())
+                .fetch_one(&self.pool)
+                .await?
+                .try_get(0)?,
+        )
+    }
+
+    async fn asset_original(&self, asset: AssetId) -> StoreResult<Option<OriginalFile>> {
+        let row = sqlx::query(
+            "SELECT sha256, size_bytes, file_name FROM asset_originals WHERE asset_id = $1",
+        )
+        .bind(asset.to_string())
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|row| {
+            let sha256: String = row.try_get(0)?;
+            let size: i64 = row.try_get(1)?;
+            Ok(OriginalFile {
+                blob: StoredBlob {
+                    sha256: Sha256::parse(&sha256)
+                        .map_err(|e| StoreError::Corrupt(format!("asset_originals.sha256: {e}")))?,
+                    size: size as u64,
+                },
+                file_name: row.try_get(2)?,
+            })
+        })
+        .transpose()
     }
 }
 

@@ -454,7 +454,7 @@ async fn insert_asset_row(
     .bind(now)
     .bind(new.metadata.to_string())
     .bind(produced_by.map(str::to_owned))
-    .execute(conn)
+    .execute(&mut *conn)
     .await
     .map_err(|e| match &e {
         sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
@@ -462,5 +462,18 @@ async fn insert_asset_row(
         }
         _ => StoreError::Database(e),
     })?;
+    if let Some(original) = &new.original {
+        sqlx::query(
+            "INSERT INTO asset_originals (asset_id, sha256, size_bytes, file_name, created_at)
+             VALUES ($1, $2, $3, $4, $5)",
+        )
+        .bind(new.id.to_string())
+        .bind(original.blob.sha256.as_str().to_owned())
+        .bind(original.blob.size as i64)
+        .bind(original.file_name.clone())
+        .bind(now)
+        .execute(&mut *conn)
+        .await?;
+    }
     Ok(())
 }
