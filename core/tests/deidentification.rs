@@ -247,6 +247,16 @@ fn a_real_jpeg_2000_series_loses_what_the_profile_names_and_keeps_its_pixels() {
     assert_eq!(instances.len(), files.len(), "every instance its own UID");
     assert_eq!(studies.len(), 1, "one study still");
     assert_eq!(series.len(), 1, "one series still");
+    assert!(carina_core::deidentification::marked_deidentified(
+        "out",
+        out.bytes.clone(),
+        &ReadLimits::default()
+    ));
+    assert!(!carina_core::deidentification::marked_deidentified(
+        "in",
+        upload.clone(),
+        &ReadLimits::default()
+    ));
     // Deterministic under the project's key.
     assert_eq!(run(upload.clone(), &options).bytes, out.bytes);
     assert_same_volume(upload, out.bytes);

@@ -82,6 +82,7 @@ impl Application {
             accounts: store.clone(),
             memberships: store.clone(),
             labels: store.clone(),
+            datasets: store.clone(),
             blobs: blobs.clone(),
             registry: registry.clone(),
             config: Arc::new(config.clone()),

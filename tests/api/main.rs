@@ -8,6 +8,7 @@ mod static_digest;
 
 mod assets;
 mod audit;
+mod datasets;
 mod deidentification;
 mod hostile_clients;
 mod jobs;

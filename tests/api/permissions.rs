@@ -89,6 +89,19 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("GET", "/api/v1/projects/{id}/members", "viewer"),
     ("PUT", "/api/v1/projects/{id}/members/{user_id}", "owner"),
     ("DELETE", "/api/v1/projects/{id}/members/{user_id}", "owner"),
+    ("GET", "/api/v1/projects/{id}/versions", "viewer"),
+    ("POST", "/api/v1/projects/{id}/versions", "curator"),
+    (
+        "GET",
+        "/api/v1/projects/{id}/versions/{version_id}",
+        "viewer",
+    ),
+    (
+        "GET",
+        "/api/v1/projects/{id}/versions/{version_id}/bundle",
+        "curator",
+    ),
+    ("POST", "/api/v1/bundles", "unscoped"),
     ("GET", "/api/v1/projects/{id}/subjects", "viewer"),
     ("POST", "/api/v1/projects/{id}/subjects", "curator"),
     ("GET", "/api/v1/subjects/{id}", "viewer"),
@@ -222,6 +235,7 @@ fn probe(
         .replace("{n}", "0")
         .replace("{frame}", "0")
         .replace("{field}", "top")
+        .replace("{version_id}", "01a29d8e-0000-7000-8000-000000000000")
         .replace("{version}", "0.36.3")
         .replace("{file}", "re_viewer.js");
     let request = client.request(route.method.clone(), app.url(&path));

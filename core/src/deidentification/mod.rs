@@ -185,6 +185,38 @@ pub fn applies_to(bytes: &[u8]) -> bool {
     crate::formats::dicom::sniff(bytes) || bytes.starts_with(b"PK\x03\x04")
 }
 
+/// Whether every DICOM instance in `bytes` (a file, or the members of a zip) says it has been de-identified
+/// (Patient Identity Removed, (0012,0062), is YES), and there is at least one: a file carina (or another
+/// de-identifier) has already processed, which an import keeps byte for byte.
+pub fn marked_deidentified(label: &str, bytes: Vec<u8>, limits: &ReadLimits) -> bool {
+    let mut members = Vec::new();
+    if crate::formats::dicom::unpack(label, bytes, limits, &mut |_, data| members.push(data))
+        .is_err()
+    {
+        return false;
+    }
+    let mut instances = 0;
+    for data in &members {
+        match crate::formats::dicom::open_bytes(label, data, limits) {
+            Ok(Some(object)) => {
+                let removed = object
+                    .element_opt(dicom_dictionary_std::tags::PATIENT_IDENTITY_REMOVED)
+                    .ok()
+                    .flatten()
+                    .and_then(|e| e.to_str().ok())
+                    .is_some_and(|v| v.trim_end_matches(['\0', ' ']).eq_ignore_ascii_case("YES"));
+                if !removed {
+                    return false;
+                }
+                instances += 1;
+            }
+            Ok(None) => {}
+            Err(_) => return false,
+        }
+    }
+    instances > 0
+}
+
 /// De-identifies a DICOM file or a zip of them. `label` names the upload in errors; members are named by their
 /// position, never by their own names (which are often the patient's). A zip that holds no DICOM image is
 /// returned as `Ok(None)`: it is someone else's business (PNG frames of a video).

@@ -402,3 +402,51 @@ impl From<store::FrameLabel> for FrameLabel {
         }
     }
 }
+
+/// An immutable snapshot of a selection of a project's assets.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetVersion {
+    #[schema(value_type = String)]
+    pub id: crate::domain::VersionId,
+    #[schema(value_type = String)]
+    pub project_id: ProjectId,
+    #[schema(value_type = String)]
+    pub name: Name,
+    #[schema(value_type = String)]
+    pub description: Description,
+    /// The SHA-256 of the manifest's bytes (the bundle's `manifest.json`): cite it beside the id.
+    #[schema(value_type = String)]
+    pub manifest_sha256: Sha256,
+    /// The manifest: the format, the project, the version, and per asset its subject, session, kind, file
+    /// name, media type, size, SHA-256, metadata and path in the bundle; the labels' files.
+    #[schema(value_type = Object)]
+    pub manifest: serde_json::Value,
+    #[schema(value_type = String)]
+    pub created_by: UserName,
+    pub created_at: Time,
+}
+
+impl From<store::DatasetVersion> for DatasetVersion {
+    fn from(v: store::DatasetVersion) -> Self {
+        Self {
+            manifest: serde_json::from_str(&v.manifest).unwrap_or(serde_json::Value::Null),
+            id: v.id,
+            project_id: v.project_id,
+            name: v.name,
+            description: v.description,
+            manifest_sha256: v.manifest_sha256,
+            created_by: v.created_by,
+            created_at: v.created_at.wire(),
+        }
+    }
+}
+
+/// What an import made: the new project and its version.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ImportedBundle {
+    #[schema(value_type = String)]
+    pub project_id: ProjectId,
+    pub version: DatasetVersion,
+}

@@ -6,6 +6,7 @@ mod audit;
 pub mod bodies;
 pub mod connections;
 mod credentials;
+mod dataset_versions;
 mod em_samples;
 mod extract;
 mod frame_labels;

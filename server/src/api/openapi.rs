@@ -2,9 +2,9 @@ use axum::Json;
 use utoipa::OpenApi;
 
 use super::{
-    assets, audit, bodies, em_samples, extract, frame_labels, frames, jobs, label_export, login,
-    members, problem, projects, rater_agreement, re_track, registered_poses, rerun_viewer,
-    review_queue, sessions, slices, subjects, tokens, users,
+    assets, audit, bodies, dataset_versions, em_samples, extract, frame_labels, frames, jobs,
+    label_export, login, members, problem, projects, rater_agreement, re_track, registered_poses,
+    rerun_viewer, review_queue, sessions, slices, subjects, tokens, users,
 };
 
 /// How a caller proves who they are: an API token, or the session cookie of a log-in (whose changes also carry
@@ -57,6 +57,8 @@ impl utoipa::Modify for Credentials {
         frame_labels::list, frame_labels::put, frame_labels::history, rater_agreement::agreement_of,
         label_export::csv, label_export::plus_sequence, re_track::re_track, rerun_viewer::recording,
         review_queue::queue,
+        dataset_versions::create, dataset_versions::list, dataset_versions::get, dataset_versions::bundle,
+        dataset_versions::import,
     ),
     components(schemas(
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
@@ -68,12 +70,15 @@ impl utoipa::Modify for Credentials {
         bodies::FrameLabel, frame_labels::LabelField, rater_agreement::AgreementView, rater_agreement::RaterView,
         rater_agreement::PairView, rater_agreement::FleissView, rater_agreement::RollLimits,
         review_queue::ReviewQueue, review_queue::QueuedField,
+        bodies::DatasetVersion, bodies::ImportedBundle, dataset_versions::CreateVersion,
+        extract::Listing<bodies::DatasetVersion>,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),
         (name = "assets", description = "Files of a session: CT volumes, videos, EM logs, calibrations, results."),
         (name = "jobs", description = "Work done by the workers: submit, follow, cancel, read the log."),
         (name = "review", description = "Reviewers' labels of a tracked video's fields, and how far they agree."),
+        (name = "data sets", description = "Immutable versions of a project's data, their bundles, and bundles imported from elsewhere."),
         (name = "people", description = "Logging in and out, who the caller is, their API tokens, people and their roles in projects."),
     )
 )]

@@ -68,6 +68,7 @@ problem_codes! {
     UnreadableFile => "unreadable_file",
     BurnedInAnnotation => "burned_in_annotation",
     IdentifyingLabel => "identifying_label",
+    BundleDamaged => "bundle_damaged",
     NotAVolume => "not_a_volume",
     NotAVideo => "not_a_video",
     NotATrackingLog => "not_a_tracking_log",

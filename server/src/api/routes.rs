@@ -7,9 +7,9 @@ use axum::routing::{delete, get, patch, post, put, MethodRouter};
 use super::access::{Access, Locate};
 use super::state::AppState;
 use super::{
-    assets, audit, em_samples, frame_labels, frames, jobs, label_export, login, members, openapi,
-    operations, rater_agreement, re_track, registered_poses, rerun_viewer, review_queue, sessions,
-    slices, subjects, tokens, users,
+    assets, audit, dataset_versions, em_samples, frame_labels, frames, jobs, label_export, login,
+    members, openapi, operations, rater_agreement, re_track, registered_poses, rerun_viewer,
+    review_queue, sessions, slices, subjects, tokens, users,
 };
 use crate::domain::ProjectRole::{Curator, Owner, Reviewer, Viewer};
 
@@ -86,6 +86,12 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         at(Method::DELETE, "/api/v1/projects/{id}/members/{user_id}", in_project(Owner, Project), delete(members::remove)),
         at(Method::GET, "/api/v1/projects/{id}/subjects", in_project(Viewer, Project), get(subjects::list)),
         at(Method::POST, "/api/v1/projects/{id}/subjects", in_project(Curator, Project), post(subjects::create)),
+        // Data sets: immutable versions of a selection, their bundles, bundles imported as projects.
+        at(Method::GET, "/api/v1/projects/{id}/versions", in_project(Viewer, Project), get(dataset_versions::list)),
+        at(Method::POST, "/api/v1/projects/{id}/versions", in_project(Curator, Project), post(dataset_versions::create)),
+        at(Method::GET, "/api/v1/projects/{id}/versions/{version_id}", in_project(Viewer, Project), get(dataset_versions::get)),
+        at(Method::GET, "/api/v1/projects/{id}/versions/{version_id}/bundle", in_project(Curator, Project), get(dataset_versions::bundle)),
+        at(Method::POST, "/api/v1/bundles", SignedInUnscoped, post(dataset_versions::import)),
         at(Method::GET, "/api/v1/subjects/{id}", in_project(Viewer, Subject), get(subjects::get)),
         at(Method::PATCH, "/api/v1/subjects/{id}", in_project(Curator, Subject), patch(subjects::update)),
         at(Method::DELETE, "/api/v1/subjects/{id}", in_project(Curator, Subject), delete(subjects::delete)),

@@ -6,7 +6,8 @@ use tokio::sync::Notify;
 use crate::config::Config;
 use crate::jobs::JobRegistry;
 use crate::store::{
-    AccountStore, BlobStore, FrameLabelStore, JobQueue, MembershipStore, MetadataStore,
+    AccountStore, BlobStore, DatasetStore, FrameLabelStore, JobQueue, MembershipStore,
+    MetadataStore,
 };
 
 /// What every handler can reach.
@@ -17,6 +18,7 @@ pub struct AppState {
     pub accounts: Arc<dyn AccountStore>,
     pub memberships: Arc<dyn MembershipStore>,
     pub labels: Arc<dyn FrameLabelStore>,
+    pub datasets: Arc<dyn DatasetStore>,
     pub blobs: BlobStore,
     pub registry: Arc<JobRegistry>,
     pub config: Arc<Config>,

@@ -53,6 +53,11 @@ entity_id!(AssetId, "asset_id");
 entity_id!(JobId, "job_id");
 entity_id!(UserId, "user_id");
 entity_id!(TokenId, "token_id");
+entity_id!(
+    /// An immutable snapshot of a selection of a project's assets (a data set version).
+    VersionId,
+    "version_id"
+);
 
 #[cfg(test)]
 mod tests {

@@ -23,6 +23,9 @@ pub struct DicomPolicy {
     /// `None`: DICOM is stored as it comes (de-identified before it reaches carina).
     pub profile: Option<ProfileOptions>,
     pub keep_originals: bool,
+    /// Store DICOM whose every instance already says Patient Identity Removed as it is (an import of a bundle
+    /// another carina exported, which must arrive byte for byte).
+    pub trust_marked: bool,
 }
 
 impl DicomPolicy {
@@ -30,6 +33,7 @@ impl DicomPolicy {
         Self {
             profile: config.deidentify_dicom.then_some(config.deidentification),
             keep_originals: config.keep_dicom_originals,
+            trust_marked: false,
         }
     }
 }
@@ -97,6 +101,21 @@ async fn rewrite(
     let bytes = blobs.staged_bytes(staged).await?;
     if !applies_to(&bytes) {
         return Ok(None);
+    }
+    if policy.trust_marked {
+        let copy = bytes.to_vec();
+        let marked = tokio::task::spawn_blocking(move || {
+            carina_core::deidentification::marked_deidentified(
+                "the upload",
+                copy,
+                &ReadLimits::default(),
+            )
+        })
+        .await
+        .map_err(|e| IngestError::Internal(e.to_string()))?;
+        if marked {
+            return Ok(None);
+        }
     }
     let key = project_key(meta, session).await?;
     let subject = meta.get_subject(session.subject_id).await?;

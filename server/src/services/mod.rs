@@ -3,6 +3,8 @@
 //! ([`decoded_assets`]), and the virtual view at a registered pose ([`virtual_views`]).
 
 pub mod accounts;
+pub mod dataset_bundles;
+pub mod dataset_versions;
 pub mod decoded_assets;
 pub mod dicom_deidentification;
 pub mod file_summary;

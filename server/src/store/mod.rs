@@ -4,6 +4,7 @@
 pub mod accounts;
 mod blob;
 mod clock;
+pub mod dataset_versions;
 pub mod frame_labels;
 pub mod memberships;
 mod records;
@@ -15,6 +16,7 @@ pub use accounts::AccountStore;
 pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
 pub use carina_core::model_files::RegisteredPose;
 pub use clock::{Clock, ManualClock, SystemClock};
+pub use dataset_versions::{DatasetStore, DatasetVersion, NewDatasetVersion};
 pub use frame_labels::{FrameLabel, FrameLabelStore, NewFrameLabel};
 pub use memberships::{Member, MembershipStore};
 pub use records::{Asset, AuditEntry, Job, JobLogEntry, Project, Session, Subject};
@@ -308,8 +310,8 @@ pub trait MetadataStore: Send + Sync {
     ) -> StoreResult<()>;
     /// The audit log, newest change first: a project's (everything in it), or one record's (`entity_id`).
     async fn audit_log(&self, filter: &AuditFilter, page: &Page) -> StoreResult<Vec<AuditEntry>>;
-    /// Whether any asset still points at this blob (as its content or its kept original); unreferenced blobs
-    /// are collected.
+    /// Whether any asset still points at this blob (as its content or its kept original), or a data set version
+    /// holds it; unreferenced blobs are collected.
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool>;
     /// The project's de-identification key (64 hex digits): the one stored, or else `fresh`, stored now. Two
     /// servers asking at once get the same key.

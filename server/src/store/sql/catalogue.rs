@@ -727,7 +727,8 @@ impl MetadataStore for SqlStore {
             .count(
                 "SELECT (SELECT COUNT(*) FROM assets WHERE sha256 = $1 AND deleted_at IS NULL)
                       + (SELECT COUNT(*) FROM asset_originals o JOIN assets a ON a.id = o.asset_id
-                          WHERE o.sha256 = $1 AND a.deleted_at IS NULL)",
+                          WHERE o.sha256 = $1 AND a.deleted_at IS NULL)
+                      + (SELECT COUNT(*) FROM dataset_version_blobs WHERE sha256 = $1)",
                 sha256.as_str(),
             )
             .await?

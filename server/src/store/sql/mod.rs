@@ -10,6 +10,7 @@
 mod accounts;
 mod audit;
 mod catalogue;
+mod dataset_versions;
 mod frame_labels;
 mod memberships;
 mod queue;

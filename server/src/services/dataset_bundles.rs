@@ -1,0 +1,541 @@
+//! A data set version as one tar, and a tar back into a project. The bundle holds `manifest.json` (the version's
+//! manifest, byte for byte: its SHA-256 is the one the version is cited by), every asset's bytes at the path the
+//! manifest gives, the labels as they stood (`labels/{job}.csv`) and the audit log of the version's records up
+//! to its making (`audit.jsonl`). It is written as it is sent, a blob at a time, so a bundle of any size holds
+//! little memory; it is read back from disk, each file checked against the manifest before anything is stored.
+
+use std::collections::{BTreeMap, HashSet};
+use std::io::Read;
+use std::sync::Arc;
+
+use bytes::Bytes;
+use futures::{Stream, StreamExt};
+use serde::Deserialize;
+use serde_json::{json, Value};
+use sha2::Digest;
+use tokio::sync::mpsc;
+
+use crate::domain::{
+    AssetKind, Description, FileName, Label, MediaType, Name, ProjectId, Sha256, UserId, UserName,
+};
+use crate::services::dataset_versions::{
+    self, Selection, Stores, MANIFEST_FORMAT, MANIFEST_FORMAT_VERSION,
+};
+use crate::services::dicom_deidentification::DicomPolicy;
+use crate::services::ingest::{ingest_file, Incoming, IngestError};
+use crate::store::{
+    AuditFilter, BlobError, BlobStore, DatasetVersion, MetadataStore, NewProject, NewSession,
+    NewSubject, Page, Staged, StoreError,
+};
+
+const BLOCK: usize = 512;
+
+fn header(path: &str, size: u64, mtime_s: u64) -> std::io::Result<[u8; BLOCK]> {
+    let mut h = tar::Header::new_ustar();
+    h.set_path(path)?;
+    h.set_size(size);
+    h.set_mode(0o644);
+    h.set_mtime(mtime_s);
+    h.set_entry_type(tar::EntryType::Regular);
+    h.set_cksum();
+    Ok(*h.as_bytes())
+}
+
+fn padding(size: u64) -> Bytes {
+    let rest = (size % BLOCK as u64) as usize;
+    Bytes::from(vec![0u8; if rest == 0 { 0 } else { BLOCK - rest }])
+}
+
+#[derive(Deserialize)]
+struct ManifestAsset {
+    id: String,
+    subject: String,
+    session: String,
+    kind: String,
+    file_name: String,
+    media_type: String,
+    size_bytes: u64,
+    sha256: String,
+    #[serde(default)]
+    metadata: Value,
+    path: String,
+}
+
+#[derive(Deserialize)]
+struct ManifestVersion {
+    id: String,
+    name: String,
+    #[serde(default)]
+    description: String,
+}
+
+#[derive(Deserialize)]
+struct Manifest {
+    format: String,
+    format_version: u32,
+    version: ManifestVersion,
+    assets: Vec<ManifestAsset>,
+}
+
+fn manifest_of(text: &str) -> Result<Manifest, String> {
+    let manifest: Manifest = serde_json::from_str(text)
+        .map_err(|e| format!("manifest.json is not a version's manifest: {e}"))?;
+    if manifest.format != MANIFEST_FORMAT || manifest.format_version != MANIFEST_FORMAT_VERSION {
+        return Err(format!(
+            "manifest.json is {} version {}; this carina reads {MANIFEST_FORMAT} version {MANIFEST_FORMAT_VERSION}",
+            manifest.format, manifest.format_version
+        ));
+    }
+    Ok(manifest)
+}
+
+/// The audit log of the version's records (its project's subjects, sessions and assets it names, and the
+/// version itself), oldest first, up to the version's making.
+async fn audit_lines(
+    meta: &dyn MetadataStore,
+    version: &DatasetVersion,
+    ids: &HashSet<String>,
+) -> Result<String, StoreError> {
+    let mut lines = Vec::new();
+    let mut page = Page::first(Page::MAX_LIMIT);
+    loop {
+        let batch = meta
+            .audit_log(&AuditFilter::Project(version.project_id), &page)
+            .await?;
+        let done = batch.len() < page.limit as usize;
+        page.after = batch.last().map(|e| e.id.clone());
+        for e in batch {
+            if e.at <= version.created_at && ids.contains(&e.entity_id) {
+                lines.push(json!({
+                    "id": e.id, "at_ms": e.at, "actor": e.actor.as_str(), "action": e.action,
+                    "entity": e.entity, "entity_id": e.entity_id, "before": e.before, "after": e.after,
+                }));
+            }
+        }
+        if done {
+            break;
+        }
+    }
+    lines.reverse();
+    Ok(lines.iter().map(|l| format!("{l}\n")).collect())
+}
+
+/// The bundle of `version`, as a stream of bytes. Every blob is looked up first, so that a missing one is an
+/// error before the first byte is sent rather than a cut-off download.
+pub async fn export(
+    meta: Arc<dyn MetadataStore>,
+    blobs: BlobStore,
+    version: DatasetVersion,
+) -> Result<impl Stream<Item = Result<Bytes, std::io::Error>> + Send + 'static, ExportError> {
+    let manifest = manifest_of(&version.manifest).map_err(ExportError::Corrupt)?;
+    for asset in &manifest.assets {
+        let sha = Sha256::parse(&asset.sha256).map_err(|e| ExportError::Corrupt(e.to_string()))?;
+        blobs.size(&sha).await?;
+    }
+    let mut ids: HashSet<String> = manifest
+        .assets
+        .iter()
+        .flat_map(|a| [a.id.clone()])
+        .collect();
+    ids.insert(version.id.to_string());
+    for subject in meta
+        .list_subjects(version.project_id, &Page::first(Page::MAX_LIMIT))
+        .await?
+    {
+        if manifest
+            .assets
+            .iter()
+            .any(|a| a.subject == subject.label.as_str())
+        {
+            ids.insert(subject.id.to_string());
+            for session in meta
+                .list_sessions(subject.id, &Page::first(Page::MAX_LIMIT))
+                .await?
+            {
+                ids.insert(session.id.to_string());
+            }
+        }
+    }
+    let audit = audit_lines(meta.as_ref(), &version, &ids).await?;
+    let (tx, rx) = mpsc::channel::<Result<Bytes, std::io::Error>>(4);
+    let mtime = (version.created_at / 1000).max(0) as u64;
+    tokio::spawn(async move {
+        let send = |tx: &mpsc::Sender<Result<Bytes, std::io::Error>>,
+                    b: Result<Bytes, std::io::Error>| {
+            let tx = tx.clone();
+            async move { tx.send(b).await.is_ok() }
+        };
+        let mut small: Vec<(String, Vec<u8>)> = vec![(
+            "manifest.json".into(),
+            version.manifest.clone().into_bytes(),
+        )];
+        let write_small = |files: Vec<(String, Vec<u8>)>| async {
+            for (path, bytes) in files {
+                let head = match header(&path, bytes.len() as u64, mtime) {
+                    Ok(h) => h,
+                    Err(e) => return Err(e),
+                };
+                let size = bytes.len() as u64;
+                if !send(&tx, Ok(Bytes::copy_from_slice(&head))).await
+                    || !send(&tx, Ok(Bytes::from(bytes))).await
+                    || !send(&tx, Ok(padding(size))).await
+                {
+                    return Ok(false);
+                }
+            }
+            Ok(true)
+        };
+        match write_small(std::mem::take(&mut small)).await {
+            Ok(true) => {}
+            Ok(false) => return,
+            Err(e) => {
+                let _ = tx.send(Err(e)).await;
+                return;
+            }
+        }
+        for asset in &manifest.assets {
+            let Ok(sha) = Sha256::parse(&asset.sha256) else {
+                return;
+            };
+            let head = match header(&asset.path, asset.size_bytes, mtime) {
+                Ok(h) => h,
+                Err(e) => {
+                    let _ = tx.send(Err(e)).await;
+                    return;
+                }
+            };
+            if !send(&tx, Ok(Bytes::copy_from_slice(&head))).await {
+                return;
+            }
+            let mut stream = match blobs.read(&sha, None).await {
+                Ok(s) => Box::pin(s),
+                Err(e) => {
+                    let _ = tx.send(Err(std::io::Error::other(e.to_string()))).await;
+                    return;
+                }
+            };
+            while let Some(chunk) = stream.next().await {
+                let chunk = chunk.map_err(|e| std::io::Error::other(e.to_string()));
+                if !send(&tx, chunk).await {
+                    return;
+                }
+            }
+            if !send(&tx, Ok(padding(asset.size_bytes))).await {
+                return;
+            }
+        }
+        let mut rest: Vec<(String, Vec<u8>)> = version
+            .label_files
+            .iter()
+            .map(|(p, t)| (p.clone(), t.clone().into_bytes()))
+            .collect();
+        rest.push(("audit.jsonl".into(), audit.into_bytes()));
+        match write_small(rest).await {
+            Ok(true) => {
+                let _ = send(&tx, Ok(Bytes::from(vec![0u8; 2 * BLOCK]))).await;
+            }
+            Ok(false) => {}
+            Err(e) => {
+                let _ = tx.send(Err(e)).await;
+            }
+        }
+    });
+    Ok(futures::stream::unfold(rx, |mut rx| async move {
+        rx.recv().await.map(|item| (item, rx))
+    }))
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error(transparent)]
+    Blob(#[from] BlobError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("the version's manifest is unreadable: {0}")]
+    Corrupt(String),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImportError {
+    /// Not a bundle, or one whose files do not match its manifest.
+    #[error("{0}")]
+    Damaged(String),
+    /// A file of the bundle that carina refuses as its kind.
+    #[error("{path}: {source}")]
+    Refused { path: String, source: IngestError },
+    #[error(transparent)]
+    Blob(#[from] BlobError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{0}")]
+    Internal(String),
+}
+
+/// What an import made.
+pub struct Imported {
+    pub project: ProjectId,
+    pub version: DatasetVersion,
+}
+
+struct Unpacked {
+    manifest: Manifest,
+    manifest_sha256: String,
+    /// Manifest path → the file on disk, checked.
+    files: BTreeMap<String, std::path::PathBuf>,
+}
+
+/// Reads the tar at `path` into `dir`, every asset file checked against the manifest (size and SHA-256).
+fn unpack(path: &std::path::Path, dir: &std::path::Path) -> Result<Unpacked, String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("the bundle cannot be read: {e}"))?;
+    let mut archive = tar::Archive::new(std::io::BufReader::new(file));
+    let mut entries = archive.entries().map_err(|e| format!("not a tar: {e}"))?;
+    let mut first = entries
+        .next()
+        .ok_or("the bundle is empty")?
+        .map_err(|e| format!("not a tar: {e}"))?;
+    if first
+        .path()
+        .map(|p| p.to_string_lossy() != "manifest.json")
+        .unwrap_or(true)
+    {
+        return Err("a bundle begins with manifest.json".into());
+    }
+    let mut text = String::new();
+    first
+        .by_ref()
+        .take(64 << 20)
+        .read_to_string(&mut text)
+        .map_err(|e| format!("manifest.json: {e}"))?;
+    let manifest = manifest_of(&text)?;
+    let manifest_sha256 = hex::encode(sha2::Sha256::digest(text.as_bytes()));
+    let wanted: BTreeMap<&str, &ManifestAsset> = manifest
+        .assets
+        .iter()
+        .map(|a| (a.path.as_str(), a))
+        .collect();
+    let mut files = BTreeMap::new();
+    for (n, entry) in entries.enumerate() {
+        let mut entry =
+            entry.map_err(|e| format!("the tar is damaged after manifest.json: {e}"))?;
+        let name = entry
+            .path()
+            .map_err(|e| format!("an entry's name: {e}"))?
+            .to_string_lossy()
+            .into_owned();
+        let Some(asset) = wanted.get(name.as_str()) else {
+            continue;
+        };
+        let target = dir.join(format!("{n}"));
+        let mut out = std::fs::File::create(&target).map_err(|e| format!("{name}: {e}"))?;
+        let mut hasher = sha2::Sha256::new();
+        let mut buffer = vec![0u8; 1 << 16];
+        let mut size = 0u64;
+        loop {
+            let k = entry
+                .read(&mut buffer)
+                .map_err(|e| format!("{name}: {e}"))?;
+            if k == 0 {
+                break;
+            }
+            hasher.update(&buffer[..k]);
+            std::io::Write::write_all(&mut out, &buffer[..k])
+                .map_err(|e| format!("{name}: {e}"))?;
+            size += k as u64;
+        }
+        let digest = hex::encode(hasher.finalize());
+        if size != asset.size_bytes || digest != asset.sha256 {
+            return Err(format!(
+                "{name} is not the file the manifest names: {size} bytes with SHA-256 {digest}, where the manifest says {} bytes with {}",
+                asset.size_bytes, asset.sha256
+            ));
+        }
+        files.insert(name, target);
+    }
+    if let Some(missing) = manifest
+        .assets
+        .iter()
+        .find(|a| !files.contains_key(&a.path))
+    {
+        return Err(format!(
+            "{} is in the manifest but not in the bundle",
+            missing.path
+        ));
+    }
+    Ok(Unpacked {
+        manifest,
+        manifest_sha256,
+        files,
+    })
+}
+
+pub struct ImportContext<'a> {
+    pub stores: Stores<'a>,
+    pub blobs: &'a BlobStore,
+    pub dicom: DicomPolicy,
+    pub by: UserName,
+    pub owner: UserId,
+    pub scratch: &'a std::path::Path,
+}
+
+/// Imports the staged bundle as a new project named `name` (or after the version), with the version made again
+/// in it. Either all of it is stored, or, when a file is refused, the project is removed again.
+pub async fn import(
+    cx: &ImportContext<'_>,
+    staged: &Staged,
+    name: Option<Name>,
+) -> Result<Imported, ImportError> {
+    let dir = tempfile::tempdir_in(cx.scratch).map_err(|e| ImportError::Internal(e.to_string()))?;
+    let tar_path = match cx.blobs.staged_local_path(staged) {
+        Some(p) => p,
+        None => {
+            let copy = dir.path().join("bundle.tar");
+            let mut out = tokio::fs::File::create(&copy)
+                .await
+                .map_err(|e| ImportError::Internal(e.to_string()))?;
+            let bytes = cx.blobs.staged_bytes(staged).await?;
+            tokio::io::AsyncWriteExt::write_all(&mut out, &bytes)
+                .await
+                .map_err(|e| ImportError::Internal(e.to_string()))?;
+            copy
+        }
+    };
+    let into = dir.path().to_owned();
+    let unpacked = tokio::task::spawn_blocking(move || unpack(&tar_path, &into))
+        .await
+        .map_err(|e| ImportError::Internal(e.to_string()))?
+        .map_err(ImportError::Damaged)?;
+    let manifest = &unpacked.manifest;
+    let meta = cx.stores.meta;
+    let name = match name {
+        Some(n) => n,
+        None => Name::parse(&format!("{} (imported)", manifest.version.name))
+            .map_err(|e| ImportError::Damaged(format!("the version's name: {e}")))?,
+    };
+    let project = meta
+        .create_project(NewProject {
+            name,
+            description: Description::parse(&format!(
+                "imported from data set version {} (manifest SHA-256 {})",
+                manifest.version.id, unpacked.manifest_sha256
+            ))
+            .map_err(|e| ImportError::Internal(e.to_string()))?,
+            created_by: cx.by.clone(),
+            owner: Some(cx.owner),
+        })
+        .await?;
+    match fill(cx, project.id, &unpacked).await {
+        Ok(version) => Ok(Imported {
+            project: project.id,
+            version,
+        }),
+        Err(e) => {
+            if let Err(undo) = meta.delete_project(project.id, true, None, &cx.by).await {
+                tracing::error!(
+                    "an import failed and its project {} could not be removed: {undo}",
+                    project.id
+                );
+            }
+            Err(e)
+        }
+    }
+}
+
+async fn fill(
+    cx: &ImportContext<'_>,
+    project: ProjectId,
+    unpacked: &Unpacked,
+) -> Result<DatasetVersion, ImportError> {
+    let meta = cx.stores.meta;
+    let damaged = |what: String| ImportError::Damaged(what);
+    let mut subjects = BTreeMap::new();
+    let mut sessions = BTreeMap::new();
+    for asset in &unpacked.manifest.assets {
+        let subject = match subjects.get(&asset.subject) {
+            Some(id) => *id,
+            None => {
+                let label = Label::parse(&asset.subject)
+                    .map_err(|e| damaged(format!("{}: subject: {e}", asset.path)))?;
+                let made = meta
+                    .create_subject(NewSubject {
+                        project_id: project,
+                        label,
+                        description: Description::default(),
+                        created_by: cx.by.clone(),
+                    })
+                    .await?;
+                subjects.insert(asset.subject.clone(), made.id);
+                made.id
+            }
+        };
+        let key = (asset.subject.clone(), asset.session.clone());
+        let session = match sessions.get(&key) {
+            Some(id) => *id,
+            None => {
+                let label = Label::parse(&asset.session)
+                    .map_err(|e| damaged(format!("{}: session: {e}", asset.path)))?;
+                let made = meta
+                    .create_session(NewSession {
+                        subject_id: subject,
+                        label,
+                        acquired_on: None,
+                        description: Description::default(),
+                        created_by: cx.by.clone(),
+                    })
+                    .await?;
+                sessions.insert(key, made.id);
+                made.id
+            }
+        };
+        let kind: AssetKind = asset
+            .kind
+            .parse()
+            .map_err(|e: crate::domain::Invalid| damaged(format!("{}: {e}", asset.path)))?;
+        let mut metadata = if asset.metadata.is_object() {
+            asset.metadata.clone()
+        } else {
+            json!({})
+        };
+        if let Some(fields) = metadata.as_object_mut() {
+            // carina reads the file again and writes its own summary.
+            fields.remove("format");
+        }
+        let incoming = Incoming {
+            session_id: session,
+            kind,
+            file_name: FileName::parse(&asset.file_name)
+                .map_err(|e| damaged(format!("{}: {e}", asset.path)))?,
+            media_type: MediaType::parse(&asset.media_type)
+                .map_err(|e| damaged(format!("{}: {e}", asset.path)))?,
+            created_by: cx.by.clone(),
+            metadata,
+        };
+        ingest_file(
+            meta,
+            cx.blobs,
+            &cx.dicom,
+            incoming,
+            &unpacked.files[&asset.path],
+        )
+        .await
+        .map_err(|source| ImportError::Refused {
+            path: asset.path.clone(),
+            source,
+        })?;
+    }
+    let version = &unpacked.manifest.version;
+    dataset_versions::create_version(
+        &cx.stores,
+        project,
+        Name::parse(&version.name).map_err(|e| damaged(format!("the version's name: {e}")))?,
+        Description::parse(&version.description)
+            .map_err(|e| damaged(format!("the version's description: {e}")))?,
+        &Selection::default(),
+        &cx.by,
+        Some(json!({ "version_id": version.id, "manifest_sha256": unpacked.manifest_sha256 })),
+    )
+    .await
+    .map_err(|e| match e {
+        dataset_versions::VersionError::Store(s) => ImportError::Store(s),
+        other => ImportError::Internal(other.to_string()),
+    })
+}
