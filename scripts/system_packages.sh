@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs those of Debian's packages named on the command line whose programs are missing: `ffmpeg` (ffmpeg
-# and ffprobe, which read and write the videos) and `chromium` (the browser tests). Sourced by the README's two
-# commands, so that a fresh machine needs nothing else.
+# and ffprobe, which read and write the videos), `chromium` (the browser tests) and `mold` (a linker that links
+# the test binaries in a second where the system's takes twenty). Sourced by the README's two commands, so that a
+# fresh machine needs nothing else.
 set -euo pipefail
 
 missing=()

@@ -7,7 +7,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 chromium="${CHROMIUM:-/usr/bin/chromium}"
-CHROMIUM="$chromium" bash scripts/system_packages.sh chromium ffmpeg python3-venv
+CHROMIUM="$chromium" bash scripts/system_packages.sh chromium ffmpeg python3-venv mold
+# Two dozen test binaries of a few hundred megabytes each: mold links each in about a second, the system's
+# linker in about twenty.
+source scripts/fast_linker.sh
 if [ -z "${CARINA_TEST_DATABASE_URL:-}" ]; then
   if [ -n "${CI:-}" ]; then
     echo "tests/run.sh: CI is set but CARINA_TEST_DATABASE_URL is not: CI runs every test on PostgreSQL too" >&2
