@@ -1,7 +1,9 @@
 // The first page: browse projects → subjects → sessions, upload assets, run and follow jobs.
-// Plain ES modules, no build step; everything goes through the public REST API.
+// Plain ES modules (the resumable uploader is the one built one, from web/src/upload/); everything goes through
+// the public REST API.
 
 import { showMembers } from "./members_panel.js";
+import { resumableUpload } from "./build/upload.js";
 
 const api = "/api/v1";
 const $ = (selector) => document.querySelector(selector);
@@ -413,39 +415,32 @@ async function showLog(jobId) {
   pre.hidden = false;
 }
 
+// Uploads go by tus (static/build/upload.js): in chunks each kept once it is on the server's disk, so a dropped
+// connection, or the same file chosen again after a reload, goes on from where the server stands.
 function upload(form) {
   const file = form.file.files[0];
   if (!file || !state.session) return;
   const bar = $("#upload-progress");
   const status = $("#upload-status");
-  const query = new URLSearchParams({ kind: form.kind.value, file_name: file.name });
-  // XMLHttpRequest, not fetch, because only it reports upload progress; the file streams from disk.
-  const xhr = new XMLHttpRequest();
-  xhr.open("POST", `${api}/sessions/${state.session.id}/assets?${query}`);
-  // carina refuses the types any page may post without asking (plain text, forms): those go as bytes.
-  const declared = (file.type || "").split(";")[0].trim().toLowerCase();
-  const safelisted = ["", "text/plain", "application/x-www-form-urlencoded", "multipart/form-data"];
-  xhr.setRequestHeader("content-type", safelisted.includes(declared) ? "application/octet-stream" : file.type);
-  if (state.csrf) xhr.setRequestHeader("x-csrf-token", state.csrf);
-  xhr.upload.onprogress = (e) => { if (e.lengthComputable) bar.value = e.loaded / e.total; };
-  xhr.onload = () => {
-    bar.hidden = true;
-    if (xhr.status === 201) {
-      status.textContent = `stored ${file.name}`;
-      form.reset();
-      loadAssets(state.session);
-    } else {
-      let problem = {};
-      try { problem = JSON.parse(xhr.responseText); } catch (_) { /* not JSON */ }
-      showError(new Error(problem.detail ? `${problem.detail} (${problem.code})` : `upload failed: ${xhr.status}`));
-      status.textContent = "";
-    }
-  };
-  xhr.onerror = () => { bar.hidden = true; showError(new Error("upload interrupted")); };
   bar.value = 0;
   bar.hidden = false;
   status.textContent = `uploading ${file.name}…`;
-  xhr.send(file);
+  resumableUpload({
+    sessionId: state.session.id,
+    kind: form.kind.value,
+    file,
+    csrf: state.csrf,
+    onProgress: (fraction) => { bar.value = fraction; },
+  }).then(() => {
+    bar.hidden = true;
+    status.textContent = `stored ${file.name}`;
+    form.reset();
+    loadAssets(state.session);
+  }, (error) => {
+    bar.hidden = true;
+    showError(error);
+    status.textContent = "";
+  });
 }
 
 // Who is logged in, with a way out; or a way in.

@@ -135,7 +135,8 @@ async fn read_json<T: serde::de::DeserializeOwned>(client: &reqwest::Client, url
 on_both_backends!(
     a_separate_worker_process_shares_the_queue,
     a_job_killed_mid_run_completes_once_on_restart,
-    an_upload_killed_halfway_leaves_nothing
+    an_upload_killed_halfway_leaves_nothing,
+    a_resumable_upload_killed_mid_request_resumes_from_what_was_synced
 );
 
 async fn a_job_killed_mid_run_completes_once_on_restart(backend: Backend) {
@@ -282,6 +283,107 @@ async fn an_upload_killed_halfway_leaves_nothing(backend: Backend) {
         .filter(|p| !p.ends_with("carina-blob-store"))
         .collect();
     assert!(left.is_empty(), "orphans after restart: {left:?}");
+    drop(server);
+}
+
+/// A tus upload whose server is killed while a PATCH streams in: after the restart, HEAD answers an offset
+/// whose bytes are all on disk (at least what was acknowledged before, at most what was sent), the client goes on
+/// from it, and the asset is the file byte for byte, once.
+async fn a_resumable_upload_killed_mid_request_resumes_from_what_was_synced(backend: Backend) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = TestDatabase::for_backend(backend).await;
+    let url = db.as_ref().map(|d| d.url.as_str());
+    let client = common::cli_admin_client(dir.path(), url);
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let session = session(&client, &base).await;
+    let file: Vec<u8> = (0..8u64)
+        .flat_map(|i| test_bytes(1024 * 1024, 100 + i))
+        .collect();
+    let created = client
+        .post(format!("{base}/api/v1/sessions/{session}/uploads"))
+        .header("tus-resumable", "1.0.0")
+        .header("upload-length", file.len().to_string())
+        .header("upload-metadata", "filename cnVuLmJpbg==,kind b3RoZXI=")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(created.status(), 201);
+    let location = created.headers()["location"].to_str().unwrap().to_owned();
+    let patch = |base: &str, offset: usize, body: reqwest::Body| {
+        client
+            .patch(format!("{base}{location}"))
+            .header("tus-resumable", "1.0.0")
+            .header("upload-offset", offset.to_string())
+            .header("content-type", "application/offset+octet-stream")
+            .body(body)
+            .send()
+    };
+    let acknowledged = 2 * 1024 * 1024;
+    assert_eq!(
+        patch(&base, 0, file[..acknowledged].to_vec().into())
+            .await
+            .unwrap()
+            .status(),
+        204
+    );
+
+    // Three more MiB stream in, and the server dies with the request open.
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Vec<u8>, std::io::Error>>(4);
+    let pending = tokio::spawn(patch(
+        &base,
+        acknowledged,
+        reqwest::Body::wrap_stream(tokio_stream_from(rx)),
+    ));
+    for mib in 2..5 {
+        tx.send(Ok(file[mib * 1024 * 1024..(mib + 1) * 1024 * 1024].to_vec()))
+            .await
+            .unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    server.kill_9();
+    drop(tx);
+    let _ = pending.await;
+
+    let server = start(dir.path(), url);
+    let base = server.base.clone();
+    let head = client
+        .head(format!("{base}{location}"))
+        .header("tus-resumable", "1.0.0")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(head.status(), 200);
+    let at: usize = head.headers()["upload-offset"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        (acknowledged..=5 * 1024 * 1024).contains(&at),
+        "offset after the crash: {at}"
+    );
+    let last = patch(&base, at, file[at..].to_vec().into()).await.unwrap();
+    assert_eq!(last.status(), 204);
+    let asset = last.headers()["carina-asset-id"]
+        .to_str()
+        .unwrap()
+        .to_owned();
+    let content = client
+        .get(format!("{base}/api/v1/assets/{asset}/content"))
+        .send()
+        .await
+        .unwrap()
+        .bytes()
+        .await
+        .unwrap();
+    assert!(
+        content.as_ref() == file.as_slice(),
+        "the file byte for byte"
+    );
+    let assets: Value =
+        read_json(&client, format!("{base}/api/v1/sessions/{session}/assets")).await;
+    assert_eq!(assets["items"].as_array().unwrap().len(), 1, "one asset");
     drop(server);
 }
 

@@ -1,4 +1,5 @@
-// The front end's build: the review page's and the Rerun page's TypeScript (src/review/, src/rerun/) bundled by esbuild into static/build/, and
+// The front end's build: the review page's and the Rerun page's TypeScript (src/review/, src/rerun/) and the
+// pages' resumable uploader (src/upload/, tus-js-client) bundled by esbuild into static/build/, and
 // the npm build of three.js placed beside the plain-module pages (static/vendor/), which load it through an
 // import map. Neither output is committed; the server embeds static/ when it is built.
 import { copyFileSync, mkdirSync, existsSync } from "node:fs";
@@ -29,6 +30,7 @@ console.log(`three.js copied to ${out}`);
 for (const [entry, bundle] of [
   [join("review", "main.ts"), "review.js"],
   [join("rerun", "main.ts"), "rerun.js"],
+  [join("upload", "main.ts"), "upload.js"],
 ]) {
   await build({
     entryPoints: [join(here, "src", entry)],

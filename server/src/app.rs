@@ -83,6 +83,7 @@ impl Application {
             memberships: store.clone(),
             labels: store.clone(),
             datasets: store.clone(),
+            uploads: store.clone(),
             blobs: blobs.clone(),
             registry: registry.clone(),
             config: Arc::new(config.clone()),
@@ -93,6 +94,29 @@ impl Application {
             frames: crate::services::video_frames::VideoFrames::new(config.frame_cache_mib),
             views: Default::default(),
         };
+        if role == Role::Server {
+            // Resumable uploads whose last byte arrived as the server stopped become their assets now; those
+            // that have not moved for a week go.
+            let recovered = crate::services::resumable_uploads::Uploads {
+                meta: state.meta.as_ref(),
+                uploads: state.uploads.as_ref(),
+                blobs: &state.blobs,
+                dicom: crate::services::dicom_deidentification::DicomPolicy::of_config(&config),
+                data_dir: &config.data_dir,
+            }
+            .recover(
+                chrono::Utc::now().timestamp_millis(),
+                crate::api::resumable_upload_expiry_ms(),
+            )
+            .await
+            .context("cannot recover resumable uploads")?;
+            if recovered > 0 {
+                tracing::info!(
+                    recovered,
+                    "stored resumable uploads completed before a restart"
+                );
+            }
+        }
         let listener = match role {
             Role::Server => Some(
                 TcpListener::bind(config.bind)

@@ -17,5 +17,6 @@ mod operations;
 mod people;
 mod permissions;
 mod registration;
+mod resumable_uploads;
 mod review;
 mod views;

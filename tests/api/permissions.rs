@@ -114,6 +114,28 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("DELETE", "/api/v1/sessions/{id}", "curator"),
     ("GET", "/api/v1/sessions/{id}/assets", "viewer"),
     ("POST", "/api/v1/sessions/{id}/assets", "curator"),
+    ("OPTIONS", "/api/v1/sessions/{id}/uploads", "public"),
+    ("POST", "/api/v1/sessions/{id}/uploads", "curator"),
+    (
+        "HEAD",
+        "/api/v1/sessions/{id}/uploads/{upload_id}",
+        "curator",
+    ),
+    (
+        "GET",
+        "/api/v1/sessions/{id}/uploads/{upload_id}",
+        "curator",
+    ),
+    (
+        "PATCH",
+        "/api/v1/sessions/{id}/uploads/{upload_id}",
+        "curator",
+    ),
+    (
+        "DELETE",
+        "/api/v1/sessions/{id}/uploads/{upload_id}",
+        "curator",
+    ),
     ("GET", "/api/v1/assets/{id}", "viewer"),
     ("PATCH", "/api/v1/assets/{id}", "curator"),
     ("DELETE", "/api/v1/assets/{id}", "curator"),
@@ -236,13 +258,14 @@ fn probe(
         .replace("{frame}", "0")
         .replace("{field}", "top")
         .replace("{version_id}", "01a29d8e-0000-7000-8000-000000000000")
+        .replace("{upload_id}", "01a29d8e-0000-7000-8000-000000000000")
         .replace("{version}", "0.36.3")
         .replace("{file}", "re_viewer.js");
     let request = client.request(route.method.clone(), app.url(&path));
     let with_session = |r: reqwest::RequestBuilder| r.query(&[("session_id", &f.session)]);
     match (route.method.as_str(), route.path) {
         ("GET", "/api/v1/jobs" | "/api/v1/events/jobs") => with_session(request),
-        ("GET", _) => request,
+        ("GET" | "HEAD" | "OPTIONS", _) => request,
         ("PATCH", _) if route.path.starts_with("/api/v1/users/") => {
             request.json(&json!({ "password": "short" }))
         }
@@ -385,8 +408,9 @@ async fn every_role_meets_every_route(backend: Backend) {
                 .headers()
                 .get("content-type")
                 .is_some_and(|v| v.as_bytes().starts_with(b"application/problem+json"));
-            // Event streams never end: their headers are the answer.
-            let code = if is_problem {
+            // Event streams never end: their headers are the answer. A HEAD's answer has no body, so its
+            // status alone is held to the policy.
+            let code = if is_problem && route.method != Method::HEAD {
                 response.json::<Value>().await.unwrap()["code"]
                     .as_str()
                     .unwrap_or("")
@@ -395,6 +419,10 @@ async fn every_role_meets_every_route(backend: Backend) {
                 String::new()
             };
             let got = match (status, code.as_str()) {
+                (401 | 403, "") if route.method == Method::HEAD => match expected(route, who) {
+                    Outcome::Refused(s, c) if s == status => Outcome::Refused(status, c),
+                    _ => Outcome::Refused(status, "(no body)"),
+                },
                 (401 | 403, _) => Outcome::Refused(status, leak(code)),
                 (_, "route_not_found" | "method_not_allowed") => {
                     panic!(

@@ -171,6 +171,9 @@ impl Report {
     }
 }
 
+/// One instance written again, with what was done to it.
+type Written = (Vec<u8>, Report);
+
 /// The de-identified upload: a DICOM file for a DICOM file, a zip of `IM00001.dcm`… for a zip.
 #[derive(Debug)]
 pub struct Deidentified {
@@ -230,7 +233,7 @@ pub fn deidentify_upload(
     let mut members = Vec::new();
     crate::formats::dicom::unpack(label, bytes, limits, &mut |_, data| members.push(data))?;
     let count = members.len();
-    let results: Vec<Result<Option<(Vec<u8>, Report)>, DeidentificationError>> = members
+    let results: Vec<Result<Option<Written>, DeidentificationError>> = members
         .into_par_iter()
         .enumerate()
         .map(|(n, data)| {

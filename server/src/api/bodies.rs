@@ -450,3 +450,42 @@ pub struct ImportedBundle {
     pub project_id: ProjectId,
     pub version: DatasetVersion,
 }
+
+/// A resumable (tus) upload: how long, how much has arrived, and the asset it became.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ResumableUpload {
+    #[schema(value_type = String)]
+    pub id: crate::domain::UploadId,
+    #[schema(value_type = String)]
+    pub session_id: SessionId,
+    #[schema(value_type = String)]
+    pub kind: AssetKind,
+    #[schema(value_type = String)]
+    pub file_name: FileName,
+    pub length: u64,
+    pub received: u64,
+    #[schema(value_type = Option<String>)]
+    pub asset_id: Option<AssetId>,
+    #[schema(value_type = String)]
+    pub created_by: UserName,
+    pub created_at: Time,
+    pub updated_at: Time,
+}
+
+impl From<store::ResumableUpload> for ResumableUpload {
+    fn from(u: store::ResumableUpload) -> Self {
+        Self {
+            id: u.id,
+            session_id: u.session_id,
+            kind: u.kind,
+            file_name: u.file_name,
+            length: u.length,
+            received: u.received,
+            asset_id: u.asset_id,
+            created_by: u.created_by,
+            created_at: u.created_at.wire(),
+            updated_at: u.updated_at.wire(),
+        }
+    }
+}

@@ -27,6 +27,7 @@ mod rater_agreement;
 mod re_track;
 mod registered_poses;
 mod rerun_viewer;
+mod resumable_uploads;
 mod review_queue;
 pub mod routes;
 mod security_headers;
@@ -57,6 +58,11 @@ async fn method_not_allowed() -> ApiError {
         Code::MethodNotAllowed,
         "this route does not take that method",
     )
+}
+
+/// How long a resumable upload that does not move is kept (ms).
+pub fn resumable_upload_expiry_ms() -> i64 {
+    resumable_uploads::EXPIRY_MS
 }
 
 pub fn router(state: AppState) -> Router {

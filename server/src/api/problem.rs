@@ -69,6 +69,8 @@ problem_codes! {
     BurnedInAnnotation => "burned_in_annotation",
     IdentifyingLabel => "identifying_label",
     BundleDamaged => "bundle_damaged",
+    TusVersion => "tus_version",
+    UploadOffset => "upload_offset",
     NotAVolume => "not_a_volume",
     NotAVideo => "not_a_video",
     NotATrackingLog => "not_a_tracking_log",

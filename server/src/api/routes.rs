@@ -2,14 +2,14 @@
 //! so a route cannot exist without its [`Access`]; the role × route test walks the same table.
 
 use axum::http::Method;
-use axum::routing::{delete, get, patch, post, put, MethodRouter};
+use axum::routing::{delete, get, head, options, patch, post, put, MethodRouter};
 
 use super::access::{Access, Locate};
 use super::state::AppState;
 use super::{
     assets, audit, dataset_versions, em_samples, frame_labels, frames, jobs, label_export, login,
     members, openapi, operations, rater_agreement, re_track, registered_poses, rerun_viewer,
-    review_queue, sessions, slices, subjects, tokens, users,
+    resumable_uploads, review_queue, sessions, slices, subjects, tokens, users,
 };
 use crate::domain::ProjectRole::{Curator, Owner, Reviewer, Viewer};
 
@@ -103,6 +103,13 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         // Assets.
         at(Method::GET, "/api/v1/sessions/{id}/assets", in_project(Viewer, Session), get(assets::list)),
         at(Method::POST, "/api/v1/sessions/{id}/assets", in_project(Curator, Session), post(assets::upload)),
+        // Resumable uploads (tus 1.0).
+        at(Method::OPTIONS, "/api/v1/sessions/{id}/uploads", Public, options(resumable_uploads::discover)),
+        at(Method::POST, "/api/v1/sessions/{id}/uploads", in_project(Curator, Session), post(resumable_uploads::create)),
+        at(Method::HEAD, "/api/v1/sessions/{id}/uploads/{upload_id}", in_project(Curator, Session), head(resumable_uploads::offset)),
+        at(Method::GET, "/api/v1/sessions/{id}/uploads/{upload_id}", in_project(Curator, Session), get(resumable_uploads::get)),
+        at(Method::PATCH, "/api/v1/sessions/{id}/uploads/{upload_id}", in_project(Curator, Session), patch(resumable_uploads::append)),
+        at(Method::DELETE, "/api/v1/sessions/{id}/uploads/{upload_id}", in_project(Curator, Session), delete(resumable_uploads::terminate)),
         at(Method::GET, "/api/v1/assets/{id}", in_project(Viewer, Asset), get(assets::get)),
         at(Method::PATCH, "/api/v1/assets/{id}", in_project(Curator, Asset), patch(assets::update)),
         at(Method::DELETE, "/api/v1/assets/{id}", in_project(Curator, Asset), delete(assets::delete)),
@@ -170,6 +177,8 @@ mod tests {
                     ("PUT", item.put.is_some()),
                     ("PATCH", item.patch.is_some()),
                     ("DELETE", item.delete.is_some()),
+                    ("HEAD", item.head.is_some()),
+                    ("OPTIONS", item.options.is_some()),
                 ];
                 methods
                     .into_iter()

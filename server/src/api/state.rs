@@ -7,7 +7,7 @@ use crate::config::Config;
 use crate::jobs::JobRegistry;
 use crate::store::{
     AccountStore, BlobStore, DatasetStore, FrameLabelStore, JobQueue, MembershipStore,
-    MetadataStore,
+    MetadataStore, UploadStore,
 };
 
 /// What every handler can reach.
@@ -19,6 +19,7 @@ pub struct AppState {
     pub memberships: Arc<dyn MembershipStore>,
     pub labels: Arc<dyn FrameLabelStore>,
     pub datasets: Arc<dyn DatasetStore>,
+    pub uploads: Arc<dyn UploadStore>,
     pub blobs: BlobStore,
     pub registry: Arc<JobRegistry>,
     pub config: Arc<Config>,

@@ -54,6 +54,11 @@ entity_id!(JobId, "job_id");
 entity_id!(UserId, "user_id");
 entity_id!(TokenId, "token_id");
 entity_id!(
+    /// A resumable (tus) upload in progress.
+    UploadId,
+    "upload_id"
+);
+entity_id!(
     /// An immutable snapshot of a selection of a project's assets (a data set version).
     VersionId,
     "version_id"

@@ -57,7 +57,9 @@ mod text;
 
 pub use asset::{AssetKind, FileName, MediaType, Sha256};
 pub use frame_label::{Judgement, RejectReason, Verdict};
-pub use ids::{AssetId, JobId, ProjectId, SessionId, SubjectId, TokenId, UserId, VersionId};
+pub use ids::{
+    AssetId, JobId, ProjectId, SessionId, SubjectId, TokenId, UploadId, UserId, VersionId,
+};
 pub use job::{JobKind, JobState};
 pub use role::ProjectRole;
 pub use text::{is_bidi_control, quoted, Description, Label, Name, UserName};

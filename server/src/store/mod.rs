@@ -8,6 +8,7 @@ pub mod dataset_versions;
 pub mod frame_labels;
 pub mod memberships;
 mod records;
+pub mod resumable_uploads;
 mod sql;
 
 use async_trait::async_trait;
@@ -20,6 +21,7 @@ pub use dataset_versions::{DatasetStore, DatasetVersion, NewDatasetVersion};
 pub use frame_labels::{FrameLabel, FrameLabelStore, NewFrameLabel};
 pub use memberships::{Member, MembershipStore};
 pub use records::{Asset, AuditEntry, Job, JobLogEntry, Project, Session, Subject};
+pub use resumable_uploads::{NewResumableUpload, ResumableUpload, UploadStore};
 pub use sql::{Backend, SqlStore};
 
 use crate::domain::{

@@ -14,6 +14,7 @@ mod dataset_versions;
 mod frame_labels;
 mod memberships;
 mod queue;
+mod resumable_uploads;
 mod rows;
 
 use std::sync::Arc;
