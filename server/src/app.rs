@@ -84,6 +84,7 @@ impl Application {
             labels: store.clone(),
             datasets: store.clone(),
             uploads: store.clone(),
+            tags: store.clone(),
             blobs: blobs.clone(),
             registry: registry.clone(),
             config: Arc::new(config.clone()),

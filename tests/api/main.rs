@@ -19,4 +19,5 @@ mod permissions;
 mod registration;
 mod resumable_uploads;
 mod review;
+mod tags;
 mod views;

@@ -104,6 +104,15 @@ const POLICY: &[(&str, &str, &str)] = &[
     ("POST", "/api/v1/bundles", "unscoped"),
     ("GET", "/api/v1/projects/{id}/subjects", "viewer"),
     ("POST", "/api/v1/projects/{id}/subjects", "curator"),
+    ("PUT", "/api/v1/projects/{id}/tags/{tag}", "curator"),
+    ("DELETE", "/api/v1/projects/{id}/tags/{tag}", "curator"),
+    ("PUT", "/api/v1/subjects/{id}/tags/{tag}", "curator"),
+    ("DELETE", "/api/v1/subjects/{id}/tags/{tag}", "curator"),
+    ("PUT", "/api/v1/sessions/{id}/tags/{tag}", "curator"),
+    ("DELETE", "/api/v1/sessions/{id}/tags/{tag}", "curator"),
+    ("PUT", "/api/v1/assets/{id}/tags/{tag}", "curator"),
+    ("DELETE", "/api/v1/assets/{id}/tags/{tag}", "curator"),
+    ("GET", "/api/v1/search", "signed-in"),
     ("GET", "/api/v1/subjects/{id}", "viewer"),
     ("PATCH", "/api/v1/subjects/{id}", "curator"),
     ("DELETE", "/api/v1/subjects/{id}", "curator"),
@@ -259,6 +268,8 @@ fn probe(
         .replace("{field}", "top")
         .replace("{version_id}", "01a29d8e-0000-7000-8000-000000000000")
         .replace("{upload_id}", "01a29d8e-0000-7000-8000-000000000000")
+        // No such tag: a tag may not begin with '-', so putting or taking it off changes nothing.
+        .replace("{tag}", "-not-a-tag")
         .replace("{version}", "0.36.3")
         .replace("{file}", "re_viewer.js");
     let request = client.request(route.method.clone(), app.url(&path));
@@ -275,6 +286,7 @@ fn probe(
         ("PUT", "/api/v1/projects/{id}/members/{user_id}") => {
             request.json(&json!({ "role": "emperor" }))
         }
+        ("PUT", path) if path.ends_with("/tags/{tag}") => request,
         ("PUT", "/api/v1/jobs/{id}/labels/{frame}/{field}") => {
             request.json(&json!({ "mode": "f", "verdict": "maybe" }))
         }

@@ -18,6 +18,10 @@ use crate::store;
 pub struct Time(i64);
 
 impl Time {
+    pub fn from_millis(ms: i64) -> Self {
+        Self(ms)
+    }
+
     /// Milliseconds since the Unix epoch.
     pub fn millis(self) -> i64 {
         self.0

@@ -35,6 +35,7 @@ mod sessions;
 mod slices;
 mod state;
 mod subjects;
+mod tags;
 mod tokens;
 mod users;
 

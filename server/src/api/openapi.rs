@@ -4,7 +4,7 @@ use utoipa::OpenApi;
 use super::{
     assets, audit, bodies, dataset_versions, em_samples, extract, frame_labels, frames, jobs,
     label_export, login, members, problem, projects, rater_agreement, re_track, registered_poses,
-    rerun_viewer, resumable_uploads, review_queue, sessions, slices, subjects, tokens, users,
+    rerun_viewer, resumable_uploads, review_queue, sessions, slices, subjects, tags, tokens, users,
 };
 
 /// How a caller proves who they are: an API token, or the session cookie of a log-in (whose changes also carry
@@ -61,6 +61,8 @@ impl utoipa::Modify for Credentials {
         dataset_versions::import,
         resumable_uploads::discover, resumable_uploads::create, resumable_uploads::offset, resumable_uploads::get,
         resumable_uploads::append, resumable_uploads::terminate,
+        tags::tag_project, tags::untag_project, tags::tag_subject, tags::untag_subject, tags::tag_session,
+        tags::untag_session, tags::tag_asset, tags::untag_asset, tags::search,
     ),
     components(schemas(
         problem::Problem, bodies::Project, bodies::Subject, bodies::Session, bodies::Asset, bodies::Job,
@@ -73,7 +75,7 @@ impl utoipa::Modify for Credentials {
         rater_agreement::PairView, rater_agreement::FleissView, rater_agreement::RollLimits,
         review_queue::ReviewQueue, review_queue::QueuedField,
         bodies::DatasetVersion, bodies::ImportedBundle, dataset_versions::CreateVersion,
-        extract::Listing<bodies::DatasetVersion>, bodies::ResumableUpload,
+        extract::Listing<bodies::DatasetVersion>, bodies::ResumableUpload, tags::SearchHit,
     )),
     tags(
         (name = "lab", description = "Projects, subjects and sessions: how a lab curates its data."),

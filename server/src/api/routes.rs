@@ -9,7 +9,7 @@ use super::state::AppState;
 use super::{
     assets, audit, dataset_versions, em_samples, frame_labels, frames, jobs, label_export, login,
     members, openapi, operations, rater_agreement, re_track, registered_poses, rerun_viewer,
-    resumable_uploads, review_queue, sessions, slices, subjects, tokens, users,
+    resumable_uploads, review_queue, sessions, slices, subjects, tags, tokens, users,
 };
 use crate::domain::ProjectRole::{Curator, Owner, Reviewer, Viewer};
 
@@ -92,6 +92,16 @@ pub(super) fn endpoints() -> Vec<Endpoint> {
         at(Method::GET, "/api/v1/projects/{id}/versions/{version_id}", in_project(Viewer, Project), get(dataset_versions::get)),
         at(Method::GET, "/api/v1/projects/{id}/versions/{version_id}/bundle", in_project(Curator, Project), get(dataset_versions::bundle)),
         at(Method::POST, "/api/v1/bundles", SignedInUnscoped, post(dataset_versions::import)),
+        // Tags on records, and the search by text and tags.
+        at(Method::PUT, "/api/v1/projects/{id}/tags/{tag}", in_project(Curator, Project), put(tags::tag_project)),
+        at(Method::DELETE, "/api/v1/projects/{id}/tags/{tag}", in_project(Curator, Project), delete(tags::untag_project)),
+        at(Method::PUT, "/api/v1/subjects/{id}/tags/{tag}", in_project(Curator, Subject), put(tags::tag_subject)),
+        at(Method::DELETE, "/api/v1/subjects/{id}/tags/{tag}", in_project(Curator, Subject), delete(tags::untag_subject)),
+        at(Method::PUT, "/api/v1/sessions/{id}/tags/{tag}", in_project(Curator, Session), put(tags::tag_session)),
+        at(Method::DELETE, "/api/v1/sessions/{id}/tags/{tag}", in_project(Curator, Session), delete(tags::untag_session)),
+        at(Method::PUT, "/api/v1/assets/{id}/tags/{tag}", in_project(Curator, Asset), put(tags::tag_asset)),
+        at(Method::DELETE, "/api/v1/assets/{id}/tags/{tag}", in_project(Curator, Asset), delete(tags::untag_asset)),
+        at(Method::GET, "/api/v1/search", SignedIn, get(tags::search)),
         at(Method::GET, "/api/v1/subjects/{id}", in_project(Viewer, Subject), get(subjects::get)),
         at(Method::PATCH, "/api/v1/subjects/{id}", in_project(Curator, Subject), patch(subjects::update)),
         at(Method::DELETE, "/api/v1/subjects/{id}", in_project(Curator, Subject), delete(subjects::delete)),

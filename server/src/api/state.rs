@@ -7,7 +7,7 @@ use crate::config::Config;
 use crate::jobs::JobRegistry;
 use crate::store::{
     AccountStore, BlobStore, DatasetStore, FrameLabelStore, JobQueue, MembershipStore,
-    MetadataStore, UploadStore,
+    MetadataStore, TagStore, UploadStore,
 };
 
 /// What every handler can reach.
@@ -20,6 +20,7 @@ pub struct AppState {
     pub labels: Arc<dyn FrameLabelStore>,
     pub datasets: Arc<dyn DatasetStore>,
     pub uploads: Arc<dyn UploadStore>,
+    pub tags: Arc<dyn TagStore>,
     pub blobs: BlobStore,
     pub registry: Arc<JobRegistry>,
     pub config: Arc<Config>,

@@ -53,6 +53,7 @@ mod frame_label;
 mod ids;
 mod job;
 mod role;
+mod tag;
 mod text;
 
 pub use asset::{AssetKind, FileName, MediaType, Sha256};
@@ -62,6 +63,7 @@ pub use ids::{
 };
 pub use job::{JobKind, JobState};
 pub use role::ProjectRole;
+pub use tag::Tag;
 pub use text::{is_bidi_control, quoted, Description, Label, Name, UserName};
 
 /// Why a value was refused; `field` names what the client sent.

@@ -10,6 +10,7 @@ pub mod memberships;
 mod records;
 pub mod resumable_uploads;
 mod sql;
+pub mod tags;
 
 use async_trait::async_trait;
 
@@ -23,6 +24,7 @@ pub use memberships::{Member, MembershipStore};
 pub use records::{Asset, AuditEntry, Job, JobLogEntry, Project, Session, Subject};
 pub use resumable_uploads::{NewResumableUpload, ResumableUpload, UploadStore};
 pub use sql::{Backend, SqlStore};
+pub use tags::{Found, SearchQuery, TagStore, Tagged};
 
 use crate::domain::{
     AssetId, AssetKind, Description, FileName, JobId, JobKind, JobState, Label, MediaType, Name,

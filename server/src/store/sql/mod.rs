@@ -16,6 +16,7 @@ mod memberships;
 mod queue;
 mod resumable_uploads;
 mod rows;
+mod tags;
 
 use std::sync::Arc;
 use std::time::Duration;
