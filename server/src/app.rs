@@ -94,6 +94,9 @@ impl Application {
             decoded: decoded.clone(),
             frames: crate::services::video_frames::VideoFrames::new(config.frame_cache_mib),
             views: Default::default(),
+            render_rate: Arc::new(crate::services::render_rate::RenderRate::new(
+                config.render_requests_per_second,
+            )),
         };
         if role == Role::Server {
             // Resumable uploads whose last byte arrived as the server stopped become their assets now; those
@@ -102,7 +105,7 @@ impl Application {
                 meta: state.meta.as_ref(),
                 uploads: state.uploads.as_ref(),
                 blobs: &state.blobs,
-                dicom: crate::services::dicom_deidentification::DicomPolicy::of_config(&config),
+                policy: crate::services::ingest::IngestPolicy::of_config(&config),
                 data_dir: &config.data_dir,
             }
             .recover(

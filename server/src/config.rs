@@ -94,6 +94,13 @@ pub struct Config {
     pub deidentification: carina_core::deidentification::ProfileOptions,
     /// Keep the file as it was uploaded beside its de-identified asset (for administrators only).
     pub keep_dicom_originals: bool,
+    /// Most bytes of live assets a project may hold (0: no limit).
+    pub project_quota_bytes: u64,
+    /// Most bytes of live assets one person may have uploaded (0: no limit).
+    pub user_quota_bytes: u64,
+    /// Virtual views (`render.png`) one person may ask for per second, in bursts of up to twice as many (0: no
+    /// limit).
+    pub render_requests_per_second: f64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -140,6 +147,9 @@ impl Default for Config {
             deidentify_dicom: true,
             deidentification: Default::default(),
             keep_dicom_originals: false,
+            project_quota_bytes: 0,
+            user_quota_bytes: 0,
+            render_requests_per_second: 60.0,
         }
     }
 }
@@ -166,7 +176,7 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 34] = [
+    const KEYS: [&'static str; 37] = [
         "data_dir",
         "database_url",
         "blob_dir",
@@ -201,6 +211,9 @@ impl Config {
         "deidentify_dicom",
         "deidentification",
         "keep_dicom_originals",
+        "project_quota_bytes",
+        "user_quota_bytes",
+        "render_requests_per_second",
     ];
 
     /// `CARINA_*` variables in the environment that name no setting, so that a typo can be reported.
@@ -293,6 +306,10 @@ impl Config {
         }
         if u32::from(self.rerun_live_port) + u32::from(self.rerun_live_ports) > 65536 {
             return invalid("rerun_live_ports", "runs past port 65535");
+        }
+        if !(self.render_requests_per_second >= 0.0 && self.render_requests_per_second.is_finite())
+        {
+            return invalid("render_requests_per_second", "must be a number, 0 or more");
         }
         if self.max_connections == 0 {
             return invalid("max_connections", "must be at least 1");

@@ -16,6 +16,7 @@ mod lab;
 mod operations;
 mod people;
 mod permissions;
+mod quotas;
 mod registration;
 mod resumable_uploads;
 mod review;

@@ -18,8 +18,7 @@ use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::sessions::session_id;
 use super::AppState;
 use crate::domain::{AssetId, AssetKind, FileName, Invalid, MediaType};
-use crate::services::dicom_deidentification::DicomPolicy;
-use crate::services::ingest::{ingest, Incoming, IngestError};
+use crate::services::ingest::{ingest, Incoming, IngestError, IngestPolicy};
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -181,7 +180,7 @@ pub async fn upload(
     let asset = match ingest(
         state.meta.as_ref(),
         &state.blobs,
-        &DicomPolicy::of_config(&state.config),
+        &IngestPolicy::of_config(&state.config),
         incoming,
         &mut stream,
         limit,

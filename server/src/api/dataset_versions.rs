@@ -18,6 +18,7 @@ use crate::domain::{AssetId, Description, Invalid, Name, ProjectId, SessionId, V
 use crate::services::dataset_bundles::{self, ExportError, ImportContext, ImportError};
 use crate::services::dataset_versions::{self, Selection, Stores, VersionError};
 use crate::services::dicom_deidentification::DicomPolicy;
+use crate::services::ingest::{IngestPolicy, Quotas};
 
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -257,9 +258,12 @@ pub async fn import(
     let cx = ImportContext {
         stores: stores(&state),
         blobs: &state.blobs,
-        dicom: DicomPolicy {
-            trust_marked: true,
-            ..DicomPolicy::of_config(&state.config)
+        policy: IngestPolicy {
+            dicom: DicomPolicy {
+                trust_marked: true,
+                ..DicomPolicy::of_config(&state.config)
+            },
+            quotas: Quotas::of_config(&state.config),
         },
         by: caller.name.clone(),
         owner: caller.id,

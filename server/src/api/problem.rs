@@ -71,6 +71,8 @@ problem_codes! {
     BundleDamaged => "bundle_damaged",
     TusVersion => "tus_version",
     UploadOffset => "upload_offset",
+    QuotaExceeded => "quota_exceeded",
+    RateLimited => "rate_limited",
     NotAVolume => "not_a_volume",
     NotAVideo => "not_a_video",
     NotATrackingLog => "not_a_tracking_log",
@@ -271,6 +273,11 @@ impl From<crate::services::ingest::IngestError> for ApiError {
                 };
                 Self::new(StatusCode::UNPROCESSABLE_ENTITY, code, e.to_string()).with_field("body")
             }
+            IngestError::QuotaExceeded { .. } => Self::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                Code::QuotaExceeded,
+                e.to_string(),
+            ),
             IngestError::Internal(e) => Self::internal(e),
         }
     }

@@ -1,7 +1,7 @@
 //! A registration job's poses, paged by frame, and the virtual view at one of them with a roll override.
 
 use axum::extract::State;
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::{Deserialize, Serialize};
@@ -190,9 +190,23 @@ pub struct RenderQuery {
               (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn render(
     State(state): State<AppState>,
+    caller: super::access::Caller,
     ApiPath(id): ApiPath<String>,
     ApiQuery(query): ApiQuery<RenderQuery>,
 ) -> ApiResult<Response> {
+    if let Err(wait) = state.render_rate.take(caller.id, std::time::Instant::now()) {
+        let seconds = wait.as_secs_f64().ceil().max(1.0) as u64;
+        return Err(ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            Code::RateLimited,
+            format!(
+                "more than {} views a second: ask again in {:.2} s",
+                state.config.render_requests_per_second,
+                wait.as_secs_f64()
+            ),
+        )
+        .with_header(header::RETRY_AFTER, HeaderValue::from(seconds)));
+    }
     let job = registered_job(&state, &id).await?;
     if query.frame < 0 {
         return Err(Invalid::new("frame", "must be a frame number, 0 or more").into());

@@ -15,7 +15,7 @@ use super::extract::ApiPath;
 use super::problem::{ApiError, ApiResult, Code, Problem};
 use super::AppState;
 use crate::domain::{AssetKind, FileName, Invalid, MediaType, SessionId, UploadId};
-use crate::services::dicom_deidentification::DicomPolicy;
+use crate::services::ingest::IngestPolicy;
 use crate::services::resumable_uploads::{UploadError, Uploads};
 use crate::store::{NewResumableUpload, ResumableUpload};
 
@@ -50,7 +50,7 @@ fn uploads(state: &AppState) -> Uploads<'_> {
         meta: state.meta.as_ref(),
         uploads: state.uploads.as_ref(),
         blobs: &state.blobs,
-        dicom: DicomPolicy::of_config(&state.config),
+        policy: IngestPolicy::of_config(&state.config),
         data_dir: &state.config.data_dir,
     }
 }

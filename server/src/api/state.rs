@@ -33,6 +33,8 @@ pub struct AppState {
     pub frames: crate::services::video_frames::VideoFrames,
     /// Registration jobs' models kept ready to render the virtual view.
     pub views: Arc<crate::services::virtual_views::VirtualViews>,
+    /// The render endpoint's rate limit per person.
+    pub render_rate: Arc<crate::services::render_rate::RenderRate>,
     /// Cancelled when the server begins to shut down, so that endless event streams end and let it stop.
     pub shutdown: tokio_util::sync::CancellationToken,
 }

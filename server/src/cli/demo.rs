@@ -12,8 +12,7 @@ use carina_core::model_files::PhantomManifest;
 
 use crate::config::Config;
 use crate::domain::{AssetKind, Description, FileName, Label, MediaType, Name, UserName};
-use crate::services::dicom_deidentification::DicomPolicy;
-use crate::services::ingest::{ingest_file, Incoming};
+use crate::services::ingest::{ingest_file, Incoming, IngestPolicy};
 use crate::store::BlobStore;
 use crate::store::{MetadataStore, NewProject, NewSession, NewSubject, Page, Reach};
 
@@ -161,7 +160,7 @@ pub async fn ensure_ingested(
             metadata: json!({ "phantom_path": relative, "client_file_name": relative }),
         };
         // The phantom's files are NIfTI and carina's own: no DICOM to de-identify.
-        ingest_file(store, blobs, &DicomPolicy::default(), incoming, &path)
+        ingest_file(store, blobs, &IngestPolicy::default(), incoming, &path)
             .await
             .with_context(|| format!("cannot ingest {}", path.display()))?;
     }

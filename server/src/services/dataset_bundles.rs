@@ -21,8 +21,7 @@ use crate::domain::{
 use crate::services::dataset_versions::{
     self, Selection, Stores, MANIFEST_FORMAT, MANIFEST_FORMAT_VERSION,
 };
-use crate::services::dicom_deidentification::DicomPolicy;
-use crate::services::ingest::{ingest_file, Incoming, IngestError};
+use crate::services::ingest::{ingest_file, Incoming, IngestError, IngestPolicy};
 use crate::store::{
     AuditFilter, BlobError, BlobStore, DatasetVersion, MetadataStore, NewProject, NewSession,
     NewSubject, Page, Staged, StoreError,
@@ -371,7 +370,7 @@ fn unpack(path: &std::path::Path, dir: &std::path::Path) -> Result<Unpacked, Str
 pub struct ImportContext<'a> {
     pub stores: Stores<'a>,
     pub blobs: &'a BlobStore,
-    pub dicom: DicomPolicy,
+    pub policy: IngestPolicy,
     pub by: UserName,
     pub owner: UserId,
     pub scratch: &'a std::path::Path,
@@ -512,7 +511,7 @@ async fn fill(
         ingest_file(
             meta,
             cx.blobs,
-            &cx.dicom,
+            &cx.policy,
             incoming,
             &unpacked.files[&asset.path],
         )

@@ -41,15 +41,85 @@ pub enum IngestError {
     Deidentification(carina_core::deidentification::DeidentificationError),
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The upload would take its project or its uploader past their quota.
+    #[error(
+        "{whose} quota is {quota} bytes: {used} are in use, and this file's {size} would pass it"
+    )]
+    QuotaExceeded {
+        whose: &'static str,
+        quota: u64,
+        used: u64,
+        size: u64,
+    },
     #[error("{0}")]
     Internal(String),
+}
+
+/// What the lab's configuration asks of every file on its way in.
+#[derive(Debug, Clone, Default)]
+pub struct IngestPolicy {
+    pub dicom: DicomPolicy,
+    pub quotas: Quotas,
+}
+
+impl IngestPolicy {
+    pub fn of_config(config: &crate::config::Config) -> Self {
+        Self {
+            dicom: DicomPolicy::of_config(config),
+            quotas: Quotas::of_config(config),
+        }
+    }
+}
+
+/// How much a project and a person may store (0: no limit).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Quotas {
+    pub project_bytes: u64,
+    pub user_bytes: u64,
+}
+
+impl Quotas {
+    pub fn of_config(config: &crate::config::Config) -> Self {
+        Self {
+            project_bytes: config.project_quota_bytes,
+            user_bytes: config.user_quota_bytes,
+        }
+    }
+
+    /// Refuses `size` more bytes for `session`'s project and for `user` where that passes a quota.
+    pub async fn check(
+        &self,
+        meta: &dyn MetadataStore,
+        session: &crate::store::Session,
+        user: &UserName,
+        size: u64,
+    ) -> Result<(), IngestError> {
+        if self.project_bytes == 0 && self.user_bytes == 0 {
+            return Ok(());
+        }
+        let (project, mine) = meta.storage_used(session.project_id, user).await?;
+        for (whose, quota, used) in [
+            ("the project's", self.project_bytes, project),
+            ("your", self.user_bytes, mine),
+        ] {
+            if quota > 0 && used.saturating_add(size) > quota {
+                return Err(IngestError::QuotaExceeded {
+                    whose,
+                    quota,
+                    used,
+                    size,
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Stores `body` as an asset of `incoming.session_id`, at most `limit` bytes.
 pub async fn ingest<S, E>(
     meta: &dyn MetadataStore,
     blobs: &BlobStore,
-    dicom: &DicomPolicy,
+    policy: &IngestPolicy,
     incoming: Incoming,
     body: &mut S,
     limit: u64,
@@ -66,10 +136,24 @@ where
     }
     let mut file_name = incoming.file_name;
     let mut staged = blobs.stage(body, limit).await?;
+    if let Err(e) = policy
+        .quotas
+        .check(meta, &session, &incoming.created_by, staged.blob.size)
+        .await
+    {
+        blobs.discard(staged).await;
+        return Err(e);
+    }
     let mut original = None;
     if incoming.kind == AssetKind::CtVolume {
-        match dicom_deidentification::deidentify_staged(meta, blobs, dicom, &session, staged)
-            .await?
+        match dicom_deidentification::deidentify_staged(
+            meta,
+            blobs,
+            &policy.dicom,
+            &session,
+            staged,
+        )
+        .await?
         {
             Outcome::Rewritten(rewritten) => {
                 staged = rewritten.staged;
@@ -151,7 +235,7 @@ async fn check(
 pub async fn ingest_file(
     meta: &dyn MetadataStore,
     blobs: &BlobStore,
-    dicom: &DicomPolicy,
+    policy: &IngestPolicy,
     incoming: Incoming,
     path: &std::path::Path,
 ) -> Result<Asset, IngestError> {
@@ -159,5 +243,5 @@ pub async fn ingest_file(
         IngestError::Unreadable(carina_core::FormatError::io(path.display().to_string(), e))
     })?;
     let mut stream = tokio_util::io::ReaderStream::new(file);
-    ingest(meta, blobs, dicom, incoming, &mut stream, u64::MAX).await
+    ingest(meta, blobs, policy, incoming, &mut stream, u64::MAX).await
 }

@@ -11,6 +11,7 @@ pub mod file_summary;
 pub mod ingest;
 pub mod label_export;
 pub mod rater_agreement;
+pub mod render_rate;
 pub mod resumable_uploads;
 pub mod video_frames;
 pub mod virtual_views;

@@ -14,8 +14,7 @@ use futures::{Stream, StreamExt};
 use tokio::io::{AsyncSeekExt, AsyncWriteExt};
 
 use crate::domain::UploadId;
-use crate::services::dicom_deidentification::DicomPolicy;
-use crate::services::ingest::{ingest_file, Incoming, IngestError};
+use crate::services::ingest::{ingest_file, Incoming, IngestError, IngestPolicy};
 use crate::store::{Asset, BlobStore, MetadataStore, ResumableUpload, StoreError, UploadStore};
 
 /// Where an upload's bytes wait.
@@ -69,7 +68,7 @@ pub struct Uploads<'a> {
     pub meta: &'a dyn MetadataStore,
     pub uploads: &'a dyn UploadStore,
     pub blobs: &'a BlobStore,
-    pub dicom: DicomPolicy,
+    pub policy: IngestPolicy,
     pub data_dir: &'a Path,
 }
 
@@ -176,7 +175,7 @@ impl Uploads<'_> {
             created_by: upload.created_by.clone(),
             metadata: serde_json::json!({ "uploaded_by": "tus", "upload_id": upload.id }),
         };
-        match ingest_file(self.meta, self.blobs, &self.dicom, incoming, &path).await {
+        match ingest_file(self.meta, self.blobs, &self.policy, incoming, &path).await {
             Ok(asset) => {
                 self.uploads.finish_upload(upload.id, asset.id).await?;
                 let _ = tokio::fs::remove_file(&path).await;

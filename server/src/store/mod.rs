@@ -317,6 +317,8 @@ pub trait MetadataStore: Send + Sync {
     /// Whether any asset still points at this blob (as its content or its kept original), or a data set version
     /// holds it; unreferenced blobs are collected.
     async fn blob_is_referenced(&self, sha256: &Sha256) -> StoreResult<bool>;
+    /// Bytes of live assets the project holds, and that `user` has uploaded (everywhere): what quotas count.
+    async fn storage_used(&self, project: ProjectId, user: &UserName) -> StoreResult<(u64, u64)>;
     /// The project's de-identification key (64 hex digits): the one stored, or else `fresh`, stored now. Two
     /// servers asking at once get the same key.
     async fn project_key(&self, project: ProjectId, fresh: &str) -> StoreResult<String>;

@@ -38,6 +38,16 @@ class LatestPicture {
     this.inFlight = true;
     try {
       const response = await fetch(url);
+      if (response.status === 429) {
+        // The server's render rate for one person: keep what is shown and ask again for the latest view once
+        // it says there is room (a drag's intermediate views are skipped, not queued).
+        const wait = Number(response.headers.get("retry-after") ?? "1");
+        this.wanted ??= url;
+        await new Promise((resolve) => setTimeout(resolve, Math.min(Math.max(wait, 0.1), 5) * 1000));
+        this.inFlight = false;
+        await this.next();
+        return;
+      }
       if (response.ok) {
         const blob = await response.blob();
         this.bitmap.current = await createImageBitmap(blob);

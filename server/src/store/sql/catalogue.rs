@@ -735,6 +735,24 @@ impl MetadataStore for SqlStore {
             > 0)
     }
 
+    async fn storage_used(&self, project: ProjectId, user: &UserName) -> StoreResult<(u64, u64)> {
+        let in_project: i64 = sqlx::query_scalar(
+            "SELECT CAST(COALESCE(SUM(a.size_bytes), 0) AS BIGINT) FROM assets a JOIN sessions s ON s.id = a.session_id
+             JOIN subjects b ON b.id = s.subject_id WHERE b.project_id = $1 AND a.deleted_at IS NULL
+             AND a.produced_by_job IS NULL",
+        )
+        .bind(project.to_string())
+        .fetch_one(&self.pool)
+        .await?;
+        let by_user: i64 = sqlx::query_scalar(
+            "SELECT CAST(COALESCE(SUM(size_bytes), 0) AS BIGINT) FROM assets WHERE created_by = $1 AND deleted_at IS NULL",
+        )
+        .bind(user.as_str().to_owned())
+        .fetch_one(&self.pool)
+        .await?;
+        Ok((in_project.max(0) as u64, by_user.max(0) as u64))
+    }
+
     async fn project_key(&self, project: ProjectId, fresh: &str) -> StoreResult<String> {
         sqlx::query(
             "INSERT INTO project_keys (project_id, deidentification, created_at) VALUES ($1, $2, $3)
