@@ -7,7 +7,7 @@ import { execFileSync } from "node:child_process";
 import { mkdtempSync, existsSync, readFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { carinaBin, chromiumPath, launchChromium, startCarina, tearDown } from "./harness.mjs";
+import { apiWithToken, carinaBin, carinaCli, chromiumPath, launchChromium, startCarina, tearDown } from "./harness.mjs";
 
 let server;
 let base;
@@ -16,23 +16,9 @@ let dataDir;
 // The administrator the tests act as: logged in on the pages, with an API token for setting up through the API.
 const ADMIN = "tester";
 const PASSWORD = "correct horse battery staple";
-let token;
-
-const cli = (args, input) =>
-  execFileSync(carinaBin, args, {
-    input,
-    env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_LOG_FILTER: "warn" },
-  }).toString();
-
-// The API as a script sees it: with the administrator's token.
-const api = (path, options = {}) =>
-  fetch(`${base}/api/v1${path}`, { ...options, headers: { ...(options.headers || {}), authorization: `Bearer ${token}` } });
-
-const post = async (path, body) => {
-  const response = await api(path, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
-  assert.ok(response.ok, `${path}: ${response.status}`);
-  return response.json();
-};
+let cli;
+let api;
+let post;
 
 // A page in a browser of its own, logged in as the administrator through the log-in route.
 async function loggedInPage(options = { viewport: { width: 1300, height: 850 } }) {
@@ -47,8 +33,10 @@ before(async () => {
   assert.ok(existsSync(chromiumPath), `no Chromium at ${chromiumPath}: apt-get install chromium`);
   dataDir = mkdtempSync(join(tmpdir(), "carina-browser-"));
   ({ server, base } = await startCarina("serve", dataDir));
+  cli = carinaCli(dataDir);
   cli(["user", "add", ADMIN, "--admin", "--password-stdin"], `${PASSWORD}\n`);
-  token = cli(["token", "add", ADMIN, "browser tests", "--write"]).split("\n").find((l) => l.startsWith("carina_"));
+  const token = cli(["token", "add", ADMIN, "browser tests", "--write"]).split("\n").find((l) => l.startsWith("carina_"));
+  ({ api, post } = apiWithToken(base, token));
   browser = await launchChromium();
 });
 

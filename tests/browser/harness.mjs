@@ -1,7 +1,8 @@
 // What the browser tests share: the binary and Chromium they use, a carina started on a free port, and
 // Chromium launched headless.
 
-import { spawn } from "node:child_process";
+import assert from "node:assert/strict";
+import { execFileSync, spawn } from "node:child_process";
 import { rmSync } from "node:fs";
 import { createInterface } from "node:readline";
 import { chromium } from "playwright-core";
@@ -40,4 +41,26 @@ export async function tearDown({ browser, server, dataDir }) {
   if (browser) await browser.close();
   if (server) server.kill("SIGKILL");
   if (dataDir) rmSync(dataDir, { recursive: true, force: true });
+}
+
+/// `carina` on the data folder `dataDir`, as the tests' command line runs it: `(args, stdin) => stdout`.
+export function carinaCli(dataDir) {
+  return (args, input) =>
+    execFileSync(carinaBin, args, {
+      input,
+      env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_LOG_FILTER: "warn" },
+    }).toString();
+}
+
+/// The API as a script sees it, with an API token: `api(path, options)` and `post(path, body)` (which expects
+/// success and answers the JSON).
+export function apiWithToken(base, token) {
+  const api = (path, options = {}) =>
+    fetch(`${base}/api/v1${path}`, { ...options, headers: { ...(options.headers || {}), authorization: `Bearer ${token}` } });
+  const post = async (path, body) => {
+    const response = await api(path, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+    assert.ok(response.ok, `${path}: ${response.status}`);
+    return response.json();
+  };
+  return { api, post };
 }

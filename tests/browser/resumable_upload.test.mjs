@@ -4,13 +4,12 @@
 
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
-import { execFileSync } from "node:child_process";
 import { createHash } from "node:crypto";
 import { mkdtempSync, existsSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { createRequire } from "node:module";
-import { carinaBin, chromiumPath, launchChromium, startCarina, tearDown } from "./harness.mjs";
+import { apiWithToken, carinaBin, carinaCli, chromiumPath, launchChromium, startCarina, tearDown } from "./harness.mjs";
 
 const require = createRequire(import.meta.url);
 const tusBundle = require.resolve("tus-js-client/dist/tus.min.js");
@@ -21,30 +20,18 @@ let browser;
 let dataDir;
 const ADMIN = "curator";
 const PASSWORD = "correct horse battery staple";
-let token;
-
-const cli = (args, input) =>
-  execFileSync(carinaBin, args, {
-    input,
-    env: { ...process.env, CARINA_BIN: undefined, CARINA_DATA_DIR: dataDir, CARINA_LOG_FILTER: "warn" },
-  }).toString();
-
-const api = (path, options = {}) =>
-  fetch(`${base}/api/v1${path}`, { ...options, headers: { ...(options.headers || {}), authorization: `Bearer ${token}` } });
-
-const post = async (path, body) => {
-  const response = await api(path, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
-  assert.ok(response.ok, `${path}: ${response.status}`);
-  return response.json();
-};
+let api;
+let post;
 
 before(async () => {
   assert.ok(existsSync(carinaBin), `no carina binary at ${carinaBin}: run cargo build first`);
   assert.ok(existsSync(chromiumPath), `no Chromium at ${chromiumPath}: apt-get install chromium`);
   dataDir = mkdtempSync(join(tmpdir(), "carina-tus-"));
   ({ server, base } = await startCarina("serve", dataDir));
+  const cli = carinaCli(dataDir);
   cli(["user", "add", ADMIN, "--admin", "--password-stdin"], `${PASSWORD}\n`);
-  token = cli(["token", "add", ADMIN, "browser tests", "--write"]).split("\n").find((l) => l.startsWith("carina_"));
+  const token = cli(["token", "add", ADMIN, "browser tests", "--write"]).split("\n").find((l) => l.startsWith("carina_"));
+  ({ api, post } = apiWithToken(base, token));
   browser = await launchChromium();
 });
 

@@ -763,12 +763,7 @@ impl MetadataStore for SqlStore {
         .bind(self.clock.now_ms())
         .execute(&self.pool)
         .await
-        .map_err(|e| match &e {
-            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
-                not_found("project", project)
-            }
-            _ => StoreError::Database(e),
-        })?;
+        .map_err(parent_missing("project", project))?;
         Ok(
             sqlx::query("SELECT deidentification FROM project_keys WHERE project_id = $1")
                 .bind(project.to_string())

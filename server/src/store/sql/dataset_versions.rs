@@ -66,12 +66,7 @@ impl DatasetStore for SqlStore {
         .bind(now)
         .execute(&mut *tx)
         .await
-        .map_err(|e| match &e {
-            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
-                not_found("project", new.project_id)
-            }
-            _ => StoreError::Database(e),
-        })?;
+        .map_err(parent_missing("project", new.project_id))?;
         let mut blobs = new.blobs.clone();
         blobs.sort_by(|a, b| a.as_str().cmp(b.as_str()));
         blobs.dedup();

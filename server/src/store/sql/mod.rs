@@ -120,6 +120,18 @@ impl std::fmt::Debug for SqlStore {
     }
 }
 
+/// An insert refused for a parent that is not there (a foreign key) is that parent not found.
+fn parent_missing(
+    entity: &'static str,
+    id: impl ToString,
+) -> impl FnOnce(sqlx::Error) -> StoreError {
+    let id = id.to_string();
+    move |e| match &e {
+        sqlx::Error::Database(db) if db.is_foreign_key_violation() => not_found(entity, id),
+        _ => StoreError::Database(e),
+    }
+}
+
 fn not_found(entity: &'static str, id: impl ToString) -> StoreError {
     StoreError::NotFound {
         entity,
@@ -459,12 +471,7 @@ async fn insert_asset_row(
     .bind(produced_by.map(str::to_owned))
     .execute(&mut *conn)
     .await
-    .map_err(|e| match &e {
-        sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
-            not_found("session", new.session_id)
-        }
-        _ => StoreError::Database(e),
-    })?;
+    .map_err(parent_missing("session", new.session_id))?;
     if let Some(original) = &new.original {
         sqlx::query(
             "INSERT INTO asset_originals (asset_id, sha256, size_bytes, file_name, created_at)

@@ -57,12 +57,7 @@ impl UploadStore for SqlStore {
         .bind(now)
         .execute(&self.pool)
         .await
-        .map_err(|e| match &e {
-            sqlx::Error::Database(db) if db.is_foreign_key_violation() => {
-                not_found("session", new.session_id)
-            }
-            _ => StoreError::Database(e),
-        })?;
+        .map_err(parent_missing("session", new.session_id))?;
         self.get_upload(id).await
     }
 
