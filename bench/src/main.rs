@@ -8,6 +8,7 @@ mod formats;
 mod queue;
 mod registration;
 mod render;
+mod review_load;
 mod support;
 mod tracking;
 mod upload;
@@ -99,6 +100,17 @@ enum Command {
         #[arg(long, default_value_t = 4)]
         threads: usize,
     },
+    /// Reviewers at once against a real server for a fixed time: poses paged, fields labelled and relabelled;
+    /// p50/p99 per kind of request, and every acknowledged label checked stored once. On CARINA_DATABASE_URL.
+    Review {
+        #[arg(long, default_value_t = 50)]
+        reviewers: usize,
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Frames of the tracked video the reviewers label.
+        #[arg(long, default_value_t = 2000)]
+        frames: usize,
+    },
     /// The carina server, configured from CARINA_* variables: what `upload` and `formats` measure.
     #[command(hide = true)]
     Serve,
@@ -149,6 +161,28 @@ fn main() -> anyhow::Result<()> {
                 config.data_dir = scratch.path().to_owned();
             }
             runtime()?.block_on(queue::queue(&config, jobs, threads))
+        }
+        Command::Review {
+            reviewers,
+            seconds,
+            frames,
+        } => {
+            let scratch = tempfile::tempdir()?;
+            let mut config =
+                carina::config::Config::load(None, &carina::config::Overrides::default())?;
+            if std::env::var_os("CARINA_DATA_DIR").is_none() {
+                config.data_dir = scratch.path().to_owned();
+            }
+            config.bind = "127.0.0.1:0".parse()?;
+            config.log_filter = "warn".into();
+            runtime()?.block_on(review_load::review(
+                config,
+                &review_load::ReviewLoad {
+                    reviewers,
+                    seconds,
+                    frames: frames.max(30),
+                },
+            ))
         }
         Command::Serve => {
             let config = carina::config::Config::load(None, &carina::config::Overrides::default())?;
