@@ -3,104 +3,18 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+use common::processes::CarinaProcess;
 use common::{files_under, test_bytes, Backend, TestDatabase};
 use serde_json::{json, Value};
 
-struct Server {
-    child: Child,
-    base: String,
+fn start(data_dir: &std::path::Path, database_url: Option<&str>) -> CarinaProcess {
+    CarinaProcess::start("serve", data_dir, database_url, &[])
 }
 
-fn start(data_dir: &std::path::Path, database_url: Option<&str>) -> Server {
-    start_as("serve", data_dir, database_url)
-}
-
-fn start_as(role: &str, data_dir: &std::path::Path, database_url: Option<&str>) -> Server {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_carina"));
-    command
-        .arg(role)
-        .env("CARINA_DATA_DIR", data_dir)
-        .env("CARINA_BIND", "127.0.0.1:0")
-        .env("CARINA_WORKERS", "1")
-        .env("CARINA_LEASE_SECONDS", "1.5")
-        .env("CARINA_HEARTBEAT_SECONDS", "0.2")
-        .env("CARINA_POLL_SECONDS", "0.1")
-        .env("CARINA_LOG_FILTER", "warn")
-        .env_remove("CARINA_CONFIG")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit());
-    if let Some(url) = database_url {
-        command.env("CARINA_DATABASE_URL", url);
-    }
-    let mut child = command.spawn().expect("carina starts");
-    let stdout = child.stdout.take().unwrap();
-    let mut line = String::new();
-    BufReader::new(stdout).read_line(&mut line).unwrap();
-    let base = match role {
-        "worker" => {
-            assert!(
-                line.starts_with("carina worker running"),
-                "unexpected first line {line:?}"
-            );
-            String::new()
-        }
-        _ => line
-            .trim()
-            .strip_prefix("carina listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .trim_end_matches('/')
-            .to_owned(),
-    };
-    Server { child, base }
-}
-
-impl Server {
-    fn kill_9(mut self) {
-        self.child.kill().unwrap();
-        self.child.wait().unwrap();
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-async fn session(client: &reqwest::Client, base: &str) -> String {
-    let id = |v: Value| v["id"].as_str().unwrap().to_owned();
-    let p = id(client
-        .post(format!("{base}/api/v1/projects"))
-        .json(&json!({"name": "Crash"}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap());
-    let s = id(client
-        .post(format!("{base}/api/v1/projects/{p}/subjects"))
-        .json(&json!({"label": "S"}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap());
-    id(client
-        .post(format!("{base}/api/v1/subjects/{s}/sessions"))
-        .json(&json!({"label": "1"}))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap())
+fn start_as(role: &str, data_dir: &std::path::Path, database_url: Option<&str>) -> CarinaProcess {
+    CarinaProcess::start(role, data_dir, database_url, &[])
 }
 
 /// Submits a verification of `asset` throttled to 1 MiB/s, so that it runs long enough to be interrupted.
@@ -146,7 +60,7 @@ async fn a_job_killed_mid_run_completes_once_on_restart(backend: Backend) {
     let client = common::cli_admin_client(dir.path(), url);
     let server = start(dir.path(), url);
     let base = server.base.clone();
-    let session = session(&client, &base).await;
+    let session = common::session_over_http(&client, &base).await;
     let asset: Value = client
         .post(format!(
             "{base}/api/v1/sessions/{session}/assets?kind=other&file_name=big.bin"
@@ -230,7 +144,7 @@ async fn an_upload_killed_halfway_leaves_nothing(backend: Backend) {
     let client = common::cli_admin_client(dir.path(), url);
     let server = start(dir.path(), url);
     let base = server.base.clone();
-    let session = session(&client, &base).await;
+    let session = common::session_over_http(&client, &base).await;
 
     // Sends 12 MiB, then holds the connection open as a slow client would.
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Vec<u8>, std::io::Error>>(4);
@@ -296,7 +210,7 @@ async fn a_resumable_upload_killed_mid_request_resumes_from_what_was_synced(back
     let client = common::cli_admin_client(dir.path(), url);
     let server = start(dir.path(), url);
     let base = server.base.clone();
-    let session = session(&client, &base).await;
+    let session = common::session_over_http(&client, &base).await;
     let file: Vec<u8> = (0..8u64)
         .flat_map(|i| test_bytes(1024 * 1024, 100 + i))
         .collect();
@@ -401,7 +315,7 @@ async fn a_separate_worker_process_shares_the_queue(backend: Backend) {
     let server = start(dir.path(), url);
     let worker = start_as("worker", dir.path(), url);
     let base = server.base.clone();
-    let session = session(&client, &base).await;
+    let session = common::session_over_http(&client, &base).await;
     let asset: Value = client
         .post(format!(
             "{base}/api/v1/sessions/{session}/assets?kind=other&file_name=a.bin"

@@ -34,6 +34,15 @@ elif [ -n "${CI:-}" ]; then
 else
   echo "tests/run.sh: rerun-sdk could not be installed, so the recordings are not verified" >&2
 fi
+# A real S3 server (moto, from PyPI) for the scale-out tests: several servers and workers on one bucket.
+if tests/.venv/bin/pip install --quiet --disable-pip-version-check 'moto[server]==5.2.7'; then
+  export CARINA_TEST_MOTO="$PWD/tests/.venv/bin/moto_server"
+elif [ -n "${CI:-}" ]; then
+  echo "tests/run.sh: cannot install moto from PyPI for the S3 tests" >&2
+  exit 1
+else
+  echo "tests/run.sh: moto could not be installed, so the S3 tests are skipped" >&2
+fi
 cargo test --workspace --all-targets
 
 (cd tests && npm ci --no-audit --no-fund --loglevel=error)

@@ -14,7 +14,7 @@ use crate::config::{redact_url, Config};
 use crate::jobs::{
     reclaim_outlived_leases, JobRegistry, JobServices, WorkerIdentity, WorkerPool, WorkerSettings,
 };
-use crate::store::{BlobStore, MetadataStore, SqlStore};
+use crate::store::{BlobLocation, BlobStore, MetadataStore, SqlStore};
 
 /// Which parts a process runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,11 +49,15 @@ pub async fn open_stores(config: &Config) -> anyhow::Result<(Arc<SqlStore>, Blob
     let store = SqlStore::connect(&url, connections)
         .await
         .with_context(|| format!("cannot open the database {}", redact_url(&url)))?;
-    let blob_dir = config.blob_dir();
-    let blobs = BlobStore::open_local(blob_dir.clone(), config.fsync)
+    let location = config.blob_location();
+    let shown = match &location {
+        BlobLocation::Local { root, .. } => root.display().to_string(),
+        BlobLocation::S3(s3) => s3.url.clone(),
+    };
+    let blobs = BlobStore::open(&location, config.data_dir.join("scratch"))
         .await
-        .with_context(|| format!("cannot open the blob store {}", blob_dir.display()))?;
-    tracing::info!(database = %redact_url(&url), backend = store.backend().name(), blobs = %blob_dir.display(), "store open");
+        .with_context(|| format!("cannot open the blob store {shown}"))?;
+    tracing::info!(database = %redact_url(&url), backend = store.backend().name(), blobs = %shown, "store open");
     Ok((Arc::new(store), blobs))
 }
 
@@ -61,9 +65,11 @@ impl Application {
     pub async fn build(config: Config, role: Role) -> anyhow::Result<Self> {
         let (store, blobs) = open_stores(&config).await?;
         if role == Role::Server {
-            // Only the API accepts uploads, so it sweeps what crashed uploads left before taking new ones.
+            // Only the API accepts uploads, so it sweeps what crashed uploads left before taking new ones: all of it
+            // on a store of its own, and on a bucket other servers share only what is older than any upload in
+            // flight could be.
             let swept = blobs
-                .sweep_staging()
+                .sweep_staging(staging_grace(&config, &blobs, true))
                 .await
                 .context("cannot clear unfinished uploads")?;
             if swept > 0 {
@@ -101,19 +107,13 @@ impl Application {
         if role == Role::Server {
             // Resumable uploads whose last byte arrived as the server stopped become their assets now; those
             // that have not moved for a week go.
-            let recovered = crate::services::resumable_uploads::Uploads {
-                meta: state.meta.as_ref(),
-                uploads: state.uploads.as_ref(),
-                blobs: &state.blobs,
-                policy: crate::services::ingest::IngestPolicy::of_config(&config),
-                data_dir: &config.data_dir,
-            }
-            .recover(
-                chrono::Utc::now().timestamp_millis(),
-                crate::api::resumable_upload_expiry_ms(),
-            )
-            .await
-            .context("cannot recover resumable uploads")?;
+            let recovered = crate::api::resumable_uploads_of(&state)
+                .recover(
+                    chrono::Utc::now().timestamp_millis(),
+                    crate::api::resumable_upload_expiry_ms(),
+                )
+                .await
+                .context("cannot recover resumable uploads")?;
             if recovered > 0 {
                 tracing::info!(
                     recovered,
@@ -135,7 +135,10 @@ impl Application {
             .as_ref()
             .and_then(|l| l.local_addr().ok())
             .map_or(config.bind.port(), |a| a.port());
-        let threads = config.worker_threads();
+        let threads = match role {
+            Role::Server if !config.serve_jobs => 0,
+            _ => config.worker_threads(),
+        };
         let identity = WorkerIdentity::of_this_process();
         if threads > 0 {
             reclaim_outlived_leases(store.as_ref(), &identity).await;
@@ -196,11 +199,8 @@ impl Application {
         // The API's server collects the blobs deleted assets left, on a schedule of its own.
         if listener.is_some() && state.config.gc_interval_hours > 0.0 {
             tokio::spawn(scheduled_gc(
-                state.meta.clone(),
-                state.blobs.clone(),
+                state.clone(),
                 std::time::Duration::from_secs_f64(state.config.gc_interval_hours * 3600.0),
-                std::time::Duration::from_secs_f64(state.config.gc_grace_hours * 3600.0),
-                state.shutdown.clone(),
             ));
         }
         let shutdown = async move {
@@ -246,22 +246,30 @@ pub async fn shutdown_signal() {
     tracing::info!("shutting down");
 }
 
-/// [`collect_garbage`] every `interval` until `stop`, the first time soon after start, so that a server restarted
-/// more often than `interval` still collects.
-async fn scheduled_gc(
-    meta: Arc<dyn MetadataStore>,
-    blobs: BlobStore,
-    interval: std::time::Duration,
-    grace: std::time::Duration,
-    stop: tokio_util::sync::CancellationToken,
-) {
+/// How old a staged upload must be before a sweep removes it. A server alone on its local store sweeps all of it
+/// at start, before it accepts uploads; on a bucket other servers share, and on the schedule (uploads in flight
+/// in this very server), only what is older than any upload's validation could be.
+fn staging_grace(config: &Config, blobs: &BlobStore, at_start: bool) -> std::time::Duration {
+    if at_start && blobs.is_local() {
+        std::time::Duration::ZERO
+    } else {
+        std::time::Duration::from_secs_f64(config.gc_grace_hours * 3600.0)
+            .max(std::time::Duration::from_secs(600))
+    }
+}
+
+/// Every `interval` until the server stops, the first time soon after start (so that a server restarted more
+/// often than `interval` still collects): [`collect_garbage`], staged uploads that crashed, and resumable uploads
+/// left unfinished past their expiry.
+async fn scheduled_gc(state: AppState, interval: std::time::Duration) {
+    let grace = std::time::Duration::from_secs_f64(state.config.gc_grace_hours * 3600.0);
     let mut wait = interval.min(std::time::Duration::from_secs(600));
     loop {
         tokio::select! {
-            _ = stop.cancelled() => return,
+            _ = state.shutdown.cancelled() => return,
             _ = tokio::time::sleep(wait) => {}
         }
-        match collect_garbage(meta.as_ref(), &blobs, grace).await {
+        match collect_garbage(state.meta.as_ref(), &state.blobs, grace).await {
             Ok(removed) => {
                 metrics::counter!("carina_gc_blobs_removed_total").increment(removed as u64);
                 if removed > 0 {
@@ -269,6 +277,26 @@ async fn scheduled_gc(
                 }
             }
             Err(e) => tracing::warn!("could not collect unreferenced blobs: {e:#}"),
+        }
+        match state
+            .blobs
+            .sweep_staging(staging_grace(&state.config, &state.blobs, false))
+            .await
+        {
+            Ok(0) => {}
+            Ok(swept) => tracing::info!(swept, "removed staged uploads that never finished"),
+            Err(e) => tracing::warn!("could not sweep staged uploads: {e}"),
+        }
+        match crate::api::resumable_uploads_of(&state)
+            .expire(
+                chrono::Utc::now().timestamp_millis(),
+                crate::api::resumable_upload_expiry_ms(),
+            )
+            .await
+        {
+            Ok(0) => {}
+            Ok(expired) => tracing::info!(expired, "removed resumable uploads left unfinished"),
+            Err(e) => tracing::warn!("could not remove abandoned resumable uploads: {e}"),
         }
         wait = interval;
     }

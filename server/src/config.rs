@@ -20,9 +20,23 @@ pub struct Config {
     pub database_url: String,
     /// Where file content goes: empty means `<data_dir>/blobs` on the local disk.
     pub blob_dir: String,
+    /// An S3-compatible bucket for file content instead of `blob_dir`, `s3://bucket[/prefix]`: the store that
+    /// several servers and workers share. Credentials come from `AWS_ACCESS_KEY_ID` and
+    /// `AWS_SECRET_ACCESS_KEY` (or the machine's role), never from this file.
+    pub blob_url: String,
+    /// The S3 service's address where it is not AWS's (MinIO, Ceph, a test server), e.g. `http://10.0.0.5:9000`;
+    /// empty means `AWS_ENDPOINT` or AWS itself.
+    pub s3_endpoint: String,
+    /// The bucket's region; empty means `AWS_REGION` or `us-east-1`.
+    pub s3_region: String,
+    /// Speak plain HTTP to `s3_endpoint` (a service on the same trusted network only).
+    pub s3_allow_http: bool,
     pub bind: SocketAddr,
     /// Worker threads for CPU-bound jobs; 0 means one per core.
     pub workers: usize,
+    /// Whether `carina serve` runs jobs too; off, it is an API server only and `carina worker` processes on the
+    /// same database run every job.
+    pub serve_jobs: bool,
     /// Cores the workers share; 0 means every core of the machine. Each worker runs a job's parallel parts on a
     /// pool of its own of `cores / workers` threads (at least one), so that the workers together never ask for
     /// more threads than there are cores.
@@ -116,8 +130,13 @@ impl Default for Config {
             data_dir: PathBuf::from("./carina-data"),
             database_url: String::new(),
             blob_dir: String::new(),
+            blob_url: String::new(),
+            s3_endpoint: String::new(),
+            s3_region: String::new(),
+            s3_allow_http: false,
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             workers: 0,
+            serve_jobs: true,
             cores: 0,
             max_upload_bytes: 64 * 1024 * 1024 * 1024,
             decode_cache_mib: 2048,
@@ -176,12 +195,17 @@ pub struct Overrides {
 }
 
 impl Config {
-    const KEYS: [&'static str; 37] = [
+    const KEYS: [&'static str; 42] = [
         "data_dir",
         "database_url",
         "blob_dir",
+        "blob_url",
+        "s3_endpoint",
+        "s3_region",
+        "s3_allow_http",
         "bind",
         "workers",
+        "serve_jobs",
         "cores",
         "max_upload_bytes",
         "decode_cache_mib",
@@ -222,7 +246,12 @@ impl Config {
             .iter()
             .map(|k| format!("CARINA_{}", k.to_ascii_uppercase()))
             .collect();
-        let tools = ["CARINA_CONFIG", "CARINA_TEST_DATABASE_URL", "CARINA_BIN"];
+        let tools = [
+            "CARINA_CONFIG",
+            "CARINA_TEST_DATABASE_URL",
+            "CARINA_TEST_MOTO",
+            "CARINA_BIN",
+        ];
         std::env::vars()
             .map(|(k, _)| k)
             .filter(|k| {
@@ -311,6 +340,25 @@ impl Config {
         {
             return invalid("render_requests_per_second", "must be a number, 0 or more");
         }
+        if !self.blob_url.is_empty() {
+            let bucket = self
+                .blob_url
+                .strip_prefix("s3://")
+                .and_then(|rest| rest.split('/').next())
+                .unwrap_or("");
+            if bucket.is_empty() {
+                return invalid("blob_url", "must be s3://bucket or s3://bucket/prefix");
+            }
+            if !self.blob_dir.is_empty() {
+                return invalid("blob_url", "give blob_url or blob_dir, not both");
+            }
+        }
+        let endpoint_ok = self.s3_endpoint.is_empty()
+            || self.s3_endpoint.starts_with("https://")
+            || self.s3_endpoint.starts_with("http://");
+        if !endpoint_ok {
+            return invalid("s3_endpoint", "must be an http:// or https:// address");
+        }
         if self.max_connections == 0 {
             return invalid("max_connections", "must be at least 1");
         }
@@ -365,6 +413,24 @@ impl Config {
             self.data_dir.join("blobs")
         } else {
             PathBuf::from(&self.blob_dir)
+        }
+    }
+
+    /// Where the blob store lives: the bucket of `blob_url`, else the local folder.
+    pub fn blob_location(&self) -> crate::store::BlobLocation {
+        let given = |s: &str| (!s.is_empty()).then(|| s.to_owned());
+        if self.blob_url.is_empty() {
+            crate::store::BlobLocation::Local {
+                root: self.blob_dir(),
+                fsync: self.fsync,
+            }
+        } else {
+            crate::store::BlobLocation::S3(crate::store::S3Location {
+                url: self.blob_url.clone(),
+                endpoint: given(&self.s3_endpoint),
+                region: given(&self.s3_region),
+                allow_http: self.s3_allow_http,
+            })
         }
     }
 

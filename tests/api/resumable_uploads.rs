@@ -190,11 +190,15 @@ async fn a_file_is_uploaded_in_parts_broken_off_and_resumed(backend: Backend) {
         .await
         .unwrap();
     assert!(content.as_ref() == file.as_slice(), "byte for byte");
-    assert!(!app
-        .data_dir
-        .path()
-        .join(format!("uploads/{}.part", upload.id))
-        .exists());
+    assert!(
+        crate::common::files_under(
+            &app.data_dir
+                .path()
+                .join(format!("blobs/uploads/{}", upload.id))
+        )
+        .is_empty(),
+        "the parts go once the asset is stored"
+    );
 
     // A CT that is not one: the last byte's request is refused, and the upload is gone.
     let junk = b"not a volume at all".to_vec();

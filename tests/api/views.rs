@@ -104,23 +104,10 @@ async fn tracking_samples_are_served_and_resampled(backend: Backend) {
     assert_problem(bad, 422, "invalid_field").await;
 }
 
-fn make_video(args: &[&str]) -> Vec<u8> {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("clip.mp4");
-    let status = std::process::Command::new("ffmpeg")
-        .args(["-v", "error", "-y", "-f", "lavfi"])
-        .args(args)
-        .arg(&path)
-        .status()
-        .expect("ffmpeg runs (apt-get install ffmpeg)");
-    assert!(status.success());
-    std::fs::read(path).unwrap()
-}
-
 async fn videos_are_probed_on_upload_and_served_frame_by_frame(backend: Backend) {
     let app = spawn_app(backend).await;
     let session = app.session().await;
-    let clip = make_video(&[
+    let clip = crate::common::lavfi_video(&[
         "-i",
         "testsrc2=size=720x576:rate=25",
         "-frames:v",

@@ -5,6 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+pub mod processes;
+pub mod s3_server;
+
 use carina::app::{Application, Role};
 use carina::config::Config;
 use serde_json::{json, Value};
@@ -644,4 +647,50 @@ pub async fn store_session(
         .await
         .unwrap();
     (project.id, session.id)
+}
+
+/// A project with one subject and one session, made over HTTP on a server at `base`: the session's id.
+pub async fn session_over_http(client: &reqwest::Client, base: &str) -> String {
+    let id = |v: Value| v["id"].as_str().unwrap().to_owned();
+    let p = id(client
+        .post(format!("{base}/api/v1/projects"))
+        .json(&json!({"name": "Crash"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap());
+    let s = id(client
+        .post(format!("{base}/api/v1/projects/{p}/subjects"))
+        .json(&json!({"label": "S"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap());
+    id(client
+        .post(format!("{base}/api/v1/subjects/{s}/sessions"))
+        .json(&json!({"label": "1"}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap())
+}
+
+/// A video that ffmpeg makes from one of its own sources (`-f lavfi` and `args`), as an MP4 file's bytes.
+pub fn lavfi_video(args: &[&str]) -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("clip.mp4");
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-v", "error", "-y", "-f", "lavfi"])
+        .args(args)
+        .arg(&path)
+        .status()
+        .expect("ffmpeg runs (apt-get install ffmpeg)");
+    assert!(status.success());
+    std::fs::read(path).unwrap()
 }

@@ -66,6 +66,11 @@ pub fn resumable_upload_expiry_ms() -> i64 {
     resumable_uploads::EXPIRY_MS
 }
 
+/// The resumable uploads' service over this state's stores.
+pub fn resumable_uploads_of(state: &AppState) -> crate::services::resumable_uploads::Uploads<'_> {
+    resumable_uploads::uploads(state)
+}
+
 pub fn router(state: AppState) -> Router {
     let mut api = Router::new();
     let mut root = Router::new();

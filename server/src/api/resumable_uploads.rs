@@ -45,13 +45,12 @@ fn expires(upload: &ResumableUpload) -> HeaderValue {
     HeaderValue::from_str(&at.format("%a, %d %b %Y %H:%M:%S GMT").to_string()).expect("ASCII")
 }
 
-fn uploads(state: &AppState) -> Uploads<'_> {
+pub(crate) fn uploads(state: &AppState) -> Uploads<'_> {
     Uploads {
         meta: state.meta.as_ref(),
         uploads: state.uploads.as_ref(),
         blobs: &state.blobs,
         policy: IngestPolicy::of_config(&state.config),
-        data_dir: &state.config.data_dir,
     }
 }
 
@@ -137,7 +136,8 @@ impl From<UploadError> for ApiError {
             ),
             UploadError::Ingest(e) => e.into(),
             UploadError::Store(e) => e.into(),
-            UploadError::Disk(e) => Self::internal(e),
+            UploadError::Blobs(e) => Self::internal(e),
+            UploadError::PartsMissing => Self::internal(e),
         }
     }
 }

@@ -95,26 +95,22 @@ async fn audit_lines(
     version: &DatasetVersion,
     ids: &HashSet<String>,
 ) -> Result<String, StoreError> {
-    let mut lines = Vec::new();
-    let mut page = Page::first(Page::MAX_LIMIT);
-    loop {
-        let batch = meta
-            .audit_log(&AuditFilter::Project(version.project_id), &page)
-            .await?;
-        let done = batch.len() < page.limit as usize;
-        page.after = batch.last().map(|e| e.id.clone());
-        for e in batch {
-            if e.at <= version.created_at && ids.contains(&e.entity_id) {
-                lines.push(json!({
-                    "id": e.id, "at_ms": e.at, "actor": e.actor.as_str(), "action": e.action,
-                    "entity": e.entity, "entity_id": e.entity_id, "before": e.before, "after": e.after,
-                }));
-            }
-        }
-        if done {
-            break;
-        }
-    }
+    let filter = &AuditFilter::Project(version.project_id);
+    let entries = Page::every(
+        |p| async move { meta.audit_log(filter, &p).await },
+        |e| e.id.clone(),
+    )
+    .await?;
+    let mut lines: Vec<Value> = entries
+        .into_iter()
+        .filter(|e| e.at <= version.created_at && ids.contains(&e.entity_id))
+        .map(|e| {
+            json!({
+                "id": e.id, "at_ms": e.at, "actor": e.actor.as_str(), "action": e.action,
+                "entity": e.entity, "entity_id": e.entity_id, "before": e.before, "after": e.after,
+            })
+        })
+        .collect();
     lines.reverse();
     Ok(lines.iter().map(|l| format!("{l}\n")).collect())
 }
@@ -131,26 +127,28 @@ pub async fn export(
         let sha = Sha256::parse(&asset.sha256).map_err(|e| ExportError::Corrupt(e.to_string()))?;
         blobs.size(&sha).await?;
     }
-    let mut ids: HashSet<String> = manifest
-        .assets
-        .iter()
-        .flat_map(|a| [a.id.clone()])
-        .collect();
+    let mut ids: HashSet<String> = manifest.assets.iter().map(|a| a.id.clone()).collect();
     ids.insert(version.id.to_string());
-    for subject in meta
-        .list_subjects(version.project_id, &Page::first(Page::MAX_LIMIT))
-        .await?
-    {
+    let (store, project) = (meta.as_ref(), version.project_id);
+    let subjects = Page::every(
+        |p| async move { store.list_subjects(project, &p).await },
+        |s| s.id.to_string(),
+    )
+    .await?;
+    for subject in subjects {
         if manifest
             .assets
             .iter()
             .any(|a| a.subject == subject.label.as_str())
         {
             ids.insert(subject.id.to_string());
-            for session in meta
-                .list_sessions(subject.id, &Page::first(Page::MAX_LIMIT))
-                .await?
-            {
+            let subject = subject.id;
+            let sessions = Page::every(
+                |p| async move { store.list_sessions(subject, &p).await },
+                |s| s.id.to_string(),
+            )
+            .await?;
+            for session in sessions {
                 ids.insert(session.id.to_string());
             }
         }
@@ -384,20 +382,9 @@ pub async fn import(
     name: Option<Name>,
 ) -> Result<Imported, ImportError> {
     let dir = tempfile::tempdir_in(cx.scratch).map_err(|e| ImportError::Internal(e.to_string()))?;
-    let tar_path = match cx.blobs.staged_local_path(staged) {
-        Some(p) => p,
-        None => {
-            let copy = dir.path().join("bundle.tar");
-            let mut out = tokio::fs::File::create(&copy)
-                .await
-                .map_err(|e| ImportError::Internal(e.to_string()))?;
-            let bytes = cx.blobs.staged_bytes(staged).await?;
-            tokio::io::AsyncWriteExt::write_all(&mut out, &bytes)
-                .await
-                .map_err(|e| ImportError::Internal(e.to_string()))?;
-            copy
-        }
-    };
+    // Held until the tar is unpacked: on a remote store, a copy in this process's scratch folder.
+    let tar_file = cx.blobs.staged_file(staged).await?;
+    let tar_path = tar_file.path().to_owned();
     let into = dir.path().to_owned();
     let unpacked = tokio::task::spawn_blocking(move || unpack(&tar_path, &into))
         .await

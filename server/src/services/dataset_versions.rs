@@ -47,31 +47,13 @@ pub struct Stores<'a> {
     pub datasets: &'a dyn DatasetStore,
 }
 
-async fn every<T, F, Fut>(mut page_of: F, id: impl Fn(&T) -> String) -> Result<Vec<T>, StoreError>
-where
-    F: FnMut(Page) -> Fut,
-    Fut: std::future::Future<Output = Result<Vec<T>, StoreError>>,
-{
-    let mut all = Vec::new();
-    let mut page = Page::first(Page::MAX_LIMIT);
-    loop {
-        let batch = page_of(page.clone()).await?;
-        let done = batch.len() < page.limit as usize;
-        page.after = batch.last().map(&id);
-        all.extend(batch);
-        if done {
-            return Ok(all);
-        }
-    }
-}
-
 /// The selection's assets, each with its subject's and session's labels, in session and asset order.
 async fn selected_assets(
     meta: &dyn MetadataStore,
     project: ProjectId,
     selection: &Selection,
 ) -> Result<Vec<(String, String, Asset)>, VersionError> {
-    let subjects = every(
+    let subjects = Page::every(
         |p| async move { meta.list_subjects(project, &p).await },
         |s| s.id.to_string(),
     )
@@ -79,14 +61,14 @@ async fn selected_assets(
     let mut out = Vec::new();
     let mut seen_sessions = Vec::new();
     for subject in &subjects {
-        let sessions = every(
+        let sessions = Page::every(
             |p| async move { meta.list_sessions(subject.id, &p).await },
             |s| s.id.to_string(),
         )
         .await?;
         for session in sessions {
             seen_sessions.push(session.id);
-            let assets = every(
+            let assets = Page::every(
                 |p| async move { meta.list_assets(session.id, None, &p).await },
                 |a| a.id.to_string(),
             )
@@ -146,7 +128,7 @@ async fn label_files(
             reach: Reach::Only(vec![project]),
         };
         let filter = &filter;
-        let jobs = every(
+        let jobs = Page::every(
             |p| async move { stores.queue.list_jobs(filter, &p).await },
             |j| j.id.to_string(),
         )

@@ -142,7 +142,10 @@ impl DecodedAssets {
             .try_get_with((asset.sha256.clone(), T::FORM), async move {
                 // A video is decoded by ffmpeg from its file; everything else from its bytes.
                 let (bytes, path) = if T::FORM == Form::FrameTable {
-                    let path = blobs.local_path(&sha256).ok_or_else(not_local)?;
+                    let path = blobs
+                        .local_file(&sha256)
+                        .await
+                        .map_err(|e| DecodeError::Storage(e.to_string()))?;
                     (Vec::new(), path)
                 } else {
                     let bytes = blobs
@@ -172,7 +175,11 @@ impl DecodedAssets {
         &self,
         asset: &Asset,
     ) -> Result<(PathBuf, Arc<FrameTimes>), DecodeError> {
-        let path = self.blobs.local_path(&asset.sha256).ok_or_else(not_local)?;
+        let path = self
+            .blobs
+            .local_file(&asset.sha256)
+            .await
+            .map_err(|e| DecodeError::Storage(e.to_string()))?;
         Ok((path, self.get(asset).await?))
     }
 
@@ -185,10 +192,6 @@ impl DecodedAssets {
     pub async fn calibration(&self, asset: &Asset) -> Result<Arc<CameraCalibration>, DecodeError> {
         self.get(asset).await
     }
-}
-
-fn not_local() -> DecodeError {
-    DecodeError::Storage("video frames need a local blob store".into())
 }
 
 #[cfg(test)]

@@ -98,10 +98,11 @@ async fn rewrite(
     session: &Session,
     staged: &Staged,
 ) -> Result<Option<(Staged, FileName, Value)>, IngestError> {
-    let bytes = blobs.staged_bytes(staged).await?;
-    if !applies_to(&bytes) {
+    // A NIfTI volume of a few GB is told apart by its first bytes, without reading it into memory.
+    if !applies_to(&blobs.staged_head(staged, 132).await?) {
         return Ok(None);
     }
+    let bytes = blobs.staged_bytes(staged).await?;
     if policy.trust_marked {
         let copy = bytes.to_vec();
         let marked = tokio::task::spawn_blocking(move || {

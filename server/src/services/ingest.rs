@@ -216,11 +216,11 @@ async fn check(
     let name = file_name.as_str().to_owned();
     let joined = if kind == AssetKind::Video {
         // ffprobe seeks, so a video is read from its staged file.
-        let path = blobs.staged_local_path(staged).ok_or_else(|| {
-            IngestError::Internal("videos can only be checked on a local blob store".into())
-        })?;
-        tokio::task::spawn_blocking(move || file_summary::validate_video(&name, &path).map(Some))
-            .await
+        let file = blobs.staged_file(staged).await?;
+        tokio::task::spawn_blocking(move || {
+            file_summary::validate_video(&name, file.path()).map(Some)
+        })
+        .await
     } else {
         let bytes = blobs.staged_bytes(staged).await?;
         tokio::task::spawn_blocking(move || file_summary::validate_upload(kind, &name, &bytes))

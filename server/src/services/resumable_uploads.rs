@@ -1,26 +1,23 @@
 //! The server side of tus 1.0 (https://tus.io/protocols/resumable-upload): a file sent in as many requests as
-//! the network needs, each appending at the offset the last one reached. What has arrived is kept in
-//! `<data_dir>/uploads/<id>.part`, synced to disk before its offset is stored, so that after a crash HEAD answers
-//! an offset whose bytes are all there; anything past it is cut off when the next request appends. The last byte
-//! in, the file goes through [`ingest`](crate::services::ingest) like any upload: staged, read as its kind,
-//! committed to the content-addressed store, the asset's row written.
+//! the network needs, each appending at the offset the last one reached. Each request's bytes become a part in
+//! the blob store (`uploads/<id>/`), complete before the upload's offset moves past them, so that after a crash
+//! HEAD answers an offset whose bytes are all there, and a request cut off by a server's death is simply sent
+//! again, to any server sharing the store. The last byte in, the parts go through
+//! [`ingest`](crate::services::ingest) in order like any upload: staged, read as its kind, committed to the
+//! content-addressed store, the asset's row written.
 
 use std::collections::HashSet;
-use std::path::{Path, PathBuf};
 use std::sync::{LazyLock, Mutex};
 
 use bytes::Bytes;
-use futures::{Stream, StreamExt};
-use tokio::io::{AsyncSeekExt, AsyncWriteExt};
+use futures::Stream;
 
 use crate::domain::UploadId;
-use crate::services::ingest::{ingest_file, Incoming, IngestError, IngestPolicy};
-use crate::store::{Asset, BlobStore, MetadataStore, ResumableUpload, StoreError, UploadStore};
-
-/// Where an upload's bytes wait.
-pub fn part_path(data_dir: &Path, id: UploadId) -> PathBuf {
-    data_dir.join("uploads").join(format!("{id}.part"))
-}
+use crate::services::ingest::{ingest, Incoming, IngestError, IngestPolicy};
+use crate::store::{
+    Asset, BlobError, BlobStore, MetadataStore, Page, PartStop, ResumableUpload, StoreError,
+    UploadStore,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum UploadError {
@@ -39,13 +36,17 @@ pub enum UploadError {
     Ingest(#[from] IngestError),
     #[error(transparent)]
     Store(#[from] StoreError),
-    #[error("{0}")]
-    Disk(#[from] std::io::Error),
+    #[error(transparent)]
+    Blobs(#[from] BlobError),
+    /// The parts in the blob store do not hold the bytes the upload's record says arrived.
+    #[error("the upload's received bytes are missing from the blob store")]
+    PartsMissing,
 }
 
 static APPENDING: LazyLock<Mutex<HashSet<UploadId>>> = LazyLock::new(Default::default);
 
-/// Held while a request appends: a second request for the same upload in this process is refused.
+/// Held while a request appends: a second request for the same upload in this process is refused (one on another
+/// server loses when it stores its offset).
 struct Appending(UploadId);
 
 impl Appending {
@@ -69,15 +70,11 @@ pub struct Uploads<'a> {
     pub uploads: &'a dyn UploadStore,
     pub blobs: &'a BlobStore,
     pub policy: IngestPolicy,
-    pub data_dir: &'a Path,
 }
 
 impl Uploads<'_> {
-    /// Makes the empty file of a new upload (and ingests it at once if it is empty).
+    /// Begins an upload (and ingests it at once if it is empty).
     pub async fn begin(&self, upload: &ResumableUpload) -> Result<Option<Asset>, UploadError> {
-        let path = part_path(self.data_dir, upload.id);
-        tokio::fs::create_dir_all(path.parent().expect("in a folder")).await?;
-        tokio::fs::File::create(&path).await?.sync_all().await?;
         if upload.length == 0 {
             return Ok(Some(self.finish(upload).await?));
         }
@@ -111,50 +108,35 @@ impl Uploads<'_> {
             };
             return Ok((upload.received, Some(asset)));
         }
-        let path = part_path(self.data_dir, upload.id);
-        let mut file = tokio::fs::OpenOptions::new()
-            .write(true)
-            .open(&path)
+        let key = upload.id.to_string();
+        let (part, size, stop) = self
+            .blobs
+            .put_part(&key, upload.received, body, upload.length - upload.received)
             .await?;
-        // Bytes past the stored offset were never acknowledged (a crash before their sync): drop them.
-        file.set_len(upload.received).await?;
-        file.seek(std::io::SeekFrom::Start(upload.received)).await?;
-        let mut at = upload.received;
-        let mut body = body;
-        let mut failure = None;
-        while let Some(chunk) = body.next().await {
-            match chunk {
-                Ok(chunk) => {
-                    if at + chunk.len() as u64 > upload.length {
-                        failure = Some(UploadError::PastEnd {
-                            length: upload.length,
-                        });
-                        break;
-                    }
-                    file.write_all(&chunk).await?;
-                    at += chunk.len() as u64;
-                }
-                Err(e) => {
-                    failure = Some(UploadError::BrokenOff {
-                        kept: at - upload.received,
-                        reason: e.to_string(),
-                    });
-                    break;
-                }
-            }
-        }
-        file.sync_data().await?;
-        drop(file);
-        if at != upload.received
-            && !self
+        let at = upload.received + size;
+        // The part is complete in the store before the offset says so; a request another server finished first
+        // at the same offset wins, and this one's part goes.
+        if size == 0
+            || !self
                 .uploads
                 .advance_upload(upload.id, upload.received, at)
                 .await?
         {
-            return Err(UploadError::Busy);
+            self.blobs.delete_part(&key, &part).await;
+            if size > 0 {
+                return Err(UploadError::Busy);
+            }
         }
-        if let Some(failure) = failure {
-            return Err(failure);
+        match stop {
+            Some(PartStop::PastEnd) => {
+                return Err(UploadError::PastEnd {
+                    length: upload.length,
+                })
+            }
+            Some(PartStop::BrokenOff(reason)) => {
+                return Err(UploadError::BrokenOff { kept: size, reason })
+            }
+            None => {}
         }
         if at == upload.length {
             let mut done = upload.clone();
@@ -166,7 +148,6 @@ impl Uploads<'_> {
 
     /// Ingests the whole file as the upload's asset. A file refused as its kind ends the upload.
     pub async fn finish(&self, upload: &ResumableUpload) -> Result<Asset, UploadError> {
-        let path = part_path(self.data_dir, upload.id);
         let incoming = Incoming {
             session_id: upload.session_id,
             kind: upload.kind,
@@ -175,10 +156,27 @@ impl Uploads<'_> {
             created_by: upload.created_by.clone(),
             metadata: serde_json::json!({ "uploaded_by": "tus", "upload_id": upload.id }),
         };
-        match ingest_file(self.meta, self.blobs, &self.policy, incoming, &path).await {
+        let mut parts = match self
+            .blobs
+            .read_parts(&upload.id.to_string(), upload.received)
+            .await?
+        {
+            Some(parts) => parts,
+            None => return Err(UploadError::PartsMissing),
+        };
+        match ingest(
+            self.meta,
+            self.blobs,
+            &self.policy,
+            incoming,
+            &mut parts,
+            upload.length,
+        )
+        .await
+        {
             Ok(asset) => {
                 self.uploads.finish_upload(upload.id, asset.id).await?;
-                let _ = tokio::fs::remove_file(&path).await;
+                let _ = self.blobs.delete_parts(&upload.id.to_string()).await;
                 Ok(asset)
             }
             Err(e @ (IngestError::Unreadable(_) | IngestError::Deidentification(_))) => {
@@ -193,33 +191,23 @@ impl Uploads<'_> {
         &self,
         upload: &ResumableUpload,
     ) -> Result<Option<crate::domain::AssetId>, UploadError> {
-        let mut page = crate::store::Page::first(crate::store::Page::MAX_LIMIT);
-        loop {
-            let assets = self
-                .meta
-                .list_assets(upload.session_id, Some(upload.kind), &page)
-                .await?;
-            if let Some(a) = assets
-                .iter()
-                .find(|a| a.metadata["upload_id"] == upload.id.to_string())
-            {
-                return Ok(Some(a.id));
-            }
-            if assets.len() < page.limit as usize {
-                return Ok(None);
-            }
-            page.after = assets.last().map(|a| a.id.to_string());
-        }
+        let (meta, session, kind) = (self.meta, upload.session_id, upload.kind);
+        let assets = Page::every(
+            |p| async move { meta.list_assets(session, Some(kind), &p).await },
+            |a| a.id.to_string(),
+        )
+        .await?;
+        Ok(assets
+            .iter()
+            .find(|a| a.metadata["upload_id"] == upload.id.to_string())
+            .map(|a| a.id))
     }
 
     /// Removes an upload and what it received.
     pub async fn end(&self, id: UploadId) -> Result<(), UploadError> {
         self.uploads.delete_upload(id).await?;
-        match tokio::fs::remove_file(part_path(self.data_dir, id)).await {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-            Err(e) => Err(e.into()),
-        }
+        self.blobs.delete_parts(&id.to_string()).await?;
+        Ok(())
     }
 
     /// At start: ingests the uploads whose last byte had arrived when the server stopped, and removes those
@@ -230,7 +218,7 @@ impl Uploads<'_> {
             // Stopped between the asset's row and the upload's record of it: the asset is there already.
             if let Some(asset) = self.asset_of(&upload).await? {
                 self.uploads.finish_upload(upload.id, asset).await?;
-                let _ = tokio::fs::remove_file(part_path(self.data_dir, upload.id)).await;
+                let _ = self.blobs.delete_parts(&upload.id.to_string()).await;
                 done += 1;
                 continue;
             }
@@ -241,9 +229,16 @@ impl Uploads<'_> {
                 }
             }
         }
-        for upload in self.uploads.abandoned_uploads(now_ms - expiry_ms).await? {
+        self.expire(now_ms, expiry_ms).await?;
+        Ok(done)
+    }
+
+    /// Removes the uploads that have not moved for longer than `expiry_ms`, with their parts; how many.
+    pub async fn expire(&self, now_ms: i64, expiry_ms: i64) -> Result<usize, UploadError> {
+        let abandoned = self.uploads.abandoned_uploads(now_ms - expiry_ms).await?;
+        for upload in &abandoned {
             self.end(upload.id).await?;
         }
-        Ok(done)
+        Ok(abandoned.len())
     }
 }

@@ -15,7 +15,9 @@ pub mod tags;
 use async_trait::async_trait;
 
 pub use accounts::AccountStore;
-pub use blob::{BlobError, BlobStore, Staged, StoredBlob};
+pub use blob::{
+    BlobError, BlobLocation, BlobStore, LocalFile, PartStop, S3Location, Staged, StoredBlob,
+};
 pub use carina_core::model_files::RegisteredPose;
 pub use clock::{Clock, ManualClock, SystemClock};
 pub use dataset_versions::{DatasetStore, DatasetVersion, NewDatasetVersion};
@@ -77,6 +79,26 @@ impl Page {
     pub const MAX_LIMIT: u32 = 500;
     pub fn first(limit: u32) -> Self {
         Self { limit, after: None }
+    }
+
+    /// Every row a paged listing gives, page after page: `page_of` lists one page, `id` is the key a row is
+    /// paged after.
+    pub async fn every<T, F, Fut>(mut page_of: F, id: impl Fn(&T) -> String) -> StoreResult<Vec<T>>
+    where
+        F: FnMut(Page) -> Fut,
+        Fut: std::future::Future<Output = StoreResult<Vec<T>>>,
+    {
+        let mut all = Vec::new();
+        let mut page = Page::first(Page::MAX_LIMIT);
+        loop {
+            let batch = page_of(page.clone()).await?;
+            let done = batch.len() < page.limit as usize;
+            page.after = batch.last().map(&id);
+            all.extend(batch);
+            if done {
+                return Ok(all);
+            }
+        }
     }
 }
 

@@ -221,7 +221,7 @@ impl AccountStore for SqlStore {
         )
         .bind(locked_until)
         .bind(id.to_string())
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         Ok(())
     }
@@ -229,7 +229,7 @@ impl AccountStore for SqlStore {
     async fn record_login(&self, id: UserId) -> StoreResult<()> {
         sqlx::query("UPDATE users SET failed_logins = 0, locked_until = NULL WHERE id = $1")
             .bind(id.to_string())
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await?;
         Ok(())
     }
@@ -245,7 +245,7 @@ impl AccountStore for SqlStore {
         // Expired sessions go as new ones begin, so the table holds only live ones.
         sqlx::query("DELETE FROM login_sessions WHERE expires_at <= $1")
             .bind(now)
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await?;
         sqlx::query(
             "INSERT INTO login_sessions (token_sha256, user_id, csrf_token, created_at, expires_at)
@@ -256,7 +256,7 @@ impl AccountStore for SqlStore {
         .bind(csrf_token.to_owned())
         .bind(now)
         .bind(expires_at)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         Ok(())
     }
@@ -288,7 +288,7 @@ impl AccountStore for SqlStore {
     async fn end_login_session(&self, token_sha256: &str) -> StoreResult<()> {
         sqlx::query("DELETE FROM login_sessions WHERE token_sha256 = $1")
             .bind(token_sha256.to_owned())
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await?;
         Ok(())
     }
@@ -307,7 +307,7 @@ impl AccountStore for SqlStore {
         .bind(user.to_string())
         .bind(self.clock.now_ms())
         .bind(expires_at)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         Ok(())
     }
@@ -318,7 +318,7 @@ impl AccountStore for SqlStore {
             "DELETE FROM login_tickets WHERE token_sha256 = $1 RETURNING user_id, expires_at",
         )
         .bind(token_sha256.to_owned())
-        .fetch_optional(&self.pool)
+        .fetch_optional(&self.writer)
         .await?;
         match user {
             Some((user, expires_at)) if expires_at > now => Ok(Some(
@@ -357,7 +357,7 @@ impl AccountStore for SqlStore {
         .bind(projects)
         .bind(token.created_at)
         .bind(token.expires_at)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await
         .map_err(|e| match &e {
             _ if is_unique_violation(&e) => StoreError::Conflict(format!(
@@ -414,7 +414,7 @@ impl AccountStore for SqlStore {
         .bind(self.clock.now_ms())
         .bind(id.to_string())
         .bind(user.to_string())
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         one_row(done, "token", id)
     }

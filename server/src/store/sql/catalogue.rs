@@ -761,7 +761,7 @@ impl MetadataStore for SqlStore {
         .bind(project.to_string())
         .bind(fresh.to_owned())
         .bind(self.clock.now_ms())
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await
         .map_err(parent_missing("project", project))?;
         Ok(

@@ -108,6 +108,12 @@ impl Backend {
 #[derive(Clone)]
 pub struct SqlStore {
     pool: AnyPool,
+    /// What writes go through. SQLite lets one writer in at a time, and a writer that finds the lock taken
+    /// sleeps in SQLite's busy handler (1, 2, 5 … 100 ms at a go) and tries again: with twenty at once, the
+    /// unlucky waited over a second. On SQLite this is a pool of its own with one connection, whose queue hands
+    /// the lock over in order of arrival the moment it is free; on PostgreSQL, which writes concurrently, the
+    /// same pool as reads.
+    writer: AnyPool,
     backend: Backend,
     clock: Arc<dyn Clock>,
 }
@@ -209,13 +215,23 @@ impl SqlStore {
                 .execute(&pool)
                 .await?;
         }
-        let store = Self {
+        backend.migrator().run(&pool).await?;
+        let writer = match backend {
+            Backend::Sqlite => {
+                AnyPoolOptions::new()
+                    .max_connections(1)
+                    .acquire_timeout(Duration::from_secs(30))
+                    .connect(url)
+                    .await?
+            }
+            Backend::Postgres => pool.clone(),
+        };
+        Ok(Self {
             pool,
+            writer,
             backend,
             clock: Arc::new(SystemClock),
-        };
-        store.migrate().await?;
-        Ok(store)
+        })
     }
 
     /// The same store reading its time from `clock`.
@@ -233,11 +249,12 @@ impl SqlStore {
     }
 
     pub async fn close(&self) {
+        self.writer.close().await;
         self.pool.close().await;
     }
 
     async fn begin_write(&self) -> StoreResult<sqlx::Transaction<'static, sqlx::Any>> {
-        Ok(self.pool.begin_with(self.backend.begin_write()).await?)
+        Ok(self.writer.begin_with(self.backend.begin_write()).await?)
     }
 
     /// The one row `sql` selects by `$1 = id`, or not found as `entity`.

@@ -186,7 +186,7 @@ impl JobQueue for SqlStore {
             .bind(owner.to_owned())
             .bind(now + lease_ms)
             .bind(now)
-            .fetch_optional(&self.pool)
+            .fetch_optional(&self.writer)
             .await?;
         let Some(row) = claimed else { return Ok(None) };
         let id: String = row.try_get("id")?;
@@ -225,7 +225,7 @@ impl JobQueue for SqlStore {
         .bind(lease.job_id.to_string())
         .bind(lease.attempt)
         .bind(lease.owner.clone())
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         Ok(done.rows_affected() == 1)
     }
@@ -256,7 +256,7 @@ impl JobQueue for SqlStore {
         .bind(lease.attempt)
         .bind(lease.owner.clone())
         .bind(live_port.map_or(-1, i64::from))
-        .fetch_optional(&self.pool)
+        .fetch_optional(&self.writer)
         .await?;
         Ok(match row {
             Some(row) => Heartbeat::Held {
@@ -344,7 +344,7 @@ impl JobQueue for SqlStore {
             .bind(self.clock.now_ms())
             .bind(level.to_owned())
             .bind(message.to_owned())
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await?;
         Ok(())
     }

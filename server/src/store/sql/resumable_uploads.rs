@@ -55,7 +55,7 @@ impl UploadStore for SqlStore {
         .bind(new.length as i64)
         .bind(new.created_by.as_str().to_owned())
         .bind(now)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await
         .map_err(parent_missing("session", new.session_id))?;
         self.get_upload(id).await
@@ -80,7 +80,7 @@ impl UploadStore for SqlStore {
         .bind(self.clock.now_ms())
         .bind(id.to_string())
         .bind(from as i64)
-        .execute(&self.pool)
+        .execute(&self.writer)
         .await?;
         Ok(done.rows_affected() == 1)
     }
@@ -90,7 +90,7 @@ impl UploadStore for SqlStore {
             .bind(asset.to_string())
             .bind(self.clock.now_ms())
             .bind(id.to_string())
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await?;
         Ok(())
     }
@@ -98,7 +98,7 @@ impl UploadStore for SqlStore {
     async fn delete_upload(&self, id: UploadId) -> StoreResult<()> {
         sqlx::query("DELETE FROM resumable_uploads WHERE id = $1")
             .bind(id.to_string())
-            .execute(&self.pool)
+            .execute(&self.writer)
             .await?;
         Ok(())
     }
