@@ -6,6 +6,7 @@ mod common;
 use std::time::Duration;
 
 use common::processes::CarinaProcess;
+use common::tus::{streamed_body, TusUpload};
 use common::{files_under, test_bytes, Backend, TestDatabase};
 use serde_json::{json, Value};
 
@@ -147,8 +148,8 @@ async fn an_upload_killed_halfway_leaves_nothing(backend: Backend) {
     let session = common::session_over_http(&client, &base).await;
 
     // Sends 12 MiB, then holds the connection open as a slow client would.
-    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Vec<u8>, std::io::Error>>(4);
-    let body = reqwest::Body::wrap_stream(tokio_stream_from(rx));
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let body = streamed_body(rx);
     let upload = tokio::spawn({
         let client = client.clone();
         let url = format!("{base}/api/v1/sessions/{session}/assets?kind=video&file_name=half.mp4");
@@ -214,28 +215,17 @@ async fn a_resumable_upload_killed_mid_request_resumes_from_what_was_synced(back
     let file: Vec<u8> = (0..8u64)
         .flat_map(|i| test_bytes(1024 * 1024, 100 + i))
         .collect();
-    let created = client
-        .post(format!("{base}/api/v1/sessions/{session}/uploads"))
-        .header("tus-resumable", "1.0.0")
-        .header("upload-length", file.len().to_string())
-        .header("upload-metadata", "filename cnVuLmJpbg==,kind b3RoZXI=")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(created.status(), 201);
-    let location = created.headers()["location"].to_str().unwrap().to_owned();
-    let patch = |base: &str, offset: usize, body: reqwest::Body| {
-        client
-            .patch(format!("{base}{location}"))
-            .header("tus-resumable", "1.0.0")
-            .header("upload-offset", offset.to_string())
-            .header("content-type", "application/offset+octet-stream")
-            .body(body)
-            .send()
-    };
+    let tus = TusUpload::create(
+        &client,
+        &base,
+        &session,
+        file.len(),
+        "filename cnVuLmJpbg==,kind b3RoZXI=",
+    )
+    .await;
     let acknowledged = 2 * 1024 * 1024;
     assert_eq!(
-        patch(&base, 0, file[..acknowledged].to_vec().into())
+        tus.patch(&base, 0, file[..acknowledged].to_vec().into())
             .await
             .unwrap()
             .status(),
@@ -243,12 +233,8 @@ async fn a_resumable_upload_killed_mid_request_resumes_from_what_was_synced(back
     );
 
     // Three more MiB stream in, and the server dies with the request open.
-    let (tx, rx) = tokio::sync::mpsc::channel::<Result<Vec<u8>, std::io::Error>>(4);
-    let pending = tokio::spawn(patch(
-        &base,
-        acknowledged,
-        reqwest::Body::wrap_stream(tokio_stream_from(rx)),
-    ));
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let pending = tokio::spawn(tus.patch(&base, acknowledged, streamed_body(rx)));
     for mib in 2..5 {
         tx.send(Ok(file[mib * 1024 * 1024..(mib + 1) * 1024 * 1024].to_vec()))
             .await
@@ -261,23 +247,15 @@ async fn a_resumable_upload_killed_mid_request_resumes_from_what_was_synced(back
 
     let server = start(dir.path(), url);
     let base = server.base.clone();
-    let head = client
-        .head(format!("{base}{location}"))
-        .header("tus-resumable", "1.0.0")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(head.status(), 200);
-    let at: usize = head.headers()["upload-offset"]
-        .to_str()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let at = tus.offset(&base).await;
     assert!(
         (acknowledged..=5 * 1024 * 1024).contains(&at),
         "offset after the crash: {at}"
     );
-    let last = patch(&base, at, file[at..].to_vec().into()).await.unwrap();
+    let last = tus
+        .patch(&base, at, file[at..].to_vec().into())
+        .await
+        .unwrap();
     assert_eq!(last.status(), 204);
     let asset = last.headers()["carina-asset-id"]
         .to_str()
@@ -299,12 +277,6 @@ async fn a_resumable_upload_killed_mid_request_resumes_from_what_was_synced(back
         read_json(&client, format!("{base}/api/v1/sessions/{session}/assets")).await;
     assert_eq!(assets["items"].as_array().unwrap().len(), 1, "one asset");
     drop(server);
-}
-
-fn tokio_stream_from<T: Send + 'static>(
-    mut rx: tokio::sync::mpsc::Receiver<T>,
-) -> impl futures::Stream<Item = T> + Send + 'static {
-    futures::stream::poll_fn(move |cx| rx.poll_recv(cx))
 }
 
 async fn a_separate_worker_process_shares_the_queue(backend: Backend) {

@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use common::processes::CarinaProcess;
 use common::s3_server::S3Server;
+use common::tus::{streamed_body, TusUpload};
 use common::{test_bytes, Backend, TestDatabase};
 use serde_json::{json, Value};
 
@@ -17,12 +18,6 @@ on_both_backends!(servers_and_workers_share_the_catalogue_and_the_bucket);
 
 async fn get_json(client: &reqwest::Client, url: String) -> Value {
     client.get(url).send().await.unwrap().json().await.unwrap()
-}
-
-fn stream_from(
-    mut rx: tokio::sync::mpsc::Receiver<Result<Vec<u8>, std::io::Error>>,
-) -> reqwest::Body {
-    reqwest::Body::wrap_stream(futures::stream::poll_fn(move |cx| rx.poll_recv(cx)))
 }
 
 /// Waits until `done` says the job is where the test wants it, at most `seconds`.
@@ -80,7 +75,10 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
     // On SQLite the "machines" share the database file; on PostgreSQL its server.
     let url = match &db {
         Some(db) => db.url.clone(),
-        None => format!("sqlite://{}?mode=rwc", shared.path().join("carina.db").display()),
+        None => format!(
+            "sqlite://{}?mode=rwc",
+            shared.path().join("carina.db").display()
+        ),
     };
     let machines: Vec<tempfile::TempDir> = (0..5).map(|_| tempfile::tempdir().unwrap()).collect();
     let client = common::cli_admin_client(machines[0].path(), Some(&url));
@@ -178,7 +176,11 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
         png.starts_with(b"\x89PNG") || png.starts_with(&[0xff, 0xd8]),
         "an image"
     );
-    let copies = common::files_under(&machines[0].path().join("scratch/blobs"));
+    // The machine's scratch folder holds a folder per live process, each with its own copies.
+    let copies: Vec<_> = common::files_under(&machines[0].path().join("scratch"))
+        .into_iter()
+        .filter(|f| f.parent().and_then(|p| p.file_name()) == Some("blobs".as_ref()))
+        .collect();
     assert_eq!(
         copies.len(),
         1,
@@ -237,32 +239,22 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
     let file: Vec<u8> = (0..8u64)
         .flat_map(|i| test_bytes(1024 * 1024, 300 + i))
         .collect();
-    let created = client
-        .post(format!("{}/api/v1/sessions/{session}/uploads", a.base))
-        .header("tus-resumable", "1.0.0")
-        .header("upload-length", file.len().to_string())
-        .header("upload-metadata", "filename cmVzdW1lZC5iaW4=,kind b3RoZXI=")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(created.status(), 201);
-    let location = created.headers()["location"].to_str().unwrap().to_owned();
-    let patch = |base: &str, offset: usize, body: reqwest::Body| {
-        client
-            .patch(format!("{base}{location}"))
-            .header("tus-resumable", "1.0.0")
-            .header("upload-offset", offset.to_string())
-            .header("content-type", "application/offset+octet-stream")
-            .body(body)
-            .send()
-    };
+    let tus = TusUpload::create(
+        &client,
+        &a.base,
+        &session,
+        file.len(),
+        "filename cmVzdW1lZC5iaW4=,kind b3RoZXI=",
+    )
+    .await;
     let acknowledged = 2 * 1024 * 1024;
-    let first_part = patch(&a.base, 0, file[..acknowledged].to_vec().into())
+    let first_part = tus
+        .patch(&a.base, 0, file[..acknowledged].to_vec().into())
         .await
         .unwrap();
     assert_eq!(first_part.status(), 204);
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let pending = tokio::spawn(patch(&a.base, acknowledged, stream_from(rx)));
+    let pending = tokio::spawn(tus.patch(&a.base, acknowledged, streamed_body(rx)));
     for mib in 2..5 {
         tx.send(Ok(file[mib * 1024 * 1024..(mib + 1) * 1024 * 1024].to_vec()))
             .await
@@ -279,7 +271,7 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
                 a.base
             ))
             .header("content-type", "application/octet-stream")
-            .body(stream_from(plain_rx))
+            .body(streamed_body(plain_rx))
             .send(),
     );
     for i in 0..12 {
@@ -295,23 +287,13 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
     let _ = pending.await;
     let _ = plain.await;
 
-    let head = client
-        .head(format!("{}{location}", b.base))
-        .header("tus-resumable", "1.0.0")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(head.status(), 200);
-    let at: usize = head.headers()["upload-offset"]
-        .to_str()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let at = tus.offset(&b.base).await;
     assert!(
         (acknowledged..=5 * 1024 * 1024).contains(&at),
         "offset after the crash: {at}"
     );
-    let last = patch(&b.base, at, file[at..].to_vec().into())
+    let last = tus
+        .patch(&b.base, at, file[at..].to_vec().into())
         .await
         .unwrap();
     assert_eq!(last.status(), 204, "{:?}", last.text().await);

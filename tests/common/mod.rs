@@ -7,6 +7,7 @@ use std::time::Duration;
 
 pub mod processes;
 pub mod s3_server;
+pub mod tus;
 
 use carina::app::{Application, Role};
 use carina::config::Config;

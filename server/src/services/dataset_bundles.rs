@@ -155,91 +155,115 @@ pub async fn export(
     }
     let audit = audit_lines(meta.as_ref(), &version, &ids).await?;
     let (tx, rx) = mpsc::channel::<Result<Bytes, std::io::Error>>(4);
-    let mtime = (version.created_at / 1000).max(0) as u64;
+    let tar = TarStream {
+        tx,
+        mtime: (version.created_at / 1000).max(0) as u64,
+    };
     tokio::spawn(async move {
-        let send = |tx: &mpsc::Sender<Result<Bytes, std::io::Error>>,
-                    b: Result<Bytes, std::io::Error>| {
-            let tx = tx.clone();
-            async move { tx.send(b).await.is_ok() }
-        };
-        let mut small: Vec<(String, Vec<u8>)> = vec![(
-            "manifest.json".into(),
-            version.manifest.clone().into_bytes(),
-        )];
-        let write_small = |files: Vec<(String, Vec<u8>)>| async {
-            for (path, bytes) in files {
-                let head = match header(&path, bytes.len() as u64, mtime) {
-                    Ok(h) => h,
-                    Err(e) => return Err(e),
-                };
-                let size = bytes.len() as u64;
-                if !send(&tx, Ok(Bytes::copy_from_slice(&head))).await
-                    || !send(&tx, Ok(Bytes::from(bytes))).await
-                    || !send(&tx, Ok(padding(size))).await
-                {
-                    return Ok(false);
-                }
-            }
-            Ok(true)
-        };
-        match write_small(std::mem::take(&mut small)).await {
-            Ok(true) => {}
-            Ok(false) => return,
-            Err(e) => {
-                let _ = tx.send(Err(e)).await;
-                return;
-            }
-        }
-        for asset in &manifest.assets {
-            let Ok(sha) = Sha256::parse(&asset.sha256) else {
-                return;
-            };
-            let head = match header(&asset.path, asset.size_bytes, mtime) {
-                Ok(h) => h,
-                Err(e) => {
-                    let _ = tx.send(Err(e)).await;
-                    return;
-                }
-            };
-            if !send(&tx, Ok(Bytes::copy_from_slice(&head))).await {
-                return;
-            }
-            let mut stream = match blobs.read(&sha, None).await {
-                Ok(s) => Box::pin(s),
-                Err(e) => {
-                    let _ = tx.send(Err(std::io::Error::other(e.to_string()))).await;
-                    return;
-                }
-            };
-            while let Some(chunk) = stream.next().await {
-                let chunk = chunk.map_err(|e| std::io::Error::other(e.to_string()));
-                if !send(&tx, chunk).await {
-                    return;
-                }
-            }
-            if !send(&tx, Ok(padding(asset.size_bytes))).await {
-                return;
-            }
-        }
-        let mut rest: Vec<(String, Vec<u8>)> = version
-            .label_files
-            .iter()
-            .map(|(p, t)| (p.clone(), t.clone().into_bytes()))
-            .collect();
-        rest.push(("audit.jsonl".into(), audit.into_bytes()));
-        match write_small(rest).await {
-            Ok(true) => {
-                let _ = send(&tx, Ok(Bytes::from(vec![0u8; 2 * BLOCK]))).await;
-            }
-            Ok(false) => {}
-            Err(e) => {
-                let _ = tx.send(Err(e)).await;
-            }
+        if let Err(TarStop::Failed(e)) =
+            write_bundle(&tar, &blobs, &version, &manifest, audit).await
+        {
+            // The body ends in an error, so the client sees a broken download rather than a short tar.
+            let _ = tar.tx.send(Err(e)).await;
         }
     });
     Ok(futures::stream::unfold(rx, |mut rx| async move {
         rx.recv().await.map(|item| (item, rx))
     }))
+}
+
+async fn write_bundle(
+    tar: &TarStream,
+    blobs: &BlobStore,
+    version: &DatasetVersion,
+    manifest: &Manifest,
+    audit: String,
+) -> Result<(), TarStop> {
+    tar.entry("manifest.json", version.manifest.clone().into_bytes())
+        .await?;
+    for asset in &manifest.assets {
+        let sha = Sha256::parse(&asset.sha256).map_err(TarStop::failed)?;
+        let stream = blobs.read(&sha, None).await.map_err(TarStop::failed)?;
+        tar.blob(&asset.path, asset.size_bytes, stream).await?;
+    }
+    for (path, text) in &version.label_files {
+        tar.entry(path, text.clone().into_bytes()).await?;
+    }
+    tar.entry("audit.jsonl", audit.into_bytes()).await?;
+    tar.finish().await
+}
+
+/// A ustar archive written as it is sent: each entry its header, its bytes and the padding to a block, into a
+/// bounded channel that the HTTP body reads, so that the writer waits for a slow client.
+struct TarStream {
+    tx: mpsc::Sender<Result<Bytes, std::io::Error>>,
+    mtime: u64,
+}
+
+/// Why writing a bundle stopped early.
+enum TarStop {
+    /// The client went away: there is no one to tell.
+    Gone,
+    /// Something failed, to be passed on as the body's error.
+    Failed(std::io::Error),
+}
+
+impl TarStop {
+    fn failed(e: impl std::fmt::Display) -> Self {
+        Self::Failed(std::io::Error::other(e.to_string()))
+    }
+}
+
+impl TarStream {
+    async fn send(&self, bytes: Bytes) -> Result<(), TarStop> {
+        self.tx.send(Ok(bytes)).await.map_err(|_| TarStop::Gone)
+    }
+
+    async fn header(&self, path: &str, size: u64) -> Result<(), TarStop> {
+        let head = header(path, size, self.mtime).map_err(TarStop::Failed)?;
+        self.send(Bytes::copy_from_slice(&head)).await
+    }
+
+    /// A file held in memory (the manifest, the labels, the audit log).
+    async fn entry(&self, path: &str, bytes: Vec<u8>) -> Result<(), TarStop> {
+        let size = bytes.len() as u64;
+        self.header(path, size).await?;
+        self.send(Bytes::from(bytes)).await?;
+        self.send(padding(size)).await
+    }
+
+    /// A file streamed from the blob store, `size` bytes as its header says; a blob that turns out shorter or
+    /// longer fails the bundle rather than shifting every entry after it.
+    async fn blob<S, E>(&self, path: &str, size: u64, stream: S) -> Result<(), TarStop>
+    where
+        S: Stream<Item = Result<Bytes, E>>,
+        E: std::fmt::Display,
+    {
+        self.header(path, size).await?;
+        let mut stream = std::pin::pin!(stream);
+        let mut sent = 0u64;
+        while let Some(chunk) = stream.next().await {
+            let chunk = chunk.map_err(TarStop::failed)?;
+            sent += chunk.len() as u64;
+            if sent > size {
+                return Err(TarStop::failed(format!(
+                    "{path} holds more than the {size} bytes of the manifest"
+                )));
+            }
+            self.send(chunk).await?;
+        }
+        if sent != size {
+            return Err(TarStop::failed(format!(
+                "{path} holds {sent} bytes in the store, not the {size} of the manifest"
+            )));
+        }
+        self.send(padding(size)).await
+    }
+
+    /// The two zero blocks that end a tar.
+    async fn finish(&self) -> Result<(), TarStop> {
+        self.send(Bytes::from(vec![0u8; 2 * BLOCK])).await
+    }
 }
 
 #[derive(Debug, thiserror::Error)]

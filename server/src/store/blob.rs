@@ -63,6 +63,56 @@ pub struct BlobStore {
     /// This process's own folder: copies of remote blobs for the tools that need a file (ffprobe and ffmpeg seek),
     /// kept by digest, so that a video is fetched once.
     scratch: PathBuf,
+    /// The lock that says the scratch folder is in use, held while any clone of the store lives.
+    _scratch_claim: Option<Arc<std::fs::File>>,
+}
+
+/// Takes a folder of this process's own under `root` and empties the folders no live process holds.
+///
+/// The folders are a cache: emptied at start, they drop the copies of blobs deleted since (the collection that
+/// deleted them ran on another machine) and a crash's temporary files. Several processes may share one data
+/// folder, so each holds a lock on `<id>.lock` beside its folder `<id>` for as long as it lives, and the sweep
+/// takes only what it can lock. The sweep and the claim run under `.sweep.lock`, so that no process sees
+/// another's folder before its lock is held.
+fn claim_scratch(root: &std::path::Path) -> std::io::Result<(PathBuf, std::fs::File)> {
+    use std::fs;
+    fs::create_dir_all(root)?;
+    let sweep = fs::File::create(root.join(".sweep.lock"))?;
+    sweep.lock()?;
+    let held = |name: &str| -> std::io::Result<bool> {
+        match fs::File::open(root.join(format!("{name}.lock"))) {
+            Ok(lock) => match lock.try_lock() {
+                Ok(()) => Ok(false),
+                Err(fs::TryLockError::WouldBlock) => Ok(true),
+                Err(fs::TryLockError::Error(e)) => Err(e),
+            },
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+            Err(e) => Err(e),
+        }
+    };
+    for entry in fs::read_dir(root)? {
+        let entry = entry?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name == ".sweep.lock" {
+            continue;
+        }
+        let owner = name.strip_suffix(".lock").unwrap_or(&name).to_owned();
+        if held(&owner)? {
+            continue;
+        }
+        if entry.file_type()?.is_dir() {
+            fs::remove_dir_all(entry.path())?;
+        } else {
+            fs::remove_file(entry.path())?;
+        }
+    }
+    let id = uuid::Uuid::now_v7().to_string();
+    let claim = fs::File::create(root.join(format!("{id}.lock")))?;
+    claim.lock()?;
+    let own = root.join(&id);
+    fs::create_dir(&own)?;
+    drop(sweep);
+    Ok((own, claim))
 }
 
 /// A file on this machine holding a blob or a staged upload; a temporary copy goes when it is dropped.
@@ -176,6 +226,7 @@ impl BlobStore {
             store: Arc::new(store),
             scratch: root.join("scratch"),
             local_root: Some(root),
+            _scratch_claim: None,
         };
         blobs.mark().await?;
         Ok(blobs)
@@ -194,13 +245,9 @@ impl BlobStore {
         if location.allow_http {
             builder = builder.with_allow_http(true);
         }
-        // The scratch folder is a cache of this process's: emptied at start, it drops the copies of blobs deleted
-        // since (the collection that deleted them ran on another machine) and the temporary files of a crash.
-        match tokio::fs::remove_dir_all(&scratch).await {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e.into()),
-            _ => {}
-        }
-        tokio::fs::create_dir_all(&scratch).await?;
+        let (scratch, claim) = tokio::task::spawn_blocking(move || claim_scratch(&scratch))
+            .await
+            .map_err(|e| std::io::Error::other(e.to_string()))??;
         let bucket = builder.build()?;
         // The URL names the bucket to the builder; a folder within it is a prefix on every key.
         let prefix = location
@@ -218,6 +265,7 @@ impl BlobStore {
             store,
             local_root: None,
             scratch,
+            _scratch_claim: Some(Arc::new(claim)),
         };
         blobs.mark().await?;
         Ok(blobs)
@@ -671,6 +719,29 @@ mod tests {
         parts: Vec<&'static [u8]>,
     ) -> impl Stream<Item = Result<Bytes, std::io::Error>> + Unpin {
         futures::stream::iter(parts.into_iter().map(|p| Ok(Bytes::from_static(p))))
+    }
+
+    #[test]
+    fn a_scratch_folder_is_emptied_only_when_no_live_process_holds_it() {
+        let root = tempfile::tempdir().unwrap();
+        let (first, first_claim) = claim_scratch(root.path()).unwrap();
+        let (second, _second_claim) = claim_scratch(root.path()).unwrap();
+        assert_ne!(first, second);
+        std::fs::write(first.join("copy"), b"a").unwrap();
+        std::fs::write(second.join("copy"), b"b").unwrap();
+        // A crash's leftovers: a folder with no lock beside it.
+        std::fs::create_dir(root.path().join("orphan")).unwrap();
+
+        // While both live, a third process leaves their folders alone.
+        let (third, _third_claim) = claim_scratch(root.path()).unwrap();
+        assert!(first.join("copy").exists() && second.join("copy").exists());
+        assert!(!root.path().join("orphan").exists());
+
+        // Once the first has gone, the next start empties its folder and keeps the others.
+        drop(first_claim);
+        let (_fourth, _fourth_claim) = claim_scratch(root.path()).unwrap();
+        assert!(!first.exists());
+        assert!(second.join("copy").exists() && third.exists());
     }
 
     async fn files_under(dir: &std::path::Path) -> Vec<PathBuf> {

@@ -190,6 +190,16 @@ fn reach_ids(reach: &Reach) -> Vec<String> {
     }
 }
 
+/// A SQLite URL that names no `mode` opens read-write and creates the file, as a first run expects; one that names
+/// a mode (`ro`, say) is the operator's choice and is kept.
+fn creating_sqlite_file(url: &str, backend: Backend) -> String {
+    if backend != Backend::Sqlite || url.contains("mode=") || url.contains(":memory:") {
+        return url.to_owned();
+    }
+    let separator = if url.contains('?') { '&' } else { '?' };
+    format!("{url}{separator}mode=rwc")
+}
+
 fn limit(page: &Page) -> i64 {
     i64::from(page.limit.clamp(1, Page::MAX_LIMIT))
 }
@@ -203,6 +213,7 @@ impl SqlStore {
                 "database_url must start with sqlite: or postgres:".into(),
             ))
         })?;
+        let url = &creating_sqlite_file(url, backend);
         let options = AnyPoolOptions::new()
             .max_connections(max_connections)
             .acquire_timeout(Duration::from_secs(30));
@@ -503,4 +514,32 @@ async fn insert_asset_row(
         .await?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_sqlite_url_without_a_mode_creates_its_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("given.db");
+        let store = SqlStore::connect(&format!("sqlite://{}", path.display()), 2)
+            .await
+            .unwrap();
+        store.close().await;
+        assert!(path.exists());
+        assert_eq!(
+            creating_sqlite_file("sqlite:///a/b.db?mode=ro", Backend::Sqlite),
+            "sqlite:///a/b.db?mode=ro"
+        );
+        assert_eq!(
+            creating_sqlite_file("sqlite:///a/b.db?cache=shared", Backend::Sqlite),
+            "sqlite:///a/b.db?cache=shared&mode=rwc"
+        );
+        assert_eq!(
+            creating_sqlite_file("postgres://h/db", Backend::Postgres),
+            "postgres://h/db"
+        );
+    }
 }
