@@ -461,4 +461,57 @@ pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str)
         .filter(|e| e["entity"] == "frame_label")
         .count();
     assert_eq!(label_changes, 11);
+
+    // Writers at once. Eight tabs each say "first label" of frame 8: one is stored, seven learn of it. Eight
+    // edits of frame 9 with no precondition: all are stored, one version each, none lost to another.
+    let firsts = futures::future::join_all((0..8).map(|_| {
+        put(
+            &ben,
+            8,
+            json!({ "mode": "f", "verdict": "accept" }),
+            first(),
+        )
+    }))
+    .await;
+    let statuses: Vec<u16> = firsts
+        .iter()
+        .map(|r| r.as_ref().unwrap().status().as_u16())
+        .collect();
+    assert_eq!(
+        statuses.iter().filter(|s| **s == 200).count(),
+        1,
+        "{statuses:?}"
+    );
+    assert_eq!(
+        statuses.iter().filter(|s| **s == 412).count(),
+        7,
+        "{statuses:?}"
+    );
+    let blind = futures::future::join_all((0..8).map(|i| {
+        ben.put(app.url(&format!("/api/v1/jobs/{job}/labels/9/top")))
+            .json(&json!({ "mode": "f", "verdict": "correct", "roll_deg": f64::from(i) }))
+            .send()
+    }))
+    .await;
+    let mut versions = Vec::new();
+    for answer in blind {
+        let label: Value = read_as(answer.unwrap(), 200).await;
+        versions.push(label["version"].as_i64().unwrap());
+    }
+    versions.sort();
+    assert_eq!(versions, (1..=8).collect::<Vec<i64>>());
+    let audit: Value = app
+        .get_as(&format!("/api/v1/projects/{project}/audit?limit=500"))
+        .await;
+    let label_changes = audit["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["entity"] == "frame_label")
+        .count();
+    assert_eq!(
+        label_changes,
+        11 + 1 + 8,
+        "one audit entry per stored version"
+    );
 }
