@@ -261,14 +261,7 @@ async fn a_resumable_upload_killed_mid_request_resumes_from_what_was_synced(back
         .to_str()
         .unwrap()
         .to_owned();
-    let content = client
-        .get(format!("{base}/api/v1/assets/{asset}/content"))
-        .send()
-        .await
-        .unwrap()
-        .bytes()
-        .await
-        .unwrap();
+    let content = common::asset_bytes(&client, &base, &asset).await;
     assert!(
         content.as_ref() == file.as_slice(),
         "the file byte for byte"

@@ -114,14 +114,7 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
         .await
         .unwrap();
     let asset_id = asset["id"].as_str().unwrap().to_owned();
-    let read = client
-        .get(format!("{}/api/v1/assets/{asset_id}/content", b.base))
-        .send()
-        .await
-        .unwrap()
-        .bytes()
-        .await
-        .unwrap();
+    let read = common::asset_bytes(&client, &b.base, &asset_id).await;
     assert!(
         read.as_ref() == content.as_slice(),
         "byte for byte through the other server"
@@ -301,14 +294,7 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
         .to_str()
         .unwrap()
         .to_owned();
-    let resumed = client
-        .get(format!("{}/api/v1/assets/{resumed_id}/content", b.base))
-        .send()
-        .await
-        .unwrap()
-        .bytes()
-        .await
-        .unwrap();
+    let resumed = common::asset_bytes(&client, &b.base, &resumed_id).await;
     assert!(
         resumed.as_ref() == file.as_slice(),
         "the resumed file byte for byte"

@@ -651,6 +651,17 @@ pub async fn store_session(
 }
 
 /// A project with one subject and one session, made over HTTP on a server at `base`: the session's id.
+/// The stored bytes of `asset`, read through the server at `base`.
+pub async fn asset_bytes(client: &reqwest::Client, base: &str, asset: &str) -> bytes::Bytes {
+    let answer = client
+        .get(format!("{base}/api/v1/assets/{asset}/content"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(answer.status(), 200, "the content of asset {asset}");
+    answer.bytes().await.unwrap()
+}
+
 pub async fn session_over_http(client: &reqwest::Client, base: &str) -> String {
     let id = |v: Value| v["id"].as_str().unwrap().to_owned();
     let p = id(client
