@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use common::processes::CarinaProcess;
 use common::tus::{streamed_body, TusUpload};
-use common::{files_under, test_bytes, Backend, TestDatabase};
+use common::{files_under, read_json, submit_verify, test_bytes, Backend, TestDatabase};
 use serde_json::{json, Value};
 
 fn start(data_dir: &std::path::Path, database_url: Option<&str>) -> CarinaProcess {
@@ -18,33 +18,8 @@ fn start_as(role: &str, data_dir: &std::path::Path, database_url: Option<&str>) 
     CarinaProcess::start(role, data_dir, database_url, &[])
 }
 
-/// Submits a verification of `asset` throttled to 1 MiB/s, so that it runs long enough to be interrupted.
-async fn submit_verify(
-    client: &reqwest::Client,
-    base: &str,
-    session: &str,
-    asset: &Value,
-) -> Value {
-    client
-        .post(format!("{base}/api/v1/jobs"))
-        .json(&json!({
-            "session_id": session, "kind": carina::jobs::kinds::VERIFY_ASSETS, "inputs": [asset["id"]],
-            "parameters": { "max_bytes_per_second": 1_048_576 }
-        }))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
-}
-
 async fn job(client: &reqwest::Client, base: &str, id: &str) -> Value {
     read_json(client, format!("{base}/api/v1/jobs/{id}")).await
-}
-
-async fn read_json<T: serde::de::DeserializeOwned>(client: &reqwest::Client, url: String) -> T {
-    client.get(url).send().await.unwrap().json().await.unwrap()
 }
 
 on_both_backends!(

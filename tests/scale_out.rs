@@ -11,14 +11,10 @@ use std::time::Duration;
 use common::processes::CarinaProcess;
 use common::s3_server::S3Server;
 use common::tus::{streamed_body, TusUpload};
-use common::{test_bytes, Backend, TestDatabase};
-use serde_json::{json, Value};
+use common::{read_json, submit_verify, test_bytes, Backend, TestDatabase};
+use serde_json::Value;
 
 on_both_backends!(servers_and_workers_share_the_catalogue_and_the_bucket);
-
-async fn get_json(client: &reqwest::Client, url: String) -> Value {
-    client.get(url).send().await.unwrap().json().await.unwrap()
-}
 
 /// Waits until `done` says the job is where the test wants it, at most `seconds`.
 async fn job_until(
@@ -30,7 +26,7 @@ async fn job_until(
 ) -> Value {
     let deadline = tokio::time::Instant::now() + Duration::from_secs(seconds);
     loop {
-        let job = get_json(client, format!("{base}/api/v1/jobs/{id}")).await;
+        let job = read_json::<Value>(client, format!("{base}/api/v1/jobs/{id}")).await;
         if done(&job) {
             return job;
         }
@@ -45,7 +41,7 @@ async fn job_until(
 /// The process id of the worker that started `attempt` of the job, from its log ("attempt N started on
 /// carina@<host>:<pid>:<instance>:worker-<n>").
 async fn pid_of_attempt(client: &reqwest::Client, base: &str, id: &str, attempt: i64) -> u32 {
-    let log = get_json(client, format!("{base}/api/v1/jobs/{id}/log")).await;
+    let log = read_json::<Value>(client, format!("{base}/api/v1/jobs/{id}/log")).await;
     let line = log
         .as_array()
         .unwrap()
@@ -181,18 +177,7 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
     );
 
     // A worker killed mid-job: the other takes the job over once its lease runs out, and finishes it once.
-    let job: Value = client
-        .post(format!("{}/api/v1/jobs", b.base))
-        .json(&json!({
-            "session_id": session, "kind": carina::jobs::kinds::VERIFY_ASSETS, "inputs": [asset_id],
-            "parameters": { "max_bytes_per_second": 1_048_576 }
-        }))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let job = submit_verify(&client, &b.base, &session, &asset).await;
     let job_id = job["id"].as_str().unwrap().to_owned();
     job_until(&client, &a.base, &job_id, 30, |j| {
         j["state"] == "running" && j["progress"].as_f64().unwrap_or(0.0) > 0.1
@@ -217,7 +202,7 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
         survivor.pid(),
         "the surviving worker finished it"
     );
-    let reports = get_json(
+    let reports = read_json::<Value>(
         &client,
         format!("{}/api/v1/sessions/{session}/assets?kind=report", a.base),
     )
@@ -302,7 +287,7 @@ async fn servers_and_workers_share_the_catalogue_and_the_bucket(backend: Backend
 
     // Nothing half-stored: the session holds the two files, the video and the report, each blob in the bucket is one of
     // theirs, and no part of the finished resumable upload is left.
-    let assets = get_json(
+    let assets = read_json::<Value>(
         &client,
         format!("{}/api/v1/sessions/{session}/assets", b.base),
     )

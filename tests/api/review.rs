@@ -451,16 +451,18 @@ pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str)
     );
 
     // Every label change is in the project's audit log, as its rater's.
-    let audit: Value = app
-        .get_as(&format!("/api/v1/projects/{project}/audit?limit=500"))
-        .await;
-    let label_changes = audit["items"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|e| e["entity"] == "frame_label")
-        .count();
-    assert_eq!(label_changes, 11);
+    let label_changes = || async {
+        let audit: Value = app
+            .get_as(&format!("/api/v1/projects/{project}/audit?limit=500"))
+            .await;
+        audit["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|e| e["entity"] == "frame_label")
+            .count()
+    };
+    assert_eq!(label_changes().await, 11);
 
     // Writers at once. Eight tabs each say "first label" of frame 8: one is stored, seven learn of it. Eight
     // edits of frame 9 with no precondition: all are stored, one version each, none lost to another.
@@ -500,17 +502,8 @@ pub async fn reviewers_label_the_fields(app: &TestApp, session: &str, job: &str)
     }
     versions.sort();
     assert_eq!(versions, (1..=8).collect::<Vec<i64>>());
-    let audit: Value = app
-        .get_as(&format!("/api/v1/projects/{project}/audit?limit=500"))
-        .await;
-    let label_changes = audit["items"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|e| e["entity"] == "frame_label")
-        .count();
     assert_eq!(
-        label_changes,
+        label_changes().await,
         11 + 1 + 8,
         "one audit entry per stored version"
     );

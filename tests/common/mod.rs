@@ -651,6 +651,32 @@ pub async fn store_session(
 }
 
 /// A project with one subject and one session, made over HTTP on a server at `base`: the session's id.
+/// The JSON a GET of `url` answers.
+pub async fn read_json<T: serde::de::DeserializeOwned>(client: &reqwest::Client, url: String) -> T {
+    client.get(url).send().await.unwrap().json().await.unwrap()
+}
+
+/// Submits a verification of `asset` throttled to 1 MiB/s, so that it runs long enough to be interrupted.
+pub async fn submit_verify(
+    client: &reqwest::Client,
+    base: &str,
+    session: &str,
+    asset: &Value,
+) -> Value {
+    client
+        .post(format!("{base}/api/v1/jobs"))
+        .json(&json!({
+            "session_id": session, "kind": carina::jobs::kinds::VERIFY_ASSETS, "inputs": [asset["id"]],
+            "parameters": { "max_bytes_per_second": 1_048_576 }
+        }))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
 /// The stored bytes of `asset`, read through the server at `base`.
 pub async fn asset_bytes(client: &reqwest::Client, base: &str, asset: &str) -> bytes::Bytes {
     let answer = client
