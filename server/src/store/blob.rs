@@ -313,35 +313,22 @@ impl BlobStore {
         let upload = self.store.put_multipart(&staging).await?;
         let mut writer = WriteMultipart::new_with_chunk_size(upload, PART_BYTES);
         let mut hasher = Sha256Hasher::new();
-        let mut size: u64 = 0;
-        let mut body = body;
-        let failure = loop {
-            match body.next().await {
-                None => break None,
-                Some(Err(e)) => break Some(BlobError::Interrupted(e.to_string())),
-                Some(Ok(chunk)) => {
-                    size += chunk.len() as u64;
-                    if size > limit {
-                        break Some(BlobError::TooLarge { limit });
-                    }
-                    hasher.update(&chunk);
-                    if let Err(e) = writer.wait_for_capacity(2).await {
-                        break Some(e.into());
-                    }
-                    writer.put(chunk);
-                }
+        let streamed = stream_into(&mut writer, body, limit, |chunk| hasher.update(chunk)).await;
+        let failure = match streamed {
+            Ok((_, Some(PartStop::PastEnd))) => BlobError::TooLarge { limit },
+            Ok((_, Some(PartStop::BrokenOff(reason)))) => BlobError::Interrupted(reason),
+            Err(e) => e,
+            Ok((size, None)) => {
+                writer.finish().await?;
+                let sha256 = Sha256::from_digest(&hasher.finalize());
+                return Ok(Staged {
+                    location: staging,
+                    blob: StoredBlob { sha256, size },
+                });
             }
         };
-        if let Some(failure) = failure {
-            let _ = writer.abort().await;
-            return Err(failure);
-        }
-        writer.finish().await?;
-        let sha256 = Sha256::from_digest(&hasher.finalize());
-        Ok(Staged {
-            location: staging,
-            blob: StoredBlob { sha256, size },
-        })
+        let _ = writer.abort().await;
+        Err(failure)
     }
 
     /// The first `n` bytes of a staged upload (fewer if it is shorter), to tell its format.
@@ -557,31 +544,17 @@ impl BlobStore {
         let location = parts_of(upload).join(name.as_str());
         let sink = self.store.put_multipart(&location).await?;
         let mut writer = WriteMultipart::new_with_chunk_size(sink, PART_BYTES);
-        let mut size = 0u64;
-        let mut body = body;
-        let mut stop = None;
-        while let Some(chunk) = body.next().await {
-            match chunk {
-                Ok(chunk) => {
-                    if size + chunk.len() as u64 > limit {
-                        stop = Some(PartStop::PastEnd);
-                        break;
-                    }
-                    size += chunk.len() as u64;
-                    if let Err(e) = writer.wait_for_capacity(2).await {
-                        let _ = writer.abort().await;
-                        return Err(e.into());
-                    }
-                    writer.put(chunk);
-                }
-                Err(e) => {
-                    stop = Some(PartStop::BrokenOff(e.to_string()));
-                    break;
-                }
+        // What arrived before the body stopped is kept: the upload goes on from there.
+        match stream_into(&mut writer, body, limit, |_| {}).await {
+            Ok((size, stop)) => {
+                writer.finish().await?;
+                Ok((name, size, stop))
+            }
+            Err(e) => {
+                let _ = writer.abort().await;
+                Err(e)
             }
         }
-        writer.finish().await?;
-        Ok((name, size, stop))
     }
 
     /// Removes one part (a request that lost to another, or that brought nothing).
@@ -678,6 +651,35 @@ impl BlobStore {
             Err(e) => Err(e.into()),
         }
     }
+}
+
+/// Streams `body` into `writer`, at most `limit` bytes, showing `seen` each chunk: the bytes written and, if the
+/// body stopped early, why. The object is left for the caller to finish or abort.
+async fn stream_into<S, E>(
+    writer: &mut WriteMultipart,
+    mut body: S,
+    limit: u64,
+    mut seen: impl FnMut(&Bytes),
+) -> Result<(u64, Option<PartStop>), BlobError>
+where
+    S: Stream<Item = Result<Bytes, E>> + Unpin,
+    E: std::fmt::Display,
+{
+    let mut size = 0u64;
+    while let Some(chunk) = body.next().await {
+        let chunk = match chunk {
+            Ok(chunk) => chunk,
+            Err(e) => return Ok((size, Some(PartStop::BrokenOff(e.to_string())))),
+        };
+        if size + chunk.len() as u64 > limit {
+            return Ok((size, Some(PartStop::PastEnd)));
+        }
+        size += chunk.len() as u64;
+        seen(&chunk);
+        writer.wait_for_capacity(2).await?;
+        writer.put(chunk);
+    }
+    Ok((size, None))
 }
 
 /// Why a part stopped short of its request's end.
