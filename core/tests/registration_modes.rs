@@ -19,7 +19,10 @@ fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
 
 #[test]
 fn every_mode_improves_on_the_one_before_against_the_truth() {
-    let cases = [(1u64, case(1, 200)), (12, case(12, 200))];
+    let seeds: Vec<u64> = std::env::var("CARINA_REGISTRATION_SEEDS").map_or(vec![1, 12], |s| {
+        s.split(',').map(|x| x.parse().unwrap()).collect()
+    });
+    let cases: Vec<_> = seeds.iter().map(|&s| (s, case(s, 200))).collect();
     for (seed, case) in &cases {
         let seed = *seed;
         let inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
@@ -76,6 +79,20 @@ fn every_mode_improves_on_the_one_before_against_the_truth() {
             "seed {seed}: roll RMS {:.1}° over every undamaged field",
             d.roll_rmse_deg
         );
+        // No field takes the mirror of its roll: a bronchus seen down its lumen looks alike half a turn round,
+        // and a faint field after a long gap (the distortion burst) once took the mirror peak (seed 3, frame 175).
+        for error in errors
+            .iter()
+            .filter(|e| e.mode == "d" && !e.damaged && !e.em_flagged)
+        {
+            assert!(
+                error.roll_deg.abs() < 90.0,
+                "seed {seed}: frame {} {} roll {:.0}° off",
+                error.frame,
+                error.field,
+                error.roll_deg
+            );
+        }
         assert!(d.position_rmse_mm < c.position_rmse_mm, "seed {seed}");
         // The 6-DoF refinement: closer to the airway than the EM sensor, the view axis no worse.
         assert!(

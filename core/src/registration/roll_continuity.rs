@@ -19,6 +19,15 @@ pub struct RollContinuity {
     pub anywhere: f64,
     /// Similarity differences are worth this many nats per unit (a sweep's scores to its log-likelihood).
     pub score_nats: f64,
+    /// A belief after a field that holds less than this much of its probability within a sample of its most
+    /// probable roll ([`RollBelief::decisiveness`]) is split. With the fields before far back or thrown (after
+    /// the distortion burst), a faint sweep of a bronchus that looks alike half a turn round leaves two peaks
+    /// of nearly even weight, and taking the higher is a coin's toss of 180°: the camera carried from the last
+    /// field that told the roll settles which.
+    pub min_decisiveness: f64,
+    /// How far the camera carried from the last field that told its roll is trusted to have drifted when it
+    /// settles a split belief, degrees (a standard deviation).
+    pub carried_sd_deg: f64,
 }
 
 impl Default for RollContinuity {
@@ -28,6 +37,8 @@ impl Default for RollContinuity {
             floor_deg: 6.0,
             anywhere: 0.02,
             score_nats: 50.0,
+            min_decisiveness: 0.6,
+            carried_sd_deg: 45.0,
         }
     }
 }
@@ -119,6 +130,35 @@ impl RollBelief {
             .unwrap_or(0)
     }
 
+    /// The most probable sample once weighed by a roll of `degrees` known to `sd_deg`.
+    pub fn most_probable_near(&self, degrees: f64, sd_deg: f64) -> usize {
+        let circle = RollSweep {
+            scores: vec![0.0; self.probability.len()],
+        };
+        let weighed = |k: usize| {
+            let off = wrap_degrees(circle.angle(k) - degrees) / sd_deg.max(1e-6);
+            self.probability[k] * (-0.5 * off * off).exp()
+        };
+        (0..self.probability.len())
+            .max_by(|&a, &b| weighed(a).total_cmp(&weighed(b)))
+            .unwrap_or(0)
+    }
+
+    /// The probability within one sample either side of the most probable roll: near 1 where the belief has
+    /// one peak, at most a half where it is split between a roll and its mirror, 3/n where nothing is known.
+    pub fn decisiveness(&self) -> f64 {
+        let n = self.probability.len();
+        if n <= 3 {
+            return 1.0;
+        }
+        let k = self.most_probable();
+        [n - 1, 0, 1]
+            .iter()
+            .map(|d| self.probability[(k + d) % n])
+            .sum::<f64>()
+            .min(1.0)
+    }
+
     fn normalise(&mut self) {
         let total: f64 = self.probability.iter().sum();
         if total > 0.0 && total.is_finite() {
@@ -159,6 +199,38 @@ mod tests {
         // The sensor's reference turned by 180° meanwhile: the same camera is now at the other peak.
         let after = belief.predict(180.0, 0.2, &model).update(&sweep, &model);
         assert_eq!(after.most_probable(), sweep.nearest(216.0));
+    }
+
+    #[test]
+    fn a_split_belief_is_settled_by_the_carried_roll() {
+        let model = RollContinuity::default();
+        // The fields before 1.6 s back: the belief carried to this one knows next to nothing, and nothing
+        // where they were thrown.
+        let far = RollBelief::at(30.0, 30).predict(0.0, 1.6, &model);
+        assert!(far.decisiveness() < 0.2, "{}", far.decisiveness());
+        let far = RollBelief::uniform(30);
+        // A faint sweep whose mirror peak edges ahead of the true one at 36°.
+        let sweep = two_peaks(36.0, 0.004);
+        let after = far.update(&sweep, &model);
+        assert_eq!(after.most_probable(), sweep.nearest(216.0));
+        assert!(
+            after.decisiveness() < model.min_decisiveness,
+            "{}",
+            after.decisiveness()
+        );
+        // A camera carried from the last told field, drifted 40° since, takes the true peak, not the mirror.
+        let near = after.most_probable_near(36.0 - 40.0, model.carried_sd_deg);
+        assert_eq!(near, sweep.nearest(36.0));
+        // Carried the other way, it takes the mirror: the carried roll decides only between the peaks.
+        let near = after.most_probable_near(216.0 + 30.0, model.carried_sd_deg);
+        assert_eq!(near, sweep.nearest(216.0));
+        // The field just before (0.2 s) leaves one peak: decisive, whatever the carried roll says.
+        let close = RollBelief::at(30.0, 30)
+            .predict(0.0, 0.2, &model)
+            .update(&sweep, &model);
+        assert!(close.decisiveness() >= model.min_decisiveness);
+        assert_eq!(close.most_probable(), sweep.nearest(36.0));
+        assert!((RollBelief::uniform(30).decisiveness() - 0.1).abs() < 1e-12);
     }
 
     #[test]

@@ -919,10 +919,26 @@ pub fn register_video(
                         }
                         _ => {}
                     }
-                    match (told, &sensor, posterior) {
-                        (true, Some(sensor), Some(posterior)) => {
+                    // The peak the field tells: the belief's own where it has one; where it is split (the
+                    // fields before far back or thrown), the one nearer the camera carried from the last field
+                    // that told its roll, turned by the video since, which drifts by tens of degrees, not half a
+                    // turn. Before any field has told it there is nothing better than the belief's best, nor
+                    // in a field whose sensor the tracker flags (its axis, that the carried camera is put
+                    // about, thrown with it).
+                    let chosen = posterior.as_ref().map(|posterior| match carried() {
+                        Some(roll)
+                            if !flagged
+                                && posterior.decisiveness()
+                                    < options.roll_continuity.min_decisiveness =>
+                        {
+                            posterior
+                                .most_probable_near(roll, options.roll_continuity.carried_sd_deg)
+                        }
+                        _ => posterior.most_probable(),
+                    });
+                    match (told, &sensor, chosen) {
+                        (true, Some(sensor), Some(chosen)) => {
                             let found = r.roll.as_mut().expect("told from a sweep");
-                            let chosen = posterior.most_probable();
                             let step = found.sweep.step();
                             let off =
                                 wrap_degrees(found.sweep.angle(chosen) - found.roll_deg).abs();
