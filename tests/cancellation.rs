@@ -160,12 +160,14 @@ async fn a_model_job_is_cancelled_promptly_in_every_stage() {
         slowest.1
     );
     // A stage shorter than a heartbeat shows in the record only now and then; every stage of the pipeline is
-    // stopped by itself in core/tests/cancellation.rs. Here: each phase, the model and the storing.
+    // stopped by itself in core/tests/cancellation.rs. Here: the phases' stages, the model and the storing. The
+    // phases run the same stages, and on a fast machine the first phase's (its CT already decoded by the
+    // first run) can pass between two heartbeats in every try.
     let caught: Vec<&String> = stages[..stages.len() - 1]
         .iter()
         .filter(|s| !skipped.contains(*s))
         .collect();
-    for part in ["phase 0: ", "phase 1: ", "model: ", "storing "] {
+    for part in ["phase ", "model: ", "storing "] {
         assert!(
             caught.iter().any(|s| s.starts_with(part)),
             "no stage of {part:?} was cancelled: {caught:?}"
