@@ -47,9 +47,10 @@ async fn record(app: &TestApp, job: &str) -> Value {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_model_job_is_cancelled_promptly_in_every_stage() {
-    // A heartbeat of 0.1 s (0.5 s by default) persists the stage often enough for the record to show the
-    // shorter stages; the cancellation is still carried by the heartbeat and checked by the stage.
-    let app = spawn_app_with(Backend::Sqlite, |c| c.heartbeat_seconds = 0.1).await;
+    // A heartbeat of 0.02 s (0.5 s by default) persists the stage often enough for the record to show the
+    // shorter stages (on a fast machine a phase's stages, its CT decoded once, take some tens of milliseconds);
+    // the cancellation is still carried by the heartbeat and checked by the stage.
+    let app = spawn_app_with(Backend::Sqlite, |c| c.heartbeat_seconds = 0.02).await;
     let session = app.session().await;
     let mut inputs = Vec::new();
     for n in [0, 3] {
@@ -160,14 +161,12 @@ async fn a_model_job_is_cancelled_promptly_in_every_stage() {
         slowest.1
     );
     // A stage shorter than a heartbeat shows in the record only now and then; every stage of the pipeline is
-    // stopped by itself in core/tests/cancellation.rs. Here: the phases' stages, the model and the storing. The
-    // phases run the same stages, and on a fast machine the first phase's (its CT already decoded by the
-    // first run) can pass between two heartbeats in every try.
+    // stopped by itself in core/tests/cancellation.rs. Here: each phase, the model and the storing.
     let caught: Vec<&String> = stages[..stages.len() - 1]
         .iter()
         .filter(|s| !skipped.contains(*s))
         .collect();
-    for part in ["phase ", "model: ", "storing "] {
+    for part in ["phase 0: ", "phase 1: ", "model: ", "storing "] {
         assert!(
             caught.iter().any(|s| s.starts_with(part)),
             "no stage of {part:?} was cancelled: {caught:?}"
