@@ -249,12 +249,12 @@ fn a_real_jpeg_2000_series_loses_what_the_profile_names_and_keeps_its_pixels() {
     assert_eq!(series.len(), 1, "one series still");
     assert!(carina_core::deidentification::marked_deidentified(
         "out",
-        out.bytes.clone(),
+        &out.bytes,
         &ReadLimits::default()
     ));
     assert!(!carina_core::deidentification::marked_deidentified(
         "in",
-        upload.clone(),
+        &upload,
         &ReadLimits::default()
     ));
     // Deterministic under the project's key.

@@ -191,10 +191,12 @@ pub fn applies_to(bytes: &[u8]) -> bool {
 /// Whether every DICOM instance in `bytes` (a file, or the members of a zip) says it has been de-identified
 /// (Patient Identity Removed, (0012,0062), is YES), and there is at least one: a file carina (or another
 /// de-identifier) has already processed, which an import keeps byte for byte.
-pub fn marked_deidentified(label: &str, bytes: Vec<u8>, limits: &ReadLimits) -> bool {
+pub fn marked_deidentified(label: &str, bytes: &[u8], limits: &ReadLimits) -> bool {
     let mut members = Vec::new();
-    if crate::formats::dicom::unpack(label, bytes, limits, &mut |_, data| members.push(data))
-        .is_err()
+    if crate::formats::dicom::unpack_borrowed(label, bytes, limits, &mut |_, data| {
+        members.push(data)
+    })
+    .is_err()
     {
         return false;
     }

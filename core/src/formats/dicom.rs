@@ -239,7 +239,7 @@ fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Ve
     .collect()
 }
 
-/// Feeds `consider` the files inside a zip, or the file itself.
+/// Feeds `consider` the files inside a zip, or the file itself (handed on, not copied).
 pub(crate) fn unpack(
     label: &str,
     bytes: Vec<u8>,
@@ -248,6 +248,22 @@ pub(crate) fn unpack(
 ) -> Result<(), FormatError> {
     if !bytes.starts_with(b"PK\x03\x04") {
         consider(label.to_owned(), bytes);
+        return Ok(());
+    }
+    unpack_borrowed(label, &bytes, limits, &mut |name, data| {
+        consider(name, data.into_owned())
+    })
+}
+
+/// [`unpack`] of bytes the caller keeps: the file itself is lent, a zip's members are unzipped.
+pub(crate) fn unpack_borrowed<'a>(
+    label: &str,
+    bytes: &'a [u8],
+    limits: &ReadLimits,
+    consider: &mut dyn FnMut(String, std::borrow::Cow<'a, [u8]>),
+) -> Result<(), FormatError> {
+    if !bytes.starts_with(b"PK\x03\x04") {
+        consider(label.to_owned(), std::borrow::Cow::Borrowed(bytes));
         return Ok(());
     }
     let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes))
@@ -273,7 +289,7 @@ pub(crate) fn unpack(
                 "unzips to more than the configured limit",
             ));
         }
-        consider(name, data);
+        consider(name, std::borrow::Cow::Owned(data));
     }
     Ok(())
 }

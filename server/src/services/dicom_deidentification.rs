@@ -102,13 +102,15 @@ async fn rewrite(
     if !applies_to(&blobs.staged_head(staged, 132).await?) {
         return Ok(None);
     }
+    // One copy of the upload in memory: lent to the check for a mark, then handed to the rewrite (the shared
+    // buffer is taken over, not copied, once the check has let it go).
     let bytes = blobs.staged_bytes(staged).await?;
     if policy.trust_marked {
-        let copy = bytes.to_vec();
+        let lent = bytes.clone();
         let marked = tokio::task::spawn_blocking(move || {
             carina_core::deidentification::marked_deidentified(
                 "the upload",
-                copy,
+                &lent,
                 &ReadLimits::default(),
             )
         })
@@ -128,7 +130,7 @@ async fn rewrite(
     let done = tokio::task::spawn_blocking(move || {
         deidentify_upload(
             "the upload",
-            bytes.to_vec(),
+            Vec::from(bytes),
             &Deidentification {
                 options: &options_owned,
                 key: &key,
