@@ -47,9 +47,7 @@ fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
 
 #[test]
 fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
-    let seeds: Vec<u64> = std::env::var("CARINA_TRACK_SEEDS").map_or(vec![1, 12], |s| {
-        s.split(',').map(|x| x.parse().unwrap()).collect()
-    });
+    let seeds = common::seeds("CARINA_TRACK_SEEDS", &[1, 12]);
     for seed in seeds {
         let case = case(seed, 240);
         // The true trajectory without rendering is the ground truth the phantom writes.

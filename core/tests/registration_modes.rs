@@ -19,9 +19,7 @@ fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
 
 #[test]
 fn every_mode_improves_on_the_one_before_against_the_truth() {
-    let seeds: Vec<u64> = std::env::var("CARINA_REGISTRATION_SEEDS").map_or(vec![1, 12], |s| {
-        s.split(',').map(|x| x.parse().unwrap()).collect()
-    });
+    let seeds = common::seeds("CARINA_REGISTRATION_SEEDS", &[1, 12]);
     let cases: Vec<_> = seeds.iter().map(|&s| (s, case(s, 200))).collect();
     for (seed, case) in &cases {
         let seed = *seed;

@@ -20,6 +20,14 @@ use carina_core::registration::{
     VideoRegistration,
 };
 
+/// The seeds a test runs on: those listed in the variable `name` (`1,12,3`), else `default`.
+pub fn seeds(name: &str, default: &[u64]) -> Vec<u64> {
+    std::env::var(name).map_or_else(
+        |_| default.to_vec(),
+        |s| s.split(',').map(|x| x.trim().parse().unwrap()).collect(),
+    )
+}
+
 /// A generated phantom with its motion model built.
 pub struct Case {
     _dir: tempfile::TempDir,
