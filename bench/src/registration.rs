@@ -44,6 +44,7 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     let mut totals = [0.0f64; 4];
     let mut renders = [0usize; 2];
+    let mut roll_at_tip = 0.0f64;
     for row in &chosen {
         let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None)?;
         let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
@@ -81,6 +82,20 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
             &RollSearch::default(),
         );
         let roll_s = started.elapsed().as_secs_f64();
+        // The same search with the lens held at the tip's place, for what searching its place costs.
+        let started = Instant::now();
+        let at_tip = recover_roll(
+            &scene,
+            &start,
+            &levels,
+            &PqAgreement,
+            &RollSearch {
+                lateral_mm: 0.0,
+                ..RollSearch::default()
+            },
+        );
+        let at_tip_s = started.elapsed().as_secs_f64();
+        roll_at_tip += at_tip_s;
         let started = Instant::now();
         let pose = refine_pose(
             &scene,
@@ -109,6 +124,9 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
             },
             "renders": {"roll": roll.renders, "refine": pose.renders},
             "roll_error_deg": wrap_degrees(roll.roll_deg + 90.0),
+            "roll_at_the_tip's_place": {
+                "ms": at_tip_s * 1e3, "error_deg": wrap_degrees(at_tip.roll_deg + 90.0),
+            },
             "lateral_error_mm": (shift - view * shift.dot(&view)).norm(),
             "direction_error_deg": (pose.pose.rotation * Vector3::z()).angle(&view).to_degrees(),
         }));
@@ -121,6 +139,7 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         "mean_ms": {
             "field_and_shading": totals[0] / n * 1e3, "roll": totals[1] / n * 1e3,
             "refine": totals[2] / n * 1e3, "total": totals[3] / n * 1e3,
+            "roll at the tip's place": roll_at_tip / n * 1e3,
         },
         "mean_renders": {"roll": renders[0] as f64 / n, "refine": renders[1] as f64 / n},
         "fields": rows,

@@ -112,6 +112,13 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
         &Progress::none(),
     )?;
     let unturned_s = started.elapsed().as_secs_f64();
+    // And without the lens's place searched at each roll, for what that search costs.
+    let started = Instant::now();
+    let mut stream = carina_core::video::frame_stream(&video, &times, first, frames, size)?;
+    let mut at_tip = registration_options.clone();
+    at_tip.roll.lateral_mm = 0.0;
+    register_video(&inputs, &mut stream, &at_tip, &Progress::none())?;
+    let at_tip_s = started.elapsed().as_secs_f64();
     let fields = registration.fields.len().max(1) as f64;
     let roll_ms: f64 = registration.fields.iter().map(|f| f.roll_ms).sum();
     let refine_ms: f64 = registration.fields.iter().map(|f| f.refine_ms).sum();
@@ -152,6 +159,7 @@ pub fn track(dir: &Path, frames: usize) -> anyhow::Result<()> {
             "tracking": tracking_s * 1e3 / fields,
             "total": total_s * 1e3 / fields,
             "registration without the turn between fields": unturned_s * 1e3 / fields,
+            "registration without the lens's place searched": at_tip_s * 1e3 / fields,
         },
         "one_core_ms_per_field": {
             "shading_and_roll": roll_ms / fields,

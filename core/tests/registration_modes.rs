@@ -26,11 +26,10 @@ fn every_mode_improves_on_the_one_before_against_the_truth() {
         let inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
         let options = RegistrationOptions {
             frames: 40..200,
-            every: 5,
             ..Default::default()
         };
         let registration = case.register(&inputs, &options).unwrap();
-        assert_eq!(registration.fields.len(), 2 * 32);
+        assert_eq!(registration.fields.len(), 2 * 160);
         let truth = PhantomTruth::read(&case.folder, &case.shape_model).unwrap();
         let errors = field_errors(&registration, &truth, &case.deformation);
         assert_eq!(

@@ -25,8 +25,8 @@ pub use paired_points::{register, target_error_rms, PairedPointRegistration, Pai
 pub use pose_search::{refine_pose, PoseEstimate, PoseSearch};
 pub use pq_space::{normal_of, pq_from_video, PqField, ShadedField, ShadingModel};
 pub use roll::{
-    recover_roll, recover_roll_about, rolled, wrap_degrees, RollEstimate, RollRig, RollSearch,
-    RollSweep, SearchLevel,
+    recover_roll, recover_roll_about, rolled, wrap_degrees, LensPlaces, RollEstimate, RollRig,
+    RollSearch, RollSweep, SearchLevel,
 };
 pub use roll_continuity::{RollBelief, RollContinuity};
 pub use similarity::{Observation, Similarity};

@@ -45,6 +45,18 @@ pub struct RollSearch {
     /// that does is told by the view ([registration](../../docs/registration.md) gives what it changes and
     /// costs: nine times the sweep's scoring, so off by default).
     pub lateral_mm: f64,
+    /// How the lens's best place is looked for at each roll.
+    pub places: LensPlaces,
+}
+
+/// How a roll's best place of the lens is found within [`RollSearch::lateral_mm`] of the tip's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LensPlaces {
+    /// The best of nine places on a 3 × 3 grid: nine carried views a roll.
+    Grid,
+    /// One Gauss–Newton step of the view's shift across the view, from the linearised similarity at the tip's
+    /// place, bounded to the box: two carried views a roll.
+    Linearised,
 }
 
 impl Default for RollSearch {
@@ -55,7 +67,8 @@ impl Default for RollSearch {
             reach_mm: 60.0,
             sweep_fineness: 2.0,
             refine_fineness: 1.5,
-            lateral_mm: 0.0,
+            lateral_mm: 0.5,
+            places: LensPlaces::Linearised,
         }
     }
 }
@@ -235,17 +248,54 @@ impl RollRig<'_> {
             let scores = angles.iter().map(|&a| self.score(level, a)).collect();
             return (RollSweep { scores }, steps);
         };
-        let places = self.lateral_places();
         let scores = angles
             .par_iter()
-            .map(|&a| {
-                places
-                    .iter()
-                    .map(|place| carrier.score(self, level, &self.camera_at(a, place)))
-                    .fold(f64::NEG_INFINITY, f64::max)
-            })
+            .map(|&a| self.at_best_place(&carrier, level, a).0)
             .collect();
         (RollSweep { scores }, 1)
+    }
+
+    /// The score of roll `degrees` with the lens at its best place ([`RollSearch::lateral_mm`]), and that place.
+    fn at_best_place(
+        &self,
+        carrier: &Carrier,
+        level: &SearchLevel<'_>,
+        degrees: f64,
+    ) -> (f64, Vector3<f64>) {
+        let d = self.search.lateral_mm;
+        if d > 0.0 && self.search.places == LensPlaces::Linearised {
+            let camera = self.camera(degrees);
+            let view = carrier.view(level, &camera);
+            let at_tip = self.measure.score(&level.observed, &view);
+            let Some((gradient, hessian)) =
+                self.measure
+                    .linearise_across(&level.observed, &view, &level.camera)
+            else {
+                return (at_tip, Vector3::zeros());
+            };
+            let Some(inverse) = hessian.try_inverse() else {
+                return (at_tip, Vector3::zeros());
+            };
+            let step = -(inverse * gradient);
+            let scale = (d / step.amax().max(1e-12)).min(1.0);
+            let place = Vector3::new(step.x * scale, step.y * scale, 0.0);
+            let moved = carrier.score(self, level, &(camera * Translation3::from(place)));
+            return if moved > at_tip {
+                (moved, place)
+            } else {
+                (at_tip, Vector3::zeros())
+            };
+        }
+        self.lateral_places()
+            .into_iter()
+            .map(|place| {
+                (
+                    carrier.score(self, level, &self.camera_at(degrees, &place)),
+                    place,
+                )
+            })
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .unwrap_or((f64::NEG_INFINITY, Vector3::zeros()))
     }
 
     /// One render from which every roll of `angles` (and the rolls between them) can be seen through `target`:
@@ -351,13 +401,10 @@ impl RollRig<'_> {
         let mut renders = usize::from(carrier.is_some());
         // The lens's place that suits the bracket's middle best, held through the search (each roll rendered
         // where no carrier holds the bracket: there at the tip's place).
-        let places = self.lateral_places();
         let place = match &carrier {
-            Some(carrier) if places.len() > 1 => places
-                .into_iter()
-                .map(|p| (carrier.score(self, fine, &self.camera_at(around, &p)), p))
-                .max_by(|a, b| a.0.total_cmp(&b.0))
-                .map_or_else(Vector3::zeros, |(_, p)| p),
+            Some(carrier) if self.search.lateral_mm > 0.0 => {
+                self.at_best_place(carrier, fine, around).1
+            }
             _ => Vector3::zeros(),
         };
         let mut score = |degrees: f64| match &carrier {
@@ -406,12 +453,17 @@ struct Carrier {
 impl Carrier {
     /// The level's observation against the render seen from `camera`.
     fn score(&self, rig: &RollRig<'_>, level: &SearchLevel<'_>, camera: &Isometry3<f64>) -> f64 {
-        let carried = self.points.seen_from(
+        rig.measure
+            .score(&level.observed, &self.view(level, camera))
+    }
+
+    /// The render seen from `camera` through the level's pinhole.
+    fn view(&self, level: &SearchLevel<'_>, camera: &Isometry3<f64>) -> crate::render::Render {
+        self.points.seen_from(
             &(camera.inverse() * self.pose),
             &level.camera,
             &LensLight::default(),
-        );
-        rig.measure.score(&level.observed, &carried)
+        )
     }
 }
 

@@ -28,6 +28,17 @@ pub struct RollContinuity {
     /// How far the camera carried from the last field that told its roll is trusted to have drifted when it
     /// settles a split belief, degrees (a standard deviation).
     pub carried_sd_deg: f64,
+    /// A told roll's standard deviation where its sweep stands `clear_contrast` above its median, degrees; it
+    /// grows as the square of the contrast's fall below that (over the demo phantoms' test stretches, rolls told
+    /// at contrast 0.05 and above are good to 1.4° RMS, at 0.03–0.05 to 6°, below 0.03 to 18°).
+    pub reading_sd_deg: f64,
+    pub clear_contrast: f64,
+    /// The standard deviation of a turn read from the video between two fields whose textures agree perfectly,
+    /// degrees; a turn read at correlation c is taken at this over c².
+    pub turn_sd_deg: f64,
+    /// A told roll fainter than `clear_contrast` further than this many standard deviations of its innovation
+    /// from the camera carried to it is not taken: the field is carried.
+    pub gate_sd: f64,
 }
 
 impl Default for RollContinuity {
@@ -39,7 +50,45 @@ impl Default for RollContinuity {
             score_nats: 50.0,
             min_decisiveness: 0.6,
             carried_sd_deg: 45.0,
+            reading_sd_deg: 1.5,
+            clear_contrast: 0.05,
+            turn_sd_deg: 0.15,
+            gate_sd: 3.0,
         }
+    }
+}
+
+impl RollContinuity {
+    /// The variance of a roll told by a sweep of `contrast`, degrees².
+    pub fn reading_variance(&self, contrast: f64) -> f64 {
+        let faint = (self.clear_contrast / contrast.max(1e-6)).max(1.0);
+        (self.reading_sd_deg * faint * faint).powi(2)
+    }
+
+    /// A roll of `told_deg` told by a sweep of `contrast`, weighed with the roll `carried` to the field (degrees,
+    /// and its variance) by their spreads: the roll and its variance after the field, or `None` where a faint
+    /// roll lies too far from the carried one to be taken ([`RollContinuity::gate_sd`]). A clear roll is
+    /// always taken, so that a carried roll gone wrong is put right by the next field that tells it plainly.
+    pub fn weigh_told(
+        &self,
+        carried: Option<(f64, f64)>,
+        told_deg: f64,
+        contrast: f64,
+    ) -> Option<(f64, f64)> {
+        let variance = self.reading_variance(contrast);
+        let Some((before, carried_variance)) = carried else {
+            return Some((wrap_degrees(told_deg), variance));
+        };
+        let innovation = wrap_degrees(told_deg - before);
+        let spread = (carried_variance + variance).sqrt();
+        if contrast < self.clear_contrast && innovation.abs() > self.gate_sd * spread {
+            return None;
+        }
+        let gain = carried_variance / (carried_variance + variance);
+        Some((
+            wrap_degrees(before + gain * innovation),
+            (1.0 - gain) * carried_variance,
+        ))
     }
 }
 
@@ -186,6 +235,28 @@ mod tests {
         sweep.scores[k] = 0.04;
         sweep.scores[m] = 0.04 + edge;
         sweep
+    }
+
+    #[test]
+    fn a_told_roll_is_weighed_with_the_carried_one_by_their_spreads() {
+        let model = RollContinuity::default();
+        // Nothing carried: the told roll as it is, at its own spread.
+        let (roll, variance) = model.weigh_told(None, 190.0, 0.2).unwrap();
+        assert!((roll - -170.0).abs() < 1e-9);
+        assert!((variance - model.reading_sd_deg.powi(2)).abs() < 1e-9);
+        // A clear roll and a carried one as sure: halfway, across the wrap at ±180°, and surer than either.
+        let sure = model.reading_variance(0.2);
+        let (roll, variance) = model.weigh_told(Some((176.0, sure)), -176.0, 0.2).unwrap();
+        assert!((roll - 180.0).abs() < 1e-9, "{roll}");
+        assert!((variance - sure / 2.0).abs() < 1e-9);
+        // A faint roll barely moves a sure carried one, and one far off is not taken.
+        assert!(model.reading_variance(0.025) > 15.0 * sure);
+        let (roll, _) = model.weigh_told(Some((0.0, sure)), 8.0, 0.025).unwrap();
+        assert!(roll > 0.0 && roll < 0.5, "{roll}");
+        assert_eq!(model.weigh_told(Some((0.0, sure)), 30.0, 0.025), None);
+        // A clear roll is taken however far off: the carried roll was wrong.
+        let (roll, _) = model.weigh_told(Some((0.0, sure)), 60.0, 0.2).unwrap();
+        assert!((roll - 30.0).abs() < 1e-9, "{roll}");
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! wall where the video shows one (or the reverse) scores lower for it, so that a pose outside the airway cannot
 //! look good by seeing nothing.
 
-use nalgebra::{Matrix2x3, Matrix3x6, Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3x6, Matrix6, Vector2, Vector3, Vector6};
 use rayon::prelude::*;
 
 use super::pq_space::ShadedField;
@@ -38,6 +38,21 @@ pub trait Similarity: Sync {
         _camera: &Pinhole,
     ) -> Option<Linearisation> {
         None
+    }
+    /// The gradient and Hessian of [`Similarity::linearise`] in the shift across the view alone (x and y, mm):
+    /// what the roll search needs to put the lens at its best place for a roll, which a measure may give more
+    /// cheaply than its whole model.
+    fn linearise_across(
+        &self,
+        observed: &Observation<'_>,
+        render: &Render,
+        camera: &Pinhole,
+    ) -> Option<(Vector2<f64>, Matrix2<f64>)> {
+        let model = self.linearise(observed, render, camera)?;
+        Some((
+            model.gradient.fixed_rows::<2>(0).into_owned(),
+            model.hessian.fixed_view::<2, 2>(0, 0).into_owned(),
+        ))
     }
 }
 
@@ -90,6 +105,49 @@ impl Similarity for PqAgreement {
         } else {
             0.0
         }
+    }
+
+    /// The shift's two columns of [`PqAgreement::linearise`]'s Jacobian alone: a pixel's normal slides with the
+    /// flow `f / z` per millimetre across the view, and does not turn. One row after another: the roll search
+    /// asks for it from every roll of its sweep at once, on every core.
+    fn linearise_across(
+        &self,
+        observed: &Observation<'_>,
+        render: &Render,
+        camera: &Pinhole,
+    ) -> Option<(Vector2<f64>, Matrix2<f64>)> {
+        let pq = &observed.shaded.pq;
+        let (width, height) = (render.width, render.height);
+        if pq.weight.len() != width * height || render.seen.len() != width * height {
+            return None;
+        }
+        let (mut total, mut gradient, mut hessian) = (0.0, Vector2::zeros(), Matrix2::zeros());
+        for j in 0..height {
+            for i in 0..width {
+                let k = j * width + i;
+                let w = f64::from(pq.weight[k]);
+                if w <= 0.0 {
+                    continue;
+                }
+                total += w;
+                if !render.seen[k] {
+                    continue;
+                }
+                let (Some(along_i), Some(along_j)) = (
+                    normal_slope(render, k, i, width, 1),
+                    normal_slope(render, k, j, height, width),
+                ) else {
+                    continue;
+                };
+                let z = nearest_depth(render, i, j);
+                let residual = render.normal[k] - pq.normal(k);
+                let (x, y) = (along_i * (camera.fx / z), along_j * (camera.fy / z));
+                gradient += w * Vector2::new(x.dot(&residual), y.dot(&residual));
+                let xy = x.dot(&y);
+                hessian += w * Matrix2::new(x.norm_squared(), xy, xy, y.norm_squared());
+            }
+        }
+        (total > 0.0).then(|| (gradient / total, hessian / total))
     }
 
     /// For unit normals `1 − n_v · n_r = |n_r − n_v|² / 2`, so `1 − score` is a weighted sum of squares of the

@@ -340,7 +340,7 @@ impl Default for RegistrationOptions {
             },
             shading: ShadingModel::default(),
             response: SensorResponse::default(),
-            min_roll_contrast: 0.02,
+            min_roll_contrast: 0.03,
             clear_roll_contrast: 0.1,
             relative_sharpness: 0.8,
             sharpness_history: 12,
@@ -732,8 +732,8 @@ pub fn register_video(
         .collect();
     let image = options.up_to.uses_image();
     let mut fields = Vec::with_capacity(plans.len());
-    // The last camera whose roll the image told.
-    let mut last_camera: Option<Isometry3<f64>> = None;
+    // The camera whose roll the image told, the told fields fused and carried by the video's turns since.
+    let mut last_camera: Option<CarriedCamera> = None;
     // The belief over the roll after the last field with an EM sample: its instant and the sensor's pose.
     let mut belief: Option<(RollBelief, f64, Isometry3<f64>)> = None;
     // The video's turn of the camera since that field, degrees (a field with no turn read adds none).
@@ -847,15 +847,39 @@ pub fn register_video(
         // Sequential: blur judged against the fields before; a field whose roll the image cannot tell keeps the
         // last one it could.
         let mut results = results;
-        for result in results.iter_mut().flatten() {
-            judge_blur(&mut result.quality, &mut sharpness, options);
+        let relative: Vec<Option<f64>> = results
+            .iter_mut()
+            .map(|r| {
+                r.as_mut()
+                    .and_then(|r| judge_blur(&mut r.quality, &mut sharpness, options))
+            })
+            .collect();
+        // The two fields of an interlaced frame are exposed 20 ms apart, so a shake that blurs one blurs the
+        // other: beside a field refused as blurred, one that is itself soft (short of the clear share of the
+        // median) is refused too.
+        let clear = 1.0 - (1.0 - options.relative_sharpness) / 2.0;
+        for i in 0..jobs.len() {
+            let partner_blurred = [i.wrapping_sub(1), i + 1].into_iter().any(|j| {
+                j < jobs.len()
+                    && jobs[j].0.frame == jobs[i].0.frame
+                    && results[j]
+                        .as_ref()
+                        .is_some_and(|r| r.quality.refusal == Some(Refusal::Blurred))
+            });
+            if let (true, Some(result), Some(relative)) =
+                (partner_blurred, results[i].as_mut(), relative[i])
+            {
+                if result.quality.refusal.is_none() && relative < clear {
+                    result.quality.refusal = Some(Refusal::Blurred);
+                }
+            }
         }
         let mut rolls = Vec::with_capacity(jobs.len());
         for (((plan, _), result), turn) in jobs.iter().zip(results.iter_mut()).zip(&turns) {
             // The camera the roll is carried from turns as the video shows the scope turned; with no turn read
             // (a gap, a field that does not agree with the last) it is carried as it was.
-            if let (Some(camera), Some(turn)) = (&mut last_camera, turn) {
-                *camera = rolled(camera, turn.degrees);
+            if let Some(camera) = &mut last_camera {
+                camera.turn(plan.time_s, turn.as_ref(), &options.roll_continuity);
             }
             turned_since_belief += turn.map_or(0.0, |t| t.degrees);
             let sensor = plan
@@ -865,7 +889,7 @@ pub fn register_video(
             // The tracker's own roll reference turns as the coil's axis does, so a roll is carried as the camera's
             // orientation, not as an angle.
             let carried = || match (&last_camera, &sensor) {
-                (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, previous)),
+                (Some(previous), Some(sensor)) => Some(carry_roll(&rig, sensor, &previous.camera)),
                 _ => None,
             };
             // The belief of the fields before, brought to this one's instant and sensor, and turned as the video
@@ -963,10 +987,36 @@ pub fn register_video(
                                 *found = again;
                             }
                             // Nor is the camera of a flagged sensor carried to the fields after it.
+                            // The roll told is weighed with the camera carried to the field: a faint sweep's
+                            // roll is good to some 6–18°, the camera carried from clear fields by the video's
+                            // turns to a few, and one far off the carried camera is not taken.
+                            let mut roll = found.roll_deg;
+                            let mut status = PoseStatus::Registered;
                             if !flagged {
-                                last_camera = Some(rig.camera_in_ct(sensor, found.roll_deg));
+                                let fused = options.roll_continuity.weigh_told(
+                                    last_camera
+                                        .as_ref()
+                                        .zip(carried())
+                                        .map(|(camera, before)| (before, camera.variance)),
+                                    found.roll_deg,
+                                    found.contrast,
+                                );
+                                match fused {
+                                    Some((fused, variance)) => {
+                                        roll = fused;
+                                        last_camera = Some(CarriedCamera {
+                                            camera: rig.camera_in_ct(sensor, fused),
+                                            variance,
+                                            time_s: plan.time_s,
+                                        });
+                                    }
+                                    None => {
+                                        status = PoseStatus::RollUnobservable;
+                                        roll = carried().unwrap_or(roll);
+                                    }
+                                }
                             }
-                            (PoseStatus::Registered, Some(found.roll_deg))
+                            (status, Some(roll))
                         }
                         _ if r.quality.refusal.is_some() => (PoseStatus::Refused, carried()),
                         _ => (PoseStatus::RollUnobservable, carried()),
@@ -1023,6 +1073,30 @@ pub fn register_video(
         b1_calibration,
         ms_per_field,
     })
+}
+
+/// The camera the roll is carried from: the told fields' rolls fused by their spreads, turned by the video's turns
+/// since, and how far it is trusted (a variance, degrees²).
+struct CarriedCamera {
+    camera: Isometry3<f64>,
+    variance: f64,
+    time_s: f64,
+}
+
+impl CarriedCamera {
+    /// Brought to the field at `time_s`: turned by the video's `turn` into it, its spread grown by the turn's
+    /// (or, with no turn read, by the hand's turn over the time since).
+    fn turn(&mut self, time_s: f64, turn: Option<&ImageTurn>, model: &RollContinuity) {
+        match turn {
+            Some(turn) => {
+                self.camera = rolled(&self.camera, turn.degrees);
+                self.variance +=
+                    (model.turn_sd_deg / turn.correlation.clamp(0.05, 1.0).powi(2)).powi(2);
+            }
+            None => self.variance += (model.turn_rate_deg_s * (time_s - self.time_s)).powi(2),
+        }
+        self.time_s = time_s;
+    }
 }
 
 /// Scenes to deform, one per task at a time. Rayon splits a batch into more tasks than it has threads and
@@ -1110,18 +1184,20 @@ fn carry_roll(rig: &TrackerRig, sensor: &Isometry3<f64>, previous: &Isometry3<f6
     wrap_degrees(-super::tracked_camera::roll_between(previous, &at_zero))
 }
 
-/// Re-judges blur against the median sharpness of the fields before (kept in `history`).
+/// Re-judges blur against the median sharpness of the fields before (kept in `history`); the field's sharpness as
+/// a share of that median, where it was judged so.
 fn judge_blur(
     quality: &mut FieldQuality,
     history: &mut std::collections::VecDeque<f64>,
     options: &RegistrationOptions,
-) {
+) -> Option<f64> {
     if matches!(
         quality.refusal,
         Some(Refusal::Saturated | Refusal::Specular | Refusal::TooLittleSurface)
     ) {
-        return;
+        return None;
     }
+    let mut share = None;
     if history.len() >= 3 {
         let mut sorted: Vec<f64> = history.iter().copied().collect();
         sorted.sort_by(f64::total_cmp);
@@ -1133,12 +1209,14 @@ fn judge_blur(
         } else if relative >= clear && quality.refusal == Some(Refusal::Blurred) {
             quality.refusal = None;
         }
+        share = Some(relative);
     }
     // Blurred fields count too: the median follows the video into a soft stretch rather than refusing it all.
     history.push_back(quality.sharpness);
     if history.len() > options.sharpness_history.max(3) {
         history.pop_front();
     }
+    share
 }
 
 fn image_stage(
