@@ -307,6 +307,30 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
             mode(&summary, "e"),
         );
         let smoother = mode(&summary, "em_smoother");
+        let mean_over_draws = |name: &str| {
+            let (fusion, within, as_mode) = match name {
+                "f" => (Fusion::Sum, None, Mode::Fused),
+                "f_product" => (Fusion::Product, None, Mode::FusedProduct),
+                _ => (Fusion::Sum, Some(&lumen), Mode::FusedInLumen),
+            };
+            let mut total = mode(&summary, name).position_rmse_airway_mm;
+            for filter_seed in 2..=4 {
+                let options = TrackingOptions {
+                    seed: filter_seed,
+                    fusion,
+                    ..defaults.clone()
+                };
+                let track =
+                    track_camera_within(&registration, &dynamics, &options, within).unwrap();
+                let mut drawn = registration.clone();
+                track.add_to(&mut drawn, as_mode);
+                let errors = field_errors(&drawn, &truth, &case.deformation);
+                let airway = mode(&summarise(&drawn, &errors), name).position_rmse_airway_mm;
+                eprintln!("seed {seed} ({name}): filter seed {filter_seed}: airway {airway:.3} mm");
+                total += airway;
+            }
+            total / 4.0
+        };
         for name in ["f", "f_product", "f_lumen"] {
             let f = mode(&summary, name);
             assert!(f.fields >= 250, "seed {seed} ({name}): {} fields", f.fields);
@@ -322,10 +346,14 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                     other.position_rmse_airway_mm
                 );
             }
-            // Below (e) too: on seed 1 by 0.02–0.04 mm, on seed 12 by 0.04–0.06 mm.
+            // Below (e) too, by a few hundredths of a millimetre: as much as one run of the particles differs
+            // from another (seed 1's sum over filter seeds 1–6: 0.449–0.484 mm against (e)'s 0.479), so it is
+            // asked of the mean over four filter seeds, the default's run and three more.
+            let drawn = mean_over_draws(name);
             assert!(
-                airway < e.position_rmse_airway_mm,
-                "seed {seed} ({name}): {airway:.3} mm against (e) {:.3} mm",
+                drawn < e.position_rmse_airway_mm,
+                "seed {seed} ({name}): {drawn:.3} mm over four filter seeds ({airway:.3} mm with the default's) \
+                 against (e) {:.3} mm",
                 e.position_rmse_airway_mm
             );
             assert!(f.direction_rmse_deg <= 2.0, "seed {seed} ({name})");
@@ -376,15 +404,46 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                     >= 5
             );
         }
-        // The filter knows what it does not know: without the EM tip (its dropouts) the spread grows. A tip the
-        // tracker flags is still a measurement, widened: through the burst the image and the roll hold the spread.
-        let (with_em, without) = (
-            spread(&|f| f.em == EmUse::Used),
-            spread(&|f| f.em == EmUse::Missing),
-        );
-        assert!(
-            without > 1.5 * with_em,
-            "seed {seed}: {with_em:.2} → {without:.2} mm"
-        );
+        // The filter knows what it does not know: without the EM tip (its dropouts) the spread grows, through every
+        // dropout from the field before it to its last, and over the dropouts of a tenth of a second or more (what
+        // the AR(2) dynamics' noise adds in one field is a few hundredths of a millimetre) to half as much again
+        // as with the tip. A tip the tracker flags is still a measurement, widened: through the burst the image
+        // and the roll hold the spread.
+        let fields = &sum.fields;
+        let mut long_dropouts = Vec::new();
+        let mut k = 0;
+        while k < fields.len() {
+            if fields[k].em != EmUse::Missing || k == 0 {
+                k += 1;
+                continue;
+            }
+            let start = k;
+            while k < fields.len() && fields[k].em == EmUse::Missing {
+                k += 1;
+            }
+            let (before, last) = (&fields[start - 1], &fields[k - 1]);
+            assert!(
+                last.position_spread_mm > before.position_spread_mm,
+                "seed {seed}: dropout at field {start}: {:.3} → {:.3} mm",
+                before.position_spread_mm,
+                last.position_spread_mm
+            );
+            if k - start >= 5 {
+                long_dropouts.extend(fields[start..k].iter().map(|f| f.position_spread_mm));
+            }
+        }
+        let with_em = spread(&|f| f.em == EmUse::Used);
+        if !long_dropouts.is_empty() {
+            let without = long_dropouts.iter().sum::<f64>() / long_dropouts.len() as f64;
+            assert!(
+                without > 1.5 * with_em,
+                "seed {seed}: {with_em:.2} → {without:.2} mm"
+            );
+        } else {
+            assert!(
+                seed != 1 && seed != 12,
+                "seed {seed}: no dropout of 5 fields"
+            );
+        }
     }
 }
