@@ -133,13 +133,9 @@ impl Similarity for PqAgreement {
                 if !render.seen[k] {
                     continue;
                 }
-                let (Some(along_i), Some(along_j)) = (
-                    normal_slope(render, k, i, width, 1),
-                    normal_slope(render, k, j, height, width),
-                ) else {
+                let Some((along_i, along_j, z)) = slopes_and_depth(render, k, i, j) else {
                     continue;
                 };
-                let z = nearest_depth(render, i, j);
                 let residual = render.normal[k] - pq.normal(k);
                 let (x, y) = (along_i * (camera.fx / z), along_j * (camera.fy / z));
                 gradient += w * Vector2::new(x.dot(&residual), y.dot(&residual));
@@ -184,13 +180,9 @@ impl Similarity for PqAgreement {
                 let n = render.normal[k];
                 let residual = n - pq.normal(k);
                 sums.cost += w * residual.norm_squared() / 2.0;
-                let (Some(along_i), Some(along_j)) = (
-                    normal_slope(render, k, i, width, 1),
-                    normal_slope(render, k, j, height, width),
-                ) else {
+                let Some((along_i, along_j, z)) = slopes_and_depth(render, k, i, j) else {
                     continue;
                 };
-                let z = nearest_depth(render, i, j);
                 let point = camera.ray(i, j) * z;
                 // The pixel's motion with the surface point's motion in the camera frame.
                 let projection = Matrix2x3::new(
@@ -284,6 +276,20 @@ fn normal_slope(
         (None, Some(a)) => Some(render.normal[a] - render.normal[k]),
         (None, None) => None,
     }
+}
+
+/// The render's normal slopes along the rows and the columns at pixel `k` = (`i`, `j`), and its depth: what a
+/// pixel's normal changes by as the view slides across it. `None` where the normal has no slope there.
+fn slopes_and_depth(
+    render: &Render,
+    k: usize,
+    i: usize,
+    j: usize,
+) -> Option<(Vector3<f64>, Vector3<f64>, f64)> {
+    let (width, height) = (render.width, render.height);
+    let along_i = normal_slope(render, k, i, width, 1)?;
+    let along_j = normal_slope(render, k, j, height, width)?;
+    Some((along_i, along_j, nearest_depth(render, i, j)))
 }
 
 /// The nearest depth seen at `(i, j)` and its four neighbours: an occluding edge moves with its nearer side.
