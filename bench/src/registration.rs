@@ -15,7 +15,7 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
     use carina_core::progress::Progress;
     use carina_core::registration::similarity::PqAgreement;
     use carina_core::registration::{
-        recover_roll, refine_pose, rolled, wrap_degrees, FieldPyramid, PoseSearch,
+        recover_roll, refine_pose, rolled, wrap_degrees, FieldPyramid, PoseSearch, PyramidLayout,
         RegistrationOptions, RollSearch, SensorResponse, ShadingModel,
     };
     use carina_core::render::RenderScene;
@@ -45,6 +45,7 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
     let mut totals = [0.0f64; 4];
     let mut renders = [0usize; 2];
     let mut roll_at_tip = 0.0f64;
+    let mut roll_on_finest = 0.0f64;
     for row in &chosen {
         let frame = carina_core::video::frame_rgb(&video, &times, row.frame, None)?;
         let geometry = AirwayGeometry::at(&tree, &breathing, row.b1);
@@ -53,12 +54,13 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         // As the registration renders it.
         let scene =
             RenderScene::new(wall.simplified(RegistrationOptions::default().mesh_tolerance_mm));
+        // Laid out once a video and field order, as the registration does.
+        let layout = PyramidLayout::new(&frame, row.field, &calibration, &[60, 120]);
         let started = Instant::now();
-        let pyramid = FieldPyramid::from_frame(
+        let pyramid = FieldPyramid::from_layout(
+            &layout,
             &frame,
-            row.field,
             &calibration,
-            &[60, 120],
             &SensorResponse::default(),
             &ShadingModel::default(),
         );
@@ -96,6 +98,20 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
         );
         let at_tip_s = started.elapsed().as_secs_f64();
         roll_at_tip += at_tip_s;
+        // And refined on the working level from a render of its own, for what refining on the sweep's costs.
+        let started = Instant::now();
+        let on_finest = recover_roll(
+            &scene,
+            &start,
+            &levels,
+            &PqAgreement,
+            &RollSearch {
+                refine_finest: true,
+                ..RollSearch::default()
+            },
+        );
+        let on_finest_s = started.elapsed().as_secs_f64();
+        roll_on_finest += on_finest_s;
         let started = Instant::now();
         let pose = refine_pose(
             &scene,
@@ -127,6 +143,9 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
             "roll_at_the_tip's_place": {
                 "ms": at_tip_s * 1e3, "error_deg": wrap_degrees(at_tip.roll_deg + 90.0),
             },
+            "roll_refined_on_the_working_level": {
+                "ms": on_finest_s * 1e3, "error_deg": wrap_degrees(on_finest.roll_deg + 90.0),
+            },
             "lateral_error_mm": (shift - view * shift.dot(&view)).norm(),
             "direction_error_deg": (pose.pose.rotation * Vector3::z()).angle(&view).to_degrees(),
         }));
@@ -140,6 +159,7 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
             "field_and_shading": totals[0] / n * 1e3, "roll": totals[1] / n * 1e3,
             "refine": totals[2] / n * 1e3, "total": totals[3] / n * 1e3,
             "roll at the tip's place": roll_at_tip / n * 1e3,
+            "roll refined on the working level": roll_on_finest / n * 1e3,
         },
         "mean_renders": {"roll": renders[0] as f64 / n, "refine": renders[1] as f64 / n},
         "fields": rows,

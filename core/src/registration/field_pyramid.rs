@@ -6,7 +6,7 @@ use image::RgbImage;
 use super::pq_space::{pq_from_video, ShadedField, ShadingModel};
 use super::roll::SearchLevel;
 use super::similarity::Observation;
-use super::video_field::{FieldParity, SensorResponse, VideoField};
+use super::video_field::{FieldLayout, FieldParity, SensorResponse, VideoField};
 use crate::camera::CameraCalibration;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -25,10 +25,23 @@ impl FieldPyramid {
         response: &SensorResponse,
         model: &ShadingModel,
     ) -> Self {
-        let levels = widths
+        let layouts = PyramidLayout::new(frame, parity, calibration, widths);
+        Self::from_layout(&layouts, frame, calibration, response, model)
+    }
+
+    /// `frame`'s field at the levels of `layout`.
+    pub fn from_layout(
+        layout: &PyramidLayout,
+        frame: &RgbImage,
+        calibration: &CameraCalibration,
+        response: &SensorResponse,
+        model: &ShadingModel,
+    ) -> Self {
+        let levels = layout
+            .levels
             .iter()
-            .map(|&width| {
-                let field = VideoField::from_frame(frame, parity, calibration, width, response);
+            .map(|level| {
+                let field = VideoField::from_layout(level, frame, calibration, response);
                 let shaded = pq_from_video(&field, model);
                 (field, shaded)
             })
@@ -50,5 +63,34 @@ impl FieldPyramid {
     /// The finest level's field and its shading (the one whose quality counts).
     pub fn finest(&self) -> Option<&(VideoField, ShadedField)> {
         self.levels.last()
+    }
+}
+
+/// Where every level of a field pyramid samples its frame, for frames of one size and field order: laid out once
+/// a video.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PyramidLayout {
+    /// Coarse first.
+    pub levels: Vec<FieldLayout>,
+}
+
+impl PyramidLayout {
+    pub fn new(
+        frame: &RgbImage,
+        parity: FieldParity,
+        calibration: &CameraCalibration,
+        widths: &[usize],
+    ) -> Self {
+        Self {
+            levels: widths
+                .iter()
+                .map(|&width| FieldLayout::new(frame, parity, calibration, width))
+                .collect(),
+        }
+    }
+
+    /// Whether `frame`'s field `parity` is laid out so.
+    pub fn fits(&self, frame: &RgbImage, parity: FieldParity) -> bool {
+        self.levels.iter().all(|l| l.fits(frame, parity))
     }
 }

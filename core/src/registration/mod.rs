@@ -19,7 +19,7 @@ pub use centre_line_icp::{
     register_breathing_path, register_path, register_tracked_path, CentreLines, IcpOptions,
     IcpRegistration, PathRegistrationError, TipSample,
 };
-pub use field_pyramid::FieldPyramid;
+pub use field_pyramid::{FieldPyramid, PyramidLayout};
 pub use field_quality::{FieldQuality, QualityLimits, Refusal};
 pub use paired_points::{register, target_error_rms, PairedPointRegistration, PairedPointsError};
 pub use pose_search::{refine_pose, PoseEstimate, PoseSearch};
@@ -31,7 +31,7 @@ pub use roll::{
 pub use roll_continuity::{RollBelief, RollContinuity};
 pub use similarity::{Observation, Similarity};
 pub use tracked_camera::{roll_between, view_angle_between, TrackerRig};
-pub use video_field::{FieldParity, SensorResponse, VideoField};
+pub use video_field::{FieldLayout, FieldParity, SensorResponse, VideoField};
 pub use video_registration::{
     register_video, FieldOrder, FieldRegistration, FrameSource, Mode, ModePose, PoseStatus,
     RegistrationError, RegistrationInputs, RegistrationOptions, VideoRegistration,

@@ -294,28 +294,30 @@ fn gaussian(values: &[f64], width: usize, height: usize, sigma: f64) -> Vec<f64>
         let sum: f64 = k.iter().sum();
         k.into_iter().map(|v| v / sum).collect()
     };
-    let pass = |input: &[f64], along_rows: bool| -> Vec<f64> {
-        let mut out = vec![0.0; input.len()];
-        out.par_chunks_mut(width).enumerate().for_each(|(j, row)| {
-            for (i, o) in row.iter_mut().enumerate() {
-                *o = kernel
-                    .iter()
-                    .enumerate()
-                    .map(|(t, w)| {
-                        let d = t as isize - radius;
-                        let at = if along_rows {
-                            j * width + (i as isize + d).clamp(0, width as isize - 1) as usize
-                        } else {
-                            (j as isize + d).clamp(0, height as isize - 1) as usize * width + i
-                        };
-                        w * input[at]
-                    })
-                    .sum();
+    let (w, h) = (width as isize, height as isize);
+    // Along the rows: each row edge-padded once, each pixel a dot product with the kernel.
+    let mut rows = vec![0.0; values.len()];
+    rows.par_chunks_mut(width)
+        .zip(values.par_chunks(width))
+        .for_each(|(out, row)| {
+            let padded: Vec<f64> = (-radius..w + radius)
+                .map(|i| row[i.clamp(0, w - 1) as usize])
+                .collect();
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = padded[i..].iter().zip(&kernel).map(|(v, k)| k * v).sum();
             }
         });
-        out
-    };
-    pass(&pass(values, true), false)
+    // Along the columns: each output row the kernel's weighted sum of whole rows, which vectorises.
+    let mut out = vec![0.0; values.len()];
+    out.par_chunks_mut(width).enumerate().for_each(|(j, out)| {
+        for (t, k) in kernel.iter().enumerate() {
+            let from = (j as isize + t as isize - radius).clamp(0, h - 1) as usize * width;
+            for (o, v) in out.iter_mut().zip(&rows[from..from + width]) {
+                *o += k * v;
+            }
+        }
+    });
+    out
 }
 
 #[cfg(test)]

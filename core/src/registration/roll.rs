@@ -4,8 +4,9 @@
 //!
 //! The roll is periodic and a bronchus seen down its lumen is nearly symmetric, so the similarity has several
 //! peaks: a coarse sweep of the whole circle on a small image finds the best one (no start value needed, so no
-//! trap at ±180°), then a golden-section search refines it on the working image. Each of the two renders once,
-//! wide enough for every roll it scores, and sees that render's surface points from each roll's camera.
+//! trap at ±180°), then a golden-section search refines it on the same image (or on the working image). Each of
+//! the two renders once, wide enough for every roll it scores, and sees that render's surface points from each
+//! roll's camera.
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
@@ -34,16 +35,21 @@ pub struct RollSearch {
     /// carrier leaves a carried view less like a render from the roll's own camera; the sweep picks the peak, and
     /// its renders are small.
     pub sweep_fineness: f64,
-    /// The same for the golden section's carrier, whose bracket is one peak and whose level is four times the
-    /// size.
+    /// The same for the golden section's carrier, whose bracket is one peak.
     pub refine_fineness: f64,
-    /// Each roll scored at the best of the lens's places on a 3 × 3 grid this far apart across the view, mm
-    /// (0: at the EM tip's place alone). A roll about the coil swings a lens that sits off the coil's axis round
-    /// a circle; in a narrow bronchus where the view itself tells little roll, a sweep at the tip's place finds
+    /// Whether the golden section refines the sweep's peak on the finest level rather than on the sweep's own.
+    /// The 6-DoF refinement that follows works on the finest level anyway; over the registration test's ten
+    /// seeds (d) comes out as well either way, at a quarter of the pixels and a render a sixth the size
+    /// ([registration](../../docs/registration.md#roll-recovery) gives what the finest level buys on clean
+    /// fields).
+    pub refine_finest: bool,
+    /// Each roll scored with the lens at its best place within this far across the view of the tip's, mm (0: at
+    /// the EM tip's place alone). A roll about the coil swings a lens that sits off the coil's axis round a
+    /// circle; in a narrow bronchus where the view itself tells little roll, a sweep at the tip's place finds
     /// the roll whose lens's place best makes up for the tip's own millimetre of error, and stands out clearly at
     /// a roll some tens of degrees wrong. Scored at the best place, such a roll no longer stands out, and a roll
-    /// that does is told by the view ([registration](../../docs/registration.md) gives what it changes and
-    /// costs: nine times the sweep's scoring, so off by default).
+    /// that does is told by the view ([registration](../../docs/registration.md#roll-recovery) gives what it
+    /// changes and costs).
     pub lateral_mm: f64,
     /// How the lens's best place is looked for at each roll.
     pub places: LensPlaces,
@@ -67,6 +73,7 @@ impl Default for RollSearch {
             reach_mm: 60.0,
             sweep_fineness: 2.0,
             refine_fineness: 1.5,
+            refine_finest: false,
             lateral_mm: 0.5,
             places: LensPlaces::Linearised,
         }
@@ -107,8 +114,8 @@ pub fn wrap_degrees(degrees: f64) -> f64 {
 }
 
 /// Finds the roll about `pose`'s view axis that makes the render most like the video: swept on the first of
-/// `levels` (coarse first, as a [`FieldPyramid`](super::FieldPyramid) gives them), refined on the last (which may be
-/// the same one). With no level there is nothing to search: the pose comes back unturned.
+/// `levels` (coarse first, as a [`FieldPyramid`](super::FieldPyramid) gives them), refined there too or on the
+/// last ([`RollSearch::refine_finest`]). With no level there is nothing to search: the pose comes back unturned.
 pub fn recover_roll(
     scene: &RenderScene,
     pose: &Isometry3<f64>,
@@ -381,9 +388,15 @@ impl RollRig<'_> {
         Some((camera, pose))
     }
 
-    /// A golden-section search within `step` either side of `around` on the last (finest) of `levels`.
+    /// A golden-section search within `step` either side of `around`, on the first of `levels` (the sweep's) or
+    /// on the last ([`RollSearch::refine_finest`]).
     pub fn refine(&self, levels: &[SearchLevel<'_>], around: f64, step: f64) -> RollEstimate {
-        let Some(fine) = levels.last() else {
+        let level = if self.search.refine_finest {
+            levels.last()
+        } else {
+            levels.first()
+        };
+        let Some(searched) = level else {
             return RollEstimate {
                 roll_deg: wrap_degrees(around),
                 pose: self.camera(around),
@@ -397,21 +410,21 @@ impl RollRig<'_> {
         let bracket: Vec<f64> = (0..=8)
             .map(|k| around - step + step * k as f64 / 4.0)
             .collect();
-        let carrier = self.carrier(&fine.camera, &bracket, self.search.refine_fineness);
+        let carrier = self.carrier(&searched.camera, &bracket, self.search.refine_fineness);
         let mut renders = usize::from(carrier.is_some());
         // The lens's place that suits the bracket's middle best, held through the search (each roll rendered
         // where no carrier holds the bracket: there at the tip's place).
         let place = match &carrier {
             Some(carrier) if self.search.lateral_mm > 0.0 => {
-                self.at_best_place(carrier, fine, around).1
+                self.at_best_place(carrier, searched, around).1
             }
             _ => Vector3::zeros(),
         };
         let mut score = |degrees: f64| match &carrier {
-            Some(carrier) => carrier.score(self, fine, &self.camera_at(degrees, &place)),
+            Some(carrier) => carrier.score(self, searched, &self.camera_at(degrees, &place)),
             None => {
                 renders += 1;
-                self.score(fine, degrees)
+                self.score(searched, degrees)
             }
         };
         let ratio = (5f64.sqrt() - 1.0) / 2.0;

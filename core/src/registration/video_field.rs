@@ -136,7 +136,8 @@ impl<'a> FieldSampler<'a> {
     /// sensor clipped any of it.
     pub fn at_position(&self, (x, k): (f64, f64)) -> ([f32; 3], bool) {
         let fw = self.size.0;
-        let (x0, k0) = (x.floor() as usize, k.floor() as usize);
+        // Truncation is the floor here (both are at least 0), without the library call.
+        let (x0, k0) = (x as usize, k as usize);
         let (x1, k1) = ((x0 + 1).min(fw - 1), (k0 + 1).min(self.field_rows - 1));
         let (ax, ak) = ((x - x0 as f64) as f32, (k - k0 as f64) as f32);
         let mut out = [0f32; 3];
@@ -171,6 +172,63 @@ pub struct VideoField {
     pub gamma: f64,
 }
 
+/// Where each pixel of an undistorted field image samples its frame: the lens's distortion worked out once for
+/// frames of one size and field order, rather than for every field (four rays a pixel through the lens model).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldLayout {
+    pub camera: Pinhole,
+    parity: FieldParity,
+    size: (u32, u32),
+    /// Four samples a pixel (2 × 2 across it), each its column and row within the field; `None` outside the frame.
+    samples: Vec<[Option<(f64, f64)>; 4]>,
+}
+
+impl FieldLayout {
+    /// The layout of field `parity` of frames the size of `frame`, through `calibration` (made at the frame's size
+    /// or scaled to it), on an undistorted image `width` pixels wide with the frame's aspect ratio.
+    pub fn new(
+        frame: &RgbImage,
+        parity: FieldParity,
+        calibration: &CameraCalibration,
+        width: usize,
+    ) -> Self {
+        let (fw, fh) = (frame.width() as usize, frame.height() as usize);
+        let width = width.max(2);
+        let height = ((width * fh) as f64 / fw.max(1) as f64)
+            .round()
+            .clamp(2.0, 4.0 * width as f64) as usize;
+        let camera = Pinhole::of_calibration(calibration, width, height);
+        let response = SensorResponse::default();
+        let samples = match FieldSampler::new(frame, parity, calibration, &response) {
+            Some(sampler) => (0..width * height)
+                .into_par_iter()
+                .map(|k| {
+                    let (i, j) = ((k % width) as f64, (k / width) as f64);
+                    [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)].map(|(di, dj)| {
+                        sampler.position(Vector2::new(
+                            (i + di - camera.cx) / camera.fx,
+                            (j + dj - camera.cy) / camera.fy,
+                        ))
+                    })
+                })
+                .collect(),
+            // Nothing to interpolate between: a field the lens saw none of.
+            None => vec![[None; 4]; width * height],
+        };
+        Self {
+            camera,
+            parity,
+            size: frame.dimensions(),
+            samples,
+        }
+    }
+
+    /// Whether `frame`'s field `parity` is laid out so.
+    pub fn fits(&self, frame: &RgbImage, parity: FieldParity) -> bool {
+        self.parity == parity && self.size == frame.dimensions()
+    }
+}
+
 impl VideoField {
     /// The field `parity` of `frame`, through `calibration` (made at the frame's size or scaled to it), on an
     /// undistorted image `width` pixels wide with the frame's aspect ratio.
@@ -181,56 +239,53 @@ impl VideoField {
         width: usize,
         response: &SensorResponse,
     ) -> Self {
-        let (fw, fh) = (frame.width() as usize, frame.height() as usize);
-        let width = width.max(2);
-        let height = ((width * fh) as f64 / fw.max(1) as f64)
-            .round()
-            .clamp(2.0, 4.0 * width as f64) as usize;
-        let camera = Pinhole::of_calibration(calibration, width, height);
-        let n = width * height;
-        let Some(sampler) = FieldSampler::new(frame, parity, calibration, response) else {
-            // Nothing to interpolate between: a field the lens saw none of.
-            return Self {
-                camera,
-                rgb: vec![[0.0; 3]; n],
-                in_view: vec![false; n],
-                saturated: vec![false; n],
-                gamma: response.gamma,
-            };
-        };
+        let layout = FieldLayout::new(frame, parity, calibration, width);
+        Self::from_layout(&layout, frame, calibration, response)
+    }
+
+    /// `frame`'s field sampled where `layout` says; a frame the layout was not made for (another size or field
+    /// order) is laid out anew.
+    pub fn from_layout(
+        layout: &FieldLayout,
+        frame: &RgbImage,
+        calibration: &CameraCalibration,
+        response: &SensorResponse,
+    ) -> Self {
+        if !layout.fits(frame, layout.parity) {
+            let fresh = FieldLayout::new(frame, layout.parity, calibration, layout.camera.width);
+            return Self::from_layout(&fresh, frame, calibration, response);
+        }
+        let camera = layout.camera;
+        let (width, n) = (camera.width, camera.width * camera.height);
         let mut rgb = vec![[0f32; 3]; n];
         let mut in_view = vec![false; n];
         let mut saturated = vec![false; n];
-        rgb.par_chunks_mut(width)
-            .zip(in_view.par_chunks_mut(width))
-            .zip(saturated.par_chunks_mut(width))
-            .enumerate()
-            .for_each(|(j, ((rgb, in_view), saturated))| {
-                for i in 0..width {
-                    let mut sum = [0f32; 3];
-                    let mut seen = 0;
-                    let mut clipped = false;
-                    for (di, dj) in [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)] {
-                        let ideal = Vector2::new(
-                            (i as f64 + di - camera.cx) / camera.fx,
-                            (j as f64 + dj - camera.cy) / camera.fy,
-                        );
-                        if let Some((value, clip)) = sampler.at(ideal) {
+        if let Some(sampler) = FieldSampler::new(frame, layout.parity, calibration, response) {
+            rgb.par_chunks_mut(width)
+                .zip(in_view.par_chunks_mut(width))
+                .zip(saturated.par_chunks_mut(width))
+                .zip(layout.samples.par_chunks(width))
+                .for_each(|(((rgb, in_view), saturated), samples)| {
+                    for (i, cell) in samples.iter().enumerate() {
+                        // A pixel half outside the lens's circle is dropped rather than darkened.
+                        if cell.iter().any(Option::is_none) {
+                            continue;
+                        }
+                        let mut sum = [0f32; 3];
+                        let mut clipped = false;
+                        for at in cell.iter().flatten() {
+                            let (value, clip) = sampler.at_position(*at);
                             for c in 0..3 {
                                 sum[c] += value[c];
                             }
-                            seen += 1;
                             clipped |= clip;
                         }
-                    }
-                    // A pixel half outside the lens's circle is dropped rather than darkened.
-                    if seen == 4 {
                         rgb[i] = sum.map(|s| s / 4.0);
                         in_view[i] = true;
                         saturated[i] = clipped;
                     }
-                }
-            });
+                });
+        }
         Self {
             camera,
             rgb,

@@ -18,7 +18,7 @@ use nalgebra::{Isometry3, Point3};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::field_pyramid::FieldPyramid;
+use super::field_pyramid::{FieldPyramid, PyramidLayout};
 use super::field_quality::{FieldQuality, Refusal};
 use super::image_turn::{image_turn, ImageTurn, RingLayout, RingTexture, TurnOptions};
 use super::pose_search::{refine_pose, PoseSearch};
@@ -745,8 +745,10 @@ pub fn register_video(
     // The last two fields' textures, latest first, with their instants and field orders, for the turns into the
     // first fields of the next batch.
     let mut previous_textures: Vec<Option<(f64, FieldParity, RingTexture)>> = Vec::new();
-    // The rings' places in the frames, per field order, worked out on the first frame of each.
+    // The rings' places in the frames, per field order, worked out on the first frame of each; the same for the
+    // pyramid's pixels.
     let mut layouts: Vec<RingLayout> = Vec::new();
+    let mut pyramid_layouts: Vec<PyramidLayout> = Vec::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
         by_frame.entry(p.frame).or_default().push(p);
@@ -783,6 +785,18 @@ pub fn register_video(
             .flat_map(|(index, frame)| by_frame[index].iter().map(move |p| (*p, frame)))
             .collect();
         // Stage 1 (parallel): shading, quality and the roll of each field.
+        if image {
+            for (plan, frame) in &jobs {
+                if !pyramid_layouts.iter().any(|l| l.fits(frame, plan.field)) {
+                    pyramid_layouts.push(PyramidLayout::new(
+                        frame,
+                        plan.field,
+                        inputs.calibration,
+                        &options.widths,
+                    ));
+                }
+            }
+        }
         if let Some(t) = &options.image_turn {
             for (plan, frame) in &jobs {
                 if !layouts.iter().any(|l| l.fits(frame, plan.field)) {
@@ -809,8 +823,16 @@ pub fn register_video(
                             t,
                         )
                     });
-                    let result = scenes.with(|scene| {
-                        image_stage(inputs, &rig, &airway, scene, options, plan, frame)
+                    let pyramid = pyramid_layouts.iter().find(|l| l.fits(frame, plan.field));
+                    let result = pyramid.and_then(|pyramid| {
+                        scenes.with(|scene| {
+                            let field = FieldInput {
+                                plan,
+                                frame,
+                                pyramid,
+                            };
+                            image_stage(inputs, &rig, &airway, scene, options, &field)
+                        })
                     });
                     (result, texture)
                 })
@@ -1219,21 +1241,27 @@ fn judge_blur(
     share
 }
 
+/// One field to register: its plan, its frame and where the frame's pixels are sampled.
+struct FieldInput<'a> {
+    plan: &'a FieldPlan,
+    frame: &'a RgbImage,
+    pyramid: &'a PyramidLayout,
+}
+
 fn image_stage(
     inputs: &RegistrationInputs<'_>,
     rig: &TrackerRig,
     airway: &AirwayAtBreath<'_>,
     scene: &mut RenderScene,
     options: &RegistrationOptions,
-    plan: &FieldPlan,
-    frame: &RgbImage,
+    field: &FieldInput<'_>,
 ) -> Option<ImageResult> {
     let started = std::time::Instant::now();
-    let pyramid = FieldPyramid::from_frame(
-        frame,
-        plan.field,
+    let plan = field.plan;
+    let pyramid = FieldPyramid::from_layout(
+        field.pyramid,
+        field.frame,
         inputs.calibration,
-        &options.widths,
         &options.response,
         &options.shading,
     );

@@ -15,6 +15,10 @@ use super::{LensLight, Pinhole, Render};
 pub struct SurfacePoints {
     points: Vec<Vector3<f64>>,
     normals: Vec<Vector3<f64>>,
+    /// The points again in single precision, which is all a splat's pixel and depth order need: half the memory
+    /// for the loop that reads every point for every roll of a sweep. The kept point's own depth, normal and
+    /// light are worked out from `points` in double.
+    splatted: Vec<[f32; 3]>,
 }
 
 impl Render {
@@ -27,7 +31,10 @@ impl Render {
                 if !self.seen[k] {
                     continue;
                 }
-                out.points.push(camera.ray(i, j) * self.depth[k]);
+                let point = camera.ray(i, j) * self.depth[k];
+                out.splatted
+                    .push([point.x as f32, point.y as f32, point.z as f32]);
+                out.points.push(point);
                 out.normals.push(self.normal[k]);
             }
         }
@@ -49,12 +56,12 @@ impl SurfacePoints {
         const LEAST_CHUNK: usize = 8192;
         let pixels = target.width * target.height;
         let chunk = self
-            .points
+            .splatted
             .len()
             .div_ceil(rayon::current_num_threads())
             .max(LEAST_CHUNK);
         let kept = self
-            .points
+            .splatted
             .par_chunks(chunk)
             .enumerate()
             .map(|(c, points)| {
@@ -79,7 +86,8 @@ impl SurfacePoints {
         let rotation = target_from_source.rotation.to_rotation_matrix();
         let rotation = rotation.matrix();
         let shift = target_from_source.translation.vector;
-        let pixels = splat.depth.len();
+        let pixels = splat.point.len();
+        let mut depth = vec![f64::INFINITY; pixels];
         let mut normal = vec![Vector3::zeros(); pixels];
         let mut shading = vec![0.0; pixels];
         for (m, &p) in splat.point.iter().enumerate() {
@@ -87,6 +95,7 @@ impl SurfacePoints {
                 continue;
             }
             let seen_from = rotation * self.points[p as usize] + shift;
+            depth[m] = seen_from.z;
             let mut n = rotation * self.normals[p as usize];
             if n.dot(&seen_from) > 0.0 {
                 n = -n;
@@ -99,7 +108,7 @@ impl SurfacePoints {
             width: target.width,
             height: target.height,
             seen: splat.point.iter().map(|&p| p != NONE).collect(),
-            depth: splat.depth,
+            depth,
             normal,
             shading,
         }
@@ -112,16 +121,16 @@ const NONE: u32 = u32::MAX;
 /// Points splatted so far: per pixel the one kept (its number among the points), its depth and its distance from
 /// the pixel's centre (squared, pixels).
 struct Splat {
-    depth: Vec<f64>,
-    offset: Vec<f64>,
+    depth: Vec<f32>,
+    offset: Vec<f32>,
     point: Vec<u32>,
 }
 
 impl Splat {
     fn new(pixels: usize) -> Self {
         Self {
-            depth: vec![f64::INFINITY; pixels],
-            offset: vec![f64::INFINITY; pixels],
+            depth: vec![f32::INFINITY; pixels],
+            offset: vec![f32::INFINITY; pixels],
             point: vec![NONE; pixels],
         }
     }
@@ -129,7 +138,7 @@ impl Splat {
     /// Whether a point at `depth`, `offset` from pixel `m`'s centre, is kept there over what is: of the points on
     /// one surface (depths within a tenth), the one nearest the pixel's centre; of points on different surfaces,
     /// the nearer surface.
-    fn keeps(&self, m: usize, depth: f64, offset: f64) -> bool {
+    fn keeps(&self, m: usize, depth: f32, offset: f32) -> bool {
         let stored = self.depth[m];
         if (depth - stored).abs() <= stored * 0.1 {
             offset < self.offset[m]
@@ -142,32 +151,39 @@ impl Splat {
     fn points(
         &mut self,
         first: usize,
-        points: &[Vector3<f64>],
+        points: &[[f32; 3]],
         target_from_source: &Isometry3<f64>,
         target: &Pinhole,
     ) {
-        let rotation = target_from_source.rotation.to_rotation_matrix();
-        let rotation = rotation.matrix();
-        let shift = target_from_source.translation.vector;
-        let (width, height) = (target.width as f64, target.height as f64);
-        for (n, point) in points.iter().enumerate() {
-            let seen_from = rotation * point + shift;
-            if seen_from.z <= 1e-9 {
+        let r = target_from_source.rotation.to_rotation_matrix();
+        let r = r.matrix().map(|v| v as f32);
+        let t = target_from_source.translation.vector.map(|v| v as f32);
+        let (fx, fy, cx, cy) = (
+            target.fx as f32,
+            target.fy as f32,
+            target.cx as f32,
+            target.cy as f32,
+        );
+        let (width, height) = (target.width as f32 - 0.5, target.height as f32 - 0.5);
+        for (n, &[px, py, pz]) in points.iter().enumerate() {
+            let z = r[(2, 0)] * px + r[(2, 1)] * py + r[(2, 2)] * pz + t.z;
+            if z <= 1e-6 {
                 continue;
             }
-            let x = target.fx * seen_from.x / seen_from.z + target.cx;
-            let y = target.fy * seen_from.y / seen_from.z + target.cy;
+            let inverse = 1.0 / z;
+            let x = fx * (r[(0, 0)] * px + r[(0, 1)] * py + r[(0, 2)] * pz + t.x) * inverse + cx;
+            let y = fy * (r[(1, 0)] * px + r[(1, 1)] * py + r[(1, 2)] * pz + t.y) * inverse + cy;
             // Rounded by truncation (the library's round is a call on a portable build): in the image, x + ½ ≥ 0.
-            if !(-0.5..width - 0.5).contains(&x) || !(-0.5..height - 0.5).contains(&y) {
+            if !(-0.5..width).contains(&x) || !(-0.5..height).contains(&y) {
                 continue;
             }
             let (u, v) = ((x + 0.5) as usize, (y + 0.5) as usize);
             let m = v * target.width + u;
-            let offset = (x - u as f64).powi(2) + (y - v as f64).powi(2);
-            if !self.keeps(m, seen_from.z, offset) {
+            let offset = (x - u as f32) * (x - u as f32) + (y - v as f32) * (y - v as f32);
+            if !self.keeps(m, z, offset) {
                 continue;
             }
-            self.depth[m] = seen_from.z;
+            self.depth[m] = z;
             self.offset[m] = offset;
             self.point[m] = (first + n) as u32;
         }
