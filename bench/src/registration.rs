@@ -75,42 +75,24 @@ pub fn register(dir: &Path, fields: usize) -> anyhow::Result<()> {
                 )),
             90.0,
         );
-        let started = Instant::now();
-        let roll = recover_roll(
-            &scene,
-            &start,
-            &levels,
-            &PqAgreement,
-            &RollSearch::default(),
-        );
-        let roll_s = started.elapsed().as_secs_f64();
-        // The same search with the lens held at the tip's place, for what searching its place costs.
-        let started = Instant::now();
-        let at_tip = recover_roll(
-            &scene,
-            &start,
-            &levels,
-            &PqAgreement,
-            &RollSearch {
-                lateral_mm: 0.0,
-                ..RollSearch::default()
-            },
-        );
-        let at_tip_s = started.elapsed().as_secs_f64();
+        // The roll as searched by default, and as searched otherwise for what each choice costs.
+        let timed_roll = |search: RollSearch| {
+            let started = Instant::now();
+            let found = recover_roll(&scene, &start, &levels, &PqAgreement, &search);
+            (found, started.elapsed().as_secs_f64())
+        };
+        let (roll, roll_s) = timed_roll(RollSearch::default());
+        // The lens held at the tip's place.
+        let (at_tip, at_tip_s) = timed_roll(RollSearch {
+            lateral_mm: 0.0,
+            ..RollSearch::default()
+        });
         roll_at_tip += at_tip_s;
-        // And refined on the working level from a render of its own, for what refining on the sweep's costs.
-        let started = Instant::now();
-        let on_finest = recover_roll(
-            &scene,
-            &start,
-            &levels,
-            &PqAgreement,
-            &RollSearch {
-                refine_finest: true,
-                ..RollSearch::default()
-            },
-        );
-        let on_finest_s = started.elapsed().as_secs_f64();
+        // Refined on the working level from a render of its own.
+        let (on_finest, on_finest_s) = timed_roll(RollSearch {
+            refine_finest: true,
+            ..RollSearch::default()
+        });
         roll_on_finest += on_finest_s;
         let started = Instant::now();
         let pose = refine_pose(
