@@ -784,30 +784,22 @@ pub fn register_video(
             .iter()
             .flat_map(|(index, frame)| by_frame[index].iter().map(move |p| (*p, frame)))
             .collect();
-        // Stage 1 (parallel): shading, quality and the roll of each field.
-        if image {
-            for (plan, frame) in &jobs {
-                if !pyramid_layouts.iter().any(|l| l.fits(frame, plan.field)) {
-                    pyramid_layouts.push(PyramidLayout::new(
-                        frame,
-                        plan.field,
-                        inputs.calibration,
-                        &options.widths,
-                    ));
-                }
+        // Stage 1 (parallel): shading, quality and the roll of each field, from the frame's layouts (made on the
+        // first frame of each field order).
+        for (plan, frame) in jobs.iter().filter(|_| image) {
+            if !pyramid_layouts.iter().any(|l| l.fits(frame, plan.field)) {
+                pyramid_layouts.push(PyramidLayout::new(
+                    frame,
+                    plan.field,
+                    inputs.calibration,
+                    &options.widths,
+                ));
             }
-        }
-        if let Some(t) = &options.image_turn {
-            for (plan, frame) in &jobs {
-                if !layouts.iter().any(|l| l.fits(frame, plan.field)) {
-                    layouts.extend(RingLayout::new(
-                        frame,
-                        plan.field,
-                        inputs.calibration,
-                        t,
-                        0.0,
-                    ));
-                }
+            match &options.image_turn {
+                Some(t) if !layouts.iter().any(|l| l.fits(frame, plan.field)) => layouts.extend(
+                    RingLayout::new(frame, plan.field, inputs.calibration, t, 0.0),
+                ),
+                _ => {}
             }
         }
         let (results, textures): (Vec<Option<ImageResult>>, Vec<Option<RingTexture>>) = if image {
