@@ -39,7 +39,7 @@ pub struct RollSearch {
     pub refine_fineness: f64,
     /// Whether the golden section refines the sweep's peak on the finest level rather than on the sweep's own.
     /// The 6-DoF refinement that follows works on the finest level anyway; over the registration test's ten
-    /// seeds (d) comes out as well either way, at a quarter of the pixels and a render a sixth the size
+    /// seeds (d) comes out as well either way, at a quarter of the pixels and a render a quarter the size
     /// ([registration](../../docs/registration.md#roll-recovery) gives what the finest level buys on clean
     /// fields).
     pub refine_finest: bool,
