@@ -243,15 +243,15 @@ impl VideoField {
         Self::from_layout(&layout, frame, calibration, response)
     }
 
-    /// `frame`'s field sampled where `layout` says; a frame the layout was not made for (another size or field
-    /// order) is laid out anew.
+    /// `frame`'s field (the layout's field order) sampled where `layout` says; a frame of another size than the
+    /// layout was made for is laid out anew.
     pub fn from_layout(
         layout: &FieldLayout,
         frame: &RgbImage,
         calibration: &CameraCalibration,
         response: &SensorResponse,
     ) -> Self {
-        if !layout.fits(frame, layout.parity) {
+        if layout.size != frame.dimensions() {
             let fresh = FieldLayout::new(frame, layout.parity, calibration, layout.camera.width);
             return Self::from_layout(&fresh, frame, calibration, response);
         }
