@@ -6,7 +6,7 @@ use carina_core::evaluation::{field_errors, summarise, ModeSummary, PhantomTruth
 use carina_core::model_files::{parse_poses_csv, pose_rows, write_poses_csv};
 use carina_core::registration::{
     register_breathing_path, register_path, target_error_rms, CentreLines, IcpOptions, Mode,
-    RegistrationError, RegistrationOptions,
+    PoseStatus, RegistrationError, RegistrationOptions,
 };
 
 mod common;
@@ -116,6 +116,56 @@ fn every_mode_improves_on_the_one_before_against_the_truth() {
                 );
             }
         }
+        // From the first frame: the fields before the first whose image tells the roll are refined from the roll
+        // carried back to them, not from the tracker's own (arbitrary) one turned afterwards, which turned the
+        // refinement's correction of the EM tip with it (1.8 mm from the airway against the tip's 1.4 on seed 1).
+        let from_start = case
+            .register(
+                &inputs,
+                &RegistrationOptions {
+                    frames: 0..40,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+        let first_told = from_start
+            .fields
+            .iter()
+            .position(|f| {
+                !f.em_flagged
+                    && f.pose(Mode::Roll)
+                        .is_some_and(|p| p.status == PoseStatus::Registered)
+            })
+            .unwrap();
+        let before: Vec<(usize, &str)> = from_start.fields[..first_told]
+            .iter()
+            .map(|f| (f.frame, f.field.name()))
+            .collect();
+        let early = field_errors(&from_start, &truth, &case.deformation);
+        let rms = |mode: &str| {
+            let e: Vec<f64> = early
+                .iter()
+                .filter(|e| e.mode == mode && !e.damaged && !e.em_flagged)
+                .filter(|e| before.contains(&(e.frame, e.field.as_str())))
+                .map(|e| e.position_airway_mm)
+                .collect();
+            (
+                (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt(),
+                e.len(),
+            )
+        };
+        let ((c_early, n), (d_early, _), (e_early, _)) = (rms("c"), rms("d"), rms("e"));
+        eprintln!(
+            "seed {seed}: {n} fields before the first told roll: c {c_early:.2}, d {d_early:.2}, e {e_early:.2} mm"
+        );
+        assert!(
+            n >= 10,
+            "seed {seed}: {n} fields before the first told roll"
+        );
+        assert!(
+            e_early < d_early && e_early < c_early,
+            "seed {seed}: before the first told roll e {e_early:.2} mm, d {d_early:.2}, c {c_early:.2}"
+        );
         // poses.csv reads back: one row per field and mode.
         let text = write_poses_csv(&pose_rows(&registration));
         let rows = parse_poses_csv("poses.csv", &text).unwrap();

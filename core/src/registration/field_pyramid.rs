@@ -9,7 +9,7 @@ use super::similarity::Observation;
 use super::video_field::{FieldLayout, FieldParity, SensorResponse, VideoField};
 use crate::camera::CameraCalibration;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct FieldPyramid {
     /// Coarse first.
     pub levels: Vec<(VideoField, ShadedField)>,

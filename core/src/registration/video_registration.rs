@@ -749,6 +749,8 @@ pub fn register_video(
     // pyramid's pixels.
     let mut layouts: Vec<RingLayout> = Vec::new();
     let mut pyramid_layouts: Vec<PyramidLayout> = Vec::new();
+    // Fields before the first whose image told the roll, waiting for the roll carried back to them.
+    let mut deferred: Vec<DeferredRefinement<'_>> = Vec::new();
     let mut by_frame: BTreeMap<usize, Vec<&FieldPlan>> = BTreeMap::new();
     for p in &plans {
         by_frame.entry(p.frame).or_default().push(p);
@@ -1037,16 +1039,21 @@ pub fn register_video(
                     }
                 }
             };
-            rolls.push((status, roll.unwrap_or(0.0)));
+            // Before any field has told the roll, the roll here is the tracker's arbitrary one: refined from it,
+            // the camera would be placed about the wrong side of the coil, and turning it afterwards would turn
+            // the refinement's correction of the EM tip with it.
+            let defer = last_camera.is_none()
+                && result.as_ref().is_some_and(|r| r.quality.refusal.is_none());
+            rolls.push((status, roll.unwrap_or(0.0), defer));
         }
         // Stage 2 (parallel): the 6-DoF refinement from each field's roll.
         let refined: Vec<Option<Refined>> = if options.up_to >= Mode::Refined {
             jobs.par_iter()
                 .zip(&results)
                 .zip(&rolls)
-                .map(|(((plan, _), result), (_, roll))| {
+                .map(|(((plan, _), result), (_, roll, defer))| {
                     let result = result.as_ref()?;
-                    if result.quality.refusal.is_some() {
+                    if result.quality.refusal.is_some() || *defer {
                         return None;
                     }
                     scenes.with(|scene| {
@@ -1057,12 +1064,19 @@ pub fn register_video(
         } else {
             jobs.iter().map(|_| None).collect()
         };
-        for ((((plan, _), result), ((status, roll), refined)), turn) in jobs
+        for ((((plan, _), mut result), ((status, roll, defer), refined)), turn) in jobs
             .iter()
             .zip(results)
             .zip(rolls.into_iter().zip(refined))
             .zip(turns)
         {
+            if let (true, Some(result)) = (defer, result.as_mut()) {
+                deferred.push(DeferredRefinement {
+                    field: fields.len(),
+                    plan,
+                    pyramid: std::mem::take(&mut result.pyramid),
+                });
+            }
             let mut field = assemble(
                 &rig,
                 options.max_em_error_mm,
@@ -1076,8 +1090,14 @@ pub fn register_video(
             field.image_turn = turn;
             fields.push(field);
         }
+        // A recording whose image tells no roll for long holds no more fields than this: those are refined from
+        // the roll they have, and turned with it later as a whole.
+        if deferred.len() > MAX_DEFERRED_REFINEMENTS {
+            refine_deferred(&mut deferred, &mut fields, &rig, &airway, &scenes, options);
+        }
     }
     carry_roll_back(&mut fields, &plans, &rig);
+    refine_deferred(&mut deferred, &mut fields, &rig, &airway, &scenes, options);
     progress.report("fields", 1.0);
     let ms_per_field = 1e3 * started.elapsed().as_secs_f64() / fields.len().max(1) as f64;
     Ok(VideoRegistration {
@@ -1110,6 +1130,55 @@ impl CarriedCamera {
             None => self.variance += (model.turn_rate_deg_s * (time_s - self.time_s)).powi(2),
         }
         self.time_s = time_s;
+    }
+}
+
+/// The most fields whose refinement waits for the first roll the image tells (each keeps its field's pyramid,
+/// some 0.4 MB at the default levels): 10 s of an interlaced video.
+const MAX_DEFERRED_REFINEMENTS: usize = 500;
+
+/// A field's 6-DoF refinement put off until the roll it starts from is known.
+struct DeferredRefinement<'a> {
+    /// Its place in the registration's fields.
+    field: usize,
+    plan: &'a FieldPlan,
+    pyramid: FieldPyramid,
+}
+
+/// Refines the fields of `deferred` (emptied) from the roll their mode (d) holds now, and puts the refined poses in
+/// their registrations.
+fn refine_deferred(
+    deferred: &mut Vec<DeferredRefinement<'_>>,
+    fields: &mut [FieldRegistration],
+    rig: &TrackerRig,
+    airway: &AirwayAtBreath<'_>,
+    scenes: &ScenePool<'_>,
+    options: &RegistrationOptions,
+) {
+    if options.up_to < Mode::Refined {
+        deferred.clear();
+        return;
+    }
+    let refined: Vec<(usize, Option<Refined>)> = deferred
+        .par_drain(..)
+        .map(|d| {
+            let roll = fields[d.field].pose(Mode::Roll).map_or(0.0, |p| p.roll_deg);
+            let refined = scenes
+                .with(|scene| refine_stage(rig, airway, scene, options, d.plan, &d.pyramid, roll));
+            (d.field, refined)
+        })
+        .collect();
+    for (index, refined) in refined {
+        let Some((pose, similarity, renders, ms)) = refined else {
+            continue;
+        };
+        let field = &mut fields[index];
+        field.renders += renders;
+        field.refine_ms = ms;
+        if let Some(p) = field.poses.iter_mut().find(|p| p.mode == Mode::Refined) {
+            p.pose = Some(pose);
+            p.similarity = Some(similarity);
+        }
     }
 }
 
