@@ -15,7 +15,7 @@ use carina_core::localisation::{
     TrackedField, TrackingOptions,
 };
 use carina_core::phantom::{self, Preset};
-use carina_core::registration::{Mode, RegistrationOptions};
+use carina_core::registration::{Mode, PoseStatus, RegistrationOptions};
 use common::case;
 
 /// A field a watch was shown: the field, its particles' weighted mean position, their count and total weight.
@@ -445,5 +445,62 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                 "seed {seed}: no dropout of 5 fields"
             );
         }
+        // From the recording's first frame, before the image first tells the roll: an EM dropout there (fields
+        // 6–13, their samples taken out) leaves the registration no pose, and the tracker keeps the roll carried
+        // back to the field before, turned as the video shows, not its chart's arbitrary zero.
+        let mut early = case
+            .register(
+                &inputs,
+                &RegistrationOptions {
+                    frames: 0..40,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+        let first_told = early
+            .fields
+            .iter()
+            .position(|f| {
+                !f.em_flagged
+                    && f.pose(Mode::Roll)
+                        .is_some_and(|p| p.status == PoseStatus::Registered)
+            })
+            .unwrap_or(early.fields.len());
+        assert!(
+            first_told >= 14,
+            "seed {seed}: roll told at field {first_told}"
+        );
+        let dropout = 6..14;
+        for f in &mut early.fields[dropout.clone()] {
+            f.sensor_in_ct = None;
+            f.em_error = None;
+            for p in &mut f.poses {
+                p.pose = None;
+                p.status = PoseStatus::NoTracker;
+            }
+        }
+        let tracked = track_camera(&early, &dynamics, &defaults).unwrap();
+        let roll_off = |k: usize| {
+            carina_core::registration::roll_between(
+                &true_at(&early.fields[k]).unwrap(),
+                &tracked.fields[k].pose,
+            )
+        };
+        let worst = dropout
+            .clone()
+            .map(|k| roll_off(k).abs())
+            .fold(0.0, f64::max);
+        eprintln!(
+            "seed {seed}: roll before the first told (field {first_told}), in a dropout: worst {worst:.1}°, \
+             the field before {:.1}°",
+            roll_off(dropout.start - 1)
+        );
+        assert!(tracked.fields[dropout.clone()]
+            .iter()
+            .all(|f| f.em == EmUse::Missing && f.roll_sd_deg > 90.0));
+        assert!(
+            worst <= roll_off(dropout.start - 1).abs() + 10.0,
+            "seed {seed}: roll in the dropout {worst:.1}° off"
+        );
     }
 }

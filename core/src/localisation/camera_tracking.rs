@@ -600,15 +600,24 @@ pub fn track_camera_watched(
         };
         let mean = &estimate.mean;
         let coordinates = Vector2::new(mean[DIRECTION[0]], mean[DIRECTION[1]]);
+        // Before the image first tells the roll: the registration's, carried back; in a field it has no pose of (an
+        // EM dropout) the last field's, turned as the video showed, not the chart's arbitrary zero.
         let (roll_deg, roll_sd_deg) = match roll_now {
             Some(r) => r,
-            None => (
-                field
+            None => {
+                let registered = field
                     .pose(Mode::Roll)
                     .and_then(|p| p.pose)
-                    .map_or(0.0, |p| chart.roll(&p.rotation).to_degrees()),
-                180.0 / 3f64.sqrt(),
-            ),
+                    .map(|p| chart.roll(&p.rotation).to_degrees());
+                let held = || {
+                    let last = tracked.last()?;
+                    let turn = field.image_turn.map_or(0.0, |t| {
+                        chart_turn(&chart, &registration.rig, last, field, t.degrees)
+                    });
+                    Some(wrap_degrees(last.roll_deg + turn))
+                };
+                (registered.or_else(held).unwrap_or(0.0), 180.0 / 3f64.sqrt())
+            }
         };
         let pose = Isometry3::from_parts(
             Translation3::new(mean[POSITION[0]], mean[POSITION[1]], mean[POSITION[2]]),
