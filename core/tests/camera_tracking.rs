@@ -448,24 +448,7 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
         // From the recording's first frame, before the image first tells the roll: an EM dropout there (fields
         // 6–13, their samples taken out) leaves the registration no pose, and the tracker keeps the roll carried
         // back to the field before, turned as the video shows, not its chart's arbitrary zero.
-        let mut early = case
-            .register(
-                &inputs,
-                &RegistrationOptions {
-                    frames: 0..40,
-                    ..Default::default()
-                },
-            )
-            .unwrap();
-        let first_told = early
-            .fields
-            .iter()
-            .position(|f| {
-                !f.em_flagged
-                    && f.pose(Mode::Roll)
-                        .is_some_and(|p| p.status == PoseStatus::Registered)
-            })
-            .unwrap_or(early.fields.len());
+        let (mut early, first_told) = case.register_from_start(&inputs);
         assert!(
             first_told >= 14,
             "seed {seed}: roll told at field {first_told}"

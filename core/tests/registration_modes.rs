@@ -6,7 +6,7 @@ use carina_core::evaluation::{field_errors, summarise, ModeSummary, PhantomTruth
 use carina_core::model_files::{parse_poses_csv, pose_rows, write_poses_csv};
 use carina_core::registration::{
     register_breathing_path, register_path, target_error_rms, CentreLines, IcpOptions, Mode,
-    PoseStatus, RegistrationError, RegistrationOptions,
+    RegistrationError, RegistrationOptions,
 };
 
 mod common;
@@ -119,24 +119,7 @@ fn every_mode_improves_on_the_one_before_against_the_truth() {
         // From the first frame: the fields before the first whose image tells the roll are refined from the roll
         // carried back to them, not from the tracker's own (arbitrary) one turned afterwards, which turned the
         // refinement's correction of the EM tip with it (1.8 mm from the airway against the tip's 1.4 on seed 1).
-        let from_start = case
-            .register(
-                &inputs,
-                &RegistrationOptions {
-                    frames: 0..40,
-                    ..Default::default()
-                },
-            )
-            .unwrap();
-        let first_told = from_start
-            .fields
-            .iter()
-            .position(|f| {
-                !f.em_flagged
-                    && f.pose(Mode::Roll)
-                        .is_some_and(|p| p.status == PoseStatus::Registered)
-            })
-            .unwrap();
+        let (from_start, first_told) = case.register_from_start(&inputs);
         let before: Vec<(usize, &str)> = from_start.fields[..first_told]
             .iter()
             .map(|f| (f.frame, f.field.name()))

@@ -16,8 +16,8 @@ use carina_core::model_files::{
 use carina_core::phantom::{self, Options, Preset};
 use carina_core::progress::Progress;
 use carina_core::registration::{
-    register_video, FieldOrder, RegistrationError, RegistrationInputs, RegistrationOptions,
-    VideoRegistration,
+    register_video, FieldOrder, Mode, PoseStatus, RegistrationError, RegistrationInputs,
+    RegistrationOptions, VideoRegistration,
 };
 
 /// The seeds a test runs on: those listed in the variable `name` (`1,12,3`), else `default`.
@@ -124,5 +124,28 @@ impl Case {
         )
         .unwrap();
         register_video(inputs, &mut frames, options, &Progress::none())
+    }
+
+    /// The first 40 frames registered by every mode, and the place of the first field whose image told the roll
+    /// (its sensor unflagged); the fields before it take the roll carried back from it.
+    pub fn register_from_start(
+        &self,
+        inputs: &RegistrationInputs<'_>,
+    ) -> (VideoRegistration, usize) {
+        let options = RegistrationOptions {
+            frames: 0..40,
+            ..Default::default()
+        };
+        let registration = self.register(inputs, &options).unwrap();
+        let first_told = registration
+            .fields
+            .iter()
+            .position(|f| {
+                !f.em_flagged
+                    && f.pose(Mode::Roll)
+                        .is_some_and(|p| p.status == PoseStatus::Registered)
+            })
+            .unwrap_or(registration.fields.len());
+        (registration, first_told)
     }
 }
