@@ -1042,7 +1042,8 @@ pub fn register_video(
             // Before any field has told the roll, the roll here is the tracker's arbitrary one: refined from it,
             // the camera would be placed about the wrong side of the coil, and turning it afterwards would turn
             // the refinement's correction of the EM tip with it.
-            let defer = last_camera.is_none()
+            let defer = options.up_to >= Mode::Refined
+                && last_camera.is_none()
                 && result.as_ref().is_some_and(|r| r.quality.refusal.is_none());
             rolls.push((status, roll.unwrap_or(0.0), defer));
         }
@@ -1155,10 +1156,6 @@ fn refine_deferred(
     scenes: &ScenePool<'_>,
     options: &RegistrationOptions,
 ) {
-    if options.up_to < Mode::Refined {
-        deferred.clear();
-        return;
-    }
     let refined: Vec<(usize, Option<Refined>)> = deferred
         .par_drain(..)
         .map(|d| {
