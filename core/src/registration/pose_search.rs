@@ -67,6 +67,11 @@ pub struct PoseEstimate {
     pub pose: Isometry3<f64>,
     pub similarity: f64,
     pub renders: usize,
+    /// The Gauss–Newton Hessian of the cost (`1 −` similarity) at the pose found, on the last level, in the
+    /// search's units (the shift in mm, the turn in degrees, both in the camera's own frame; the roll last):
+    /// how sharply the image pins each motion down, and which motions it cannot tell apart (down a round
+    /// bronchus, a roll and a shift across the view that make the same picture). `None` from the simplex.
+    pub curvature: Option<Matrix6<f64>>,
 }
 
 /// The start pose moved by `x` = (shift in mm, turn in degrees), both in the camera's own frame.
@@ -144,6 +149,7 @@ impl CostFunction for Simplex<'_> {
 #[derive(Debug, Clone)]
 struct Evaluated {
     x: Vec<f64>,
+    curvature: Matrix6<f64>,
     cost: f64,
     score: f64,
     gradient: Vec<f64>,
@@ -155,8 +161,8 @@ struct Evaluated {
 struct GaussNewton<'a> {
     level: Level<'a>,
     last: RefCell<Option<Evaluated>>,
-    /// Every pose rendered and its similarity, to report the best one's.
-    scores: RefCell<Vec<(Vec<f64>, f64)>>,
+    /// Every pose rendered, to report the best one's similarity and curvature.
+    scores: RefCell<Vec<Evaluated>>,
 }
 
 impl GaussNewton<'_> {
@@ -184,6 +190,7 @@ impl GaussNewton<'_> {
         let evaluated = match linear {
             None => Evaluated {
                 x: x.to_vec(),
+                curvature: Matrix6::zeros(),
                 cost: 10.0,
                 score: f64::NEG_INFINITY,
                 gradient: vec![0.0; 6],
@@ -207,6 +214,7 @@ impl GaussNewton<'_> {
                     + Matrix6::from_diagonal(&prior_curvature);
                 Evaluated {
                     x: x.to_vec(),
+                    curvature: hessian,
                     cost: linear.cost + prior_cost,
                     score: linear.score(),
                     gradient: gradient.iter().copied().collect(),
@@ -216,9 +224,7 @@ impl GaussNewton<'_> {
                 }
             }
         };
-        self.scores
-            .borrow_mut()
-            .push((evaluated.x.clone(), evaluated.score));
+        self.scores.borrow_mut().push(evaluated.clone());
         *self.last.borrow_mut() = Some(evaluated.clone());
         evaluated
     }
@@ -259,6 +265,7 @@ pub fn refine_pose(
     let renders = Cell::new(0);
     let mut x = vec![0.0; 6];
     let mut similarity = f64::NEG_INFINITY;
+    let mut curvature = None;
     for level in levels {
         let level_search = Level {
             scene,
@@ -271,22 +278,24 @@ pub fn refine_pose(
         let found = if measure.linearises() {
             trust_region(level_search, &x)
         } else {
-            simplex(level_search, &x)
+            simplex(level_search, &x).map(|(best, score)| (best, score, None))
         };
-        if let Some((best, score)) = found {
+        if let Some((best, score, at_best)) = found {
             x = best;
             similarity = score;
+            curvature = at_best;
         }
     }
     PoseEstimate {
         pose: moved(start, &x),
         similarity,
         renders: renders.get(),
+        curvature,
     }
 }
 
-/// The trust region's steps from `x` on one level: the best pose and its similarity.
-fn trust_region(level: Level<'_>, x: &[f64]) -> Option<(Vec<f64>, f64)> {
+/// The trust region's steps from `x` on one level: the best pose, its similarity and its cost's Hessian.
+fn trust_region(level: Level<'_>, x: &[f64]) -> Option<(Vec<f64>, f64, Option<Matrix6<f64>>)> {
     let search = *level.search;
     let problem = GaussNewton {
         level,
@@ -304,13 +313,13 @@ fn trust_region(level: Level<'_>, x: &[f64]) -> Option<(Vec<f64>, f64)> {
         .ok()?;
     let best = outcome.state.best_param?;
     let problem = outcome.problem.problem?;
-    let score = problem
+    let (score, curvature) = problem
         .scores
         .borrow()
         .iter()
-        .find(|(at, _)| *at == best)
-        .map(|s| s.1)?;
-    Some((best, score))
+        .find(|e| e.x == best)
+        .map(|e| (e.score, e.curvature))?;
+    Some((best, score, Some(curvature)))
 }
 
 /// The simplex's search from `x` on one level: the best pose and its similarity.

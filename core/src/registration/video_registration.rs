@@ -188,6 +188,9 @@ pub struct FieldRegistration {
     /// Time spent on this field's shading and roll (mode d), and on its 6-DoF refinement (mode e), ms.
     pub roll_ms: f64,
     pub refine_ms: f64,
+    /// The 6-DoF refinement's curvature at its pose ([`super::PoseEstimate::curvature`]): which motions of the
+    /// camera the image pins down there, and which it cannot tell apart.
+    pub refined_curvature: Option<nalgebra::Matrix6<f64>>,
     /// The camera's turn about its view axis since the field before, read from the video's texture
     /// ([`super::image_turn`]): in an interlaced video, half the turn since the field of this one's order two
     /// back where that reads, so that the turns summed over a stretch are the turn between its ends; absent for
@@ -681,7 +684,14 @@ fn sensor_pose(sample: &Sample) -> Isometry3<f64> {
 }
 
 /// A 6-DoF refinement's pose, similarity, renders and time (ms).
-type Refined = (Isometry3<f64>, f64, usize, f64);
+/// A field's 6-DoF refinement.
+struct Refined {
+    pose: Isometry3<f64>,
+    similarity: f64,
+    renders: usize,
+    ms: f64,
+    curvature: Option<nalgebra::Matrix6<f64>>,
+}
 
 /// The image part of one field: shape from shading, the roll, and (for mode e) nothing yet.
 struct ImageResult {
@@ -1166,15 +1176,16 @@ fn refine_deferred(
         })
         .collect();
     for (index, refined) in refined {
-        let Some((pose, similarity, renders, ms)) = refined else {
+        let Some(refined) = refined else {
             continue;
         };
         let field = &mut fields[index];
-        field.renders += renders;
-        field.refine_ms = ms;
+        field.renders += refined.renders;
+        field.refine_ms = refined.ms;
+        field.refined_curvature = refined.curvature;
         if let Some(p) = field.poses.iter_mut().find(|p| p.mode == Mode::Refined) {
-            p.pose = Some(pose);
-            p.similarity = Some(similarity);
+            p.pose = Some(refined.pose);
+            p.similarity = Some(refined.similarity);
         }
     }
 }
@@ -1372,12 +1383,13 @@ fn refine_stage(
         &PqAgreement,
         &options.pose,
     );
-    Some((
-        found.pose,
-        found.similarity,
-        found.renders,
-        1e3 * started.elapsed().as_secs_f64(),
-    ))
+    Some(Refined {
+        pose: found.pose,
+        similarity: found.similarity,
+        renders: found.renders,
+        ms: 1e3 * started.elapsed().as_secs_f64(),
+        curvature: found.curvature,
+    })
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1428,11 +1440,11 @@ fn assemble(
                     status,
                 },
                 Mode::Refined => match (&refined, refusal) {
-                    (Some((pose, similarity, _, _)), None) => ModePose {
+                    (Some(found), None) => ModePose {
                         mode,
-                        pose: Some(*pose),
+                        pose: Some(found.pose),
                         roll_deg: roll,
-                        similarity: Some(*similarity),
+                        similarity: Some(found.similarity),
                         status,
                     },
                     _ => ModePose {
@@ -1472,9 +1484,14 @@ fn assemble(
         roll_contrast: image
             .as_ref()
             .and_then(|i| i.roll.as_ref().map(|r| r.contrast)),
-        renders: image.as_ref().map_or(0, |i| i.renders) + refined.as_ref().map_or(0, |r| r.2),
+        renders: image.as_ref().map_or(0, |i| i.renders)
+            + refined.as_ref().map_or(0, |r| r.renders),
         roll_ms: image.as_ref().map_or(0.0, |i| i.ms),
-        refine_ms: refined.as_ref().map_or(0.0, |r| r.3),
+        refine_ms: refined.as_ref().map_or(0.0, |r| r.ms),
+        refined_curvature: refined
+            .as_ref()
+            .filter(|_| refusal.is_none())
+            .and_then(|r| r.curvature),
         image_turn: None,
         poses,
     }
