@@ -15,7 +15,7 @@ use serde::Serialize;
 use super::airway_lumen::AirwayLumen;
 use super::condensation::{Condensation, Fusion, Measurement, MeasurementError};
 use super::em_smoother::ConstantVelocity;
-use super::roll_track::{RollReading, RollTrack, RollTracking};
+use super::roll_track::{ReadingSource, RollReading, RollTrack, RollTracking};
 use crate::dynamics::{Ar2Model, DirectionChart, CAMERA_STATE};
 use crate::registration::video_registration::{
     FieldRegistration, Mode, ModePose, PoseStatus, VideoRegistration,
@@ -457,7 +457,7 @@ pub fn track_camera_watched(
             _ => roll.predict(dt),
         }
         // The roll first: the EM tip is carried onto the lens at it.
-        let roll_reading = roll_reading(field, &chart, &roll);
+        let roll_reading = roll_reading(field, &chart, &roll, options);
         let anchor = anchors.get(&(field.frame, field.field));
         let roll_use = match (anchor, roll_reading) {
             (Some(pose), _) => {
@@ -711,6 +711,7 @@ fn roll_reading(
     field: &FieldRegistration,
     chart: &DirectionChart,
     track: &RollTrack,
+    options: &TrackingOptions,
 ) -> Option<(f64, f64)> {
     // The roll was searched about the coil's axis as the tracker gave it, and where the tracker flagged its
     // sample that axis is wrong: the views it compared were not the camera's, and their best roll can be any.
@@ -725,8 +726,30 @@ fn roll_reading(
     let pose = refined
         .or_else(|| field.pose(Mode::Roll).filter(told))?
         .pose?;
-    let sd = track.reading_sd(field.roll_contrast.unwrap_or(0.0), refined.is_some());
+    let source = match refined {
+        Some(_) => ReadingSource::Refined {
+            pinned_sd_deg: field.refined_curvature.map(|c| pinned_roll_sd(&c, options)),
+        },
+        None => ReadingSource::RollSearch,
+    };
+    let sd = track.reading_sd(field.roll_contrast.unwrap_or(0.0), source);
     Some((chart.roll(&pose.rotation).to_degrees(), sd))
+}
+
+/// How closely the 6-DoF refinement's `curvature` (search units: mm, degrees; the roll last) pins the roll down,
+/// degrees: its standard deviation with the other five motions let go, the shift held by the EM tip's spread and
+/// the tilt by its view's ([`RollTracking::curvature_nats`]). Infinite where the curvature says nothing of it.
+fn pinned_roll_sd(curvature: &nalgebra::Matrix6<f64>, options: &TrackingOptions) -> f64 {
+    let mut information = curvature * options.roll.curvature_nats;
+    for i in 0..3 {
+        information[(i, i)] += options.em_sd_mm.powi(-2);
+    }
+    for i in 3..5 {
+        information[(i, i)] += options.em_direction_sd_deg.powi(-2);
+    }
+    information
+        .try_inverse()
+        .map_or(f64::INFINITY, |c| c[(5, 5)].max(0.0).sqrt())
 }
 
 fn image_use(field: &FieldRegistration, options: &TrackingOptions, em: EmUse) -> ImageUse {
@@ -968,4 +991,41 @@ pub fn track_registration_watched(
         Fusion::Sum => sum,
         Fusion::Product => product,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix6;
+
+    #[test]
+    fn a_roll_the_image_ties_to_a_shift_is_pinned_only_as_well_as_the_tip_pins_the_shift() {
+        let options = TrackingOptions::default();
+        let nats = options.roll.curvature_nats;
+        // Every motion sharply pinned, the roll on its own: its spread is the curvature's.
+        let mut sharp = Matrix6::from_diagonal_element(100.0);
+        sharp[(5, 5)] = 2.0;
+        let alone = pinned_roll_sd(&sharp, &options);
+        assert!((alone - 1.0 / (2.0 * nats).sqrt()).abs() < 1e-9, "{alone}");
+        // Down a round bronchus: a shift across the view of 0.05 mm a degree of roll makes the same picture, so
+        // the cost sees only (x − 0.05·roll), however sharply. The roll is then known to the tip's spread across
+        // the view over 0.05 mm a degree, and no better.
+        let k = 0.05;
+        let mut tied = Matrix6::from_diagonal_element(100.0);
+        let a = 1e4;
+        tied[(0, 0)] = a;
+        tied[(0, 5)] = -a * k;
+        tied[(5, 0)] = -a * k;
+        tied[(5, 5)] = a * k * k;
+        let pinned = pinned_roll_sd(&tied, &options);
+        let expected = options.em_sd_mm / k;
+        assert!(
+            (pinned / expected - 1.0).abs() < 0.01,
+            "{pinned} against {expected}"
+        );
+        // What the image says of the roll is the same in both (a·k² = 25 against 2), yet tied to the shift it
+        // is pinned a hundred times less closely.
+        assert!(pinned > 100.0 * alone);
+        assert!(pinned_roll_sd(&Matrix6::zeros(), &options).is_infinite());
+    }
 }

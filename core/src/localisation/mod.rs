@@ -17,4 +17,4 @@ pub use camera_tracking::{
 };
 pub use condensation::{Condensation, Estimate, Fusion, Measurement, MeasurementError};
 pub use em_smoother::ConstantVelocity;
-pub use roll_track::{RollReading, RollTrack, RollTracking};
+pub use roll_track::{ReadingSource, RollReading, RollTrack, RollTracking};

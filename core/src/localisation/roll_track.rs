@@ -27,6 +27,21 @@ pub struct RollTracking {
     /// refinement did not register, is this many times as wide: the tip's millimetre of error is taken up by a
     /// wrong roll (its readings scatter some 2.4 times as widely as the refined pose's on the same fields).
     pub unrefined_widening: f64,
+    /// The 6-DoF refinement's curvature ([`crate::registration::PoseEstimate::curvature`]) says how closely the
+    /// image pins the roll down once the lens's place across the view, which a roll about the coil swings round,
+    /// is let go within the EM tip's own spread: its cost's Hessian worth this many nats a unit, the tip's
+    /// spreads the prior on the shift and the tilt. Down a round bronchus a roll and a shift across the view
+    /// make the same picture, and the roll is pinned only as well as the tip's millimetre pins the place: the
+    /// readings there agree with each other on a roll some tens of degrees wrong (their errors come from the same
+    /// wall and the same EM error, so they do not average out). On the demo phantom's whole recordings readings
+    /// pinned within 8° (at 50 nats) are good to 1.2° RMS, those pinned to 16–32° are 34° RMS off, three in four
+    /// further than 15°, a third of them at a contrast above 0.1.
+    pub curvature_nats: f64,
+    /// A refined reading pinned within this many degrees is taken at its contrast's spread; one pinned less
+    /// closely, at that spread times the ratio to the power `pinned_power`: as a spread, the curvature's is some
+    /// five times too wide where it is small and too narrow where it is large.
+    pub pinned_sd_deg: f64,
+    pub pinned_power: f64,
     /// A reading further than this many standard deviations of its innovation is refused.
     pub gate_sd: f64,
     /// After this many readings refused in a row, the track restarts at the next; once it has taken
@@ -52,6 +67,9 @@ impl Default for RollTracking {
             reading_sd_deg: 3.0,
             clear_contrast: 0.05,
             unrefined_widening: 2.5,
+            curvature_nats: 50.0,
+            pinned_sd_deg: 6.0,
+            pinned_power: 3.0,
             gate_sd: 4.0,
             restart_after: 8,
             confirmed_after: 25,
@@ -61,6 +79,16 @@ impl Default for RollTracking {
             start_rate_sd_deg: 20.0,
         }
     }
+}
+
+/// Where a reading of the roll comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReadingSource {
+    /// The 6-DoF refinement's pose, its roll pinned by the refinement's curvature to within `pinned_sd_deg`
+    /// ([`RollTracking::curvature_nats`]) where that is known.
+    Refined { pinned_sd_deg: Option<f64> },
+    /// The roll search alone (mode d).
+    RollSearch,
 }
 
 /// What a reading did to the track.
@@ -122,11 +150,16 @@ impl RollTrack {
     }
 
     /// A reading's standard deviation, degrees: its sweep's `contrast`, and whether it comes from the refined
-    /// pose.
-    pub fn reading_sd(&self, contrast: f64, refined: bool) -> f64 {
+    /// pose and, if so, how closely the refinement's curvature pinned its roll (degrees, where it says).
+    pub fn reading_sd(&self, contrast: f64, source: ReadingSource) -> f64 {
         let o = &self.options;
         let faint = (o.clear_contrast / contrast.max(1e-3)).max(1.0);
-        let widening = if refined { 1.0 } else { o.unrefined_widening };
+        let widening = match source {
+            ReadingSource::Refined { pinned_sd_deg } => pinned_sd_deg.map_or(1.0, |pinned| {
+                (pinned / o.pinned_sd_deg).powf(o.pinned_power).max(1.0)
+            }),
+            ReadingSource::RollSearch => o.unrefined_widening,
+        };
         o.reading_sd_deg * faint * widening
     }
 
@@ -209,6 +242,51 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, Normal};
+
+    const REFINED: ReadingSource = ReadingSource::Refined {
+        pinned_sd_deg: None,
+    };
+
+    /// A track held at 0° by the video's turns, then read `fields` times at a roll drifting steadily to `to`
+    /// degrees, each reading clear and pinned to within `pinned` degrees: where the track ends.
+    fn after_a_drift(pinned: f64, to: f64, fields: usize) -> f64 {
+        let mut track = RollTrack::new(RollTracking::default());
+        for _ in 0..40 {
+            track.predict_turned(0.02, 0.0, 0.9);
+            track.read(0.0, track.reading_sd(0.3, REFINED));
+        }
+        let source = ReadingSource::Refined {
+            pinned_sd_deg: Some(pinned),
+        };
+        for k in 1..=fields {
+            track.predict_turned(0.02, 0.0, 0.9);
+            track.read(to * k as f64 / fields as f64, track.reading_sd(0.3, source));
+        }
+        track.estimate().unwrap().0
+    }
+
+    #[test]
+    fn readings_the_curvature_does_not_pin_do_not_draw_the_track_off() {
+        // Seed 3's narrow bronchus: clear readings drifting 50° off over some ninety fields, which the
+        // refinement's curvature pins to no better than 20-25°.
+        let unpinned = after_a_drift(24.0, -50.0, 90);
+        assert!(unpinned.abs() < 5.0, "{unpinned:.1}°");
+        // The same drift pinned as closely as a told roll is, the track follows.
+        let pinned = after_a_drift(4.0, -50.0, 90);
+        assert!((pinned + 50.0).abs() < 10.0, "{pinned:.1}°");
+        let options = RollTracking::default();
+        let track = RollTrack::new(options);
+        let at = |pinned: f64| {
+            track.reading_sd(
+                0.3,
+                ReadingSource::Refined {
+                    pinned_sd_deg: Some(pinned),
+                },
+            )
+        };
+        assert_eq!(at(options.pinned_sd_deg / 2.0), options.reading_sd_deg);
+        assert!((at(2.0 * options.pinned_sd_deg) - 8.0 * options.reading_sd_deg).abs() < 1e-9);
+    }
 
     #[test]
     fn a_turning_roll_is_followed_across_the_wrap_and_its_false_readings_refused() {
@@ -337,13 +415,13 @@ mod tests {
         let mut track = RollTrack::new(options);
         for _ in 0..40 {
             track.predict_turned(0.02, 0.0, 0.9);
-            track.read(0.0, track.reading_sd(0.3, true));
+            track.read(0.0, track.reading_sd(0.3, REFINED));
         }
-        let clear = track.reading_sd(0.3, true);
-        let faint = track.reading_sd(0.01, true);
+        let clear = track.reading_sd(0.3, REFINED);
+        let faint = track.reading_sd(0.01, REFINED);
         assert!((clear - options.reading_sd_deg).abs() < 1e-12);
         assert!(faint > 3.0 * clear, "{faint} against {clear}");
-        assert!(track.reading_sd(0.3, false) > 2.0 * clear);
+        assert!(track.reading_sd(0.3, ReadingSource::RollSearch) > 2.0 * clear);
         // A stretch of faint readings agreeing on a roll 12° off pulls the track a little way, and a stretch of
         // faint readings 90° off, however long, neither moves nor restarts it.
         for _ in 0..30 {
