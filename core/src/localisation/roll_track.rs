@@ -33,9 +33,9 @@ pub struct RollTracking {
     /// spreads the prior on the shift and the tilt. Down a round bronchus a roll and a shift across the view
     /// make the same picture, and the roll is pinned only as well as the tip's millimetre pins the place: the
     /// readings there agree with each other on a roll some tens of degrees wrong (their errors come from the same
-    /// wall and the same EM error, so they do not average out). On the demo phantom's whole recordings readings
-    /// pinned within 8° (at 50 nats) are good to 1.2° RMS, those pinned to 16–32° are 34° RMS off, three in four
-    /// further than 15°, a third of them at a contrast above 0.1.
+    /// wall and the same EM error, so they do not average out). Over the demo phantom's whole recording of seed
+    /// 3, readings pinned within 8° (at 50 nats) are good to 1.2° RMS, those pinned to 16–32° are 34° RMS off,
+    /// three in four further than 15°, two in five at a contrast above 0.1.
     pub curvature_nats: f64,
     /// A refined reading pinned within this many degrees is taken at its contrast's spread; one pinned less
     /// closely, at that spread times the ratio to the power `pinned_power`: as a spread, the curvature's is some
