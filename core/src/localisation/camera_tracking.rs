@@ -40,6 +40,15 @@ pub struct TrackingOptions {
     /// a lower score widens them as 1/√score.
     pub image_sd_mm: f64,
     pub image_direction_sd_deg: f64,
+    /// Where set, the registration's pose is also as uncertain as the 6-DoF refinement's curvature says
+    /// ([`crate::registration::PoseEstimate::curvature`], its cost's Hessian worth this many nats a unit): along
+    /// the motions the image does not pin down (the depth down a straight tube, a shift across a round bronchus
+    /// that a roll makes up for) its pose is wider than the quality score alone says, and the EM tip is leant on
+    /// there ([`curvature_covariance`]). On the demo phantom's tests, 1 000 nats takes (f) from 0.637 to 0.612 mm
+    /// relative to the airway on seed 12 and from 0.638 to 0.622 mm on seed 4 (the mean over four filter seeds),
+    /// seed 1 level (0.457 against 0.463 mm); 50 nats, the roll's, is far too wide for the position (0.90 mm on
+    /// seed 4).
+    pub image_curvature_nats: Option<f64>,
     /// Below this quality score the registration's pose is not used.
     pub min_image_score: f64,
     /// The registration's pose of a field whose EM reading is flagged or missing is not used: the registration
@@ -84,6 +93,7 @@ impl Default for TrackingOptions {
             flagged_em_widening: Some(3.0),
             image_sd_mm: 0.2,
             image_direction_sd_deg: 0.2,
+            image_curvature_nats: Some(1000.0),
             min_image_score: 0.2,
             image_needs_em: false,
             start_sd_mm: 1.5,
@@ -513,13 +523,21 @@ pub fn track_camera_watched(
             if let Some(pose) = field.pose(Mode::Refined).and_then(|p| p.pose) {
                 let score = field.quality.map_or(1.0, |q| q.score).clamp(0.05, 1.0);
                 let widen = 1.0 / score.sqrt();
-                measurements.push(reading(
+                let mut image_reading = reading(
                     &pose,
                     &chart,
                     options.image_sd_mm * widen,
                     image_rad * widen,
                     0.0,
-                ));
+                );
+                if let (Some(nats), Some(curvature)) =
+                    (options.image_curvature_nats, &field.refined_curvature)
+                {
+                    if let Some(c) = curvature_covariance(&pose, curvature, &chart, nats) {
+                        image_reading.covariance += c;
+                    }
+                }
+                measurements.push(image_reading);
             }
         }
         // The reviewer's pose: the field's state is known, so the particles start again about it at its spread.
@@ -734,6 +752,51 @@ fn roll_reading(
     };
     let sd = track.reading_sd(field.roll_contrast.unwrap_or(0.0), source);
     Some((chart.roll(&pose.rotation).to_degrees(), sd))
+}
+
+/// How far the roll is let go where the image's curvature ties it to a shift across the view (down a round
+/// bronchus): a roll the image leaves open is still known within some tens of degrees (the roll track's), and
+/// a combination of roll and shift the curvature leaves wholly free would otherwise have no finite spread.
+const CURVATURE_ROLL_PRIOR_DEG: f64 = 30.0;
+
+/// The covariance of the state (position, view in `chart`) that the 6-DoF refinement's `curvature` (search
+/// units: mm and degrees in the camera's own frame, the roll last) gives the registered `pose`, its cost worth
+/// `nats` a unit: the search's motions carried to the state to first order, the roll let go (it moves neither)
+/// within 30° (`CURVATURE_ROLL_PRIOR_DEG`). `None` where the curvature is not a covariance's inverse.
+pub fn curvature_covariance(
+    pose: &Isometry3<f64>,
+    curvature: &nalgebra::Matrix6<f64>,
+    chart: &DirectionChart,
+    nats: f64,
+) -> Option<DMatrix<f64>> {
+    let state = |p: &Isometry3<f64>| {
+        let c = chart.coordinates(&view(p));
+        nalgebra::Vector5::new(
+            p.translation.vector.x,
+            p.translation.vector.y,
+            p.translation.vector.z,
+            c.x,
+            c.y,
+        )
+    };
+    let at = state(pose);
+    let step = 1e-3;
+    let mut jacobian = nalgebra::Matrix5x6::zeros();
+    for i in 0..6 {
+        let mut x = [0.0; 6];
+        x[i] = step;
+        let column = (state(&crate::registration::pose_search::moved(pose, &x)) - at) / step;
+        jacobian.set_column(i, &column);
+    }
+    let mut information = curvature * nats;
+    information[(5, 5)] += CURVATURE_ROLL_PRIOR_DEG.powi(-2);
+    let search = information.try_inverse()?;
+    let c = jacobian * search * jacobian.transpose();
+    if !c.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let c = (c + c.transpose()) / 2.0;
+    Some(DMatrix::from_fn(5, 5, |i, j| c[(i, j)]))
 }
 
 /// How closely the 6-DoF refinement's `curvature` (search units: mm, degrees; the roll last) pins the roll down,
@@ -1027,5 +1090,56 @@ mod tests {
         // is pinned a hundred times less closely.
         assert!(pinned > 100.0 * alone);
         assert!(pinned_roll_sd(&Matrix6::zeros(), &options).is_infinite());
+    }
+
+    #[test]
+    fn the_image_is_as_uncertain_as_its_curvature_along_the_motions_it_does_not_pin() {
+        let nats = 1000.0;
+        // A camera looking along the CT's x, its own x along the CT's y: the curvature's motions are the
+        // camera's, the covariance the CT's.
+        let rotation = nalgebra::UnitQuaternion::from_matrix(&nalgebra::Matrix3::from_columns(&[
+            Vector3::y(),
+            Vector3::z(),
+            Vector3::x(),
+        ]));
+        let pose = Isometry3::from_parts(Translation3::new(10.0, -4.0, 30.0), rotation);
+        let chart = DirectionChart::new(&view(&pose));
+        // Across the view pinned to (1000·4)^-½ mm, the depth to (1000·0.25)^-½, each tilt to (1000·9)^-½°.
+        let curvature =
+            Matrix6::from_diagonal(&nalgebra::Vector6::new(4.0, 4.0, 0.25, 9.0, 9.0, 2.0));
+        let c = curvature_covariance(&pose, &curvature, &chart, nats).unwrap();
+        let across = 1.0 / (nats * 4.0);
+        let depth = 1.0 / (nats * 0.25);
+        // The depth is along the view (the CT's x), across it the CT's y and z.
+        for (i, expected) in [(0, depth), (1, across), (2, across)] {
+            assert!(
+                (c[(i, i)] / expected - 1.0).abs() < 1e-3,
+                "{i}: {} against {expected}",
+                c[(i, i)]
+            );
+        }
+        assert!(c[(0, 1)].abs() < 1e-9 && c[(1, 2)].abs() < 1e-9);
+        let tilt = 1f64.to_radians().powi(2) / (nats * 9.0);
+        assert!(((c[(3, 3)] + c[(4, 4)]) / (2.0 * tilt) - 1.0).abs() < 1e-3);
+        assert!(c[(0, 3)].abs() < 1e-12);
+
+        // Down a round bronchus the cost sees only (x − 0.05·roll): the shift across the view is then known
+        // only as well as the roll, let go within 30°, pins it: 0.05 mm a degree over 30°, 1.5 mm.
+        let k = 0.05;
+        let a = 4.0;
+        let mut tied = curvature;
+        tied[(0, 0)] = a;
+        tied[(0, 5)] = -a * k;
+        tied[(5, 0)] = -a * k;
+        tied[(5, 5)] = a * k * k;
+        let c = curvature_covariance(&pose, &tied, &chart, nats).unwrap();
+        // The camera's x is the CT's y.
+        let expected = (k * 30.0).powi(2) + 1.0 / (nats * a);
+        assert!(
+            (c[(1, 1)] / expected - 1.0).abs() < 1e-3,
+            "{} against {expected}",
+            c[(1, 1)]
+        );
+        assert!((c[(2, 2)] / across - 1.0).abs() < 1e-3);
     }
 }

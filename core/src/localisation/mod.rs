@@ -10,10 +10,11 @@ mod roll_track;
 
 pub use airway_lumen::{AirwayLumen, LumenOptions};
 pub use camera_tracking::{
-    add_smoothed, constant_velocity_dynamics, default_camera_dynamics, field_step, smooth_em,
-    track_camera, track_camera_watched, track_camera_within, track_registration,
-    track_registration_watched, Anchor, CameraTrack, EmUse, FieldWatch, ImageUse, ParticleCloud,
-    RollUse, SmootherOptions, TrackedField, TrackingError, TrackingOptions,
+    add_smoothed, constant_velocity_dynamics, curvature_covariance, default_camera_dynamics,
+    field_step, smooth_em, track_camera, track_camera_watched, track_camera_within,
+    track_registration, track_registration_watched, Anchor, CameraTrack, EmUse, FieldWatch,
+    ImageUse, ParticleCloud, RollUse, SmootherOptions, TrackedField, TrackingError,
+    TrackingOptions,
 };
 pub use condensation::{Condensation, Estimate, Fusion, Measurement, MeasurementError};
 pub use em_smoother::ConstantVelocity;
