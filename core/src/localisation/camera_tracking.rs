@@ -256,6 +256,13 @@ fn view(pose: &Isometry3<f64>) -> Unit<Vector3<f64>> {
     Unit::new_normalize(pose.rotation * Vector3::z())
 }
 
+/// The state a camera pose stands for: its position and its view in `chart`.
+fn camera_state(pose: &Isometry3<f64>, chart: &DirectionChart) -> nalgebra::Vector5<f64> {
+    let p = pose.translation.vector;
+    let c = chart.coordinates(&view(pose));
+    nalgebra::Vector5::new(p.x, p.y, p.z, c.x, c.y)
+}
+
 /// A reading of the state from a camera pose with per-axis spreads.
 fn reading(
     pose: &Isometry3<f64>,
@@ -264,12 +271,10 @@ fn reading(
     sd_rad: f64,
     extra_mm2: f64,
 ) -> Measurement {
-    let p = pose.translation.vector;
-    let c = chart.coordinates(&view(pose));
     let position = sd_mm * sd_mm + extra_mm2;
     Measurement {
         components: vec![0, 1, 2, 3, 4],
-        value: DVector::from_vec(vec![p.x, p.y, p.z, c.x, c.y]),
+        value: DVector::from_column_slice(camera_state(pose, chart).as_slice()),
         covariance: DMatrix::from_diagonal(&DVector::from_vec(vec![
             position,
             position,
@@ -769,23 +774,14 @@ pub fn curvature_covariance(
     chart: &DirectionChart,
     nats: f64,
 ) -> Option<DMatrix<f64>> {
-    let state = |p: &Isometry3<f64>| {
-        let c = chart.coordinates(&view(p));
-        nalgebra::Vector5::new(
-            p.translation.vector.x,
-            p.translation.vector.y,
-            p.translation.vector.z,
-            c.x,
-            c.y,
-        )
-    };
-    let at = state(pose);
+    let at = camera_state(pose, chart);
     let step = 1e-3;
     let mut jacobian = nalgebra::Matrix5x6::zeros();
     for i in 0..6 {
         let mut x = [0.0; 6];
         x[i] = step;
-        let column = (state(&crate::registration::pose_search::moved(pose, &x)) - at) / step;
+        let moved = crate::registration::pose_search::moved(pose, &x);
+        let column = (camera_state(&moved, chart) - at) / step;
         jacobian.set_column(i, &column);
     }
     let mut information = curvature * nats;
