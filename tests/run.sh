@@ -23,10 +23,24 @@ fi
 # linted (eslint), then bundled by esbuild into static/build/; three.js from npm into static/vendor/ (neither is
 # committed).
 (cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent check && npm run --silent build)
-# Rerun's own reader (pip's rerun-sdk, the SDK's version) to verify the recordings the tracking jobs write.
-if python3 -m venv tests/.venv >/dev/null 2>&1 \
-  && tests/.venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk==0.36.3; then
-  tests/.venv/bin/rerun analytics disable >/dev/null 2>&1 || true
+# What only the test runs need comes from the registries while the test binaries build: rerun-sdk (Rerun's own
+# reader, the SDK's version, to verify the recordings the tracking jobs write), moto (a real S3 server for the
+# scale-out tests: several servers and workers on one bucket), and the browser tests' playwright-core.
+fetched="$(mktemp -d)"
+(
+  if python3 -m venv tests/.venv >/dev/null 2>&1 \
+    && tests/.venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk==0.36.3; then
+    tests/.venv/bin/rerun analytics disable >/dev/null 2>&1 || true
+    touch "$fetched/rerun"
+    tests/.venv/bin/pip install --quiet --disable-pip-version-check 'moto[server]==5.2.7' && touch "$fetched/moto"
+  fi
+  (cd tests && npm ci --no-audit --no-fund --loglevel=error) && touch "$fetched/playwright"
+) >"$fetched/log" 2>&1 &
+fetching=$!
+cargo test --workspace --all-targets --no-run
+wait "$fetching" || true
+cat "$fetched/log" >&2
+if [ -e "$fetched/rerun" ]; then
   export RERUN_BIN="$PWD/tests/.venv/bin/rerun"
 elif [ -n "${CI:-}" ]; then
   echo "tests/run.sh: cannot install rerun-sdk 0.36.3 from PyPI to verify the recordings" >&2
@@ -34,8 +48,7 @@ elif [ -n "${CI:-}" ]; then
 else
   echo "tests/run.sh: rerun-sdk could not be installed, so the recordings are not verified" >&2
 fi
-# A real S3 server (moto, from PyPI) for the scale-out tests: several servers and workers on one bucket.
-if tests/.venv/bin/pip install --quiet --disable-pip-version-check 'moto[server]==5.2.7'; then
+if [ -e "$fetched/moto" ]; then
   export CARINA_TEST_MOTO="$PWD/tests/.venv/bin/moto_server"
 elif [ -n "${CI:-}" ]; then
   echo "tests/run.sh: cannot install moto from PyPI for the S3 tests" >&2
@@ -43,7 +56,12 @@ elif [ -n "${CI:-}" ]; then
 else
   echo "tests/run.sh: moto could not be installed, so the S3 tests are skipped" >&2
 fi
-cargo test --workspace --all-targets
+if [ ! -e "$fetched/playwright" ]; then
+  echo "tests/run.sh: cannot install the browser tests' npm packages" >&2
+  exit 1
+fi
 
-(cd tests && npm ci --no-audit --no-fund --loglevel=error)
+# The test binaries, two at a time (scripts/run_test_binaries.py says why), then the browser tests against the
+# binary they built.
+python3 scripts/run_test_binaries.py
 CARINA_BIN="$PWD/target/debug/carina" CHROMIUM="$chromium" npm --prefix tests test

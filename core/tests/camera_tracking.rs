@@ -270,6 +270,34 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                 m.fields
             );
         }
+        // Through the burst the flagged tip is left out: the track follows the image, not the distorted tip.
+        let burst_rms = |name: &str| {
+            let e: Vec<f64> = errors
+                .iter()
+                .filter(|e| e.mode == name && e.em_flagged)
+                .map(|e| e.position_airway_mm)
+                .collect();
+            let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len().max(1) as f64).sqrt();
+            (rms, e.len())
+        };
+        let ((burst_f, burst_fields), (burst_c, _), (burst_e, _)) =
+            (burst_rms("f"), burst_rms("c"), burst_rms("e"));
+        eprintln!(
+            "seed {seed}: burst ({burst_fields} fields) RMS relative to the airway: (f) {burst_f:.2} mm, \
+             (e) {burst_e:.2} mm, the tip (c) {burst_c:.2} mm"
+        );
+        assert!(
+            burst_fields > 50,
+            "seed {seed}: {burst_fields} flagged fields"
+        );
+        assert!(
+            sum.fields.iter().all(|f| f.em != EmUse::Widened),
+            "seed {seed}: a flagged tip used"
+        );
+        assert!(
+            burst_f < 0.75 * burst_c,
+            "seed {seed}: burst (f) {burst_f:.2} mm against the tip's {burst_c:.2} mm"
+        );
         let recoveries = fault_recoveries(&registration, &errors);
         for r in recoveries
             .iter()

@@ -34,7 +34,9 @@ pub struct TrackingOptions {
     /// The EM tip's view-direction spread per axis, degrees.
     pub em_direction_sd_deg: f64,
     /// A reading the tracker flags (its reported error above the registration's limit) is widened by this
-    /// factor, or left out where `None`.
+    /// factor, or left out where `None` (the default). Through the demo phantom's distortion burst, left out, (f)
+    /// is 1.73–2.90 mm RMS off the airway on four seeds where widened threefold it was 1.69–4.62 mm: a tip
+    /// millimetres off, however wide, draws the track along the motions the image pins loosely.
     pub flagged_em_widening: Option<f64>,
     /// The registration's position and view-direction spread per axis, mm and degrees, at a quality score of 1;
     /// a lower score widens them as 1/√score.
@@ -90,7 +92,7 @@ impl Default for TrackingOptions {
             fusion: Fusion::Sum,
             em_sd_mm: 0.6,
             em_direction_sd_deg: 0.3,
-            flagged_em_widening: Some(3.0),
+            flagged_em_widening: None,
             image_sd_mm: 0.2,
             image_direction_sd_deg: 0.2,
             image_curvature_nats: Some(1000.0),

@@ -214,7 +214,11 @@ impl Similarity for PqAgreement {
         } = (0..height)
             .into_par_iter()
             .map(row)
-            .reduce(Sums::default, Sums::add);
+            // Rows summed in their order, not in the tree rayon's work stealing happens to split: the same
+            // pose gives the same step on every run.
+            .collect::<Vec<Sums>>()
+            .into_iter()
+            .fold(Sums::default(), Sums::add);
         if total <= 0.0 {
             return None;
         }

@@ -69,7 +69,11 @@ impl SurfacePoints {
                 splat.points(c * chunk, points, target_from_source, target);
                 splat
             })
-            .reduce_with(Splat::merge)
+            // Merged in the chunks' order: which of two near points a pixel keeps depends on the order they
+            // meet in, and rayon's split of a reduction changes from run to run.
+            .collect::<Vec<Splat>>()
+            .into_iter()
+            .reduce(Splat::merge)
             .unwrap_or_else(|| Splat::new(pixels));
         self.render_kept(kept, target_from_source, target, light)
     }
