@@ -28,10 +28,11 @@ fi
 # scale-out tests: several servers and workers on one bucket), and the browser tests' playwright-core.
 fetched="$(mktemp -d)"
 (
-  if python3 -m venv tests/.venv >/dev/null 2>&1 \
-    && tests/.venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk==0.36.3; then
-    tests/.venv/bin/rerun analytics disable >/dev/null 2>&1 || true
-    touch "$fetched/rerun"
+  if python3 -m venv tests/.venv >/dev/null 2>&1; then
+    if tests/.venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk==0.36.3; then
+      tests/.venv/bin/rerun analytics disable >/dev/null 2>&1 || true
+      touch "$fetched/rerun"
+    fi
     tests/.venv/bin/pip install --quiet --disable-pip-version-check 'moto[server]==5.2.7' && touch "$fetched/moto"
   fi
   (cd tests && npm ci --no-audit --no-fund --loglevel=error) && touch "$fetched/playwright"

@@ -41,6 +41,11 @@ impl FieldWatch for Watch {
     }
 }
 
+/// The root mean square of `values` (NaN where there are none, so that no check passes on nothing).
+fn rms(values: &[f64]) -> f64 {
+    (values.iter().map(|v| v * v).sum::<f64>() / values.len() as f64).sqrt()
+}
+
 fn mode<'a>(summary: &'a [ModeSummary], name: &str) -> &'a ModeSummary {
     summary.iter().find(|m| m.mode == name).unwrap()
 }
@@ -226,7 +231,7 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                     ))
                 })
                 .collect();
-            (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
+            rms(&errors)
         };
         let (free, held) = (roll_rms(&sum), roll_rms(&anchored));
         eprintln!(
@@ -277,8 +282,7 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
                 .filter(|e| e.mode == name && e.em_flagged)
                 .map(|e| e.position_airway_mm)
                 .collect();
-            let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len().max(1) as f64).sqrt();
-            (rms, e.len())
+            (rms(&e), e.len())
         };
         let ((burst_f, burst_fields), (burst_c, _), (burst_e, _)) =
             (burst_rms("f"), burst_rms("c"), burst_rms("e"));
