@@ -131,12 +131,17 @@ struct Timing {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    let dir = |d: Option<PathBuf>| d.unwrap_or_else(std::env::temp_dir);
+    // A --dir that does not exist yet is made, so that a scratch folder can be named before it is there.
+    let dir = |d: Option<PathBuf>| -> anyhow::Result<PathBuf> {
+        let d = d.unwrap_or_else(std::env::temp_dir);
+        std::fs::create_dir_all(&d).with_context(|| format!("--dir {}", d.display()))?;
+        Ok(d)
+    };
     match cli.command {
-        Command::Upload { size_mib, dir: d } => upload::upload(&dir(d), size_mib),
-        Command::Formats { slices, dir: d } => formats::formats(&dir(d), slices),
+        Command::Upload { size_mib, dir: d } => upload::upload(&dir(d)?, size_mib),
+        Command::Formats { slices, dir: d } => formats::formats(&dir(d)?, slices),
         Command::Airway { timing, only } => airway::airway(
-            &dir(timing.dir),
+            &dir(timing.dir)?,
             &airway::AirwayBench {
                 runs: timing.runs.max(1),
                 peers: !timing.no_peers,
@@ -144,15 +149,15 @@ fn main() -> anyhow::Result<()> {
             },
         ),
         Command::Render { timing } => {
-            render::render(&dir(timing.dir), timing.runs.max(1), !timing.no_peers)
+            render::render(&dir(timing.dir)?, timing.runs.max(1), !timing.no_peers)
         }
-        Command::Register { dir: d, fields } => registration::register(&dir(d), fields),
-        Command::Track { dir: d, frames } => tracking::track(&dir(d), frames),
+        Command::Register { dir: d, fields } => registration::register(&dir(d)?, fields),
+        Command::Track { dir: d, frames } => tracking::track(&dir(d)?, frames),
         Command::Views {
             dir: d,
             requests,
             width,
-        } => views::views(&dir(d), requests, width),
+        } => views::views(&dir(d)?, requests, width),
         Command::Queue { jobs, threads } => {
             let scratch = tempfile::tempdir()?;
             let mut config =

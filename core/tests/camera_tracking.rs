@@ -442,8 +442,8 @@ fn fusion_beats_every_mode_and_comes_back_after_each_fault() {
         // The filter knows what it does not know: without the EM tip (its dropouts) the spread grows, through every
         // dropout from the field before it to its last, and over the dropouts of a tenth of a second or more (what
         // the AR(2) dynamics' noise adds in one field is a few hundredths of a millimetre) to half as much again
-        // as with the tip. A tip the tracker flags is still a measurement, widened: through the burst the image
-        // and the roll hold the spread.
+        // as with the tip. A tip the tracker flags is left out, but the registration still measures each field
+        // of the burst and holds the spread there (which then understates the error: docs/tracking.md).
         let fields = &sum.fields;
         let mut long_dropouts = Vec::new();
         let mut k = 0;

@@ -277,3 +277,52 @@ fn the_tracked_path_finds_the_airway_without_fiducials() {
         );
     }
 }
+
+/// A recording registered and tracked in pools of 1, 2 and 8 threads gives the same poses, bit for bit: what a
+/// job in the server (a worker's share of the cores), the command line on a laptop and a many-core machine
+/// compute agrees. Seed 33's frames 40–50 hold views whose roll carrier has more points than one thread's share
+/// of eight: a splat split by the pool's size would keep other points there, and the poses would differ from
+/// frame 45 on.
+#[test]
+fn a_recording_registers_and_tracks_alike_on_any_number_of_cores() {
+    use carina_core::localisation::{default_camera_dynamics, track_camera, TrackingOptions};
+    let case = case(33, 50);
+    let inputs = case.inputs(&case.calibration, &case.manifest.em.tip_tool);
+    let options = RegistrationOptions {
+        frames: 40..50,
+        ..Default::default()
+    };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut registration = case.register(&inputs, &options).unwrap();
+            let dynamics = default_camera_dynamics(0.02);
+            let mut track =
+                track_camera(&registration, &dynamics, &TrackingOptions::default()).unwrap();
+            // Only the timings may differ.
+            registration.ms_per_field = 0.0;
+            for f in &mut registration.fields {
+                (f.roll_ms, f.refine_ms) = (0.0, 0.0);
+            }
+            track.ms_per_field = 0.0;
+            (registration, track)
+        })
+    };
+    let (registration, track) = run(1);
+    assert_eq!(registration.fields.len(), 20);
+    assert!(registration
+        .fields
+        .iter()
+        .any(|f| f.pose(Mode::Refined).and_then(|p| p.pose).is_some()));
+    for threads in [2, 8] {
+        let (other_registration, other_track) = run(threads);
+        for (a, b) in registration.fields.iter().zip(&other_registration.fields) {
+            assert_eq!(a, b, "{threads} threads: frame {} {:?}", a.frame, a.field);
+        }
+        assert_eq!(other_registration, registration, "{threads} threads");
+        assert_eq!(other_track.fields, track.fields, "{threads} threads");
+    }
+}

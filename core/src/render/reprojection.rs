@@ -5,7 +5,6 @@
 //! The roll's sweep scores every roll of the circle from one render this way.
 
 use nalgebra::{Isometry3, Vector3};
-use rayon::prelude::*;
 
 use super::{LensLight, Pinhole, Render};
 
@@ -44,37 +43,19 @@ impl Render {
 
 impl SurfacePoints {
     /// The points as `target` sees them from a pose whose frame holds their camera at `target_from_source`: each
-    /// splatted to the pixel it falls in, with its own depth, normal (facing the target) and light. The points are
-    /// splatted in parallel chunks, each into its own image, and the images merged by the same rule.
+    /// splatted to the pixel it falls in, with its own depth, normal (facing the target) and light.
     pub fn seen_from(
         &self,
         target_from_source: &Isometry3<f64>,
         target: &Pinhole,
         light: &LensLight,
     ) -> Render {
-        // Below this a chunk's own image costs more to clear and merge than its points take to splat.
-        const LEAST_CHUNK: usize = 8192;
-        let pixels = target.width * target.height;
-        let chunk = self
-            .splatted
-            .len()
-            .div_ceil(rayon::current_num_threads())
-            .max(LEAST_CHUNK);
-        let kept = self
-            .splatted
-            .par_chunks(chunk)
-            .enumerate()
-            .map(|(c, points)| {
-                let mut splat = Splat::new(pixels);
-                splat.points(c * chunk, points, target_from_source, target);
-                splat
-            })
-            // Merged in the chunks' order: which of two near points a pixel keeps depends on the order they
-            // meet in, and rayon's split of a reduction changes from run to run.
-            .collect::<Vec<Splat>>()
-            .into_iter()
-            .reduce(Splat::merge)
-            .unwrap_or_else(|| Splat::new(pixels));
+        // One pass in the points' order, on the caller's thread: which of two near points a pixel keeps depends
+        // on the order they meet in (the rule is not transitive), so points split into chunks by the pool's size
+        // and merged would give another render on another machine. The sweep that calls this scores its rolls
+        // side by side, which keeps the cores busy.
+        let mut kept = Splat::new(target.width * target.height);
+        kept.points(&self.splatted, target_from_source, target);
         self.render_kept(kept, target_from_source, target, light)
     }
 
@@ -90,11 +71,11 @@ impl SurfacePoints {
         let rotation = target_from_source.rotation.to_rotation_matrix();
         let rotation = rotation.matrix();
         let shift = target_from_source.translation.vector;
-        let pixels = splat.point.len();
+        let pixels = splat.kept.len();
         let mut depth = vec![f64::INFINITY; pixels];
         let mut normal = vec![Vector3::zeros(); pixels];
         let mut shading = vec![0.0; pixels];
-        for (m, &p) in splat.point.iter().enumerate() {
+        for (m, p) in splat.point().enumerate() {
             if p == NONE {
                 continue;
             }
@@ -111,7 +92,7 @@ impl SurfacePoints {
         Render {
             width: target.width,
             height: target.height,
-            seen: splat.point.iter().map(|&p| p != NONE).collect(),
+            seen: splat.point().map(|p| p != NONE).collect(),
             depth,
             normal,
             shading,
@@ -122,39 +103,53 @@ impl SurfacePoints {
 /// No point kept at a pixel.
 const NONE: u32 = u32::MAX;
 
-/// Points splatted so far: per pixel the one kept (its number among the points), its depth and its distance from
-/// the pixel's centre (squared, pixels).
+/// What a pixel holds: the point kept there (its number among the points), its depth and its distance from the
+/// pixel's centre (squared, pixels). Side by side, so that the test and the store of a point touch one place.
+#[derive(Debug, Clone, Copy)]
+struct Kept {
+    depth: f32,
+    offset: f32,
+    point: u32,
+}
+
+impl Kept {
+    const EMPTY: Self = Self {
+        depth: f32::INFINITY,
+        offset: f32::INFINITY,
+        point: NONE,
+    };
+
+    /// Whether a point at `depth`, `offset` from the pixel's centre, is kept over this one: of the points on one
+    /// surface (depths within a tenth), the one nearest the pixel's centre; of points on different surfaces, the
+    /// nearer surface.
+    fn yields_to(&self, depth: f32, offset: f32) -> bool {
+        if (depth - self.depth).abs() <= self.depth * 0.1 {
+            offset < self.offset
+        } else {
+            depth < self.depth
+        }
+    }
+}
+
+/// Points splatted so far: per pixel the one kept.
 struct Splat {
-    depth: Vec<f32>,
-    offset: Vec<f32>,
-    point: Vec<u32>,
+    kept: Vec<Kept>,
 }
 
 impl Splat {
     fn new(pixels: usize) -> Self {
         Self {
-            depth: vec![f32::INFINITY; pixels],
-            offset: vec![f32::INFINITY; pixels],
-            point: vec![NONE; pixels],
+            kept: vec![Kept::EMPTY; pixels],
         }
     }
 
-    /// Whether a point at `depth`, `offset` from pixel `m`'s centre, is kept there over what is: of the points on
-    /// one surface (depths within a tenth), the one nearest the pixel's centre; of points on different surfaces,
-    /// the nearer surface.
-    fn keeps(&self, m: usize, depth: f32, offset: f32) -> bool {
-        let stored = self.depth[m];
-        if (depth - stored).abs() <= stored * 0.1 {
-            offset < self.offset[m]
-        } else {
-            depth < stored
-        }
+    fn point(&self) -> impl ExactSizeIterator<Item = u32> + '_ {
+        self.kept.iter().map(|k| k.point)
     }
 
-    /// Splats `points`, numbered from `first`.
+    /// Splats `points`, numbered from 0.
     fn points(
         &mut self,
-        first: usize,
         points: &[[f32; 3]],
         target_from_source: &Isometry3<f64>,
         target: &Pinhole,
@@ -182,26 +177,18 @@ impl Splat {
                 continue;
             }
             let (u, v) = ((x + 0.5) as usize, (y + 0.5) as usize);
-            let m = v * target.width + u;
             let offset = (x - u as f32) * (x - u as f32) + (y - v as f32) * (y - v as f32);
-            if !self.keeps(m, z, offset) {
+            let Some(kept) = self.kept.get_mut(v * target.width + u) else {
                 continue;
-            }
-            self.depth[m] = z;
-            self.offset[m] = offset;
-            self.point[m] = (first + n) as u32;
-        }
-    }
-
-    fn merge(mut self, other: Self) -> Self {
-        for m in 0..other.depth.len() {
-            if other.depth[m].is_finite() && self.keeps(m, other.depth[m], other.offset[m]) {
-                self.depth[m] = other.depth[m];
-                self.offset[m] = other.offset[m];
-                self.point[m] = other.point[m];
+            };
+            if kept.yields_to(z, offset) {
+                *kept = Kept {
+                    depth: z,
+                    offset,
+                    point: n as u32,
+                };
             }
         }
-        self
     }
 }
 
@@ -211,6 +198,58 @@ mod tests {
     use super::super::RenderScene;
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn a_carried_render_is_the_same_on_any_number_of_cores() {
+        // Points scattered through depths 10-12 mm, some twenty a target pixel: near points of a pixel are
+        // within a tenth of each other in depth (they compete by their offset from its centre) or not (by depth),
+        // a rule that is not transitive, so a split of the points among threads, each chunk's best merged, would
+        // keep another point where the split falls otherwise: the render would depend on the machine's cores.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut points = SurfacePoints::default();
+        for _ in 0..60_000 {
+            let z: f64 = rng.random_range(10.0..12.0);
+            let point = Vector3::new(
+                rng.random_range(-0.95..0.95) * z,
+                rng.random_range(-0.75..0.75) * z,
+                z,
+            );
+            points
+                .splatted
+                .push([point.x as f32, point.y as f32, point.z as f32]);
+            points.points.push(point);
+            points.normals.push(-Vector3::z());
+        }
+        let light = LensLight::default();
+        let target = Pinhole::centred(60, 48, 30.0);
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.3, -0.2, 0.0),
+            UnitQuaternion::from_scaled_axis(Vector3::z() * 0.3),
+        );
+        let carried = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| points.seen_from(&pose, &target, &light))
+        };
+        let one = carried(1);
+        assert!(one.seen.iter().filter(|&&s| s).count() > 2000);
+        for threads in [2, 3, 8] {
+            let many = carried(threads);
+            assert!(
+                many.seen == one.seen && many.depth == one.depth,
+                "{threads} threads: {} of {} pixels differ in depth",
+                many.depth
+                    .iter()
+                    .zip(&one.depth)
+                    .filter(|(a, b)| a != b)
+                    .count(),
+                one.depth.len()
+            );
+        }
+    }
 
     #[test]
     fn a_render_carried_to_a_turned_and_shifted_camera_sees_what_a_render_from_there_sees() {
